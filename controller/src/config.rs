@@ -1,0 +1,217 @@
+//! The controller's part of a scenario file, in two stages: [`RawControllerFile`]
+//! (serde, from TOML) and the checked [`ControllerConfig`].
+//!
+//! The controller reads the `[timing]`, `[reference]` and `[controller]` sections
+//! only; the plant's true geometry (`[plant]`) is never read here.
+
+use crate::fuzzy::{FuzzyConfig, Mamdani};
+use crate::law::{AdaptiveSmc, GainSchedule, Gains, Kanayama, KanayamaParams, Law, SmcParams};
+use crate::reference::{Profile, ReferenceGenerator};
+use kinematics::Pose;
+use params::scenario::{RawPose, RawTiming, Timing};
+use params::{load_toml, Checker, LoadError, ParamErrors};
+use proto::ControllerKind;
+use serde::Deserialize;
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(tag = "profile", rename_all = "snake_case", deny_unknown_fields)]
+pub enum RawProfile {
+    Circle { v_m_s: f64, omega_rad_s: f64, start: RawPose },
+    Line { v_m_s: f64, start: RawPose },
+    FigureEight { size_m: f64, period_s: f64, start: RawPose },
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawConventional {
+    pub k11: f64,
+    pub k12: f64,
+    pub k21: f64,
+    pub k22: f64,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawFuzzy {
+    /// Fuzzy system for |s1| → (k11, k12); path relative to the scenario file.
+    pub s1: PathBuf,
+    /// Fuzzy system for |s2| → (k21, k22).
+    pub s2: PathBuf,
+    /// Names of the two outputs that are k_i1 and k_i2.
+    pub gain_outputs: [String; 2],
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawKanayama {
+    pub k_x_per_s: f64,
+    pub k_y_per_m2: f64,
+    pub k_theta_per_m: f64,
+    pub nominal_wheel_radius_m: f64,
+    pub nominal_half_track_m: f64,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawController {
+    pub p_offset_m: f64,
+    pub delta: [f64; 2],
+    pub alpha: [f64; 2],
+    pub gamma: [f64; 2],
+    pub lambda: f64,
+    pub g_min: f64,
+    pub beta_hat_init: [f64; 2],
+    /// Longest gap between two states that the adaptive law integrates over.
+    pub max_step_s: f64,
+    pub conventional: RawConventional,
+    pub fuzzy: RawFuzzy,
+    pub kanayama: RawKanayama,
+}
+
+/// The sections of a scenario file the controller reads. Other sections are ignored.
+#[derive(Debug, Clone, Deserialize)]
+pub struct RawControllerFile {
+    pub timing: RawTiming,
+    pub reference: RawProfile,
+    pub controller: RawController,
+}
+
+/// Checked controller configuration for one kind of law.
+#[derive(Debug, Clone)]
+pub struct ControllerConfig {
+    pub timing: Timing,
+    pub profile: Profile,
+    pub reference_start: Pose,
+    pub p_offset_m: f64,
+    pub max_step_ns: u64,
+    pub law: Law,
+}
+
+fn pair(c: &mut Checker, key: &str, v: [f64; 2], check: impl Fn(&mut Checker, &str, f64) -> f64) -> [f64; 2] {
+    [check(c, &format!("{key}[0]"), v[0]), check(c, &format!("{key}[1]"), v[1])]
+}
+
+/// Loads a fuzzy system file and checks it.
+pub fn load_fuzzy(file: &Path) -> Result<Mamdani, LoadError> {
+    let raw: FuzzyConfig = load_toml(file)?;
+    Mamdani::try_from(&raw).map_err(|e| LoadError::Invalid(e.in_file(file)))
+}
+
+impl ControllerConfig {
+    /// Loads `file` and builds the law of `kind`. Fuzzy system paths are relative to
+    /// the scenario file.
+    pub fn load(file: &Path, kind: ControllerKind) -> Result<Self, LoadError> {
+        let raw: RawControllerFile = load_toml(file)?;
+        let base = file.parent().unwrap_or(Path::new("."));
+        let schedule = match kind {
+            ControllerKind::Fuzzy => {
+                let s1 = load_fuzzy(&base.join(&raw.controller.fuzzy.s1))?;
+                let s2 = load_fuzzy(&base.join(&raw.controller.fuzzy.s2))?;
+                Some((s1, s2))
+            }
+            _ => None,
+        };
+        Self::check(&raw, kind, schedule).map_err(|e| LoadError::Invalid(e.in_file(file)))
+    }
+
+    /// Stage two. `fuzzy` holds the two loaded systems when `kind` is fuzzy.
+    pub fn check(raw: &RawControllerFile, kind: ControllerKind, fuzzy: Option<(Mamdani, Mamdani)>) -> Result<Self, ParamErrors> {
+        let mut c = Checker::new();
+        let timing = Timing::check(&raw.timing, &mut c);
+        let (profile, start) = match &raw.reference {
+            RawProfile::Circle { v_m_s, omega_rad_s, start } => (
+                Profile::Circle {
+                    v_m_s: c.range("reference.v_m_s", *v_m_s, -100.0, 100.0),
+                    omega_rad_s: c.range("reference.omega_rad_s", *omega_rad_s, -100.0, 100.0),
+                },
+                start.check(&mut c, "reference.start"),
+            ),
+            RawProfile::Line { v_m_s, start } => {
+                (Profile::Line { v_m_s: c.range("reference.v_m_s", *v_m_s, -100.0, 100.0) }, start.check(&mut c, "reference.start"))
+            }
+            RawProfile::FigureEight { size_m, period_s, start } => (
+                Profile::FigureEight {
+                    size_m: c.range("reference.size_m", *size_m, 0.01, 1000.0),
+                    period_s: c.range("reference.period_s", *period_s, 0.1, 1e5),
+                },
+                start.check(&mut c, "reference.start"),
+            ),
+        };
+        let r = &raw.controller;
+        let p_offset_m = c.range("controller.p_offset_m", r.p_offset_m, 0.0, 10.0);
+        let params = SmcParams {
+            p_offset_m,
+            delta: pair(&mut c, "controller.delta", r.delta, |c, k, v| c.range(k, v, 1e-6, 10.0)),
+            // Eq. (10) requires 0 < α < 1.
+            alpha: pair(&mut c, "controller.alpha", r.alpha, |c, k, v| c.open_range(k, v, 0.0, 1.0)),
+            gamma: pair(&mut c, "controller.gamma", r.gamma, |c, k, v| c.range(k, v, 1e-6, 1e4)),
+            // 0 < λ ≤ β2 (eq. 18); β2 is unknown, so only the sign and a sane bound.
+            lambda: c.range("controller.lambda", r.lambda, 1e-6, 1e3),
+            g_min: c.range("controller.g_min", r.g_min, 1e-6, 1.0),
+            beta_hat_init: pair(&mut c, "controller.beta_hat_init", r.beta_hat_init, |c, k, v| c.range(k, v, 0.0, 1e4)),
+        };
+        let max_step_s = c.range("controller.max_step_s", r.max_step_s, timing.control_period_s().min(1.0), 10.0);
+        let gain = |c: &mut Checker, k: &str, v: f64| c.range(&format!("controller.conventional.{k}"), v, 0.0, 1e4);
+        let law = match kind {
+            ControllerKind::Conventional => {
+                let g = &r.conventional;
+                let gains = Gains { k11: gain(&mut c, "k11", g.k11), k12: gain(&mut c, "k12", g.k12), k21: gain(&mut c, "k21", g.k21), k22: gain(&mut c, "k22", g.k22) };
+                Some(Law::Smc { kind, smc: AdaptiveSmc::new(params, GainSchedule::Fixed(gains)) })
+            }
+            ControllerKind::Fuzzy => {
+                let (s1, s2) = fuzzy.expect("fuzzy systems are loaded for the fuzzy kind");
+                let mut idx = |sys: &Mamdani, which: &str| -> Option<[usize; 2]> {
+                    let names = &r.fuzzy.gain_outputs;
+                    let found = [sys.output_index(&names[0]), sys.output_index(&names[1])];
+                    let one_input = sys.input_names().count() == 1;
+                    c.require(one_input, &format!("controller.fuzzy.{which}"), "its inputs", "a system with exactly one input, |s|");
+                    match found {
+                        [Some(a), Some(b)] if one_input => Some([a, b]),
+                        _ => {
+                            let avail: Vec<&str> = sys.output_names().collect();
+                            c.require(false, "controller.fuzzy.gain_outputs", format!("{names:?}"), &format!("two outputs of the {which} system ({})", avail.join(", ")));
+                            None
+                        }
+                    }
+                };
+                let i1 = idx(&s1, "s1");
+                let i2 = idx(&s2, "s2");
+                match (i1, i2) {
+                    (Some(a), Some(b)) if a == b => Some(Law::Smc { kind, smc: AdaptiveSmc::new(params, GainSchedule::Fuzzy { s1: Box::new(s1), s2: Box::new(s2), outputs: a }) }),
+                    (Some(_), Some(_)) => {
+                        c.require(false, "controller.fuzzy", "s1, s2", "two systems with the gain outputs at the same positions");
+                        None
+                    }
+                    _ => None,
+                }
+            }
+            ControllerKind::Kanayama => {
+                let k = &r.kanayama;
+                let key = |n: &str| format!("controller.kanayama.{n}");
+                Some(Law::Kanayama(Kanayama::new(KanayamaParams {
+                    k_x_per_s: c.range(&key("k_x_per_s"), k.k_x_per_s, 0.0, 1e4),
+                    k_y_per_m2: c.range(&key("k_y_per_m2"), k.k_y_per_m2, 0.0, 1e4),
+                    k_theta_per_m: c.range(&key("k_theta_per_m"), k.k_theta_per_m, 0.0, 1e4),
+                    nominal_wheel_radius_m: c.range(&key("nominal_wheel_radius_m"), k.nominal_wheel_radius_m, 1e-3, 10.0),
+                    nominal_half_track_m: c.range(&key("nominal_half_track_m"), k.nominal_half_track_m, 1e-3, 10.0),
+                })))
+            }
+        };
+        let max_step_ns = (max_step_s * 1e9) as u64;
+        c.finish(())?;
+        Ok(ControllerConfig {
+            timing,
+            profile,
+            reference_start: start,
+            p_offset_m,
+            max_step_ns,
+            law: law.expect("a law exists when no check failed"),
+        })
+    }
+
+    /// The reference generator of this configuration.
+    pub fn reference(&self) -> ReferenceGenerator {
+        ReferenceGenerator::new(self.profile, self.reference_start, self.p_offset_m, self.timing.control_period_ns)
+    }
+}

@@ -1,0 +1,179 @@
+//! The controller node's logic without its I/O: robot states in, wheel command,
+//! telemetry and reference out. The Zenoh binary (`src/main.rs`) and the in-process
+//! runner of `rig` both drive this, so they compute the same bytes.
+//!
+//! Time: a state stamped with the simulated clock is at t = stamp; one stamped with
+//! the sender's monotonic clock is at t = stamp − (stamp of the first state), so the
+//! reference is evaluated at the instant the state was measured, whatever the offset
+//! between the sender's clock and ours.
+
+use crate::config::ControllerConfig;
+use crate::law::Law;
+use crate::reference::ReferenceGenerator;
+use kinematics::Pose;
+use proto::{guard, ClockKind, ControllerTelemetry, Header, Reference, RobotState, SenderId, WheelCommand};
+
+/// The three messages the controller publishes for one state.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Outputs {
+    pub command: WheelCommand,
+    pub telemetry: ControllerTelemetry,
+    pub reference: Reference,
+}
+
+/// What became of one incoming state.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Handled {
+    /// A new state: the law stepped; publish these.
+    Fresh(Outputs),
+    /// The state already answered (a sender retransmitting in lockstep): the same
+    /// outputs again, the law did not step.
+    Repeat(Outputs),
+    /// Older than the last state from this sender: dropped.
+    Stale,
+}
+
+/// Counters of the loop, for the node's logs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct LoopStats {
+    pub fresh: u64,
+    pub repeats: u64,
+    pub stale: u64,
+    pub non_finite_states: u64,
+    pub sender_changes: u64,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Stream {
+    sender: SenderId,
+    clock: ClockKind,
+    first_stamp_ns: u64,
+    last_t_ns: u64,
+    last: Outputs,
+}
+
+/// Sans-IO controller node.
+#[derive(Debug, Clone)]
+pub struct ControlLoop {
+    law: Law,
+    reference: ReferenceGenerator,
+    initial: (Law, ReferenceGenerator),
+    max_step_ns: u64,
+    id: SenderId,
+    seq: u64,
+    stream: Option<Stream>,
+    stats: LoopStats,
+}
+
+impl ControlLoop {
+    pub fn new(config: &ControllerConfig, id: SenderId) -> Self {
+        let reference = config.reference();
+        Self {
+            law: config.law.clone(),
+            initial: (config.law.clone(), reference.clone()),
+            reference,
+            max_step_ns: config.max_step_ns,
+            id,
+            seq: 0,
+            stream: None,
+            stats: LoopStats::default(),
+        }
+    }
+
+    pub fn stats(&self) -> LoopStats {
+        self.stats
+    }
+
+    /// Handles one state. `now_ns` is this node's monotonic clock, used to stamp the
+    /// outputs when the state is not in simulated time.
+    pub fn handle_state(&mut self, state: &RobotState, now_ns: u64) -> Handled {
+        let h = state.header;
+        if let Some(s) = &self.stream {
+            if s.sender != h.sender || s.clock != h.clock {
+                // Another source took over (a restarted plant or bridge): start afresh.
+                self.stats.sender_changes += 1;
+                self.restart();
+            }
+        }
+        if let Some(s) = &self.stream {
+            if h.seq == s.last.command.state_seq {
+                self.stats.repeats += 1;
+                return Handled::Repeat(s.last);
+            }
+            if h.seq < s.last.command.state_seq {
+                self.stats.stale += 1;
+                return Handled::Stale;
+            }
+        }
+        let first_stamp_ns = self.stream.map_or(h.stamp_ns, |s| s.first_stamp_ns);
+        let t_ns = match h.clock {
+            ClockKind::Sim => h.stamp_ns,
+            ClockKind::Monotonic => h.stamp_ns.saturating_sub(first_stamp_ns),
+        };
+        let mut guards = 0u8;
+        let mut dt_ns = self.stream.map_or(0, |s| t_ns.saturating_sub(s.last_t_ns));
+        if dt_ns > self.max_step_ns {
+            dt_ns = self.max_step_ns;
+            guards |= guard::DT_CLAMPED;
+        }
+        let r = self.reference.sample_at(t_ns);
+        let pose = Pose::from(state.pose);
+        let out = if pose.is_finite() {
+            self.law.step(&pose, &r, dt_ns as f64 / 1e9)
+        } else {
+            self.stats.non_finite_states += 1;
+            crate::law::StepOutput { guards: guard::NON_FINITE_INPUT, ..Default::default() }
+        };
+        guards |= out.guards;
+        let header = Header {
+            seq: self.seq,
+            stamp_ns: if h.clock == ClockKind::Sim { h.stamp_ns } else { now_ns },
+            clock: h.clock,
+            sender: self.id,
+        };
+        self.seq += 1;
+        let outputs = Outputs {
+            command: WheelCommand { header, state_seq: h.seq, wheels: out.wheels.into() },
+            telemetry: ControllerTelemetry {
+                header,
+                state_seq: h.seq,
+                kind: self.law.kind(),
+                t_s: r.t_s,
+                x_e_m: out.error.x_e_m,
+                y_e_m: out.error.y_e_m,
+                theta_e_rad: out.error.theta_e_rad,
+                s1: out.s1,
+                s2: out.s2,
+                k11: out.gains.k11,
+                k12: out.gains.k12,
+                k21: out.gains.k21,
+                k22: out.gains.k22,
+                beta1_hat: out.beta_hat[0],
+                beta2_hat: out.beta_hat[1],
+                v_m_s: out.v_m_s,
+                omega_rad_s: out.omega_rad_s,
+                wheels: out.wheels.into(),
+                guards,
+            },
+            reference: Reference {
+                header,
+                state_seq: h.seq,
+                t_s: r.t_s,
+                pose: r.pose.into(),
+                v_m_s: r.v_m_s,
+                omega_rad_s: r.omega_rad_s,
+                v_dot_m_s2: r.v_dot_m_s2,
+            },
+        };
+        self.stream = Some(Stream { sender: h.sender, clock: h.clock, first_stamp_ns, last_t_ns: t_ns, last: outputs });
+        self.stats.fresh += 1;
+        Handled::Fresh(outputs)
+    }
+
+    /// Back to the initial estimates and reference, as at start-up.
+    pub fn restart(&mut self) {
+        self.law = self.initial.0.clone();
+        self.reference = self.initial.1.clone();
+        self.stream = None;
+    }
+}

@@ -1,0 +1,339 @@
+//! A small, general Mamdani fuzzy inference engine.
+//!
+//! Triangular and trapezoidal membership functions, AND = min, min implication, max
+//! aggregation and centroid defuzzification over a sampled output universe, computed
+//! the way scikit-fuzzy computes it (so its values can be checked against it; see
+//! `controller/tests/skfuzzy_reference.rs`). Built from a [`FuzzyConfig`] (TOML).
+//!
+//! Use: [`Mamdani::try_from`] a config once, then [`Mamdani::evaluate`] per step; it
+//! does not allocate.
+
+use params::{Checker, ParamErrors};
+use serde::Deserialize;
+
+/// A membership function with skfuzzy's `trimf`/`trapmf` semantics.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, rename_all = "snake_case")]
+pub enum Shape {
+    /// Feet at a and c, peak at b (a ≤ b ≤ c).
+    Triangle([f64; 3]),
+    /// Feet at a and d, plateau from b to c (a ≤ b ≤ c ≤ d).
+    Trapezoid([f64; 4]),
+}
+
+impl Shape {
+    /// Degree of membership of `x`.
+    pub fn degree(&self, x: f64) -> f64 {
+        match *self {
+            Shape::Triangle([a, b, c]) => tri(x, a, b, c),
+            Shape::Trapezoid([a, b, c, d]) => {
+                // skfuzzy.trapmf: a triangle [a, b, b] left of b, [c, c, d] right of c.
+                if x < a || x > d {
+                    0.0
+                } else if x <= b {
+                    tri(x, a, b, b)
+                } else if x >= c {
+                    tri(x, c, c, d)
+                } else {
+                    1.0
+                }
+            }
+        }
+    }
+
+    fn is_ordered(&self) -> bool {
+        match self {
+            Shape::Triangle(p) => p.windows(2).all(|w| w[0] <= w[1]) && p.iter().all(|v| v.is_finite()),
+            Shape::Trapezoid(p) => p.windows(2).all(|w| w[0] <= w[1]) && p.iter().all(|v| v.is_finite()),
+        }
+    }
+}
+
+fn tri(x: f64, a: f64, b: f64, c: f64) -> f64 {
+    // skfuzzy.trimf, point by point.
+    if x == b {
+        1.0
+    } else if a != b && a < x && x < b {
+        (x - a) / (b - a)
+    } else if b != c && b < x && x < c {
+        (c - x) / (c - b)
+    } else {
+        0.0
+    }
+}
+
+/// Raw configuration of a fuzzy system (stage one).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FuzzyConfig {
+    pub input: Vec<VariableConfig>,
+    pub output: Vec<OutputConfig>,
+    pub rule: Vec<RuleConfig>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SetConfig {
+    pub name: String,
+    #[serde(flatten)]
+    pub shape: Shape,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VariableConfig {
+    pub name: String,
+    /// Inputs outside `[lo, hi]` are clamped into it.
+    pub universe: [f64; 2],
+    pub sets: Vec<SetConfig>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OutputConfig {
+    pub name: String,
+    pub universe: [f64; 2],
+    /// Number of evenly spaced samples of the universe used by the centroid.
+    pub samples: usize,
+    pub sets: Vec<SetConfig>,
+}
+
+/// `if = [["input", "SET"], ...]` (AND of all), `then = [["output", "SET"], ...]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RuleConfig {
+    #[serde(rename = "if")]
+    pub antecedent: Vec<[String; 2]>,
+    #[serde(rename = "then")]
+    pub consequent: Vec<[String; 2]>,
+}
+
+#[derive(Debug, Clone)]
+struct Input {
+    name: String,
+    lo: f64,
+    hi: f64,
+    sets: Vec<Shape>,
+}
+
+#[derive(Debug, Clone)]
+struct Output {
+    name: String,
+    xs: Vec<f64>,
+    /// `set_mf[set][j]`: membership of sample j in each set, precomputed.
+    set_mf: Vec<Vec<f64>>,
+}
+
+#[derive(Debug, Clone)]
+struct Rule {
+    antecedent: Vec<(usize, usize)>,
+    consequent: Vec<(usize, usize)>,
+}
+
+/// A checked Mamdani system (stage two), ready to evaluate.
+#[derive(Debug, Clone)]
+pub struct Mamdani {
+    inputs: Vec<Input>,
+    outputs: Vec<Output>,
+    rules: Vec<Rule>,
+    firing: Vec<f64>,
+    aggregate: Vec<f64>,
+}
+
+/// Result of one evaluation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Evaluation {
+    /// At least one input was outside its universe and was clamped.
+    pub input_clamped: bool,
+}
+
+impl TryFrom<&FuzzyConfig> for Mamdani {
+    type Error = ParamErrors;
+
+    fn try_from(cfg: &FuzzyConfig) -> Result<Self, ParamErrors> {
+        let mut c = Checker::new();
+        c.require(!cfg.input.is_empty(), "input", "[]", "at least one input variable");
+        c.require(!cfg.output.is_empty(), "output", "[]", "at least one output variable");
+        c.require(!cfg.rule.is_empty(), "rule", "[]", "at least one rule");
+        let universe_ok = |u: [f64; 2]| u[0].is_finite() && u[1].is_finite() && u[0] < u[1];
+        let shapes = |c: &mut Checker, var: &str, sets: &[SetConfig]| -> Vec<Shape> {
+            c.require(!sets.is_empty(), &format!("{var}.sets"), "[]", "at least one set");
+            for s in sets {
+                c.require(s.shape.is_ordered(), &format!("{var}.sets.{}", s.name), format!("{:?}", s.shape), "finite corner points in non-decreasing order");
+            }
+            sets.iter().map(|s| s.shape).collect()
+        };
+        let inputs: Vec<Input> = cfg
+            .input
+            .iter()
+            .map(|v| {
+                let key = format!("input.{}", v.name);
+                c.require(universe_ok(v.universe), &format!("{key}.universe"), format!("{:?}", v.universe), "[lo, hi] with lo < hi");
+                Input { name: v.name.clone(), lo: v.universe[0], hi: v.universe[1], sets: shapes(&mut c, &key, &v.sets) }
+            })
+            .collect();
+        let outputs: Vec<Output> = cfg
+            .output
+            .iter()
+            .map(|v| {
+                let key = format!("output.{}", v.name);
+                c.require(universe_ok(v.universe), &format!("{key}.universe"), format!("{:?}", v.universe), "[lo, hi] with lo < hi");
+                c.int_range(&format!("{key}.samples"), v.samples as u64, 2, 100_000);
+                let n = v.samples.max(2);
+                let [lo, hi] = v.universe;
+                // numpy.linspace: j·step + lo, the last sample exactly hi.
+                let step = (hi - lo) / (n - 1) as f64;
+                let xs: Vec<f64> = (0..n).map(|j| if j + 1 == n { hi } else { j as f64 * step + lo }).collect();
+                let sets = shapes(&mut c, &key, &v.sets);
+                let set_mf = sets.iter().map(|s| xs.iter().map(|&x| s.degree(x)).collect()).collect();
+                Output { name: v.name.clone(), xs, set_mf }
+            })
+            .collect();
+        let lookup = |c: &mut Checker, key: &str, names: &[String], pair: &[String; 2], kind: &str, sets_of: &dyn Fn(usize) -> Vec<String>| -> Option<(usize, usize)> {
+            let Some(var) = names.iter().position(|n| *n == pair[0]) else {
+                c.require(false, key, &pair[0], &format!("the name of an {kind} variable ({})", names.join(", ")));
+                return None;
+            };
+            let set_names = sets_of(var);
+            let Some(set) = set_names.iter().position(|n| *n == pair[1]) else {
+                c.require(false, key, &pair[1], &format!("a set of {} ({})", pair[0], set_names.join(", ")));
+                return None;
+            };
+            Some((var, set))
+        };
+        let in_names: Vec<String> = cfg.input.iter().map(|v| v.name.clone()).collect();
+        let out_names: Vec<String> = cfg.output.iter().map(|v| v.name.clone()).collect();
+        let in_sets = |i: usize| cfg.input[i].sets.iter().map(|s| s.name.clone()).collect();
+        let out_sets = |i: usize| cfg.output[i].sets.iter().map(|s| s.name.clone()).collect();
+        let rules = cfg
+            .rule
+            .iter()
+            .enumerate()
+            .map(|(i, r)| {
+                let key = format!("rule[{i}]");
+                c.require(!r.antecedent.is_empty() && !r.consequent.is_empty(), &key, "empty", "a rule with at least one `if` and one `then` term");
+                Rule {
+                    antecedent: r.antecedent.iter().filter_map(|p| lookup(&mut c, &format!("{key}.if"), &in_names, p, "input", &in_sets)).collect(),
+                    consequent: r.consequent.iter().filter_map(|p| lookup(&mut c, &format!("{key}.then"), &out_names, p, "output", &out_sets)).collect(),
+                }
+            })
+            .collect::<Vec<_>>();
+        let max_samples = outputs.iter().map(|o| o.xs.len()).max().unwrap_or(0);
+        let n_rules = rules.len();
+        c.finish(Mamdani { inputs, outputs, rules, firing: vec![0.0; n_rules], aggregate: vec![0.0; max_samples] })
+    }
+}
+
+impl Mamdani {
+    pub fn input_names(&self) -> impl Iterator<Item = &str> {
+        self.inputs.iter().map(|i| i.name.as_str())
+    }
+
+    pub fn output_names(&self) -> impl Iterator<Item = &str> {
+        self.outputs.iter().map(|o| o.name.as_str())
+    }
+
+    /// Index of an output by name.
+    pub fn output_index(&self, name: &str) -> Option<usize> {
+        self.outputs.iter().position(|o| o.name == name)
+    }
+
+    /// Index of an input by name.
+    pub fn input_index(&self, name: &str) -> Option<usize> {
+        self.inputs.iter().position(|o| o.name == name)
+    }
+
+    /// Evaluates the system: `inputs` in declaration order, crisp `outputs` written in
+    /// declaration order. An output no rule fires for is the universe's midpoint-free
+    /// centroid of nothing: skfuzzy returns 0/eps = 0 there, and so does this.
+    ///
+    /// # Panics
+    /// If the slice lengths differ from the number of variables (a programming error).
+    pub fn evaluate(&mut self, inputs: &[f64], outputs: &mut [f64]) -> Evaluation {
+        assert_eq!(inputs.len(), self.inputs.len(), "one value per fuzzy input");
+        assert_eq!(outputs.len(), self.outputs.len(), "one slot per fuzzy output");
+        let mut input_clamped = false;
+        for (rule, firing) in self.rules.iter().zip(self.firing.iter_mut()) {
+            *firing = rule.antecedent.iter().fold(1.0f64, |acc, &(var, set)| {
+                let input = &self.inputs[var];
+                let raw = inputs[var];
+                // NaN is clamped to the lower edge: the engine never produces NaN.
+                let x = if raw.is_nan() { input.lo } else { raw.clamp(input.lo, input.hi) };
+                input_clamped |= x != raw;
+                acc.min(input.sets[set].degree(x))
+            });
+        }
+        for (o, (output, crisp)) in self.outputs.iter().zip(outputs.iter_mut()).enumerate() {
+            let agg = &mut self.aggregate[..output.xs.len()];
+            agg.fill(0.0);
+            for (rule, &firing) in self.rules.iter().zip(self.firing.iter()) {
+                if firing <= 0.0 {
+                    continue;
+                }
+                for &(_, set) in rule.consequent.iter().filter(|(var, _)| *var == o) {
+                    for (a, &mf) in agg.iter_mut().zip(&output.set_mf[set]) {
+                        *a = a.max(mf.min(firing));
+                    }
+                }
+            }
+            *crisp = centroid(&output.xs, agg);
+        }
+        Evaluation { input_clamped }
+    }
+}
+
+/// skfuzzy.defuzzify.centroid: exact centroid of the piecewise-linear curve through
+/// the samples, segment by segment.
+pub fn centroid(xs: &[f64], mf: &[f64]) -> f64 {
+    let mut moment_area = 0.0;
+    let mut area_sum = 0.0;
+    for i in 1..xs.len() {
+        let (x1, x2, y1, y2) = (xs[i - 1], xs[i], mf[i - 1], mf[i]);
+        if (y1 == 0.0 && y2 == 0.0) || x1 == x2 {
+            continue;
+        }
+        let (moment, area) = if y1 == y2 {
+            (0.5 * (x1 + x2), (x2 - x1) * y1)
+        } else if y1 == 0.0 {
+            (2.0 / 3.0 * (x2 - x1) + x1, 0.5 * (x2 - x1) * y2)
+        } else if y2 == 0.0 {
+            (1.0 / 3.0 * (x2 - x1) + x1, 0.5 * (x2 - x1) * y1)
+        } else {
+            ((2.0 / 3.0 * (x2 - x1) * (y2 + 0.5 * y1)) / (y1 + y2) + x1, 0.5 * (x2 - x1) * (y1 + y2))
+        };
+        moment_area += moment * area;
+        area_sum += area;
+    }
+    moment_area / area_sum.max(f64::EPSILON)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn triangle_and_trapezoid_degrees_by_hand() {
+        let t = Shape::Triangle([0.0, 1.0, 3.0]);
+        for (x, d) in [(-1.0, 0.0), (0.0, 0.0), (0.5, 0.5), (1.0, 1.0), (2.0, 0.5), (3.0, 0.0)] {
+            assert_eq!(t.degree(x), d, "triangle at {x}");
+        }
+        // Shoulder: a == b means full membership from the left edge.
+        assert_eq!(Shape::Triangle([0.0, 0.0, 2.0]).degree(0.0), 1.0);
+        let z = Shape::Trapezoid([0.0, 1.0, 2.0, 4.0]);
+        for (x, d) in [(-0.1, 0.0), (0.5, 0.5), (1.5, 1.0), (3.0, 0.5), (4.0, 0.0), (5.0, 0.0)] {
+            assert_eq!(z.degree(x), d, "trapezoid at {x}");
+        }
+    }
+
+    #[test]
+    fn centroid_of_a_right_triangle_is_a_third() {
+        // Triangle with its peak at 0 falling to 0 at 25: centroid 25/3 (ERRATA.md: the
+        // gain at s = 0 is about 8.3).
+        let xs: Vec<f64> = (0..=100).map(|i| i as f64).collect();
+        let mf: Vec<f64> = xs.iter().map(|&x| tri(x, -25.0, 0.0, 25.0)).collect();
+        assert!((centroid(&xs, &mf) - 25.0 / 3.0).abs() < 1e-12);
+        // Symmetric rectangle: its middle.
+        let mf: Vec<f64> = xs.iter().map(|&x| if (40.0..=60.0).contains(&x) { 0.5 } else { 0.0 }).collect();
+        assert!((centroid(&xs, &mf) - 50.0).abs() < 1e-12);
+    }
+}

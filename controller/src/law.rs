@@ -1,0 +1,269 @@
+//! The tracking laws: the paper's adaptive sliding-mode controller (with fixed or
+//! fuzzy-scheduled gains) and the Kanayama et al. (1990) baseline.
+//!
+//! Every step takes the measured pose, the reference sample and the time since the
+//! previous step, and cannot fail: it guards the singular denominator of (13),
+//! projects the estimate of (18), and reports which guard fired.
+
+use crate::fuzzy::Mamdani;
+use crate::reference::RefSample;
+use kinematics::{wrap_angle, Pose, WheelSpeeds};
+use proto::guard;
+
+/// Tracking error of eq. (5) in the robot frame, θ_e wrapped into (−π, π].
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct TrackingError {
+    pub x_e_m: f64,
+    pub y_e_m: f64,
+    pub theta_e_rad: f64,
+}
+
+impl TrackingError {
+    /// Eq. (5): p_e = Rot(θ)ᵀ (q_r − q).
+    pub fn between(pose: &Pose, reference: &Pose) -> Self {
+        let (s, c) = pose.theta_rad.sin_cos();
+        let dx = reference.x_m - pose.x_m;
+        let dy = reference.y_m - pose.y_m;
+        Self {
+            x_e_m: c * dx + s * dy,
+            y_e_m: -s * dx + c * dy,
+            theta_e_rad: wrap_angle(reference.theta_rad - pose.theta_rad),
+        }
+    }
+
+    pub fn position_m(&self) -> f64 {
+        self.x_e_m.hypot(self.y_e_m)
+    }
+}
+
+/// Reaching-law gains k_i1, k_i2 of eq. (11).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Gains {
+    pub k11: f64,
+    pub k12: f64,
+    pub k21: f64,
+    pub k22: f64,
+}
+
+/// The fixed parameters of the adaptive sliding-mode law (SCENARIO.md).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SmcParams {
+    /// d, the distance of P behind the axle: the only geometry the controller knows.
+    pub p_offset_m: f64,
+    pub delta: [f64; 2],
+    pub alpha: [f64; 2],
+    pub gamma: [f64; 2],
+    /// λ of the projection in (18), 0 < λ ≤ β2.
+    pub lambda: f64,
+    /// Smallest |g| used in the denominator of (13).
+    pub g_min: f64,
+    pub beta_hat_init: [f64; 2],
+}
+
+/// Where the reaching-law gains come from.
+#[derive(Debug, Clone)]
+pub enum GainSchedule {
+    /// "Conventional": fixed gains.
+    Fixed(Gains),
+    /// Table 1: one Mamdani system per switching function, input |s_i|, outputs
+    /// (k_i1, k_i2) at output indices `outputs`.
+    Fuzzy { s1: Box<Mamdani>, s2: Box<Mamdani>, outputs: [usize; 2] },
+}
+
+impl GainSchedule {
+    fn gains(&mut self, s1: f64, s2: f64) -> (Gains, bool) {
+        match self {
+            GainSchedule::Fixed(g) => (*g, false),
+            GainSchedule::Fuzzy { s1: f1, s2: f2, outputs } => {
+                let mut out1 = [0.0; 8];
+                let mut out2 = [0.0; 8];
+                let n1 = f1.output_names().count();
+                let n2 = f2.output_names().count();
+                let e1 = f1.evaluate(&[s1.abs()], &mut out1[..n1]);
+                let e2 = f2.evaluate(&[s2.abs()], &mut out2[..n2]);
+                let [a, b] = *outputs;
+                (Gains { k11: out1[a], k12: out1[b], k21: out2[a], k22: out2[b] }, e1.input_clamped || e2.input_clamped)
+            }
+        }
+    }
+}
+
+/// What one step computed.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct StepOutput {
+    pub error: TrackingError,
+    pub s1: f64,
+    pub s2: f64,
+    pub gains: Gains,
+    /// Estimates used for this step's wheel command.
+    pub beta_hat: [f64; 2],
+    pub v_m_s: f64,
+    pub omega_rad_s: f64,
+    pub wheels: WheelSpeeds,
+    /// Bit set of [`proto::guard`] flags.
+    pub guards: u8,
+}
+
+/// Eq. (11): ρ(s) = k1 |s|^α s/(|s|+δ) + k2 s, so that ṡ = −ρ(s).
+pub fn reaching_law(s: f64, k1: f64, k2: f64, alpha: f64, delta: f64) -> f64 {
+    k1 * s.abs().powf(alpha) * s / (s.abs() + delta) + k2 * s
+}
+
+/// The adaptive sliding-mode controller of sections 3.1–3.4, as corrected by ERRATA.md.
+#[derive(Debug, Clone)]
+pub struct AdaptiveSmc {
+    params: SmcParams,
+    schedule: GainSchedule,
+    beta_hat: [f64; 2],
+    /// d/dt β̂ computed in the previous step, applied once the step's length is known.
+    pending_rate: [f64; 2],
+}
+
+impl AdaptiveSmc {
+    pub fn new(params: SmcParams, schedule: GainSchedule) -> Self {
+        Self { beta_hat: params.beta_hat_init, params, schedule, pending_rate: [0.0; 2] }
+    }
+
+    pub fn beta_hat(&self) -> [f64; 2] {
+        self.beta_hat
+    }
+
+    /// One control step. `dt_s` is the time since the previous step (0 for the first);
+    /// it completes the explicit-Euler update of β̂ begun in the previous step, so that
+    /// β̂(k) = β̂(k−1) + dt·β̂̇(k−1).
+    pub fn step(&mut self, pose: &Pose, r: &RefSample, dt_s: f64) -> StepOutput {
+        let p = &self.params;
+        for i in 0..2 {
+            self.beta_hat[i] += dt_s * self.pending_rate[i];
+        }
+        let mut guards = 0u8;
+        let e = TrackingError::between(pose, &r.pose);
+        let (x_e, y_e, th_e) = (e.x_e_m, e.y_e_m, e.theta_e_rad);
+        let d = p.p_offset_m;
+        let v_r = r.v_m_s;
+        let w_r = r.omega_rad_s;
+
+        // ξ = atan(v_r y_e) and its partials (ERRATA.md, "Control law").
+        let xi = (v_r * y_e).atan();
+        let den = 1.0 + (v_r * y_e).powi(2);
+        let xi_v = y_e / den;
+        let xi_y = v_r / den;
+
+        // Switching functions, eq. (9).
+        let s1 = x_e;
+        let s2 = th_e + xi;
+
+        let (gains, clamped) = self.schedule.gains(s1, s2);
+        if clamped {
+            guards |= guard::FUZZY_INPUT_CLAMPED;
+        }
+        let rho1 = reaching_law(s1, gains.k11, gains.k12, p.alpha[0], p.delta[0]);
+        let rho2 = reaching_law(s2, gains.k21, gains.k22, p.alpha[1], p.delta[1]);
+
+        // Control law, eq. (13), with ERRATA.md's corrections: "d ω_r cos θ" is
+        // d ω_r cos θ_e; the denominator g = 1 + ξ_y (x_e − d) is guarded by g_min;
+        // ω is computed first, then v (which uses ω).
+        let g = 1.0 + xi_y * (x_e - d);
+        let g_used = if g.abs() < p.g_min {
+            guards |= guard::DENOMINATOR_CLAMPED;
+            if g < 0.0 {
+                -p.g_min
+            } else {
+                p.g_min
+            }
+        } else {
+            g
+        };
+        let omega = (w_r + xi_v * r.v_dot_m_s2 + xi_y * (v_r * th_e.sin() - d * w_r * th_e.cos()) + rho2) / g_used;
+        let v = y_e * omega + v_r * th_e.cos() + d * w_r * th_e.sin() + rho1;
+
+        // Wheel commands, eq. (14): ω1 = β̂1 v + β̂2 ω, ω2 = β̂1 v − β̂2 ω.
+        let [b1, b2] = self.beta_hat;
+        let mut wheels = WheelSpeeds { right_rad_s: b1 * v + b2 * omega, left_rad_s: b1 * v - b2 * omega };
+
+        // Adaptive law, eq. (18) as corrected by ERRATA.md (s1, not s2, in the first
+        // term of β̂2's law; the unguarded g), with the projection f(β̂2).
+        let rate1 = p.gamma[0] * s1 * v;
+        let f0 = p.gamma[1] * (-s1 * y_e * omega + s2 * omega * g);
+        let f = if b2 > p.lambda {
+            0.0
+        } else {
+            guards |= guard::PROJECTION_ACTIVE;
+            (p.lambda - b2) * (f0 - p.lambda).powi(2)
+        };
+        let rate2 = f0 + f;
+
+        if !(wheels.is_finite() && rate1.is_finite() && rate2.is_finite()) {
+            // Never send a non-finite command; keep the estimates where they were.
+            guards |= guard::NON_FINITE_OUTPUT;
+            wheels = WheelSpeeds::ZERO;
+            self.pending_rate = [0.0; 2];
+        } else {
+            self.pending_rate = [rate1, rate2];
+        }
+
+        StepOutput { error: e, s1, s2, gains, beta_hat: [b1, b2], v_m_s: v, omega_rad_s: omega, wheels, guards }
+    }
+}
+
+/// Gains and nominal geometry of the Kanayama et al. (1990) baseline.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct KanayamaParams {
+    pub k_x_per_s: f64,
+    pub k_y_per_m2: f64,
+    pub k_theta_per_m: f64,
+    /// Nominal r and R: Kanayama's law is not adaptive, so it needs them.
+    pub nominal_wheel_radius_m: f64,
+    pub nominal_half_track_m: f64,
+}
+
+/// Kanayama et al. (1990): v = v_r cos θ_e + K_x x_e, ω = ω_r + v_r (K_y y_e + K_θ sin θ_e),
+/// mapped to wheels with the nominal r and R by eq. (3).
+#[derive(Debug, Clone)]
+pub struct Kanayama {
+    params: KanayamaParams,
+}
+
+impl Kanayama {
+    pub fn new(params: KanayamaParams) -> Self {
+        Self { params }
+    }
+
+    pub fn step(&mut self, pose: &Pose, r: &RefSample) -> StepOutput {
+        let p = &self.params;
+        let e = TrackingError::between(pose, &r.pose);
+        let v = r.v_m_s * e.theta_e_rad.cos() + p.k_x_per_s * e.x_e_m;
+        let omega = r.omega_rad_s + r.v_m_s * (p.k_y_per_m2 * e.y_e_m + p.k_theta_per_m * e.theta_e_rad.sin());
+        let b = [1.0 / p.nominal_wheel_radius_m, p.nominal_half_track_m / p.nominal_wheel_radius_m];
+        let mut wheels = WheelSpeeds { right_rad_s: b[0] * v + b[1] * omega, left_rad_s: b[0] * v - b[1] * omega };
+        let mut guards = 0;
+        if !wheels.is_finite() {
+            guards |= guard::NON_FINITE_OUTPUT;
+            wheels = WheelSpeeds::ZERO;
+        }
+        StepOutput { error: e, s1: 0.0, s2: 0.0, gains: Gains::default(), beta_hat: b, v_m_s: v, omega_rad_s: omega, wheels, guards }
+    }
+}
+
+/// Any of the rig's tracking laws.
+#[derive(Debug, Clone)]
+pub enum Law {
+    Smc { kind: proto::ControllerKind, smc: AdaptiveSmc },
+    Kanayama(Kanayama),
+}
+
+impl Law {
+    pub fn kind(&self) -> proto::ControllerKind {
+        match self {
+            Law::Smc { kind, .. } => *kind,
+            Law::Kanayama(_) => proto::ControllerKind::Kanayama,
+        }
+    }
+
+    pub fn step(&mut self, pose: &Pose, r: &RefSample, dt_s: f64) -> StepOutput {
+        match self {
+            Law::Smc { smc, .. } => smc.step(pose, r, dt_s),
+            Law::Kanayama(k) => k.step(pose, r),
+        }
+    }
+}

@@ -1,0 +1,359 @@
+//! The simulator's two clocks, sans-IO.
+//!
+//! * [`Lockstep`]: the state of step k is published, and the plant advances only when
+//!   the command answering step k arrives. Deterministic, and as fast as the round
+//!   trip allows.
+//! * [`RealTime`]: the plant advances with the wall clock (passed in as `now_ns`), the
+//!   latest command held; late and missing commands are counted.
+
+use crate::{Plant, PlantConfig};
+use proto::{ClockKind, Header, LatencySummary, RobotState, SenderId, SimPhase, SimStatus, WheelCommand};
+
+/// Counters reported in [`SimStatus`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Counters {
+    pub late_commands: u64,
+    pub missing_commands: u64,
+    pub rejected_commands: u64,
+    pub malformed_messages: u64,
+    /// Commands for a step other than the one awaited (duplicates, strays).
+    pub ignored_commands: u64,
+}
+
+/// What a command did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CommandOutcome {
+    /// Applied; in lockstep the plant advanced one step.
+    Applied,
+    /// Not finite: counted, not applied (the previous command stays held).
+    Rejected,
+    /// Answers a step other than the awaited one: counted, not applied.
+    Ignored,
+    /// Real time: applied, but after its step had been integrated.
+    Late,
+}
+
+fn summarize(rtts_ns: &mut [u64]) -> LatencySummary {
+    if rtts_ns.is_empty() {
+        return LatencySummary::default();
+    }
+    rtts_ns.sort_unstable();
+    // Nearest-rank percentile: the smallest sample with at least p of all at or below it.
+    let pct = |p: f64| rtts_ns[((rtts_ns.len() as f64 * p).ceil() as usize).max(1) - 1];
+    LatencySummary { samples: rtts_ns.len() as u64, p50_ns: pct(0.50), p90_ns: pct(0.90), p99_ns: pct(0.99), max_ns: *rtts_ns.last().unwrap() }
+}
+
+fn state_msg(plant: &mut Plant, header: Header) -> RobotState {
+    let (pose, wheels) = plant.measure();
+    RobotState { header, pose: pose.into(), wheels: wheels.into() }
+}
+
+/// Lockstep clock: simulated time k·dt, stamped [`ClockKind::Sim`].
+#[derive(Debug, Clone)]
+pub struct Lockstep {
+    plant: Plant,
+    period_ns: u64,
+    steps: u64,
+    k: u64,
+    id: SenderId,
+    current: Option<RobotState>,
+    counters: Counters,
+    status_seq: u64,
+    rtts_ns: Vec<u64>,
+}
+
+impl Lockstep {
+    pub fn new(config: &PlantConfig, id: SenderId) -> Self {
+        Self {
+            plant: Plant::new(config.plant),
+            period_ns: config.timing.control_period_ns,
+            steps: config.timing.steps,
+            k: 0,
+            id,
+            current: None,
+            counters: Counters::default(),
+            status_seq: 0,
+            rtts_ns: Vec::with_capacity(config.timing.steps as usize),
+        }
+    }
+
+    /// The step awaiting its command.
+    pub fn step_index(&self) -> u64 {
+        self.k
+    }
+
+    pub fn finished(&self) -> bool {
+        self.k >= self.steps
+    }
+
+    pub fn plant(&self) -> &Plant {
+        &self.plant
+    }
+
+    /// The state of the current step (the same message every time it is asked for,
+    /// so a retransmission is identical).
+    pub fn state(&mut self) -> RobotState {
+        if let Some(s) = self.current {
+            return s;
+        }
+        let header = Header { seq: self.k, stamp_ns: self.k * self.period_ns, clock: ClockKind::Sim, sender: self.id };
+        let s = state_msg(&mut self.plant, header);
+        self.current = Some(s);
+        s
+    }
+
+    /// Handles a command; `rtt_ns` is the measured time since the state was first
+    /// published (for the latency summary), if the caller measures it.
+    pub fn handle_command(&mut self, cmd: &WheelCommand, rtt_ns: Option<u64>) -> CommandOutcome {
+        if self.finished() || cmd.state_seq != self.k || self.current.is_none() {
+            self.counters.ignored_commands += 1;
+            return CommandOutcome::Ignored;
+        }
+        let outcome = match self.plant.apply_command(cmd.wheels.into()) {
+            Ok(()) => CommandOutcome::Applied,
+            Err(_) => {
+                self.counters.rejected_commands += 1;
+                CommandOutcome::Rejected
+            }
+        };
+        // A rejected command still ends the step, with the previous command held: the
+        // plant, like a drive, cannot stop time.
+        self.rtts_ns.extend(rtt_ns);
+        self.plant.step(self.period_ns as f64 / 1e9);
+        self.k += 1;
+        self.current = None;
+        outcome
+    }
+
+    pub fn count_malformed(&mut self) {
+        self.counters.malformed_messages += 1;
+    }
+
+    pub fn counters(&self) -> Counters {
+        self.counters
+    }
+
+    /// A status message; `failed` marks a run that gave up.
+    pub fn status(&mut self, failed: bool) -> SimStatus {
+        let phase = if failed {
+            SimPhase::Failed
+        } else if self.finished() {
+            SimPhase::Finished
+        } else {
+            SimPhase::Running
+        };
+        let header = Header { seq: self.status_seq, stamp_ns: self.k * self.period_ns, clock: ClockKind::Sim, sender: self.id };
+        self.status_seq += 1;
+        status(header, phase, self.k, self.steps, &self.counters, &mut self.rtts_ns.clone())
+    }
+}
+
+fn status(header: Header, phase: SimPhase, steps_done: u64, steps_total: u64, c: &Counters, rtts: &mut [u64]) -> SimStatus {
+    SimStatus {
+        header,
+        phase,
+        steps_done,
+        steps_total,
+        late_commands: c.late_commands,
+        missing_commands: c.missing_commands,
+        rejected_commands: c.rejected_commands,
+        malformed_messages: c.malformed_messages,
+        latency: summarize(rtts),
+    }
+}
+
+/// Real-time clock: the caller ticks it at the control rate with its monotonic time;
+/// states are stamped [`ClockKind::Monotonic`].
+#[derive(Debug, Clone)]
+pub struct RealTime {
+    plant: Plant,
+    period_ns: u64,
+    steps: u64,
+    k: u64,
+    id: SenderId,
+    last_tick_ns: Option<u64>,
+    /// Publish time of each state, by seq.
+    sent_ns: Vec<u64>,
+    /// `state_seq` of the held command, if any.
+    held_seq: Option<u64>,
+    fresh_since_tick: bool,
+    counters: Counters,
+    status_seq: u64,
+    rtts_ns: Vec<u64>,
+}
+
+impl RealTime {
+    pub fn new(config: &PlantConfig, id: SenderId) -> Self {
+        Self {
+            plant: Plant::new(config.plant),
+            period_ns: config.timing.control_period_ns,
+            steps: config.timing.steps,
+            k: 0,
+            id,
+            last_tick_ns: None,
+            sent_ns: Vec::with_capacity(config.timing.steps as usize),
+            held_seq: None,
+            fresh_since_tick: false,
+            counters: Counters::default(),
+            status_seq: 0,
+            rtts_ns: Vec::with_capacity(config.timing.steps as usize),
+        }
+    }
+
+    pub fn period_ns(&self) -> u64 {
+        self.period_ns
+    }
+
+    pub fn finished(&self) -> bool {
+        self.k >= self.steps
+    }
+
+    pub fn plant(&self) -> &Plant {
+        &self.plant
+    }
+
+    /// One tick at `now_ns`: integrate the time since the previous tick with the held
+    /// command (in sub-steps of at most one period), then return the state to publish.
+    pub fn tick(&mut self, now_ns: u64) -> RobotState {
+        if let Some(last) = self.last_tick_ns {
+            if !self.fresh_since_tick {
+                self.counters.missing_commands += 1;
+            }
+            let mut left = now_ns.saturating_sub(last);
+            while left > 0 {
+                let h = left.min(self.period_ns);
+                self.plant.step(h as f64 / 1e9);
+                left -= h;
+            }
+        }
+        self.last_tick_ns = Some(now_ns);
+        self.fresh_since_tick = false;
+        let header = Header { seq: self.k, stamp_ns: now_ns, clock: ClockKind::Monotonic, sender: self.id };
+        self.sent_ns.push(now_ns);
+        self.k += 1;
+        state_msg(&mut self.plant, header)
+    }
+
+    /// A command arrived at `now_ns`. The newest command is held; one answering a
+    /// state older than the last published one arrived late.
+    pub fn handle_command(&mut self, cmd: &WheelCommand, now_ns: u64) -> CommandOutcome {
+        let Some(&sent) = self.sent_ns.get(cmd.state_seq as usize) else {
+            self.counters.ignored_commands += 1;
+            return CommandOutcome::Ignored;
+        };
+        if self.held_seq.is_some_and(|h| cmd.state_seq <= h) {
+            self.counters.ignored_commands += 1;
+            return CommandOutcome::Ignored;
+        }
+        if self.plant.apply_command(cmd.wheels.into()).is_err() {
+            self.counters.rejected_commands += 1;
+            return CommandOutcome::Rejected;
+        }
+        self.rtts_ns.push(now_ns.saturating_sub(sent));
+        self.held_seq = Some(cmd.state_seq);
+        if cmd.state_seq + 1 == self.k {
+            self.fresh_since_tick = true;
+            CommandOutcome::Applied
+        } else {
+            self.counters.late_commands += 1;
+            CommandOutcome::Late
+        }
+    }
+
+    pub fn count_malformed(&mut self) {
+        self.counters.malformed_messages += 1;
+    }
+
+    pub fn counters(&self) -> Counters {
+        self.counters
+    }
+
+    pub fn status(&mut self, now_ns: u64, failed: bool) -> SimStatus {
+        let phase = if failed {
+            SimPhase::Failed
+        } else if self.finished() {
+            SimPhase::Finished
+        } else {
+            SimPhase::Running
+        };
+        let header = Header { seq: self.status_seq, stamp_ns: now_ns, clock: ClockKind::Monotonic, sender: self.id };
+        self.status_seq += 1;
+        status(header, phase, self.k, self.steps, &self.counters, &mut self.rtts_ns.clone())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{NoiseParams, PlantParams};
+    use kinematics::{Geometry, Pose};
+    use params::scenario::Timing;
+    use proto::{Role, WheelSpeeds};
+
+    const ID: SenderId = SenderId { role: Role::PlantSim, instance: 1 };
+
+    fn config(steps: u64) -> PlantConfig {
+        PlantConfig {
+            timing: Timing { control_period_ns: 1_000_000, steps },
+            plant: PlantParams {
+                geometry: Geometry { wheel_radius_m: 0.15, half_track_m: 0.75, p_offset_m: 0.3 },
+                start: Pose::new(0.0, 0.0, 0.0),
+                wheel_speed_limit_rad_s: f64::INFINITY,
+                motor_time_constant_s: 0.0,
+                noise: NoiseParams::OFF,
+            },
+        }
+    }
+
+    fn cmd(state_seq: u64, w: f64) -> WheelCommand {
+        WheelCommand {
+            header: Header { seq: state_seq, stamp_ns: 0, clock: ClockKind::Sim, sender: SenderId { role: Role::Controller, instance: 0 } },
+            state_seq,
+            wheels: WheelSpeeds { right_rad_s: w, left_rad_s: w },
+        }
+    }
+
+    #[test]
+    fn lockstep_advances_only_on_the_awaited_command() {
+        let mut l = Lockstep::new(&config(3), ID);
+        let s0 = l.state();
+        assert_eq!((s0.header.seq, s0.header.stamp_ns), (0, 0));
+        assert_eq!(l.state(), s0, "a retransmitted state is identical");
+        assert_eq!(l.handle_command(&cmd(1, 10.0), None), CommandOutcome::Ignored);
+        assert_eq!(l.handle_command(&cmd(0, 10.0), Some(5)), CommandOutcome::Applied);
+        assert_eq!(l.handle_command(&cmd(0, 10.0), None), CommandOutcome::Ignored, "duplicate");
+        let s1 = l.state();
+        assert_eq!((s1.header.seq, s1.header.stamp_ns), (1, 1_000_000));
+        assert!((s1.pose.x_m - 0.15 * 10.0 * 1e-3).abs() < 1e-15);
+        assert_eq!(l.handle_command(&cmd(1, f64::NAN), None), CommandOutcome::Rejected);
+        let s2 = l.state();
+        assert!((s2.pose.x_m - 2.0 * 0.15 * 10.0 * 1e-3).abs() < 1e-15, "the previous command stays held");
+        l.handle_command(&cmd(2, 0.0), None);
+        assert!(l.finished());
+        let st = l.status(false);
+        assert_eq!((st.phase, st.steps_done, st.rejected_commands), (SimPhase::Finished, 3, 1));
+        assert_eq!(l.counters().ignored_commands, 2);
+        assert_eq!(st.latency.samples, 1);
+    }
+
+    #[test]
+    fn real_time_counts_missing_and_late_commands() {
+        let mut r = RealTime::new(&config(100), ID);
+        let s0 = r.tick(1_000);
+        assert_eq!(s0.header.clock, ClockKind::Monotonic);
+        assert_eq!(r.handle_command(&cmd(0, 10.0), 1_200), CommandOutcome::Applied);
+        let _s1 = r.tick(1_001_000);
+        // No command for state 1 before the next tick: missing, previous command held.
+        let s2 = r.tick(2_001_000);
+        assert!((s2.pose.x_m - 2.0 * 0.15 * 10.0 * 1e-3).abs() < 1e-12, "held for both periods: {}", s2.pose.x_m);
+        // The command for state 1 arrives after state 2 went out: late.
+        assert_eq!(r.handle_command(&cmd(1, 0.0), 2_100_000), CommandOutcome::Late);
+        // An older one than the held one is ignored.
+        assert_eq!(r.handle_command(&cmd(0, 5.0), 2_200_000), CommandOutcome::Ignored);
+        assert_eq!(r.handle_command(&cmd(99, 5.0), 2_200_000), CommandOutcome::Ignored, "never published");
+        let st = r.status(2_300_000, false);
+        assert_eq!((st.missing_commands, st.late_commands), (1, 1));
+        assert_eq!(st.latency.samples, 2);
+        assert_eq!(st.latency.p50_ns, 200, "rtts 200 and 1 099 000 ns: the nearest-rank median is the lower");
+    }
+}

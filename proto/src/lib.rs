@@ -1,0 +1,68 @@
+//! The rig's wire protocol, and nothing else.
+//!
+//! Every message that crosses a process boundary is defined here, together with its
+//! encoding and the Zenoh key expression it travels on. A payload is one byte of
+//! protocol major version ([`PROTOCOL_MAJOR`]) followed by the message in postcard.
+//! The major version is also a segment of every key (`rig/v1/<robot>/...`), so peers
+//! of different major versions never exchange samples; [`keys::version_of`] lets a
+//! node notice and report such a peer instead of decoding it.
+//!
+//! Use: build a message, [`encode`] it, publish on the key from [`keys::Keys`]; on the
+//! other side [`decode`] the bytes, which never panics and reports a typed
+//! [`DecodeError`] for anything malformed.
+
+pub mod keys;
+mod messages;
+
+pub use messages::*;
+
+use serde::{de::DeserializeOwned, Serialize};
+
+/// Major version of the protocol. Bump on any incompatible change of a message.
+pub const PROTOCOL_MAJOR: u8 = 1;
+
+/// Why bytes could not be decoded into a message.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum DecodeError {
+    #[error("empty payload")]
+    Empty,
+    #[error("payload speaks protocol v{got}, this node speaks v{PROTOCOL_MAJOR}")]
+    VersionMismatch { got: u8 },
+    #[error("malformed {message} payload: {source}")]
+    Malformed {
+        message: &'static str,
+        #[source]
+        source: postcard::Error,
+    },
+    #[error("{count} trailing bytes after a {message} payload")]
+    TrailingBytes { message: &'static str, count: usize },
+}
+
+/// A message of the protocol.
+pub trait Message: Serialize + DeserializeOwned {
+    /// Human-readable name, used in errors and logs.
+    const NAME: &'static str;
+    fn header(&self) -> &Header;
+}
+
+/// Encodes a message: protocol major version byte, then postcard.
+pub fn encode<M: Message>(msg: &M) -> Vec<u8> {
+    let mut out = vec![PROTOCOL_MAJOR];
+    // Serialising plain structs of numbers and enums into a Vec cannot fail.
+    postcard::to_io(msg, &mut out).expect("postcard serialisation into a Vec is infallible");
+    out
+}
+
+/// Decodes a message. Never panics; every failure is a [`DecodeError`].
+pub fn decode<M: Message>(bytes: &[u8]) -> Result<M, DecodeError> {
+    let (&version, body) = bytes.split_first().ok_or(DecodeError::Empty)?;
+    if version != PROTOCOL_MAJOR {
+        return Err(DecodeError::VersionMismatch { got: version });
+    }
+    let (msg, rest) = postcard::take_from_bytes::<M>(body)
+        .map_err(|source| DecodeError::Malformed { message: M::NAME, source })?;
+    if !rest.is_empty() {
+        return Err(DecodeError::TrailingBytes { message: M::NAME, count: rest.len() });
+    }
+    Ok(msg)
+}

@@ -1,0 +1,190 @@
+use crate::Message;
+use serde::{Deserialize, Serialize};
+
+/// Which clock a header's stamp is read from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum ClockKind {
+    /// Simulated time of a lockstep run: step k is stamped k·dt.
+    Sim,
+    /// The sender's monotonic clock (nanoseconds since it started).
+    Monotonic,
+}
+
+/// Kind of process that sent a message.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Role {
+    Controller,
+    PlantSim,
+    CanBridge,
+    Rig,
+    Tool,
+}
+
+/// Who sent a message: its role and an instance number chosen at start-up.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SenderId {
+    pub role: Role,
+    pub instance: u32,
+}
+
+/// Carried first in every message.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Header {
+    /// Per-sender, per-topic sequence number, starting at 0.
+    pub seq: u64,
+    pub stamp_ns: u64,
+    pub clock: ClockKind,
+    pub sender: SenderId,
+}
+
+/// Pose of point P in the world frame.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Pose {
+    pub x_m: f64,
+    pub y_m: f64,
+    pub theta_rad: f64,
+}
+
+/// Wheel angular speeds; right is ω1, left is ω2.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct WheelSpeeds {
+    pub right_rad_s: f64,
+    pub left_rad_s: f64,
+}
+
+impl WheelSpeeds {
+    pub fn is_finite(&self) -> bool {
+        self.right_rad_s.is_finite() && self.left_rad_s.is_finite()
+    }
+}
+
+/// Wheel speed command from the controller. Key: [`crate::keys::Keys::wheel_cmd`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct WheelCommand {
+    pub header: Header,
+    /// `header.seq` of the [`RobotState`] this command was computed from.
+    pub state_seq: u64,
+    pub wheels: WheelSpeeds,
+}
+
+/// Measured state of the robot, from plant-sim or the CAN bridge (same key, same
+/// message: the controller cannot tell them apart). Key: [`crate::keys::Keys::state`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RobotState {
+    pub header: Header,
+    pub pose: Pose,
+    pub wheels: WheelSpeeds,
+}
+
+/// Reference robot sample the controller tracked for one state.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Reference {
+    pub header: Header,
+    pub state_seq: u64,
+    pub t_s: f64,
+    pub pose: Pose,
+    pub v_m_s: f64,
+    pub omega_rad_s: f64,
+    pub v_dot_m_s2: f64,
+}
+
+/// Which control law produced a command.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum ControllerKind {
+    /// Adaptive sliding mode with fixed ("conventional") reaching-law gains.
+    Conventional,
+    /// Adaptive sliding mode with fuzzy-scheduled gains (Table 1).
+    Fuzzy,
+    /// Kanayama et al. (1990) baseline.
+    Kanayama,
+}
+
+/// Bits of [`ControllerTelemetry::guards`]: which safety guard fired in a step.
+pub mod guard {
+    /// |g| of eq. (13) fell below g_min and was replaced by sign(g)·g_min.
+    pub const DENOMINATOR_CLAMPED: u8 = 1 << 0;
+    /// The projection f(β̂2) of eq. (18) was active (β̂2 ≤ λ).
+    pub const PROJECTION_ACTIVE: u8 = 1 << 1;
+    /// A fuzzy input was outside its universe and clamped into it.
+    pub const FUZZY_INPUT_CLAMPED: u8 = 1 << 2;
+    /// The computed command was not finite; zero wheel speeds were sent instead.
+    pub const NON_FINITE_OUTPUT: u8 = 1 << 3;
+    /// The state's time step was outside (0, max] and was clamped.
+    pub const DT_CLAMPED: u8 = 1 << 4;
+    /// The state itself was not finite; zero wheel speeds were sent.
+    pub const NON_FINITE_INPUT: u8 = 1 << 5;
+}
+
+/// Everything the controller computed in one step.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ControllerTelemetry {
+    pub header: Header,
+    pub state_seq: u64,
+    pub kind: ControllerKind,
+    pub t_s: f64,
+    pub x_e_m: f64,
+    pub y_e_m: f64,
+    pub theta_e_rad: f64,
+    pub s1: f64,
+    pub s2: f64,
+    pub k11: f64,
+    pub k12: f64,
+    pub k21: f64,
+    pub k22: f64,
+    /// Estimates used for this step's command (before this step's update).
+    pub beta1_hat: f64,
+    pub beta2_hat: f64,
+    pub v_m_s: f64,
+    pub omega_rad_s: f64,
+    pub wheels: WheelSpeeds,
+    /// Bit set of [`guard`] flags.
+    pub guards: u8,
+}
+
+/// Phase of a plant simulation run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum SimPhase {
+    Running,
+    Finished,
+    /// Lockstep gave up waiting for a command.
+    Failed,
+}
+
+/// Percentiles of the command round trip (state published → command received).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct LatencySummary {
+    pub samples: u64,
+    pub p50_ns: u64,
+    pub p90_ns: u64,
+    pub p99_ns: u64,
+    pub max_ns: u64,
+}
+
+/// Progress and counters of plant-sim, published periodically and once at the end.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SimStatus {
+    pub header: Header,
+    pub phase: SimPhase,
+    pub steps_done: u64,
+    pub steps_total: u64,
+    /// Real time: a command arrived after the step it answered had been integrated.
+    pub late_commands: u64,
+    /// Real time: a step was integrated with a held command because none had arrived.
+    pub missing_commands: u64,
+    /// Commands dropped because they were not finite.
+    pub rejected_commands: u64,
+    /// Payloads on the command key that did not decode.
+    pub malformed_messages: u64,
+    pub latency: LatencySummary,
+}
+
+macro_rules! impl_message {
+    ($($t:ident),* $(,)?) => {$(
+        impl Message for $t {
+            const NAME: &'static str = stringify!($t);
+            fn header(&self) -> &Header { &self.header }
+        }
+    )*};
+}
+
+impl_message!(WheelCommand, RobotState, Reference, ControllerTelemetry, SimStatus);

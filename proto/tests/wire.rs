@@ -1,0 +1,195 @@
+//! Golden byte vectors pin the wire format of every message. The expected bytes are
+//! written out here from the postcard wire spec (varint integers, little-endian f64,
+//! enum variants as varint index), independently of the serde derive under test.
+
+use proptest::prelude::*;
+use proto::*;
+
+/// LEB128 varint, as postcard writes every integer wider than a byte.
+fn varint(mut v: u64) -> Vec<u8> {
+    let mut out = Vec::new();
+    loop {
+        let byte = (v & 0x7f) as u8;
+        v >>= 7;
+        if v == 0 {
+            out.push(byte);
+            return out;
+        }
+        out.push(byte | 0x80);
+    }
+}
+
+fn f64le(v: f64) -> Vec<u8> {
+    v.to_le_bytes().to_vec()
+}
+
+const SENDER: SenderId = SenderId { role: Role::PlantSim, instance: 300 };
+
+fn header() -> Header {
+    Header { seq: 129, stamp_ns: 1_000_000, clock: ClockKind::Sim, sender: SENDER }
+}
+
+/// Header bytes: seq 129 → 0x81 0x01; 1 000 000 ns → 0xC0 0x84 0x3D; Sim = variant 0;
+/// PlantSim = variant 1; instance 300 → 0xAC 0x02.
+const HEADER_BYTES: [u8; 9] = [0x81, 0x01, 0xC0, 0x84, 0x3D, 0x00, 0x01, 0xAC, 0x02];
+
+fn expect<M: Message + PartialEq + std::fmt::Debug>(msg: &M, body: &[Vec<u8>]) {
+    let mut expected = vec![PROTOCOL_MAJOR];
+    expected.extend_from_slice(&HEADER_BYTES);
+    for part in body {
+        expected.extend_from_slice(part);
+    }
+    assert_eq!(encode(msg), expected, "{} wire bytes changed", M::NAME);
+    assert_eq!(&decode::<M>(&expected).unwrap(), msg);
+}
+
+#[test]
+fn header_varints_match_hand_encoding() {
+    assert_eq!(varint(129), vec![0x81, 0x01]);
+    assert_eq!(varint(1_000_000), vec![0xC0, 0x84, 0x3D]);
+    assert_eq!(varint(300), vec![0xAC, 0x02]);
+}
+
+#[test]
+fn wheel_command_golden() {
+    let msg = WheelCommand {
+        header: header(),
+        state_seq: 7,
+        wheels: WheelSpeeds { right_rad_s: 1.5, left_rad_s: -2.25 },
+    };
+    expect(&msg, &[varint(7), f64le(1.5), f64le(-2.25)]);
+    // And the literal bytes once, for a reader of the spec.
+    let bytes = encode(&msg);
+    assert_eq!(&bytes[10..11], &[0x07]);
+    assert_eq!(&bytes[11..19], &[0, 0, 0, 0, 0, 0, 0xF8, 0x3F]);
+}
+
+#[test]
+fn robot_state_golden() {
+    let msg = RobotState {
+        header: header(),
+        pose: Pose { x_m: 2.0, y_m: -1.0, theta_rad: 0.5 },
+        wheels: WheelSpeeds { right_rad_s: 3.0, left_rad_s: 4.0 },
+    };
+    expect(&msg, &[f64le(2.0), f64le(-1.0), f64le(0.5), f64le(3.0), f64le(4.0)]);
+}
+
+#[test]
+fn reference_golden() {
+    let msg = Reference {
+        header: header(),
+        state_seq: 200,
+        t_s: 0.25,
+        pose: Pose { x_m: 1.0, y_m: 2.0, theta_rad: 3.0 },
+        v_m_s: 2.0,
+        omega_rad_s: 1.0,
+        v_dot_m_s2: 0.0,
+    };
+    expect(
+        &msg,
+        &[varint(200), f64le(0.25), f64le(1.0), f64le(2.0), f64le(3.0), f64le(2.0), f64le(1.0), f64le(0.0)],
+    );
+}
+
+#[test]
+fn controller_telemetry_golden() {
+    let msg = ControllerTelemetry {
+        header: header(),
+        state_seq: 1,
+        kind: ControllerKind::Fuzzy,
+        t_s: 0.001,
+        x_e_m: 1.0,
+        y_e_m: 0.0,
+        theta_e_rad: -0.0,
+        s1: 1.0,
+        s2: 0.0,
+        k11: 25.0,
+        k12: 25.0,
+        k21: 8.0,
+        k22: 8.0,
+        beta1_hat: 0.0,
+        beta2_hat: 0.0,
+        v_m_s: 50.0,
+        omega_rad_s: 1.0,
+        wheels: WheelSpeeds { right_rad_s: 0.0, left_rad_s: 0.0 },
+        guards: guard::PROJECTION_ACTIVE | guard::DENOMINATOR_CLAMPED,
+    };
+    let floats = [0.001, 1.0, 0.0, -0.0, 1.0, 0.0, 25.0, 25.0, 8.0, 8.0, 0.0, 0.0, 50.0, 1.0, 0.0, 0.0];
+    let mut body = vec![varint(1), varint(1)]; // state_seq, Fuzzy = variant 1
+    body.extend(floats.iter().map(|&v| f64le(v)));
+    body.push(vec![0b11]); // u8 is one raw byte
+    expect(&msg, &body);
+}
+
+#[test]
+fn sim_status_golden() {
+    let msg = SimStatus {
+        header: header(),
+        phase: SimPhase::Finished,
+        steps_done: 5000,
+        steps_total: 5000,
+        late_commands: 0,
+        missing_commands: 2,
+        rejected_commands: 1,
+        malformed_messages: 3,
+        latency: LatencySummary { samples: 5000, p50_ns: 150_000, p90_ns: 200_000, p99_ns: 300_000, max_ns: 1 },
+    };
+    let body = [1, 5000, 5000, 0, 2, 1, 3, 5000, 150_000, 200_000, 300_000, 1].map(varint);
+    expect(&msg, &body);
+}
+
+#[test]
+fn wrong_version_is_reported_not_decoded() {
+    let mut bytes = encode(&WheelCommand { header: header(), state_seq: 0, wheels: WheelSpeeds::default() });
+    bytes[0] = 2;
+    assert_eq!(decode::<WheelCommand>(&bytes), Err(DecodeError::VersionMismatch { got: 2 }));
+    assert_eq!(decode::<WheelCommand>(&[]), Err(DecodeError::Empty));
+}
+
+#[test]
+fn truncated_and_padded_payloads_are_errors() {
+    let bytes = encode(&RobotState { header: header(), pose: Pose::default(), wheels: WheelSpeeds::default() });
+    for cut in 1..bytes.len() {
+        assert!(matches!(decode::<RobotState>(&bytes[..cut]), Err(DecodeError::Malformed { .. })), "cut {cut}");
+    }
+    let mut padded = bytes.clone();
+    padded.push(0);
+    assert_eq!(decode::<RobotState>(&padded), Err(DecodeError::TrailingBytes { message: "RobotState", count: 1 }));
+}
+
+fn arb_header() -> impl Strategy<Value = Header> {
+    (any::<u64>(), any::<u64>(), any::<bool>(), 0u8..5, any::<u32>()).prop_map(|(seq, stamp_ns, sim, role, instance)| {
+        let role = [Role::Controller, Role::PlantSim, Role::CanBridge, Role::Rig, Role::Tool][role as usize];
+        Header {
+            seq,
+            stamp_ns,
+            clock: if sim { ClockKind::Sim } else { ClockKind::Monotonic },
+            sender: SenderId { role, instance },
+        }
+    })
+}
+
+proptest! {
+    #[test]
+    fn random_bytes_never_panic_any_decoder(bytes in proptest::collection::vec(any::<u8>(), 0..256)) {
+        let mut with_version = bytes.clone();
+        with_version.insert(0, PROTOCOL_MAJOR);
+        for b in [&bytes, &with_version] {
+            let _ = decode::<WheelCommand>(b);
+            let _ = decode::<RobotState>(b);
+            let _ = decode::<Reference>(b);
+            let _ = decode::<ControllerTelemetry>(b);
+            let _ = decode::<SimStatus>(b);
+        }
+    }
+
+    #[test]
+    fn commands_and_states_round_trip(h in arb_header(), seq in any::<u64>(), a in any::<f64>(), b in any::<f64>(), c in any::<f64>()) {
+        let cmd = WheelCommand { header: h, state_seq: seq, wheels: WheelSpeeds { right_rad_s: a, left_rad_s: b } };
+        let back = decode::<WheelCommand>(&encode(&cmd)).unwrap();
+        prop_assert_eq!(encode(&back), encode(&cmd)); // bytes, so NaN payloads compare too
+        let st = RobotState { header: h, pose: Pose { x_m: a, y_m: b, theta_rad: c }, wheels: WheelSpeeds::default() };
+        let back = decode::<RobotState>(&encode(&st)).unwrap();
+        prop_assert_eq!(encode(&back), encode(&st));
+    }
+}
