@@ -1,1 +1,175 @@
-fn main() {}
+//! `rig`: the launcher of the wheel-robot HIL rig.
+//!
+//! `rig sim` runs plant-sim and a controller as separate processes talking over
+//! Zenoh (peer mode on loopback), records the run and writes DIR/trace.csv and
+//! DIR/summary.json; `rig compare` does it for the conventional and the fuzzy
+//! controller and prints them side by side.
+
+mod run;
+mod summary;
+mod trace;
+
+use anyhow::{bail, Context};
+use clap::{Parser, Subcommand, ValueEnum};
+use plant_sim::PlantConfig;
+use proto::ControllerKind;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+use summary::{RunInfo, Summary};
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum Kind {
+    Conventional,
+    Fuzzy,
+    Kanayama,
+}
+
+impl From<Kind> for ControllerKind {
+    fn from(k: Kind) -> Self {
+        match k {
+            Kind::Conventional => ControllerKind::Conventional,
+            Kind::Fuzzy => ControllerKind::Fuzzy,
+            Kind::Kanayama => ControllerKind::Kanayama,
+        }
+    }
+}
+
+#[derive(Debug, Clone, clap::Args)]
+struct RunArgs {
+    /// Scenario file (the paper scenario by default).
+    #[arg(long, default_value = "deploy/scenarios/paper.toml")]
+    scenario: PathBuf,
+    /// Run against the wall clock instead of lockstep.
+    #[arg(long)]
+    realtime: bool,
+    /// Step plant and controller in this process instead of over Zenoh (lockstep only).
+    #[arg(long, conflicts_with = "realtime")]
+    in_process: bool,
+    /// Robot name in the key expressions.
+    #[arg(long, default_value = "wheelbot")]
+    robot: String,
+    /// Directory holding the plant-sim and controller binaries (default: next to rig).
+    #[arg(long)]
+    bin_dir: Option<PathBuf>,
+    /// Give up when a run takes longer than this.
+    #[arg(long, default_value_t = 600.0)]
+    timeout_s: f64,
+}
+
+#[derive(Debug, Subcommand)]
+enum Cmd {
+    /// Run one controller against plant-sim; write DIR/trace.csv and DIR/summary.json.
+    Sim {
+        #[arg(long, value_enum)]
+        controller: Kind,
+        #[arg(long, default_value = "runs/sim")]
+        out: PathBuf,
+        #[command(flatten)]
+        run: RunArgs,
+    },
+    /// Run the conventional and the fuzzy controller and print them side by side
+    /// (DIR/conventional/, DIR/fuzzy/).
+    Compare {
+        #[arg(long, default_value = "runs/compare")]
+        out: PathBuf,
+        #[command(flatten)]
+        run: RunArgs,
+    },
+}
+
+/// Launcher of the wheel-robot HIL rig.
+#[derive(Debug, Parser)]
+#[command(version)]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+fn main() -> std::process::ExitCode {
+    rig_node::init_tracing();
+    let cli = Cli::parse();
+    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().expect("starting the tokio runtime");
+    match runtime.block_on(dispatch(cli)) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("rig: error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+async fn dispatch(cli: Cli) -> anyhow::Result<()> {
+    match cli.cmd {
+        Cmd::Sim { controller, out, run } => {
+            let s = sim(controller.into(), &out, &run).await?;
+            print!("{}", summary::table(&[&s]));
+            println!("wrote {}/trace.csv and {}/summary.json", out.display(), out.display());
+        }
+        Cmd::Compare { out, run } => {
+            let conv = sim(ControllerKind::Conventional, &out.join("conventional"), &run).await?;
+            let fuzzy = sim(ControllerKind::Fuzzy, &out.join("fuzzy"), &run).await?;
+            print!("{}", summary::table(&[&conv, &fuzzy]));
+            println!("wrote {}/{{conventional,fuzzy}}/{{trace.csv,summary.json}}", out.display());
+        }
+    }
+    Ok(())
+}
+
+async fn sim(kind: ControllerKind, out: &Path, args: &RunArgs) -> anyhow::Result<Summary> {
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    // Check both halves of the scenario here, so a bad file is reported once, clearly.
+    let plant = PlantConfig::load(&args.scenario)?;
+    controller::ControllerConfig::load(&args.scenario, kind)?;
+    let name = run::kind_name(kind);
+    eprintln!("rig: {name}: {} steps of {}{}", plant.timing.steps, args.scenario.display(), if args.realtime { " in real time" } else { "" });
+    let started = Instant::now();
+    let rec = if args.in_process {
+        run::in_process(&args.scenario, kind)?
+    } else {
+        let last_print = std::cell::Cell::new(Instant::now());
+        let progress = |done: u64, total: u64| {
+            if last_print.get().elapsed() > Duration::from_secs(2) {
+                eprintln!("rig: {name}: step {done}/{total}");
+                last_print.set(Instant::now());
+            }
+        };
+        run::multi_process(run::Launch {
+            scenario: &args.scenario,
+            kind,
+            realtime: args.realtime,
+            robot: &args.robot,
+            bin_dir: run::bin_dir(args.bin_dir.as_deref())?,
+            log_dir: out,
+            timeout: Duration::from_secs_f64(args.timeout_s),
+            progress: &progress,
+        })
+        .await?
+    };
+    let wall_time_s = started.elapsed().as_secs_f64();
+    let (rows, gaps) = rec.rows();
+    if rows.is_empty() {
+        bail!("the run recorded no complete step");
+    }
+    if !args.realtime && (gaps.unanswered_states > 0 || rows.len() as u64 != plant.timing.steps) {
+        bail!("lockstep run is incomplete: {} of {} steps recorded ({:?})", rows.len(), plant.timing.steps, gaps);
+    }
+    let trace_path = out.join("trace.csv");
+    std::fs::write(&trace_path, trace::to_csv(&rows)).with_context(|| format!("writing {}", trace_path.display()))?;
+    let g = plant.plant.geometry;
+    let summary = summary::summarize(
+        &rows,
+        RunInfo {
+            controller: name,
+            scenario: &args.scenario.display().to_string(),
+            clock: if args.realtime { "realtime" } else { "lockstep" },
+            transport: if args.in_process { "in-process" } else { "zenoh" },
+            beta_true: [1.0 / g.wheel_radius_m, g.half_track_m / g.wheel_radius_m],
+            wall_time_s,
+            status: rec.status,
+            gaps,
+        },
+    );
+    let json_path = out.join("summary.json");
+    std::fs::write(&json_path, serde_json::to_string_pretty(&summary)? + "\n").with_context(|| format!("writing {}", json_path.display()))?;
+    Ok(summary)
+}

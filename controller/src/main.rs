@@ -1,1 +1,90 @@
-fn main() {}
+//! `controller`: the tracking controller as a Zenoh node.
+//!
+//! Subscribes to the robot state, publishes wheel commands, telemetry and the
+//! reference. It does not know, and has no way to ask, whether plant-sim or the CAN
+//! bridge publishes the state.
+
+use anyhow::Context;
+use clap::{Parser, ValueEnum};
+use controller::{ControlLoop, ControllerConfig, Handled};
+use proto::{keys::Keys, ControllerKind, ControllerTelemetry, Reference, RobotState, Role, SenderId, WheelCommand};
+use rig_node::{monotonic_ns, open_session, shutdown_signal, Pub, Sub, ZenohArgs};
+use std::path::PathBuf;
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum Kind {
+    Conventional,
+    Fuzzy,
+    Kanayama,
+}
+
+impl From<Kind> for ControllerKind {
+    fn from(k: Kind) -> Self {
+        match k {
+            Kind::Conventional => ControllerKind::Conventional,
+            Kind::Fuzzy => ControllerKind::Fuzzy,
+            Kind::Kanayama => ControllerKind::Kanayama,
+        }
+    }
+}
+
+/// Trajectory-tracking controller node (adaptive fuzzy sliding mode, Ma et al. 2017).
+#[derive(Debug, Parser)]
+#[command(version)]
+struct Args {
+    /// Scenario file; the controller reads its [timing], [reference] and [controller].
+    #[arg(long, default_value = "deploy/scenarios/paper.toml")]
+    scenario: PathBuf,
+    /// Which control law to run.
+    #[arg(long, value_enum)]
+    kind: Kind,
+    /// Robot name in the key expressions (rig/v1/<robot>/...).
+    #[arg(long, default_value = "wheelbot")]
+    robot: String,
+    /// Instance number in message headers (default: the process id).
+    #[arg(long)]
+    instance: Option<u32>,
+    #[command(flatten)]
+    zenoh: ZenohArgs,
+}
+
+#[tokio::main]
+async fn main() -> anyhow::Result<()> {
+    rig_node::init_tracing();
+    let args = Args::parse();
+    let config = ControllerConfig::load(&args.scenario, args.kind.into())?;
+    let keys = Keys::new(&args.robot).context("--robot")?;
+    let id = SenderId { role: Role::Controller, instance: args.instance.unwrap_or_else(std::process::id) };
+    let mut control = ControlLoop::new(&config, id);
+
+    let session = open_session(&args.zenoh).await?;
+    let _watch = rig_node::watch_foreign_versions(&session, &keys).await?;
+    let states: Sub<RobotState> = Sub::declare(&session, keys.state()).await?;
+    let commands: Pub<WheelCommand> = Pub::declare(&session, keys.wheel_cmd()).await?;
+    let telemetry: Pub<ControllerTelemetry> = Pub::declare(&session, keys.controller_telemetry()).await?;
+    let reference: Pub<Reference> = Pub::declare(&session, keys.reference()).await?;
+    let _alive = session.liveliness().declare_token(keys.alive("controller")).await.map_err(|e| anyhow::anyhow!("liveliness token: {e}"))?;
+    tracing::info!(kind = ?args.kind, state = %keys.state(), cmd = %commands.key(), "controller ready");
+
+    let shutdown = shutdown_signal();
+    tokio::pin!(shutdown);
+    loop {
+        let state = tokio::select! {
+            _ = &mut shutdown => break,
+            s = states.recv() => match s { Some(s) => s, None => break },
+        };
+        match control.handle_state(&state, monotonic_ns()) {
+            Handled::Fresh(out) | Handled::Repeat(out) => {
+                // The command first: it is what the plant waits for.
+                commands.put(&out.command).await?;
+                telemetry.put(&out.telemetry).await?;
+                reference.put(&out.reference).await?;
+            }
+            Handled::Stale => {}
+        }
+    }
+    let s = control.stats();
+    tracing::info!(fresh = s.fresh, repeats = s.repeats, stale = s.stale, non_finite_states = s.non_finite_states, malformed = states.malformed(), "controller stopped");
+    session.close().await.map_err(|e| anyhow::anyhow!("closing session: {e}"))?;
+    Ok(())
+}

@@ -1,1 +1,174 @@
+//! Runtime plumbing shared by the rig's processes (controller, plant-sim, rig):
+//! opening a Zenoh session from the embedded default or a config file, typed
+//! publishers and subscribers over [`proto`] messages, detection of peers that speak
+//! another protocol version, logging, and the process's monotonic clock.
+//!
+//! Everything here does I/O; the sans-IO cores never depend on this crate's
+//! functions.
 
+use anyhow::{anyhow, Context};
+use proto::{decode, encode, keys::Keys, DecodeError, Message};
+use std::collections::HashSet;
+use std::marker::PhantomData;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, OnceLock};
+use std::time::Instant;
+use zenoh::handlers::{FifoChannel, FifoChannelHandler};
+use zenoh::pubsub::{Publisher, Subscriber};
+use zenoh::qos::CongestionControl;
+use zenoh::sample::Sample;
+use zenoh::Session;
+
+/// The default Zenoh configuration: peer mode on loopback, no multicast, no router.
+pub const DEFAULT_ZENOH_CONFIG: &str = include_str!("../../deploy/zenoh/peer-loopback.json5");
+
+/// Zenoh options common to every binary of the rig.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct ZenohArgs {
+    /// Zenoh configuration file (JSON5); the embedded default is peer mode on loopback.
+    #[arg(long, value_name = "FILE")]
+    pub zenoh_config: Option<PathBuf>,
+    /// Endpoint to listen on, e.g. tcp/127.0.0.1:7447 (replaces the file's list).
+    #[arg(long, value_name = "ENDPOINT")]
+    pub listen: Vec<String>,
+    /// Endpoint of a peer to connect to (replaces the file's list).
+    #[arg(long, value_name = "ENDPOINT")]
+    pub connect: Vec<String>,
+}
+
+/// Builds the Zenoh configuration from the arguments.
+pub fn zenoh_config(args: &ZenohArgs) -> anyhow::Result<zenoh::Config> {
+    let mut config = match &args.zenoh_config {
+        Some(path) => zenoh::Config::from_file(path).map_err(|e| anyhow!("{e}")).with_context(|| format!("loading Zenoh config {}", path.display()))?,
+        None => zenoh::Config::from_json5(DEFAULT_ZENOH_CONFIG).map_err(|e| anyhow!("embedded Zenoh config: {e}"))?,
+    };
+    let list = |v: &[String]| serde_json::to_string(v).expect("a list of strings serialises");
+    if !args.listen.is_empty() {
+        config.insert_json5("listen/endpoints", &list(&args.listen)).map_err(|e| anyhow!("--listen {:?}: {e}", args.listen))?;
+    }
+    if !args.connect.is_empty() {
+        config.insert_json5("connect/endpoints", &list(&args.connect)).map_err(|e| anyhow!("--connect {:?}: {e}", args.connect))?;
+    }
+    Ok(config)
+}
+
+/// Opens a Zenoh session as the arguments say.
+pub async fn open_session(args: &ZenohArgs) -> anyhow::Result<Session> {
+    let config = zenoh_config(args)?;
+    zenoh::open(config).await.map_err(|e| anyhow!("opening Zenoh session (listen {:?}, connect {:?}): {e}", args.listen, args.connect))
+}
+
+/// Logs to stderr, filtered by RUST_LOG (default `info`).
+pub fn init_tracing() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn"));
+    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).try_init();
+}
+
+/// Nanoseconds of this process's monotonic clock since its first call.
+pub fn monotonic_ns() -> u64 {
+    static START: OnceLock<Instant> = OnceLock::new();
+    START.get_or_init(Instant::now).elapsed().as_nanos() as u64
+}
+
+/// Publishes one message type on one key, reliable, blocking on congestion (no
+/// sample of a run is dropped), express (not batched).
+pub struct Pub<M> {
+    publisher: Publisher<'static>,
+    _m: PhantomData<M>,
+}
+
+impl<M: Message> Pub<M> {
+    pub async fn declare(session: &Session, key: String) -> anyhow::Result<Self> {
+        let publisher = session
+            .declare_publisher(key.clone())
+            .congestion_control(CongestionControl::Block)
+            .express(true)
+            .await
+            .map_err(|e| anyhow!("declaring publisher on {key}: {e}"))?;
+        Ok(Self { publisher, _m: PhantomData })
+    }
+
+    pub async fn put(&self, msg: &M) -> anyhow::Result<()> {
+        self.publisher.put(encode(msg)).await.map_err(|e| anyhow!("publishing {} on {}: {e}", M::NAME, self.publisher.key_expr()))
+    }
+
+    pub fn key(&self) -> &str {
+        self.publisher.key_expr().as_str()
+    }
+}
+
+/// Subscribes to one message type on one key. Payloads that do not decode are
+/// counted and dropped, with a warning the first time.
+pub struct Sub<M> {
+    subscriber: Subscriber<FifoChannelHandler<Sample>>,
+    malformed: Arc<AtomicU64>,
+    _m: PhantomData<M>,
+}
+
+impl<M: Message> Sub<M> {
+    pub async fn declare(session: &Session, key: String) -> anyhow::Result<Self> {
+        let subscriber = session
+            .declare_subscriber(key.clone())
+            .with(FifoChannel::new(65_536))
+            .await
+            .map_err(|e| anyhow!("declaring subscriber on {key}: {e}"))?;
+        Ok(Self { subscriber, malformed: Arc::default(), _m: PhantomData })
+    }
+
+    /// The next message that decodes; `None` when the session closed.
+    pub async fn recv(&self) -> Option<M> {
+        loop {
+            let sample = self.subscriber.recv_async().await.ok()?;
+            match self.decode(&sample) {
+                Ok(m) => return Some(m),
+                Err(_) => continue,
+            }
+        }
+    }
+
+    fn decode(&self, sample: &Sample) -> Result<M, DecodeError> {
+        let result = decode::<M>(&sample.payload().to_bytes());
+        if let Err(e) = &result {
+            let n = self.malformed.fetch_add(1, Ordering::Relaxed);
+            if n == 0 {
+                tracing::warn!(key = %sample.key_expr(), error = %e, "dropping malformed {} (further ones are counted)", M::NAME);
+            }
+        }
+        result
+    }
+
+    /// How many payloads were dropped as malformed.
+    pub fn malformed(&self) -> u64 {
+        self.malformed.load(Ordering::Relaxed)
+    }
+}
+
+/// Watches every protocol version's keys of a robot and reports, once per version,
+/// a peer that speaks another major version than this node. Its samples are never
+/// decoded. The returned subscriber must be kept alive.
+pub async fn watch_foreign_versions(session: &Session, keys: &Keys) -> anyhow::Result<Subscriber<()>> {
+    let seen = std::sync::Mutex::new(HashSet::new());
+    session
+        .declare_subscriber(keys.all_versions())
+        .callback(move |sample: Sample| {
+            let key = sample.key_expr().as_str();
+            if let Some(v) = proto::keys::version_of(key) {
+                if v != proto::PROTOCOL_MAJOR as u32 && seen.lock().map(|mut s| s.insert(v)).unwrap_or(false) {
+                    tracing::error!(key, peer_version = v, our_version = proto::PROTOCOL_MAJOR, "a peer speaks another protocol version; its messages are ignored");
+                }
+            }
+        })
+        .await
+        .map_err(|e| anyhow!("declaring version watch on {}: {e}", keys.all_versions()))
+}
+
+/// Resolves when the process gets SIGINT or SIGTERM.
+pub async fn shutdown_signal() {
+    use tokio::signal::unix::{signal, SignalKind};
+    let mut term = signal(SignalKind::terminate()).expect("installing a SIGTERM handler");
+    tokio::select! {
+        _ = tokio::signal::ctrl_c() => {}
+        _ = term.recv() => {}
+    }
+}

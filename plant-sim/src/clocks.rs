@@ -125,8 +125,9 @@ impl Lockstep {
         outcome
     }
 
-    pub fn count_malformed(&mut self) {
-        self.counters.malformed_messages += 1;
+    /// Sets the count of undecodable command payloads (counted by the transport).
+    pub fn set_malformed(&mut self, count: u64) {
+        self.counters.malformed_messages = count;
     }
 
     pub fn counters(&self) -> Counters {
@@ -260,8 +261,9 @@ impl RealTime {
         }
     }
 
-    pub fn count_malformed(&mut self) {
-        self.counters.malformed_messages += 1;
+    /// Sets the count of undecodable command payloads (counted by the transport).
+    pub fn set_malformed(&mut self, count: u64) {
+        self.counters.malformed_messages = count;
     }
 
     pub fn counters(&self) -> Counters {

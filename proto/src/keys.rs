@@ -57,6 +57,14 @@ impl Keys {
     pub fn sim_status(&self) -> String {
         format!("{}/sim/status", self.prefix)
     }
+    /// [`crate::SimControl`], from the run supervisor to plant-sim.
+    pub fn sim_control(&self) -> String {
+        format!("{}/sim/control", self.prefix)
+    }
+    /// Liveliness token of a node, e.g. `alive/controller`.
+    pub fn alive(&self, node: &str) -> String {
+        format!("{}/alive/{node}", self.prefix)
+    }
     /// Every key of this robot in this protocol version.
     pub fn all(&self) -> String {
         format!("{}/**", self.prefix)

@@ -178,6 +178,22 @@ pub struct SimStatus {
     pub latency: LatencySummary,
 }
 
+/// What a run supervisor (the `rig` launcher) asks of plant-sim.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum RunCommand {
+    /// Begin the run (plant-sim started with `--wait-for-start` waits for it).
+    Start,
+    /// End the run now.
+    Stop,
+}
+
+/// Sent on [`crate::keys::Keys::sim_control`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SimControl {
+    pub header: Header,
+    pub command: RunCommand,
+}
+
 macro_rules! impl_message {
     ($($t:ident),* $(,)?) => {$(
         impl Message for $t {
@@ -187,4 +203,4 @@ macro_rules! impl_message {
     )*};
 }
 
-impl_message!(WheelCommand, RobotState, Reference, ControllerTelemetry, SimStatus);
+impl_message!(WheelCommand, RobotState, Reference, ControllerTelemetry, SimStatus, SimControl);

@@ -139,6 +139,12 @@ fn sim_status_golden() {
 }
 
 #[test]
+fn sim_control_golden() {
+    let msg = SimControl { header: header(), command: RunCommand::Stop };
+    expect(&msg, &[varint(1)]);
+}
+
+#[test]
 fn wrong_version_is_reported_not_decoded() {
     let mut bytes = encode(&WheelCommand { header: header(), state_seq: 0, wheels: WheelSpeeds::default() });
     bytes[0] = 2;
@@ -180,6 +186,7 @@ proptest! {
             let _ = decode::<Reference>(b);
             let _ = decode::<ControllerTelemetry>(b);
             let _ = decode::<SimStatus>(b);
+            let _ = decode::<SimControl>(b);
         }
     }
 

@@ -1,0 +1,282 @@
+//! Running a scenario: in one process (the sans-IO cores stepped directly) or as
+//! separate plant-sim and controller processes over Zenoh, recorded by the launcher.
+
+use crate::trace::Recorder;
+use anyhow::{anyhow, bail, Context};
+use controller::{ControlLoop, ControllerConfig, Handled};
+use plant_sim::{Lockstep, PlantConfig};
+use proto::{keys::Keys, ControllerKind, ControllerTelemetry, Header, ClockKind, Reference, RobotState, Role, RunCommand, SenderId, SimControl, SimPhase, SimStatus};
+use rig_node::{monotonic_ns, Pub, ZenohArgs};
+use std::path::{Path, PathBuf};
+use std::process::Stdio;
+use std::time::{Duration, Instant};
+use tokio::process::{Child, Command};
+
+/// The ids the in-process run stamps its messages with: the same as the processes
+/// get from `rig` (instance 0), so both runs produce the same messages.
+pub const PLANT_ID: SenderId = SenderId { role: Role::PlantSim, instance: 0 };
+pub const CONTROLLER_ID: SenderId = SenderId { role: Role::Controller, instance: 0 };
+
+pub fn kind_name(kind: ControllerKind) -> &'static str {
+    match kind {
+        ControllerKind::Conventional => "conventional",
+        ControllerKind::Fuzzy => "fuzzy",
+        ControllerKind::Kanayama => "kanayama",
+    }
+}
+
+/// Lockstep in one process: the same cores the two binaries run, no transport.
+pub fn in_process(scenario: &Path, kind: ControllerKind) -> anyhow::Result<Recorder> {
+    let plant_cfg = PlantConfig::load(scenario)?;
+    let ctrl_cfg = ControllerConfig::load(scenario, kind)?;
+    let mut plant = Lockstep::new(&plant_cfg, PLANT_ID);
+    let mut control = ControlLoop::new(&ctrl_cfg, CONTROLLER_ID);
+    let mut rec = Recorder::default();
+    while !plant.finished() {
+        let state = plant.state();
+        rec.state(state);
+        match control.handle_state(&state, 0) {
+            Handled::Fresh(out) => {
+                plant.handle_command(&out.command, None);
+                rec.telemetry(out.telemetry);
+                rec.reference(out.reference);
+            }
+            other => bail!("controller did not answer step {}: {other:?}", state.header.seq),
+        }
+    }
+    rec.status = Some(plant.status(false));
+    Ok(rec)
+}
+
+/// Where the other binaries are.
+pub fn bin_dir(explicit: Option<&Path>) -> anyhow::Result<PathBuf> {
+    if let Some(d) = explicit {
+        return Ok(d.to_owned());
+    }
+    if let Some(d) = std::env::var_os("RIG_BIN_DIR") {
+        return Ok(PathBuf::from(d));
+    }
+    let exe = std::env::current_exe().context("locating the rig executable")?;
+    Ok(exe.parent().ok_or_else(|| anyhow!("rig executable has no directory"))?.to_owned())
+}
+
+fn binary(dir: &Path, name: &str) -> anyhow::Result<PathBuf> {
+    let p = dir.join(name);
+    if !p.is_file() {
+        bail!("{name} not found at {} (build all binaries with `cargo build --release --workspace`, or pass --bin-dir)", p.display());
+    }
+    Ok(p)
+}
+
+/// A free TCP port on loopback (bound, then released for the child to take).
+fn free_port() -> anyhow::Result<u16> {
+    Ok(std::net::TcpListener::bind("127.0.0.1:0").context("finding a free loopback port")?.local_addr()?.port())
+}
+
+fn endpoint(port: u16) -> String {
+    format!("tcp/127.0.0.1:{port}")
+}
+
+/// Options of a multi-process run.
+pub struct Launch<'a> {
+    pub scenario: &'a Path,
+    pub kind: ControllerKind,
+    pub realtime: bool,
+    pub robot: &'a str,
+    pub bin_dir: PathBuf,
+    pub log_dir: &'a Path,
+    pub timeout: Duration,
+    /// Extra arguments for the controller (e.g. a changed scenario for a test).
+    pub progress: &'a dyn Fn(u64, u64),
+}
+
+struct Proc {
+    name: &'static str,
+    child: Child,
+    log: PathBuf,
+}
+
+impl Proc {
+    fn spawn(name: &'static str, bin: &Path, args: &[String], log_dir: &Path) -> anyhow::Result<Self> {
+        let log = log_dir.join(format!("{name}.log"));
+        let file = std::fs::File::create(&log).with_context(|| format!("creating {}", log.display()))?;
+        let child = Command::new(bin)
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(file.try_clone()?)
+            .stderr(file)
+            .kill_on_drop(true)
+            .spawn()
+            .with_context(|| format!("starting {}", bin.display()))?;
+        Ok(Self { name, child, log })
+    }
+
+    fn tail(&self) -> String {
+        let text = std::fs::read_to_string(&self.log).unwrap_or_default();
+        let lines: Vec<&str> = text.lines().collect();
+        lines[lines.len().saturating_sub(15)..].join("\n")
+    }
+
+    fn exited(&mut self) -> Option<std::process::ExitStatus> {
+        self.child.try_wait().ok().flatten()
+    }
+
+    fn terminate(&self) {
+        if let Some(pid) = self.child.id() {
+            // SAFETY: kill(2) with a pid we own and a valid signal number.
+            unsafe {
+                libc::kill(pid as libc::pid_t, libc::SIGTERM);
+            }
+        }
+    }
+
+    async fn wait(&mut self, within: Duration) -> anyhow::Result<std::process::ExitStatus> {
+        match tokio::time::timeout(within, self.child.wait()).await {
+            Ok(status) => Ok(status?),
+            Err(_) => {
+                self.child.start_kill()?;
+                bail!("{} did not exit within {:.0} s and was killed; its log:\n{}", self.name, within.as_secs_f64(), self.tail())
+            }
+        }
+    }
+}
+
+/// Runs plant-sim and the controller as separate processes over Zenoh (peer mode on
+/// loopback), recording every message of the robot's key space.
+pub async fn multi_process(opts: Launch<'_>) -> anyhow::Result<Recorder> {
+    let plant_bin = binary(&opts.bin_dir, "plant-sim")?;
+    let ctrl_bin = binary(&opts.bin_dir, "controller")?;
+    let keys = Keys::new(opts.robot)?;
+    let (rig_port, plant_port, ctrl_port) = (free_port()?, free_port()?, free_port()?);
+
+    let session = rig_node::open_session(&ZenohArgs { zenoh_config: None, listen: vec![endpoint(rig_port)], connect: vec![] }).await?;
+    let all = session
+        .declare_subscriber(keys.all())
+        .with(zenoh::handlers::FifoChannel::new(1 << 20))
+        .await
+        .map_err(|e| anyhow!("subscribing to {}: {e}", keys.all()))?;
+    let alive = session
+        .liveliness()
+        .declare_subscriber(keys.alive("*"))
+        .history(true)
+        .await
+        .map_err(|e| anyhow!("liveliness subscriber: {e}"))?;
+    let control: Pub<SimControl> = Pub::declare(&session, keys.sim_control()).await?;
+
+    let scenario = opts.scenario.display().to_string();
+    let common = |listen: u16, connect: &[u16]| {
+        let mut a = vec!["--scenario".to_owned(), scenario.clone(), "--robot".to_owned(), opts.robot.to_owned(), "--instance".to_owned(), "0".to_owned(), "--listen".to_owned(), endpoint(listen)];
+        for &p in connect {
+            a.extend(["--connect".to_owned(), endpoint(p)]);
+        }
+        a
+    };
+    let mut plant_args = common(plant_port, &[rig_port]);
+    plant_args.push("--wait-for-start".to_owned());
+    if opts.realtime {
+        plant_args.push("--realtime".to_owned());
+    }
+    let mut ctrl_args = common(ctrl_port, &[plant_port, rig_port]);
+    ctrl_args.extend(["--kind".to_owned(), kind_name(opts.kind).to_owned()]);
+
+    let mut plant = Proc::spawn("plant-sim", &plant_bin, &plant_args, opts.log_dir)?;
+    let mut ctrl = Proc::spawn("controller", &ctrl_bin, &ctrl_args, opts.log_dir)?;
+
+    // Both nodes up (their liveliness tokens seen) before the run starts.
+    let mut up = std::collections::HashSet::new();
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while up.len() < 2 {
+        for p in [&mut plant, &mut ctrl] {
+            if let Some(status) = p.exited() {
+                bail!("{} exited before the run started ({status}); its log:\n{}", p.name, p.tail());
+            }
+        }
+        if Instant::now() > deadline {
+            bail!("plant-sim and controller did not both come up within 30 s; logs in {}", opts.log_dir.display());
+        }
+        if let Ok(Ok(sample)) = tokio::time::timeout(Duration::from_millis(100), alive.recv_async()).await {
+            if sample.kind() == zenoh::sample::SampleKind::Put {
+                up.insert(sample.key_expr().as_str().to_owned());
+            }
+        }
+    }
+
+    let mut rec = Recorder::default();
+    let mut start_seq = 0u64;
+    let mut last_start: Option<Instant> = None;
+    let mut finished_at: Option<Instant> = None;
+    let run_deadline = Instant::now() + opts.timeout;
+    let state_key = keys.state();
+    let (tel_key, ref_key, status_key) = (keys.controller_telemetry(), keys.reference(), keys.sim_status());
+    let mut malformed = 0u64;
+    loop {
+        // Start, repeated until the plant is seen running.
+        if rec.states() == 0 && last_start.is_none_or(|t| t.elapsed() > Duration::from_millis(200)) {
+            control
+                .put(&SimControl { header: Header { seq: start_seq, stamp_ns: monotonic_ns(), clock: ClockKind::Monotonic, sender: SenderId { role: Role::Rig, instance: std::process::id() } }, command: RunCommand::Start })
+                .await?;
+            start_seq += 1;
+            last_start = Some(Instant::now());
+        }
+        if let Some(t) = finished_at {
+            let total = rec.status.map_or(0, |s| s.steps_done) as usize;
+            if rec.complete_rows() >= total || t.elapsed() > Duration::from_secs(3) {
+                break;
+            }
+        }
+        if Instant::now() > run_deadline {
+            bail!("run did not finish within {:.0} s ({} states recorded); logs in {}", opts.timeout.as_secs_f64(), rec.states(), opts.log_dir.display());
+        }
+        if finished_at.is_none() {
+            if let Some(status) = plant.exited() {
+                bail!("plant-sim exited during the run ({status}); its log:\n{}", plant.tail());
+            }
+        }
+        if let Some(status) = ctrl.exited() {
+            bail!("controller exited during the run ({status}); its log:\n{}", ctrl.tail());
+        }
+        let Ok(sample) = tokio::time::timeout(Duration::from_millis(100), all.recv_async()).await else { continue };
+        let sample = sample.map_err(|e| anyhow!("recorder subscription closed: {e}"))?;
+        let key = sample.key_expr().as_str();
+        let bytes = sample.payload().to_bytes();
+        let ok = if key == state_key {
+            proto::decode::<RobotState>(&bytes).map(|m| rec.state(m)).is_ok()
+        } else if key == tel_key {
+            proto::decode::<ControllerTelemetry>(&bytes).map(|m| rec.telemetry(m)).is_ok()
+        } else if key == ref_key {
+            proto::decode::<Reference>(&bytes).map(|m| rec.reference(m)).is_ok()
+        } else if key == status_key {
+            match proto::decode::<SimStatus>(&bytes) {
+                Ok(s) => {
+                    (opts.progress)(s.steps_done, s.steps_total);
+                    if s.phase == SimPhase::Failed {
+                        bail!("plant-sim gave up at step {}; logs:\n{}\n{}", s.steps_done, plant.tail(), ctrl.tail());
+                    }
+                    if s.phase == SimPhase::Finished {
+                        finished_at = Some(Instant::now());
+                    }
+                    rec.status = Some(s);
+                    true
+                }
+                Err(_) => false,
+            }
+        } else {
+            true
+        };
+        malformed += u64::from(!ok);
+    }
+    if malformed > 0 {
+        tracing::warn!(malformed, "recorder dropped malformed messages");
+    }
+    ctrl.terminate();
+    let (p, c) = (plant.wait(Duration::from_secs(10)).await?, ctrl.wait(Duration::from_secs(10)).await?);
+    if !p.success() {
+        bail!("plant-sim failed ({p}); its log:\n{}", plant.tail());
+    }
+    if !c.success() {
+        bail!("controller failed ({c}); its log:\n{}", ctrl.tail());
+    }
+    drop(all);
+    session.close().await.map_err(|e| anyhow!("closing session: {e}"))?;
+    Ok(rec)
+}

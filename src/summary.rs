@@ -1,0 +1,171 @@
+//! The figures of merit of a run, written as DIR/summary.json and printed.
+
+use crate::trace::{Gaps, Row};
+use proto::{guard, LatencySummary, SimStatus};
+use serde::Serialize;
+
+/// Position error band for "settled" (SCENARIO.md's claims are about convergence).
+pub const SETTLE_BAND_M: f64 = 0.02;
+
+#[derive(Debug, Clone, Serialize)]
+pub struct FinalError {
+    pub x_e_m: f64,
+    pub y_e_m: f64,
+    pub theta_e_rad: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Latency {
+    pub samples: u64,
+    pub p50_us: f64,
+    pub p90_us: f64,
+    pub p99_us: f64,
+    pub max_us: f64,
+}
+
+impl From<LatencySummary> for Latency {
+    fn from(l: LatencySummary) -> Self {
+        let us = |ns: u64| ns as f64 / 1e3;
+        Self { samples: l.samples, p50_us: us(l.p50_ns), p90_us: us(l.p90_ns), p99_us: us(l.p99_ns), max_us: us(l.max_ns) }
+    }
+}
+
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct GuardCounts {
+    pub denominator_clamped: u64,
+    pub projection_active: u64,
+    pub fuzzy_input_clamped: u64,
+    pub non_finite_output: u64,
+    pub non_finite_input: u64,
+    pub dt_clamped: u64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Summary {
+    pub controller: String,
+    pub scenario: String,
+    /// "lockstep" or "realtime".
+    pub clock: String,
+    /// "zenoh" (separate processes) or "in-process".
+    pub transport: String,
+    pub steps: u64,
+    pub position_error_at_0_2_s_m: f64,
+    /// First time after which the position error stays within [`SETTLE_BAND_M`];
+    /// null if it never does.
+    pub settle_time_2cm_s: Option<f64>,
+    pub rms_position_error_m: f64,
+    pub max_position_error_after_1_s_m: f64,
+    pub final_error: FinalError,
+    pub max_abs_wheel_command_rad_s: f64,
+    pub beta_hat_final: [f64; 2],
+    pub beta_true: [f64; 2],
+    pub guard_steps: GuardCounts,
+    pub wall_time_s: f64,
+    pub steps_per_second: f64,
+    pub command_round_trip: Option<Latency>,
+    pub late_commands: u64,
+    pub missing_commands: u64,
+    pub rejected_commands: u64,
+    pub malformed_messages: u64,
+    pub recorder_gaps: Gaps,
+}
+
+/// Everything about a run that is not in its rows.
+pub struct RunInfo<'a> {
+    pub controller: &'a str,
+    pub scenario: &'a str,
+    pub clock: &'a str,
+    pub transport: &'a str,
+    pub beta_true: [f64; 2],
+    pub wall_time_s: f64,
+    pub status: Option<SimStatus>,
+    pub gaps: Gaps,
+}
+
+/// Computes the summary. `rows` must not be empty.
+pub fn summarize(rows: &[Row], info: RunInfo<'_>) -> Summary {
+    let last = rows.last().expect("a run has rows");
+    let at = |t: f64| rows.iter().min_by(|a, b| (a.t_s() - t).abs().total_cmp(&(b.t_s() - t).abs())).expect("rows");
+    // The last row outside the band; settled from the row after it.
+    let settle_time_2cm_s = match rows.iter().rposition(|r| r.position_error_m() >= SETTLE_BAND_M) {
+        None => Some(rows[0].t_s()),
+        Some(i) if i + 1 < rows.len() => Some(rows[i + 1].t_s()),
+        Some(_) => None,
+    };
+    let rms = (rows.iter().map(|r| r.position_error_m().powi(2)).sum::<f64>() / rows.len() as f64).sqrt();
+    let mut guards = GuardCounts::default();
+    for r in rows {
+        let g = r.telemetry.guards;
+        let count = |bit: u8, c: &mut u64| *c += u64::from(g & bit != 0);
+        count(guard::DENOMINATOR_CLAMPED, &mut guards.denominator_clamped);
+        count(guard::PROJECTION_ACTIVE, &mut guards.projection_active);
+        count(guard::FUZZY_INPUT_CLAMPED, &mut guards.fuzzy_input_clamped);
+        count(guard::NON_FINITE_OUTPUT, &mut guards.non_finite_output);
+        count(guard::NON_FINITE_INPUT, &mut guards.non_finite_input);
+        count(guard::DT_CLAMPED, &mut guards.dt_clamped);
+    }
+    let status = info.status;
+    Summary {
+        controller: info.controller.to_owned(),
+        scenario: info.scenario.to_owned(),
+        clock: info.clock.to_owned(),
+        transport: info.transport.to_owned(),
+        steps: rows.len() as u64,
+        position_error_at_0_2_s_m: at(0.2).position_error_m(),
+        settle_time_2cm_s,
+        rms_position_error_m: rms,
+        max_position_error_after_1_s_m: rows.iter().filter(|r| r.t_s() >= 1.0).map(Row::position_error_m).fold(0.0, f64::max),
+        final_error: FinalError { x_e_m: last.telemetry.x_e_m, y_e_m: last.telemetry.y_e_m, theta_e_rad: last.telemetry.theta_e_rad },
+        max_abs_wheel_command_rad_s: rows.iter().map(|r| r.telemetry.wheels.right_rad_s.abs().max(r.telemetry.wheels.left_rad_s.abs())).fold(0.0, f64::max),
+        beta_hat_final: [last.telemetry.beta1_hat, last.telemetry.beta2_hat],
+        beta_true: info.beta_true,
+        guard_steps: guards,
+        wall_time_s: info.wall_time_s,
+        steps_per_second: rows.len() as f64 / info.wall_time_s.max(1e-9),
+        command_round_trip: status.filter(|s| s.latency.samples > 0).map(|s| s.latency.into()),
+        late_commands: status.map_or(0, |s| s.late_commands),
+        missing_commands: status.map_or(0, |s| s.missing_commands),
+        rejected_commands: status.map_or(0, |s| s.rejected_commands),
+        malformed_messages: status.map_or(0, |s| s.malformed_messages),
+        recorder_gaps: info.gaps,
+    }
+}
+
+fn opt_s(v: Option<f64>) -> String {
+    v.map_or_else(|| "never".to_owned(), |t| format!("{t:.3} s"))
+}
+
+/// The lines printed for one or more runs, side by side.
+pub fn table(summaries: &[&Summary]) -> String {
+    let mut lines: Vec<(String, Vec<String>)> = Vec::new();
+    let mut row = |name: &str, f: &dyn Fn(&Summary) -> String| lines.push((name.to_owned(), summaries.iter().map(|s| f(s)).collect()));
+    row("controller", &|s| s.controller.clone());
+    row("run", &|s| format!("{}, {}", s.clock, s.transport));
+    row("position error at 0.2 s", &|s| format!("{:.4} m", s.position_error_at_0_2_s_m));
+    row("settled within 2 cm", &|s| opt_s(s.settle_time_2cm_s));
+    row("RMS position error", &|s| format!("{:.4} m", s.rms_position_error_m));
+    row("final (x_e, y_e, θ_e)", &|s| format!("{:.1e} m, {:.1e} m, {:.1e} rad", s.final_error.x_e_m, s.final_error.y_e_m, s.final_error.theta_e_rad));
+    row("β̂ final (true)", &|s| format!("{:.2} ({:.2}), {:.2} ({:.2})", s.beta_hat_final[0], s.beta_true[0], s.beta_hat_final[1], s.beta_true[1]));
+    row("max |wheel command|", &|s| format!("{:.1} rad/s", s.max_abs_wheel_command_rad_s));
+    row("steps per second", &|s| format!("{:.0} ({} steps)", s.steps_per_second, s.steps));
+    row("command round trip p50/p90/p99", &|s| match &s.command_round_trip {
+        Some(l) => format!("{:.0}/{:.0}/{:.0} µs", l.p50_us, l.p90_us, l.p99_us),
+        None => "n/a".to_owned(),
+    });
+    row("late/missing/rejected commands", &|s| format!("{}/{}/{}", s.late_commands, s.missing_commands, s.rejected_commands));
+    let name_w = lines.iter().map(|(n, _)| n.chars().count()).max().unwrap_or(0);
+    let col_w: Vec<usize> = (0..summaries.len()).map(|i| lines.iter().map(|(_, v)| v[i].chars().count()).max().unwrap_or(0)).collect();
+    let mut out = String::new();
+    for (name, values) in &lines {
+        let mut line = format!("{name:<name_w$}");
+        for (v, w) in values.iter().zip(&col_w) {
+            let pad = w - v.chars().count();
+            line.push_str("   ");
+            line.push_str(v);
+            line.push_str(&" ".repeat(pad));
+        }
+        out.push_str(line.trim_end());
+        out.push('\n');
+    }
+    out
+}
