@@ -5,17 +5,14 @@
 //! DIR/summary.json; `rig compare` does it for the conventional and the fuzzy
 //! controller and prints them side by side.
 
-mod run;
-mod summary;
-mod trace;
-
 use anyhow::{bail, Context};
 use clap::{Parser, Subcommand, ValueEnum};
 use plant_sim::PlantConfig;
 use proto::ControllerKind;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
-use summary::{RunInfo, Summary};
+use rig::summary::{self, RunInfo, Summary};
+use rig::{run, trace};
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
 enum Kind {

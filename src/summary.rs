@@ -145,7 +145,7 @@ pub fn table(summaries: &[&Summary]) -> String {
     row("settled within 2 cm", &|s| opt_s(s.settle_time_2cm_s));
     row("RMS position error", &|s| format!("{:.4} m", s.rms_position_error_m));
     row("final (x_e, y_e, θ_e)", &|s| format!("{:.1e} m, {:.1e} m, {:.1e} rad", s.final_error.x_e_m, s.final_error.y_e_m, s.final_error.theta_e_rad));
-    row("β̂ final (true)", &|s| format!("{:.2} ({:.2}), {:.2} ({:.2})", s.beta_hat_final[0], s.beta_true[0], s.beta_hat_final[1], s.beta_true[1]));
+    row("estimates β1, β2 (true)", &|s| format!("{:.2} ({:.2}), {:.2} ({:.2})", s.beta_hat_final[0], s.beta_true[0], s.beta_hat_final[1], s.beta_true[1]));
     row("max |wheel command|", &|s| format!("{:.1} rad/s", s.max_abs_wheel_command_rad_s));
     row("steps per second", &|s| format!("{:.0} ({} steps)", s.steps_per_second, s.steps));
     row("command round trip p50/p90/p99", &|s| match &s.command_round_trip {

@@ -137,7 +137,8 @@ pub struct Mamdani {
     outputs: Vec<Output>,
     rules: Vec<Rule>,
     firing: Vec<f64>,
-    aggregate: Vec<f64>,
+    cuts: Vec<f64>,
+    crossings: Vec<(usize, f64)>,
 }
 
 /// Result of one evaluation.
@@ -218,9 +219,9 @@ impl TryFrom<&FuzzyConfig> for Mamdani {
                 }
             })
             .collect::<Vec<_>>();
-        let max_samples = outputs.iter().map(|o| o.xs.len()).max().unwrap_or(0);
+        let max_sets = outputs.iter().map(|o| o.set_mf.len()).max().unwrap_or(0);
         let n_rules = rules.len();
-        c.finish(Mamdani { inputs, outputs, rules, firing: vec![0.0; n_rules], aggregate: vec![0.0; max_samples] })
+        c.finish(Mamdani { inputs, outputs, rules, firing: vec![0.0; n_rules], cuts: vec![0.0; max_sets], crossings: Vec::with_capacity(4 * max_sets) })
     }
 }
 
@@ -244,8 +245,7 @@ impl Mamdani {
     }
 
     /// Evaluates the system: `inputs` in declaration order, crisp `outputs` written in
-    /// declaration order. An output no rule fires for is the universe's midpoint-free
-    /// centroid of nothing: skfuzzy returns 0/eps = 0 there, and so does this.
+    /// declaration order. An output no rule fires for is 0 (skfuzzy's 0/eps).
     ///
     /// # Panics
     /// If the slice lengths differ from the number of variables (a programming error).
@@ -264,33 +264,81 @@ impl Mamdani {
             });
         }
         for (o, (output, crisp)) in self.outputs.iter().zip(outputs.iter_mut()).enumerate() {
-            let agg = &mut self.aggregate[..output.xs.len()];
-            agg.fill(0.0);
+            // Cut level of each set: the strongest rule concluding it (max accumulation).
+            let cuts = &mut self.cuts[..output.set_mf.len()];
+            cuts.fill(0.0);
             for (rule, &firing) in self.rules.iter().zip(self.firing.iter()) {
-                if firing <= 0.0 {
-                    continue;
-                }
                 for &(_, set) in rule.consequent.iter().filter(|(var, _)| *var == o) {
-                    for (a, &mf) in agg.iter_mut().zip(&output.set_mf[set]) {
-                        *a = a.max(mf.min(firing));
-                    }
+                    cuts[set] = cuts[set].max(firing);
                 }
             }
-            *crisp = centroid(&output.xs, agg);
+            *crisp = centroid_of_cuts(&output.xs, &output.set_mf, cuts, &mut self.crossings);
         }
         Evaluation { input_clamped }
     }
 }
 
-/// skfuzzy.defuzzify.centroid: exact centroid of the piecewise-linear curve through
-/// the samples, segment by segment.
-pub fn centroid(xs: &[f64], mf: &[f64]) -> f64 {
-    let mut moment_area = 0.0;
-    let mut area_sum = 0.0;
-    for i in 1..xs.len() {
-        let (x1, x2, y1, y2) = (xs[i - 1], xs[i], mf[i - 1], mf[i]);
-        if (y1 == 0.0 && y2 == 0.0) || x1 == x2 {
+/// The aggregated output of clipped sets, defuzzified by centroid the way
+/// scikit-fuzzy's control API does it: the sampled universe is refined with the points
+/// where each set crosses its own cut level (`_interp_universe_fast`), each set is
+/// interpolated there (`np.interp`), clipped (min) and aggregated (max), and the
+/// centroid of the piecewise-linear result is taken ([`centroid_segments`]).
+fn centroid_of_cuts(xs: &[f64], set_mf: &[Vec<f64>], cuts: &[f64], crossings: &mut Vec<(usize, f64)>) -> f64 {
+    crossings.clear();
+    for (mf, &y) in set_mf.iter().zip(cuts) {
+        // A zero cut adds no point (skfuzzy's special case adds only samples).
+        if y <= 0.0 {
             continue;
+        }
+        for j in 0..xs.len() - 1 {
+            if (mf[j] >= y) != (mf[j + 1] >= y) {
+                let c = xs[j] + (y - mf[j]) * (xs[j + 1] - xs[j]) / (mf[j + 1] - mf[j]);
+                if c != xs[j] && c != xs[j + 1] {
+                    crossings.push((j, c));
+                }
+            }
+        }
+    }
+    crossings.sort_unstable_by(|a, b| a.1.total_cmp(&b.1));
+    crossings.dedup_by(|a, b| a.1 == b.1);
+    let agg_at_sample = |j: usize| set_mf.iter().zip(cuts).fold(0.0f64, |m, (mf, &y)| m.max(y.min(mf[j])));
+    let agg_between = |j: usize, x: f64| {
+        set_mf.iter().zip(cuts).fold(0.0f64, |m, (mf, &y)| {
+            let slope = (mf[j + 1] - mf[j]) / (xs[j + 1] - xs[j]);
+            m.max(y.min(slope * (x - xs[j]) + mf[j]))
+        })
+    };
+    let mut points = crossings.iter().peekable();
+    let mut acc = CentroidAcc::default();
+    let mut prev = (xs[0], agg_at_sample(0));
+    for j in 0..xs.len() - 1 {
+        while let Some(&&(seg, x)) = points.peek() {
+            if seg != j {
+                break;
+            }
+            let p = (x, agg_between(j, x));
+            acc.segment(prev, p);
+            prev = p;
+            points.next();
+        }
+        let p = (xs[j + 1], agg_at_sample(j + 1));
+        acc.segment(prev, p);
+        prev = p;
+    }
+    acc.value()
+}
+
+#[derive(Default)]
+struct CentroidAcc {
+    moment_area: f64,
+    area: f64,
+}
+
+impl CentroidAcc {
+    /// One segment of skfuzzy.defuzzify.centroid.
+    fn segment(&mut self, (x1, y1): (f64, f64), (x2, y2): (f64, f64)) {
+        if (y1 == 0.0 && y2 == 0.0) || x1 == x2 {
+            return;
         }
         let (moment, area) = if y1 == y2 {
             (0.5 * (x1 + x2), (x2 - x1) * y1)
@@ -301,11 +349,25 @@ pub fn centroid(xs: &[f64], mf: &[f64]) -> f64 {
         } else {
             ((2.0 / 3.0 * (x2 - x1) * (y2 + 0.5 * y1)) / (y1 + y2) + x1, 0.5 * (x2 - x1) * (y1 + y2))
         };
-        moment_area += moment * area;
-        area_sum += area;
+        self.moment_area += moment * area;
+        self.area += area;
     }
-    moment_area / area_sum.max(f64::EPSILON)
+
+    fn value(&self) -> f64 {
+        self.moment_area / self.area.max(f64::EPSILON)
+    }
 }
+
+/// skfuzzy.defuzzify.centroid: exact centroid of the piecewise-linear curve through
+/// the samples, segment by segment.
+pub fn centroid_segments(xs: &[f64], mf: &[f64]) -> f64 {
+    let mut acc = CentroidAcc::default();
+    for i in 1..xs.len() {
+        acc.segment((xs[i - 1], mf[i - 1]), (xs[i], mf[i]));
+    }
+    acc.value()
+}
+
 
 #[cfg(test)]
 mod tests {
@@ -331,9 +393,42 @@ mod tests {
         // gain at s = 0 is about 8.3).
         let xs: Vec<f64> = (0..=100).map(|i| i as f64).collect();
         let mf: Vec<f64> = xs.iter().map(|&x| tri(x, -25.0, 0.0, 25.0)).collect();
-        assert!((centroid(&xs, &mf) - 25.0 / 3.0).abs() < 1e-12);
+        assert!((centroid_segments(&xs, &mf) - 25.0 / 3.0).abs() < 1e-12);
         // Symmetric rectangle: its middle.
         let mf: Vec<f64> = xs.iter().map(|&x| if (40.0..=60.0).contains(&x) { 0.5 } else { 0.0 }).collect();
-        assert!((centroid(&xs, &mf) - 50.0).abs() < 1e-12);
+        assert!((centroid_segments(&xs, &mf) - 50.0).abs() < 1e-12);
+    }
+}
+
+#[cfg(test)]
+mod config_tests {
+    use super::*;
+
+    #[test]
+    fn bad_rules_and_sets_name_the_key_and_the_choices() {
+        let text = r#"
+            [[input]]
+            name = "abs_s"
+            universe = [0.0, 4.0]
+            sets = [{ name = "VS", triangle = [-1.0, 0.0, 1.0] }, { name = "BAD", triangle = [2.0, 1.0, 3.0] }]
+            [[output]]
+            name = "k1"
+            universe = [0.0, 100.0]
+            samples = 1
+            sets = [{ name = "VS", triangle = [-25.0, 0.0, 25.0] }]
+            [[rule]]
+            if = [["abs_s", "HUGE"]]
+            then = [["k9", "VS"]]
+        "#;
+        let cfg: FuzzyConfig = toml::from_str(text).unwrap();
+        let err = Mamdani::try_from(&cfg).unwrap_err().to_string();
+        for want in [
+            "`input.abs_s.sets.BAD` = Triangle([2.0, 1.0, 3.0]): must be finite corner points in non-decreasing order",
+            "`output.k1.samples` = 1: must be an integer in [2, 100000]",
+            "`rule[0].if` = HUGE: must be a set of abs_s (VS, BAD)",
+            "`rule[0].then` = k9: must be the name of an output variable (k1)",
+        ] {
+            assert!(err.contains(want), "missing {want:?} in:\n{err}");
+        }
     }
 }
