@@ -177,3 +177,67 @@ impl ControlLoop {
         self.stream = None;
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::law::{AdaptiveSmc, GainSchedule, Gains, SmcParams};
+    use crate::reference::Profile;
+    use params::scenario::Timing;
+    use proto::{Pose as WirePose, Role, WheelSpeeds};
+
+    fn config() -> ControllerConfig {
+        let params = SmcParams { p_offset_m: 0.3, delta: [0.05; 2], alpha: [0.5; 2], gamma: [6.0; 2], lambda: 1.0, g_min: 0.1, beta_hat_init: [1.0, 1.0] };
+        ControllerConfig {
+            timing: Timing { control_period_ns: 1_000_000, steps: 10 },
+            profile: Profile::Line { v_m_s: 1.0 },
+            reference_start: Pose::new(0.0, 0.0, 0.0),
+            p_offset_m: 0.3,
+            max_step_ns: 100_000_000,
+            law: Law::Smc { kind: proto::ControllerKind::Conventional, smc: AdaptiveSmc::new(params, GainSchedule::Fixed(Gains { k11: 5.0, k12: 5.0, k21: 5.0, k22: 5.0 })) },
+        }
+    }
+
+    fn state(seq: u64, stamp_ns: u64, clock: ClockKind, x_m: f64) -> RobotState {
+        RobotState {
+            header: Header { seq, stamp_ns, clock, sender: SenderId { role: Role::PlantSim, instance: 3 } },
+            pose: WirePose { x_m, y_m: 0.0, theta_rad: 0.0 },
+            wheels: WheelSpeeds::default(),
+        }
+    }
+
+    const ME: SenderId = SenderId { role: Role::Controller, instance: 9 };
+
+    #[test]
+    fn repeats_answer_identically_and_stale_states_are_dropped() {
+        let mut l = ControlLoop::new(&config(), ME);
+        let Handled::Fresh(a) = l.handle_state(&state(0, 0, ClockKind::Sim, -0.5), 0) else { panic!() };
+        assert_eq!(l.handle_state(&state(0, 0, ClockKind::Sim, -0.5), 0), Handled::Repeat(a));
+        let Handled::Fresh(b) = l.handle_state(&state(1, 1_000_000, ClockKind::Sim, -0.5), 0) else { panic!() };
+        assert_eq!((b.command.state_seq, b.command.header.seq, b.telemetry.t_s), (1, 1, 0.001));
+        assert_eq!(b.command.header.sender, ME);
+        assert_eq!(l.handle_state(&state(0, 0, ClockKind::Sim, -0.5), 0), Handled::Stale);
+        assert_eq!(l.stats(), LoopStats { fresh: 2, repeats: 1, stale: 1, non_finite_states: 0, sender_changes: 0 });
+    }
+
+    #[test]
+    fn monotonic_states_use_the_senders_elapsed_time_and_our_stamp() {
+        let mut l = ControlLoop::new(&config(), ME);
+        l.handle_state(&state(0, 5_000_000_000, ClockKind::Monotonic, 0.0), 77);
+        let Handled::Fresh(out) = l.handle_state(&state(1, 5_002_000_000, ClockKind::Monotonic, 0.0), 88) else { panic!() };
+        assert_eq!(out.telemetry.t_s, 0.002, "t from the first state's stamp");
+        assert_eq!((out.command.header.stamp_ns, out.command.header.clock), (88, ClockKind::Monotonic));
+        // A long gap is clamped for the adaptive law and flagged.
+        let Handled::Fresh(out) = l.handle_state(&state(2, 9_000_000_000, ClockKind::Monotonic, 0.0), 99) else { panic!() };
+        assert_ne!(out.telemetry.guards & guard::DT_CLAMPED, 0);
+    }
+
+    #[test]
+    fn a_non_finite_state_gives_a_zero_command() {
+        let mut l = ControlLoop::new(&config(), ME);
+        let Handled::Fresh(out) = l.handle_state(&state(0, 0, ClockKind::Sim, f64::NAN), 0) else { panic!() };
+        assert_eq!(out.command.wheels, WheelSpeeds::default());
+        assert_ne!(out.telemetry.guards & guard::NON_FINITE_INPUT, 0);
+        assert_eq!(l.stats().non_finite_states, 1);
+    }
+}

@@ -1,0 +1,71 @@
+//! Helpers shared by the integration tests: scenario files, the built binaries, and
+//! a scratch directory per test.
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+pub fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+pub fn paper_scenario() -> PathBuf {
+    repo().join("deploy/scenarios/paper.toml")
+}
+
+/// A fresh, empty directory for one test.
+pub fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("rig-test-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// The paper scenario with some `key = value` lines replaced, written to `dir`.
+/// Fuzzy system paths are made absolute so the copy works from anywhere.
+pub fn scenario_with(dir: &Path, edits: &[(&str, &str)]) -> PathBuf {
+    let text = std::fs::read_to_string(paper_scenario()).unwrap();
+    let fuzzy = repo().join("deploy/fuzzy/table1.toml");
+    let mut out = String::new();
+    for line in text.lines() {
+        let key = line.split('=').next().unwrap_or("").trim();
+        let replaced = edits.iter().find(|(k, _)| *k == key).map(|(k, v)| format!("{k} = {v}"));
+        let line = replaced.unwrap_or_else(|| line.replace("\"../fuzzy/table1.toml\"", &format!("{:?}", fuzzy.display().to_string())));
+        out.push_str(&line);
+        out.push('\n');
+    }
+    for (k, _) in edits {
+        assert!(out.lines().any(|l| l.starts_with(&format!("{k} ="))), "no key {k} in the paper scenario");
+    }
+    let path = dir.join("scenario.toml");
+    std::fs::write(&path, out).unwrap();
+    path
+}
+
+/// The `rig` binary built for these tests (plant-sim and controller sit beside it).
+pub fn rig() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_rig"));
+    c.current_dir(repo());
+    c
+}
+
+pub fn sibling_binary(name: &str) -> PathBuf {
+    let p = Path::new(env!("CARGO_BIN_EXE_rig")).parent().unwrap().join(name);
+    assert!(p.is_file(), "{} is not built (cargo test --workspace builds it)", p.display());
+    p
+}
+
+/// Runs a command, asserting success, and returns its stdout.
+pub fn run_ok(cmd: &mut Command) -> String {
+    let out = cmd.output().expect("command starts");
+    assert!(out.status.success(), "{cmd:?} failed: {}\nstdout:\n{}\nstderr:\n{}", out.status, String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    String::from_utf8(out.stdout).unwrap()
+}
+
+/// A column of a trace CSV.
+pub fn column(trace: &str, name: &str) -> Vec<f64> {
+    let mut lines = trace.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let i = header.iter().position(|h| *h == name).unwrap_or_else(|| panic!("no column {name}"));
+    lines.map(|l| l.split(',').nth(i).unwrap().parse().unwrap()).collect()
+}

@@ -1,0 +1,82 @@
+//! Closed-loop checks of the paper's claims (section 4, SCENARIO.md) on the paper
+//! scenario, stepped in process with the same cores the binaries run.
+
+mod common;
+
+use proto::ControllerKind;
+use rig::run::in_process;
+use rig::summary::{summarize, RunInfo, Summary};
+use rig::trace::{to_csv, Row};
+
+fn run(kind: ControllerKind) -> (Vec<Row>, Summary) {
+    let rec = in_process(&common::paper_scenario(), kind).expect("paper scenario runs");
+    let (rows, gaps) = rec.rows();
+    assert_eq!(rows.len(), 5000, "5 s at 1 kHz");
+    let s = summarize(
+        &rows,
+        RunInfo { controller: "", scenario: "", clock: "lockstep", transport: "in-process", beta_true: [1.0 / 0.15, 0.75 / 0.15], wall_time_s: 1.0, status: rec.status, gaps },
+    );
+    (rows, s)
+}
+
+#[test]
+fn fuzzy_gains_bring_the_position_error_near_zero_within_0_2_s() {
+    let (_, fuzzy) = run(ControllerKind::Fuzzy);
+    assert!(fuzzy.position_error_at_0_2_s_m < 0.02, "fuzzy error at 0.2 s: {} m", fuzzy.position_error_at_0_2_s_m);
+}
+
+#[test]
+fn conventional_gains_are_clearly_slower() {
+    let (_, fuzzy) = run(ControllerKind::Fuzzy);
+    let (_, conv) = run(ControllerKind::Conventional);
+    assert!(conv.position_error_at_0_2_s_m > 5.0 * fuzzy.position_error_at_0_2_s_m, "at 0.2 s: conventional {} m, fuzzy {} m", conv.position_error_at_0_2_s_m, fuzzy.position_error_at_0_2_s_m);
+    assert!(conv.rms_position_error_m > 1.5 * fuzzy.rms_position_error_m, "RMS: conventional {}, fuzzy {}", conv.rms_position_error_m, fuzzy.rms_position_error_m);
+    let (f, c) = (fuzzy.settle_time_2cm_s.expect("fuzzy settles"), conv.settle_time_2cm_s.unwrap_or(f64::INFINITY));
+    assert!(c > 2.0 * f, "settling within 2 cm: conventional {c} s, fuzzy {f} s");
+}
+
+#[test]
+fn the_path_follows_the_circle_and_the_estimates_stay_bounded() {
+    for kind in [ControllerKind::Fuzzy, ControllerKind::Conventional] {
+        let (rows, s) = run(kind);
+        assert!(s.max_position_error_after_1_s_m < 0.05, "{kind:?}: error after 1 s up to {} m", s.max_position_error_after_1_s_m);
+        for r in &rows {
+            let t = &r.telemetry;
+            assert!(t.beta1_hat.is_finite() && t.beta2_hat.is_finite(), "{kind:?}: estimate not finite at t = {}", t.t_s);
+            assert!(t.beta1_hat.abs() < 50.0 && t.beta2_hat.abs() < 50.0, "{kind:?}: estimates unbounded at t = {}: {} {}", t.t_s, t.beta1_hat, t.beta2_hat);
+        }
+        // β̂1 settles near 1/r (it is excited by the large initial x_e); β̂2 stays
+        // positive and below R/r: the projection keeps it above λ once it passed it.
+        let last = rows.last().unwrap().telemetry;
+        assert!((last.beta1_hat - 1.0 / 0.15).abs() < 1.0, "{kind:?}: β̂1 = {}", last.beta1_hat);
+        assert!(last.beta2_hat > 1.0 && last.beta2_hat < 0.75 / 0.15, "{kind:?}: β̂2 = {}", last.beta2_hat);
+        // The wheel speeds settle to a bounded state: over the last second, within
+        // 5 % of their mean.
+        let tail: Vec<f64> = rows[4000..].iter().map(|r| r.telemetry.wheels.right_rad_s).collect();
+        let mean = tail.iter().sum::<f64>() / tail.len() as f64;
+        assert!(tail.iter().all(|w| (w - mean).abs() < 0.05 * mean.abs()), "{kind:?}: ω1 not settled around {mean}");
+    }
+}
+
+#[test]
+fn kanayama_baseline_converges_with_known_geometry() {
+    let (_, s) = run(ControllerKind::Kanayama);
+    assert!(s.final_error.x_e_m.hypot(s.final_error.y_e_m) < 1e-3, "Kanayama final error {:?}", s.final_error);
+}
+
+#[test]
+fn trace_starts_as_scenario_md_says_and_two_runs_give_the_same_bytes() {
+    let (a, _) = run(ControllerKind::Fuzzy);
+    let (b, _) = run(ControllerKind::Fuzzy);
+    let (ta, tb) = (to_csv(&a), to_csv(&b));
+    assert_eq!(ta, tb, "two in-process runs differ");
+    // Row 0: t = 0, p_e = (1, 0, 0), β̂ = (0, 0).
+    let row0: Vec<f64> = ta.lines().nth(1).unwrap().split(',').map(|v| v.parse().unwrap()).collect();
+    assert_eq!(row0[0], 0.0);
+    for (got, want) in [(row0[7], 1.0), (row0[8], 0.0), (row0[9], 0.0)] {
+        assert!((got - want).abs() < 1e-12, "p_e(0) component {got}, want {want}");
+    }
+    assert_eq!((row0[16], row0[17]), (0.0, 0.0));
+    let t = common::column(&ta, "t");
+    assert!((t[4999] - 4.999).abs() < 1e-12);
+}
