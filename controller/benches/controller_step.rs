@@ -1,1 +1,31 @@
-fn main() {}
+//! The cost of one control step of each law, at a state in the middle of the paper
+//! scenario's transient, and of one fuzzy evaluation alone.
+
+use controller::config::load_fuzzy;
+use controller::reference::RefSample;
+use controller::ControllerConfig;
+use criterion::{black_box, criterion_group, criterion_main, Criterion};
+use kinematics::Pose;
+use proto::ControllerKind;
+use std::path::Path;
+
+fn scenario() -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/scenarios/paper.toml")
+}
+
+fn step(c: &mut Criterion) {
+    let pose = Pose::new(2.05, -0.4, 1.7);
+    let r = RefSample { t_s: 0.1, pose: Pose::new(1.99, 0.2, 1.67), v_m_s: 2.0, omega_rad_s: 1.0, v_dot_m_s2: 0.0 };
+    let mut group = c.benchmark_group("controller_step");
+    for (name, kind) in [("conventional", ControllerKind::Conventional), ("fuzzy", ControllerKind::Fuzzy), ("kanayama", ControllerKind::Kanayama)] {
+        let mut law = ControllerConfig::load(&scenario(), kind).unwrap().law;
+        group.bench_function(name, |b| b.iter(|| law.step(black_box(&pose), black_box(&r), black_box(0.001))));
+    }
+    group.finish();
+    let mut fuzzy = load_fuzzy(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/fuzzy/table1.toml")).unwrap();
+    let mut out = [0.0; 2];
+    c.bench_function("fuzzy_table1_evaluate", |b| b.iter(|| fuzzy.evaluate(black_box(&[0.37]), &mut out)));
+}
+
+criterion_group!(benches, step);
+criterion_main!(benches);

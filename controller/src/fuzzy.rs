@@ -284,12 +284,30 @@ impl Mamdani {
 /// interpolated there (`np.interp`), clipped (min) and aggregated (max), and the
 /// centroid of the piecewise-linear result is taken ([`centroid_segments`]).
 fn centroid_of_cuts(xs: &[f64], set_mf: &[Vec<f64>], cuts: &[f64], crossings: &mut Vec<(usize, f64)>) -> f64 {
-    crossings.clear();
+    // Only sets with a positive cut contribute (min(0, μ) = 0); usually two of them.
+    let mut active: [(&[f64], f64); 16] = [(&[], 0.0); 16];
+    let mut n = 0;
     for (mf, &y) in set_mf.iter().zip(cuts) {
-        // A zero cut adds no point (skfuzzy's special case adds only samples).
-        if y <= 0.0 {
-            continue;
+        if y > 0.0 {
+            if n == active.len() {
+                return centroid_of_cuts_slow(xs, set_mf, cuts, crossings);
+            }
+            active[n] = (mf.as_slice(), y);
+            n += 1;
         }
+    }
+    centroid_of_active(xs, &active[..n], crossings)
+}
+
+#[cold]
+fn centroid_of_cuts_slow(xs: &[f64], set_mf: &[Vec<f64>], cuts: &[f64], crossings: &mut Vec<(usize, f64)>) -> f64 {
+    let active: Vec<(&[f64], f64)> = set_mf.iter().zip(cuts).filter(|(_, &y)| y > 0.0).map(|(m, &y)| (m.as_slice(), y)).collect();
+    centroid_of_active(xs, &active, crossings)
+}
+
+fn centroid_of_active(xs: &[f64], active: &[(&[f64], f64)], crossings: &mut Vec<(usize, f64)>) -> f64 {
+    crossings.clear();
+    for &(mf, y) in active {
         for j in 0..xs.len() - 1 {
             if (mf[j] >= y) != (mf[j + 1] >= y) {
                 let c = xs[j] + (y - mf[j]) * (xs[j + 1] - xs[j]) / (mf[j + 1] - mf[j]);
@@ -301,9 +319,9 @@ fn centroid_of_cuts(xs: &[f64], set_mf: &[Vec<f64>], cuts: &[f64], crossings: &m
     }
     crossings.sort_unstable_by(|a, b| a.1.total_cmp(&b.1));
     crossings.dedup_by(|a, b| a.1 == b.1);
-    let agg_at_sample = |j: usize| set_mf.iter().zip(cuts).fold(0.0f64, |m, (mf, &y)| m.max(y.min(mf[j])));
+    let agg_at_sample = |j: usize| active.iter().fold(0.0f64, |m, &(mf, y)| m.max(y.min(mf[j])));
     let agg_between = |j: usize, x: f64| {
-        set_mf.iter().zip(cuts).fold(0.0f64, |m, (mf, &y)| {
+        active.iter().fold(0.0f64, |m, &(mf, y)| {
             let slope = (mf[j + 1] - mf[j]) / (xs[j + 1] - xs[j]);
             m.max(y.min(slope * (x - xs[j]) + mf[j]))
         })
