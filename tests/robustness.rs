@@ -31,10 +31,20 @@ async fn plant_sim_counts_and_drops_bad_commands() {
     let raw = session.declare_publisher(keys.wheel_cmd()).await.unwrap();
     let foreign = session.declare_publisher("rig/v2/robust/state").await.unwrap();
     let control: Pub<proto::SimControl> = Pub::declare(&session, keys.sim_control()).await.unwrap();
-    tokio::time::sleep(Duration::from_millis(500)).await;
+    let states: Sub<proto::RobotState> = Sub::declare(&session, keys.state()).await.unwrap();
     let header = |seq| Header { seq, stamp_ns: 0, clock: ClockKind::Monotonic, sender: SenderId { role: Role::Tool, instance: 1 } };
-    control.put(&proto::SimControl { header: header(0), command: proto::RunCommand::Start }).await.unwrap();
-    tokio::time::sleep(Duration::from_millis(300)).await;
+    // Start, repeated until the plant runs (declarations take a moment to propagate).
+    let mut first_state = None;
+    for _ in 0..100 {
+        control.put(&proto::SimControl { header: header(0), command: proto::RunCommand::Start }).await.unwrap();
+        if let Ok(s) = tokio::time::timeout(Duration::from_millis(200), states.recv()).await {
+            first_state = s;
+            break;
+        }
+    }
+    assert!(first_state.is_some(), "plant-sim never started");
+    // Let it publish a few dozen states, so the commands below answer published ones.
+    tokio::time::sleep(Duration::from_millis(100)).await;
 
     // Two malformed payloads: garbage, and a well-formed command of protocol v2.
     raw.put(vec![0xFFu8, 0x00, 0x13]).await.unwrap();
