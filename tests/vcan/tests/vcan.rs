@@ -96,9 +96,16 @@ async fn error_frames_reach_only_sockets_that_ask_for_them() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_burst_of_5000_frames_arrives_complete_and_in_order() {
+    // SocketCAN has no flow control: a receive queue that overflows drops frames. The
+    // sender keeps at most WINDOW frames ahead of the receiver (well within a default
+    // socket buffer), as a protocol with acknowledgements would; within that, nothing
+    // may be lost or reordered.
     const N: u64 = 5000;
+    const WINDOW: u64 = 128;
+    let received = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
     let rx = open("vcan0", 0x400, 0x7FF);
     let tx = open("vcan0", 0x400, 0x7FF);
+    let seen = received.clone();
     let reader = tokio::spawn(async move {
         let mut next = 0u64;
         while next < N {
@@ -106,10 +113,16 @@ async fn a_burst_of_5000_frames_arrives_complete_and_in_order() {
             let seq = u64::from_le_bytes(f.data().try_into().expect("8-byte payload"));
             assert_eq!(seq, next, "frame lost or reordered");
             next += 1;
+            seen.store(next, std::sync::atomic::Ordering::Release);
         }
         next
     });
+    let start = std::time::Instant::now();
     for seq in 0..N {
+        while seq >= received.load(std::sync::atomic::Ordering::Acquire) + WINDOW {
+            assert!(start.elapsed() < WAIT * 6, "receiver stalled at {}", received.load(std::sync::atomic::Ordering::Acquire));
+            tokio::time::sleep(Duration::from_micros(100)).await;
+        }
         let f = CanFrame::Data(CanDataFrame::new(std_id(0x400), &seq.to_le_bytes()).unwrap());
         loop {
             match tx.write_frame(f).await {

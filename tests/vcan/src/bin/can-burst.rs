@@ -1,6 +1,6 @@
 //! `can-burst IFACE ID`: sends data frames with id ID and an 8-byte little-endian
-//! sequence number as fast as the bus takes them, until killed. A CAN user for the
-//! suite's kill-mid-stream test.
+//! sequence number, about 2000 a second (slow enough for a reader in a TCG guest),
+//! until killed. A CAN user for the suite's kill-mid-stream test.
 
 use socketcan::{CanDataFrame, CanFrame, CanSocket, EmbeddedFrame, Socket, StandardId};
 
@@ -29,8 +29,6 @@ fn main() {
                 }
             }
         }
-        if seq % 64 == 63 {
-            std::thread::sleep(std::time::Duration::from_micros(100));
-        }
+        std::thread::sleep(std::time::Duration::from_micros(500));
     }
 }
