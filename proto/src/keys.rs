@@ -61,6 +61,14 @@ impl Keys {
     pub fn sim_control(&self) -> String {
         format!("{}/sim/control", self.prefix)
     }
+    /// [`crate::DriveStatus`], from the CAN bridge.
+    pub fn drive_status(&self) -> String {
+        format!("{}/drive/status", self.prefix)
+    }
+    /// [`crate::EStop`], from anyone allowed to stop the robot.
+    pub fn estop(&self) -> String {
+        format!("{}/estop", self.prefix)
+    }
     /// Liveliness token of a node, e.g. `alive/controller`.
     pub fn alive(&self, node: &str) -> String {
         format!("{}/alive/{node}", self.prefix)

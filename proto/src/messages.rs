@@ -194,6 +194,76 @@ pub struct SimControl {
     pub command: RunCommand,
 }
 
+/// State of one motor axis as the CAN bridge sees it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum AxisPhase {
+    /// No heartbeat seen yet.
+    Offline,
+    /// Start-up sequence sent; waiting for closed loop.
+    Starting,
+    /// In closed-loop velocity control: may be driven.
+    Ready,
+    /// Stopped by the bridge (command timeout, e-stop, another axis's fault).
+    Idle,
+    /// Faulted: see [`AxisStatus::fault`].
+    Fault,
+}
+
+/// Why an axis is faulted (or none).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum AxisFault {
+    None,
+    /// No heartbeat for three heartbeat periods.
+    HeartbeatLost,
+    /// The drive reported an error (its code is in `axis_error`).
+    DriveError,
+    /// The drive left closed-loop control by itself.
+    LeftClosedLoop,
+    /// The drive did not reach closed loop in time at start-up.
+    StartupTimeout,
+}
+
+/// One axis in a [`DriveStatus`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct AxisStatus {
+    pub node_id: u8,
+    pub phase: AxisPhase,
+    pub fault: AxisFault,
+    /// Last axis error the drive reported (0 = none).
+    pub axis_error: u32,
+    /// Last axis state the drive reported (ODrive numbering: 1 idle, 8 closed loop).
+    pub drive_state: u8,
+    /// Time since the last heartbeat, ns (u64::MAX if never).
+    pub heartbeat_age_ns: u64,
+    pub wheel_speed_rad_s: f64,
+}
+
+/// Status of the CAN bridge and its drives, published periodically.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct DriveStatus {
+    pub header: Header,
+    pub right: AxisStatus,
+    pub left: AxisStatus,
+    /// Driving (fresh commands are being applied).
+    pub driving: bool,
+    pub estop_engaged: bool,
+    pub commands_applied: u64,
+    pub commands_stale: u64,
+    pub commands_non_finite: u64,
+    pub commands_foreign: u64,
+    pub command_timeouts: u64,
+    pub bus_errors: u64,
+    pub malformed_frames: u64,
+}
+
+/// Emergency stop: `engaged` stops every wheel at once; releasing lets the bridge
+/// start up again, and driving resumes on fresh commands.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct EStop {
+    pub header: Header,
+    pub engaged: bool,
+}
+
 macro_rules! impl_message {
     ($($t:ident),* $(,)?) => {$(
         impl Message for $t {
@@ -203,4 +273,4 @@ macro_rules! impl_message {
     )*};
 }
 
-impl_message!(WheelCommand, RobotState, Reference, ControllerTelemetry, SimStatus, SimControl);
+impl_message!(WheelCommand, RobotState, Reference, ControllerTelemetry, SimStatus, SimControl, DriveStatus, EStop);

@@ -145,6 +145,43 @@ fn sim_control_golden() {
 }
 
 #[test]
+fn estop_golden() {
+    expect(&EStop { header: header(), engaged: true }, &[vec![1]]);
+}
+
+#[test]
+fn drive_status_golden() {
+    let axis = |node_id| AxisStatus {
+        node_id,
+        phase: AxisPhase::Fault,
+        fault: AxisFault::HeartbeatLost,
+        axis_error: 0x800,
+        drive_state: 8,
+        heartbeat_age_ns: 300_000_000,
+        wheel_speed_rad_s: -1.0,
+    };
+    let msg = DriveStatus {
+        header: header(),
+        right: axis(0),
+        left: axis(1),
+        driving: false,
+        estop_engaged: true,
+        commands_applied: 5,
+        commands_stale: 1,
+        commands_non_finite: 2,
+        commands_foreign: 3,
+        command_timeouts: 4,
+        bus_errors: 6,
+        malformed_frames: 7,
+    };
+    // AxisPhase::Fault = 4, AxisFault::HeartbeatLost = 1, 0x800 → 0x80 0x10,
+    // 300 000 000 → 0x80 0xC6 0x86 0x8F 0x01.
+    let axis_bytes = |node: u8| vec![vec![node, 4, 1, 0x80, 0x10, 8, 0x80, 0xC6, 0x86, 0x8F, 0x01], f64le(-1.0)].concat();
+    assert_eq!(varint(300_000_000), vec![0x80, 0xC6, 0x86, 0x8F, 0x01]);
+    expect(&msg, &[axis_bytes(0), axis_bytes(1), vec![0, 1, 5, 1, 2, 3, 4, 6, 7]]);
+}
+
+#[test]
 fn wrong_version_is_reported_not_decoded() {
     let mut bytes = encode(&WheelCommand { header: header(), state_seq: 0, wheels: WheelSpeeds::default() });
     bytes[0] = 2;
@@ -187,6 +224,8 @@ proptest! {
             let _ = decode::<ControllerTelemetry>(b);
             let _ = decode::<SimStatus>(b);
             let _ = decode::<SimControl>(b);
+            let _ = decode::<DriveStatus>(b);
+            let _ = decode::<EStop>(b);
         }
     }
 

@@ -1,0 +1,170 @@
+//! `can-bridge --config FILE`: the rig's wheels on SocketCAN. Subscribes to wheel
+//! commands and e-stops, drives two motor axes over CAN, and publishes the odometry as
+//! the same robot-state message on the same key as plant-sim, plus the drive status.
+
+use anyhow::{anyhow, Context};
+use can_bridge::bridge::{Bridge, Outputs};
+use can_bridge::config::BridgeConfig;
+use can_bridge::driver::{OdriveAxis, OdriveTiming};
+use can_bridge::Frame;
+use clap::Parser;
+use proto::{keys::Keys, DriveStatus, EStop, RobotState, Role, SenderId, WheelCommand};
+use rig_node::{monotonic_ns, open_session, shutdown_signal, Pub, Sub, ZenohArgs};
+use socketcan::tokio::CanSocket;
+use socketcan::{CanDataFrame, CanFrame, CanRemoteFrame, EmbeddedFrame, Id, SocketOptions, StandardId};
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
+
+/// Bridge between the rig's Zenoh protocol and ODrive axes on SocketCAN.
+#[derive(Debug, Parser)]
+#[command(version)]
+struct Args {
+    /// Bridge configuration (deploy/can/bench.toml, deploy/can/robot-odrive.toml).
+    #[arg(long)]
+    config: PathBuf,
+    /// Use this CAN interface for both wheels, whatever the file says.
+    #[arg(long)]
+    interface: Option<String>,
+    /// Robot name in the key expressions (rig/v1/<robot>/...).
+    #[arg(long, default_value = "wheelbot")]
+    robot: String,
+    /// Instance number in message headers (default: the process id).
+    #[arg(long)]
+    instance: Option<u32>,
+    #[command(flatten)]
+    zenoh: ZenohArgs,
+}
+
+fn to_frame(f: &CanFrame) -> Option<Frame> {
+    let Id::Standard(id) = f.id() else { return None };
+    match f {
+        CanFrame::Data(d) => Some(Frame::data(id.as_raw(), d.data())),
+        CanFrame::Remote(r) => Some(Frame::remote(id.as_raw(), r.dlc() as u8)),
+        CanFrame::Error(_) => None,
+    }
+}
+
+fn to_socketcan(f: &Frame) -> CanFrame {
+    let id = StandardId::new(f.id).expect("codec ids are 11-bit");
+    if f.rtr {
+        CanFrame::Remote(CanRemoteFrame::new_remote(id, f.len as usize).expect("dlc ≤ 8"))
+    } else {
+        CanFrame::Data(CanDataFrame::new(id, f.payload()).expect("≤ 8 bytes"))
+    }
+}
+
+struct Io {
+    sockets: Vec<(String, Arc<CanSocket>)>,
+    /// Socket index per node id.
+    route: [usize; 64],
+    states: Pub<RobotState>,
+    status: Pub<DriveStatus>,
+}
+
+impl Io {
+    async fn emit(&self, bridge: &mut Bridge, out: Outputs) -> anyhow::Result<()> {
+        for f in &out.frames {
+            let (iface, sock) = &self.sockets[self.route[(f.id >> 5) as usize & 63]];
+            if let Err(e) = sock.write_frame(to_socketcan(f)).await {
+                bridge.count_bus_error();
+                tracing::warn!(interface = %iface, error = %e, "CAN write failed");
+            }
+        }
+        if let Some(s) = &out.state {
+            self.states.put(s).await?;
+        }
+        if let Some(s) = &out.status {
+            self.status.put(s).await?;
+        }
+        Ok(())
+    }
+}
+
+#[tokio::main]
+async fn main() -> anyhow::Result<()> {
+    rig_node::init_tracing();
+    let args = Args::parse();
+    let mut cfg = BridgeConfig::load(&args.config)?;
+    if let Some(i) = &args.interface {
+        cfg.right.interface = i.clone();
+        cfg.left.interface = i.clone();
+    }
+    let keys = Keys::new(&args.robot).context("--robot")?;
+    let id = SenderId { role: Role::CanBridge, instance: args.instance.unwrap_or_else(std::process::id) };
+
+    let mut sockets: Vec<(String, Arc<CanSocket>)> = Vec::new();
+    let mut route = [0usize; 64];
+    for w in [&cfg.right, &cfg.left] {
+        let idx = match sockets.iter().position(|(n, _)| *n == w.interface) {
+            Some(i) => i,
+            None => {
+                let s = CanSocket::open(&w.interface).with_context(|| format!("opening CAN interface {} (is it up? `ip link set {} up type can bitrate 1000000`)", w.interface, w.interface))?;
+                s.set_error_filter_accept_all().context("enabling CAN error frames")?;
+                sockets.push((w.interface.clone(), Arc::new(s)));
+                sockets.len() - 1
+            }
+        };
+        route[w.node_id as usize] = idx;
+    }
+    let timing = OdriveTiming { heartbeat_period_ns: cfg.heartbeat_period_ns, startup_timeout_ns: cfg.startup_timeout_ns };
+    let right = Box::new(OdriveAxis::new(cfg.right.node_id, timing));
+    let left = Box::new(OdriveAxis::new(cfg.left.node_id, timing));
+    let mut bridge = Bridge::new(cfg, right, left, id);
+
+    let session = open_session(&args.zenoh).await?;
+    let _watch = rig_node::watch_foreign_versions(&session, &keys).await?;
+    let commands: Sub<WheelCommand> = Sub::declare(&session, keys.wheel_cmd()).await?;
+    let estops: Sub<EStop> = Sub::declare(&session, keys.estop()).await?;
+    let io = Io { states: Pub::declare(&session, keys.state()).await?, status: Pub::declare(&session, keys.drive_status()).await?, sockets, route };
+    let _alive = session.liveliness().declare_token(keys.alive("can-bridge")).await.map_err(|e| anyhow!("liveliness token: {e}"))?;
+
+    // One reader task per interface feeds a channel, so the loop sees frames from all.
+    let (tx, mut rx) = tokio::sync::mpsc::channel::<Result<CanFrame, String>>(4096);
+    for (iface, sock) in &io.sockets {
+        let (tx, sock, iface) = (tx.clone(), sock.clone(), iface.clone());
+        tokio::spawn(async move {
+            loop {
+                let r = sock.read_frame().await.map_err(|e| format!("{iface}: {e}"));
+                if tx.send(r).await.is_err() {
+                    break;
+                }
+            }
+        });
+    }
+    let out = bridge.start(monotonic_ns());
+    io.emit(&mut bridge, out).await?;
+    tracing::info!(config = %args.config.display(), state = %keys.state(), "can-bridge started; waiting for both axes in closed loop");
+
+    let mut ticker = tokio::time::interval(Duration::from_millis(5));
+    ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let shutdown = shutdown_signal();
+    tokio::pin!(shutdown);
+    let mut last_mode = bridge.mode();
+    loop {
+        let out = tokio::select! {
+            _ = &mut shutdown => break,
+            f = rx.recv() => match f {
+                Some(Ok(CanFrame::Error(e))) => { bridge.count_bus_error(); tracing::debug!(?e, "CAN error frame"); Outputs::default() }
+                Some(Ok(f)) => match to_frame(&f) { Some(f) => bridge.handle_frame(&f, monotonic_ns()), None => Outputs::default() },
+                Some(Err(e)) => { bridge.count_bus_error(); tracing::warn!(error = %e, "CAN read failed"); tokio::time::sleep(Duration::from_millis(10)).await; Outputs::default() }
+                None => break,
+            },
+            c = commands.recv() => match c { Some(c) => bridge.handle_command(&c, monotonic_ns()), None => break },
+            e = estops.recv() => match e { Some(e) => { tracing::warn!(engaged = e.engaged, "e-stop"); bridge.handle_estop(e.engaged, monotonic_ns()) } None => break },
+            _ = ticker.tick() => bridge.poll(monotonic_ns()),
+        };
+        io.emit(&mut bridge, out).await?;
+        if bridge.mode() != last_mode {
+            tracing::info!(from = ?last_mode, to = ?bridge.mode(), "bridge mode");
+            last_mode = bridge.mode();
+        }
+    }
+    // Leave the wheels stopped and idle.
+    let out = bridge.stop_now();
+    io.emit(&mut bridge, out).await?;
+    let c = bridge.counters();
+    tracing::info!(applied = c.applied, stale = c.stale, non_finite = c.non_finite, foreign = c.foreign, timeouts = c.timeouts, bus_errors = c.bus_errors, malformed_frames = c.malformed, malformed_messages = commands.malformed(), "can-bridge stopped");
+    session.close().await.map_err(|e| anyhow!("closing session: {e}"))?;
+    Ok(())
+}

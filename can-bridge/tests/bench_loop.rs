@@ -1,0 +1,225 @@
+//! The bridge core against two emulated ODrive axes on a simulated bus, in virtual
+//! time (1 ms steps): start-up, driving, and every safety rule of the bridge.
+
+use can_bridge::bridge::{Bridge, Mode, Outputs, StopReason};
+use can_bridge::config::BridgeConfig;
+use can_bridge::driver::{OdriveAxis, OdriveTiming};
+use can_bridge::odrive::{self, Message};
+use can_bridge::virtual_drive::{Fault, VirtualAxis, VirtualAxisParams};
+use can_bridge::Frame;
+use proto::{AxisFault, ClockKind, Header, RobotState, Role, SenderId, WheelCommand, WheelSpeeds};
+use std::path::Path;
+
+const MS: u64 = 1_000_000;
+const CONTROLLER: SenderId = SenderId { role: Role::Controller, instance: 7 };
+
+struct Bench {
+    bridge: Bridge,
+    axes: [VirtualAxis; 2],
+    now: u64,
+    /// Every frame the bridge sent, with its time.
+    sent: Vec<(u64, Frame)>,
+    states: Vec<RobotState>,
+    cmd_seq: u64,
+}
+
+impl Bench {
+    fn new() -> Self {
+        let cfg = BridgeConfig::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/can/bench.toml")).unwrap();
+        let t = OdriveTiming { heartbeat_period_ns: cfg.heartbeat_period_ns, startup_timeout_ns: cfg.startup_timeout_ns };
+        let (r, l) = (cfg.right.node_id, cfg.left.node_id);
+        let bridge = Bridge::new(cfg, Box::new(OdriveAxis::new(r, t)), Box::new(OdriveAxis::new(l, t)), SenderId { role: Role::CanBridge, instance: 0 });
+        let p = VirtualAxisParams { heartbeat_period_ns: 100 * MS, encoder_period_ns: 10 * MS, velocity_time_constant_s: 0.0, accel_limit_turns_s2: 1e6, watchdog_ns: 500 * MS };
+        let mut b = Bench { bridge, axes: [VirtualAxis::new(r, p), VirtualAxis::new(l, p)], now: 0, sent: vec![], states: vec![], cmd_seq: 0 };
+        let out = b.bridge.start(0);
+        b.deliver(out);
+        b
+    }
+
+    fn deliver(&mut self, out: Outputs) {
+        self.states.extend(out.state);
+        let mut replies = vec![];
+        for f in out.frames {
+            self.sent.push((self.now, f));
+            for a in &mut self.axes {
+                replies.extend(a.handle_frame(&f, self.now));
+            }
+        }
+        self.from_drives(replies);
+    }
+
+    fn from_drives(&mut self, frames: Vec<Frame>) {
+        for f in frames {
+            let out = self.bridge.handle_frame(&f, self.now);
+            self.deliver(out);
+        }
+    }
+
+    fn run_ms(&mut self, ms: u64) {
+        for _ in 0..ms {
+            self.now += MS;
+            let frames: Vec<Frame> = self.axes.iter_mut().flat_map(|a| a.poll(self.now)).collect();
+            self.from_drives(frames);
+            let out = self.bridge.poll(self.now);
+            self.deliver(out);
+        }
+    }
+
+    fn command(&mut self, sender: SenderId, right: f64, left: f64) -> Outputs {
+        let state_seq = self.states.last().expect("a state to answer").header.seq;
+        self.cmd_seq += 1;
+        let cmd = WheelCommand { header: Header { seq: self.cmd_seq, stamp_ns: 0, clock: ClockKind::Monotonic, sender }, state_seq, wheels: WheelSpeeds { right_rad_s: right, left_rad_s: left } };
+        let out = self.bridge.handle_command(&cmd, self.now);
+        let copy = out.clone();
+        self.deliver(out);
+        copy
+    }
+
+    /// Drives for `ms` with a command every 10 ms.
+    fn drive_ms(&mut self, ms: u64, right: f64, left: f64) {
+        for _ in 0..ms / 10 {
+            self.command(CONTROLLER, right, left);
+            self.run_ms(10);
+        }
+    }
+
+    /// Runs until both axes are in closed loop (the bridge is driving).
+    fn until_driving(&mut self) {
+        for _ in 0..1000 {
+            if self.bridge.mode() == Mode::Driving {
+                return;
+            }
+            self.run_ms(1);
+        }
+        panic!("never reached Driving: {:?}", self.bridge.mode());
+    }
+
+    fn messages_since(&self, t: u64) -> Vec<(u64, u8, Message)> {
+        self.sent.iter().filter(|(at, _)| *at >= t).map(|(at, f)| {
+            let (n, m) = odrive::decode(f).unwrap();
+            (*at, n, m)
+        }).collect()
+    }
+}
+
+#[test]
+fn starts_up_then_drives_with_gear_and_sign_and_publishes_odometry() {
+    let mut b = Bench::new();
+    assert!(b.states.is_empty(), "no state before both axes are in closed loop");
+    b.until_driving();
+    b.run_ms(10);
+    assert!(!b.states.is_empty(), "odometry flows once ready");
+    b.drive_ms(500, 10.0, 10.0);
+    // bench.toml: gear 1, right +1, left −1: 10 rad/s at the wheel is ±10/2π turns/s.
+    let turns = 10.0 / std::f64::consts::TAU;
+    assert!((b.axes[0].velocity_turns_s() - turns).abs() < 1e-4);
+    assert!((b.axes[1].velocity_turns_s() + turns).abs() < 1e-4);
+    // Straight ahead at v = rω = 1.5 m/s from (2, −1) heading +y.
+    let s = b.states.last().unwrap();
+    assert!((s.wheels.right_rad_s - 10.0).abs() < 1e-3 && (s.wheels.left_rad_s - 10.0).abs() < 1e-3, "{:?}", s.wheels);
+    assert!((s.pose.x_m - 2.0).abs() < 1e-6 && s.pose.y_m > -1.0 + 1.5 * 0.4, "{:?}", s.pose);
+    assert!(b.states.windows(2).all(|w| w[1].header.seq == w[0].header.seq + 1 && w[1].header.stamp_ns > w[0].header.stamp_ns));
+}
+
+#[test]
+fn command_timeout_sends_zero_then_idle_and_a_fresh_command_restarts() {
+    let mut b = Bench::new();
+    b.until_driving();
+    b.run_ms(10);
+    b.drive_ms(200, 20.0, 20.0);
+    let last_cmd = b.now - 10 * MS;
+    b.run_ms(200);
+    assert_eq!(b.bridge.mode(), Mode::Stopped(StopReason::CommandTimeout));
+    let msgs = b.messages_since(last_cmd + MS);
+    let zero = msgs.iter().position(|(_, _, m)| *m == Message::SetInputVel { vel_turns_s: 0.0, torque_ff_nm: 0.0 }).expect("zero velocity sent");
+    let idle = msgs.iter().position(|(_, _, m)| *m == Message::SetAxisState { requested_state: odrive::AXIS_STATE_IDLE }).expect("idle sent");
+    assert!(zero < idle, "zero first, then idle");
+    let (t_idle, _, _) = msgs[idle];
+    let after_ms = (t_idle - last_cmd) / MS;
+    assert!((100..=110).contains(&after_ms), "idle {after_ms} ms after the last command");
+    assert!(!b.axes[0].is_closed_loop() && !b.axes[1].is_closed_loop());
+    assert_eq!(b.bridge.counters().timeouts, 1);
+    // Nothing more is addressed to the drives while no command comes.
+    b.run_ms(300);
+    assert!(b.messages_since(t_idle + MS).is_empty(), "the bridge keeps quiet: a dead controller is not hidden");
+    // A fresh command restarts; driving resumes once both are back in closed loop.
+    b.drive_ms(300, 5.0, 5.0);
+    assert_eq!(b.bridge.mode(), Mode::Driving);
+    assert!(b.axes[0].velocity_turns_s() > 0.5);
+}
+
+#[test]
+fn stale_non_finite_and_foreign_commands_are_dropped() {
+    let mut b = Bench::new();
+    b.until_driving();
+    b.run_ms(10);
+    b.drive_ms(300, 3.0, 3.0);
+    let before = b.sent.len();
+    assert!(b.command(SenderId { role: Role::Controller, instance: 99 }, 50.0, 50.0).frames.is_empty(), "a second controller is foreign");
+    assert!(b.command(SenderId { role: Role::Tool, instance: 7 }, 50.0, 50.0).frames.is_empty(), "not a controller");
+    assert!(b.command(CONTROLLER, f64::NAN, 1.0).frames.is_empty());
+    assert!(b.command(CONTROLLER, f64::INFINITY, 1.0).frames.is_empty());
+    // Stale: answers a state published 150 ms ago (> max_command_age 100 ms).
+    let old = b.states.last().unwrap().header.seq.saturating_sub(15);
+    let cmd = WheelCommand { header: Header { seq: 1000, stamp_ns: 0, clock: ClockKind::Monotonic, sender: CONTROLLER }, state_seq: old, wheels: WheelSpeeds { right_rad_s: 50.0, left_rad_s: 50.0 } };
+    assert!(b.bridge.handle_command(&cmd, b.now).frames.is_empty());
+    let c = b.bridge.counters();
+    assert_eq!((c.foreign, c.non_finite, c.stale), (2, 2, 1));
+    assert_eq!(b.sent.len(), before, "nothing was sent for them");
+}
+
+#[test]
+fn heartbeat_loss_and_drive_error_stop_every_wheel() {
+    for fault in [Fault::HeartbeatStop, Fault::AxisError(0x40)] {
+        let mut b = Bench::new();
+        b.until_driving();
+    b.run_ms(10);
+        b.drive_ms(100, 8.0, 8.0);
+        let t = b.now;
+        b.axes[1].inject(fault);
+        // Commands keep coming: the bridge must stop anyway.
+        b.drive_ms(400, 8.0, 8.0);
+        assert_eq!(b.bridge.mode(), Mode::Stopped(StopReason::Fault), "{fault:?}");
+        let st = b.bridge.status(b.now);
+        let want = if fault == Fault::HeartbeatStop { AxisFault::HeartbeatLost } else { AxisFault::DriveError };
+        assert_eq!(st.left.fault, want);
+        assert!(!b.axes[0].is_closed_loop(), "{fault:?}: the healthy wheel is stopped too");
+        let idle_right = b.messages_since(t).into_iter().find(|(_, n, m)| *n == 0 && *m == Message::SetAxisState { requested_state: 1 }).map(|(at, _, _)| at).expect("right wheel idled");
+        let ms = (idle_right - t) / MS;
+        let bound = if fault == Fault::HeartbeatStop { 410 } else { 110 };
+        assert!(ms <= bound, "{fault:?}: stopped after {ms} ms");
+        // Driving does not resume while the fault lasts…
+        assert_eq!(b.bridge.mode(), Mode::Stopped(StopReason::Fault));
+        // …and does once it is gone and fresh commands come: heartbeats back, and a
+        // latched drive error cleared by the operator's reset (an e-stop release).
+        b.axes[1].clear_fault();
+        if let Fault::AxisError(_) = fault {
+            b.drive_ms(300, 8.0, 8.0);
+            assert_eq!(b.bridge.mode(), Mode::Stopped(StopReason::Fault), "a latched drive error is not cleared by commands");
+            let out = b.bridge.handle_estop(false, b.now);
+            b.deliver(out);
+        }
+        b.drive_ms(600, 8.0, 8.0);
+        assert_eq!(b.bridge.mode(), Mode::Driving, "{fault:?}: resumed after the fault");
+    }
+}
+
+#[test]
+fn estop_stops_at_once_and_release_needs_fresh_commands() {
+    let mut b = Bench::new();
+    b.until_driving();
+    b.run_ms(10);
+    b.drive_ms(100, 8.0, 8.0);
+    let out = b.bridge.handle_estop(true, b.now);
+    let estops = out.frames.iter().filter(|f| matches!(odrive::decode(f), Ok((_, Message::Estop)))).count();
+    assert_eq!(estops, 2, "both axes at once");
+    b.deliver(out);
+    assert!(!b.axes[0].is_closed_loop() && !b.axes[1].is_closed_loop());
+    b.drive_ms(200, 8.0, 8.0);
+    assert_eq!(b.bridge.mode(), Mode::Stopped(StopReason::EStop), "commands do not override an engaged e-stop");
+    assert!(!b.axes[0].is_closed_loop());
+    let out = b.bridge.handle_estop(false, b.now);
+    b.deliver(out);
+    b.drive_ms(400, 8.0, 8.0);
+    assert_eq!(b.bridge.mode(), Mode::Driving);
+}
