@@ -64,6 +64,33 @@ enum Cmd {
         #[command(flatten)]
         run: RunArgs,
     },
+    /// Run the controller against can-bridge and motor drives on a CAN interface, in
+    /// real time; write DIR/trace.csv and DIR/summary.json as `rig sim` does.
+    Hil {
+        #[arg(long, value_enum)]
+        controller: Kind,
+        /// CAN interface of both wheels (e.g. can0, vcan0).
+        #[arg(long)]
+        can: String,
+        /// Start emulated ODrive axes on the interface (the bench); without it real
+        /// drives are expected there.
+        #[arg(long)]
+        virtual_drives: bool,
+        /// can-bridge configuration.
+        #[arg(long, default_value = "deploy/can/bench.toml")]
+        bridge_config: PathBuf,
+        /// Scenario file (the paper scenario at 100 Hz by default).
+        #[arg(long, default_value = "deploy/scenarios/paper-hil.toml")]
+        scenario: PathBuf,
+        #[arg(long, default_value = "runs/hil")]
+        out: PathBuf,
+        #[arg(long, default_value = "wheelbot")]
+        robot: String,
+        #[arg(long)]
+        bin_dir: Option<PathBuf>,
+        #[arg(long, default_value_t = 600.0)]
+        timeout_s: f64,
+    },
     /// Run the conventional and the fuzzy controller and print them side by side
     /// (DIR/conventional/, DIR/fuzzy/).
     Compare {
@@ -99,6 +126,40 @@ async fn dispatch(cli: Cli) -> anyhow::Result<()> {
     match cli.cmd {
         Cmd::Sim { controller, out, run } => {
             let s = sim(controller.into(), &out, &run).await?;
+            print!("{}", summary::table(&[&s]));
+            println!("wrote {}/trace.csv and {}/summary.json", out.display(), out.display());
+        }
+        Cmd::Hil { controller, can, virtual_drives, bridge_config, scenario, out, robot, bin_dir, timeout_s } => {
+            let kind: ControllerKind = controller.into();
+            std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+            let plant = PlantConfig::load(&scenario)?;
+            can_bridge::config::BridgeConfig::load(&bridge_config)?;
+            let name = run::kind_name(kind);
+            eprintln!("rig: {name}: HIL on {can}{} with {}, {} for {:.1} s", if virtual_drives { " (emulated drives)" } else { "" }, bridge_config.display(), scenario.display(), plant.timing.steps as f64 * plant.timing.control_period_s());
+            let bin_dir = run::bin_dir(bin_dir.as_deref())?;
+            let started = Instant::now();
+            let last_print = std::cell::Cell::new(Instant::now());
+            let progress = |done: u64, total: u64| {
+                if last_print.get().elapsed() > Duration::from_secs(2) {
+                    eprintln!("rig: {name}: step {done}/{total}");
+                    last_print.set(Instant::now());
+                }
+            };
+            let rec = run::hil(run::HilLaunch {
+                scenario: &scenario,
+                bridge_config: &bridge_config,
+                can: &can,
+                virtual_drives,
+                kind,
+                robot: &robot,
+                bin_dir: bin_dir.clone(),
+                log_dir: &out,
+                timeout: Duration::from_secs_f64(timeout_s),
+                progress: &progress,
+            })
+            .await?;
+            let info = Written { kind, scenario: &scenario, clock: "realtime", transport: &format!("can:{can}"), plant: &plant, controller_binary: bin_dir.join("controller") };
+            let s = write_run(&out, &rec, started.elapsed().as_secs_f64(), &info, false)?;
             print!("{}", summary::table(&[&s]));
             println!("wrote {}/trace.csv and {}/summary.json", out.display(), out.display());
         }
@@ -142,28 +203,57 @@ async fn sim(kind: ControllerKind, out: &Path, args: &RunArgs) -> anyhow::Result
         })
         .await?
     };
-    let wall_time_s = started.elapsed().as_secs_f64();
+    let bin = match args.in_process {
+        true => std::env::current_exe()?,
+        false => run::bin_dir(args.bin_dir.as_deref())?.join("controller"),
+    };
+    let info = Written {
+        kind,
+        scenario: &args.scenario,
+        clock: if args.realtime { "realtime" } else { "lockstep" },
+        transport: if args.in_process { "in-process" } else { "zenoh" },
+        plant: &plant,
+        controller_binary: bin,
+    };
+    write_run(out, &rec, started.elapsed().as_secs_f64(), &info, !args.realtime)
+}
+
+/// What a run's summary says about it besides its rows.
+struct Written<'a> {
+    kind: ControllerKind,
+    scenario: &'a Path,
+    clock: &'a str,
+    transport: &'a str,
+    plant: &'a PlantConfig,
+    controller_binary: PathBuf,
+}
+
+/// Writes DIR/trace.csv and DIR/summary.json of a recorded run. `complete`: every
+/// step must be there (lockstep).
+fn write_run(out: &Path, rec: &trace::Recorder, wall_time_s: f64, w: &Written<'_>, complete: bool) -> anyhow::Result<Summary> {
     let (rows, gaps) = rec.rows();
     if rows.is_empty() {
         bail!("the run recorded no complete step");
     }
-    if !args.realtime && (gaps.unanswered_states > 0 || rows.len() as u64 != plant.timing.steps) {
-        bail!("lockstep run is incomplete: {} of {} steps recorded ({:?})", rows.len(), plant.timing.steps, gaps);
+    let steps = w.plant.timing.steps;
+    if complete && (gaps.unanswered_states > 0 || rows.len() as u64 != steps) {
+        bail!("lockstep run is incomplete: {} of {steps} steps recorded ({gaps:?})", rows.len());
     }
     let trace_path = out.join("trace.csv");
     std::fs::write(&trace_path, trace::to_csv(&rows)).with_context(|| format!("writing {}", trace_path.display()))?;
-    let g = plant.plant.geometry;
+    let g = w.plant.plant.geometry;
     let summary = summary::summarize(
         &rows,
         RunInfo {
-            controller: name,
-            scenario: &args.scenario.display().to_string(),
-            clock: if args.realtime { "realtime" } else { "lockstep" },
-            transport: if args.in_process { "in-process" } else { "zenoh" },
+            controller: run::kind_name(w.kind),
+            scenario: &w.scenario.display().to_string(),
+            clock: w.clock,
+            transport: w.transport,
             beta_true: [1.0 / g.wheel_radius_m, g.half_track_m / g.wheel_radius_m],
             wall_time_s,
             status: rec.status,
             gaps,
+            controller_binary: Some(w.controller_binary.display().to_string()),
         },
     );
     let json_path = out.join("summary.json");

@@ -86,7 +86,6 @@ pub struct Launch<'a> {
     pub bin_dir: PathBuf,
     pub log_dir: &'a Path,
     pub timeout: Duration,
-    /// Extra arguments for the controller (e.g. a changed scenario for a test).
     pub progress: &'a dyn Fn(u64, u64),
 }
 
@@ -183,23 +182,8 @@ pub async fn multi_process(opts: Launch<'_>) -> anyhow::Result<Recorder> {
     let mut ctrl = Proc::spawn("controller", &ctrl_bin, &ctrl_args, opts.log_dir)?;
 
     // Both nodes up (their liveliness tokens seen) before the run starts.
-    let mut up = std::collections::HashSet::new();
     let deadline = Instant::now() + Duration::from_secs(30);
-    while up.len() < 2 {
-        for p in [&mut plant, &mut ctrl] {
-            if let Some(status) = p.exited() {
-                bail!("{} exited before the run started ({status}); its log:\n{}", p.name, p.tail());
-            }
-        }
-        if Instant::now() > deadline {
-            bail!("plant-sim and controller did not both come up within 30 s; logs in {}", opts.log_dir.display());
-        }
-        if let Ok(Ok(sample)) = tokio::time::timeout(Duration::from_millis(100), alive.recv_async()).await {
-            if sample.kind() == zenoh::sample::SampleKind::Put {
-                up.insert(sample.key_expr().as_str().to_owned());
-            }
-        }
-    }
+    wait_alive(&alive, &mut [&mut plant, &mut ctrl], &["plant-sim", "controller"], deadline, &mut std::collections::HashSet::new()).await?;
 
     let mut rec = Recorder::default();
     let mut start_seq = 0u64;
@@ -279,4 +263,137 @@ pub async fn multi_process(opts: Launch<'_>) -> anyhow::Result<Recorder> {
     drop(all);
     session.close().await.map_err(|e| anyhow!("closing session: {e}"))?;
     Ok(rec)
+}
+
+/// Options of a HIL run: controller, can-bridge and (optionally) emulated drives, in
+/// real time over a CAN interface.
+pub struct HilLaunch<'a> {
+    pub scenario: &'a Path,
+    pub bridge_config: &'a Path,
+    pub can: &'a str,
+    pub virtual_drives: bool,
+    pub kind: ControllerKind,
+    pub robot: &'a str,
+    pub bin_dir: PathBuf,
+    pub log_dir: &'a Path,
+    pub timeout: Duration,
+    pub progress: &'a dyn Fn(u64, u64),
+}
+
+/// Runs the controller against can-bridge (and emulated drives with
+/// `virtual_drives`) in real time, recording until the scenario's duration is
+/// covered. The controller binary is the same file `multi_process` runs.
+pub async fn hil(opts: HilLaunch<'_>) -> anyhow::Result<Recorder> {
+    let ctrl_bin = binary(&opts.bin_dir, "controller")?;
+    let bridge_bin = binary(&opts.bin_dir, "can-bridge")?;
+    let keys = Keys::new(opts.robot)?;
+    let ctrl_cfg = ControllerConfig::load(opts.scenario, opts.kind)?;
+    let steps = ctrl_cfg.timing.steps;
+    let (rig_port, bridge_port, ctrl_port) = (free_port()?, free_port()?, free_port()?);
+    let session = rig_node::open_session(&ZenohArgs { zenoh_config: None, listen: vec![endpoint(rig_port)], connect: vec![] }).await?;
+    let all = session
+        .declare_subscriber(keys.all())
+        .with(zenoh::handlers::FifoChannel::new(1 << 20))
+        .await
+        .map_err(|e| anyhow!("subscribing to {}: {e}", keys.all()))?;
+    let alive = session.liveliness().declare_subscriber(keys.alive("*")).history(true).await.map_err(|e| anyhow!("liveliness subscriber: {e}"))?;
+
+    let mut procs = Vec::new();
+    if opts.virtual_drives {
+        let vd = binary(&opts.bin_dir, "virtual-drive")?;
+        // Encoder estimates at the control rate: the bridge publishes a state per estimate.
+        let period = format!("{}", ctrl_cfg.timing.control_period_s());
+        procs.push(Proc::spawn("virtual-drive", &vd, &["--can".into(), opts.can.into(), "--encoder-period-s".into(), period], opts.log_dir)?);
+    }
+    let zenoh_args = |listen: u16, connect: &[u16]| {
+        let mut a = vec!["--robot".to_owned(), opts.robot.to_owned(), "--instance".to_owned(), "0".to_owned(), "--listen".to_owned(), endpoint(listen)];
+        for &p in connect {
+            a.extend(["--connect".to_owned(), endpoint(p)]);
+        }
+        a
+    };
+    // The controller first, so it is listening when the first states come.
+    let mut ctrl_args = zenoh_args(ctrl_port, &[rig_port]);
+    ctrl_args.extend(["--scenario".to_owned(), opts.scenario.display().to_string(), "--kind".to_owned(), kind_name(opts.kind).to_owned()]);
+    procs.push(Proc::spawn("controller", &ctrl_bin, &ctrl_args, opts.log_dir)?);
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let mut seen = std::collections::HashSet::new();
+    wait_alive(&alive, &mut procs.iter_mut().collect::<Vec<_>>(), &["controller"], deadline, &mut seen).await?;
+    let mut bridge_args = zenoh_args(bridge_port, &[rig_port, ctrl_port]);
+    bridge_args.extend(["--config".to_owned(), opts.bridge_config.display().to_string(), "--interface".to_owned(), opts.can.to_owned()]);
+    procs.push(Proc::spawn("can-bridge", &bridge_bin, &bridge_args, opts.log_dir)?);
+    wait_alive(&alive, &mut procs.iter_mut().collect::<Vec<_>>(), &["controller", "can-bridge"], deadline, &mut seen).await?;
+
+    let mut rec = Recorder::default();
+    let (state_key, tel_key, ref_key) = (keys.state(), keys.controller_telemetry(), keys.reference());
+    let run_deadline = Instant::now() + opts.timeout;
+    let duration_s = (steps.saturating_sub(1)) as f64 * ctrl_cfg.timing.control_period_s();
+    let mut last_t = 0.0f64;
+    while last_t < duration_s - 1e-9 {
+        if Instant::now() > run_deadline {
+            bail!("HIL run did not cover {duration_s:.1} s within {:.0} s ({} states); logs in {}", opts.timeout.as_secs_f64(), rec.states(), opts.log_dir.display());
+        }
+        for p in &mut procs {
+            if let Some(status) = p.exited() {
+                bail!("{} exited during the run ({status}); its log:\n{}", p.name, p.tail());
+            }
+        }
+        let Ok(sample) = tokio::time::timeout(Duration::from_millis(100), all.recv_async()).await else { continue };
+        let sample = sample.map_err(|e| anyhow!("recorder subscription closed: {e}"))?;
+        let key = sample.key_expr().as_str();
+        let bytes = sample.payload().to_bytes();
+        if key == state_key {
+            if let Ok(m) = proto::decode::<RobotState>(&bytes) {
+                rec.state(m);
+            }
+        } else if key == tel_key {
+            if let Ok(m) = proto::decode::<ControllerTelemetry>(&bytes) {
+                last_t = last_t.max(m.t_s);
+                (opts.progress)((m.t_s / ctrl_cfg.timing.control_period_s()) as u64, steps);
+                rec.telemetry(m);
+            }
+        } else if key == ref_key {
+            if let Ok(m) = proto::decode::<Reference>(&bytes) {
+                rec.reference(m);
+            }
+        }
+    }
+    // Controller first: the bridge then stops the wheels on its command timeout.
+    for p in procs.iter().rev() {
+        p.terminate();
+    }
+    for p in &mut procs {
+        let status = p.wait(Duration::from_secs(10)).await?;
+        if !status.success() {
+            bail!("{} failed ({status}); its log:\n{}", p.name, p.tail());
+        }
+    }
+    drop(all);
+    session.close().await.map_err(|e| anyhow!("closing session: {e}"))?;
+    Ok(rec)
+}
+
+type Liveliness = zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
+
+/// Waits until the liveliness tokens of all `names` were seen (`seen` keeps the keys
+/// seen so far across calls), failing early when one of `procs` exits.
+async fn wait_alive(alive: &Liveliness, procs: &mut [&mut Proc], names: &[&str], deadline: Instant, seen: &mut std::collections::HashSet<String>) -> anyhow::Result<()> {
+    loop {
+        if names.iter().all(|n| seen.iter().any(|k| k.ends_with(&format!("/alive/{n}")))) {
+            return Ok(());
+        }
+        for p in procs.iter_mut() {
+            if let Some(status) = p.exited() {
+                bail!("{} exited before the run started ({status}); its log:\n{}", p.name, p.tail());
+            }
+        }
+        if Instant::now() > deadline {
+            bail!("{names:?} did not all come up in time");
+        }
+        if let Ok(Ok(sample)) = tokio::time::timeout(Duration::from_millis(100), alive.recv_async()).await {
+            if sample.kind() == zenoh::sample::SampleKind::Put {
+                seen.insert(sample.key_expr().as_str().to_owned());
+            }
+        }
+    }
 }

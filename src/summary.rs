@@ -68,6 +68,8 @@ pub struct Summary {
     pub rejected_commands: u64,
     pub malformed_messages: u64,
     pub recorder_gaps: Gaps,
+    /// The controller executable that ran (the same file for `rig sim` and `rig hil`).
+    pub controller_binary: Option<String>,
 }
 
 /// Everything about a run that is not in its rows.
@@ -80,6 +82,7 @@ pub struct RunInfo<'a> {
     pub wall_time_s: f64,
     pub status: Option<SimStatus>,
     pub gaps: Gaps,
+    pub controller_binary: Option<String>,
 }
 
 /// Computes the summary. `rows` must not be empty.
@@ -128,6 +131,7 @@ pub fn summarize(rows: &[Row], info: RunInfo<'_>) -> Summary {
         rejected_commands: status.map_or(0, |s| s.rejected_commands),
         malformed_messages: status.map_or(0, |s| s.malformed_messages),
         recorder_gaps: info.gaps,
+        controller_binary: info.controller_binary,
     }
 }
 

@@ -14,7 +14,7 @@ fn run(kind: ControllerKind) -> (Vec<Row>, Summary) {
     assert_eq!(rows.len(), 5000, "5 s at 1 kHz");
     let s = summarize(
         &rows,
-        RunInfo { controller: "", scenario: "", clock: "lockstep", transport: "in-process", beta_true: [1.0 / 0.15, 0.75 / 0.15], wall_time_s: 1.0, status: rec.status, gaps },
+        RunInfo { controller: "", scenario: "", clock: "lockstep", transport: "in-process", beta_true: [1.0 / 0.15, 0.75 / 0.15], wall_time_s: 1.0, status: rec.status, gaps, controller_binary: None },
     );
     (rows, s)
 }

@@ -49,6 +49,8 @@ pub struct Outputs {
     pub frames: Vec<Frame>,
     pub state: Option<RobotState>,
     pub status: Option<DriveStatus>,
+    /// For an accepted command: how long ago the state it answers was published.
+    pub command_age_ns: Option<u64>,
 }
 
 /// Counters published in [`DriveStatus`].
@@ -68,8 +70,8 @@ struct Wheel {
     axis: Box<dyn MotorDriver>,
     /// Last set-point sent, wheel rad/s, and when.
     sent: Option<(f64, u64)>,
-    /// Encoder estimate count used by the last odometry step.
-    used_count: Option<u64>,
+    /// Encoder estimate used by the last odometry step.
+    used: Option<crate::driver::EncoderSample>,
 }
 
 /// The bridge core.
@@ -95,7 +97,7 @@ pub struct Bridge {
 impl Bridge {
     /// `right` and `left` are the two axes' drivers (any [`MotorDriver`]).
     pub fn new(cfg: BridgeConfig, right: Box<dyn MotorDriver>, left: Box<dyn MotorDriver>, id: SenderId) -> Self {
-        let wheel = |cfg: &WheelConfig, axis| Wheel { cfg: cfg.clone(), axis, sent: None, used_count: None };
+        let wheel = |cfg: &WheelConfig, axis| Wheel { cfg: cfg.clone(), axis, sent: None, used: None };
         Self {
             wheels: [wheel(&cfg.right, right), wheel(&cfg.left, left)],
             pose: cfg.start.to_vector(),
@@ -168,6 +170,7 @@ impl Bridge {
         }
         self.controller.get_or_insert(sender);
         self.last_fresh_ns = Some(now_ns);
+        out.command_age_ns = published.map(|t| now_ns - t);
         match self.mode {
             Mode::Driving => {
                 let targets = [cmd.wheels.right_rad_s, cmd.wheels.left_rad_s];
@@ -184,7 +187,7 @@ impl Bridge {
             }
             // A fresh command after a stop: restart once every drive is healthy again.
             Mode::Stopped(StopReason::CommandTimeout | StopReason::Fault) if self.wheels.iter().all(|w| w.axis.healthy(now_ns)) => {
-                out = self.start(now_ns);
+                out.frames = self.start(now_ns).frames;
             }
             _ => {}
         }
@@ -243,20 +246,31 @@ impl Bridge {
         out
     }
 
-    /// Odometry: when both axes delivered a new estimate, integrate model (2) with the
-    /// previous wheel speeds held over the interval (zero-order hold), then hold the new.
+    /// Odometry: when both axes delivered a new estimate, integrate model (2) over the
+    /// interval with the wheel speeds the encoder *positions* imply (Δpos/Δt: exact
+    /// for a constant speed, and it sees a set-point change inside the interval, which
+    /// the velocity estimate at either end does not).
     fn odometry(&mut self, now_ns: u64) -> Option<RobotState> {
         let samples = [self.wheels[0].axis.encoder()?, self.wheels[1].axis.encoder()?];
-        if self.wheels.iter().zip(&samples).any(|(w, s)| w.used_count == Some(s.count)) {
+        if self.wheels.iter().zip(&samples).any(|(w, s)| w.used.is_some_and(|u| u.count == s.count)) {
             return None;
         }
-        for (w, s) in self.wheels.iter_mut().zip(&samples) {
-            w.used_count = Some(s.count);
+        let mut speeds = [0.0; 2];
+        let mut have_interval = true;
+        for (i, (w, s)) in self.wheels.iter_mut().zip(&samples).enumerate() {
+            match w.used {
+                Some(prev) if s.at_ns > prev.at_ns => {
+                    let dt = (s.at_ns - prev.at_ns) as f64 / 1e9;
+                    speeds[i] = w.cfg.wheel_rad_s((s.pos_turns - prev.pos_turns) / dt);
+                }
+                _ => have_interval = false,
+            }
+            w.used = Some(*s);
         }
-        if let Some(t0) = self.odom_at_ns {
+        if let (true, Some(t0)) = (have_interval, self.odom_at_ns) {
             let dt = now_ns.saturating_sub(t0) as f64 / 1e9;
             let g = self.cfg.geometry;
-            let held = self.odom_wheels;
+            let held = WheelSpeeds { right_rad_s: speeds[0], left_rad_s: speeds[1] };
             self.pose = rk4_step(&self.pose, 0.0, dt, |_, p| g.pose_rate_from_wheels(p, held));
         }
         self.odom_at_ns = Some(now_ns);

@@ -48,6 +48,24 @@ struct Args {
     zenoh: ZenohArgs,
 }
 
+/// Runs a throw-away copy of the loop for a few hundred steps, so the first real
+/// steps do not pay for cold code and caches (large under emulation). The copy is
+/// dropped: the real loop starts from its initial state.
+fn warm_up(control: &ControlLoop) {
+    let mut copy = control.clone();
+    for seq in 0..300u64 {
+        let state = RobotState {
+            header: proto::Header { seq, stamp_ns: seq * 1_000_000, clock: proto::ClockKind::Sim, sender: SenderId { role: Role::Tool, instance: u32::MAX } },
+            pose: proto::Pose { x_m: 0.1 * (seq as f64).sin(), y_m: 0.0, theta_rad: 0.0 },
+            wheels: proto::WheelSpeeds::default(),
+        };
+        let _ = proto::encode(&state);
+        if let Handled::Fresh(out) = copy.handle_state(&state, 0) {
+            let _ = (proto::encode(&out.command), proto::encode(&out.telemetry), proto::encode(&out.reference));
+        }
+    }
+}
+
 #[tokio::main]
 async fn main() -> anyhow::Result<()> {
     rig_node::init_tracing();
@@ -56,6 +74,7 @@ async fn main() -> anyhow::Result<()> {
     let keys = Keys::new(&args.robot).context("--robot")?;
     let id = SenderId { role: Role::Controller, instance: args.instance.unwrap_or_else(std::process::id) };
     let mut control = ControlLoop::new(&config, id);
+    warm_up(&control);
 
     let session = open_session(&args.zenoh).await?;
     let _watch = rig_node::watch_foreign_versions(&session, &keys).await?;

@@ -72,6 +72,7 @@ impl Io {
             }
         }
         if let Some(s) = &out.state {
+            tracing::trace!(seq = s.header.seq, x = s.pose.x_m, y = s.pose.y_m, right = s.wheels.right_rad_s, left = s.wheels.left_rad_s, "state");
             self.states.put(s).await?;
         }
         if let Some(s) = &out.status {
@@ -146,7 +147,7 @@ async fn main() -> anyhow::Result<()> {
             _ = &mut shutdown => break,
             f = rx.recv() => match f {
                 Some(Ok(CanFrame::Error(e))) => { bridge.count_bus_error(); tracing::debug!(?e, "CAN error frame"); Outputs::default() }
-                Some(Ok(f)) => match to_frame(&f) { Some(f) => bridge.handle_frame(&f, monotonic_ns()), None => Outputs::default() },
+                Some(Ok(f)) => match to_frame(&f) { Some(f) => { tracing::trace!(id = f.id, data = ?f.payload(), "rx"); bridge.handle_frame(&f, monotonic_ns()) } None => Outputs::default() },
                 Some(Err(e)) => { bridge.count_bus_error(); tracing::warn!(error = %e, "CAN read failed"); tokio::time::sleep(Duration::from_millis(10)).await; Outputs::default() }
                 None => break,
             },
@@ -154,6 +155,9 @@ async fn main() -> anyhow::Result<()> {
             e = estops.recv() => match e { Some(e) => { tracing::warn!(engaged = e.engaged, "e-stop"); bridge.handle_estop(e.engaged, monotonic_ns()) } None => break },
             _ = ticker.tick() => bridge.poll(monotonic_ns()),
         };
+        if let Some(age) = out.command_age_ns {
+            tracing::debug!(age_us = age / 1000, "command applied");
+        }
         io.emit(&mut bridge, out).await?;
         if bridge.mode() != last_mode {
             tracing::info!(from = ?last_mode, to = ?bridge.mode(), "bridge mode");
