@@ -91,6 +91,17 @@ enum Cmd {
         #[arg(long, default_value_t = 600.0)]
         timeout_s: f64,
     },
+    /// Engage (or with --release, release) the e-stop of a running robot: every
+    /// can-bridge on its keys stops all wheels at once. Releasing clears the drives'
+    /// latched errors; driving resumes on fresh commands.
+    Estop {
+        #[arg(long)]
+        release: bool,
+        #[arg(long, default_value = "wheelbot")]
+        robot: String,
+        #[command(flatten)]
+        zenoh: rig_node::ZenohArgs,
+    },
     /// Run the conventional and the fuzzy controller and print them side by side
     /// (DIR/conventional/, DIR/fuzzy/).
     Compare {
@@ -162,6 +173,19 @@ async fn dispatch(cli: Cli) -> anyhow::Result<()> {
             let s = write_run(&out, &rec, started.elapsed().as_secs_f64(), &info, false)?;
             print!("{}", summary::table(&[&s]));
             println!("wrote {}/trace.csv and {}/summary.json", out.display(), out.display());
+        }
+        Cmd::Estop { release, robot, zenoh } => {
+            let keys = proto::keys::Keys::new(&robot)?;
+            let session = rig_node::open_session(&zenoh).await?;
+            let estop: rig_node::Pub<proto::EStop> = rig_node::Pub::declare(&session, keys.estop()).await?;
+            // Repeated for a second: peers may still be discovering this session.
+            for seq in 0..10 {
+                let header = proto::Header { seq, stamp_ns: rig_node::monotonic_ns(), clock: proto::ClockKind::Monotonic, sender: proto::SenderId { role: proto::Role::Tool, instance: std::process::id() } };
+                estop.put(&proto::EStop { header, engaged: !release }).await?;
+                tokio::time::sleep(Duration::from_millis(100)).await;
+            }
+            println!("e-stop {} on {}", if release { "released" } else { "engaged" }, keys.estop());
+            session.close().await.map_err(|e| anyhow::anyhow!("closing session: {e}"))?;
         }
         Cmd::Compare { out, run } => {
             let conv = sim(ControllerKind::Conventional, &out.join("conventional"), &run).await?;
