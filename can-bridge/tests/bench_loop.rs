@@ -45,10 +45,10 @@ impl Bench {
                 replies.extend(a.handle_frame(&f, self.now));
             }
         }
-        self.from_drives(replies);
+        self.deliver_to_bridge(replies);
     }
 
-    fn from_drives(&mut self, frames: Vec<Frame>) {
+    fn deliver_to_bridge(&mut self, frames: Vec<Frame>) {
         for f in frames {
             let out = self.bridge.handle_frame(&f, self.now);
             self.deliver(out);
@@ -59,7 +59,7 @@ impl Bench {
         for _ in 0..ms {
             self.now += MS;
             let frames: Vec<Frame> = self.axes.iter_mut().flat_map(|a| a.poll(self.now)).collect();
-            self.from_drives(frames);
+            self.deliver_to_bridge(frames);
             let out = self.bridge.poll(self.now);
             self.deliver(out);
         }

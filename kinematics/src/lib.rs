@@ -152,6 +152,30 @@ pub fn wrap_angle(a_rad: f64) -> f64 {
     }
 }
 
+impl From<proto::Pose> for Pose {
+    fn from(p: proto::Pose) -> Self {
+        Self::new(p.x_m, p.y_m, p.theta_rad)
+    }
+}
+
+impl From<Pose> for proto::Pose {
+    fn from(p: Pose) -> Self {
+        Self { x_m: p.x_m, y_m: p.y_m, theta_rad: p.theta_rad }
+    }
+}
+
+impl From<proto::WheelSpeeds> for WheelSpeeds {
+    fn from(w: proto::WheelSpeeds) -> Self {
+        Self { right_rad_s: w.right_rad_s, left_rad_s: w.left_rad_s }
+    }
+}
+
+impl From<WheelSpeeds> for proto::WheelSpeeds {
+    fn from(w: WheelSpeeds) -> Self {
+        Self { right_rad_s: w.right_rad_s, left_rad_s: w.left_rad_s }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -225,29 +249,5 @@ mod tests {
         close(s[0], 2.0 * 1f64.sin(), 1e-10);
         close(s[1], 2.0 * (1.0 - 1f64.cos()), 1e-10);
         close(s[2], 1.0, 1e-12);
-    }
-}
-
-impl From<proto::Pose> for Pose {
-    fn from(p: proto::Pose) -> Self {
-        Self::new(p.x_m, p.y_m, p.theta_rad)
-    }
-}
-
-impl From<Pose> for proto::Pose {
-    fn from(p: Pose) -> Self {
-        Self { x_m: p.x_m, y_m: p.y_m, theta_rad: p.theta_rad }
-    }
-}
-
-impl From<proto::WheelSpeeds> for WheelSpeeds {
-    fn from(w: proto::WheelSpeeds) -> Self {
-        Self { right_rad_s: w.right_rad_s, left_rad_s: w.left_rad_s }
-    }
-}
-
-impl From<WheelSpeeds> for proto::WheelSpeeds {
-    fn from(w: WheelSpeeds) -> Self {
-        Self { right_rad_s: w.right_rad_s, left_rad_s: w.left_rad_s }
     }
 }

@@ -176,7 +176,7 @@ fn drive_status_golden() {
     };
     // AxisPhase::Fault = 4, AxisFault::HeartbeatLost = 1, 0x800 → 0x80 0x10,
     // 300 000 000 → 0x80 0xC6 0x86 0x8F 0x01.
-    let axis_bytes = |node: u8| vec![vec![node, 4, 1, 0x80, 0x10, 8, 0x80, 0xC6, 0x86, 0x8F, 0x01], f64le(-1.0)].concat();
+    let axis_bytes = |node: u8| [vec![node, 4, 1, 0x80, 0x10, 8, 0x80, 0xC6, 0x86, 0x8F, 0x01], f64le(-1.0)].concat();
     assert_eq!(varint(300_000_000), vec![0x80, 0xC6, 0x86, 0x8F, 0x01]);
     expect(&msg, &[axis_bytes(0), axis_bytes(1), vec![0, 1, 5, 1, 2, 3, 4, 6, 7]]);
 }
