@@ -50,7 +50,7 @@ fn in_process_steps_per_s(kind: ControllerKind) -> f64 {
     let mut best = 0.0f64;
     for _ in 0..3 {
         let t = Instant::now();
-        let rec = rig::run::in_process(&scenario(), kind).unwrap();
+        let rec = rig::run::in_process(&scenario(), kind, None).unwrap();
         best = best.max(rec.states() as f64 / t.elapsed().as_secs_f64());
     }
     best
@@ -203,6 +203,7 @@ fn main() {
                     log_dir: &out,
                     timeout: Duration::from_secs(120),
                     progress: &|_, _| {},
+                    sink: None,
                 }))
                 .unwrap();
             let rate = rec.states() as f64 / t.elapsed().as_secs_f64();

@@ -3,6 +3,7 @@
 //! ([`summary`]). The `rig` binary is a thin CLI over it; the integration tests in
 //! `tests/` use it directly.
 
+pub mod record;
 pub mod run;
 pub mod summary;
 pub mod trace;

@@ -121,7 +121,9 @@ struct Cli {
 }
 
 fn main() -> std::process::ExitCode {
-    rig_node::init_tracing();
+    // The launcher's own Zenoh session reports benign teardown races of the nodes it
+    // stops at error level; its real failures come back as errors of the calls.
+    rig_node::init_tracing_with("info,zenoh=off");
     let cli = Cli::parse();
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().expect("starting the tokio runtime");
     match runtime.block_on(dispatch(cli)) {
@@ -156,6 +158,9 @@ async fn dispatch(cli: Cli) -> anyhow::Result<()> {
                     last_print.set(Instant::now());
                 }
             };
+            let bridge_text = std::fs::read_to_string(&bridge_config).with_context(|| format!("reading {}", bridge_config.display()))?;
+            let meta = rig::record::run_metadata(&scenario, name, &[("clock", "realtime".into()), ("transport", format!("can:{can}")), ("robot", robot.clone()), ("bridge_config", bridge_text)])?;
+            let mut sink = rig::record::McapSink::create(&out.join("run.mcap"), meta)?;
             let rec = run::hil(run::HilLaunch {
                 scenario: &scenario,
                 bridge_config: &bridge_config,
@@ -167,8 +172,10 @@ async fn dispatch(cli: Cli) -> anyhow::Result<()> {
                 log_dir: &out,
                 timeout: Duration::from_secs_f64(timeout_s),
                 progress: &progress,
+                sink: Some(&mut sink),
             })
             .await?;
+            sink.finish()?;
             let info = Written { kind, scenario: &scenario, clock: "realtime", transport: &format!("can:{can}"), plant: &plant, controller_binary: bin_dir.join("controller") };
             let s = write_run(&out, &rec, started.elapsed().as_secs_f64(), &info, false)?;
             print!("{}", summary::table(&[&s]));
@@ -205,8 +212,11 @@ async fn sim(kind: ControllerKind, out: &Path, args: &RunArgs) -> anyhow::Result
     let name = run::kind_name(kind);
     eprintln!("rig: {name}: {} steps of {}{}", plant.timing.steps, args.scenario.display(), if args.realtime { " in real time" } else { "" });
     let started = Instant::now();
+    let clock = if args.realtime { "realtime" } else { "lockstep" };
+    let meta = rig::record::run_metadata(&args.scenario, name, &[("clock", clock.into()), ("transport", if args.in_process { "in-process".into() } else { "zenoh".into() }), ("robot", args.robot.clone())])?;
+    let mut sink = rig::record::McapSink::create(&out.join("run.mcap"), meta)?;
     let rec = if args.in_process {
-        run::in_process(&args.scenario, kind)?
+        run::in_process(&args.scenario, kind, Some(&mut sink))?
     } else {
         let last_print = std::cell::Cell::new(Instant::now());
         let progress = |done: u64, total: u64| {
@@ -224,9 +234,11 @@ async fn sim(kind: ControllerKind, out: &Path, args: &RunArgs) -> anyhow::Result
             log_dir: out,
             timeout: Duration::from_secs_f64(args.timeout_s),
             progress: &progress,
+            sink: Some(&mut sink),
         })
         .await?
     };
+    sink.finish()?;
     let bin = match args.in_process {
         true => std::env::current_exe()?,
         false => run::bin_dir(args.bin_dir.as_deref())?.join("controller"),

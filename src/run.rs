@@ -1,6 +1,7 @@
 //! Running a scenario: in one process (the sans-IO cores stepped directly) or as
 //! separate plant-sim and controller processes over Zenoh, recorded by the launcher.
 
+use crate::record::McapSink;
 use crate::trace::Recorder;
 use anyhow::{anyhow, bail, Context};
 use controller::{ControlLoop, ControllerConfig, Handled};
@@ -26,12 +27,13 @@ pub fn kind_name(kind: ControllerKind) -> &'static str {
 }
 
 /// Lockstep in one process: the same cores the two binaries run, no transport.
-pub fn in_process(scenario: &Path, kind: ControllerKind) -> anyhow::Result<Recorder> {
+pub fn in_process(scenario: &Path, kind: ControllerKind, mut sink: Option<&mut McapSink>) -> anyhow::Result<Recorder> {
     let plant_cfg = PlantConfig::load(scenario)?;
     let ctrl_cfg = ControllerConfig::load(scenario, kind)?;
     let mut plant = Lockstep::new(&plant_cfg, PLANT_ID);
     let mut control = ControlLoop::new(&ctrl_cfg, CONTROLLER_ID);
     let mut rec = Recorder::default();
+    let keys = Keys::new("wheelbot")?;
     while !plant.finished() {
         let state = plant.state();
         rec.state(state);
@@ -40,11 +42,21 @@ pub fn in_process(scenario: &Path, kind: ControllerKind) -> anyhow::Result<Recor
                 plant.handle_command(&out.command, None);
                 rec.telemetry(out.telemetry);
                 rec.reference(out.reference);
+                if let Some(sink) = sink.as_deref_mut() {
+                    sink.write_message(&keys.state(), &state)?;
+                    sink.write_message(&keys.wheel_cmd(), &out.command)?;
+                    sink.write_message(&keys.controller_telemetry(), &out.telemetry)?;
+                    sink.write_message(&keys.reference(), &out.reference)?;
+                }
             }
             other => bail!("controller did not answer step {}: {other:?}", state.header.seq),
         }
     }
-    rec.status = Some(plant.status(false));
+    let status = plant.status(false);
+    if let Some(sink) = sink {
+        sink.write_message(&keys.sim_status(), &status)?;
+    }
+    rec.status = Some(status);
     Ok(rec)
 }
 
@@ -87,6 +99,8 @@ pub struct Launch<'a> {
     pub log_dir: &'a Path,
     pub timeout: Duration,
     pub progress: &'a dyn Fn(u64, u64),
+    /// Records every sample of the key space here.
+    pub sink: Option<&'a mut McapSink>,
 }
 
 struct Proc {
@@ -142,7 +156,7 @@ impl Proc {
 
 /// Runs plant-sim and the controller as separate processes over Zenoh (peer mode on
 /// loopback), recording every message of the robot's key space.
-pub async fn multi_process(opts: Launch<'_>) -> anyhow::Result<Recorder> {
+pub async fn multi_process(mut opts: Launch<'_>) -> anyhow::Result<Recorder> {
     let plant_bin = binary(&opts.bin_dir, "plant-sim")?;
     let ctrl_bin = binary(&opts.bin_dir, "controller")?;
     let keys = Keys::new(opts.robot)?;
@@ -189,6 +203,7 @@ pub async fn multi_process(opts: Launch<'_>) -> anyhow::Result<Recorder> {
     let mut start_seq = 0u64;
     let mut last_start: Option<Instant> = None;
     let mut finished_at: Option<Instant> = None;
+    let mut plant_done: Option<Instant> = None;
     let run_deadline = Instant::now() + opts.timeout;
     let state_key = keys.state();
     let (tel_key, ref_key, status_key) = (keys.controller_telemetry(), keys.reference(), keys.sim_status());
@@ -212,8 +227,16 @@ pub async fn multi_process(opts: Launch<'_>) -> anyhow::Result<Recorder> {
             bail!("run did not finish within {:.0} s ({} states recorded); logs in {}", opts.timeout.as_secs_f64(), rec.states(), opts.log_dir.display());
         }
         if finished_at.is_none() {
-            if let Some(status) = plant.exited() {
-                bail!("plant-sim exited during the run ({status}); its log:\n{}", plant.tail());
+            match plant.exited() {
+                // A plant that finished may exit before the recorder has caught up
+                // with its last samples: keep draining for a while.
+                Some(status) if status.success() => {
+                    if plant_done.get_or_insert_with(Instant::now).elapsed() > Duration::from_secs(10) {
+                        bail!("plant-sim exited but its final status never arrived; its log:\n{}", plant.tail());
+                    }
+                }
+                Some(status) => bail!("plant-sim failed during the run ({status}); its log:\n{}", plant.tail()),
+                None => {}
             }
         }
         if let Some(status) = ctrl.exited() {
@@ -223,6 +246,9 @@ pub async fn multi_process(opts: Launch<'_>) -> anyhow::Result<Recorder> {
         let sample = sample.map_err(|e| anyhow!("recorder subscription closed: {e}"))?;
         let key = sample.key_expr().as_str();
         let bytes = sample.payload().to_bytes();
+        if let Some(sink) = opts.sink.as_deref_mut() {
+            sink.write_sample(key, &bytes)?;
+        }
         let ok = if key == state_key {
             proto::decode::<RobotState>(&bytes).map(|m| rec.state(m)).is_ok()
         } else if key == tel_key {
@@ -278,12 +304,13 @@ pub struct HilLaunch<'a> {
     pub log_dir: &'a Path,
     pub timeout: Duration,
     pub progress: &'a dyn Fn(u64, u64),
+    pub sink: Option<&'a mut McapSink>,
 }
 
 /// Runs the controller against can-bridge (and emulated drives with
 /// `virtual_drives`) in real time, recording until the scenario's duration is
 /// covered. The controller binary is the same file `multi_process` runs.
-pub async fn hil(opts: HilLaunch<'_>) -> anyhow::Result<Recorder> {
+pub async fn hil(mut opts: HilLaunch<'_>) -> anyhow::Result<Recorder> {
     let ctrl_bin = binary(&opts.bin_dir, "controller")?;
     let bridge_bin = binary(&opts.bin_dir, "can-bridge")?;
     let keys = Keys::new(opts.robot)?;
@@ -342,6 +369,9 @@ pub async fn hil(opts: HilLaunch<'_>) -> anyhow::Result<Recorder> {
         let sample = sample.map_err(|e| anyhow!("recorder subscription closed: {e}"))?;
         let key = sample.key_expr().as_str();
         let bytes = sample.payload().to_bytes();
+        if let Some(sink) = opts.sink.as_deref_mut() {
+            sink.write_sample(key, &bytes)?;
+        }
         if key == state_key {
             if let Ok(m) = proto::decode::<RobotState>(&bytes) {
                 rec.state(m);

@@ -9,7 +9,7 @@ use rig::summary::{summarize, RunInfo, Summary};
 use rig::trace::{to_csv, Row};
 
 fn run(kind: ControllerKind) -> (Vec<Row>, Summary) {
-    let rec = in_process(&common::paper_scenario(), kind).expect("paper scenario runs");
+    let rec = in_process(&common::paper_scenario(), kind, None).expect("paper scenario runs");
     let (rows, gaps) = rec.rows();
     assert_eq!(rows.len(), 5000, "5 s at 1 kHz");
     let s = summarize(

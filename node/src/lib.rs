@@ -59,9 +59,14 @@ pub async fn open_session(args: &ZenohArgs) -> anyhow::Result<Session> {
     zenoh::open(config).await.map_err(|e| anyhow!("opening Zenoh session (listen {:?}, connect {:?}): {e}", args.listen, args.connect))
 }
 
-/// Logs to stderr, filtered by RUST_LOG (default `info`).
+/// Logs to stderr, filtered by RUST_LOG (default `info`, Zenoh's own at `warn`).
 pub fn init_tracing() {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn"));
+    init_tracing_with("info,zenoh=warn");
+}
+
+/// Logs to stderr, filtered by RUST_LOG, else by `default_filter`.
+pub fn init_tracing_with(default_filter: &str) {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default_filter));
     use std::io::IsTerminal;
     let ansi = std::io::stderr().is_terminal();
     let _ = tracing_subscriber::fmt().with_env_filter(filter).with_ansi(ansi).with_writer(std::io::stderr).try_init();

@@ -1,8 +1,9 @@
 use crate::Message;
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 /// Which clock a header's stamp is read from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub enum ClockKind {
     /// Simulated time of a lockstep run: step k is stamped k·dt.
     Sim,
@@ -11,7 +12,7 @@ pub enum ClockKind {
 }
 
 /// Kind of process that sent a message.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub enum Role {
     Controller,
     PlantSim,
@@ -21,14 +22,14 @@ pub enum Role {
 }
 
 /// Who sent a message: its role and an instance number chosen at start-up.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub struct SenderId {
     pub role: Role,
     pub instance: u32,
 }
 
 /// Carried first in every message.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub struct Header {
     /// Per-sender, per-topic sequence number, starting at 0.
     pub seq: u64,
@@ -38,7 +39,7 @@ pub struct Header {
 }
 
 /// Pose of point P in the world frame.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
 pub struct Pose {
     pub x_m: f64,
     pub y_m: f64,
@@ -46,7 +47,7 @@ pub struct Pose {
 }
 
 /// Wheel angular speeds; right is ω1, left is ω2.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
 pub struct WheelSpeeds {
     pub right_rad_s: f64,
     pub left_rad_s: f64,
@@ -59,7 +60,7 @@ impl WheelSpeeds {
 }
 
 /// Wheel speed command from the controller. Key: [`crate::keys::Keys::wheel_cmd`].
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct WheelCommand {
     pub header: Header,
     /// `header.seq` of the [`RobotState`] this command was computed from.
@@ -69,7 +70,7 @@ pub struct WheelCommand {
 
 /// Measured state of the robot, from plant-sim or the CAN bridge (same key, same
 /// message: the controller cannot tell them apart). Key: [`crate::keys::Keys::state`].
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct RobotState {
     pub header: Header,
     pub pose: Pose,
@@ -77,7 +78,7 @@ pub struct RobotState {
 }
 
 /// Reference robot sample the controller tracked for one state.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct Reference {
     pub header: Header,
     pub state_seq: u64,
@@ -89,7 +90,7 @@ pub struct Reference {
 }
 
 /// Which control law produced a command.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub enum ControllerKind {
     /// Adaptive sliding mode with fixed ("conventional") reaching-law gains.
     Conventional,
@@ -116,7 +117,7 @@ pub mod guard {
 }
 
 /// Everything the controller computed in one step.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct ControllerTelemetry {
     pub header: Header,
     pub state_seq: u64,
@@ -142,7 +143,7 @@ pub struct ControllerTelemetry {
 }
 
 /// Phase of a plant simulation run.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub enum SimPhase {
     Running,
     Finished,
@@ -151,7 +152,7 @@ pub enum SimPhase {
 }
 
 /// Percentiles of the command round trip (state published → command received).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema)]
 pub struct LatencySummary {
     pub samples: u64,
     pub p50_ns: u64,
@@ -161,7 +162,7 @@ pub struct LatencySummary {
 }
 
 /// Progress and counters of plant-sim, published periodically and once at the end.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct SimStatus {
     pub header: Header,
     pub phase: SimPhase,
@@ -179,7 +180,7 @@ pub struct SimStatus {
 }
 
 /// What a run supervisor (the `rig` launcher) asks of plant-sim.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub enum RunCommand {
     /// Begin the run (plant-sim started with `--wait-for-start` waits for it).
     Start,
@@ -188,14 +189,14 @@ pub enum RunCommand {
 }
 
 /// Sent on [`crate::keys::Keys::sim_control`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub struct SimControl {
     pub header: Header,
     pub command: RunCommand,
 }
 
 /// State of one motor axis as the CAN bridge sees it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub enum AxisPhase {
     /// No heartbeat seen yet.
     Offline,
@@ -210,7 +211,7 @@ pub enum AxisPhase {
 }
 
 /// Why an axis is faulted (or none).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub enum AxisFault {
     None,
     /// No heartbeat for three heartbeat periods.
@@ -224,7 +225,7 @@ pub enum AxisFault {
 }
 
 /// One axis in a [`DriveStatus`].
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct AxisStatus {
     pub node_id: u8,
     pub phase: AxisPhase,
@@ -239,7 +240,7 @@ pub struct AxisStatus {
 }
 
 /// Status of the CAN bridge and its drives, published periodically.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct DriveStatus {
     pub header: Header,
     pub right: AxisStatus,
@@ -258,7 +259,7 @@ pub struct DriveStatus {
 
 /// Emergency stop: `engaged` stops every wheel at once; releasing lets the bridge
 /// start up again, and driving resumes on fresh commands.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub struct EStop {
     pub header: Header,
     pub engaged: bool,

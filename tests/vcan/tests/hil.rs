@@ -61,6 +61,13 @@ fn start_loop(dir: &Path, robot: &str, faults: &[&str]) -> Loop {
     let mut c = common(cp);
     c.extend(["--kind".into(), "kanayama".into(), "--scenario".into(), "deploy/scenarios/paper-hil.toml".into()]);
     let controller = Proc::spawn(dir, "controller", &c);
+    // The bridge only once the controller listens, as `rig hil` starts them: a bridge
+    // ready before any controller times out and idles the drives.
+    let t0 = Instant::now();
+    while !controller.log_text().contains("controller ready") {
+        assert!(t0.elapsed() < Duration::from_secs(60), "controller never ready:\n{}", controller.log_text());
+        std::thread::sleep(Duration::from_millis(50));
+    }
     let mut b = common(bp);
     b.extend(["--connect".into(), ep(cp), "--config".into(), "deploy/can/bench.toml".into(), "--interface".into(), "vcan0".into()]);
     let bridge = Proc::spawn(dir, "can-bridge", &b);

@@ -1,0 +1,174 @@
+//! Every run as MCAP: each key of the rig's key space is a JSON channel (message
+//! encoding `json`, schema encoding `jsonschema`, generated from the wire types) that
+//! Foxglove's plot and table panels read without a plugin, plus a raw channel
+//! (`raw:<key>`, encoding `postcard`) keeping the exact payload bytes for replay.
+//! Robot and reference poses are also written as `foxglove.PoseInFrame` for the 3D
+//! panel. Log and publish times are the messages' header stamps.
+
+use anyhow::{anyhow, Context};
+use mcap::records::{MessageHeader, Metadata};
+use proto::{ControllerTelemetry, DriveStatus, EStop, Message, Reference, RobotState, SimControl, SimStatus, WheelCommand};
+use schemars::JsonSchema;
+use serde::Serialize;
+use std::collections::{BTreeMap, HashMap};
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+
+/// Name of the metadata record describing the run (scenario text, controller kind…).
+pub const RUN_METADATA: &str = "rig.run";
+/// Prefix of the raw (postcard) channels.
+pub const RAW_PREFIX: &str = "raw:";
+
+const POSE_SCHEMA: &str = r#"{"type":"object","title":"foxglove.PoseInFrame","properties":{"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},"frame_id":{"type":"string"},"pose":{"type":"object","properties":{"position":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"}}},"orientation":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"},"w":{"type":"number"}}}}}}}"#;
+
+/// One decoded sample, ready to write.
+struct Decoded {
+    type_name: &'static str,
+    schema: fn() -> String,
+    json: Vec<u8>,
+    stamp_ns: u64,
+    pose: Option<proto::Pose>,
+}
+
+fn schema_of<M: JsonSchema>() -> String {
+    let generator = schemars::generate::SchemaSettings::draft07().with(|s| s.inline_subschemas = true).into_generator();
+    serde_json::to_string(&generator.into_root_schema_for::<M>()).expect("a schema serialises")
+}
+
+fn decoded<M: Message + Serialize + JsonSchema>(bytes: &[u8], pose: impl Fn(&M) -> Option<proto::Pose>) -> Option<Decoded> {
+    let m = proto::decode::<M>(bytes).ok()?;
+    Some(Decoded { type_name: M::NAME, schema: schema_of::<M>, json: serde_json::to_vec(&m).ok()?, stamp_ns: m.header().stamp_ns, pose: pose(&m) })
+}
+
+/// Decodes a payload by the key it came on (the part after `rig/v1/<robot>/`).
+fn decode_by_key(key: &str, bytes: &[u8]) -> Option<Decoded> {
+    let topic = key.splitn(4, '/').nth(3)?;
+    match topic {
+        "state" => decoded::<RobotState>(bytes, |m| Some(m.pose)),
+        "cmd/wheels" => decoded::<WheelCommand>(bytes, |_| None),
+        "reference" => decoded::<Reference>(bytes, |m| Some(m.pose)),
+        "telemetry/controller" => decoded::<ControllerTelemetry>(bytes, |_| None),
+        "sim/status" => decoded::<SimStatus>(bytes, |_| None),
+        "sim/control" => decoded::<SimControl>(bytes, |_| None),
+        "drive/status" => decoded::<DriveStatus>(bytes, |_| None),
+        "estop" => decoded::<EStop>(bytes, |_| None),
+        _ => None,
+    }
+}
+
+fn pose_json(stamp_ns: u64, p: &proto::Pose) -> Vec<u8> {
+    let (s, c) = (p.theta_rad / 2.0).sin_cos();
+    serde_json::to_vec(&serde_json::json!({
+        "timestamp": { "sec": stamp_ns / 1_000_000_000, "nsec": stamp_ns % 1_000_000_000 },
+        "frame_id": "world",
+        "pose": { "position": { "x": p.x_m, "y": p.y_m, "z": 0.0 }, "orientation": { "x": 0.0, "y": 0.0, "z": s, "w": c } },
+    }))
+    .expect("JSON serialises")
+}
+
+/// Writes an MCAP file as samples come.
+pub struct McapSink {
+    path: PathBuf,
+    writer: mcap::Writer<BufWriter<File>>,
+    schemas: HashMap<String, u16>,
+    channels: HashMap<String, u16>,
+    seq: u32,
+    messages: u64,
+    undecodable: u64,
+}
+
+impl McapSink {
+    pub fn create(path: &Path, metadata: BTreeMap<String, String>) -> anyhow::Result<Self> {
+        let file = File::create(path).with_context(|| format!("creating {}", path.display()))?;
+        let mut writer = mcap::WriteOptions::new().profile("rig").create(BufWriter::new(file)).map_err(|e| anyhow!("starting {}: {e}", path.display()))?;
+        writer.write_metadata(&Metadata { name: RUN_METADATA.to_owned(), metadata }).map_err(|e| anyhow!("writing metadata: {e}"))?;
+        Ok(Self { path: path.to_owned(), writer, schemas: HashMap::new(), channels: HashMap::new(), seq: 0, messages: 0, undecodable: 0 })
+    }
+
+    /// The channel of `topic`, created on first use; `schema` is (name, encoding,
+    /// a function making the schema text) and is only called then.
+    fn channel(&mut self, topic: &str, encoding: &str, schema: Option<(&str, &str, &dyn Fn() -> String)>) -> anyhow::Result<u16> {
+        if let Some(&id) = self.channels.get(topic) {
+            return Ok(id);
+        }
+        let schema_id = match schema {
+            None => 0,
+            Some((name, enc, data)) => match self.schemas.get(name) {
+                Some(&id) => id,
+                None => {
+                    let id = self.writer.add_schema(name, enc, data().as_bytes()).map_err(|e| anyhow!("adding schema {name}: {e}"))?;
+                    self.schemas.insert(name.to_owned(), id);
+                    id
+                }
+            },
+        };
+        let id = self.writer.add_channel(schema_id, topic, encoding, &BTreeMap::new()).map_err(|e| anyhow!("adding channel {topic}: {e}"))?;
+        self.channels.insert(topic.to_owned(), id);
+        Ok(id)
+    }
+
+    fn put(&mut self, channel_id: u16, stamp_ns: u64, data: &[u8]) -> anyhow::Result<()> {
+        self.seq = self.seq.wrapping_add(1);
+        self.messages += 1;
+        let header = MessageHeader { channel_id, sequence: self.seq, log_time: stamp_ns, publish_time: stamp_ns };
+        self.writer.write_to_known_channel(&header, data).map_err(|e| anyhow!("writing {}: {e}", self.path.display()))
+    }
+
+    /// Records one sample of key `key`: its JSON form, its raw bytes, and for poses
+    /// a `foxglove.PoseInFrame`. Payloads that do not decode are kept raw only.
+    pub fn write_sample(&mut self, key: &str, payload: &[u8]) -> anyhow::Result<()> {
+        let Some(d) = decode_by_key(key, payload) else {
+            self.undecodable += 1;
+            let raw = self.channel(&format!("{RAW_PREFIX}{key}"), "postcard", None)?;
+            return self.put(raw, 0, payload);
+        };
+        let json = self.channel(key, "json", Some((&format!("rig.{}", d.type_name), "jsonschema", &d.schema)))?;
+        self.put(json, d.stamp_ns, &d.json)?;
+        let raw = self.channel(&format!("{RAW_PREFIX}{key}"), "postcard", Some((&format!("rig.{}.postcard", d.type_name), "", &String::new)))?;
+        self.put(raw, d.stamp_ns, payload)?;
+        if let Some(p) = d.pose {
+            let topic = format!("{key}/pose");
+            let ch = self.channel(&topic, "json", Some(("foxglove.PoseInFrame", "jsonschema", &|| POSE_SCHEMA.to_owned())))?;
+            self.put(ch, d.stamp_ns, &pose_json(d.stamp_ns, &p))?;
+        }
+        Ok(())
+    }
+
+    /// Records a message produced in this process.
+    pub fn write_message<M: Message>(&mut self, key: &str, msg: &M) -> anyhow::Result<()> {
+        self.write_sample(key, &proto::encode(msg))
+    }
+
+    /// Finishes the file (summary, index); it is valid only after this.
+    pub fn finish(mut self) -> anyhow::Result<u64> {
+        self.writer.finish().map_err(|e| anyhow!("finishing {}: {e}", self.path.display()))?;
+        if self.undecodable > 0 {
+            tracing::warn!(count = self.undecodable, "recorded undecodable payloads raw only");
+        }
+        Ok(self.messages)
+    }
+}
+
+/// The metadata of a run: its scenario (and the fuzzy files it names) as text, so a
+/// recording replays without the files it came from.
+pub fn run_metadata(scenario: &Path, kind: &str, extra: &[(&str, String)]) -> anyhow::Result<BTreeMap<String, String>> {
+    let text = std::fs::read_to_string(scenario).with_context(|| format!("reading {}", scenario.display()))?;
+    let mut m = BTreeMap::new();
+    m.insert("controller".to_owned(), kind.to_owned());
+    m.insert("scenario_path".to_owned(), scenario.display().to_string());
+    let value: toml::Value = toml::from_str(&text).with_context(|| format!("parsing {}", scenario.display()))?;
+    let base = scenario.parent().unwrap_or(Path::new("."));
+    for which in ["s1", "s2"] {
+        if let Some(rel) = value.get("controller").and_then(|c| c.get("fuzzy")).and_then(|f| f.get(which)).and_then(|v| v.as_str()) {
+            if let Ok(t) = std::fs::read_to_string(base.join(rel)) {
+                m.insert(format!("file:{rel}"), t);
+            }
+        }
+    }
+    m.insert("scenario".to_owned(), text);
+    for (k, v) in extra {
+        m.insert((*k).to_owned(), v.clone());
+    }
+    Ok(m)
+}
