@@ -4,6 +4,7 @@
 //! `tests/` use it directly.
 
 pub mod record;
+pub mod replay;
 pub mod run;
 pub mod summary;
 pub mod trace;

@@ -102,6 +102,24 @@ enum Cmd {
         #[command(flatten)]
         zenoh: rig_node::ZenohArgs,
     },
+    /// Record every message of a running rig's key space into an MCAP file, until
+    /// Ctrl-C (the file is finished and valid then).
+    Record {
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value = "wheelbot")]
+        robot: String,
+        #[command(flatten)]
+        zenoh: rig_node::ZenohArgs,
+    },
+    /// Feed the robot states of a recording (DIR/run.mcap) to the controller and check
+    /// that it reproduces the recorded wheel commands bit for bit.
+    Replay {
+        file: PathBuf,
+        /// Configure the controller from this scenario instead of the recorded one.
+        #[arg(long)]
+        scenario: Option<PathBuf>,
+    },
     /// Run the conventional and the fuzzy controller and print them side by side
     /// (DIR/conventional/, DIR/fuzzy/).
     Compare {
@@ -193,6 +211,36 @@ async fn dispatch(cli: Cli) -> anyhow::Result<()> {
             }
             println!("e-stop {} on {}", if release { "released" } else { "engaged" }, keys.estop());
             session.close().await.map_err(|e| anyhow::anyhow!("closing session: {e}"))?;
+        }
+        Cmd::Record { out, robot, zenoh } => {
+            let keys = proto::keys::Keys::new(&robot)?;
+            let session = rig_node::open_session(&zenoh).await?;
+            let sub = session.declare_subscriber(keys.all()).with(zenoh::handlers::FifoChannel::new(1 << 20)).await.map_err(|e| anyhow::anyhow!("subscribing to {}: {e}", keys.all()))?;
+            let meta = [("robot".to_owned(), robot.clone()), ("recorded_by".to_owned(), "rig record".to_owned())].into_iter().collect();
+            let mut sink = rig::record::McapSink::create(&out, meta)?;
+            eprintln!("rig: recording {} into {} (Ctrl-C to stop)", keys.all(), out.display());
+            let stop = rig_node::shutdown_signal();
+            tokio::pin!(stop);
+            loop {
+                tokio::select! {
+                    _ = &mut stop => break,
+                    s = sub.recv_async() => match s {
+                        Ok(s) => sink.write_sample(s.key_expr().as_str(), &s.payload().to_bytes())?,
+                        Err(_) => break,
+                    },
+                }
+            }
+            let n = sink.finish()?;
+            println!("wrote {n} messages to {}", out.display());
+            session.close().await.map_err(|e| anyhow::anyhow!("closing session: {e}"))?;
+        }
+        Cmd::Replay { file, scenario } => {
+            let r = rig::replay::replay(&file, scenario.as_deref())?;
+            match r.first_mismatch {
+                None if r.compared > 0 => println!("replayed {} states through the {} controller: all {} commands identical", r.states, r.controller, r.compared),
+                None => bail!("{} holds no state with a recorded command to compare", file.display()),
+                Some(m) => bail!("first mismatch at step {} (t = {} s): {} recorded {}, replayed {} ({} commands matched before it)", m.step, m.t_s, m.field, m.recorded, m.replayed, r.compared - 1),
+            }
         }
         Cmd::Compare { out, run } => {
             let conv = sim(ControllerKind::Conventional, &out.join("conventional"), &run).await?;

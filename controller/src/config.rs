@@ -115,6 +115,27 @@ impl ControllerConfig {
         Self::check(&raw, kind, schedule).map_err(|e| LoadError::Invalid(e.in_file(file)))
     }
 
+    /// Like [`ControllerConfig::load`], from texts: the scenario's, and the fuzzy
+    /// systems' by the path the scenario names them with (a recording keeps them so).
+    /// `origin` names where the texts came from in errors.
+    pub fn from_texts(origin: &Path, scenario: &str, kind: ControllerKind, fuzzy: impl Fn(&Path) -> Option<String>) -> Result<Self, LoadError> {
+        let parse_err = |source| LoadError::Parse { file: origin.to_owned(), source };
+        let raw: RawControllerFile = toml::from_str(scenario).map_err(parse_err)?;
+        let schedule = match kind {
+            ControllerKind::Fuzzy => {
+                let load = |rel: &Path| -> Result<Mamdani, LoadError> {
+                    let name = origin.join(rel);
+                    let text = fuzzy(rel).ok_or_else(|| LoadError::Read { file: name.clone(), source: std::io::Error::new(std::io::ErrorKind::NotFound, "not in the recording") })?;
+                    let cfg: FuzzyConfig = toml::from_str(&text).map_err(|source| LoadError::Parse { file: name.clone(), source })?;
+                    Mamdani::try_from(&cfg).map_err(|e| LoadError::Invalid(e.in_file(&name)))
+                };
+                Some((load(&raw.controller.fuzzy.s1)?, load(&raw.controller.fuzzy.s2)?))
+            }
+            _ => None,
+        };
+        Self::check(&raw, kind, schedule).map_err(|e| LoadError::Invalid(e.in_file(origin)))
+    }
+
     /// Stage two. `fuzzy` holds the two loaded systems when `kind` is fuzzy.
     pub fn check(raw: &RawControllerFile, kind: ControllerKind, fuzzy: Option<(Mamdani, Mamdani)>) -> Result<Self, ParamErrors> {
         let mut c = Checker::new();

@@ -1,0 +1,59 @@
+//! Recordings: run.mcap read by the Python `mcap` package (a reader the rig did not
+//! write), and `rig replay` as the regression check of the controller.
+
+mod common;
+
+use common::*;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+/// A Python with the `mcap` package: a venv under the target dir, made on first use.
+fn python_with_mcap() -> PathBuf {
+    let venv = Path::new(env!("CARGO_TARGET_TMPDIR")).join("py-mcap");
+    let python = venv.join("bin/python");
+    let ok = |p: &Path| Command::new(p).args(["-c", "import mcap"]).status().is_ok_and(|s| s.success());
+    if !ok(&python) {
+        let made = Command::new("python3").args(["-m", "venv"]).arg(&venv).status().expect("python3 runs");
+        assert!(made.success(), "python3 -m venv failed");
+        let pip = Command::new(venv.join("bin/pip")).args(["install", "--quiet", "mcap==1.6.0"]).status().expect("pip runs");
+        assert!(pip.success(), "pip install mcap failed");
+    }
+    assert!(ok(&python), "the venv has no mcap package");
+    python
+}
+
+#[test]
+fn python_mcap_reads_every_channel_and_message_of_a_run() {
+    let dir = scratch("mcap-python");
+    let scenario = scenario_with(&dir, &[("duration_s", "1.0")]);
+    run_ok(rig().args(["sim", "--controller", "fuzzy", "--scenario"]).arg(&scenario).arg("--out").arg(dir.join("run")));
+    let out = Command::new(python_with_mcap()).arg(repo().join("tests/mcap_check.py")).arg(dir.join("run/run.mcap")).output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{text}{}", String::from_utf8_lossy(&out.stderr));
+    for want in [
+        "rig/v1/wheelbot/state\tjson\trig.RobotState\tjsonschema\t1000",
+        "rig/v1/wheelbot/cmd/wheels\tjson\trig.WheelCommand\tjsonschema\t1000",
+        "rig/v1/wheelbot/telemetry/controller\tjson\trig.ControllerTelemetry\tjsonschema\t1000",
+        "rig/v1/wheelbot/state/pose\tjson\tfoxglove.PoseInFrame\tjsonschema\t1000",
+        "raw:rig/v1/wheelbot/cmd/wheels\tpostcard",
+        "metadata ['rig.run']",
+    ] {
+        assert!(text.contains(want), "missing {want:?} in:\n{text}");
+    }
+}
+
+#[test]
+fn replay_reproduces_a_recorded_run_and_a_changed_gain_fails_at_its_first_step() {
+    let dir = scratch("replay");
+    let out = dir.join("run");
+    run_ok(rig().args(["sim", "--controller", "conventional", "--out"]).arg(&out));
+    let file = out.join("run.mcap");
+    let ok = run_ok(rig().arg("replay").arg(&file));
+    assert!(ok.contains("replayed 5000 states through the conventional controller: all 5000 commands identical"), "{ok}");
+    // One gain changed by 10 %: the first command with non-zero estimates differs.
+    let changed = scenario_with(&dir, &[("k11", "5.5")]);
+    let fail = rig().arg("replay").arg(&file).arg("--scenario").arg(&changed).output().unwrap();
+    assert!(!fail.status.success(), "a changed gain must fail the replay");
+    let err = String::from_utf8_lossy(&fail.stderr);
+    assert!(err.contains("first mismatch at step 1 (t = 0.001 s): wheels.right_rad_s recorded"), "{err}");
+}
