@@ -5,6 +5,7 @@
 
 pub mod record;
 pub mod replay;
+pub mod report;
 pub mod run;
 pub mod summary;
 pub mod trace;

@@ -120,6 +120,14 @@ enum Cmd {
         #[arg(long)]
         scenario: Option<PathBuf>,
     },
+    /// Draw the paper's figures (Fig. 2–5, PNG and SVG) and a summary table from
+    /// recorded runs, side by side: `rig report runs/compare/conventional runs/compare/fuzzy`.
+    Report {
+        #[arg(required = true)]
+        dirs: Vec<PathBuf>,
+        #[arg(long, default_value = "runs/report")]
+        out: PathBuf,
+    },
     /// Run the conventional and the fuzzy controller and print them side by side
     /// (DIR/conventional/, DIR/fuzzy/).
     Compare {
@@ -153,6 +161,46 @@ fn main() -> std::process::ExitCode {
     }
 }
 
+/// Progress of a long run: a bar on a terminal, a plain line every 2 s otherwise.
+struct Progress {
+    bar: Option<indicatif::ProgressBar>,
+    name: String,
+    last_print: std::cell::Cell<Instant>,
+}
+
+impl Progress {
+    fn new(name: &str) -> Self {
+        use std::io::IsTerminal;
+        let bar = std::io::stderr().is_terminal().then(|| {
+            let b = indicatif::ProgressBar::new(0);
+            b.set_style(indicatif::ProgressStyle::with_template("{prefix} [{bar:40}] {pos}/{len} steps {elapsed}").expect("a valid template").progress_chars("=> "));
+            b.set_prefix(format!("rig: {name}"));
+            b
+        });
+        Self { bar, name: name.to_owned(), last_print: std::cell::Cell::new(Instant::now()) }
+    }
+
+    fn update(&self, done: u64, total: u64) {
+        match &self.bar {
+            Some(b) => {
+                b.set_length(total);
+                b.set_position(done);
+            }
+            None if self.last_print.get().elapsed() > Duration::from_secs(2) => {
+                eprintln!("rig: {}: step {done}/{total}", self.name);
+                self.last_print.set(Instant::now());
+            }
+            None => {}
+        }
+    }
+
+    fn finish(&self) {
+        if let Some(b) = &self.bar {
+            b.finish_and_clear();
+        }
+    }
+}
+
 async fn dispatch(cli: Cli) -> anyhow::Result<()> {
     match cli.cmd {
         Cmd::Sim { controller, out, run } => {
@@ -169,16 +217,11 @@ async fn dispatch(cli: Cli) -> anyhow::Result<()> {
             eprintln!("rig: {name}: HIL on {can}{} with {}, {} for {:.1} s", if virtual_drives { " (emulated drives)" } else { "" }, bridge_config.display(), scenario.display(), plant.timing.steps as f64 * plant.timing.control_period_s());
             let bin_dir = run::bin_dir(bin_dir.as_deref())?;
             let started = Instant::now();
-            let last_print = std::cell::Cell::new(Instant::now());
-            let progress = |done: u64, total: u64| {
-                if last_print.get().elapsed() > Duration::from_secs(2) {
-                    eprintln!("rig: {name}: step {done}/{total}");
-                    last_print.set(Instant::now());
-                }
-            };
+            let bar = Progress::new(name);
+            let progress = |done: u64, total: u64| bar.update(done, total);
             let bridge_text = std::fs::read_to_string(&bridge_config).with_context(|| format!("reading {}", bridge_config.display()))?;
             let meta = rig::record::run_metadata(&scenario, name, &[("clock", "realtime".into()), ("transport", format!("can:{can}")), ("robot", robot.clone()), ("bridge_config", bridge_text)])?;
-            let mut sink = rig::record::McapSink::create(&out.join("run.mcap"), meta)?;
+            let mut sink = rig::record::McapSink::create_deferred(&out.join("run.mcap"), meta)?;
             let rec = run::hil(run::HilLaunch {
                 scenario: &scenario,
                 bridge_config: &bridge_config,
@@ -193,6 +236,7 @@ async fn dispatch(cli: Cli) -> anyhow::Result<()> {
                 sink: Some(&mut sink),
             })
             .await?;
+            bar.finish();
             sink.finish()?;
             let info = Written { kind, scenario: &scenario, clock: "realtime", transport: &format!("can:{can}"), plant: &plant, controller_binary: bin_dir.join("controller") };
             let s = write_run(&out, &rec, started.elapsed().as_secs_f64(), &info, false)?;
@@ -242,6 +286,11 @@ async fn dispatch(cli: Cli) -> anyhow::Result<()> {
                 Some(m) => bail!("first mismatch at step {} (t = {} s): {} recorded {}, replayed {} ({} commands matched before it)", m.step, m.t_s, m.field, m.recorded, m.replayed, r.compared - 1),
             }
         }
+        Cmd::Report { dirs, out } => {
+            for f in rig::report::report(&dirs, &out)? {
+                println!("wrote {}", f.display());
+            }
+        }
         Cmd::Compare { out, run } => {
             let conv = sim(ControllerKind::Conventional, &out.join("conventional"), &run).await?;
             let fuzzy = sim(ControllerKind::Fuzzy, &out.join("fuzzy"), &run).await?;
@@ -262,18 +311,13 @@ async fn sim(kind: ControllerKind, out: &Path, args: &RunArgs) -> anyhow::Result
     let started = Instant::now();
     let clock = if args.realtime { "realtime" } else { "lockstep" };
     let meta = rig::record::run_metadata(&args.scenario, name, &[("clock", clock.into()), ("transport", if args.in_process { "in-process".into() } else { "zenoh".into() }), ("robot", args.robot.clone())])?;
-    let mut sink = rig::record::McapSink::create(&out.join("run.mcap"), meta)?;
+    let mut sink = rig::record::McapSink::create_deferred(&out.join("run.mcap"), meta)?;
     let rec = if args.in_process {
         run::in_process(&args.scenario, kind, Some(&mut sink))?
     } else {
-        let last_print = std::cell::Cell::new(Instant::now());
-        let progress = |done: u64, total: u64| {
-            if last_print.get().elapsed() > Duration::from_secs(2) {
-                eprintln!("rig: {name}: step {done}/{total}");
-                last_print.set(Instant::now());
-            }
-        };
-        run::multi_process(run::Launch {
+        let bar = Progress::new(name);
+        let progress = |done: u64, total: u64| bar.update(done, total);
+        let rec = run::multi_process(run::Launch {
             scenario: &args.scenario,
             kind,
             realtime: args.realtime,
@@ -284,7 +328,9 @@ async fn sim(kind: ControllerKind, out: &Path, args: &RunArgs) -> anyhow::Result
             progress: &progress,
             sink: Some(&mut sink),
         })
-        .await?
+        .await;
+        bar.finish();
+        rec?
     };
     sink.finish()?;
     let bin = match args.in_process {

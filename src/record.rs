@@ -67,9 +67,12 @@ fn pose_json(stamp_ns: u64, p: &proto::Pose) -> Vec<u8> {
     .expect("JSON serialises")
 }
 
-/// Writes an MCAP file as samples come.
+/// Writes an MCAP file as samples come, or (deferred) when the run is over.
 pub struct McapSink {
     path: PathBuf,
+    /// Deferred: samples kept in memory and written by [`McapSink::finish`], so a
+    /// real-time run does no encoding or compression while it runs.
+    pending: Option<Vec<(String, Vec<u8>)>>,
     writer: mcap::Writer<BufWriter<File>>,
     schemas: HashMap<String, u16>,
     channels: HashMap<String, u16>,
@@ -83,7 +86,15 @@ impl McapSink {
         let file = File::create(path).with_context(|| format!("creating {}", path.display()))?;
         let mut writer = mcap::WriteOptions::new().profile("rig").create(BufWriter::new(file)).map_err(|e| anyhow!("starting {}: {e}", path.display()))?;
         writer.write_metadata(&Metadata { name: RUN_METADATA.to_owned(), metadata }).map_err(|e| anyhow!("writing metadata: {e}"))?;
-        Ok(Self { path: path.to_owned(), writer, schemas: HashMap::new(), channels: HashMap::new(), seq: 0, messages: 0, undecodable: 0 })
+        Ok(Self { path: path.to_owned(), pending: None, writer, schemas: HashMap::new(), channels: HashMap::new(), seq: 0, messages: 0, undecodable: 0 })
+    }
+
+    /// Like [`McapSink::create`], but samples are only kept until [`McapSink::finish`]
+    /// (for runs of bounded length, where the recorder must not compete with the loop).
+    pub fn create_deferred(path: &Path, metadata: BTreeMap<String, String>) -> anyhow::Result<Self> {
+        let mut sink = Self::create(path, metadata)?;
+        sink.pending = Some(Vec::new());
+        Ok(sink)
     }
 
     /// The channel of `topic`, created on first use; `schema` is (name, encoding,
@@ -118,6 +129,10 @@ impl McapSink {
     /// Records one sample of key `key`: its JSON form, its raw bytes, and for poses
     /// a `foxglove.PoseInFrame`. Payloads that do not decode are kept raw only.
     pub fn write_sample(&mut self, key: &str, payload: &[u8]) -> anyhow::Result<()> {
+        if let Some(pending) = &mut self.pending {
+            pending.push((key.to_owned(), payload.to_vec()));
+            return Ok(());
+        }
         let Some(d) = decode_by_key(key, payload) else {
             self.undecodable += 1;
             let raw = self.channel(&format!("{RAW_PREFIX}{key}"), "postcard", None)?;
@@ -142,6 +157,9 @@ impl McapSink {
 
     /// Finishes the file (summary, index); it is valid only after this.
     pub fn finish(mut self) -> anyhow::Result<u64> {
+        for (key, payload) in self.pending.take().unwrap_or_default() {
+            self.write_sample(&key, &payload)?;
+        }
         self.writer.finish().map_err(|e| anyhow!("finishing {}: {e}", self.path.display()))?;
         if self.undecodable > 0 {
             tracing::warn!(count = self.undecodable, "recorded undecodable payloads raw only");

@@ -230,11 +230,10 @@ pub async fn multi_process(mut opts: Launch<'_>) -> anyhow::Result<Recorder> {
             match plant.exited() {
                 // A plant that finished may exit before the recorder has caught up
                 // with its last samples: keep draining for a while.
-                Some(status) if status.success() => {
-                    if plant_done.get_or_insert_with(Instant::now).elapsed() > Duration::from_secs(10) {
-                        bail!("plant-sim exited but its final status never arrived; its log:\n{}", plant.tail());
-                    }
+                Some(status) if status.success() && plant_done.get_or_insert_with(Instant::now).elapsed() > Duration::from_secs(10) => {
+                    bail!("plant-sim exited but its final status never arrived; its log:\n{}", plant.tail());
                 }
+                Some(status) if status.success() => {}
                 Some(status) => bail!("plant-sim failed during the run ({status}); its log:\n{}", plant.tail()),
                 None => {}
             }

@@ -5,7 +5,10 @@
 //! by any frame addressed to it, so a bridge that kept talking would hide a dead
 //! controller): set-points are sent only when a fresh, valid command arrives, and
 //!
-//! * no fresh command for `cmd_timeout` → both wheels to zero, then idle;
+//! * no fresh command for `cmd_timeout` → both wheels to zero, then idle (after
+//!   start-up the axes hold zero in closed loop until the first command, for at most
+//!   `startup_timeout`; only then, before any controller spoke, are zero set-points
+//!   repeated);
 //! * a stale command (answering a state published more than `max_command_age` ago), a
 //!   non-finite one, or one from an unexpected sender → dropped and counted;
 //! * a heartbeat missing for three periods or a drive error → every wheel stopped,
@@ -25,6 +28,9 @@ use kinematics::{rk4_step, Pose, WheelSpeeds};
 use nalgebra::Vector3;
 use proto::{AxisPhase, ClockKind, DriveStatus, Header, RobotState, Role, SenderId, WheelCommand};
 use std::collections::VecDeque;
+
+/// While armed (axes ready, no command yet), zero set-points are repeated this often.
+const HOLD_PERIOD_NS: u64 = 50_000_000;
 
 /// Why the wheels are stopped.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -84,6 +90,8 @@ pub struct Bridge {
     estop: bool,
     controller: Option<SenderId>,
     last_fresh_ns: Option<u64>,
+    armed_at_ns: u64,
+    next_hold_ns: u64,
     pose: Vector3<f64>,
     odom_wheels: WheelSpeeds,
     odom_at_ns: Option<u64>,
@@ -108,6 +116,8 @@ impl Bridge {
             estop: false,
             controller: None,
             last_fresh_ns: None,
+            armed_at_ns: 0,
+            next_hold_ns: 0,
             odom_wheels: WheelSpeeds::ZERO,
             odom_at_ns: None,
             state_seq: 0,
@@ -303,14 +313,29 @@ impl Bridge {
             Mode::Starting if self.wheels.iter().all(|w| w.axis.phase() == AxisPhase::Ready) => {
                 self.mode = Mode::Driving;
                 self.ever_ready = true;
-                // The command clock starts now: a controller gets its first states.
-                self.last_fresh_ns = Some(now_ns);
+                // Armed: holding zero in closed loop until the first fresh command (at
+                // most the start-up timeout); the command timeout runs from then on.
+                self.armed_at_ns = now_ns;
+                self.last_fresh_ns = None;
                 out.status = Some(self.status(now_ns));
             }
-            Mode::Driving if self.last_fresh_ns.is_some_and(|t| now_ns.saturating_sub(t) > self.cfg.cmd_timeout_ns) => {
+            Mode::Driving
+                if match self.last_fresh_ns {
+                    Some(t) => now_ns.saturating_sub(t) > self.cfg.cmd_timeout_ns,
+                    None => now_ns.saturating_sub(self.armed_at_ns) > self.cfg.startup_timeout_ns,
+                } =>
+            {
                 self.counters.timeouts += 1;
                 self.stop_all(StopReason::CommandTimeout, &mut out);
                 out.status = Some(self.status(now_ns));
+            }
+            // Armed and no controller heard yet: hold zero, keeping the drives' own
+            // watchdogs fed (there is no controller whose death this could hide).
+            Mode::Driving if self.last_fresh_ns.is_none() && now_ns >= self.next_hold_ns => {
+                self.next_hold_ns = now_ns + HOLD_PERIOD_NS;
+                for w in &mut self.wheels {
+                    out.frames.extend(w.axis.velocity(0.0));
+                }
             }
             _ => {}
         }

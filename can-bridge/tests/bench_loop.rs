@@ -149,6 +149,23 @@ fn command_timeout_sends_zero_then_idle_and_a_fresh_command_restarts() {
 }
 
 #[test]
+fn after_start_up_the_axes_wait_for_the_first_command_then_the_timeout_runs() {
+    let mut b = Bench::new();
+    b.until_driving();
+    // No controller yet: holding zero in closed loop, within the start-up timeout (3 s).
+    b.run_ms(1000);
+    assert_eq!(b.bridge.mode(), Mode::Driving);
+    b.drive_ms(100, 4.0, 4.0);
+    b.run_ms(150);
+    assert_eq!(b.bridge.mode(), Mode::Stopped(StopReason::CommandTimeout), "the command timeout runs once commands came");
+    // And an armed bridge that never hears a controller idles at the start-up timeout.
+    let mut b = Bench::new();
+    b.until_driving();
+    b.run_ms(3100);
+    assert_eq!(b.bridge.mode(), Mode::Stopped(StopReason::CommandTimeout));
+}
+
+#[test]
 fn stale_non_finite_and_foreign_commands_are_dropped() {
     let mut b = Bench::new();
     b.until_driving();

@@ -51,7 +51,7 @@ struct Loop {
 
 fn start_loop(dir: &Path, robot: &str, faults: &[&str]) -> Loop {
     let (bp, cp) = (free_port(), free_port());
-    let mut vd = vec!["--can".to_owned(), "vcan0".to_owned(), "--encoder-period-s".to_owned(), "0.01".to_owned()];
+    let mut vd = vec!["--can".to_owned(), "vcan0".to_owned(), "--encoder-period-s".to_owned(), "0.02".to_owned()];
     for f in faults {
         vd.extend(["--fault".to_owned(), (*f).to_owned()]);
     }
@@ -179,12 +179,13 @@ fn column(trace: &str, name: &str) -> Vec<f64> {
     lines.map(|l| l.split(',').nth(i).unwrap().parse().unwrap()).collect()
 }
 
-/// The paper scenario (at 100 Hz) through the CAN path against `rig sim`, with the same
+/// The paper scenario (at 50 Hz, `deploy/scenarios/paper-hil.toml`) through the CAN path against `rig sim`, with the same
 /// controller binary file, and the candump of the run decoded by an independent script.
 ///
 /// With Kanayama's law: the paper's adaptive fuzzy SMC has a delay margin of about
-/// 10 ms at 100 Hz (one extra period of delay makes it diverge in simulation), which a
-/// TCG guest's loop latency exceeds. Tolerance: the guest's hiccups (gaps of up to
+/// 10 ms (one extra period of delay makes it diverge in simulation at 100 Hz), which a
+/// TCG guest's loop latency exceeds. The bridge runs with `bench-vm.toml`, whose command
+/// timeouts ride out the guest's stalls (the safety tests above use `bench.toml`). Tolerance: the guest's hiccups (gaps of up to
 /// ~80 ms between states) slow the transient, so from 1.5 s on the HIL position error
 /// stays within 6 cm of the simulated one; the HIL run ends within 3 cm of the
 /// reference, the simulated one within 1 cm.
@@ -197,7 +198,7 @@ async fn the_paper_scenario_tracks_through_can_like_in_simulation() {
     let hil = dir.join("hil");
     let status = Command::new(&rig).current_dir(repo()).args(["sim", "--controller", "kanayama", "--scenario", "deploy/scenarios/paper-hil.toml", "--robot", "hil-sim", "--out"]).arg(&sim).status().unwrap();
     assert!(status.success());
-    let out = Command::new(&rig).current_dir(repo()).args(["hil", "--can", "vcan0", "--virtual-drives", "--controller", "kanayama", "--robot", "hil-can", "--out"]).arg(&hil).output().unwrap();
+    let out = Command::new(&rig).current_dir(repo()).args(["hil", "--can", "vcan0", "--virtual-drives", "--controller", "kanayama", "--robot", "hil-can", "--bridge-config", "deploy/can/bench-vm.toml", "--out"]).arg(&hil).output().unwrap();
     assert!(out.status.success(), "rig hil failed:\n{}", String::from_utf8_lossy(&out.stderr));
     // SAFETY: kill(2) on our own child.
     unsafe { libc::kill(candump.id() as i32, libc::SIGINT) };
@@ -211,7 +212,7 @@ async fn the_paper_scenario_tracks_through_can_like_in_simulation() {
     let err = |t: &str| column(t, "x_e").iter().zip(column(t, "y_e")).map(|(x, y)| x.hypot(y)).collect::<Vec<_>>();
     let (t_sim, e_sim) = (column(&ts, "t"), err(&ts));
     let (t_hil, e_hil) = (column(&th, "t"), err(&th));
-    assert!(t_hil.len() > 400, "only {} HIL rows", t_hil.len());
+    assert!(t_hil.len() > 200, "only {} HIL rows of 250", t_hil.len());
     let mut worst = 0.0f64;
     for (t, e) in t_hil.iter().zip(&e_hil) {
         if *t < 1.5 {
