@@ -10,13 +10,15 @@
 //! returns. [`odrive`] holds the CANSimple codec, [`virtual_drive`] the emulated
 //! ODrive axis of the `virtual-drive` binary.
 //!
-//! The binaries (`src/bin/`) own the sockets, Zenoh and the clock.
+//! The binaries (`src/bin/`) own the sockets, Zenoh and the clock; [`socketcan_io`]
+//! is their conversion to and from the `socketcan` crate's frames.
 
 pub mod bridge;
 pub mod config;
 pub mod driver;
 pub mod frame;
 pub mod odrive;
+pub mod socketcan_io;
 pub mod virtual_drive;
 
 pub use frame::Frame;

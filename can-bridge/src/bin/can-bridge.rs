@@ -6,12 +6,12 @@ use anyhow::{anyhow, Context};
 use can_bridge::bridge::{Bridge, Outputs};
 use can_bridge::config::BridgeConfig;
 use can_bridge::driver::{OdriveAxis, OdriveTiming};
-use can_bridge::Frame;
 use clap::Parser;
 use proto::{keys::Keys, DriveStatus, EStop, RobotState, Role, SenderId, WheelCommand};
 use rig_node::{monotonic_ns, open_session, shutdown_signal, Pub, Sub, ZenohArgs};
 use socketcan::tokio::CanSocket;
-use socketcan::{CanDataFrame, CanFrame, CanRemoteFrame, EmbeddedFrame, Id, SocketOptions, StandardId};
+use can_bridge::socketcan_io::{from_socketcan, to_socketcan};
+use socketcan::{CanFrame, SocketOptions};
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
@@ -34,24 +34,6 @@ struct Args {
     instance: Option<u32>,
     #[command(flatten)]
     zenoh: ZenohArgs,
-}
-
-fn to_frame(f: &CanFrame) -> Option<Frame> {
-    let Id::Standard(id) = f.id() else { return None };
-    match f {
-        CanFrame::Data(d) => Some(Frame::data(id.as_raw(), d.data())),
-        CanFrame::Remote(r) => Some(Frame::remote(id.as_raw(), r.dlc() as u8)),
-        CanFrame::Error(_) => None,
-    }
-}
-
-fn to_socketcan(f: &Frame) -> CanFrame {
-    let id = StandardId::new(f.id).expect("codec ids are 11-bit");
-    if f.rtr {
-        CanFrame::Remote(CanRemoteFrame::new_remote(id, f.len as usize).expect("dlc ≤ 8"))
-    } else {
-        CanFrame::Data(CanDataFrame::new(id, f.payload()).expect("≤ 8 bytes"))
-    }
 }
 
 struct Io {
@@ -147,7 +129,7 @@ async fn main() -> anyhow::Result<()> {
             _ = &mut shutdown => break,
             f = rx.recv() => match f {
                 Some(Ok(CanFrame::Error(e))) => { bridge.count_bus_error(); tracing::debug!(?e, "CAN error frame"); Outputs::default() }
-                Some(Ok(f)) => match to_frame(&f) { Some(f) => { tracing::trace!(id = f.id, data = ?f.payload(), "rx"); bridge.handle_frame(&f, monotonic_ns()) } None => Outputs::default() },
+                Some(Ok(f)) => match from_socketcan(&f) { Some(f) => { tracing::trace!(id = f.id, data = ?f.payload(), "rx"); bridge.handle_frame(&f, monotonic_ns()) } None => Outputs::default() },
                 Some(Err(e)) => { bridge.count_bus_error(); tracing::warn!(error = %e, "CAN read failed"); tokio::time::sleep(Duration::from_millis(10)).await; Outputs::default() }
                 None => break,
             },

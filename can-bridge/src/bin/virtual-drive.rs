@@ -3,11 +3,10 @@
 
 use anyhow::{bail, Context};
 use can_bridge::virtual_drive::{Fault, VirtualAxis, VirtualAxisParams};
-use can_bridge::Frame;
 use clap::Parser;
 use rig_node::{monotonic_ns, shutdown_signal};
 use socketcan::tokio::CanSocket;
-use socketcan::{CanDataFrame, CanFrame, CanRemoteFrame, EmbeddedFrame, Id, StandardId};
+use can_bridge::socketcan_io::{from_socketcan, to_socketcan};
 use std::time::Duration;
 
 /// Emulated ODrive axes (CANSimple) on a CAN interface.
@@ -67,24 +66,6 @@ fn parse_fault(s: &str) -> anyhow::Result<Scheduled> {
     Ok(Scheduled { node: node.parse().with_context(err)?, fault, at_s: at.parse().with_context(err)?, for_s: dur, done: false, cleared: false })
 }
 
-fn to_frame(f: &CanFrame) -> Option<Frame> {
-    let Id::Standard(id) = f.id() else { return None };
-    match f {
-        CanFrame::Data(d) => Some(Frame::data(id.as_raw(), d.data())),
-        CanFrame::Remote(r) => Some(Frame::remote(id.as_raw(), r.dlc() as u8)),
-        CanFrame::Error(_) => None,
-    }
-}
-
-fn to_socketcan(f: &Frame) -> CanFrame {
-    let id = StandardId::new(f.id).expect("11-bit");
-    if f.rtr {
-        CanFrame::Remote(CanRemoteFrame::new_remote(id, f.len as usize).expect("dlc"))
-    } else {
-        CanFrame::Data(CanDataFrame::new(id, f.payload()).expect("≤ 8 bytes"))
-    }
-}
-
 #[tokio::main]
 async fn main() -> anyhow::Result<()> {
     rig_node::init_tracing();
@@ -112,7 +93,7 @@ async fn main() -> anyhow::Result<()> {
             _ = &mut shutdown => break,
             f = socket.read_frame() => {
                 let f = f.context("reading CAN")?;
-                if let Some(f) = to_frame(&f) {
+                if let Some(f) = from_socketcan(&f) {
                     let now = monotonic_ns();
                     for a in &mut axes {
                         out.extend(a.handle_frame(&f, now));
