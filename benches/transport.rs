@@ -30,8 +30,16 @@ fn port() -> u16 {
 
 async fn pair() -> (zenoh::Session, zenoh::Session) {
     let p = port();
-    let a = rig_node::open_session(&ZenohArgs { listen: vec![format!("tcp/127.0.0.1:{p}")], ..Default::default() }).await.unwrap();
-    let b = rig_node::open_session(&ZenohArgs { listen: vec!["tcp/127.0.0.1:0".into()], connect: vec![format!("tcp/127.0.0.1:{p}")], ..Default::default() }).await.unwrap();
+    let a = rig_node::open_session(&ZenohArgs { listen: vec![format!("tcp/127.0.0.1:{p}")], ..Default::default() })
+        .await
+        .unwrap();
+    let b = rig_node::open_session(&ZenohArgs {
+        listen: vec!["tcp/127.0.0.1:0".into()],
+        connect: vec![format!("tcp/127.0.0.1:{p}")],
+        ..Default::default()
+    })
+    .await
+    .unwrap();
     tokio::time::sleep(Duration::from_millis(300)).await;
     (a, b)
 }
@@ -132,7 +140,10 @@ async fn realtime_rtt_us(ticks: u64) -> [f64; 4] {
     controller.abort();
     let st = sim.status(monotonic_ns(), false);
     let l = st.latency;
-    println!("{:<44} {} samples, {} late, {} missing of {ticks}", "  (real-time loop counters)", l.samples, st.late_commands, st.missing_commands);
+    println!(
+        "{:<44} {} samples, {} late, {} missing of {ticks}",
+        "  (real-time loop counters)", l.samples, st.late_commands, st.missing_commands
+    );
     [l.p50_ns as f64 / 1e3, l.p90_ns as f64 / 1e3, l.p99_ns as f64 / 1e3, l.max_ns as f64 / 1e3]
 }
 
@@ -140,7 +151,12 @@ async fn realtime_rtt_us(ticks: u64) -> [f64; 4] {
 async fn bare_ping_pong_us(samples: usize) -> [f64; 4] {
     let (a, b) = pair().await;
     let pong_sub = b.declare_subscriber("bench/ping").await.unwrap();
-    let pong_pub = b.declare_publisher("bench/pong").congestion_control(zenoh::qos::CongestionControl::Block).express(true).await.unwrap();
+    let pong_pub = b
+        .declare_publisher("bench/pong")
+        .congestion_control(zenoh::qos::CongestionControl::Block)
+        .express(true)
+        .await
+        .unwrap();
     let echo = tokio::spawn(async move {
         while let Ok(s) = pong_sub.recv_async().await {
             if pong_pub.put(s.payload().clone()).await.is_err() {
@@ -148,7 +164,12 @@ async fn bare_ping_pong_us(samples: usize) -> [f64; 4] {
             }
         }
     });
-    let ping_pub = a.declare_publisher("bench/ping").congestion_control(zenoh::qos::CongestionControl::Block).express(true).await.unwrap();
+    let ping_pub = a
+        .declare_publisher("bench/ping")
+        .congestion_control(zenoh::qos::CongestionControl::Block)
+        .express(true)
+        .await
+        .unwrap();
     let ping_sub = a.declare_subscriber("bench/pong").await.unwrap();
     tokio::time::sleep(Duration::from_millis(300)).await;
     let mut ticker = tokio::time::interval(Duration::from_millis(1));
@@ -186,8 +207,16 @@ fn main() {
     println!("{:<44} {ip_fuzzy:>10.0} steps/s", "in process, fuzzy");
     let z_conv = rt.block_on(zenoh_lockstep_steps_per_s(ControllerKind::Conventional));
     let z_fuzzy = rt.block_on(zenoh_lockstep_steps_per_s(ControllerKind::Fuzzy));
-    println!("{:<44} {z_conv:>10.0} steps/s  ({:.1}x slower than in process)", "zenoh, two sessions in one process, conv.", ip_conv / z_conv);
-    println!("{:<44} {z_fuzzy:>10.0} steps/s  ({:.1}x slower than in process)", "zenoh, two sessions in one process, fuzzy", ip_fuzzy / z_fuzzy);
+    println!(
+        "{:<44} {z_conv:>10.0} steps/s  ({:.1}x slower than in process)",
+        "zenoh, two sessions in one process, conv.",
+        ip_conv / z_conv
+    );
+    println!(
+        "{:<44} {z_fuzzy:>10.0} steps/s  ({:.1}x slower than in process)",
+        "zenoh, two sessions in one process, fuzzy",
+        ip_fuzzy / z_fuzzy
+    );
     match bin_dir() {
         Some(dir) => {
             let t = Instant::now();
@@ -207,18 +236,33 @@ fn main() {
                 }))
                 .unwrap();
             let rate = rec.states() as f64 / t.elapsed().as_secs_f64();
-            println!("{:<44} {rate:>10.0} steps/s  (whole run incl. process start-up)", "zenoh, plant-sim + controller processes");
+            println!(
+                "{:<44} {rate:>10.0} steps/s  (whole run incl. process start-up)",
+                "zenoh, plant-sim + controller processes"
+            );
             if let Some(s) = rec.status {
                 let l = s.latency;
-                print_pct("  lockstep command round trip (processes)", [l.p50_ns, l.p90_ns, l.p99_ns, l.max_ns].map(|v| v as f64 / 1e3));
+                print_pct(
+                    "  lockstep command round trip (processes)",
+                    [l.p50_ns, l.p90_ns, l.p99_ns, l.max_ns].map(|v| v as f64 / 1e3),
+                );
             }
         }
-        None => println!("{:<44} skipped: build the binaries first (cargo build --release --workspace)", "zenoh, plant-sim + controller processes"),
+        None => println!(
+            "{:<44} skipped: build the binaries first (cargo build --release --workspace)",
+            "zenoh, plant-sim + controller processes"
+        ),
     }
     println!("\n== real-time round trip at 1 kHz, 3000 samples each ==");
     let bare = rt.block_on(bare_ping_pong_us(3000));
     let rig = rt.block_on(realtime_rtt_us(3000));
     print_pct("bare zenoh ping-pong, 64 B", bare);
     print_pct("rig real-time loop (state → command)", rig);
-    println!("{:<44} p50 {:>6.2}x       p90 {:>6.2}x       p99 {:>6.2}x", "ratio rig / bare", rig[0] / bare[0], rig[1] / bare[1], rig[2] / bare[2]);
+    println!(
+        "{:<44} p50 {:>6.2}x       p90 {:>6.2}x       p99 {:>6.2}x",
+        "ratio rig / bare",
+        rig[0] / bare[0],
+        rig[1] / bare[1],
+        rig[2] / bare[2]
+    );
 }

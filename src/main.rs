@@ -9,10 +9,10 @@ use anyhow::{bail, Context};
 use clap::{Parser, Subcommand, ValueEnum};
 use plant_sim::PlantConfig;
 use proto::ControllerKind;
-use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant};
 use rig::summary::{self, RunInfo, Summary};
 use rig::{run, trace};
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
 enum Kind {
@@ -173,7 +173,11 @@ impl Progress {
         use std::io::IsTerminal;
         let bar = std::io::stderr().is_terminal().then(|| {
             let b = indicatif::ProgressBar::new(0);
-            b.set_style(indicatif::ProgressStyle::with_template("{prefix} [{bar:40}] {pos}/{len} steps {elapsed}").expect("a valid template").progress_chars("=> "));
+            b.set_style(
+                indicatif::ProgressStyle::with_template("{prefix} [{bar:40}] {pos}/{len} steps {elapsed}")
+                    .expect("a valid template")
+                    .progress_chars("=> "),
+            );
             b.set_prefix(format!("rig: {name}"));
             b
         });
@@ -214,13 +218,29 @@ async fn dispatch(cli: Cli) -> anyhow::Result<()> {
             let plant = PlantConfig::load(&scenario)?;
             can_bridge::config::BridgeConfig::load(&bridge_config)?;
             let name = run::kind_name(kind);
-            eprintln!("rig: {name}: HIL on {can}{} with {}, {} for {:.1} s", if virtual_drives { " (emulated drives)" } else { "" }, bridge_config.display(), scenario.display(), plant.timing.steps as f64 * plant.timing.control_period_s());
+            eprintln!(
+                "rig: {name}: HIL on {can}{} with {}, {} for {:.1} s",
+                if virtual_drives { " (emulated drives)" } else { "" },
+                bridge_config.display(),
+                scenario.display(),
+                plant.timing.steps as f64 * plant.timing.control_period_s()
+            );
             let bin_dir = run::bin_dir(bin_dir.as_deref())?;
             let started = Instant::now();
             let bar = Progress::new(name);
             let progress = |done: u64, total: u64| bar.update(done, total);
-            let bridge_text = std::fs::read_to_string(&bridge_config).with_context(|| format!("reading {}", bridge_config.display()))?;
-            let meta = rig::record::run_metadata(&scenario, name, &[("clock", "realtime".into()), ("transport", format!("can:{can}")), ("robot", robot.clone()), ("bridge_config", bridge_text)])?;
+            let bridge_text = std::fs::read_to_string(&bridge_config)
+                .with_context(|| format!("reading {}", bridge_config.display()))?;
+            let meta = rig::record::run_metadata(
+                &scenario,
+                name,
+                &[
+                    ("clock", "realtime".into()),
+                    ("transport", format!("can:{can}")),
+                    ("robot", robot.clone()),
+                    ("bridge_config", bridge_text),
+                ],
+            )?;
             let mut sink = rig::record::McapSink::create_deferred(&out.join("run.mcap"), meta)?;
             let rec = run::hil(run::HilLaunch {
                 scenario: &scenario,
@@ -238,7 +258,14 @@ async fn dispatch(cli: Cli) -> anyhow::Result<()> {
             .await?;
             bar.finish();
             sink.finish()?;
-            let info = Written { kind, scenario: &scenario, clock: "realtime", transport: &format!("can:{can}"), plant: &plant, controller_binary: bin_dir.join("controller") };
+            let info = Written {
+                kind,
+                scenario: &scenario,
+                clock: "realtime",
+                transport: &format!("can:{can}"),
+                plant: &plant,
+                controller_binary: bin_dir.join("controller"),
+            };
             let s = write_run(&out, &rec, started.elapsed().as_secs_f64(), &info, false)?;
             print!("{}", summary::table(&[&s]));
             println!("wrote {}/trace.csv and {}/summary.json", out.display(), out.display());
@@ -249,7 +276,12 @@ async fn dispatch(cli: Cli) -> anyhow::Result<()> {
             let estop: rig_node::Pub<proto::EStop> = rig_node::Pub::declare(&session, keys.estop()).await?;
             // Repeated for a second: peers may still be discovering this session.
             for seq in 0..10 {
-                let header = proto::Header { seq, stamp_ns: rig_node::monotonic_ns(), clock: proto::ClockKind::Monotonic, sender: proto::SenderId { role: proto::Role::Tool, instance: std::process::id() } };
+                let header = proto::Header {
+                    seq,
+                    stamp_ns: rig_node::monotonic_ns(),
+                    clock: proto::ClockKind::Monotonic,
+                    sender: proto::SenderId { role: proto::Role::Tool, instance: std::process::id() },
+                };
                 estop.put(&proto::EStop { header, engaged: !release }).await?;
                 tokio::time::sleep(Duration::from_millis(100)).await;
             }
@@ -259,8 +291,14 @@ async fn dispatch(cli: Cli) -> anyhow::Result<()> {
         Cmd::Record { out, robot, zenoh } => {
             let keys = proto::keys::Keys::new(&robot)?;
             let session = rig_node::open_session(&zenoh).await?;
-            let sub = session.declare_subscriber(keys.all()).with(zenoh::handlers::FifoChannel::new(1 << 20)).await.map_err(|e| anyhow::anyhow!("subscribing to {}: {e}", keys.all()))?;
-            let meta = [("robot".to_owned(), robot.clone()), ("recorded_by".to_owned(), "rig record".to_owned())].into_iter().collect();
+            let sub = session
+                .declare_subscriber(keys.all())
+                .with(zenoh::handlers::FifoChannel::new(1 << 20))
+                .await
+                .map_err(|e| anyhow::anyhow!("subscribing to {}: {e}", keys.all()))?;
+            let meta = [("robot".to_owned(), robot.clone()), ("recorded_by".to_owned(), "rig record".to_owned())]
+                .into_iter()
+                .collect();
             let mut sink = rig::record::McapSink::create(&out, meta)?;
             eprintln!("rig: recording {} into {} (Ctrl-C to stop)", keys.all(), out.display());
             let stop = rig_node::shutdown_signal();
@@ -281,9 +319,20 @@ async fn dispatch(cli: Cli) -> anyhow::Result<()> {
         Cmd::Replay { file, scenario } => {
             let r = rig::replay::replay(&file, scenario.as_deref())?;
             match r.first_mismatch {
-                None if r.compared > 0 => println!("replayed {} states through the {} controller: all {} commands identical", r.states, r.controller, r.compared),
+                None if r.compared > 0 => println!(
+                    "replayed {} states through the {} controller: all {} commands identical",
+                    r.states, r.controller, r.compared
+                ),
                 None => bail!("{} holds no state with a recorded command to compare", file.display()),
-                Some(m) => bail!("first mismatch at step {} (t = {} s): {} recorded {}, replayed {} ({} commands matched before it)", m.step, m.t_s, m.field, m.recorded, m.replayed, r.compared - 1),
+                Some(m) => bail!(
+                    "first mismatch at step {} (t = {} s): {} recorded {}, replayed {} ({} commands matched before it)",
+                    m.step,
+                    m.t_s,
+                    m.field,
+                    m.recorded,
+                    m.replayed,
+                    r.compared - 1
+                ),
             }
         }
         Cmd::Report { dirs, out } => {
@@ -307,10 +356,23 @@ async fn sim(kind: ControllerKind, out: &Path, args: &RunArgs) -> anyhow::Result
     let plant = PlantConfig::load(&args.scenario)?;
     controller::ControllerConfig::load(&args.scenario, kind)?;
     let name = run::kind_name(kind);
-    eprintln!("rig: {name}: {} steps of {}{}", plant.timing.steps, args.scenario.display(), if args.realtime { " in real time" } else { "" });
+    eprintln!(
+        "rig: {name}: {} steps of {}{}",
+        plant.timing.steps,
+        args.scenario.display(),
+        if args.realtime { " in real time" } else { "" }
+    );
     let started = Instant::now();
     let clock = if args.realtime { "realtime" } else { "lockstep" };
-    let meta = rig::record::run_metadata(&args.scenario, name, &[("clock", clock.into()), ("transport", if args.in_process { "in-process".into() } else { "zenoh".into() }), ("robot", args.robot.clone())])?;
+    let meta = rig::record::run_metadata(
+        &args.scenario,
+        name,
+        &[
+            ("clock", clock.into()),
+            ("transport", if args.in_process { "in-process".into() } else { "zenoh".into() }),
+            ("robot", args.robot.clone()),
+        ],
+    )?;
     let mut sink = rig::record::McapSink::create_deferred(&out.join("run.mcap"), meta)?;
     let rec = if args.in_process {
         run::in_process(&args.scenario, kind, Some(&mut sink))?
@@ -360,7 +422,13 @@ struct Written<'a> {
 
 /// Writes DIR/trace.csv and DIR/summary.json of a recorded run. `complete`: every
 /// step must be there (lockstep).
-fn write_run(out: &Path, rec: &trace::Recorder, wall_time_s: f64, w: &Written<'_>, complete: bool) -> anyhow::Result<Summary> {
+fn write_run(
+    out: &Path,
+    rec: &trace::Recorder,
+    wall_time_s: f64,
+    w: &Written<'_>,
+    complete: bool,
+) -> anyhow::Result<Summary> {
     let (rows, gaps) = rec.rows();
     if rows.is_empty() {
         bail!("the run recorded no complete step");
@@ -387,6 +455,7 @@ fn write_run(out: &Path, rec: &trace::Recorder, wall_time_s: f64, w: &Written<'_
         },
     );
     let json_path = out.join("summary.json");
-    std::fs::write(&json_path, serde_json::to_string_pretty(&summary)? + "\n").with_context(|| format!("writing {}", json_path.display()))?;
+    std::fs::write(&json_path, serde_json::to_string_pretty(&summary)? + "\n")
+        .with_context(|| format!("writing {}", json_path.display()))?;
     Ok(summary)
 }

@@ -7,7 +7,9 @@
 
 use anyhow::{anyhow, Context};
 use mcap::records::{MessageHeader, Metadata};
-use proto::{ControllerTelemetry, DriveStatus, EStop, Message, Reference, RobotState, SimControl, SimStatus, WheelCommand};
+use proto::{
+    ControllerTelemetry, DriveStatus, EStop, Message, Reference, RobotState, SimControl, SimStatus, WheelCommand,
+};
 use schemars::JsonSchema;
 use serde::Serialize;
 use std::collections::{BTreeMap, HashMap};
@@ -36,9 +38,18 @@ fn schema_of<M: JsonSchema>() -> String {
     serde_json::to_string(&generator.into_root_schema_for::<M>()).expect("a schema serialises")
 }
 
-fn decoded<M: Message + Serialize + JsonSchema>(bytes: &[u8], pose: impl Fn(&M) -> Option<proto::Pose>) -> Option<Decoded> {
+fn decoded<M: Message + Serialize + JsonSchema>(
+    bytes: &[u8],
+    pose: impl Fn(&M) -> Option<proto::Pose>,
+) -> Option<Decoded> {
     let m = proto::decode::<M>(bytes).ok()?;
-    Some(Decoded { type_name: M::NAME, schema: schema_of::<M>, json: serde_json::to_vec(&m).ok()?, stamp_ns: m.header().stamp_ns, pose: pose(&m) })
+    Some(Decoded {
+        type_name: M::NAME,
+        schema: schema_of::<M>,
+        json: serde_json::to_vec(&m).ok()?,
+        stamp_ns: m.header().stamp_ns,
+        pose: pose(&m),
+    })
 }
 
 /// Decodes a payload by the key it came on (the part after `rig/v1/<robot>/`).
@@ -84,9 +95,23 @@ pub struct McapSink {
 impl McapSink {
     pub fn create(path: &Path, metadata: BTreeMap<String, String>) -> anyhow::Result<Self> {
         let file = File::create(path).with_context(|| format!("creating {}", path.display()))?;
-        let mut writer = mcap::WriteOptions::new().profile("rig").create(BufWriter::new(file)).map_err(|e| anyhow!("starting {}: {e}", path.display()))?;
-        writer.write_metadata(&Metadata { name: RUN_METADATA.to_owned(), metadata }).map_err(|e| anyhow!("writing metadata: {e}"))?;
-        Ok(Self { path: path.to_owned(), pending: None, writer, schemas: HashMap::new(), channels: HashMap::new(), seq: 0, messages: 0, undecodable: 0 })
+        let mut writer = mcap::WriteOptions::new()
+            .profile("rig")
+            .create(BufWriter::new(file))
+            .map_err(|e| anyhow!("starting {}: {e}", path.display()))?;
+        writer
+            .write_metadata(&Metadata { name: RUN_METADATA.to_owned(), metadata })
+            .map_err(|e| anyhow!("writing metadata: {e}"))?;
+        Ok(Self {
+            path: path.to_owned(),
+            pending: None,
+            writer,
+            schemas: HashMap::new(),
+            channels: HashMap::new(),
+            seq: 0,
+            messages: 0,
+            undecodable: 0,
+        })
     }
 
     /// Like [`McapSink::create`], but samples are only kept until [`McapSink::finish`]
@@ -99,7 +124,12 @@ impl McapSink {
 
     /// The channel of `topic`, created on first use; `schema` is (name, encoding,
     /// a function making the schema text) and is only called then.
-    fn channel(&mut self, topic: &str, encoding: &str, schema: Option<(&str, &str, &dyn Fn() -> String)>) -> anyhow::Result<u16> {
+    fn channel(
+        &mut self,
+        topic: &str,
+        encoding: &str,
+        schema: Option<(&str, &str, &dyn Fn() -> String)>,
+    ) -> anyhow::Result<u16> {
         if let Some(&id) = self.channels.get(topic) {
             return Ok(id);
         }
@@ -108,13 +138,19 @@ impl McapSink {
             Some((name, enc, data)) => match self.schemas.get(name) {
                 Some(&id) => id,
                 None => {
-                    let id = self.writer.add_schema(name, enc, data().as_bytes()).map_err(|e| anyhow!("adding schema {name}: {e}"))?;
+                    let id = self
+                        .writer
+                        .add_schema(name, enc, data().as_bytes())
+                        .map_err(|e| anyhow!("adding schema {name}: {e}"))?;
                     self.schemas.insert(name.to_owned(), id);
                     id
                 }
             },
         };
-        let id = self.writer.add_channel(schema_id, topic, encoding, &BTreeMap::new()).map_err(|e| anyhow!("adding channel {topic}: {e}"))?;
+        let id = self
+            .writer
+            .add_channel(schema_id, topic, encoding, &BTreeMap::new())
+            .map_err(|e| anyhow!("adding channel {topic}: {e}"))?;
         self.channels.insert(topic.to_owned(), id);
         Ok(id)
     }
@@ -140,11 +176,16 @@ impl McapSink {
         };
         let json = self.channel(key, "json", Some((&format!("rig.{}", d.type_name), "jsonschema", &d.schema)))?;
         self.put(json, d.stamp_ns, &d.json)?;
-        let raw = self.channel(&format!("{RAW_PREFIX}{key}"), "postcard", Some((&format!("rig.{}.postcard", d.type_name), "", &String::new)))?;
+        let raw = self.channel(
+            &format!("{RAW_PREFIX}{key}"),
+            "postcard",
+            Some((&format!("rig.{}.postcard", d.type_name), "", &String::new)),
+        )?;
         self.put(raw, d.stamp_ns, payload)?;
         if let Some(p) = d.pose {
             let topic = format!("{key}/pose");
-            let ch = self.channel(&topic, "json", Some(("foxglove.PoseInFrame", "jsonschema", &|| POSE_SCHEMA.to_owned())))?;
+            let ch =
+                self.channel(&topic, "json", Some(("foxglove.PoseInFrame", "jsonschema", &|| POSE_SCHEMA.to_owned())))?;
             self.put(ch, d.stamp_ns, &pose_json(d.stamp_ns, &p))?;
         }
         Ok(())
@@ -178,7 +219,9 @@ pub fn run_metadata(scenario: &Path, kind: &str, extra: &[(&str, String)]) -> an
     let value: toml::Value = toml::from_str(&text).with_context(|| format!("parsing {}", scenario.display()))?;
     let base = scenario.parent().unwrap_or(Path::new("."));
     for which in ["s1", "s2"] {
-        if let Some(rel) = value.get("controller").and_then(|c| c.get("fuzzy")).and_then(|f| f.get(which)).and_then(|v| v.as_str()) {
+        if let Some(rel) =
+            value.get("controller").and_then(|c| c.get("fuzzy")).and_then(|f| f.get(which)).and_then(|v| v.as_str())
+        {
             if let Ok(t) = std::fs::read_to_string(base.join(rel)) {
                 m.insert(format!("file:{rel}"), t);
             }

@@ -60,7 +60,9 @@ fn diff(rec: &WheelCommand, rep: &WheelCommand) -> Option<(&'static str, String,
 pub fn replay(file: &Path, scenario: Option<&Path>) -> anyhow::Result<ReplayReport> {
     let bytes = std::fs::read(file).with_context(|| format!("reading {}", file.display()))?;
     let mut meta: Option<BTreeMap<String, String>> = None;
-    for record in mcap::read::LinearReader::new(&bytes).map_err(|e| anyhow!("{}: not an MCAP file: {e}", file.display()))? {
+    for record in
+        mcap::read::LinearReader::new(&bytes).map_err(|e| anyhow!("{}: not an MCAP file: {e}", file.display()))?
+    {
         if let mcap::records::Record::Metadata(m) = record.map_err(|e| anyhow!("{}: {e}", file.display()))? {
             if m.name == RUN_METADATA {
                 meta = Some(m.metadata);
@@ -72,7 +74,9 @@ pub fn replay(file: &Path, scenario: Option<&Path>) -> anyhow::Result<ReplayRepo
     let kind = kind_of(get("controller")?)?;
     let config = match scenario {
         Some(p) => ControllerConfig::load(p, kind)?,
-        None => ControllerConfig::from_texts(&file.join("scenario"), get("scenario")?, kind, |rel| meta.get(&format!("file:{}", rel.display())).cloned())?,
+        None => ControllerConfig::from_texts(&file.join("scenario"), get("scenario")?, kind, |rel| {
+            meta.get(&format!("file:{}", rel.display())).cloned()
+        })?,
     };
 
     let mut states: Vec<RobotState> = Vec::new();
@@ -90,9 +94,18 @@ pub fn replay(file: &Path, scenario: Option<&Path>) -> anyhow::Result<ReplayRepo
             }
         }
     }
-    let sender = commands.values().next().map(|c| c.header.sender).ok_or_else(|| anyhow!("{} holds no wheel command", file.display()))?;
+    let sender = commands
+        .values()
+        .next()
+        .map(|c| c.header.sender)
+        .ok_or_else(|| anyhow!("{} holds no wheel command", file.display()))?;
     let mut control = ControlLoop::new(&config, sender);
-    let mut report = ReplayReport { controller: get("controller")?.clone(), states: states.len() as u64, compared: 0, first_mismatch: None };
+    let mut report = ReplayReport {
+        controller: get("controller")?.clone(),
+        states: states.len() as u64,
+        compared: 0,
+        first_mismatch: None,
+    };
     for state in &states {
         let recorded = commands.get(&state.header.seq);
         // The controller stamps real-time outputs with its clock: give it the recorded one.
@@ -101,7 +114,8 @@ pub fn replay(file: &Path, scenario: Option<&Path>) -> anyhow::Result<ReplayRepo
         let Some(recorded) = recorded else { continue };
         report.compared += 1;
         if let Some((field, rec, rep)) = diff(recorded, &out.command) {
-            report.first_mismatch = Some(Mismatch { step: state.header.seq, t_s: out.telemetry.t_s, field, recorded: rec, replayed: rep });
+            report.first_mismatch =
+                Some(Mismatch { step: state.header.seq, t_s: out.telemetry.t_s, field, recorded: rec, replayed: rep });
             break;
         }
     }

@@ -29,28 +29,43 @@ impl Run {
         let trace = dir.join("trace.csv");
         let text = std::fs::read_to_string(&trace).with_context(|| format!("reading {}", trace.display()))?;
         let mut lines = text.lines();
-        let header: Vec<String> = lines.next().ok_or_else(|| anyhow!("{} is empty", trace.display()))?.split(',').map(str::to_owned).collect();
+        let header: Vec<String> = lines
+            .next()
+            .ok_or_else(|| anyhow!("{} is empty", trace.display()))?
+            .split(',')
+            .map(str::to_owned)
+            .collect();
         let mut cols: Vec<Vec<f64>> = vec![Vec::new(); header.len()];
         for (n, line) in lines.enumerate() {
             for (i, v) in line.split(',').enumerate() {
-                let v: f64 = v.parse().map_err(|_| anyhow!("{} line {}: {v:?} is not a number", trace.display(), n + 2))?;
+                let v: f64 =
+                    v.parse().map_err(|_| anyhow!("{} line {}: {v:?} is not a number", trace.display(), n + 2))?;
                 cols.get_mut(i).ok_or_else(|| anyhow!("{} line {}: too many fields", trace.display(), n + 2))?.push(v);
             }
         }
         let summary_path = dir.join("summary.json");
-        let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&summary_path).with_context(|| format!("reading {}", summary_path.display()))?)
-            .with_context(|| format!("parsing {}", summary_path.display()))?;
+        let summary: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(&summary_path).with_context(|| format!("reading {}", summary_path.display()))?,
+        )
+        .with_context(|| format!("parsing {}", summary_path.display()))?;
         let label = summary["controller"].as_str().map(str::to_owned).unwrap_or_else(|| dir.display().to_string());
         Ok(Run { label, dir: dir.to_owned(), columns: header.into_iter().zip(cols).collect(), summary })
     }
 
     pub fn col(&self, name: &str) -> anyhow::Result<&[f64]> {
-        self.columns.iter().find(|(n, _)| n == name).map(|(_, v)| v.as_slice()).ok_or_else(|| anyhow!("{}: no column {name}", self.dir.display()))
+        self.columns
+            .iter()
+            .find(|(n, _)| n == name)
+            .map(|(_, v)| v.as_slice())
+            .ok_or_else(|| anyhow!("{}: no column {name}", self.dir.display()))
     }
 }
 
 fn range(series: &[&[f64]]) -> (f64, f64) {
-    let (lo, hi) = series.iter().flat_map(|s| s.iter()).fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &v| (lo.min(v), hi.max(v)));
+    let (lo, hi) = series
+        .iter()
+        .flat_map(|s| s.iter())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &v| (lo.min(v), hi.max(v)));
     let pad = ((hi - lo) * 0.05).max(1e-3);
     (lo - pad, hi + pad)
 }
@@ -58,7 +73,15 @@ fn range(series: &[&[f64]]) -> (f64, f64) {
 type Series<'a> = (&'a str, &'a [f64], &'a [f64], RGBColor, bool);
 
 /// One panel: named (x, y) series, solid or dashed.
-fn panel<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, title: &str, x_label: &str, y_label: &str, series: &[Series<'_>], equal_axes: bool, legend: SeriesLabelPosition) -> anyhow::Result<()>
+fn panel<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    series: &[Series<'_>],
+    equal_axes: bool,
+    legend: SeriesLabelPosition,
+) -> anyhow::Result<()>
 where
     DB::ErrorType: 'static,
 {
@@ -77,7 +100,14 @@ where
         .y_label_area_size(62)
         .build_cartesian_2d(x0..x1, y0..y1)
         .map_err(|e| anyhow!("{e}"))?;
-    chart.configure_mesh().x_desc(x_label).y_desc(y_label).label_style(("sans-serif", 15)).axis_desc_style(("sans-serif", 17)).draw().map_err(|e| anyhow!("{e}"))?;
+    chart
+        .configure_mesh()
+        .x_desc(x_label)
+        .y_desc(y_label)
+        .label_style(("sans-serif", 15))
+        .axis_desc_style(("sans-serif", 17))
+        .draw()
+        .map_err(|e| anyhow!("{e}"))?;
     for &(name, x, y, color, dashed) in series {
         let points = x.iter().copied().zip(y.iter().copied());
         let style = ShapeStyle { color: color.to_rgba(), filled: false, stroke_width: 2 };
@@ -86,7 +116,10 @@ where
         } else {
             chart.draw_series(LineSeries::new(points, style))
         };
-        drawn.map_err(|e| anyhow!("{e}"))?.label(name).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 22, y)], style));
+        drawn
+            .map_err(|e| anyhow!("{e}"))?
+            .label(name)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 22, y)], style));
     }
     chart
         .configure_series_labels()
@@ -115,28 +148,64 @@ where
         let t = run.col("t")?;
         let l = &run.label;
         match which {
-            2 => panel(area, &format!("Fig. 2 — tracking errors ({l})"), "t [s]", "error [m], [rad]", &[
-                ("x_e [m]", t, run.col("x_e")?, BLUE_, false),
-                ("y_e [m]", t, run.col("y_e")?, ORANGE_, false),
-                ("θ_e [rad]", t, run.col("theta_e")?, GREEN_, false),
-            ], false, SeriesLabelPosition::UpperRight)?,
-            3 => panel(area, &format!("Fig. 3 — path of P ({l})"), "x [m]", "y [m]", &[
-                ("reference", run.col("x_r")?, run.col("y_r")?, GREY_, true),
-                ("actual", run.col("x")?, run.col("y")?, BLUE_, false),
-            ], true, SeriesLabelPosition::UpperRight)?,
-            4 => panel(area, &format!("Fig. 4 — wheel angular speeds ({l})"), "t [s]", "ω [rad/s]", &[
-                ("ω1 (right)", t, run.col("omega_1")?, BLUE_, false),
-                ("ω2 (left)", t, run.col("omega_2")?, ORANGE_, false),
-            ], false, SeriesLabelPosition::UpperRight)?,
+            2 => panel(
+                area,
+                &format!("Fig. 2 — tracking errors ({l})"),
+                "t [s]",
+                "error [m], [rad]",
+                &[
+                    ("x_e [m]", t, run.col("x_e")?, BLUE_, false),
+                    ("y_e [m]", t, run.col("y_e")?, ORANGE_, false),
+                    ("θ_e [rad]", t, run.col("theta_e")?, GREEN_, false),
+                ],
+                false,
+                SeriesLabelPosition::UpperRight,
+            )?,
+            3 => panel(
+                area,
+                &format!("Fig. 3 — path of P ({l})"),
+                "x [m]",
+                "y [m]",
+                &[
+                    ("reference", run.col("x_r")?, run.col("y_r")?, GREY_, true),
+                    ("actual", run.col("x")?, run.col("y")?, BLUE_, false),
+                ],
+                true,
+                SeriesLabelPosition::UpperRight,
+            )?,
+            4 => panel(
+                area,
+                &format!("Fig. 4 — wheel angular speeds ({l})"),
+                "t [s]",
+                "ω [rad/s]",
+                &[
+                    ("ω1 (right)", t, run.col("omega_1")?, BLUE_, false),
+                    ("ω2 (left)", t, run.col("omega_2")?, ORANGE_, false),
+                ],
+                false,
+                SeriesLabelPosition::UpperRight,
+            )?,
             _ => {
-                let truth = |i: usize| run.summary["beta_true"][i].as_f64().ok_or_else(|| anyhow!("{}: summary.json has no beta_true", run.dir.display()));
+                let truth = |i: usize| {
+                    run.summary["beta_true"][i]
+                        .as_f64()
+                        .ok_or_else(|| anyhow!("{}: summary.json has no beta_true", run.dir.display()))
+                };
                 let (b1, b2) = (vec![truth(0)?; t.len()], vec![truth(1)?; t.len()]);
-                panel(area, &format!("Fig. 5 — parameter estimates ({l})"), "t [s]", "β [1/m], [-]", &[
-                    ("estimate of β1", t, run.col("beta1_hat")?, BLUE_, false),
-                    ("estimate of β2", t, run.col("beta2_hat")?, ORANGE_, false),
-                    ("true β1 = 1/r", t, &b1, BLUE_, true),
-                    ("true β2 = R/r", t, &b2, ORANGE_, true),
-                ], false, SeriesLabelPosition::LowerRight)?
+                panel(
+                    area,
+                    &format!("Fig. 5 — parameter estimates ({l})"),
+                    "t [s]",
+                    "β [1/m], [-]",
+                    &[
+                        ("estimate of β1", t, run.col("beta1_hat")?, BLUE_, false),
+                        ("estimate of β2", t, run.col("beta2_hat")?, ORANGE_, false),
+                        ("true β1 = 1/r", t, &b1, BLUE_, true),
+                        ("true β2 = R/r", t, &b2, ORANGE_, true),
+                    ],
+                    false,
+                    SeriesLabelPosition::LowerRight,
+                )?
             }
         }
     }
@@ -175,16 +244,19 @@ pub fn report(dirs: &[PathBuf], out: &Path) -> anyhow::Result<Vec<PathBuf>> {
     if dirs.is_empty() {
         bail!("no run directory given");
     }
-    plotters::style::register_font("sans-serif", FontStyle::Normal, FONT).map_err(|_| anyhow!("the embedded font does not load"))?;
+    plotters::style::register_font("sans-serif", FontStyle::Normal, FONT)
+        .map_err(|_| anyhow!("the embedded font does not load"))?;
     let runs = dirs.iter().map(|d| Run::load(d)).collect::<anyhow::Result<Vec<_>>>()?;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let size = (720 * runs.len() as u32, 520);
     let mut written = Vec::new();
     for (which, name) in [(2u8, "fig2_errors"), (3, "fig3_path"), (4, "fig4_wheel_speeds"), (5, "fig5_estimates")] {
         let png = out.join(format!("{name}.png"));
-        figure(BitMapBackend::new(&png, size).into_drawing_area(), which, &runs).with_context(|| format!("drawing {}", png.display()))?;
+        figure(BitMapBackend::new(&png, size).into_drawing_area(), which, &runs)
+            .with_context(|| format!("drawing {}", png.display()))?;
         let svg = out.join(format!("{name}.svg"));
-        figure(SVGBackend::new(&svg, size).into_drawing_area(), which, &runs).with_context(|| format!("drawing {}", svg.display()))?;
+        figure(SVGBackend::new(&svg, size).into_drawing_area(), which, &runs)
+            .with_context(|| format!("drawing {}", svg.display()))?;
         written.extend([png, svg]);
     }
     let md = out.join("summary.md");

@@ -6,7 +6,10 @@ use crate::trace::Recorder;
 use anyhow::{anyhow, bail, Context};
 use controller::{ControlLoop, ControllerConfig, Handled};
 use plant_sim::{Lockstep, PlantConfig};
-use proto::{keys::Keys, ControllerKind, ControllerTelemetry, Header, ClockKind, Reference, RobotState, Role, RunCommand, SenderId, SimControl, SimPhase, SimStatus};
+use proto::{
+    keys::Keys, ClockKind, ControllerKind, ControllerTelemetry, Header, Reference, RobotState, Role, RunCommand,
+    SenderId, SimControl, SimPhase, SimStatus,
+};
 use rig_node::{monotonic_ns, Pub, ZenohArgs};
 use std::path::{Path, PathBuf};
 use std::process::Stdio;
@@ -75,7 +78,10 @@ pub fn bin_dir(explicit: Option<&Path>) -> anyhow::Result<PathBuf> {
 fn binary(dir: &Path, name: &str) -> anyhow::Result<PathBuf> {
     let p = dir.join(name);
     if !p.is_file() {
-        bail!("{name} not found at {} (build all binaries with `cargo build --release --workspace`, or pass --bin-dir)", p.display());
+        bail!(
+            "{name} not found at {} (build all binaries with `cargo build --release --workspace`, or pass --bin-dir)",
+            p.display()
+        );
     }
     Ok(p)
 }
@@ -148,7 +154,12 @@ impl Proc {
             Ok(status) => Ok(status?),
             Err(_) => {
                 self.child.start_kill()?;
-                bail!("{} did not exit within {:.0} s and was killed; its log:\n{}", self.name, within.as_secs_f64(), self.tail())
+                bail!(
+                    "{} did not exit within {:.0} s and was killed; its log:\n{}",
+                    self.name,
+                    within.as_secs_f64(),
+                    self.tail()
+                )
             }
         }
     }
@@ -162,7 +173,9 @@ pub async fn multi_process(mut opts: Launch<'_>) -> anyhow::Result<Recorder> {
     let keys = Keys::new(opts.robot)?;
     let (rig_port, plant_port, ctrl_port) = (free_port()?, free_port()?, free_port()?);
 
-    let session = rig_node::open_session(&ZenohArgs { zenoh_config: None, listen: vec![endpoint(rig_port)], connect: vec![] }).await?;
+    let session =
+        rig_node::open_session(&ZenohArgs { zenoh_config: None, listen: vec![endpoint(rig_port)], connect: vec![] })
+            .await?;
     let all = session
         .declare_subscriber(keys.all())
         .with(zenoh::handlers::FifoChannel::new(1 << 20))
@@ -178,7 +191,16 @@ pub async fn multi_process(mut opts: Launch<'_>) -> anyhow::Result<Recorder> {
 
     let scenario = opts.scenario.display().to_string();
     let common = |listen: u16, connect: &[u16]| {
-        let mut a = vec!["--scenario".to_owned(), scenario.clone(), "--robot".to_owned(), opts.robot.to_owned(), "--instance".to_owned(), "0".to_owned(), "--listen".to_owned(), endpoint(listen)];
+        let mut a = vec![
+            "--scenario".to_owned(),
+            scenario.clone(),
+            "--robot".to_owned(),
+            opts.robot.to_owned(),
+            "--instance".to_owned(),
+            "0".to_owned(),
+            "--listen".to_owned(),
+            endpoint(listen),
+        ];
         for &p in connect {
             a.extend(["--connect".to_owned(), endpoint(p)]);
         }
@@ -197,7 +219,14 @@ pub async fn multi_process(mut opts: Launch<'_>) -> anyhow::Result<Recorder> {
 
     // Both nodes up (their liveliness tokens seen) before the run starts.
     let deadline = Instant::now() + Duration::from_secs(30);
-    wait_alive(&alive, &mut [&mut plant, &mut ctrl], &["plant-sim", "controller"], deadline, &mut std::collections::HashSet::new()).await?;
+    wait_alive(
+        &alive,
+        &mut [&mut plant, &mut ctrl],
+        &["plant-sim", "controller"],
+        deadline,
+        &mut std::collections::HashSet::new(),
+    )
+    .await?;
 
     let mut rec = Recorder::default();
     let mut start_seq = 0u64;
@@ -212,7 +241,15 @@ pub async fn multi_process(mut opts: Launch<'_>) -> anyhow::Result<Recorder> {
         // Start, repeated until the plant is seen running.
         if rec.states() == 0 && last_start.is_none_or(|t| t.elapsed() > Duration::from_millis(200)) {
             control
-                .put(&SimControl { header: Header { seq: start_seq, stamp_ns: monotonic_ns(), clock: ClockKind::Monotonic, sender: SenderId { role: Role::Rig, instance: std::process::id() } }, command: RunCommand::Start })
+                .put(&SimControl {
+                    header: Header {
+                        seq: start_seq,
+                        stamp_ns: monotonic_ns(),
+                        clock: ClockKind::Monotonic,
+                        sender: SenderId { role: Role::Rig, instance: std::process::id() },
+                    },
+                    command: RunCommand::Start,
+                })
                 .await?;
             start_seq += 1;
             last_start = Some(Instant::now());
@@ -224,13 +261,21 @@ pub async fn multi_process(mut opts: Launch<'_>) -> anyhow::Result<Recorder> {
             }
         }
         if Instant::now() > run_deadline {
-            bail!("run did not finish within {:.0} s ({} states recorded); logs in {}", opts.timeout.as_secs_f64(), rec.states(), opts.log_dir.display());
+            bail!(
+                "run did not finish within {:.0} s ({} states recorded); logs in {}",
+                opts.timeout.as_secs_f64(),
+                rec.states(),
+                opts.log_dir.display()
+            );
         }
         if finished_at.is_none() {
             match plant.exited() {
                 // A plant that finished may exit before the recorder has caught up
                 // with its last samples: keep draining for a while.
-                Some(status) if status.success() && plant_done.get_or_insert_with(Instant::now).elapsed() > Duration::from_secs(10) => {
+                Some(status)
+                    if status.success()
+                        && plant_done.get_or_insert_with(Instant::now).elapsed() > Duration::from_secs(10) =>
+                {
                     bail!("plant-sim exited but its final status never arrived; its log:\n{}", plant.tail());
                 }
                 Some(status) if status.success() => {}
@@ -316,23 +361,42 @@ pub async fn hil(mut opts: HilLaunch<'_>) -> anyhow::Result<Recorder> {
     let ctrl_cfg = ControllerConfig::load(opts.scenario, opts.kind)?;
     let steps = ctrl_cfg.timing.steps;
     let (rig_port, bridge_port, ctrl_port) = (free_port()?, free_port()?, free_port()?);
-    let session = rig_node::open_session(&ZenohArgs { zenoh_config: None, listen: vec![endpoint(rig_port)], connect: vec![] }).await?;
+    let session =
+        rig_node::open_session(&ZenohArgs { zenoh_config: None, listen: vec![endpoint(rig_port)], connect: vec![] })
+            .await?;
     let all = session
         .declare_subscriber(keys.all())
         .with(zenoh::handlers::FifoChannel::new(1 << 20))
         .await
         .map_err(|e| anyhow!("subscribing to {}: {e}", keys.all()))?;
-    let alive = session.liveliness().declare_subscriber(keys.alive("*")).history(true).await.map_err(|e| anyhow!("liveliness subscriber: {e}"))?;
+    let alive = session
+        .liveliness()
+        .declare_subscriber(keys.alive("*"))
+        .history(true)
+        .await
+        .map_err(|e| anyhow!("liveliness subscriber: {e}"))?;
 
     let mut procs = Vec::new();
     if opts.virtual_drives {
         let vd = binary(&opts.bin_dir, "virtual-drive")?;
         // Encoder estimates at the control rate: the bridge publishes a state per estimate.
         let period = format!("{}", ctrl_cfg.timing.control_period_s());
-        procs.push(Proc::spawn("virtual-drive", &vd, &["--can".into(), opts.can.into(), "--encoder-period-s".into(), period], opts.log_dir)?);
+        procs.push(Proc::spawn(
+            "virtual-drive",
+            &vd,
+            &["--can".into(), opts.can.into(), "--encoder-period-s".into(), period],
+            opts.log_dir,
+        )?);
     }
     let zenoh_args = |listen: u16, connect: &[u16]| {
-        let mut a = vec!["--robot".to_owned(), opts.robot.to_owned(), "--instance".to_owned(), "0".to_owned(), "--listen".to_owned(), endpoint(listen)];
+        let mut a = vec![
+            "--robot".to_owned(),
+            opts.robot.to_owned(),
+            "--instance".to_owned(),
+            "0".to_owned(),
+            "--listen".to_owned(),
+            endpoint(listen),
+        ];
         for &p in connect {
             a.extend(["--connect".to_owned(), endpoint(p)]);
         }
@@ -340,15 +404,26 @@ pub async fn hil(mut opts: HilLaunch<'_>) -> anyhow::Result<Recorder> {
     };
     // The controller first, so it is listening when the first states come.
     let mut ctrl_args = zenoh_args(ctrl_port, &[rig_port]);
-    ctrl_args.extend(["--scenario".to_owned(), opts.scenario.display().to_string(), "--kind".to_owned(), kind_name(opts.kind).to_owned()]);
+    ctrl_args.extend([
+        "--scenario".to_owned(),
+        opts.scenario.display().to_string(),
+        "--kind".to_owned(),
+        kind_name(opts.kind).to_owned(),
+    ]);
     procs.push(Proc::spawn("controller", &ctrl_bin, &ctrl_args, opts.log_dir)?);
     let deadline = Instant::now() + Duration::from_secs(60);
     let mut seen = std::collections::HashSet::new();
     wait_alive(&alive, &mut procs.iter_mut().collect::<Vec<_>>(), &["controller"], deadline, &mut seen).await?;
     let mut bridge_args = zenoh_args(bridge_port, &[rig_port, ctrl_port]);
-    bridge_args.extend(["--config".to_owned(), opts.bridge_config.display().to_string(), "--interface".to_owned(), opts.can.to_owned()]);
+    bridge_args.extend([
+        "--config".to_owned(),
+        opts.bridge_config.display().to_string(),
+        "--interface".to_owned(),
+        opts.can.to_owned(),
+    ]);
     procs.push(Proc::spawn("can-bridge", &bridge_bin, &bridge_args, opts.log_dir)?);
-    wait_alive(&alive, &mut procs.iter_mut().collect::<Vec<_>>(), &["controller", "can-bridge"], deadline, &mut seen).await?;
+    wait_alive(&alive, &mut procs.iter_mut().collect::<Vec<_>>(), &["controller", "can-bridge"], deadline, &mut seen)
+        .await?;
 
     let mut rec = Recorder::default();
     let (state_key, tel_key, ref_key) = (keys.state(), keys.controller_telemetry(), keys.reference());
@@ -357,7 +432,12 @@ pub async fn hil(mut opts: HilLaunch<'_>) -> anyhow::Result<Recorder> {
     let mut last_t = 0.0f64;
     while last_t < duration_s - 1e-9 {
         if Instant::now() > run_deadline {
-            bail!("HIL run did not cover {duration_s:.1} s within {:.0} s ({} states); logs in {}", opts.timeout.as_secs_f64(), rec.states(), opts.log_dir.display());
+            bail!(
+                "HIL run did not cover {duration_s:.1} s within {:.0} s ({} states); logs in {}",
+                opts.timeout.as_secs_f64(),
+                rec.states(),
+                opts.log_dir.display()
+            );
         }
         for p in &mut procs {
             if let Some(status) = p.exited() {
@@ -406,7 +486,13 @@ type Liveliness = zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<
 
 /// Waits until the liveliness tokens of all `names` were seen (`seen` keeps the keys
 /// seen so far across calls), failing early when one of `procs` exits.
-async fn wait_alive(alive: &Liveliness, procs: &mut [&mut Proc], names: &[&str], deadline: Instant, seen: &mut std::collections::HashSet<String>) -> anyhow::Result<()> {
+async fn wait_alive(
+    alive: &Liveliness,
+    procs: &mut [&mut Proc],
+    names: &[&str],
+    deadline: Instant,
+    seen: &mut std::collections::HashSet<String>,
+) -> anyhow::Result<()> {
     loop {
         if names.iter().all(|n| seen.iter().any(|k| k.ends_with(&format!("/alive/{n}")))) {
             return Ok(());

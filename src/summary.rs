@@ -26,7 +26,13 @@ pub struct Latency {
 impl From<LatencySummary> for Latency {
     fn from(l: LatencySummary) -> Self {
         let us = |ns: u64| ns as f64 / 1e3;
-        Self { samples: l.samples, p50_us: us(l.p50_ns), p90_us: us(l.p90_ns), p99_us: us(l.p99_ns), max_us: us(l.max_ns) }
+        Self {
+            samples: l.samples,
+            p50_us: us(l.p50_ns),
+            p90_us: us(l.p90_ns),
+            p99_us: us(l.p99_ns),
+            max_us: us(l.max_ns),
+        }
     }
 }
 
@@ -117,9 +123,20 @@ pub fn summarize(rows: &[Row], info: RunInfo<'_>) -> Summary {
         position_error_at_0_2_s_m: at(0.2).position_error_m(),
         settle_time_2cm_s,
         rms_position_error_m: rms,
-        max_position_error_after_1_s_m: rows.iter().filter(|r| r.t_s() >= 1.0).map(Row::position_error_m).fold(0.0, f64::max),
-        final_error: FinalError { x_e_m: last.telemetry.x_e_m, y_e_m: last.telemetry.y_e_m, theta_e_rad: last.telemetry.theta_e_rad },
-        max_abs_wheel_command_rad_s: rows.iter().map(|r| r.telemetry.wheels.right_rad_s.abs().max(r.telemetry.wheels.left_rad_s.abs())).fold(0.0, f64::max),
+        max_position_error_after_1_s_m: rows
+            .iter()
+            .filter(|r| r.t_s() >= 1.0)
+            .map(Row::position_error_m)
+            .fold(0.0, f64::max),
+        final_error: FinalError {
+            x_e_m: last.telemetry.x_e_m,
+            y_e_m: last.telemetry.y_e_m,
+            theta_e_rad: last.telemetry.theta_e_rad,
+        },
+        max_abs_wheel_command_rad_s: rows
+            .iter()
+            .map(|r| r.telemetry.wheels.right_rad_s.abs().max(r.telemetry.wheels.left_rad_s.abs()))
+            .fold(0.0, f64::max),
         beta_hat_final: [last.telemetry.beta1_hat, last.telemetry.beta2_hat],
         beta_true: info.beta_true,
         guard_steps: guards,
@@ -142,23 +159,35 @@ fn opt_s(v: Option<f64>) -> String {
 /// The lines printed for one or more runs, side by side.
 pub fn table(summaries: &[&Summary]) -> String {
     let mut lines: Vec<(String, Vec<String>)> = Vec::new();
-    let mut row = |name: &str, f: &dyn Fn(&Summary) -> String| lines.push((name.to_owned(), summaries.iter().map(|s| f(s)).collect()));
+    let mut row = |name: &str, f: &dyn Fn(&Summary) -> String| {
+        lines.push((name.to_owned(), summaries.iter().map(|s| f(s)).collect()))
+    };
     row("controller", &|s| s.controller.clone());
     row("run", &|s| format!("{}, {}", s.clock, s.transport));
     row("position error at 0.2 s", &|s| format!("{:.4} m", s.position_error_at_0_2_s_m));
     row("settled within 2 cm", &|s| opt_s(s.settle_time_2cm_s));
     row("RMS position error", &|s| format!("{:.4} m", s.rms_position_error_m));
-    row("final (x_e, y_e, θ_e)", &|s| format!("{:.1e} m, {:.1e} m, {:.1e} rad", s.final_error.x_e_m, s.final_error.y_e_m, s.final_error.theta_e_rad));
-    row("estimates β1, β2 (true)", &|s| format!("{:.2} ({:.2}), {:.2} ({:.2})", s.beta_hat_final[0], s.beta_true[0], s.beta_hat_final[1], s.beta_true[1]));
+    row("final (x_e, y_e, θ_e)", &|s| {
+        format!("{:.1e} m, {:.1e} m, {:.1e} rad", s.final_error.x_e_m, s.final_error.y_e_m, s.final_error.theta_e_rad)
+    });
+    row("estimates β1, β2 (true)", &|s| {
+        format!(
+            "{:.2} ({:.2}), {:.2} ({:.2})",
+            s.beta_hat_final[0], s.beta_true[0], s.beta_hat_final[1], s.beta_true[1]
+        )
+    });
     row("max |wheel command|", &|s| format!("{:.1} rad/s", s.max_abs_wheel_command_rad_s));
     row("steps per second", &|s| format!("{:.0} ({} steps)", s.steps_per_second, s.steps));
     row("command round trip p50/p90/p99", &|s| match &s.command_round_trip {
         Some(l) => format!("{:.0}/{:.0}/{:.0} µs", l.p50_us, l.p90_us, l.p99_us),
         None => "n/a".to_owned(),
     });
-    row("late/missing/rejected commands", &|s| format!("{}/{}/{}", s.late_commands, s.missing_commands, s.rejected_commands));
+    row("late/missing/rejected commands", &|s| {
+        format!("{}/{}/{}", s.late_commands, s.missing_commands, s.rejected_commands)
+    });
     let name_w = lines.iter().map(|(n, _)| n.chars().count()).max().unwrap_or(0);
-    let col_w: Vec<usize> = (0..summaries.len()).map(|i| lines.iter().map(|(_, v)| v[i].chars().count()).max().unwrap_or(0)).collect();
+    let col_w: Vec<usize> =
+        (0..summaries.len()).map(|i| lines.iter().map(|(_, v)| v[i].chars().count()).max().unwrap_or(0)).collect();
     let mut out = String::new();
     for (name, values) in &lines {
         let mut line = format!("{name:<name_w$}");

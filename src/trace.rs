@@ -32,9 +32,28 @@ impl Row {
     pub fn fields(&self) -> [f64; 22] {
         let (s, r, c) = (&self.state, &self.reference, &self.telemetry);
         [
-            c.t_s, s.pose.x_m, s.pose.y_m, s.pose.theta_rad, r.pose.x_m, r.pose.y_m, r.pose.theta_rad,
-            c.x_e_m, c.y_e_m, c.theta_e_rad, c.s1, c.s2, c.v_m_s, c.omega_rad_s, c.wheels.right_rad_s,
-            c.wheels.left_rad_s, c.beta1_hat, c.beta2_hat, c.k11, c.k12, c.k21, c.k22,
+            c.t_s,
+            s.pose.x_m,
+            s.pose.y_m,
+            s.pose.theta_rad,
+            r.pose.x_m,
+            r.pose.y_m,
+            r.pose.theta_rad,
+            c.x_e_m,
+            c.y_e_m,
+            c.theta_e_rad,
+            c.s1,
+            c.s2,
+            c.v_m_s,
+            c.omega_rad_s,
+            c.wheels.right_rad_s,
+            c.wheels.left_rad_s,
+            c.beta1_hat,
+            c.beta2_hat,
+            c.k11,
+            c.k12,
+            c.k21,
+            c.k22,
         ]
     }
 }
@@ -108,7 +127,8 @@ impl Recorder {
             }
         }
         let orphan = |seq: &u64| !self.states.contains_key(seq);
-        gaps.orphan_outputs = (self.references.keys().filter(|s| orphan(s)).count() + self.telemetry.keys().filter(|s| orphan(s)).count()) as u64;
+        gaps.orphan_outputs = (self.references.keys().filter(|s| orphan(s)).count()
+            + self.telemetry.keys().filter(|s| orphan(s)).count()) as u64;
         (rows, gaps)
     }
 }
@@ -120,7 +140,30 @@ mod tests {
     #[test]
     fn header_is_the_scenario_format() {
         // SCENARIO.md's column list, one name at a time.
-        let names = ["t", "x", "y", "theta", "x_r", "y_r", "theta_r", "x_e", "y_e", "theta_e", "s1", "s2", "v", "omega", "omega_1", "omega_2", "beta1_hat", "beta2_hat", "k11", "k12", "k21", "k22"];
+        let names = [
+            "t",
+            "x",
+            "y",
+            "theta",
+            "x_r",
+            "y_r",
+            "theta_r",
+            "x_e",
+            "y_e",
+            "theta_e",
+            "s1",
+            "s2",
+            "v",
+            "omega",
+            "omega_1",
+            "omega_2",
+            "beta1_hat",
+            "beta2_hat",
+            "k11",
+            "k12",
+            "k21",
+            "k22",
+        ];
         assert_eq!(TRACE_HEADER.split(',').collect::<Vec<_>>(), names);
     }
 }

@@ -14,7 +14,17 @@ fn run(kind: ControllerKind) -> (Vec<Row>, Summary) {
     assert_eq!(rows.len(), 5000, "5 s at 1 kHz");
     let s = summarize(
         &rows,
-        RunInfo { controller: "", scenario: "", clock: "lockstep", transport: "in-process", beta_true: [1.0 / 0.15, 0.75 / 0.15], wall_time_s: 1.0, status: rec.status, gaps, controller_binary: None },
+        RunInfo {
+            controller: "",
+            scenario: "",
+            clock: "lockstep",
+            transport: "in-process",
+            beta_true: [1.0 / 0.15, 0.75 / 0.15],
+            wall_time_s: 1.0,
+            status: rec.status,
+            gaps,
+            controller_binary: None,
+        },
     );
     (rows, s)
 }
@@ -29,8 +39,18 @@ fn fuzzy_gains_bring_the_position_error_near_zero_within_0_2_s() {
 fn conventional_gains_are_clearly_slower() {
     let (_, fuzzy) = run(ControllerKind::Fuzzy);
     let (_, conv) = run(ControllerKind::Conventional);
-    assert!(conv.position_error_at_0_2_s_m > 5.0 * fuzzy.position_error_at_0_2_s_m, "at 0.2 s: conventional {} m, fuzzy {} m", conv.position_error_at_0_2_s_m, fuzzy.position_error_at_0_2_s_m);
-    assert!(conv.rms_position_error_m > 1.5 * fuzzy.rms_position_error_m, "RMS: conventional {}, fuzzy {}", conv.rms_position_error_m, fuzzy.rms_position_error_m);
+    assert!(
+        conv.position_error_at_0_2_s_m > 5.0 * fuzzy.position_error_at_0_2_s_m,
+        "at 0.2 s: conventional {} m, fuzzy {} m",
+        conv.position_error_at_0_2_s_m,
+        fuzzy.position_error_at_0_2_s_m
+    );
+    assert!(
+        conv.rms_position_error_m > 1.5 * fuzzy.rms_position_error_m,
+        "RMS: conventional {}, fuzzy {}",
+        conv.rms_position_error_m,
+        fuzzy.rms_position_error_m
+    );
     let (f, c) = (fuzzy.settle_time_2cm_s.expect("fuzzy settles"), conv.settle_time_2cm_s.unwrap_or(f64::INFINITY));
     assert!(c > 2.0 * f, "settling within 2 cm: conventional {c} s, fuzzy {f} s");
 }
@@ -39,11 +59,25 @@ fn conventional_gains_are_clearly_slower() {
 fn the_path_follows_the_circle_and_the_estimates_stay_bounded() {
     for kind in [ControllerKind::Fuzzy, ControllerKind::Conventional] {
         let (rows, s) = run(kind);
-        assert!(s.max_position_error_after_1_s_m < 0.05, "{kind:?}: error after 1 s up to {} m", s.max_position_error_after_1_s_m);
+        assert!(
+            s.max_position_error_after_1_s_m < 0.05,
+            "{kind:?}: error after 1 s up to {} m",
+            s.max_position_error_after_1_s_m
+        );
         for r in &rows {
             let t = &r.telemetry;
-            assert!(t.beta1_hat.is_finite() && t.beta2_hat.is_finite(), "{kind:?}: estimate not finite at t = {}", t.t_s);
-            assert!(t.beta1_hat.abs() < 50.0 && t.beta2_hat.abs() < 50.0, "{kind:?}: estimates unbounded at t = {}: {} {}", t.t_s, t.beta1_hat, t.beta2_hat);
+            assert!(
+                t.beta1_hat.is_finite() && t.beta2_hat.is_finite(),
+                "{kind:?}: estimate not finite at t = {}",
+                t.t_s
+            );
+            assert!(
+                t.beta1_hat.abs() < 50.0 && t.beta2_hat.abs() < 50.0,
+                "{kind:?}: estimates unbounded at t = {}: {} {}",
+                t.t_s,
+                t.beta1_hat,
+                t.beta2_hat
+            );
         }
         // β̂1 settles near 1/r (it is excited by the large initial x_e); β̂2 stays
         // positive and below R/r: the projection keeps it above λ once it passed it.

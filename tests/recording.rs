@@ -15,7 +15,8 @@ fn python_with_mcap() -> PathBuf {
     if !ok(&python) {
         let made = Command::new("python3").args(["-m", "venv"]).arg(&venv).status().expect("python3 runs");
         assert!(made.success(), "python3 -m venv failed");
-        let pip = Command::new(venv.join("bin/pip")).args(["install", "--quiet", "mcap==1.6.0"]).status().expect("pip runs");
+        let pip =
+            Command::new(venv.join("bin/pip")).args(["install", "--quiet", "mcap==1.6.0"]).status().expect("pip runs");
         assert!(pip.success(), "pip install mcap failed");
     }
     assert!(ok(&python), "the venv has no mcap package");
@@ -27,7 +28,11 @@ fn python_mcap_reads_every_channel_and_message_of_a_run() {
     let dir = scratch("mcap-python");
     let scenario = scenario_with(&dir, &[("duration_s", "1.0")]);
     run_ok(rig().args(["sim", "--controller", "fuzzy", "--scenario"]).arg(&scenario).arg("--out").arg(dir.join("run")));
-    let out = Command::new(python_with_mcap()).arg(repo().join("tests/mcap_check.py")).arg(dir.join("run/run.mcap")).output().unwrap();
+    let out = Command::new(python_with_mcap())
+        .arg(repo().join("tests/mcap_check.py"))
+        .arg(dir.join("run/run.mcap"))
+        .output()
+        .unwrap();
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{text}{}", String::from_utf8_lossy(&out.stderr));
     for want in [
@@ -49,7 +54,10 @@ fn replay_reproduces_a_recorded_run_and_a_changed_gain_fails_at_its_first_step()
     run_ok(rig().args(["sim", "--controller", "conventional", "--out"]).arg(&out));
     let file = out.join("run.mcap");
     let ok = run_ok(rig().arg("replay").arg(&file));
-    assert!(ok.contains("replayed 5000 states through the conventional controller: all 5000 commands identical"), "{ok}");
+    assert!(
+        ok.contains("replayed 5000 states through the conventional controller: all 5000 commands identical"),
+        "{ok}"
+    );
     // One gain changed by 10 %: the first command with non-zero estimates differs.
     let changed = scenario_with(&dir, &[("k11", "5.5")]);
     let fail = rig().arg("replay").arg(&file).arg("--scenario").arg(&changed).output().unwrap();

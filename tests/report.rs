@@ -10,7 +10,9 @@ fn report_draws_the_papers_four_figures_and_a_table() {
     let dir = scratch("report");
     run_ok(rig().args(["compare", "--in-process", "--out"]).arg(dir.join("runs")));
     let out = dir.join("report");
-    let stdout = run_ok(rig().arg("report").arg(dir.join("runs/conventional")).arg(dir.join("runs/fuzzy")).arg("--out").arg(&out));
+    let stdout = run_ok(
+        rig().arg("report").arg(dir.join("runs/conventional")).arg(dir.join("runs/fuzzy")).arg("--out").arg(&out),
+    );
     for fig in ["fig2_errors", "fig3_path", "fig4_wheel_speeds", "fig5_estimates"] {
         let png = std::fs::read(out.join(format!("{fig}.png"))).unwrap();
         assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n", "{fig}.png is a PNG");
@@ -28,6 +30,7 @@ fn report_draws_the_papers_four_figures_and_a_table() {
     let md = std::fs::read_to_string(out.join("summary.md")).unwrap();
     assert!(md.starts_with("| | conventional | fuzzy |"), "{md}");
     let row = md.lines().find(|l| l.starts_with("| position error at 0.2 s |")).expect("a 0.2 s row");
-    let cells: Vec<f64> = row.split('|').filter_map(|c| c.trim().strip_suffix(" m")).map(|v| v.parse().unwrap()).collect();
+    let cells: Vec<f64> =
+        row.split('|').filter_map(|c| c.trim().strip_suffix(" m")).map(|v| v.parse().unwrap()).collect();
     assert!(cells.len() == 2 && cells[0] > 5.0 * cells[1], "conventional is slower than fuzzy at 0.2 s: {row}");
 }

@@ -17,14 +17,28 @@ async fn plant_sim_counts_and_drops_bad_commands() {
     let robot = "robust";
     let log = std::fs::File::create(dir.join("plant-sim.log")).unwrap();
     let mut plant = Command::new(common::sibling_binary("plant-sim"))
-        .args(["--realtime", "--wait-for-start", "--robot", robot, "--listen", &format!("tcp/127.0.0.1:{port}"), "--scenario"])
+        .args([
+            "--realtime",
+            "--wait-for-start",
+            "--robot",
+            robot,
+            "--listen",
+            &format!("tcp/127.0.0.1:{port}"),
+            "--scenario",
+        ])
         .arg(&scenario)
         .stdout(Stdio::null())
         .stderr(log)
         .spawn()
         .unwrap();
 
-    let session = rig_node::open_session(&ZenohArgs { zenoh_config: None, listen: vec!["tcp/127.0.0.1:0".into()], connect: vec![format!("tcp/127.0.0.1:{port}")] }).await.unwrap();
+    let session = rig_node::open_session(&ZenohArgs {
+        zenoh_config: None,
+        listen: vec!["tcp/127.0.0.1:0".into()],
+        connect: vec![format!("tcp/127.0.0.1:{port}")],
+    })
+    .await
+    .unwrap();
     let keys = Keys::new(robot).unwrap();
     let status: Sub<SimStatus> = Sub::declare(&session, keys.sim_status()).await.unwrap();
     let cmd: Pub<WheelCommand> = Pub::declare(&session, keys.wheel_cmd()).await.unwrap();
@@ -32,7 +46,12 @@ async fn plant_sim_counts_and_drops_bad_commands() {
     let foreign = session.declare_publisher("rig/v2/robust/state").await.unwrap();
     let control: Pub<proto::SimControl> = Pub::declare(&session, keys.sim_control()).await.unwrap();
     let states: Sub<proto::RobotState> = Sub::declare(&session, keys.state()).await.unwrap();
-    let header = |seq| Header { seq, stamp_ns: 0, clock: ClockKind::Monotonic, sender: SenderId { role: Role::Tool, instance: 1 } };
+    let header = |seq| Header {
+        seq,
+        stamp_ns: 0,
+        clock: ClockKind::Monotonic,
+        sender: SenderId { role: Role::Tool, instance: 1 },
+    };
     // Start, repeated until the plant runs (declarations take a moment to propagate).
     let mut first_state = None;
     for _ in 0..100 {
@@ -48,14 +67,24 @@ async fn plant_sim_counts_and_drops_bad_commands() {
 
     // Two malformed payloads: garbage, and a well-formed command of protocol v2.
     raw.put(vec![0xFFu8, 0x00, 0x13]).await.unwrap();
-    let mut v2 = proto::encode(&WheelCommand { header: header(1), state_seq: 1, wheels: WheelSpeeds { right_rad_s: 1.0, left_rad_s: 1.0 } });
+    let mut v2 = proto::encode(&WheelCommand {
+        header: header(1),
+        state_seq: 1,
+        wheels: WheelSpeeds { right_rad_s: 1.0, left_rad_s: 1.0 },
+    });
     v2[0] = 2;
     raw.put(v2).await.unwrap();
     // A peer on the v2 key space.
     foreign.put(vec![2u8, 0, 0]).await.unwrap();
     // Non-finite commands, answering states that were published.
     for (i, bad) in [f64::NAN, f64::INFINITY].into_iter().enumerate() {
-        cmd.put(&WheelCommand { header: header(2 + i as u64), state_seq: 10 + i as u64, wheels: WheelSpeeds { right_rad_s: bad, left_rad_s: 0.0 } }).await.unwrap();
+        cmd.put(&WheelCommand {
+            header: header(2 + i as u64),
+            state_seq: 10 + i as u64,
+            wheels: WheelSpeeds { right_rad_s: bad, left_rad_s: 0.0 },
+        })
+        .await
+        .unwrap();
     }
 
     let final_status = tokio::time::timeout(Duration::from_secs(30), async {

@@ -38,7 +38,9 @@ fn realtime_run_tracks_and_counts_late_commands() {
     let dir = scratch("realtime");
     let scenario = scenario_with(&dir, &[("duration_s", "1.0")]);
     let out = dir.join("run");
-    let stdout = run_ok(rig().args(["sim", "--controller", "fuzzy", "--realtime", "--scenario"]).arg(&scenario).arg("--out").arg(&out));
+    let stdout = run_ok(
+        rig().args(["sim", "--controller", "fuzzy", "--realtime", "--scenario"]).arg(&scenario).arg("--out").arg(&out),
+    );
     assert!(stdout.contains("realtime, zenoh"), "{stdout}");
     let s = summary(&out);
     let steps = s["steps"].as_u64().unwrap();
@@ -60,7 +62,10 @@ fn compare_prints_conventional_beside_fuzzy() {
     let dir = scratch("compare");
     let stdout = run_ok(rig().args(["compare", "--in-process", "--out"]).arg(&dir));
     let line = stdout.lines().find(|l| l.starts_with("controller")).expect("a controller line");
-    assert!(line.contains("conventional") && line.contains("fuzzy") && line.find("conventional") < line.find("fuzzy"), "{stdout}");
+    assert!(
+        line.contains("conventional") && line.contains("fuzzy") && line.find("conventional") < line.find("fuzzy"),
+        "{stdout}"
+    );
     assert!(stdout.contains("position error at 0.2 s"), "{stdout}");
     for kind in ["conventional", "fuzzy"] {
         assert!(dir.join(kind).join("trace.csv").is_file() && dir.join(kind).join("summary.json").is_file());
@@ -71,8 +76,18 @@ fn compare_prints_conventional_beside_fuzzy() {
 fn a_bad_scenario_fails_the_run_and_names_file_key_and_range() {
     let dir = scratch("bad-scenario");
     let scenario = scenario_with(&dir, &[("lambda", "-1.0")]);
-    let out = rig().args(["sim", "--controller", "fuzzy", "--scenario"]).arg(&scenario).arg("--out").arg(dir.join("run")).output().unwrap();
+    let out = rig()
+        .args(["sim", "--controller", "fuzzy", "--scenario"])
+        .arg(&scenario)
+        .arg("--out")
+        .arg(dir.join("run"))
+        .output()
+        .unwrap();
     assert!(!out.status.success(), "a bad scenario must fail the run");
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains(&scenario.display().to_string()) && err.contains("`controller.lambda` = -1: must be in [0.000001, 1000]"), "{err}");
+    assert!(
+        err.contains(&scenario.display().to_string())
+            && err.contains("`controller.lambda` = -1: must be in [0.000001, 1000]"),
+        "{err}"
+    );
 }

@@ -196,7 +196,9 @@ impl Bridge {
                 self.counters.applied += 1;
             }
             // A fresh command after a stop: restart once every drive is healthy again.
-            Mode::Stopped(StopReason::CommandTimeout | StopReason::Fault) if self.wheels.iter().all(|w| w.axis.healthy(now_ns)) => {
+            Mode::Stopped(StopReason::CommandTimeout | StopReason::Fault)
+                if self.wheels.iter().all(|w| w.axis.healthy(now_ns)) =>
+            {
                 out.frames = self.start(now_ns).frames;
             }
             _ => {}
@@ -284,7 +286,10 @@ impl Bridge {
             self.pose = rk4_step(&self.pose, 0.0, dt, |_, p| g.pose_rate_from_wheels(p, held));
         }
         self.odom_at_ns = Some(now_ns);
-        self.odom_wheels = WheelSpeeds { right_rad_s: self.wheels[0].cfg.wheel_rad_s(samples[0].vel_turns_s), left_rad_s: self.wheels[1].cfg.wheel_rad_s(samples[1].vel_turns_s) };
+        self.odom_wheels = WheelSpeeds {
+            right_rad_s: self.wheels[0].cfg.wheel_rad_s(samples[0].vel_turns_s),
+            left_rad_s: self.wheels[1].cfg.wheel_rad_s(samples[1].vel_turns_s),
+        };
         if !self.ever_ready {
             return None;
         }

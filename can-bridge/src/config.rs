@@ -123,7 +123,12 @@ impl BridgeConfig {
         let mut wheel = |side: Side| -> Option<WheelConfig> {
             let found: Vec<(usize, &RawWheel)> = raw.wheel.iter().enumerate().filter(|(_, w)| w.side == side).collect();
             let name = if side == Side::Right { "right" } else { "left" };
-            c.require(found.len() == 1, "wheel", format!("{} with side = \"{name}\"", found.len()), "exactly one [[wheel]] per side (right, left)");
+            c.require(
+                found.len() == 1,
+                "wheel",
+                format!("{} with side = \"{name}\"", found.len()),
+                "exactly one [[wheel]] per side (right, left)",
+            );
             let &(i, w) = found.first()?;
             let key = |k: &str| format!("wheel[{i}].{k}");
             c.require(!w.interface.is_empty(), &key("interface"), "\"\"", "a CAN interface name, e.g. can0");
@@ -141,7 +146,12 @@ impl BridgeConfig {
         let right = wheel(Side::Right);
         let left = wheel(Side::Left);
         if let (Some(r), Some(l)) = (&right, &left) {
-            c.require(r.node_id != l.node_id, "wheel", format!("node_id {} on both sides", r.node_id), "a different node id per wheel");
+            c.require(
+                r.node_id != l.node_id,
+                "wheel",
+                format!("node_id {} on both sides", r.node_id),
+                "a different node id per wheel",
+            );
         }
         c.finish(())?;
         Ok(BridgeConfig {
@@ -165,7 +175,14 @@ mod tests {
 
     #[test]
     fn units_and_mirroring() {
-        let w = WheelConfig { interface: "can0".into(), node_id: 0, gear_ratio: 10.0, direction: -1.0, max_wheel_speed_rad_s: 1.0, max_wheel_accel_rad_s2: 1.0 };
+        let w = WheelConfig {
+            interface: "can0".into(),
+            node_id: 0,
+            gear_ratio: 10.0,
+            direction: -1.0,
+            max_wheel_speed_rad_s: 1.0,
+            max_wheel_accel_rad_s2: 1.0,
+        };
         // One wheel turn per second (2π rad/s) is ten motor turns per second, mirrored.
         assert!((w.motor_turns_s(std::f64::consts::TAU) + 10.0).abs() < 1e-12);
         assert!((w.wheel_rad_s(-10.0) - std::f64::consts::TAU).abs() < 1e-12);
@@ -177,7 +194,10 @@ mod tests {
         for f in ["bench.toml", "robot-odrive.toml"] {
             BridgeConfig::load(&dir.join(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
         }
-        let text = std::fs::read_to_string(dir.join("bench.toml")).unwrap().replace("direction = -1", "direction = 0").replace("node_id = 1", "node_id = 70");
+        let text = std::fs::read_to_string(dir.join("bench.toml"))
+            .unwrap()
+            .replace("direction = -1", "direction = 0")
+            .replace("node_id = 1", "node_id = 70");
         let raw: RawBridgeFile = toml::from_str(&text).unwrap();
         let err = BridgeConfig::check(&raw).unwrap_err().to_string();
         assert!(err.contains("`wheel[1].direction` = 0: must be 1 or -1"), "{err}");

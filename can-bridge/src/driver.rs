@@ -81,7 +81,17 @@ pub struct OdriveAxis {
 
 impl OdriveAxis {
     pub fn new(node: u8, timing: OdriveTiming) -> Self {
-        Self { node, timing, phase: AxisPhase::Offline, fault: AxisFault::None, started_at_ns: 0, last_heartbeat_ns: None, axis_error: 0, drive_state: 0, encoder: None }
+        Self {
+            node,
+            timing,
+            phase: AxisPhase::Offline,
+            fault: AxisFault::None,
+            started_at_ns: 0,
+            last_heartbeat_ns: None,
+            axis_error: 0,
+            drive_state: 0,
+            encoder: None,
+        }
     }
 
     fn fault(&mut self, why: AxisFault) {
@@ -101,7 +111,10 @@ impl MotorDriver for OdriveAxis {
         self.started_at_ns = now_ns;
         [
             Message::ClearErrors,
-            Message::SetControllerMode { control_mode: odrive::CONTROL_MODE_VELOCITY, input_mode: odrive::INPUT_MODE_PASSTHROUGH },
+            Message::SetControllerMode {
+                control_mode: odrive::CONTROL_MODE_VELOCITY,
+                input_mode: odrive::INPUT_MODE_PASSTHROUGH,
+            },
             Message::SetInputVel { vel_turns_s: 0.0, torque_ff_nm: 0.0 },
             Message::SetAxisState { requested_state: odrive::AXIS_STATE_CLOSED_LOOP },
         ]
@@ -159,7 +172,12 @@ impl MotorDriver for OdriveAxis {
             }
             Ok((_, Message::EncoderEstimates { pos_turns, vel_turns_s })) => {
                 let count = self.encoder.map_or(0, |e| e.count + 1);
-                self.encoder = Some(EncoderSample { pos_turns: f64::from(pos_turns), vel_turns_s: f64::from(vel_turns_s), at_ns: now_ns, count });
+                self.encoder = Some(EncoderSample {
+                    pos_turns: f64::from(pos_turns),
+                    vel_turns_s: f64::from(vel_turns_s),
+                    at_ns: now_ns,
+                    count,
+                });
                 FrameOutcome::Encoder
             }
             // Our own commands echoed by other bridges or tools: not for us to act on.
@@ -172,7 +190,9 @@ impl MotorDriver for OdriveAxis {
         let lost = 3 * self.timing.heartbeat_period_ns;
         let heard = self.last_heartbeat_ns.is_some_and(|t| now_ns.saturating_sub(t) <= lost);
         match self.phase {
-            AxisPhase::Starting if now_ns.saturating_sub(self.started_at_ns) > self.timing.startup_timeout_ns => self.fault(AxisFault::StartupTimeout),
+            AxisPhase::Starting if now_ns.saturating_sub(self.started_at_ns) > self.timing.startup_timeout_ns => {
+                self.fault(AxisFault::StartupTimeout)
+            }
             AxisPhase::Ready | AxisPhase::Idle if !heard => self.fault(AxisFault::HeartbeatLost),
             _ => {}
         }
@@ -212,7 +232,10 @@ mod tests {
     const TIMING: OdriveTiming = OdriveTiming { heartbeat_period_ns: 100 * MS, startup_timeout_ns: 1000 * MS };
 
     fn hb(node: u8, err: u32, state: u8) -> Frame {
-        odrive::encode(node, &Message::Heartbeat { axis_error: err, axis_state: state, procedure_result: 0, trajectory_done: false })
+        odrive::encode(
+            node,
+            &Message::Heartbeat { axis_error: err, axis_state: state, procedure_result: 0, trajectory_done: false },
+        )
     }
 
     #[test]
@@ -265,6 +288,12 @@ mod tests {
     fn stop_sends_zero_then_idle() {
         let mut a = OdriveAxis::new(4, TIMING);
         let msgs: Vec<Message> = a.stop().iter().map(|f| odrive::decode(f).unwrap().1).collect();
-        assert_eq!(msgs, [Message::SetInputVel { vel_turns_s: 0.0, torque_ff_nm: 0.0 }, Message::SetAxisState { requested_state: 1 }]);
+        assert_eq!(
+            msgs,
+            [
+                Message::SetInputVel { vel_turns_s: 0.0, torque_ff_nm: 0.0 },
+                Message::SetAxisState { requested_state: 1 }
+            ]
+        );
     }
 }

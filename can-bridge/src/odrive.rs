@@ -38,14 +38,30 @@ pub const AXIS_ERROR_ESTOP_REQUESTED: u32 = 0x0000_4000;
 /// Every CANSimple message the rig sends or receives.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Message {
-    Heartbeat { axis_error: u32, axis_state: u8, procedure_result: u8, trajectory_done: bool },
+    Heartbeat {
+        axis_error: u32,
+        axis_state: u8,
+        procedure_result: u8,
+        trajectory_done: bool,
+    },
     Estop,
-    SetAxisState { requested_state: u32 },
+    SetAxisState {
+        requested_state: u32,
+    },
     /// An RTR asking for [`Message::EncoderEstimates`].
     EncoderEstimatesRequest,
-    EncoderEstimates { pos_turns: f32, vel_turns_s: f32 },
-    SetControllerMode { control_mode: u32, input_mode: u32 },
-    SetInputVel { vel_turns_s: f32, torque_ff_nm: f32 },
+    EncoderEstimates {
+        pos_turns: f32,
+        vel_turns_s: f32,
+    },
+    SetControllerMode {
+        control_mode: u32,
+        input_mode: u32,
+    },
+    SetInputVel {
+        vel_turns_s: f32,
+        torque_ff_nm: f32,
+    },
     ClearErrors,
 }
 
@@ -87,14 +103,25 @@ pub fn encode(node: u8, msg: &Message) -> Frame {
     match *msg {
         Message::Heartbeat { axis_error, axis_state, procedure_result, trajectory_done } => {
             let e = axis_error.to_le_bytes();
-            Frame::data(id(CMD_HEARTBEAT), &[e[0], e[1], e[2], e[3], axis_state, procedure_result, u8::from(trajectory_done), 0])
+            Frame::data(
+                id(CMD_HEARTBEAT),
+                &[e[0], e[1], e[2], e[3], axis_state, procedure_result, u8::from(trajectory_done), 0],
+            )
         }
         Message::Estop => Frame::data(id(CMD_ESTOP), &[]),
-        Message::SetAxisState { requested_state } => Frame::data(id(CMD_SET_AXIS_STATE), &requested_state.to_le_bytes()),
+        Message::SetAxisState { requested_state } => {
+            Frame::data(id(CMD_SET_AXIS_STATE), &requested_state.to_le_bytes())
+        }
         Message::EncoderEstimatesRequest => Frame::remote(id(CMD_ENCODER_ESTIMATES), 8),
-        Message::EncoderEstimates { pos_turns, vel_turns_s } => Frame::data(id(CMD_ENCODER_ESTIMATES), &two_f32(pos_turns, vel_turns_s)),
-        Message::SetControllerMode { control_mode, input_mode } => Frame::data(id(CMD_SET_CONTROLLER_MODE), &two_u32(control_mode, input_mode)),
-        Message::SetInputVel { vel_turns_s, torque_ff_nm } => Frame::data(id(CMD_SET_INPUT_VEL), &two_f32(vel_turns_s, torque_ff_nm)),
+        Message::EncoderEstimates { pos_turns, vel_turns_s } => {
+            Frame::data(id(CMD_ENCODER_ESTIMATES), &two_f32(pos_turns, vel_turns_s))
+        }
+        Message::SetControllerMode { control_mode, input_mode } => {
+            Frame::data(id(CMD_SET_CONTROLLER_MODE), &two_u32(control_mode, input_mode))
+        }
+        Message::SetInputVel { vel_turns_s, torque_ff_nm } => {
+            Frame::data(id(CMD_SET_INPUT_VEL), &two_f32(vel_turns_s, torque_ff_nm))
+        }
         Message::ClearErrors => Frame::data(id(CMD_CLEAR_ERRORS), &[]),
     }
 }
@@ -123,7 +150,12 @@ pub fn decode(frame: &Frame) -> Result<(u8, Message), DecodeError> {
     let msg = match cmd {
         CMD_HEARTBEAT => {
             need(7)?;
-            Message::Heartbeat { axis_error: u32_at(d, 0), axis_state: d[4], procedure_result: d[5], trajectory_done: d[6] & 1 != 0 }
+            Message::Heartbeat {
+                axis_error: u32_at(d, 0),
+                axis_state: d[4],
+                procedure_result: d[5],
+                trajectory_done: d[6] & 1 != 0,
+            }
         }
         CMD_ESTOP => Message::Estop,
         CMD_SET_AXIS_STATE => {
@@ -132,7 +164,10 @@ pub fn decode(frame: &Frame) -> Result<(u8, Message), DecodeError> {
         }
         CMD_ENCODER_ESTIMATES => {
             need(8)?;
-            Message::EncoderEstimates { pos_turns: f32::from_bits(u32_at(d, 0)), vel_turns_s: f32::from_bits(u32_at(d, 4)) }
+            Message::EncoderEstimates {
+                pos_turns: f32::from_bits(u32_at(d, 0)),
+                vel_turns_s: f32::from_bits(u32_at(d, 4)),
+            }
         }
         CMD_SET_CONTROLLER_MODE => {
             need(8)?;
@@ -140,7 +175,10 @@ pub fn decode(frame: &Frame) -> Result<(u8, Message), DecodeError> {
         }
         CMD_SET_INPUT_VEL => {
             need(8)?;
-            Message::SetInputVel { vel_turns_s: f32::from_bits(u32_at(d, 0)), torque_ff_nm: f32::from_bits(u32_at(d, 4)) }
+            Message::SetInputVel {
+                vel_turns_s: f32::from_bits(u32_at(d, 0)),
+                torque_ff_nm: f32::from_bits(u32_at(d, 4)),
+            }
         }
         CMD_CLEAR_ERRORS => Message::ClearErrors,
         _ => return Err(DecodeError::UnknownCommand { id: frame.id, cmd }),
@@ -164,9 +202,19 @@ mod tests {
             // node 3, Set_Controller_Mode velocity (2) / passthrough (1): id 3<<5|0x0B = 0x06B.
             (3, Message::SetControllerMode { control_mode: 2, input_mode: 1 }, 0x06B, &[2, 0, 0, 0, 1, 0, 0, 0]),
             // node 1, Heartbeat: error 0x800, state 8, result 0, done: id 0x021.
-            (1, Message::Heartbeat { axis_error: 0x800, axis_state: 8, procedure_result: 0, trajectory_done: true }, 0x021, &[0, 8, 0, 0, 8, 0, 1, 0]),
+            (
+                1,
+                Message::Heartbeat { axis_error: 0x800, axis_state: 8, procedure_result: 0, trajectory_done: true },
+                0x021,
+                &[0, 8, 0, 0, 8, 0, 1, 0],
+            ),
             // node 2, encoder estimates pos −1.5 (0xBFC00000), vel 0.25 (0x3E800000): id 0x049.
-            (2, Message::EncoderEstimates { pos_turns: -1.5, vel_turns_s: 0.25 }, 0x049, &[0, 0, 0xC0, 0xBF, 0, 0, 0x80, 0x3E]),
+            (
+                2,
+                Message::EncoderEstimates { pos_turns: -1.5, vel_turns_s: 0.25 },
+                0x049,
+                &[0, 0, 0xC0, 0xBF, 0, 0, 0x80, 0x3E],
+            ),
             (5, Message::Estop, 0x0A2, &[]),
             (0, Message::ClearErrors, 0x018, &[]),
         ];
@@ -182,7 +230,10 @@ mod tests {
 
     #[test]
     fn short_and_unknown_frames_are_errors() {
-        assert_eq!(decode(&Frame::data(0x02D, &[1, 2, 3])), Err(DecodeError::BadLength { id: 0x02D, cmd: 0x0D, len: 3, need: 8 }));
+        assert_eq!(
+            decode(&Frame::data(0x02D, &[1, 2, 3])),
+            Err(DecodeError::BadLength { id: 0x02D, cmd: 0x0D, len: 3, need: 8 })
+        );
         assert_eq!(decode(&Frame::data(0x03F, &[])), Err(DecodeError::UnknownCommand { id: 0x03F, cmd: 0x1F }));
         assert_eq!(decode(&Frame::remote(0x021, 8)), Err(DecodeError::UnexpectedRemote { id: 0x021, cmd: 1 }));
     }

@@ -118,8 +118,12 @@ impl VirtualAxis {
                 odrive::AXIS_STATE_IDLE => self.closed_loop = false,
                 _ => {}
             },
-            Message::SetControllerMode { control_mode, .. } => self.velocity_mode = control_mode == odrive::CONTROL_MODE_VELOCITY,
-            Message::SetInputVel { vel_turns_s, .. } if vel_turns_s.is_finite() => self.setpoint_turns_s = f64::from(vel_turns_s),
+            Message::SetControllerMode { control_mode, .. } => {
+                self.velocity_mode = control_mode == odrive::CONTROL_MODE_VELOCITY
+            }
+            Message::SetInputVel { vel_turns_s, .. } if vel_turns_s.is_finite() => {
+                self.setpoint_turns_s = f64::from(vel_turns_s)
+            }
             Message::EncoderEstimatesRequest => return vec![self.encoder_frame()],
             _ => {}
         }
@@ -127,7 +131,10 @@ impl VirtualAxis {
     }
 
     fn encoder_frame(&self) -> Frame {
-        odrive::encode(self.node, &Message::EncoderEstimates { pos_turns: self.pos_turns as f32, vel_turns_s: self.vel_turns_s as f32 })
+        odrive::encode(
+            self.node,
+            &Message::EncoderEstimates { pos_turns: self.pos_turns as f32, vel_turns_s: self.vel_turns_s as f32 },
+        )
     }
 
     /// Integrates the velocity loop up to `now_ns`.
@@ -139,7 +146,8 @@ impl VirtualAxis {
         }
         let target = if self.closed_loop { self.setpoint_turns_s } else { 0.0 };
         let tau = self.p.velocity_time_constant_s;
-        let wanted = if tau > 0.0 { (target - self.vel_turns_s) * (1.0 - (-dt / tau).exp()) } else { target - self.vel_turns_s };
+        let wanted =
+            if tau > 0.0 { (target - self.vel_turns_s) * (1.0 - (-dt / tau).exp()) } else { target - self.vel_turns_s };
         let max = self.p.accel_limit_turns_s2 * dt;
         let dv = wanted.clamp(-max, max);
         self.pos_turns += (self.vel_turns_s + dv / 2.0) * dt;
@@ -157,8 +165,17 @@ impl VirtualAxis {
         if now_ns >= self.next_heartbeat_ns {
             self.next_heartbeat_ns = now_ns + self.p.heartbeat_period_ns;
             if !self.heartbeat_stopped {
-                let state = if self.closed_loop { odrive::AXIS_STATE_CLOSED_LOOP } else { odrive::AXIS_STATE_IDLE } as u8;
-                out.push(odrive::encode(self.node, &Message::Heartbeat { axis_error: self.axis_error, axis_state: state, procedure_result: 0, trajectory_done: true }));
+                let state =
+                    if self.closed_loop { odrive::AXIS_STATE_CLOSED_LOOP } else { odrive::AXIS_STATE_IDLE } as u8;
+                out.push(odrive::encode(
+                    self.node,
+                    &Message::Heartbeat {
+                        axis_error: self.axis_error,
+                        axis_state: state,
+                        procedure_result: 0,
+                        trajectory_done: true,
+                    },
+                ));
             }
         }
         if now_ns >= self.next_encoder_ns {
@@ -182,7 +199,13 @@ mod tests {
     use super::*;
 
     const MS: u64 = 1_000_000;
-    const P: VirtualAxisParams = VirtualAxisParams { heartbeat_period_ns: 100 * MS, encoder_period_ns: 10 * MS, velocity_time_constant_s: 0.0, accel_limit_turns_s2: 100.0, watchdog_ns: 200 * MS };
+    const P: VirtualAxisParams = VirtualAxisParams {
+        heartbeat_period_ns: 100 * MS,
+        encoder_period_ns: 10 * MS,
+        velocity_time_constant_s: 0.0,
+        accel_limit_turns_s2: 100.0,
+        watchdog_ns: 200 * MS,
+    };
 
     fn send(a: &mut VirtualAxis, m: Message, now: u64) -> Vec<Frame> {
         a.handle_frame(&odrive::encode(0, &m), now)

@@ -26,11 +26,30 @@ struct Bench {
 impl Bench {
     fn new() -> Self {
         let cfg = BridgeConfig::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/can/bench.toml")).unwrap();
-        let t = OdriveTiming { heartbeat_period_ns: cfg.heartbeat_period_ns, startup_timeout_ns: cfg.startup_timeout_ns };
+        let t =
+            OdriveTiming { heartbeat_period_ns: cfg.heartbeat_period_ns, startup_timeout_ns: cfg.startup_timeout_ns };
         let (r, l) = (cfg.right.node_id, cfg.left.node_id);
-        let bridge = Bridge::new(cfg, Box::new(OdriveAxis::new(r, t)), Box::new(OdriveAxis::new(l, t)), SenderId { role: Role::CanBridge, instance: 0 });
-        let p = VirtualAxisParams { heartbeat_period_ns: 100 * MS, encoder_period_ns: 10 * MS, velocity_time_constant_s: 0.0, accel_limit_turns_s2: 1e6, watchdog_ns: 500 * MS };
-        let mut b = Bench { bridge, axes: [VirtualAxis::new(r, p), VirtualAxis::new(l, p)], now: 0, sent: vec![], states: vec![], cmd_seq: 0 };
+        let bridge = Bridge::new(
+            cfg,
+            Box::new(OdriveAxis::new(r, t)),
+            Box::new(OdriveAxis::new(l, t)),
+            SenderId { role: Role::CanBridge, instance: 0 },
+        );
+        let p = VirtualAxisParams {
+            heartbeat_period_ns: 100 * MS,
+            encoder_period_ns: 10 * MS,
+            velocity_time_constant_s: 0.0,
+            accel_limit_turns_s2: 1e6,
+            watchdog_ns: 500 * MS,
+        };
+        let mut b = Bench {
+            bridge,
+            axes: [VirtualAxis::new(r, p), VirtualAxis::new(l, p)],
+            now: 0,
+            sent: vec![],
+            states: vec![],
+            cmd_seq: 0,
+        };
         let out = b.bridge.start(0);
         b.deliver(out);
         b
@@ -68,7 +87,11 @@ impl Bench {
     fn command(&mut self, sender: SenderId, right: f64, left: f64) -> Outputs {
         let state_seq = self.states.last().expect("a state to answer").header.seq;
         self.cmd_seq += 1;
-        let cmd = WheelCommand { header: Header { seq: self.cmd_seq, stamp_ns: 0, clock: ClockKind::Monotonic, sender }, state_seq, wheels: WheelSpeeds { right_rad_s: right, left_rad_s: left } };
+        let cmd = WheelCommand {
+            header: Header { seq: self.cmd_seq, stamp_ns: 0, clock: ClockKind::Monotonic, sender },
+            state_seq,
+            wheels: WheelSpeeds { right_rad_s: right, left_rad_s: left },
+        };
         let out = self.bridge.handle_command(&cmd, self.now);
         let copy = out.clone();
         self.deliver(out);
@@ -95,10 +118,14 @@ impl Bench {
     }
 
     fn messages_since(&self, t: u64) -> Vec<(u64, u8, Message)> {
-        self.sent.iter().filter(|(at, _)| *at >= t).map(|(at, f)| {
-            let (n, m) = odrive::decode(f).unwrap();
-            (*at, n, m)
-        }).collect()
+        self.sent
+            .iter()
+            .filter(|(at, _)| *at >= t)
+            .map(|(at, f)| {
+                let (n, m) = odrive::decode(f).unwrap();
+                (*at, n, m)
+            })
+            .collect()
     }
 }
 
@@ -118,7 +145,10 @@ fn starts_up_then_drives_with_gear_and_sign_and_publishes_odometry() {
     let s = b.states.last().unwrap();
     assert!((s.wheels.right_rad_s - 10.0).abs() < 1e-3 && (s.wheels.left_rad_s - 10.0).abs() < 1e-3, "{:?}", s.wheels);
     assert!((s.pose.x_m - 2.0).abs() < 1e-6 && s.pose.y_m > -1.0 + 1.5 * 0.4, "{:?}", s.pose);
-    assert!(b.states.windows(2).all(|w| w[1].header.seq == w[0].header.seq + 1 && w[1].header.stamp_ns > w[0].header.stamp_ns));
+    assert!(b
+        .states
+        .windows(2)
+        .all(|w| w[1].header.seq == w[0].header.seq + 1 && w[1].header.stamp_ns > w[0].header.stamp_ns));
 }
 
 #[test]
@@ -131,8 +161,14 @@ fn command_timeout_sends_zero_then_idle_and_a_fresh_command_restarts() {
     b.run_ms(200);
     assert_eq!(b.bridge.mode(), Mode::Stopped(StopReason::CommandTimeout));
     let msgs = b.messages_since(last_cmd + MS);
-    let zero = msgs.iter().position(|(_, _, m)| *m == Message::SetInputVel { vel_turns_s: 0.0, torque_ff_nm: 0.0 }).expect("zero velocity sent");
-    let idle = msgs.iter().position(|(_, _, m)| *m == Message::SetAxisState { requested_state: odrive::AXIS_STATE_IDLE }).expect("idle sent");
+    let zero = msgs
+        .iter()
+        .position(|(_, _, m)| *m == Message::SetInputVel { vel_turns_s: 0.0, torque_ff_nm: 0.0 })
+        .expect("zero velocity sent");
+    let idle = msgs
+        .iter()
+        .position(|(_, _, m)| *m == Message::SetAxisState { requested_state: odrive::AXIS_STATE_IDLE })
+        .expect("idle sent");
     assert!(zero < idle, "zero first, then idle");
     let (t_idle, _, _) = msgs[idle];
     let after_ms = (t_idle - last_cmd) / MS;
@@ -157,7 +193,11 @@ fn after_start_up_the_axes_wait_for_the_first_command_then_the_timeout_runs() {
     assert_eq!(b.bridge.mode(), Mode::Driving);
     b.drive_ms(100, 4.0, 4.0);
     b.run_ms(150);
-    assert_eq!(b.bridge.mode(), Mode::Stopped(StopReason::CommandTimeout), "the command timeout runs once commands came");
+    assert_eq!(
+        b.bridge.mode(),
+        Mode::Stopped(StopReason::CommandTimeout),
+        "the command timeout runs once commands came"
+    );
     // And an armed bridge that never hears a controller idles at the start-up timeout.
     let mut b = Bench::new();
     b.until_driving();
@@ -172,13 +212,20 @@ fn stale_non_finite_and_foreign_commands_are_dropped() {
     b.run_ms(10);
     b.drive_ms(300, 3.0, 3.0);
     let before = b.sent.len();
-    assert!(b.command(SenderId { role: Role::Controller, instance: 99 }, 50.0, 50.0).frames.is_empty(), "a second controller is foreign");
+    assert!(
+        b.command(SenderId { role: Role::Controller, instance: 99 }, 50.0, 50.0).frames.is_empty(),
+        "a second controller is foreign"
+    );
     assert!(b.command(SenderId { role: Role::Tool, instance: 7 }, 50.0, 50.0).frames.is_empty(), "not a controller");
     assert!(b.command(CONTROLLER, f64::NAN, 1.0).frames.is_empty());
     assert!(b.command(CONTROLLER, f64::INFINITY, 1.0).frames.is_empty());
     // Stale: answers a state published 150 ms ago (> max_command_age 100 ms).
     let old = b.states.last().unwrap().header.seq.saturating_sub(15);
-    let cmd = WheelCommand { header: Header { seq: 1000, stamp_ns: 0, clock: ClockKind::Monotonic, sender: CONTROLLER }, state_seq: old, wheels: WheelSpeeds { right_rad_s: 50.0, left_rad_s: 50.0 } };
+    let cmd = WheelCommand {
+        header: Header { seq: 1000, stamp_ns: 0, clock: ClockKind::Monotonic, sender: CONTROLLER },
+        state_seq: old,
+        wheels: WheelSpeeds { right_rad_s: 50.0, left_rad_s: 50.0 },
+    };
     assert!(b.bridge.handle_command(&cmd, b.now).frames.is_empty());
     let c = b.bridge.counters();
     assert_eq!((c.foreign, c.non_finite, c.stale), (2, 2, 1));
@@ -190,7 +237,7 @@ fn heartbeat_loss_and_drive_error_stop_every_wheel() {
     for fault in [Fault::HeartbeatStop, Fault::AxisError(0x40)] {
         let mut b = Bench::new();
         b.until_driving();
-    b.run_ms(10);
+        b.run_ms(10);
         b.drive_ms(100, 8.0, 8.0);
         let t = b.now;
         b.axes[1].inject(fault);
@@ -201,7 +248,12 @@ fn heartbeat_loss_and_drive_error_stop_every_wheel() {
         let want = if fault == Fault::HeartbeatStop { AxisFault::HeartbeatLost } else { AxisFault::DriveError };
         assert_eq!(st.left.fault, want);
         assert!(!b.axes[0].is_closed_loop(), "{fault:?}: the healthy wheel is stopped too");
-        let idle_right = b.messages_since(t).into_iter().find(|(_, n, m)| *n == 0 && *m == Message::SetAxisState { requested_state: 1 }).map(|(at, _, _)| at).expect("right wheel idled");
+        let idle_right = b
+            .messages_since(t)
+            .into_iter()
+            .find(|(_, n, m)| *n == 0 && *m == Message::SetAxisState { requested_state: 1 })
+            .map(|(at, _, _)| at)
+            .expect("right wheel idled");
         let ms = (idle_right - t) / MS;
         let bound = if fault == Fault::HeartbeatStop { 410 } else { 110 };
         assert!(ms <= bound, "{fault:?}: stopped after {ms} ms");
@@ -212,7 +264,11 @@ fn heartbeat_loss_and_drive_error_stop_every_wheel() {
         b.axes[1].clear_fault();
         if let Fault::AxisError(_) = fault {
             b.drive_ms(300, 8.0, 8.0);
-            assert_eq!(b.bridge.mode(), Mode::Stopped(StopReason::Fault), "a latched drive error is not cleared by commands");
+            assert_eq!(
+                b.bridge.mode(),
+                Mode::Stopped(StopReason::Fault),
+                "a latched drive error is not cleared by commands"
+            );
             let out = b.bridge.handle_estop(false, b.now);
             b.deliver(out);
         }

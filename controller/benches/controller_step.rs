@@ -17,7 +17,11 @@ fn step(c: &mut Criterion) {
     let pose = Pose::new(2.05, -0.4, 1.7);
     let r = RefSample { t_s: 0.1, pose: Pose::new(1.99, 0.2, 1.67), v_m_s: 2.0, omega_rad_s: 1.0, v_dot_m_s2: 0.0 };
     let mut group = c.benchmark_group("controller_step");
-    for (name, kind) in [("conventional", ControllerKind::Conventional), ("fuzzy", ControllerKind::Fuzzy), ("kanayama", ControllerKind::Kanayama)] {
+    for (name, kind) in [
+        ("conventional", ControllerKind::Conventional),
+        ("fuzzy", ControllerKind::Fuzzy),
+        ("kanayama", ControllerKind::Kanayama),
+    ] {
         let mut law = ControllerConfig::load(&scenario(), kind).unwrap().law;
         group.bench_function(name, |b| b.iter(|| law.step(black_box(&pose), black_box(&r), black_box(0.001))));
     }

@@ -118,15 +118,24 @@ impl ControllerConfig {
     /// Like [`ControllerConfig::load`], from texts: the scenario's, and the fuzzy
     /// systems' by the path the scenario names them with (a recording keeps them so).
     /// `origin` names where the texts came from in errors.
-    pub fn from_texts(origin: &Path, scenario: &str, kind: ControllerKind, fuzzy: impl Fn(&Path) -> Option<String>) -> Result<Self, LoadError> {
+    pub fn from_texts(
+        origin: &Path,
+        scenario: &str,
+        kind: ControllerKind,
+        fuzzy: impl Fn(&Path) -> Option<String>,
+    ) -> Result<Self, LoadError> {
         let parse_err = |source| LoadError::Parse { file: origin.to_owned(), source };
         let raw: RawControllerFile = toml::from_str(scenario).map_err(parse_err)?;
         let schedule = match kind {
             ControllerKind::Fuzzy => {
                 let load = |rel: &Path| -> Result<Mamdani, LoadError> {
                     let name = origin.join(rel);
-                    let text = fuzzy(rel).ok_or_else(|| LoadError::Read { file: name.clone(), source: std::io::Error::new(std::io::ErrorKind::NotFound, "not in the recording") })?;
-                    let cfg: FuzzyConfig = toml::from_str(&text).map_err(|source| LoadError::Parse { file: name.clone(), source })?;
+                    let text = fuzzy(rel).ok_or_else(|| LoadError::Read {
+                        file: name.clone(),
+                        source: std::io::Error::new(std::io::ErrorKind::NotFound, "not in the recording"),
+                    })?;
+                    let cfg: FuzzyConfig =
+                        toml::from_str(&text).map_err(|source| LoadError::Parse { file: name.clone(), source })?;
                     Mamdani::try_from(&cfg).map_err(|e| LoadError::Invalid(e.in_file(&name)))
                 };
                 Some((load(&raw.controller.fuzzy.s1)?, load(&raw.controller.fuzzy.s2)?))
@@ -137,7 +146,11 @@ impl ControllerConfig {
     }
 
     /// Stage two. `fuzzy` holds the two loaded systems when `kind` is fuzzy.
-    pub fn check(raw: &RawControllerFile, kind: ControllerKind, fuzzy: Option<(Mamdani, Mamdani)>) -> Result<Self, ParamErrors> {
+    pub fn check(
+        raw: &RawControllerFile,
+        kind: ControllerKind,
+        fuzzy: Option<(Mamdani, Mamdani)>,
+    ) -> Result<Self, ParamErrors> {
         let mut c = Checker::new();
         let timing = Timing::check(&raw.timing, &mut c);
         let (profile, start) = match &raw.reference {
@@ -148,9 +161,10 @@ impl ControllerConfig {
                 },
                 start.check(&mut c, "reference.start"),
             ),
-            RawProfile::Line { v_m_s, start } => {
-                (Profile::Line { v_m_s: c.range("reference.v_m_s", *v_m_s, -100.0, 100.0) }, start.check(&mut c, "reference.start"))
-            }
+            RawProfile::Line { v_m_s, start } => (
+                Profile::Line { v_m_s: c.range("reference.v_m_s", *v_m_s, -100.0, 100.0) },
+                start.check(&mut c, "reference.start"),
+            ),
             RawProfile::FigureEight { size_m, period_s, start } => (
                 Profile::FigureEight {
                     size_m: c.range("reference.size_m", *size_m, 0.01, 1000.0),
@@ -177,7 +191,12 @@ impl ControllerConfig {
         let law = match kind {
             ControllerKind::Conventional => {
                 let g = &r.conventional;
-                let gains = Gains { k11: gain(&mut c, "k11", g.k11), k12: gain(&mut c, "k12", g.k12), k21: gain(&mut c, "k21", g.k21), k22: gain(&mut c, "k22", g.k22) };
+                let gains = Gains {
+                    k11: gain(&mut c, "k11", g.k11),
+                    k12: gain(&mut c, "k12", g.k12),
+                    k21: gain(&mut c, "k21", g.k21),
+                    k22: gain(&mut c, "k22", g.k22),
+                };
                 Some(Law::Smc { kind, smc: AdaptiveSmc::new(params, GainSchedule::Fixed(gains)) })
             }
             ControllerKind::Fuzzy => {
@@ -186,12 +205,22 @@ impl ControllerConfig {
                     let names = &r.fuzzy.gain_outputs;
                     let found = [sys.output_index(&names[0]), sys.output_index(&names[1])];
                     let one_input = sys.input_names().count() == 1;
-                    c.require(one_input, &format!("controller.fuzzy.{which}"), "its inputs", "a system with exactly one input, |s|");
+                    c.require(
+                        one_input,
+                        &format!("controller.fuzzy.{which}"),
+                        "its inputs",
+                        "a system with exactly one input, |s|",
+                    );
                     match found {
                         [Some(a), Some(b)] if one_input => Some([a, b]),
                         _ => {
                             let avail: Vec<&str> = sys.output_names().collect();
-                            c.require(false, "controller.fuzzy.gain_outputs", format!("{names:?}"), &format!("two outputs of the {which} system ({})", avail.join(", ")));
+                            c.require(
+                                false,
+                                "controller.fuzzy.gain_outputs",
+                                format!("{names:?}"),
+                                &format!("two outputs of the {which} system ({})", avail.join(", ")),
+                            );
                             None
                         }
                     }
@@ -199,9 +228,20 @@ impl ControllerConfig {
                 let i1 = idx(&s1, "s1");
                 let i2 = idx(&s2, "s2");
                 match (i1, i2) {
-                    (Some(a), Some(b)) if a == b => Some(Law::Smc { kind, smc: AdaptiveSmc::new(params, GainSchedule::Fuzzy { s1: Box::new(s1), s2: Box::new(s2), outputs: a }) }),
+                    (Some(a), Some(b)) if a == b => Some(Law::Smc {
+                        kind,
+                        smc: AdaptiveSmc::new(
+                            params,
+                            GainSchedule::Fuzzy { s1: Box::new(s1), s2: Box::new(s2), outputs: a },
+                        ),
+                    }),
                     (Some(_), Some(_)) => {
-                        c.require(false, "controller.fuzzy", "s1, s2", "two systems with the gain outputs at the same positions");
+                        c.require(
+                            false,
+                            "controller.fuzzy",
+                            "s1, s2",
+                            "two systems with the gain outputs at the same positions",
+                        );
                         None
                     }
                     _ => None,
@@ -214,7 +254,12 @@ impl ControllerConfig {
                     k_x_per_s: c.range(&key("k_x_per_s"), k.k_x_per_s, 0.0, 1e4),
                     k_y_per_m2: c.range(&key("k_y_per_m2"), k.k_y_per_m2, 0.0, 1e4),
                     k_theta_per_m: c.range(&key("k_theta_per_m"), k.k_theta_per_m, 0.0, 1e4),
-                    nominal_wheel_radius_m: c.range(&key("nominal_wheel_radius_m"), k.nominal_wheel_radius_m, 1e-3, 10.0),
+                    nominal_wheel_radius_m: c.range(
+                        &key("nominal_wheel_radius_m"),
+                        k.nominal_wheel_radius_m,
+                        1e-3,
+                        10.0,
+                    ),
                     nominal_half_track_m: c.range(&key("nominal_half_track_m"), k.nominal_half_track_m, 1e-3, 10.0),
                 })))
             }

@@ -187,14 +187,25 @@ mod tests {
     use proto::{Pose as WirePose, Role, WheelSpeeds};
 
     fn config() -> ControllerConfig {
-        let params = SmcParams { p_offset_m: 0.3, delta: [0.05; 2], alpha: [0.5; 2], gamma: [6.0; 2], lambda: 1.0, g_min: 0.1, beta_hat_init: [1.0, 1.0] };
+        let params = SmcParams {
+            p_offset_m: 0.3,
+            delta: [0.05; 2],
+            alpha: [0.5; 2],
+            gamma: [6.0; 2],
+            lambda: 1.0,
+            g_min: 0.1,
+            beta_hat_init: [1.0, 1.0],
+        };
         ControllerConfig {
             timing: Timing { control_period_ns: 1_000_000, steps: 10 },
             profile: Profile::Line { v_m_s: 1.0 },
             reference_start: Pose::new(0.0, 0.0, 0.0),
             p_offset_m: 0.3,
             max_step_ns: 100_000_000,
-            law: Law::Smc { kind: proto::ControllerKind::Conventional, smc: AdaptiveSmc::new(params, GainSchedule::Fixed(Gains { k11: 5.0, k12: 5.0, k21: 5.0, k22: 5.0 })) },
+            law: Law::Smc {
+                kind: proto::ControllerKind::Conventional,
+                smc: AdaptiveSmc::new(params, GainSchedule::Fixed(Gains { k11: 5.0, k12: 5.0, k21: 5.0, k22: 5.0 })),
+            },
         }
     }
 
@@ -224,11 +235,15 @@ mod tests {
     fn monotonic_states_use_the_senders_elapsed_time_and_our_stamp() {
         let mut l = ControlLoop::new(&config(), ME);
         l.handle_state(&state(0, 5_000_000_000, ClockKind::Monotonic, 0.0), 77);
-        let Handled::Fresh(out) = l.handle_state(&state(1, 5_002_000_000, ClockKind::Monotonic, 0.0), 88) else { panic!() };
+        let Handled::Fresh(out) = l.handle_state(&state(1, 5_002_000_000, ClockKind::Monotonic, 0.0), 88) else {
+            panic!()
+        };
         assert_eq!(out.telemetry.t_s, 0.002, "t from the first state's stamp");
         assert_eq!((out.command.header.stamp_ns, out.command.header.clock), (88, ClockKind::Monotonic));
         // A long gap is clamped for the adaptive law and flagged.
-        let Handled::Fresh(out) = l.handle_state(&state(2, 9_000_000_000, ClockKind::Monotonic, 0.0), 99) else { panic!() };
+        let Handled::Fresh(out) = l.handle_state(&state(2, 9_000_000_000, ClockKind::Monotonic, 0.0), 99) else {
+            panic!()
+        };
         assert_ne!(out.telemetry.guards & guard::DT_CLAMPED, 0);
     }
 

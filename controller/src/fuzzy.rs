@@ -160,7 +160,12 @@ impl TryFrom<&FuzzyConfig> for Mamdani {
         let shapes = |c: &mut Checker, var: &str, sets: &[SetConfig]| -> Vec<Shape> {
             c.require(!sets.is_empty(), &format!("{var}.sets"), "[]", "at least one set");
             for s in sets {
-                c.require(s.shape.is_ordered(), &format!("{var}.sets.{}", s.name), format!("{:?}", s.shape), "finite corner points in non-decreasing order");
+                c.require(
+                    s.shape.is_ordered(),
+                    &format!("{var}.sets.{}", s.name),
+                    format!("{:?}", s.shape),
+                    "finite corner points in non-decreasing order",
+                );
             }
             sets.iter().map(|s| s.shape).collect()
         };
@@ -169,8 +174,18 @@ impl TryFrom<&FuzzyConfig> for Mamdani {
             .iter()
             .map(|v| {
                 let key = format!("input.{}", v.name);
-                c.require(universe_ok(v.universe), &format!("{key}.universe"), format!("{:?}", v.universe), "[lo, hi] with lo < hi");
-                Input { name: v.name.clone(), lo: v.universe[0], hi: v.universe[1], sets: shapes(&mut c, &key, &v.sets) }
+                c.require(
+                    universe_ok(v.universe),
+                    &format!("{key}.universe"),
+                    format!("{:?}", v.universe),
+                    "[lo, hi] with lo < hi",
+                );
+                Input {
+                    name: v.name.clone(),
+                    lo: v.universe[0],
+                    hi: v.universe[1],
+                    sets: shapes(&mut c, &key, &v.sets),
+                }
             })
             .collect();
         let outputs: Vec<Output> = cfg
@@ -178,7 +193,12 @@ impl TryFrom<&FuzzyConfig> for Mamdani {
             .iter()
             .map(|v| {
                 let key = format!("output.{}", v.name);
-                c.require(universe_ok(v.universe), &format!("{key}.universe"), format!("{:?}", v.universe), "[lo, hi] with lo < hi");
+                c.require(
+                    universe_ok(v.universe),
+                    &format!("{key}.universe"),
+                    format!("{:?}", v.universe),
+                    "[lo, hi] with lo < hi",
+                );
                 c.int_range(&format!("{key}.samples"), v.samples as u64, 2, 100_000);
                 let n = v.samples.max(2);
                 let [lo, hi] = v.universe;
@@ -190,7 +210,13 @@ impl TryFrom<&FuzzyConfig> for Mamdani {
                 Output { name: v.name.clone(), xs, set_mf }
             })
             .collect();
-        let lookup = |c: &mut Checker, key: &str, names: &[String], pair: &[String; 2], kind: &str, sets_of: &dyn Fn(usize) -> Vec<String>| -> Option<(usize, usize)> {
+        let lookup = |c: &mut Checker,
+                      key: &str,
+                      names: &[String],
+                      pair: &[String; 2],
+                      kind: &str,
+                      sets_of: &dyn Fn(usize) -> Vec<String>|
+         -> Option<(usize, usize)> {
             let Some(var) = names.iter().position(|n| *n == pair[0]) else {
                 c.require(false, key, &pair[0], &format!("the name of an {kind} variable ({})", names.join(", ")));
                 return None;
@@ -212,16 +238,36 @@ impl TryFrom<&FuzzyConfig> for Mamdani {
             .enumerate()
             .map(|(i, r)| {
                 let key = format!("rule[{i}]");
-                c.require(!r.antecedent.is_empty() && !r.consequent.is_empty(), &key, "empty", "a rule with at least one `if` and one `then` term");
+                c.require(
+                    !r.antecedent.is_empty() && !r.consequent.is_empty(),
+                    &key,
+                    "empty",
+                    "a rule with at least one `if` and one `then` term",
+                );
                 Rule {
-                    antecedent: r.antecedent.iter().filter_map(|p| lookup(&mut c, &format!("{key}.if"), &in_names, p, "input", &in_sets)).collect(),
-                    consequent: r.consequent.iter().filter_map(|p| lookup(&mut c, &format!("{key}.then"), &out_names, p, "output", &out_sets)).collect(),
+                    antecedent: r
+                        .antecedent
+                        .iter()
+                        .filter_map(|p| lookup(&mut c, &format!("{key}.if"), &in_names, p, "input", &in_sets))
+                        .collect(),
+                    consequent: r
+                        .consequent
+                        .iter()
+                        .filter_map(|p| lookup(&mut c, &format!("{key}.then"), &out_names, p, "output", &out_sets))
+                        .collect(),
                 }
             })
             .collect::<Vec<_>>();
         let max_sets = outputs.iter().map(|o| o.set_mf.len()).max().unwrap_or(0);
         let n_rules = rules.len();
-        c.finish(Mamdani { inputs, outputs, rules, firing: vec![0.0; n_rules], cuts: vec![0.0; max_sets], crossings: Vec::with_capacity(4 * max_sets) })
+        c.finish(Mamdani {
+            inputs,
+            outputs,
+            rules,
+            firing: vec![0.0; n_rules],
+            cuts: vec![0.0; max_sets],
+            crossings: Vec::with_capacity(4 * max_sets),
+        })
     }
 }
 
@@ -301,7 +347,8 @@ fn centroid_of_cuts(xs: &[f64], set_mf: &[Vec<f64>], cuts: &[f64], crossings: &m
 
 #[cold]
 fn centroid_of_cuts_slow(xs: &[f64], set_mf: &[Vec<f64>], cuts: &[f64], crossings: &mut Vec<(usize, f64)>) -> f64 {
-    let active: Vec<(&[f64], f64)> = set_mf.iter().zip(cuts).filter(|(_, &y)| y > 0.0).map(|(m, &y)| (m.as_slice(), y)).collect();
+    let active: Vec<(&[f64], f64)> =
+        set_mf.iter().zip(cuts).filter(|(_, &y)| y > 0.0).map(|(m, &y)| (m.as_slice(), y)).collect();
     centroid_of_active(xs, &active, crossings)
 }
 
@@ -385,7 +432,6 @@ pub fn centroid_segments(xs: &[f64], mf: &[f64]) -> f64 {
     }
     acc.value()
 }
-
 
 #[cfg(test)]
 mod tests {

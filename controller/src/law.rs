@@ -241,7 +241,17 @@ impl Kanayama {
             guards |= guard::NON_FINITE_OUTPUT;
             wheels = WheelSpeeds::ZERO;
         }
-        StepOutput { error: e, s1: 0.0, s2: 0.0, gains: Gains::default(), beta_hat: b, v_m_s: v, omega_rad_s: omega, wheels, guards }
+        StepOutput {
+            error: e,
+            s1: 0.0,
+            s2: 0.0,
+            gains: Gains::default(),
+            beta_hat: b,
+            v_m_s: v,
+            omega_rad_s: omega,
+            wheels,
+            guards,
+        }
     }
 }
 

@@ -55,7 +55,12 @@ fn warm_up(control: &ControlLoop) {
     let mut copy = control.clone();
     for seq in 0..300u64 {
         let state = RobotState {
-            header: proto::Header { seq, stamp_ns: seq * 1_000_000, clock: proto::ClockKind::Sim, sender: SenderId { role: Role::Tool, instance: u32::MAX } },
+            header: proto::Header {
+                seq,
+                stamp_ns: seq * 1_000_000,
+                clock: proto::ClockKind::Sim,
+                sender: SenderId { role: Role::Tool, instance: u32::MAX },
+            },
             pose: proto::Pose { x_m: 0.1 * (seq as f64).sin(), y_m: 0.0, theta_rad: 0.0 },
             wheels: proto::WheelSpeeds::default(),
         };
@@ -82,7 +87,11 @@ async fn main() -> anyhow::Result<()> {
     let commands: Pub<WheelCommand> = Pub::declare(&session, keys.wheel_cmd()).await?;
     let telemetry: Pub<ControllerTelemetry> = Pub::declare(&session, keys.controller_telemetry()).await?;
     let reference: Pub<Reference> = Pub::declare(&session, keys.reference()).await?;
-    let _alive = session.liveliness().declare_token(keys.alive("controller")).await.map_err(|e| anyhow::anyhow!("liveliness token: {e}"))?;
+    let _alive = session
+        .liveliness()
+        .declare_token(keys.alive("controller"))
+        .await
+        .map_err(|e| anyhow::anyhow!("liveliness token: {e}"))?;
     tracing::info!(kind = ?args.kind, state = %keys.state(), cmd = %commands.key(), "controller ready");
 
     let shutdown = shutdown_signal();
@@ -103,7 +112,14 @@ async fn main() -> anyhow::Result<()> {
         }
     }
     let s = control.stats();
-    tracing::info!(fresh = s.fresh, repeats = s.repeats, stale = s.stale, non_finite_states = s.non_finite_states, malformed = states.malformed(), "controller stopped");
+    tracing::info!(
+        fresh = s.fresh,
+        repeats = s.repeats,
+        stale = s.stale,
+        non_finite_states = s.non_finite_states,
+        malformed = states.malformed(),
+        "controller stopped"
+    );
     session.close().await.map_err(|e| anyhow::anyhow!("closing session: {e}"))?;
     Ok(())
 }

@@ -114,7 +114,8 @@ mod tests {
     #[test]
     fn figure_eight_closes_after_one_period() {
         let start = Pose::new(0.0, 0.0, PI / 4.0);
-        let mut g = ReferenceGenerator::new(Profile::FigureEight { size_m: 2.0, period_s: 20.0 }, start, 0.3, 1_000_000);
+        let mut g =
+            ReferenceGenerator::new(Profile::FigureEight { size_m: 2.0, period_s: 20.0 }, start, 0.3, 1_000_000);
         let quarter = g.sample_at(5_000_000_000);
         assert!(quarter.pose.x_m > 1.5, "first lobe reaches x ≈ a: {:?}", quarter.pose);
         let end = g.sample_at(20_000_000_000);

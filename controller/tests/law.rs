@@ -10,12 +10,21 @@ use proto::guard;
 const K5: Gains = Gains { k11: 5.0, k12: 5.0, k21: 5.0, k22: 5.0 };
 
 fn params(beta_hat_init: [f64; 2]) -> SmcParams {
-    SmcParams { p_offset_m: 0.3, delta: [0.05; 2], alpha: [0.5; 2], gamma: [6.0; 2], lambda: 1.0, g_min: 0.1, beta_hat_init }
+    SmcParams {
+        p_offset_m: 0.3,
+        delta: [0.05; 2],
+        alpha: [0.5; 2],
+        gamma: [6.0; 2],
+        lambda: 1.0,
+        g_min: 0.1,
+        beta_hat_init,
+    }
 }
 
 /// A reference at the origin heading +x, and a robot pose giving the error p_e.
 fn setup(p_e: (f64, f64, f64), v_dot: f64) -> (Pose, RefSample) {
-    let reference = RefSample { t_s: 0.0, pose: Pose::new(0.0, 0.0, 0.0), v_m_s: 2.0, omega_rad_s: 1.0, v_dot_m_s2: v_dot };
+    let reference =
+        RefSample { t_s: 0.0, pose: Pose::new(0.0, 0.0, 0.0), v_m_s: 2.0, omega_rad_s: 1.0, v_dot_m_s2: v_dot };
     // With the robot heading −θ_e at (−x_e', −y_e') rotated: choose the robot pose so
     // that eq. (5) gives exactly p_e: robot at θ = −θ_e, position = −Rot(θ) p_e.
     let th = -p_e.2;
@@ -31,7 +40,10 @@ fn close(what: &str, got: f64, want: f64) {
 #[test]
 fn tracking_error_eq5_at_the_paper_start() {
     // Robot (2, −1, π/2), reference (2, 0, π/2): Δ = (0, 1); x_e = sin(π/2)·1 = 1.
-    let e = TrackingError::between(&Pose::new(2.0, -1.0, std::f64::consts::FRAC_PI_2), &Pose::new(2.0, 0.0, std::f64::consts::FRAC_PI_2));
+    let e = TrackingError::between(
+        &Pose::new(2.0, -1.0, std::f64::consts::FRAC_PI_2),
+        &Pose::new(2.0, 0.0, std::f64::consts::FRAC_PI_2),
+    );
     close("x_e", e.x_e_m, 1.0);
     close("y_e", e.y_e_m, 0.0);
     close("θ_e", e.theta_e_rad, 0.0);

@@ -5,7 +5,8 @@
 #[test]
 fn library_sources_do_no_io() {
     let src = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
-    let forbidden = ["tokio", "zenoh", "rig_node", "std::time", "Instant", "SystemTime", "std::net", "std::env", "std::thread"];
+    let forbidden =
+        ["tokio", "zenoh", "rig_node", "std::time", "Instant", "SystemTime", "std::net", "std::env", "std::thread"];
     let mut files = 0;
     for entry in std::fs::read_dir(&src).unwrap() {
         let path = entry.unwrap().path();

@@ -8,7 +8,8 @@ use std::path::Path;
 fn table1_matches_scikit_fuzzy() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let mut system = load_fuzzy(&root.join("deploy/fuzzy/table1.toml")).expect("table1.toml loads");
-    let csv = std::fs::read_to_string(root.join("controller/tests/data/skfuzzy_table1.csv")).expect("reference values exist");
+    let csv =
+        std::fs::read_to_string(root.join("controller/tests/data/skfuzzy_table1.csv")).expect("reference values exist");
     let mut lines = csv.lines();
     assert_eq!(lines.next(), Some("abs_s,k1,k2"));
     let mut checked = 0;

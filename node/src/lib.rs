@@ -40,15 +40,21 @@ pub struct ZenohArgs {
 /// Builds the Zenoh configuration from the arguments.
 pub fn zenoh_config(args: &ZenohArgs) -> anyhow::Result<zenoh::Config> {
     let mut config = match &args.zenoh_config {
-        Some(path) => zenoh::Config::from_file(path).map_err(|e| anyhow!("{e}")).with_context(|| format!("loading Zenoh config {}", path.display()))?,
+        Some(path) => zenoh::Config::from_file(path)
+            .map_err(|e| anyhow!("{e}"))
+            .with_context(|| format!("loading Zenoh config {}", path.display()))?,
         None => zenoh::Config::from_json5(DEFAULT_ZENOH_CONFIG).map_err(|e| anyhow!("embedded Zenoh config: {e}"))?,
     };
     let list = |v: &[String]| serde_json::to_string(v).expect("a list of strings serialises");
     if !args.listen.is_empty() {
-        config.insert_json5("listen/endpoints", &list(&args.listen)).map_err(|e| anyhow!("--listen {:?}: {e}", args.listen))?;
+        config
+            .insert_json5("listen/endpoints", &list(&args.listen))
+            .map_err(|e| anyhow!("--listen {:?}: {e}", args.listen))?;
     }
     if !args.connect.is_empty() {
-        config.insert_json5("connect/endpoints", &list(&args.connect)).map_err(|e| anyhow!("--connect {:?}: {e}", args.connect))?;
+        config
+            .insert_json5("connect/endpoints", &list(&args.connect))
+            .map_err(|e| anyhow!("--connect {:?}: {e}", args.connect))?;
     }
     Ok(config)
 }
@@ -56,7 +62,9 @@ pub fn zenoh_config(args: &ZenohArgs) -> anyhow::Result<zenoh::Config> {
 /// Opens a Zenoh session as the arguments say.
 pub async fn open_session(args: &ZenohArgs) -> anyhow::Result<Session> {
     let config = zenoh_config(args)?;
-    zenoh::open(config).await.map_err(|e| anyhow!("opening Zenoh session (listen {:?}, connect {:?}): {e}", args.listen, args.connect))
+    zenoh::open(config)
+        .await
+        .map_err(|e| anyhow!("opening Zenoh session (listen {:?}, connect {:?}): {e}", args.listen, args.connect))
 }
 
 /// Logs to stderr, filtered by RUST_LOG (default `info`, Zenoh's own at `warn`).
@@ -66,7 +74,8 @@ pub fn init_tracing() {
 
 /// Logs to stderr, filtered by RUST_LOG, else by `default_filter`.
 pub fn init_tracing_with(default_filter: &str) {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default_filter));
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default_filter));
     use std::io::IsTerminal;
     let ansi = std::io::stderr().is_terminal();
     let _ = tracing_subscriber::fmt().with_env_filter(filter).with_ansi(ansi).with_writer(std::io::stderr).try_init();
@@ -97,7 +106,10 @@ impl<M: Message> Pub<M> {
     }
 
     pub async fn put(&self, msg: &M) -> anyhow::Result<()> {
-        self.publisher.put(encode(msg)).await.map_err(|e| anyhow!("publishing {} on {}: {e}", M::NAME, self.publisher.key_expr()))
+        self.publisher
+            .put(encode(msg))
+            .await
+            .map_err(|e| anyhow!("publishing {} on {}: {e}", M::NAME, self.publisher.key_expr()))
     }
 
     pub fn key(&self) -> &str {
@@ -162,7 +174,12 @@ pub async fn watch_foreign_versions(session: &Session, keys: &Keys) -> anyhow::R
             let key = sample.key_expr().as_str();
             if let Some(v) = proto::keys::version_of(key) {
                 if v != proto::PROTOCOL_MAJOR as u32 && seen.lock().map(|mut s| s.insert(v)).unwrap_or(false) {
-                    tracing::error!(key, peer_version = v, our_version = proto::PROTOCOL_MAJOR, "a peer speaks another protocol version; its messages are ignored");
+                    tracing::error!(
+                        key,
+                        peer_version = v,
+                        our_version = proto::PROTOCOL_MAJOR,
+                        "a peer speaks another protocol version; its messages are ignored"
+                    );
                 }
             }
         })

@@ -48,4 +48,3 @@ impl Timing {
         self.control_period_ns as f64 / 1e9
     }
 }
-

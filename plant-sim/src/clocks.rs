@@ -40,7 +40,13 @@ fn summarize(rtts_ns: &mut [u64]) -> LatencySummary {
     rtts_ns.sort_unstable();
     // Nearest-rank percentile: the smallest sample with at least p of all at or below it.
     let pct = |p: f64| rtts_ns[((rtts_ns.len() as f64 * p).ceil() as usize).max(1) - 1];
-    LatencySummary { samples: rtts_ns.len() as u64, p50_ns: pct(0.50), p90_ns: pct(0.90), p99_ns: pct(0.99), max_ns: *rtts_ns.last().unwrap() }
+    LatencySummary {
+        samples: rtts_ns.len() as u64,
+        p50_ns: pct(0.50),
+        p90_ns: pct(0.90),
+        p99_ns: pct(0.99),
+        max_ns: *rtts_ns.last().unwrap(),
+    }
 }
 
 fn state_msg(plant: &mut Plant, header: Header) -> RobotState {
@@ -143,13 +149,21 @@ impl Lockstep {
         } else {
             SimPhase::Running
         };
-        let header = Header { seq: self.status_seq, stamp_ns: self.k * self.period_ns, clock: ClockKind::Sim, sender: self.id };
+        let header =
+            Header { seq: self.status_seq, stamp_ns: self.k * self.period_ns, clock: ClockKind::Sim, sender: self.id };
         self.status_seq += 1;
         status(header, phase, self.k, self.steps, &self.counters, &mut self.rtts_ns.clone())
     }
 }
 
-fn status(header: Header, phase: SimPhase, steps_done: u64, steps_total: u64, c: &Counters, rtts: &mut [u64]) -> SimStatus {
+fn status(
+    header: Header,
+    phase: SimPhase,
+    steps_done: u64,
+    steps_total: u64,
+    c: &Counters,
+    rtts: &mut [u64],
+) -> SimStatus {
     SimStatus {
         header,
         phase,
@@ -309,7 +323,12 @@ mod tests {
 
     fn cmd(state_seq: u64, w: f64) -> WheelCommand {
         WheelCommand {
-            header: Header { seq: state_seq, stamp_ns: 0, clock: ClockKind::Sim, sender: SenderId { role: Role::Controller, instance: 0 } },
+            header: Header {
+                seq: state_seq,
+                stamp_ns: 0,
+                clock: ClockKind::Sim,
+                sender: SenderId { role: Role::Controller, instance: 0 },
+            },
             state_seq,
             wheels: WheelSpeeds { right_rad_s: w, left_rad_s: w },
         }

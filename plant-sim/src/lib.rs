@@ -63,7 +63,8 @@ impl Plant {
             return Err(CommandRejected::NonFinite);
         }
         let lim = self.params.wheel_speed_limit_rad_s;
-        self.held = WheelSpeeds { right_rad_s: cmd.right_rad_s.clamp(-lim, lim), left_rad_s: cmd.left_rad_s.clamp(-lim, lim) };
+        self.held =
+            WheelSpeeds { right_rad_s: cmd.right_rad_s.clamp(-lim, lim), left_rad_s: cmd.left_rad_s.clamp(-lim, lim) };
         Ok(())
     }
 
@@ -81,11 +82,23 @@ impl Plant {
             self.wheels = held;
         } else {
             // Augmented state (x, y, θ, ω1, ω2) with ω̇_i = (u_i − ω_i)/τ.
-            let s = SVector::<f64, 5>::new(self.pose[0], self.pose[1], self.pose[2], self.wheels.right_rad_s, self.wheels.left_rad_s);
+            let s = SVector::<f64, 5>::new(
+                self.pose[0],
+                self.pose[1],
+                self.pose[2],
+                self.wheels.right_rad_s,
+                self.wheels.left_rad_s,
+            );
             let next = rk4_step(&s, 0.0, dt_s, |_, s| {
                 let w = WheelSpeeds { right_rad_s: s[3], left_rad_s: s[4] };
                 let p = g.pose_rate_from_wheels(&Vector3::new(s[0], s[1], s[2]), w);
-                SVector::<f64, 5>::new(p[0], p[1], p[2], (held.right_rad_s - s[3]) / tau, (held.left_rad_s - s[4]) / tau)
+                SVector::<f64, 5>::new(
+                    p[0],
+                    p[1],
+                    p[2],
+                    (held.right_rad_s - s[3]) / tau,
+                    (held.left_rad_s - s[4]) / tau,
+                )
             });
             self.pose = Vector3::new(next[0], next[1], next[2]);
             self.wheels = WheelSpeeds { right_rad_s: next[3], left_rad_s: next[4] };
@@ -158,7 +171,10 @@ mod tests {
         let mut p = Plant::new(params());
         p.apply_command(WheelSpeeds { right_rad_s: 1.0, left_rad_s: 2.0 }).unwrap();
         for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
-            assert_eq!(p.apply_command(WheelSpeeds { right_rad_s: bad, left_rad_s: 0.0 }), Err(CommandRejected::NonFinite));
+            assert_eq!(
+                p.apply_command(WheelSpeeds { right_rad_s: bad, left_rad_s: 0.0 }),
+                Err(CommandRejected::NonFinite)
+            );
             assert_eq!(p.held_command(), WheelSpeeds { right_rad_s: 1.0, left_rad_s: 2.0 });
         }
     }
@@ -179,7 +195,10 @@ mod tests {
 
     #[test]
     fn noise_is_seeded_and_has_its_standard_deviation() {
-        let noisy = PlantParams { noise: NoiseParams { position_std_m: 0.01, heading_std_rad: 0.0, wheel_speed_std_rad_s: 0.0, seed: 7 }, ..params() };
+        let noisy = PlantParams {
+            noise: NoiseParams { position_std_m: 0.01, heading_std_rad: 0.0, wheel_speed_std_rad_s: 0.0, seed: 7 },
+            ..params()
+        };
         let mut a = Plant::new(noisy);
         let mut b = Plant::new(noisy);
         let xs: Vec<f64> = (0..20_000).map(|_| a.measure().0.x_m - 2.0).collect();

@@ -60,7 +60,11 @@ async fn main() -> anyhow::Result<()> {
         commands: Sub::declare(&session, keys.wheel_cmd()).await?,
         control: Sub::declare(&session, keys.sim_control()).await?,
     };
-    let _alive = session.liveliness().declare_token(keys.alive("plant-sim")).await.map_err(|e| anyhow::anyhow!("liveliness token: {e}"))?;
+    let _alive = session
+        .liveliness()
+        .declare_token(keys.alive("plant-sim"))
+        .await
+        .map_err(|e| anyhow::anyhow!("liveliness token: {e}"))?;
     tracing::info!(realtime = args.realtime, steps = config.timing.steps, state = %keys.state(), "plant-sim ready");
 
     if args.wait_for_start {
@@ -72,7 +76,11 @@ async fn main() -> anyhow::Result<()> {
             }
         }
     }
-    let result = if args.realtime { run_realtime(&args, &config, id, &io).await } else { run_lockstep(&args, &config, id, &io).await };
+    let result = if args.realtime {
+        run_realtime(&args, &config, id, &io).await
+    } else {
+        run_lockstep(&args, &config, id, &io).await
+    };
     // Let the last samples leave before the session goes.
     session.close().await.map_err(|e| anyhow::anyhow!("closing session: {e}"))?;
     result
@@ -124,8 +132,16 @@ async fn run_lockstep(args: &Args, config: &PlantConfig, id: SenderId, io: &Io) 
     let status = sim.status(false);
     io.status.put(&status).await?;
     let c = sim.counters();
-    tracing::info!(steps = status.steps_done, retransmits, ignored = c.ignored_commands, rejected = c.rejected_commands, malformed = c.malformed_messages,
-        rtt_p50_us = status.latency.p50_ns / 1000, rtt_p99_us = status.latency.p99_ns / 1000, "lockstep run ended");
+    tracing::info!(
+        steps = status.steps_done,
+        retransmits,
+        ignored = c.ignored_commands,
+        rejected = c.rejected_commands,
+        malformed = c.malformed_messages,
+        rtt_p50_us = status.latency.p50_ns / 1000,
+        rtt_p99_us = status.latency.p99_ns / 1000,
+        "lockstep run ended"
+    );
     Ok(())
 }
 
@@ -165,7 +181,13 @@ async fn run_realtime(_args: &Args, config: &PlantConfig, id: SenderId, io: &Io)
     sim.set_malformed(io.commands.malformed());
     let status = sim.status(monotonic_ns(), false);
     io.status.put(&status).await?;
-    tracing::info!(steps = status.steps_done, late = status.late_commands, missing = status.missing_commands,
-        rtt_p50_us = status.latency.p50_ns / 1000, rtt_p99_us = status.latency.p99_ns / 1000, "real-time run ended");
+    tracing::info!(
+        steps = status.steps_done,
+        late = status.late_commands,
+        missing = status.missing_commands,
+        rtt_p50_us = status.latency.p50_ns / 1000,
+        rtt_p99_us = status.latency.p99_ns / 1000,
+        "real-time run ended"
+    );
     Ok(())
 }

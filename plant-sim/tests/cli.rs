@@ -17,7 +17,9 @@ fn run_with(name: &str, text: &str) -> (bool, String, std::path::PathBuf) {
 
 #[test]
 fn bad_plant_value_names_file_key_and_range() {
-    let text = paper().replace("wheel_radius_m = 0.15 ", "wheel_radius_m = -0.15 ").replace("motor_time_constant_s = 0.0", "motor_time_constant_s = 99.0");
+    let text = paper()
+        .replace("wheel_radius_m = 0.15 ", "wheel_radius_m = -0.15 ")
+        .replace("motor_time_constant_s = 0.0", "motor_time_constant_s = 99.0");
     let (ok, err, file) = run_with("bad", &text);
     assert!(!ok);
     assert!(err.contains(&format!("invalid configuration in {}", file.display())), "{err}");

@@ -59,8 +59,8 @@ pub fn decode<M: Message>(bytes: &[u8]) -> Result<M, DecodeError> {
     if version != PROTOCOL_MAJOR {
         return Err(DecodeError::VersionMismatch { got: version });
     }
-    let (msg, rest) = postcard::take_from_bytes::<M>(body)
-        .map_err(|source| DecodeError::Malformed { message: M::NAME, source })?;
+    let (msg, rest) =
+        postcard::take_from_bytes::<M>(body).map_err(|source| DecodeError::Malformed { message: M::NAME, source })?;
     if !rest.is_empty() {
         return Err(DecodeError::TrailingBytes { message: M::NAME, count: rest.len() });
     }

@@ -52,11 +52,8 @@ fn header_varints_match_hand_encoding() {
 
 #[test]
 fn wheel_command_golden() {
-    let msg = WheelCommand {
-        header: header(),
-        state_seq: 7,
-        wheels: WheelSpeeds { right_rad_s: 1.5, left_rad_s: -2.25 },
-    };
+    let msg =
+        WheelCommand { header: header(), state_seq: 7, wheels: WheelSpeeds { right_rad_s: 1.5, left_rad_s: -2.25 } };
     expect(&msg, &[varint(7), f64le(1.5), f64le(-2.25)]);
     // And the literal bytes once, for a reader of the spec.
     let bytes = encode(&msg);
@@ -85,10 +82,7 @@ fn reference_golden() {
         omega_rad_s: 1.0,
         v_dot_m_s2: 0.0,
     };
-    expect(
-        &msg,
-        &[varint(200), f64le(0.25), f64le(1.0), f64le(2.0), f64le(3.0), f64le(2.0), f64le(1.0), f64le(0.0)],
-    );
+    expect(&msg, &[varint(200), f64le(0.25), f64le(1.0), f64le(2.0), f64le(3.0), f64le(2.0), f64le(1.0), f64le(0.0)]);
 }
 
 #[test]
@@ -201,15 +195,17 @@ fn truncated_and_padded_payloads_are_errors() {
 }
 
 fn arb_header() -> impl Strategy<Value = Header> {
-    (any::<u64>(), any::<u64>(), any::<bool>(), 0u8..5, any::<u32>()).prop_map(|(seq, stamp_ns, sim, role, instance)| {
-        let role = [Role::Controller, Role::PlantSim, Role::CanBridge, Role::Rig, Role::Tool][role as usize];
-        Header {
-            seq,
-            stamp_ns,
-            clock: if sim { ClockKind::Sim } else { ClockKind::Monotonic },
-            sender: SenderId { role, instance },
-        }
-    })
+    (any::<u64>(), any::<u64>(), any::<bool>(), 0u8..5, any::<u32>()).prop_map(
+        |(seq, stamp_ns, sim, role, instance)| {
+            let role = [Role::Controller, Role::PlantSim, Role::CanBridge, Role::Rig, Role::Tool][role as usize];
+            Header {
+                seq,
+                stamp_ns,
+                clock: if sim { ClockKind::Sim } else { ClockKind::Monotonic },
+                sender: SenderId { role, instance },
+            }
+        },
+    )
 }
 
 proptest! {

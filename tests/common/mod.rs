@@ -30,7 +30,8 @@ pub fn scenario_with(dir: &Path, edits: &[(&str, &str)]) -> PathBuf {
     for line in text.lines() {
         let key = line.split('=').next().unwrap_or("").trim();
         let replaced = edits.iter().find(|(k, _)| *k == key).map(|(k, v)| format!("{k} = {v}"));
-        let line = replaced.unwrap_or_else(|| line.replace("\"../fuzzy/table1.toml\"", &format!("{:?}", fuzzy.display().to_string())));
+        let line = replaced
+            .unwrap_or_else(|| line.replace("\"../fuzzy/table1.toml\"", &format!("{:?}", fuzzy.display().to_string())));
         out.push_str(&line);
         out.push('\n');
     }
@@ -58,7 +59,13 @@ pub fn sibling_binary(name: &str) -> PathBuf {
 /// Runs a command, asserting success, and returns its stdout.
 pub fn run_ok(cmd: &mut Command) -> String {
     let out = cmd.output().expect("command starts");
-    assert!(out.status.success(), "{cmd:?} failed: {}\nstdout:\n{}\nstderr:\n{}", out.status, String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{cmd:?} failed: {}\nstdout:\n{}\nstderr:\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
     String::from_utf8(out.stdout).unwrap()
 }
 

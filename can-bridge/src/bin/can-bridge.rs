@@ -6,11 +6,11 @@ use anyhow::{anyhow, Context};
 use can_bridge::bridge::{Bridge, Outputs};
 use can_bridge::config::BridgeConfig;
 use can_bridge::driver::{OdriveAxis, OdriveTiming};
+use can_bridge::socketcan_io::{from_socketcan, to_socketcan};
 use clap::Parser;
 use proto::{keys::Keys, DriveStatus, EStop, RobotState, Role, SenderId, WheelCommand};
 use rig_node::{monotonic_ns, open_session, shutdown_signal, Pub, Sub, ZenohArgs};
 use socketcan::tokio::CanSocket;
-use can_bridge::socketcan_io::{from_socketcan, to_socketcan};
 use socketcan::{CanFrame, SocketOptions};
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -54,7 +54,14 @@ impl Io {
             }
         }
         if let Some(s) = &out.state {
-            tracing::trace!(seq = s.header.seq, x = s.pose.x_m, y = s.pose.y_m, right = s.wheels.right_rad_s, left = s.wheels.left_rad_s, "state");
+            tracing::trace!(
+                seq = s.header.seq,
+                x = s.pose.x_m,
+                y = s.pose.y_m,
+                right = s.wheels.right_rad_s,
+                left = s.wheels.left_rad_s,
+                "state"
+            );
             self.states.put(s).await?;
         }
         if let Some(s) = &out.status {
@@ -82,7 +89,12 @@ async fn main() -> anyhow::Result<()> {
         let idx = match sockets.iter().position(|(n, _)| *n == w.interface) {
             Some(i) => i,
             None => {
-                let s = CanSocket::open(&w.interface).with_context(|| format!("opening CAN interface {} (is it up? `ip link set {} up type can bitrate 1000000`)", w.interface, w.interface))?;
+                let s = CanSocket::open(&w.interface).with_context(|| {
+                    format!(
+                        "opening CAN interface {} (is it up? `ip link set {} up type can bitrate 1000000`)",
+                        w.interface, w.interface
+                    )
+                })?;
                 s.set_error_filter_accept_all().context("enabling CAN error frames")?;
                 sockets.push((w.interface.clone(), Arc::new(s)));
                 sockets.len() - 1
@@ -90,7 +102,8 @@ async fn main() -> anyhow::Result<()> {
         };
         route[w.node_id as usize] = idx;
     }
-    let timing = OdriveTiming { heartbeat_period_ns: cfg.heartbeat_period_ns, startup_timeout_ns: cfg.startup_timeout_ns };
+    let timing =
+        OdriveTiming { heartbeat_period_ns: cfg.heartbeat_period_ns, startup_timeout_ns: cfg.startup_timeout_ns };
     let right = Box::new(OdriveAxis::new(cfg.right.node_id, timing));
     let left = Box::new(OdriveAxis::new(cfg.left.node_id, timing));
     let mut bridge = Bridge::new(cfg, right, left, id);
@@ -99,8 +112,17 @@ async fn main() -> anyhow::Result<()> {
     let _watch = rig_node::watch_foreign_versions(&session, &keys).await?;
     let commands: Sub<WheelCommand> = Sub::declare(&session, keys.wheel_cmd()).await?;
     let estops: Sub<EStop> = Sub::declare(&session, keys.estop()).await?;
-    let io = Io { states: Pub::declare(&session, keys.state()).await?, status: Pub::declare(&session, keys.drive_status()).await?, sockets, route };
-    let _alive = session.liveliness().declare_token(keys.alive("can-bridge")).await.map_err(|e| anyhow!("liveliness token: {e}"))?;
+    let io = Io {
+        states: Pub::declare(&session, keys.state()).await?,
+        status: Pub::declare(&session, keys.drive_status()).await?,
+        sockets,
+        route,
+    };
+    let _alive = session
+        .liveliness()
+        .declare_token(keys.alive("can-bridge"))
+        .await
+        .map_err(|e| anyhow!("liveliness token: {e}"))?;
 
     // One reader task per interface feeds a channel, so the loop sees frames from all.
     let (tx, mut rx) = tokio::sync::mpsc::channel::<Result<CanFrame, String>>(4096);
@@ -150,7 +172,17 @@ async fn main() -> anyhow::Result<()> {
     let out = bridge.stop_now();
     io.emit(&mut bridge, out).await?;
     let c = bridge.counters();
-    tracing::info!(applied = c.applied, stale = c.stale, non_finite = c.non_finite, foreign = c.foreign, timeouts = c.timeouts, bus_errors = c.bus_errors, malformed_frames = c.malformed, malformed_messages = commands.malformed(), "can-bridge stopped");
+    tracing::info!(
+        applied = c.applied,
+        stale = c.stale,
+        non_finite = c.non_finite,
+        foreign = c.foreign,
+        timeouts = c.timeouts,
+        bus_errors = c.bus_errors,
+        malformed_frames = c.malformed,
+        malformed_messages = commands.malformed(),
+        "can-bridge stopped"
+    );
     session.close().await.map_err(|e| anyhow!("closing session: {e}"))?;
     Ok(())
 }

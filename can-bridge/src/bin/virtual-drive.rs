@@ -2,11 +2,11 @@
 //! and for CI. Same CANSimple protocol as real drives; faults can be scheduled.
 
 use anyhow::{bail, Context};
+use can_bridge::socketcan_io::{from_socketcan, to_socketcan};
 use can_bridge::virtual_drive::{Fault, VirtualAxis, VirtualAxisParams};
 use clap::Parser;
 use rig_node::{monotonic_ns, shutdown_signal};
 use socketcan::tokio::CanSocket;
-use can_bridge::socketcan_io::{from_socketcan, to_socketcan};
 use std::time::Duration;
 
 /// Emulated ODrive axes (CANSimple) on a CAN interface.
@@ -63,7 +63,14 @@ fn parse_fault(s: &str) -> anyhow::Result<Scheduled> {
         "drop-frames" => Fault::DropFrames,
         _ => bail!("{}: unknown kind {kind:?} (axis-error, heartbeat-stop, drop-frames)", err()),
     };
-    Ok(Scheduled { node: node.parse().with_context(err)?, fault, at_s: at.parse().with_context(err)?, for_s: dur, done: false, cleared: false })
+    Ok(Scheduled {
+        node: node.parse().with_context(err)?,
+        fault,
+        at_s: at.parse().with_context(err)?,
+        for_s: dur,
+        done: false,
+        cleared: false,
+    })
 }
 
 #[tokio::main]

@@ -3,7 +3,15 @@
 /// SO_RCVBUF on a socket (the kernel doubles it and caps it at rmem_max).
 pub fn set_recv_buffer(fd: i32, bytes: i32) -> std::io::Result<()> {
     // SAFETY: setsockopt with a valid fd and a pointer to an i32 of the stated size.
-    let rc = unsafe { libc::setsockopt(fd, libc::SOL_SOCKET, libc::SO_RCVBUF, (&bytes as *const i32).cast(), std::mem::size_of::<i32>() as libc::socklen_t) };
+    let rc = unsafe {
+        libc::setsockopt(
+            fd,
+            libc::SOL_SOCKET,
+            libc::SO_RCVBUF,
+            (&bytes as *const i32).cast(),
+            std::mem::size_of::<i32>() as libc::socklen_t,
+        )
+    };
     if rc == 0 {
         Ok(())
     } else {
@@ -44,7 +52,14 @@ impl Proc {
     pub fn spawn(dir: &Path, name: &str, args: &[String]) -> Proc {
         let log = dir.join(format!("{name}.log"));
         let f = std::fs::File::create(&log).unwrap();
-        let child = Command::new(bin(name)).args(args).current_dir(repo()).stdin(Stdio::null()).stdout(f.try_clone().unwrap()).stderr(f).spawn().unwrap_or_else(|e| panic!("starting {name}: {e}"));
+        let child = Command::new(bin(name))
+            .args(args)
+            .current_dir(repo())
+            .stdin(Stdio::null())
+            .stdout(f.try_clone().unwrap())
+            .stderr(f)
+            .spawn()
+            .unwrap_or_else(|e| panic!("starting {name}: {e}"));
         Proc { child, log }
     }
 

@@ -57,7 +57,16 @@ fn start_loop(dir: &Path, robot: &str, faults: &[&str]) -> Loop {
     }
     let drives = Proc::spawn(dir, "virtual-drive", &vd);
     let ep = |p: u16| format!("tcp/127.0.0.1:{p}");
-    let common = |listen: u16| vec!["--robot".to_owned(), robot.to_owned(), "--instance".to_owned(), "0".to_owned(), "--listen".to_owned(), ep(listen)];
+    let common = |listen: u16| {
+        vec![
+            "--robot".to_owned(),
+            robot.to_owned(),
+            "--instance".to_owned(),
+            "0".to_owned(),
+            "--listen".to_owned(),
+            ep(listen),
+        ]
+    };
     let mut c = common(cp);
     c.extend(["--kind".into(), "kanayama".into(), "--scenario".into(), "deploy/scenarios/paper-hil.toml".into()]);
     let controller = Proc::spawn(dir, "controller", &c);
@@ -69,7 +78,14 @@ fn start_loop(dir: &Path, robot: &str, faults: &[&str]) -> Loop {
         std::thread::sleep(Duration::from_millis(50));
     }
     let mut b = common(bp);
-    b.extend(["--connect".into(), ep(cp), "--config".into(), "deploy/can/bench.toml".into(), "--interface".into(), "vcan0".into()]);
+    b.extend([
+        "--connect".into(),
+        ep(cp),
+        "--config".into(),
+        "deploy/can/bench.toml".into(),
+        "--interface".into(),
+        "vcan0".into(),
+    ]);
     let bridge = Proc::spawn(dir, "can-bridge", &b);
     Loop { drives, bridge, controller }
 }
@@ -80,12 +96,20 @@ async fn until_driving(seen: &Seen, l: &Loop) {
     loop {
         let driving = {
             let s = seen.lock().unwrap();
-            (0..2).all(|n| s.iter().filter(|(_, node, cmd, d)| *node == n && *cmd == SET_INPUT_VEL && f32_at(d, 0) != 0.0).count() >= 20)
+            (0..2).all(|n| {
+                s.iter().filter(|(_, node, cmd, d)| *node == n && *cmd == SET_INPUT_VEL && f32_at(d, 0) != 0.0).count()
+                    >= 20
+            })
         };
         if driving {
             return;
         }
-        assert!(t0.elapsed() < Duration::from_secs(60), "wheels never driven; bridge log:\n{}\ncontroller log:\n{}", l.bridge.log_text(), l.controller.log_text());
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "wheels never driven; bridge log:\n{}\ncontroller log:\n{}",
+            l.bridge.log_text(),
+            l.controller.log_text()
+        );
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
 }
@@ -94,7 +118,10 @@ async fn until_driving(seen: &Seen, l: &Loop) {
 fn zero_then_idle(seen: &Seen, node: u8, since: Instant) -> Option<(Instant, Instant)> {
     let s = seen.lock().unwrap();
     let zero = s.iter().find(|(t, n, c, d)| *t >= since && *n == node && *c == SET_INPUT_VEL && f32_at(d, 0) == 0.0)?.0;
-    let idle = s.iter().find(|(t, n, c, d)| *t >= zero && *n == node && *c == SET_AXIS_STATE && d[..4] == 1u32.to_le_bytes())?.0;
+    let idle = s
+        .iter()
+        .find(|(t, n, c, d)| *t >= zero && *n == node && *c == SET_AXIS_STATE && d[..4] == 1u32.to_le_bytes())?
+        .0;
     Some((zero, idle))
 }
 
@@ -109,17 +136,34 @@ async fn killing_the_controller_stops_the_wheels_within_150_ms_of_its_last_comma
     let killed = Instant::now();
     tokio::time::sleep(Duration::from_millis(1500)).await;
     // The last command the bridge forwarded: the last non-zero set-point.
-    let last_cmd = seen.lock().unwrap().iter().filter(|(_, _, c, d)| *c == SET_INPUT_VEL && f32_at(d, 0) != 0.0).map(|(t, ..)| *t).max().unwrap();
+    let last_cmd = seen
+        .lock()
+        .unwrap()
+        .iter()
+        .filter(|(_, _, c, d)| *c == SET_INPUT_VEL && f32_at(d, 0) != 0.0)
+        .map(|(t, ..)| *t)
+        .max()
+        .unwrap();
     assert!(last_cmd <= killed + Duration::from_millis(20), "set-points kept flowing after the kill");
     for node in [0, 1] {
-        let (zero, idle) = zero_then_idle(&seen, node, last_cmd).unwrap_or_else(|| panic!("node {node}: no zero-then-idle after the kill; bridge log:\n{}", l.bridge.log_text()));
+        let (zero, idle) = zero_then_idle(&seen, node, last_cmd).unwrap_or_else(|| {
+            panic!("node {node}: no zero-then-idle after the kill; bridge log:\n{}", l.bridge.log_text())
+        });
         let ms = idle.duration_since(last_cmd).as_millis();
         assert!(zero <= idle && ms <= 150, "node {node}: idle {ms} ms after the last command");
-        eprintln!("node {node}: zero velocity {} ms and idle {ms} ms after the last command", zero.duration_since(last_cmd).as_millis());
+        eprintln!(
+            "node {node}: zero velocity {} ms and idle {ms} ms after the last command",
+            zero.duration_since(last_cmd).as_millis()
+        );
     }
     // And the bridge stays quiet towards the drives: a dead controller is not hidden.
     let s = seen.lock().unwrap();
-    let late = s.iter().filter(|(t, _, c, _)| *t > last_cmd + Duration::from_millis(300) && (*c == SET_INPUT_VEL || *c == SET_AXIS_STATE)).count();
+    let late = s
+        .iter()
+        .filter(|(t, _, c, _)| {
+            *t > last_cmd + Duration::from_millis(300) && (*c == SET_INPUT_VEL || *c == SET_AXIS_STATE)
+        })
+        .count();
     assert_eq!(late, 0, "commands to the drives after the stop");
     assert!(l.bridge.log_text().contains("to=Stopped(CommandTimeout)"), "{}", l.bridge.log_text());
     drop(l.drives);
@@ -137,7 +181,12 @@ async fn fault_stops_every_wheel(fault: &str, name: &str, bound_ms: u128) {
             let s = seen.lock().unwrap();
             match name {
                 // The last heartbeat node 1 sent before it went silent.
-                "heartbeat" => s.iter().filter(|(_, n, c, _)| *n == 1 && *c == HEARTBEAT).map(|(t, ..)| *t).max().filter(|t| t.elapsed() > Duration::from_millis(600)),
+                "heartbeat" => s
+                    .iter()
+                    .filter(|(_, n, c, _)| *n == 1 && *c == HEARTBEAT)
+                    .map(|(t, ..)| *t)
+                    .max()
+                    .filter(|t| t.elapsed() > Duration::from_millis(600)),
                 // The first heartbeat of node 1 reporting an error.
                 _ => s.iter().find(|(_, n, c, d)| *n == 1 && *c == HEARTBEAT && d[..4] != [0; 4]).map(|(t, ..)| *t),
             }
@@ -146,11 +195,16 @@ async fn fault_stops_every_wheel(fault: &str, name: &str, bound_ms: u128) {
             tokio::time::sleep(Duration::from_millis(600)).await;
             break t;
         }
-        assert!(t0.elapsed() < Duration::from_secs(30), "{name}: fault never seen on the bus; drives log:\n{}", l.drives.log_text());
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "{name}: fault never seen on the bus; drives log:\n{}",
+            l.drives.log_text()
+        );
         tokio::time::sleep(Duration::from_millis(50)).await;
     };
     for node in [0, 1] {
-        let (_, idle) = zero_then_idle(&seen, node, stop).unwrap_or_else(|| panic!("{name}: node {node} not stopped; bridge log:\n{}", l.bridge.log_text()));
+        let (_, idle) = zero_then_idle(&seen, node, stop)
+            .unwrap_or_else(|| panic!("{name}: node {node} not stopped; bridge log:\n{}", l.bridge.log_text()));
         let ms = idle.duration_since(stop).as_millis();
         assert!(ms <= bound_ms, "{name}: node {node} idle {ms} ms after the fault's evidence (bound {bound_ms} ms)");
         eprintln!("{name}: node {node} idle {ms} ms after the fault's evidence");
@@ -193,12 +247,47 @@ fn column(trace: &str, name: &str) -> Vec<f64> {
 async fn the_paper_scenario_tracks_through_can_like_in_simulation() {
     let dir = scratch("compare");
     let rig = bin("rig");
-    let mut candump = Command::new("candump").args(["-L", "vcan0"]).stdout(std::fs::File::create(dir.join("candump.log")).unwrap()).spawn().expect("candump (can-utils)");
+    let mut candump = Command::new("candump")
+        .args(["-L", "vcan0"])
+        .stdout(std::fs::File::create(dir.join("candump.log")).unwrap())
+        .spawn()
+        .expect("candump (can-utils)");
     let sim = dir.join("sim");
     let hil = dir.join("hil");
-    let status = Command::new(&rig).current_dir(repo()).args(["sim", "--controller", "kanayama", "--scenario", "deploy/scenarios/paper-hil.toml", "--robot", "hil-sim", "--out"]).arg(&sim).status().unwrap();
+    let status = Command::new(&rig)
+        .current_dir(repo())
+        .args([
+            "sim",
+            "--controller",
+            "kanayama",
+            "--scenario",
+            "deploy/scenarios/paper-hil.toml",
+            "--robot",
+            "hil-sim",
+            "--out",
+        ])
+        .arg(&sim)
+        .status()
+        .unwrap();
     assert!(status.success());
-    let out = Command::new(&rig).current_dir(repo()).args(["hil", "--can", "vcan0", "--virtual-drives", "--controller", "kanayama", "--robot", "hil-can", "--bridge-config", "deploy/can/bench-vm.toml", "--out"]).arg(&hil).output().unwrap();
+    let out = Command::new(&rig)
+        .current_dir(repo())
+        .args([
+            "hil",
+            "--can",
+            "vcan0",
+            "--virtual-drives",
+            "--controller",
+            "kanayama",
+            "--robot",
+            "hil-can",
+            "--bridge-config",
+            "deploy/can/bench-vm.toml",
+            "--out",
+        ])
+        .arg(&hil)
+        .output()
+        .unwrap();
     assert!(out.status.success(), "rig hil failed:\n{}", String::from_utf8_lossy(&out.stderr));
     // SAFETY: kill(2) on our own child.
     unsafe { libc::kill(candump.id() as i32, libc::SIGINT) };
@@ -226,10 +315,26 @@ async fn the_paper_scenario_tracks_through_can_like_in_simulation() {
     let (fh, fs) = (*e_hil.last().unwrap(), *e_sim.last().unwrap());
     assert!(fh < 0.03 && fs < 0.01, "final position errors: HIL {fh} m, simulation {fs} m");
 
-    let decoded = Command::new("python3").arg(repo().join("tests/vcan/decode_cansimple.py")).arg(dir.join("candump.log")).output().unwrap();
+    let decoded = Command::new("python3")
+        .arg(repo().join("tests/vcan/decode_cansimple.py"))
+        .arg(dir.join("candump.log"))
+        .output()
+        .unwrap();
     let text = String::from_utf8_lossy(&decoded.stdout);
-    assert!(decoded.status.success(), "candump log is not valid CANSimple: {}{}", text, String::from_utf8_lossy(&decoded.stderr));
-    for want in ["node 0 Heartbeat", "node 1 Heartbeat", "node 0 Get_Encoder_Estimates", "node 1 Set_Input_Vel", "node 0 Set_Axis_State", "all valid CANSimple"] {
+    assert!(
+        decoded.status.success(),
+        "candump log is not valid CANSimple: {}{}",
+        text,
+        String::from_utf8_lossy(&decoded.stderr)
+    );
+    for want in [
+        "node 0 Heartbeat",
+        "node 1 Heartbeat",
+        "node 0 Get_Encoder_Estimates",
+        "node 1 Set_Input_Vel",
+        "node 0 Set_Axis_State",
+        "all valid CANSimple",
+    ] {
         assert!(text.contains(want), "decoder saw no {want}:\n{text}");
     }
 }

@@ -3,7 +3,10 @@
 //! `tests/vcan/run`, where it fails (does not skip) if they are missing.
 
 use socketcan::tokio::CanSocket as AsyncCanSocket;
-use socketcan::{CanDataFrame, CanErrorFrame, CanFilter, CanFrame, CanRemoteFrame, EmbeddedFrame, ExtendedId, Id, SocketOptions, StandardId};
+use socketcan::{
+    CanDataFrame, CanErrorFrame, CanFilter, CanFrame, CanRemoteFrame, EmbeddedFrame, ExtendedId, Id, SocketOptions,
+    StandardId,
+};
 use std::os::fd::AsRawFd;
 use std::time::Duration;
 use tokio::time::timeout;
@@ -12,7 +15,8 @@ const WAIT: Duration = Duration::from_secs(10);
 
 /// An async socket on `iface` receiving only ids matching (id, mask).
 fn open(iface: &str, id: u32, mask: u32) -> AsyncCanSocket {
-    let s = AsyncCanSocket::open(iface).unwrap_or_else(|e| panic!("cannot open {iface} (is vcan up? run through tests/vcan/run): {e}"));
+    let s = AsyncCanSocket::open(iface)
+        .unwrap_or_else(|e| panic!("cannot open {iface} (is vcan up? run through tests/vcan/run): {e}"));
     s.set_filters(&[CanFilter::new(id, mask)]).unwrap();
     vcan_tests::set_recv_buffer(s.as_raw_fd(), 4 << 20).unwrap();
     s
@@ -29,7 +33,8 @@ async fn recv(s: &AsyncCanSocket) -> CanFrame {
 #[test]
 fn vcan0_and_vcan1_are_can_interfaces_and_up() {
     for iface in ["vcan0", "vcan1"] {
-        let ty = std::fs::read_to_string(format!("/sys/class/net/{iface}/type")).unwrap_or_else(|e| panic!("{iface} missing: {e}"));
+        let ty = std::fs::read_to_string(format!("/sys/class/net/{iface}/type"))
+            .unwrap_or_else(|e| panic!("{iface} missing: {e}"));
         assert_eq!(ty.trim(), "280", "{iface} is not ARPHRD_CAN");
         let flags = std::fs::read_to_string(format!("/sys/class/net/{iface}/flags")).unwrap();
         let flags = u32::from_str_radix(flags.trim().trim_start_matches("0x"), 16).unwrap();
@@ -120,14 +125,20 @@ async fn a_burst_of_5000_frames_arrives_complete_and_in_order() {
     let start = std::time::Instant::now();
     for seq in 0..N {
         while seq >= received.load(std::sync::atomic::Ordering::Acquire) + WINDOW {
-            assert!(start.elapsed() < WAIT * 6, "receiver stalled at {}", received.load(std::sync::atomic::Ordering::Acquire));
+            assert!(
+                start.elapsed() < WAIT * 6,
+                "receiver stalled at {}",
+                received.load(std::sync::atomic::Ordering::Acquire)
+            );
             tokio::time::sleep(Duration::from_micros(100)).await;
         }
         let f = CanFrame::Data(CanDataFrame::new(std_id(0x400), &seq.to_le_bytes()).unwrap());
         loop {
             match tx.write_frame(f).await {
                 Ok(()) => break,
-                Err(e) if e.raw_os_error() == Some(libc::ENOBUFS) => tokio::time::sleep(Duration::from_micros(200)).await,
+                Err(e) if e.raw_os_error() == Some(libc::ENOBUFS) => {
+                    tokio::time::sleep(Duration::from_micros(200)).await
+                }
                 Err(e) => panic!("write {seq}: {e}"),
             }
         }
@@ -138,7 +149,10 @@ async fn a_burst_of_5000_frames_arrives_complete_and_in_order() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_can_user_killed_mid_stream_leaves_whole_frames_and_a_working_bus() {
     let rx = open("vcan0", 0x500, 0x7FF);
-    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_can-burst")).args(["vcan0", &0x500.to_string()]).spawn().unwrap();
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_can-burst"))
+        .args(["vcan0", &0x500.to_string()])
+        .spawn()
+        .unwrap();
     // Let it stream, then kill it mid-stream.
     let mut seqs = Vec::new();
     while seqs.len() < 300 {

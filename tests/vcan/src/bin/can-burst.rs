@@ -22,7 +22,9 @@ fn main() {
             match socket.write_frame(&frame) {
                 Ok(()) => break,
                 // The queue is full (ENOBUFS): let the readers catch up.
-                Err(e) if e.raw_os_error() == Some(libc::ENOBUFS) => std::thread::sleep(std::time::Duration::from_micros(200)),
+                Err(e) if e.raw_os_error() == Some(libc::ENOBUFS) => {
+                    std::thread::sleep(std::time::Duration::from_micros(200))
+                }
                 Err(e) => {
                     eprintln!("can-burst: write failed: {e}");
                     std::process::exit(1);
