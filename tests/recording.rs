@@ -65,3 +65,48 @@ fn replay_reproduces_a_recorded_run_and_a_changed_gain_fails_at_its_first_step()
     let err = String::from_utf8_lossy(&fail.stderr);
     assert!(err.contains("first mismatch at step 1 (t = 0.001 s): wheels.right_rad_s recorded"), "{err}");
 }
+
+#[test]
+fn rig_record_records_a_running_rig_from_outside_and_stops_cleanly_on_ctrl_c() {
+    let dir = scratch("record");
+    let scenario = scenario_with(&dir, &[("duration_s", "3.0")]);
+    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let ep = format!("tcp/127.0.0.1:{port}");
+    let spawn = |name: &str, args: &[&str]| {
+        Command::new(sibling_binary(name))
+            .args(args)
+            .arg("--scenario")
+            .arg(&scenario)
+            .args(["--robot", "recorded"])
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap()
+    };
+    // A rig running on its own: plant-sim in real time, and a controller connected to it.
+    let mut plant = spawn("plant-sim", &["--realtime", "--listen", &ep]);
+    let mut ctrl = spawn("controller", &["--kind", "conventional", "--listen", "tcp/127.0.0.1:0", "--connect", &ep]);
+    let file = dir.join("outside.mcap");
+    let rec = rig()
+        .args(["record", "--robot", "recorded", "--listen", "tcp/127.0.0.1:0", "--connect", &ep, "--out"])
+        .arg(&file)
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(2000));
+    // SAFETY: kill(2) on our own child; SIGINT is what Ctrl-C sends.
+    unsafe { libc::kill(rec.id() as i32, libc::SIGINT) };
+    let out = rec.wait_with_output().unwrap();
+    let _ = (plant.kill(), ctrl.kill(), plant.wait(), ctrl.wait());
+    assert!(out.status.success(), "rig record did not stop cleanly: {}", out.status);
+    let said = String::from_utf8_lossy(&out.stdout);
+    let n: u64 = said.split_whitespace().nth(1).and_then(|v| v.parse().ok()).unwrap_or_else(|| panic!("{said}"));
+    assert!(n > 100, "only {n} messages recorded");
+    let check = Command::new(python_with_mcap()).arg(repo().join("tests/mcap_check.py")).arg(&file).output().unwrap();
+    let text = String::from_utf8_lossy(&check.stdout);
+    assert!(
+        check.status.success(),
+        "the file is not a valid, finished MCAP: {text}{}",
+        String::from_utf8_lossy(&check.stderr)
+    );
+    assert!(text.contains("rig/v1/recorded/state\tjson\trig.RobotState"), "{text}");
+}
