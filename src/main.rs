@@ -210,7 +210,7 @@ async fn dispatch(cli: Cli) -> anyhow::Result<()> {
         Cmd::Sim { controller, out, run } => {
             let s = sim(controller.into(), &out, &run).await?;
             print!("{}", summary::table(&[&s]));
-            println!("wrote {}/trace.csv and {}/summary.json", out.display(), out.display());
+            println!("wrote {0}/trace.csv, {0}/summary.json and {0}/run.mcap", out.display());
         }
         Cmd::Hil { controller, can, virtual_drives, bridge_config, scenario, out, robot, bin_dir, timeout_s } => {
             let kind: ControllerKind = controller.into();
@@ -268,7 +268,7 @@ async fn dispatch(cli: Cli) -> anyhow::Result<()> {
             };
             let s = write_run(&out, &rec, started.elapsed().as_secs_f64(), &info, false)?;
             print!("{}", summary::table(&[&s]));
-            println!("wrote {}/trace.csv and {}/summary.json", out.display(), out.display());
+            println!("wrote {0}/trace.csv, {0}/summary.json and {0}/run.mcap", out.display());
         }
         Cmd::Estop { release, robot, zenoh } => {
             let keys = proto::keys::Keys::new(&robot)?;
@@ -344,7 +344,7 @@ async fn dispatch(cli: Cli) -> anyhow::Result<()> {
             let conv = sim(ControllerKind::Conventional, &out.join("conventional"), &run).await?;
             let fuzzy = sim(ControllerKind::Fuzzy, &out.join("fuzzy"), &run).await?;
             print!("{}", summary::table(&[&conv, &fuzzy]));
-            println!("wrote {}/{{conventional,fuzzy}}/{{trace.csv,summary.json}}", out.display());
+            println!("wrote {}/{{conventional,fuzzy}}/{{trace.csv,summary.json,run.mcap}}", out.display());
         }
     }
     Ok(())

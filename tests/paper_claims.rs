@@ -114,3 +114,18 @@ fn trace_starts_as_scenario_md_says_and_two_runs_give_the_same_bytes() {
     let t = common::column(&ta, "t");
     assert!((t[4999] - 4.999).abs() < 1e-12);
 }
+
+#[test]
+fn a_figure_eight_with_varying_speeds_is_tracked_by_every_law() {
+    let scenario = common::repo().join("deploy/scenarios/figure-eight.toml");
+    for kind in [ControllerKind::Fuzzy, ControllerKind::Conventional, ControllerKind::Kanayama] {
+        let rec = in_process(&scenario, kind, None).expect("figure-eight scenario runs");
+        let (rows, _) = rec.rows();
+        assert_eq!(rows.len(), 20_000, "one 20 s lap at 1 kHz");
+        // v̇_r ≠ 0 here: the term ξ_v v̇_r of (13) is exercised.
+        assert!(rows.iter().any(|r| r.reference.v_dot_m_s2.abs() > 0.1));
+        let late: Vec<f64> = rows.iter().filter(|r| r.t_s() > 12.0).map(Row::position_error_m).collect();
+        let worst = late.iter().cloned().fold(0.0, f64::max);
+        assert!(worst < 0.02, "{kind:?}: position error up to {worst} m in the last 8 s of the lap");
+    }
+}
