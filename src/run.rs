@@ -173,20 +173,7 @@ pub async fn multi_process(mut opts: Launch<'_>) -> anyhow::Result<Recorder> {
     let keys = Keys::new(opts.robot)?;
     let (rig_port, plant_port, ctrl_port) = (free_port()?, free_port()?, free_port()?);
 
-    let session =
-        rig_node::open_session(&ZenohArgs { zenoh_config: None, listen: vec![endpoint(rig_port)], connect: vec![] })
-            .await?;
-    let all = session
-        .declare_subscriber(keys.all())
-        .with(zenoh::handlers::FifoChannel::new(1 << 20))
-        .await
-        .map_err(|e| anyhow!("subscribing to {}: {e}", keys.all()))?;
-    let alive = session
-        .liveliness()
-        .declare_subscriber(keys.alive("*"))
-        .history(true)
-        .await
-        .map_err(|e| anyhow!("liveliness subscriber: {e}"))?;
+    let (session, all, alive) = open_recorder(&keys, rig_port).await?;
     let control: Pub<SimControl> = Pub::declare(&session, keys.sim_control()).await?;
 
     let scenario = opts.scenario.display().to_string();
@@ -361,20 +348,7 @@ pub async fn hil(mut opts: HilLaunch<'_>) -> anyhow::Result<Recorder> {
     let ctrl_cfg = ControllerConfig::load(opts.scenario, opts.kind)?;
     let steps = ctrl_cfg.timing.steps;
     let (rig_port, bridge_port, ctrl_port) = (free_port()?, free_port()?, free_port()?);
-    let session =
-        rig_node::open_session(&ZenohArgs { zenoh_config: None, listen: vec![endpoint(rig_port)], connect: vec![] })
-            .await?;
-    let all = session
-        .declare_subscriber(keys.all())
-        .with(zenoh::handlers::FifoChannel::new(1 << 20))
-        .await
-        .map_err(|e| anyhow!("subscribing to {}: {e}", keys.all()))?;
-    let alive = session
-        .liveliness()
-        .declare_subscriber(keys.alive("*"))
-        .history(true)
-        .await
-        .map_err(|e| anyhow!("liveliness subscriber: {e}"))?;
+    let (session, all, alive) = open_recorder(&keys, rig_port).await?;
 
     let mut procs = Vec::new();
     if opts.virtual_drives {
@@ -482,12 +456,33 @@ pub async fn hil(mut opts: HilLaunch<'_>) -> anyhow::Result<Recorder> {
     Ok(rec)
 }
 
-type Liveliness = zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
+/// A subscriber delivering samples through a FIFO channel (data or liveliness).
+type SampleSub = zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
+
+/// The launcher's own session, listening on `port`: a subscriber to every key of the
+/// robot (the recorder) and one to the nodes' liveliness tokens.
+async fn open_recorder(keys: &Keys, port: u16) -> anyhow::Result<(zenoh::Session, SampleSub, SampleSub)> {
+    let session =
+        rig_node::open_session(&ZenohArgs { zenoh_config: None, listen: vec![endpoint(port)], connect: vec![] })
+            .await?;
+    let all = session
+        .declare_subscriber(keys.all())
+        .with(zenoh::handlers::FifoChannel::new(1 << 20))
+        .await
+        .map_err(|e| anyhow!("subscribing to {}: {e}", keys.all()))?;
+    let alive = session
+        .liveliness()
+        .declare_subscriber(keys.alive("*"))
+        .history(true)
+        .await
+        .map_err(|e| anyhow!("liveliness subscriber: {e}"))?;
+    Ok((session, all, alive))
+}
 
 /// Waits until the liveliness tokens of all `names` were seen (`seen` keeps the keys
 /// seen so far across calls), failing early when one of `procs` exits.
 async fn wait_alive(
-    alive: &Liveliness,
+    alive: &SampleSub,
     procs: &mut [&mut Proc],
     names: &[&str],
     deadline: Instant,
