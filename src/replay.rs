@@ -24,6 +24,7 @@ pub struct Mismatch {
 #[derive(Debug, Clone, PartialEq)]
 pub struct ReplayReport {
     pub controller: String,
+    /// Distinct states replayed (retransmitted copies count once).
     pub states: u64,
     pub compared: u64,
     pub first_mismatch: Option<Mismatch>,
@@ -110,7 +111,9 @@ pub fn replay(file: &Path, scenario: Option<&Path>) -> anyhow::Result<ReplayRepo
         let recorded = commands.get(&state.header.seq);
         // The controller stamps real-time outputs with its clock: give it the recorded one.
         let now = recorded.map_or(0, |c| c.header.stamp_ns);
+        // A lockstep retransmission of a state is answered from cache, not replayed.
         let Handled::Fresh(out) = control.handle_state(state, now) else { continue };
+        report.states += 1;
         let Some(recorded) = recorded else { continue };
         report.compared += 1;
         if let Some((field, rec, rep)) = diff(recorded, &out.command) {

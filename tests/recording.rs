@@ -7,8 +7,14 @@ use common::*;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-/// A Python with the `mcap` package: a venv under the target dir, made on first use.
+/// A Python with the `mcap` package: a venv under the target dir, made on first use
+/// (once, however many tests ask at the same time).
 fn python_with_mcap() -> PathBuf {
+    static PYTHON: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    PYTHON.get_or_init(make_venv).clone()
+}
+
+fn make_venv() -> PathBuf {
     let venv = Path::new(env!("CARGO_TARGET_TMPDIR")).join("py-mcap");
     let python = venv.join("bin/python");
     let ok = |p: &Path| Command::new(p).args(["-c", "import mcap"]).status().is_ok_and(|s| s.success());
