@@ -101,12 +101,8 @@ pub fn replay(file: &Path, scenario: Option<&Path>) -> anyhow::Result<ReplayRepo
         .map(|c| c.header.sender)
         .ok_or_else(|| anyhow!("{} holds no wheel command", file.display()))?;
     let mut control = ControlLoop::new(&config, sender);
-    let mut report = ReplayReport {
-        controller: get("controller")?.clone(),
-        states: states.len() as u64,
-        compared: 0,
-        first_mismatch: None,
-    };
+    let mut report =
+        ReplayReport { controller: get("controller")?.clone(), states: 0, compared: 0, first_mismatch: None };
     for state in &states {
         let recorded = commands.get(&state.header.seq);
         // The controller stamps real-time outputs with its clock: give it the recorded one.
