@@ -86,6 +86,17 @@ fn binary(dir: &Path, name: &str) -> anyhow::Result<PathBuf> {
     Ok(p)
 }
 
+/// The arguments every node gets from the launcher: robot, instance 0, and its Zenoh
+/// endpoints on loopback.
+fn node_args(robot: &str, listen: u16, connect: &[u16]) -> Vec<String> {
+    let mut a = ["--robot", robot, "--instance", "0", "--listen"].map(str::to_owned).to_vec();
+    a.push(endpoint(listen));
+    for &p in connect {
+        a.extend(["--connect".to_owned(), endpoint(p)]);
+    }
+    a
+}
+
 /// A free TCP port on loopback (bound, then released for the child to take).
 fn free_port() -> anyhow::Result<u16> {
     Ok(std::net::TcpListener::bind("127.0.0.1:0").context("finding a free loopback port")?.local_addr()?.port())
@@ -176,29 +187,16 @@ pub async fn multi_process(mut opts: Launch<'_>) -> anyhow::Result<Recorder> {
     let (session, all, alive) = open_recorder(&keys, rig_port).await?;
     let control: Pub<SimControl> = Pub::declare(&session, keys.sim_control()).await?;
 
-    let scenario = opts.scenario.display().to_string();
-    let common = |listen: u16, connect: &[u16]| {
-        let mut a = vec![
-            "--scenario".to_owned(),
-            scenario.clone(),
-            "--robot".to_owned(),
-            opts.robot.to_owned(),
-            "--instance".to_owned(),
-            "0".to_owned(),
-            "--listen".to_owned(),
-            endpoint(listen),
-        ];
-        for &p in connect {
-            a.extend(["--connect".to_owned(), endpoint(p)]);
-        }
+    let with_scenario = |mut a: Vec<String>| {
+        a.extend(["--scenario".to_owned(), opts.scenario.display().to_string()]);
         a
     };
-    let mut plant_args = common(plant_port, &[rig_port]);
+    let mut plant_args = with_scenario(node_args(opts.robot, plant_port, &[rig_port]));
     plant_args.push("--wait-for-start".to_owned());
     if opts.realtime {
         plant_args.push("--realtime".to_owned());
     }
-    let mut ctrl_args = common(ctrl_port, &[plant_port, rig_port]);
+    let mut ctrl_args = with_scenario(node_args(opts.robot, ctrl_port, &[plant_port, rig_port]));
     ctrl_args.extend(["--kind".to_owned(), kind_name(opts.kind).to_owned()]);
 
     let mut plant = Proc::spawn("plant-sim", &plant_bin, &plant_args, opts.log_dir)?;
@@ -362,22 +360,8 @@ pub async fn hil(mut opts: HilLaunch<'_>) -> anyhow::Result<Recorder> {
             opts.log_dir,
         )?);
     }
-    let zenoh_args = |listen: u16, connect: &[u16]| {
-        let mut a = vec![
-            "--robot".to_owned(),
-            opts.robot.to_owned(),
-            "--instance".to_owned(),
-            "0".to_owned(),
-            "--listen".to_owned(),
-            endpoint(listen),
-        ];
-        for &p in connect {
-            a.extend(["--connect".to_owned(), endpoint(p)]);
-        }
-        a
-    };
     // The controller first, so it is listening when the first states come.
-    let mut ctrl_args = zenoh_args(ctrl_port, &[rig_port]);
+    let mut ctrl_args = node_args(opts.robot, ctrl_port, &[rig_port]);
     ctrl_args.extend([
         "--scenario".to_owned(),
         opts.scenario.display().to_string(),
@@ -388,7 +372,7 @@ pub async fn hil(mut opts: HilLaunch<'_>) -> anyhow::Result<Recorder> {
     let deadline = Instant::now() + Duration::from_secs(60);
     let mut seen = std::collections::HashSet::new();
     wait_alive(&alive, &mut procs.iter_mut().collect::<Vec<_>>(), &["controller"], deadline, &mut seen).await?;
-    let mut bridge_args = zenoh_args(bridge_port, &[rig_port, ctrl_port]);
+    let mut bridge_args = node_args(opts.robot, bridge_port, &[rig_port, ctrl_port]);
     bridge_args.extend([
         "--config".to_owned(),
         opts.bridge_config.display().to_string(),
