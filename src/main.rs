@@ -65,7 +65,8 @@ enum Cmd {
         run: RunArgs,
     },
     /// Run the controller against can-bridge and motor drives on a CAN interface, in
-    /// real time; write DIR/trace.csv and DIR/summary.json as `rig sim` does.
+    /// real time (or, with emulated drives, in lockstep); write DIR/trace.csv and
+    /// DIR/summary.json as `rig sim` does.
     Hil {
         #[arg(long, value_enum)]
         controller: Kind,
@@ -76,10 +77,16 @@ enum Cmd {
         /// drives are expected there.
         #[arg(long)]
         virtual_drives: bool,
-        /// can-bridge configuration.
-        #[arg(long, default_value = "deploy/can/bench.toml")]
-        bridge_config: PathBuf,
-        /// Scenario file (the paper scenario at 100 Hz by default).
+        /// Step the emulated drives in lockstep (one control period per command, in
+        /// virtual time): a deterministic run through the real CAN path, bridge and
+        /// controller, however slow the machine.
+        #[arg(long, requires = "virtual_drives")]
+        lockstep: bool,
+        /// can-bridge configuration (default: deploy/can/bench.toml, with --lockstep
+        /// deploy/can/bench-lockstep.toml).
+        #[arg(long)]
+        bridge_config: Option<PathBuf>,
+        /// Scenario file (the paper scenario at 50 Hz by default).
         #[arg(long, default_value = "deploy/scenarios/paper-hil.toml")]
         scenario: PathBuf,
         #[arg(long, default_value = "runs/hil")]
@@ -212,15 +219,34 @@ async fn dispatch(cli: Cli) -> anyhow::Result<()> {
             print!("{}", summary::table(&[&s]));
             println!("wrote {0}/trace.csv, {0}/summary.json and {0}/run.mcap", out.display());
         }
-        Cmd::Hil { controller, can, virtual_drives, bridge_config, scenario, out, robot, bin_dir, timeout_s } => {
+        Cmd::Hil {
+            controller,
+            can,
+            virtual_drives,
+            lockstep,
+            bridge_config,
+            scenario,
+            out,
+            robot,
+            bin_dir,
+            timeout_s,
+        } => {
             let kind: ControllerKind = controller.into();
+            let bridge_config = bridge_config.unwrap_or_else(|| {
+                PathBuf::from(if lockstep { "deploy/can/bench-lockstep.toml" } else { "deploy/can/bench.toml" })
+            });
+            let clock = if lockstep { "lockstep" } else { "realtime" };
             std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
             let plant = PlantConfig::load(&scenario)?;
             can_bridge::config::BridgeConfig::load(&bridge_config)?;
             let name = run::kind_name(kind);
             eprintln!(
                 "rig: {name}: HIL on {can}{} with {}, {} for {:.1} s",
-                if virtual_drives { " (emulated drives)" } else { "" },
+                match (virtual_drives, lockstep) {
+                    (true, true) => " (emulated drives, lockstep)",
+                    (true, false) => " (emulated drives)",
+                    _ => "",
+                },
                 bridge_config.display(),
                 scenario.display(),
                 plant.timing.steps as f64 * plant.timing.control_period_s()
@@ -235,7 +261,7 @@ async fn dispatch(cli: Cli) -> anyhow::Result<()> {
                 &scenario,
                 name,
                 &[
-                    ("clock", "realtime".into()),
+                    ("clock", clock.into()),
                     ("transport", format!("can:{can}")),
                     ("robot", robot.clone()),
                     ("bridge_config", bridge_text),
@@ -247,6 +273,7 @@ async fn dispatch(cli: Cli) -> anyhow::Result<()> {
                 bridge_config: &bridge_config,
                 can: &can,
                 virtual_drives,
+                lockstep,
                 kind,
                 robot: &robot,
                 bin_dir: bin_dir.clone(),
@@ -261,12 +288,12 @@ async fn dispatch(cli: Cli) -> anyhow::Result<()> {
             let info = Written {
                 kind,
                 scenario: &scenario,
-                clock: "realtime",
+                clock,
                 transport: &format!("can:{can}"),
                 plant: &plant,
                 controller_binary: bin_dir.join("controller"),
             };
-            let s = write_run(&out, &rec, started.elapsed().as_secs_f64(), &info, false)?;
+            let s = write_run(&out, &rec, started.elapsed().as_secs_f64(), &info, lockstep)?;
             print!("{}", summary::table(&[&s]));
             println!("wrote {0}/trace.csv, {0}/summary.json and {0}/run.mcap", out.display());
         }

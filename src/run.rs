@@ -320,13 +320,19 @@ pub async fn multi_process(mut opts: Launch<'_>) -> anyhow::Result<Recorder> {
     Ok(rec)
 }
 
+/// How long `rig hil` waits for the bridge's first robot state.
+const FIRST_STATE_TIMEOUT: Duration = Duration::from_secs(60);
+
 /// Options of a HIL run: controller, can-bridge and (optionally) emulated drives, in
-/// real time over a CAN interface.
+/// real time over a CAN interface, or in lockstep with emulated drives.
 pub struct HilLaunch<'a> {
     pub scenario: &'a Path,
     pub bridge_config: &'a Path,
     pub can: &'a str,
     pub virtual_drives: bool,
+    /// The emulated drives step in lockstep and the controller takes time from the
+    /// state's sequence number (needs `virtual_drives`).
+    pub lockstep: bool,
     pub kind: ControllerKind,
     pub robot: &'a str,
     pub bin_dir: PathBuf,
@@ -338,7 +344,8 @@ pub struct HilLaunch<'a> {
 
 /// Runs the controller against can-bridge (and emulated drives with
 /// `virtual_drives`) in real time, recording until the scenario's duration is
-/// covered. The controller binary is the same file `multi_process` runs.
+/// covered; or, with `lockstep`, until the scenario's every step is answered. The
+/// controller binary is the same file `multi_process` runs.
 pub async fn hil(mut opts: HilLaunch<'_>) -> anyhow::Result<Recorder> {
     let ctrl_bin = binary(&opts.bin_dir, "controller")?;
     let bridge_bin = binary(&opts.bin_dir, "can-bridge")?;
@@ -353,12 +360,21 @@ pub async fn hil(mut opts: HilLaunch<'_>) -> anyhow::Result<Recorder> {
         let vd = binary(&opts.bin_dir, "virtual-drive")?;
         // Encoder estimates at the control rate: the bridge publishes a state per estimate.
         let period = format!("{}", ctrl_cfg.timing.control_period_s());
-        procs.push(Proc::spawn(
-            "virtual-drive",
-            &vd,
-            &["--can".into(), opts.can.into(), "--encoder-period-s".into(), period],
-            opts.log_dir,
-        )?);
+        // The emulated drives' watchdog backs up the bridge's command timeout, five of
+        // them (0.5 s with bench.toml), so a bridge config sized for a slow guest sizes
+        // the drives too.
+        let bridge = can_bridge::config::BridgeConfig::load(opts.bridge_config)?;
+        let watchdog_s = (5.0 * bridge.cmd_timeout_ns as f64 / 1e9).max(0.5);
+        let mut args = vec!["--can".to_owned(), opts.can.to_owned(), "--watchdog-s".to_owned(), watchdog_s.to_string()];
+        if opts.lockstep {
+            // Set-points followed at once, held for the step: plant-sim's zero-order hold.
+            args.extend(["--lockstep-period-s".into(), period, "--accel-limit-turns-s2".into(), "inf".into()]);
+        } else {
+            args.extend(["--encoder-period-s".into(), period]);
+        }
+        procs.push(Proc::spawn("virtual-drive", &vd, &args, opts.log_dir)?);
+    } else if opts.lockstep {
+        bail!("lockstep needs the emulated drives: real drives keep their own time");
     }
     // The controller first, so it is listening when the first states come.
     let mut ctrl_args = node_args(opts.robot, ctrl_port, &[rig_port]);
@@ -368,6 +384,9 @@ pub async fn hil(mut opts: HilLaunch<'_>) -> anyhow::Result<Recorder> {
         "--kind".to_owned(),
         kind_name(opts.kind).to_owned(),
     ]);
+    if opts.lockstep {
+        ctrl_args.push("--time-from-seq".to_owned());
+    }
     procs.push(Proc::spawn("controller", &ctrl_bin, &ctrl_args, opts.log_dir)?);
     let deadline = Instant::now() + Duration::from_secs(60);
     let mut seen = std::collections::HashSet::new();
@@ -386,9 +405,17 @@ pub async fn hil(mut opts: HilLaunch<'_>) -> anyhow::Result<Recorder> {
     let mut rec = Recorder::default();
     let (state_key, tel_key, ref_key) = (keys.state(), keys.controller_telemetry(), keys.reference());
     let run_deadline = Instant::now() + opts.timeout;
+    let bridge_up = Instant::now();
     let duration_s = (steps.saturating_sub(1)) as f64 * ctrl_cfg.timing.control_period_s();
     let mut last_t = 0.0f64;
-    while last_t < duration_s - 1e-9 {
+    let done = |rec: &Recorder, last_t: f64| {
+        if opts.lockstep {
+            rec.complete_rows() as u64 >= steps
+        } else {
+            last_t >= duration_s - 1e-9
+        }
+    };
+    while !done(&rec, last_t) {
         if Instant::now() > run_deadline {
             bail!(
                 "HIL run did not cover {duration_s:.1} s within {:.0} s ({} states); logs in {}",
@@ -401,6 +428,14 @@ pub async fn hil(mut opts: HilLaunch<'_>) -> anyhow::Result<Recorder> {
             if let Some(status) = p.exited() {
                 bail!("{} exited during the run ({status}); its log:\n{}", p.name, p.tail());
             }
+        }
+        if rec.states() == 0 && bridge_up.elapsed() > FIRST_STATE_TIMEOUT {
+            let bridge = procs.iter().find(|p| p.name == "can-bridge").map(Proc::tail).unwrap_or_default();
+            bail!(
+                "can-bridge published no robot state within {} s (both axes never in closed loop, or a drive \
+                 fault during start-up); its log:\n{bridge}",
+                FIRST_STATE_TIMEOUT.as_secs()
+            );
         }
         let Ok(sample) = tokio::time::timeout(Duration::from_millis(100), all.recv_async()).await else { continue };
         let sample = sample.map_err(|e| anyhow!("recorder subscription closed: {e}"))?;
@@ -437,7 +472,32 @@ pub async fn hil(mut opts: HilLaunch<'_>) -> anyhow::Result<Recorder> {
     }
     drop(all);
     session.close().await.map_err(|e| anyhow!("closing session: {e}"))?;
+    if opts.lockstep {
+        rec.keep_answered(steps as usize);
+        check_single_steps(&rec)?;
+    }
     Ok(rec)
+}
+
+/// In lockstep, each state is answered once. Estimates sent again while the answer to
+/// the first copy was on its way make the bridge publish the same pose twice and the
+/// controller answer both: the run then no longer is the scenario, and fails.
+fn check_single_steps(rec: &Recorder) -> anyhow::Result<()> {
+    let (rows, _) = rec.rows();
+    for pair in rows.windows(2) {
+        let (a, b) = (&pair[0], &pair[1]);
+        let moving = a.telemetry.wheels.right_rad_s != 0.0 || a.telemetry.wheels.left_rad_s != 0.0;
+        if moving && a.state.pose == b.state.pose {
+            bail!(
+                "lockstep broken at t = {} s: states {} and {} are the same step, both answered (the drives \
+                 re-sent their estimates while the command was on its way; raise virtual-drive --retransmit-ms)",
+                b.t_s(),
+                a.state.header.seq,
+                b.state.header.seq
+            );
+        }
+    }
+    Ok(())
 }
 
 /// A subscriber delivering samples through a FIFO channel (data or liveliness).

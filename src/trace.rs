@@ -116,6 +116,23 @@ impl Recorder {
         self.states.keys().filter(|k| self.telemetry.contains_key(k) && self.references.contains_key(k)).count()
     }
 
+    /// Keeps the first `n` complete rows and the states between them: states before
+    /// the first answered one (published before the controller heard) and after the
+    /// `n`-th are dropped.
+    pub fn keep_answered(&mut self, n: usize) {
+        let answered: Vec<u64> = self
+            .states
+            .keys()
+            .copied()
+            .filter(|k| self.telemetry.contains_key(k) && self.references.contains_key(k))
+            .take(n)
+            .collect();
+        let (Some(&first), Some(&last)) = (answered.first(), answered.last()) else { return };
+        self.states.retain(|k, _| (first..=last).contains(k));
+        self.telemetry.retain(|k, _| (first..=last).contains(k));
+        self.references.retain(|k, _| (first..=last).contains(k));
+    }
+
     /// The rows in step order, and what did not match.
     pub fn rows(&self) -> (Vec<Row>, Gaps) {
         let mut gaps = Gaps::default();

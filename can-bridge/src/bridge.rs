@@ -94,7 +94,6 @@ pub struct Bridge {
     next_hold_ns: u64,
     pose: Vector3<f64>,
     odom_wheels: WheelSpeeds,
-    odom_at_ns: Option<u64>,
     state_seq: u64,
     published: VecDeque<(u64, u64)>,
     status_seq: u64,
@@ -119,7 +118,6 @@ impl Bridge {
             armed_at_ns: 0,
             next_hold_ns: 0,
             odom_wheels: WheelSpeeds::ZERO,
-            odom_at_ns: None,
             state_seq: 0,
             published: VecDeque::with_capacity(256),
             status_seq: 0,
@@ -259,33 +257,32 @@ impl Bridge {
     }
 
     /// Odometry: when both axes delivered a new estimate, integrate model (2) over the
-    /// interval with the wheel speeds the encoder *positions* imply (Δpos/Δt: exact
-    /// for a constant speed, and it sees a set-point change inside the interval, which
-    /// the velocity estimate at either end does not).
+    /// wheel angles turned since the previous pair (from the encoder *positions*).
+    /// Over an interval of constant wheel speeds the pose change depends only on the
+    /// angles turned, not on how long it took: model (2) is linear in the wheel speeds,
+    /// so RK4 over a unit interval with the angle increments as "speeds" is RK4 over
+    /// the true interval with the true speeds. The arrival times of the frames, which
+    /// carry bus and scheduling jitter, do not enter; and the positions see a set-point
+    /// change inside the interval, which the velocity estimate at either end does not.
     fn odometry(&mut self, now_ns: u64) -> Option<RobotState> {
         let samples = [self.wheels[0].axis.encoder()?, self.wheels[1].axis.encoder()?];
         if self.wheels.iter().zip(&samples).any(|(w, s)| w.used.is_some_and(|u| u.count == s.count)) {
             return None;
         }
-        let mut speeds = [0.0; 2];
+        let mut turned_rad = [0.0; 2];
         let mut have_interval = true;
         for (i, (w, s)) in self.wheels.iter_mut().zip(&samples).enumerate() {
             match w.used {
-                Some(prev) if s.at_ns > prev.at_ns => {
-                    let dt = (s.at_ns - prev.at_ns) as f64 / 1e9;
-                    speeds[i] = w.cfg.wheel_rad_s((s.pos_turns - prev.pos_turns) / dt);
-                }
-                _ => have_interval = false,
+                Some(prev) => turned_rad[i] = w.cfg.wheel_rad(s.pos_turns - prev.pos_turns),
+                None => have_interval = false,
             }
             w.used = Some(*s);
         }
-        if let (true, Some(t0)) = (have_interval, self.odom_at_ns) {
-            let dt = now_ns.saturating_sub(t0) as f64 / 1e9;
+        if have_interval {
             let g = self.cfg.geometry;
-            let held = WheelSpeeds { right_rad_s: speeds[0], left_rad_s: speeds[1] };
-            self.pose = rk4_step(&self.pose, 0.0, dt, |_, p| g.pose_rate_from_wheels(p, held));
+            let per_unit = WheelSpeeds { right_rad_s: turned_rad[0], left_rad_s: turned_rad[1] };
+            self.pose = rk4_step(&self.pose, 0.0, 1.0, |_, p| g.pose_rate_from_wheels(p, per_unit));
         }
-        self.odom_at_ns = Some(now_ns);
         self.odom_wheels = WheelSpeeds {
             right_rad_s: self.wheels[0].cfg.wheel_rad_s(samples[0].vel_turns_s),
             left_rad_s: self.wheels[1].cfg.wheel_rad_s(samples[1].vel_turns_s),

@@ -74,6 +74,11 @@ impl WheelConfig {
         self.direction * self.gear_ratio * wheel_rad_s / std::f64::consts::TAU
     }
 
+    /// Motor turns → wheel radians.
+    pub fn wheel_rad(&self, motor_turns: f64) -> f64 {
+        self.direction * motor_turns * std::f64::consts::TAU / self.gear_ratio
+    }
+
     /// Motor turns/s → wheel rad/s.
     pub fn wheel_rad_s(&self, motor_turns_s: f64) -> f64 {
         self.direction * motor_turns_s * std::f64::consts::TAU / self.gear_ratio

@@ -8,7 +8,8 @@
 //! ([`bridge::Bridge::handle_command`]), e-stops, and regular
 //! [`bridge::Bridge::poll`]s; send the frames and publish the states and statuses it
 //! returns. [`odrive`] holds the CANSimple codec, [`virtual_drive`] the emulated
-//! ODrive axis of the `virtual-drive` binary.
+//! ODrive axis of the `virtual-drive` binary, and [`lockstep_drive`] the same axes
+//! stepping in lockstep (`virtual-drive --lockstep-period-s`).
 //!
 //! The binaries (`src/bin/`) own the sockets, Zenoh and the clock; [`socketcan_io`]
 //! is their conversion to and from the `socketcan` crate's frames.
@@ -17,6 +18,7 @@ pub mod bridge;
 pub mod config;
 pub mod driver;
 pub mod frame;
+pub mod lockstep_drive;
 pub mod odrive;
 pub mod socketcan_io;
 pub mod virtual_drive;

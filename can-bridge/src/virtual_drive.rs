@@ -105,7 +105,7 @@ impl VirtualAxis {
             return Vec::new();
         }
         let Ok((_, msg)) = odrive::decode(frame) else { return Vec::new() };
-        self.advance(now_ns);
+        self.advance_to(now_ns);
         self.last_rx_ns = now_ns;
         match msg {
             Message::Estop => {
@@ -137,55 +137,107 @@ impl VirtualAxis {
         )
     }
 
-    /// Integrates the velocity loop up to `now_ns`.
-    fn advance(&mut self, now_ns: u64) {
+    /// Integrates the velocity loop up to `now_ns`, then runs the drive's watchdog.
+    ///
+    /// Without a lag (`velocity_time_constant_s` = 0) the speed ramps to the set-point
+    /// at the acceleration limit and holds it, integrated exactly over the interval
+    /// whatever its length (a lockstep step is a whole control period): with no limit
+    /// this is the zero-order hold of plant-sim. With a lag, sub-steps of at most 1 ms.
+    pub fn advance_to(&mut self, now_ns: u64) {
         let Some(last) = self.last_ns.replace(now_ns) else { return };
         let dt = now_ns.saturating_sub(last) as f64 / 1e9;
-        if dt <= 0.0 {
-            return;
+        if dt > 0.0 {
+            let target = if self.closed_loop { self.setpoint_turns_s } else { 0.0 };
+            if self.p.velocity_time_constant_s > 0.0 {
+                let n = (dt / 1e-3).ceil().max(1.0);
+                for _ in 0..n as u64 {
+                    self.lagged_substep(target, dt / n);
+                }
+            } else {
+                self.ramp_and_hold(target, dt);
+            }
         }
-        let target = if self.closed_loop { self.setpoint_turns_s } else { 0.0 };
-        let tau = self.p.velocity_time_constant_s;
-        let wanted =
-            if tau > 0.0 { (target - self.vel_turns_s) * (1.0 - (-dt / tau).exp()) } else { target - self.vel_turns_s };
+        if self.closed_loop && self.p.watchdog_ns > 0 && now_ns.saturating_sub(self.last_rx_ns) > self.p.watchdog_ns {
+            self.axis_error |= odrive::AXIS_ERROR_WATCHDOG_TIMER_EXPIRED;
+            self.closed_loop = false;
+        }
+    }
+
+    fn ramp_and_hold(&mut self, target: f64, dt: f64) {
+        let a = self.p.accel_limit_turns_s2;
+        let dv = target - self.vel_turns_s;
+        let ramp_s = if a.is_infinite() { 0.0 } else { dv.abs() / a };
+        if ramp_s <= dt {
+            self.pos_turns += (self.vel_turns_s + dv / 2.0) * ramp_s + target * (dt - ramp_s);
+            self.vel_turns_s = target;
+        } else {
+            let dv = dv.signum() * a * dt;
+            self.pos_turns += (self.vel_turns_s + dv / 2.0) * dt;
+            self.vel_turns_s += dv;
+        }
+    }
+
+    fn lagged_substep(&mut self, target: f64, dt: f64) {
+        let wanted = (target - self.vel_turns_s) * (1.0 - (-dt / self.p.velocity_time_constant_s).exp());
         let max = self.p.accel_limit_turns_s2 * dt;
         let dv = wanted.clamp(-max, max);
         self.pos_turns += (self.vel_turns_s + dv / 2.0) * dt;
         self.vel_turns_s += dv;
     }
 
+    /// The heartbeat, when one is due at `now_ns` (and not stopped by a fault).
+    pub fn heartbeat(&mut self, now_ns: u64) -> Option<Frame> {
+        if now_ns < self.next_heartbeat_ns {
+            return None;
+        }
+        self.next_heartbeat_ns = now_ns + self.p.heartbeat_period_ns;
+        if self.heartbeat_stopped || self.dropping {
+            return None;
+        }
+        let state = if self.closed_loop { odrive::AXIS_STATE_CLOSED_LOOP } else { odrive::AXIS_STATE_IDLE } as u8;
+        Some(odrive::encode(
+            self.node,
+            &Message::Heartbeat {
+                axis_error: self.axis_error,
+                axis_state: state,
+                procedure_result: 0,
+                trajectory_done: true,
+            },
+        ))
+    }
+
+    /// The encoder estimates now (none while dropping frames).
+    pub fn encoder_estimates(&self) -> Option<Frame> {
+        (!self.dropping).then(|| self.encoder_frame())
+    }
+
+    /// The set-point the velocity loop follows now (zero out of closed loop).
+    pub fn target_turns_s(&self) -> f64 {
+        if self.closed_loop {
+            self.setpoint_turns_s
+        } else {
+            0.0
+        }
+    }
+
+    pub fn node(&self) -> u8 {
+        self.node
+    }
+
     /// Lets time pass; returns the cyclic frames due (heartbeat, encoder estimates).
     pub fn poll(&mut self, now_ns: u64) -> Vec<Frame> {
-        self.advance(now_ns);
-        if self.closed_loop && self.p.watchdog_ns > 0 && now_ns.saturating_sub(self.last_rx_ns) > self.p.watchdog_ns {
-            self.axis_error |= odrive::AXIS_ERROR_WATCHDOG_TIMER_EXPIRED;
-            self.closed_loop = false;
-        }
-        let mut out = Vec::new();
-        if now_ns >= self.next_heartbeat_ns {
-            self.next_heartbeat_ns = now_ns + self.p.heartbeat_period_ns;
-            if !self.heartbeat_stopped {
-                let state =
-                    if self.closed_loop { odrive::AXIS_STATE_CLOSED_LOOP } else { odrive::AXIS_STATE_IDLE } as u8;
-                out.push(odrive::encode(
-                    self.node,
-                    &Message::Heartbeat {
-                        axis_error: self.axis_error,
-                        axis_state: state,
-                        procedure_result: 0,
-                        trajectory_done: true,
-                    },
-                ));
-            }
-        }
+        self.advance_to(now_ns);
+        let mut out: Vec<Frame> = self.heartbeat(now_ns).into_iter().collect();
         if now_ns >= self.next_encoder_ns {
             self.next_encoder_ns = now_ns + self.p.encoder_period_ns;
-            out.push(self.encoder_frame());
-        }
-        if self.dropping {
-            out.clear();
+            out.extend(self.encoder_estimates());
         }
         out
+    }
+
+    /// When the next heartbeat is due.
+    pub fn next_heartbeat_ns(&self) -> u64 {
+        self.next_heartbeat_ns
     }
 
     /// When the next cyclic frame is due.

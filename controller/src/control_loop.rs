@@ -5,7 +5,10 @@
 //! Time: a state stamped with the simulated clock is at t = stamp; one stamped with
 //! the sender's monotonic clock is at t = stamp − (stamp of the first state), so the
 //! reference is evaluated at the instant the state was measured, whatever the offset
-//! between the sender's clock and ours.
+//! between the sender's clock and ours. With [`TimeBase::Seq`] a state is at
+//! t = (seq − seq of the first state) · period instead: for a plant that advances one
+//! period per command and stamps its states with a wall clock (the CAN path with
+//! lockstep drives, `rig hil --lockstep`).
 
 use crate::config::ControllerConfig;
 use crate::law::Law;
@@ -33,6 +36,16 @@ pub enum Handled {
     Stale,
 }
 
+/// Where the time of a state comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum TimeBase {
+    /// Its stamp (simulated time, or the sender's elapsed monotonic time).
+    #[default]
+    Stamp,
+    /// Its sequence number: one period per state after the first.
+    Seq { period_ns: u64 },
+}
+
 /// Counters of the loop, for the node's logs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct LoopStats {
@@ -48,6 +61,7 @@ struct Stream {
     sender: SenderId,
     clock: ClockKind,
     first_stamp_ns: u64,
+    first_seq: u64,
     last_t_ns: u64,
     last: Outputs,
 }
@@ -59,6 +73,7 @@ pub struct ControlLoop {
     reference: ReferenceGenerator,
     initial: (Law, ReferenceGenerator),
     max_step_ns: u64,
+    time_base: TimeBase,
     id: SenderId,
     seq: u64,
     stream: Option<Stream>,
@@ -73,11 +88,18 @@ impl ControlLoop {
             initial: (config.law.clone(), reference.clone()),
             reference,
             max_step_ns: config.max_step_ns,
+            time_base: TimeBase::Stamp,
             id,
             seq: 0,
             stream: None,
             stats: LoopStats::default(),
         }
+    }
+
+    /// The same loop, taking the time of each state from `time_base`.
+    pub fn with_time_base(mut self, time_base: TimeBase) -> Self {
+        self.time_base = time_base;
+        self
     }
 
     pub fn stats(&self) -> LoopStats {
@@ -106,9 +128,11 @@ impl ControlLoop {
             }
         }
         let first_stamp_ns = self.stream.map_or(h.stamp_ns, |s| s.first_stamp_ns);
-        let t_ns = match h.clock {
-            ClockKind::Sim => h.stamp_ns,
-            ClockKind::Monotonic => h.stamp_ns.saturating_sub(first_stamp_ns),
+        let first_seq = self.stream.map_or(h.seq, |s| s.first_seq);
+        let t_ns = match (self.time_base, h.clock) {
+            (TimeBase::Seq { period_ns }, _) => h.seq.saturating_sub(first_seq).saturating_mul(period_ns),
+            (TimeBase::Stamp, ClockKind::Sim) => h.stamp_ns,
+            (TimeBase::Stamp, ClockKind::Monotonic) => h.stamp_ns.saturating_sub(first_stamp_ns),
         };
         let mut guards = 0u8;
         let mut dt_ns = self.stream.map_or(0, |s| t_ns.saturating_sub(s.last_t_ns));
@@ -165,7 +189,14 @@ impl ControlLoop {
                 v_dot_m_s2: r.v_dot_m_s2,
             },
         };
-        self.stream = Some(Stream { sender: h.sender, clock: h.clock, first_stamp_ns, last_t_ns: t_ns, last: outputs });
+        self.stream = Some(Stream {
+            sender: h.sender,
+            clock: h.clock,
+            first_stamp_ns,
+            first_seq,
+            last_t_ns: t_ns,
+            last: outputs,
+        });
         self.stats.fresh += 1;
         Handled::Fresh(outputs)
     }
@@ -245,6 +276,24 @@ mod tests {
             panic!()
         };
         assert_ne!(out.telemetry.guards & guard::DT_CLAMPED, 0);
+    }
+
+    #[test]
+    fn with_the_seq_time_base_a_state_is_one_period_after_the_previous_one_whatever_its_stamp() {
+        let mut l = ControlLoop::new(&config(), ME).with_time_base(TimeBase::Seq { period_ns: 20_000_000 });
+        let Handled::Fresh(a) = l.handle_state(&state(7, 5_000_000_000, ClockKind::Monotonic, 0.0), 1) else {
+            panic!()
+        };
+        assert_eq!(a.telemetry.t_s, 0.0, "the first state is t = 0");
+        let Handled::Fresh(b) = l.handle_state(&state(8, 5_900_000_000, ClockKind::Monotonic, 0.0), 2) else {
+            panic!()
+        };
+        assert_eq!(b.telemetry.t_s, 0.02, "one period later, not 0.9 s");
+        let Handled::Fresh(c) = l.handle_state(&state(10, 5_910_000_000, ClockKind::Monotonic, 0.0), 3) else {
+            panic!()
+        };
+        assert_eq!(c.telemetry.t_s, 0.06);
+        assert_eq!(c.telemetry.guards & guard::DT_CLAMPED, 0);
     }
 
     #[test]

@@ -19,4 +19,4 @@ pub mod law;
 pub mod reference;
 
 pub use config::ControllerConfig;
-pub use control_loop::{ControlLoop, Handled, Outputs};
+pub use control_loop::{ControlLoop, Handled, Outputs, TimeBase};

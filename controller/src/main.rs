@@ -6,7 +6,7 @@
 
 use anyhow::Context;
 use clap::{Parser, ValueEnum};
-use controller::{ControlLoop, ControllerConfig, Handled};
+use controller::{ControlLoop, ControllerConfig, Handled, TimeBase};
 use proto::{keys::Keys, ControllerKind, ControllerTelemetry, Reference, RobotState, Role, SenderId, WheelCommand};
 use rig_node::{monotonic_ns, open_session, shutdown_signal, Pub, Sub, ZenohArgs};
 use std::path::PathBuf;
@@ -44,6 +44,12 @@ struct Args {
     /// Instance number in message headers (default: the process id).
     #[arg(long)]
     instance: Option<u32>,
+    /// Take a state's time from its sequence number (one control period per state
+    /// after the first) instead of its stamp: for a plant that advances one period per
+    /// command and stamps states with a wall clock (`rig hil --lockstep`). Never for
+    /// a real-time plant.
+    #[arg(long)]
+    time_from_seq: bool,
     #[command(flatten)]
     zenoh: ZenohArgs,
 }
@@ -79,6 +85,9 @@ async fn main() -> anyhow::Result<()> {
     let keys = Keys::new(&args.robot).context("--robot")?;
     let id = SenderId { role: Role::Controller, instance: args.instance.unwrap_or_else(std::process::id) };
     let mut control = ControlLoop::new(&config, id);
+    if args.time_from_seq {
+        control = control.with_time_base(TimeBase::Seq { period_ns: config.timing.control_period_ns });
+    }
     warm_up(&control);
 
     let session = open_session(&args.zenoh).await?;

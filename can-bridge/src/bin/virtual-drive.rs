@@ -1,7 +1,10 @@
 //! `virtual-drive --can IFACE`: emulated ODrive axes on a CAN interface, for the bench
-//! and for CI. Same CANSimple protocol as real drives; faults can be scheduled.
+//! and for CI. Same CANSimple protocol as real drives; faults can be scheduled. With
+//! `--lockstep-period-s` the axes step in virtual time, one period per set of
+//! set-points (`can_bridge::lockstep_drive`), for deterministic runs.
 
 use anyhow::{bail, Context};
+use can_bridge::lockstep_drive::{LockstepDrives, LockstepParams};
 use can_bridge::socketcan_io::{from_socketcan, to_socketcan};
 use can_bridge::virtual_drive::{Fault, VirtualAxis, VirtualAxisParams};
 use clap::Parser;
@@ -37,6 +40,13 @@ struct Args {
     /// loop; for D seconds (heartbeat-stop, drop-frames), or for good.
     #[arg(long, value_name = "KIND:NODE@T[+D]")]
     fault: Vec<String>,
+    /// Step in lockstep: advance the axes by this period (virtual time) each time
+    /// every axis has its set-point, then send the new encoder estimates.
+    #[arg(long, conflicts_with = "fault")]
+    lockstep_period_s: Option<f64>,
+    /// Lockstep: send unanswered encoder estimates again after this long (wall time).
+    #[arg(long, default_value_t = 1000, requires = "lockstep_period_s")]
+    retransmit_ms: u64,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -86,9 +96,16 @@ async fn main() -> anyhow::Result<()> {
         accel_limit_turns_s2: args.accel_limit_turns_s2,
         watchdog_ns: ns(args.watchdog_s),
     };
+    let socket = CanSocket::open(&args.can).with_context(|| format!("opening CAN interface {}", args.can))?;
+    if let Some(period_s) = args.lockstep_period_s {
+        if !(1e-5..=1.0).contains(&period_s) {
+            bail!("--lockstep-period-s {period_s}: must be in [0.00001, 1]");
+        }
+        let lp = LockstepParams { period_ns: ns(period_s), retransmit_ns: args.retransmit_ms * 1_000_000 };
+        return lockstep(socket, LockstepDrives::new(&args.nodes, p, lp), &args).await;
+    }
     let mut axes: Vec<VirtualAxis> = args.nodes.iter().map(|&n| VirtualAxis::new(n, p)).collect();
     let mut closed_since: Vec<Option<u64>> = vec![None; axes.len()];
-    let socket = CanSocket::open(&args.can).with_context(|| format!("opening CAN interface {}", args.can))?;
     tracing::info!(can = %args.can, nodes = ?args.nodes, faults = faults.len(), "virtual drives up");
     let mut ticker = tokio::time::interval(Duration::from_millis(1));
     ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
@@ -139,5 +156,46 @@ async fn main() -> anyhow::Result<()> {
             }
         }
     }
+    Ok(())
+}
+
+/// The lockstep loop: frames in, frames out, and a sleep until the next heartbeat or
+/// retransmission.
+async fn lockstep(socket: CanSocket, mut drives: LockstepDrives, args: &Args) -> anyhow::Result<()> {
+    tracing::info!(
+        can = %args.can,
+        nodes = ?args.nodes,
+        period_s = args.lockstep_period_s,
+        retransmit_ms = args.retransmit_ms,
+        "virtual drives up, in lockstep"
+    );
+    let shutdown = shutdown_signal();
+    tokio::pin!(shutdown);
+    let mut retransmits = 0;
+    loop {
+        let wait = Duration::from_nanos(drives.next_due_ns().saturating_sub(monotonic_ns()));
+        let out = tokio::select! {
+            _ = &mut shutdown => break,
+            f = socket.read_frame() => {
+                let f = f.context("reading CAN")?;
+                match from_socketcan(&f) {
+                    Some(f) => drives.handle_frame(&f, monotonic_ns()),
+                    None => Vec::new(),
+                }
+            }
+            _ = tokio::time::sleep(wait) => drives.poll(monotonic_ns()),
+        };
+        if drives.stats().retransmits != retransmits {
+            retransmits = drives.stats().retransmits;
+            tracing::info!(step = drives.stats().steps, retransmits, "estimates sent again: no answer in time");
+        }
+        for f in &out {
+            if let Err(e) = socket.write_frame(to_socketcan(f)).await {
+                tracing::warn!(error = %e, "CAN write failed");
+            }
+        }
+    }
+    let s = drives.stats();
+    tracing::info!(steps = s.steps, idle_sets = s.idle_sets, retransmits = s.retransmits, "virtual drives stopped");
     Ok(())
 }

@@ -51,7 +51,9 @@ struct Loop {
 
 fn start_loop(dir: &Path, robot: &str, faults: &[&str]) -> Loop {
     let (bp, cp) = (free_port(), free_port());
-    let mut vd = vec!["--can".to_owned(), "vcan0".to_owned(), "--encoder-period-s".to_owned(), "0.02".to_owned()];
+    // The drives' own watchdog is off: a stop seen on the bus is then the bridge's, and
+    // a guest stall while the bridge starts up cannot trip it.
+    let mut vd = ["--can", "vcan0", "--encoder-period-s", "0.02", "--watchdog-s", "0"].map(str::to_owned).to_vec();
     for f in faults {
         vd.extend(["--fault".to_owned(), (*f).to_owned()]);
     }
@@ -233,108 +235,193 @@ fn column(trace: &str, name: &str) -> Vec<f64> {
     lines.map(|l| l.split(',').nth(i).unwrap().parse().unwrap()).collect()
 }
 
-/// The paper scenario (at 50 Hz, `deploy/scenarios/paper-hil.toml`) through the CAN path against `rig sim`, with the same
-/// controller binary file, and the candump of the run decoded by an independent script.
-///
-/// With Kanayama's law: the paper's adaptive fuzzy SMC has a delay margin of about
-/// 10 ms (one extra period of delay makes it diverge in simulation at 100 Hz), which a
-/// TCG guest's loop latency exceeds. The bridge runs with `bench-vm.toml`, whose command
-/// timeouts ride out the guest's stalls (the safety tests above use `bench.toml`). Tolerance: the guest's hiccups (gaps of up to
-/// ~80 ms between states) slow the transient, so from 1.5 s on the HIL position error
-/// stays within 6 cm of the simulated one; the HIL run ends within 3 cm of the
-/// reference, the simulated one within 1 cm.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn the_paper_scenario_tracks_through_can_like_in_simulation() {
-    let dir = scratch("compare");
-    let rig = bin("rig");
-    let mut candump = Command::new("candump")
-        .args(["-L", "vcan0"])
-        .stdout(std::fs::File::create(dir.join("candump.log")).unwrap())
-        .spawn()
-        .expect("candump (can-utils)");
-    let sim = dir.join("sim");
-    let hil = dir.join("hil");
-    let status = Command::new(&rig)
-        .current_dir(repo())
-        .args([
-            "sim",
-            "--controller",
-            "kanayama",
-            "--scenario",
-            "deploy/scenarios/paper-hil.toml",
-            "--robot",
-            "hil-sim",
-            "--out",
-        ])
-        .arg(&sim)
-        .status()
-        .unwrap();
-    assert!(status.success());
-    let out = Command::new(&rig)
-        .current_dir(repo())
-        .args([
-            "hil",
-            "--can",
-            "vcan0",
-            "--virtual-drives",
-            "--controller",
-            "kanayama",
-            "--robot",
-            "hil-can",
-            "--bridge-config",
-            "deploy/can/bench-vm.toml",
-            "--out",
-        ])
-        .arg(&hil)
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "rig hil failed:\n{}", String::from_utf8_lossy(&out.stderr));
-    // SAFETY: kill(2) on our own child.
-    unsafe { libc::kill(candump.id() as i32, libc::SIGINT) };
-    let _ = candump.wait();
+fn rig(args: &[&str], out: &Path) -> std::process::Output {
+    let out = Command::new(bin("rig")).current_dir(repo()).args(args).arg("--out").arg(out).output().unwrap();
+    assert!(out.status.success(), "rig {} failed:\n{}", args.join(" "), String::from_utf8_lossy(&out.stderr));
+    out
+}
 
+const PAPER_HIL: &str = "deploy/scenarios/paper-hil.toml";
+const LOCKSTEP_BENCH: &str = "deploy/can/bench-lockstep.toml";
+
+/// The unit in the last place of an f32 of magnitude `x` (an upper bound for every
+/// f32 of magnitude ≤ `x`).
+fn ulp_f32(x: f64) -> f64 {
+    let f = x.abs() as f32;
+    f64::from(f32::from_bits(f.to_bits() + 1) - f)
+}
+
+/// The largest difference that what the CAN path changes can make to the pose, for a
+/// run whose trace is `t` (see `lockstep_through_can`).
+struct QuantisationBound {
+    position_m: f64,
+    heading_rad: f64,
+}
+
+fn quantisation_bound(t: &str) -> QuantisationBound {
+    let bench: toml::Table = std::fs::read_to_string(repo().join(LOCKSTEP_BENCH)).unwrap().parse().unwrap();
+    let odo = &bench["odometry"];
+    let (r, big_r, d) = (
+        odo["wheel_radius_m"].as_float().unwrap(),
+        odo["half_track_m"].as_float().unwrap(),
+        odo["p_offset_m"].as_float().unwrap(),
+    );
+    let gear =
+        bench["wheel"].as_array().unwrap().iter().map(|w| w["gear_ratio"].as_float().unwrap()).fold(0.0, f64::max);
+    let dt = column(t, "t")[1];
+    // The angle each wheel turned over the run, from its commands: no position the
+    // drive reports is larger.
+    let turned = |c: &str| column(t, c).iter().map(|w| w.abs() * dt).sum::<f64>();
+    let turned_rad = turned("omega_1").max(turned("omega_2"));
+    let motor_turns_max = turned_rad * gear / std::f64::consts::TAU;
+    // Encoder estimates are f32 motor turns: the latest is off by at most half an ulp;
+    // odometry integrates the differences of consecutive ones, so earlier roundings
+    // cancel and only the latest one is left in the wheel angle.
+    let encoder_rad = 0.5 * ulp_f32(motor_turns_max) * std::f64::consts::TAU / gear;
+    // Set-points are f32 motor turns/s: each is off by at most 2⁻²⁴ of itself, and the
+    // drive integrates them, so over the run at most 2⁻²⁴ of the angle turned (plus
+    // f64 roundings of gear ratio, direction and 2π, far smaller).
+    let command_rad = (f64::from(f32::EPSILON) / 2.0 + 16.0 * f64::EPSILON) * turned_rad;
+    let wheel_rad = encoder_rad + command_rad;
+    // Model (2): the heading is r/(2R)·(φ_right − φ_left), so a wheel-angle error of
+    // δφ on each side turns it by at most (r/R)·δφ. P moves by at most r·δφ with the
+    // wheels and d·δθ around the axle, and a heading error displaces all later travel
+    // by δθ per metre of P's path.
+    let (x, y) = (column(t, "x"), column(t, "y"));
+    let path_m: f64 = x.windows(2).zip(y.windows(2)).map(|(x, y)| (x[1] - x[0]).hypot(y[1] - y[0])).sum();
+    let heading_rad = r / big_r * wheel_rad;
+    QuantisationBound { position_m: r * wheel_rad + d * heading_rad + heading_rad * path_m, heading_rad }
+}
+
+/// The paper scenario (50 Hz, `deploy/scenarios/paper-hil.toml`) through the real CAN
+/// path in lockstep (`rig hil --lockstep`: the emulated drives step one control period
+/// per set of set-points; can-bridge, its codec, limits and odometry run as on a robot,
+/// with the timeouts of `deploy/can/bench-lockstep.toml`) against `rig sim`, with the same
+/// controller binary file:
+///
+/// * two HIL runs give byte-identical traces, however slow the guest;
+/// * the HIL trace differs from the simulated one only by what the CAN path changes:
+///   f32 set-points and encoder positions through a 9:1 gear with a mirrored side, and
+///   odometry from the encoder positions. The bound on the pose is derived from that
+///   quantisation alone ([`quantisation_bound`]); it holds only if the closed loop does
+///   not amplify the difference, which is part of what is checked.
+fn lockstep_through_can(kind: &str, candump: bool) {
+    let dir = scratch(&format!("lockstep-{kind}"));
+    let mut dump = candump.then(|| {
+        Command::new("candump")
+            .args(["-L", "vcan0"])
+            .stdout(std::fs::File::create(dir.join("candump.log")).unwrap())
+            .spawn()
+            .expect("candump (can-utils)")
+    });
+    let sim = dir.join("sim");
+    rig(&["sim", "--controller", kind, "--scenario", PAPER_HIL, "--robot", "ls-sim"], &sim);
+    let hil = [dir.join("hil-1"), dir.join("hil-2")];
+    for out in &hil {
+        let args =
+            ["hil", "--lockstep", "--can", "vcan0", "--virtual-drives", "--controller", kind, "--robot", "ls-can"];
+        rig(&args, out);
+    }
+    if let Some(c) = &mut dump {
+        // SAFETY: kill(2) on our own child.
+        unsafe { libc::kill(c.id() as i32, libc::SIGINT) };
+        let _ = c.wait();
+    }
+    let (s_sim, s_hil) = (summary(&sim), summary(&hil[0]));
+    assert_eq!(s_sim["controller_binary"], s_hil["controller_binary"], "the same controller binary file");
+    assert_eq!((&s_hil["transport"], &s_hil["clock"]), (&"can:vcan0".into(), &"lockstep".into()));
+    let read = |d: &Path| std::fs::read_to_string(d.join("trace.csv")).unwrap();
+    let (ts, th) = (read(&sim), read(&hil[0]));
+    assert!(th == read(&hil[1]), "{kind}: two lockstep HIL runs gave different traces");
+    assert_eq!(column(&th, "t"), column(&ts, "t"), "{kind}: the same steps at the same times");
+
+    let b = quantisation_bound(&th);
+    let worst = |c: &str| column(&th, c).iter().zip(column(&ts, c)).map(|(h, s)| (h - s).abs()).fold(0.0, f64::max);
+    let (dx, dy, dtheta) = (worst("x"), worst("y"), worst("theta"));
+    eprintln!(
+        "{kind}: |HIL − sim| x {dx:.2e} m, y {dy:.2e} m, θ {dtheta:.2e} rad; bound {:.2e} m, {:.2e} rad",
+        b.position_m, b.heading_rad
+    );
+    assert!(dx.hypot(dy) <= b.position_m, "{kind}: position departs from simulation by {dx}, {dy} m");
+    assert!(dtheta <= b.heading_rad, "{kind}: heading departs from simulation by {dtheta} rad");
+    // Not a trace that merely matches itself: the controller moved the robot.
+    assert!(column(&th, "omega_1").iter().any(|w| w.abs() > 1.0), "{kind}: the wheels never turned");
+
+    if candump {
+        let decoded = Command::new("python3")
+            .arg(repo().join("tests/vcan/decode_cansimple.py"))
+            .arg(dir.join("candump.log"))
+            .output()
+            .unwrap();
+        let text = String::from_utf8_lossy(&decoded.stdout);
+        assert!(
+            decoded.status.success(),
+            "candump log is not valid CANSimple: {}{}",
+            text,
+            String::from_utf8_lossy(&decoded.stderr)
+        );
+        for want in [
+            "node 0 Heartbeat",
+            "node 1 Heartbeat",
+            "node 0 Get_Encoder_Estimates",
+            "node 1 Set_Input_Vel",
+            "node 0 Set_Axis_State",
+            "all valid CANSimple",
+        ] {
+            assert!(text.contains(want), "decoder saw no {want}:\n{text}");
+        }
+    }
+}
+
+#[test]
+fn conventional_gains_through_can_in_lockstep_are_deterministic_and_within_the_quantisation_bound_of_simulation() {
+    lockstep_through_can("conventional", false);
+}
+
+#[test]
+fn fuzzy_gains_through_can_in_lockstep_are_deterministic_and_within_the_quantisation_bound_of_simulation() {
+    lockstep_through_can("fuzzy", true);
+}
+
+#[test]
+fn kanayama_through_can_in_lockstep_is_deterministic_and_within_the_quantisation_bound_of_simulation() {
+    lockstep_through_can("kanayama", false);
+}
+
+/// The paper scenario through the CAN path in real time, with Kanayama's law (the
+/// paper's fuzzy SMC has almost no delay margin, which the guest's loop exceeds) and
+/// `bench-vm.toml`, whose command timeouts ride out the guest's stalls. How well it
+/// tracks depends on the host's load, so that is printed, not asserted; asserted is
+/// what the guest cannot change: the run completes, reports itself as a real-time CAN
+/// run of the same controller binary, and its every row is a step of the scenario.
+#[test]
+fn a_real_time_run_through_can_completes_and_reports_its_tracking() {
+    let dir = scratch("realtime");
+    let (sim, hil) = (dir.join("sim"), dir.join("hil"));
+    rig(&["sim", "--controller", "kanayama", "--scenario", PAPER_HIL, "--robot", "rt-sim"], &sim);
+    let args = ["hil", "--can", "vcan0", "--virtual-drives", "--controller", "kanayama", "--robot", "rt-can"];
+    rig(&[&args[..], &["--bridge-config", "deploy/can/bench-vm.toml"]].concat(), &hil);
     let (s_sim, s_hil) = (summary(&sim), summary(&hil));
     assert_eq!(s_sim["controller_binary"], s_hil["controller_binary"], "the same controller binary file");
-    assert_eq!(s_hil["transport"], "can:vcan0");
+    assert_eq!((&s_hil["transport"], &s_hil["clock"]), (&"can:vcan0".into(), &"realtime".into()));
     let read = |d: &Path| std::fs::read_to_string(d.join("trace.csv")).unwrap();
     let (ts, th) = (read(&sim), read(&hil));
+    let (t_sim, t_hil) = (column(&ts, "t"), column(&th, "t"));
+    assert!(!t_hil.is_empty() && t_hil.iter().all(|t| (0.0..=5.0).contains(t)), "rows outside the scenario");
     let err = |t: &str| column(t, "x_e").iter().zip(column(t, "y_e")).map(|(x, y)| x.hypot(y)).collect::<Vec<_>>();
-    let (t_sim, e_sim) = (column(&ts, "t"), err(&ts));
-    let (t_hil, e_hil) = (column(&th, "t"), err(&th));
-    assert!(t_hil.len() > 200, "only {} HIL rows of 250", t_hil.len());
-    let mut worst = 0.0f64;
-    for (t, e) in t_hil.iter().zip(&e_hil) {
-        if *t < 1.5 {
-            continue;
-        }
-        let i = t_sim.partition_point(|s| s < t).min(t_sim.len() - 1);
-        worst = worst.max((e - e_sim[i]).abs());
-    }
-    eprintln!("largest |e_hil − e_sim| after 1.5 s: {worst:.4} m");
-    assert!(worst < 0.06, "HIL error departs from simulation by {worst} m");
-    let (fh, fs) = (*e_hil.last().unwrap(), *e_sim.last().unwrap());
-    assert!(fh < 0.03 && fs < 0.01, "final position errors: HIL {fh} m, simulation {fs} m");
-
-    let decoded = Command::new("python3")
-        .arg(repo().join("tests/vcan/decode_cansimple.py"))
-        .arg(dir.join("candump.log"))
-        .output()
-        .unwrap();
-    let text = String::from_utf8_lossy(&decoded.stdout);
-    assert!(
-        decoded.status.success(),
-        "candump log is not valid CANSimple: {}{}",
-        text,
-        String::from_utf8_lossy(&decoded.stderr)
+    let (e_sim, e_hil) = (err(&ts), err(&th));
+    let worst = t_hil
+        .iter()
+        .zip(&e_hil)
+        .filter(|(t, _)| **t >= 1.5)
+        .map(|(t, e)| (e - e_sim[t_sim.partition_point(|s| s < t).min(t_sim.len() - 1)]).abs())
+        .fold(0.0, f64::max);
+    eprintln!(
+        "measurement: real-time HIL in the guest: {} of {} rows, largest |e_hil − e_sim| after 1.5 s {worst:.4} m, \
+         final error {:.4} m (simulation {:.4} m)",
+        t_hil.len(),
+        t_sim.len(),
+        e_hil.last().unwrap(),
+        e_sim.last().unwrap()
     );
-    for want in [
-        "node 0 Heartbeat",
-        "node 1 Heartbeat",
-        "node 0 Get_Encoder_Estimates",
-        "node 1 Set_Input_Vel",
-        "node 0 Set_Axis_State",
-        "all valid CANSimple",
-    ] {
-        assert!(text.contains(want), "decoder saw no {want}:\n{text}");
-    }
 }
