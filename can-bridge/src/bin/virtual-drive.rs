@@ -45,7 +45,7 @@ struct Args {
     #[arg(long, conflicts_with = "fault")]
     lockstep_period_s: Option<f64>,
     /// Lockstep: send unanswered encoder estimates again after this long (wall time).
-    #[arg(long, default_value_t = 1000, requires = "lockstep_period_s")]
+    #[arg(long, default_value_t = 2000, requires = "lockstep_period_s")]
     retransmit_ms: u64,
 }
 

@@ -1,5 +1,10 @@
-//! The CAN path over vcan: the controller, can-bridge and emulated ODrive axes in
-//! real time, observed from a separate CAN socket. Run through `tests/vcan/run`.
+//! The CAN path over vcan: the controller, can-bridge and emulated ODrive axes. Run
+//! through `tests/vcan/run`.
+//!
+//! The comparisons with simulation run in lockstep (`rig hil --lockstep`), which makes
+//! them independent of the guest's speed: a TCG guest pauses for tens to hundreds of
+//! milliseconds when its host is busy. The safety rules run in real time, observed from
+//! a separate CAN socket, with bounds set from timings measured in the guest.
 
 use socketcan::tokio::CanSocket;
 use socketcan::{CanFrame, EmbeddedFrame, Id};
