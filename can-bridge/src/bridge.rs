@@ -15,6 +15,11 @@
 //!   reported in the status;
 //! * an e-stop → Estop to every axis at once.
 //!
+//! A start-up that faults before both axes were ever ready (a heartbeat lost while
+//! starting, a drive's watchdog tripped by a stalled bridge) is retried once every
+//! drive is heard again, a second after the fault, at most five times: no controller
+//! has driven the wheels yet, and the retry is the start-up sequence itself (which
+//! clears the drives' errors, as the first one does).
 //! Driving resumes only on fresh commands after the fault is gone: the next fresh
 //! command once every drive is heard again and reports no error restarts the axes
 //! (clear errors, velocity mode, closed loop), and set-points flow again when both
@@ -31,6 +36,11 @@ use std::collections::VecDeque;
 
 /// While armed (axes ready, no command yet), zero set-points are repeated this often.
 const HOLD_PERIOD_NS: u64 = 50_000_000;
+
+/// A start-up that faulted before the bridge was ever ready is tried again this long
+/// after the fault, once every drive is heard, this many times at most.
+const START_RETRY_NS: u64 = 1_000_000_000;
+const START_RETRIES: u32 = 5;
 
 /// Why the wheels are stopped.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -92,6 +102,8 @@ pub struct Bridge {
     last_fresh_ns: Option<u64>,
     armed_at_ns: u64,
     next_hold_ns: u64,
+    retry_start_ns: u64,
+    start_retries: u32,
     pose: Vector3<f64>,
     odom_wheels: WheelSpeeds,
     state_seq: u64,
@@ -117,6 +129,8 @@ impl Bridge {
             last_fresh_ns: None,
             armed_at_ns: 0,
             next_hold_ns: 0,
+            retry_start_ns: 0,
+            start_retries: 0,
             odom_wheels: WheelSpeeds::ZERO,
             state_seq: 0,
             published: VecDeque::with_capacity(256),
@@ -132,6 +146,11 @@ impl Bridge {
 
     pub fn counters(&self) -> Counters {
         self.counters
+    }
+
+    /// Each axis' fault (right, left): why a `Stopped(Fault)` stopped.
+    pub fn axis_faults(&self, now_ns: u64) -> [proto::AxisFault; 2] {
+        [self.wheels[0].axis.status(now_ns, 0.0).fault, self.wheels[1].axis.status(now_ns, 0.0).fault]
     }
 
     /// The start-up sequence of both axes.
@@ -310,6 +329,21 @@ impl Bridge {
         match self.mode {
             _ if faulted && !matches!(self.mode, Mode::Stopped(StopReason::Fault | StopReason::EStop)) => {
                 self.stop_all(StopReason::Fault, &mut out);
+                self.retry_start_ns = now_ns + START_RETRY_NS;
+                out.status = Some(self.status(now_ns));
+            }
+            Mode::Stopped(StopReason::Fault)
+                if !self.ever_ready
+                    && !self.estop
+                    && self.start_retries < START_RETRIES
+                    && now_ns >= self.retry_start_ns
+                    && self
+                        .wheels
+                        .iter()
+                        .all(|w| w.axis.status(now_ns, 0.0).heartbeat_age_ns <= 3 * self.cfg.heartbeat_period_ns) =>
+            {
+                self.start_retries += 1;
+                out.frames = self.start(now_ns).frames;
                 out.status = Some(self.status(now_ns));
             }
             Mode::Starting if self.wheels.iter().all(|w| w.axis.phase() == AxisPhase::Ready) => {

@@ -296,3 +296,33 @@ fn estop_stops_at_once_and_release_needs_fresh_commands() {
     b.drive_ms(400, 8.0, 8.0);
     assert_eq!(b.bridge.mode(), Mode::Driving);
 }
+
+#[test]
+fn a_start_up_that_faults_is_retried_once_every_drive_is_heard_again_five_times_at_most() {
+    let mut b = Bench::new();
+    // The left axis is silent from the start: start-up faults before both axes were
+    // ever ready.
+    b.axes[1].inject(Fault::HeartbeatStop);
+    b.run_ms(3100);
+    assert_eq!(b.bridge.mode(), Mode::Stopped(StopReason::Fault));
+    assert_ne!(b.bridge.status(b.now).left.fault, AxisFault::None);
+    assert!(b.states.is_empty(), "no state before both axes were ready");
+    // No controller can answer (there is no state): the bridge tries again by itself…
+    b.axes[1].clear_fault();
+    b.run_ms(1500);
+    assert_eq!(b.bridge.mode(), Mode::Driving, "start-up retried");
+    assert!(!b.states.is_empty());
+    // A drive whose error comes back at every start is tried five times, then left
+    // stopped.
+    let mut b = Bench::new();
+    let mut starts = 0;
+    for _ in 0..10_000 {
+        b.axes[1].inject(Fault::AxisError(0x40));
+        let before = b.sent.len();
+        b.run_ms(1);
+        starts += b.sent[before..].iter().filter(|(_, f)| odrive::decode(f).unwrap().1 == Message::ClearErrors).count();
+    }
+    assert_eq!(b.bridge.mode(), Mode::Stopped(StopReason::Fault));
+    assert!(b.states.is_empty());
+    assert_eq!(starts, 2 * 5, "five retries of both axes' start-up");
+}

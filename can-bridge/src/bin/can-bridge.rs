@@ -164,7 +164,8 @@ async fn main() -> anyhow::Result<()> {
         }
         io.emit(&mut bridge, out).await?;
         if bridge.mode() != last_mode {
-            tracing::info!(from = ?last_mode, to = ?bridge.mode(), "bridge mode");
+            let [right, left] = bridge.axis_faults(monotonic_ns());
+            tracing::info!(from = ?last_mode, to = ?bridge.mode(), ?right, ?left, "bridge mode");
             last_mode = bridge.mode();
         }
     }
