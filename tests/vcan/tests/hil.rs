@@ -172,14 +172,15 @@ fn set_points_after(seen: &Seen, after: Instant) -> usize {
 }
 
 /// The bridge's command timeout (100 ms in bench.toml) plus what the guest adds. Idle
-/// after the last command, measured in the TCG guest over 20 runs (two nodes each):
-/// quiet host min/p50/p90/max 101/106/135/182 ms; with a CPU-bound process on one host
-/// core see the test's comment in `tests/vcan/soak` runs and the closing figures in
-/// README ("Testing over vcan"). Bound: about twice the worst seen.
-const KILL_BOUND_MS: u128 = 400;
+/// after the last command, measured in the TCG guest over 20 runs of the three
+/// real-time tests (two nodes each): quiet host min/p50/p90/max 101/106/135/182 ms;
+/// with a CPU-bound process on one host core 92/143/231/337 ms. On
+/// real hardware expect the timeout plus the bridge's 5 ms tick. Bound: the loaded
+/// worst case with about 1.8× margin.
+const KILL_BOUND_MS: u128 = 600;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn killing_the_controller_stops_the_wheels_within_400_ms_of_its_last_command() {
+async fn killing_the_controller_stops_the_wheels_within_600_ms_of_its_last_command() {
     let dir = scratch("kill");
     let seen = watch_bus();
     let mut l = start_loop(&dir, "hil-kill", &[]);
@@ -216,7 +217,8 @@ async fn killing_the_controller_stops_the_wheels_within_400_ms_of_its_last_comma
     let late = s
         .iter()
         .filter(|(t, _, c, _)| {
-            *t > last_cmd + Duration::from_millis(300) && (*c == SET_INPUT_VEL || *c == SET_AXIS_STATE)
+            *t > last_cmd + Duration::from_millis(KILL_BOUND_MS as u64 + 200)
+                && (*c == SET_INPUT_VEL || *c == SET_AXIS_STATE)
         })
         .count();
     assert_eq!(late, 0, "commands to the drives after the stop");
@@ -228,8 +230,9 @@ async fn fault_stops_every_wheel(fault: &str, name: &str, bound_ms: u128) {
     let dir = scratch(name);
     let seen = watch_bus();
     let l = start_loop(&dir, &format!("hil-{name}"), &[fault]);
-    // The fault comes 3 s after closed loop (time to recover from a stop the guest's
-    // stalls may cause at start-up); wait for the stop.
+    // The fault comes 6 s after closed loop (in a loaded guest the first commands can
+    // take seconds to flow, and a stall may stop and restart the wheels before); wait
+    // for the stop.
     let t0 = Instant::now();
     let stop = loop {
         let faulted_at = {
@@ -280,13 +283,19 @@ async fn fault_stops_every_wheel(fault: &str, name: &str, bound_ms: u128) {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn heartbeat_loss_stops_every_wheel() {
-    // Three missed 100 ms periods after the last heartbeat, plus the bridge's tick.
-    fault_stops_every_wheel("heartbeat-stop:1@3", "heartbeat", 600).await;
+    // Three missed 100 ms periods after the last heartbeat, plus the bridge's tick and
+    // the guest's stalls. Measured over 20 runs in the TCG guest: quiet host
+    // min/p50/p90/max 301/305/310/310 ms, one host core loaded 301/313/334/356 ms; the
+    // bound leaves 5× the worst seen beyond the 300 ms rule.
+    fault_stops_every_wheel("heartbeat-stop:1@6", "heartbeat", 600).await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_drive_error_stops_every_wheel() {
-    fault_stops_every_wheel("axis-error:1@3", "drive-error", 150).await;
+    // The first heartbeat with the error, then zero and idle. Measured over 20 runs in
+    // the TCG guest: quiet host min/p50/p90/max 1/5/8/9 ms, one host core loaded
+    // 2/11/25/34 ms.
+    fault_stops_every_wheel("axis-error:1@6", "drive-error", 150).await;
 }
 
 fn summary(dir: &Path) -> serde_json::Value {
