@@ -238,7 +238,7 @@ async fn dispatch(cli: Cli) -> anyhow::Result<()> {
             let clock = if lockstep { "lockstep" } else { "realtime" };
             std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
             let plant = PlantConfig::load(&scenario)?;
-            can_bridge::config::BridgeConfig::load(&bridge_config)?;
+            let bridge = can_bridge::config::BridgeConfig::load(&bridge_config)?;
             let name = run::kind_name(kind);
             eprintln!(
                 "rig: {name}: HIL on {can}{} with {}, {} for {:.1} s",
@@ -271,6 +271,7 @@ async fn dispatch(cli: Cli) -> anyhow::Result<()> {
             let rec = run::hil(run::HilLaunch {
                 scenario: &scenario,
                 bridge_config: &bridge_config,
+                bridge: &bridge,
                 can: &can,
                 virtual_drives,
                 lockstep,

@@ -328,6 +328,8 @@ const FIRST_STATE_TIMEOUT: Duration = Duration::from_secs(60);
 pub struct HilLaunch<'a> {
     pub scenario: &'a Path,
     pub bridge_config: &'a Path,
+    /// The checked bridge configuration, from `bridge_config`.
+    pub bridge: &'a can_bridge::config::BridgeConfig,
     pub can: &'a str,
     pub virtual_drives: bool,
     /// The emulated drives step in lockstep and the controller takes time from the
@@ -363,8 +365,7 @@ pub async fn hil(mut opts: HilLaunch<'_>) -> anyhow::Result<Recorder> {
         // The emulated drives' watchdog backs up the bridge's command timeout, five of
         // them (0.5 s with bench.toml), so a bridge config sized for a slow guest sizes
         // the drives too.
-        let bridge = can_bridge::config::BridgeConfig::load(opts.bridge_config)?;
-        let watchdog_s = (5.0 * bridge.cmd_timeout_ns as f64 / 1e9).max(0.5);
+        let watchdog_s = (5.0 * opts.bridge.cmd_timeout_ns as f64 / 1e9).max(0.5);
         let mut args = vec!["--can".to_owned(), opts.can.to_owned(), "--watchdog-s".to_owned(), watchdog_s.to_string()];
         if opts.lockstep {
             // Set-points followed at once, held for the step: plant-sim's zero-order hold.

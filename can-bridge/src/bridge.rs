@@ -337,10 +337,7 @@ impl Bridge {
                     && !self.estop
                     && self.start_retries < START_RETRIES
                     && now_ns >= self.retry_start_ns
-                    && self
-                        .wheels
-                        .iter()
-                        .all(|w| w.axis.status(now_ns, 0.0).heartbeat_age_ns <= 3 * self.cfg.heartbeat_period_ns) =>
+                    && self.wheels.iter().all(|w| w.axis.heard(now_ns)) =>
             {
                 self.start_retries += 1;
                 out.frames = self.start(now_ns).frames;

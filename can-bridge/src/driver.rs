@@ -49,8 +49,10 @@ pub trait MotorDriver: Send {
     /// Lets time pass: heartbeat loss and start-up timeout are detected here.
     fn handle_timeout(&mut self, now_ns: u64);
     fn phase(&self) -> AxisPhase;
-    /// True while the drive is heard (fresh heartbeat) and reports no error: a fault
-    /// it had is gone, and a start may succeed. A drive error stays until cleared.
+    /// True while the drive is heard: its last heartbeat is no older than three periods.
+    fn heard(&self, now_ns: u64) -> bool;
+    /// True while the drive is heard and reports no error: a fault it had is gone, and
+    /// a start may succeed. A drive error stays until cleared.
     fn healthy(&self, now_ns: u64) -> bool;
     fn encoder(&self) -> Option<EncoderSample>;
     fn status(&self, now_ns: u64, wheel_speed_rad_s: f64) -> AxisStatus;
@@ -187,8 +189,7 @@ impl MotorDriver for OdriveAxis {
     }
 
     fn handle_timeout(&mut self, now_ns: u64) {
-        let lost = 3 * self.timing.heartbeat_period_ns;
-        let heard = self.last_heartbeat_ns.is_some_and(|t| now_ns.saturating_sub(t) <= lost);
+        let heard = self.heard(now_ns);
         match self.phase {
             AxisPhase::Starting if now_ns.saturating_sub(self.started_at_ns) > self.timing.startup_timeout_ns => {
                 self.fault(AxisFault::StartupTimeout)
@@ -202,9 +203,13 @@ impl MotorDriver for OdriveAxis {
         self.phase
     }
 
-    fn healthy(&self, now_ns: u64) -> bool {
+    fn heard(&self, now_ns: u64) -> bool {
         let lost = 3 * self.timing.heartbeat_period_ns;
-        self.axis_error == 0 && self.last_heartbeat_ns.is_some_and(|t| now_ns.saturating_sub(t) <= lost)
+        self.last_heartbeat_ns.is_some_and(|t| now_ns.saturating_sub(t) <= lost)
+    }
+
+    fn healthy(&self, now_ns: u64) -> bool {
+        self.axis_error == 0 && self.heard(now_ns)
     }
 
     fn encoder(&self) -> Option<EncoderSample> {
