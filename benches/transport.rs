@@ -10,8 +10,8 @@
 //! Run: `cargo bench --bench transport` (after `cargo build --release --workspace`
 //! for the multi-process figure).
 
-use controller::{ControlLoop, ControllerConfig, Handled};
-use plant_sim::{CommandOutcome, Lockstep, PlantConfig, RealTime};
+use controller::{ControlLoop, Handled};
+use plant_sim::{CommandOutcome, Lockstep, RealTime};
 use proto::{keys::Keys, ControllerKind, RobotState, Role, SenderId, WheelCommand};
 use rig_node::{monotonic_ns, Pub, Sub, ZenohArgs};
 use std::path::{Path, PathBuf};
@@ -68,8 +68,8 @@ fn in_process_steps_per_s(kind: ControllerKind) -> f64 {
 async fn zenoh_lockstep_steps_per_s(kind: ControllerKind) -> f64 {
     let (ps, cs) = pair().await;
     let keys = Keys::new("bench-lockstep").unwrap();
-    let plant_cfg = PlantConfig::load(&scenario()).unwrap();
-    let ctrl_cfg = ControllerConfig::load(&scenario(), kind).unwrap();
+    let plant_cfg = rig_node::config::plant(&scenario()).unwrap();
+    let ctrl_cfg = rig_node::config::controller(&scenario(), kind).unwrap();
     let states: Sub<RobotState> = Sub::declare(&cs, keys.state()).await.unwrap();
     let cmds_out: Pub<WheelCommand> = Pub::declare(&cs, keys.wheel_cmd()).await.unwrap();
     let controller = tokio::spawn(async move {
@@ -110,9 +110,9 @@ async fn zenoh_lockstep_steps_per_s(kind: ControllerKind) -> f64 {
 async fn realtime_rtt_us(ticks: u64) -> [f64; 4] {
     let (ps, cs) = pair().await;
     let keys = Keys::new("bench-rt").unwrap();
-    let mut plant_cfg = PlantConfig::load(&scenario()).unwrap();
+    let mut plant_cfg = rig_node::config::plant(&scenario()).unwrap();
     plant_cfg.timing.steps = ticks;
-    let ctrl_cfg = ControllerConfig::load(&scenario(), ControllerKind::Fuzzy).unwrap();
+    let ctrl_cfg = rig_node::config::controller(&scenario(), ControllerKind::Fuzzy).unwrap();
     let states: Sub<RobotState> = Sub::declare(&cs, keys.state()).await.unwrap();
     let cmds_out: Pub<WheelCommand> = Pub::declare(&cs, keys.wheel_cmd()).await.unwrap();
     let controller = tokio::spawn(async move {

@@ -237,8 +237,8 @@ async fn dispatch(cli: Cli) -> anyhow::Result<()> {
             });
             let clock = if lockstep { "lockstep" } else { "realtime" };
             std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
-            let plant = PlantConfig::load(&scenario)?;
-            let bridge = can_bridge::config::BridgeConfig::load(&bridge_config)?;
+            let plant = rig_node::config::plant(&scenario)?;
+            let bridge = rig_node::config::bridge(&bridge_config)?;
             let name = run::kind_name(kind);
             eprintln!(
                 "rig: {name}: HIL on {can}{} with {}, {} for {:.1} s",
@@ -381,8 +381,8 @@ async fn dispatch(cli: Cli) -> anyhow::Result<()> {
 async fn sim(kind: ControllerKind, out: &Path, args: &RunArgs) -> anyhow::Result<Summary> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     // Check both halves of the scenario here, so a bad file is reported once, clearly.
-    let plant = PlantConfig::load(&args.scenario)?;
-    controller::ControllerConfig::load(&args.scenario, kind)?;
+    let plant = rig_node::config::plant(&args.scenario)?;
+    rig_node::config::controller(&args.scenario, kind)?;
     let name = run::kind_name(kind);
     eprintln!(
         "rig: {name}: {} steps of {}{}",

@@ -74,10 +74,21 @@ pub fn replay(file: &Path, scenario: Option<&Path>) -> anyhow::Result<ReplayRepo
     let get = |k: &str| meta.get(k).ok_or_else(|| anyhow!("{}: metadata lacks {k:?}", file.display()));
     let kind = kind_of(get("controller")?)?;
     let config = match scenario {
-        Some(p) => ControllerConfig::load(p, kind)?,
-        None => ControllerConfig::from_texts(&file.join("scenario"), get("scenario")?, kind, |rel| {
-            meta.get(&format!("file:{}", rel.display())).cloned()
-        })?,
+        Some(p) => rig_node::config::controller(p, kind)?,
+        None => {
+            let origin = file.join("scenario");
+            let recorded = |rel: &Path| {
+                let name = origin.join(rel);
+                match meta.get(&format!("file:{}", rel.display())) {
+                    Some(text) => Ok((name, text.clone())),
+                    None => Err(params::LoadError::Read {
+                        file: name,
+                        source: std::io::Error::new(std::io::ErrorKind::NotFound, "not in the recording"),
+                    }),
+                }
+            };
+            ControllerConfig::from_texts(&origin, get("scenario")?, kind, &recorded)?
+        }
     };
 
     let mut states: Vec<RobotState> = Vec::new();

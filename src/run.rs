@@ -4,8 +4,8 @@
 use crate::record::McapSink;
 use crate::trace::Recorder;
 use anyhow::{anyhow, bail, Context};
-use controller::{ControlLoop, ControllerConfig, Handled};
-use plant_sim::{Lockstep, PlantConfig};
+use controller::{ControlLoop, Handled};
+use plant_sim::Lockstep;
 use proto::{
     keys::Keys, ClockKind, ControllerKind, ControllerTelemetry, Header, Reference, RobotState, Role, RunCommand,
     SenderId, SimControl, SimPhase, SimStatus,
@@ -31,8 +31,8 @@ pub fn kind_name(kind: ControllerKind) -> &'static str {
 
 /// Lockstep in one process: the same cores the two binaries run, no transport.
 pub fn in_process(scenario: &Path, kind: ControllerKind, mut sink: Option<&mut McapSink>) -> anyhow::Result<Recorder> {
-    let plant_cfg = PlantConfig::load(scenario)?;
-    let ctrl_cfg = ControllerConfig::load(scenario, kind)?;
+    let plant_cfg = rig_node::config::plant(scenario)?;
+    let ctrl_cfg = rig_node::config::controller(scenario, kind)?;
     let mut plant = Lockstep::new(&plant_cfg, PLANT_ID);
     let mut control = ControlLoop::new(&ctrl_cfg, CONTROLLER_ID);
     let mut rec = Recorder::default();
@@ -352,7 +352,7 @@ pub async fn hil(mut opts: HilLaunch<'_>) -> anyhow::Result<Recorder> {
     let ctrl_bin = binary(&opts.bin_dir, "controller")?;
     let bridge_bin = binary(&opts.bin_dir, "can-bridge")?;
     let keys = Keys::new(opts.robot)?;
-    let ctrl_cfg = ControllerConfig::load(opts.scenario, opts.kind)?;
+    let ctrl_cfg = rig_node::config::controller(opts.scenario, opts.kind)?;
     let steps = ctrl_cfg.timing.steps;
     let (rig_port, bridge_port, ctrl_port) = (free_port()?, free_port()?, free_port()?);
     let (session, all, alive) = open_recorder(&keys, rig_port).await?;

@@ -2,7 +2,7 @@
 
 use kinematics::{Geometry, Pose};
 use params::scenario::RawPose;
-use params::{load_toml, Checker, LoadError, ParamErrors};
+use params::{load_text, Checker, LoadError, ParamErrors};
 use serde::Deserialize;
 use std::path::Path;
 
@@ -105,9 +105,9 @@ fn ns(s: f64) -> u64 {
 }
 
 impl BridgeConfig {
-    pub fn load(file: &Path) -> Result<Self, LoadError> {
-        let raw: RawBridgeFile = load_toml(file)?;
-        Self::check(&raw).map_err(|e| LoadError::Invalid(e.in_file(file)))
+    /// The checked bridge configuration `text`, read from `file` (named in errors).
+    pub fn from_text(file: &Path, text: &str) -> Result<Self, LoadError> {
+        load_text(file, text, Self::check)
     }
 
     pub fn check(raw: &RawBridgeFile) -> Result<Self, ParamErrors> {
@@ -197,7 +197,8 @@ mod tests {
     fn the_shipped_configs_check_and_bad_values_name_their_key() {
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/can");
         for f in ["bench.toml", "robot-odrive.toml"] {
-            BridgeConfig::load(&dir.join(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
+            let text = std::fs::read_to_string(dir.join(f)).unwrap();
+            BridgeConfig::from_text(&dir.join(f), &text).unwrap_or_else(|e| panic!("{f}: {e}"));
         }
         let text = std::fs::read_to_string(dir.join("bench.toml"))
             .unwrap()

@@ -1,7 +1,7 @@
 //! can-bridge: the rig's wheels on SocketCAN.
 //!
 //! Sans-IO library, in the order the bridge uses it:
-//! [`config::BridgeConfig::load`] the bridge file; build one [`driver::MotorDriver`] per
+//! [`config::BridgeConfig::from_text`] the bridge file's text; build one [`driver::MotorDriver`] per
 //! wheel ([`driver::OdriveAxis`] for ODrive CANSimple); build a [`bridge::Bridge`] and
 //! call [`bridge::Bridge::start`]; then feed it every CAN frame
 //! ([`bridge::Bridge::handle_frame`]), every wheel command
@@ -11,8 +11,9 @@
 //! ODrive axis of the `virtual-drive` binary, and [`lockstep_drive`] the same axes
 //! stepping in lockstep (`virtual-drive --lockstep-period-s`).
 //!
-//! The binaries (`src/bin/`) own the sockets, Zenoh and the clock; [`socketcan_io`]
-//! is their conversion to and from the `socketcan` crate's frames.
+//! The library does no I/O and depends on no runtime, transport or socket crate: the
+//! `can-bridge` and `virtual-drive` binaries (in `rig-node`) own the sockets, Zenoh
+//! and the clock, and convert the codecs' [`Frame`] to and from SocketCAN frames.
 
 pub mod bridge;
 pub mod config;
@@ -20,7 +21,6 @@ pub mod driver;
 pub mod frame;
 pub mod lockstep_drive;
 pub mod odrive;
-pub mod socketcan_io;
 pub mod virtual_drive;
 
 pub use frame::Frame;

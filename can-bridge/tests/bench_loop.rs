@@ -25,7 +25,8 @@ struct Bench {
 
 impl Bench {
     fn new() -> Self {
-        let cfg = BridgeConfig::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/can/bench.toml")).unwrap();
+        let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/can/bench.toml");
+        let cfg = BridgeConfig::from_text(&file, &std::fs::read_to_string(&file).unwrap()).unwrap();
         let t =
             OdriveTiming { heartbeat_period_ns: cfg.heartbeat_period_ns, startup_timeout_ns: cfg.startup_timeout_ns };
         let (r, l) = (cfg.right.node_id, cfg.left.node_id);

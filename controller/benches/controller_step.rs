@@ -1,7 +1,7 @@
 //! The cost of one control step of each law, at a state in the middle of the paper
 //! scenario's transient, and of one fuzzy evaluation alone.
 
-use controller::config::load_fuzzy;
+use controller::config::fuzzy_from_text;
 use controller::reference::RefSample;
 use controller::ControllerConfig;
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
@@ -9,8 +9,16 @@ use kinematics::Pose;
 use proto::ControllerKind;
 use std::path::Path;
 
-fn scenario() -> std::path::PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/scenarios/paper.toml")
+fn deploy(rel: &str) -> (std::path::PathBuf, String) {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy").join(rel);
+    let text = std::fs::read_to_string(&path).unwrap();
+    (path, text)
+}
+
+fn config(kind: ControllerKind) -> ControllerConfig {
+    let (file, text) = deploy("scenarios/paper.toml");
+    let fuzzy = |rel: &Path| Ok(deploy(&format!("scenarios/{}", rel.display())));
+    ControllerConfig::from_texts(&file, &text, kind, &fuzzy).unwrap()
 }
 
 fn step(c: &mut Criterion) {
@@ -22,11 +30,12 @@ fn step(c: &mut Criterion) {
         ("fuzzy", ControllerKind::Fuzzy),
         ("kanayama", ControllerKind::Kanayama),
     ] {
-        let mut law = ControllerConfig::load(&scenario(), kind).unwrap().law;
+        let mut law = config(kind).law;
         group.bench_function(name, |b| b.iter(|| law.step(black_box(&pose), black_box(&r), black_box(0.001))));
     }
     group.finish();
-    let mut fuzzy = load_fuzzy(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/fuzzy/table1.toml")).unwrap();
+    let (file, text) = deploy("fuzzy/table1.toml");
+    let mut fuzzy = fuzzy_from_text(&file, &text).unwrap();
     let mut out = [0.0; 2];
     c.bench_function("fuzzy_table1_evaluate", |b| b.iter(|| fuzzy.evaluate(black_box(&[0.37]), &mut out)));
 }

@@ -9,7 +9,7 @@ use crate::law::{AdaptiveSmc, GainSchedule, Gains, Kanayama, KanayamaParams, Law
 use crate::reference::{Profile, ReferenceGenerator};
 use kinematics::Pose;
 use params::scenario::{RawPose, RawTiming, Timing};
-use params::{load_toml, Checker, LoadError, ParamErrors};
+use params::{load_text, parse_toml, Checker, LoadError, ParamErrors};
 use proto::ControllerKind;
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
@@ -92,57 +92,32 @@ fn pair(c: &mut Checker, key: &str, v: [f64; 2], check: impl Fn(&mut Checker, &s
     [check(c, &format!("{key}[0]"), v[0]), check(c, &format!("{key}[1]"), v[1])]
 }
 
-/// Loads a fuzzy system file and checks it.
-pub fn load_fuzzy(file: &Path) -> Result<Mamdani, LoadError> {
-    let raw: FuzzyConfig = load_toml(file)?;
-    Mamdani::try_from(&raw).map_err(|e| LoadError::Invalid(e.in_file(file)))
+/// Checks the fuzzy system `text`, read from `file` (named in errors).
+pub fn fuzzy_from_text(file: &Path, text: &str) -> Result<Mamdani, LoadError> {
+    load_text(file, text, |raw: &FuzzyConfig| Mamdani::try_from(raw))
 }
 
-impl ControllerConfig {
-    /// Loads `file` and builds the law of `kind`. Fuzzy system paths are relative to
-    /// the scenario file.
-    pub fn load(file: &Path, kind: ControllerKind) -> Result<Self, LoadError> {
-        let raw: RawControllerFile = load_toml(file)?;
-        let base = file.parent().unwrap_or(Path::new("."));
-        let schedule = match kind {
-            ControllerKind::Fuzzy => {
-                let s1 = load_fuzzy(&base.join(&raw.controller.fuzzy.s1))?;
-                let s2 = load_fuzzy(&base.join(&raw.controller.fuzzy.s2))?;
-                Some((s1, s2))
-            }
-            _ => None,
-        };
-        Self::check(&raw, kind, schedule).map_err(|e| LoadError::Invalid(e.in_file(file)))
-    }
+/// Where the texts of a scenario's fuzzy systems come from: given the path the
+/// scenario names a system by, its text and the file to name in errors (the files
+/// next to the scenario, or a recording's copies).
+pub type FuzzySource<'a> = dyn Fn(&Path) -> Result<(PathBuf, String), LoadError> + 'a;
 
-    /// Like [`ControllerConfig::load`], from texts: the scenario's, and the fuzzy
-    /// systems' by the path the scenario names them with (a recording keeps them so).
-    /// `origin` names where the texts came from in errors.
-    pub fn from_texts(
-        origin: &Path,
-        scenario: &str,
-        kind: ControllerKind,
-        fuzzy: impl Fn(&Path) -> Option<String>,
-    ) -> Result<Self, LoadError> {
-        let parse_err = |source| LoadError::Parse { file: origin.to_owned(), source };
-        let raw: RawControllerFile = toml::from_str(scenario).map_err(parse_err)?;
+impl ControllerConfig {
+    /// The controller of `kind` from the scenario `text` of `file` (named in errors);
+    /// for the fuzzy controller, its two systems' texts come from `fuzzy`.
+    pub fn from_texts(file: &Path, text: &str, kind: ControllerKind, fuzzy: &FuzzySource<'_>) -> Result<Self, LoadError> {
+        let raw: RawControllerFile = parse_toml(file, text)?;
         let schedule = match kind {
             ControllerKind::Fuzzy => {
                 let load = |rel: &Path| -> Result<Mamdani, LoadError> {
-                    let name = origin.join(rel);
-                    let text = fuzzy(rel).ok_or_else(|| LoadError::Read {
-                        file: name.clone(),
-                        source: std::io::Error::new(std::io::ErrorKind::NotFound, "not in the recording"),
-                    })?;
-                    let cfg: FuzzyConfig =
-                        toml::from_str(&text).map_err(|source| LoadError::Parse { file: name.clone(), source })?;
-                    Mamdani::try_from(&cfg).map_err(|e| LoadError::Invalid(e.in_file(&name)))
+                    let (name, text) = fuzzy(rel)?;
+                    fuzzy_from_text(&name, &text)
                 };
                 Some((load(&raw.controller.fuzzy.s1)?, load(&raw.controller.fuzzy.s2)?))
             }
             _ => None,
         };
-        Self::check(&raw, kind, schedule).map_err(|e| LoadError::Invalid(e.in_file(origin)))
+        Self::check(&raw, kind, schedule).map_err(|e| LoadError::Invalid(e.in_file(file)))
     }
 
     /// Stage two. `fuzzy` holds the two loaded systems when `kind` is fuzzy.

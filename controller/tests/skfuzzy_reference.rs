@@ -1,13 +1,15 @@
 //! The fuzzy gain scheduler (deploy/fuzzy/table1.toml) against values computed by
 //! scikit-fuzzy (tools/skfuzzy_reference.py → tests/data/skfuzzy_table1.csv).
 
-use controller::config::load_fuzzy;
+use controller::config::fuzzy_from_text;
 use std::path::Path;
 
 #[test]
 fn table1_matches_scikit_fuzzy() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    let mut system = load_fuzzy(&root.join("deploy/fuzzy/table1.toml")).expect("table1.toml loads");
+    let file = root.join("deploy/fuzzy/table1.toml");
+    let text = std::fs::read_to_string(&file).expect("table1.toml exists");
+    let mut system = fuzzy_from_text(&file, &text).expect("table1.toml loads");
     let csv =
         std::fs::read_to_string(root.join("controller/tests/data/skfuzzy_table1.csv")).expect("reference values exist");
     let mut lines = csv.lines();

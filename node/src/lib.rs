@@ -6,6 +6,9 @@
 //! Everything here does I/O; the sans-IO cores never depend on this crate's
 //! functions.
 
+pub mod can;
+pub mod config;
+
 use anyhow::{anyhow, Context};
 use proto::{decode, encode, keys::Keys, DecodeError, Message};
 use std::collections::HashSet;

@@ -2,8 +2,11 @@
 //! the loading and the range checks shared by every crate of the rig.
 //!
 //! A [`ParamError`] names the key (a dotted path such as `controller.gamma`) and the
-//! allowed range; [`load_toml`] adds the file. Errors of a whole section are collected
+//! allowed range; [`parse_toml`] adds the file. Errors of a whole section are collected
 //! with [`Checker`], so a user sees every bad value of a file at once.
+//!
+//! Like every library of the rig, this one reads no file: loaders take the text and
+//! the name of the file it came from; the binaries (`rig-node`) read the files.
 
 pub mod scenario;
 
@@ -61,10 +64,21 @@ pub enum LoadError {
     Invalid(#[from] ParamErrors),
 }
 
-/// Reads and parses a TOML file into its raw struct (stage one).
-pub fn load_toml<T: DeserializeOwned>(file: &Path) -> Result<T, LoadError> {
-    let text = std::fs::read_to_string(file).map_err(|source| LoadError::Read { file: file.to_owned(), source })?;
-    toml::from_str(&text).map_err(|source| LoadError::Parse { file: file.to_owned(), source })
+/// Parses the TOML text of `file` into its raw struct (stage one); `file` names the
+/// text in errors.
+pub fn parse_toml<T: DeserializeOwned>(file: &Path, text: &str) -> Result<T, LoadError> {
+    toml::from_str(text).map_err(|source| LoadError::Parse { file: file.to_owned(), source })
+}
+
+/// Stage one and two of a configuration text: parse into the raw struct, then `check`
+/// it into typed parameters; errors name `file`.
+pub fn load_text<R: DeserializeOwned, T>(
+    file: &Path,
+    text: &str,
+    check: impl FnOnce(&R) -> Result<T, ParamErrors>,
+) -> Result<T, LoadError> {
+    let raw: R = parse_toml(file, text)?;
+    check(&raw).map_err(|e| LoadError::Invalid(e.in_file(file)))
 }
 
 /// Collects range violations while a raw struct is checked (stage two).

@@ -2,7 +2,7 @@
 
 use kinematics::{Geometry, Pose};
 use params::scenario::{RawPose, RawTiming, Timing};
-use params::{load_toml, Checker, LoadError, ParamErrors};
+use params::{load_text, Checker, LoadError, ParamErrors};
 use serde::Deserialize;
 use std::path::Path;
 
@@ -71,9 +71,10 @@ pub struct PlantConfig {
 }
 
 impl PlantConfig {
-    pub fn load(file: &Path) -> Result<Self, LoadError> {
-        let raw: RawPlantFile = load_toml(file)?;
-        Self::check(&raw).map_err(|e| LoadError::Invalid(e.in_file(file)))
+    /// The checked plant part of the scenario `text`, read from `file` (named in
+    /// errors).
+    pub fn from_text(file: &Path, text: &str) -> Result<Self, LoadError> {
+        load_text(file, text, Self::check)
     }
 
     pub fn check(raw: &RawPlantFile) -> Result<Self, ParamErrors> {

@@ -6,7 +6,7 @@
 
 use anyhow::Context;
 use clap::{Parser, ValueEnum};
-use controller::{ControlLoop, ControllerConfig, Handled, TimeBase};
+use controller::{ControlLoop, Handled, TimeBase};
 use proto::{keys::Keys, ControllerKind, ControllerTelemetry, Reference, RobotState, Role, SenderId, WheelCommand};
 use rig_node::{monotonic_ns, open_session, shutdown_signal, Pub, Sub, ZenohArgs};
 use std::path::PathBuf;
@@ -81,7 +81,7 @@ fn warm_up(control: &ControlLoop) {
 async fn main() -> anyhow::Result<()> {
     rig_node::init_tracing();
     let args = Args::parse();
-    let config = ControllerConfig::load(&args.scenario, args.kind.into())?;
+    let config = rig_node::config::controller(&args.scenario, args.kind.into())?;
     let keys = Keys::new(&args.robot).context("--robot")?;
     let id = SenderId { role: Role::Controller, instance: args.instance.unwrap_or_else(std::process::id) };
     let mut control = ControlLoop::new(&config, id);

@@ -48,7 +48,7 @@ struct Io {
 async fn main() -> anyhow::Result<()> {
     rig_node::init_tracing();
     let args = Args::parse();
-    let config = PlantConfig::load(&args.scenario)?;
+    let config = rig_node::config::plant(&args.scenario)?;
     let keys = Keys::new(&args.robot).context("--robot")?;
     let id = SenderId { role: Role::PlantSim, instance: args.instance.unwrap_or_else(std::process::id) };
 

@@ -1,7 +1,7 @@
-//! The I/O edge: conversions between the codecs' [`Frame`] and the `socketcan` crate's
-//! frames, used by the binaries. Nothing sans-IO calls this.
+//! The CAN edge: conversions between the codecs' [`Frame`] and the `socketcan` crate's
+//! frames, used by the `can-bridge` and `virtual-drive` binaries.
 
-use crate::frame::Frame;
+use can_bridge::Frame;
 use socketcan::{CanDataFrame, CanFrame, CanRemoteFrame, EmbeddedFrame, Id, StandardId};
 
 /// A received frame as a codec frame; `None` for error frames and extended ids (not

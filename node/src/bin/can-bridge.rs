@@ -4,9 +4,8 @@
 
 use anyhow::{anyhow, Context};
 use can_bridge::bridge::{Bridge, Outputs};
-use can_bridge::config::BridgeConfig;
 use can_bridge::driver::{OdriveAxis, OdriveTiming};
-use can_bridge::socketcan_io::{from_socketcan, to_socketcan};
+use rig_node::can::{from_socketcan, to_socketcan};
 use clap::Parser;
 use proto::{keys::Keys, DriveStatus, EStop, RobotState, Role, SenderId, WheelCommand};
 use rig_node::{monotonic_ns, open_session, shutdown_signal, Pub, Sub, ZenohArgs};
@@ -75,7 +74,7 @@ impl Io {
 async fn main() -> anyhow::Result<()> {
     rig_node::init_tracing();
     let args = Args::parse();
-    let mut cfg = BridgeConfig::load(&args.config)?;
+    let mut cfg = rig_node::config::bridge(&args.config)?;
     if let Some(i) = &args.interface {
         cfg.right.interface = i.clone();
         cfg.left.interface = i.clone();
