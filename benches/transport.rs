@@ -223,10 +223,10 @@ fn main() {
             let out = std::env::temp_dir().join(format!("rig-bench-{}", std::process::id()));
             std::fs::create_dir_all(&out).unwrap();
             let rec = rt
-                .block_on(rig::run::multi_process(rig::run::Launch {
+                .block_on(rig::launch::run(rig::launch::Launch {
                     scenario: &scenario(),
                     kind: ControllerKind::Fuzzy,
-                    realtime: false,
+                    plant: rig::launch::PlantSide::Sim { realtime: false },
                     robot: "bench-procs",
                     bin_dir: dir,
                     log_dir: &out,

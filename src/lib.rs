@@ -1,11 +1,26 @@
-//! The `rig` launcher's library: running a scenario in process or as separate
-//! processes over Zenoh ([`run`]), assembling the trace ([`trace`]) and the summary
-//! ([`summary`]). The `rig` binary is a thin CLI over it; the integration tests in
-//! `tests/` use it directly.
+//! The `rig` launcher's library, in rooms:
+//!
+//! * [`cli`] and [`commands`]: the command line and what each command does;
+//! * [`launch`]: one launch description for every multi-process run (the controller
+//!   against plant-sim or against can-bridge and drives), with [`procs`] (binaries,
+//!   ports, children and their logs) and [`observer`] (the launcher's Zenoh session);
+//! * [`run`]: the same scenario in one process, the cores stepped directly;
+//! * [`sample`]: the one ingest path, a message decoded once for the [`trace`]
+//!   recorder and the MCAP writer ([`record`]);
+//! * [`run_dir`]: the run directory (run.mcap, trace.csv, summary.json, [`summary`]);
+//! * [`replay`] and [`report`]: reading recorded runs back.
 
+pub mod cli;
+pub mod commands;
+pub mod launch;
+pub mod observer;
+pub mod procs;
+pub mod progress;
 pub mod record;
 pub mod replay;
 pub mod report;
 pub mod run;
+pub mod run_dir;
+pub mod sample;
 pub mod summary;
 pub mod trace;

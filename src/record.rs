@@ -5,11 +5,10 @@
 //! Robot and reference poses are also written as `foxglove.PoseInFrame` for the 3D
 //! panel. Log and publish times are the messages' header stamps.
 
+use crate::sample::Sample;
 use anyhow::{anyhow, Context};
 use mcap::records::{MessageHeader, Metadata};
-use proto::{
-    ControllerTelemetry, DriveStatus, EStop, Message, Reference, RobotState, SimControl, SimStatus, WheelCommand,
-};
+use proto::{AnyMessage, Message};
 use schemars::JsonSchema;
 use serde::Serialize;
 use std::collections::{BTreeMap, HashMap};
@@ -24,8 +23,8 @@ pub const RAW_PREFIX: &str = "raw:";
 
 const POSE_SCHEMA: &str = r#"{"type":"object","title":"foxglove.PoseInFrame","properties":{"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},"frame_id":{"type":"string"},"pose":{"type":"object","properties":{"position":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"}}},"orientation":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"},"w":{"type":"number"}}}}}}}"#;
 
-/// One decoded sample, ready to write.
-struct Decoded {
+/// A sample's message as the JSON channels write it.
+struct Json {
     type_name: &'static str,
     schema: fn() -> String,
     json: Vec<u8>,
@@ -38,33 +37,26 @@ fn schema_of<M: JsonSchema>() -> String {
     serde_json::to_string(&generator.into_root_schema_for::<M>()).expect("a schema serialises")
 }
 
-fn decoded<M: Message + Serialize + JsonSchema>(
-    bytes: &[u8],
-    pose: impl Fn(&M) -> Option<proto::Pose>,
-) -> Option<Decoded> {
-    let m = proto::decode::<M>(bytes).ok()?;
-    Some(Decoded {
+fn typed<M: Message + Serialize + JsonSchema>(m: &M, pose: Option<proto::Pose>) -> Json {
+    Json {
         type_name: M::NAME,
         schema: schema_of::<M>,
-        json: serde_json::to_vec(&m).ok()?,
+        json: serde_json::to_vec(m).expect("messages serialise to JSON"),
         stamp_ns: m.header().stamp_ns,
-        pose: pose(&m),
-    })
+        pose,
+    }
 }
 
-/// Decodes a payload by the key it came on (the part after `rig/v1/<robot>/`).
-fn decode_by_key(key: &str, bytes: &[u8]) -> Option<Decoded> {
-    let topic = key.splitn(4, '/').nth(3)?;
-    match topic {
-        "state" => decoded::<RobotState>(bytes, |m| Some(m.pose)),
-        "cmd/wheels" => decoded::<WheelCommand>(bytes, |_| None),
-        "reference" => decoded::<Reference>(bytes, |m| Some(m.pose)),
-        "telemetry/controller" => decoded::<ControllerTelemetry>(bytes, |_| None),
-        "sim/status" => decoded::<SimStatus>(bytes, |_| None),
-        "sim/control" => decoded::<SimControl>(bytes, |_| None),
-        "drive/status" => decoded::<DriveStatus>(bytes, |_| None),
-        "estop" => decoded::<EStop>(bytes, |_| None),
-        _ => None,
+fn json_of(m: &AnyMessage) -> Json {
+    match m {
+        AnyMessage::State(m) => typed(m, Some(m.pose)),
+        AnyMessage::WheelCmd(m) => typed(m, None),
+        AnyMessage::Reference(m) => typed(m, Some(m.pose)),
+        AnyMessage::ControllerTelemetry(m) => typed(m, None),
+        AnyMessage::SimStatus(m) => typed(m, None),
+        AnyMessage::SimControl(m) => typed(m, None),
+        AnyMessage::DriveStatus(m) => typed(m, None),
+        AnyMessage::EStop(m) => typed(m, None),
     }
 }
 
@@ -83,7 +75,7 @@ pub struct McapSink {
     path: PathBuf,
     /// Deferred: samples kept in memory and written by [`McapSink::finish`], so a
     /// real-time run does no encoding or compression while it runs.
-    pending: Option<Vec<(String, Vec<u8>)>>,
+    pending: Option<Vec<Sample>>,
     writer: mcap::Writer<BufWriter<File>>,
     schemas: HashMap<String, u16>,
     channels: HashMap<String, u16>,
@@ -162,18 +154,26 @@ impl McapSink {
         self.writer.write_to_known_channel(&header, data).map_err(|e| anyhow!("writing {}: {e}", self.path.display()))
     }
 
-    /// Records one sample of key `key`: its JSON form, its raw bytes, and for poses
-    /// a `foxglove.PoseInFrame`. Payloads that do not decode are kept raw only.
-    pub fn write_sample(&mut self, key: &str, payload: &[u8]) -> anyhow::Result<()> {
-        if let Some(pending) = &mut self.pending {
-            pending.push((key.to_owned(), payload.to_vec()));
-            return Ok(());
+    /// Records one sample: its JSON form, its raw bytes, and for poses a
+    /// `foxglove.PoseInFrame`. Samples that are no message are kept raw only.
+    pub fn write(&mut self, sample: Sample) -> anyhow::Result<()> {
+        match &mut self.pending {
+            Some(pending) => {
+                pending.push(sample);
+                Ok(())
+            }
+            None => self.write_now(&sample),
         }
-        let Some(d) = decode_by_key(key, payload) else {
+    }
+
+    fn write_now(&mut self, sample: &Sample) -> anyhow::Result<()> {
+        let (key, payload) = (sample.key.as_str(), sample.payload.as_slice());
+        let Some(m) = sample.message() else {
             self.undecodable += 1;
             let raw = self.channel(&format!("{RAW_PREFIX}{key}"), "postcard", None)?;
             return self.put(raw, 0, payload);
         };
+        let d = json_of(m);
         let json = self.channel(key, "json", Some((&format!("rig.{}", d.type_name), "jsonschema", &d.schema)))?;
         self.put(json, d.stamp_ns, &d.json)?;
         let raw = self.channel(
@@ -191,15 +191,10 @@ impl McapSink {
         Ok(())
     }
 
-    /// Records a message produced in this process.
-    pub fn write_message<M: Message>(&mut self, key: &str, msg: &M) -> anyhow::Result<()> {
-        self.write_sample(key, &proto::encode(msg))
-    }
-
     /// Finishes the file (summary, index); it is valid only after this.
     pub fn finish(mut self) -> anyhow::Result<u64> {
-        for (key, payload) in self.pending.take().unwrap_or_default() {
-            self.write_sample(&key, &payload)?;
+        for sample in self.pending.take().unwrap_or_default() {
+            self.write_now(&sample)?;
         }
         self.writer.finish().map_err(|e| anyhow!("finishing {}: {e}", self.path.display()))?;
         if self.undecodable > 0 {
@@ -207,29 +202,4 @@ impl McapSink {
         }
         Ok(self.messages)
     }
-}
-
-/// The metadata of a run: its scenario (and the fuzzy files it names) as text, so a
-/// recording replays without the files it came from.
-pub fn run_metadata(scenario: &Path, kind: &str, extra: &[(&str, String)]) -> anyhow::Result<BTreeMap<String, String>> {
-    let text = std::fs::read_to_string(scenario).with_context(|| format!("reading {}", scenario.display()))?;
-    let mut m = BTreeMap::new();
-    m.insert("controller".to_owned(), kind.to_owned());
-    m.insert("scenario_path".to_owned(), scenario.display().to_string());
-    let value: toml::Value = toml::from_str(&text).with_context(|| format!("parsing {}", scenario.display()))?;
-    let base = scenario.parent().unwrap_or(Path::new("."));
-    for which in ["s1", "s2"] {
-        if let Some(rel) =
-            value.get("controller").and_then(|c| c.get("fuzzy")).and_then(|f| f.get(which)).and_then(|v| v.as_str())
-        {
-            if let Ok(t) = std::fs::read_to_string(base.join(rel)) {
-                m.insert(format!("file:{rel}"), t);
-            }
-        }
-    }
-    m.insert("scenario".to_owned(), text);
-    for (k, v) in extra {
-        m.insert((*k).to_owned(), v.clone());
-    }
-    Ok(m)
 }

@@ -3,9 +3,10 @@
 //! check for any controller change. Reports the first mismatch.
 
 use crate::record::{RAW_PREFIX, RUN_METADATA};
-use anyhow::{anyhow, bail, Context};
+use crate::sample::{Decoded, Sample};
+use anyhow::{anyhow, Context};
 use controller::{ControlLoop, ControllerConfig, Handled};
-use proto::{ControllerKind, RobotState, WheelCommand};
+use proto::{AnyMessage, ControllerKind, RobotState, WheelCommand};
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
@@ -30,15 +31,6 @@ pub struct ReplayReport {
     pub first_mismatch: Option<Mismatch>,
 }
 
-fn kind_of(name: &str) -> anyhow::Result<ControllerKind> {
-    Ok(match name {
-        "conventional" => ControllerKind::Conventional,
-        "fuzzy" => ControllerKind::Fuzzy,
-        "kanayama" => ControllerKind::Kanayama,
-        other => bail!("recording names an unknown controller {other:?}"),
-    })
-}
-
 fn diff(rec: &WheelCommand, rep: &WheelCommand) -> Option<(&'static str, String, String)> {
     let f = |v: f64| format!("{v:?}");
     if rec.state_seq != rep.state_seq {
@@ -60,60 +52,22 @@ fn diff(rec: &WheelCommand, rep: &WheelCommand) -> Option<(&'static str, String,
 /// recording, or from `scenario` (e.g. with a changed gain) when given.
 pub fn replay(file: &Path, scenario: Option<&Path>) -> anyhow::Result<ReplayReport> {
     let bytes = std::fs::read(file).with_context(|| format!("reading {}", file.display()))?;
-    let mut meta: Option<BTreeMap<String, String>> = None;
-    for record in
-        mcap::read::LinearReader::new(&bytes).map_err(|e| anyhow!("{}: not an MCAP file: {e}", file.display()))?
-    {
-        if let mcap::records::Record::Metadata(m) = record.map_err(|e| anyhow!("{}: {e}", file.display()))? {
-            if m.name == RUN_METADATA {
-                meta = Some(m.metadata);
-            }
-        }
-    }
-    let meta = meta.ok_or_else(|| anyhow!("{} has no {RUN_METADATA} metadata: not recorded by rig", file.display()))?;
-    let get = |k: &str| meta.get(k).ok_or_else(|| anyhow!("{}: metadata lacks {k:?}", file.display()));
-    let kind = kind_of(get("controller")?)?;
+    let meta = Metadata { file, map: read_metadata(file, &bytes)? };
+    let name = meta.get("controller")?;
+    let kind =
+        ControllerKind::from_name(name).ok_or_else(|| anyhow!("recording names an unknown controller {name:?}"))?;
     let config = match scenario {
         Some(p) => rig_node::config::controller(p, kind)?,
-        None => {
-            let origin = file.join("scenario");
-            let recorded = |rel: &Path| {
-                let name = origin.join(rel);
-                match meta.get(&format!("file:{}", rel.display())) {
-                    Some(text) => Ok((name, text.clone())),
-                    None => Err(params::LoadError::Read {
-                        file: name,
-                        source: std::io::Error::new(std::io::ErrorKind::NotFound, "not in the recording"),
-                    }),
-                }
-            };
-            ControllerConfig::from_texts(&origin, get("scenario")?, kind, &recorded)?
-        }
+        None => meta.controller(kind)?,
     };
-
-    let mut states: Vec<RobotState> = Vec::new();
-    let mut commands: HashMap<u64, WheelCommand> = HashMap::new();
-    for msg in mcap::MessageStream::new(&bytes).map_err(|e| anyhow!("{}: {e}", file.display()))? {
-        let msg = msg.map_err(|e| anyhow!("{}: {e}", file.display()))?;
-        let Some(key) = msg.channel.topic.strip_prefix(RAW_PREFIX) else { continue };
-        if key.ends_with("/state") {
-            if let Ok(s) = proto::decode::<RobotState>(&msg.data) {
-                states.push(s);
-            }
-        } else if key.ends_with("/cmd/wheels") {
-            if let Ok(c) = proto::decode::<WheelCommand>(&msg.data) {
-                commands.entry(c.state_seq).or_insert(c);
-            }
-        }
-    }
+    let (states, commands) = read_messages(file, &bytes)?;
     let sender = commands
         .values()
         .next()
         .map(|c| c.header.sender)
         .ok_or_else(|| anyhow!("{} holds no wheel command", file.display()))?;
     let mut control = ControlLoop::new(&config, sender);
-    let mut report =
-        ReplayReport { controller: get("controller")?.clone(), states: 0, compared: 0, first_mismatch: None };
+    let mut report = ReplayReport { controller: name.clone(), states: 0, compared: 0, first_mismatch: None };
     for state in &states {
         let recorded = commands.get(&state.header.seq);
         // The controller stamps real-time outputs with its clock: give it the recorded one.
@@ -130,4 +84,64 @@ pub fn replay(file: &Path, scenario: Option<&Path>) -> anyhow::Result<ReplayRepo
         }
     }
     Ok(report)
+}
+
+/// The run metadata of a recording.
+struct Metadata<'a> {
+    file: &'a Path,
+    map: BTreeMap<String, String>,
+}
+
+impl Metadata<'_> {
+    fn get(&self, k: &str) -> anyhow::Result<&String> {
+        self.map.get(k).ok_or_else(|| anyhow!("{}: metadata lacks {k:?}", self.file.display()))
+    }
+
+    /// The controller configured from the scenario and fuzzy files kept in the recording.
+    fn controller(&self, kind: ControllerKind) -> anyhow::Result<ControllerConfig> {
+        let origin = self.file.join("scenario");
+        let recorded = |rel: &Path| {
+            let name = origin.join(rel);
+            match self.map.get(&format!("file:{}", rel.display())) {
+                Some(text) => Ok((name, text.clone())),
+                None => Err(params::LoadError::Read {
+                    file: name,
+                    source: std::io::Error::new(std::io::ErrorKind::NotFound, "not in the recording"),
+                }),
+            }
+        };
+        Ok(ControllerConfig::from_texts(&origin, self.get("scenario")?, kind, &recorded)?)
+    }
+}
+
+fn read_metadata(file: &Path, bytes: &[u8]) -> anyhow::Result<BTreeMap<String, String>> {
+    let reader =
+        mcap::read::LinearReader::new(bytes).map_err(|e| anyhow!("{}: not an MCAP file: {e}", file.display()))?;
+    let mut meta = None;
+    for record in reader {
+        if let mcap::records::Record::Metadata(m) = record.map_err(|e| anyhow!("{}: {e}", file.display()))? {
+            if m.name == RUN_METADATA {
+                meta = Some(m.metadata);
+            }
+        }
+    }
+    meta.ok_or_else(|| anyhow!("{} has no {RUN_METADATA} metadata: not recorded by rig", file.display()))
+}
+
+/// The recorded robot states in order, and the first recorded command for each state.
+fn read_messages(file: &Path, bytes: &[u8]) -> anyhow::Result<(Vec<RobotState>, HashMap<u64, WheelCommand>)> {
+    let mut states = Vec::new();
+    let mut commands = HashMap::new();
+    for msg in mcap::MessageStream::new(bytes).map_err(|e| anyhow!("{}: {e}", file.display()))? {
+        let msg = msg.map_err(|e| anyhow!("{}: {e}", file.display()))?;
+        let Some(key) = msg.channel.topic.strip_prefix(RAW_PREFIX) else { continue };
+        match Sample::from_wire(key, msg.data.into_owned()).decoded {
+            Decoded::Message(AnyMessage::State(s)) => states.push(s),
+            Decoded::Message(AnyMessage::WheelCmd(c)) => {
+                commands.entry(c.state_seq).or_insert(c);
+            }
+            _ => {}
+        }
+    }
+    Ok((states, commands))
 }

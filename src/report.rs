@@ -9,6 +9,8 @@
 //! and a markdown summary table. Text is drawn with an embedded DejaVu Sans, so it
 //! renders on machines without system fonts.
 
+use crate::summary::Summary;
+use crate::trace::TraceTable;
 use anyhow::{anyhow, bail, Context};
 use plotters::coord::Shift;
 use plotters::prelude::*;
@@ -20,44 +22,28 @@ static FONT: &[u8] = include_bytes!("../assets/fonts/DejaVuSans.ttf");
 pub struct Run {
     pub label: String,
     pub dir: PathBuf,
-    pub columns: Vec<(String, Vec<f64>)>,
-    pub summary: serde_json::Value,
+    pub trace: TraceTable,
+    pub summary: Summary,
 }
 
 impl Run {
     pub fn load(dir: &Path) -> anyhow::Result<Run> {
-        let trace = dir.join("trace.csv");
-        let text = std::fs::read_to_string(&trace).with_context(|| format!("reading {}", trace.display()))?;
-        let mut lines = text.lines();
-        let header: Vec<String> = lines
-            .next()
-            .ok_or_else(|| anyhow!("{} is empty", trace.display()))?
-            .split(',')
-            .map(str::to_owned)
-            .collect();
-        let mut cols: Vec<Vec<f64>> = vec![Vec::new(); header.len()];
-        for (n, line) in lines.enumerate() {
-            for (i, v) in line.split(',').enumerate() {
-                let v: f64 =
-                    v.parse().map_err(|_| anyhow!("{} line {}: {v:?} is not a number", trace.display(), n + 2))?;
-                cols.get_mut(i).ok_or_else(|| anyhow!("{} line {}: too many fields", trace.display(), n + 2))?.push(v);
-            }
+        let trace_path = dir.join("trace.csv");
+        let text = std::fs::read_to_string(&trace_path).with_context(|| format!("reading {}", trace_path.display()))?;
+        let trace = TraceTable::parse(&text).with_context(|| format!("reading {}", trace_path.display()))?;
+        if trace.is_empty() {
+            bail!("{} holds no step", trace_path.display());
         }
         let summary_path = dir.join("summary.json");
-        let summary: serde_json::Value = serde_json::from_str(
-            &std::fs::read_to_string(&summary_path).with_context(|| format!("reading {}", summary_path.display()))?,
-        )
-        .with_context(|| format!("parsing {}", summary_path.display()))?;
-        let label = summary["controller"].as_str().map(str::to_owned).unwrap_or_else(|| dir.display().to_string());
-        Ok(Run { label, dir: dir.to_owned(), columns: header.into_iter().zip(cols).collect(), summary })
+        let text =
+            std::fs::read_to_string(&summary_path).with_context(|| format!("reading {}", summary_path.display()))?;
+        let summary: Summary =
+            serde_json::from_str(&text).with_context(|| format!("parsing {}", summary_path.display()))?;
+        Ok(Run { label: summary.controller.clone(), dir: dir.to_owned(), trace, summary })
     }
 
     pub fn col(&self, name: &str) -> anyhow::Result<&[f64]> {
-        self.columns
-            .iter()
-            .find(|(n, _)| n == name)
-            .map(|(_, v)| v.as_slice())
-            .ok_or_else(|| anyhow!("{}: no column {name}", self.dir.display()))
+        self.trace.col(name).ok_or_else(|| anyhow!("{}: no column {name}", self.dir.display()))
     }
 }
 
@@ -186,12 +172,8 @@ where
                 SeriesLabelPosition::UpperRight,
             )?,
             _ => {
-                let truth = |i: usize| {
-                    run.summary["beta_true"][i]
-                        .as_f64()
-                        .ok_or_else(|| anyhow!("{}: summary.json has no beta_true", run.dir.display()))
-                };
-                let (b1, b2) = (vec![truth(0)?; t.len()], vec![truth(1)?; t.len()]);
+                let truth = run.summary.beta_true;
+                let (b1, b2) = (vec![truth[0]; t.len()], vec![truth[1]; t.len()]);
                 panel(
                     area,
                     &format!("Fig. 5 — parameter estimates ({l})"),
@@ -213,8 +195,8 @@ where
     Ok(())
 }
 
-fn fmt_opt(v: &serde_json::Value, unit: &str, digits: usize) -> String {
-    v.as_f64().map_or_else(|| "never".to_owned(), |x| format!("{x:.digits$} {unit}"))
+fn fmt_opt(v: Option<f64>, unit: &str, digits: usize) -> String {
+    v.map_or_else(|| "never".to_owned(), |x| format!("{x:.digits$} {unit}"))
 }
 
 /// The markdown summary table.
@@ -224,14 +206,14 @@ pub fn table(runs: &[Run]) -> String {
     out += " |\n|---|";
     out += &"---|".repeat(runs.len());
     out.push('\n');
-    type Cell<'a> = &'a dyn Fn(&serde_json::Value) -> String;
+    type Cell<'a> = &'a dyn Fn(&Summary) -> String;
     let rows: [(&str, Cell); 6] = [
-        ("position error at 0.2 s", &|s| fmt_opt(&s["position_error_at_0_2_s_m"], "m", 4)),
-        ("settling time (2 cm)", &|s| fmt_opt(&s["settle_time_2cm_s"], "s", 3)),
-        ("RMS position error", &|s| fmt_opt(&s["rms_position_error_m"], "m", 4)),
-        ("final x_e", &|s| fmt_opt(&s["final_error"]["x_e_m"], "m", 4)),
-        ("final y_e", &|s| fmt_opt(&s["final_error"]["y_e_m"], "m", 4)),
-        ("final θ_e", &|s| fmt_opt(&s["final_error"]["theta_e_rad"], "rad", 4)),
+        ("position error at 0.2 s", &|s| fmt_opt(Some(s.position_error_at_0_2_s_m), "m", 4)),
+        ("settling time (2 cm)", &|s| fmt_opt(s.settle_time_2cm_s, "s", 3)),
+        ("RMS position error", &|s| fmt_opt(Some(s.rms_position_error_m), "m", 4)),
+        ("final x_e", &|s| fmt_opt(Some(s.final_error.x_e_m), "m", 4)),
+        ("final y_e", &|s| fmt_opt(Some(s.final_error.y_e_m), "m", 4)),
+        ("final θ_e", &|s| fmt_opt(Some(s.final_error.theta_e_rad), "rad", 4)),
     ];
     for (name, f) in rows {
         out += &format!("| {name} | {} |\n", runs.iter().map(|r| f(&r.summary)).collect::<Vec<_>>().join(" | "));

@@ -1,20 +1,22 @@
-//! The figures of merit of a run, written as DIR/summary.json and printed.
+//! The figures of merit of a run, written as DIR/summary.json and printed, and read
+//! back by `rig report`.
 
 use crate::trace::{Gaps, Row};
 use proto::{guard, LatencySummary, SimStatus};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
-/// Position error band for "settled" (SCENARIO.md's claims are about convergence).
+/// Position error band for "settled" (the paper's claims are about convergence;
+/// docs/model.md, "Scenario").
 pub const SETTLE_BAND_M: f64 = 0.02;
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct FinalError {
     pub x_e_m: f64,
     pub y_e_m: f64,
     pub theta_e_rad: f64,
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Latency {
     pub samples: u64,
     pub p50_us: f64,
@@ -36,7 +38,7 @@ impl From<LatencySummary> for Latency {
     }
 }
 
-#[derive(Debug, Clone, Default, Serialize)]
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
 pub struct GuardCounts {
     pub denominator_clamped: u64,
     pub projection_active: u64,
@@ -46,7 +48,7 @@ pub struct GuardCounts {
     pub dt_clamped: u64,
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Summary {
     pub controller: String,
     pub scenario: String,

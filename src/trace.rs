@@ -1,11 +1,12 @@
-//! The per-step trace (SCENARIO.md, "Trace format") and the recorder that assembles
-//! it from the messages of a run, whichever transport carried them.
+//! The per-step trace (docs/model.md, "Trace format"): the recorder that assembles it
+//! from the messages of a run, whichever transport carried them, the CSV writer, and
+//! the reader `rig report` uses.
 
-use proto::{ControllerTelemetry, Reference, RobotState, SimStatus};
+use proto::{AnyMessage, ControllerTelemetry, Reference, RobotState, SimStatus};
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 
-/// The trace CSV header, exactly as SCENARIO.md gives it.
+/// The trace CSV header, exactly as docs/model.md gives it.
 pub const TRACE_HEADER: &str =
     "t,x,y,theta,x_r,y_r,theta_r,x_e,y_e,theta_e,s1,s2,v,omega,omega_1,omega_2,beta1_hat,beta2_hat,k11,k12,k21,k22";
 
@@ -86,7 +87,7 @@ pub struct Recorder {
 }
 
 /// What the recorder could not match up.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 pub struct Gaps {
     /// States without the controller's telemetry or reference for them.
     pub unanswered_states: u64,
@@ -95,6 +96,17 @@ pub struct Gaps {
 }
 
 impl Recorder {
+    /// Takes what the trace needs from a message of the run; other messages pass.
+    pub fn ingest(&mut self, m: &AnyMessage) {
+        match m {
+            AnyMessage::State(s) => self.state(*s),
+            AnyMessage::Reference(r) => self.reference(*r),
+            AnyMessage::ControllerTelemetry(t) => self.telemetry(*t),
+            AnyMessage::SimStatus(s) => self.status = Some(*s),
+            _ => {}
+        }
+    }
+
     pub fn state(&mut self, s: RobotState) {
         self.states.entry(s.header.seq).or_insert(s);
     }
@@ -150,9 +162,77 @@ impl Recorder {
     }
 }
 
+/// Why a trace file could not be read.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum TraceError {
+    #[error("the first line is not the trace header")]
+    Header,
+    #[error("line {line}: {found} fields, the header has {expected}")]
+    FieldCount { line: usize, found: usize, expected: usize },
+    #[error("line {line}: {value:?} is not a number")]
+    NotANumber { line: usize, value: String },
+}
+
+/// A trace read back from its CSV text: one column per header field.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TraceTable {
+    columns: Vec<Vec<f64>>,
+}
+
+impl TraceTable {
+    /// Reads CSV text written by [`to_csv`].
+    pub fn parse(text: &str) -> Result<Self, TraceError> {
+        let mut lines = text.lines();
+        if lines.next() != Some(TRACE_HEADER) {
+            return Err(TraceError::Header);
+        }
+        let expected = TRACE_HEADER.split(',').count();
+        let mut columns = vec![Vec::new(); expected];
+        for (i, line) in lines.enumerate() {
+            let line_no = i + 2;
+            let fields: Vec<&str> = line.split(',').collect();
+            if fields.len() != expected {
+                return Err(TraceError::FieldCount { line: line_no, found: fields.len(), expected });
+            }
+            for (col, v) in columns.iter_mut().zip(fields) {
+                col.push(v.parse().map_err(|_| TraceError::NotANumber { line: line_no, value: v.to_owned() })?);
+            }
+        }
+        Ok(Self { columns })
+    }
+
+    /// The column of header field `name`, if there is one.
+    pub fn col(&self, name: &str) -> Option<&[f64]> {
+        let i = TRACE_HEADER.split(',').position(|n| n == name)?;
+        Some(&self.columns[i])
+    }
+
+    pub fn len(&self) -> usize {
+        self.columns[0].len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_trace_reads_back_what_was_written() {
+        let text = format!("{TRACE_HEADER}\n{}\n{}\n", ["0.5"; 22].join(","), ["-1e-7"; 22].join(","));
+        let t = TraceTable::parse(&text).unwrap();
+        assert_eq!(t.len(), 2);
+        assert_eq!(t.col("k22"), Some(&[0.5, -1e-7][..]));
+        assert_eq!(t.col("nope"), None);
+        assert_eq!(TraceTable::parse("t,x\n1,2\n"), Err(TraceError::Header));
+        let short = format!("{TRACE_HEADER}\n1,2\n");
+        assert_eq!(TraceTable::parse(&short), Err(TraceError::FieldCount { line: 2, found: 2, expected: 22 }));
+        let bad = format!("{TRACE_HEADER}\n{}x\n", ["1,"; 21].concat());
+        assert_eq!(TraceTable::parse(&bad), Err(TraceError::NotANumber { line: 2, value: "x".into() }));
+    }
 
     #[test]
     fn header_is_the_scenario_format() {

@@ -105,7 +105,12 @@ pub type FuzzySource<'a> = dyn Fn(&Path) -> Result<(PathBuf, String), LoadError>
 impl ControllerConfig {
     /// The controller of `kind` from the scenario `text` of `file` (named in errors);
     /// for the fuzzy controller, its two systems' texts come from `fuzzy`.
-    pub fn from_texts(file: &Path, text: &str, kind: ControllerKind, fuzzy: &FuzzySource<'_>) -> Result<Self, LoadError> {
+    pub fn from_texts(
+        file: &Path,
+        text: &str,
+        kind: ControllerKind,
+        fuzzy: &FuzzySource<'_>,
+    ) -> Result<Self, LoadError> {
         let raw: RawControllerFile = parse_toml(file, text)?;
         let schedule = match kind {
             ControllerKind::Fuzzy => {

@@ -26,6 +26,14 @@ use zenoh::Session;
 /// The default Zenoh configuration: peer mode on loopback, no multicast, no router.
 pub const DEFAULT_ZENOH_CONFIG: &str = include_str!("../../deploy/zenoh/peer-loopback.json5");
 
+/// The command-line parser of a controller kind: the names of
+/// [`proto::ControllerKind::name`], listed in `--help`.
+pub fn controller_kind_parser() -> impl clap::builder::TypedValueParser<Value = proto::ControllerKind> {
+    use clap::builder::TypedValueParser;
+    clap::builder::PossibleValuesParser::new(proto::ControllerKind::ALL.map(proto::ControllerKind::name))
+        .map(|name| proto::ControllerKind::from_name(&name).expect("the parser admits only the kinds' names"))
+}
+
 /// Zenoh options common to every binary of the rig.
 #[derive(Debug, Clone, Default, clap::Args)]
 pub struct ZenohArgs {

@@ -15,6 +15,67 @@ pub struct InvalidRobotName {
     pub name: String,
 }
 
+/// Every data topic of a robot's key space (`rig/v1/<robot>/<topic>`), one per
+/// message type. The one table of the key space: keys are built with
+/// [`Keys::key`] and taken apart with [`parse_key`], nowhere by hand.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Topic {
+    /// [`crate::RobotState`], from plant-sim or can-bridge.
+    State,
+    /// [`crate::WheelCommand`], from the controller.
+    WheelCmd,
+    /// [`crate::Reference`], from the controller.
+    Reference,
+    /// [`crate::ControllerTelemetry`], from the controller.
+    ControllerTelemetry,
+    /// [`crate::SimStatus`], from plant-sim.
+    SimStatus,
+    /// [`crate::SimControl`], from the run supervisor to plant-sim.
+    SimControl,
+    /// [`crate::DriveStatus`], from the CAN bridge.
+    DriveStatus,
+    /// [`crate::EStop`], from anyone allowed to stop the robot.
+    EStop,
+}
+
+impl Topic {
+    pub const ALL: [Topic; 8] = [
+        Topic::State,
+        Topic::WheelCmd,
+        Topic::Reference,
+        Topic::ControllerTelemetry,
+        Topic::SimStatus,
+        Topic::SimControl,
+        Topic::DriveStatus,
+        Topic::EStop,
+    ];
+
+    /// The topic's part of the key, after `rig/v1/<robot>/`.
+    pub const fn path(self) -> &'static str {
+        match self {
+            Topic::State => "state",
+            Topic::WheelCmd => "cmd/wheels",
+            Topic::Reference => "reference",
+            Topic::ControllerTelemetry => "telemetry/controller",
+            Topic::SimStatus => "sim/status",
+            Topic::SimControl => "sim/control",
+            Topic::DriveStatus => "drive/status",
+            Topic::EStop => "estop",
+        }
+    }
+
+    /// The topic whose [`Topic::path`] is `path`.
+    pub fn from_path(path: &str) -> Option<Topic> {
+        Self::ALL.into_iter().find(|t| t.path() == path)
+    }
+}
+
+impl std::fmt::Display for Topic {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.path())
+    }
+}
+
 /// The keys of one robot.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Keys {
@@ -24,10 +85,7 @@ pub struct Keys {
 
 impl Keys {
     pub fn new(robot: &str) -> Result<Self, InvalidRobotName> {
-        let ok = !robot.is_empty()
-            && robot.len() <= 64
-            && robot.bytes().all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'_' || b == b'-');
-        if !ok {
+        if !valid_robot_name(robot) {
             return Err(InvalidRobotName { name: robot.to_owned() });
         }
         Ok(Self { prefix: format!("{ROOT}/v{PROTOCOL_MAJOR}/{robot}"), robot: robot.to_owned() })
@@ -37,41 +95,47 @@ impl Keys {
         &self.robot
     }
 
-    /// [`crate::RobotState`], from plant-sim or can-bridge.
+    /// The key of `topic` for this robot.
+    pub fn key(&self, topic: Topic) -> String {
+        format!("{}/{}", self.prefix, topic.path())
+    }
+
+    /// The topic of `key` if it is one of this robot's keys in this protocol version.
+    pub fn topic_of(&self, key: &str) -> Option<Topic> {
+        parse_key(key).filter(|k| k.robot == self.robot).map(|k| k.topic)
+    }
+
     pub fn state(&self) -> String {
-        format!("{}/state", self.prefix)
+        self.key(Topic::State)
     }
-    /// [`crate::WheelCommand`], from the controller.
     pub fn wheel_cmd(&self) -> String {
-        format!("{}/cmd/wheels", self.prefix)
+        self.key(Topic::WheelCmd)
     }
-    /// [`crate::Reference`], from the controller.
     pub fn reference(&self) -> String {
-        format!("{}/reference", self.prefix)
+        self.key(Topic::Reference)
     }
-    /// [`crate::ControllerTelemetry`], from the controller.
     pub fn controller_telemetry(&self) -> String {
-        format!("{}/telemetry/controller", self.prefix)
+        self.key(Topic::ControllerTelemetry)
     }
-    /// [`crate::SimStatus`], from plant-sim.
     pub fn sim_status(&self) -> String {
-        format!("{}/sim/status", self.prefix)
+        self.key(Topic::SimStatus)
     }
-    /// [`crate::SimControl`], from the run supervisor to plant-sim.
     pub fn sim_control(&self) -> String {
-        format!("{}/sim/control", self.prefix)
+        self.key(Topic::SimControl)
     }
-    /// [`crate::DriveStatus`], from the CAN bridge.
     pub fn drive_status(&self) -> String {
-        format!("{}/drive/status", self.prefix)
+        self.key(Topic::DriveStatus)
     }
-    /// [`crate::EStop`], from anyone allowed to stop the robot.
     pub fn estop(&self) -> String {
-        format!("{}/estop", self.prefix)
+        self.key(Topic::EStop)
     }
     /// Liveliness token of a node, e.g. `alive/controller`.
     pub fn alive(&self, node: &str) -> String {
-        format!("{}/alive/{node}", self.prefix)
+        format!("{}/{ALIVE}/{node}", self.prefix)
+    }
+    /// The node whose liveliness token `key` is, if it is one of this robot's.
+    pub fn alive_node<'k>(&self, key: &'k str) -> Option<&'k str> {
+        key.strip_prefix(self.prefix.as_str())?.strip_prefix('/')?.strip_prefix(ALIVE)?.strip_prefix('/')
     }
     /// Every key of this robot in this protocol version.
     pub fn all(&self) -> String {
@@ -82,6 +146,35 @@ impl Keys {
     pub fn all_versions(&self) -> String {
         format!("{ROOT}/*/{}/**", self.robot)
     }
+}
+
+/// Segment of the liveliness tokens, after the robot.
+const ALIVE: &str = "alive";
+
+fn valid_robot_name(robot: &str) -> bool {
+    !robot.is_empty()
+        && robot.len() <= 64
+        && robot.bytes().all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'_' || b == b'-')
+}
+
+/// A data key of this protocol version, taken apart.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ParsedKey<'k> {
+    pub robot: &'k str,
+    pub topic: Topic,
+}
+
+/// The robot and topic of `key`, if it is a data key of this protocol version
+/// (`rig/v1/<robot>/<topic>`); `None` for anything else, which callers count as
+/// unknown.
+pub fn parse_key(key: &str) -> Option<ParsedKey<'_>> {
+    let mut parts = key.splitn(4, '/');
+    if parts.next()? != ROOT || version_of(key)? != u32::from(PROTOCOL_MAJOR) {
+        return None;
+    }
+    let robot = parts.nth(1)?;
+    let topic = Topic::from_path(parts.next()?)?;
+    valid_robot_name(robot).then_some(ParsedKey { robot, topic })
 }
 
 /// The protocol major version named in a key, if the key is a rig key.
@@ -107,6 +200,24 @@ mod tests {
         assert_eq!(version_of("rig/v2/bot-1/state"), Some(2));
         assert_eq!(version_of("other/v1/x"), None);
         assert_eq!(version_of("rig/vx/bot"), None);
+    }
+
+    #[test]
+    fn every_topic_key_parses_back_and_nothing_else_does() {
+        let k = Keys::new("bot-1").unwrap();
+        for t in Topic::ALL {
+            assert_eq!(parse_key(&k.key(t)), Some(ParsedKey { robot: "bot-1", topic: t }), "{t}");
+            assert_eq!(k.topic_of(&k.key(t)), Some(t));
+            assert_eq!(Keys::new("other").unwrap().topic_of(&k.key(t)), None);
+        }
+        let paths: std::collections::HashSet<_> = Topic::ALL.iter().map(|t| t.path()).collect();
+        assert_eq!(paths.len(), Topic::ALL.len(), "two topics share a path");
+        for bad in ["rig/v1/bot-1/stat", "rig/v2/bot-1/state", "rig/v1/Bot/state", "rig/v1/bot-1", "x/v1/bot-1/state"] {
+            assert_eq!(parse_key(bad), None, "{bad}");
+        }
+        assert_eq!(parse_key(&k.alive("controller")), None);
+        assert_eq!(k.alive_node(&k.alive("controller")), Some("controller"));
+        assert_eq!(k.alive_node("rig/v1/other/alive/controller"), None);
     }
 
     #[test]

@@ -9,11 +9,15 @@
 //!
 //! Use: build a message, [`encode`] it, publish on the key from [`keys::Keys`]; on the
 //! other side [`decode`] the bytes, which never panics and reports a typed
-//! [`DecodeError`] for anything malformed.
+//! [`DecodeError`] for anything malformed. A recorder that sees every key takes it
+//! apart with [`keys::parse_key`] and decodes by topic into an [`AnyMessage`].
 
+mod any;
 pub mod keys;
 mod messages;
 
+pub use any::AnyMessage;
+pub use keys::Topic;
 pub use messages::*;
 
 use serde::{de::DeserializeOwned, Serialize};

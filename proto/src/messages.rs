@@ -100,6 +100,46 @@ pub enum ControllerKind {
     Kanayama,
 }
 
+impl ControllerKind {
+    /// Every kind, in the order the rig lists them.
+    pub const ALL: [ControllerKind; 3] =
+        [ControllerKind::Conventional, ControllerKind::Fuzzy, ControllerKind::Kanayama];
+
+    /// The kind's name on command lines, in recordings and in summaries.
+    pub const fn name(self) -> &'static str {
+        match self {
+            ControllerKind::Conventional => "conventional",
+            ControllerKind::Fuzzy => "fuzzy",
+            ControllerKind::Kanayama => "kanayama",
+        }
+    }
+
+    /// The kind called `name` (see [`ControllerKind::name`]).
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|k| k.name() == name)
+    }
+}
+
+/// A name that is no [`ControllerKind`].
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown controller {name:?} (conventional, fuzzy or kanayama)")]
+pub struct UnknownControllerKind {
+    pub name: String,
+}
+
+impl std::fmt::Display for ControllerKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for ControllerKind {
+    type Err = UnknownControllerKind;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Self::from_name(s).ok_or_else(|| UnknownControllerKind { name: s.to_owned() })
+    }
+}
+
 /// Bits of [`ControllerTelemetry::guards`]: which safety guard fired in a step.
 pub mod guard {
     /// |g| of eq. (13) fell below g_min and was replaced by sign(g)·g_min.

@@ -5,9 +5,9 @@
 use anyhow::{anyhow, Context};
 use can_bridge::bridge::{Bridge, Outputs};
 use can_bridge::driver::{OdriveAxis, OdriveTiming};
-use rig_node::can::{from_socketcan, to_socketcan};
 use clap::Parser;
 use proto::{keys::Keys, DriveStatus, EStop, RobotState, Role, SenderId, WheelCommand};
+use rig_node::can::{from_socketcan, to_socketcan};
 use rig_node::{monotonic_ns, open_session, shutdown_signal, Pub, Sub, ZenohArgs};
 use socketcan::tokio::CanSocket;
 use socketcan::{CanFrame, SocketOptions};

@@ -5,28 +5,11 @@
 //! bridge publishes the state.
 
 use anyhow::Context;
-use clap::{Parser, ValueEnum};
+use clap::Parser;
 use controller::{ControlLoop, Handled, TimeBase};
 use proto::{keys::Keys, ControllerKind, ControllerTelemetry, Reference, RobotState, Role, SenderId, WheelCommand};
 use rig_node::{monotonic_ns, open_session, shutdown_signal, Pub, Sub, ZenohArgs};
 use std::path::PathBuf;
-
-#[derive(Debug, Clone, Copy, ValueEnum)]
-enum Kind {
-    Conventional,
-    Fuzzy,
-    Kanayama,
-}
-
-impl From<Kind> for ControllerKind {
-    fn from(k: Kind) -> Self {
-        match k {
-            Kind::Conventional => ControllerKind::Conventional,
-            Kind::Fuzzy => ControllerKind::Fuzzy,
-            Kind::Kanayama => ControllerKind::Kanayama,
-        }
-    }
-}
 
 /// Trajectory-tracking controller node (adaptive fuzzy sliding mode, Ma et al. 2017).
 #[derive(Debug, Parser)]
@@ -36,8 +19,8 @@ struct Args {
     #[arg(long, default_value = "deploy/scenarios/paper.toml")]
     scenario: PathBuf,
     /// Which control law to run.
-    #[arg(long, value_enum)]
-    kind: Kind,
+    #[arg(long, value_parser = rig_node::controller_kind_parser())]
+    kind: ControllerKind,
     /// Robot name in the key expressions (rig/v1/<robot>/...).
     #[arg(long, default_value = "wheelbot")]
     robot: String,
@@ -81,7 +64,7 @@ fn warm_up(control: &ControlLoop) {
 async fn main() -> anyhow::Result<()> {
     rig_node::init_tracing();
     let args = Args::parse();
-    let config = rig_node::config::controller(&args.scenario, args.kind.into())?;
+    let config = rig_node::config::controller(&args.scenario, args.kind)?;
     let keys = Keys::new(&args.robot).context("--robot")?;
     let id = SenderId { role: Role::Controller, instance: args.instance.unwrap_or_else(std::process::id) };
     let mut control = ControlLoop::new(&config, id);

@@ -5,9 +5,9 @@
 
 use anyhow::{bail, Context};
 use can_bridge::lockstep_drive::{LockstepDrives, LockstepParams};
-use rig_node::can::{from_socketcan, to_socketcan};
 use can_bridge::virtual_drive::{Fault, VirtualAxis, VirtualAxisParams};
 use clap::Parser;
+use rig_node::can::{from_socketcan, to_socketcan};
 use rig_node::{monotonic_ns, shutdown_signal};
 use socketcan::tokio::CanSocket;
 use std::time::Duration;

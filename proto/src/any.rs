@@ -1,0 +1,77 @@
+//! A message of any topic, decoded once by the key it came on: what the launcher's
+//! recorder, the MCAP writer and replay hand around.
+
+use crate::keys::Topic;
+use crate::{
+    decode, encode, ControllerTelemetry, DecodeError, DriveStatus, EStop, Header, Message, Reference, RobotState,
+    SimControl, SimStatus, WheelCommand,
+};
+
+macro_rules! any_message {
+    ($($topic:ident => $ty:ident),* $(,)?) => {
+        /// One message of the protocol, tagged with its [`Topic`].
+        #[derive(Debug, Clone, PartialEq)]
+        pub enum AnyMessage {
+            $($topic($ty),)*
+        }
+
+        impl AnyMessage {
+            /// Decodes `bytes` as the message type of `topic`; never panics.
+            pub fn decode(topic: Topic, bytes: &[u8]) -> Result<Self, DecodeError> {
+                Ok(match topic {
+                    $(Topic::$topic => Self::$topic(decode(bytes)?),)*
+                })
+            }
+
+            /// The topic this message travels on.
+            pub fn topic(&self) -> Topic {
+                match self {
+                    $(Self::$topic(_) => Topic::$topic,)*
+                }
+            }
+
+            pub fn header(&self) -> &Header {
+                match self {
+                    $(Self::$topic(m) => m.header(),)*
+                }
+            }
+
+            /// The message type's name ([`Message::NAME`]).
+            pub fn name(&self) -> &'static str {
+                match self {
+                    $(Self::$topic(_) => <$ty as Message>::NAME,)*
+                }
+            }
+
+            /// The payload bytes, as [`encode`] makes them.
+            pub fn encode(&self) -> Vec<u8> {
+                match self {
+                    $(Self::$topic(m) => encode(m),)*
+                }
+            }
+        }
+
+        $(impl From<$ty> for AnyMessage {
+            fn from(m: $ty) -> Self {
+                Self::$topic(m)
+            }
+        })*
+
+        #[cfg(test)]
+        #[test]
+        fn every_topic_has_its_message_type() {
+            assert_eq!([$(Topic::$topic),*], Topic::ALL);
+        }
+    };
+}
+
+any_message!(
+    State => RobotState,
+    WheelCmd => WheelCommand,
+    Reference => Reference,
+    ControllerTelemetry => ControllerTelemetry,
+    SimStatus => SimStatus,
+    SimControl => SimControl,
+    DriveStatus => DriveStatus,
+    EStop => EStop,
+);

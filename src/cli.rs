@@ -1,0 +1,147 @@
+//! The `rig` command line: one struct of arguments per command.
+
+use proto::ControllerKind;
+use std::path::PathBuf;
+
+/// Launcher of the wheel-robot HIL rig.
+#[derive(Debug, clap::Parser)]
+#[command(version)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub cmd: Cmd,
+}
+
+#[derive(Debug, clap::Subcommand)]
+pub enum Cmd {
+    /// Run one controller against plant-sim; write DIR/trace.csv and DIR/summary.json.
+    Sim(SimArgs),
+    /// Run the controller against can-bridge and motor drives on a CAN interface, in
+    /// real time (or, with emulated drives, in lockstep); write DIR/trace.csv and
+    /// DIR/summary.json as `rig sim` does.
+    Hil(HilArgs),
+    /// Engage (or with --release, release) the e-stop of a running robot: every
+    /// can-bridge on its keys stops all wheels at once. Releasing clears the drives'
+    /// latched errors; driving resumes on fresh commands.
+    Estop(EstopArgs),
+    /// Record every message of a running rig's key space into an MCAP file, until
+    /// Ctrl-C (the file is finished and valid then).
+    Record(RecordArgs),
+    /// Feed the robot states of a recording (DIR/run.mcap) to the controller and check
+    /// that it reproduces the recorded wheel commands bit for bit.
+    Replay(ReplayArgs),
+    /// Draw the paper's figures (Fig. 2–5, PNG and SVG) and a summary table from
+    /// recorded runs, side by side: `rig report runs/compare/conventional runs/compare/fuzzy`.
+    Report(ReportArgs),
+    /// Run the conventional and the fuzzy controller and print them side by side
+    /// (DIR/conventional/, DIR/fuzzy/).
+    Compare(CompareArgs),
+}
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct RunArgs {
+    /// Scenario file (the paper scenario by default).
+    #[arg(long, default_value = "deploy/scenarios/paper.toml")]
+    pub scenario: PathBuf,
+    /// Run against the wall clock instead of lockstep.
+    #[arg(long)]
+    pub realtime: bool,
+    /// Step plant and controller in this process instead of over Zenoh (lockstep only).
+    #[arg(long, conflicts_with = "realtime")]
+    pub in_process: bool,
+    /// Robot name in the key expressions.
+    #[arg(long, default_value = "wheelbot")]
+    pub robot: String,
+    /// Directory holding the plant-sim and controller binaries (default: next to rig).
+    #[arg(long)]
+    pub bin_dir: Option<PathBuf>,
+    /// Give up when a run takes longer than this.
+    #[arg(long, default_value_t = 600.0)]
+    pub timeout_s: f64,
+}
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct SimArgs {
+    #[arg(long, value_parser = rig_node::controller_kind_parser())]
+    pub controller: ControllerKind,
+    #[arg(long, default_value = "runs/sim")]
+    pub out: PathBuf,
+    #[command(flatten)]
+    pub run: RunArgs,
+}
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct HilArgs {
+    #[arg(long, value_parser = rig_node::controller_kind_parser())]
+    pub controller: ControllerKind,
+    /// CAN interface of both wheels (e.g. can0, vcan0).
+    #[arg(long)]
+    pub can: String,
+    /// Start emulated ODrive axes on the interface (the bench); without it real
+    /// drives are expected there.
+    #[arg(long)]
+    pub virtual_drives: bool,
+    /// Step the emulated drives in lockstep (one control period per command, in
+    /// virtual time): a deterministic run through the real CAN path, bridge and
+    /// controller, however slow the machine.
+    #[arg(long, requires = "virtual_drives")]
+    pub lockstep: bool,
+    /// can-bridge configuration (default: deploy/can/bench.toml, with --lockstep
+    /// deploy/can/bench-lockstep.toml).
+    #[arg(long)]
+    pub bridge_config: Option<PathBuf>,
+    /// Scenario file (the paper scenario at 50 Hz by default).
+    #[arg(long, default_value = "deploy/scenarios/paper-hil.toml")]
+    pub scenario: PathBuf,
+    #[arg(long, default_value = "runs/hil")]
+    pub out: PathBuf,
+    #[arg(long, default_value = "wheelbot")]
+    pub robot: String,
+    #[arg(long)]
+    pub bin_dir: Option<PathBuf>,
+    #[arg(long, default_value_t = 600.0)]
+    pub timeout_s: f64,
+}
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct EstopArgs {
+    #[arg(long)]
+    pub release: bool,
+    #[arg(long, default_value = "wheelbot")]
+    pub robot: String,
+    #[command(flatten)]
+    pub zenoh: rig_node::ZenohArgs,
+}
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct RecordArgs {
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long, default_value = "wheelbot")]
+    pub robot: String,
+    #[command(flatten)]
+    pub zenoh: rig_node::ZenohArgs,
+}
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct ReplayArgs {
+    pub file: PathBuf,
+    /// Configure the controller from this scenario instead of the recorded one.
+    #[arg(long)]
+    pub scenario: Option<PathBuf>,
+}
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct ReportArgs {
+    #[arg(required = true)]
+    pub dirs: Vec<PathBuf>,
+    #[arg(long, default_value = "runs/report")]
+    pub out: PathBuf,
+}
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct CompareArgs {
+    #[arg(long, default_value = "runs/compare")]
+    pub out: PathBuf,
+    #[command(flatten)]
+    pub run: RunArgs,
+}

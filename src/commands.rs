@@ -1,0 +1,209 @@
+//! What each `rig` command does, one function per command (`src/main.rs` only
+//! dispatches).
+
+use crate::cli::{CompareArgs, EstopArgs, HilArgs, RecordArgs, ReplayArgs, ReportArgs, RunArgs, SimArgs};
+use crate::launch::{self, CanSide, Launch, PlantSide};
+use crate::progress::Progress;
+use crate::record::McapSink;
+use crate::run::{self, Recording};
+use crate::run_dir::{RunDir, RunFacts};
+use crate::sample::{Rejected, Sample};
+use crate::summary::{self, Summary};
+use crate::{procs, replay, report};
+use anyhow::{anyhow, bail, Context};
+use proto::keys::Keys;
+use proto::{ClockKind, ControllerKind, EStop, Header, Role, SenderId};
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+/// `rig estop` repeats its message this many times, this far apart: peers may still
+/// be discovering its session.
+const ESTOP_REPEATS: u64 = 10;
+const ESTOP_REPEAT_PERIOD: Duration = Duration::from_millis(100);
+/// Samples `rig record` buffers between the session and the file.
+const RECORD_QUEUE_SAMPLES: usize = 1 << 20;
+
+pub async fn sim(a: SimArgs) -> anyhow::Result<()> {
+    let s = run_sim(a.controller, &a.out, &a.run).await?;
+    print!("{}", summary::table(&[&s]));
+    println!("wrote {0}/trace.csv, {0}/summary.json and {0}/run.mcap", a.out.display());
+    Ok(())
+}
+
+pub async fn compare(a: CompareArgs) -> anyhow::Result<()> {
+    let conv = run_sim(ControllerKind::Conventional, &a.out.join("conventional"), &a.run).await?;
+    let fuzzy = run_sim(ControllerKind::Fuzzy, &a.out.join("fuzzy"), &a.run).await?;
+    print!("{}", summary::table(&[&conv, &fuzzy]));
+    println!("wrote {}/{{conventional,fuzzy}}/{{trace.csv,summary.json,run.mcap}}", a.out.display());
+    Ok(())
+}
+
+/// One controller against plant-sim (or in process), written to `out`.
+async fn run_sim(kind: ControllerKind, out: &Path, args: &RunArgs) -> anyhow::Result<Summary> {
+    // Check both halves of the scenario here, so a bad file is reported once, clearly.
+    let plant = rig_node::config::plant(&args.scenario)?;
+    rig_node::config::controller(&args.scenario, kind)?;
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let realtime = if args.realtime { " in real time" } else { "" };
+    eprintln!("rig: {kind}: {} steps of {}{realtime}", plant.timing.steps, args.scenario.display());
+    let controller_binary = match args.in_process {
+        true => std::env::current_exe()?,
+        false => procs::bin_dir(args.bin_dir.as_deref())?.join("controller"),
+    };
+    let facts = RunFacts {
+        kind,
+        scenario: &args.scenario,
+        clock: if args.realtime { "realtime" } else { "lockstep" },
+        transport: if args.in_process { "in-process" } else { "zenoh" },
+        plant: &plant,
+        controller_binary,
+        complete: !args.realtime,
+    };
+    let mut dir = RunDir::create(out, &facts, &[("robot", args.robot.clone())])?;
+    let rec = if args.in_process {
+        let keys = Keys::new(&args.robot)?;
+        run::in_process(&args.scenario, kind, Some(Recording { keys: &keys, sink: dir.sink() }))?
+    } else {
+        let bar = Progress::new(kind.name());
+        let rec = launch::run(Launch {
+            scenario: &args.scenario,
+            kind,
+            robot: &args.robot,
+            bin_dir: procs::bin_dir(args.bin_dir.as_deref())?,
+            log_dir: out,
+            timeout: Duration::from_secs_f64(args.timeout_s),
+            progress: &|done, total| bar.update(done, total),
+            sink: Some(dir.sink()),
+            plant: PlantSide::Sim { realtime: args.realtime },
+        })
+        .await;
+        bar.finish();
+        rec?
+    };
+    dir.finish(&rec, &facts)
+}
+
+pub async fn hil(a: HilArgs) -> anyhow::Result<()> {
+    let bridge_config = a.bridge_config.clone().unwrap_or_else(|| {
+        PathBuf::from(if a.lockstep { "deploy/can/bench-lockstep.toml" } else { "deploy/can/bench.toml" })
+    });
+    let plant = rig_node::config::plant(&a.scenario)?;
+    let bridge = rig_node::config::bridge(&bridge_config)?;
+    let drives = match (a.virtual_drives, a.lockstep) {
+        (true, true) => " (emulated drives, lockstep)",
+        (true, false) => " (emulated drives)",
+        _ => "",
+    };
+    let duration_s = plant.timing.steps as f64 * plant.timing.control_period_s();
+    let (kind, can, scenario) = (a.controller, &a.can, a.scenario.display());
+    eprintln!("rig: {kind}: HIL on {can}{drives} with {}, {scenario} for {duration_s:.1} s", bridge_config.display());
+    let bin_dir = procs::bin_dir(a.bin_dir.as_deref())?;
+    let transport = format!("can:{can}");
+    let facts = RunFacts {
+        kind,
+        scenario: &a.scenario,
+        clock: if a.lockstep { "lockstep" } else { "realtime" },
+        transport: &transport,
+        plant: &plant,
+        controller_binary: bin_dir.join("controller"),
+        complete: a.lockstep,
+    };
+    let bridge_text = rig_node::config::read(&bridge_config)?;
+    let mut dir = RunDir::create(&a.out, &facts, &[("robot", a.robot.clone()), ("bridge_config", bridge_text)])?;
+    let bar = Progress::new(kind.name());
+    let side = CanSide {
+        can,
+        virtual_drives: a.virtual_drives,
+        lockstep: a.lockstep,
+        bridge_config: &bridge_config,
+        bridge: &bridge,
+    };
+    let rec = launch::run(Launch {
+        scenario: &a.scenario,
+        kind,
+        robot: &a.robot,
+        bin_dir,
+        log_dir: &a.out,
+        timeout: Duration::from_secs_f64(a.timeout_s),
+        progress: &|done, total| bar.update(done, total),
+        sink: Some(dir.sink()),
+        plant: PlantSide::Can(side),
+    })
+    .await?;
+    bar.finish();
+    let s = dir.finish(&rec, &facts)?;
+    print!("{}", summary::table(&[&s]));
+    println!("wrote {0}/trace.csv, {0}/summary.json and {0}/run.mcap", a.out.display());
+    Ok(())
+}
+
+pub async fn estop(a: EstopArgs) -> anyhow::Result<()> {
+    let keys = Keys::new(&a.robot)?;
+    let session = rig_node::open_session(&a.zenoh).await?;
+    let estop: rig_node::Pub<EStop> = rig_node::Pub::declare(&session, keys.estop()).await?;
+    for seq in 0..ESTOP_REPEATS {
+        let sender = SenderId { role: Role::Tool, instance: std::process::id() };
+        let header = Header { seq, stamp_ns: rig_node::monotonic_ns(), clock: ClockKind::Monotonic, sender };
+        estop.put(&EStop { header, engaged: !a.release }).await?;
+        tokio::time::sleep(ESTOP_REPEAT_PERIOD).await;
+    }
+    println!("e-stop {} on {}", if a.release { "released" } else { "engaged" }, keys.estop());
+    session.close().await.map_err(|e| anyhow!("closing session: {e}"))
+}
+
+pub async fn record(a: RecordArgs) -> anyhow::Result<()> {
+    let keys = Keys::new(&a.robot)?;
+    let session = rig_node::open_session(&a.zenoh).await?;
+    let sub = session
+        .declare_subscriber(keys.all())
+        .with(zenoh::handlers::FifoChannel::new(RECORD_QUEUE_SAMPLES))
+        .await
+        .map_err(|e| anyhow!("subscribing to {}: {e}", keys.all()))?;
+    let meta = [("robot".to_owned(), a.robot.clone()), ("recorded_by".to_owned(), "rig record".to_owned())];
+    let mut sink = McapSink::create(&a.out, meta.into_iter().collect())?;
+    eprintln!("rig: recording {} into {} (Ctrl-C to stop)", keys.all(), a.out.display());
+    let stop = rig_node::shutdown_signal();
+    tokio::pin!(stop);
+    let mut rejected = Rejected::default();
+    loop {
+        let s = tokio::select! {
+            _ = &mut stop => break,
+            s = sub.recv_async() => match s { Ok(s) => s, Err(_) => break },
+        };
+        let sample = Sample::from_wire(s.key_expr().as_str(), s.payload().to_bytes().into_owned());
+        rejected.count(&sample);
+        sink.write(sample)?;
+    }
+    rejected.report();
+    let n = sink.finish()?;
+    println!("wrote {n} messages to {}", a.out.display());
+    session.close().await.map_err(|e| anyhow!("closing session: {e}"))
+}
+
+pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
+    let r = replay::replay(&a.file, a.scenario.as_deref())?;
+    match r.first_mismatch {
+        None if r.compared > 0 => {
+            let (n, c, k) = (r.states, r.controller, r.compared);
+            println!("replayed {n} states through the {c} controller: all {k} commands identical");
+            Ok(())
+        }
+        None => bail!("{} holds no state with a recorded command to compare", a.file.display()),
+        Some(m) => bail!(
+            "first mismatch at step {} (t = {} s): {} recorded {}, replayed {} ({} commands matched before it)",
+            m.step,
+            m.t_s,
+            m.field,
+            m.recorded,
+            m.replayed,
+            r.compared - 1
+        ),
+    }
+}
+
+pub fn report(a: ReportArgs) -> anyhow::Result<()> {
+    for f in report::report(&a.dirs, &a.out)? {
+        println!("wrote {}", f.display());
+    }
+    Ok(())
+}

@@ -1,0 +1,436 @@
+//! One launch description for every multi-process run: the controller binary against
+//! a plant side — plant-sim over Zenoh ([`PlantSide::Sim`]), or can-bridge and motor
+//! drives on a CAN interface ([`PlantSide::Can`]) — recorded by the launcher's
+//! observer session until the scenario is covered.
+
+use crate::observer::Observer;
+use crate::procs::{binary, free_port, node_args, Proc};
+use crate::record::McapSink;
+use crate::trace::Recorder;
+use anyhow::bail;
+use can_bridge::config::BridgeConfig;
+use controller::ControllerConfig;
+use proto::keys::Keys;
+use proto::{AnyMessage, ClockKind, ControllerKind, Header, Role, RunCommand, SenderId, SimControl, SimPhase};
+use rig_node::{monotonic_ns, Pub};
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+/// How long plant-sim and the controller have to come up.
+const SIM_NODES_UP_TIMEOUT: Duration = Duration::from_secs(30);
+/// How long the controller and can-bridge have to come up (a guest may be slow).
+const CAN_NODES_UP_TIMEOUT: Duration = Duration::from_secs(60);
+/// The start request to plant-sim is repeated this often until its states come.
+const START_REPEAT: Duration = Duration::from_millis(200);
+/// After plant-sim reported the end, the last samples are awaited this long at most.
+const FINISHED_DRAIN: Duration = Duration::from_secs(3);
+/// plant-sim exited cleanly: its final status is awaited this long at most.
+const PLANT_EXIT_DRAIN: Duration = Duration::from_secs(10);
+/// How long `rig hil` waits for the bridge's first robot state.
+pub const FIRST_STATE_TIMEOUT: Duration = Duration::from_secs(60);
+
+/// A run of the controller process against a plant side.
+pub struct Launch<'a> {
+    pub scenario: &'a Path,
+    pub kind: ControllerKind,
+    pub robot: &'a str,
+    pub bin_dir: PathBuf,
+    /// Where the nodes' logs go.
+    pub log_dir: &'a Path,
+    pub timeout: Duration,
+    /// Called with (steps done, steps in the run).
+    pub progress: &'a dyn Fn(u64, u64),
+    /// Records every sample of the key space here.
+    pub sink: Option<&'a mut McapSink>,
+    pub plant: PlantSide<'a>,
+}
+
+/// What answers the controller's commands.
+pub enum PlantSide<'a> {
+    /// plant-sim over Zenoh, in lockstep (or against the wall clock with `realtime`).
+    Sim { realtime: bool },
+    /// can-bridge and motor drives on a CAN interface.
+    Can(CanSide<'a>),
+}
+
+/// The CAN plant side of `rig hil`.
+pub struct CanSide<'a> {
+    /// Interface of both wheels.
+    pub can: &'a str,
+    /// Start emulated ODrive axes (`virtual-drive`) on the interface.
+    pub virtual_drives: bool,
+    /// The emulated drives step in lockstep and the controller takes time from the
+    /// state's sequence number (needs `virtual_drives`).
+    pub lockstep: bool,
+    pub bridge_config: &'a Path,
+    /// The checked bridge configuration, from `bridge_config`.
+    pub bridge: &'a BridgeConfig,
+}
+
+impl PlantSide<'_> {
+    fn lockstep(&self) -> bool {
+        match self {
+            PlantSide::Sim { realtime } => !realtime,
+            PlantSide::Can(c) => c.lockstep,
+        }
+    }
+}
+
+/// The loopback ports of the observer, the plant side and the controller.
+struct Ports {
+    rig: u16,
+    plant: u16,
+    controller: u16,
+}
+
+/// The nodes of a run, in start order; `exits_by_itself` is not told to stop.
+struct Nodes {
+    procs: Vec<Proc>,
+    exits_by_itself: Vec<bool>,
+}
+
+impl Nodes {
+    fn get(&mut self, name: &str) -> Option<&mut Proc> {
+        self.procs.iter_mut().find(|p| p.name == name)
+    }
+
+    /// Stops the nodes in reverse start order (the controller before the plant side's
+    /// bridge: the bridge then stops the wheels on its command timeout) and waits for
+    /// each to exit successfully.
+    async fn stop(mut self) -> anyhow::Result<()> {
+        for (p, _) in self.procs.iter().zip(&self.exits_by_itself).rev().filter(|(_, &own)| !own) {
+            p.terminate();
+        }
+        for p in &mut self.procs {
+            p.wait_success().await?;
+        }
+        Ok(())
+    }
+}
+
+/// Runs the launch: starts the nodes, records until the scenario is covered, stops
+/// them. In lockstep the recorded run must be the scenario, step for step.
+pub async fn run(mut l: Launch<'_>) -> anyhow::Result<Recorder> {
+    let keys = Keys::new(l.robot)?;
+    let ctrl_cfg = rig_node::config::controller(l.scenario, l.kind)?;
+    let ports = Ports { rig: free_port()?, plant: free_port()?, controller: free_port()? };
+    let mut observer = Observer::open(&keys, ports.rig).await?;
+    let mut nodes = match &l.plant {
+        PlantSide::Sim { realtime } => start_sim(&l, *realtime, &ports, &mut observer).await?,
+        PlantSide::Can(can) => start_can(&l, can, &ctrl_cfg, &ports, &mut observer).await?,
+    };
+    let mut watch = match &l.plant {
+        PlantSide::Sim { .. } => Watch::Sim(SimWatch::new(&observer, &keys).await?),
+        PlantSide::Can(_) => Watch::Can(CanWatch::new(&ctrl_cfg, l.plant.lockstep())),
+    };
+    let rec = record(&mut l, &mut observer, &mut nodes, &mut watch).await?;
+    nodes.stop().await?;
+    observer.close().await?;
+    finish_recording(rec, &watch)
+}
+
+/// The controller's arguments: its node arguments, scenario and kind, and `extra`.
+fn controller_args(l: &Launch<'_>, listen: u16, connect: &[u16], extra: &[&str]) -> Vec<String> {
+    let mut a = node_args(l.robot, listen, connect);
+    a.extend(["--scenario".to_owned(), l.scenario.display().to_string(), "--kind".to_owned(), l.kind.to_string()]);
+    a.extend(extra.iter().map(|s| (*s).to_owned()));
+    a
+}
+
+/// plant-sim (waiting for the start request) and the controller, both up.
+async fn start_sim(l: &Launch<'_>, realtime: bool, ports: &Ports, obs: &mut Observer) -> anyhow::Result<Nodes> {
+    let plant_bin = binary(&l.bin_dir, "plant-sim")?;
+    let ctrl_bin = binary(&l.bin_dir, "controller")?;
+    let mut plant_args = node_args(l.robot, ports.plant, &[ports.rig]);
+    plant_args.extend(["--scenario".to_owned(), l.scenario.display().to_string(), "--wait-for-start".to_owned()]);
+    if realtime {
+        plant_args.push("--realtime".to_owned());
+    }
+    let ctrl_args = controller_args(l, ports.controller, &[ports.plant, ports.rig], &[]);
+    let mut procs = vec![
+        Proc::spawn("plant-sim", &plant_bin, &plant_args, l.log_dir)?,
+        Proc::spawn("controller", &ctrl_bin, &ctrl_args, l.log_dir)?,
+    ];
+    obs.wait_alive(&mut procs, &["plant-sim", "controller"], Instant::now() + SIM_NODES_UP_TIMEOUT).await?;
+    Ok(Nodes { procs, exits_by_itself: vec![true, false] })
+}
+
+/// The emulated drives (if asked for), the controller, then can-bridge, all up.
+async fn start_can(
+    l: &Launch<'_>,
+    can: &CanSide<'_>,
+    ctrl_cfg: &ControllerConfig,
+    ports: &Ports,
+    obs: &mut Observer,
+) -> anyhow::Result<Nodes> {
+    let ctrl_bin = binary(&l.bin_dir, "controller")?;
+    let bridge_bin = binary(&l.bin_dir, "can-bridge")?;
+    let mut procs = Vec::new();
+    if can.virtual_drives {
+        let vd = binary(&l.bin_dir, "virtual-drive")?;
+        procs.push(Proc::spawn("virtual-drive", &vd, &virtual_drive_args(can, ctrl_cfg), l.log_dir)?);
+    } else if can.lockstep {
+        bail!("lockstep needs the emulated drives: real drives keep their own time");
+    }
+    // The controller first, so it is listening when the first states come.
+    let extra: &[&str] = if can.lockstep { &["--time-from-seq"] } else { &[] };
+    let ctrl_args = controller_args(l, ports.controller, &[ports.rig], extra);
+    procs.push(Proc::spawn("controller", &ctrl_bin, &ctrl_args, l.log_dir)?);
+    let deadline = Instant::now() + CAN_NODES_UP_TIMEOUT;
+    obs.wait_alive(&mut procs, &["controller"], deadline).await?;
+    let mut bridge_args = node_args(l.robot, ports.plant, &[ports.rig, ports.controller]);
+    bridge_args.extend(["--config".to_owned(), can.bridge_config.display().to_string()]);
+    bridge_args.extend(["--interface".to_owned(), can.can.to_owned()]);
+    procs.push(Proc::spawn("can-bridge", &bridge_bin, &bridge_args, l.log_dir)?);
+    obs.wait_alive(&mut procs, &["controller", "can-bridge"], deadline).await?;
+    let exits_by_itself = vec![false; procs.len()];
+    Ok(Nodes { procs, exits_by_itself })
+}
+
+/// The emulated drives' arguments: encoder estimates at the control rate (the bridge
+/// publishes a state per estimate), in lockstep or not.
+fn virtual_drive_args(can: &CanSide<'_>, ctrl_cfg: &ControllerConfig) -> Vec<String> {
+    let period = format!("{}", ctrl_cfg.timing.control_period_s());
+    // The emulated drives' watchdog backs up the bridge's command timeout, five of
+    // them (0.5 s with bench.toml), so a bridge config sized for a slow guest sizes
+    // the drives too.
+    let watchdog_s = (5.0 * can.bridge.cmd_timeout_ns as f64 / 1e9).max(0.5);
+    let mut args = vec!["--can".to_owned(), can.can.to_owned(), "--watchdog-s".to_owned(), watchdog_s.to_string()];
+    if can.lockstep {
+        // Set-points followed at once, held for the step: plant-sim's zero-order hold.
+        args.extend(["--lockstep-period-s".into(), period, "--accel-limit-turns-s2".into(), "inf".into()]);
+    } else {
+        args.extend(["--encoder-period-s".into(), period]);
+    }
+    args
+}
+
+/// Receives the run's samples into the recorder (and the sink) until `watch` says the
+/// run is over; fails when a node fails, the plant side gives up or time runs out.
+async fn record(
+    l: &mut Launch<'_>,
+    obs: &mut Observer,
+    nodes: &mut Nodes,
+    watch: &mut Watch,
+) -> anyhow::Result<Recorder> {
+    let mut rec = Recorder::default();
+    let deadline = Instant::now() + l.timeout;
+    loop {
+        watch.tick(&rec).await?;
+        if watch.done(&rec) {
+            return Ok(rec);
+        }
+        if Instant::now() > deadline {
+            bail!(
+                "{} within {:.0} s ({} states recorded); logs in {}",
+                watch.unfinished(),
+                l.timeout.as_secs_f64(),
+                rec.states(),
+                l.log_dir.display()
+            );
+        }
+        watch.check(&rec, nodes)?;
+        let Some(sample) = obs.next().await? else { continue };
+        if let Some(m) = sample.message() {
+            rec.ingest(m);
+            watch.observe(m, l.progress, nodes)?;
+        }
+        if let Some(sink) = l.sink.as_deref_mut() {
+            sink.write(sample)?;
+        }
+    }
+}
+
+/// In lockstep, the recorded run keeps the scenario's steps and each was answered once.
+fn finish_recording(mut rec: Recorder, watch: &Watch) -> anyhow::Result<Recorder> {
+    if let Watch::Can(w) = watch {
+        if w.lockstep {
+            rec.keep_answered(w.steps as usize);
+            check_single_steps(&rec)?;
+        }
+    }
+    Ok(rec)
+}
+
+/// What decides when a run is over, per plant side.
+enum Watch {
+    Sim(SimWatch),
+    Can(CanWatch),
+}
+
+/// plant-sim runs the scenario and reports its end in its status.
+struct SimWatch {
+    control: Pub<SimControl>,
+    start_seq: u64,
+    last_start: Option<Instant>,
+    finished_at: Option<Instant>,
+    plant_exited_at: Option<Instant>,
+}
+
+/// The bridge publishes states as long as it runs: the run is over when the
+/// controller's telemetry covers the scenario (in lockstep: every step answered).
+struct CanWatch {
+    steps: u64,
+    period_s: f64,
+    duration_s: f64,
+    lockstep: bool,
+    last_t_s: f64,
+    started: Instant,
+}
+
+impl SimWatch {
+    async fn new(obs: &Observer, keys: &Keys) -> anyhow::Result<Self> {
+        let control = Pub::declare(obs.session(), keys.sim_control()).await?;
+        Ok(Self { control, start_seq: 0, last_start: None, finished_at: None, plant_exited_at: None })
+    }
+
+    /// The start request, repeated until the plant is seen running.
+    async fn tick(&mut self, rec: &Recorder) -> anyhow::Result<()> {
+        if rec.states() > 0 || self.last_start.is_some_and(|t| t.elapsed() <= START_REPEAT) {
+            return Ok(());
+        }
+        let sender = SenderId { role: Role::Rig, instance: std::process::id() };
+        let header = Header { seq: self.start_seq, stamp_ns: monotonic_ns(), clock: ClockKind::Monotonic, sender };
+        self.control.put(&SimControl { header, command: RunCommand::Start }).await?;
+        self.start_seq += 1;
+        self.last_start = Some(Instant::now());
+        Ok(())
+    }
+
+    fn done(&self, rec: &Recorder) -> bool {
+        let total = rec.status.map_or(0, |s| s.steps_done) as usize;
+        self.finished_at.is_some_and(|t| rec.complete_rows() >= total || t.elapsed() > FINISHED_DRAIN)
+    }
+
+    fn check(&mut self, nodes: &mut Nodes) -> anyhow::Result<()> {
+        let plant = nodes.get("plant-sim").expect("plant-sim was started");
+        match plant.exited() {
+            // A plant that finished may exit before the recorder has caught up with
+            // its last samples: keep draining for a while.
+            Some(status) if status.success() && self.finished_at.is_none() => {
+                if self.plant_exited_at.get_or_insert_with(Instant::now).elapsed() > PLANT_EXIT_DRAIN {
+                    bail!("plant-sim exited but its final status never arrived; its log:\n{}", plant.tail());
+                }
+            }
+            Some(status) if !status.success() && self.finished_at.is_none() => {
+                bail!("plant-sim failed during the run ({status}); its log:\n{}", plant.tail())
+            }
+            _ => {}
+        }
+        nodes.get("controller").expect("the controller was started").check_running("during the run")
+    }
+
+    fn observe(&mut self, m: &AnyMessage, progress: &dyn Fn(u64, u64), nodes: &mut Nodes) -> anyhow::Result<()> {
+        let AnyMessage::SimStatus(s) = m else { return Ok(()) };
+        progress(s.steps_done, s.steps_total);
+        match s.phase {
+            SimPhase::Failed => {
+                let tails: Vec<String> = nodes.procs.iter().map(Proc::tail).collect();
+                bail!("plant-sim gave up at step {}; logs:\n{}", s.steps_done, tails.join("\n"))
+            }
+            SimPhase::Finished => self.finished_at = Some(Instant::now()),
+            _ => {}
+        }
+        Ok(())
+    }
+}
+
+impl CanWatch {
+    fn new(ctrl_cfg: &ControllerConfig, lockstep: bool) -> Self {
+        let steps = ctrl_cfg.timing.steps;
+        let period_s = ctrl_cfg.timing.control_period_s();
+        let duration_s = steps.saturating_sub(1) as f64 * period_s;
+        Self { steps, period_s, duration_s, lockstep, last_t_s: 0.0, started: Instant::now() }
+    }
+
+    fn done(&self, rec: &Recorder) -> bool {
+        match self.lockstep {
+            true => rec.complete_rows() as u64 >= self.steps,
+            false => self.last_t_s >= self.duration_s - 1e-9,
+        }
+    }
+
+    fn check(&self, rec: &Recorder, nodes: &mut Nodes) -> anyhow::Result<()> {
+        for p in &mut nodes.procs {
+            p.check_running("during the run")?;
+        }
+        if rec.states() == 0 && self.started.elapsed() > FIRST_STATE_TIMEOUT {
+            let bridge = nodes.get("can-bridge").map(|p| p.tail()).unwrap_or_default();
+            bail!(
+                "can-bridge published no robot state within {} s (both axes never in closed loop, or a drive \
+                 fault during start-up); its log:\n{bridge}",
+                FIRST_STATE_TIMEOUT.as_secs()
+            );
+        }
+        Ok(())
+    }
+
+    fn observe(&mut self, m: &AnyMessage, progress: &dyn Fn(u64, u64)) {
+        if let AnyMessage::ControllerTelemetry(t) = m {
+            self.last_t_s = self.last_t_s.max(t.t_s);
+            progress((t.t_s / self.period_s) as u64, self.steps);
+        }
+    }
+}
+
+impl Watch {
+    async fn tick(&mut self, rec: &Recorder) -> anyhow::Result<()> {
+        match self {
+            Watch::Sim(w) => w.tick(rec).await,
+            Watch::Can(_) => Ok(()),
+        }
+    }
+
+    fn done(&self, rec: &Recorder) -> bool {
+        match self {
+            Watch::Sim(w) => w.done(rec),
+            Watch::Can(w) => w.done(rec),
+        }
+    }
+
+    /// What a run that timed out did not do.
+    fn unfinished(&self) -> String {
+        match self {
+            Watch::Sim(_) => "run did not finish".to_owned(),
+            Watch::Can(w) => format!("HIL run did not cover {:.1} s", w.duration_s),
+        }
+    }
+
+    fn check(&mut self, rec: &Recorder, nodes: &mut Nodes) -> anyhow::Result<()> {
+        match self {
+            Watch::Sim(w) => w.check(nodes),
+            Watch::Can(w) => w.check(rec, nodes),
+        }
+    }
+
+    fn observe(&mut self, m: &AnyMessage, progress: &dyn Fn(u64, u64), nodes: &mut Nodes) -> anyhow::Result<()> {
+        match self {
+            Watch::Sim(w) => w.observe(m, progress, nodes),
+            Watch::Can(w) => {
+                w.observe(m, progress);
+                Ok(())
+            }
+        }
+    }
+}
+
+/// In lockstep, each state is answered once. Estimates sent again while the answer to
+/// the first copy was on its way make the bridge publish the same pose twice and the
+/// controller answer both: the run then no longer is the scenario, and fails.
+fn check_single_steps(rec: &Recorder) -> anyhow::Result<()> {
+    let (rows, _) = rec.rows();
+    for pair in rows.windows(2) {
+        let (a, b) = (&pair[0], &pair[1]);
+        let moving = a.telemetry.wheels.right_rad_s != 0.0 || a.telemetry.wheels.left_rad_s != 0.0;
+        if moving && a.state.pose == b.state.pose {
+            bail!(
+                "lockstep broken at t = {} s: states {} and {} are the same step, both answered (the drives \
+                 re-sent their estimates while the command was on its way; raise virtual-drive --retransmit-ms)",
+                b.t_s(),
+                a.state.header.seq,
+                b.state.header.seq
+            );
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,95 @@
+//! The launcher's own Zenoh session during a run: it listens on a loopback port the
+//! nodes connect to, sees their liveliness tokens, and receives every sample of the
+//! robot's key space, each decoded once into a [`Sample`].
+
+use crate::procs::{endpoint, Proc};
+use crate::sample::{Rejected, Sample};
+use anyhow::{anyhow, bail};
+use proto::keys::Keys;
+use rig_node::ZenohArgs;
+use std::collections::HashSet;
+use std::time::{Duration, Instant};
+use zenoh::handlers::{FifoChannel, FifoChannelHandler};
+use zenoh::sample::SampleKind;
+
+/// How long one wait for a sample or a token lasts before the caller checks its
+/// processes and deadlines again.
+pub const POLL_INTERVAL: Duration = Duration::from_millis(100);
+/// Samples buffered between the session and the run loop.
+const QUEUE_SAMPLES: usize = 1 << 20;
+
+type SampleSub = zenoh::pubsub::Subscriber<FifoChannelHandler<zenoh::sample::Sample>>;
+
+/// The observer session of one run.
+pub struct Observer {
+    session: zenoh::Session,
+    keys: Keys,
+    all: SampleSub,
+    alive: SampleSub,
+    seen: HashSet<String>,
+    pub rejected: Rejected,
+}
+
+impl Observer {
+    /// Opens the session listening on `port`, subscribed to every key of the robot and
+    /// to its nodes' liveliness tokens.
+    pub async fn open(keys: &Keys, port: u16) -> anyhow::Result<Self> {
+        let args = ZenohArgs { zenoh_config: None, listen: vec![endpoint(port)], connect: vec![] };
+        let session = rig_node::open_session(&args).await?;
+        let all = session
+            .declare_subscriber(keys.all())
+            .with(FifoChannel::new(QUEUE_SAMPLES))
+            .await
+            .map_err(|e| anyhow!("subscribing to {}: {e}", keys.all()))?;
+        let alive = session
+            .liveliness()
+            .declare_subscriber(keys.alive("*"))
+            .history(true)
+            .await
+            .map_err(|e| anyhow!("liveliness subscriber: {e}"))?;
+        Ok(Self { session, keys: keys.clone(), all, alive, seen: HashSet::new(), rejected: Rejected::default() })
+    }
+
+    pub fn session(&self) -> &zenoh::Session {
+        &self.session
+    }
+
+    /// Waits until the liveliness tokens of all `names` were seen (tokens seen by
+    /// earlier calls count), failing early when one of `procs` exits.
+    pub async fn wait_alive(&mut self, procs: &mut [Proc], names: &[&str], deadline: Instant) -> anyhow::Result<()> {
+        while !names.iter().all(|n| self.seen.contains(*n)) {
+            for p in procs.iter_mut() {
+                p.check_running("before the run started")?;
+            }
+            if Instant::now() > deadline {
+                bail!("{names:?} did not all come up in time");
+            }
+            if let Ok(Ok(token)) = tokio::time::timeout(POLL_INTERVAL, self.alive.recv_async()).await {
+                if token.kind() == SampleKind::Put {
+                    if let Some(node) = self.keys.alive_node(token.key_expr().as_str()) {
+                        self.seen.insert(node.to_owned());
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The next sample, or `None` after [`POLL_INTERVAL`] without one. Samples that
+    /// are no message of the protocol are counted in [`Observer::rejected`].
+    pub async fn next(&mut self) -> anyhow::Result<Option<Sample>> {
+        let Ok(s) = tokio::time::timeout(POLL_INTERVAL, self.all.recv_async()).await else { return Ok(None) };
+        let s = s.map_err(|e| anyhow!("recorder subscription closed: {e}"))?;
+        let sample = Sample::from_wire(s.key_expr().as_str(), s.payload().to_bytes().into_owned());
+        self.rejected.count(&sample);
+        Ok(Some(sample))
+    }
+
+    /// Reports what was rejected and closes the session.
+    pub async fn close(self) -> anyhow::Result<()> {
+        self.rejected.report();
+        drop(self.all);
+        drop(self.alive);
+        self.session.close().await.map_err(|e| anyhow!("closing session: {e}"))
+    }
+}

@@ -1,0 +1,136 @@
+//! The rig's processes as the launcher starts them: finding the binaries, free
+//! loopback ports, the arguments every node gets, and a child with its log.
+
+use anyhow::{anyhow, bail, Context};
+use std::path::{Path, PathBuf};
+use std::process::{ExitStatus, Stdio};
+use std::time::Duration;
+use tokio::process::{Child, Command};
+
+/// How long a node has to exit once told to (or once its run is over).
+pub const EXIT_TIMEOUT: Duration = Duration::from_secs(10);
+/// Lines of a node's log shown when it failed.
+const LOG_TAIL_LINES: usize = 15;
+
+/// Where the other binaries are: `explicit`, else `$RIG_BIN_DIR`, else next to rig.
+pub fn bin_dir(explicit: Option<&Path>) -> anyhow::Result<PathBuf> {
+    if let Some(d) = explicit {
+        return Ok(d.to_owned());
+    }
+    if let Some(d) = std::env::var_os("RIG_BIN_DIR") {
+        return Ok(PathBuf::from(d));
+    }
+    let exe = std::env::current_exe().context("locating the rig executable")?;
+    Ok(exe.parent().ok_or_else(|| anyhow!("rig executable has no directory"))?.to_owned())
+}
+
+/// The binary `name` in `dir`, which must exist.
+pub fn binary(dir: &Path, name: &str) -> anyhow::Result<PathBuf> {
+    let p = dir.join(name);
+    if !p.is_file() {
+        bail!(
+            "{name} not found at {} (build all binaries with `cargo build --release --workspace`, or pass --bin-dir)",
+            p.display()
+        );
+    }
+    Ok(p)
+}
+
+/// A free TCP port on loopback (bound, then released for the child to take).
+pub fn free_port() -> anyhow::Result<u16> {
+    Ok(std::net::TcpListener::bind("127.0.0.1:0").context("finding a free loopback port")?.local_addr()?.port())
+}
+
+/// The Zenoh endpoint of a loopback port.
+pub fn endpoint(port: u16) -> String {
+    format!("tcp/127.0.0.1:{port}")
+}
+
+/// The arguments every node gets from the launcher: robot, instance 0, and its Zenoh
+/// endpoints on loopback.
+pub fn node_args(robot: &str, listen: u16, connect: &[u16]) -> Vec<String> {
+    let mut a = ["--robot", robot, "--instance", "0", "--listen"].map(str::to_owned).to_vec();
+    a.push(endpoint(listen));
+    for &p in connect {
+        a.extend(["--connect".to_owned(), endpoint(p)]);
+    }
+    a
+}
+
+/// A node the launcher started, logging to DIR/<name>.log.
+pub struct Proc {
+    pub name: &'static str,
+    child: Child,
+    log: PathBuf,
+}
+
+impl Proc {
+    pub fn spawn(name: &'static str, bin: &Path, args: &[String], log_dir: &Path) -> anyhow::Result<Self> {
+        let log = log_dir.join(format!("{name}.log"));
+        let file = std::fs::File::create(&log).with_context(|| format!("creating {}", log.display()))?;
+        let child = Command::new(bin)
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(file.try_clone()?)
+            .stderr(file)
+            .kill_on_drop(true)
+            .spawn()
+            .with_context(|| format!("starting {}", bin.display()))?;
+        Ok(Self { name, child, log })
+    }
+
+    /// The last lines of its log.
+    pub fn tail(&self) -> String {
+        let text = std::fs::read_to_string(&self.log).unwrap_or_default();
+        let lines: Vec<&str> = text.lines().collect();
+        lines[lines.len().saturating_sub(LOG_TAIL_LINES)..].join("\n")
+    }
+
+    /// Its exit status, if it has exited.
+    pub fn exited(&mut self) -> Option<ExitStatus> {
+        self.child.try_wait().ok().flatten()
+    }
+
+    /// Asks it to stop (SIGTERM): nodes leave the wheels stopped and exit cleanly.
+    pub fn terminate(&self) {
+        if let Some(pid) = self.child.id() {
+            // SAFETY: kill(2) with a pid we own and a valid signal number.
+            unsafe {
+                libc::kill(pid as libc::pid_t, libc::SIGTERM);
+            }
+        }
+    }
+
+    /// Waits for it to exit; kills it after `within`.
+    pub async fn wait(&mut self, within: Duration) -> anyhow::Result<ExitStatus> {
+        match tokio::time::timeout(within, self.child.wait()).await {
+            Ok(status) => Ok(status?),
+            Err(_) => {
+                self.child.start_kill()?;
+                bail!(
+                    "{} did not exit within {:.0} s and was killed; its log:\n{}",
+                    self.name,
+                    within.as_secs_f64(),
+                    self.tail()
+                )
+            }
+        }
+    }
+
+    /// Waits for it to exit and fails unless it exited successfully.
+    pub async fn wait_success(&mut self) -> anyhow::Result<()> {
+        let status = self.wait(EXIT_TIMEOUT).await?;
+        if !status.success() {
+            bail!("{} failed ({status}); its log:\n{}", self.name, self.tail());
+        }
+        Ok(())
+    }
+
+    /// Fails if it has exited: it must run for the whole run.
+    pub fn check_running(&mut self, when: &str) -> anyhow::Result<()> {
+        match self.exited() {
+            Some(status) => bail!("{} exited {when} ({status}); its log:\n{}", self.name, self.tail()),
+            None => Ok(()),
+        }
+    }
+}
