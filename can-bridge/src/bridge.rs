@@ -24,13 +24,16 @@
 //! command once every drive is heard again and reports no error restarts the axes
 //! (clear errors, velocity mode, closed loop), and set-points flow again when both
 //! report closed loop. An error latched in a drive is gone only once cleared: an
-//! e-stop *release* clears the drives' errors (the operator's reset).
+//! e-stop *release* clears the drives' errors (the operator's reset); it starts
+//! nothing by itself.
+//!
+//! Each of these situations is a variant of [`State`]; [`Mode`] is the coarse view
+//! the drive status reports. The binary sleeps until [`Bridge::poll_timeout`].
 
 use crate::config::{BridgeConfig, WheelConfig};
 use crate::driver::{FrameOutcome, MotorDriver};
 use crate::frame::Frame;
-use kinematics::{rk4_step, Pose, WheelSpeeds};
-use nalgebra::Vector3;
+use crate::odometry::Odometry;
 use proto::{AxisPhase, ClockKind, DriveStatus, Header, RobotState, Role, SenderId, WheelCommand};
 use std::collections::VecDeque;
 
@@ -42,6 +45,10 @@ const HOLD_PERIOD_NS: u64 = 50_000_000;
 const START_RETRY_NS: u64 = 1_000_000_000;
 const START_RETRIES: u32 = 5;
 
+/// How many of the latest published states are remembered, to find the state a
+/// command answers (and so its age).
+const PUBLISHED_KEPT: usize = 256;
+
 /// Why the wheels are stopped.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum StopReason {
@@ -50,13 +57,57 @@ pub enum StopReason {
     EStop,
 }
 
-/// What the bridge is doing.
+/// What the bridge is doing, coarsely: [`State`] without its deadlines. `Driving`
+/// covers armed (ready, holding zero until the first command) and driving; a release
+/// from the e-stop is `Stopped(Fault)` until the next start.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Mode {
     /// Axes starting; states are published once both were ready once.
     Starting,
     Driving,
     Stopped(StopReason),
+}
+
+/// The bridge's state machine, one variant per situation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum State {
+    /// The start-up sequence is out; waiting for both axes in closed loop.
+    Starting,
+    /// Both axes ready and no command yet: zero held, re-sent at `next_hold_ns`, for
+    /// at most the start-up timeout from `since_ns`.
+    Armed { since_ns: u64, next_hold_ns: u64 },
+    /// Forwarding fresh commands; the latest arrived at `last_fresh_ns`.
+    Driving { last_fresh_ns: u64 },
+    /// No fresh command in time (or shut down): wheels stopped; a fresh command
+    /// restarts the axes once every drive is healthy.
+    TimedOut,
+    /// A drive faulted: wheels stopped; a fresh command restarts once every drive is
+    /// healthy; before the bridge was ever ready, the start-up is retried from
+    /// `retry_at_ns`.
+    Faulted { retry_at_ns: u64 },
+    /// E-stop engaged: every axis in Estop; nothing moves until released.
+    EStopped,
+    /// E-stop released, drives' errors cleared: a fresh command restarts once every
+    /// drive is healthy.
+    Released,
+}
+
+impl State {
+    /// The coarse mode of this state.
+    pub fn mode(self) -> Mode {
+        match self {
+            State::Starting => Mode::Starting,
+            State::Armed { .. } | State::Driving { .. } => Mode::Driving,
+            State::TimedOut => Mode::Stopped(StopReason::CommandTimeout),
+            State::Faulted { .. } | State::Released => Mode::Stopped(StopReason::Fault),
+            State::EStopped => Mode::Stopped(StopReason::EStop),
+        }
+    }
+
+    /// Stopped, and restarted by a fresh command once every drive is healthy.
+    fn restartable(self) -> bool {
+        matches!(self, State::TimedOut | State::Faulted { .. } | State::Released)
+    }
 }
 
 /// What one input produced.
@@ -86,8 +137,20 @@ struct Wheel {
     axis: Box<dyn MotorDriver>,
     /// Last set-point sent, wheel rad/s, and when.
     sent: Option<(f64, u64)>,
-    /// Encoder estimate used by the last odometry step.
-    used: Option<crate::driver::EncoderSample>,
+}
+
+impl Wheel {
+    /// The set-point for `target` wheel rad/s within the wheel's speed and
+    /// acceleration limits, sent.
+    fn drive(&mut self, target: f64, now_ns: u64) -> Vec<Frame> {
+        let mut v = target.clamp(-self.cfg.max_wheel_speed_rad_s, self.cfg.max_wheel_speed_rad_s);
+        if let Some((prev, at)) = self.sent {
+            let dv = self.cfg.max_wheel_accel_rad_s2 * (now_ns.saturating_sub(at) as f64 / 1e9);
+            v = v.clamp(prev - dv, prev + dv);
+        }
+        self.sent = Some((v, now_ns));
+        self.axis.velocity(self.cfg.motor_turns_s(v))
+    }
 }
 
 /// The bridge core.
@@ -95,18 +158,13 @@ pub struct Bridge {
     cfg: BridgeConfig,
     wheels: [Wheel; 2],
     id: SenderId,
-    mode: Mode,
+    state: State,
     ever_ready: bool,
-    estop: bool,
-    controller: Option<SenderId>,
-    last_fresh_ns: Option<u64>,
-    armed_at_ns: u64,
-    next_hold_ns: u64,
-    retry_start_ns: u64,
     start_retries: u32,
-    pose: Vector3<f64>,
-    odom_wheels: WheelSpeeds,
+    controller: Option<SenderId>,
+    odometry: Odometry,
     state_seq: u64,
+    /// (seq, publication time) of the latest states.
     published: VecDeque<(u64, u64)>,
     status_seq: u64,
     next_status_ns: u64,
@@ -116,24 +174,18 @@ pub struct Bridge {
 impl Bridge {
     /// `right` and `left` are the two axes' drivers (any [`MotorDriver`]).
     pub fn new(cfg: BridgeConfig, right: Box<dyn MotorDriver>, left: Box<dyn MotorDriver>, id: SenderId) -> Self {
-        let wheel = |cfg: &WheelConfig, axis| Wheel { cfg: cfg.clone(), axis, sent: None, used: None };
+        let wheel = |cfg: &WheelConfig, axis| Wheel { cfg: cfg.clone(), axis, sent: None };
         Self {
             wheels: [wheel(&cfg.right, right), wheel(&cfg.left, left)],
-            pose: cfg.start.to_vector(),
+            odometry: Odometry::new(cfg.geometry, cfg.start),
             cfg,
             id,
-            mode: Mode::Starting,
+            state: State::Starting,
             ever_ready: false,
-            estop: false,
-            controller: None,
-            last_fresh_ns: None,
-            armed_at_ns: 0,
-            next_hold_ns: 0,
-            retry_start_ns: 0,
             start_retries: 0,
-            odom_wheels: WheelSpeeds::ZERO,
+            controller: None,
             state_seq: 0,
-            published: VecDeque::with_capacity(256),
+            published: VecDeque::with_capacity(PUBLISHED_KEPT),
             status_seq: 0,
             next_status_ns: 0,
             counters: Counters::default(),
@@ -141,7 +193,11 @@ impl Bridge {
     }
 
     pub fn mode(&self) -> Mode {
-        self.mode
+        self.state.mode()
+    }
+
+    pub fn state(&self) -> State {
+        self.state
     }
 
     pub fn counters(&self) -> Counters {
@@ -155,7 +211,7 @@ impl Bridge {
 
     /// The start-up sequence of both axes.
     pub fn start(&mut self, now_ns: u64) -> Outputs {
-        self.mode = Mode::Starting;
+        self.state = State::Starting;
         let mut out = Outputs::default();
         for w in &mut self.wheels {
             w.sent = None;
@@ -164,17 +220,19 @@ impl Bridge {
         out
     }
 
-    fn stop_all(&mut self, why: StopReason, out: &mut Outputs) {
-        self.mode = Mode::Stopped(why);
+    fn stop_all(&mut self, state: State, out: &mut Outputs) {
+        let estop = state == State::EStopped;
+        self.state = state;
         for w in &mut self.wheels {
             w.sent = None;
-            out.frames.extend(if why == StopReason::EStop { w.axis.estop() } else { w.axis.stop() });
+            out.frames.extend(if estop { w.axis.estop() } else { w.axis.stop() });
         }
     }
 
-    /// A wheel command from Zenoh.
-    pub fn handle_command(&mut self, cmd: &WheelCommand, now_ns: u64) -> Outputs {
-        let mut out = Outputs::default();
+    /// Whether `cmd` may drive: from the expected controller, finite, and answering a
+    /// state published no longer than `max_command_age` ago (counted otherwise). Its
+    /// age if so.
+    fn admit(&mut self, cmd: &WheelCommand, now_ns: u64) -> Option<u64> {
         let sender = cmd.header.sender;
         let expected = match (self.cfg.controller_instance, self.controller) {
             _ if sender.role != Role::Controller => false,
@@ -184,38 +242,40 @@ impl Bridge {
         };
         if !expected {
             self.counters.foreign += 1;
-            return out;
+            return None;
         }
         if !cmd.wheels.is_finite() {
             self.counters.non_finite += 1;
-            return out;
+            return None;
         }
         let published = self.published.iter().find(|(seq, _)| *seq == cmd.state_seq).map(|&(_, t)| t);
-        if published.is_none_or(|t| now_ns.saturating_sub(t) > self.cfg.max_command_age_ns) {
-            self.counters.stale += 1;
-            return out;
+        match published {
+            Some(t) if now_ns.saturating_sub(t) <= self.cfg.max_command_age_ns => {
+                self.controller.get_or_insert(sender);
+                Some(now_ns - t.min(now_ns))
+            }
+            _ => {
+                self.counters.stale += 1;
+                None
+            }
         }
-        self.controller.get_or_insert(sender);
-        self.last_fresh_ns = Some(now_ns);
-        out.command_age_ns = published.map(|t| now_ns - t);
-        match self.mode {
-            Mode::Driving => {
+    }
+
+    /// A wheel command from Zenoh.
+    pub fn handle_command(&mut self, cmd: &WheelCommand, now_ns: u64) -> Outputs {
+        let mut out = Outputs::default();
+        let Some(age_ns) = self.admit(cmd, now_ns) else { return out };
+        out.command_age_ns = Some(age_ns);
+        match self.state {
+            State::Armed { .. } | State::Driving { .. } => {
+                self.state = State::Driving { last_fresh_ns: now_ns };
                 let targets = [cmd.wheels.right_rad_s, cmd.wheels.left_rad_s];
                 for (w, target) in self.wheels.iter_mut().zip(targets) {
-                    let mut v = target.clamp(-w.cfg.max_wheel_speed_rad_s, w.cfg.max_wheel_speed_rad_s);
-                    if let Some((prev, at)) = w.sent {
-                        let dv = w.cfg.max_wheel_accel_rad_s2 * (now_ns.saturating_sub(at) as f64 / 1e9);
-                        v = v.clamp(prev - dv, prev + dv);
-                    }
-                    out.frames.extend(w.axis.velocity(w.cfg.motor_turns_s(v)));
-                    w.sent = Some((v, now_ns));
+                    out.frames.extend(w.drive(target, now_ns));
                 }
                 self.counters.applied += 1;
             }
-            // A fresh command after a stop: restart once every drive is healthy again.
-            Mode::Stopped(StopReason::CommandTimeout | StopReason::Fault)
-                if self.wheels.iter().all(|w| w.axis.healthy(now_ns)) =>
-            {
+            s if s.restartable() && self.wheels.iter().all(|w| w.axis.healthy(now_ns)) => {
                 out.frames = self.start(now_ns).frames;
             }
             _ => {}
@@ -229,17 +289,13 @@ impl Bridge {
     pub fn handle_estop(&mut self, engaged: bool, now_ns: u64) -> Outputs {
         let mut out = Outputs::default();
         if engaged {
-            if !self.estop {
-                self.estop = true;
-                self.stop_all(StopReason::EStop, &mut out);
+            if self.state != State::EStopped {
+                self.stop_all(State::EStopped, &mut out);
             }
-        } else {
-            self.estop = false;
-            if matches!(self.mode, Mode::Stopped(_)) {
-                self.mode = Mode::Stopped(StopReason::Fault);
-                for w in &mut self.wheels {
-                    out.frames.extend(w.axis.clear_errors());
-                }
+        } else if self.state == State::EStopped || self.state.restartable() {
+            self.state = State::Released;
+            for w in &mut self.wheels {
+                out.frames.extend(w.axis.clear_errors());
             }
         }
         out.status = Some(self.status(now_ns));
@@ -249,7 +305,7 @@ impl Bridge {
     /// Stops every wheel (zero, then idle), e.g. when the bridge shuts down.
     pub fn stop_now(&mut self) -> Outputs {
         let mut out = Outputs::default();
-        self.stop_all(StopReason::CommandTimeout, &mut out);
+        self.stop_all(State::TimedOut, &mut out);
         out
     }
 
@@ -258,7 +314,8 @@ impl Bridge {
         self.counters.bus_errors += 1;
     }
 
-    /// A frame from the bus.
+    /// A frame from the bus. A new pair of encoder estimates advances the odometry and,
+    /// once the axes were ready, is published as a robot state.
     pub fn handle_frame(&mut self, frame: &Frame, now_ns: u64) -> Outputs {
         let mut out = Outputs::default();
         let mut encoder = false;
@@ -275,47 +332,19 @@ impl Bridge {
         out
     }
 
-    /// Odometry: when both axes delivered a new estimate, integrate model (2) over the
-    /// wheel angles turned since the previous pair (from the encoder *positions*).
-    /// Over an interval of constant wheel speeds the pose change depends only on the
-    /// angles turned, not on how long it took: model (2) is linear in the wheel speeds,
-    /// so RK4 over a unit interval with the angle increments as "speeds" is RK4 over
-    /// the true interval with the true speeds. The arrival times of the frames, which
-    /// carry bus and scheduling jitter, do not enter; and the positions see a set-point
-    /// change inside the interval, which the velocity estimate at either end does not.
     fn odometry(&mut self, now_ns: u64) -> Option<RobotState> {
         let samples = [self.wheels[0].axis.encoder()?, self.wheels[1].axis.encoder()?];
-        if self.wheels.iter().zip(&samples).any(|(w, s)| w.used.is_some_and(|u| u.count == s.count)) {
-            return None;
-        }
-        let mut turned_rad = [0.0; 2];
-        let mut have_interval = true;
-        for (i, (w, s)) in self.wheels.iter_mut().zip(&samples).enumerate() {
-            match w.used {
-                Some(prev) => turned_rad[i] = w.cfg.wheel_rad(s.pos_turns - prev.pos_turns),
-                None => have_interval = false,
-            }
-            w.used = Some(*s);
-        }
-        if have_interval {
-            let g = self.cfg.geometry;
-            let per_unit = WheelSpeeds { right_rad_s: turned_rad[0], left_rad_s: turned_rad[1] };
-            self.pose = rk4_step(&self.pose, 0.0, 1.0, |_, p| g.pose_rate_from_wheels(p, per_unit));
-        }
-        self.odom_wheels = WheelSpeeds {
-            right_rad_s: self.wheels[0].cfg.wheel_rad_s(samples[0].vel_turns_s),
-            left_rad_s: self.wheels[1].cfg.wheel_rad_s(samples[1].vel_turns_s),
-        };
-        if !self.ever_ready {
+        let advanced = self.odometry.update([&self.wheels[0].cfg, &self.wheels[1].cfg], samples);
+        if !advanced || !self.ever_ready {
             return None;
         }
         let header = Header { seq: self.state_seq, stamp_ns: now_ns, clock: ClockKind::Monotonic, sender: self.id };
         self.state_seq += 1;
-        if self.published.len() == self.published.capacity() {
+        if self.published.len() == PUBLISHED_KEPT {
             self.published.pop_front();
         }
         self.published.push_back((header.seq, now_ns));
-        Some(RobotState { header, pose: Pose::from_vector(self.pose).into(), wheels: self.odom_wheels.into() })
+        Some(RobotState { header, pose: self.odometry.pose().into(), wheels: self.odometry.wheel_speeds().into() })
     }
 
     /// Lets time pass: start-up completion, heartbeat loss, drive faults, the command
@@ -325,52 +354,8 @@ impl Bridge {
         for w in &mut self.wheels {
             w.axis.handle_timeout(now_ns);
         }
-        let faulted = self.wheels.iter().any(|w| w.axis.phase() == AxisPhase::Fault);
-        match self.mode {
-            _ if faulted && !matches!(self.mode, Mode::Stopped(StopReason::Fault | StopReason::EStop)) => {
-                self.stop_all(StopReason::Fault, &mut out);
-                self.retry_start_ns = now_ns + START_RETRY_NS;
-                out.status = Some(self.status(now_ns));
-            }
-            Mode::Stopped(StopReason::Fault)
-                if !self.ever_ready
-                    && !self.estop
-                    && self.start_retries < START_RETRIES
-                    && now_ns >= self.retry_start_ns
-                    && self.wheels.iter().all(|w| w.axis.heard(now_ns)) =>
-            {
-                self.start_retries += 1;
-                out.frames = self.start(now_ns).frames;
-                out.status = Some(self.status(now_ns));
-            }
-            Mode::Starting if self.wheels.iter().all(|w| w.axis.phase() == AxisPhase::Ready) => {
-                self.mode = Mode::Driving;
-                self.ever_ready = true;
-                // Armed: holding zero in closed loop until the first fresh command (at
-                // most the start-up timeout); the command timeout runs from then on.
-                self.armed_at_ns = now_ns;
-                self.last_fresh_ns = None;
-                out.status = Some(self.status(now_ns));
-            }
-            Mode::Driving
-                if match self.last_fresh_ns {
-                    Some(t) => now_ns.saturating_sub(t) > self.cfg.cmd_timeout_ns,
-                    None => now_ns.saturating_sub(self.armed_at_ns) > self.cfg.startup_timeout_ns,
-                } =>
-            {
-                self.counters.timeouts += 1;
-                self.stop_all(StopReason::CommandTimeout, &mut out);
-                out.status = Some(self.status(now_ns));
-            }
-            // Armed and no controller heard yet: hold zero, keeping the drives' own
-            // watchdogs fed (there is no controller whose death this could hide).
-            Mode::Driving if self.last_fresh_ns.is_none() && now_ns >= self.next_hold_ns => {
-                self.next_hold_ns = now_ns + HOLD_PERIOD_NS;
-                for w in &mut self.wheels {
-                    out.frames.extend(w.axis.velocity(0.0));
-                }
-            }
-            _ => {}
+        if self.transition(now_ns, &mut out) {
+            out.status = Some(self.status(now_ns));
         }
         if out.status.is_none() && now_ns >= self.next_status_ns {
             out.status = Some(self.status(now_ns));
@@ -381,18 +366,101 @@ impl Bridge {
         out
     }
 
+    /// The state change time and the axes call for, if any (true if the state changed).
+    fn transition(&mut self, now_ns: u64, out: &mut Outputs) -> bool {
+        let faulted = self.wheels.iter().any(|w| w.axis.phase() == AxisPhase::Fault);
+        match self.state {
+            State::Faulted { .. } | State::EStopped | State::Released => {}
+            _ if faulted => {
+                self.stop_all(State::Faulted { retry_at_ns: now_ns + START_RETRY_NS }, out);
+                return true;
+            }
+            _ => {}
+        }
+        match self.state {
+            State::Faulted { retry_at_ns } if self.may_retry_start(retry_at_ns, now_ns) => {
+                self.start_retries += 1;
+                out.frames = self.start(now_ns).frames;
+                true
+            }
+            State::Starting if self.wheels.iter().all(|w| w.axis.phase() == AxisPhase::Ready) => {
+                self.ever_ready = true;
+                // Armed: holding zero in closed loop until the first fresh command (at
+                // most the start-up timeout); the command timeout runs from then on.
+                self.state = State::Armed { since_ns: now_ns, next_hold_ns: 0 };
+                true
+            }
+            State::Armed { since_ns, .. } | State::Driving { last_fresh_ns: since_ns }
+                if now_ns.saturating_sub(since_ns) > self.timeout_ns() =>
+            {
+                self.counters.timeouts += 1;
+                self.stop_all(State::TimedOut, out);
+                true
+            }
+            // Armed and no controller heard yet: hold zero, keeping the drives' own
+            // watchdogs fed (there is no controller whose death this could hide).
+            State::Armed { since_ns, next_hold_ns } if now_ns >= next_hold_ns => {
+                self.state = State::Armed { since_ns, next_hold_ns: now_ns + HOLD_PERIOD_NS };
+                for w in &mut self.wheels {
+                    out.frames.extend(w.axis.velocity(0.0));
+                }
+                false
+            }
+            _ => false,
+        }
+    }
+
+    /// A start-up that faulted before the bridge was ever ready is retried, a few
+    /// times, once every drive is heard again.
+    fn may_retry_start(&self, retry_at_ns: u64, now_ns: u64) -> bool {
+        !self.ever_ready
+            && self.start_retries < START_RETRIES
+            && now_ns >= retry_at_ns
+            && self.wheels.iter().all(|w| w.axis.heard(now_ns))
+    }
+
+    /// The command timeout of the current state: the start-up timeout while armed.
+    fn timeout_ns(&self) -> u64 {
+        match self.state {
+            State::Armed { .. } => self.cfg.startup_timeout_ns,
+            _ => self.cfg.cmd_timeout_ns,
+        }
+    }
+
+    /// The earliest time from `now_ns` on that [`Bridge::poll`] has something to do
+    /// (a status, a held zero, a timeout, a start-up retry, an axis' heartbeat or
+    /// start-up deadline); the binary sleeps until then. Inputs (frames, commands,
+    /// e-stops) can change it: poll after each, then ask again.
+    pub fn poll_timeout(&self, now_ns: u64) -> u64 {
+        let state_due = match self.state {
+            State::Armed { since_ns, next_hold_ns } => Some(next_hold_ns.min(since_ns + self.timeout_ns() + 1)),
+            State::Driving { last_fresh_ns } => Some(last_fresh_ns + self.timeout_ns() + 1),
+            // Due once every drive is heard: until then a heartbeat frame brings it.
+            State::Faulted { retry_at_ns }
+                if !self.ever_ready
+                    && self.start_retries < START_RETRIES
+                    && (now_ns < retry_at_ns || self.wheels.iter().all(|w| w.axis.heard(now_ns))) =>
+            {
+                Some(retry_at_ns)
+            }
+            _ => None,
+        };
+        let axes = self.wheels.iter().filter_map(|w| w.axis.poll_timeout());
+        axes.chain(state_due).fold(self.next_status_ns, u64::min)
+    }
+
     /// The current drive status.
     pub fn status(&mut self, now_ns: u64) -> DriveStatus {
         let header = Header { seq: self.status_seq, stamp_ns: now_ns, clock: ClockKind::Monotonic, sender: self.id };
         self.status_seq += 1;
-        let speed = |i: usize| if i == 0 { self.odom_wheels.right_rad_s } else { self.odom_wheels.left_rad_s };
+        let speeds = self.odometry.wheel_speeds();
         let c = self.counters;
         DriveStatus {
             header,
-            right: self.wheels[0].axis.status(now_ns, speed(0)),
-            left: self.wheels[1].axis.status(now_ns, speed(1)),
-            driving: self.mode == Mode::Driving,
-            estop_engaged: self.estop,
+            right: self.wheels[0].axis.status(now_ns, speeds.right_rad_s),
+            left: self.wheels[1].axis.status(now_ns, speeds.left_rad_s),
+            driving: self.mode() == Mode::Driving,
+            estop_engaged: self.state == State::EStopped,
             commands_applied: c.applied,
             commands_stale: c.stale,
             commands_non_finite: c.non_finite,

@@ -48,6 +48,8 @@ pub trait MotorDriver: Send {
     fn handle_frame(&mut self, frame: &Frame, now_ns: u64) -> FrameOutcome;
     /// Lets time pass: heartbeat loss and start-up timeout are detected here.
     fn handle_timeout(&mut self, now_ns: u64);
+    /// When [`MotorDriver::handle_timeout`] may next change something, if ever.
+    fn poll_timeout(&self) -> Option<u64>;
     fn phase(&self) -> AxisPhase;
     /// True while the drive is heard: its last heartbeat is no older than three periods.
     fn heard(&self, now_ns: u64) -> bool;
@@ -196,6 +198,16 @@ impl MotorDriver for OdriveAxis {
             }
             AxisPhase::Ready | AxisPhase::Idle if !heard => self.fault(AxisFault::HeartbeatLost),
             _ => {}
+        }
+    }
+
+    fn poll_timeout(&self) -> Option<u64> {
+        match self.phase {
+            AxisPhase::Starting => Some(self.started_at_ns + self.timing.startup_timeout_ns + 1),
+            AxisPhase::Ready | AxisPhase::Idle => {
+                Some(self.last_heartbeat_ns.map_or(0, |t| t + 3 * self.timing.heartbeat_period_ns + 1))
+            }
+            _ => None,
         }
     }
 

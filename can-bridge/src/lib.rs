@@ -7,8 +7,10 @@
 //! ([`bridge::Bridge::handle_frame`]), every wheel command
 //! ([`bridge::Bridge::handle_command`]), e-stops, and regular
 //! [`bridge::Bridge::poll`]s; send the frames and publish the states and statuses it
-//! returns. [`odrive`] holds the CANSimple codec, [`virtual_drive`] the emulated
-//! ODrive axis of the `virtual-drive` binary, and [`lockstep_drive`] the same axes
+//! returns, and sleep until [`bridge::Bridge::poll_timeout`]. [`odometry`] turns the
+//! encoder estimates into the pose, [`odrive`] holds the CANSimple codec,
+//! [`virtual_drive`] the emulated ODrive axis of the `virtual-drive` binary
+//! ([`fault_schedule`] its scheduled faults), and [`lockstep_drive`] the same axes
 //! stepping in lockstep (`virtual-drive --lockstep-period-s`).
 //!
 //! The library does no I/O and depends on no runtime, transport or socket crate: the
@@ -18,8 +20,10 @@
 pub mod bridge;
 pub mod config;
 pub mod driver;
+pub mod fault_schedule;
 pub mod frame;
 pub mod lockstep_drive;
+pub mod odometry;
 pub mod odrive;
 pub mod virtual_drive;
 

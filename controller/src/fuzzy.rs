@@ -139,6 +139,8 @@ pub struct Mamdani {
     firing: Vec<f64>,
     cuts: Vec<f64>,
     crossings: Vec<(usize, f64)>,
+    /// One crisp value per output, for [`Mamdani::evaluate_in_place`].
+    crisp: Vec<f64>,
 }
 
 /// Result of one evaluation.
@@ -260,6 +262,7 @@ impl TryFrom<&FuzzyConfig> for Mamdani {
             .collect::<Vec<_>>();
         let max_sets = outputs.iter().map(|o| o.set_mf.len()).max().unwrap_or(0);
         let n_rules = rules.len();
+        let n_outputs = outputs.len();
         c.finish(Mamdani {
             inputs,
             outputs,
@@ -267,6 +270,7 @@ impl TryFrom<&FuzzyConfig> for Mamdani {
             firing: vec![0.0; n_rules],
             cuts: vec![0.0; max_sets],
             crossings: Vec::with_capacity(4 * max_sets),
+            crisp: vec![0.0; n_outputs],
         })
     }
 }
@@ -321,6 +325,17 @@ impl Mamdani {
             *crisp = centroid_of_cuts(&output.xs, &output.set_mf, cuts, &mut self.crossings);
         }
         Evaluation { input_clamped }
+    }
+}
+
+impl Mamdani {
+    /// Like [`Mamdani::evaluate`], into the system's own buffer: any number of
+    /// outputs, no allocation. The crisp outputs in declaration order.
+    pub fn evaluate_in_place(&mut self, inputs: &[f64]) -> (Evaluation, &[f64]) {
+        let mut crisp = std::mem::take(&mut self.crisp);
+        let e = self.evaluate(inputs, &mut crisp);
+        self.crisp = crisp;
+        (e, &self.crisp)
     }
 }
 

@@ -75,14 +75,13 @@ impl GainSchedule {
         match self {
             GainSchedule::Fixed(g) => (*g, false),
             GainSchedule::Fuzzy { s1: f1, s2: f2, outputs } => {
-                let mut out1 = [0.0; 8];
-                let mut out2 = [0.0; 8];
-                let n1 = f1.output_names().count();
-                let n2 = f2.output_names().count();
-                let e1 = f1.evaluate(&[s1.abs()], &mut out1[..n1]);
-                let e2 = f2.evaluate(&[s2.abs()], &mut out2[..n2]);
+                // The output indices were looked up by name when the systems loaded.
                 let [a, b] = *outputs;
-                (Gains { k11: out1[a], k12: out1[b], k21: out2[a], k22: out2[b] }, e1.input_clamped || e2.input_clamped)
+                let (e1, out1) = f1.evaluate_in_place(&[s1.abs()]);
+                let (k11, k12) = (out1[a], out1[b]);
+                let (e2, out2) = f2.evaluate_in_place(&[s2.abs()]);
+                let (k21, k22) = (out2[a], out2[b]);
+                (Gains { k11, k12, k21, k22 }, e1.input_clamped || e2.input_clamped)
             }
         }
     }
@@ -274,6 +273,43 @@ impl Law {
         match self {
             Law::Smc { smc, .. } => smc.step(pose, r, dt_s),
             Law::Kanayama(k) => k.step(pose, r),
+        }
+    }
+}
+
+#[cfg(test)]
+mod gain_schedule_tests {
+    use super::*;
+    use crate::config::fuzzy_from_text;
+    use std::path::Path;
+
+    fn table1() -> String {
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/fuzzy/table1.toml")).unwrap()
+    }
+
+    /// Table 1's k1 block, repeated as outputs k1..k9 (each the same system).
+    fn nine_outputs() -> String {
+        let text = table1();
+        let start = text.find("[[output]]").unwrap();
+        let end = text[start + 1..].find("[[output]]").unwrap() + start + 1;
+        let (head, k1, rules) = (&text[..start], &text[start..end], &text[text.find("[[rule]]").unwrap()..]);
+        let outputs: String = (1..=9).map(|i| k1.replace("name = \"k1\"", &format!("name = \"k{i}\""))).collect();
+        // Each rule concludes k8 and k9 as Table 1 concludes k1 and k2.
+        format!("{head}{outputs}{}", rules.replace("\"k1\"", "\"k8\"").replace("\"k2\"", "\"k9\""))
+    }
+
+    #[test]
+    fn a_fuzzy_system_with_nine_outputs_schedules_the_gains_of_its_named_outputs() {
+        let nine = fuzzy_from_text(Path::new("nine.toml"), &nine_outputs()).unwrap();
+        assert_eq!(nine.output_names().count(), 9);
+        let (a, b) = (nine.output_index("k8").unwrap(), nine.output_index("k9").unwrap());
+        let two = fuzzy_from_text(Path::new("table1.toml"), &table1()).unwrap();
+        let mut wide = GainSchedule::Fuzzy { s1: Box::new(nine.clone()), s2: Box::new(nine), outputs: [a, b] };
+        let mut paper = GainSchedule::Fuzzy { s1: Box::new(two.clone()), s2: Box::new(two), outputs: [0, 1] };
+        for (s1, s2) in [(0.0, 0.0), (0.37, -1.2), (-2.5, 3.9), (7.0, 0.1)] {
+            let (g, clamped) = wide.gains(s1, s2);
+            assert_eq!((g, clamped), paper.gains(s1, s2), "at s = ({s1}, {s2})");
+            assert!(g.k11 > 0.0 && g.k22 > 0.0, "{g:?}");
         }
     }
 }

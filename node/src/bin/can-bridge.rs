@@ -15,6 +15,9 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
 
+/// After a failed CAN read, the next is tried this much later.
+const READ_ERROR_BACKOFF: Duration = Duration::from_millis(10);
+
 /// Bridge between the rig's Zenoh protocol and ODrive axes on SocketCAN.
 #[derive(Debug, Parser)]
 #[command(version)]
@@ -140,31 +143,41 @@ async fn main() -> anyhow::Result<()> {
     io.emit(&mut bridge, out).await?;
     tracing::info!(config = %args.config.display(), state = %keys.state(), "can-bridge started; waiting for both axes in closed loop");
 
-    let mut ticker = tokio::time::interval(Duration::from_millis(5));
-    ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let shutdown = shutdown_signal();
     tokio::pin!(shutdown);
     let mut last_mode = bridge.mode();
     loop {
+        // Sleep until the core has something to do, or an input comes.
+        let due = bridge.poll_timeout(monotonic_ns());
+        let wait = Duration::from_nanos(due.saturating_sub(monotonic_ns()));
         let out = tokio::select! {
             _ = &mut shutdown => break,
             f = rx.recv() => match f {
-                Some(Ok(CanFrame::Error(e))) => { bridge.count_bus_error(); tracing::debug!(?e, "CAN error frame"); Outputs::default() }
-                Some(Ok(f)) => match from_socketcan(&f) { Some(f) => { tracing::trace!(id = f.id, data = ?f.payload(), "rx"); bridge.handle_frame(&f, monotonic_ns()) } None => Outputs::default() },
-                Some(Err(e)) => { bridge.count_bus_error(); tracing::warn!(error = %e, "CAN read failed"); tokio::time::sleep(Duration::from_millis(10)).await; Outputs::default() }
+                Some(f) => on_frame(&mut bridge, f).await,
                 None => break,
             },
-            c = commands.recv() => match c { Some(c) => bridge.handle_command(&c, monotonic_ns()), None => break },
-            e = estops.recv() => match e { Some(e) => { tracing::warn!(engaged = e.engaged, "e-stop"); bridge.handle_estop(e.engaged, monotonic_ns()) } None => break },
-            _ = ticker.tick() => bridge.poll(monotonic_ns()),
+            c = commands.recv() => match c {
+                Some(c) => bridge.handle_command(&c, monotonic_ns()),
+                None => break,
+            },
+            e = estops.recv() => match e {
+                Some(e) => {
+                    tracing::warn!(engaged = e.engaged, "e-stop");
+                    bridge.handle_estop(e.engaged, monotonic_ns())
+                }
+                None => break,
+            },
+            _ = tokio::time::sleep(wait) => Outputs::default(),
         };
         if let Some(age) = out.command_age_ns {
             tracing::debug!(age_us = age / 1000, "command applied");
         }
         io.emit(&mut bridge, out).await?;
+        let out = bridge.poll(monotonic_ns());
+        io.emit(&mut bridge, out).await?;
         if bridge.mode() != last_mode {
             let [right, left] = bridge.axis_faults(monotonic_ns());
-            tracing::info!(from = ?last_mode, to = ?bridge.mode(), ?right, ?left, "bridge mode");
+            tracing::info!(from = ?last_mode, to = ?bridge.mode(), state = ?bridge.state(), ?right, ?left, "bridge mode");
             last_mode = bridge.mode();
         }
     }
@@ -185,4 +198,28 @@ async fn main() -> anyhow::Result<()> {
     );
     session.close().await.map_err(|e| anyhow!("closing session: {e}"))?;
     Ok(())
+}
+
+/// A frame (or a read error) from one of the interfaces.
+async fn on_frame(bridge: &mut Bridge, f: Result<CanFrame, String>) -> Outputs {
+    match f {
+        Ok(CanFrame::Error(e)) => {
+            bridge.count_bus_error();
+            tracing::debug!(?e, "CAN error frame");
+            Outputs::default()
+        }
+        Ok(f) => match from_socketcan(&f) {
+            Some(f) => {
+                tracing::trace!(id = f.id, data = ?f.payload(), "rx");
+                bridge.handle_frame(&f, monotonic_ns())
+            }
+            None => Outputs::default(),
+        },
+        Err(e) => {
+            bridge.count_bus_error();
+            tracing::warn!(error = %e, "CAN read failed");
+            tokio::time::sleep(READ_ERROR_BACKOFF).await;
+            Outputs::default()
+        }
+    }
 }

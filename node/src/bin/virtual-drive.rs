@@ -4,13 +4,18 @@
 //! set-points (`can_bridge::lockstep_drive`), for deterministic runs.
 
 use anyhow::{bail, Context};
+use can_bridge::fault_schedule::{FaultEvent, FaultSchedule, ScheduledFault};
 use can_bridge::lockstep_drive::{LockstepDrives, LockstepParams};
-use can_bridge::virtual_drive::{Fault, VirtualAxis, VirtualAxisParams};
+use can_bridge::virtual_drive::{VirtualAxis, VirtualAxisParams};
+use can_bridge::Frame;
 use clap::Parser;
 use rig_node::can::{from_socketcan, to_socketcan};
 use rig_node::{monotonic_ns, shutdown_signal};
 use socketcan::tokio::CanSocket;
 use std::time::Duration;
+
+/// The free-running axes' time step.
+const TICK: Duration = Duration::from_millis(1);
 
 /// Emulated ODrive axes (CANSimple) on a CAN interface.
 #[derive(Debug, Parser)]
@@ -49,45 +54,15 @@ struct Args {
     retransmit_ms: u64,
 }
 
-#[derive(Debug, Clone, Copy)]
-struct Scheduled {
-    node: u8,
-    fault: Fault,
-    at_s: f64,
-    for_s: Option<f64>,
-    done: bool,
-    cleared: bool,
-}
-
-fn parse_fault(s: &str) -> anyhow::Result<Scheduled> {
-    let err = || format!("--fault {s:?}: expected KIND:NODE@T[+D], e.g. heartbeat-stop:1@1.5+0.5");
-    let (kind, rest) = s.split_once(':').with_context(err)?;
-    let (node, when) = rest.split_once('@').with_context(err)?;
-    let (at, dur) = match when.split_once('+') {
-        Some((a, d)) => (a, Some(d.parse::<f64>().with_context(err)?)),
-        None => (when, None),
-    };
-    let fault = match kind {
-        "axis-error" => Fault::AxisError(0x40),
-        "heartbeat-stop" => Fault::HeartbeatStop,
-        "drop-frames" => Fault::DropFrames,
-        _ => bail!("{}: unknown kind {kind:?} (axis-error, heartbeat-stop, drop-frames)", err()),
-    };
-    Ok(Scheduled {
-        node: node.parse().with_context(err)?,
-        fault,
-        at_s: at.parse().with_context(err)?,
-        for_s: dur,
-        done: false,
-        cleared: false,
-    })
-}
-
 #[tokio::main]
 async fn main() -> anyhow::Result<()> {
     rig_node::init_tracing();
     let args = Args::parse();
-    let mut faults = args.fault.iter().map(|f| parse_fault(f)).collect::<anyhow::Result<Vec<_>>>()?;
+    let faults = args
+        .fault
+        .iter()
+        .map(|f| f.parse::<ScheduledFault>().map_err(|e| anyhow::anyhow!("--fault {e}")))
+        .collect::<anyhow::Result<Vec<_>>>()?;
     let ns = |s: f64| (s * 1e9) as u64;
     let p = VirtualAxisParams {
         heartbeat_period_ns: ns(args.heartbeat_period_s),
@@ -104,59 +79,59 @@ async fn main() -> anyhow::Result<()> {
         let lp = LockstepParams { period_ns: ns(period_s), retransmit_ns: args.retransmit_ms * 1_000_000 };
         return lockstep(socket, LockstepDrives::new(&args.nodes, p, lp), &args).await;
     }
-    let mut axes: Vec<VirtualAxis> = args.nodes.iter().map(|&n| VirtualAxis::new(n, p)).collect();
-    let mut closed_since: Vec<Option<u64>> = vec![None; axes.len()];
-    tracing::info!(can = %args.can, nodes = ?args.nodes, faults = faults.len(), "virtual drives up");
-    let mut ticker = tokio::time::interval(Duration::from_millis(1));
+    let axes: Vec<VirtualAxis> = args.nodes.iter().map(|&n| VirtualAxis::new(n, p)).collect();
+    let schedule = FaultSchedule::new(&faults, axes.len());
+    tracing::info!(can = %args.can, nodes = ?args.nodes, faults = schedule.len(), "virtual drives up");
+    free_running(socket, axes, schedule).await
+}
+
+/// The free-running loop: frames in, and every millisecond the axes' own frames
+/// (heartbeats, encoder estimates) and the scheduled faults.
+async fn free_running(
+    socket: CanSocket,
+    mut axes: Vec<VirtualAxis>,
+    mut schedule: FaultSchedule,
+) -> anyhow::Result<()> {
+    let mut ticker = tokio::time::interval(TICK);
     ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let shutdown = shutdown_signal();
     tokio::pin!(shutdown);
     loop {
-        let mut out = Vec::new();
-        tokio::select! {
+        let out = tokio::select! {
             _ = &mut shutdown => break,
-            f = socket.read_frame() => {
-                let f = f.context("reading CAN")?;
-                if let Some(f) = from_socketcan(&f) {
-                    let now = monotonic_ns();
-                    for a in &mut axes {
-                        out.extend(a.handle_frame(&f, now));
-                    }
-                }
-            }
-            _ = ticker.tick() => {
-                let now = monotonic_ns();
-                for (i, a) in axes.iter_mut().enumerate() {
-                    if a.is_closed_loop() && closed_since[i].is_none() {
-                        closed_since[i] = Some(now);
-                    }
-                    for s in faults.iter_mut().filter(|s| s.node == args.nodes[i]) {
-                        let Some(t0) = closed_since[i] else { continue };
-                        let t = now.saturating_sub(t0) as f64 / 1e9;
-                        if !s.done && t >= s.at_s {
-                            tracing::warn!(node = s.node, fault = ?s.fault, "injecting fault");
-                            a.inject(s.fault);
-                            s.done = true;
-                        }
-                        if let (false, Some(d)) = (s.cleared, s.for_s) {
-                            if s.done && t >= s.at_s + d {
-                                tracing::warn!(node = s.node, "fault over");
-                                a.clear_fault();
-                                s.cleared = true;
-                            }
-                        }
-                    }
-                    out.extend(a.poll(now));
-                }
-            }
-        }
-        for f in &out {
-            if let Err(e) = socket.write_frame(to_socketcan(f)).await {
-                tracing::warn!(error = %e, "CAN write failed");
-            }
-        }
+            f = socket.read_frame() => received(&mut axes, &f.context("reading CAN")?),
+            _ = ticker.tick() => tick(&mut axes, &mut schedule),
+        };
+        write_all(&socket, &out).await;
     }
     Ok(())
+}
+
+/// Every axis' answer to a received frame.
+fn received(axes: &mut [VirtualAxis], f: &socketcan::CanFrame) -> Vec<Frame> {
+    let Some(f) = from_socketcan(f) else { return Vec::new() };
+    let now = monotonic_ns();
+    axes.iter_mut().flat_map(|a| a.handle_frame(&f, now)).collect()
+}
+
+/// Time passing: scheduled faults, then the axes' own frames.
+fn tick(axes: &mut [VirtualAxis], schedule: &mut FaultSchedule) -> Vec<Frame> {
+    let now = monotonic_ns();
+    for event in schedule.apply(axes, now) {
+        match event {
+            FaultEvent::Injected { node, fault } => tracing::warn!(node, ?fault, "injecting fault"),
+            FaultEvent::Over { node } => tracing::warn!(node, "fault over"),
+        }
+    }
+    axes.iter_mut().flat_map(|a| a.poll(now)).collect()
+}
+
+async fn write_all(socket: &CanSocket, frames: &[Frame]) {
+    for f in frames {
+        if let Err(e) = socket.write_frame(to_socketcan(f)).await {
+            tracing::warn!(error = %e, "CAN write failed");
+        }
+    }
 }
 
 /// The lockstep loop: frames in, frames out, and a sleep until the next heartbeat or
@@ -189,11 +164,7 @@ async fn lockstep(socket: CanSocket, mut drives: LockstepDrives, args: &Args) ->
             retransmits = drives.stats().retransmits;
             tracing::info!(step = drives.stats().steps, retransmits, "estimates sent again: no answer in time");
         }
-        for f in &out {
-            if let Err(e) = socket.write_frame(to_socketcan(f)).await {
-                tracing::warn!(error = %e, "CAN write failed");
-            }
-        }
+        write_all(&socket, &out).await;
     }
     let s = drives.stats();
     tracing::info!(steps = s.steps, idle_sets = s.idle_sets, retransmits = s.retransmits, "virtual drives stopped");
