@@ -21,7 +21,15 @@ pub const RUN_METADATA: &str = "rig.run";
 /// Prefix of the raw (postcard) channels.
 pub const RAW_PREFIX: &str = "raw:";
 
-const POSE_SCHEMA: &str = r#"{"type":"object","title":"foxglove.PoseInFrame","properties":{"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},"frame_id":{"type":"string"},"pose":{"type":"object","properties":{"position":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"}}},"orientation":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"},"w":{"type":"number"}}}}}}}"#;
+const POSE_SCHEMA: &str = concat!(
+    r#"{"type":"object","title":"foxglove.PoseInFrame","properties":{"#,
+    r#""timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},"#,
+    r#""frame_id":{"type":"string"},"#,
+    r#""pose":{"type":"object","properties":{"#,
+    r#""position":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"}}},"#,
+    r#""orientation":{"type":"object","properties":{"#,
+    r#""x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"},"w":{"type":"number"}}}}}}}"#
+);
 
 /// A sample's message as the JSON channels write it.
 struct Json {
@@ -65,7 +73,10 @@ fn pose_json(stamp_ns: u64, p: &proto::Pose) -> Vec<u8> {
     serde_json::to_vec(&serde_json::json!({
         "timestamp": { "sec": stamp_ns / 1_000_000_000, "nsec": stamp_ns % 1_000_000_000 },
         "frame_id": "world",
-        "pose": { "position": { "x": p.x_m, "y": p.y_m, "z": 0.0 }, "orientation": { "x": 0.0, "y": 0.0, "z": s, "w": c } },
+        "pose": {
+            "position": { "x": p.x_m, "y": p.y_m, "z": 0.0 },
+            "orientation": { "x": 0.0, "y": 0.0, "z": s, "w": c },
+        },
     }))
     .expect("JSON serialises")
 }

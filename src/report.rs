@@ -131,68 +131,84 @@ where
     root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
     let panels = root.split_evenly((1, runs.len()));
     for (area, run) in panels.iter().zip(runs) {
-        let t = run.col("t")?;
-        let l = &run.label;
-        match which {
-            2 => panel(
-                area,
-                &format!("Fig. 2 — tracking errors ({l})"),
-                "t [s]",
-                "error [m], [rad]",
-                &[
-                    ("x_e [m]", t, run.col("x_e")?, BLUE_, false),
-                    ("y_e [m]", t, run.col("y_e")?, ORANGE_, false),
-                    ("θ_e [rad]", t, run.col("theta_e")?, GREEN_, false),
-                ],
-                false,
-                SeriesLabelPosition::UpperRight,
-            )?,
-            3 => panel(
-                area,
-                &format!("Fig. 3 — path of P ({l})"),
-                "x [m]",
-                "y [m]",
-                &[
-                    ("reference", run.col("x_r")?, run.col("y_r")?, GREY_, true),
-                    ("actual", run.col("x")?, run.col("y")?, BLUE_, false),
-                ],
-                true,
-                SeriesLabelPosition::UpperRight,
-            )?,
-            4 => panel(
-                area,
-                &format!("Fig. 4 — wheel angular speeds ({l})"),
-                "t [s]",
-                "ω [rad/s]",
-                &[
-                    ("ω1 (right)", t, run.col("omega_1")?, BLUE_, false),
-                    ("ω2 (left)", t, run.col("omega_2")?, ORANGE_, false),
-                ],
-                false,
-                SeriesLabelPosition::UpperRight,
-            )?,
-            _ => {
-                let truth = run.summary.beta_true;
-                let (b1, b2) = (vec![truth[0]; t.len()], vec![truth[1]; t.len()]);
-                panel(
-                    area,
-                    &format!("Fig. 5 — parameter estimates ({l})"),
-                    "t [s]",
-                    "β [1/m], [-]",
-                    &[
-                        ("estimate of β1", t, run.col("beta1_hat")?, BLUE_, false),
-                        ("estimate of β2", t, run.col("beta2_hat")?, ORANGE_, false),
-                        ("true β1 = 1/r", t, &b1, BLUE_, true),
-                        ("true β2 = R/r", t, &b2, ORANGE_, true),
-                    ],
-                    false,
-                    SeriesLabelPosition::LowerRight,
-                )?
-            }
-        }
+        figure_panel(area, which, run)?;
     }
     root.present().map_err(|e| anyhow!("{e}"))?;
     Ok(())
+}
+
+/// Fig. `which` of one run.
+fn figure_panel<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, which: u8, run: &Run) -> anyhow::Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let t = run.col("t")?;
+    let l = &run.label;
+    match which {
+        2 => panel(
+            area,
+            &format!("Fig. 2 — tracking errors ({l})"),
+            "t [s]",
+            "error [m], [rad]",
+            &[
+                ("x_e [m]", t, run.col("x_e")?, BLUE_, false),
+                ("y_e [m]", t, run.col("y_e")?, ORANGE_, false),
+                ("θ_e [rad]", t, run.col("theta_e")?, GREEN_, false),
+            ],
+            false,
+            SeriesLabelPosition::UpperRight,
+        )?,
+        3 => panel(
+            area,
+            &format!("Fig. 3 — path of P ({l})"),
+            "x [m]",
+            "y [m]",
+            &[
+                ("reference", run.col("x_r")?, run.col("y_r")?, GREY_, true),
+                ("actual", run.col("x")?, run.col("y")?, BLUE_, false),
+            ],
+            true,
+            SeriesLabelPosition::UpperRight,
+        )?,
+        4 => panel(
+            area,
+            &format!("Fig. 4 — wheel angular speeds ({l})"),
+            "t [s]",
+            "ω [rad/s]",
+            &[
+                ("ω1 (right)", t, run.col("omega_1")?, BLUE_, false),
+                ("ω2 (left)", t, run.col("omega_2")?, ORANGE_, false),
+            ],
+            false,
+            SeriesLabelPosition::UpperRight,
+        )?,
+        _ => estimates_panel(area, run)?,
+    }
+    Ok(())
+}
+
+/// Fig. 5: the parameter estimates of one run against their true values.
+fn estimates_panel<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, run: &Run) -> anyhow::Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let t = run.col("t")?;
+    let truth = run.summary.beta_true;
+    let (b1, b2) = (vec![truth[0]; t.len()], vec![truth[1]; t.len()]);
+    panel(
+        area,
+        &format!("Fig. 5 — parameter estimates ({})", run.label),
+        "t [s]",
+        "β [1/m], [-]",
+        &[
+            ("estimate of β1", t, run.col("beta1_hat")?, BLUE_, false),
+            ("estimate of β2", t, run.col("beta2_hat")?, ORANGE_, false),
+            ("true β1 = 1/r", t, &b1, BLUE_, true),
+            ("true β2 = R/r", t, &b2, ORANGE_, true),
+        ],
+        false,
+        SeriesLabelPosition::LowerRight,
+    )
 }
 
 fn fmt_opt(v: Option<f64>, unit: &str, digits: usize) -> String {

@@ -236,7 +236,7 @@ mod tests {
 
     #[test]
     fn header_is_the_scenario_format() {
-        // SCENARIO.md's column list, one name at a time.
+        // docs/model.md's column list, one name at a time.
         let names = [
             "t",
             "x",

@@ -1,4 +1,4 @@
-//! Closed-loop checks of the paper's claims (section 4, SCENARIO.md) on the paper
+//! Closed-loop checks of the paper's claims (section 4, docs/model.md) on the paper
 //! scenario, stepped in process with the same cores the binaries run.
 
 mod common;

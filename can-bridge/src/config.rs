@@ -125,31 +125,8 @@ impl BridgeConfig {
             p_offset_m: c.range("odometry.p_offset_m", o.p_offset_m, 0.0, 10.0),
         };
         let start = o.start.check(&mut c, "odometry.start");
-        let mut wheel = |side: Side| -> Option<WheelConfig> {
-            let found: Vec<(usize, &RawWheel)> = raw.wheel.iter().enumerate().filter(|(_, w)| w.side == side).collect();
-            let name = if side == Side::Right { "right" } else { "left" };
-            c.require(
-                found.len() == 1,
-                "wheel",
-                format!("{} with side = \"{name}\"", found.len()),
-                "exactly one [[wheel]] per side (right, left)",
-            );
-            let &(i, w) = found.first()?;
-            let key = |k: &str| format!("wheel[{i}].{k}");
-            c.require(!w.interface.is_empty(), &key("interface"), "\"\"", "a CAN interface name, e.g. can0");
-            c.int_range(&key("node_id"), u64::from(w.node_id), 0, 63);
-            c.require(w.direction == 1 || w.direction == -1, &key("direction"), w.direction, "1 or -1");
-            Some(WheelConfig {
-                interface: w.interface.clone(),
-                node_id: w.node_id.min(63) as u8,
-                gear_ratio: c.range(&key("gear_ratio"), w.gear_ratio, 1e-3, 1e4),
-                direction: f64::from(w.direction.signum()),
-                max_wheel_speed_rad_s: c.range(&key("max_wheel_speed_rad_s"), w.max_wheel_speed_rad_s, 1e-3, 1e5),
-                max_wheel_accel_rad_s2: c.range(&key("max_wheel_accel_rad_s2"), w.max_wheel_accel_rad_s2, 1e-3, 1e7),
-            })
-        };
-        let right = wheel(Side::Right);
-        let left = wheel(Side::Left);
+        let right = check_wheel(&mut c, &raw.wheel, Side::Right);
+        let left = check_wheel(&mut c, &raw.wheel, Side::Left);
         if let (Some(r), Some(l)) = (&right, &left) {
             c.require(
                 r.node_id != l.node_id,
@@ -172,6 +149,31 @@ impl BridgeConfig {
             left: left.expect("checked"),
         })
     }
+}
+
+/// The one `[[wheel]]` of `side`, checked.
+fn check_wheel(c: &mut Checker, wheels: &[RawWheel], side: Side) -> Option<WheelConfig> {
+    let found: Vec<(usize, &RawWheel)> = wheels.iter().enumerate().filter(|(_, w)| w.side == side).collect();
+    let name = if side == Side::Right { "right" } else { "left" };
+    c.require(
+        found.len() == 1,
+        "wheel",
+        format!("{} with side = \"{name}\"", found.len()),
+        "exactly one [[wheel]] per side (right, left)",
+    );
+    let &(i, w) = found.first()?;
+    let key = |k: &str| format!("wheel[{i}].{k}");
+    c.require(!w.interface.is_empty(), &key("interface"), "\"\"", "a CAN interface name, e.g. can0");
+    c.int_range(&key("node_id"), u64::from(w.node_id), 0, 63);
+    c.require(w.direction == 1 || w.direction == -1, &key("direction"), w.direction, "1 or -1");
+    Some(WheelConfig {
+        interface: w.interface.clone(),
+        node_id: w.node_id.min(63) as u8,
+        gear_ratio: c.range(&key("gear_ratio"), w.gear_ratio, 1e-3, 1e4),
+        direction: f64::from(w.direction.signum()),
+        max_wheel_speed_rad_s: c.range(&key("max_wheel_speed_rad_s"), w.max_wheel_speed_rad_s, 1e-3, 1e5),
+        max_wheel_accel_rad_s2: c.range(&key("max_wheel_accel_rad_s2"), w.max_wheel_accel_rad_s2, 1e-3, 1e7),
+    })
 }
 
 #[cfg(test)]

@@ -4,12 +4,17 @@
 
 use crate::virtual_drive::{Fault, VirtualAxis};
 
+/// What a specification looks like.
+const SYNTAX: &str = "KIND:NODE@T[+D], e.g. heartbeat-stop:1@1.5+0.5";
+/// The fault kinds a specification names.
+const KINDS: &str = "axis-error, heartbeat-stop, drop-frames";
+
 /// Why a fault specification was refused.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum FaultSpecError {
-    #[error("{0:?}: expected KIND:NODE@T[+D], e.g. heartbeat-stop:1@1.5+0.5")]
+    #[error("{0:?}: expected {SYNTAX}")]
     Syntax(String),
-    #[error("{0:?}: expected KIND:NODE@T[+D], e.g. heartbeat-stop:1@1.5+0.5: unknown kind {1:?} (axis-error, heartbeat-stop, drop-frames)")]
+    #[error("{0:?}: expected {SYNTAX}: unknown kind {1:?} ({KINDS})")]
     UnknownKind(String, String),
 }
 

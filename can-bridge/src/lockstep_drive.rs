@@ -87,7 +87,10 @@ impl LockstepDrives {
     /// A frame from the bus, at wall time `wall_ns`; returns the frames to send.
     pub fn handle_frame(&mut self, frame: &Frame, wall_ns: u64) -> Vec<Frame> {
         let mut out = Vec::new();
-        let set_point = matches!(odrive::decode(frame), Ok((_, Message::SetInputVel { vel_turns_s, .. })) if vel_turns_s.is_finite());
+        let set_point = matches!(
+            odrive::decode(frame),
+            Ok((_, Message::SetInputVel { vel_turns_s, .. })) if vel_turns_s.is_finite()
+        );
         let node = odrive::split_id(frame.id).0;
         for (a, pending) in self.axes.iter_mut().zip(&mut self.pending) {
             // Within a step the axes stand still: frames act at the step's start.

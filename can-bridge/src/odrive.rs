@@ -240,7 +240,12 @@ mod tests {
 
     proptest! {
         #[test]
-        fn decoding_any_frame_never_panics(id in 0u16..0x800, rtr in any::<bool>(), len in 0u8..=8, data in any::<[u8; 8]>()) {
+        fn decoding_any_frame_never_panics(
+            id in 0u16..0x800,
+            rtr in any::<bool>(),
+            len in 0u8..=8,
+            data in any::<[u8; 8]>(),
+        ) {
             let _ = decode(&Frame { id, rtr, len, data });
         }
 

@@ -133,116 +133,17 @@ impl ControllerConfig {
     ) -> Result<Self, ParamErrors> {
         let mut c = Checker::new();
         let timing = Timing::check(&raw.timing, &mut c);
-        let (profile, start) = match &raw.reference {
-            RawProfile::Circle { v_m_s, omega_rad_s, start } => (
-                Profile::Circle {
-                    v_m_s: c.range("reference.v_m_s", *v_m_s, -100.0, 100.0),
-                    omega_rad_s: c.range("reference.omega_rad_s", *omega_rad_s, -100.0, 100.0),
-                },
-                start.check(&mut c, "reference.start"),
-            ),
-            RawProfile::Line { v_m_s, start } => (
-                Profile::Line { v_m_s: c.range("reference.v_m_s", *v_m_s, -100.0, 100.0) },
-                start.check(&mut c, "reference.start"),
-            ),
-            RawProfile::FigureEight { size_m, period_s, start } => (
-                Profile::FigureEight {
-                    size_m: c.range("reference.size_m", *size_m, 0.01, 1000.0),
-                    period_s: c.range("reference.period_s", *period_s, 0.1, 1e5),
-                },
-                start.check(&mut c, "reference.start"),
-            ),
-        };
+        let (profile, start) = check_profile(&mut c, &raw.reference);
         let r = &raw.controller;
-        let p_offset_m = c.range("controller.p_offset_m", r.p_offset_m, 0.0, 10.0);
-        let params = SmcParams {
-            p_offset_m,
-            delta: pair(&mut c, "controller.delta", r.delta, |c, k, v| c.range(k, v, 1e-6, 10.0)),
-            // Eq. (10) requires 0 < α < 1.
-            alpha: pair(&mut c, "controller.alpha", r.alpha, |c, k, v| c.open_range(k, v, 0.0, 1.0)),
-            gamma: pair(&mut c, "controller.gamma", r.gamma, |c, k, v| c.range(k, v, 1e-6, 1e4)),
-            // 0 < λ ≤ β2 (eq. 18); β2 is unknown, so only the sign and a sane bound.
-            lambda: c.range("controller.lambda", r.lambda, 1e-6, 1e3),
-            g_min: c.range("controller.g_min", r.g_min, 1e-6, 1.0),
-            beta_hat_init: pair(&mut c, "controller.beta_hat_init", r.beta_hat_init, |c, k, v| c.range(k, v, 0.0, 1e4)),
-        };
+        let params = check_smc(&mut c, r);
         let max_step_s = c.range("controller.max_step_s", r.max_step_s, timing.control_period_s().min(1.0), 10.0);
-        let gain = |c: &mut Checker, k: &str, v: f64| c.range(&format!("controller.conventional.{k}"), v, 0.0, 1e4);
         let law = match kind {
-            ControllerKind::Conventional => {
-                let g = &r.conventional;
-                let gains = Gains {
-                    k11: gain(&mut c, "k11", g.k11),
-                    k12: gain(&mut c, "k12", g.k12),
-                    k21: gain(&mut c, "k21", g.k21),
-                    k22: gain(&mut c, "k22", g.k22),
-                };
-                Some(Law::Smc { kind, smc: AdaptiveSmc::new(params, GainSchedule::Fixed(gains)) })
-            }
+            ControllerKind::Conventional => Some(conventional_law(&mut c, &r.conventional, params)),
             ControllerKind::Fuzzy => {
                 let (s1, s2) = fuzzy.expect("fuzzy systems are loaded for the fuzzy kind");
-                let mut idx = |sys: &Mamdani, which: &str| -> Option<[usize; 2]> {
-                    let names = &r.fuzzy.gain_outputs;
-                    let found = [sys.output_index(&names[0]), sys.output_index(&names[1])];
-                    let one_input = sys.input_names().count() == 1;
-                    c.require(
-                        one_input,
-                        &format!("controller.fuzzy.{which}"),
-                        "its inputs",
-                        "a system with exactly one input, |s|",
-                    );
-                    match found {
-                        [Some(a), Some(b)] if one_input => Some([a, b]),
-                        _ => {
-                            let avail: Vec<&str> = sys.output_names().collect();
-                            c.require(
-                                false,
-                                "controller.fuzzy.gain_outputs",
-                                format!("{names:?}"),
-                                &format!("two outputs of the {which} system ({})", avail.join(", ")),
-                            );
-                            None
-                        }
-                    }
-                };
-                let i1 = idx(&s1, "s1");
-                let i2 = idx(&s2, "s2");
-                match (i1, i2) {
-                    (Some(a), Some(b)) if a == b => Some(Law::Smc {
-                        kind,
-                        smc: AdaptiveSmc::new(
-                            params,
-                            GainSchedule::Fuzzy { s1: Box::new(s1), s2: Box::new(s2), outputs: a },
-                        ),
-                    }),
-                    (Some(_), Some(_)) => {
-                        c.require(
-                            false,
-                            "controller.fuzzy",
-                            "s1, s2",
-                            "two systems with the gain outputs at the same positions",
-                        );
-                        None
-                    }
-                    _ => None,
-                }
+                fuzzy_law(&mut c, &r.fuzzy, params, s1, s2)
             }
-            ControllerKind::Kanayama => {
-                let k = &r.kanayama;
-                let key = |n: &str| format!("controller.kanayama.{n}");
-                Some(Law::Kanayama(Kanayama::new(KanayamaParams {
-                    k_x_per_s: c.range(&key("k_x_per_s"), k.k_x_per_s, 0.0, 1e4),
-                    k_y_per_m2: c.range(&key("k_y_per_m2"), k.k_y_per_m2, 0.0, 1e4),
-                    k_theta_per_m: c.range(&key("k_theta_per_m"), k.k_theta_per_m, 0.0, 1e4),
-                    nominal_wheel_radius_m: c.range(
-                        &key("nominal_wheel_radius_m"),
-                        k.nominal_wheel_radius_m,
-                        1e-3,
-                        10.0,
-                    ),
-                    nominal_half_track_m: c.range(&key("nominal_half_track_m"), k.nominal_half_track_m, 1e-3, 10.0),
-                })))
-            }
+            ControllerKind::Kanayama => Some(kanayama_law(&mut c, &r.kanayama)),
         };
         let max_step_ns = (max_step_s * 1e9) as u64;
         c.finish(())?;
@@ -250,7 +151,7 @@ impl ControllerConfig {
             timing,
             profile,
             reference_start: start,
-            p_offset_m,
+            p_offset_m: params.p_offset_m,
             max_step_ns,
             law: law.expect("a law exists when no check failed"),
         })
@@ -260,4 +161,98 @@ impl ControllerConfig {
     pub fn reference(&self) -> ReferenceGenerator {
         ReferenceGenerator::new(self.profile, self.reference_start, self.p_offset_m, self.timing.control_period_ns)
     }
+}
+
+fn check_profile(c: &mut Checker, raw: &RawProfile) -> (Profile, Pose) {
+    match raw {
+        RawProfile::Circle { v_m_s, omega_rad_s, start } => (
+            Profile::Circle {
+                v_m_s: c.range("reference.v_m_s", *v_m_s, -100.0, 100.0),
+                omega_rad_s: c.range("reference.omega_rad_s", *omega_rad_s, -100.0, 100.0),
+            },
+            start.check(c, "reference.start"),
+        ),
+        RawProfile::Line { v_m_s, start } => (
+            Profile::Line { v_m_s: c.range("reference.v_m_s", *v_m_s, -100.0, 100.0) },
+            start.check(c, "reference.start"),
+        ),
+        RawProfile::FigureEight { size_m, period_s, start } => (
+            Profile::FigureEight {
+                size_m: c.range("reference.size_m", *size_m, 0.01, 1000.0),
+                period_s: c.range("reference.period_s", *period_s, 0.1, 1e5),
+            },
+            start.check(c, "reference.start"),
+        ),
+    }
+}
+
+fn check_smc(c: &mut Checker, r: &RawController) -> SmcParams {
+    SmcParams {
+        p_offset_m: c.range("controller.p_offset_m", r.p_offset_m, 0.0, 10.0),
+        delta: pair(c, "controller.delta", r.delta, |c, k, v| c.range(k, v, 1e-6, 10.0)),
+        // Eq. (10) requires 0 < α < 1.
+        alpha: pair(c, "controller.alpha", r.alpha, |c, k, v| c.open_range(k, v, 0.0, 1.0)),
+        gamma: pair(c, "controller.gamma", r.gamma, |c, k, v| c.range(k, v, 1e-6, 1e4)),
+        // 0 < λ ≤ β2 (eq. 18); β2 is unknown, so only the sign and a sane bound.
+        lambda: c.range("controller.lambda", r.lambda, 1e-6, 1e3),
+        g_min: c.range("controller.g_min", r.g_min, 1e-6, 1.0),
+        beta_hat_init: pair(c, "controller.beta_hat_init", r.beta_hat_init, |c, k, v| c.range(k, v, 0.0, 1e4)),
+    }
+}
+
+fn conventional_law(c: &mut Checker, g: &RawConventional, params: SmcParams) -> Law {
+    let mut gain = |k: &str, v: f64| c.range(&format!("controller.conventional.{k}"), v, 0.0, 1e4);
+    let gains =
+        Gains { k11: gain("k11", g.k11), k12: gain("k12", g.k12), k21: gain("k21", g.k21), k22: gain("k22", g.k22) };
+    Law::Smc { kind: ControllerKind::Conventional, smc: AdaptiveSmc::new(params, GainSchedule::Fixed(gains)) }
+}
+
+/// The positions of the two gain outputs in `sys` (the `which` system), if it has
+/// them and exactly one input.
+fn gain_output_indices(c: &mut Checker, f: &RawFuzzy, sys: &Mamdani, which: &str) -> Option<[usize; 2]> {
+    let names = &f.gain_outputs;
+    let found = [sys.output_index(&names[0]), sys.output_index(&names[1])];
+    let one_input = sys.input_names().count() == 1;
+    c.require(one_input, &format!("controller.fuzzy.{which}"), "its inputs", "a system with exactly one input, |s|");
+    match found {
+        [Some(a), Some(b)] if one_input => Some([a, b]),
+        _ => {
+            let avail: Vec<&str> = sys.output_names().collect();
+            c.require(
+                false,
+                "controller.fuzzy.gain_outputs",
+                format!("{names:?}"),
+                &format!("two outputs of the {which} system ({})", avail.join(", ")),
+            );
+            None
+        }
+    }
+}
+
+fn fuzzy_law(c: &mut Checker, f: &RawFuzzy, params: SmcParams, s1: Mamdani, s2: Mamdani) -> Option<Law> {
+    let i1 = gain_output_indices(c, f, &s1, "s1");
+    let i2 = gain_output_indices(c, f, &s2, "s2");
+    match (i1, i2) {
+        (Some(a), Some(b)) if a == b => {
+            let schedule = GainSchedule::Fuzzy { s1: Box::new(s1), s2: Box::new(s2), outputs: a };
+            Some(Law::Smc { kind: ControllerKind::Fuzzy, smc: AdaptiveSmc::new(params, schedule) })
+        }
+        (Some(_), Some(_)) => {
+            let why = "two systems with the gain outputs at the same positions";
+            c.require(false, "controller.fuzzy", "s1, s2", why);
+            None
+        }
+        _ => None,
+    }
+}
+
+fn kanayama_law(c: &mut Checker, k: &RawKanayama) -> Law {
+    let key = |n: &str| format!("controller.kanayama.{n}");
+    Law::Kanayama(Kanayama::new(KanayamaParams {
+        k_x_per_s: c.range(&key("k_x_per_s"), k.k_x_per_s, 0.0, 1e4),
+        k_y_per_m2: c.range(&key("k_y_per_m2"), k.k_y_per_m2, 0.0, 1e4),
+        k_theta_per_m: c.range(&key("k_theta_per_m"), k.k_theta_per_m, 0.0, 1e4),
+        nominal_wheel_radius_m: c.range(&key("nominal_wheel_radius_m"), k.nominal_wheel_radius_m, 1e-3, 10.0),
+        nominal_half_track_m: c.range(&key("nominal_half_track_m"), k.nominal_half_track_m, 1e-3, 10.0),
+    }))
 }

@@ -11,8 +11,8 @@
 //! lockstep drives, `rig hil --lockstep`).
 
 use crate::config::ControllerConfig;
-use crate::law::Law;
-use crate::reference::ReferenceGenerator;
+use crate::law::{Law, StepOutput};
+use crate::reference::{RefSample, ReferenceGenerator};
 use kinematics::Pose;
 use proto::{guard, ClockKind, ControllerTelemetry, Header, Reference, RobotState, SenderId, WheelCommand};
 
@@ -110,22 +110,8 @@ impl ControlLoop {
     /// outputs when the state is not in simulated time.
     pub fn handle_state(&mut self, state: &RobotState, now_ns: u64) -> Handled {
         let h = state.header;
-        if let Some(s) = &self.stream {
-            if s.sender != h.sender || s.clock != h.clock {
-                // Another source took over (a restarted plant or bridge): start afresh.
-                self.stats.sender_changes += 1;
-                self.restart();
-            }
-        }
-        if let Some(s) = &self.stream {
-            if h.seq == s.last.command.state_seq {
-                self.stats.repeats += 1;
-                return Handled::Repeat(s.last);
-            }
-            if h.seq < s.last.command.state_seq {
-                self.stats.stale += 1;
-                return Handled::Stale;
-            }
+        if let Some(done) = self.already_handled(&h) {
+            return done;
         }
         let first_stamp_ns = self.stream.map_or(h.stamp_ns, |s| s.first_stamp_ns);
         let first_seq = self.stream.map_or(h.seq, |s| s.first_seq);
@@ -146,9 +132,8 @@ impl ControlLoop {
             self.law.step(&pose, &r, dt_ns as f64 / 1e9)
         } else {
             self.stats.non_finite_states += 1;
-            crate::law::StepOutput { guards: guard::NON_FINITE_INPUT, ..Default::default() }
+            StepOutput { guards: guard::NON_FINITE_INPUT, ..Default::default() }
         };
-        guards |= out.guards;
         let header = Header {
             seq: self.seq,
             stamp_ns: if h.clock == ClockKind::Sim { h.stamp_ns } else { now_ns },
@@ -156,49 +141,33 @@ impl ControlLoop {
             sender: self.id,
         };
         self.seq += 1;
-        let outputs = Outputs {
-            command: WheelCommand { header, state_seq: h.seq, wheels: out.wheels.into() },
-            telemetry: ControllerTelemetry {
-                header,
-                state_seq: h.seq,
-                kind: self.law.kind(),
-                t_s: r.t_s,
-                x_e_m: out.error.x_e_m,
-                y_e_m: out.error.y_e_m,
-                theta_e_rad: out.error.theta_e_rad,
-                s1: out.s1,
-                s2: out.s2,
-                k11: out.gains.k11,
-                k12: out.gains.k12,
-                k21: out.gains.k21,
-                k22: out.gains.k22,
-                beta1_hat: out.beta_hat[0],
-                beta2_hat: out.beta_hat[1],
-                v_m_s: out.v_m_s,
-                omega_rad_s: out.omega_rad_s,
-                wheels: out.wheels.into(),
-                guards,
-            },
-            reference: Reference {
-                header,
-                state_seq: h.seq,
-                t_s: r.t_s,
-                pose: r.pose.into(),
-                v_m_s: r.v_m_s,
-                omega_rad_s: r.omega_rad_s,
-                v_dot_m_s2: r.v_dot_m_s2,
-            },
-        };
-        self.stream = Some(Stream {
-            sender: h.sender,
-            clock: h.clock,
-            first_stamp_ns,
-            first_seq,
-            last_t_ns: t_ns,
-            last: outputs,
-        });
+        let outputs = outputs_of(header, h.seq, self.law.kind(), &r, &out, guards | out.guards);
+        let stream =
+            Stream { sender: h.sender, clock: h.clock, first_stamp_ns, first_seq, last_t_ns: t_ns, last: outputs };
+        self.stream = Some(stream);
         self.stats.fresh += 1;
         Handled::Fresh(outputs)
+    }
+
+    /// A state of the current stream this loop already answered (a repeat, answered
+    /// again from cache) or that is older than the last one (stale); a state from
+    /// another source starts the loop afresh.
+    fn already_handled(&mut self, h: &Header) -> Option<Handled> {
+        if self.stream.is_some_and(|s| s.sender != h.sender || s.clock != h.clock) {
+            // Another source took over (a restarted plant or bridge): start afresh.
+            self.stats.sender_changes += 1;
+            self.restart();
+        }
+        let s = self.stream.as_ref()?;
+        if h.seq == s.last.command.state_seq {
+            self.stats.repeats += 1;
+            return Some(Handled::Repeat(s.last));
+        }
+        if h.seq < s.last.command.state_seq {
+            self.stats.stale += 1;
+            return Some(Handled::Stale);
+        }
+        None
     }
 
     /// Back to the initial estimates and reference, as at start-up.
@@ -206,6 +175,51 @@ impl ControlLoop {
         self.law = self.initial.0.clone();
         self.reference = self.initial.1.clone();
         self.stream = None;
+    }
+}
+
+/// The messages of one step: the command, the telemetry and the reference sample, all
+/// answering state `state_seq`.
+fn outputs_of(
+    header: Header,
+    state_seq: u64,
+    kind: proto::ControllerKind,
+    r: &RefSample,
+    out: &StepOutput,
+    guards: u8,
+) -> Outputs {
+    Outputs {
+        command: WheelCommand { header, state_seq, wheels: out.wheels.into() },
+        telemetry: ControllerTelemetry {
+            header,
+            state_seq,
+            kind,
+            t_s: r.t_s,
+            x_e_m: out.error.x_e_m,
+            y_e_m: out.error.y_e_m,
+            theta_e_rad: out.error.theta_e_rad,
+            s1: out.s1,
+            s2: out.s2,
+            k11: out.gains.k11,
+            k12: out.gains.k12,
+            k21: out.gains.k21,
+            k22: out.gains.k22,
+            beta1_hat: out.beta_hat[0],
+            beta2_hat: out.beta_hat[1],
+            v_m_s: out.v_m_s,
+            omega_rad_s: out.omega_rad_s,
+            wheels: out.wheels.into(),
+            guards,
+        },
+        reference: Reference {
+            header,
+            state_seq,
+            t_s: r.t_s,
+            pose: r.pose.into(),
+            v_m_s: r.v_m_s,
+            omega_rad_s: r.omega_rad_s,
+            v_dot_m_s2: r.v_dot_m_s2,
+        },
     }
 }
 

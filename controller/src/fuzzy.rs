@@ -158,111 +158,11 @@ impl TryFrom<&FuzzyConfig> for Mamdani {
         c.require(!cfg.input.is_empty(), "input", "[]", "at least one input variable");
         c.require(!cfg.output.is_empty(), "output", "[]", "at least one output variable");
         c.require(!cfg.rule.is_empty(), "rule", "[]", "at least one rule");
-        let universe_ok = |u: [f64; 2]| u[0].is_finite() && u[1].is_finite() && u[0] < u[1];
-        let shapes = |c: &mut Checker, var: &str, sets: &[SetConfig]| -> Vec<Shape> {
-            c.require(!sets.is_empty(), &format!("{var}.sets"), "[]", "at least one set");
-            for s in sets {
-                c.require(
-                    s.shape.is_ordered(),
-                    &format!("{var}.sets.{}", s.name),
-                    format!("{:?}", s.shape),
-                    "finite corner points in non-decreasing order",
-                );
-            }
-            sets.iter().map(|s| s.shape).collect()
-        };
-        let inputs: Vec<Input> = cfg
-            .input
-            .iter()
-            .map(|v| {
-                let key = format!("input.{}", v.name);
-                c.require(
-                    universe_ok(v.universe),
-                    &format!("{key}.universe"),
-                    format!("{:?}", v.universe),
-                    "[lo, hi] with lo < hi",
-                );
-                Input {
-                    name: v.name.clone(),
-                    lo: v.universe[0],
-                    hi: v.universe[1],
-                    sets: shapes(&mut c, &key, &v.sets),
-                }
-            })
-            .collect();
-        let outputs: Vec<Output> = cfg
-            .output
-            .iter()
-            .map(|v| {
-                let key = format!("output.{}", v.name);
-                c.require(
-                    universe_ok(v.universe),
-                    &format!("{key}.universe"),
-                    format!("{:?}", v.universe),
-                    "[lo, hi] with lo < hi",
-                );
-                c.int_range(&format!("{key}.samples"), v.samples as u64, 2, 100_000);
-                let n = v.samples.max(2);
-                let [lo, hi] = v.universe;
-                // numpy.linspace: j·step + lo, the last sample exactly hi.
-                let step = (hi - lo) / (n - 1) as f64;
-                let xs: Vec<f64> = (0..n).map(|j| if j + 1 == n { hi } else { j as f64 * step + lo }).collect();
-                let sets = shapes(&mut c, &key, &v.sets);
-                let set_mf = sets.iter().map(|s| xs.iter().map(|&x| s.degree(x)).collect()).collect();
-                Output { name: v.name.clone(), xs, set_mf }
-            })
-            .collect();
-        let lookup = |c: &mut Checker,
-                      key: &str,
-                      names: &[String],
-                      pair: &[String; 2],
-                      kind: &str,
-                      sets_of: &dyn Fn(usize) -> Vec<String>|
-         -> Option<(usize, usize)> {
-            let Some(var) = names.iter().position(|n| *n == pair[0]) else {
-                c.require(false, key, &pair[0], &format!("the name of an {kind} variable ({})", names.join(", ")));
-                return None;
-            };
-            let set_names = sets_of(var);
-            let Some(set) = set_names.iter().position(|n| *n == pair[1]) else {
-                c.require(false, key, &pair[1], &format!("a set of {} ({})", pair[0], set_names.join(", ")));
-                return None;
-            };
-            Some((var, set))
-        };
-        let in_names: Vec<String> = cfg.input.iter().map(|v| v.name.clone()).collect();
-        let out_names: Vec<String> = cfg.output.iter().map(|v| v.name.clone()).collect();
-        let in_sets = |i: usize| cfg.input[i].sets.iter().map(|s| s.name.clone()).collect();
-        let out_sets = |i: usize| cfg.output[i].sets.iter().map(|s| s.name.clone()).collect();
-        let rules = cfg
-            .rule
-            .iter()
-            .enumerate()
-            .map(|(i, r)| {
-                let key = format!("rule[{i}]");
-                c.require(
-                    !r.antecedent.is_empty() && !r.consequent.is_empty(),
-                    &key,
-                    "empty",
-                    "a rule with at least one `if` and one `then` term",
-                );
-                Rule {
-                    antecedent: r
-                        .antecedent
-                        .iter()
-                        .filter_map(|p| lookup(&mut c, &format!("{key}.if"), &in_names, p, "input", &in_sets))
-                        .collect(),
-                    consequent: r
-                        .consequent
-                        .iter()
-                        .filter_map(|p| lookup(&mut c, &format!("{key}.then"), &out_names, p, "output", &out_sets))
-                        .collect(),
-                }
-            })
-            .collect::<Vec<_>>();
+        let inputs: Vec<Input> = cfg.input.iter().map(|v| check_input(&mut c, v)).collect();
+        let outputs: Vec<Output> = cfg.output.iter().map(|v| check_output(&mut c, v)).collect();
+        let rules: Vec<Rule> = cfg.rule.iter().enumerate().map(|(i, r)| check_rule(&mut c, cfg, i, r)).collect();
         let max_sets = outputs.iter().map(|o| o.set_mf.len()).max().unwrap_or(0);
-        let n_rules = rules.len();
-        let n_outputs = outputs.len();
+        let (n_rules, n_outputs) = (rules.len(), outputs.len());
         c.finish(Mamdani {
             inputs,
             outputs,
@@ -272,6 +172,82 @@ impl TryFrom<&FuzzyConfig> for Mamdani {
             crossings: Vec::with_capacity(4 * max_sets),
             crisp: vec![0.0; n_outputs],
         })
+    }
+}
+
+fn check_universe(c: &mut Checker, key: &str, u: [f64; 2]) {
+    let ok = u[0].is_finite() && u[1].is_finite() && u[0] < u[1];
+    c.require(ok, &format!("{key}.universe"), format!("{u:?}"), "[lo, hi] with lo < hi");
+}
+
+fn check_shapes(c: &mut Checker, var: &str, sets: &[SetConfig]) -> Vec<Shape> {
+    c.require(!sets.is_empty(), &format!("{var}.sets"), "[]", "at least one set");
+    for s in sets {
+        c.require(
+            s.shape.is_ordered(),
+            &format!("{var}.sets.{}", s.name),
+            format!("{:?}", s.shape),
+            "finite corner points in non-decreasing order",
+        );
+    }
+    sets.iter().map(|s| s.shape).collect()
+}
+
+fn check_input(c: &mut Checker, v: &VariableConfig) -> Input {
+    let key = format!("input.{}", v.name);
+    check_universe(c, &key, v.universe);
+    Input { name: v.name.clone(), lo: v.universe[0], hi: v.universe[1], sets: check_shapes(c, &key, &v.sets) }
+}
+
+fn check_output(c: &mut Checker, v: &OutputConfig) -> Output {
+    let key = format!("output.{}", v.name);
+    check_universe(c, &key, v.universe);
+    c.int_range(&format!("{key}.samples"), v.samples as u64, 2, 100_000);
+    let n = v.samples.max(2);
+    let [lo, hi] = v.universe;
+    // numpy.linspace: j·step + lo, the last sample exactly hi.
+    let step = (hi - lo) / (n - 1) as f64;
+    let xs: Vec<f64> = (0..n).map(|j| if j + 1 == n { hi } else { j as f64 * step + lo }).collect();
+    let sets = check_shapes(c, &key, &v.sets);
+    let set_mf = sets.iter().map(|s| xs.iter().map(|&x| s.degree(x)).collect()).collect();
+    Output { name: v.name.clone(), xs, set_mf }
+}
+
+/// The (variable, set) indices of a rule term `[variable, set]` among `vars` (names
+/// and set names), of `kind` "input" or "output".
+fn lookup(
+    c: &mut Checker,
+    key: &str,
+    vars: &[(&str, Vec<&str>)],
+    term: &[String; 2],
+    kind: &str,
+) -> Option<(usize, usize)> {
+    let Some(var) = vars.iter().position(|(n, _)| *n == term[0]) else {
+        let names: Vec<&str> = vars.iter().map(|(n, _)| *n).collect();
+        c.require(false, key, &term[0], &format!("the name of an {kind} variable ({})", names.join(", ")));
+        return None;
+    };
+    let set_names = &vars[var].1;
+    let Some(set) = set_names.iter().position(|n| *n == term[1]) else {
+        c.require(false, key, &term[1], &format!("a set of {} ({})", term[0], set_names.join(", ")));
+        return None;
+    };
+    Some((var, set))
+}
+
+fn check_rule(c: &mut Checker, cfg: &FuzzyConfig, i: usize, r: &RuleConfig) -> Rule {
+    let key = format!("rule[{i}]");
+    let terms = !r.antecedent.is_empty() && !r.consequent.is_empty();
+    c.require(terms, &key, "empty", "a rule with at least one `if` and one `then` term");
+    fn sets(v: &[SetConfig]) -> Vec<&str> {
+        v.iter().map(|s| s.name.as_str()).collect()
+    }
+    let ins: Vec<(&str, Vec<&str>)> = cfg.input.iter().map(|v| (v.name.as_str(), sets(&v.sets))).collect();
+    let outs: Vec<(&str, Vec<&str>)> = cfg.output.iter().map(|v| (v.name.as_str(), sets(&v.sets))).collect();
+    let (if_key, then_key) = (format!("{key}.if"), format!("{key}.then"));
+    Rule {
+        antecedent: r.antecedent.iter().filter_map(|p| lookup(c, &if_key, &ins, p, "input")).collect(),
+        consequent: r.consequent.iter().filter_map(|p| lookup(c, &then_key, &outs, p, "output")).collect(),
     }
 }
 
@@ -468,7 +444,7 @@ mod tests {
 
     #[test]
     fn centroid_of_a_right_triangle_is_a_third() {
-        // Triangle with its peak at 0 falling to 0 at 25: centroid 25/3 (ERRATA.md: the
+        // Triangle with its peak at 0 falling to 0 at 25: centroid 25/3 (docs/model.md: the
         // gain at s = 0 is about 8.3).
         let xs: Vec<f64> = (0..=100).map(|i| i as f64).collect();
         let mf: Vec<f64> = xs.iter().map(|&x| tri(x, -25.0, 0.0, 25.0)).collect();

@@ -45,7 +45,7 @@ pub struct Gains {
     pub k22: f64,
 }
 
-/// The fixed parameters of the adaptive sliding-mode law (SCENARIO.md).
+/// The fixed parameters of the adaptive sliding-mode law (docs/model.md).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SmcParams {
     /// d, the distance of P behind the axle: the only geometry the controller knows.
@@ -108,7 +108,7 @@ pub fn reaching_law(s: f64, k1: f64, k2: f64, alpha: f64, delta: f64) -> f64 {
     k1 * s.abs().powf(alpha) * s / (s.abs() + delta) + k2 * s
 }
 
-/// The adaptive sliding-mode controller of sections 3.1–3.4, as corrected by ERRATA.md.
+/// The adaptive sliding-mode controller of sections 3.1–3.4, as corrected by docs/model.md.
 #[derive(Debug, Clone)]
 pub struct AdaptiveSmc {
     params: SmcParams,
@@ -142,7 +142,7 @@ impl AdaptiveSmc {
         let v_r = r.v_m_s;
         let w_r = r.omega_rad_s;
 
-        // ξ = atan(v_r y_e) and its partials (ERRATA.md, "Control law").
+        // ξ = atan(v_r y_e) and its partials (docs/model.md, "Control law").
         let xi = (v_r * y_e).atan();
         let den = 1.0 + (v_r * y_e).powi(2);
         let xi_v = y_e / den;
@@ -153,25 +153,20 @@ impl AdaptiveSmc {
         let s2 = th_e + xi;
 
         let (gains, clamped) = self.schedule.gains(s1, s2);
-        if clamped {
-            guards |= guard::FUZZY_INPUT_CLAMPED;
-        }
+        guards |= if clamped { guard::FUZZY_INPUT_CLAMPED } else { 0 };
         let rho1 = reaching_law(s1, gains.k11, gains.k12, p.alpha[0], p.delta[0]);
         let rho2 = reaching_law(s2, gains.k21, gains.k22, p.alpha[1], p.delta[1]);
 
-        // Control law, eq. (13), with ERRATA.md's corrections: "d ω_r cos θ" is
+        // Control law, eq. (13), with docs/model.md's corrections: "d ω_r cos θ" is
         // d ω_r cos θ_e; the denominator g = 1 + ξ_y (x_e − d) is guarded by g_min;
         // ω is computed first, then v (which uses ω).
         let g = 1.0 + xi_y * (x_e - d);
-        let g_used = if g.abs() < p.g_min {
-            guards |= guard::DENOMINATOR_CLAMPED;
-            if g < 0.0 {
-                -p.g_min
-            } else {
-                p.g_min
-            }
-        } else {
-            g
+        let clamp_g = g.abs() < p.g_min;
+        guards |= if clamp_g { guard::DENOMINATOR_CLAMPED } else { 0 };
+        let g_used = match (clamp_g, g < 0.0) {
+            (false, _) => g,
+            (true, true) => -p.g_min,
+            (true, false) => p.g_min,
         };
         let omega = (w_r + xi_v * r.v_dot_m_s2 + xi_y * (v_r * th_e.sin() - d * w_r * th_e.cos()) + rho2) / g_used;
         let v = y_e * omega + v_r * th_e.cos() + d * w_r * th_e.sin() + rho1;
@@ -180,17 +175,8 @@ impl AdaptiveSmc {
         let [b1, b2] = self.beta_hat;
         let mut wheels = WheelSpeeds { right_rad_s: b1 * v + b2 * omega, left_rad_s: b1 * v - b2 * omega };
 
-        // Adaptive law, eq. (18) as corrected by ERRATA.md (s1, not s2, in the first
-        // term of β̂2's law; the unguarded g), with the projection f(β̂2).
-        let rate1 = p.gamma[0] * s1 * v;
-        let f0 = p.gamma[1] * (-s1 * y_e * omega + s2 * omega * g);
-        let f = if b2 > p.lambda {
-            0.0
-        } else {
-            guards |= guard::PROJECTION_ACTIVE;
-            (p.lambda - b2) * (f0 - p.lambda).powi(2)
-        };
-        let rate2 = f0 + f;
+        let (rate1, rate2, projected) = adaptation(p, [s1, s2], y_e, v, omega, g, b2);
+        guards |= if projected { guard::PROJECTION_ACTIVE } else { 0 };
 
         if !(wheels.is_finite() && rate1.is_finite() && rate2.is_finite()) {
             // Never send a non-finite command; keep the estimates where they were.
@@ -203,6 +189,19 @@ impl AdaptiveSmc {
 
         StepOutput { error: e, s1, s2, gains, beta_hat: [b1, b2], v_m_s: v, omega_rad_s: omega, wheels, guards }
     }
+}
+
+/// Adaptive law, eq. (18) as corrected in docs/model.md ("Adaptive law"): s1, not s2,
+/// in the first term of β̂2's law; the unguarded g of (13); the projection f(β̂2).
+/// The rates (dβ̂1/dt, dβ̂2/dt) and whether the projection was active.
+fn adaptation(p: &SmcParams, s: [f64; 2], y_e: f64, v: f64, omega: f64, g: f64, b2: f64) -> (f64, f64, bool) {
+    let rate1 = p.gamma[0] * s[0] * v;
+    let f0 = p.gamma[1] * (-s[0] * y_e * omega + s[1] * omega * g);
+    // Written so that a NaN estimate projects, as `β̂2 > λ` is false for it.
+    #[allow(clippy::neg_cmp_op_on_partial_ord)]
+    let projected = !(b2 > p.lambda);
+    let f = if projected { (p.lambda - b2) * (f0 - p.lambda).powi(2) } else { 0.0 };
+    (rate1, f0 + f, projected)
 }
 
 /// Gains and nominal geometry of the Kanayama et al. (1990) baseline.

@@ -1,12 +1,12 @@
 //! The trajectory-tracking controller of Ma, Shi and Zhang (2017), as corrected by
-//! `shared/paper/ERRATA.md`: switching functions (9), reaching law (11), control law
+//! `docs/model.md`: switching functions (9), reaching law (11), control law
 //! (13), adaptive law (14)/(18) with projection, and fuzzy-scheduled reaching gains
 //! (Table 1); plus the Kanayama et al. (1990) baseline and the reference generator.
 //!
 //! This library is sans-IO: no sockets, no clock, no async runtime. Time comes in
 //! with every state.
 //!
-//! Order of use: [`config::ControllerConfig::load`] a scenario file for a
+//! Order of use: [`config::ControllerConfig::from_texts`] a scenario file for a
 //! [`proto::ControllerKind`], build a [`control_loop::ControlLoop`] from it, and feed
 //! it every [`proto::RobotState`]; publish the [`control_loop::Outputs`] it returns.
 //! The pieces ([`law::AdaptiveSmc`], [`fuzzy::Mamdani`],

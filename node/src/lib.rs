@@ -162,7 +162,8 @@ impl<M: Message> Sub<M> {
         if let Err(e) = &result {
             let n = self.malformed.fetch_add(1, Ordering::Relaxed);
             if n == 0 {
-                tracing::warn!(key = %sample.key_expr(), error = %e, "dropping malformed {} (further ones are counted)", M::NAME);
+                let key = sample.key_expr();
+                tracing::warn!(%key, error = %e, "dropping malformed {} (further ones are counted)", M::NAME);
             }
         }
         result

@@ -8,7 +8,7 @@
 //! time, and returning the states to publish. The binary `src/main.rs` only moves
 //! their messages over Zenoh.
 //!
-//! Order of use (lockstep): [`PlantConfig::load`], [`Lockstep::new`], then repeat
+//! Order of use (lockstep): [`PlantConfig::from_text`], [`Lockstep::new`], then repeat
 //! [`Lockstep::state`] → publish → [`Lockstep::handle_command`] until
 //! [`Lockstep::finished`].
 

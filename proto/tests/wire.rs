@@ -226,7 +226,13 @@ proptest! {
     }
 
     #[test]
-    fn commands_and_states_round_trip(h in arb_header(), seq in any::<u64>(), a in any::<f64>(), b in any::<f64>(), c in any::<f64>()) {
+    fn commands_and_states_round_trip(
+        h in arb_header(),
+        seq in any::<u64>(),
+        a in any::<f64>(),
+        b in any::<f64>(),
+        c in any::<f64>(),
+    ) {
         let cmd = WheelCommand { header: h, state_seq: seq, wheels: WheelSpeeds { right_rad_s: a, left_rad_s: b } };
         let back = decode::<WheelCommand>(&encode(&cmd)).unwrap();
         prop_assert_eq!(encode(&back), encode(&cmd)); // bytes, so NaN payloads compare too

@@ -4,6 +4,7 @@
 
 use anyhow::{anyhow, Context};
 use can_bridge::bridge::{Bridge, Outputs};
+use can_bridge::config::BridgeConfig;
 use can_bridge::driver::{OdriveAxis, OdriveTiming};
 use clap::Parser;
 use proto::{keys::Keys, DriveStatus, EStop, RobotState, Role, SenderId, WheelCommand};
@@ -15,6 +16,8 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
 
+/// Frames buffered between the interfaces' reader tasks and the bridge loop.
+const FRAME_QUEUE: usize = 4096;
 /// After a failed CAN read, the next is tried this much later.
 const READ_ERROR_BACKOFF: Duration = Duration::from_millis(10);
 
@@ -84,7 +87,54 @@ async fn main() -> anyhow::Result<()> {
     }
     let keys = Keys::new(&args.robot).context("--robot")?;
     let id = SenderId { role: Role::CanBridge, instance: args.instance.unwrap_or_else(std::process::id) };
+    let (sockets, route) = open_sockets(&cfg)?;
+    let timing =
+        OdriveTiming { heartbeat_period_ns: cfg.heartbeat_period_ns, startup_timeout_ns: cfg.startup_timeout_ns };
+    let right = Box::new(OdriveAxis::new(cfg.right.node_id, timing));
+    let left = Box::new(OdriveAxis::new(cfg.left.node_id, timing));
+    let mut bridge = Bridge::new(cfg, right, left, id);
 
+    let session = open_session(&args.zenoh).await?;
+    let _watch = rig_node::watch_foreign_versions(&session, &keys).await?;
+    let mut inputs = Inputs {
+        frames: spawn_readers(&sockets),
+        commands: Sub::declare(&session, keys.wheel_cmd()).await?,
+        estops: Sub::declare(&session, keys.estop()).await?,
+    };
+    let io = Io {
+        states: Pub::declare(&session, keys.state()).await?,
+        status: Pub::declare(&session, keys.drive_status()).await?,
+        sockets,
+        route,
+    };
+    let _alive = session
+        .liveliness()
+        .declare_token(keys.alive("can-bridge"))
+        .await
+        .map_err(|e| anyhow!("liveliness token: {e}"))?;
+
+    let out = bridge.start(monotonic_ns());
+    io.emit(&mut bridge, out).await?;
+    let (config, state) = (args.config.display(), keys.state());
+    tracing::info!(%config, %state, "can-bridge started; waiting for both axes in closed loop");
+    run(&mut bridge, &io, &mut inputs).await?;
+    // Leave the wheels stopped and idle.
+    let out = bridge.stop_now();
+    io.emit(&mut bridge, out).await?;
+    log_counters(&bridge, inputs.commands.malformed());
+    session.close().await.map_err(|e| anyhow!("closing session: {e}"))?;
+    Ok(())
+}
+
+/// What the bridge loop waits on.
+struct Inputs {
+    frames: tokio::sync::mpsc::Receiver<Result<CanFrame, String>>,
+    commands: Sub<WheelCommand>,
+    estops: Sub<EStop>,
+}
+
+/// One socket per interface the wheels are on, and the socket index of each node id.
+fn open_sockets(cfg: &BridgeConfig) -> anyhow::Result<(Vec<(String, Arc<CanSocket>)>, [usize; 64])> {
     let mut sockets: Vec<(String, Arc<CanSocket>)> = Vec::new();
     let mut route = [0usize; 64];
     for w in [&cfg.right, &cfg.left] {
@@ -104,31 +154,13 @@ async fn main() -> anyhow::Result<()> {
         };
         route[w.node_id as usize] = idx;
     }
-    let timing =
-        OdriveTiming { heartbeat_period_ns: cfg.heartbeat_period_ns, startup_timeout_ns: cfg.startup_timeout_ns };
-    let right = Box::new(OdriveAxis::new(cfg.right.node_id, timing));
-    let left = Box::new(OdriveAxis::new(cfg.left.node_id, timing));
-    let mut bridge = Bridge::new(cfg, right, left, id);
+    Ok((sockets, route))
+}
 
-    let session = open_session(&args.zenoh).await?;
-    let _watch = rig_node::watch_foreign_versions(&session, &keys).await?;
-    let commands: Sub<WheelCommand> = Sub::declare(&session, keys.wheel_cmd()).await?;
-    let estops: Sub<EStop> = Sub::declare(&session, keys.estop()).await?;
-    let io = Io {
-        states: Pub::declare(&session, keys.state()).await?,
-        status: Pub::declare(&session, keys.drive_status()).await?,
-        sockets,
-        route,
-    };
-    let _alive = session
-        .liveliness()
-        .declare_token(keys.alive("can-bridge"))
-        .await
-        .map_err(|e| anyhow!("liveliness token: {e}"))?;
-
-    // One reader task per interface feeds a channel, so the loop sees frames from all.
-    let (tx, mut rx) = tokio::sync::mpsc::channel::<Result<CanFrame, String>>(4096);
-    for (iface, sock) in &io.sockets {
+/// One reader task per interface feeds a channel, so the loop sees frames from all.
+fn spawn_readers(sockets: &[(String, Arc<CanSocket>)]) -> tokio::sync::mpsc::Receiver<Result<CanFrame, String>> {
+    let (tx, rx) = tokio::sync::mpsc::channel(FRAME_QUEUE);
+    for (iface, sock) in sockets {
         let (tx, sock, iface) = (tx.clone(), sock.clone(), iface.clone());
         tokio::spawn(async move {
             loop {
@@ -139,10 +171,12 @@ async fn main() -> anyhow::Result<()> {
             }
         });
     }
-    let out = bridge.start(monotonic_ns());
-    io.emit(&mut bridge, out).await?;
-    tracing::info!(config = %args.config.display(), state = %keys.state(), "can-bridge started; waiting for both axes in closed loop");
+    rx
+}
 
+/// The bridge loop, until shutdown: inputs to the core as they come, and a poll after
+/// each and whenever the core's next deadline is reached.
+async fn run(bridge: &mut Bridge, io: &Io, inputs: &mut Inputs) -> anyhow::Result<()> {
     let shutdown = shutdown_signal();
     tokio::pin!(shutdown);
     let mut last_mode = bridge.mode();
@@ -151,39 +185,40 @@ async fn main() -> anyhow::Result<()> {
         let due = bridge.poll_timeout(monotonic_ns());
         let wait = Duration::from_nanos(due.saturating_sub(monotonic_ns()));
         let out = tokio::select! {
-            _ = &mut shutdown => break,
-            f = rx.recv() => match f {
-                Some(f) => on_frame(&mut bridge, f).await,
-                None => break,
+            _ = &mut shutdown => return Ok(()),
+            f = inputs.frames.recv() => match f {
+                Some(f) => on_frame(bridge, f).await,
+                None => return Ok(()),
             },
-            c = commands.recv() => match c {
+            c = inputs.commands.recv() => match c {
                 Some(c) => bridge.handle_command(&c, monotonic_ns()),
-                None => break,
+                None => return Ok(()),
             },
-            e = estops.recv() => match e {
+            e = inputs.estops.recv() => match e {
                 Some(e) => {
                     tracing::warn!(engaged = e.engaged, "e-stop");
                     bridge.handle_estop(e.engaged, monotonic_ns())
                 }
-                None => break,
+                None => return Ok(()),
             },
             _ = tokio::time::sleep(wait) => Outputs::default(),
         };
         if let Some(age) = out.command_age_ns {
             tracing::debug!(age_us = age / 1000, "command applied");
         }
-        io.emit(&mut bridge, out).await?;
+        io.emit(bridge, out).await?;
         let out = bridge.poll(monotonic_ns());
-        io.emit(&mut bridge, out).await?;
+        io.emit(bridge, out).await?;
         if bridge.mode() != last_mode {
             let [right, left] = bridge.axis_faults(monotonic_ns());
-            tracing::info!(from = ?last_mode, to = ?bridge.mode(), state = ?bridge.state(), ?right, ?left, "bridge mode");
-            last_mode = bridge.mode();
+            let (from, to, state) = (last_mode, bridge.mode(), bridge.state());
+            tracing::info!(?from, ?to, ?state, ?right, ?left, "bridge mode");
+            last_mode = to;
         }
     }
-    // Leave the wheels stopped and idle.
-    let out = bridge.stop_now();
-    io.emit(&mut bridge, out).await?;
+}
+
+fn log_counters(bridge: &Bridge, malformed_messages: u64) {
     let c = bridge.counters();
     tracing::info!(
         applied = c.applied,
@@ -193,11 +228,9 @@ async fn main() -> anyhow::Result<()> {
         timeouts = c.timeouts,
         bus_errors = c.bus_errors,
         malformed_frames = c.malformed,
-        malformed_messages = commands.malformed(),
+        malformed_messages,
         "can-bridge stopped"
     );
-    session.close().await.map_err(|e| anyhow!("closing session: {e}"))?;
-    Ok(())
 }
 
 /// A frame (or a read error) from one of the interfaces.

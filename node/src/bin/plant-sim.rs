@@ -101,13 +101,17 @@ async fn run_lockstep(args: &Args, config: &PlantConfig, id: SenderId, io: &Io) 
         loop {
             tokio::select! {
                 _ = &mut shutdown => break 'run,
-                c = io.control.recv() => if matches!(c, Some(SimControl { command: RunCommand::Stop, .. }) | None) { break 'run },
+                c = io.control.recv() => if stop_requested(&c) { break 'run },
                 cmd = io.commands.recv() => {
                     let Some(cmd) = cmd else { break 'run };
                     let rtt = sent.elapsed().as_nanos() as u64;
                     match sim.handle_command(&cmd, Some(rtt)) {
                         CommandOutcome::Applied | CommandOutcome::Late => break,
-                        CommandOutcome::Rejected => { tracing::warn!(step = cmd.state_seq, "non-finite command rejected; previous command held"); break }
+                        CommandOutcome::Rejected => {
+                            let step = cmd.state_seq;
+                            tracing::warn!(step, "non-finite command rejected; previous command held");
+                            break;
+                        }
                         CommandOutcome::Ignored => {}
                     }
                 }
@@ -115,7 +119,11 @@ async fn run_lockstep(args: &Args, config: &PlantConfig, id: SenderId, io: &Io) 
                     if sent.elapsed() > give_up {
                         sim.set_malformed(io.commands.malformed());
                         io.status.put(&sim.status(true)).await?;
-                        bail!("no command for step {} within {:.1} s (is a controller running on this robot's keys?)", sim.step_index(), give_up.as_secs_f64());
+                        bail!(
+                            "no command for step {} within {:.1} s (is a controller running on this robot's keys?)",
+                            sim.step_index(),
+                            give_up.as_secs_f64()
+                        );
                     }
                     retransmits += 1;
                     io.states.put(&state).await?;
@@ -155,7 +163,7 @@ async fn run_realtime(_args: &Args, config: &PlantConfig, id: SenderId, io: &Io)
     while !sim.finished() {
         tokio::select! {
             _ = &mut shutdown => break,
-            c = io.control.recv() => if matches!(c, Some(SimControl { command: RunCommand::Stop, .. }) | None) { break },
+            c = io.control.recv() => if stop_requested(&c) { break },
             _ = ticker.tick() => {
                 let state = sim.tick(monotonic_ns());
                 io.states.put(&state).await?;
@@ -190,4 +198,9 @@ async fn run_realtime(_args: &Args, config: &PlantConfig, id: SenderId, io: &Io)
         "real-time run ended"
     );
     Ok(())
+}
+
+/// A Stop request, or the control subscription closed.
+fn stop_requested(c: &Option<SimControl>) -> bool {
+    matches!(c, Some(SimControl { command: RunCommand::Stop, .. }) | None)
 }
