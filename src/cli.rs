@@ -48,10 +48,18 @@ pub struct RunArgs {
     /// Step plant and controller in this process instead of over Zenoh (lockstep only).
     #[arg(long, conflicts_with = "realtime")]
     pub in_process: bool,
+    #[command(flatten)]
+    pub nodes: NodeArgs,
+}
+
+/// How a run finds and names its processes.
+#[derive(Debug, Clone, clap::Args)]
+pub struct NodeArgs {
     /// Robot name in the key expressions.
     #[arg(long, default_value = "wheelbot")]
     pub robot: String,
-    /// Directory holding the plant-sim and controller binaries (default: next to rig).
+    /// Directory holding the rig's other binaries (controller, plant-sim, can-bridge,
+    /// virtual-drive; default: next to rig).
     #[arg(long)]
     pub bin_dir: Option<PathBuf>,
     /// Give up when a run takes longer than this.
@@ -94,12 +102,8 @@ pub struct HilArgs {
     pub scenario: PathBuf,
     #[arg(long, default_value = "runs/hil")]
     pub out: PathBuf,
-    #[arg(long, default_value = "wheelbot")]
-    pub robot: String,
-    #[arg(long)]
-    pub bin_dir: Option<PathBuf>,
-    #[arg(long, default_value_t = 600.0)]
-    pub timeout_s: f64,
+    #[command(flatten)]
+    pub nodes: NodeArgs,
 }
 
 #[derive(Debug, Clone, clap::Args)]

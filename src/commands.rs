@@ -48,7 +48,7 @@ async fn run_sim(kind: ControllerKind, out: &Path, args: &RunArgs) -> anyhow::Re
     eprintln!("rig: {kind}: {} steps of {}{realtime}", plant.timing.steps, args.scenario.display());
     let controller_binary = match args.in_process {
         true => std::env::current_exe()?,
-        false => procs::bin_dir(args.bin_dir.as_deref())?.join("controller"),
+        false => procs::bin_dir(args.nodes.bin_dir.as_deref())?.join("controller"),
     };
     let facts = RunFacts {
         kind,
@@ -59,19 +59,19 @@ async fn run_sim(kind: ControllerKind, out: &Path, args: &RunArgs) -> anyhow::Re
         controller_binary,
         complete: !args.realtime,
     };
-    let mut dir = RunDir::create(out, &facts, &[("robot", args.robot.clone())])?;
+    let mut dir = RunDir::create(out, &facts, &[("robot", args.nodes.robot.clone())])?;
     let rec = if args.in_process {
-        let keys = Keys::new(&args.robot)?;
+        let keys = Keys::new(&args.nodes.robot)?;
         run::in_process(&args.scenario, kind, Some(Recording { keys: &keys, sink: dir.sink() }))?
     } else {
         let bar = Progress::new(kind.name());
         let rec = launch::run(Launch {
             scenario: &args.scenario,
             kind,
-            robot: &args.robot,
-            bin_dir: procs::bin_dir(args.bin_dir.as_deref())?,
+            robot: &args.nodes.robot,
+            bin_dir: procs::bin_dir(args.nodes.bin_dir.as_deref())?,
             log_dir: out,
-            timeout: Duration::from_secs_f64(args.timeout_s),
+            timeout: Duration::from_secs_f64(args.nodes.timeout_s),
             progress: &|done, total| bar.update(done, total),
             sink: Some(dir.sink()),
             plant: PlantSide::Sim { realtime: args.realtime },
@@ -97,7 +97,7 @@ pub async fn hil(a: HilArgs) -> anyhow::Result<()> {
     let duration_s = plant.timing.steps as f64 * plant.timing.control_period_s();
     let (kind, can, scenario) = (a.controller, &a.can, a.scenario.display());
     eprintln!("rig: {kind}: HIL on {can}{drives} with {}, {scenario} for {duration_s:.1} s", bridge_config.display());
-    let bin_dir = procs::bin_dir(a.bin_dir.as_deref())?;
+    let bin_dir = procs::bin_dir(a.nodes.bin_dir.as_deref())?;
     let transport = format!("can:{can}");
     let facts = RunFacts {
         kind,
@@ -109,7 +109,7 @@ pub async fn hil(a: HilArgs) -> anyhow::Result<()> {
         complete: a.lockstep,
     };
     let bridge_text = rig_node::config::read(&bridge_config)?;
-    let mut dir = RunDir::create(&a.out, &facts, &[("robot", a.robot.clone()), ("bridge_config", bridge_text)])?;
+    let mut dir = RunDir::create(&a.out, &facts, &[("robot", a.nodes.robot.clone()), ("bridge_config", bridge_text)])?;
     let bar = Progress::new(kind.name());
     let side = CanSide {
         can,
@@ -121,10 +121,10 @@ pub async fn hil(a: HilArgs) -> anyhow::Result<()> {
     let rec = launch::run(Launch {
         scenario: &a.scenario,
         kind,
-        robot: &a.robot,
+        robot: &a.nodes.robot,
         bin_dir,
         log_dir: &a.out,
-        timeout: Duration::from_secs_f64(a.timeout_s),
+        timeout: Duration::from_secs_f64(a.nodes.timeout_s),
         progress: &|done, total| bar.update(done, total),
         sink: Some(dir.sink()),
         plant: PlantSide::Can(side),

@@ -307,10 +307,12 @@ impl SimWatch {
         match plant.exited() {
             // A plant that finished may exit before the recorder has caught up with
             // its last samples: keep draining for a while.
-            Some(status) if status.success() && self.finished_at.is_none() => {
-                if self.plant_exited_at.get_or_insert_with(Instant::now).elapsed() > PLANT_EXIT_DRAIN {
-                    bail!("plant-sim exited but its final status never arrived; its log:\n{}", plant.tail());
-                }
+            Some(status)
+                if status.success()
+                    && self.finished_at.is_none()
+                    && self.plant_exited_at.get_or_insert_with(Instant::now).elapsed() > PLANT_EXIT_DRAIN =>
+            {
+                bail!("plant-sim exited but its final status never arrived; its log:\n{}", plant.tail());
             }
             Some(status) if !status.success() && self.finished_at.is_none() => {
                 bail!("plant-sim failed during the run ({status}); its log:\n{}", plant.tail())

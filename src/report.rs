@@ -137,54 +137,50 @@ where
     Ok(())
 }
 
+/// A curve over time: legend, trace column, colour.
+type TimeCurve = (&'static str, &'static str, RGBColor);
+
+/// Fig. 2 and Fig. 4: (title, y label, curves).
+const TIME_FIGURES: [(&str, &str, &[TimeCurve]); 2] = [
+    (
+        "Fig. 2 — tracking errors",
+        "error [m], [rad]",
+        &[("x_e [m]", "x_e", BLUE_), ("y_e [m]", "y_e", ORANGE_), ("θ_e [rad]", "theta_e", GREEN_)],
+    ),
+    (
+        "Fig. 4 — wheel angular speeds",
+        "ω [rad/s]",
+        &[("ω1 (right)", "omega_1", BLUE_), ("ω2 (left)", "omega_2", ORANGE_)],
+    ),
+];
+
 /// Fig. `which` of one run.
 fn figure_panel<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, which: u8, run: &Run) -> anyhow::Result<()>
 where
     DB::ErrorType: 'static,
 {
-    let t = run.col("t")?;
     let l = &run.label;
     match which {
-        2 => panel(
-            area,
-            &format!("Fig. 2 — tracking errors ({l})"),
-            "t [s]",
-            "error [m], [rad]",
-            &[
-                ("x_e [m]", t, run.col("x_e")?, BLUE_, false),
-                ("y_e [m]", t, run.col("y_e")?, ORANGE_, false),
-                ("θ_e [rad]", t, run.col("theta_e")?, GREEN_, false),
-            ],
-            false,
-            SeriesLabelPosition::UpperRight,
-        )?,
-        3 => panel(
-            area,
-            &format!("Fig. 3 — path of P ({l})"),
-            "x [m]",
-            "y [m]",
-            &[
+        2 | 4 => {
+            let (title, y_label, curves) = TIME_FIGURES[usize::from(which == 4)];
+            let t = run.col("t")?;
+            let series = curves
+                .iter()
+                .map(|&(name, col, color)| Ok((name, t, run.col(col)?, color, false)))
+                .collect::<anyhow::Result<Vec<Series>>>()?;
+            let title = format!("{title} ({l})");
+            panel(area, &title, "t [s]", y_label, &series, false, SeriesLabelPosition::UpperRight)
+        }
+        3 => {
+            let series = [
                 ("reference", run.col("x_r")?, run.col("y_r")?, GREY_, true),
                 ("actual", run.col("x")?, run.col("y")?, BLUE_, false),
-            ],
-            true,
-            SeriesLabelPosition::UpperRight,
-        )?,
-        4 => panel(
-            area,
-            &format!("Fig. 4 — wheel angular speeds ({l})"),
-            "t [s]",
-            "ω [rad/s]",
-            &[
-                ("ω1 (right)", t, run.col("omega_1")?, BLUE_, false),
-                ("ω2 (left)", t, run.col("omega_2")?, ORANGE_, false),
-            ],
-            false,
-            SeriesLabelPosition::UpperRight,
-        )?,
-        _ => estimates_panel(area, run)?,
+            ];
+            let title = format!("Fig. 3 — path of P ({l})");
+            panel(area, &title, "x [m]", "y [m]", &series, true, SeriesLabelPosition::UpperRight)
+        }
+        _ => estimates_panel(area, run),
     }
-    Ok(())
 }
 
 /// Fig. 5: the parameter estimates of one run against their true values.

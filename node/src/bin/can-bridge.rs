@@ -41,8 +41,11 @@ struct Args {
     zenoh: ZenohArgs,
 }
 
+/// The open CAN sockets, with the name of their interface.
+type Sockets = Vec<(String, Arc<CanSocket>)>;
+
 struct Io {
-    sockets: Vec<(String, Arc<CanSocket>)>,
+    sockets: Sockets,
     /// Socket index per node id.
     route: [usize; 64],
     states: Pub<RobotState>,
@@ -134,8 +137,8 @@ struct Inputs {
 }
 
 /// One socket per interface the wheels are on, and the socket index of each node id.
-fn open_sockets(cfg: &BridgeConfig) -> anyhow::Result<(Vec<(String, Arc<CanSocket>)>, [usize; 64])> {
-    let mut sockets: Vec<(String, Arc<CanSocket>)> = Vec::new();
+fn open_sockets(cfg: &BridgeConfig) -> anyhow::Result<(Sockets, [usize; 64])> {
+    let mut sockets: Sockets = Vec::new();
     let mut route = [0usize; 64];
     for w in [&cfg.right, &cfg.left] {
         let idx = match sockets.iter().position(|(n, _)| *n == w.interface) {
