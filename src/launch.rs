@@ -4,7 +4,7 @@
 //! observer session until the scenario is covered.
 
 use crate::observer::Observer;
-use crate::procs::{binary, free_port, node_args, Proc};
+use crate::procs::{binary, free_ports, node_args, Proc};
 use crate::record::McapSink;
 use crate::trace::Recorder;
 use anyhow::bail;
@@ -113,7 +113,8 @@ impl Nodes {
 pub async fn run(mut l: Launch<'_>) -> anyhow::Result<Recorder> {
     let keys = Keys::new(l.robot)?;
     let ctrl_cfg = rig_node::config::controller(l.scenario, l.kind)?;
-    let ports = Ports { rig: free_port()?, plant: free_port()?, controller: free_port()? };
+    let [rig, plant, controller] = free_ports()?;
+    let ports = Ports { rig, plant, controller };
     let mut observer = Observer::open(&keys, ports.rig).await?;
     let mut nodes = match &l.plant {
         PlantSide::Sim { realtime } => start_sim(&l, *realtime, &ports, &mut observer).await?,

@@ -36,9 +36,17 @@ pub fn binary(dir: &Path, name: &str) -> anyhow::Result<PathBuf> {
     Ok(p)
 }
 
-/// A free TCP port on loopback (bound, then released for the child to take).
-pub fn free_port() -> anyhow::Result<u16> {
-    Ok(std::net::TcpListener::bind("127.0.0.1:0").context("finding a free loopback port")?.local_addr()?.port())
+/// `N` distinct free TCP ports on loopback: all bound at once (so the kernel cannot
+/// hand out one twice), then released for the children to take.
+pub fn free_ports<const N: usize>() -> anyhow::Result<[u16; N]> {
+    let mut held = Vec::with_capacity(N);
+    let mut ports = [0; N];
+    for port in &mut ports {
+        let l = std::net::TcpListener::bind("127.0.0.1:0").context("finding a free loopback port")?;
+        *port = l.local_addr()?.port();
+        held.push(l);
+    }
+    Ok(ports)
 }
 
 /// The Zenoh endpoint of a loopback port.
@@ -131,6 +139,17 @@ impl Proc {
         match self.exited() {
             Some(status) => bail!("{} exited {when} ({status}); its log:\n{}", self.name, self.tail()),
             None => Ok(()),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn free_ports_are_distinct() {
+        for _ in 0..200 {
+            let ports: [u16; 3] = super::free_ports().unwrap();
+            assert!(ports[0] != ports[1] && ports[1] != ports[2] && ports[0] != ports[2], "{ports:?}");
         }
     }
 }

@@ -8,6 +8,11 @@ use rig_node::{monotonic_ns, open_session, shutdown_signal, Pub, Sub, ZenohArgs}
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
+/// plant-sim publishes its status this often while a run goes on.
+const STATUS_PERIOD: Duration = Duration::from_millis(500);
+/// After a real-time run, the answer to the last state is awaited this long.
+const LAST_ANSWER_WAIT: Duration = Duration::from_millis(50);
+
 /// Differential-drive plant simulator node.
 #[derive(Debug, Parser)]
 #[command(version)]
@@ -130,7 +135,7 @@ async fn run_lockstep(args: &Args, config: &PlantConfig, id: SenderId, io: &Io) 
                 }
             }
         }
-        if last_status.elapsed() > Duration::from_millis(500) {
+        if last_status.elapsed() > STATUS_PERIOD {
             sim.set_malformed(io.commands.malformed());
             io.status.put(&sim.status(false)).await?;
             last_status = Instant::now();
@@ -167,7 +172,7 @@ async fn run_realtime(_args: &Args, config: &PlantConfig, id: SenderId, io: &Io)
             _ = ticker.tick() => {
                 let state = sim.tick(monotonic_ns());
                 io.states.put(&state).await?;
-                if last_status.elapsed() > Duration::from_millis(500) {
+                if last_status.elapsed() > STATUS_PERIOD {
                     sim.set_malformed(io.commands.malformed());
                     io.status.put(&sim.status(monotonic_ns(), false)).await?;
                     last_status = Instant::now();
@@ -182,7 +187,7 @@ async fn run_realtime(_args: &Args, config: &PlantConfig, id: SenderId, io: &Io)
         }
     }
     // Give the answer to the last state a moment to arrive, so it is counted.
-    let deadline = Instant::now() + Duration::from_millis(50);
+    let deadline = Instant::now() + LAST_ANSWER_WAIT;
     while let Ok(Some(cmd)) = tokio::time::timeout_at(deadline.into(), io.commands.recv()).await {
         sim.handle_command(&cmd, monotonic_ns());
     }

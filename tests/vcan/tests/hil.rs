@@ -11,7 +11,7 @@ use socketcan::{CanFrame, EmbeddedFrame, Id};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
-use vcan_tests::{bin, free_port, repo, Proc};
+use vcan_tests::{bin, free_ports, repo, Proc};
 
 fn scratch(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("vcan-hil-{}-{name}", std::process::id()));
@@ -68,7 +68,7 @@ struct Loop {
 }
 
 fn start_loop(dir: &Path, robot: &str, faults: &[&str]) -> Loop {
-    let (bp, cp) = (free_port(), free_port());
+    let [bp, cp] = free_ports();
     // The drives' own watchdog is off: a stop seen on the bus is then the bridge's, and
     // a guest stall while the bridge starts up cannot trip it.
     let mut vd = ["--can", "vcan0", "--encoder-period-s", "0.02", "--watchdog-s", "0"].map(str::to_owned).to_vec();
