@@ -1,7 +1,7 @@
 //! The bridge core against two emulated ODrive axes on a simulated bus, in virtual
 //! time (1 ms steps): start-up, driving, and every safety rule of the bridge.
 
-use can_bridge::bridge::{Bridge, Mode, Outputs, StopReason};
+use can_bridge::bridge::{Bridge, Mode, Outputs, State, StopReason};
 use can_bridge::config::BridgeConfig;
 use can_bridge::driver::{OdriveAxis, OdriveTiming};
 use can_bridge::odrive::{self, Message};
@@ -326,4 +326,56 @@ fn a_start_up_that_faults_is_retried_once_every_drive_is_heard_again_five_times_
     assert_eq!(b.bridge.mode(), Mode::Stopped(StopReason::Fault));
     assert!(b.states.is_empty());
     assert_eq!(starts, 2 * 5, "five retries of both axes' start-up");
+}
+
+#[test]
+fn every_situation_is_its_own_state() {
+    let mut b = Bench::new();
+    assert_eq!(b.bridge.state(), State::Starting);
+    b.until_driving();
+    assert!(matches!(b.bridge.state(), State::Armed { .. }), "ready, no command yet: {:?}", b.bridge.state());
+    b.run_ms(10);
+    b.drive_ms(50, 5.0, 5.0);
+    assert!(matches!(b.bridge.state(), State::Driving { .. }), "{:?}", b.bridge.state());
+    b.run_ms(200);
+    assert_eq!(b.bridge.state(), State::TimedOut);
+    let out = b.bridge.handle_estop(true, b.now);
+    b.deliver(out);
+    assert_eq!(b.bridge.state(), State::EStopped);
+    let out = b.bridge.handle_estop(false, b.now);
+    b.deliver(out);
+    assert_eq!(b.bridge.state(), State::Released, "released: cleared, nothing started");
+    b.run_ms(500);
+    assert_eq!(b.bridge.state(), State::Released, "a release starts nothing by itself");
+}
+
+#[test]
+fn nothing_is_due_before_poll_timeout_and_the_command_timeout_falls_on_it() {
+    let mut b = Bench::new();
+    b.until_driving();
+    b.run_ms(10);
+    b.command(CONTROLLER, 5.0, 5.0);
+    let State::Driving { last_fresh_ns } = b.bridge.state() else { panic!("{:?}", b.bridge.state()) };
+    // Let the status fall due well before the command timeout, so it is not the deadline.
+    let out = b.bridge.poll(b.now);
+    b.deliver(out);
+    let due = b.bridge.poll_timeout(b.now);
+    assert!(due > b.now, "something due now: {due} at {}", b.now);
+    // bench.toml: command timeout 0.1 s, status every 0.1 s from the poll above.
+    assert!(due <= last_fresh_ns + 100 * MS + 1, "{due}");
+    // Without inputs, polls before the deadline change nothing; one at it times out.
+    let deadline = last_fresh_ns + 100 * MS + 1;
+    let mut at = b.bridge.poll_timeout(b.now);
+    while at < deadline {
+        let out = b.bridge.poll(at);
+        assert!(out.frames.is_empty(), "frames before the timeout at {at}: {:?}", out.frames);
+        assert!(matches!(b.bridge.state(), State::Driving { .. }));
+        let next = b.bridge.poll_timeout(at);
+        assert!(next > at, "deadline did not advance from {at}");
+        at = next;
+    }
+    assert_eq!(at, deadline, "the command timeout is a deadline of its own");
+    let out = b.bridge.poll(at);
+    assert_eq!(b.bridge.state(), State::TimedOut);
+    assert!(!out.frames.is_empty(), "the wheels are stopped at the deadline");
 }
