@@ -65,7 +65,7 @@ pub fn node_args(robot: &str, listen: u16, connect: &[u16]) -> Vec<String> {
     a
 }
 
-/// A node the launcher started, logging to DIR/<name>.log.
+/// A node the launcher started, logging to `DIR/<name>.log`.
 pub struct Proc {
     pub name: &'static str,
     child: Child,

@@ -17,7 +17,7 @@ pub struct RunFacts<'a> {
     pub scenario: &'a Path,
     /// "lockstep" or "realtime".
     pub clock: &'a str,
-    /// "zenoh", "in-process" or "can:<interface>".
+    /// `zenoh`, `in-process` or `can:<interface>`.
     pub transport: &'a str,
     /// The plant's true geometry (for the true β).
     pub plant: &'a PlantConfig,

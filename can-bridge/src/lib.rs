@@ -1,7 +1,7 @@
 //! can-bridge: the rig's wheels on SocketCAN.
 //!
-//! Sans-IO library, in the order the bridge uses it:
-//! [`config::BridgeConfig::from_text`] the bridge file's text; build one [`driver::MotorDriver`] per
+//! Sans-IO library, in the order the bridge uses it: check the bridge file's text
+//! with [`config::BridgeConfig::from_text`]; build one [`driver::MotorDriver`] per
 //! wheel ([`driver::OdriveAxis`] for ODrive CANSimple); build a [`bridge::Bridge`] and
 //! call [`bridge::Bridge::start`]; then feed it every CAN frame
 //! ([`bridge::Bridge::handle_frame`]), every wheel command

@@ -9,9 +9,9 @@
 //! | 0x01 | Heartbeat | axis_error u32, axis_state u8, procedure_result u8, trajectory_done u8, reserved u8 |
 //! | 0x02 | Estop | none |
 //! | 0x07 | Set_Axis_State | requested_state u32 (1 idle, 8 closed loop) |
-//! | 0x09 | Get_Encoder_Estimates | pos f32 [turns], vel f32 [turns/s]; cyclic, or answered to an RTR |
+//! | 0x09 | Get_Encoder_Estimates | pos f32 (turns), vel f32 (turns/s); cyclic, or answered to an RTR |
 //! | 0x0B | Set_Controller_Mode | control_mode u32 (2 velocity), input_mode u32 (1 passthrough, 2 velocity ramp) |
-//! | 0x0D | Set_Input_Vel | vel f32 [turns/s], torque_ff f32 [Nm] |
+//! | 0x0D | Set_Input_Vel | vel f32 (turns/s), torque_ff f32 (N·m) |
 //! | 0x18 | Clear_Errors | none (or identify u8) |
 
 use crate::frame::Frame;

@@ -1,10 +1,12 @@
-//! Runtime plumbing shared by the rig's processes (controller, plant-sim, rig):
-//! opening a Zenoh session from the embedded default or a config file, typed
-//! publishers and subscribers over [`proto`] messages, detection of peers that speak
-//! another protocol version, logging, and the process's monotonic clock.
+//! The rig's processes and their I/O. The binaries in `src/bin/` — `controller`,
+//! `plant-sim`, `can-bridge`, `virtual-drive` — wrap the sans-IO libraries; this
+//! library is what they (and the `rig` launcher) share: opening a Zenoh session from
+//! the embedded default or a config file, typed publishers and subscribers over
+//! [`proto`] messages, detection of peers that speak another protocol version, the
+//! configuration files read for the libraries ([`config`]), SocketCAN frames
+//! ([`can`]), logging, and the process's monotonic clock.
 //!
-//! Everything here does I/O; the sans-IO cores never depend on this crate's
-//! functions.
+//! Everything here does I/O; the sans-IO libraries never depend on this crate.
 
 pub mod can;
 pub mod config;
