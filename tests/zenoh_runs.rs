@@ -91,3 +91,26 @@ fn a_bad_scenario_fails_the_run_and_names_file_key_and_range() {
         "{err}"
     );
 }
+
+#[test]
+fn an_actuation_delay_in_lockstep_is_the_same_over_zenoh_as_in_process_and_changes_the_run() {
+    let dir = scratch("latency");
+    let plain = scenario_with(&dir, &[("duration_s", "1.0")]);
+    let text = std::fs::read_to_string(&plain).unwrap();
+    let delayed = dir.join("delayed.toml");
+    let latency = "\n[plant.latency]\nactuation_delay_s = 0.0025\nactuation_jitter_s = 0.002\nseed = 3\n";
+    std::fs::write(&delayed, text + latency).unwrap();
+    let sim = |scenario: &std::path::Path, out: &str, extra: &[&str]| {
+        let out = dir.join(out);
+        run_ok(
+            rig().args(["sim", "--controller", "fuzzy", "--scenario"]).arg(scenario).arg("--out").arg(&out).args(extra),
+        );
+        std::fs::read(out.join("trace.csv")).unwrap()
+    };
+    let over_zenoh = sim(&delayed, "zenoh", &[]);
+    let in_process = sim(&delayed, "in-process", &["--in-process"]);
+    let undelayed = sim(&plain, "undelayed", &["--in-process"]);
+    assert_eq!(String::from_utf8_lossy(&over_zenoh).lines().count(), 1001, "header and 1000 rows");
+    assert!(over_zenoh == in_process, "the delayed run differs between Zenoh and in process");
+    assert!(over_zenoh != undelayed, "the delay changed nothing");
+}

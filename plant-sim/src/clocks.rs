@@ -6,6 +6,7 @@
 //! * [`RealTime`]: the plant advances with the wall clock (passed in as `now_ns`), the
 //!   latest command held; late and missing commands are counted.
 
+use crate::latency::DelayLine;
 use crate::{Plant, PlantConfig};
 use proto::{ClockKind, Header, LatencySummary, RobotState, SenderId, SimPhase, SimStatus, WheelCommand};
 
@@ -58,6 +59,8 @@ fn state_msg(plant: &mut Plant, header: Header) -> RobotState {
 #[derive(Debug, Clone)]
 pub struct Lockstep {
     plant: Plant,
+    /// Commands on their way to the wheels (`[plant.latency]`), if delayed.
+    delay: Option<DelayLine>,
     period_ns: u64,
     steps: u64,
     k: u64,
@@ -72,6 +75,7 @@ impl Lockstep {
     pub fn new(config: &PlantConfig, id: SenderId) -> Self {
         Self {
             plant: Plant::new(config.plant),
+            delay: config.plant.latency.map(DelayLine::new),
             period_ns: config.timing.control_period_ns,
             steps: config.timing.steps,
             k: 0,
@@ -115,17 +119,30 @@ impl Lockstep {
             self.counters.ignored_commands += 1;
             return CommandOutcome::Ignored;
         }
-        let outcome = match self.plant.apply_command(cmd.wheels.into()) {
-            Ok(()) => CommandOutcome::Applied,
-            Err(_) => {
+        let wheels = cmd.wheels.into();
+        let outcome = match (&mut self.delay, cmd.wheels.is_finite()) {
+            (_, false) => {
                 self.counters.rejected_commands += 1;
                 CommandOutcome::Rejected
+            }
+            (None, true) => {
+                let _ = self.plant.apply_command(wheels);
+                CommandOutcome::Applied
+            }
+            (Some(d), true) => {
+                d.push(self.k * self.period_ns, wheels);
+                CommandOutcome::Applied
             }
         };
         // A rejected command still ends the step, with the previous command held: the
         // plant, like a drive, cannot stop time.
         self.rtts_ns.extend(rtt_ns);
-        self.plant.step(self.period_ns as f64 / 1e9);
+        let t_ns = self.k * self.period_ns;
+        match &mut self.delay {
+            None => self.plant.step(self.period_ns as f64 / 1e9),
+            // The step, with each command applied at its due time in simulated time.
+            Some(d) => d.advance(&mut self.plant, t_ns, t_ns + self.period_ns, self.period_ns),
+        }
         self.k += 1;
         self.current = None;
         outcome
@@ -182,6 +199,8 @@ fn status(
 #[derive(Debug, Clone)]
 pub struct RealTime {
     plant: Plant,
+    /// Commands held until their due time (`[plant.latency]`), if delayed.
+    delay: Option<DelayLine>,
     period_ns: u64,
     steps: u64,
     k: u64,
@@ -201,6 +220,7 @@ impl RealTime {
     pub fn new(config: &PlantConfig, id: SenderId) -> Self {
         Self {
             plant: Plant::new(config.plant),
+            delay: config.plant.latency.map(DelayLine::new),
             period_ns: config.timing.control_period_ns,
             steps: config.timing.steps,
             k: 0,
@@ -234,11 +254,16 @@ impl RealTime {
             if !self.fresh_since_tick {
                 self.counters.missing_commands += 1;
             }
-            let mut left = now_ns.saturating_sub(last);
-            while left > 0 {
-                let h = left.min(self.period_ns);
-                self.plant.step(h as f64 / 1e9);
-                left -= h;
+            match &mut self.delay {
+                None => {
+                    let mut left = now_ns.saturating_sub(last);
+                    while left > 0 {
+                        let h = left.min(self.period_ns);
+                        self.plant.step(h as f64 / 1e9);
+                        left -= h;
+                    }
+                }
+                Some(d) => d.advance(&mut self.plant, last, now_ns.max(last), self.period_ns),
             }
         }
         self.last_tick_ns = Some(now_ns);
@@ -260,9 +285,18 @@ impl RealTime {
             self.counters.ignored_commands += 1;
             return CommandOutcome::Ignored;
         }
-        if self.plant.apply_command(cmd.wheels.into()).is_err() {
+        if !cmd.wheels.is_finite() {
             self.counters.rejected_commands += 1;
             return CommandOutcome::Rejected;
+        }
+        match &mut self.delay {
+            None => {
+                let _ = self.plant.apply_command(cmd.wheels.into());
+            }
+            // Held until due: the delay runs from the state's sample instant.
+            Some(d) => {
+                d.push(sent, cmd.wheels.into());
+            }
         }
         self.rtts_ns.push(now_ns.saturating_sub(sent));
         self.held_seq = Some(cmd.state_seq);
@@ -301,6 +335,7 @@ impl RealTime {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::latency::{DelayLine, LatencyParams};
     use crate::{NoiseParams, PlantParams};
     use kinematics::{Geometry, Pose};
     use params::scenario::Timing;
@@ -317,6 +352,7 @@ mod tests {
                 wheel_speed_limit_rad_s: f64::INFINITY,
                 motor_time_constant_s: 0.0,
                 noise: NoiseParams::OFF,
+                latency: None,
             },
         }
     }
@@ -376,5 +412,73 @@ mod tests {
         assert_eq!((st.missing_commands, st.late_commands), (1, 1));
         assert_eq!(st.latency.samples, 2);
         assert_eq!(st.latency.p50_ns, 200, "rtts 200 and 1 099 000 ns: the nearest-rank median is the lower");
+    }
+
+    fn delayed(steps: u64, delay_ns: u64, jitter_ns: u64) -> PlantConfig {
+        let mut c = config(steps);
+        c.plant.latency = Some(LatencyParams { actuation_delay_ns: delay_ns, actuation_jitter_ns: jitter_ns, seed: 7 });
+        c
+    }
+
+    /// Runs `l` with the command `w(k)` at each step; the states.
+    fn run(l: &mut Lockstep, w: impl Fn(u64) -> f64) -> Vec<RobotState> {
+        let mut states = vec![];
+        while !l.finished() {
+            let s = l.state();
+            states.push(s);
+            l.handle_command(&cmd(s.header.seq, w(s.header.seq)), None);
+        }
+        states
+    }
+
+    #[test]
+    fn a_zero_delay_gives_the_undelayed_states_bit_for_bit() {
+        let w = |k: u64| 10.0 * ((k as f64) * 0.01).sin() + if k % 7 == 0 { f64::NAN } else { 0.0 };
+        let plain = run(&mut Lockstep::new(&config(300), ID), w);
+        let zero = run(&mut Lockstep::new(&delayed(300, 0, 0), ID), w);
+        assert_eq!(plain, zero);
+    }
+
+    #[test]
+    fn a_command_takes_effect_its_delay_after_the_state_it_answers() {
+        // 2.5 periods: the command answering state 0 acts from t = 2.5 ms on.
+        let states = run(&mut Lockstep::new(&delayed(6, 2_500_000, 0), ID), |_| 10.0);
+        for s in &states[..3] {
+            assert_eq!((s.pose.x_m, s.pose.y_m), (0.0, 0.0), "moved before the delay at seq {}", s.header.seq);
+        }
+        // From then on, straight ahead at r·ω = 1.5 m/s: 0.5 ms of it by state 3.
+        for (k, s) in states.iter().enumerate().skip(3) {
+            let want = 1.5 * (k as f64 - 2.5) * 1e-3;
+            assert!((s.pose.x_m - want).abs() < 1e-12, "seq {k}: x {} m, expected {want} m", s.pose.x_m);
+        }
+    }
+
+    #[test]
+    fn jittered_delays_are_seeded_bounded_and_keep_their_order() {
+        let a = run(&mut Lockstep::new(&delayed(200, 3_000_000, 4_000_000), ID), |k| (k % 13) as f64);
+        let b = run(&mut Lockstep::new(&delayed(200, 3_000_000, 4_000_000), ID), |k| (k % 13) as f64);
+        assert_eq!(a, b, "the same seed gives the same run");
+        let mut line = DelayLine::new(LatencyParams { actuation_delay_ns: 3, actuation_jitter_ns: 1000, seed: 1 });
+        let mut last = 0;
+        let dues: Vec<u64> = (0..500).map(|k| line.push(k * 10, kinematics::WheelSpeeds::ZERO)).collect();
+        for (k, &due) in dues.iter().enumerate() {
+            let sampled = k as u64 * 10;
+            assert!(due >= sampled + 3 && due >= last, "due {due} for a state sampled at {sampled}");
+            // Bounded by its own jitter, unless an earlier command was due later still.
+            assert!(due <= (sampled + 3 + 1000).max(last), "due {due}");
+            last = due;
+        }
+        assert!(dues.windows(2).any(|w| w[1] - w[0] != 10), "no jitter seen");
+    }
+
+    #[test]
+    fn real_time_holds_a_command_until_its_due_time() {
+        let mut r = RealTime::new(&delayed(100, 1_500_000, 0), ID);
+        r.tick(0);
+        assert_eq!(r.handle_command(&cmd(0, 10.0), 100_000), CommandOutcome::Applied);
+        let s1 = r.tick(1_000_000);
+        assert_eq!(s1.pose.x_m, 0.0, "not due before 1.5 ms");
+        let s2 = r.tick(2_000_000);
+        assert!((s2.pose.x_m - 1.5 * 0.5e-3).abs() < 1e-12, "0.5 ms of motion: {}", s2.pose.x_m);
     }
 }

@@ -1,5 +1,6 @@
 //! The plant's part of a scenario file: `[timing]` and `[plant]` (the true robot).
 
+use crate::latency::LatencyParams;
 use kinematics::{Geometry, Pose};
 use params::scenario::{RawPose, RawTiming, Timing};
 use params::{load_text, Checker, LoadError, ParamErrors};
@@ -27,6 +28,22 @@ pub struct RawPlant {
     pub motor_time_constant_s: f64,
     pub start: RawPose,
     pub noise: RawNoise,
+    /// Absent: commands act at once (no delay).
+    #[serde(default)]
+    pub latency: Option<RawLatency>,
+}
+
+/// `[plant.latency]`: the delay from the sample instant of a state to the instant the
+/// command answering it takes effect.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawLatency {
+    pub actuation_delay_s: f64,
+    /// Upper end of a seeded uniform random part added to the delay.
+    #[serde(default)]
+    pub actuation_jitter_s: f64,
+    #[serde(default)]
+    pub seed: u64,
 }
 
 /// The sections of a scenario file the plant reads. Other sections are ignored.
@@ -61,6 +78,8 @@ pub struct PlantParams {
     pub wheel_speed_limit_rad_s: f64,
     pub motor_time_constant_s: f64,
     pub noise: NoiseParams,
+    /// Actuation delay; `None` for none.
+    pub latency: Option<LatencyParams>,
 }
 
 /// Checked plant configuration.
@@ -98,7 +117,40 @@ impl PlantConfig {
                 wheel_speed_std_rad_s: c.range("plant.noise.wheel_speed_std_rad_s", n.wheel_speed_std_rad_s, 0.0, 1e3),
                 seed: n.seed,
             },
+            latency: p.latency.as_ref().map(|l| LatencyParams {
+                actuation_delay_ns: ns(c.range("plant.latency.actuation_delay_s", l.actuation_delay_s, 0.0, 10.0)),
+                actuation_jitter_ns: ns(c.range("plant.latency.actuation_jitter_s", l.actuation_jitter_s, 0.0, 10.0)),
+                seed: l.seed,
+            }),
         };
         c.finish(PlantConfig { timing, plant })
+    }
+}
+
+fn ns(s: f64) -> u64 {
+    (s * 1e9).round() as u64
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn paper() -> String {
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/scenarios/paper.toml")).unwrap()
+    }
+
+    #[test]
+    fn a_latency_section_is_optional_and_checked() {
+        let file = Path::new("s.toml");
+        assert_eq!(PlantConfig::from_text(file, &paper()).unwrap().plant.latency, None);
+        let text = paper() + "\n[plant.latency]\nactuation_delay_s = 0.02\n";
+        let l = PlantConfig::from_text(file, &text).unwrap().plant.latency;
+        assert_eq!(l, Some(LatencyParams { actuation_delay_ns: 20_000_000, actuation_jitter_ns: 0, seed: 0 }));
+        let bad = paper() + "\n[plant.latency]\nactuation_delay_s = -1\nactuation_jitter_s = 11\n";
+        let err = PlantConfig::from_text(file, &bad).unwrap_err().to_string();
+        assert!(err.contains("`plant.latency.actuation_delay_s` = -1: must be in [0, 10]"), "{err}");
+        assert!(err.contains("`plant.latency.actuation_jitter_s` = 11: must be in [0, 10]"), "{err}");
+        let typo = paper() + "\n[plant.latency]\nactuation_delay = 0.02\n";
+        assert!(PlantConfig::from_text(file, &typo).is_err(), "an unknown key is refused");
     }
 }

@@ -1,7 +1,7 @@
 //! The plant: a differential-drive robot obeying model (2) with its *true* r, R and d,
 //! integrated with classical RK4 while each wheel command is held for the step
 //! (zero-order hold), with optional wheel-speed limits, first-order motor lag and
-//! measurement noise (all off in the paper scenario).
+//! measurement noise and actuation delay ([`latency`]; all off in the paper scenario).
 //!
 //! Sans-IO. [`Plant`] is the physics; [`Lockstep`] and [`RealTime`] are the two
 //! clocks of the simulator node, fed with commands and (for real time) the current
@@ -14,10 +14,12 @@
 
 mod clocks;
 mod config;
+pub mod latency;
 mod noise;
 
 pub use clocks::{CommandOutcome, Counters, Lockstep, RealTime};
-pub use config::{NoiseParams, PlantConfig, PlantParams, RawPlant, RawPlantFile};
+pub use config::{NoiseParams, PlantConfig, PlantParams, RawLatency, RawPlant, RawPlantFile};
+pub use latency::{DelayLine, LatencyParams};
 
 use kinematics::{rk4_step, Geometry, Pose, WheelSpeeds};
 use nalgebra::{SVector, Vector3};
@@ -137,6 +139,7 @@ mod tests {
             wheel_speed_limit_rad_s: f64::INFINITY,
             motor_time_constant_s: 0.0,
             noise: NoiseParams::OFF,
+            latency: None,
         }
     }
 

@@ -1,15 +1,15 @@
-//! Seeded Gaussian noise: SplitMix64 and the Box–Muller transform. Deterministic, so a
+//! Seeded randomness: SplitMix64, and Gaussian noise by the Box–Muller transform. Deterministic, so a
 //! noisy run is reproducible from its seed.
 
+/// SplitMix64: a seeded stream of uniform numbers.
 #[derive(Debug, Clone)]
-pub struct Gaussian {
+pub struct SplitMix64 {
     state: u64,
-    spare: Option<f64>,
 }
 
-impl Gaussian {
+impl SplitMix64 {
     pub fn new(seed: u64) -> Self {
-        Self { state: seed, spare: None }
+        Self { state: seed }
     }
 
     fn next_u64(&mut self) -> u64 {
@@ -21,8 +21,24 @@ impl Gaussian {
     }
 
     /// Uniform in (0, 1].
-    fn uniform(&mut self) -> f64 {
+    pub fn uniform(&mut self) -> f64 {
         ((self.next_u64() >> 11) as f64 + 1.0) / (1u64 << 53) as f64
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct Gaussian {
+    rng: SplitMix64,
+    spare: Option<f64>,
+}
+
+impl Gaussian {
+    pub fn new(seed: u64) -> Self {
+        Self { rng: SplitMix64::new(seed), spare: None }
+    }
+
+    fn uniform(&mut self) -> f64 {
+        self.rng.uniform()
     }
 
     /// A standard normal sample.

@@ -110,14 +110,8 @@ async fn run_lockstep(args: &Args, config: &PlantConfig, id: SenderId, io: &Io) 
                 cmd = io.commands.recv() => {
                     let Some(cmd) = cmd else { break 'run };
                     let rtt = sent.elapsed().as_nanos() as u64;
-                    match sim.handle_command(&cmd, Some(rtt)) {
-                        CommandOutcome::Applied | CommandOutcome::Late => break,
-                        CommandOutcome::Rejected => {
-                            let step = cmd.state_seq;
-                            tracing::warn!(step, "non-finite command rejected; previous command held");
-                            break;
-                        }
-                        CommandOutcome::Ignored => {}
+                    if ends_step(sim.handle_command(&cmd, Some(rtt)), cmd.state_seq) {
+                        break;
                     }
                 }
                 _ = tokio::time::sleep(retransmit) => {
@@ -208,4 +202,17 @@ async fn run_realtime(_args: &Args, config: &PlantConfig, id: SenderId, io: &Io)
 /// A Stop request, or the control subscription closed.
 fn stop_requested(c: &Option<SimControl>) -> bool {
     matches!(c, Some(SimControl { command: RunCommand::Stop, .. }) | None)
+}
+
+/// Whether a command's outcome ends the lockstep step (a rejected one does, with the
+/// previous command held).
+fn ends_step(outcome: CommandOutcome, step: u64) -> bool {
+    match outcome {
+        CommandOutcome::Applied | CommandOutcome::Late => true,
+        CommandOutcome::Rejected => {
+            tracing::warn!(step, "non-finite command rejected; previous command held");
+            true
+        }
+        CommandOutcome::Ignored => false,
+    }
 }
