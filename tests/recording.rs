@@ -41,14 +41,20 @@ fn python_mcap_reads_every_channel_and_message_of_a_run() {
         .unwrap();
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{text}{}", String::from_utf8_lossy(&out.stderr));
+    // Every step's message, at least: on a busy machine plant-sim re-sends a state
+    // whose answer is late, and the controller answers the copy from its cache, so a
+    // channel may hold a few identical copies more.
     for want in [
-        "rig/v1/wheelbot/state\tjson\trig.RobotState\tjsonschema\t1000",
-        "rig/v1/wheelbot/cmd/wheels\tjson\trig.WheelCommand\tjsonschema\t1000",
-        "rig/v1/wheelbot/telemetry/controller\tjson\trig.ControllerTelemetry\tjsonschema\t1000",
-        "rig/v1/wheelbot/state/pose\tjson\tfoxglove.PoseInFrame\tjsonschema\t1000",
-        "raw:rig/v1/wheelbot/cmd/wheels\tpostcard",
-        "metadata ['rig.run']",
+        "rig/v1/wheelbot/state\tjson\trig.RobotState\tjsonschema\t",
+        "rig/v1/wheelbot/cmd/wheels\tjson\trig.WheelCommand\tjsonschema\t",
+        "rig/v1/wheelbot/telemetry/controller\tjson\trig.ControllerTelemetry\tjsonschema\t",
+        "rig/v1/wheelbot/state/pose\tjson\tfoxglove.PoseInFrame\tjsonschema\t",
     ] {
+        let line = text.lines().find(|l| l.starts_with(want)).unwrap_or_else(|| panic!("no {want:?} in:\n{text}"));
+        let count: u64 = line[want.len()..].trim().parse().unwrap();
+        assert!((1000..1100).contains(&count), "{count} messages on {line:?}:\n{text}");
+    }
+    for want in ["raw:rig/v1/wheelbot/cmd/wheels\tpostcard", "metadata ['rig.run']"] {
         assert!(text.contains(want), "missing {want:?} in:\n{text}");
     }
 }

@@ -67,6 +67,20 @@ pub struct RawController {
     pub conventional: RawConventional,
     pub fuzzy: RawFuzzy,
     pub kanayama: RawKanayama,
+    /// Delay compensation; absent = off.
+    #[serde(default)]
+    pub latency: Option<RawCompensation>,
+}
+
+/// `[controller.latency]`: predict the state over the delay to the wheels.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(tag = "mode", rename_all = "snake_case", deny_unknown_fields)]
+pub enum RawCompensation {
+    Off,
+    /// Predict over a fixed horizon.
+    Fixed {
+        horizon_s: f64,
+    },
 }
 
 /// The sections of a scenario file the controller reads. Other sections are ignored.
@@ -86,6 +100,8 @@ pub struct ControllerConfig {
     pub p_offset_m: f64,
     pub max_step_ns: u64,
     pub law: Law,
+    /// Prediction horizon of the delay compensation; `None` when off.
+    pub prediction_horizon_ns: Option<u64>,
 }
 
 fn pair(c: &mut Checker, key: &str, v: [f64; 2], check: impl Fn(&mut Checker, &str, f64) -> f64) -> [f64; 2] {
@@ -146,6 +162,12 @@ impl ControllerConfig {
             ControllerKind::Kanayama => Some(kanayama_law(&mut c, &r.kanayama)),
         };
         let max_step_ns = (max_step_s * 1e9) as u64;
+        let prediction_horizon_ns = match &r.latency {
+            None | Some(RawCompensation::Off) => None,
+            Some(RawCompensation::Fixed { horizon_s }) => {
+                Some((c.range("controller.latency.horizon_s", *horizon_s, 0.0, 10.0) * 1e9).round() as u64)
+            }
+        };
         c.finish(())?;
         Ok(ControllerConfig {
             timing,
@@ -154,6 +176,7 @@ impl ControllerConfig {
             p_offset_m: params.p_offset_m,
             max_step_ns,
             law: law.expect("a law exists when no check failed"),
+            prediction_horizon_ns,
         })
     }
 

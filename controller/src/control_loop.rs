@@ -12,8 +12,9 @@
 
 use crate::config::ControllerConfig;
 use crate::law::{Law, StepOutput};
+use crate::predictor::Predictor;
 use crate::reference::{RefSample, ReferenceGenerator};
-use kinematics::Pose;
+use kinematics::{Pose, Twist};
 use proto::{guard, ClockKind, ControllerTelemetry, Header, Reference, RobotState, SenderId, WheelCommand};
 
 /// The three messages the controller publishes for one state.
@@ -71,7 +72,9 @@ struct Stream {
 pub struct ControlLoop {
     law: Law,
     reference: ReferenceGenerator,
-    initial: (Law, ReferenceGenerator),
+    /// Delay compensation, if on.
+    predictor: Option<Predictor>,
+    initial: (Law, ReferenceGenerator, Option<Predictor>),
     max_step_ns: u64,
     time_base: TimeBase,
     id: SenderId,
@@ -83,10 +86,12 @@ pub struct ControlLoop {
 impl ControlLoop {
     pub fn new(config: &ControllerConfig, id: SenderId) -> Self {
         let reference = config.reference();
+        let predictor = config.prediction_horizon_ns.map(|h| Predictor::new(h, config.p_offset_m));
         Self {
             law: config.law.clone(),
-            initial: (config.law.clone(), reference.clone()),
+            initial: (config.law.clone(), reference.clone(), predictor.clone()),
             reference,
+            predictor,
             max_step_ns: config.max_step_ns,
             time_base: TimeBase::Stamp,
             id,
@@ -126,8 +131,14 @@ impl ControlLoop {
             dt_ns = self.max_step_ns;
             guards |= guard::DT_CLAMPED;
         }
-        let r = self.reference.sample_at(t_ns);
         let pose = Pose::from(state.pose);
+        // With delay compensation, the law acts on the state predicted to the instant
+        // its command takes effect, against the reference there.
+        let (pose, t_act_ns) = match &self.predictor {
+            Some(p) if pose.is_finite() => (p.predict(&pose, t_ns), t_ns + p.horizon_ns()),
+            _ => (pose, t_ns),
+        };
+        let r = self.reference.sample_at(t_act_ns);
         let out = if pose.is_finite() {
             self.law.step(&pose, &r, dt_ns as f64 / 1e9)
         } else {
@@ -141,7 +152,14 @@ impl ControlLoop {
             sender: self.id,
         };
         self.seq += 1;
-        let outputs = outputs_of(header, h.seq, self.law.kind(), &r, &out, guards | out.guards);
+        if let Some(p) = &mut self.predictor {
+            p.sent(t_ns, Twist { v_m_s: out.v_m_s, omega_rad_s: out.omega_rad_s });
+        }
+        let mut outputs = outputs_of(header, h.seq, self.law.kind(), &r, &out, guards | out.guards);
+        if self.predictor.is_some() {
+            // The telemetry is of the state's time; the reference sample is of t + h.
+            outputs.telemetry.t_s = t_ns as f64 / 1e9;
+        }
         let stream =
             Stream { sender: h.sender, clock: h.clock, first_stamp_ns, first_seq, last_t_ns: t_ns, last: outputs };
         self.stream = Some(stream);
@@ -174,6 +192,7 @@ impl ControlLoop {
     pub fn restart(&mut self) {
         self.law = self.initial.0.clone();
         self.reference = self.initial.1.clone();
+        self.predictor = self.initial.2.clone();
         self.stream = None;
     }
 }
@@ -251,6 +270,7 @@ mod tests {
                 kind: proto::ControllerKind::Conventional,
                 smc: AdaptiveSmc::new(params, GainSchedule::Fixed(Gains { k11: 5.0, k12: 5.0, k21: 5.0, k22: 5.0 })),
             },
+            prediction_horizon_ns: None,
         }
     }
 

@@ -16,6 +16,7 @@ pub mod config;
 pub mod control_loop;
 pub mod fuzzy;
 pub mod law;
+pub mod predictor;
 pub mod reference;
 
 pub use config::ControllerConfig;

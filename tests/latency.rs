@@ -1,0 +1,83 @@
+//! Actuation delay and its compensation, in process on the paper scenario with fuzzy
+//! gains: without compensation the delay makes the loop diverge; with the predictor of
+//! `[controller.latency]` it tracks; with a zero horizon the predictor changes nothing.
+
+mod common;
+
+use common::*;
+use proto::ControllerKind;
+use rig::trace::Row;
+
+/// The paper scenario at `period_s`, with `extra` TOML appended, run in process.
+fn run(name: &str, kind: ControllerKind, period_s: &str, extra: &str) -> Vec<Row> {
+    let dir = scratch(&format!("latency-{name}"));
+    let scenario = scenario_with(&dir, &[("control_period_s", period_s)]);
+    let text = std::fs::read_to_string(&scenario).unwrap() + extra;
+    std::fs::write(&scenario, text).unwrap();
+    let rec = rig::run::in_process(&scenario, kind, None).expect("the scenario runs");
+    let (rows, gaps) = rec.rows();
+    assert_eq!(gaps.unanswered_states, 0);
+    rows
+}
+
+fn delay(s: f64) -> String {
+    format!("\n[plant.latency]\nactuation_delay_s = {s}\n")
+}
+
+fn horizon(s: f64) -> String {
+    format!("\n[controller.latency]\nmode = \"fixed\"\nhorizon_s = {s}\n")
+}
+
+/// The largest distance of P from where the reference is at the same time, over the
+/// last second. The reference comes from `undelayed` (the same scenario without delay
+/// or prediction), so a prediction cannot hide an error in its own bookkeeping.
+fn last_second_error_m(rows: &[Row], undelayed: &[Row]) -> f64 {
+    assert_eq!(rows.len(), undelayed.len());
+    let end = rows.last().unwrap().t_s();
+    rows.iter()
+        .zip(undelayed)
+        .filter(|(r, _)| r.t_s() >= end - 1.0)
+        .map(|(r, u)| {
+            assert_eq!(r.t_s(), u.t_s());
+            let (p, q) = (r.state.pose, u.reference.pose);
+            let e = (p.x_m - q.x_m).hypot(p.y_m - q.y_m);
+            if e.is_finite() {
+                e
+            } else {
+                f64::INFINITY
+            }
+        })
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn at_100_hz_a_20_ms_delay_diverges_uncompensated_and_tracks_within_3_cm_compensated() {
+    let undelayed = run("100hz", ControllerKind::Fuzzy, "0.01", "");
+    let off = run("100hz-off", ControllerKind::Fuzzy, "0.01", &delay(0.02));
+    let err_off = last_second_error_m(&off, &undelayed);
+    assert!(err_off > 1.0, "uncompensated error over the last second: {err_off} m");
+    let on = run("100hz-on", ControllerKind::Fuzzy, "0.01", &(delay(0.02) + &horizon(0.02)));
+    let err_on = last_second_error_m(&on, &undelayed);
+    println!("100 Hz, 20 ms: error over the last second {err_off:.3e} m uncompensated, {err_on:.4} m compensated");
+    assert!(err_on < 0.03, "compensated error over the last second: {err_on} m");
+}
+
+#[test]
+fn at_1_khz_a_100_ms_delay_compensated_tracks_within_4_cm() {
+    let undelayed = run("1khz", ControllerKind::Fuzzy, "0.001", "");
+    let on = run("1khz-on", ControllerKind::Fuzzy, "0.001", &(delay(0.1) + &horizon(0.1)));
+    let err_on = last_second_error_m(&on, &undelayed);
+    println!("1 kHz, 100 ms: error over the last second {err_on:.4} m compensated");
+    assert!(err_on < 0.04, "compensated error over the last second: {err_on} m");
+}
+
+#[test]
+fn with_a_zero_horizon_the_compensated_controller_gives_the_uncompensated_trace_exactly() {
+    for (i, kind) in ControllerKind::ALL.into_iter().enumerate() {
+        for (j, d) in [0.0, 0.007, 0.03].into_iter().enumerate() {
+            let plain = run(&format!("zero-{i}-{j}-off"), kind, "0.01", &delay(d));
+            let zero = run(&format!("zero-{i}-{j}-on"), kind, "0.01", &(delay(d) + &horizon(0.0)));
+            assert!(rig::trace::to_csv(&plain) == rig::trace::to_csv(&zero), "{kind}, delay {d} s");
+        }
+    }
+}
