@@ -225,6 +225,7 @@ fn main() {
             let rec = rt
                 .block_on(rig::launch::run(rig::launch::Launch {
                     scenario: &scenario(),
+                    timing: rig_node::config::plant(&scenario()).unwrap().timing,
                     kind: ControllerKind::Fuzzy,
                     plant: rig::launch::PlantSide::Sim { realtime: false },
                     robot: "bench-procs",

@@ -11,6 +11,7 @@ use crate::sample::{Rejected, Sample};
 use crate::summary::{self, Summary};
 use crate::{procs, replay, report};
 use anyhow::{anyhow, bail, Context};
+use can_bridge::config::BridgeConfig;
 use proto::keys::Keys;
 use proto::{ClockKind, ControllerKind, EStop, Header, Role, SenderId};
 use std::path::{Path, PathBuf};
@@ -67,6 +68,7 @@ async fn run_sim(kind: ControllerKind, out: &Path, args: &RunArgs) -> anyhow::Re
         let bar = Progress::new(kind.name());
         let rec = launch::run(Launch {
             scenario: &args.scenario,
+            timing: plant.timing,
             kind,
             robot: &args.nodes.robot,
             bin_dir: procs::bin_dir(args.nodes.bin_dir.as_deref())?,
@@ -87,8 +89,11 @@ pub async fn hil(a: HilArgs) -> anyhow::Result<()> {
     let bridge_config = a.bridge_config.clone().unwrap_or_else(|| {
         PathBuf::from(if a.lockstep { "deploy/can/bench-lockstep.toml" } else { "deploy/can/bench.toml" })
     });
+    // Check every file here, so a bad one is reported once, clearly.
     let plant = rig_node::config::plant(&a.scenario)?;
-    let bridge = rig_node::config::bridge(&bridge_config)?;
+    rig_node::config::controller(&a.scenario, a.controller)?;
+    let bridge_text = rig_node::config::read(&bridge_config)?;
+    let bridge = BridgeConfig::from_text(&bridge_config, &bridge_text)?;
     let drives = match (a.virtual_drives, a.lockstep) {
         (true, true) => " (emulated drives, lockstep)",
         (true, false) => " (emulated drives)",
@@ -108,7 +113,6 @@ pub async fn hil(a: HilArgs) -> anyhow::Result<()> {
         controller_binary: bin_dir.join("controller"),
         complete: a.lockstep,
     };
-    let bridge_text = rig_node::config::read(&bridge_config)?;
     let mut dir = RunDir::create(&a.out, &facts, &[("robot", a.nodes.robot.clone()), ("bridge_config", bridge_text)])?;
     let bar = Progress::new(kind.name());
     let side = CanSide {
@@ -120,6 +124,7 @@ pub async fn hil(a: HilArgs) -> anyhow::Result<()> {
     };
     let rec = launch::run(Launch {
         scenario: &a.scenario,
+        timing: plant.timing,
         kind,
         robot: &a.nodes.robot,
         bin_dir,

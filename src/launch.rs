@@ -9,7 +9,7 @@ use crate::record::McapSink;
 use crate::trace::Recorder;
 use anyhow::bail;
 use can_bridge::config::BridgeConfig;
-use controller::ControllerConfig;
+use params::scenario::Timing;
 use proto::keys::Keys;
 use proto::{AnyMessage, ClockKind, ControllerKind, Header, Role, RunCommand, SenderId, SimControl, SimPhase};
 use rig_node::{monotonic_ns, Pub};
@@ -32,6 +32,8 @@ pub const FIRST_STATE_TIMEOUT: Duration = Duration::from_secs(60);
 /// A run of the controller process against a plant side.
 pub struct Launch<'a> {
     pub scenario: &'a Path,
+    /// The scenario's `[timing]`, as the caller checked it.
+    pub timing: Timing,
     pub kind: ControllerKind,
     pub robot: &'a str,
     pub bin_dir: PathBuf,
@@ -112,17 +114,16 @@ impl Nodes {
 /// them. In lockstep the recorded run must be the scenario, step for step.
 pub async fn run(mut l: Launch<'_>) -> anyhow::Result<Recorder> {
     let keys = Keys::new(l.robot)?;
-    let ctrl_cfg = rig_node::config::controller(l.scenario, l.kind)?;
     let [rig, plant, controller] = free_ports()?;
     let ports = Ports { rig, plant, controller };
     let mut observer = Observer::open(&keys, ports.rig).await?;
     let mut nodes = match &l.plant {
         PlantSide::Sim { realtime } => start_sim(&l, *realtime, &ports, &mut observer).await?,
-        PlantSide::Can(can) => start_can(&l, can, &ctrl_cfg, &ports, &mut observer).await?,
+        PlantSide::Can(can) => start_can(&l, can, &ports, &mut observer).await?,
     };
     let mut watch = match &l.plant {
         PlantSide::Sim { .. } => Watch::Sim(SimWatch::new(&observer, &keys).await?),
-        PlantSide::Can(_) => Watch::Can(CanWatch::new(&ctrl_cfg, l.plant.lockstep())),
+        PlantSide::Can(_) => Watch::Can(CanWatch::new(l.timing, l.plant.lockstep())),
     };
     let rec = record(&mut l, &mut observer, &mut nodes, &mut watch).await?;
     nodes.stop().await?;
@@ -157,19 +158,13 @@ async fn start_sim(l: &Launch<'_>, realtime: bool, ports: &Ports, obs: &mut Obse
 }
 
 /// The emulated drives (if asked for), the controller, then can-bridge, all up.
-async fn start_can(
-    l: &Launch<'_>,
-    can: &CanSide<'_>,
-    ctrl_cfg: &ControllerConfig,
-    ports: &Ports,
-    obs: &mut Observer,
-) -> anyhow::Result<Nodes> {
+async fn start_can(l: &Launch<'_>, can: &CanSide<'_>, ports: &Ports, obs: &mut Observer) -> anyhow::Result<Nodes> {
     let ctrl_bin = binary(&l.bin_dir, "controller")?;
     let bridge_bin = binary(&l.bin_dir, "can-bridge")?;
     let mut procs = Vec::new();
     if can.virtual_drives {
         let vd = binary(&l.bin_dir, "virtual-drive")?;
-        procs.push(Proc::spawn("virtual-drive", &vd, &virtual_drive_args(can, ctrl_cfg), l.log_dir)?);
+        procs.push(Proc::spawn("virtual-drive", &vd, &virtual_drive_args(can, l.timing), l.log_dir)?);
     } else if can.lockstep {
         bail!("lockstep needs the emulated drives: real drives keep their own time");
     }
@@ -190,8 +185,8 @@ async fn start_can(
 
 /// The emulated drives' arguments: encoder estimates at the control rate (the bridge
 /// publishes a state per estimate), in lockstep or not.
-fn virtual_drive_args(can: &CanSide<'_>, ctrl_cfg: &ControllerConfig) -> Vec<String> {
-    let period = format!("{}", ctrl_cfg.timing.control_period_s());
+fn virtual_drive_args(can: &CanSide<'_>, timing: Timing) -> Vec<String> {
+    let period = format!("{}", timing.control_period_s());
     // The emulated drives' watchdog backs up the bridge's command timeout, five of
     // them (0.5 s with bench.toml), so a bridge config sized for a slow guest sizes
     // the drives too.
@@ -339,9 +334,9 @@ impl SimWatch {
 }
 
 impl CanWatch {
-    fn new(ctrl_cfg: &ControllerConfig, lockstep: bool) -> Self {
-        let steps = ctrl_cfg.timing.steps;
-        let period_s = ctrl_cfg.timing.control_period_s();
+    fn new(timing: Timing, lockstep: bool) -> Self {
+        let steps = timing.steps;
+        let period_s = timing.control_period_s();
         let duration_s = steps.saturating_sub(1) as f64 * period_s;
         Self { steps, period_s, duration_s, lockstep, last_t_s: 0.0, started: Instant::now() }
     }
