@@ -3,7 +3,7 @@
 //! that sample feeds the trace recorder and the MCAP writer alike.
 
 use proto::keys::{parse_key, Keys};
-use proto::{AnyMessage, DecodeError, Topic};
+use proto::{AnyMessage, DecodeError};
 
 /// A message of a run: the key it came on, its payload bytes, and what they are.
 #[derive(Debug)]
@@ -48,10 +48,6 @@ impl Sample {
             Decoded::Message(m) => Some(m),
             _ => None,
         }
-    }
-
-    pub fn topic(&self) -> Option<Topic> {
-        self.message().map(AnyMessage::topic)
     }
 }
 

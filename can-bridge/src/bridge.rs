@@ -252,7 +252,7 @@ impl Bridge {
         match published {
             Some(t) if now_ns.saturating_sub(t) <= self.cfg.max_command_age_ns => {
                 self.controller.get_or_insert(sender);
-                Some(now_ns - t.min(now_ns))
+                Some(now_ns.saturating_sub(t))
             }
             _ => {
                 self.counters.stale += 1;
@@ -413,10 +413,16 @@ impl Bridge {
     /// A start-up that faulted before the bridge was ever ready is retried, a few
     /// times, once every drive is heard again.
     fn may_retry_start(&self, retry_at_ns: u64, now_ns: u64) -> bool {
-        !self.ever_ready
-            && self.start_retries < START_RETRIES
-            && now_ns >= retry_at_ns
-            && self.wheels.iter().all(|w| w.axis.heard(now_ns))
+        self.start_retry_left() && now_ns >= retry_at_ns && self.all_heard(now_ns)
+    }
+
+    /// The bridge was never ready and has start-up retries left.
+    fn start_retry_left(&self) -> bool {
+        !self.ever_ready && self.start_retries < START_RETRIES
+    }
+
+    fn all_heard(&self, now_ns: u64) -> bool {
+        self.wheels.iter().all(|w| w.axis.heard(now_ns))
     }
 
     /// The command timeout of the current state: the start-up timeout while armed.
@@ -437,9 +443,7 @@ impl Bridge {
             State::Driving { last_fresh_ns } => Some(last_fresh_ns + self.timeout_ns() + 1),
             // Due once every drive is heard: until then a heartbeat frame brings it.
             State::Faulted { retry_at_ns }
-                if !self.ever_ready
-                    && self.start_retries < START_RETRIES
-                    && (now_ns < retry_at_ns || self.wheels.iter().all(|w| w.axis.heard(now_ns))) =>
+                if self.start_retry_left() && (now_ns < retry_at_ns || self.all_heard(now_ns)) =>
             {
                 Some(retry_at_ns)
             }

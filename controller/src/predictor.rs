@@ -37,25 +37,23 @@ impl Predictor {
         if self.horizon_ns == 0 {
             return *pose;
         }
-        let h = self.horizon_ns;
-        // The command acting at instant s is the latest one answering a state at or
-        // before s − h (none: standing still).
-        let acting_at = |s: u64| {
-            self.sent.iter().rev().find(|(at, _)| at + h <= s).map_or(Twist { v_m_s: 0.0, omega_rad_s: 0.0 }, |e| e.1)
-        };
-        let mut switches: Vec<u64> =
-            self.sent.iter().map(|(at, _)| at + h).filter(|&s| s > t_ns && s < t_ns + h).collect();
-        switches.push(t_ns + h);
+        let (h, d) = (self.horizon_ns, self.p_offset_m);
+        let end = t_ns + h;
+        // The commands act one horizon after their state, in order: the one acting at t
+        // is the latest acting by then (none: standing still), and each later one
+        // takes over at its own instant.
+        let first_later = self.sent.iter().position(|&(at, _)| at + h > t_ns).unwrap_or(self.sent.len());
+        let mut twist = first_later.checked_sub(1).map_or(Twist { v_m_s: 0.0, omega_rad_s: 0.0 }, |i| self.sent[i].1);
+        let switches = self.sent.iter().skip(first_later).map(|&(at, tw)| (at + h, tw)).filter(|&(s, _)| s < end);
         let mut q = pose.to_vector();
         let mut s = t_ns;
-        for end in switches {
-            let twist = acting_at(s);
-            while s < end {
-                let step = (end - s).min(MAX_SUBSTEP_NS);
-                let d = self.p_offset_m;
+        for (until, next) in switches.chain(std::iter::once((end, twist))) {
+            while s < until {
+                let step = (until - s).min(MAX_SUBSTEP_NS);
                 q = rk4_step(&q, 0.0, step as f64 / 1e9, |_, p| pose_rate(d, p, twist));
                 s += step;
             }
+            twist = next;
         }
         Pose::from_vector(q)
     }

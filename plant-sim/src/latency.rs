@@ -49,11 +49,6 @@ impl DelayLine {
         due
     }
 
-    /// Commands not yet applied.
-    pub fn in_flight(&self) -> usize {
-        self.pending.len()
-    }
-
     /// Integrates `plant` from `from_ns` to `to_ns`, applying each command at its due
     /// time: sub-steps end at every due time inside the interval and are at most
     /// `max_step_ns` long.
