@@ -226,6 +226,7 @@ fn main() {
                 .block_on(rig::launch::run(rig::launch::Launch {
                     scenario: &scenario(),
                     timing: rig_node::config::plant(&scenario()).unwrap().timing,
+                    safety: params::scenario::Safety::DEFAULT,
                     kind: ControllerKind::Fuzzy,
                     plant: rig::launch::PlantSide::Sim { realtime: false },
                     robot: "bench-procs",
@@ -236,6 +237,8 @@ fn main() {
                     sink: None,
                 }))
                 .unwrap();
+            assert_eq!(rec.cut_short, None, "the benchmark run was cut short");
+            let rec = rec.rec;
             let rate = rec.states() as f64 / t.elapsed().as_secs_f64();
             println!(
                 "{:<44} {rate:>10.0} steps/s  (whole run incl. process start-up)",

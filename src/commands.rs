@@ -2,7 +2,7 @@
 //! dispatches).
 
 use crate::cli::{CompareArgs, EstopArgs, HilArgs, RecordArgs, ReplayArgs, ReportArgs, RunArgs, SimArgs};
-use crate::launch::{self, CanSide, Launch, PlantSide};
+use crate::launch::{self, CanSide, Launch, PlantSide, Recorded};
 use crate::progress::Progress;
 use crate::record::McapSink;
 use crate::run::{self, Recording};
@@ -28,7 +28,7 @@ pub async fn sim(a: SimArgs) -> anyhow::Result<()> {
     let s = run_sim(a.controller, &a.out, &a.run).await?;
     print!("{}", summary::table(&[&s]));
     println!("wrote {0}/trace.csv, {0}/summary.json and {0}/run.mcap", a.out.display());
-    Ok(())
+    Ok(s.verdict.require_tracked(&format!("the {} run", s.controller))?)
 }
 
 pub async fn compare(a: CompareArgs) -> anyhow::Result<()> {
@@ -36,7 +36,8 @@ pub async fn compare(a: CompareArgs) -> anyhow::Result<()> {
     let fuzzy = run_sim(ControllerKind::Fuzzy, &a.out.join("fuzzy"), &a.run).await?;
     print!("{}", summary::table(&[&conv, &fuzzy]));
     println!("wrote {}/{{conventional,fuzzy}}/{{trace.csv,summary.json,run.mcap}}", a.out.display());
-    Ok(())
+    conv.verdict.require_tracked("the conventional run")?;
+    Ok(fuzzy.verdict.require_tracked("the fuzzy run")?)
 }
 
 /// One controller against plant-sim (or in process), written to `out`.
@@ -44,6 +45,7 @@ async fn run_sim(kind: ControllerKind, out: &Path, args: &RunArgs) -> anyhow::Re
     // Check both halves of the scenario here, so a bad file is reported once, clearly.
     let plant = rig_node::config::plant(&args.scenario)?;
     rig_node::config::controller(&args.scenario, kind)?;
+    let safety = rig_node::config::safety(&args.scenario)?;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let realtime = if args.realtime { " in real time" } else { "" };
     eprintln!("rig: {kind}: {} steps of {}{realtime}", plant.timing.steps, args.scenario.display());
@@ -59,16 +61,19 @@ async fn run_sim(kind: ControllerKind, out: &Path, args: &RunArgs) -> anyhow::Re
         plant: &plant,
         controller_binary,
         complete: !args.realtime,
+        safety,
     };
     let mut dir = RunDir::create(out, &facts, &[("robot", args.nodes.robot.clone())])?;
     let rec = if args.in_process {
         let keys = Keys::new(&args.nodes.robot)?;
-        run::in_process(&args.scenario, kind, Some(Recording { keys: &keys, sink: dir.sink() }))?
+        let rec = run::in_process(&args.scenario, kind, Some(Recording { keys: &keys, sink: dir.sink() }))?;
+        Recorded { rec, cut_short: None }
     } else {
         let bar = Progress::new(kind.name());
         let rec = launch::run(Launch {
             scenario: &args.scenario,
             timing: plant.timing,
+            safety,
             kind,
             robot: &args.nodes.robot,
             bin_dir: procs::bin_dir(args.nodes.bin_dir.as_deref())?,
@@ -82,7 +87,7 @@ async fn run_sim(kind: ControllerKind, out: &Path, args: &RunArgs) -> anyhow::Re
         bar.finish();
         rec?
     };
-    dir.finish(&rec, &facts)
+    dir.finish(&rec.rec, &facts, rec.cut_short)
 }
 
 pub async fn hil(a: HilArgs) -> anyhow::Result<()> {
@@ -92,6 +97,7 @@ pub async fn hil(a: HilArgs) -> anyhow::Result<()> {
     // Check every file here, so a bad one is reported once, clearly.
     let plant = rig_node::config::plant(&a.scenario)?;
     rig_node::config::controller(&a.scenario, a.controller)?;
+    let safety = rig_node::config::safety(&a.scenario)?;
     let bridge_text = rig_node::config::read(&bridge_config)?;
     let bridge = BridgeConfig::from_text(&bridge_config, &bridge_text)?;
     let drives = match (a.virtual_drives, a.lockstep) {
@@ -112,6 +118,7 @@ pub async fn hil(a: HilArgs) -> anyhow::Result<()> {
         plant: &plant,
         controller_binary: bin_dir.join("controller"),
         complete: a.lockstep,
+        safety,
     };
     let mut dir = RunDir::create(&a.out, &facts, &[("robot", a.nodes.robot.clone()), ("bridge_config", bridge_text)])?;
     let bar = Progress::new(kind.name());
@@ -125,6 +132,7 @@ pub async fn hil(a: HilArgs) -> anyhow::Result<()> {
     let rec = launch::run(Launch {
         scenario: &a.scenario,
         timing: plant.timing,
+        safety,
         kind,
         robot: &a.nodes.robot,
         bin_dir,
@@ -136,10 +144,10 @@ pub async fn hil(a: HilArgs) -> anyhow::Result<()> {
     })
     .await?;
     bar.finish();
-    let s = dir.finish(&rec, &facts)?;
+    let s = dir.finish(&rec.rec, &facts, rec.cut_short)?;
     print!("{}", summary::table(&[&s]));
     println!("wrote {0}/trace.csv, {0}/summary.json and {0}/run.mcap", a.out.display());
-    Ok(())
+    Ok(s.verdict.require_tracked(&format!("the {} HIL run", s.controller))?)
 }
 
 pub async fn estop(a: EstopArgs) -> anyhow::Result<()> {

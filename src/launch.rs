@@ -7,11 +7,12 @@ use crate::observer::Observer;
 use crate::procs::{binary, free_ports, node_args, Proc};
 use crate::record::McapSink;
 use crate::trace::Recorder;
+use crate::verdict;
 use anyhow::bail;
 use can_bridge::config::BridgeConfig;
-use params::scenario::Timing;
+use params::scenario::{Safety, Timing};
 use proto::keys::Keys;
-use proto::{AnyMessage, ClockKind, ControllerKind, Header, Role, RunCommand, SenderId, SimControl, SimPhase};
+use proto::{AnyMessage, ClockKind, ControllerKind, EStop, Header, Role, RunCommand, SenderId, SimControl, SimPhase};
 use rig_node::{monotonic_ns, Pub};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -28,12 +29,19 @@ const FINISHED_DRAIN: Duration = Duration::from_secs(3);
 const PLANT_EXIT_DRAIN: Duration = Duration::from_secs(10);
 /// How long `rig hil` waits for the bridge's first robot state.
 pub const FIRST_STATE_TIMEOUT: Duration = Duration::from_secs(60);
+/// After the rig engaged the e-stop of a diverging HIL run, the run is recorded this
+/// much longer (the bridge's stop and its status are in the recording), with the
+/// e-stop repeated every [`ESTOP_REPEAT`].
+const ESTOP_DRAIN: Duration = Duration::from_secs(1);
+const ESTOP_REPEAT: Duration = Duration::from_millis(200);
 
 /// A run of the controller process against a plant side.
 pub struct Launch<'a> {
     pub scenario: &'a Path,
     /// The scenario's `[timing]`, as the caller checked it.
     pub timing: Timing,
+    /// The scenario's `[safety]`: a HIL run that crosses a bound is stopped at once.
+    pub safety: Safety,
     pub kind: ControllerKind,
     pub robot: &'a str,
     pub bin_dir: PathBuf,
@@ -96,6 +104,19 @@ impl Nodes {
         self.procs.iter_mut().find(|p| p.name == name)
     }
 
+    /// Stops the nodes of a run that was cut short: as [`Nodes::stop`], but a node
+    /// that failed (it may be why the run was cut short) is only reported.
+    async fn stop_anyhow(mut self) {
+        for p in self.procs.iter().rev() {
+            p.terminate();
+        }
+        for p in &mut self.procs {
+            if let Err(e) = p.wait_success().await {
+                eprintln!("rig: warning: {e:#}");
+            }
+        }
+    }
+
     /// Stops the nodes in reverse start order (the controller before the plant side's
     /// bridge: the bridge then stops the wheels on its command timeout) and waits for
     /// each to exit successfully.
@@ -110,9 +131,17 @@ impl Nodes {
     }
 }
 
-/// Runs the launch: starts the nodes, records until the scenario is covered, stops
-/// them. In lockstep the recorded run must be the scenario, step for step.
-pub async fn run(mut l: Launch<'_>) -> anyhow::Result<Recorder> {
+/// What a launch recorded, and what cut it short (a node that died, time that ran
+/// out, the rig's e-stop of a diverging run), if anything.
+pub struct Recorded {
+    pub rec: Recorder,
+    pub cut_short: Option<String>,
+}
+
+/// Runs the launch: starts the nodes, records until the scenario is covered (or the
+/// run is cut short), stops them. In lockstep a run that was not cut short must be
+/// the scenario, step for step.
+pub async fn run(mut l: Launch<'_>) -> anyhow::Result<Recorded> {
     let keys = Keys::new(l.robot)?;
     let [rig, plant, controller] = free_ports()?;
     let ports = Ports { rig, plant, controller };
@@ -125,10 +154,62 @@ pub async fn run(mut l: Launch<'_>) -> anyhow::Result<Recorder> {
         PlantSide::Sim { .. } => Watch::Sim(SimWatch::new(&observer, &keys).await?),
         PlantSide::Can(_) => Watch::Can(CanWatch::new(l.timing, l.plant.lockstep())),
     };
-    let rec = record(&mut l, &mut observer, &mut nodes, &mut watch).await?;
-    nodes.stop().await?;
+    let mut guard = Guard::new(&l, &observer, &keys).await?;
+    let (rec, cut_short) = record(&mut l, &mut observer, &mut nodes, &mut watch, &mut guard).await?;
+    match &cut_short {
+        None => nodes.stop().await?,
+        Some(_) => nodes.stop_anyhow().await,
+    }
     observer.close().await?;
-    finish_recording(rec, &watch)
+    let rec = finish_recording(rec, &watch, cut_short.is_some())?;
+    Ok(Recorded { rec, cut_short })
+}
+
+/// Stops a HIL run that crosses a bound of `[safety]`: the rig engages the e-stop,
+/// and the bridge sets zero and then idle (the controller is not trusted to stop
+/// itself). plant-sim moves no wheels: its runs are judged when they end.
+struct Guard {
+    safety: Safety,
+    estop: Option<Pub<EStop>>,
+    seq: u64,
+    tripped: Option<Instant>,
+    last_put: Option<Instant>,
+}
+
+impl Guard {
+    async fn new(l: &Launch<'_>, obs: &Observer, keys: &Keys) -> anyhow::Result<Self> {
+        let estop = match l.plant {
+            PlantSide::Can(_) => Some(Pub::declare(obs.session(), keys.estop()).await?),
+            PlantSide::Sim { .. } => None,
+        };
+        Ok(Self { safety: l.safety, estop, seq: 0, tripped: None, last_put: None })
+    }
+
+    /// Checks a telemetry sample; trips on the first crossing.
+    fn observe(&mut self, m: &AnyMessage, rec: &Recorder) {
+        let AnyMessage::ControllerTelemetry(t) = m else { return };
+        if self.estop.is_none() || self.tripped.is_some() {
+            return;
+        }
+        if let Some(c) = verdict::check_step(&self.safety, rec.state_of(t.state_seq), t) {
+            eprintln!("rig: diverged: {}; e-stop engaged", verdict::Verdict::judge(Some(c), None).reason);
+            self.tripped = Some(Instant::now());
+        }
+    }
+
+    /// Once tripped: the e-stop, repeated while the run drains; what cut the run
+    /// short once it has drained.
+    async fn tick(&mut self) -> anyhow::Result<Option<String>> {
+        let (Some(at), Some(estop)) = (self.tripped, &self.estop) else { return Ok(None) };
+        if self.last_put.is_none_or(|t| t.elapsed() >= ESTOP_REPEAT) {
+            let sender = SenderId { role: Role::Rig, instance: std::process::id() };
+            let header = Header { seq: self.seq, stamp_ns: monotonic_ns(), clock: ClockKind::Monotonic, sender };
+            estop.put(&EStop { header, engaged: true }).await?;
+            self.seq += 1;
+            self.last_put = Some(Instant::now());
+        }
+        Ok((at.elapsed() >= ESTOP_DRAIN).then(|| "stopped by the rig's e-stop: the run crossed a safety bound".into()))
+    }
 }
 
 /// The controller's arguments: its node arguments, scenario and kind, and `extra`.
@@ -202,34 +283,41 @@ fn virtual_drive_args(can: &CanSide<'_>, timing: Timing) -> Vec<String> {
 }
 
 /// Receives the run's samples into the recorder (and the sink) until `watch` says the
-/// run is over; fails when a node fails, the plant side gives up or time runs out.
+/// run is over; cut short (with the reason) when a node fails, the plant side gives
+/// up, time runs out or the guard stopped a diverging run.
 async fn record(
     l: &mut Launch<'_>,
     obs: &mut Observer,
     nodes: &mut Nodes,
     watch: &mut Watch,
-) -> anyhow::Result<Recorder> {
+    guard: &mut Guard,
+) -> anyhow::Result<(Recorder, Option<String>)> {
     let mut rec = Recorder::default();
     let deadline = Instant::now() + l.timeout;
     loop {
         watch.tick(&rec).await?;
+        if let Some(why) = guard.tick().await? {
+            return Ok((rec, Some(why)));
+        }
         if watch.done(&rec) {
-            return Ok(rec);
+            return Ok((rec, None));
         }
         if Instant::now() > deadline {
-            bail!(
-                "{} within {:.0} s ({} states recorded); logs in {}",
-                watch.unfinished(),
-                l.timeout.as_secs_f64(),
-                rec.states(),
-                l.log_dir.display()
-            );
+            let (what, t) = (watch.unfinished(), l.timeout.as_secs_f64());
+            let why =
+                format!("{what} within {t:.0} s ({} states recorded); logs in {}", rec.states(), l.log_dir.display());
+            return Ok((rec, Some(why)));
         }
-        watch.check(&rec, nodes)?;
+        if let Err(e) = watch.check(&rec, nodes) {
+            return Ok((rec, Some(format!("{e:#}"))));
+        }
         let Some(sample) = obs.next().await? else { continue };
         if let Some(m) = sample.message() {
             rec.ingest(m);
-            watch.observe(m, l.progress, nodes)?;
+            guard.observe(m, &rec);
+            if let Err(e) = watch.observe(m, l.progress, nodes) {
+                return Ok((rec, Some(format!("{e:#}"))));
+            }
         }
         if let Some(sink) = l.sink.as_deref_mut() {
             sink.write(sample)?;
@@ -237,12 +325,15 @@ async fn record(
     }
 }
 
-/// In lockstep, the recorded run keeps the scenario's steps and each was answered once.
-fn finish_recording(mut rec: Recorder, watch: &Watch) -> anyhow::Result<Recorder> {
+/// In lockstep, the recorded run keeps the scenario's steps and (unless it was cut
+/// short) each was answered once.
+fn finish_recording(mut rec: Recorder, watch: &Watch, cut_short: bool) -> anyhow::Result<Recorder> {
     if let Watch::Can(w) = watch {
         if w.lockstep {
             rec.keep_answered(w.steps as usize);
-            check_single_steps(&rec)?;
+            if !cut_short {
+                check_single_steps(&rec)?;
+            }
         }
     }
     Ok(rec)

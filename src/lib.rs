@@ -8,6 +8,7 @@
 //! * [`sample`]: the one ingest path, a message decoded once for the [`trace`]
 //!   recorder and the MCAP writer ([`record`]);
 //! * [`run_dir`]: the run directory (run.mcap, trace.csv, summary.json, [`summary`]);
+//! * [`verdict`]: how a run ended (tracked, diverged, incomplete) and the exit status;
 //! * [`replay`] and [`report`]: reading recorded runs back.
 
 pub mod cli;
@@ -24,3 +25,4 @@ pub mod run_dir;
 pub mod sample;
 pub mod summary;
 pub mod trace;
+pub mod verdict;

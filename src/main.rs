@@ -18,10 +18,17 @@ fn main() -> std::process::ExitCode {
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().expect("starting the tokio runtime");
     match runtime.block_on(dispatch(cli.cmd)) {
         Ok(()) => std::process::ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("rig: error: {e:#}");
-            std::process::ExitCode::FAILURE
-        }
+        Err(e) => match e.downcast_ref::<rig::verdict::NotTracked>() {
+            // The run's files are written; its verdict is the exit status.
+            Some(n) => {
+                eprintln!("rig: {n}");
+                std::process::ExitCode::from(n.exit_code())
+            }
+            None => {
+                eprintln!("rig: error: {e:#}");
+                std::process::ExitCode::FAILURE
+            }
+        },
     }
 }
 

@@ -3,8 +3,10 @@
 
 use crate::record::McapSink;
 use crate::summary::{self, RunInfo, Summary};
-use crate::trace::{self, Recorder};
-use anyhow::{bail, Context};
+use crate::trace::{self, Gaps, Recorder, Row};
+use crate::verdict::{NotTracked, Outcome};
+use anyhow::Context;
+use params::scenario::Safety;
 use plant_sim::PlantConfig;
 use proto::ControllerKind;
 use std::collections::BTreeMap;
@@ -24,6 +26,8 @@ pub struct RunFacts<'a> {
     pub controller_binary: PathBuf,
     /// Every step must be there (lockstep).
     pub complete: bool,
+    /// The scenario's `[safety]` bounds.
+    pub safety: Safety,
 }
 
 /// A run directory being written.
@@ -39,6 +43,16 @@ impl RunDir {
     pub fn create(out: &Path, facts: &RunFacts<'_>, extra: &[(&str, String)]) -> anyhow::Result<Self> {
         let started = Instant::now();
         std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+        // A summary or trace of an earlier run in this directory must not pass for
+        // this run's, should this one end without writing its own.
+        for old in ["summary.json", "trace.csv"] {
+            match std::fs::remove_file(out.join(old)) {
+                Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+                    return Err(e).with_context(|| format!("removing {}", out.join(old).display()))
+                }
+                _ => {}
+            }
+        }
         let mut all = vec![("clock", facts.clock.to_owned()), ("transport", facts.transport.to_owned())];
         all.extend(extra.iter().cloned());
         let meta = run_metadata(facts.scenario, facts.kind.name(), &all)?;
@@ -50,19 +64,18 @@ impl RunDir {
         &mut self.sink
     }
 
-    /// Finishes DIR/run.mcap and writes DIR/trace.csv and DIR/summary.json.
-    pub fn finish(self, rec: &Recorder, facts: &RunFacts<'_>) -> anyhow::Result<Summary> {
+    /// Finishes DIR/run.mcap and writes DIR/trace.csv and DIR/summary.json; `cut_short`
+    /// says what ended the run early, if anything.
+    pub fn finish(self, rec: &Recorder, facts: &RunFacts<'_>, cut_short: Option<String>) -> anyhow::Result<Summary> {
         let Self { out, sink, started } = self;
         sink.finish()?;
         let wall_time_s = started.elapsed().as_secs_f64();
         let (rows, gaps) = rec.rows();
         if rows.is_empty() {
-            bail!("the run recorded no complete step");
+            let why = cut_short.unwrap_or_else(|| "nothing recorded".to_owned());
+            return Err(NotTracked { outcome: Outcome::Incomplete, what: "the run".into(), reason: why }.into());
         }
-        let steps = facts.plant.timing.steps;
-        if facts.complete && (gaps.unanswered_states > 0 || rows.len() as u64 != steps) {
-            bail!("lockstep run is incomplete: {} of {steps} steps recorded ({gaps:?})", rows.len());
-        }
+        let cut_short = cut_short.or_else(|| missing_steps(&rows, gaps, facts));
         write(&out.join("trace.csv"), trace::to_csv(&rows))?;
         let g = facts.plant.plant.geometry;
         let info = RunInfo {
@@ -75,11 +88,27 @@ impl RunDir {
             status: rec.status,
             gaps,
             controller_binary: Some(facts.controller_binary.display().to_string()),
+            safety: facts.safety,
+            cut_short,
         };
         let summary = summary::summarize(&rows, info);
         write(&out.join("summary.json"), serde_json::to_string_pretty(&summary)? + "\n")?;
         Ok(summary)
     }
+}
+
+/// What is missing from a run that was not cut short: in lockstep any step, in real
+/// time the end of the scenario.
+fn missing_steps(rows: &[Row], gaps: Gaps, facts: &RunFacts<'_>) -> Option<String> {
+    let timing = facts.plant.timing;
+    let steps = timing.steps;
+    if facts.complete && (gaps.unanswered_states > 0 || rows.len() as u64 != steps) {
+        return Some(format!("{} of {steps} steps recorded ({gaps:?})", rows.len()));
+    }
+    let end_s = steps.saturating_sub(1) as f64 * timing.control_period_s();
+    let last_s = rows.last().map_or(0.0, Row::t_s);
+    // Real time: a state may go unanswered, but the record must reach the end.
+    (last_s < end_s - timing.control_period_s()).then(|| format!("the record ends at t = {last_s} s of {end_s} s"))
 }
 
 fn write(path: &Path, text: String) -> anyhow::Result<()> {

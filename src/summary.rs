@@ -2,6 +2,8 @@
 //! back by `rig report`.
 
 use crate::trace::{Gaps, Row};
+use crate::verdict::{self, Verdict};
+use params::scenario::Safety;
 use proto::{guard, LatencySummary, SimStatus};
 use serde::{Deserialize, Serialize};
 
@@ -50,6 +52,8 @@ pub struct GuardCounts {
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Summary {
+    /// How the run ended: tracked, diverged or incomplete.
+    pub verdict: Verdict,
     pub controller: String,
     pub scenario: String,
     /// "lockstep" or "realtime".
@@ -91,6 +95,10 @@ pub struct RunInfo<'a> {
     pub status: Option<SimStatus>,
     pub gaps: Gaps,
     pub controller_binary: Option<String>,
+    /// The bounds of the verdict.
+    pub safety: Safety,
+    /// What cut the run short, if anything.
+    pub cut_short: Option<String>,
 }
 
 /// Computes the summary. `rows` must not be empty.
@@ -116,7 +124,9 @@ pub fn summarize(rows: &[Row], info: RunInfo<'_>) -> Summary {
         count(guard::DT_CLAMPED, &mut guards.dt_clamped);
     }
     let status = info.status;
+    let crossing = rows.iter().find_map(|r| verdict::check_step(&info.safety, Some(&r.state), &r.telemetry));
     Summary {
+        verdict: Verdict::judge(crossing, info.cut_short),
         controller: info.controller.to_owned(),
         scenario: info.scenario.to_owned(),
         clock: info.clock.to_owned(),
@@ -165,6 +175,7 @@ pub fn table(summaries: &[&Summary]) -> String {
         lines.push((name.to_owned(), summaries.iter().map(|s| f(s)).collect()))
     };
     row("controller", &|s| s.controller.clone());
+    row("verdict", &|s| s.verdict.outcome.name().to_owned());
     row("run", &|s| format!("{}, {}", s.clock, s.transport));
     row("position error at 0.2 s", &|s| format!("{:.4} m", s.position_error_at_0_2_s_m));
     row("settled within 2 cm", &|s| opt_s(s.settle_time_2cm_s));

@@ -119,6 +119,11 @@ impl Recorder {
         self.telemetry.entry(t.state_seq).or_insert(t);
     }
 
+    /// The recorded state of sequence number `seq`.
+    pub fn state_of(&self, seq: u64) -> Option<&RobotState> {
+        self.states.get(&seq)
+    }
+
     pub fn states(&self) -> usize {
         self.states.len()
     }

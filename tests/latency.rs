@@ -81,3 +81,38 @@ fn with_a_zero_horizon_the_compensated_controller_gives_the_uncompensated_trace_
         }
     }
 }
+
+/// `rig sim --in-process` of the paper scenario at 100 Hz with `extra`: its exit code
+/// and summary.json.
+fn rig_sim(name: &str, extra: &str) -> (Option<i32>, serde_json::Value) {
+    let dir = scratch(&format!("latency-cli-{name}"));
+    let scenario = scenario_with(&dir, &[("control_period_s", "0.01")]);
+    let text = std::fs::read_to_string(&scenario).unwrap() + extra;
+    std::fs::write(&scenario, text).unwrap();
+    let out = dir.join("run");
+    let status = rig()
+        .args(["sim", "--in-process", "--controller", "fuzzy", "--scenario"])
+        .arg(&scenario)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap()
+        .status;
+    let summary = std::fs::read_to_string(out.join("summary.json")).expect("a diverged run still writes its summary");
+    (status.code(), serde_json::from_str(&summary).unwrap())
+}
+
+#[test]
+fn an_uncompensated_delayed_run_ends_diverged_with_a_non_zero_exit_and_a_compensated_one_tracked() {
+    let (code, s) = rig_sim("off", &delay(0.02));
+    assert_eq!(code, Some(i32::from(rig::verdict::EXIT_DIVERGED)), "{s:#}");
+    let v = &s["verdict"];
+    assert_eq!(v["outcome"], "diverged", "{v:#}");
+    let bound = v["crossing"]["bound"].as_str().unwrap();
+    assert!(["safety.max_position_error_m", "safety.max_wheel_speed_rad_s", "finite"].contains(&bound), "{v:#}");
+    let t = v["crossing"]["t_s"].as_f64().unwrap();
+    assert!(t > 0.0 && t < 5.0, "crossed at {t} s");
+    let (code, s) = rig_sim("on", &(delay(0.02) + &horizon(0.02)));
+    assert_eq!(code, Some(0), "{s:#}");
+    assert_eq!(s["verdict"]["outcome"], "tracked", "{s:#}");
+}

@@ -24,9 +24,19 @@ fn run(kind: ControllerKind) -> (Vec<Row>, Summary) {
             status: rec.status,
             gaps,
             controller_binary: None,
+            safety: params::scenario::Safety::DEFAULT,
+            cut_short: None,
         },
     );
     (rows, s)
+}
+
+#[test]
+fn every_controller_tracks_the_paper_scenario_within_the_default_safety_bounds() {
+    for kind in ControllerKind::ALL {
+        let (_, s) = run(kind);
+        assert_eq!(s.verdict.outcome, rig::verdict::Outcome::Tracked, "{kind}: {}", s.verdict.reason);
+    }
 }
 
 #[test]

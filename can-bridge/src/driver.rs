@@ -148,7 +148,13 @@ impl MotorDriver for OdriveAxis {
         if self.phase != AxisPhase::Fault {
             self.phase = AxisPhase::Idle;
         }
-        vec![odrive::encode(self.node, &Message::Estop)]
+        // Zero and idle first, as a stop does, so a drive that ignores the e-stop
+        // message still stops; then the e-stop, which latches until cleared.
+        vec![
+            odrive::encode(self.node, &Message::SetInputVel { vel_turns_s: 0.0, torque_ff_nm: 0.0 }),
+            odrive::encode(self.node, &Message::SetAxisState { requested_state: odrive::AXIS_STATE_IDLE }),
+            odrive::encode(self.node, &Message::Estop),
+        ]
     }
 
     fn clear_errors(&mut self) -> Vec<Frame> {

@@ -287,6 +287,18 @@ fn estop_stops_at_once_and_release_needs_fresh_commands() {
     let out = b.bridge.handle_estop(true, b.now);
     let estops = out.frames.iter().filter(|f| matches!(odrive::decode(f), Ok((_, Message::Estop)))).count();
     assert_eq!(estops, 2, "both axes at once");
+    for node in [b.axes[0].node(), b.axes[1].node()] {
+        let sent: Vec<Message> = out
+            .frames
+            .iter()
+            .filter_map(|f| odrive::decode(f).ok())
+            .filter(|(n, _)| *n == node)
+            .map(|(_, m)| m)
+            .collect();
+        let idle = Message::SetAxisState { requested_state: odrive::AXIS_STATE_IDLE };
+        let zero = Message::SetInputVel { vel_turns_s: 0.0, torque_ff_nm: 0.0 };
+        assert_eq!(sent, [zero, idle, Message::Estop], "node {node}: zero, then idle, then the e-stop");
+    }
     b.deliver(out);
     assert!(!b.axes[0].is_closed_loop() && !b.axes[1].is_closed_loop());
     b.drive_ms(200, 8.0, 8.0);

@@ -35,3 +35,8 @@ pub fn controller(file: &Path, kind: ControllerKind) -> Result<ControllerConfig,
 pub fn bridge(file: &Path) -> Result<BridgeConfig, LoadError> {
     BridgeConfig::from_text(file, &read(file)?)
 }
+
+/// The `[safety]` bounds of the scenario `file` (defaults when it has none).
+pub fn safety(file: &Path) -> Result<params::scenario::Safety, LoadError> {
+    params::scenario::Safety::from_text(file, &read(file)?)
+}

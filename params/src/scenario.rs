@@ -48,3 +48,71 @@ impl Timing {
         self.control_period_ns as f64 / 1e9
     }
 }
+
+/// `[safety]` of a scenario (optional; absent = [`Safety::DEFAULT`]): the bounds past
+/// which a run is `diverged` (docs/model.md, "Verdict").
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawSafety {
+    pub max_position_error_m: f64,
+    pub max_wheel_speed_rad_s: f64,
+}
+
+/// The sections of a scenario file the verdict reads. Other sections are ignored.
+#[derive(Debug, Clone, Deserialize)]
+pub struct RawSafetyFile {
+    pub safety: Option<RawSafety>,
+}
+
+/// Checked `[safety]`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Safety {
+    /// Largest |(x_e, y_e)| of a run that tracked.
+    pub max_position_error_m: f64,
+    /// Largest |ω1|, |ω2| commanded in a run that tracked.
+    pub max_wheel_speed_rad_s: f64,
+}
+
+impl Safety {
+    /// Without a `[safety]` section: five times the paper's initial error, and three
+    /// times the largest wheel command of the paper's fuzzy transient at 50 Hz
+    /// (337 rad/s).
+    pub const DEFAULT: Safety = Safety { max_position_error_m: 5.0, max_wheel_speed_rad_s: 1000.0 };
+
+    /// The checked `[safety]` of the scenario `text`, read from `file` (named in errors).
+    pub fn from_text(file: &std::path::Path, text: &str) -> Result<Self, crate::LoadError> {
+        crate::load_text(file, text, |raw: &RawSafetyFile| {
+            let mut c = Checker::new();
+            let s = match &raw.safety {
+                None => Self::DEFAULT,
+                Some(s) => Safety {
+                    max_position_error_m: c.range("safety.max_position_error_m", s.max_position_error_m, 1e-3, 1e3),
+                    max_wheel_speed_rad_s: c.range("safety.max_wheel_speed_rad_s", s.max_wheel_speed_rad_s, 1e-3, 1e5),
+                },
+            };
+            c.finish(s)
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::path::Path;
+
+    #[test]
+    fn safety_is_optional_and_checked() {
+        let file = Path::new("s.toml");
+        assert_eq!(Safety::from_text(file, "[timing]\nx = 1\n").unwrap(), Safety::DEFAULT);
+        let s = Safety::from_text(file, "[safety]\nmax_position_error_m = 0.5\nmax_wheel_speed_rad_s = 60\n").unwrap();
+        assert_eq!(s, Safety { max_position_error_m: 0.5, max_wheel_speed_rad_s: 60.0 });
+        let err = Safety::from_text(file, "[safety]\nmax_position_error_m = -1\nmax_wheel_speed_rad_s = inf\n")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("s.toml"), "{err}");
+        assert!(err.contains("`safety.max_position_error_m` = -1: must be in [0.001, 1000]"), "{err}");
+        assert!(err.contains("`safety.max_wheel_speed_rad_s` = inf: must be in [0.001, 100000]"), "{err}");
+        let typo = Safety::from_text(file, "[safety]\nmax_position_error = 1\nmax_wheel_speed_rad_s = 1\n");
+        assert!(typo.unwrap_err().to_string().contains("max_position_error"));
+    }
+}

@@ -1,0 +1,213 @@
+//! How a run ended (docs/model.md, "Verdict"): `tracked`, `diverged` or `incomplete`,
+//! in summary.json and as the exit status of `rig` (0 only for `tracked`).
+
+use params::scenario::Safety;
+use proto::{guard, ControllerTelemetry, RobotState};
+use serde::{Deserialize, Serialize};
+
+/// Exit status of a run that diverged.
+pub const EXIT_DIVERGED: u8 = 3;
+/// Exit status of a run that is incomplete.
+pub const EXIT_INCOMPLETE: u8 = 4;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Outcome {
+    /// Every step recorded, nothing crossed a bound of `[safety]`.
+    Tracked,
+    /// A non-finite state or estimate, or a bound of `[safety]` crossed.
+    Diverged,
+    /// Steps missing from the record, a process that died, a stop before the end.
+    Incomplete,
+}
+
+/// The first step that crossed a bound.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Crossing {
+    /// `safety.max_position_error_m`, `safety.max_wheel_speed_rad_s` or `finite`.
+    pub bound: String,
+    /// The bound's value (null for `finite`).
+    pub limit: Option<f64>,
+    /// What the step had (null when it was not a number).
+    pub value: Option<f64>,
+    pub t_s: f64,
+    /// The state's sequence number.
+    pub step: u64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Verdict {
+    pub outcome: Outcome,
+    /// One line for people: which bound was crossed and when, or what is missing.
+    pub reason: String,
+    pub crossing: Option<Crossing>,
+}
+
+impl Verdict {
+    /// From the rows' first crossing (if any) and what cut the run short (if
+    /// anything): a crossing makes the run diverged even when it was then stopped.
+    pub fn judge(crossing: Option<Crossing>, cut_short: Option<String>) -> Self {
+        match (crossing, cut_short) {
+            (Some(c), _) => Verdict { outcome: Outcome::Diverged, reason: c.describe(), crossing: Some(c) },
+            (None, Some(why)) => Verdict { outcome: Outcome::Incomplete, reason: why, crossing: None },
+            (None, None) => {
+                Verdict { outcome: Outcome::Tracked, reason: "every step within [safety]".into(), crossing: None }
+            }
+        }
+    }
+
+    /// `Ok` for a tracked run, the error `rig` exits with otherwise.
+    pub fn require_tracked(&self, what: &str) -> Result<(), NotTracked> {
+        match self.outcome {
+            Outcome::Tracked => Ok(()),
+            outcome => Err(NotTracked { outcome, what: what.to_owned(), reason: self.reason.clone() }),
+        }
+    }
+}
+
+impl Crossing {
+    fn describe(&self) -> String {
+        match (self.limit, self.value) {
+            (Some(limit), Some(value)) => {
+                format!("{} = {limit} crossed at t = {} s (step {}): {value:.6e}", self.bound, self.t_s, self.step)
+            }
+            _ => format!("a non-finite state or estimate at t = {} s (step {})", self.t_s, self.step),
+        }
+    }
+}
+
+/// A run that did not track: `rig` prints it and exits with [`NotTracked::exit_code`].
+#[derive(Debug, Clone, thiserror::Error)]
+#[error("{what} {}: {reason}", outcome_name(*outcome))]
+pub struct NotTracked {
+    pub outcome: Outcome,
+    pub what: String,
+    pub reason: String,
+}
+
+fn outcome_name(o: Outcome) -> &'static str {
+    match o {
+        Outcome::Tracked => "tracked",
+        Outcome::Diverged => "diverged",
+        Outcome::Incomplete => "is incomplete",
+    }
+}
+
+impl NotTracked {
+    pub fn exit_code(&self) -> u8 {
+        match self.outcome {
+            Outcome::Diverged => EXIT_DIVERGED,
+            _ => EXIT_INCOMPLETE,
+        }
+    }
+}
+
+impl Outcome {
+    pub const fn name(self) -> &'static str {
+        match self {
+            Outcome::Tracked => "tracked",
+            Outcome::Diverged => "diverged",
+            Outcome::Incomplete => "incomplete",
+        }
+    }
+}
+
+/// The first bound a step crosses: the controller's telemetry for it and, where it
+/// is known, its state.
+pub fn check_step(safety: &Safety, state: Option<&RobotState>, t: &ControllerTelemetry) -> Option<Crossing> {
+    let at = |bound: &str, limit: Option<f64>, value: Option<f64>| {
+        Some(Crossing { bound: bound.to_owned(), limit, value, t_s: t.t_s, step: t.state_seq })
+    };
+    let state_finite = state.is_none_or(|s| {
+        [s.pose.x_m, s.pose.y_m, s.pose.theta_rad].iter().all(|v| v.is_finite()) && s.wheels.is_finite()
+    });
+    let finite = [t.beta1_hat, t.beta2_hat, t.x_e_m, t.y_e_m].iter().all(|v| v.is_finite())
+        && state_finite
+        && t.wheels.is_finite()
+        && t.guards & (guard::NON_FINITE_INPUT | guard::NON_FINITE_OUTPUT) == 0;
+    if !finite {
+        return at("finite", None, None);
+    }
+    let error = t.x_e_m.hypot(t.y_e_m);
+    if error > safety.max_position_error_m {
+        return at("safety.max_position_error_m", Some(safety.max_position_error_m), Some(error));
+    }
+    let wheel = t.wheels.right_rad_s.abs().max(t.wheels.left_rad_s.abs());
+    if wheel > safety.max_wheel_speed_rad_s {
+        return at("safety.max_wheel_speed_rad_s", Some(safety.max_wheel_speed_rad_s), Some(wheel));
+    }
+    None
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proto::{ClockKind, ControllerKind, Header, Pose, Role, SenderId, WheelSpeeds};
+
+    fn step(x_e_m: f64, wheel: f64, beta: f64) -> (RobotState, ControllerTelemetry) {
+        let header = Header {
+            seq: 7,
+            stamp_ns: 0,
+            clock: ClockKind::Sim,
+            sender: SenderId { role: Role::PlantSim, instance: 0 },
+        };
+        let wheels = WheelSpeeds { right_rad_s: wheel, left_rad_s: -wheel };
+        let state = RobotState { header, pose: Pose::default(), wheels: WheelSpeeds::default() };
+        let t = ControllerTelemetry {
+            header,
+            state_seq: 7,
+            kind: ControllerKind::Fuzzy,
+            t_s: 0.07,
+            x_e_m,
+            y_e_m: 0.0,
+            theta_e_rad: 0.0,
+            s1: 0.0,
+            s2: 0.0,
+            k11: 0.0,
+            k12: 0.0,
+            k21: 0.0,
+            k22: 0.0,
+            beta1_hat: beta,
+            beta2_hat: 0.0,
+            v_m_s: 0.0,
+            omega_rad_s: 0.0,
+            wheels,
+            guards: 0,
+        };
+        (state, t)
+    }
+
+    #[test]
+    fn each_bound_is_named_with_its_value_and_time() {
+        let safety = Safety { max_position_error_m: 1.0, max_wheel_speed_rad_s: 10.0 };
+        let check = |x, w, b| {
+            let (s, t) = step(x, w, b);
+            check_step(&safety, Some(&s), &t)
+        };
+        assert_eq!(check(0.5, 9.0, 1.0), None);
+        let c = check(1.5, 9.0, 1.0).unwrap();
+        assert_eq!(
+            (c.bound.as_str(), c.limit, c.value, c.t_s, c.step),
+            ("safety.max_position_error_m", Some(1.0), Some(1.5), 0.07, 7)
+        );
+        let c = check(0.5, -11.0, 1.0).unwrap();
+        assert_eq!((c.bound.as_str(), c.value), ("safety.max_wheel_speed_rad_s", Some(11.0)));
+        assert_eq!(check(0.5, 9.0, f64::NAN).unwrap().bound, "finite");
+        assert_eq!(check(0.5, f64::INFINITY, 1.0).unwrap().bound, "finite");
+    }
+
+    #[test]
+    fn a_crossing_outranks_a_cut_short_run_and_only_tracked_exits_zero() {
+        let (s, t) = step(2.0, 0.0, 0.0);
+        let c = check_step(&Safety::DEFAULT, Some(&s), &t);
+        assert_eq!(c, None, "2 m is within the default 5 m");
+        let crossing = Crossing { bound: "finite".into(), limit: None, value: None, t_s: 1.0, step: 3 };
+        let v = Verdict::judge(Some(crossing), Some("stopped".into()));
+        assert_eq!(v.outcome, Outcome::Diverged);
+        assert_eq!(v.require_tracked("run").unwrap_err().exit_code(), EXIT_DIVERGED);
+        let v = Verdict::judge(None, Some("controller died".into()));
+        assert_eq!((v.outcome, v.reason.as_str()), (Outcome::Incomplete, "controller died"));
+        assert_eq!(v.require_tracked("run").unwrap_err().exit_code(), EXIT_INCOMPLETE);
+        assert!(Verdict::judge(None, None).require_tracked("run").is_ok());
+    }
+}
