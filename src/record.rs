@@ -65,6 +65,7 @@ fn json_of(m: &AnyMessage) -> Json {
         AnyMessage::SimControl(m) => typed(m, None),
         AnyMessage::DriveStatus(m) => typed(m, None),
         AnyMessage::EStop(m) => typed(m, None),
+        AnyMessage::LoopDelay(m) => typed(m, None),
     }
 }
 

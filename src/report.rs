@@ -5,6 +5,7 @@
 //! * Fig. 3 — reference and actual path of P in the plane;
 //! * Fig. 4 — wheel angular speed commands ω1, ω2;
 //! * Fig. 5 — parameter estimates β̂1, β̂2 against their true values;
+//! * the loop delay the plant side measured, as a histogram (`loop_delay`);
 //!
 //! and a markdown summary table. Text is drawn with an embedded DejaVu Sans, so it
 //! renders on machines without system fonts.
@@ -171,6 +172,7 @@ where
             let title = format!("{title} ({l})");
             panel(area, &title, "t [s]", y_label, &series, false, SeriesLabelPosition::UpperRight)
         }
+        6 => delay_panel(area, run),
         3 => {
             let series = [
                 ("reference", run.col("x_r")?, run.col("y_r")?, GREY_, true),
@@ -181,6 +183,49 @@ where
         }
         _ => estimates_panel(area, run),
     }
+}
+
+/// The loop delay histogram of one run (its log-spaced bins, on a linear axis in ms).
+fn delay_panel<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, run: &Run) -> anyhow::Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let title = format!("loop delay ({})", run.label);
+    let Some(d) = run.summary.loop_delay.as_ref().filter(|d| !d.histogram.is_empty()) else {
+        let style = ("sans-serif", 20).into_font();
+        area.titled(&title, ("sans-serif", 22)).map_err(|e| anyhow!("{e}"))?;
+        return area
+            .draw_text("the plant side reported no loop delay", &style.into(), (40, 80))
+            .map_err(|e| anyhow!("{e}"));
+    };
+    let bars: Vec<(f64, f64, u64)> = d
+        .histogram
+        .iter()
+        .map(|b| (b.lo_us / 1e3, b.hi_us.unwrap_or(b.lo_us * 10f64.powf(1.0 / 32.0)) / 1e3, b.count))
+        .collect();
+    let x1 = bars.iter().map(|b| b.1).fold(0.0, f64::max) * 1.1;
+    let y1 = bars.iter().map(|b| b.2).max().unwrap_or(1) as f64 * 1.1;
+    let caption = format!("{title}: p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs", d.p50_us, d.p99_us, d.max_us);
+    let mut chart = ChartBuilder::on(area)
+        .caption(caption, ("sans-serif", 20))
+        .margin(12)
+        .x_label_area_size(42)
+        .y_label_area_size(62)
+        .build_cartesian_2d(0.0..x1.max(1e-3), 0.0..y1)
+        .map_err(|e| anyhow!("{e}"))?;
+    chart
+        .configure_mesh()
+        .x_desc(format!("delay [ms], measured by {} ({} clock)", d.measured_by, d.clock))
+        .y_desc("commands")
+        .y_label_formatter(&|c| format!("{c:.0}"))
+        .label_style(("sans-serif", 15))
+        .axis_desc_style(("sans-serif", 17))
+        .draw()
+        .map_err(|e| anyhow!("{e}"))?;
+    chart
+        .draw_series(bars.iter().map(|&(lo, hi, c)| Rectangle::new([(lo, 0.0), (hi, c as f64)], BLUE_.filled())))
+        .map_err(|e| anyhow!("{e}"))?;
+    Ok(())
 }
 
 /// Fig. 5: the parameter estimates of one run against their true values.
@@ -219,13 +264,18 @@ pub fn table(runs: &[Run]) -> String {
     out += &"---|".repeat(runs.len());
     out.push('\n');
     type Cell<'a> = &'a dyn Fn(&Summary) -> String;
-    let rows: [(&str, Cell); 6] = [
+    let rows: [(&str, Cell); 8] = [
+        ("verdict", &|s| s.verdict.outcome.name().to_owned()),
         ("position error at 0.2 s", &|s| fmt_opt(Some(s.position_error_at_0_2_s_m), "m", 4)),
         ("settling time (2 cm)", &|s| fmt_opt(s.settle_time_2cm_s, "s", 3)),
         ("RMS position error", &|s| fmt_opt(Some(s.rms_position_error_m), "m", 4)),
         ("final x_e", &|s| fmt_opt(Some(s.final_error.x_e_m), "m", 4)),
         ("final y_e", &|s| fmt_opt(Some(s.final_error.y_e_m), "m", 4)),
         ("final θ_e", &|s| fmt_opt(Some(s.final_error.theta_e_rad), "rad", 4)),
+        ("loop delay p50/p99/max", &|s| match &s.loop_delay {
+            Some(d) => format!("{:.0}/{:.0}/{:.0} µs", d.p50_us, d.p99_us, d.max_us),
+            None => "n/a".to_owned(),
+        }),
     ];
     for (name, f) in rows {
         out += &format!("| {name} | {} |\n", runs.iter().map(|r| f(&r.summary)).collect::<Vec<_>>().join(" | "));
@@ -244,7 +294,9 @@ pub fn report(dirs: &[PathBuf], out: &Path) -> anyhow::Result<Vec<PathBuf>> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let size = (720 * runs.len() as u32, 520);
     let mut written = Vec::new();
-    for (which, name) in [(2u8, "fig2_errors"), (3, "fig3_path"), (4, "fig4_wheel_speeds"), (5, "fig5_estimates")] {
+    for (which, name) in
+        [(2u8, "fig2_errors"), (3, "fig3_path"), (4, "fig4_wheel_speeds"), (5, "fig5_estimates"), (6, "loop_delay")]
+    {
         let png = out.join(format!("{name}.png"));
         figure(BitMapBackend::new(&png, size).into_drawing_area(), which, &runs)
             .with_context(|| format!("drawing {}", png.display()))?;

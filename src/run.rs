@@ -52,6 +52,7 @@ pub fn in_process(
         emit(out.telemetry.into(), &mut rec)?;
         emit(out.reference.into(), &mut rec)?;
     }
+    emit(plant.loop_delay().into(), &mut rec)?;
     emit(plant.status(false).into(), &mut rec)?;
     Ok(rec)
 }

@@ -45,7 +45,7 @@ impl RunDir {
         std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
         // A summary or trace of an earlier run in this directory must not pass for
         // this run's, should this one end without writing its own.
-        for old in ["summary.json", "trace.csv"] {
+        for old in ["summary.json", "trace.csv", "loop_delay.csv"] {
             match std::fs::remove_file(out.join(old)) {
                 Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
                     return Err(e).with_context(|| format!("removing {}", out.join(old).display()))
@@ -86,12 +86,16 @@ impl RunDir {
             beta_true: [1.0 / g.wheel_radius_m, g.half_track_m / g.wheel_radius_m],
             wall_time_s,
             status: rec.status,
+            loop_delay: rec.loop_delay.as_ref(),
             gaps,
             controller_binary: Some(facts.controller_binary.display().to_string()),
             safety: facts.safety,
             cut_short,
         };
         let summary = summary::summarize(&rows, info);
+        if let Some(d) = &summary.loop_delay {
+            write(&out.join("loop_delay.csv"), d.histogram_csv())?;
+        }
         write(&out.join("summary.json"), serde_json::to_string_pretty(&summary)? + "\n")?;
         Ok(summary)
     }

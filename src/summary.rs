@@ -4,17 +4,30 @@
 use crate::trace::{Gaps, Row};
 use crate::verdict::{self, Verdict};
 use params::scenario::Safety;
-use proto::{guard, LatencySummary, SimStatus};
+use proto::{guard, ClockKind, LatencySummary, LoopDelay, Role, SimStatus};
 use serde::{Deserialize, Serialize};
 
 /// Position error band for "settled" (the paper's claims are about convergence;
 /// docs/model.md, "Scenario").
 pub const SETTLE_BAND_M: f64 = 0.02;
 
+/// JSON has no NaN or infinity: serde_json writes them as null (a diverged run has
+/// them); they are read back as NaN.
+fn null_is_nan<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+}
+
+fn nulls_are_nan<'de, D: serde::Deserializer<'de>>(d: D) -> Result<[f64; 2], D::Error> {
+    Ok(<[Option<f64>; 2]>::deserialize(d)?.map(|v| v.unwrap_or(f64::NAN)))
+}
+
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct FinalError {
+    #[serde(deserialize_with = "null_is_nan")]
     pub x_e_m: f64,
+    #[serde(deserialize_with = "null_is_nan")]
     pub y_e_m: f64,
+    #[serde(deserialize_with = "null_is_nan")]
     pub theta_e_rad: f64,
 }
 
@@ -40,6 +53,71 @@ impl From<LatencySummary> for Latency {
     }
 }
 
+/// One bin of the loop delay histogram, [lo, hi).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DelayBin {
+    pub lo_us: f64,
+    /// null for the last, open bin.
+    pub hi_us: Option<f64>,
+    pub count: u64,
+}
+
+/// The plant side's loop delay over the run (docs/model.md, "Loop delay"):
+/// percentiles to the histogram's resolution (bins 7.5 % wide), the maximum exact.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct LoopDelaySummary {
+    /// `sim` (plant-sim in lockstep: the simulated delay) or `monotonic` (measured).
+    pub clock: String,
+    /// Who measured it: `plant_sim` or `can_bridge`.
+    pub measured_by: String,
+    pub samples: u64,
+    pub p50_us: f64,
+    pub p90_us: f64,
+    pub p99_us: f64,
+    pub max_us: f64,
+    /// The non-empty bins.
+    pub histogram: Vec<DelayBin>,
+}
+
+impl LoopDelaySummary {
+    pub fn of(d: &LoopDelay) -> Self {
+        let us = |ns: u64| ns as f64 / 1e3;
+        let pct = |p: f64| d.histogram.percentile_ns(p).map_or(0.0, |ns| us(ns.min(d.max_ns)));
+        LoopDelaySummary {
+            clock: match d.header.clock {
+                ClockKind::Sim => "sim".into(),
+                ClockKind::Monotonic => "monotonic".into(),
+            },
+            measured_by: match d.header.sender.role {
+                Role::PlantSim => "plant_sim".into(),
+                Role::CanBridge => "can_bridge".into(),
+                other => format!("{other:?}"),
+            },
+            samples: d.samples,
+            p50_us: pct(0.5),
+            p90_us: pct(0.9),
+            p99_us: pct(0.99),
+            max_us: us(d.max_ns),
+            histogram: d
+                .histogram
+                .bins()
+                .map(|(lo, hi, count)| DelayBin { lo_us: us(lo), hi_us: (hi != u64::MAX).then(|| us(hi)), count })
+                .collect(),
+        }
+    }
+
+    /// The histogram as CSV (`lo_s,hi_s,count`), the form `[plant.latency] histogram`
+    /// reads; the open last bin is written one bin wide.
+    pub fn histogram_csv(&self) -> String {
+        let mut out = String::from("lo_s,hi_s,count\n");
+        for b in &self.histogram {
+            let hi_us = b.hi_us.unwrap_or(b.lo_us * 10f64.powf(1.0 / 32.0));
+            out.push_str(&format!("{},{},{}\n", b.lo_us / 1e6, hi_us / 1e6, b.count));
+        }
+        out
+    }
+}
+
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
 pub struct GuardCounts {
     pub denominator_clamped: u64,
@@ -61,20 +139,27 @@ pub struct Summary {
     /// "zenoh" (separate processes) or "in-process".
     pub transport: String,
     pub steps: u64,
+    #[serde(deserialize_with = "null_is_nan")]
     pub position_error_at_0_2_s_m: f64,
     /// First time after which the position error stays within [`SETTLE_BAND_M`];
     /// null if it never does.
     pub settle_time_2cm_s: Option<f64>,
+    #[serde(deserialize_with = "null_is_nan")]
     pub rms_position_error_m: f64,
+    #[serde(deserialize_with = "null_is_nan")]
     pub max_position_error_after_1_s_m: f64,
     pub final_error: FinalError,
+    #[serde(deserialize_with = "null_is_nan")]
     pub max_abs_wheel_command_rad_s: f64,
+    #[serde(deserialize_with = "nulls_are_nan")]
     pub beta_hat_final: [f64; 2],
     pub beta_true: [f64; 2],
     pub guard_steps: GuardCounts,
     pub wall_time_s: f64,
     pub steps_per_second: f64,
     pub command_round_trip: Option<Latency>,
+    /// The plant side's loop delay (absent if it reported none).
+    pub loop_delay: Option<LoopDelaySummary>,
     pub late_commands: u64,
     pub missing_commands: u64,
     pub rejected_commands: u64,
@@ -93,6 +178,7 @@ pub struct RunInfo<'a> {
     pub beta_true: [f64; 2],
     pub wall_time_s: f64,
     pub status: Option<SimStatus>,
+    pub loop_delay: Option<&'a LoopDelay>,
     pub gaps: Gaps,
     pub controller_binary: Option<String>,
     /// The bounds of the verdict.
@@ -155,6 +241,7 @@ pub fn summarize(rows: &[Row], info: RunInfo<'_>) -> Summary {
         wall_time_s: info.wall_time_s,
         steps_per_second: rows.len() as f64 / info.wall_time_s.max(1e-9),
         command_round_trip: status.filter(|s| s.latency.samples > 0).map(|s| s.latency.into()),
+        loop_delay: info.loop_delay.filter(|d| d.samples > 0).map(LoopDelaySummary::of),
         late_commands: status.map_or(0, |s| s.late_commands),
         missing_commands: status.map_or(0, |s| s.missing_commands),
         rejected_commands: status.map_or(0, |s| s.rejected_commands),
@@ -193,6 +280,13 @@ pub fn table(summaries: &[&Summary]) -> String {
     row("steps per second", &|s| format!("{:.0} ({} steps)", s.steps_per_second, s.steps));
     row("command round trip p50/p90/p99", &|s| match &s.command_round_trip {
         Some(l) => format!("{:.0}/{:.0}/{:.0} µs", l.p50_us, l.p90_us, l.p99_us),
+        None => "n/a".to_owned(),
+    });
+    row("loop delay p50/p90/p99/max", &|s| match &s.loop_delay {
+        Some(d) => format!(
+            "{:.0}/{:.0}/{:.0}/{:.0} µs ({}, {} clock)",
+            d.p50_us, d.p90_us, d.p99_us, d.max_us, d.measured_by, d.clock
+        ),
         None => "n/a".to_owned(),
     });
     row("late/missing/rejected commands", &|s| {

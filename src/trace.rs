@@ -2,7 +2,7 @@
 //! from the messages of a run, whichever transport carried them, the CSV writer, and
 //! the reader `rig report` uses.
 
-use proto::{AnyMessage, ControllerTelemetry, Reference, RobotState, SimStatus};
+use proto::{AnyMessage, ControllerTelemetry, LoopDelay, Reference, RobotState, SimStatus};
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 
@@ -84,6 +84,8 @@ pub struct Recorder {
     references: BTreeMap<u64, Reference>,
     telemetry: BTreeMap<u64, ControllerTelemetry>,
     pub status: Option<SimStatus>,
+    /// The plant side's loop delay, the latest report.
+    pub loop_delay: Option<LoopDelay>,
 }
 
 /// What the recorder could not match up.
@@ -103,6 +105,10 @@ impl Recorder {
             AnyMessage::Reference(r) => self.reference(*r),
             AnyMessage::ControllerTelemetry(t) => self.telemetry(*t),
             AnyMessage::SimStatus(s) => self.status = Some(*s),
+            // The plant side's latest (each holds everything measured before it).
+            AnyMessage::LoopDelay(d) if self.loop_delay.as_ref().is_none_or(|l| d.samples >= l.samples) => {
+                self.loop_delay = Some(d.clone())
+            }
             _ => {}
         }
     }

@@ -22,6 +22,7 @@ fn run(kind: ControllerKind) -> (Vec<Row>, Summary) {
             beta_true: [1.0 / 0.15, 0.75 / 0.15],
             wall_time_s: 1.0,
             status: rec.status,
+            loop_delay: rec.loop_delay.as_ref(),
             gaps,
             controller_binary: None,
             safety: params::scenario::Safety::DEFAULT,

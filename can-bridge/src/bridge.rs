@@ -34,7 +34,9 @@ use crate::config::{BridgeConfig, WheelConfig};
 use crate::driver::{FrameOutcome, MotorDriver};
 use crate::frame::Frame;
 use crate::odometry::Odometry;
-use proto::{AxisPhase, ClockKind, DriveStatus, Header, RobotState, Role, SenderId, WheelCommand};
+use proto::{
+    AxisPhase, ClockKind, DelayMeter, DriveStatus, Header, LoopDelay, RobotState, Role, SenderId, WheelCommand,
+};
 use std::collections::VecDeque;
 
 /// While armed (axes ready, no command yet), zero set-points are repeated this often.
@@ -169,6 +171,9 @@ pub struct Bridge {
     status_seq: u64,
     next_status_ns: u64,
     counters: Counters,
+    /// Loop delay of every applied command: from the arrival of the encoder frame that
+    /// completed the state it answers to the set-point frames (docs/model.md).
+    delay: DelayMeter,
 }
 
 impl Bridge {
@@ -189,6 +194,7 @@ impl Bridge {
             status_seq: 0,
             next_status_ns: 0,
             counters: Counters::default(),
+            delay: DelayMeter::new(),
         }
     }
 
@@ -274,6 +280,8 @@ impl Bridge {
                     out.frames.extend(w.drive(target, now_ns));
                 }
                 self.counters.applied += 1;
+                // The set-points are written as this call returns, at `now_ns`.
+                self.delay.record(age_ns);
             }
             s if s.restartable() && self.wheels.iter().all(|w| w.axis.healthy(now_ns)) => {
                 out.frames = self.start(now_ns).frames;
@@ -451,6 +459,12 @@ impl Bridge {
         };
         let axes = self.wheels.iter().filter_map(|w| w.axis.poll_timeout());
         axes.chain(state_due).fold(self.next_status_ns, u64::min)
+    }
+
+    /// The loop delay measured so far (published with each status).
+    pub fn loop_delay(&mut self, now_ns: u64) -> LoopDelay {
+        let header = Header { seq: 0, stamp_ns: now_ns, clock: ClockKind::Monotonic, sender: self.id };
+        self.delay.message(header)
     }
 
     /// The current drive status.

@@ -8,7 +8,7 @@
 
 use crate::latency::DelayLine;
 use crate::{Plant, PlantConfig};
-use proto::{ClockKind, Header, LatencySummary, RobotState, SenderId, SimPhase, SimStatus, WheelCommand};
+use proto::{ClockKind, DelayMeter, Header, LoopDelay, RobotState, SenderId, SimPhase, SimStatus, WheelCommand};
 
 /// Counters reported in [`SimStatus`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -34,22 +34,6 @@ pub enum CommandOutcome {
     Late,
 }
 
-fn summarize(rtts_ns: &mut [u64]) -> LatencySummary {
-    if rtts_ns.is_empty() {
-        return LatencySummary::default();
-    }
-    rtts_ns.sort_unstable();
-    // Nearest-rank percentile: the smallest sample with at least p of all at or below it.
-    let pct = |p: f64| rtts_ns[((rtts_ns.len() as f64 * p).ceil() as usize).max(1) - 1];
-    LatencySummary {
-        samples: rtts_ns.len() as u64,
-        p50_ns: pct(0.50),
-        p90_ns: pct(0.90),
-        p99_ns: pct(0.99),
-        max_ns: *rtts_ns.last().unwrap(),
-    }
-}
-
 fn state_msg(plant: &mut Plant, header: Header) -> RobotState {
     let (pose, wheels) = plant.measure();
     RobotState { header, pose: pose.into(), wheels: wheels.into() }
@@ -69,6 +53,8 @@ pub struct Lockstep {
     counters: Counters,
     status_seq: u64,
     rtts_ns: Vec<u64>,
+    /// Loop delay of every applied command, in simulated time: the configured delay.
+    loop_delay: DelayMeter,
 }
 
 impl Lockstep {
@@ -84,6 +70,7 @@ impl Lockstep {
             counters: Counters::default(),
             status_seq: 0,
             rtts_ns: Vec::with_capacity(config.timing.steps as usize),
+            loop_delay: DelayMeter::new(),
         }
     }
 
@@ -127,10 +114,12 @@ impl Lockstep {
             }
             (None, true) => {
                 let _ = self.plant.apply_command(wheels);
+                self.loop_delay.record(0);
                 CommandOutcome::Applied
             }
             (Some(d), true) => {
-                d.push(self.k * self.period_ns, wheels);
+                let sampled = self.k * self.period_ns;
+                self.loop_delay.record(d.push(sampled, wheels) - sampled);
                 CommandOutcome::Applied
             }
         };
@@ -171,6 +160,12 @@ impl Lockstep {
         self.status_seq += 1;
         status(header, phase, self.k, self.steps, &self.counters, &mut self.rtts_ns.clone())
     }
+
+    /// The loop delay so far, stamped in simulated time like the status.
+    pub fn loop_delay(&mut self) -> LoopDelay {
+        let header = Header { seq: 0, stamp_ns: self.k * self.period_ns, clock: ClockKind::Sim, sender: self.id };
+        self.loop_delay.message(header)
+    }
 }
 
 fn status(
@@ -190,7 +185,7 @@ fn status(
         missing_commands: c.missing_commands,
         rejected_commands: c.rejected_commands,
         malformed_messages: c.malformed_messages,
-        latency: summarize(rtts),
+        latency: proto::delay::summarize(rtts),
     }
 }
 
@@ -214,6 +209,8 @@ pub struct RealTime {
     counters: Counters,
     status_seq: u64,
     rtts_ns: Vec<u64>,
+    /// Loop delay of every applied command, on the caller's monotonic clock.
+    loop_delay: DelayMeter,
 }
 
 impl RealTime {
@@ -232,6 +229,7 @@ impl RealTime {
             counters: Counters::default(),
             status_seq: 0,
             rtts_ns: Vec::with_capacity(config.timing.steps as usize),
+            loop_delay: DelayMeter::new(),
         }
     }
 
@@ -289,15 +287,16 @@ impl RealTime {
             self.counters.rejected_commands += 1;
             return CommandOutcome::Rejected;
         }
-        match &mut self.delay {
+        let effect_ns = match &mut self.delay {
             None => {
                 let _ = self.plant.apply_command(cmd.wheels.into());
+                now_ns
             }
-            // Held until due: the delay runs from the state's sample instant.
-            Some(d) => {
-                d.push(sent, cmd.wheels.into());
-            }
-        }
+            // Held until due: the delay runs from the state's sample instant (a
+            // command that arrives after its due time acts at once).
+            Some(d) => d.push(sent, cmd.wheels.into()).max(now_ns),
+        };
+        self.loop_delay.record(effect_ns.saturating_sub(sent));
         self.rtts_ns.push(now_ns.saturating_sub(sent));
         self.held_seq = Some(cmd.state_seq);
         if cmd.state_seq + 1 == self.k {
@@ -329,6 +328,12 @@ impl RealTime {
         let header = Header { seq: self.status_seq, stamp_ns: now_ns, clock: ClockKind::Monotonic, sender: self.id };
         self.status_seq += 1;
         status(header, phase, self.k, self.steps, &self.counters, &mut self.rtts_ns.clone())
+    }
+
+    /// The loop delay so far, stamped `now_ns`.
+    pub fn loop_delay(&mut self, now_ns: u64) -> LoopDelay {
+        let header = Header { seq: 0, stamp_ns: now_ns, clock: ClockKind::Monotonic, sender: self.id };
+        self.loop_delay.message(header)
     }
 }
 

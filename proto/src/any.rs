@@ -3,8 +3,8 @@
 
 use crate::keys::Topic;
 use crate::{
-    decode, encode, ControllerTelemetry, DecodeError, DriveStatus, EStop, Header, Message, Reference, RobotState,
-    SimControl, SimStatus, WheelCommand,
+    decode, encode, ControllerTelemetry, DecodeError, DriveStatus, EStop, Header, LoopDelay, Message, Reference,
+    RobotState, SimControl, SimStatus, WheelCommand,
 };
 
 macro_rules! any_message {
@@ -74,4 +74,5 @@ any_message!(
     SimControl => SimControl,
     DriveStatus => DriveStatus,
     EStop => EStop,
+    LoopDelay => LoopDelay,
 );

@@ -36,10 +36,12 @@ pub enum Topic {
     DriveStatus,
     /// [`crate::EStop`], from anyone allowed to stop the robot.
     EStop,
+    /// [`crate::LoopDelay`], from plant-sim or can-bridge.
+    LoopDelay,
 }
 
 impl Topic {
-    pub const ALL: [Topic; 8] = [
+    pub const ALL: [Topic; 9] = [
         Topic::State,
         Topic::WheelCmd,
         Topic::Reference,
@@ -48,6 +50,7 @@ impl Topic {
         Topic::SimControl,
         Topic::DriveStatus,
         Topic::EStop,
+        Topic::LoopDelay,
     ];
 
     /// The topic's part of the key, after `rig/v1/<robot>/`.
@@ -61,6 +64,7 @@ impl Topic {
             Topic::SimControl => "sim/control",
             Topic::DriveStatus => "drive/status",
             Topic::EStop => "estop",
+            Topic::LoopDelay => "loop_delay",
         }
     }
 
@@ -128,6 +132,9 @@ impl Keys {
     }
     pub fn estop(&self) -> String {
         self.key(Topic::EStop)
+    }
+    pub fn loop_delay(&self) -> String {
+        self.key(Topic::LoopDelay)
     }
     /// Liveliness token of a node, e.g. `alive/controller`.
     pub fn alive(&self, node: &str) -> String {

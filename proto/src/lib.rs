@@ -13,10 +13,12 @@
 //! apart with [`keys::parse_key`] and decodes by topic into an [`AnyMessage`].
 
 mod any;
+pub mod delay;
 pub mod keys;
 mod messages;
 
 pub use any::AnyMessage;
+pub use delay::{DelayHistogram, DelayMeter, LoopDelay};
 pub use keys::Topic;
 pub use messages::*;
 

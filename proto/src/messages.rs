@@ -1,4 +1,4 @@
-use crate::Message;
+use crate::{LoopDelay, Message};
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
@@ -314,4 +314,14 @@ macro_rules! impl_message {
     )*};
 }
 
-impl_message!(WheelCommand, RobotState, Reference, ControllerTelemetry, SimStatus, SimControl, DriveStatus, EStop);
+impl_message!(
+    WheelCommand,
+    RobotState,
+    Reference,
+    ControllerTelemetry,
+    SimStatus,
+    SimControl,
+    DriveStatus,
+    EStop,
+    LoopDelay
+);

@@ -7,7 +7,7 @@ use can_bridge::bridge::{Bridge, Outputs};
 use can_bridge::config::BridgeConfig;
 use can_bridge::driver::{OdriveAxis, OdriveTiming};
 use clap::Parser;
-use proto::{keys::Keys, DriveStatus, EStop, RobotState, Role, SenderId, WheelCommand};
+use proto::{keys::Keys, DriveStatus, EStop, LoopDelay, RobotState, Role, SenderId, WheelCommand};
 use rig_node::can::{from_socketcan, to_socketcan};
 use rig_node::{monotonic_ns, open_session, shutdown_signal, Pub, Sub, ZenohArgs};
 use socketcan::tokio::CanSocket;
@@ -50,6 +50,7 @@ struct Io {
     route: [usize; 64],
     states: Pub<RobotState>,
     status: Pub<DriveStatus>,
+    loop_delay: Pub<LoopDelay>,
 }
 
 impl Io {
@@ -74,6 +75,7 @@ impl Io {
         }
         if let Some(s) = &out.status {
             self.status.put(s).await?;
+            self.loop_delay.put(&bridge.loop_delay(s.header.stamp_ns)).await?;
         }
         Ok(())
     }
@@ -107,6 +109,7 @@ async fn main() -> anyhow::Result<()> {
     let io = Io {
         states: Pub::declare(&session, keys.state()).await?,
         status: Pub::declare(&session, keys.drive_status()).await?,
+        loop_delay: Pub::declare(&session, keys.loop_delay()).await?,
         sockets,
         route,
     };

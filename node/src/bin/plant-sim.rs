@@ -3,7 +3,7 @@
 use anyhow::{bail, Context};
 use clap::Parser;
 use plant_sim::{CommandOutcome, Lockstep, PlantConfig, RealTime};
-use proto::{keys::Keys, RobotState, Role, RunCommand, SenderId, SimControl, SimStatus, WheelCommand};
+use proto::{keys::Keys, LoopDelay, RobotState, Role, RunCommand, SenderId, SimControl, SimStatus, WheelCommand};
 use rig_node::{monotonic_ns, open_session, shutdown_signal, Pub, Sub, ZenohArgs};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -45,6 +45,7 @@ struct Args {
 struct Io {
     states: Pub<RobotState>,
     status: Pub<SimStatus>,
+    loop_delay: Pub<LoopDelay>,
     commands: Sub<WheelCommand>,
     control: Sub<SimControl>,
 }
@@ -62,6 +63,7 @@ async fn main() -> anyhow::Result<()> {
     let io = Io {
         states: Pub::declare(&session, keys.state()).await?,
         status: Pub::declare(&session, keys.sim_status()).await?,
+        loop_delay: Pub::declare(&session, keys.loop_delay()).await?,
         commands: Sub::declare(&session, keys.wheel_cmd()).await?,
         control: Sub::declare(&session, keys.sim_control()).await?,
     };
@@ -131,11 +133,14 @@ async fn run_lockstep(args: &Args, config: &PlantConfig, id: SenderId, io: &Io) 
         }
         if last_status.elapsed() > STATUS_PERIOD {
             sim.set_malformed(io.commands.malformed());
+            io.loop_delay.put(&sim.loop_delay()).await?;
             io.status.put(&sim.status(false)).await?;
             last_status = Instant::now();
         }
     }
     sim.set_malformed(io.commands.malformed());
+    // The loop delay before the final status: a supervisor ends its recording on that.
+    io.loop_delay.put(&sim.loop_delay()).await?;
     let status = sim.status(false);
     io.status.put(&status).await?;
     let c = sim.counters();
@@ -168,6 +173,7 @@ async fn run_realtime(_args: &Args, config: &PlantConfig, id: SenderId, io: &Io)
                 io.states.put(&state).await?;
                 if last_status.elapsed() > STATUS_PERIOD {
                     sim.set_malformed(io.commands.malformed());
+                    io.loop_delay.put(&sim.loop_delay(monotonic_ns())).await?;
                     io.status.put(&sim.status(monotonic_ns(), false)).await?;
                     last_status = Instant::now();
                 }
@@ -186,6 +192,7 @@ async fn run_realtime(_args: &Args, config: &PlantConfig, id: SenderId, io: &Io)
         sim.handle_command(&cmd, monotonic_ns());
     }
     sim.set_malformed(io.commands.malformed());
+    io.loop_delay.put(&sim.loop_delay(monotonic_ns())).await?;
     let status = sim.status(monotonic_ns(), false);
     io.status.put(&status).await?;
     tracing::info!(
