@@ -108,6 +108,11 @@ pub async fn hil(a: HilArgs) -> anyhow::Result<()> {
     let duration_s = plant.timing.steps as f64 * plant.timing.control_period_s();
     let (kind, can, scenario) = (a.controller, &a.can, a.scenario.display());
     eprintln!("rig: {kind}: HIL on {can}{drives} with {}, {scenario} for {duration_s:.1} s", bridge_config.display());
+    if plant.plant.latency.is_some() && !a.lockstep {
+        eprintln!(
+            "rig: note: [plant.latency] is simulated by lockstep drives only; in real time the path's own delay acts"
+        );
+    }
     let bin_dir = procs::bin_dir(a.nodes.bin_dir.as_deref())?;
     let transport = format!("can:{can}");
     let facts = RunFacts {
@@ -128,6 +133,7 @@ pub async fn hil(a: HilArgs) -> anyhow::Result<()> {
         lockstep: a.lockstep,
         bridge_config: &bridge_config,
         bridge: &bridge,
+        latency: plant.plant.latency,
     };
     let rec = launch::run(Launch {
         scenario: &a.scenario,

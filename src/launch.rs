@@ -10,6 +10,7 @@ use crate::trace::Recorder;
 use crate::verdict;
 use anyhow::bail;
 use can_bridge::config::BridgeConfig;
+use can_bridge::lockstep_drive::LatencyParams;
 use params::scenario::{Safety, Timing};
 use proto::keys::Keys;
 use proto::{AnyMessage, ClockKind, ControllerKind, EStop, Header, Role, RunCommand, SenderId, SimControl, SimPhase};
@@ -75,15 +76,8 @@ pub struct CanSide<'a> {
     pub bridge_config: &'a Path,
     /// The checked bridge configuration, from `bridge_config`.
     pub bridge: &'a BridgeConfig,
-}
-
-impl PlantSide<'_> {
-    fn lockstep(&self) -> bool {
-        match self {
-            PlantSide::Sim { realtime } => !realtime,
-            PlantSide::Can(c) => c.lockstep,
-        }
-    }
+    /// The scenario's `[plant.latency]`: in lockstep the emulated drives add it.
+    pub latency: Option<LatencyParams>,
 }
 
 /// The loopback ports of the observer, the plant side and the controller.
@@ -152,7 +146,7 @@ pub async fn run(mut l: Launch<'_>) -> anyhow::Result<Recorded> {
     };
     let mut watch = match &l.plant {
         PlantSide::Sim { .. } => Watch::Sim(SimWatch::new(&observer, &keys).await?),
-        PlantSide::Can(_) => Watch::Can(CanWatch::new(l.timing, l.plant.lockstep())),
+        PlantSide::Can(c) => Watch::Can(CanWatch::new(l.timing, c.lockstep, c.latency)),
     };
     let mut guard = Guard::new(&l, &observer, &keys).await?;
     let (rec, cut_short) = record(&mut l, &mut observer, &mut nodes, &mut watch, &mut guard).await?;
@@ -276,6 +270,12 @@ fn virtual_drive_args(can: &CanSide<'_>, timing: Timing) -> Vec<String> {
     if can.lockstep {
         // Set-points followed at once, held for the step: plant-sim's zero-order hold.
         args.extend(["--lockstep-period-s".into(), period, "--accel-limit-turns-s2".into(), "inf".into()]);
+        if let Some(l) = can.latency {
+            let s = |ns: u64| format!("{}", ns as f64 / 1e9);
+            args.extend(["--actuation-delay-s".into(), s(l.actuation_delay_ns)]);
+            args.extend(["--actuation-jitter-s".into(), s(l.actuation_jitter_ns)]);
+            args.extend(["--latency-seed".into(), l.seed.to_string()]);
+        }
     } else {
         args.extend(["--encoder-period-s".into(), period]);
     }
@@ -332,7 +332,12 @@ fn finish_recording(mut rec: Recorder, watch: &Watch, cut_short: bool) -> anyhow
         if w.lockstep {
             rec.keep_answered(w.steps as usize);
             if !cut_short {
-                check_single_steps(&rec)?;
+                // With an actuation delay a command moves the wheels only this many
+                // steps later.
+                let lag = w.latency.map_or(0, |l| {
+                    (l.actuation_delay_ns + l.actuation_jitter_ns).div_ceil(w.period_ns.max(1)) as usize
+                });
+                check_single_steps(&rec, lag)?;
             }
         }
     }
@@ -361,6 +366,9 @@ struct CanWatch {
     period_s: f64,
     duration_s: f64,
     lockstep: bool,
+    period_ns: u64,
+    /// The delay the lockstep drives add.
+    latency: Option<LatencyParams>,
     last_t_s: f64,
     started: Instant,
 }
@@ -425,11 +433,12 @@ impl SimWatch {
 }
 
 impl CanWatch {
-    fn new(timing: Timing, lockstep: bool) -> Self {
+    fn new(timing: Timing, lockstep: bool, latency: Option<LatencyParams>) -> Self {
         let steps = timing.steps;
         let period_s = timing.control_period_s();
         let duration_s = steps.saturating_sub(1) as f64 * period_s;
-        Self { steps, period_s, duration_s, lockstep, last_t_s: 0.0, started: Instant::now() }
+        let period_ns = timing.control_period_ns;
+        Self { steps, period_s, duration_s, lockstep, period_ns, latency, last_t_s: 0.0, started: Instant::now() }
     }
 
     fn done(&self, rec: &Recorder) -> bool {
@@ -505,12 +514,15 @@ impl Watch {
 
 /// In lockstep, each state is answered once. Estimates sent again while the answer to
 /// the first copy was on its way make the bridge publish the same pose twice and the
-/// controller answer both: the run then no longer is the scenario, and fails.
-fn check_single_steps(rec: &Recorder) -> anyhow::Result<()> {
+/// controller answer both: the run then no longer is the scenario, and fails. A step
+/// whose wheels turn (the command of `lag` steps before it, with an actuation delay)
+/// must move the pose.
+fn check_single_steps(rec: &Recorder, lag: usize) -> anyhow::Result<()> {
     let (rows, _) = rec.rows();
-    for pair in rows.windows(2) {
+    for (i, pair) in rows.windows(2).enumerate().skip(lag) {
         let (a, b) = (&pair[0], &pair[1]);
-        let moving = a.telemetry.wheels.right_rad_s != 0.0 || a.telemetry.wheels.left_rad_s != 0.0;
+        let acting = rows[i - lag].telemetry.wheels;
+        let moving = acting.right_rad_s != 0.0 || acting.left_rad_s != 0.0;
         if moving && a.state.pose == b.state.pose {
             bail!(
                 "lockstep broken at t = {} s: states {} and {} are the same step, both answered (the drives \

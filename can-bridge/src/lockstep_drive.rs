@@ -18,7 +18,11 @@
 //! * estimates not answered by a step within the retransmit timeout are sent again
 //!   (a state lost on the way, or a controller that commanded zero at rest, which a
 //!   step with the same state answers exactly as plant-sim's zero step would);
-//! * heartbeats keep the wall clock, as the bridge's heartbeat watch needs.
+//! * heartbeats keep the wall clock, as the bridge's heartbeat watch needs;
+//! * with an actuation delay ([`LockstepParams::latency`], the model of plant-sim's
+//!   `[plant.latency]`), the set-points completing step k take effect τ after the
+//!   step's sample instant k·dt, in virtual time: the axes integrate the step with
+//!   the set-points in force, switching to each delayed set at its due time.
 //!
 //! A retransmission while the answer to the first copy is still on its way would be
 //! answered twice; the timeout must exceed the loop's longest round trip (the launcher
@@ -27,6 +31,9 @@
 use crate::frame::Frame;
 use crate::odrive::{self, Message};
 use crate::virtual_drive::{VirtualAxis, VirtualAxisParams};
+use kinematics::delay::DelaySchedule;
+pub use kinematics::delay::LatencyParams;
+use std::collections::VecDeque;
 
 /// Timing of the lockstep drives.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -35,6 +42,8 @@ pub struct LockstepParams {
     pub period_ns: u64,
     /// Wall time after which unanswered estimates are sent again.
     pub retransmit_ns: u64,
+    /// Actuation delay of the set-points, in virtual time; `None` for none.
+    pub latency: Option<LatencyParams>,
 }
 
 /// Counters of a lockstep run.
@@ -58,6 +67,12 @@ pub struct LockstepDrives {
     /// Wall time the current step's estimates were last sent; `None` before step 0's.
     sent_at_ns: Option<u64>,
     stats: LockstepStats,
+    /// With a delay: the due times of the steps' set-points, the set-points received
+    /// for the current step (one per axis), and the sets on their way (due time, one
+    /// frame per axis), in due order.
+    schedule: Option<DelaySchedule>,
+    held: Vec<Option<Frame>>,
+    in_flight: VecDeque<(u64, Vec<Frame>)>,
 }
 
 impl LockstepDrives {
@@ -68,7 +83,17 @@ impl LockstepDrives {
         for a in &mut axes {
             a.advance_to(0);
         }
-        Self { pending: vec![false; axes.len()], axes, p, t_ns: 0, sent_at_ns: None, stats: LockstepStats::default() }
+        Self {
+            pending: vec![false; axes.len()],
+            held: vec![None; axes.len()],
+            axes,
+            p,
+            t_ns: 0,
+            sent_at_ns: None,
+            stats: LockstepStats::default(),
+            schedule: p.latency.map(DelaySchedule::new),
+            in_flight: VecDeque::new(),
+        }
     }
 
     pub fn stats(&self) -> LockstepStats {
@@ -92,32 +117,65 @@ impl LockstepDrives {
             Ok((_, Message::SetInputVel { vel_turns_s, .. })) if vel_turns_s.is_finite()
         );
         let node = odrive::split_id(frame.id).0;
-        for (a, pending) in self.axes.iter_mut().zip(&mut self.pending) {
-            // Within a step the axes stand still: frames act at the step's start.
-            out.extend(a.handle_frame(frame, self.t_ns));
-            if set_point && a.node() == node {
-                *pending = true;
+        let delayed = self.schedule.is_some();
+        for ((a, pending), held) in self.axes.iter_mut().zip(&mut self.pending).zip(&mut self.held) {
+            let mine = set_point && a.node() == node;
+            if mine && delayed {
+                // Held until the step is complete: then it is applied or sent on its way.
+                *held = Some(frame.clone());
+            } else {
+                // Within a step the axes stand still: frames act at the step's start.
+                out.extend(a.handle_frame(frame, self.t_ns));
             }
+            *pending |= mine;
         }
         if !self.pending.iter().all(|p| *p) {
             return out;
         }
         self.pending.iter_mut().for_each(|p| *p = false);
-        let at_rest = self.axes.iter().all(|a| a.target_turns_s() == 0.0 && a.velocity_turns_s() == 0.0);
+        let held: Vec<Frame> = self.held.iter_mut().filter_map(Option::take).collect();
+        let zero_held = held.iter().all(
+            |f| matches!(odrive::decode(f), Ok((_, Message::SetInputVel { vel_turns_s, .. })) if vel_turns_s == 0.0),
+        );
+        let at_rest = zero_held
+            && self.in_flight.is_empty()
+            && self.axes.iter().all(|a| a.target_turns_s() == 0.0 && a.velocity_turns_s() == 0.0);
         if at_rest {
+            for (a, f) in self.axes.iter_mut().zip(&held) {
+                out.extend(a.handle_frame(f, self.t_ns));
+            }
             self.stats.idle_sets += 1;
             if self.sent_at_ns.is_none() && self.axes.iter().all(VirtualAxis::is_closed_loop) {
                 out.extend(self.estimates(wall_ns));
             }
             return out;
         }
-        self.t_ns += self.p.period_ns;
-        for a in &mut self.axes {
-            a.advance_to(self.t_ns);
+        if let Some(schedule) = &mut self.schedule {
+            self.in_flight.push_back((schedule.due_ns(self.t_ns), held));
         }
+        self.t_ns += self.p.period_ns;
+        self.advance_to_step_end();
         self.stats.steps += 1;
         out.extend(self.estimates(wall_ns));
         out
+    }
+
+    /// Integrates the axes to the current step time, applying each delayed set of
+    /// set-points at its due time (their answers to these frames are not sent: an
+    /// axis answers a set-point with nothing).
+    fn advance_to_step_end(&mut self) {
+        while let Some((due, _)) = self.in_flight.front() {
+            if *due > self.t_ns {
+                break;
+            }
+            let (due, frames) = self.in_flight.pop_front().expect("front exists");
+            for (a, f) in self.axes.iter_mut().zip(&frames) {
+                a.handle_frame(f, due);
+            }
+        }
+        for a in &mut self.axes {
+            a.advance_to(self.t_ns);
+        }
     }
 
     fn estimates(&mut self, wall_ns: u64) -> Vec<Frame> {
@@ -159,7 +217,7 @@ mod tests {
         accel_limit_turns_s2: f64::INFINITY,
         watchdog_ns: 500 * MS,
     };
-    const P: LockstepParams = LockstepParams { period_ns: 20 * MS, retransmit_ns: 1000 * MS };
+    const P: LockstepParams = LockstepParams { period_ns: 20 * MS, retransmit_ns: 1000 * MS, latency: None };
 
     fn send(d: &mut LockstepDrives, node: u8, m: Message, wall: u64) -> Vec<Frame> {
         d.handle_frame(&odrive::encode(node, &m), wall)
@@ -234,6 +292,46 @@ mod tests {
         assert_eq!(d.next_due_ns(), 1100 * MS);
         assert_eq!(estimates(&d.poll(1100 * MS)), vec![(0, 0.0, 0.0), (1, 0.0, 0.0)]);
         assert_eq!(d.stats().retransmits, 1);
+    }
+
+    #[test]
+    fn with_a_delay_a_step_s_set_points_act_their_delay_after_its_sample_instant() {
+        // 30 ms delay at 20 ms steps: step 0's set-point acts at 30 ms, inside step 1.
+        let latency = Some(LatencyParams { actuation_delay_ns: 30 * MS, actuation_jitter_ns: 0, seed: 0 });
+        let mut d = LockstepDrives::new(&[0, 1], AXIS, LockstepParams { latency, ..P });
+        start(&mut d);
+        vel(&mut d, 0, 0.0, 0);
+        vel(&mut d, 1, 0.0, 0);
+        assert_eq!(d.stats().idle_sets, 2, "zero sets at rest act at once, as without a delay");
+        vel(&mut d, 0, 1.0, 0);
+        let out = vel(&mut d, 1, -1.0, 0);
+        assert_eq!(estimates(&out), vec![(0, 0.0, 0.0), (1, 0.0, 0.0)], "step 0 ends before its set-point acts");
+        let out = [vel(&mut d, 0, 2.0, 0), vel(&mut d, 1, 0.0, 0)].concat();
+        // Step 1 (20..40 ms): 1 turn/s from 30 ms on.
+        assert_eq!(estimates(&out), vec![(0, 0.01, 1.0), (1, -0.01, -1.0)]);
+        let out = [vel(&mut d, 0, 0.0, 0), vel(&mut d, 1, 0.0, 0)].concat();
+        // Step 2 (40..60 ms): 1 turn/s until 50 ms, then step 1's 2 turn/s.
+        let e = estimates(&out);
+        assert!((f64::from(e[0].1) - 0.04).abs() < 1e-6 && e[0].2 == 2.0, "{e:?}");
+        assert_eq!(d.stats().steps, 3);
+    }
+
+    #[test]
+    fn a_zero_delay_steps_exactly_as_no_delay() {
+        let zero = Some(LatencyParams { actuation_delay_ns: 0, actuation_jitter_ns: 0, seed: 0 });
+        let mut a = LockstepDrives::new(&[0, 1], AXIS, P);
+        let mut b = LockstepDrives::new(&[0, 1], AXIS, LockstepParams { latency: zero, ..P });
+        for d in [&mut a, &mut b] {
+            start(d);
+            vel(d, 0, 0.0, 0);
+            vel(d, 1, 0.0, 0);
+        }
+        for k in 0..50 {
+            let (r, l) = ((k as f32 * 0.37).sin(), (k as f32 * 0.11).cos());
+            let ea = [vel(&mut a, 0, r, 0), vel(&mut a, 1, l, 0)].concat();
+            let eb = [vel(&mut b, 0, r, 0), vel(&mut b, 1, l, 0)].concat();
+            assert_eq!(ea, eb, "step {k}");
+        }
     }
 
     #[test]

@@ -8,6 +8,8 @@
 //! [`Geometry::twist_from_wheels`] (eq. 3 inverted), integrate the pose with
 //! [`rk4_step`] over the model [`pose_rate`] (eq. 4 as corrected by docs/model.md).
 
+pub mod delay;
+
 use nalgebra::{Matrix3x2, Vector2, Vector3};
 
 use std::f64::consts::PI;

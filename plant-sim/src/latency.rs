@@ -5,46 +5,31 @@
 //! part in [0, `actuation_jitter`]; until then the previous command stays applied.
 //! Sans-IO and deterministic: the same seed gives the same delays.
 
-use crate::noise::SplitMix64;
 use crate::Plant;
+use kinematics::delay::DelaySchedule;
 use kinematics::WheelSpeeds;
 use std::collections::VecDeque;
 
-/// The delay model.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct LatencyParams {
-    pub actuation_delay_ns: u64,
-    pub actuation_jitter_ns: u64,
-    pub seed: u64,
-}
+pub use kinematics::delay::LatencyParams;
 
 /// Commands on their way to the wheels, applied to the plant at their due times.
 #[derive(Debug, Clone)]
 pub struct DelayLine {
-    params: LatencyParams,
-    rng: SplitMix64,
+    schedule: DelaySchedule,
     /// (due time, command), in due order.
     pending: VecDeque<(u64, WheelSpeeds)>,
 }
 
 impl DelayLine {
     pub fn new(params: LatencyParams) -> Self {
-        Self { params, rng: SplitMix64::new(params.seed), pending: VecDeque::new() }
+        Self { schedule: DelaySchedule::new(params), pending: VecDeque::new() }
     }
 
     /// A (finite) command answering the state sampled at `sampled_ns`; returns its due
     /// time. Commands keep their order, like frames on a bus: a command is never due
     /// before the one sent ahead of it.
     pub fn push(&mut self, sampled_ns: u64, cmd: WheelSpeeds) -> u64 {
-        let p = self.params;
-        let jitter = match p.actuation_jitter_ns {
-            0 => 0,
-            j => (self.rng.uniform() * j as f64) as u64,
-        };
-        let mut due = sampled_ns + p.actuation_delay_ns + jitter;
-        if let Some(&(last, _)) = self.pending.back() {
-            due = due.max(last);
-        }
+        let due = self.schedule.due_ns(sampled_ns);
         self.pending.push_back((due, cmd));
         due
     }

@@ -1,30 +1,7 @@
 //! Seeded randomness: SplitMix64, and Gaussian noise by the Box–Muller transform. Deterministic, so a
 //! noisy run is reproducible from its seed.
 
-/// SplitMix64: a seeded stream of uniform numbers.
-#[derive(Debug, Clone)]
-pub struct SplitMix64 {
-    state: u64,
-}
-
-impl SplitMix64 {
-    pub fn new(seed: u64) -> Self {
-        Self { state: seed }
-    }
-
-    fn next_u64(&mut self) -> u64 {
-        self.state = self.state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.state;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-
-    /// Uniform in (0, 1].
-    pub fn uniform(&mut self) -> f64 {
-        ((self.next_u64() >> 11) as f64 + 1.0) / (1u64 << 53) as f64
-    }
-}
+pub use kinematics::delay::SplitMix64;
 
 #[derive(Debug, Clone)]
 pub struct Gaussian {

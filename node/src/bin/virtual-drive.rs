@@ -5,7 +5,7 @@
 
 use anyhow::{bail, Context};
 use can_bridge::fault_schedule::{FaultEvent, FaultSchedule, ScheduledFault};
-use can_bridge::lockstep_drive::{LockstepDrives, LockstepParams};
+use can_bridge::lockstep_drive::{LatencyParams, LockstepDrives, LockstepParams};
 use can_bridge::virtual_drive::{VirtualAxis, VirtualAxisParams};
 use can_bridge::Frame;
 use clap::Parser;
@@ -52,6 +52,16 @@ struct Args {
     /// Lockstep: send unanswered encoder estimates again after this long (wall time).
     #[arg(long, default_value_t = 2000, requires = "lockstep_period_s")]
     retransmit_ms: u64,
+    /// Lockstep: a step's set-points take effect this long after its sample instant
+    /// (virtual time; the model of plant-sim's `[plant.latency]`).
+    #[arg(long, default_value_t = 0.0, requires = "lockstep_period_s")]
+    actuation_delay_s: f64,
+    /// Lockstep: plus a seeded uniform part in [0, this].
+    #[arg(long, default_value_t = 0.0, requires = "lockstep_period_s")]
+    actuation_jitter_s: f64,
+    /// Lockstep: the seed of the jitter.
+    #[arg(long, default_value_t = 0, requires = "lockstep_period_s")]
+    latency_seed: u64,
 }
 
 #[tokio::main]
@@ -63,7 +73,7 @@ async fn main() -> anyhow::Result<()> {
         .iter()
         .map(|f| f.parse::<ScheduledFault>().map_err(|e| anyhow::anyhow!("--fault {e}")))
         .collect::<anyhow::Result<Vec<_>>>()?;
-    let ns = |s: f64| (s * 1e9) as u64;
+    let ns = |s: f64| (s * 1e9).round() as u64;
     let p = VirtualAxisParams {
         heartbeat_period_ns: ns(args.heartbeat_period_s),
         encoder_period_ns: ns(args.encoder_period_s),
@@ -76,7 +86,19 @@ async fn main() -> anyhow::Result<()> {
         if !(1e-5..=1.0).contains(&period_s) {
             bail!("--lockstep-period-s {period_s}: must be in [0.00001, 1]");
         }
-        let lp = LockstepParams { period_ns: ns(period_s), retransmit_ns: args.retransmit_ms * 1_000_000 };
+        for (flag, v) in
+            [("--actuation-delay-s", args.actuation_delay_s), ("--actuation-jitter-s", args.actuation_jitter_s)]
+        {
+            if !(0.0..=10.0).contains(&v) {
+                bail!("{flag} {v}: must be in [0, 10]");
+            }
+        }
+        let latency = (args.actuation_delay_s > 0.0 || args.actuation_jitter_s > 0.0).then(|| LatencyParams {
+            actuation_delay_ns: ns(args.actuation_delay_s),
+            actuation_jitter_ns: ns(args.actuation_jitter_s),
+            seed: args.latency_seed,
+        });
+        let lp = LockstepParams { period_ns: ns(period_s), retransmit_ns: args.retransmit_ms * 1_000_000, latency };
         return lockstep(socket, LockstepDrives::new(&args.nodes, p, lp), &args).await;
     }
     let axes: Vec<VirtualAxis> = args.nodes.iter().map(|&n| VirtualAxis::new(n, p)).collect();

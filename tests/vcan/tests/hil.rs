@@ -498,3 +498,128 @@ fn a_real_time_run_through_can_completes_and_reports_its_tracking() {
         e_sim.last().unwrap()
     );
 }
+
+/// The paper scenario at 100 Hz with a 20 ms actuation delay (`[plant.latency]`, which
+/// the lockstep drives add in virtual time) and, if `horizon_s` is given, the
+/// controller's fixed-horizon compensation; written into `dir`.
+fn delayed_scenario(dir: &Path, horizon_s: Option<f64>) -> PathBuf {
+    let mut s: toml::Table = std::fs::read_to_string(repo().join(PAPER_HIL)).unwrap().parse().unwrap();
+    s["timing"].as_table_mut().unwrap().insert("control_period_s".into(), 0.01.into());
+    let mut fuzzy = s["controller"]["fuzzy"].as_table().unwrap().clone();
+    for which in ["s1", "s2"] {
+        let rel = fuzzy[which].as_str().unwrap().to_owned();
+        let abs = repo().join("deploy/scenarios").join(rel);
+        fuzzy.insert(which.into(), abs.display().to_string().into());
+    }
+    let ctrl = s["controller"].as_table_mut().unwrap();
+    ctrl.insert("fuzzy".into(), fuzzy.into());
+    if let Some(h) = horizon_s {
+        let latency: toml::Table = format!("mode = \"fixed\"\nhorizon_s = {h}\n").parse().unwrap();
+        ctrl.insert("latency".into(), latency.into());
+    }
+    let latency: toml::Table = "actuation_delay_s = 0.02\nactuation_jitter_s = 0.0\nseed = 0\n".parse().unwrap();
+    s["plant"].as_table_mut().unwrap().insert("latency".into(), latency.into());
+    let path = dir.join("delayed.toml");
+    std::fs::write(&path, toml::to_string(&s).unwrap()).unwrap();
+    path
+}
+
+/// The largest distance of P from the reference over the last second, the reference
+/// taken from `undelayed` (the same scenario without delay or prediction, whose
+/// x_r, y_r are the reference at the state's time).
+fn last_second_error_m(trace: &str, undelayed: &str) -> f64 {
+    let (t, x, y) = (column(trace, "t"), column(trace, "x"), column(trace, "y"));
+    let (tu, xr, yr) = (column(undelayed, "t"), column(undelayed, "x_r"), column(undelayed, "y_r"));
+    assert_eq!(t, tu, "the same steps");
+    let end = *t.last().unwrap();
+    (0..t.len())
+        .filter(|&i| t[i] >= end - 1.0)
+        .map(|i| (x[i] - xr[i]).hypot(y[i] - yr[i]))
+        .map(|e| if e.is_finite() { e } else { f64::INFINITY })
+        .fold(0.0, f64::max)
+}
+
+/// In lockstep at 100 Hz with a 20 ms actuation delay added by the emulated drives,
+/// the fuzzy controller with a 20 ms prediction horizon tracks the paper scenario
+/// through can-bridge and the drives: within 3 cm over the last second, and two runs
+/// give the same bytes.
+#[test]
+fn a_20_ms_delay_over_can_in_lockstep_is_tracked_by_the_compensated_fuzzy_controller() {
+    let dir = scratch("delay-on");
+    let scenario = delayed_scenario(&dir, Some(0.02));
+    let scenario = scenario.to_str().unwrap();
+    let undelayed_dir = dir.join("undelayed");
+    // The reference: the same scenario in process, without delay.
+    let mut s: toml::Table = std::fs::read_to_string(scenario).unwrap().parse().unwrap();
+    s["plant"].as_table_mut().unwrap().remove("latency");
+    s["controller"].as_table_mut().unwrap().remove("latency");
+    let undelayed = dir.join("undelayed.toml");
+    std::fs::write(&undelayed, toml::to_string(&s).unwrap()).unwrap();
+    let u = undelayed.to_str().unwrap();
+    rig(&["sim", "--in-process", "--controller", "fuzzy", "--scenario", u], &undelayed_dir);
+    let hil = [dir.join("hil-1"), dir.join("hil-2")];
+    for out in &hil {
+        let args = ["hil", "--lockstep", "--can", "vcan0", "--virtual-drives", "--controller", "fuzzy"];
+        rig(&[&args[..], &["--robot", "delay-on", "--scenario", scenario]].concat(), out);
+    }
+    let read = |d: &Path| std::fs::read_to_string(d.join("trace.csv")).unwrap();
+    let th = read(&hil[0]);
+    assert!(th == read(&hil[1]), "two delayed lockstep HIL runs gave different traces");
+    let s = summary(&hil[0]);
+    assert_eq!(s["verdict"]["outcome"], "tracked", "{:#}", s["verdict"]);
+    let err = last_second_error_m(&th, &read(&undelayed_dir));
+    // The same scenario in simulation, for comparison (plant-sim adds the same delay).
+    let sim = dir.join("sim");
+    rig(&["sim", "--in-process", "--controller", "fuzzy", "--scenario", scenario], &sim);
+    let err_sim = last_second_error_m(&read(&sim), &read(&undelayed_dir));
+    eprintln!("measurement: 100 Hz, 20 ms delay, compensated, over CAN in lockstep: error over the last second {err:.4} m (simulation {err_sim:.4} m)");
+    assert!(err < 0.03, "compensated error over the last second through CAN: {err} m");
+}
+
+/// The same without compensation: the run diverges, the rig engages the e-stop, the
+/// bridge stops the wheels (zero, then idle, then the drive's e-stop, seen on the bus
+/// from this test's own socket) and `rig hil` exits with the diverged status.
+#[tokio::test]
+async fn a_20_ms_delay_over_can_in_lockstep_diverges_uncompensated_and_the_rig_stops_the_wheels() {
+    let dir = scratch("delay-off");
+    let scenario = delayed_scenario(&dir, None);
+    let seen = watch_bus();
+    let start = Instant::now();
+    let args = ["hil", "--lockstep", "--can", "vcan0", "--virtual-drives", "--controller", "fuzzy", "--robot"];
+    let out = tokio::process::Command::new(bin("rig"))
+        .current_dir(repo())
+        .args(args)
+        .arg("delay-off")
+        .arg("--scenario")
+        .arg(&scenario)
+        .arg("--out")
+        .arg(dir.join("hil"))
+        .output()
+        .await
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(3), "rig hil must exit with the diverged status:\n{stderr}");
+    assert!(stderr.contains("e-stop engaged"), "{stderr}");
+    let s = summary(&dir.join("hil"));
+    assert_eq!(s["verdict"]["outcome"], "diverged", "{:#}", s["verdict"]);
+    let t_cross = s["verdict"]["crossing"]["t_s"].as_f64().unwrap();
+    assert!(t_cross < 4.0, "crossed at {t_cross} s");
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let frames = seen.lock().unwrap().clone();
+    for node in [0u8, 1] {
+        // After the last non-zero set-point: zero, then idle, then the drive's e-stop.
+        let last_moving = frames
+            .iter()
+            .filter(|(t, n, c, d)| *t >= start && *n == node && *c == SET_INPUT_VEL && f32_at(d, 0) != 0.0)
+            .map(|(t, ..)| *t)
+            .next_back()
+            .expect("the wheels were driven");
+        let (zero, idle) = zero_then_idle_in(&frames, node, last_moving)
+            .unwrap_or_else(|| panic!("node {node}: no zero-then-idle after the last non-zero set-point"));
+        assert!(zero <= idle);
+        let estop = frames.iter().any(|(t, n, c, _)| *t >= idle && *n == node && *c == ESTOP);
+        assert!(estop, "node {node}: no e-stop frame after the idle request");
+    }
+}
+
+const ESTOP: u8 = 0x02;
