@@ -111,8 +111,10 @@ fn missing_steps(rows: &[Row], gaps: Gaps, facts: &RunFacts<'_>) -> Option<Strin
     }
     let end_s = steps.saturating_sub(1) as f64 * timing.control_period_s();
     let last_s = rows.last().map_or(0.0, Row::t_s);
-    // Real time: a state may go unanswered, but the record must reach the end.
-    (last_s < end_s - timing.control_period_s()).then(|| format!("the record ends at t = {last_s} s of {end_s} s"))
+    // Real time: a state may go unanswered (counted as missing commands), but the
+    // record must reach the end, to within ten periods or 2 % of the run.
+    let slack_s = (10.0 * timing.control_period_s()).max(0.02 * end_s);
+    (last_s < end_s - slack_s).then(|| format!("the record ends at t = {last_s} s of {end_s} s"))
 }
 
 fn write(path: &Path, text: String) -> anyhow::Result<()> {

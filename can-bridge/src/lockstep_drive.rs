@@ -122,7 +122,7 @@ impl LockstepDrives {
             let mine = set_point && a.node() == node;
             if mine && delayed {
                 // Held until the step is complete: then it is applied or sent on its way.
-                *held = Some(frame.clone());
+                *held = Some(*frame);
             } else {
                 // Within a step the axes stand still: frames act at the step's start.
                 out.extend(a.handle_frame(frame, self.t_ns));
