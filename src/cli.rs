@@ -35,6 +35,10 @@ pub enum Cmd {
     /// Run the conventional and the fuzzy controller and print them side by side
     /// (DIR/conventional/, DIR/fuzzy/).
     Compare(CompareArgs),
+    /// Tabulate the tracking error against actuation delay, with and without the
+    /// controller's delay compensation (horizon = delay), at several control rates, in
+    /// process and in lockstep; print the markdown table and write DIR/table.md.
+    SweepDelay(SweepDelayArgs),
 }
 
 #[derive(Debug, Clone, clap::Args)]
@@ -148,4 +152,20 @@ pub struct CompareArgs {
     pub out: PathBuf,
     #[command(flatten)]
     pub run: RunArgs,
+}
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct SweepDelayArgs {
+    #[arg(long, default_value = "deploy/scenarios/paper.toml")]
+    pub scenario: PathBuf,
+    #[arg(long, default_value = "fuzzy", value_parser = rig_node::controller_kind_parser())]
+    pub controller: ControllerKind,
+    /// Control rates.
+    #[arg(long, value_delimiter = ',', default_value = "100,1000")]
+    pub rates_hz: Vec<f64>,
+    /// Actuation delays.
+    #[arg(long, value_delimiter = ',', default_value = "0,10,20,30,40,50,60,70,80,90,100")]
+    pub delays_ms: Vec<f64>,
+    #[arg(long, default_value = "runs/delay-sweep")]
+    pub out: PathBuf,
 }

@@ -1,7 +1,9 @@
 //! What each `rig` command does, one function per command (`src/main.rs` only
 //! dispatches).
 
-use crate::cli::{CompareArgs, EstopArgs, HilArgs, RecordArgs, ReplayArgs, ReportArgs, RunArgs, SimArgs};
+use crate::cli::{
+    CompareArgs, EstopArgs, HilArgs, RecordArgs, ReplayArgs, ReportArgs, RunArgs, SimArgs, SweepDelayArgs,
+};
 use crate::launch::{self, CanSide, Launch, PlantSide, Recorded};
 use crate::progress::Progress;
 use crate::record::McapSink;
@@ -224,5 +226,12 @@ pub fn report(a: ReportArgs) -> anyhow::Result<()> {
     for f in report::report(&a.dirs, &a.out)? {
         println!("wrote {}", f.display());
     }
+    Ok(())
+}
+
+pub fn sweep_delay(a: SweepDelayArgs) -> anyhow::Result<()> {
+    let table = crate::sweep::sweep(&a.scenario, a.controller, &a.rates_hz, &a.delays_ms, &a.out)?;
+    print!("{table}");
+    println!("wrote {}/table.md (and the scenario of every run)", a.out.display());
     Ok(())
 }

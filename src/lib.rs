@@ -9,6 +9,7 @@
 //!   recorder and the MCAP writer ([`record`]);
 //! * [`run_dir`]: the run directory (run.mcap, trace.csv, summary.json, [`summary`]);
 //! * [`verdict`]: how a run ended (tracked, diverged, incomplete) and the exit status;
+//! * [`sweep`]: `rig sweep-delay`, tracking against actuation delay;
 //! * [`replay`] and [`report`]: reading recorded runs back.
 
 pub mod cli;
@@ -24,5 +25,6 @@ pub mod run;
 pub mod run_dir;
 pub mod sample;
 pub mod summary;
+pub mod sweep;
 pub mod trace;
 pub mod verdict;

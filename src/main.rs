@@ -41,5 +41,6 @@ async fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
         Cmd::Replay(a) => commands::replay(a),
         Cmd::Report(a) => commands::report(a),
         Cmd::Compare(a) => commands::compare(a).await,
+        Cmd::SweepDelay(a) => commands::sweep_delay(a),
     }
 }

@@ -116,3 +116,34 @@ fn an_uncompensated_delayed_run_ends_diverged_with_a_non_zero_exit_and_a_compens
     assert_eq!(code, Some(0), "{s:#}");
     assert_eq!(s["verdict"]["outcome"], "tracked", "{s:#}");
 }
+
+#[test]
+fn the_delay_table_marks_the_uncompensated_divergence_and_the_compensated_tracking() {
+    let dir = scratch("latency-sweep");
+    let stdout = run_ok(rig().args(["sweep-delay", "--rates-hz", "100", "--delays-ms", "0,20", "--out"]).arg(&dir));
+    let row = |d: &str| stdout.lines().find(|l| l.starts_with(&format!("| {d} ms |"))).unwrap().to_owned();
+    let cells = |d: &str| {
+        row(d).split('|').map(str::trim).filter(|c| !c.is_empty()).skip(1).map(String::from).collect::<Vec<_>>()
+    };
+    assert_eq!(cells("20")[0], "diverged", "{stdout}");
+    let compensated: f64 = cells("20")[1].trim_end_matches(" cm").parse().unwrap();
+    assert!(compensated < 3.0, "{stdout}");
+    assert_eq!(cells("0")[0], cells("0")[1], "no delay: compensation changes nothing\n{stdout}");
+    assert_eq!(
+        std::fs::read_to_string(dir.join("table.md")).unwrap(),
+        stdout.lines().take_while(|l| !l.starts_with("wrote")).map(|l| format!("{l}\n")).collect::<String>()
+    );
+}
+
+#[test]
+fn the_readme_delay_table_is_what_rig_sweep_delay_prints() {
+    let dir = scratch("latency-sweep-readme");
+    let stdout = run_ok(rig().arg("sweep-delay").arg("--out").arg(&dir));
+    let table = |text: &str| text.lines().filter(|l| l.starts_with("| ")).map(str::to_owned).collect::<Vec<_>>();
+    let readme = std::fs::read_to_string(repo().join("README.md")).unwrap();
+    let printed = table(&stdout);
+    assert_eq!(printed.len(), 12, "{stdout}");
+    let from_readme: Vec<String> =
+        table(&readme).into_iter().filter(|l| l.starts_with("| delay") || l.contains(" ms |")).collect();
+    assert_eq!(from_readme, printed, "README's delay table differs from `rig sweep-delay`");
+}
