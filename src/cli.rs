@@ -52,6 +52,11 @@ pub struct RunArgs {
     /// Step plant and controller in this process instead of over Zenoh (lockstep only).
     #[arg(long, conflicts_with = "realtime")]
     pub in_process: bool,
+    /// Simulate the loop delay measured in the run in DIR (its loop_delay.csv, e.g. of
+    /// a `rig hil` run) as plant-sim's actuation delay; the scenario used is written
+    /// to OUT/scenario.toml.
+    #[arg(long, value_name = "DIR")]
+    pub latency_from: Option<PathBuf>,
     #[command(flatten)]
     pub nodes: NodeArgs,
 }

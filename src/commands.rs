@@ -42,8 +42,37 @@ pub async fn compare(a: CompareArgs) -> anyhow::Result<()> {
     Ok(fuzzy.verdict.require_tracked("the fuzzy run")?)
 }
 
+/// The scenario of `rig sim`: the given one, or with `--latency-from DIR` a copy in
+/// `out` whose `[plant.latency]` is the loop delay measured in DIR.
+fn sim_scenario(args: &RunArgs, out: &Path) -> anyhow::Result<PathBuf> {
+    let Some(from) = &args.latency_from else { return Ok(args.scenario.clone()) };
+    let csv = std::path::absolute(from.join("loop_delay.csv"))?;
+    if !csv.is_file() {
+        bail!(
+            "{} does not exist: --latency-from needs a run directory whose plant side reported its loop delay",
+            csv.display()
+        );
+    }
+    let text = crate::sweep::derived_scenario(&args.scenario, |t| {
+        for (key, value) in [
+            ("actuation_delay_s", toml::Value::from(0.0)),
+            ("actuation_jitter_s", 0.0.into()),
+            ("seed", 1.into()),
+            ("histogram", csv.display().to_string().into()),
+        ] {
+            crate::sweep::set(t, "plant.latency", key, value);
+        }
+    })?;
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let path = out.join("scenario.toml");
+    std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))?;
+    Ok(path)
+}
+
 /// One controller against plant-sim (or in process), written to `out`.
 async fn run_sim(kind: ControllerKind, out: &Path, args: &RunArgs) -> anyhow::Result<Summary> {
+    let scenario = sim_scenario(args, out)?;
+    let args = &RunArgs { scenario, ..args.clone() };
     // Check both halves of the scenario here, so a bad file is reported once, clearly.
     let plant = rig_node::config::plant(&args.scenario)?;
     rig_node::config::controller(&args.scenario, kind)?;
@@ -110,6 +139,9 @@ pub async fn hil(a: HilArgs) -> anyhow::Result<()> {
     let duration_s = plant.timing.steps as f64 * plant.timing.control_period_s();
     let (kind, can, scenario) = (a.controller, &a.can, a.scenario.display());
     eprintln!("rig: {kind}: HIL on {can}{drives} with {}, {scenario} for {duration_s:.1} s", bridge_config.display());
+    if a.lockstep && plant.plant.latency.as_ref().is_some_and(|l| l.histogram.is_some()) {
+        bail!("{}: the lockstep drives take a fixed delay and a uniform jitter, not a histogram", a.scenario.display());
+    }
     if plant.plant.latency.is_some() && !a.lockstep {
         eprintln!(
             "rig: note: [plant.latency] is simulated by lockstep drives only; in real time the path's own delay acts"
@@ -135,7 +167,7 @@ pub async fn hil(a: HilArgs) -> anyhow::Result<()> {
         lockstep: a.lockstep,
         bridge_config: &bridge_config,
         bridge: &bridge,
-        latency: plant.plant.latency,
+        latency: plant.plant.latency.clone(),
     };
     let rec = launch::run(Launch {
         scenario: &a.scenario,

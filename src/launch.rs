@@ -146,7 +146,7 @@ pub async fn run(mut l: Launch<'_>) -> anyhow::Result<Recorded> {
     };
     let mut watch = match &l.plant {
         PlantSide::Sim { .. } => Watch::Sim(SimWatch::new(&observer, &keys).await?),
-        PlantSide::Can(c) => Watch::Can(CanWatch::new(l.timing, c.lockstep, c.latency)),
+        PlantSide::Can(c) => Watch::Can(CanWatch::new(l.timing, c.lockstep, c.latency.clone())),
     };
     let mut guard = Guard::new(&l, &observer, &keys).await?;
     let (rec, cut_short) = record(&mut l, &mut observer, &mut nodes, &mut watch, &mut guard).await?;
@@ -270,7 +270,7 @@ fn virtual_drive_args(can: &CanSide<'_>, timing: Timing) -> Vec<String> {
     if can.lockstep {
         // Set-points followed at once, held for the step: plant-sim's zero-order hold.
         args.extend(["--lockstep-period-s".into(), period, "--accel-limit-turns-s2".into(), "inf".into()]);
-        if let Some(l) = can.latency {
+        if let Some(l) = &can.latency {
             let s = |ns: u64| format!("{}", ns as f64 / 1e9);
             args.extend(["--actuation-delay-s".into(), s(l.actuation_delay_ns)]);
             args.extend(["--actuation-jitter-s".into(), s(l.actuation_jitter_ns)]);
@@ -334,9 +334,7 @@ fn finish_recording(mut rec: Recorder, watch: &Watch, cut_short: bool) -> anyhow
             if !cut_short {
                 // With an actuation delay a command moves the wheels only this many
                 // steps later.
-                let lag = w.latency.map_or(0, |l| {
-                    (l.actuation_delay_ns + l.actuation_jitter_ns).div_ceil(w.period_ns.max(1)) as usize
-                });
+                let lag = w.latency.as_ref().map_or(0, |l| l.max_ns().div_ceil(w.period_ns.max(1)) as usize);
                 check_single_steps(&rec, lag)?;
             }
         }

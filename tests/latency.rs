@@ -20,6 +20,10 @@ fn run(name: &str, kind: ControllerKind, period_s: &str, extra: &str) -> Vec<Row
     rows
 }
 
+fn summary(dir: &std::path::Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap()
+}
+
 fn delay(s: f64) -> String {
     format!("\n[plant.latency]\nactuation_delay_s = {s}\n")
 }
@@ -146,4 +150,45 @@ fn the_readme_delay_table_is_what_rig_sweep_delay_prints() {
     let from_readme: Vec<String> =
         table(&readme).into_iter().filter(|l| l.starts_with("| delay") || l.contains(" ms |")).collect();
     assert_eq!(from_readme, printed, "README's delay table differs from `rig sweep-delay`");
+}
+
+#[test]
+fn latency_from_a_run_simulates_the_delay_it_measured() {
+    let dir = scratch("latency-from");
+    let scenario = scenario_with(&dir, &[("control_period_s", "0.01")]);
+    let text = std::fs::read_to_string(&scenario).unwrap() + &delay(0.02) + &horizon(0.02);
+    std::fs::write(&scenario, text).unwrap();
+    let (a, b) = (dir.join("measured"), dir.join("reproduced"));
+    let sim = |out: &std::path::Path, extra: &[&std::ffi::OsStr]| {
+        run_ok(
+            rig()
+                .args(["sim", "--in-process", "--controller", "fuzzy", "--scenario"])
+                .arg(&scenario)
+                .args(extra)
+                .arg("--out")
+                .arg(out),
+        )
+    };
+    sim(&a, &[]);
+    let csv = std::fs::read_to_string(a.join("loop_delay.csv")).unwrap();
+    assert!(csv.starts_with("lo_s,hi_s,count\n"), "{csv}");
+    sim(&b, &["--latency-from".as_ref(), a.as_os_str()]);
+    let written = std::fs::read_to_string(b.join("scenario.toml")).unwrap();
+    assert!(written.contains("loop_delay.csv"), "{written}");
+    let (sa, sb) = (summary(&a), summary(&b));
+    let p50 = |s: &serde_json::Value| s["loop_delay"]["p50_us"].as_f64().unwrap();
+    assert!((p50(&sb) / p50(&sa) - 1.0).abs() < 0.08, "p50 {} µs measured, {} µs reproduced", p50(&sa), p50(&sb));
+    assert_eq!(sb["verdict"]["outcome"], "tracked", "{sb:#}");
+    let rms = |s: &serde_json::Value| s["rms_position_error_m"].as_f64().unwrap();
+    assert!((rms(&sa) - rms(&sb)).abs() < 0.01, "RMS {} m measured, {} m reproduced", rms(&sa), rms(&sb));
+    // A directory without a measured delay is refused, naming the file.
+    let out = rig()
+        .args(["sim", "--in-process", "--controller", "fuzzy", "--latency-from"])
+        .arg(&dir)
+        .arg("--out")
+        .arg(dir.join("x"))
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("loop_delay.csv"));
 }

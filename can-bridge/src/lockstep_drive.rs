@@ -36,7 +36,7 @@ pub use kinematics::delay::LatencyParams;
 use std::collections::VecDeque;
 
 /// Timing of the lockstep drives.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct LockstepParams {
     /// Virtual time one step advances.
     pub period_ns: u64,
@@ -87,11 +87,11 @@ impl LockstepDrives {
             pending: vec![false; axes.len()],
             held: vec![None; axes.len()],
             axes,
+            schedule: p.latency.clone().map(DelaySchedule::new),
             p,
             t_ns: 0,
             sent_at_ns: None,
             stats: LockstepStats::default(),
-            schedule: p.latency.map(DelaySchedule::new),
             in_flight: VecDeque::new(),
         }
     }
@@ -297,7 +297,7 @@ mod tests {
     #[test]
     fn with_a_delay_a_step_s_set_points_act_their_delay_after_its_sample_instant() {
         // 30 ms delay at 20 ms steps: step 0's set-point acts at 30 ms, inside step 1.
-        let latency = Some(LatencyParams { actuation_delay_ns: 30 * MS, actuation_jitter_ns: 0, seed: 0 });
+        let latency = Some(LatencyParams::uniform(30 * MS, 0, 0));
         let mut d = LockstepDrives::new(&[0, 1], AXIS, LockstepParams { latency, ..P });
         start(&mut d);
         vel(&mut d, 0, 0.0, 0);
@@ -318,7 +318,7 @@ mod tests {
 
     #[test]
     fn a_zero_delay_steps_exactly_as_no_delay() {
-        let zero = Some(LatencyParams { actuation_delay_ns: 0, actuation_jitter_ns: 0, seed: 0 });
+        let zero = Some(LatencyParams::uniform(0, 0, 0));
         let mut a = LockstepDrives::new(&[0, 1], AXIS, P);
         let mut b = LockstepDrives::new(&[0, 1], AXIS, LockstepParams { latency: zero, ..P });
         for d in [&mut a, &mut b] {

@@ -14,21 +14,25 @@ pub fn read(file: &Path) -> Result<String, LoadError> {
     std::fs::read_to_string(file).map_err(|source| LoadError::Read { file: file.to_owned(), source })
 }
 
-/// The plant part of the scenario `file`.
+/// The plant part of the scenario `file`; a histogram file it names is relative to it.
 pub fn plant(file: &Path) -> Result<PlantConfig, LoadError> {
-    PlantConfig::from_text(file, &read(file)?)
+    PlantConfig::from_texts(file, &read(file)?, &beside(file))
+}
+
+/// Reads the files a scenario names, relative to the scenario file.
+fn beside(file: &Path) -> impl Fn(&Path) -> Result<(PathBuf, String), LoadError> {
+    let base = file.parent().unwrap_or(Path::new(".")).to_owned();
+    move |rel: &Path| {
+        let path = base.join(rel);
+        let text = read(&path)?;
+        Ok((path, text))
+    }
 }
 
 /// The controller of `kind` from the scenario `file`; fuzzy system paths are relative
 /// to the scenario file.
 pub fn controller(file: &Path, kind: ControllerKind) -> Result<ControllerConfig, LoadError> {
-    let base = file.parent().unwrap_or(Path::new(".")).to_owned();
-    let beside = move |rel: &Path| -> Result<(PathBuf, String), LoadError> {
-        let path = base.join(rel);
-        let text = read(&path)?;
-        Ok((path, text))
-    };
-    ControllerConfig::from_texts(file, &read(file)?, kind, &beside)
+    ControllerConfig::from_texts(file, &read(file)?, kind, &beside(file))
 }
 
 /// The can-bridge configuration `file`.

@@ -60,8 +60,8 @@ pub struct Lockstep {
 impl Lockstep {
     pub fn new(config: &PlantConfig, id: SenderId) -> Self {
         Self {
-            plant: Plant::new(config.plant),
-            delay: config.plant.latency.map(DelayLine::new),
+            plant: Plant::new(config.plant.clone()),
+            delay: config.plant.latency.clone().map(DelayLine::new),
             period_ns: config.timing.control_period_ns,
             steps: config.timing.steps,
             k: 0,
@@ -216,8 +216,8 @@ pub struct RealTime {
 impl RealTime {
     pub fn new(config: &PlantConfig, id: SenderId) -> Self {
         Self {
-            plant: Plant::new(config.plant),
-            delay: config.plant.latency.map(DelayLine::new),
+            plant: Plant::new(config.plant.clone()),
+            delay: config.plant.latency.clone().map(DelayLine::new),
             period_ns: config.timing.control_period_ns,
             steps: config.timing.steps,
             k: 0,
@@ -421,7 +421,7 @@ mod tests {
 
     fn delayed(steps: u64, delay_ns: u64, jitter_ns: u64) -> PlantConfig {
         let mut c = config(steps);
-        c.plant.latency = Some(LatencyParams { actuation_delay_ns: delay_ns, actuation_jitter_ns: jitter_ns, seed: 7 });
+        c.plant.latency = Some(LatencyParams::uniform(delay_ns, jitter_ns, 7));
         c
     }
 
@@ -463,7 +463,7 @@ mod tests {
         let a = run(&mut Lockstep::new(&delayed(200, 3_000_000, 4_000_000), ID), |k| (k % 13) as f64);
         let b = run(&mut Lockstep::new(&delayed(200, 3_000_000, 4_000_000), ID), |k| (k % 13) as f64);
         assert_eq!(a, b, "the same seed gives the same run");
-        let mut line = DelayLine::new(LatencyParams { actuation_delay_ns: 3, actuation_jitter_ns: 1000, seed: 1 });
+        let mut line = DelayLine::new(LatencyParams::uniform(3, 1000, 1));
         let mut last = 0;
         let dues: Vec<u64> = (0..500).map(|k| line.push(k * 10, kinematics::WheelSpeeds::ZERO)).collect();
         for (k, &due) in dues.iter().enumerate() {

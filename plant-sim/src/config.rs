@@ -1,6 +1,7 @@
 //! The plant's part of a scenario file: `[timing]` and `[plant]` (the true robot).
 
 use crate::latency::LatencyParams;
+use kinematics::delay::DelayBin;
 use kinematics::{Geometry, Pose};
 use params::scenario::{RawPose, RawTiming, Timing};
 use params::{load_text, Checker, LoadError, ParamErrors};
@@ -44,6 +45,10 @@ pub struct RawLatency {
     pub actuation_jitter_s: f64,
     #[serde(default)]
     pub seed: u64,
+    /// Instead of the uniform part: a CSV file of delay bins (`lo_s,hi_s,count`, as a
+    /// run's DIR/loop_delay.csv), relative to the scenario file.
+    #[serde(default)]
+    pub histogram: Option<std::path::PathBuf>,
 }
 
 /// The sections of a scenario file the plant reads. Other sections are ignored.
@@ -71,7 +76,7 @@ impl NoiseParams {
 }
 
 /// The true robot.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct PlantParams {
     pub geometry: Geometry,
     pub start: Pose,
@@ -83,7 +88,7 @@ pub struct PlantParams {
 }
 
 /// Checked plant configuration.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct PlantConfig {
     pub timing: Timing,
     pub plant: PlantParams,
@@ -91,12 +96,26 @@ pub struct PlantConfig {
 
 impl PlantConfig {
     /// The checked plant part of the scenario `text`, read from `file` (named in
-    /// errors).
+    /// errors). A `[plant.latency] histogram` needs [`PlantConfig::from_texts`].
     pub fn from_text(file: &Path, text: &str) -> Result<Self, LoadError> {
-        load_text(file, text, Self::check)
+        load_text(file, text, |raw| Self::check(raw, None))
     }
 
-    pub fn check(raw: &RawPlantFile) -> Result<Self, ParamErrors> {
+    /// As [`PlantConfig::from_text`], with `source` giving the text of a histogram
+    /// file the scenario names (and the file to name in errors).
+    pub fn from_texts(file: &Path, text: &str, source: &TextSource<'_>) -> Result<Self, LoadError> {
+        let raw: RawPlantFile = params::parse_toml(file, text)?;
+        let bins = match raw.plant.latency.as_ref().and_then(|l| l.histogram.as_deref()) {
+            None => None,
+            Some(rel) => {
+                let (path, text) = source(rel)?;
+                Some(parse_histogram(&text).map_err(|e| LoadError::Invalid(e.in_file(&path)))?)
+            }
+        };
+        Self::check(&raw, bins).map_err(|e| LoadError::Invalid(e.in_file(file)))
+    }
+
+    pub fn check(raw: &RawPlantFile, histogram: Option<Vec<DelayBin>>) -> Result<Self, ParamErrors> {
         let mut c = Checker::new();
         let timing = Timing::check(&raw.timing, &mut c);
         let p = &raw.plant;
@@ -117,10 +136,27 @@ impl PlantConfig {
                 wheel_speed_std_rad_s: c.range("plant.noise.wheel_speed_std_rad_s", n.wheel_speed_std_rad_s, 0.0, 1e3),
                 seed: n.seed,
             },
-            latency: p.latency.as_ref().map(|l| LatencyParams {
-                actuation_delay_ns: ns(c.range("plant.latency.actuation_delay_s", l.actuation_delay_s, 0.0, 10.0)),
-                actuation_jitter_ns: ns(c.range("plant.latency.actuation_jitter_s", l.actuation_jitter_s, 0.0, 10.0)),
-                seed: l.seed,
+            latency: p.latency.as_ref().map(|l| {
+                let jitter = c.range("plant.latency.actuation_jitter_s", l.actuation_jitter_s, 0.0, 10.0);
+                let both = l.histogram.is_some() && jitter > 0.0;
+                c.require(
+                    !both,
+                    "plant.latency.histogram",
+                    "set",
+                    "absent when actuation_jitter_s > 0 (one or the other)",
+                );
+                c.require(
+                    l.histogram.is_none() || histogram.is_some(),
+                    "plant.latency.histogram",
+                    "named",
+                    "read with the scenario's files (PlantConfig::from_texts)",
+                );
+                LatencyParams {
+                    actuation_delay_ns: ns(c.range("plant.latency.actuation_delay_s", l.actuation_delay_s, 0.0, 10.0)),
+                    actuation_jitter_ns: ns(jitter),
+                    seed: l.seed,
+                    histogram: histogram.map(Into::into),
+                }
             }),
         };
         c.finish(PlantConfig { timing, plant })
@@ -129,6 +165,34 @@ impl PlantConfig {
 
 fn ns(s: f64) -> u64 {
     (s * 1e9).round() as u64
+}
+
+/// Where the text of a file a scenario names comes from: given the path as written,
+/// the text and the file to name in errors.
+pub type TextSource<'a> = dyn Fn(&Path) -> Result<(std::path::PathBuf, String), LoadError> + 'a;
+
+/// A delay histogram file: a header `lo_s,hi_s,count`, then one bin per line
+/// (0 ≤ lo < hi ≤ 10 s, a whole count); at least one count above zero.
+pub fn parse_histogram(text: &str) -> Result<Vec<DelayBin>, ParamErrors> {
+    let mut c = Checker::new();
+    let mut lines = text.lines().filter(|l| !l.trim().is_empty());
+    let header = lines.next().unwrap_or("").trim();
+    c.require(header == "lo_s,hi_s,count", "header", header, "`lo_s,hi_s,count`");
+    let mut bins = Vec::new();
+    for (i, line) in lines.enumerate() {
+        let key = format!("line {}", i + 2);
+        let f: Vec<&str> = line.split(',').map(str::trim).collect();
+        let num = |s: Option<&&str>| s.and_then(|s| s.parse::<f64>().ok());
+        match (num(f.get(0)), num(f.get(1)), f.get(2).and_then(|s| s.parse::<u64>().ok()), f.len()) {
+            (Some(lo), Some(hi), Some(count), 3) if (0.0..hi).contains(&lo) && hi <= 10.0 => {
+                bins.push(DelayBin { lo_ns: ns(lo), hi_ns: ns(hi), weight: count })
+            }
+            _ => c.require(false, &key, line, "`lo_s,hi_s,count` with 0 <= lo_s < hi_s <= 10 and a whole count"),
+        }
+    }
+    let total: u64 = bins.iter().map(|b| b.weight).sum();
+    c.require(total > 0, "count", total, "above zero in some bin");
+    c.finish(bins)
 }
 
 #[cfg(test)]
@@ -145,12 +209,36 @@ mod tests {
         assert_eq!(PlantConfig::from_text(file, &paper()).unwrap().plant.latency, None);
         let text = paper() + "\n[plant.latency]\nactuation_delay_s = 0.02\n";
         let l = PlantConfig::from_text(file, &text).unwrap().plant.latency;
-        assert_eq!(l, Some(LatencyParams { actuation_delay_ns: 20_000_000, actuation_jitter_ns: 0, seed: 0 }));
+        assert_eq!(l, Some(LatencyParams::uniform(20_000_000, 0, 0)));
         let bad = paper() + "\n[plant.latency]\nactuation_delay_s = -1\nactuation_jitter_s = 11\n";
         let err = PlantConfig::from_text(file, &bad).unwrap_err().to_string();
         assert!(err.contains("`plant.latency.actuation_delay_s` = -1: must be in [0, 10]"), "{err}");
         assert!(err.contains("`plant.latency.actuation_jitter_s` = 11: must be in [0, 10]"), "{err}");
         let typo = paper() + "\n[plant.latency]\nactuation_delay = 0.02\n";
         assert!(PlantConfig::from_text(file, &typo).is_err(), "an unknown key is refused");
+    }
+
+    #[test]
+    fn a_histogram_file_replaces_the_uniform_jitter_and_is_checked() {
+        let file = Path::new("s.toml");
+        let text = paper() + "\n[plant.latency]\nactuation_delay_s = 0.001\nhistogram = \"h.csv\"\n";
+        let source = |csv: &'static str| {
+            move |rel: &Path| -> Result<(std::path::PathBuf, String), LoadError> {
+                Ok((rel.to_owned(), csv.to_owned()))
+            }
+        };
+        let good = source("lo_s,hi_s,count\n0.002,0.003,5\n0.01,0.011,1\n");
+        let l = PlantConfig::from_texts(file, &text, &good).unwrap().plant.latency.unwrap();
+        assert_eq!(l.actuation_delay_ns, 1_000_000);
+        let bins = l.histogram.unwrap();
+        assert_eq!(bins[1], DelayBin { lo_ns: 10_000_000, hi_ns: 11_000_000, weight: 1 });
+        let bad = source("lo_s,hi_s,count\n0.003,0.002,5\n");
+        let err = PlantConfig::from_texts(file, &text, &bad).unwrap_err().to_string();
+        assert!(err.contains("h.csv") && err.contains("line 2"), "{err}");
+        let err = PlantConfig::from_text(file, &text).unwrap_err().to_string();
+        assert!(err.contains("plant.latency.histogram"), "{err}");
+        let both = text.clone() + "actuation_jitter_s = 0.001\n";
+        let err = PlantConfig::from_texts(file, &both, &good).unwrap_err().to_string();
+        assert!(err.contains("one or the other"), "{err}");
     }
 }

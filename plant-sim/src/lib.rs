@@ -202,7 +202,7 @@ mod tests {
             noise: NoiseParams { position_std_m: 0.01, heading_std_rad: 0.0, wheel_speed_std_rad_s: 0.0, seed: 7 },
             ..params()
         };
-        let mut a = Plant::new(noisy);
+        let mut a = Plant::new(noisy.clone());
         let mut b = Plant::new(noisy);
         let xs: Vec<f64> = (0..20_000).map(|_| a.measure().0.x_m - 2.0).collect();
         assert_eq!(xs[..10], (0..10).map(|_| b.measure().0.x_m - 2.0).collect::<Vec<_>>()[..]);

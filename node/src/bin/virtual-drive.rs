@@ -93,10 +93,8 @@ async fn main() -> anyhow::Result<()> {
                 bail!("{flag} {v}: must be in [0, 10]");
             }
         }
-        let latency = (args.actuation_delay_s > 0.0 || args.actuation_jitter_s > 0.0).then(|| LatencyParams {
-            actuation_delay_ns: ns(args.actuation_delay_s),
-            actuation_jitter_ns: ns(args.actuation_jitter_s),
-            seed: args.latency_seed,
+        let latency = (args.actuation_delay_s > 0.0 || args.actuation_jitter_s > 0.0).then(|| {
+            LatencyParams::uniform(ns(args.actuation_delay_s), ns(args.actuation_jitter_s), args.latency_seed)
         });
         let lp = LockstepParams { period_ns: ns(period_s), retransmit_ns: args.retransmit_ms * 1_000_000, latency };
         return lockstep(socket, LockstepDrives::new(&args.nodes, p, lp), &args).await;
