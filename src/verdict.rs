@@ -173,6 +173,8 @@ mod tests {
             omega_rad_s: 0.0,
             wheels,
             guards: 0,
+            horizon_s: 0.0,
+            predicted_pose: Pose::default(),
         };
         (state, t)
     }

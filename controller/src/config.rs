@@ -81,6 +81,21 @@ pub enum RawCompensation {
     Fixed {
         horizon_s: f64,
     },
+    /// Predict over the loop delay the plant side measures: a percentile (50, 90 or
+    /// 99) of its latest window; `horizon_s` until the first measurement.
+    Measured {
+        percentile: f64,
+        #[serde(default)]
+        horizon_s: f64,
+    },
+}
+
+/// Which percentile of the plant side's loop delay window a measured horizon follows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DelayPercentile {
+    P50,
+    P90,
+    P99,
 }
 
 /// The sections of a scenario file the controller reads. Other sections are ignored.
@@ -100,8 +115,12 @@ pub struct ControllerConfig {
     pub p_offset_m: f64,
     pub max_step_ns: u64,
     pub law: Law,
-    /// Prediction horizon of the delay compensation; `None` when off.
+    /// Prediction horizon of the delay compensation (the initial one when measured);
+    /// `None` when off.
     pub prediction_horizon_ns: Option<u64>,
+    /// With `mode = "measured"`: the percentile of the measured loop delay the horizon
+    /// follows.
+    pub measured_percentile: Option<DelayPercentile>,
 }
 
 fn pair(c: &mut Checker, key: &str, v: [f64; 2], check: impl Fn(&mut Checker, &str, f64) -> f64) -> [f64; 2] {
@@ -162,10 +181,20 @@ impl ControllerConfig {
             ControllerKind::Kanayama => Some(kanayama_law(&mut c, &r.kanayama)),
         };
         let max_step_ns = (max_step_s * 1e9) as u64;
-        let prediction_horizon_ns = match &r.latency {
-            None | Some(RawCompensation::Off) => None,
-            Some(RawCompensation::Fixed { horizon_s }) => {
-                Some((c.range("controller.latency.horizon_s", *horizon_s, 0.0, 10.0) * 1e9).round() as u64)
+        let mut horizon = |h: f64| Some((c.range("controller.latency.horizon_s", h, 0.0, 10.0) * 1e9).round() as u64);
+        let (prediction_horizon_ns, measured_percentile) = match &r.latency {
+            None | Some(RawCompensation::Off) => (None, None),
+            Some(RawCompensation::Fixed { horizon_s }) => (horizon(*horizon_s), None),
+            Some(RawCompensation::Measured { percentile, horizon_s }) => {
+                let h = horizon(*horizon_s);
+                let p = match *percentile {
+                    50.0 => Some(DelayPercentile::P50),
+                    90.0 => Some(DelayPercentile::P90),
+                    99.0 => Some(DelayPercentile::P99),
+                    _ => None,
+                };
+                c.require(p.is_some(), "controller.latency.percentile", percentile, "50, 90 or 99");
+                (h, p)
             }
         };
         c.finish(())?;
@@ -177,6 +206,7 @@ impl ControllerConfig {
             max_step_ns,
             law: law.expect("a law exists when no check failed"),
             prediction_horizon_ns,
+            measured_percentile,
         })
     }
 

@@ -10,12 +10,14 @@
 //! period per command and stamps its states with a wall clock (the CAN path with
 //! lockstep drives, `rig hil --lockstep`).
 
-use crate::config::ControllerConfig;
+use crate::config::{ControllerConfig, DelayPercentile};
 use crate::law::{Law, StepOutput};
 use crate::predictor::Predictor;
 use crate::reference::{RefSample, ReferenceGenerator};
 use kinematics::{Pose, Twist};
-use proto::{guard, ClockKind, ControllerTelemetry, Header, Reference, RobotState, SenderId, WheelCommand};
+use proto::{
+    guard, ClockKind, ControllerTelemetry, Header, LoopDelay, Reference, RobotState, Role, SenderId, WheelCommand,
+};
 
 /// The three messages the controller publishes for one state.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -74,6 +76,8 @@ pub struct ControlLoop {
     reference: ReferenceGenerator,
     /// Delay compensation, if on.
     predictor: Option<Predictor>,
+    /// `mode = "measured"`: the percentile of the plant side's loop delay it follows.
+    measured: Option<DelayPercentile>,
     initial: (Law, ReferenceGenerator, Option<Predictor>),
     max_step_ns: u64,
     time_base: TimeBase,
@@ -92,6 +96,7 @@ impl ControlLoop {
             initial: (config.law.clone(), reference.clone(), predictor.clone()),
             reference,
             predictor,
+            measured: config.measured_percentile,
             max_step_ns: config.max_step_ns,
             time_base: TimeBase::Stamp,
             id,
@@ -156,9 +161,11 @@ impl ControlLoop {
             p.sent(t_ns, Twist { v_m_s: out.v_m_s, omega_rad_s: out.omega_rad_s });
         }
         let mut outputs = outputs_of(header, h.seq, self.law.kind(), &r, &out, guards | out.guards);
+        outputs.telemetry.predicted_pose = pose.into();
         if self.predictor.is_some() {
             // The telemetry is of the state's time; the reference sample is of t + h.
             outputs.telemetry.t_s = t_ns as f64 / 1e9;
+            outputs.telemetry.horizon_s = (t_act_ns - t_ns) as f64 / 1e9;
         }
         let stream =
             Stream { sender: h.sender, clock: h.clock, first_stamp_ns, first_seq, last_t_ns: t_ns, last: outputs };
@@ -186,6 +193,23 @@ impl ControlLoop {
             return Some(Handled::Stale);
         }
         None
+    }
+
+    /// The plant side's loop delay (`mode = "measured"`): the prediction horizon follows
+    /// the chosen percentile of its latest window from the next state on. Ignored in
+    /// other modes, and before the plant side measured anything. Returns the horizon.
+    pub fn handle_loop_delay(&mut self, d: &LoopDelay) -> Option<u64> {
+        let (Some(which), Some(p)) = (self.measured, &mut self.predictor) else { return None };
+        if d.window.samples == 0 || !matches!(d.header.sender.role, Role::PlantSim | Role::CanBridge) {
+            return None;
+        }
+        let ns = match which {
+            DelayPercentile::P50 => d.window.p50_ns,
+            DelayPercentile::P90 => d.window.p90_ns,
+            DelayPercentile::P99 => d.window.p99_ns,
+        };
+        p.set_horizon_ns(ns);
+        Some(ns)
     }
 
     /// Back to the initial estimates and reference, as at start-up.
@@ -229,6 +253,8 @@ fn outputs_of(
             omega_rad_s: out.omega_rad_s,
             wheels: out.wheels.into(),
             guards,
+            horizon_s: 0.0,
+            predicted_pose: proto::Pose::default(),
         },
         reference: Reference {
             header,
@@ -248,7 +274,7 @@ mod tests {
     use crate::law::{AdaptiveSmc, GainSchedule, Gains, SmcParams};
     use crate::reference::Profile;
     use params::scenario::Timing;
-    use proto::{Pose as WirePose, Role, WheelSpeeds};
+    use proto::{Pose as WirePose, WheelSpeeds};
 
     fn config() -> ControllerConfig {
         let params = SmcParams {
@@ -271,6 +297,7 @@ mod tests {
                 smc: AdaptiveSmc::new(params, GainSchedule::Fixed(Gains { k11: 5.0, k12: 5.0, k21: 5.0, k22: 5.0 })),
             },
             prediction_horizon_ns: None,
+            measured_percentile: None,
         }
     }
 
@@ -328,6 +355,35 @@ mod tests {
         };
         assert_eq!(c.telemetry.t_s, 0.06);
         assert_eq!(c.telemetry.guards & guard::DT_CLAMPED, 0);
+    }
+
+    fn loop_delay(role: Role, p50_ms: u64, p90_ms: u64) -> LoopDelay {
+        let mut m = proto::DelayMeter::new();
+        m.record(p50_ms * 1_000_000);
+        let header =
+            Header { seq: 0, stamp_ns: 0, clock: ClockKind::Monotonic, sender: SenderId { role, instance: 1 } };
+        let mut d = m.message(header);
+        (d.window.p50_ns, d.window.p90_ns) = (p50_ms * 1_000_000, p90_ms * 1_000_000);
+        d
+    }
+
+    #[test]
+    fn a_measured_horizon_follows_the_plant_sides_loop_delay() {
+        let measured = ControllerConfig {
+            prediction_horizon_ns: Some(5_000_000),
+            measured_percentile: Some(DelayPercentile::P90),
+            ..config()
+        };
+        let mut l = ControlLoop::new(&measured, ME);
+        let Handled::Fresh(a) = l.handle_state(&state(0, 0, ClockKind::Sim, 0.0), 0) else { panic!() };
+        assert_eq!(a.reference.t_s, 0.005, "the initial horizon until a measurement");
+        assert_eq!(l.handle_loop_delay(&loop_delay(Role::Tool, 10, 30)), None, "only the plant side measures");
+        assert_eq!(l.handle_loop_delay(&loop_delay(Role::CanBridge, 10, 30)), Some(30_000_000));
+        let Handled::Fresh(b) = l.handle_state(&state(1, 1_000_000, ClockKind::Sim, 0.0), 0) else { panic!() };
+        assert!((b.reference.t_s - 0.031).abs() < 1e-12, "the p90 of the window: {}", b.reference.t_s);
+        let fixed = ControllerConfig { prediction_horizon_ns: Some(5_000_000), ..config() };
+        let mut f = ControlLoop::new(&fixed, ME);
+        assert_eq!(f.handle_loop_delay(&loop_delay(Role::CanBridge, 10, 30)), None, "a fixed horizon stays");
     }
 
     #[test]

@@ -31,6 +31,12 @@ impl Predictor {
         self.horizon_ns
     }
 
+    /// A new horizon (`mode = "measured"`), from the next prediction on. The commands
+    /// kept stay: each then acts one new horizon after its state.
+    pub fn set_horizon_ns(&mut self, horizon_ns: u64) {
+        self.horizon_ns = horizon_ns;
+    }
+
     /// The pose at `t_ns` + horizon, from the pose measured at `t_ns`. With a zero
     /// horizon, `pose` itself.
     pub fn predict(&self, pose: &Pose, t_ns: u64) -> Pose {

@@ -183,7 +183,7 @@ pub fn parse_histogram(text: &str) -> Result<Vec<DelayBin>, ParamErrors> {
         let key = format!("line {}", i + 2);
         let f: Vec<&str> = line.split(',').map(str::trim).collect();
         let num = |s: Option<&&str>| s.and_then(|s| s.parse::<f64>().ok());
-        match (num(f.get(0)), num(f.get(1)), f.get(2).and_then(|s| s.parse::<u64>().ok()), f.len()) {
+        match (num(f.first()), num(f.get(1)), f.get(2).and_then(|s| s.parse::<u64>().ok()), f.len()) {
             (Some(lo), Some(hi), Some(count), 3) if (0.0..hi).contains(&lo) && hi <= 10.0 => {
                 bins.push(DelayBin { lo_ns: ns(lo), hi_ns: ns(hi), weight: count })
             }

@@ -180,6 +180,11 @@ pub struct ControllerTelemetry {
     pub wheels: WheelSpeeds,
     /// Bit set of [`guard`] flags.
     pub guards: u8,
+    /// The delay compensation's horizon for this step (0 without it).
+    pub horizon_s: f64,
+    /// The pose the law acted on: the measured one predicted over the horizon (the
+    /// measured one itself without compensation).
+    pub predicted_pose: Pose,
 }
 
 /// Phase of a plant simulation run.

@@ -107,11 +107,14 @@ fn controller_telemetry_golden() {
         omega_rad_s: 1.0,
         wheels: WheelSpeeds { right_rad_s: 0.0, left_rad_s: 0.0 },
         guards: guard::PROJECTION_ACTIVE | guard::DENOMINATOR_CLAMPED,
+        horizon_s: 0.02,
+        predicted_pose: Pose { x_m: 2.5, y_m: -1.0, theta_rad: 0.25 },
     };
     let floats = [0.001, 1.0, 0.0, -0.0, 1.0, 0.0, 25.0, 25.0, 8.0, 8.0, 0.0, 0.0, 50.0, 1.0, 0.0, 0.0];
     let mut body = vec![varint(1), varint(1)]; // state_seq, Fuzzy = variant 1
     body.extend(floats.iter().map(|&v| f64le(v)));
     body.push(vec![0b11]); // u8 is one raw byte
+    body.extend([0.02, 2.5, -1.0, 0.25].iter().map(|&v| f64le(v))); // horizon, predicted pose
     expect(&msg, &body);
 }
 
@@ -222,6 +225,7 @@ proptest! {
             let _ = decode::<SimControl>(b);
             let _ = decode::<DriveStatus>(b);
             let _ = decode::<EStop>(b);
+            let _ = decode::<LoopDelay>(b);
         }
     }
 
@@ -240,4 +244,17 @@ proptest! {
         let back = decode::<RobotState>(&encode(&st)).unwrap();
         prop_assert_eq!(encode(&back), encode(&st));
     }
+}
+
+#[test]
+fn loop_delay_golden() {
+    let mut counts = vec![0u64; delay::BINS];
+    (counts[3], counts[200]) = (2, 300);
+    let window = LatencySummary { samples: 302, p50_ns: 150_000, p90_ns: 2, p99_ns: 3, max_ns: 4 };
+    let histogram = DelayHistogram { counts: counts.clone() };
+    let msg = LoopDelay { header: header(), samples: 302, latest_ns: 1_000, window, max_ns: 5, histogram };
+    let mut body = [302, 1_000, 302, 150_000, 2, 3, 4, 5].map(varint).to_vec();
+    body.push(varint(delay::BINS as u64)); // the histogram's length, then its counts
+    body.extend(counts.iter().map(|&c| varint(c)));
+    expect(&msg, &body);
 }

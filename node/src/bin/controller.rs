@@ -7,7 +7,9 @@
 use anyhow::Context;
 use clap::Parser;
 use controller::{ControlLoop, Handled, TimeBase};
-use proto::{keys::Keys, ControllerKind, ControllerTelemetry, Reference, RobotState, Role, SenderId, WheelCommand};
+use proto::{
+    keys::Keys, ControllerKind, ControllerTelemetry, LoopDelay, Reference, RobotState, Role, SenderId, WheelCommand,
+};
 use rig_node::{monotonic_ns, open_session, shutdown_signal, Pub, Sub, ZenohArgs};
 use std::path::PathBuf;
 
@@ -76,6 +78,7 @@ async fn main() -> anyhow::Result<()> {
     let session = open_session(&args.zenoh).await?;
     let _watch = rig_node::watch_foreign_versions(&session, &keys).await?;
     let states: Sub<RobotState> = Sub::declare(&session, keys.state()).await?;
+    let delays: Sub<LoopDelay> = Sub::declare(&session, keys.loop_delay()).await?;
     let commands: Pub<WheelCommand> = Pub::declare(&session, keys.wheel_cmd()).await?;
     let telemetry: Pub<ControllerTelemetry> = Pub::declare(&session, keys.controller_telemetry()).await?;
     let reference: Pub<Reference> = Pub::declare(&session, keys.reference()).await?;
@@ -92,6 +95,13 @@ async fn main() -> anyhow::Result<()> {
         let state = tokio::select! {
             _ = &mut shutdown => break,
             s = states.recv() => match s { Some(s) => s, None => break },
+            d = delays.recv() => {
+                let Some(d) = d else { break };
+                if let Some(h) = control.handle_loop_delay(&d) {
+                    tracing::debug!(horizon_us = h / 1000, "prediction horizon from the measured loop delay");
+                }
+                continue;
+            }
         };
         match control.handle_state(&state, monotonic_ns()) {
             Handled::Fresh(out) | Handled::Repeat(out) => {

@@ -623,3 +623,93 @@ async fn a_20_ms_delay_over_can_in_lockstep_diverges_uncompensated_and_the_rig_s
 }
 
 const ESTOP: u8 = 0x02;
+
+/// The paper scenario with fuzzy gains in real time through the CAN path, with the
+/// horizon following the loop delay the bridge measures (`mode = "measured"`, p50),
+/// and `rig sim --latency-from` that run. In the TCG guest the loop delay (encoder
+/// period, CAN, Zenoh, and the guest's pauses) is tens of milliseconds with a tail past
+/// 90 ms, and the fuzzy loop diverges within a fraction of a second at every horizon
+/// tried (docs/model.md, "Delay compensation"), so its tracking is printed, not
+/// asserted; asserted is what holds in every run: the run ends with a verdict (a
+/// diverging one stopped by the rig with the diverged status) that agrees with the exit
+/// status, and a delay the bridge reports is its own clock's, which the simulator takes.
+#[test]
+fn a_real_time_fuzzy_run_over_can_with_a_measured_horizon_reports_its_delay_and_verdict() {
+    let dir = scratch("realtime-measured");
+    let mut s: toml::Table = std::fs::read_to_string(repo().join(PAPER_HIL)).unwrap().parse().unwrap();
+    let mut fuzzy = s["controller"]["fuzzy"].as_table().unwrap().clone();
+    for which in ["s1", "s2"] {
+        let abs = repo().join("deploy/scenarios").join(fuzzy[which].as_str().unwrap());
+        fuzzy.insert(which.into(), abs.display().to_string().into());
+    }
+    let latency: toml::Table = "mode = \"measured\"\npercentile = 50\nhorizon_s = 0.02\n".parse().unwrap();
+    let ctrl = s["controller"].as_table_mut().unwrap();
+    ctrl.insert("fuzzy".into(), fuzzy.into());
+    ctrl.insert("latency".into(), latency.into());
+    let scenario = dir.join("measured.toml");
+    std::fs::write(&scenario, toml::to_string(&s).unwrap()).unwrap();
+    let (hil, sim) = (dir.join("hil"), dir.join("sim"));
+    let run = |args: &[&str], out: &Path| {
+        let o = Command::new(bin("rig"))
+            .current_dir(repo())
+            .args(args)
+            .arg("--scenario")
+            .arg(&scenario)
+            .arg("--out")
+            .arg(out)
+            .output()
+            .unwrap();
+        let code = o.status.code();
+        assert!(matches!(code, Some(0 | 3)), "rig {args:?}: {code:?}\n{}", String::from_utf8_lossy(&o.stderr));
+        code
+    };
+    let code = run(
+        &[
+            "hil",
+            "--can",
+            "vcan0",
+            "--virtual-drives",
+            "--controller",
+            "fuzzy",
+            "--robot",
+            "rt-meas",
+            "--bridge-config",
+            "deploy/can/bench-vm.toml",
+        ],
+        &hil,
+    );
+    let h = summary(&hil);
+    let outcome = h["verdict"]["outcome"].as_str().unwrap().to_owned();
+    assert_eq!(code == Some(0), outcome == "tracked", "exit status and verdict agree: {code:?}, {outcome}");
+    let d = &h["loop_delay"];
+    // A run stopped before the bridge applied a command has no delay to report.
+    if d.is_null() {
+        eprintln!(
+            "measurement: real-time fuzzy HIL in the guest: verdict {outcome} ({}), no command applied",
+            h["verdict"]["reason"]
+        );
+        return;
+    }
+    assert_eq!((&d["measured_by"], &d["clock"]), (&"can_bridge".into(), &"monotonic".into()), "{h:#}");
+    assert!(hil.join("loop_delay.csv").is_file());
+    let code_sim =
+        run(&["sim", "--in-process", "--controller", "fuzzy", "--latency-from", hil.to_str().unwrap()], &sim);
+    let s = summary(&sim);
+    let ds = &s["loop_delay"];
+    eprintln!(
+        "measurement: real-time fuzzy HIL in the guest, measured horizon: verdict {outcome} ({}), loop delay \
+         p50/p90/p99/max {:.1}/{:.1}/{:.1}/{:.1} ms over {} commands, RMS position error {:.3} m; \
+         rig sim --latency-from it: verdict {} (exit {code_sim:?}), simulated delay p50/p99 {:.1}/{:.1} ms, RMS {:.3} m",
+        h["verdict"]["reason"],
+        d["p50_us"].as_f64().unwrap() / 1e3,
+        d["p90_us"].as_f64().unwrap() / 1e3,
+        d["p99_us"].as_f64().unwrap() / 1e3,
+        d["max_us"].as_f64().unwrap() / 1e3,
+        d["samples"],
+        h["rms_position_error_m"].as_f64().unwrap_or(f64::NAN),
+        s["verdict"]["outcome"],
+        ds["p50_us"].as_f64().unwrap_or(f64::NAN) / 1e3,
+        ds["p99_us"].as_f64().unwrap_or(f64::NAN) / 1e3,
+        s["rms_position_error_m"].as_f64().unwrap_or(f64::NAN),
+    );
+}
