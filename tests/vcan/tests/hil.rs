@@ -465,16 +465,31 @@ fn kanayama_through_can_in_lockstep_is_deterministic_and_within_the_quantisation
 /// paper's fuzzy SMC has almost no delay margin, which the guest's loop exceeds) and
 /// `bench-vm.toml`, whose command timeouts ride out the guest's stalls. How well it
 /// tracks depends on the host's load, so that is printed, not asserted; asserted is
-/// what the guest cannot change: the run completes, reports itself as a real-time CAN
-/// run of the same controller binary, and its every row is a step of the scenario.
+/// what the guest cannot change: the run ends with a verdict that agrees with its exit
+/// status (a stall long enough for a wheel command past `[safety]` makes it diverged,
+/// stopped by the rig), reports itself as a real-time CAN run of the same controller
+/// binary, and its every row is a step of the scenario.
 #[test]
 fn a_real_time_run_through_can_completes_and_reports_its_tracking() {
     let dir = scratch("realtime");
     let (sim, hil) = (dir.join("sim"), dir.join("hil"));
     rig(&["sim", "--controller", "kanayama", "--scenario", PAPER_HIL, "--robot", "rt-sim"], &sim);
     let args = ["hil", "--can", "vcan0", "--virtual-drives", "--controller", "kanayama", "--robot", "rt-can"];
-    rig(&[&args[..], &["--bridge-config", "deploy/can/bench-vm.toml"]].concat(), &hil);
+    // A loaded host can stall the guest long enough for a wheel command past [safety]:
+    // the rig then stops the run as diverged. Either way the run ends with a verdict
+    // that agrees with the exit status.
+    let out = Command::new(bin("rig"))
+        .current_dir(repo())
+        .args([&args[..], &["--bridge-config", "deploy/can/bench-vm.toml"]].concat())
+        .arg("--out")
+        .arg(&hil)
+        .output()
+        .unwrap();
+    let code = out.status.code();
+    assert!(matches!(code, Some(0 | 3)), "rig hil: {code:?}\n{}", String::from_utf8_lossy(&out.stderr));
     let (s_sim, s_hil) = (summary(&sim), summary(&hil));
+    let outcome = s_hil["verdict"]["outcome"].as_str().unwrap().to_owned();
+    assert_eq!(code == Some(0), outcome == "tracked", "exit status and verdict agree: {code:?}, {outcome}");
     assert_eq!(s_sim["controller_binary"], s_hil["controller_binary"], "the same controller binary file");
     assert_eq!((&s_hil["transport"], &s_hil["clock"]), (&"can:vcan0".into(), &"realtime".into()));
     let read = |d: &Path| std::fs::read_to_string(d.join("trace.csv")).unwrap();
@@ -490,8 +505,8 @@ fn a_real_time_run_through_can_completes_and_reports_its_tracking() {
         .map(|(t, e)| (e - e_sim[t_sim.partition_point(|s| s < t).min(t_sim.len() - 1)]).abs())
         .fold(0.0, f64::max);
     eprintln!(
-        "measurement: real-time HIL in the guest: {} of {} rows, largest |e_hil − e_sim| after 1.5 s {worst:.4} m, \
-         final error {:.4} m (simulation {:.4} m)",
+        "measurement: real-time HIL in the guest: verdict {outcome}, {} of {} rows, largest |e_hil − e_sim| after \
+         1.5 s {worst:.4} m, final error {:.4} m (simulation {:.4} m)",
         t_hil.len(),
         t_sim.len(),
         e_hil.last().unwrap(),
