@@ -60,7 +60,7 @@ pub fn replay(file: &Path, scenario: Option<&Path>) -> anyhow::Result<ReplayRepo
         Some(p) => rig_node::config::controller(p, kind)?,
         None => meta.controller(kind)?,
     };
-    let (states, commands) = read_messages(file, &bytes)?;
+    let (states, commands, horizons) = read_messages(file, &bytes)?;
     let sender = commands
         .values()
         .next()
@@ -72,6 +72,12 @@ pub fn replay(file: &Path, scenario: Option<&Path>) -> anyhow::Result<ReplayRepo
         let recorded = commands.get(&state.header.seq);
         // The controller stamps real-time outputs with its clock: give it the recorded one.
         let now = recorded.map_or(0, |c| c.header.stamp_ns);
+        // A horizon that followed the measured loop delay: the one the step used.
+        if config.measured_percentile.is_some() {
+            if let Some(&h) = horizons.get(&state.header.seq) {
+                control.set_prediction_horizon_ns(h);
+            }
+        }
         // A lockstep retransmission of a state is answered from cache, not replayed.
         let Handled::Fresh(out) = control.handle_state(state, now) else { continue };
         report.states += 1;
@@ -128,10 +134,16 @@ fn read_metadata(file: &Path, bytes: &[u8]) -> anyhow::Result<BTreeMap<String, S
     meta.ok_or_else(|| anyhow!("{} has no {RUN_METADATA} metadata: not recorded by rig", file.display()))
 }
 
-/// The recorded robot states in order, and the first recorded command for each state.
-fn read_messages(file: &Path, bytes: &[u8]) -> anyhow::Result<(Vec<RobotState>, HashMap<u64, WheelCommand>)> {
+/// What a recording holds for replay: the robot states in order, the first command
+/// for each state, and the prediction horizon each step's telemetry reports.
+type Recorded = (Vec<RobotState>, HashMap<u64, WheelCommand>, HashMap<u64, u64>);
+
+/// The recorded robot states in order, the first recorded command for each state, and
+/// the horizon of each step.
+fn read_messages(file: &Path, bytes: &[u8]) -> anyhow::Result<Recorded> {
     let mut states = Vec::new();
     let mut commands = HashMap::new();
+    let mut horizons = HashMap::new();
     for msg in mcap::MessageStream::new(bytes).map_err(|e| anyhow!("{}: {e}", file.display()))? {
         let msg = msg.map_err(|e| anyhow!("{}: {e}", file.display()))?;
         let Some(key) = msg.channel.topic.strip_prefix(RAW_PREFIX) else { continue };
@@ -140,8 +152,11 @@ fn read_messages(file: &Path, bytes: &[u8]) -> anyhow::Result<(Vec<RobotState>, 
             Decoded::Message(AnyMessage::WheelCmd(c)) => {
                 commands.entry(c.state_seq).or_insert(c);
             }
+            Decoded::Message(AnyMessage::ControllerTelemetry(t)) => {
+                horizons.entry(t.state_seq).or_insert((t.horizon_s * 1e9).round() as u64);
+            }
             _ => {}
         }
     }
-    Ok((states, commands))
+    Ok((states, commands, horizons))
 }

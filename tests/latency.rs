@@ -192,3 +192,29 @@ fn latency_from_a_run_simulates_the_delay_it_measured() {
     assert_eq!(out.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&out.stderr).contains("loop_delay.csv"));
 }
+
+#[test]
+fn a_real_time_run_with_a_measured_horizon_replays_bit_for_bit() {
+    let dir = scratch("latency-measured-replay");
+    let scenario = scenario_with(&dir, &[("control_period_s", "0.01"), ("duration_s", "1.0")]);
+    let measured = "\n[controller.latency]\nmode = \"measured\"\npercentile = 90\nhorizon_s = 0.005\n";
+    let text = std::fs::read_to_string(&scenario).unwrap() + &delay(0.02) + measured;
+    std::fs::write(&scenario, text).unwrap();
+    let out = dir.join("run");
+    let o = rig()
+        .args(["sim", "--realtime", "--controller", "kanayama", "--scenario"])
+        .arg(&scenario)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(out.join("run.mcap").is_file(), "{}", String::from_utf8_lossy(&o.stderr));
+    let trace = std::fs::read_to_string(out.join("trace.csv")).unwrap();
+    assert!(!trace.is_empty());
+    // The horizon did follow the plant's loop delay during the run.
+    let log = std::fs::read_to_string(out.join("controller.log")).unwrap();
+    let updates = log.split("horizon_updates=").nth(1).and_then(|s| s.split_whitespace().next()).unwrap_or("0");
+    assert!(updates.parse::<u64>().unwrap() > 0, "the controller never took a measured horizon:\n{log}");
+    let replay = run_ok(rig().arg("replay").arg(out.join("run.mcap")));
+    assert!(replay.contains("commands identical"), "{replay}");
+}

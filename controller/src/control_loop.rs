@@ -57,6 +57,8 @@ pub struct LoopStats {
     pub stale: u64,
     pub non_finite_states: u64,
     pub sender_changes: u64,
+    /// Horizons taken from the plant side's loop delay (`mode = "measured"`).
+    pub horizon_updates: u64,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -209,7 +211,17 @@ impl ControlLoop {
             DelayPercentile::P99 => d.window.p99_ns,
         };
         p.set_horizon_ns(ns);
+        self.stats.horizon_updates += 1;
         Some(ns)
+    }
+
+    /// Sets the prediction horizon directly (what [`ControlLoop::handle_loop_delay`]
+    /// does), e.g. to the one a recording's telemetry says a step used; ignored without
+    /// delay compensation.
+    pub fn set_prediction_horizon_ns(&mut self, horizon_ns: u64) {
+        if let Some(p) = &mut self.predictor {
+            p.set_horizon_ns(horizon_ns);
+        }
     }
 
     /// Back to the initial estimates and reference, as at start-up.
@@ -320,7 +332,10 @@ mod tests {
         assert_eq!((b.command.state_seq, b.command.header.seq, b.telemetry.t_s), (1, 1, 0.001));
         assert_eq!(b.command.header.sender, ME);
         assert_eq!(l.handle_state(&state(0, 0, ClockKind::Sim, -0.5), 0), Handled::Stale);
-        assert_eq!(l.stats(), LoopStats { fresh: 2, repeats: 1, stale: 1, non_finite_states: 0, sender_changes: 0 });
+        assert_eq!(
+            l.stats(),
+            LoopStats { fresh: 2, repeats: 1, stale: 1, non_finite_states: 0, sender_changes: 0, horizon_updates: 0 }
+        );
     }
 
     #[test]

@@ -119,6 +119,7 @@ async fn main() -> anyhow::Result<()> {
         repeats = s.repeats,
         stale = s.stale,
         non_finite_states = s.non_finite_states,
+        horizon_updates = s.horizon_updates,
         malformed = states.malformed(),
         "controller stopped"
     );

@@ -707,6 +707,16 @@ fn a_real_time_fuzzy_run_over_can_with_a_measured_horizon_reports_its_delay_and_
     }
     assert_eq!((&d["measured_by"], &d["clock"]), (&"can_bridge".into(), &"monotonic".into()), "{h:#}");
     assert!(hil.join("loop_delay.csv").is_file());
+    let bins: Vec<String> = d["histogram"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|b| format!("{:.1}: {}", b["lo_us"].as_f64().unwrap() / 1e3, b["count"]))
+        .collect();
+    eprintln!(
+        "measurement: real-time fuzzy HIL in the guest, loop delay histogram (bin from ms: commands): {}",
+        bins.join(", ")
+    );
     let code_sim =
         run(&["sim", "--in-process", "--controller", "fuzzy", "--latency-from", hil.to_str().unwrap()], &sim);
     let s = summary(&sim);
