@@ -45,16 +45,16 @@ fn python_mcap_reads_every_channel_and_message_of_a_run() {
     // whose answer is late, and the controller answers the copy from its cache, so a
     // channel may hold a few identical copies more.
     for want in [
-        "rig/v1/wheelbot/state\tjson\trig.RobotState\tjsonschema\t",
-        "rig/v1/wheelbot/cmd/wheels\tjson\trig.WheelCommand\tjsonschema\t",
-        "rig/v1/wheelbot/telemetry/controller\tjson\trig.ControllerTelemetry\tjsonschema\t",
-        "rig/v1/wheelbot/state/pose\tjson\tfoxglove.PoseInFrame\tjsonschema\t",
+        "rig/v2/wheelbot/state\tjson\trig.RobotState\tjsonschema\t",
+        "rig/v2/wheelbot/cmd/wheels\tjson\trig.WheelCommand\tjsonschema\t",
+        "rig/v2/wheelbot/telemetry/controller\tjson\trig.ControllerTelemetry\tjsonschema\t",
+        "rig/v2/wheelbot/state/pose\tjson\tfoxglove.PoseInFrame\tjsonschema\t",
     ] {
         let line = text.lines().find(|l| l.starts_with(want)).unwrap_or_else(|| panic!("no {want:?} in:\n{text}"));
         let count: u64 = line[want.len()..].trim().parse().unwrap();
         assert!((1000..1100).contains(&count), "{count} messages on {line:?}:\n{text}");
     }
-    for want in ["raw:rig/v1/wheelbot/cmd/wheels\tpostcard", "metadata ['rig.run']"] {
+    for want in ["raw:rig/v2/wheelbot/cmd/wheels\tpostcard", "metadata ['rig.run']"] {
         assert!(text.contains(want), "missing {want:?} in:\n{text}");
     }
 }
@@ -120,5 +120,5 @@ fn rig_record_records_a_running_rig_from_outside_and_stops_cleanly_on_ctrl_c() {
         "the file is not a valid, finished MCAP: {text}{}",
         String::from_utf8_lossy(&check.stderr)
     );
-    assert!(text.contains("rig/v1/recorded/state\tjson\trig.RobotState"), "{text}");
+    assert!(text.contains("rig/v2/recorded/state\tjson\trig.RobotState"), "{text}");
 }

@@ -43,7 +43,7 @@ async fn plant_sim_counts_and_drops_bad_commands() {
     let status: Sub<SimStatus> = Sub::declare(&session, keys.sim_status()).await.unwrap();
     let cmd: Pub<WheelCommand> = Pub::declare(&session, keys.wheel_cmd()).await.unwrap();
     let raw = session.declare_publisher(keys.wheel_cmd()).await.unwrap();
-    let foreign = session.declare_publisher("rig/v2/robust/state").await.unwrap();
+    let foreign = session.declare_publisher("rig/v9/robust/state").await.unwrap();
     let control: Pub<proto::SimControl> = Pub::declare(&session, keys.sim_control()).await.unwrap();
     let states: Sub<proto::RobotState> = Sub::declare(&session, keys.state()).await.unwrap();
     let header = |seq| Header {
@@ -65,17 +65,17 @@ async fn plant_sim_counts_and_drops_bad_commands() {
     // Let it publish a few dozen states, so the commands below answer published ones.
     tokio::time::sleep(Duration::from_millis(100)).await;
 
-    // Two malformed payloads: garbage, and a well-formed command of protocol v2.
+    // Two malformed payloads: garbage, and a well-formed command of protocol v9.
     raw.put(vec![0xFFu8, 0x00, 0x13]).await.unwrap();
-    let mut v2 = proto::encode(&WheelCommand {
+    let mut v9 = proto::encode(&WheelCommand {
         header: header(1),
         state_seq: 1,
         wheels: WheelSpeeds { right_rad_s: 1.0, left_rad_s: 1.0 },
     });
-    v2[0] = 2;
-    raw.put(v2).await.unwrap();
-    // A peer on the v2 key space.
-    foreign.put(vec![2u8, 0, 0]).await.unwrap();
+    v9[0] = 9;
+    raw.put(v9).await.unwrap();
+    // A peer on the v9 key space.
+    foreign.put(vec![9u8, 0, 0]).await.unwrap();
     // Non-finite commands, answering states that were published.
     for (i, bad) in [f64::NAN, f64::INFINITY].into_iter().enumerate() {
         cmd.put(&WheelCommand {
@@ -104,7 +104,7 @@ async fn plant_sim_counts_and_drops_bad_commands() {
     assert_eq!(final_status.rejected_commands, 2, "{final_status:?}");
     assert_eq!(final_status.latency.samples, 0, "no command was applied");
     let log = std::fs::read_to_string(dir.join("plant-sim.log")).unwrap();
-    assert!(log.contains("a peer speaks another protocol version") && log.contains("peer_version=2"), "{log}");
+    assert!(log.contains("a peer speaks another protocol version") && log.contains("peer_version=9"), "{log}");
     assert!(log.contains("dropping malformed WheelCommand"), "{log}");
     session.close().await.unwrap();
 }

@@ -3,7 +3,7 @@
 //! Every message that crosses a process boundary is defined here, together with its
 //! encoding and the Zenoh key expression it travels on. A payload is one byte of
 //! protocol major version ([`PROTOCOL_MAJOR`]) followed by the message in postcard.
-//! The major version is also a segment of every key (`rig/v1/<robot>/...`), so peers
+//! The major version is also a segment of every key (`rig/v2/<robot>/...`), so peers
 //! of different major versions never exchange samples; [`keys::version_of`] lets a
 //! node notice and report such a peer instead of decoding it.
 //!
@@ -25,7 +25,8 @@ pub use messages::*;
 use serde::{de::DeserializeOwned, Serialize};
 
 /// Major version of the protocol. Bump on any incompatible change of a message.
-pub const PROTOCOL_MAJOR: u8 = 1;
+/// 2: `ControllerTelemetry` carries the prediction horizon and the predicted pose.
+pub const PROTOCOL_MAJOR: u8 = 2;
 
 /// Why bytes could not be decoded into a message.
 #[derive(Debug, thiserror::Error, PartialEq)]

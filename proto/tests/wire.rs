@@ -181,8 +181,8 @@ fn drive_status_golden() {
 #[test]
 fn wrong_version_is_reported_not_decoded() {
     let mut bytes = encode(&WheelCommand { header: header(), state_seq: 0, wheels: WheelSpeeds::default() });
-    bytes[0] = 2;
-    assert_eq!(decode::<WheelCommand>(&bytes), Err(DecodeError::VersionMismatch { got: 2 }));
+    bytes[0] = 1;
+    assert_eq!(decode::<WheelCommand>(&bytes), Err(DecodeError::VersionMismatch { got: 1 }));
     assert_eq!(decode::<WheelCommand>(&[]), Err(DecodeError::Empty));
 }
 

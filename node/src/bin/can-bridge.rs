@@ -31,7 +31,7 @@ struct Args {
     /// Use this CAN interface for both wheels, whatever the file says.
     #[arg(long)]
     interface: Option<String>,
-    /// Robot name in the key expressions (rig/v1/<robot>/...).
+    /// Robot name in the key expressions (rig/v2/<robot>/...).
     #[arg(long, default_value = "wheelbot")]
     robot: String,
     /// Instance number in message headers (default: the process id).

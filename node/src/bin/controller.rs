@@ -23,7 +23,7 @@ struct Args {
     /// Which control law to run.
     #[arg(long, value_parser = rig_node::controller_kind_parser())]
     kind: ControllerKind,
-    /// Robot name in the key expressions (rig/v1/<robot>/...).
+    /// Robot name in the key expressions (rig/v2/<robot>/...).
     #[arg(long, default_value = "wheelbot")]
     robot: String,
     /// Instance number in message headers (default: the process id).

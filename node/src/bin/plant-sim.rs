@@ -23,7 +23,7 @@ struct Args {
     /// Run against the wall clock, holding the latest command, instead of lockstep.
     #[arg(long)]
     realtime: bool,
-    /// Robot name in the key expressions (rig/v1/<robot>/...).
+    /// Robot name in the key expressions (rig/v2/<robot>/...).
     #[arg(long, default_value = "wheelbot")]
     robot: String,
     /// Wait for a Start on the sim/control key before the first step.
