@@ -299,6 +299,9 @@ async fn record(
         if let Some(why) = guard.tick().await? {
             return Ok((rec, Some(why)));
         }
+        if let Some(signal) = crate::signals::received() {
+            return Ok((rec, Some(format!("interrupted by signal {signal}"))));
+        }
         if watch.done(&rec) {
             return Ok((rec, None));
         }

@@ -24,6 +24,7 @@ pub mod report;
 pub mod run;
 pub mod run_dir;
 pub mod sample;
+pub mod signals;
 pub mod summary;
 pub mod sweep;
 pub mod trace;

@@ -16,7 +16,22 @@ fn main() -> std::process::ExitCode {
     rig_node::init_tracing_with("info,zenoh=off");
     let cli = Cli::parse();
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().expect("starting the tokio runtime");
-    match runtime.block_on(dispatch(cli.cmd)) {
+    let result = runtime.block_on(async {
+        // A run ends early on a signal, written as incomplete; `rig record` stops on
+        // Ctrl-C by design and handles it itself.
+        if matches!(cli.cmd, Cmd::Sim(_) | Cmd::Hil(_) | Cmd::Compare(_)) {
+            rig::signals::install()?;
+        }
+        dispatch(cli.cmd).await
+    });
+    if let Some(signal) = rig::signals::received() {
+        if let Err(e) = &result {
+            eprintln!("rig: {e:#}");
+        }
+        eprintln!("rig: stopped by signal {signal}");
+        return std::process::ExitCode::from(rig::signals::exit_status(signal));
+    }
+    match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => match e.downcast_ref::<rig::verdict::NotTracked>() {
             // The run's files are written; its verdict is the exit status.

@@ -76,7 +76,25 @@ impl Proc {
     pub fn spawn(name: &'static str, bin: &Path, args: &[String], log_dir: &Path) -> anyhow::Result<Self> {
         let log = log_dir.join(format!("{name}.log"));
         let file = std::fs::File::create(&log).with_context(|| format!("creating {}", log.display()))?;
-        let child = Command::new(bin)
+        let mut cmd = Command::new(bin);
+        let parent = std::process::id();
+        // SAFETY: between fork and exec only async-signal-safe calls (prctl, getppid).
+        // The child is sent SIGTERM when the thread that started it ends: a runtime
+        // worker, which lives as long as rig (so a SIGKILLed rig leaves no node
+        // running; the nodes stop cleanly on SIGTERM, can-bridge with zero then idle).
+        unsafe {
+            cmd.pre_exec(move || {
+                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM as libc::c_ulong) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                // rig died before the prctl took effect.
+                if libc::getppid() as u32 != parent {
+                    return Err(std::io::Error::other("rig exited while starting its node"));
+                }
+                Ok(())
+            });
+        }
+        let child = cmd
             .args(args)
             .stdin(Stdio::null())
             .stdout(file.try_clone()?)

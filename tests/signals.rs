@@ -1,0 +1,80 @@
+//! A `rig sim` run ended by a signal: SIGINT or SIGTERM stop its nodes, the run is
+//! written with the verdict `incomplete`, and rig exits with 128 + the signal; after a
+//! SIGKILL of rig its nodes stop by themselves. Either way no process of the run is
+//! left after 2 s (found by the run's robot name on their command lines).
+
+mod common;
+
+use common::*;
+use std::time::{Duration, Instant};
+
+/// The pids of processes whose command line names `robot`.
+fn run_processes(robot: &str) -> Vec<u32> {
+    let mut pids = Vec::new();
+    for e in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else { continue };
+        let Ok(cmdline) = std::fs::read(e.path().join("cmdline")) else { continue };
+        if cmdline.split(|&b| b == 0).any(|a| a == robot.as_bytes()) {
+            pids.push(pid);
+        }
+    }
+    pids
+}
+
+/// Starts a 5 s real-time run on `robot`, waits until its nodes run, sends `signal`.
+fn interrupted(robot: &str, signal: i32) -> (std::process::Output, std::path::PathBuf, Vec<u32>) {
+    let dir = scratch(&format!("signal-{robot}"));
+    let out = dir.join("run");
+    let child = rig()
+        .args(["sim", "--controller", "kanayama", "--realtime", "--robot", robot, "--out"])
+        .arg(&out)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Until plant-sim and the controller run (three processes name the robot).
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while run_processes(robot).len() < 3 {
+        assert!(Instant::now() < deadline, "the run's nodes never started");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_millis(1000));
+    let pids = run_processes(robot);
+    // SAFETY: kill(2) on our own child.
+    unsafe { libc::kill(child.id() as i32, signal) };
+    (child.wait_with_output().unwrap(), out, pids)
+}
+
+fn none_left_within_2_s(robot: &str, pids: &[u32]) {
+    let deadline = Instant::now() + Duration::from_secs(2);
+    while !run_processes(robot).is_empty() {
+        assert!(
+            Instant::now() < deadline,
+            "processes of the run still alive 2 s later: {:?} (of {pids:?})",
+            run_processes(robot)
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+#[test]
+fn sigint_and_sigterm_stop_the_nodes_write_an_incomplete_run_and_exit_128_plus_the_signal() {
+    for (robot, signal, status) in [("sig-int", libc::SIGINT, 130), ("sig-term", libc::SIGTERM, 143)] {
+        let (out, dir, pids) = interrupted(robot, signal);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(status), "{stderr}");
+        none_left_within_2_s(robot, &pids);
+        let s: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+        assert_eq!(s["verdict"]["outcome"], "incomplete", "{:#}", s["verdict"]);
+        assert!(s["verdict"]["reason"].as_str().unwrap().contains("signal"), "{:#}", s["verdict"]);
+        assert!(dir.join("run.mcap").is_file());
+    }
+}
+
+#[test]
+fn after_a_sigkill_of_rig_its_nodes_stop_by_themselves() {
+    let (_, _, pids) = interrupted("sig-kill", libc::SIGKILL);
+    assert!(pids.len() >= 2, "plant-sim and the controller were running: {pids:?}");
+    none_left_within_2_s("sig-kill", &pids);
+}
