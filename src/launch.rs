@@ -98,28 +98,18 @@ impl Nodes {
         self.procs.iter_mut().find(|p| p.name == name)
     }
 
-    /// Stops the nodes of a run that was cut short: as [`Nodes::stop`], but a node
-    /// that failed (it may be why the run was cut short) is only reported.
-    async fn stop_anyhow(mut self) {
-        for p in self.procs.iter().rev() {
+    /// Stops the nodes in reverse start order and waits for each to exit successfully.
+    /// A run that was `cut_short` stops every node, also those that would exit by
+    /// themselves, and a node that failed (it may be why) is only reported.
+    async fn stop(mut self, cut_short: bool) -> anyhow::Result<()> {
+        for (p, _) in self.procs.iter().zip(&self.exits_by_itself).rev().filter(|(_, &own)| cut_short || !own) {
             p.terminate();
         }
         for p in &mut self.procs {
-            if let Err(e) = p.wait_success().await {
-                eprintln!("rig: warning: {e:#}");
+            match p.wait_success().await {
+                Err(e) if cut_short => eprintln!("rig: warning: {e:#}"),
+                other => other?,
             }
-        }
-    }
-
-    /// Stops the nodes in reverse start order (the controller before the plant side's
-    /// bridge: the bridge then stops the wheels on its command timeout) and waits for
-    /// each to exit successfully.
-    async fn stop(mut self) -> anyhow::Result<()> {
-        for (p, _) in self.procs.iter().zip(&self.exits_by_itself).rev().filter(|(_, &own)| !own) {
-            p.terminate();
-        }
-        for p in &mut self.procs {
-            p.wait_success().await?;
         }
         Ok(())
     }
@@ -150,10 +140,7 @@ pub async fn run(mut l: Launch<'_>) -> anyhow::Result<Recorded> {
     };
     let mut guard = Guard::new(&l, &observer, &keys).await?;
     let (rec, cut_short) = record(&mut l, &mut observer, &mut nodes, &mut watch, &mut guard).await?;
-    match &cut_short {
-        None => nodes.stop().await?,
-        Some(_) => nodes.stop_anyhow().await,
-    }
+    nodes.stop(cut_short.is_some()).await?;
     observer.close().await?;
     let rec = finish_recording(rec, &watch, cut_short.is_some())?;
     Ok(Recorded { rec, cut_short })
@@ -186,7 +173,7 @@ impl Guard {
             return;
         }
         if let Some(c) = verdict::check_step(&self.safety, rec.state_of(t.state_seq), t) {
-            eprintln!("rig: diverged: {}; e-stop engaged", verdict::Verdict::judge(Some(c), None).reason);
+            eprintln!("rig: diverged: {}; e-stop engaged", c.describe());
             self.tripped = Some(Instant::now());
         }
     }

@@ -198,11 +198,8 @@ where
             .draw_text("the plant side reported no loop delay", &style.into(), (40, 80))
             .map_err(|e| anyhow!("{e}"));
     };
-    let bars: Vec<(f64, f64, u64)> = d
-        .histogram
-        .iter()
-        .map(|b| (b.lo_us / 1e3, b.hi_us.unwrap_or(b.lo_us * 10f64.powf(1.0 / 32.0)) / 1e3, b.count))
-        .collect();
+    let bars: Vec<(f64, f64, u64)> =
+        d.histogram.iter().map(|b| (b.lo_us / 1e3, b.hi_or_one_bin_us() / 1e3, b.count)).collect();
     let x1 = bars.iter().map(|b| b.1).fold(0.0, f64::max) * 1.1;
     let y1 = bars.iter().map(|b| b.2).max().unwrap_or(1) as f64 * 1.1;
     let caption = format!("{title}: p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs", d.p50_us, d.p99_us, d.max_us);

@@ -62,6 +62,13 @@ pub struct DelayBin {
     pub count: u64,
 }
 
+impl DelayBin {
+    /// The upper edge; for the open last bin, one bin width above its lower edge.
+    pub fn hi_or_one_bin_us(&self) -> f64 {
+        self.hi_us.unwrap_or(self.lo_us * 10f64.powf(1.0 / f64::from(proto::delay::BINS_PER_DECADE)))
+    }
+}
+
 /// The plant side's loop delay over the run (docs/model.md, "Loop delay"):
 /// percentiles to the histogram's resolution (bins 7.5 % wide), the maximum exact.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -111,7 +118,7 @@ impl LoopDelaySummary {
     pub fn histogram_csv(&self) -> String {
         let mut out = String::from("lo_s,hi_s,count\n");
         for b in &self.histogram {
-            let hi_us = b.hi_us.unwrap_or(b.lo_us * 10f64.powf(1.0 / 32.0));
+            let hi_us = b.hi_or_one_bin_us();
             out.push_str(&format!("{},{},{}\n", b.lo_us / 1e6, hi_us / 1e6, b.count));
         }
         out
@@ -210,7 +217,7 @@ pub fn summarize(rows: &[Row], info: RunInfo<'_>) -> Summary {
         count(guard::DT_CLAMPED, &mut guards.dt_clamped);
     }
     let status = info.status;
-    let crossing = rows.iter().find_map(|r| verdict::check_step(&info.safety, Some(&r.state), &r.telemetry));
+    let crossing = verdict::first_crossing(&info.safety, rows);
     Summary {
         verdict: Verdict::judge(crossing, info.cut_short),
         controller: info.controller.to_owned(),

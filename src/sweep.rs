@@ -3,9 +3,8 @@
 //! lockstep (deterministic), as a markdown table (README, "Delay").
 
 use crate::run;
-use crate::summary::{self, RunInfo};
 use crate::trace::Row;
-use crate::verdict::Outcome;
+use crate::verdict::{self, Outcome, Verdict};
 use anyhow::{anyhow, Context};
 use proto::ControllerKind;
 use std::fmt::Write as _;
@@ -137,21 +136,7 @@ fn run_one(
 }
 
 fn judge(rows: &[Row], undelayed: &[Row], safety: &params::scenario::Safety) -> Cell {
-    let info = RunInfo {
-        controller: "",
-        scenario: "",
-        clock: "lockstep",
-        transport: "in-process",
-        beta_true: [0.0; 2],
-        wall_time_s: 1.0,
-        status: None,
-        loop_delay: None,
-        gaps: Default::default(),
-        controller_binary: None,
-        safety: *safety,
-        cut_short: None,
-    };
-    let outcome = summary::summarize(rows, info).verdict.outcome;
+    let outcome = Verdict::judge(verdict::first_crossing(safety, rows), None).outcome;
     let end = rows.last().map_or(0.0, Row::t_s);
     let error_m = rows
         .iter()

@@ -1,6 +1,7 @@
 //! How a run ended (docs/model.md, "Verdict"): `tracked`, `diverged` or `incomplete`,
 //! in summary.json and as the exit status of `rig` (0 only for `tracked`).
 
+use crate::trace::Row;
 use params::scenario::Safety;
 use proto::{guard, ControllerTelemetry, RobotState};
 use serde::{Deserialize, Serialize};
@@ -66,7 +67,8 @@ impl Verdict {
 }
 
 impl Crossing {
-    fn describe(&self) -> String {
+    /// One line for people: which bound was crossed, when, and by what.
+    pub fn describe(&self) -> String {
         match (self.limit, self.value) {
             (Some(limit), Some(value)) => {
                 format!("{} = {limit} crossed at t = {} s (step {}): {value:.6e}", self.bound, self.t_s, self.step)
@@ -110,6 +112,11 @@ impl Outcome {
             Outcome::Incomplete => "incomplete",
         }
     }
+}
+
+/// The first step of `rows` that crosses a bound, if any.
+pub fn first_crossing(safety: &Safety, rows: &[Row]) -> Option<Crossing> {
+    rows.iter().find_map(|r| check_step(safety, Some(&r.state), &r.telemetry))
 }
 
 /// The first bound a step crosses: the controller's telemetry for it and, where it
