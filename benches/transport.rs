@@ -30,14 +30,20 @@ fn port() -> u16 {
 
 async fn pair() -> (zenoh::Session, zenoh::Session) {
     let p = port();
-    let a = rig_node::open_session(&ZenohArgs { listen: vec![format!("tcp/127.0.0.1:{p}")], ..Default::default() })
-        .await
-        .unwrap();
-    let b = rig_node::open_session(&ZenohArgs {
-        listen: vec!["tcp/127.0.0.1:0".into()],
-        connect: vec![format!("tcp/127.0.0.1:{p}")],
-        ..Default::default()
-    })
+    let a = rig_node::open_session(
+        &ZenohArgs { listen: vec![format!("tcp/127.0.0.1:{p}")], ..Default::default() },
+        rig_node::Insecure::Warn,
+    )
+    .await
+    .unwrap();
+    let b = rig_node::open_session(
+        &ZenohArgs {
+            listen: vec!["tcp/127.0.0.1:0".into()],
+            connect: vec![format!("tcp/127.0.0.1:{p}")],
+            ..Default::default()
+        },
+        rig_node::Insecure::Warn,
+    )
     .await
     .unwrap();
     tokio::time::sleep(Duration::from_millis(300)).await;

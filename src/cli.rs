@@ -39,6 +39,10 @@ pub enum Cmd {
     /// controller's delay compensation (horizon = delay), at several control rates, in
     /// process and in lockstep; print the markdown table and write DIR/table.md.
     SweepDelay(SweepDelayArgs),
+    /// Make a CA, one certificate per identity (controller, plant, rig, operator,
+    /// observer) and a Zenoh config per identity (QUIC with mutual certificates and the
+    /// rig's access control) into DIR, for a deployment on a robot and bench PCs.
+    Certs(CertsArgs),
 }
 
 #[derive(Debug, Clone, clap::Args)]
@@ -123,6 +127,24 @@ pub struct EstopArgs {
     pub robot: String,
     #[command(flatten)]
     pub zenoh: rig_node::ZenohArgs,
+}
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct CertsArgs {
+    /// Directory to create (it must not exist); keys are written with mode 0600.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// A host name or IP address the processes are reached at (repeat for each);
+    /// connecting processes check it. Default: localhost and 127.0.0.1.
+    #[arg(long = "host", value_name = "NAME")]
+    pub hosts: Vec<String>,
+    /// Days until the certificates expire.
+    #[arg(long, default_value_t = 365, value_parser = clap::value_parser!(u32).range(1..=3650))]
+    pub valid_days: u32,
+    /// Where the files will be installed (the configs name them there), e.g.
+    /// /etc/rig/certs. Default: DIR itself.
+    #[arg(long, value_name = "DIR")]
+    pub install_dir: Option<PathBuf>,
 }
 
 #[derive(Debug, Clone, clap::Args)]

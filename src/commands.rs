@@ -2,7 +2,7 @@
 //! dispatches).
 
 use crate::cli::{
-    CompareArgs, EstopArgs, HilArgs, RecordArgs, ReplayArgs, ReportArgs, RunArgs, SimArgs, SweepDelayArgs,
+    CertsArgs, CompareArgs, EstopArgs, HilArgs, RecordArgs, ReplayArgs, ReportArgs, RunArgs, SimArgs, SweepDelayArgs,
 };
 use crate::launch::{self, CanSide, Launch, PlantSide, Recorded};
 use crate::progress::Progress;
@@ -190,9 +190,25 @@ pub async fn hil(a: HilArgs) -> anyhow::Result<()> {
     Ok(s.verdict.require_tracked(&format!("the {} HIL run", s.controller))?)
 }
 
+pub fn certs(a: CertsArgs) -> anyhow::Result<()> {
+    use rig_node::security::{CertOptions, IdentitySet};
+    let mut options = CertOptions::loopback(a.valid_days);
+    if !a.hosts.is_empty() {
+        options.hosts = a.hosts.clone();
+    }
+    let set = IdentitySet::create(&a.out, &options, a.install_dir.as_deref(), &[], &[])?;
+    println!("wrote {}: ca.pem and, for each identity, NAME.pem, NAME.key and NAME.json5:", a.out.display());
+    for id in proto::keys::Identity::ALL {
+        println!("  {:<10} {}", id.name(), set.config_path(id).display());
+    }
+    println!("hosts: {}; valid for {} days", options.hosts.join(", "), a.valid_days);
+    println!("give each process the config of its identity: --zenoh-config DIR/NAME.json5 (README, \"Security\")");
+    Ok(())
+}
+
 pub async fn estop(a: EstopArgs) -> anyhow::Result<()> {
     let keys = Keys::new(&a.robot)?;
-    let session = rig_node::open_session(&a.zenoh).await?;
+    let session = rig_node::open_session(&a.zenoh, rig_node::Insecure::Warn).await?;
     let estop: rig_node::Pub<EStop> = rig_node::Pub::declare(&session, keys.estop()).await?;
     for seq in 0..ESTOP_REPEATS {
         let sender = SenderId { role: Role::Tool, instance: std::process::id() };
@@ -201,12 +217,12 @@ pub async fn estop(a: EstopArgs) -> anyhow::Result<()> {
         tokio::time::sleep(ESTOP_REPEAT_PERIOD).await;
     }
     println!("e-stop {} on {}", if a.release { "released" } else { "engaged" }, keys.estop());
-    session.close().await.map_err(|e| anyhow!("closing session: {e}"))
+    rig_node::close_session(session).await
 }
 
 pub async fn record(a: RecordArgs) -> anyhow::Result<()> {
     let keys = Keys::new(&a.robot)?;
-    let session = rig_node::open_session(&a.zenoh).await?;
+    let session = rig_node::open_session(&a.zenoh, rig_node::Insecure::Warn).await?;
     let sub = session
         .declare_subscriber(keys.all())
         .with(zenoh::handlers::FifoChannel::new(RECORD_QUEUE_SAMPLES))
@@ -230,7 +246,7 @@ pub async fn record(a: RecordArgs) -> anyhow::Result<()> {
     rejected.report();
     let n = sink.finish()?;
     println!("wrote {n} messages to {}", a.out.display());
-    session.close().await.map_err(|e| anyhow!("closing session: {e}"))
+    rig_node::close_session(session).await
 }
 
 pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {

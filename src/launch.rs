@@ -4,7 +4,7 @@
 //! observer session until the scenario is covered.
 
 use crate::observer::Observer;
-use crate::procs::{binary, free_ports, node_args, Proc};
+use crate::procs::{binary, endpoint, free_ports, node_args, Proc};
 use crate::record::McapSink;
 use crate::trace::Recorder;
 use crate::verdict;
@@ -12,8 +12,9 @@ use anyhow::bail;
 use can_bridge::config::BridgeConfig;
 use can_bridge::lockstep_drive::LatencyParams;
 use params::scenario::{Safety, Timing};
-use proto::keys::Keys;
+use proto::keys::{Identity, Keys};
 use proto::{AnyMessage, ClockKind, ControllerKind, EStop, Header, Role, RunCommand, SenderId, SimControl, SimPhase};
+use rig_node::security::IdentitySet;
 use rig_node::{monotonic_ns, Pub};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -30,6 +31,9 @@ const FINISHED_DRAIN: Duration = Duration::from_secs(3);
 const PLANT_EXIT_DRAIN: Duration = Duration::from_secs(10);
 /// How long `rig hil` waits for the bridge's first robot state.
 pub const FIRST_STATE_TIMEOUT: Duration = Duration::from_secs(60);
+/// A run whose states or controller answers stop for this long is cut short: a node
+/// hung or stopped (the nodes' own timeouts and --timeout-s are longer).
+const STALL_TIMEOUT: Duration = Duration::from_secs(4);
 /// After the rig engaged the e-stop of a diverging HIL run, the run is recorded this
 /// much longer (the bridge's stop and its status are in the recording), with the
 /// e-stop repeated every [`ESTOP_REPEAT`].
@@ -80,11 +84,34 @@ pub struct CanSide<'a> {
     pub latency: Option<LatencyParams>,
 }
 
-/// The loopback ports of the observer, the plant side and the controller.
+/// The run's identities (certificates and Zenoh configs, made for this run) and the
+/// loopback ports of the observer, the plant side and the controller.
 struct Ports {
+    ids: IdentitySet,
     rig: u16,
     plant: u16,
     controller: u16,
+}
+
+impl Ports {
+    fn new() -> anyhow::Result<Self> {
+        let ids = IdentitySet::ephemeral()?;
+        let [rig, plant, controller] = free_ports()?;
+        let ports = Self { ids, rig, plant, controller };
+        eprintln!(
+            "rig: this run's certificates are in {} until it ends; rig, plant and controller listen on {} {} {}",
+            ports.ids.dir().display(),
+            endpoint(rig),
+            endpoint(plant),
+            endpoint(controller)
+        );
+        Ok(ports)
+    }
+
+    /// The node arguments of a process of identity `id`.
+    fn node_args(&self, robot: &str, id: Identity, listen: u16, connect: &[u16]) -> Vec<String> {
+        node_args(robot, &self.ids.config_path(id), listen, connect)
+    }
 }
 
 /// The nodes of a run, in start order; `exits_by_itself` is not told to stop.
@@ -127,9 +154,8 @@ pub struct Recorded {
 /// the scenario, step for step.
 pub async fn run(mut l: Launch<'_>) -> anyhow::Result<Recorded> {
     let keys = Keys::new(l.robot)?;
-    let [rig, plant, controller] = free_ports()?;
-    let ports = Ports { rig, plant, controller };
-    let mut observer = Observer::open(&keys, ports.rig).await?;
+    let ports = Ports::new()?;
+    let mut observer = Observer::open(&keys, &ports.ids.config_path(Identity::Rig), ports.rig).await?;
     let mut nodes = match &l.plant {
         PlantSide::Sim { realtime } => start_sim(&l, *realtime, &ports, &mut observer).await?,
         PlantSide::Can(can) => start_can(&l, can, &ports, &mut observer).await?,
@@ -194,8 +220,8 @@ impl Guard {
 }
 
 /// The controller's arguments: its node arguments, scenario and kind, and `extra`.
-fn controller_args(l: &Launch<'_>, listen: u16, connect: &[u16], extra: &[&str]) -> Vec<String> {
-    let mut a = node_args(l.robot, listen, connect);
+fn controller_args(l: &Launch<'_>, ports: &Ports, connect: &[u16], extra: &[&str]) -> Vec<String> {
+    let mut a = ports.node_args(l.robot, Identity::Controller, ports.controller, connect);
     a.extend(["--scenario".to_owned(), l.scenario.display().to_string(), "--kind".to_owned(), l.kind.to_string()]);
     a.extend(extra.iter().map(|s| (*s).to_owned()));
     a
@@ -205,12 +231,12 @@ fn controller_args(l: &Launch<'_>, listen: u16, connect: &[u16], extra: &[&str])
 async fn start_sim(l: &Launch<'_>, realtime: bool, ports: &Ports, obs: &mut Observer) -> anyhow::Result<Nodes> {
     let plant_bin = binary(&l.bin_dir, "plant-sim")?;
     let ctrl_bin = binary(&l.bin_dir, "controller")?;
-    let mut plant_args = node_args(l.robot, ports.plant, &[ports.rig]);
+    let mut plant_args = ports.node_args(l.robot, Identity::Plant, ports.plant, &[ports.rig]);
     plant_args.extend(["--scenario".to_owned(), l.scenario.display().to_string(), "--wait-for-start".to_owned()]);
     if realtime {
         plant_args.push("--realtime".to_owned());
     }
-    let ctrl_args = controller_args(l, ports.controller, &[ports.plant, ports.rig], &[]);
+    let ctrl_args = controller_args(l, ports, &[ports.plant, ports.rig], &[]);
     let mut procs = vec![
         Proc::spawn("plant-sim", &plant_bin, &plant_args, l.log_dir)?,
         Proc::spawn("controller", &ctrl_bin, &ctrl_args, l.log_dir)?,
@@ -232,11 +258,11 @@ async fn start_can(l: &Launch<'_>, can: &CanSide<'_>, ports: &Ports, obs: &mut O
     }
     // The controller first, so it is listening when the first states come.
     let extra: &[&str] = if can.lockstep { &["--time-from-seq"] } else { &[] };
-    let ctrl_args = controller_args(l, ports.controller, &[ports.rig], extra);
+    let ctrl_args = controller_args(l, ports, &[ports.rig], extra);
     procs.push(Proc::spawn("controller", &ctrl_bin, &ctrl_args, l.log_dir)?);
     let deadline = Instant::now() + CAN_NODES_UP_TIMEOUT;
     obs.wait_alive(&mut procs, &["controller"], deadline).await?;
-    let mut bridge_args = node_args(l.robot, ports.plant, &[ports.rig, ports.controller]);
+    let mut bridge_args = ports.node_args(l.robot, Identity::Plant, ports.plant, &[ports.rig, ports.controller]);
     bridge_args.extend(["--config".to_owned(), can.bridge_config.display().to_string()]);
     bridge_args.extend(["--interface".to_owned(), can.can.to_owned()]);
     procs.push(Proc::spawn("can-bridge", &bridge_bin, &bridge_args, l.log_dir)?);
@@ -280,6 +306,7 @@ async fn record(
     guard: &mut Guard,
 ) -> anyhow::Result<(Recorder, Option<String>)> {
     let mut rec = Recorder::default();
+    let mut stall = Stall::default();
     let deadline = Instant::now() + l.timeout;
     loop {
         watch.tick(&rec).await?;
@@ -301,9 +328,13 @@ async fn record(
         if let Err(e) = watch.check(&rec, nodes) {
             return Ok((rec, Some(format!("{e:#}"))));
         }
+        if let Some(why) = stall.check(nodes) {
+            return Ok((rec, Some(why)));
+        }
         let Some(sample) = obs.next().await? else { continue };
-        if let Some(m) = sample.message() {
-            rec.ingest(m);
+        // A status that is not the plant's neither ends nor judges the run.
+        if let Some(m) = sample.message().filter(|m| rec.ingest(m)) {
+            stall.observe(m);
             guard.observe(m, &rec);
             if let Err(e) = watch.observe(m, l.progress, nodes) {
                 return Ok((rec, Some(format!("{e:#}"))));
@@ -312,6 +343,42 @@ async fn record(
         if let Some(sink) = l.sink.as_deref_mut() {
             sink.write(sample)?;
         }
+    }
+}
+
+/// When the run's states and the controller's answers last arrived.
+#[derive(Default)]
+struct Stall {
+    last_state: Option<Instant>,
+    last_answer: Option<Instant>,
+}
+
+impl Stall {
+    fn observe(&mut self, m: &AnyMessage) {
+        match m {
+            AnyMessage::State(_) => self.last_state = Some(Instant::now()),
+            AnyMessage::ControllerTelemetry(_) => self.last_answer = Some(Instant::now()),
+            _ => {}
+        }
+    }
+
+    /// Once states flow: what has not come for [`STALL_TIMEOUT`], and which nodes
+    /// are stopped.
+    fn check(&self, nodes: &Nodes) -> Option<String> {
+        let first = self.last_state?;
+        let silent = |at: Option<Instant>| at.unwrap_or(first).elapsed() > STALL_TIMEOUT;
+        let what = match (silent(self.last_state), silent(self.last_answer)) {
+            (true, true) => "no state and no controller answer",
+            (true, false) => "no state",
+            (false, true) => "no controller answer",
+            (false, false) => return None,
+        };
+        let stopped: Vec<&str> = nodes.procs.iter().filter(|p| p.is_stopped()).map(|p| p.name).collect();
+        let stopped = match stopped.is_empty() {
+            true => String::new(),
+            false => format!(" ({} stopped)", stopped.join(", ")),
+        };
+        Some(format!("{what} for {:.0} s: a node hung{stopped}", STALL_TIMEOUT.as_secs_f64()))
     }
 }
 

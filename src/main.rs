@@ -57,5 +57,6 @@ async fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
         Cmd::Report(a) => commands::report(a),
         Cmd::Compare(a) => commands::compare(a).await,
         Cmd::SweepDelay(a) => commands::sweep_delay(a),
+        Cmd::Certs(a) => commands::certs(a),
     }
 }

@@ -6,8 +6,9 @@ use crate::procs::{endpoint, Proc};
 use crate::sample::{Rejected, Sample};
 use anyhow::{anyhow, bail};
 use proto::keys::Keys;
-use rig_node::ZenohArgs;
+use rig_node::{Insecure, ZenohArgs};
 use std::collections::HashSet;
+use std::path::Path;
 use std::time::{Duration, Instant};
 use zenoh::handlers::{FifoChannel, FifoChannelHandler};
 use zenoh::sample::SampleKind;
@@ -31,11 +32,17 @@ pub struct Observer {
 }
 
 impl Observer {
-    /// Opens the session listening on `port`, subscribed to every key of the robot and
-    /// to its nodes' liveliness tokens.
-    pub async fn open(keys: &Keys, port: u16) -> anyhow::Result<Self> {
-        let args = ZenohArgs { zenoh_config: None, listen: vec![endpoint(port)], connect: vec![] };
-        let session = rig_node::open_session(&args).await?;
+    /// Opens the session with the Zenoh config `zenoh_config` (the rig's identity),
+    /// listening on `port`, subscribed to every key of the robot and to its nodes'
+    /// liveliness tokens.
+    pub async fn open(keys: &Keys, zenoh_config: &Path, port: u16) -> anyhow::Result<Self> {
+        let args = ZenohArgs {
+            zenoh_config: Some(zenoh_config.to_owned()),
+            listen: vec![endpoint(port)],
+            connect: vec![],
+            insecure: false,
+        };
+        let session = rig_node::open_session(&args, Insecure::Refuse).await?;
         let all = session
             .declare_subscriber(keys.all())
             .with(FifoChannel::new(QUEUE_SAMPLES))
@@ -90,6 +97,6 @@ impl Observer {
         self.rejected.report();
         drop(self.all);
         drop(self.alive);
-        self.session.close().await.map_err(|e| anyhow!("closing session: {e}"))
+        rig_node::close_session(self.session).await
     }
 }

@@ -36,28 +36,30 @@ pub fn binary(dir: &Path, name: &str) -> anyhow::Result<PathBuf> {
     Ok(p)
 }
 
-/// `N` distinct free TCP ports on loopback: all bound at once (so the kernel cannot
-/// hand out one twice), then released for the children to take.
+/// `N` distinct free UDP ports on loopback (for [`endpoint`]): all bound at once (so
+/// the kernel cannot hand out one twice), then released for the children to take.
 pub fn free_ports<const N: usize>() -> anyhow::Result<[u16; N]> {
     let mut held = Vec::with_capacity(N);
     let mut ports = [0; N];
     for port in &mut ports {
-        let l = std::net::TcpListener::bind("127.0.0.1:0").context("finding a free loopback port")?;
+        let l = std::net::UdpSocket::bind("127.0.0.1:0").context("finding a free loopback port")?;
         *port = l.local_addr()?.port();
         held.push(l);
     }
     Ok(ports)
 }
 
-/// The Zenoh endpoint of a loopback port.
+/// The Zenoh endpoint of a loopback UDP port: QUIC, whose TLS with mutual
+/// certificates proves the run's processes' identities to each other.
 pub fn endpoint(port: u16) -> String {
-    format!("tcp/127.0.0.1:{port}")
+    format!("quic/127.0.0.1:{port}")
 }
 
-/// The arguments every node gets from the launcher: robot, instance 0, and its Zenoh
-/// endpoints on loopback.
-pub fn node_args(robot: &str, listen: u16, connect: &[u16]) -> Vec<String> {
-    let mut a = ["--robot", robot, "--instance", "0", "--listen"].map(str::to_owned).to_vec();
+/// The arguments every node gets from the launcher: robot, instance 0, the Zenoh
+/// config of its identity, and its Zenoh endpoints on loopback.
+pub fn node_args(robot: &str, zenoh_config: &Path, listen: u16, connect: &[u16]) -> Vec<String> {
+    let mut a = ["--robot", robot, "--instance", "0", "--zenoh-config"].map(str::to_owned).to_vec();
+    a.extend([zenoh_config.display().to_string(), "--listen".to_owned()]);
     a.push(endpoint(listen));
     for &p in connect {
         a.extend(["--connect".to_owned(), endpoint(p)]);
@@ -117,14 +119,25 @@ impl Proc {
         self.child.try_wait().ok().flatten()
     }
 
-    /// Asks it to stop (SIGTERM): nodes leave the wheels stopped and exit cleanly.
+    /// Asks it to stop (SIGTERM, then SIGCONT so a stopped node wakes to handle it):
+    /// nodes leave the wheels stopped and exit cleanly.
     pub fn terminate(&self) {
         if let Some(pid) = self.child.id() {
-            // SAFETY: kill(2) with a pid we own and a valid signal number.
+            // SAFETY: kill(2) with a pid we own and valid signal numbers.
             unsafe {
                 libc::kill(pid as libc::pid_t, libc::SIGTERM);
+                libc::kill(pid as libc::pid_t, libc::SIGCONT);
             }
         }
+    }
+
+    /// Whether it is stopped (SIGSTOP, a debugger): state `T` or `t` in /proc.
+    pub fn is_stopped(&self) -> bool {
+        let Some(pid) = self.child.id() else { return false };
+        let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+        // The state follows the parenthesised command name, which may hold spaces.
+        let state = stat.rsplit_once(") ").and_then(|(_, rest)| rest.chars().next());
+        matches!(state, Some('T' | 't'))
     }
 
     /// Waits for it to exit; kills it after `within`.

@@ -75,7 +75,7 @@ impl RunDir {
             let why = cut_short.unwrap_or_else(|| "nothing recorded".to_owned());
             return Err(NotTracked { outcome: Outcome::Incomplete, what: "the run".into(), reason: why }.into());
         }
-        let cut_short = cut_short.or_else(|| missing_steps(&rows, gaps, facts));
+        let cut_short = cut_short.or_else(|| rec.untrusted()).or_else(|| missing_steps(&rows, gaps, facts));
         write(&out.join("trace.csv"), trace::to_csv(&rows))?;
         let g = facts.plant.plant.geometry;
         let info = RunInfo {
@@ -88,6 +88,8 @@ impl RunDir {
             status: rec.status,
             loop_delay: rec.loop_delay.as_ref(),
             gaps,
+            plant_changes: rec.plant_changes.clone(),
+            foreign_reports: rec.foreign_reports,
             controller_binary: Some(facts.controller_binary.display().to_string()),
             safety: facts.safety,
             cut_short,

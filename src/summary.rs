@@ -1,7 +1,7 @@
 //! The figures of merit of a run, written as DIR/summary.json and printed, and read
 //! back by `rig report`.
 
-use crate::trace::{Gaps, Row};
+use crate::trace::{Gaps, PlantChange, Row};
 use crate::verdict::{self, Verdict};
 use params::scenario::Safety;
 use proto::{guard, ClockKind, LatencySummary, LoopDelay, Role, SimStatus};
@@ -172,6 +172,13 @@ pub struct Summary {
     pub rejected_commands: u64,
     pub malformed_messages: u64,
     pub recorder_gaps: Gaps,
+    /// States from another plant than the one before them (the controller started
+    /// afresh at each): such a run is never `tracked`.
+    #[serde(default)]
+    pub plant_changes: Vec<PlantChange>,
+    /// Status and loop-delay reports from another sender than the plant (not taken).
+    #[serde(default)]
+    pub foreign_reports: u64,
     /// The controller executable that ran (the same file for `rig sim` and `rig hil`).
     pub controller_binary: Option<String>,
 }
@@ -187,6 +194,8 @@ pub struct RunInfo<'a> {
     pub status: Option<SimStatus>,
     pub loop_delay: Option<&'a LoopDelay>,
     pub gaps: Gaps,
+    pub plant_changes: Vec<PlantChange>,
+    pub foreign_reports: u64,
     pub controller_binary: Option<String>,
     /// The bounds of the verdict.
     pub safety: Safety,
@@ -254,6 +263,8 @@ pub fn summarize(rows: &[Row], info: RunInfo<'_>) -> Summary {
         rejected_commands: status.map_or(0, |s| s.rejected_commands),
         malformed_messages: status.map_or(0, |s| s.malformed_messages),
         recorder_gaps: info.gaps,
+        plant_changes: info.plant_changes,
+        foreign_reports: info.foreign_reports,
         controller_binary: info.controller_binary,
     }
 }

@@ -2,7 +2,7 @@
 //! from the messages of a run, whichever transport carried them, the CSV writer, and
 //! the reader `rig report` uses.
 
-use proto::{AnyMessage, ControllerTelemetry, LoopDelay, Reference, RobotState, SimStatus};
+use proto::{AnyMessage, ControllerTelemetry, LoopDelay, Reference, RobotState, SenderId, SimStatus};
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 
@@ -86,6 +86,22 @@ pub struct Recorder {
     pub status: Option<SimStatus>,
     /// The plant side's loop delay, the latest report.
     pub loop_delay: Option<LoopDelay>,
+    /// The sender of the run's first state or status: the plant.
+    pub plant: Option<SenderId>,
+    /// States from another sender than the plant before them (a restarted plant or
+    /// bridge): the controller started afresh there.
+    pub plant_changes: Vec<PlantChange>,
+    /// Statuses and loop delays from anyone but the plant: not taken.
+    pub foreign_reports: u64,
+}
+
+/// A state from another sender than the plant of the states before it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct PlantChange {
+    /// The sequence number of the first state of the new sender.
+    pub at_seq: u64,
+    pub from: SenderId,
+    pub to: SenderId,
 }
 
 /// What the recorder could not match up.
@@ -99,11 +115,17 @@ pub struct Gaps {
 
 impl Recorder {
     /// Takes what the trace needs from a message of the run; other messages pass.
-    pub fn ingest(&mut self, m: &AnyMessage) {
+    /// Returns false for a status or loop delay that is not the plant's (ignored,
+    /// counted in [`Recorder::foreign_reports`]).
+    pub fn ingest(&mut self, m: &AnyMessage) -> bool {
         match m {
             AnyMessage::State(s) => self.state(*s),
             AnyMessage::Reference(r) => self.reference(*r),
             AnyMessage::ControllerTelemetry(t) => self.telemetry(*t),
+            AnyMessage::SimStatus(_) | AnyMessage::LoopDelay(_) if !self.from_plant(m.header().sender) => {
+                self.foreign_reports += 1;
+                return false;
+            }
             AnyMessage::SimStatus(s) => self.status = Some(*s),
             // The plant side's latest (each holds everything measured before it).
             AnyMessage::LoopDelay(d) if self.loop_delay.as_ref().is_none_or(|l| d.samples >= l.samples) => {
@@ -111,9 +133,39 @@ impl Recorder {
             }
             _ => {}
         }
+        true
+    }
+
+    /// Whether `sender` is the plant (the first sender of a state or status is).
+    fn from_plant(&mut self, sender: SenderId) -> bool {
+        *self.plant.get_or_insert(sender) == sender
+    }
+
+    /// Why the record cannot be trusted as one run of one plant, if it cannot.
+    pub fn untrusted(&self) -> Option<String> {
+        if let Some(c) = self.plant_changes.first() {
+            return Some(format!(
+                "the plant changed during the run ({:?} {} to {:?} {} at state {}; {} change(s)): the controller started afresh",
+                c.from.role,
+                c.from.instance,
+                c.to.role,
+                c.to.instance,
+                c.at_seq,
+                self.plant_changes.len()
+            ));
+        }
+        (self.foreign_reports > 0).then(|| {
+            format!("{} status or loop-delay reports came from another sender than the plant", self.foreign_reports)
+        })
     }
 
     pub fn state(&mut self, s: RobotState) {
+        let sender = s.header.sender;
+        if let Some(from) = self.plant.filter(|p| *p != sender) {
+            self.plant_changes.push(PlantChange { at_seq: s.header.seq, from, to: sender });
+            self.plant = Some(sender);
+        }
+        self.plant.get_or_insert(sender);
         self.states.entry(s.header.seq).or_insert(s);
     }
 
@@ -243,6 +295,42 @@ mod tests {
         assert_eq!(TraceTable::parse(&short), Err(TraceError::FieldCount { line: 2, found: 2, expected: 22 }));
         let bad = format!("{TRACE_HEADER}\n{}x\n", ["1,"; 21].concat());
         assert_eq!(TraceTable::parse(&bad), Err(TraceError::NotANumber { line: 2, value: "x".into() }));
+    }
+
+    #[test]
+    fn a_second_plant_or_a_status_of_another_sender_makes_the_record_untrusted() {
+        use proto::{ClockKind, Header, Role, SimPhase};
+        let plant = SenderId { role: Role::PlantSim, instance: 0 };
+        let other = SenderId { role: Role::PlantSim, instance: 7 };
+        let state = |seq, sender| {
+            AnyMessage::State(RobotState {
+                header: Header { seq, stamp_ns: seq, clock: ClockKind::Sim, sender },
+                pose: proto::Pose { x_m: 0.0, y_m: 0.0, theta_rad: 0.0 },
+                wheels: proto::WheelSpeeds::default(),
+            })
+        };
+        let status = |sender| {
+            AnyMessage::SimStatus(SimStatus {
+                header: Header { seq: 0, stamp_ns: 0, clock: ClockKind::Sim, sender },
+                phase: SimPhase::Finished,
+                steps_done: 2,
+                steps_total: 2,
+                late_commands: 0,
+                missing_commands: 0,
+                rejected_commands: 0,
+                malformed_messages: 0,
+                latency: proto::LatencySummary::default(),
+            })
+        };
+        let mut rec = Recorder::default();
+        assert!(rec.ingest(&state(0, plant)) && rec.ingest(&status(plant)));
+        assert_eq!(rec.untrusted(), None);
+        assert!(!rec.ingest(&status(other)), "a status of another sender is not taken");
+        assert_eq!(rec.foreign_reports, 1);
+        assert!(rec.untrusted().unwrap().contains("another sender than the plant"));
+        rec.ingest(&state(1, other));
+        assert_eq!(rec.plant_changes, [PlantChange { at_seq: 1, from: plant, to: other }]);
+        assert!(rec.untrusted().unwrap().contains("the plant changed during the run"), "{:?}", rec.untrusted());
     }
 
     #[test]

@@ -24,6 +24,8 @@ fn run(kind: ControllerKind) -> (Vec<Row>, Summary) {
             status: rec.status,
             loop_delay: rec.loop_delay.as_ref(),
             gaps,
+            plant_changes: rec.plant_changes.clone(),
+            foreign_reports: rec.foreign_reports,
             controller_binary: None,
             safety: params::scenario::Safety::DEFAULT,
             cut_short: None,

@@ -82,24 +82,29 @@ fn replay_reproduces_a_recorded_run_and_a_changed_gain_fails_at_its_first_step()
 fn rig_record_records_a_running_rig_from_outside_and_stops_cleanly_on_ctrl_c() {
     let dir = scratch("record");
     let scenario = scenario_with(&dir, &[("duration_s", "3.0")]);
-    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
-    let ep = format!("tcp/127.0.0.1:{port}");
-    let spawn = |name: &str, args: &[&str]| {
+    // A deployment's identities, as `rig certs` makes them.
+    let ids = dir.join("ids");
+    run_ok(rig().args(["certs", "--out"]).arg(&ids));
+    let config = |id: &str| ids.join(format!("{id}.json5")).display().to_string();
+    let port = std::net::UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let ep = format!("quic/127.0.0.1:{port}");
+    let spawn = |name: &str, id: &str, args: &[&str]| {
         Command::new(sibling_binary(name))
             .args(args)
             .arg("--scenario")
             .arg(&scenario)
-            .args(["--robot", "recorded"])
+            .args(["--robot", "recorded", "--zenoh-config", &config(id)])
             .stderr(std::process::Stdio::null())
             .spawn()
             .unwrap()
     };
-    // A rig running on its own: plant-sim in real time, and a controller connected to it.
-    let mut plant = spawn("plant-sim", &["--realtime", "--listen", &ep]);
-    let mut ctrl = spawn("controller", &["--kind", "conventional", "--listen", "tcp/127.0.0.1:0", "--connect", &ep]);
+    // A rig running on its own: plant-sim in real time, and a controller connected to
+    // it; the recorder is an observer.
+    let mut plant = spawn("plant-sim", "plant", &["--realtime", "--listen", &ep]);
+    let mut ctrl = spawn("controller", "controller", &["--kind", "conventional", "--connect", &ep]);
     let file = dir.join("outside.mcap");
     let rec = rig()
-        .args(["record", "--robot", "recorded", "--listen", "tcp/127.0.0.1:0", "--connect", &ep, "--out"])
+        .args(["record", "--robot", "recorded", "--zenoh-config", &config("observer"), "--connect", &ep, "--out"])
         .arg(&file)
         .stdout(std::process::Stdio::piped())
         .spawn()

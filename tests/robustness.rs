@@ -32,11 +32,15 @@ async fn plant_sim_counts_and_drops_bad_commands() {
         .spawn()
         .unwrap();
 
-    let session = rig_node::open_session(&ZenohArgs {
-        zenoh_config: None,
-        listen: vec!["tcp/127.0.0.1:0".into()],
-        connect: vec![format!("tcp/127.0.0.1:{port}")],
-    })
+    let session = rig_node::open_session(
+        &ZenohArgs {
+            zenoh_config: None,
+            listen: vec!["tcp/127.0.0.1:0".into()],
+            connect: vec![format!("tcp/127.0.0.1:{port}")],
+            insecure: true,
+        },
+        rig_node::Insecure::Refuse,
+    )
     .await
     .unwrap();
     let keys = Keys::new(robot).unwrap();

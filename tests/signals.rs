@@ -78,3 +78,46 @@ fn after_a_sigkill_of_rig_its_nodes_stop_by_themselves() {
     assert!(pids.len() >= 2, "plant-sim and the controller were running: {pids:?}");
     none_left_within_2_s("sig-kill", &pids);
 }
+
+#[test]
+fn a_stopped_controller_cuts_the_run_short_within_seconds_and_is_stopped_with_it() {
+    let robot = "sig-stop";
+    let dir = scratch("signal-stopped");
+    let out = dir.join("run");
+    // A 20 s real-time run: a hung node must be noticed long before its end.
+    let scenario = scenario_with(&dir, &[("duration_s", "20.0")]);
+    let child = rig()
+        .args(["sim", "--controller", "kanayama", "--realtime", "--robot", robot, "--scenario"])
+        .arg(&scenario)
+        .arg("--out")
+        .arg(&out)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let controller = loop {
+        let found = run_processes(robot)
+            .into_iter()
+            .find(|pid| std::fs::read_to_string(format!("/proc/{pid}/comm")).is_ok_and(|c| c.trim() == "controller"));
+        if let Some(pid) = found {
+            break pid;
+        }
+        assert!(Instant::now() < deadline, "the controller never started");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    std::thread::sleep(Duration::from_millis(1500));
+    let stopped_at = Instant::now();
+    // SAFETY: kill(2) on a process of our own run.
+    unsafe { libc::kill(controller as i32, libc::SIGSTOP) };
+    let output = child.wait_with_output().unwrap();
+    let took = stopped_at.elapsed();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(4), "{stderr}");
+    assert!(took < Duration::from_secs(12), "the hung controller was noticed only after {took:?}");
+    none_left_within_2_s(robot, &[controller]);
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let reason = s["verdict"]["reason"].as_str().unwrap();
+    assert!(reason.contains("no controller answer") && reason.contains("controller stopped"), "{reason}");
+}

@@ -57,6 +57,9 @@ pub struct LoopStats {
     pub stale: u64,
     pub non_finite_states: u64,
     pub sender_changes: u64,
+    /// States ignored because their sequence number jumped further ahead than the time
+    /// since the last state allows ([`max_seq_jump`]).
+    pub seq_jumps: u64,
     /// Horizons taken from the plant side's loop delay (`mode = "measured"`).
     pub horizon_updates: u64,
 }
@@ -68,7 +71,18 @@ struct Stream {
     first_stamp_ns: u64,
     first_seq: u64,
     last_t_ns: u64,
+    /// This node's clock when the last fresh state was handled.
+    last_now_ns: u64,
     last: Outputs,
+}
+
+/// States a plant publishing every `period_ns` can have published in `elapsed_ns`
+/// (this node's clock) after the last one, with a margin for a plant whose clock runs
+/// ahead or a burst after a stall: twice the periods, plus 16. A state whose sequence
+/// number is further ahead (a forged seq of 2⁶², which would make every real state
+/// after it look stale) is ignored.
+pub fn max_seq_jump(elapsed_ns: u64, period_ns: u64) -> u64 {
+    16 + 2 * (elapsed_ns / period_ns.max(1))
 }
 
 /// Sans-IO controller node.
@@ -82,6 +96,7 @@ pub struct ControlLoop {
     measured: Option<DelayPercentile>,
     initial: (Law, ReferenceGenerator, Option<Predictor>),
     max_step_ns: u64,
+    period_ns: u64,
     time_base: TimeBase,
     id: SenderId,
     seq: u64,
@@ -100,6 +115,7 @@ impl ControlLoop {
             predictor,
             measured: config.measured_percentile,
             max_step_ns: config.max_step_ns,
+            period_ns: config.timing.control_period_ns,
             time_base: TimeBase::Stamp,
             id,
             seq: 0,
@@ -122,7 +138,7 @@ impl ControlLoop {
     /// outputs when the state is not in simulated time.
     pub fn handle_state(&mut self, state: &RobotState, now_ns: u64) -> Handled {
         let h = state.header;
-        if let Some(done) = self.already_handled(&h) {
+        if let Some(done) = self.already_handled(&h, now_ns) {
             return done;
         }
         let first_stamp_ns = self.stream.map_or(h.stamp_ns, |s| s.first_stamp_ns);
@@ -169,17 +185,25 @@ impl ControlLoop {
             outputs.telemetry.t_s = t_ns as f64 / 1e9;
             outputs.telemetry.horizon_s = (t_act_ns - t_ns) as f64 / 1e9;
         }
-        let stream =
-            Stream { sender: h.sender, clock: h.clock, first_stamp_ns, first_seq, last_t_ns: t_ns, last: outputs };
+        let stream = Stream {
+            sender: h.sender,
+            clock: h.clock,
+            first_stamp_ns,
+            first_seq,
+            last_t_ns: t_ns,
+            last_now_ns: now_ns,
+            last: outputs,
+        };
         self.stream = Some(stream);
         self.stats.fresh += 1;
         Handled::Fresh(outputs)
     }
 
     /// A state of the current stream this loop already answered (a repeat, answered
-    /// again from cache) or that is older than the last one (stale); a state from
-    /// another source starts the loop afresh.
-    fn already_handled(&mut self, h: &Header) -> Option<Handled> {
+    /// again from cache), that is older than the last one (stale), or that jumps
+    /// further ahead than the time since the last one allows (ignored, as stale); a
+    /// state from another source starts the loop afresh.
+    fn already_handled(&mut self, h: &Header, now_ns: u64) -> Option<Handled> {
         if self.stream.is_some_and(|s| s.sender != h.sender || s.clock != h.clock) {
             // Another source took over (a restarted plant or bridge): start afresh.
             self.stats.sender_changes += 1;
@@ -192,6 +216,11 @@ impl ControlLoop {
         }
         if h.seq < s.last.command.state_seq {
             self.stats.stale += 1;
+            return Some(Handled::Stale);
+        }
+        let jump = h.seq - s.last.command.state_seq;
+        if jump > max_seq_jump(now_ns.saturating_sub(s.last_now_ns), self.period_ns) {
+            self.stats.seq_jumps += 1;
             return Some(Handled::Stale);
         }
         None
@@ -334,8 +363,29 @@ mod tests {
         assert_eq!(l.handle_state(&state(0, 0, ClockKind::Sim, -0.5), 0), Handled::Stale);
         assert_eq!(
             l.stats(),
-            LoopStats { fresh: 2, repeats: 1, stale: 1, non_finite_states: 0, sender_changes: 0, horizon_updates: 0 }
+            LoopStats { fresh: 2, repeats: 1, stale: 1, non_finite_states: 0, sender_changes: 0, ..Default::default() }
         );
+    }
+
+    #[test]
+    fn a_seq_jump_beyond_what_the_elapsed_time_allows_is_ignored_and_the_real_states_go_on() {
+        let mut l = ControlLoop::new(&config(), ME);
+        let ms = 1_000_000;
+        assert!(matches!(l.handle_state(&state(0, 0, ClockKind::Sim, 0.0), 0), Handled::Fresh(_)));
+        // 1 ms later (one period of config()): a forged seq of 2^62, and one just past the
+        // allowance of 16 + 2 · 1; then the real next state is answered.
+        assert_eq!(l.handle_state(&state(1 << 62, ms, ClockKind::Sim, 0.0), ms), Handled::Stale);
+        assert_eq!(l.handle_state(&state(19, ms, ClockKind::Sim, 0.0), ms), Handled::Stale);
+        assert_eq!(l.stats().seq_jumps, 2);
+        let Handled::Fresh(out) = l.handle_state(&state(1, ms, ClockKind::Sim, 0.0), ms) else { panic!() };
+        assert_eq!(out.command.state_seq, 1);
+        // After a second of silence, a jump of a thousand states is what a plant running
+        // on makes: answered.
+        let Handled::Fresh(out) = l.handle_state(&state(1001, 1001 * ms, ClockKind::Sim, 0.0), 1001 * ms) else {
+            panic!()
+        };
+        assert_eq!(out.command.state_seq, 1001);
+        assert_eq!(max_seq_jump(1000 * ms, ms), 2016);
     }
 
     #[test]

@@ -10,8 +10,9 @@
 
 pub mod can;
 pub mod config;
+pub mod security;
 
-use anyhow::{anyhow, Context};
+use anyhow::{anyhow, bail, Context};
 use proto::{decode, encode, keys::Keys, DecodeError, Message};
 use std::collections::HashSet;
 use std::marker::PhantomData;
@@ -47,6 +48,20 @@ pub struct ZenohArgs {
     /// Endpoint of a peer to connect to (replaces the file's list).
     #[arg(long, value_name = "ENDPOINT")]
     pub connect: Vec<String>,
+    /// Run with a Zenoh config that lacks QUIC with mutual certificates or access
+    /// control: anyone who reaches the network can then put on every key.
+    #[arg(long)]
+    pub insecure: bool,
+}
+
+/// What a process does with a Zenoh config that does not protect the rig's keys
+/// ([`security::insecurities`]) and no `--insecure`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Insecure {
+    /// Refuse to open the session: the process can move a wheel.
+    Refuse,
+    /// Open it with a warning.
+    Warn,
 }
 
 /// Builds the Zenoh configuration from the arguments.
@@ -71,17 +86,53 @@ pub fn zenoh_config(args: &ZenohArgs) -> anyhow::Result<zenoh::Config> {
     Ok(config)
 }
 
-/// Opens a Zenoh session as the arguments say.
-pub async fn open_session(args: &ZenohArgs) -> anyhow::Result<Session> {
+/// Opens a Zenoh session as the arguments say; a config that does not protect the
+/// rig's keys is refused or warned about, as `insecure` says, unless `--insecure`.
+pub async fn open_session(args: &ZenohArgs, insecure: Insecure) -> anyhow::Result<Session> {
     let config = zenoh_config(args)?;
+    let why = security::insecurities(&config);
+    if !why.is_empty() && !args.insecure {
+        let source =
+            args.zenoh_config.as_ref().map_or("the embedded Zenoh config".to_owned(), |p| p.display().to_string());
+        match insecure {
+            Insecure::Refuse => bail!(
+                "{source} is not secure ({}); use a config made by `rig certs`, or pass --insecure",
+                why.join("; ")
+            ),
+            Insecure::Warn => tracing::warn!(
+                config = %source,
+                "insecure Zenoh config ({}): anyone who reaches the network can put on every key",
+                why.join("; ")
+            ),
+        }
+    }
     zenoh::open(config)
         .await
         .map_err(|e| anyhow!("opening Zenoh session (listen {:?}, connect {:?}): {e}", args.listen, args.connect))
 }
 
+/// How long closing a session may take. Closing a QUIC link waits for the peer to
+/// acknowledge; a peer that already exited never does, and the session would wait for
+/// QUIC's idle timeout.
+pub const SESSION_CLOSE_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(1);
+
+/// Closes a session, giving up after [`SESSION_CLOSE_TIMEOUT`] (the process exits
+/// next; the kernel closes its sockets).
+pub async fn close_session(session: Session) -> anyhow::Result<()> {
+    match tokio::time::timeout(SESSION_CLOSE_TIMEOUT, session.close()).await {
+        Ok(r) => r.map_err(|e| anyhow!("closing session: {e}")),
+        Err(_) => {
+            tracing::debug!("closing the Zenoh session timed out (a peer already gone)");
+            Ok(())
+        }
+    }
+}
+
 /// Logs to stderr, filtered by RUST_LOG (default `info`, Zenoh's own at `warn`).
 pub fn init_tracing() {
-    init_tracing_with("info,zenoh=warn");
+    // The access control warns at every link on loopback that it matches no
+    // interfaces; the rig's subjects are certificates, not interfaces.
+    init_tracing_with("info,zenoh=warn,zenoh::net::routing::interceptor::access_control=error");
 }
 
 /// Logs to stderr, filtered by RUST_LOG, else by `default_filter`.

@@ -36,6 +36,12 @@ macro_rules! any_message {
                 }
             }
 
+            pub fn header_mut(&mut self) -> &mut Header {
+                match self {
+                    $(Self::$topic(m) => m.header_mut(),)*
+                }
+            }
+
             /// The message type's name ([`Message::NAME`]).
             pub fn name(&self) -> &'static str {
                 match self {

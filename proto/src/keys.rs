@@ -74,6 +74,61 @@ impl Topic {
     }
 }
 
+/// Who may put on the rig's keys. Each is one certificate (its common name is
+/// [`Identity::name`]) and one subject of the Zenoh access control, which denies
+/// everything it does not allow (ARCHITECTURE.md, "Trust").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Identity {
+    /// The controller process.
+    Controller,
+    /// What answers the controller: plant-sim or can-bridge.
+    Plant,
+    /// The `rig` launcher: supervisor and recorder of a run.
+    Rig,
+    /// A person's tool that may stop the robot (`rig estop`).
+    Operator,
+    /// A read-only tool (`rig record`, a viewer): subscribes, never puts.
+    Observer,
+}
+
+impl Identity {
+    pub const ALL: [Identity; 5] =
+        [Identity::Controller, Identity::Plant, Identity::Rig, Identity::Operator, Identity::Observer];
+
+    /// The certificate's common name and the access-control subject's id.
+    pub const fn name(self) -> &'static str {
+        match self {
+            Identity::Controller => "controller",
+            Identity::Plant => "plant",
+            Identity::Rig => "rig",
+            Identity::Operator => "operator",
+            Identity::Observer => "observer",
+        }
+    }
+
+    pub fn from_name(name: &str) -> Option<Identity> {
+        Self::ALL.into_iter().find(|i| i.name() == name)
+    }
+
+    /// May declare a node's liveliness token (`alive/<node>`): the processes of a run.
+    pub const fn declares_liveliness(self) -> bool {
+        matches!(self, Identity::Controller | Identity::Plant | Identity::Rig)
+    }
+}
+
+impl Topic {
+    /// The identities whose puts on this topic are accepted; every other put is
+    /// dropped by the receiving process.
+    pub const fn writers(self) -> &'static [Identity] {
+        match self {
+            Topic::State | Topic::SimStatus | Topic::DriveStatus | Topic::LoopDelay => &[Identity::Plant],
+            Topic::WheelCmd | Topic::Reference | Topic::ControllerTelemetry => &[Identity::Controller],
+            Topic::SimControl => &[Identity::Rig],
+            Topic::EStop => &[Identity::Operator, Identity::Rig],
+        }
+    }
+}
+
 impl std::fmt::Display for Topic {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(self.path())
@@ -148,6 +203,19 @@ impl Keys {
     pub fn all(&self) -> String {
         format!("{}/**", self.prefix)
     }
+    /// The key expression of `topic` for every robot and protocol version (an
+    /// access-control rule covers a fleet).
+    pub fn any_robot(topic: Topic) -> String {
+        format!("{ROOT}/*/*/{}", topic.path())
+    }
+    /// The liveliness tokens of every robot and protocol version.
+    pub fn any_alive() -> String {
+        format!("{ROOT}/*/*/{ALIVE}/*")
+    }
+    /// Every key of every robot.
+    pub fn everything() -> String {
+        format!("{ROOT}/**")
+    }
     /// Every key of this robot in *any* protocol version: subscribe to it to notice
     /// peers that speak another version (see [`version_of`]).
     pub fn all_versions(&self) -> String {
@@ -196,6 +264,20 @@ pub fn version_of(key: &str) -> Option<u32> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn only_the_plant_states_only_the_controller_commands_and_no_observer_puts() {
+        assert_eq!(Topic::State.writers(), [Identity::Plant]);
+        assert_eq!(Topic::WheelCmd.writers(), [Identity::Controller]);
+        assert_eq!(Topic::SimControl.writers(), [Identity::Rig]);
+        assert_eq!(Topic::EStop.writers(), [Identity::Operator, Identity::Rig]);
+        assert!(Topic::ALL.iter().all(|t| !t.writers().contains(&Identity::Observer)));
+        assert!(Topic::ALL.iter().all(|t| !t.writers().is_empty()), "a topic nobody may put on");
+        for i in Identity::ALL {
+            assert_eq!(Identity::from_name(i.name()), Some(i));
+        }
+        assert_eq!(Keys::any_robot(Topic::State), "rig/*/*/state");
+    }
 
     #[test]
     fn keys_carry_version_and_robot() {

@@ -50,6 +50,7 @@ pub trait Message: Serialize + DeserializeOwned {
     /// Human-readable name, used in errors and logs.
     const NAME: &'static str;
     fn header(&self) -> &Header;
+    fn header_mut(&mut self) -> &mut Header;
 }
 
 /// Encodes a message: protocol major version byte, then postcard.

@@ -315,6 +315,7 @@ macro_rules! impl_message {
         impl Message for $t {
             const NAME: &'static str = stringify!($t);
             fn header(&self) -> &Header { &self.header }
+            fn header_mut(&mut self) -> &mut Header { &mut self.header }
         }
     )*};
 }

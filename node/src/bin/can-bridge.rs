@@ -99,7 +99,7 @@ async fn main() -> anyhow::Result<()> {
     let left = Box::new(OdriveAxis::new(cfg.left.node_id, timing));
     let mut bridge = Bridge::new(cfg, right, left, id);
 
-    let session = open_session(&args.zenoh).await?;
+    let session = open_session(&args.zenoh, rig_node::Insecure::Refuse).await?;
     let _watch = rig_node::watch_foreign_versions(&session, &keys).await?;
     let mut inputs = Inputs {
         frames: spawn_readers(&sockets),
@@ -128,7 +128,7 @@ async fn main() -> anyhow::Result<()> {
     let out = bridge.stop_now();
     io.emit(&mut bridge, out).await?;
     log_counters(&bridge, inputs.commands.malformed());
-    session.close().await.map_err(|e| anyhow!("closing session: {e}"))?;
+    rig_node::close_session(session).await?;
     Ok(())
 }
 

@@ -75,7 +75,7 @@ async fn main() -> anyhow::Result<()> {
     }
     warm_up(&control);
 
-    let session = open_session(&args.zenoh).await?;
+    let session = open_session(&args.zenoh, rig_node::Insecure::Warn).await?;
     let _watch = rig_node::watch_foreign_versions(&session, &keys).await?;
     let states: Sub<RobotState> = Sub::declare(&session, keys.state()).await?;
     let delays: Sub<LoopDelay> = Sub::declare(&session, keys.loop_delay()).await?;
@@ -118,11 +118,13 @@ async fn main() -> anyhow::Result<()> {
         fresh = s.fresh,
         repeats = s.repeats,
         stale = s.stale,
+        seq_jumps = s.seq_jumps,
+        sender_changes = s.sender_changes,
         non_finite_states = s.non_finite_states,
         horizon_updates = s.horizon_updates,
         malformed = states.malformed(),
         "controller stopped"
     );
-    session.close().await.map_err(|e| anyhow::anyhow!("closing session: {e}"))?;
+    rig_node::close_session(session).await?;
     Ok(())
 }

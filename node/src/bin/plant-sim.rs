@@ -58,7 +58,7 @@ async fn main() -> anyhow::Result<()> {
     let keys = Keys::new(&args.robot).context("--robot")?;
     let id = SenderId { role: Role::PlantSim, instance: args.instance.unwrap_or_else(std::process::id) };
 
-    let session = open_session(&args.zenoh).await?;
+    let session = open_session(&args.zenoh, rig_node::Insecure::Warn).await?;
     let _watch = rig_node::watch_foreign_versions(&session, &keys).await?;
     let io = Io {
         states: Pub::declare(&session, keys.state()).await?,
@@ -89,7 +89,7 @@ async fn main() -> anyhow::Result<()> {
         run_lockstep(&args, &config, id, &io).await
     };
     // Let the last samples leave before the session goes.
-    session.close().await.map_err(|e| anyhow::anyhow!("closing session: {e}"))?;
+    rig_node::close_session(session).await?;
     result
 }
 

@@ -37,10 +37,10 @@ pub fn bin(name: &str) -> PathBuf {
     p
 }
 
-/// `N` distinct free TCP ports on loopback (all bound at once, then released).
+/// `N` distinct free UDP ports on loopback for QUIC endpoints (all bound at once,
+/// then released).
 pub fn free_ports<const N: usize>() -> [u16; N] {
-    let held: Vec<std::net::TcpListener> =
-        (0..N).map(|_| std::net::TcpListener::bind("127.0.0.1:0").unwrap()).collect();
+    let held: Vec<std::net::UdpSocket> = (0..N).map(|_| std::net::UdpSocket::bind("127.0.0.1:0").unwrap()).collect();
     std::array::from_fn(|i| held[i].local_addr().unwrap().port())
 }
 
@@ -81,4 +81,13 @@ impl Drop for Proc {
         let _ = self.child.kill();
         let _ = self.child.wait();
     }
+}
+
+/// A CA, certificates and Zenoh configs for every identity in DIR/identities, made
+/// by `rig certs` as a deployment would; returns the directory.
+pub fn identities(dir: &Path) -> PathBuf {
+    let ids = dir.join("identities");
+    let out = Command::new(bin("rig")).args(["certs", "--out"]).arg(&ids).output().expect("running rig certs");
+    assert!(out.status.success(), "rig certs failed: {}", String::from_utf8_lossy(&out.stderr));
+    ids
 }

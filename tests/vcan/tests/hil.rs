@@ -11,7 +11,7 @@ use socketcan::{CanFrame, EmbeddedFrame, Id};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
-use vcan_tests::{bin, free_ports, repo, Proc};
+use vcan_tests::{bin, free_ports, identities, repo, Proc};
 
 fn scratch(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("vcan-hil-{}-{name}", std::process::id()));
@@ -76,18 +76,21 @@ fn start_loop(dir: &Path, robot: &str, faults: &[&str]) -> Loop {
         vd.extend(["--fault".to_owned(), (*f).to_owned()]);
     }
     let drives = Proc::spawn(dir, "virtual-drive", &vd);
-    let ep = |p: u16| format!("tcp/127.0.0.1:{p}");
-    let common = |listen: u16| {
+    let ep = |p: u16| format!("quic/127.0.0.1:{p}");
+    let ids = identities(dir);
+    let common = |listen: u16, identity: &str| {
         vec![
             "--robot".to_owned(),
             robot.to_owned(),
             "--instance".to_owned(),
             "0".to_owned(),
+            "--zenoh-config".to_owned(),
+            ids.join(format!("{identity}.json5")).display().to_string(),
             "--listen".to_owned(),
             ep(listen),
         ]
     };
-    let mut c = common(cp);
+    let mut c = common(cp, "controller");
     c.extend(["--kind".into(), "kanayama".into(), "--scenario".into(), "deploy/scenarios/paper-hil.toml".into()]);
     let controller = Proc::spawn(dir, "controller", &c);
     // The bridge only once the controller listens, as `rig hil` starts them: a bridge
@@ -97,7 +100,7 @@ fn start_loop(dir: &Path, robot: &str, faults: &[&str]) -> Loop {
         assert!(t0.elapsed() < Duration::from_secs(60), "controller never ready:\n{}", controller.log_text());
         std::thread::sleep(Duration::from_millis(50));
     }
-    let mut b = common(bp);
+    let mut b = common(bp, "plant");
     b.extend([
         "--connect".into(),
         ep(cp),

@@ -1,0 +1,361 @@
+//! Who may put on the rig's keys, and the Zenoh security that proves it.
+//!
+//! Every process of the rig holds one certificate of an [`Identity`] (its common name
+//! is the identity's name), signed by the run's or the deployment's own CA. Links are
+//! QUIC (TLS 1.3) with mutual certificates, so a process without a certificate of that CA cannot
+//! connect at all. On top, every process enforces the same Zenoh access control on
+//! what arrives from each link: deny by default, and puts on a topic are accepted only
+//! from the identities of [`proto::Topic::writers`] (ARCHITECTURE.md, "Trust").
+//!
+//! [`IdentitySet`] makes a CA and one certificate per identity into a directory and
+//! writes one Zenoh config per identity beside them; [`insecurities`] says why a Zenoh
+//! config does not give that protection.
+
+use proto::keys::{Identity, Keys};
+use proto::Topic;
+use rcgen::{
+    BasicConstraints, CertificateParams, CertifiedIssuer, DnType, ExtendedKeyUsagePurpose, IsCa, KeyPair,
+    KeyUsagePurpose,
+};
+use serde_json::{json, Value};
+use std::io::Write;
+use std::os::unix::fs::{DirBuilderExt, OpenOptionsExt};
+use std::path::{Path, PathBuf};
+
+/// Why an identity set could not be made.
+#[derive(Debug, thiserror::Error)]
+pub enum SecurityError {
+    #[error("making a certificate: {0}")]
+    Cert(#[from] rcgen::Error),
+    #[error("{path}: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> SecurityError + '_ {
+    move |source| SecurityError::Io { path: path.to_owned(), source }
+}
+
+/// What the certificates of an [`IdentitySet`] are valid for.
+#[derive(Debug, Clone)]
+pub struct CertOptions {
+    /// Host names and IP addresses the processes are reached at (subject alternative
+    /// names; a connecting process checks the one it dialled).
+    pub hosts: Vec<String>,
+    /// Days from now until the certificates expire.
+    pub valid_days: u32,
+}
+
+impl CertOptions {
+    /// For processes on this host only: `localhost` and `127.0.0.1`.
+    pub fn loopback(valid_days: u32) -> Self {
+        Self { hosts: vec!["localhost".into(), "127.0.0.1".into()], valid_days }
+    }
+}
+
+/// A CA and one certificate and key per identity, in one directory: `ca.pem`,
+/// `<identity>.pem`, `<identity>.key` (mode 0600), and `<identity>.json5`, the Zenoh
+/// config of a process of that identity.
+pub struct IdentitySet {
+    dir: PathBuf,
+    /// Removed when dropped (the per-run set of `rig sim` and `rig hil`).
+    ephemeral: bool,
+}
+
+impl IdentitySet {
+    /// Makes the set into `dir`, which must not exist (it is created with mode 0700).
+    /// The configs name the files under `files_at` (where they will be installed;
+    /// `dir` itself if `None`), listen on `listen` and connect to `connect`.
+    pub fn create(
+        dir: &Path,
+        options: &CertOptions,
+        files_at: Option<&Path>,
+        listen: &[String],
+        connect: &[String],
+    ) -> Result<Self, SecurityError> {
+        std::fs::DirBuilder::new().mode(0o700).create(dir).map_err(io(dir))?;
+        let set = Self { dir: dir.to_owned(), ephemeral: false };
+        let ca = certificate_authority(options)?;
+        write_file(&set.ca_path(), ca.pem().as_bytes(), 0o644)?;
+        let files_at = files_at.unwrap_or(dir);
+        for id in Identity::ALL {
+            let (cert, key) = leaf(&ca, id, options)?;
+            write_file(&set.cert_path(id), cert.as_bytes(), 0o644)?;
+            write_file(&set.key_path(id), key.as_bytes(), 0o600)?;
+            let config = zenoh_config_text(files_at, id, listen, connect);
+            write_file(&set.config_path(id), config.as_bytes(), 0o644)?;
+        }
+        Ok(set)
+    }
+
+    /// A fresh set for one run on this host, in a new directory under the system's
+    /// temporary directory, removed when the set is dropped.
+    pub fn ephemeral() -> Result<Self, SecurityError> {
+        let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default().as_nanos();
+        let dir = std::env::temp_dir().join(format!("rig-identities-{}-{nanos}", std::process::id()));
+        let mut set = Self::create(&dir, &CertOptions::loopback(2), None, &[], &[])?;
+        set.ephemeral = true;
+        Ok(set)
+    }
+
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+    pub fn ca_path(&self) -> PathBuf {
+        self.dir.join("ca.pem")
+    }
+    pub fn cert_path(&self, id: Identity) -> PathBuf {
+        self.dir.join(format!("{}.pem", id.name()))
+    }
+    pub fn key_path(&self, id: Identity) -> PathBuf {
+        self.dir.join(format!("{}.key", id.name()))
+    }
+    /// The Zenoh config of a process of identity `id`.
+    pub fn config_path(&self, id: Identity) -> PathBuf {
+        self.dir.join(format!("{}.json5", id.name()))
+    }
+}
+
+impl Drop for IdentitySet {
+    fn drop(&mut self) {
+        if self.ephemeral {
+            let _ = std::fs::remove_dir_all(&self.dir);
+        }
+    }
+}
+
+fn write_file(path: &Path, bytes: &[u8], mode: u32) -> Result<(), SecurityError> {
+    let mut f = std::fs::OpenOptions::new().write(true).create_new(true).mode(mode).open(path).map_err(io(path))?;
+    f.write_all(bytes).map_err(io(path))
+}
+
+fn validity(params: &mut CertificateParams, options: &CertOptions) {
+    let now = time::OffsetDateTime::now_utc();
+    // A day back, so a host whose clock is a little behind accepts a fresh set.
+    params.not_before = now - time::Duration::days(1);
+    params.not_after = now + time::Duration::days(i64::from(options.valid_days));
+}
+
+fn certificate_authority(options: &CertOptions) -> Result<CertifiedIssuer<'static, KeyPair>, rcgen::Error> {
+    let mut p = CertificateParams::new(Vec::<String>::new())?;
+    p.distinguished_name.push(DnType::CommonName, "rig CA");
+    p.is_ca = IsCa::Ca(BasicConstraints::Constrained(0));
+    p.key_usages = vec![KeyUsagePurpose::KeyCertSign, KeyUsagePurpose::CrlSign, KeyUsagePurpose::DigitalSignature];
+    validity(&mut p, options);
+    CertifiedIssuer::self_signed(p, KeyPair::generate()?)
+}
+
+/// The certificate and key (PEM) of `id`, signed by `ca`; good for both ends of a
+/// link (every process listens and connects).
+fn leaf(
+    ca: &CertifiedIssuer<'_, KeyPair>,
+    id: Identity,
+    options: &CertOptions,
+) -> Result<(String, String), rcgen::Error> {
+    let mut p = CertificateParams::new(options.hosts.clone())?;
+    p.distinguished_name.push(DnType::CommonName, id.name());
+    p.is_ca = IsCa::ExplicitNoCa;
+    p.key_usages = vec![KeyUsagePurpose::DigitalSignature];
+    p.extended_key_usages = vec![ExtendedKeyUsagePurpose::ServerAuth, ExtendedKeyUsagePurpose::ClientAuth];
+    validity(&mut p, options);
+    let key = KeyPair::generate()?;
+    let cert = p.signed_by(&key, ca)?;
+    Ok((cert.pem(), key.serialize_pem()))
+}
+
+/// The Zenoh access control every process of the rig enforces: deny by default; every
+/// identity may subscribe and is delivered samples; puts are accepted from the
+/// writers of each topic only ([`proto::Topic::writers`]), liveliness tokens from the
+/// run's processes only.
+pub fn access_control() -> Value {
+    let all: Vec<&str> = Identity::ALL.iter().map(|i| i.name()).collect();
+    let mut rules = vec![
+        json!({
+            "id": "subscribe",
+            "messages": ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"],
+            "flows": ["ingress", "egress"],
+            "permission": "allow",
+            "key_exprs": [Keys::everything()],
+        }),
+        json!({
+            "id": "deliver",
+            "messages": ["put", "liveliness_token"],
+            "flows": ["egress"],
+            "permission": "allow",
+            "key_exprs": [Keys::everything()],
+        }),
+    ];
+    let mut policies = vec![json!({ "id": "everyone", "rules": ["subscribe", "deliver"], "subjects": all })];
+    for id in Identity::ALL {
+        let mut own = Vec::new();
+        let topics: Vec<String> =
+            Topic::ALL.into_iter().filter(|t| t.writers().contains(&id)).map(Keys::any_robot).collect();
+        if !topics.is_empty() {
+            let rule = format!("{}-puts", id.name());
+            rules.push(ingress_allow(&rule, "put", topics));
+            own.push(rule);
+        }
+        if id.declares_liveliness() {
+            let rule = format!("{}-liveliness", id.name());
+            rules.push(ingress_allow(&rule, "liveliness_token", vec![Keys::any_alive()]));
+            own.push(rule);
+        }
+        if !own.is_empty() {
+            policies.push(json!({ "id": id.name(), "rules": own, "subjects": [id.name()] }));
+        }
+    }
+    let subjects: Vec<Value> = all.iter().map(|n| json!({ "id": n, "cert_common_names": [n] })).collect();
+    json!({
+        "enabled": true,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": subjects,
+        "policies": policies,
+    })
+}
+
+fn ingress_allow(id: &str, message: &str, key_exprs: Vec<String>) -> Value {
+    json!({ "id": id, "messages": [message], "flows": ["ingress"], "permission": "allow", "key_exprs": key_exprs })
+}
+
+/// The Zenoh config (JSON5) of a process of identity `id` whose certificate files are
+/// in `files_at`: the embedded default's settings, QUIC with mutual certificates on
+/// every link, and [`access_control`].
+pub fn zenoh_config_text(files_at: &Path, id: Identity, listen: &[String], connect: &[String]) -> String {
+    let file = |name: String| files_at.join(name).display().to_string();
+    let listen = if listen.is_empty() { vec!["quic/127.0.0.1:0".to_owned()] } else { listen.to_vec() };
+    let config = json!({
+        "mode": "peer",
+        "listen": { "endpoints": listen },
+        "connect": { "endpoints": connect },
+        "scouting": { "multicast": { "enabled": false }, "gossip": { "enabled": true } },
+        "transport": {
+            "unicast": { "lowlatency": false, "qos": { "enabled": true } },
+            "link": { "tls": {
+                "root_ca_certificate": file("ca.pem".into()),
+                "listen_certificate": file(format!("{}.pem", id.name())),
+                "listen_private_key": file(format!("{}.key", id.name())),
+                "connect_certificate": file(format!("{}.pem", id.name())),
+                "connect_private_key": file(format!("{}.key", id.name())),
+                "enable_mtls": true,
+                "verify_name_on_connect": true,
+            } },
+        },
+        "access_control": access_control(),
+    });
+    let body = serde_json::to_string_pretty(&config).expect("a JSON value serialises");
+    format!(
+        "// Zenoh config of a rig process of identity `{}` (made by `rig certs`).\n\
+         // Every link is QUIC (TLS 1.3) with mutual certificates of one CA (ca.pem); the\n\
+         // access control drops every put not from the topic's writers (README, \"Security\").\n\
+         // Endpoints must be quic/...; --listen and --connect replace the lists below.\n{body}\n",
+        id.name()
+    )
+}
+
+/// The Zenoh link protocols the rig accepts as secure: QUIC, whose TLS 1.3 with
+/// mutual certificates proves each peer's identity. Not Zenoh's TLS-over-TCP link:
+/// in zenoh 1.10 it reads and writes one rustls connection from two tasks at once
+/// (zenoh issue #2557), which corrupted memory within a second of a lockstep run;
+/// QUIC's send and receive streams are separate objects. That link is not built.
+pub const SECURE_PROTOCOLS: [&str; 1] = ["quic/"];
+
+/// Why `config` does not protect the rig's keys: access control off or not deny by
+/// default, TLS without mutual certificates, or an endpoint that is not TLS. Empty
+/// when it does.
+pub fn insecurities(config: &zenoh::Config) -> Vec<String> {
+    let get = |key: &str| config.get_json(key).ok().and_then(|s| serde_json::from_str::<Value>(&s).ok());
+    let mut why = Vec::new();
+    if get("access_control/enabled") != Some(Value::Bool(true)) {
+        why.push("access control is not enabled".to_owned());
+    }
+    if get("access_control/default_permission").as_ref().and_then(Value::as_str) != Some("deny") {
+        why.push("access control does not deny by default".to_owned());
+    }
+    if get("transport/link/tls/enable_mtls") != Some(Value::Bool(true)) {
+        why.push("mutual certificates are not required (transport/link/tls/enable_mtls)".to_owned());
+    }
+    for list in ["listen/endpoints", "connect/endpoints"] {
+        for ep in endpoints(get(list)) {
+            if !SECURE_PROTOCOLS.iter().any(|p| ep.starts_with(p)) {
+                why.push(format!("{list} has {ep}, which is not QUIC"));
+            }
+        }
+    }
+    why
+}
+
+/// The endpoints of a `listen/endpoints` or `connect/endpoints` value: a list, or a
+/// list per mode.
+fn endpoints(value: Option<Value>) -> Vec<String> {
+    match value {
+        Some(Value::Array(a)) => a.into_iter().filter_map(|v| v.as_str().map(str::to_owned)).collect(),
+        Some(Value::Object(m)) => m.into_values().flat_map(|v| endpoints(Some(v))).collect(),
+        _ => Vec::new(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(text: &str) -> zenoh::Config {
+        zenoh::Config::from_json5(text).unwrap_or_else(|e| panic!("{e}\n{text}"))
+    }
+
+    #[test]
+    fn a_made_config_is_secure_and_the_default_is_not() {
+        let text = zenoh_config_text(Path::new("/etc/rig/certs"), Identity::Controller, &[], &[]);
+        assert_eq!(insecurities(&parse(&text)), Vec::<String>::new());
+        assert!(text.contains("/etc/rig/certs/controller.key"), "{text}");
+        let why = insecurities(&parse(crate::DEFAULT_ZENOH_CONFIG));
+        assert!(why.iter().any(|w| w.contains("access control is not enabled")), "{why:?}");
+        assert!(why.iter().any(|w| w.contains("tcp/127.0.0.1:0")), "{why:?}");
+        let tcp = zenoh_config_text(Path::new("/c"), Identity::Plant, &["tcp/127.0.0.1:7447".into()], &[]);
+        assert_eq!(insecurities(&parse(&tcp)), ["listen/endpoints has tcp/127.0.0.1:7447, which is not QUIC"]);
+    }
+
+    #[test]
+    fn the_rules_let_each_topic_be_put_by_its_writers_only() {
+        let acl = access_control();
+        let policies = acl["policies"].as_array().unwrap();
+        let rules = acl["rules"].as_array().unwrap();
+        let allowed = |who: &str, key: &str, message: &str| {
+            policies.iter().filter(|p| p["subjects"].as_array().unwrap().iter().any(|s| s == who)).any(|p| {
+                p["rules"].as_array().unwrap().iter().any(|r| {
+                    let rule = rules.iter().find(|x| &x["id"] == r).expect("a policy names a defined rule");
+                    rule["flows"].as_array().unwrap().iter().any(|f| f == "ingress")
+                        && rule["messages"].as_array().unwrap().iter().any(|m| m == message)
+                        && rule["key_exprs"].as_array().unwrap().iter().any(|k| k.as_str() == Some(key))
+                })
+            })
+        };
+        for t in Topic::ALL {
+            for id in Identity::ALL {
+                let key = Keys::any_robot(t);
+                assert_eq!(allowed(id.name(), &key, "put"), t.writers().contains(&id), "{} put {t}", id.name());
+            }
+        }
+        assert!(!allowed("observer", &Keys::any_alive(), "liveliness_token"));
+        assert!(allowed("plant", &Keys::any_alive(), "liveliness_token"));
+        assert_eq!(acl["default_permission"], "deny");
+    }
+
+    #[test]
+    fn a_set_has_a_private_key_per_identity_and_goes_away_when_ephemeral() {
+        let set = IdentitySet::ephemeral().unwrap();
+        let dir = set.dir().to_owned();
+        use std::os::unix::fs::PermissionsExt;
+        assert_eq!(std::fs::metadata(&dir).unwrap().permissions().mode() & 0o777, 0o700);
+        for id in Identity::ALL {
+            let key = std::fs::metadata(set.key_path(id)).unwrap();
+            assert_eq!(key.permissions().mode() & 0o777, 0o600, "{}", id.name());
+            let cert = std::fs::read_to_string(set.cert_path(id)).unwrap();
+            assert!(cert.starts_with("-----BEGIN CERTIFICATE-----"), "{cert}");
+            let config = std::fs::read_to_string(set.config_path(id)).unwrap();
+            assert!(insecurities(&parse(&config)).is_empty());
+        }
+        assert!(IdentitySet::create(&dir, &CertOptions::loopback(1), None, &[], &[]).is_err(), "an existing dir");
+        drop(set);
+        assert!(!dir.exists());
+    }
+}
