@@ -43,6 +43,18 @@ pub enum Cmd {
     /// observer) and a Zenoh config per identity (QUIC with mutual certificates and the
     /// rig's access control) into DIR, for a deployment on a robot and bench PCs.
     Certs(CertsArgs),
+    /// Rewrite a recording whose writer was killed (no summary section, a half-written
+    /// last chunk) as a complete MCAP file: every message up to the last whole chunk.
+    /// The file is rewritten in place, the cut original kept as FILE.cut.
+    Recover(RecoverArgs),
+}
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct RecoverArgs {
+    pub file: PathBuf,
+    /// Write the recovered file here instead (FILE is left as it is).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
 }
 
 #[derive(Debug, Clone, clap::Args)]

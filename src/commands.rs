@@ -2,7 +2,8 @@
 //! dispatches).
 
 use crate::cli::{
-    CertsArgs, CompareArgs, EstopArgs, HilArgs, RecordArgs, ReplayArgs, ReportArgs, RunArgs, SimArgs, SweepDelayArgs,
+    CertsArgs, CompareArgs, EstopArgs, HilArgs, RecordArgs, RecoverArgs, ReplayArgs, ReportArgs, RunArgs, SimArgs,
+    SweepDelayArgs,
 };
 use crate::launch::{self, CanSide, Launch, PlantSide, Recorded};
 use crate::progress::Progress;
@@ -206,6 +207,28 @@ pub fn certs(a: CertsArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+pub fn recover(a: RecoverArgs) -> anyhow::Result<()> {
+    let (out, keep) = match &a.out {
+        Some(out) => (out.clone(), None),
+        None => (a.file.with_extension("mcap.recovering"), Some(a.file.with_extension("mcap.cut"))),
+    };
+    let r = crate::record::recover(&a.file, &out)?;
+    if let Some(cut) = keep {
+        std::fs::rename(&a.file, &cut).with_context(|| format!("keeping {} as {}", a.file.display(), cut.display()))?;
+        std::fs::rename(&out, &a.file).with_context(|| format!("writing {}", a.file.display()))?;
+        println!("kept the original as {}", cut.display());
+    }
+    let end = if r.was_cut { "cut inside a record" } else { "complete" };
+    let target = a.out.as_ref().unwrap_or(&a.file);
+    println!(
+        "recovered {} messages and {} metadata records into {} (the original was {end})",
+        r.messages,
+        r.metadata,
+        target.display()
+    );
+    Ok(())
+}
+
 pub async fn estop(a: EstopArgs) -> anyhow::Result<()> {
     let keys = Keys::new(&a.robot)?;
     let session = rig_node::open_session(&a.zenoh, rig_node::Insecure::Warn).await?;
@@ -244,8 +267,8 @@ pub async fn record(a: RecordArgs) -> anyhow::Result<()> {
         sink.write(sample)?;
     }
     rejected.report();
-    let n = sink.finish()?;
-    println!("wrote {n} messages to {}", a.out.display());
+    let r = sink.finish()?;
+    println!("wrote {} messages to {} ({} not recorded)", r.messages, a.out.display(), r.dropped);
     rig_node::close_session(session).await
 }
 

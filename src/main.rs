@@ -58,5 +58,6 @@ async fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
         Cmd::Compare(a) => commands::compare(a).await,
         Cmd::SweepDelay(a) => commands::sweep_delay(a),
         Cmd::Certs(a) => commands::certs(a),
+        Cmd::Recover(a) => commands::recover(a),
     }
 }

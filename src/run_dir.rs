@@ -56,7 +56,7 @@ impl RunDir {
         let mut all = vec![("clock", facts.clock.to_owned()), ("transport", facts.transport.to_owned())];
         all.extend(extra.iter().cloned());
         let meta = run_metadata(facts.scenario, facts.kind.name(), &all)?;
-        let sink = McapSink::create_deferred(&out.join("run.mcap"), meta)?;
+        let sink = McapSink::create(&out.join("run.mcap"), meta)?;
         Ok(Self { out: out.to_owned(), sink, started })
     }
 
@@ -68,7 +68,7 @@ impl RunDir {
     /// says what ended the run early, if anything.
     pub fn finish(self, rec: &Recorder, facts: &RunFacts<'_>, cut_short: Option<String>) -> anyhow::Result<Summary> {
         let Self { out, sink, started } = self;
-        sink.finish()?;
+        let recorded = sink.finish()?;
         let wall_time_s = started.elapsed().as_secs_f64();
         let (rows, gaps) = rec.rows();
         if rows.is_empty() {
@@ -90,6 +90,7 @@ impl RunDir {
             gaps,
             plant_changes: rec.plant_changes.clone(),
             foreign_reports: rec.foreign_reports,
+            recording_dropped: recorded.dropped,
             controller_binary: Some(facts.controller_binary.display().to_string()),
             safety: facts.safety,
             cut_short,

@@ -11,6 +11,9 @@ pub struct Sample {
     pub key: String,
     pub payload: Vec<u8>,
     pub decoded: Decoded,
+    /// When the recorder received it (CLOCK_MONOTONIC); 0 for a message made in
+    /// process.
+    pub received_ns: u64,
 }
 
 /// What a sample's payload turned out to be.
@@ -33,14 +36,14 @@ impl Sample {
                 Err(e) => Decoded::Malformed(e),
             },
         };
-        Self { key: key.to_owned(), payload, decoded }
+        Self { key: key.to_owned(), payload, decoded, received_ns: rig_node::monotonic_ns() }
     }
 
     /// A message made in this process, on `keys`' key for its topic; encoded once, for
     /// the recording's raw channel.
     pub fn from_message(keys: &Keys, msg: impl Into<AnyMessage>) -> Self {
         let msg = msg.into();
-        Self { key: keys.key(msg.topic()), payload: msg.encode(), decoded: Decoded::Message(msg) }
+        Self { key: keys.key(msg.topic()), payload: msg.encode(), decoded: Decoded::Message(msg), received_ns: 0 }
     }
 
     pub fn message(&self) -> Option<&AnyMessage> {

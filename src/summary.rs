@@ -179,6 +179,9 @@ pub struct Summary {
     /// Status and loop-delay reports from another sender than the plant (not taken).
     #[serde(default)]
     pub foreign_reports: u64,
+    /// Samples left out of run.mcap: oversized payloads, junk past the per-key cap.
+    #[serde(default)]
+    pub recording_dropped: u64,
     /// The controller executable that ran (the same file for `rig sim` and `rig hil`).
     pub controller_binary: Option<String>,
 }
@@ -196,6 +199,7 @@ pub struct RunInfo<'a> {
     pub gaps: Gaps,
     pub plant_changes: Vec<PlantChange>,
     pub foreign_reports: u64,
+    pub recording_dropped: u64,
     pub controller_binary: Option<String>,
     /// The bounds of the verdict.
     pub safety: Safety,
@@ -265,6 +269,7 @@ pub fn summarize(rows: &[Row], info: RunInfo<'_>) -> Summary {
         recorder_gaps: info.gaps,
         plant_changes: info.plant_changes,
         foreign_reports: info.foreign_reports,
+        recording_dropped: info.recording_dropped,
         controller_binary: info.controller_binary,
     }
 }

@@ -122,7 +122,7 @@ impl Recorder {
             AnyMessage::State(s) => self.state(*s),
             AnyMessage::Reference(r) => self.reference(*r),
             AnyMessage::ControllerTelemetry(t) => self.telemetry(*t),
-            AnyMessage::SimStatus(_) | AnyMessage::LoopDelay(_) if !self.from_plant(m.header().sender) => {
+            AnyMessage::SimStatus(_) | AnyMessage::LoopDelay(_) if !self.is_plant(m.header().sender) => {
                 self.foreign_reports += 1;
                 return false;
             }
@@ -137,7 +137,7 @@ impl Recorder {
     }
 
     /// Whether `sender` is the plant (the first sender of a state or status is).
-    fn from_plant(&mut self, sender: SenderId) -> bool {
+    fn is_plant(&mut self, sender: SenderId) -> bool {
         *self.plant.get_or_insert(sender) == sender
     }
 

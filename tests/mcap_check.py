@@ -29,7 +29,9 @@ def main(path):
                 assert doc.get("type") == "object", f"{ch.topic}: schema is not an object schema"
                 json_topics.add(ch.topic)
         parsed = 0
+        last_log_time = 0
         for schema, channel, message in reader.iter_messages():
+            last_log_time = max(last_log_time, message.log_time)
             if channel.message_encoding == "json":
                 obj = json.loads(message.data)
                 assert isinstance(obj, dict), f"{channel.topic}: not a JSON object"
@@ -37,6 +39,7 @@ def main(path):
         metadata = [m.name for m in reader.iter_metadata()]
     assert parsed > 0, "no JSON message"
     print(f"{len(json_topics)} JSON channels, {parsed} JSON messages parsed, metadata {metadata}")
+    print(f"last log_time {last_log_time}")
 
 
 if __name__ == "__main__":

@@ -26,6 +26,7 @@ fn run(kind: ControllerKind) -> (Vec<Row>, Summary) {
             gaps,
             plant_changes: rec.plant_changes.clone(),
             foreign_reports: rec.foreign_reports,
+            recording_dropped: 0,
             controller_binary: None,
             safety: params::scenario::Safety::DEFAULT,
             cut_short: None,

@@ -4,30 +4,7 @@
 mod common;
 
 use common::*;
-use std::path::{Path, PathBuf};
 use std::process::Command;
-
-/// A Python with the `mcap` package: a venv under the target dir, made on first use
-/// (once, however many tests ask at the same time).
-fn python_with_mcap() -> PathBuf {
-    static PYTHON: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
-    PYTHON.get_or_init(make_venv).clone()
-}
-
-fn make_venv() -> PathBuf {
-    let venv = Path::new(env!("CARGO_TARGET_TMPDIR")).join("py-mcap");
-    let python = venv.join("bin/python");
-    let ok = |p: &Path| Command::new(p).args(["-c", "import mcap"]).status().is_ok_and(|s| s.success());
-    if !ok(&python) {
-        let made = Command::new("python3").args(["-m", "venv"]).arg(&venv).status().expect("python3 runs");
-        assert!(made.success(), "python3 -m venv failed");
-        let pip =
-            Command::new(venv.join("bin/pip")).args(["install", "--quiet", "mcap==1.6.0"]).status().expect("pip runs");
-        assert!(pip.success(), "pip install mcap failed");
-    }
-    assert!(ok(&python), "the venv has no mcap package");
-    python
-}
 
 #[test]
 fn python_mcap_reads_every_channel_and_message_of_a_run() {

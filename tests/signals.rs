@@ -68,15 +68,35 @@ fn sigint_and_sigterm_stop_the_nodes_write_an_incomplete_run_and_exit_128_plus_t
             serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
         assert_eq!(s["verdict"]["outcome"], "incomplete", "{:#}", s["verdict"]);
         assert!(s["verdict"]["reason"].as_str().unwrap().contains("signal"), "{:#}", s["verdict"]);
-        assert!(dir.join("run.mcap").is_file());
+        // The recorder finished the file: it reads, up to the signal.
+        let check = std::process::Command::new(python_with_mcap())
+            .arg(repo().join("tests/mcap_check.py"))
+            .arg(dir.join("run.mcap"))
+            .output()
+            .unwrap();
+        assert!(check.status.success(), "{}", String::from_utf8_lossy(&check.stderr));
     }
 }
 
 #[test]
-fn after_a_sigkill_of_rig_its_nodes_stop_by_themselves() {
-    let (_, _, pids) = interrupted("sig-kill", libc::SIGKILL);
+fn after_a_sigkill_of_rig_its_nodes_stop_and_its_recording_recovers_to_within_a_second() {
+    let (_, dir, pids) = interrupted("sig-kill", libc::SIGKILL);
+    let killed_ns = rig_node::monotonic_ns();
     assert!(pids.len() >= 2, "plant-sim and the controller were running: {pids:?}");
     none_left_within_2_s("sig-kill", &pids);
+    let file = dir.join("run.mcap");
+    let said = run_ok(rig().arg("recover").arg(&file));
+    assert!(said.contains("cut inside a record") || said.contains("complete"), "{said}");
+    assert!(dir.join("run.mcap.cut").is_file(), "{said}");
+    let check =
+        std::process::Command::new(python_with_mcap()).arg(repo().join("tests/mcap_check.py")).arg(&file).output();
+    let check = check.unwrap();
+    let text = String::from_utf8_lossy(&check.stdout);
+    assert!(check.status.success(), "{text}{}", String::from_utf8_lossy(&check.stderr));
+    let last: u64 = text.lines().find_map(|l| l.strip_prefix("last log_time ")).unwrap().parse().unwrap();
+    // Log times are the recorder's receive times on this host's monotonic clock.
+    let lost_s = killed_ns.saturating_sub(last) as f64 / 1e9;
+    assert!(lost_s < 1.0, "the recording ends {lost_s:.3} s before the kill");
 }
 
 #[test]

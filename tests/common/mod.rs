@@ -76,3 +76,26 @@ pub fn column(trace: &str, name: &str) -> Vec<f64> {
     let i = header.iter().position(|h| *h == name).unwrap_or_else(|| panic!("no column {name}"));
     lines.map(|l| l.split(',').nth(i).unwrap().parse().unwrap()).collect()
 }
+
+/// A Python with the `mcap` package (a reader the rig did not write): a venv under
+/// the target dir, made on first use (once, however many tests ask at the same time).
+pub fn python_with_mcap() -> PathBuf {
+    static PYTHON: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    PYTHON.get_or_init(make_venv).clone()
+}
+
+fn make_venv() -> PathBuf {
+    // One venv per test binary: two binaries making one at once would collide.
+    let venv = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("py-mcap-{}", env!("CARGO_CRATE_NAME")));
+    let python = venv.join("bin/python");
+    let ok = |p: &Path| Command::new(p).args(["-c", "import mcap"]).status().is_ok_and(|s| s.success());
+    if !ok(&python) {
+        let made = Command::new("python3").args(["-m", "venv"]).arg(&venv).status().expect("python3 runs");
+        assert!(made.success(), "python3 -m venv failed");
+        let pip =
+            Command::new(venv.join("bin/pip")).args(["install", "--quiet", "mcap==1.6.0"]).status().expect("pip runs");
+        assert!(pip.success(), "pip install mcap failed");
+    }
+    assert!(ok(&python), "the venv has no mcap package");
+    python
+}
