@@ -87,8 +87,8 @@ pub struct NodeArgs {
     /// virtual-drive; default: next to rig).
     #[arg(long)]
     pub bin_dir: Option<PathBuf>,
-    /// Give up when a run takes longer than this.
-    #[arg(long, default_value_t = 600.0)]
+    /// Give up when a run takes longer than this (seconds, 1 to 10^6).
+    #[arg(long, default_value_t = 600.0, value_parser = rig_node::number_in(1.0, 1e6))]
     pub timeout_s: f64,
 }
 
@@ -199,11 +199,11 @@ pub struct SweepDelayArgs {
     pub scenario: PathBuf,
     #[arg(long, default_value = "fuzzy", value_parser = rig_node::controller_kind_parser())]
     pub controller: ControllerKind,
-    /// Control rates.
-    #[arg(long, value_delimiter = ',', default_value = "100,1000")]
+    /// Control rates (1 to 100000 Hz).
+    #[arg(long, value_delimiter = ',', default_value = "100,1000", value_parser = rig_node::number_in(1.0, 1e5))]
     pub rates_hz: Vec<f64>,
-    /// Actuation delays.
-    #[arg(long, value_delimiter = ',', default_value = "0,10,20,30,40,50,60,70,80,90,100")]
+    /// Actuation delays (0 to 10000 ms).
+    #[arg(long, value_delimiter = ',', default_value = "0,10,20,30,40,50,60,70,80,90,100", value_parser = rig_node::number_in(0.0, 1e4))]
     pub delays_ms: Vec<f64>,
     #[arg(long, default_value = "runs/delay-sweep")]
     pub out: PathBuf,

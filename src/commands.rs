@@ -16,14 +16,16 @@ use crate::{procs, replay, report};
 use anyhow::{anyhow, bail, Context};
 use can_bridge::config::BridgeConfig;
 use proto::keys::Keys;
-use proto::{ClockKind, ControllerKind, EStop, Header, Role, SenderId};
+use proto::{ClockKind, ControllerKind, DriveStatus, EStop, Header, Role, SenderId};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 /// `rig estop` repeats its message this many times, this far apart: peers may still
 /// be discovering its session.
-const ESTOP_REPEATS: u64 = 10;
+/// `rig estop` repeats its request this often until a plant side confirms it in its
+/// drive status, for at most [`ESTOP_CONFIRM_TIMEOUT`].
 const ESTOP_REPEAT_PERIOD: Duration = Duration::from_millis(100);
+const ESTOP_CONFIRM_TIMEOUT: Duration = Duration::from_secs(1);
 /// Samples `rig record` buffers between the session and the file.
 const RECORD_QUEUE_SAMPLES: usize = 1 << 20;
 
@@ -233,14 +235,38 @@ pub async fn estop(a: EstopArgs) -> anyhow::Result<()> {
     let keys = Keys::new(&a.robot)?;
     let session = rig_node::open_session(&a.zenoh, rig_node::Insecure::Warn).await?;
     let estop: rig_node::Pub<EStop> = rig_node::Pub::declare(&session, keys.estop()).await?;
-    for seq in 0..ESTOP_REPEATS {
+    let status: rig_node::Sub<DriveStatus> = rig_node::Sub::declare(&session, keys.drive_status()).await?;
+    let what = if a.release { "released" } else { "engaged" };
+    let deadline = tokio::time::Instant::now() + ESTOP_CONFIRM_TIMEOUT;
+    let mut confirmed: Vec<SenderId> = Vec::new();
+    let mut seq = 0;
+    // Until one confirms, and a repeat period more for the others.
+    while tokio::time::Instant::now() < deadline {
         let sender = SenderId { role: Role::Tool, instance: std::process::id() };
         let header = Header { seq, stamp_ns: rig_node::monotonic_ns(), clock: ClockKind::Monotonic, sender };
         estop.put(&EStop { header, engaged: !a.release }).await?;
-        tokio::time::sleep(ESTOP_REPEAT_PERIOD).await;
+        seq += 1;
+        let until = (tokio::time::Instant::now() + ESTOP_REPEAT_PERIOD).min(deadline);
+        while let Ok(Some(d)) = tokio::time::timeout_at(until, status.recv()).await {
+            if d.estop_engaged != a.release && !confirmed.contains(&d.header.sender) {
+                confirmed.push(d.header.sender);
+            }
+        }
+        if !confirmed.is_empty() {
+            break;
+        }
     }
-    println!("e-stop {} on {}", if a.release { "released" } else { "engaged" }, keys.estop());
-    rig_node::close_session(session).await
+    rig_node::close_session(session).await?;
+    if confirmed.is_empty() {
+        bail!(
+            "no plant side confirmed the e-stop {what} within {:.0} s on {} (is a bridge or plant-sim running on this robot's keys, with an identity this one can reach?)",
+            ESTOP_CONFIRM_TIMEOUT.as_secs_f64(),
+            keys.estop()
+        );
+    }
+    let by: Vec<String> = confirmed.iter().map(|s| format!("{:?} {}", s.role, s.instance)).collect();
+    println!("e-stop {what} on {}: confirmed by {}", keys.estop(), by.join(", "));
+    Ok(())
 }
 
 pub async fn record(a: RecordArgs) -> anyhow::Result<()> {

@@ -98,7 +98,8 @@ pub enum DelayPercentile {
     P99,
 }
 
-/// The sections of a scenario file the controller reads. Other sections are ignored.
+/// The sections of a scenario file the controller reads (the others are checked to
+/// be scenario sections, [`params::scenario::SECTIONS`]).
 #[derive(Debug, Clone, Deserialize)]
 pub struct RawControllerFile {
     pub timing: RawTiming,
@@ -146,6 +147,7 @@ impl ControllerConfig {
         kind: ControllerKind,
         fuzzy: &FuzzySource<'_>,
     ) -> Result<Self, LoadError> {
+        params::scenario::check_sections(file, text)?;
         let raw: RawControllerFile = parse_toml(file, text)?;
         let schedule = match kind {
             ControllerKind::Fuzzy => {

@@ -175,9 +175,18 @@ impl TryFrom<&FuzzyConfig> for Mamdani {
     }
 }
 
+/// The largest magnitude of a universe bound: beyond it the sampled universe's width
+/// and the centroid's sums overflow (±1e308 gave all-zero gains).
+pub const MAX_UNIVERSE: f64 = 1e9;
+
 fn check_universe(c: &mut Checker, key: &str, u: [f64; 2]) {
-    let ok = u[0].is_finite() && u[1].is_finite() && u[0] < u[1];
-    c.require(ok, &format!("{key}.universe"), format!("{u:?}"), "[lo, hi] with lo < hi");
+    let ok = u.iter().all(|b| b.is_finite() && b.abs() <= MAX_UNIVERSE) && u[0] < u[1];
+    c.require(
+        ok,
+        &format!("{key}.universe"),
+        format!("{u:?}"),
+        &format!("[lo, hi] with lo < hi, |lo|, |hi| ≤ {MAX_UNIVERSE:e}"),
+    );
 }
 
 fn check_shapes(c: &mut Checker, var: &str, sets: &[SetConfig]) -> Vec<Shape> {
@@ -468,7 +477,7 @@ mod config_tests {
             sets = [{ name = "VS", triangle = [-1.0, 0.0, 1.0] }, { name = "BAD", triangle = [2.0, 1.0, 3.0] }]
             [[output]]
             name = "k1"
-            universe = [0.0, 100.0]
+            universe = [-1e308, 1e308]
             samples = 1
             sets = [{ name = "VS", triangle = [-25.0, 0.0, 25.0] }]
             [[rule]]
@@ -480,6 +489,7 @@ mod config_tests {
         for want in [
             "`input.abs_s.sets.BAD` = Triangle([2.0, 1.0, 3.0]): must be finite corner points in non-decreasing order",
             "`output.k1.samples` = 1: must be an integer in [2, 100000]",
+            "`output.k1.universe` = [-1e308, 1e308]: must be [lo, hi] with lo < hi, |lo|, |hi| ≤ 1e9",
             "`rule[0].if` = HUGE: must be a set of abs_s (VS, BAD)",
             "`rule[0].then` = k9: must be the name of an output variable (k1)",
         ] {

@@ -36,6 +36,20 @@ pub fn controller_kind_parser() -> impl clap::builder::TypedValueParser<Value = 
         .map(|name| proto::ControllerKind::from_name(&name).expect("the parser admits only the kinds' names"))
 }
 
+/// A command-line parser of a finite number in [lo, hi]: every numeric flag of the
+/// rig's binaries is checked (`Duration::from_secs_f64` panics on NaN, infinity and
+/// negatives, and an absurd period would allocate without bound).
+pub fn number_in(lo: f64, hi: f64) -> impl Fn(&str) -> Result<f64, String> + Clone + Send + Sync + 'static {
+    move |text: &str| {
+        let v: f64 = text.trim().parse().map_err(|e| format!("{text:?} is not a number: {e}"))?;
+        if v.is_finite() && (lo..=hi).contains(&v) {
+            Ok(v)
+        } else {
+            Err(format!("{v} is not in [{lo}, {hi}]"))
+        }
+    }
+}
+
 /// Zenoh options common to every binary of the rig.
 #[derive(Debug, Clone, Default, clap::Args)]
 pub struct ZenohArgs {

@@ -60,6 +60,8 @@ pub enum LoadError {
     Read { file: PathBuf, source: std::io::Error },
     #[error("{} is not a valid configuration: {source}", file.display())]
     Parse { file: PathBuf, source: toml::de::Error },
+    #[error("{}: unknown key `{key}` (allowed: {allowed})", file.display())]
+    UnknownKey { file: PathBuf, key: String, allowed: String },
     #[error(transparent)]
     Invalid(#[from] ParamErrors),
 }

@@ -1,8 +1,9 @@
 //! Sections shared by every process that reads a scenario file.
 
-use crate::Checker;
+use crate::{Checker, LoadError};
 use kinematics::Pose;
 use serde::Deserialize;
+use std::path::Path;
 
 #[derive(Debug, Clone, Copy, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -36,12 +37,23 @@ pub struct Timing {
     pub steps: u64,
 }
 
+/// The most steps a run may have (duration / period): every per-step buffer of the
+/// processes (trace rows, a lockstep record) stays below a few GiB.
+pub const MAX_STEPS: u64 = 10_000_000;
+
 impl Timing {
     pub fn check(raw: &RawTiming, c: &mut Checker) -> Self {
         let period = c.range("timing.control_period_s", raw.control_period_s, 1e-5, 1.0);
         let duration = c.range("timing.duration_s", raw.duration_s, 1e-3, 86_400.0);
         let control_period_ns = (period * 1e9).round().max(1.0) as u64;
-        Timing { control_period_ns, steps: (duration * 1e9 / control_period_ns as f64).round() as u64 }
+        let steps = (duration * 1e9 / control_period_ns as f64).round() as u64;
+        c.require(
+            steps <= MAX_STEPS,
+            "timing.duration_s",
+            format!("{duration} ({steps} steps of {period} s)"),
+            &format!("at most {MAX_STEPS} steps (duration_s / control_period_s)"),
+        );
+        Timing { control_period_ns, steps: steps.min(MAX_STEPS) }
     }
 
     pub fn control_period_s(&self) -> f64 {
@@ -114,5 +126,45 @@ mod tests {
         assert!(err.contains("`safety.max_wheel_speed_rad_s` = inf: must be in [0.001, 100000]"), "{err}");
         let typo = Safety::from_text(file, "[safety]\nmax_position_error = 1\nmax_wheel_speed_rad_s = 1\n");
         assert!(typo.unwrap_err().to_string().contains("max_position_error"));
+    }
+}
+
+/// The sections a scenario file may have; each process reads some of them.
+pub const SECTIONS: [&str; 5] = ["timing", "reference", "plant", "controller", "safety"];
+
+/// Refuses a scenario text with a top-level key that is none of [`SECTIONS`] (a
+/// misspelt optional section would otherwise be ignored).
+pub fn check_sections(file: &Path, text: &str) -> Result<(), LoadError> {
+    let table: toml::Table = crate::parse_toml(file, text)?;
+    match table.keys().find(|k| !SECTIONS.contains(&k.as_str())) {
+        Some(key) => {
+            Err(LoadError::UnknownKey { file: file.to_owned(), key: key.clone(), allowed: SECTIONS.join(", ") })
+        }
+        None => Ok(()),
+    }
+}
+
+#[cfg(test)]
+mod section_tests {
+    use super::*;
+
+    #[test]
+    fn an_unknown_section_is_named_with_the_file_and_the_allowed_ones() {
+        let file = Path::new("s.toml");
+        assert!(check_sections(file, "[timing]\nx = 1\n[safety]\n").is_ok());
+        let err = check_sections(file, "[timing]\n[saftey]\nmax_position_error_m = 1.0\n").unwrap_err().to_string();
+        assert!(err.contains("s.toml") && err.contains("saftey") && err.contains("timing, reference"), "{err}");
+    }
+
+    #[test]
+    fn a_run_of_more_than_ten_million_steps_is_refused() {
+        let mut c = Checker::new();
+        Timing::check(&RawTiming { control_period_s: 1e-5, duration_s: 86_400.0 }, &mut c);
+        let err = c.finish(()).unwrap_err().to_string();
+        assert!(err.contains("timing.duration_s") && err.contains("at most 10000000 steps"), "{err}");
+        let mut ok = Checker::new();
+        let t = Timing::check(&RawTiming { control_period_s: 1e-3, duration_s: 5.0 }, &mut ok);
+        assert!(ok.finish(()).is_ok());
+        assert_eq!(t.steps, 5000);
     }
 }

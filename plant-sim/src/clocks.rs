@@ -39,6 +39,20 @@ fn state_msg(plant: &mut Plant, header: Header) -> RobotState {
     RobotState { header, pose: pose.into(), wheels: wheels.into() }
 }
 
+/// The e-stop of plant-sim, as a drive's: engaging drops the commands on their way
+/// and sets the wheels' command to zero at once (the plant's limits and motor lag
+/// still apply, as a real wheel's inertia would); while engaged every command acts as
+/// zero; releasing lets the next command act.
+fn estop_wheels(flag: &mut bool, engaged: bool, plant: &mut Plant, delay: &mut Option<DelayLine>) {
+    *flag = engaged;
+    if engaged {
+        if let Some(d) = delay {
+            d.clear();
+        }
+        let _ = plant.apply_command(kinematics::WheelSpeeds::default());
+    }
+}
+
 /// Lockstep clock: simulated time k·dt, stamped [`ClockKind::Sim`].
 #[derive(Debug, Clone)]
 pub struct Lockstep {
@@ -55,6 +69,8 @@ pub struct Lockstep {
     rtts_ns: Vec<u64>,
     /// Loop delay of every applied command, in simulated time: the configured delay.
     loop_delay: DelayMeter,
+    /// E-stop engaged: the wheels are held at zero, commands act as zero.
+    estop: bool,
 }
 
 impl Lockstep {
@@ -71,7 +87,13 @@ impl Lockstep {
             status_seq: 0,
             rtts_ns: Vec::with_capacity(config.timing.steps as usize),
             loop_delay: DelayMeter::new(),
+            estop: false,
         }
+    }
+
+    /// Engages or releases the e-stop ([`estop_wheels`]).
+    pub fn set_estop(&mut self, engaged: bool) {
+        estop_wheels(&mut self.estop, engaged, &mut self.plant, &mut self.delay);
     }
 
     /// The step awaiting its command.
@@ -106,7 +128,7 @@ impl Lockstep {
             self.counters.ignored_commands += 1;
             return CommandOutcome::Ignored;
         }
-        let wheels = cmd.wheels.into();
+        let wheels = if self.estop { kinematics::WheelSpeeds::default() } else { cmd.wheels.into() };
         let outcome = match (&mut self.delay, cmd.wheels.is_finite()) {
             (_, false) => {
                 self.counters.rejected_commands += 1;
@@ -211,6 +233,8 @@ pub struct RealTime {
     rtts_ns: Vec<u64>,
     /// Loop delay of every applied command, on the caller's monotonic clock.
     loop_delay: DelayMeter,
+    /// E-stop engaged: the wheels are held at zero, commands act as zero.
+    estop: bool,
 }
 
 impl RealTime {
@@ -230,7 +254,13 @@ impl RealTime {
             status_seq: 0,
             rtts_ns: Vec::with_capacity(config.timing.steps as usize),
             loop_delay: DelayMeter::new(),
+            estop: false,
         }
+    }
+
+    /// Engages or releases the e-stop ([`estop_wheels`]).
+    pub fn set_estop(&mut self, engaged: bool) {
+        estop_wheels(&mut self.estop, engaged, &mut self.plant, &mut self.delay);
     }
 
     pub fn period_ns(&self) -> u64 {
@@ -287,14 +317,15 @@ impl RealTime {
             self.counters.rejected_commands += 1;
             return CommandOutcome::Rejected;
         }
+        let wheels = if self.estop { kinematics::WheelSpeeds::default() } else { cmd.wheels.into() };
         let effect_ns = match &mut self.delay {
             None => {
-                let _ = self.plant.apply_command(cmd.wheels.into());
+                let _ = self.plant.apply_command(wheels);
                 now_ns
             }
             // Held until due: the delay runs from the state's sample instant (a
             // command that arrives after its due time acts at once).
-            Some(d) => d.push(sent, cmd.wheels.into()).max(now_ns),
+            Some(d) => d.push(sent, wheels).max(now_ns),
         };
         self.loop_delay.record(effect_ns.saturating_sub(sent));
         self.rtts_ns.push(now_ns.saturating_sub(sent));
@@ -373,6 +404,31 @@ mod tests {
             state_seq,
             wheels: WheelSpeeds { right_rad_s: w, left_rad_s: w },
         }
+    }
+
+    #[test]
+    fn an_engaged_estop_holds_the_wheels_at_zero_whatever_is_commanded() {
+        let mut l = Lockstep::new(&config(4), ID);
+        l.state();
+        l.handle_command(&cmd(0, 10.0), None);
+        let moving = l.state().pose.x_m;
+        assert!(moving > 0.0);
+        l.set_estop(true);
+        l.handle_command(&cmd(1, 10.0), None);
+        assert_eq!(l.state().pose.x_m, moving, "no motion while engaged");
+        l.set_estop(false);
+        l.handle_command(&cmd(2, 10.0), None);
+        assert!(l.state().pose.x_m > moving, "a command acts again once released");
+
+        let mut r = RealTime::new(&config(4), ID);
+        r.tick(0);
+        r.handle_command(&cmd(0, 10.0), 0);
+        let x1 = r.tick(1_000_000).pose.x_m;
+        assert!(x1 > 0.0);
+        r.set_estop(true);
+        assert_eq!(r.tick(2_000_000).pose.x_m, x1, "the held command is dropped at once");
+        r.handle_command(&cmd(2, 10.0), 2_000_000);
+        assert_eq!(r.tick(3_000_000).pose.x_m, x1);
     }
 
     #[test]

@@ -51,7 +51,8 @@ pub struct RawLatency {
     pub histogram: Option<std::path::PathBuf>,
 }
 
-/// The sections of a scenario file the plant reads. Other sections are ignored.
+/// The sections of a scenario file the plant reads (the others are checked to be
+/// scenario sections, [`params::scenario::SECTIONS`]).
 #[derive(Debug, Clone, Deserialize)]
 pub struct RawPlantFile {
     pub timing: RawTiming,
@@ -104,6 +105,7 @@ impl PlantConfig {
     /// As [`PlantConfig::from_text`], with `source` giving the text of a histogram
     /// file the scenario names (and the file to name in errors).
     pub fn from_texts(file: &Path, text: &str, source: &TextSource<'_>) -> Result<Self, LoadError> {
+        params::scenario::check_sections(file, text)?;
         let raw: RawPlantFile = params::parse_toml(file, text)?;
         let bins = match raw.plant.latency.as_ref().and_then(|l| l.histogram.as_deref()) {
             None => None,

@@ -28,6 +28,11 @@ impl DelayLine {
     /// A (finite) command answering the state sampled at `sampled_ns`; returns its due
     /// time. Commands keep their order, like frames on a bus: a command is never due
     /// before the one sent ahead of it.
+    /// Drops every command on its way (an e-stop acts at once, not after the delay).
+    pub fn clear(&mut self) {
+        self.pending.clear();
+    }
+
     pub fn push(&mut self, sampled_ns: u64, cmd: WheelSpeeds) -> u64 {
         let due = self.schedule.due_ns(sampled_ns);
         self.pending.push_back((due, cmd));

@@ -99,3 +99,27 @@ fn make_venv() -> PathBuf {
     assert!(ok(&python), "the venv has no mcap package");
     python
 }
+
+/// The run's certificate directory and its processes' endpoints, from rig's line
+/// "this run's certificates are in DIR until it ends; ... listen on E1 E2 E3".
+pub fn parse_run_line(line: &str) -> Option<(PathBuf, Vec<String>)> {
+    let rest = line.split("certificates are in ").nth(1)?;
+    let dir = rest.split(" until").next()?;
+    let endpoints = rest.split("listen on ").nth(1)?.split_whitespace().map(str::to_owned).collect();
+    Some((PathBuf::from(dir), endpoints))
+}
+
+/// Reads `rig`'s stderr up to its line naming the run's certificates (see
+/// [`parse_run_line`]); the rest of stderr is read by the returned thread.
+pub fn run_identities(child: &mut std::process::Child) -> (PathBuf, Vec<String>, std::thread::JoinHandle<String>) {
+    use std::io::BufRead;
+    let mut stderr = std::io::BufReader::new(child.stderr.take().expect("stderr piped"));
+    loop {
+        let mut line = String::new();
+        assert!(stderr.read_line(&mut line).unwrap() > 0, "rig ended before naming its certificates");
+        if let Some((dir, endpoints)) = parse_run_line(&line) {
+            let rest = std::thread::spawn(move || std::io::read_to_string(&mut stderr).unwrap());
+            return (dir, endpoints, rest);
+        }
+    }
+}

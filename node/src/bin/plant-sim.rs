@@ -3,7 +3,10 @@
 use anyhow::{bail, Context};
 use clap::Parser;
 use plant_sim::{CommandOutcome, Lockstep, PlantConfig, RealTime};
-use proto::{keys::Keys, LoopDelay, RobotState, Role, RunCommand, SenderId, SimControl, SimStatus, WheelCommand};
+use proto::{
+    keys::Keys, AxisFault, AxisPhase, AxisStatus, ClockKind, DriveStatus, EStop, Header, LoopDelay, RobotState, Role,
+    RunCommand, SenderId, SimControl, SimStatus, WheelCommand,
+};
 use rig_node::{monotonic_ns, open_session, shutdown_signal, Pub, Sub, ZenohArgs};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -33,7 +36,7 @@ struct Args {
     #[arg(long, default_value_t = 20)]
     retransmit_ms: u64,
     /// Lockstep: give up when no command for the current state came for this long.
-    #[arg(long, default_value_t = 10.0)]
+    #[arg(long, default_value_t = 10.0, value_parser = rig_node::number_in(0.01, 3600.0))]
     command_timeout_s: f64,
     /// Instance number in message headers (default: the process id).
     #[arg(long)]
@@ -48,6 +51,44 @@ struct Io {
     loop_delay: Pub<LoopDelay>,
     commands: Sub<WheelCommand>,
     control: Sub<SimControl>,
+    estops: Sub<EStop>,
+    /// plant-sim's answer to an e-stop, as a bridge's: a drive status saying whether
+    /// it is engaged (so `rig estop` is confirmed in simulation too).
+    drive: Pub<DriveStatus>,
+    drive_seq: std::cell::Cell<u64>,
+}
+
+impl Io {
+    async fn confirm_estop(&self, id: SenderId, engaged: bool) -> anyhow::Result<()> {
+        let seq = self.drive_seq.replace(self.drive_seq.get() + 1);
+        let header = Header { seq, stamp_ns: monotonic_ns(), clock: ClockKind::Monotonic, sender: id };
+        let phase = if engaged { AxisPhase::Idle } else { AxisPhase::Ready };
+        let axis = |node_id| AxisStatus {
+            node_id,
+            phase,
+            fault: AxisFault::None,
+            axis_error: 0,
+            drive_state: if engaged { 1 } else { 8 },
+            heartbeat_age_ns: 0,
+            wheel_speed_rad_s: 0.0,
+        };
+        let status = DriveStatus {
+            header,
+            right: axis(0),
+            left: axis(1),
+            driving: !engaged,
+            estop_engaged: engaged,
+            commands_applied: 0,
+            commands_stale: 0,
+            commands_non_finite: 0,
+            commands_foreign: 0,
+            command_timeouts: 0,
+            bus_errors: 0,
+            malformed_frames: 0,
+        };
+        tracing::warn!(engaged, "e-stop");
+        self.drive.put(&status).await
+    }
 }
 
 #[tokio::main]
@@ -66,6 +107,9 @@ async fn main() -> anyhow::Result<()> {
         loop_delay: Pub::declare(&session, keys.loop_delay()).await?,
         commands: Sub::declare(&session, keys.wheel_cmd()).await?,
         control: Sub::declare(&session, keys.sim_control()).await?,
+        estops: Sub::declare(&session, keys.estop()).await?,
+        drive: Pub::declare(&session, keys.drive_status()).await?,
+        drive_seq: std::cell::Cell::new(0),
     };
     let _alive = session
         .liveliness()
@@ -109,6 +153,10 @@ async fn run_lockstep(args: &Args, config: &PlantConfig, id: SenderId, io: &Io) 
             tokio::select! {
                 _ = &mut shutdown => break 'run,
                 c = io.control.recv() => if stop_requested(&c) { break 'run },
+                Some(e) = io.estops.recv() => {
+                    sim.set_estop(e.engaged);
+                    io.confirm_estop(id, e.engaged).await?;
+                }
                 cmd = io.commands.recv() => {
                     let Some(cmd) = cmd else { break 'run };
                     let rtt = sent.elapsed().as_nanos() as u64;
@@ -168,6 +216,10 @@ async fn run_realtime(_args: &Args, config: &PlantConfig, id: SenderId, io: &Io)
         tokio::select! {
             _ = &mut shutdown => break,
             c = io.control.recv() => if stop_requested(&c) { break },
+            Some(e) = io.estops.recv() => {
+                sim.set_estop(e.engaged);
+                io.confirm_estop(id, e.engaged).await?;
+            }
             _ = ticker.tick() => {
                 let state = sim.tick(monotonic_ns());
                 io.states.put(&state).await?;

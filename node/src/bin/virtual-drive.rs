@@ -27,18 +27,18 @@ struct Args {
     /// Node ids of the emulated axes.
     #[arg(long, value_delimiter = ',', default_value = "0,1")]
     nodes: Vec<u8>,
-    #[arg(long, default_value_t = 0.1)]
+    #[arg(long, default_value_t = 0.1, value_parser = rig_node::number_in(1e-4, 10.0))]
     heartbeat_period_s: f64,
-    #[arg(long, default_value_t = 0.01)]
+    #[arg(long, default_value_t = 0.01, value_parser = rig_node::number_in(1e-4, 10.0))]
     encoder_period_s: f64,
     /// Time constant of the velocity loop.
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, value_parser = rig_node::number_in(0.0, 100.0))]
     velocity_time_constant_s: f64,
     /// Acceleration limit of the velocity loop, motor turns/s².
-    #[arg(long, default_value_t = 1.0e6)]
+    #[arg(long, default_value_t = 1.0e6, value_parser = positive_or_inf)]
     accel_limit_turns_s2: f64,
     /// The drives' own watchdog (0 disables it).
-    #[arg(long, default_value_t = 0.5)]
+    #[arg(long, default_value_t = 0.5, value_parser = rig_node::number_in(0.0, 3600.0))]
     watchdog_s: f64,
     /// A fault to inject, `KIND:NODE@T[+D]`: KIND is axis-error (raises 0x40),
     /// heartbeat-stop or drop-frames; T seconds after the axis first entered closed
@@ -47,17 +47,17 @@ struct Args {
     fault: Vec<String>,
     /// Step in lockstep: advance the axes by this period (virtual time) each time
     /// every axis has its set-point, then send the new encoder estimates.
-    #[arg(long, conflicts_with = "fault")]
+    #[arg(long, conflicts_with = "fault", value_parser = rig_node::number_in(1e-5, 1.0))]
     lockstep_period_s: Option<f64>,
     /// Lockstep: send unanswered encoder estimates again after this long (wall time).
     #[arg(long, default_value_t = 2000, requires = "lockstep_period_s")]
     retransmit_ms: u64,
     /// Lockstep: a step's set-points take effect this long after its sample instant
     /// (virtual time; the model of plant-sim's `[plant.latency]`).
-    #[arg(long, default_value_t = 0.0, requires = "lockstep_period_s")]
+    #[arg(long, default_value_t = 0.0, requires = "lockstep_period_s", value_parser = rig_node::number_in(0.0, 10.0))]
     actuation_delay_s: f64,
     /// Lockstep: plus a seeded uniform part in [0, this].
-    #[arg(long, default_value_t = 0.0, requires = "lockstep_period_s")]
+    #[arg(long, default_value_t = 0.0, requires = "lockstep_period_s", value_parser = rig_node::number_in(0.0, 10.0))]
     actuation_jitter_s: f64,
     /// Lockstep: the seed of the jitter.
     #[arg(long, default_value_t = 0, requires = "lockstep_period_s")]
@@ -189,4 +189,13 @@ async fn lockstep(socket: CanSocket, mut drives: LockstepDrives, args: &Args) ->
     let s = drives.stats();
     tracing::info!(steps = s.steps, idle_sets = s.idle_sets, retransmits = s.retransmits, "virtual drives stopped");
     Ok(())
+}
+
+/// A positive number or `inf` (no limit).
+fn positive_or_inf(text: &str) -> Result<f64, String> {
+    match text.trim().parse::<f64>() {
+        Ok(v) if v > 0.0 => Ok(v),
+        Ok(v) => Err(format!("{v} is not positive")),
+        Err(e) => Err(format!("{text:?} is not a number: {e}")),
+    }
 }
