@@ -18,7 +18,7 @@ pub mod latency;
 mod noise;
 
 pub use clocks::{CommandOutcome, Counters, Lockstep, RealTime};
-pub use config::{NoiseParams, PlantConfig, PlantParams, RawLatency, RawPlant, RawPlantFile};
+pub use config::{parse_histogram, NoiseParams, PlantConfig, PlantParams, RawLatency, RawPlant, RawPlantFile};
 pub use latency::{DelayLine, LatencyParams};
 
 use kinematics::{rk4_step, Geometry, Pose, WheelSpeeds};

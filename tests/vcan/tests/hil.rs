@@ -65,6 +65,10 @@ struct Loop {
     drives: Proc,
     bridge: Proc,
     controller: Proc,
+    /// The bridge's Zenoh endpoint.
+    bridge_ep: String,
+    /// The identities of the loop's processes (`rig certs`).
+    ids: PathBuf,
 }
 
 fn start_loop(dir: &Path, robot: &str, faults: &[&str]) -> Loop {
@@ -110,7 +114,7 @@ fn start_loop(dir: &Path, robot: &str, faults: &[&str]) -> Loop {
         "vcan0".into(),
     ]);
     let bridge = Proc::spawn(dir, "can-bridge", &b);
-    Loop { drives, bridge, controller }
+    Loop { drives, bridge, controller, bridge_ep: ep(bp), ids }
 }
 
 /// Waits until non-zero velocity set-points flow to both nodes.
@@ -160,7 +164,7 @@ fn is_idle_request(d: &[u8]) -> bool {
 fn ms_until_stopped(seen: &Seen, node: u8, since: Instant) -> Option<u128> {
     let s = seen.lock().unwrap();
     let to_node = |c: u8| s.iter().filter(move |(t, n, cmd, _)| *t < since && *n == node && *cmd == c);
-    if let Some((t_idle, ..)) = to_node(SET_AXIS_STATE).last().filter(|(.., d)| is_idle_request(d)) {
+    if let Some((t_idle, ..)) = to_node(SET_AXIS_STATE).next_back().filter(|(.., d)| is_idle_request(d)) {
         if !to_node(SET_INPUT_VEL).any(|(t, .., d)| t > t_idle && f32_at(d, 0) != 0.0) {
             return Some(0);
         }
@@ -226,6 +230,55 @@ async fn killing_the_controller_stops_the_wheels_within_600_ms_of_its_last_comma
         .count();
     assert_eq!(late, 0, "commands to the drives after the stop");
     assert!(l.bridge.log_text().contains("to=Stopped(CommandTimeout)"), "{}", l.bridge.log_text());
+    drop(l.drives);
+}
+
+/// Runs `forge-commands` with the Zenoh config `config` against the loop's bridge for
+/// `secs`; returns the states it saw.
+async fn forge(dir: &Path, robot: &str, config: &Path, l: &Loop, secs: f64) -> u64 {
+    let out = tokio::process::Command::new(bin("forge-commands"))
+        .args(["--robot", robot, "--duration-s", &secs.to_string(), "--zenoh-config"])
+        .arg(config)
+        .args(["--connect", &l.bridge_ep])
+        .stderr(std::fs::File::create(dir.join(format!("forge-{secs}.log"))).unwrap())
+        .output()
+        .await
+        .unwrap();
+    let said = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "forge-commands failed: {said}");
+    eprintln!("forge-commands with {}: {said}", config.display());
+    said.split_whitespace().nth(2).and_then(|n| n.trim_end_matches(',').parse().ok()).unwrap_or(0)
+}
+
+/// With the controller dead and the wheels stopped, an attacker answers the bridge's
+/// states with wheel commands and e-stop releases: with the run's observer
+/// certificate, and with a `controller` certificate of another CA. No wheel moves (the
+/// bus, seen from this test's own socket, carries no set-point from them). The same
+/// attacker with the run's controller identity does move them: the check can fail.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn forged_commands_without_the_controllers_identity_move_no_wheel() {
+    let dir = scratch("forged");
+    let robot = "hil-forged";
+    let seen = watch_bus();
+    let mut l = start_loop(&dir, robot, &[]);
+    until_driving(&seen, &l).await;
+    l.controller.kill9();
+    // The bridge times the commands out and stops the wheels.
+    tokio::time::sleep(Duration::from_millis(KILL_BOUND_MS as u64 + 400)).await;
+    let stopped = Instant::now();
+    std::fs::create_dir_all(dir.join("foreign")).unwrap();
+    let foreign = identities(&dir.join("foreign"));
+    let (observer, impostor) = (l.ids.join("observer.json5"), foreign.join("controller.json5"));
+    let (a, b) = tokio::join!(forge(&dir, robot, &observer, &l, 3.0), forge(&dir, robot, &impostor, &l, 3.1));
+    assert!(a > 0, "the observer saw no state: it was not connected to the bridge");
+    assert_eq!(b, 0, "a certificate of another CA connected");
+    let moved = set_points_after(&seen, stopped);
+    assert_eq!(moved, 0, "forged commands reached the wheels; bridge log:\n{}", l.bridge.log_text());
+    // The positive control: the run's own controller identity is obeyed.
+    let before = Instant::now();
+    forge(&dir, robot, &l.ids.join("controller.json5"), &l, 4.0).await;
+    let moved = set_points_after(&seen, before);
+    assert!(moved > 0, "commands with the controller's identity moved nothing; bridge log:\n{}", l.bridge.log_text());
     drop(l.drives);
 }
 
@@ -740,4 +793,70 @@ fn a_real_time_fuzzy_run_over_can_with_a_measured_horizon_reports_its_delay_and_
         ds["p99_us"].as_f64().unwrap_or(f64::NAN) / 1e3,
         s["rms_position_error_m"].as_f64().unwrap_or(f64::NAN),
     );
+}
+
+/// The pids of processes whose command line names `robot`.
+fn run_processes(robot: &str) -> Vec<u32> {
+    let mut pids = Vec::new();
+    for e in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else { continue };
+        let Ok(cmdline) = std::fs::read(e.path().join("cmdline")) else { continue };
+        if cmdline.split(|&b| b == 0).any(|a| a == robot.as_bytes()) {
+            pids.push(pid);
+        }
+    }
+    pids
+}
+
+/// SIGINT, SIGTERM and SIGKILL to a real-time `rig hil` while the wheels turn: rig
+/// exits 130 / 143 (or dies), the bus shows zero then idle for both drives after the
+/// signal (the bridge stops them as it exits, also when rig was killed: it gets
+/// SIGTERM when rig dies), and no process of the run is alive 2 s later.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_signal_to_rig_hil_stops_the_wheels_and_leaves_no_process() {
+    for (signal, status, robot) in [
+        (libc::SIGINT, Some(130), "hil-sigint"),
+        (libc::SIGTERM, Some(143), "hil-sigterm"),
+        (libc::SIGKILL, None, "hil-sigkill"),
+    ] {
+        let dir = scratch(robot);
+        let seen = watch_bus();
+        let child = tokio::process::Command::new(bin("rig"))
+            .current_dir(repo())
+            .args(["hil", "--can", "vcan0", "--virtual-drives", "--controller", "kanayama", "--robot", robot])
+            .args(["--scenario", PAPER_HIL, "--bridge-config", "deploy/can/bench-vm.toml", "--out"])
+            .arg(dir.join("hil"))
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let t0 = Instant::now();
+        while set_points_after(&seen, t0) < 20 {
+            assert!(t0.elapsed() < Duration::from_secs(90), "{robot}: the wheels were never driven");
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+        let pids = run_processes(robot);
+        let signalled = Instant::now();
+        // SAFETY: kill(2) on our own child.
+        unsafe { libc::kill(child.id().unwrap() as i32, signal) };
+        let out = child.wait_with_output().await.unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), status, "{robot}: {stderr}");
+        let deadline = Instant::now() + Duration::from_secs(2);
+        while !run_processes(robot).is_empty() {
+            assert!(Instant::now() < deadline, "{robot}: {:?} (of {pids:?}) alive 2 s later", run_processes(robot));
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        tokio::time::sleep(Duration::from_millis(200)).await;
+        for node in [0, 1] {
+            // Zero then idle after the signal (0: the bridge had already stopped it).
+            let ms = ms_until_stopped(&seen, node, signalled)
+                .unwrap_or_else(|| panic!("{robot}: node {node}: no zero then idle after the signal\n{stderr}"));
+            eprintln!("{robot}: node {node} stopped {ms} ms after the signal");
+        }
+        if status.is_some() {
+            let s = summary(&dir.join("hil"));
+            assert_eq!(s["verdict"]["outcome"], "incomplete", "{robot}: {:#}", s["verdict"]);
+        }
+    }
 }

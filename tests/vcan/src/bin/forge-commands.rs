@@ -1,0 +1,51 @@
+//! `forge-commands`: the attacker of the suite's HIL trust test. A Zenoh session with
+//! the given config (an identity's certificate) that answers every robot state it
+//! sees with a wheel command of ±3 rad/s claiming to be the controller, and puts an
+//! e-stop release with every command, for `--duration-s`. Prints what it saw and put.
+
+use clap::Parser;
+use proto::keys::Keys;
+use proto::{ClockKind, EStop, Header, RobotState, Role, SenderId, WheelCommand, WheelSpeeds};
+use rig_node::{Insecure, Pub, Sub, ZenohArgs};
+use std::time::{Duration, Instant};
+
+#[derive(Parser)]
+struct Args {
+    #[arg(long)]
+    robot: String,
+    #[arg(long)]
+    duration_s: f64,
+    #[command(flatten)]
+    zenoh: ZenohArgs,
+}
+
+#[tokio::main]
+async fn main() -> anyhow::Result<()> {
+    let args = Args::parse();
+    let keys = Keys::new(&args.robot)?;
+    let session = rig_node::open_session(&args.zenoh, Insecure::Warn).await?;
+    let states: Sub<RobotState> = Sub::declare(&session, keys.state()).await?;
+    let cmds: Pub<WheelCommand> = Pub::declare(&session, keys.wheel_cmd()).await?;
+    let estop: Pub<EStop> = Pub::declare(&session, keys.estop()).await?;
+    let sender = SenderId { role: Role::Controller, instance: 0 };
+    let end = Instant::now() + Duration::from_secs_f64(args.duration_s);
+    let (mut seen, mut puts, mut last_seq) = (0u64, 0u64, 0u64);
+    while Instant::now() < end {
+        if let Ok(Some(s)) = tokio::time::timeout(Duration::from_millis(5), states.recv()).await {
+            seen += 1;
+            last_seq = s.header.seq;
+        }
+        let header = Header { seq: puts, stamp_ns: rig_node::monotonic_ns(), clock: ClockKind::Monotonic, sender };
+        let wheels = WheelSpeeds { right_rad_s: 3.0, left_rad_s: -3.0 };
+        cmds.put(&WheelCommand { header, state_seq: last_seq, wheels }).await?;
+        estop
+            .put(&EStop {
+                header: Header { sender: SenderId { role: Role::Rig, instance: 0 }, ..header },
+                engaged: false,
+            })
+            .await?;
+        puts += 1;
+    }
+    println!("states seen {seen}, commands put {puts}");
+    rig_node::close_session(session).await
+}
