@@ -165,8 +165,9 @@ pub async fn run(mut l: Launch<'_>) -> anyhow::Result<Recorded> {
         PlantSide::Can(c) => Watch::Can(CanWatch::new(l.timing, c.lockstep, c.latency.clone())),
     };
     let mut guard = Guard::new(&l, &observer, &keys).await?;
-    let (rec, cut_short) = record(&mut l, &mut observer, &mut nodes, &mut watch, &mut guard).await?;
+    let (mut rec, cut_short) = record(&mut l, &mut observer, &mut nodes, &mut watch, &mut guard).await?;
     nodes.stop(cut_short.is_some()).await?;
+    rec.rejected = observer.rejected.clone();
     observer.close().await?;
     let rec = finish_recording(rec, &watch, cut_short.is_some())?;
     Ok(Recorded { rec, cut_short })

@@ -91,6 +91,7 @@ impl RunDir {
             plant_changes: rec.plant_changes.clone(),
             foreign_reports: rec.foreign_reports,
             recording_dropped: recorded.dropped,
+            rejected_samples: rec.rejected.clone(),
             controller_binary: Some(facts.controller_binary.display().to_string()),
             safety: facts.safety,
             cut_short,

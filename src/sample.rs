@@ -54,11 +54,16 @@ impl Sample {
     }
 }
 
-/// Samples that were not messages, counted (and reported), never taken as fine.
-#[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
+/// Samples that were not messages, counted (and reported in the run's summary),
+/// never taken as fine.
+#[derive(Debug, Default, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct Rejected {
+    /// Samples on a key that is no topic of this protocol version.
     pub unknown_keys: u64,
     pub malformed: u64,
+    /// The malformed ones by key: junk on any key of the robot is counted here.
+    #[serde(default)]
+    pub malformed_by_key: std::collections::BTreeMap<String, u64>,
 }
 
 impl Rejected {
@@ -66,7 +71,10 @@ impl Rejected {
         match s.decoded {
             Decoded::Message(_) => {}
             Decoded::UnknownKey => self.unknown_keys += 1,
-            Decoded::Malformed(_) => self.malformed += 1,
+            Decoded::Malformed(_) => {
+                self.malformed += 1;
+                *self.malformed_by_key.entry(s.key.clone()).or_default() += 1;
+            }
         }
     }
 
@@ -111,10 +119,12 @@ mod tests {
             Sample::from_wire("rig/v2/bot/estopp", proto::encode(&estop())),
             Sample::from_wire(&keys.state(), proto::encode(&estop())),
             Sample::from_wire(&keys.estop(), vec![]),
+            Sample::from_wire(&keys.sim_control(), vec![0xFF]),
             Sample::from_wire(&keys.estop(), proto::encode(&estop())),
         ] {
             r.count(&s);
         }
-        assert_eq!(r, Rejected { unknown_keys: 1, malformed: 2 });
+        let by_key = [(keys.state(), 1), (keys.estop(), 1), (keys.sim_control(), 1)].into_iter().collect();
+        assert_eq!(r, Rejected { unknown_keys: 1, malformed: 3, malformed_by_key: by_key });
     }
 }

@@ -1,6 +1,7 @@
 //! The figures of merit of a run, written as DIR/summary.json and printed, and read
 //! back by `rig report`.
 
+use crate::sample::Rejected;
 use crate::trace::{Gaps, PlantChange, Row};
 use crate::verdict::{self, Verdict};
 use params::scenario::Safety;
@@ -182,6 +183,10 @@ pub struct Summary {
     /// Samples left out of run.mcap: oversized payloads, junk past the per-key cap.
     #[serde(default)]
     pub recording_dropped: u64,
+    /// What the recorder received that was no message of the protocol, on any key of
+    /// the robot (unknown keys, malformed payloads by key).
+    #[serde(default)]
+    pub rejected_samples: Rejected,
     /// The controller executable that ran (the same file for `rig sim` and `rig hil`).
     pub controller_binary: Option<String>,
 }
@@ -200,6 +205,7 @@ pub struct RunInfo<'a> {
     pub plant_changes: Vec<PlantChange>,
     pub foreign_reports: u64,
     pub recording_dropped: u64,
+    pub rejected_samples: Rejected,
     pub controller_binary: Option<String>,
     /// The bounds of the verdict.
     pub safety: Safety,
@@ -270,6 +276,7 @@ pub fn summarize(rows: &[Row], info: RunInfo<'_>) -> Summary {
         plant_changes: info.plant_changes,
         foreign_reports: info.foreign_reports,
         recording_dropped: info.recording_dropped,
+        rejected_samples: info.rejected_samples,
         controller_binary: info.controller_binary,
     }
 }

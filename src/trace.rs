@@ -93,6 +93,9 @@ pub struct Recorder {
     pub plant_changes: Vec<PlantChange>,
     /// Statuses and loop delays from anyone but the plant: not taken.
     pub foreign_reports: u64,
+    /// What the recorder received that was no message (unknown keys, malformed
+    /// payloads by key).
+    pub rejected: crate::sample::Rejected,
 }
 
 /// A state from another sender than the plant of the states before it.

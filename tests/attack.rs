@@ -175,6 +175,10 @@ async fn forged_messages_from_outside_the_run_change_nothing() {
     assert_eq!(peers, [0, 0], "a session with another CA's certificate connected");
     let (a, b) = (std::fs::read(clean.join("trace.csv")).unwrap(), std::fs::read(attacked.join("trace.csv")).unwrap());
     assert!(a == b, "the attacked run's trace differs from the clean run's");
+    // The junk put on every key never arrived either: the recorder counted none.
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(attacked.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["rejected_samples"]["malformed"], 0, "{:#}", summary["rejected_samples"]);
     let recorded = recorded_messages(&attacked.join("run.mcap"));
     assert!(recorded.len() > 5000, "{} messages recorded", recorded.len());
     // The same distinct messages (a lockstep state may be sent twice: a retransmission).

@@ -27,6 +27,7 @@ fn run(kind: ControllerKind) -> (Vec<Row>, Summary) {
             plant_changes: rec.plant_changes.clone(),
             foreign_reports: rec.foreign_reports,
             recording_dropped: 0,
+            rejected_samples: Default::default(),
             controller_binary: None,
             safety: params::scenario::Safety::DEFAULT,
             cut_short: None,
