@@ -26,11 +26,13 @@ impl Frame {
         Self { id, rtr: true, len: len.min(8), data: [0; 8] }
     }
 
+    /// The data bytes: `len` of them, at most 8 (a `len` past 8 is no classic frame;
+    /// the decoder refuses it).
     pub fn payload(&self) -> &[u8] {
         if self.rtr {
             &[]
         } else {
-            &self.data[..self.len as usize]
+            &self.data[..usize::from(self.len.min(8))]
         }
     }
 }

@@ -74,6 +74,8 @@ pub enum DecodeError {
     BadLength { id: u16, cmd: u8, len: u8, need: u8 },
     #[error("frame id {id:#05x}: unexpected remote request for command {cmd:#04x}")]
     UnexpectedRemote { id: u16, cmd: u8 },
+    #[error("frame id {id:#05x}: length {len} is more than a classic CAN frame's 8 bytes")]
+    TooLong { id: u16, len: u8 },
 }
 
 /// The arbitration id of a command to or from `node` (0..=63).
@@ -133,6 +135,9 @@ fn u32_at(d: &[u8], at: usize) -> u32 {
 /// Decodes a frame into (node, message). Never panics.
 pub fn decode(frame: &Frame) -> Result<(u8, Message), DecodeError> {
     let (node, cmd) = split_id(frame.id);
+    if frame.len > 8 {
+        return Err(DecodeError::TooLong { id: frame.id, len: frame.len });
+    }
     let d = frame.payload();
     let need = |n: u8| {
         if frame.len < n {
@@ -236,6 +241,10 @@ mod tests {
         );
         assert_eq!(decode(&Frame::data(0x03F, &[])), Err(DecodeError::UnknownCommand { id: 0x03F, cmd: 0x1F }));
         assert_eq!(decode(&Frame::remote(0x021, 8)), Err(DecodeError::UnexpectedRemote { id: 0x021, cmd: 1 }));
+        // Found by the fuzzer (fuzz/): a length past 8 once sliced out of bounds.
+        let long = Frame { id: 0x009, rtr: false, len: 255, data: [0; 8] };
+        assert_eq!(decode(&long), Err(DecodeError::TooLong { id: 0x009, len: 255 }));
+        assert_eq!(long.payload().len(), 8);
     }
 
     proptest! {
@@ -243,7 +252,7 @@ mod tests {
         fn decoding_any_frame_never_panics(
             id in 0u16..0x800,
             rtr in any::<bool>(),
-            len in 0u8..=8,
+            len in any::<u8>(),
             data in any::<[u8; 8]>(),
         ) {
             let _ = decode(&Frame { id, rtr, len, data });
