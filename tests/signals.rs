@@ -21,17 +21,21 @@ fn run_processes(robot: &str) -> Vec<u32> {
     pids
 }
 
+/// A real-time Kanayama run on `robot` into `out`, of the paper scenario or `scenario`.
+fn realtime_run(robot: &str, scenario: Option<&std::path::Path>, out: &std::path::Path) -> std::process::Child {
+    let mut cmd = rig();
+    cmd.args(["sim", "--controller", "kanayama", "--realtime", "--robot", robot, "--out"]).arg(out);
+    if let Some(s) = scenario {
+        cmd.arg("--scenario").arg(s);
+    }
+    cmd.stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped()).spawn().unwrap()
+}
+
 /// Starts a 5 s real-time run on `robot`, waits until its nodes run, sends `signal`.
 fn interrupted(robot: &str, signal: i32) -> (std::process::Output, std::path::PathBuf, Vec<u32>) {
     let dir = scratch(&format!("signal-{robot}"));
     let out = dir.join("run");
-    let child = rig()
-        .args(["sim", "--controller", "kanayama", "--realtime", "--robot", robot, "--out"])
-        .arg(&out)
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
+    let child = realtime_run(robot, None, &out);
     // Until plant-sim and the controller run (three processes name the robot).
     let deadline = Instant::now() + Duration::from_secs(60);
     while run_processes(robot).len() < 3 {
@@ -106,15 +110,7 @@ fn a_stopped_controller_cuts_the_run_short_within_seconds_and_is_stopped_with_it
     let out = dir.join("run");
     // A 20 s real-time run: a hung node must be noticed long before its end.
     let scenario = scenario_with(&dir, &[("duration_s", "20.0")]);
-    let child = rig()
-        .args(["sim", "--controller", "kanayama", "--realtime", "--robot", robot, "--scenario"])
-        .arg(&scenario)
-        .arg("--out")
-        .arg(&out)
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
+    let child = realtime_run(robot, Some(&scenario), &out);
     let deadline = Instant::now() + Duration::from_secs(60);
     let controller = loop {
         let found = run_processes(robot)
