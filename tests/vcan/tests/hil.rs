@@ -808,10 +808,27 @@ fn run_processes(robot: &str) -> Vec<u32> {
     pids
 }
 
-/// SIGINT, SIGTERM and SIGKILL to a real-time `rig hil` while the wheels turn: rig
-/// exits 130 / 143 (or dies), the bus shows zero then idle for both drives after the
-/// signal (the bridge stops them as it exits, also when rig was killed: it gets
-/// SIGTERM when rig dies), and no process of the run is alive 2 s later.
+/// The paper scenario at 50 Hz for 20 s (1000 steps), fuzzy paths made absolute.
+fn long_scenario(dir: &Path) -> PathBuf {
+    let mut s: toml::Table = std::fs::read_to_string(repo().join(PAPER_HIL)).unwrap().parse().unwrap();
+    s["timing"].as_table_mut().unwrap().insert("duration_s".into(), 20.0.into());
+    let mut fuzzy = s["controller"]["fuzzy"].as_table().unwrap().clone();
+    for which in ["s1", "s2"] {
+        let abs = repo().join("deploy/scenarios").join(fuzzy[which].as_str().unwrap());
+        fuzzy.insert(which.into(), abs.display().to_string().into());
+    }
+    s["controller"].as_table_mut().unwrap().insert("fuzzy".into(), fuzzy.into());
+    let path = dir.join("long.toml");
+    std::fs::write(&path, toml::to_string(&s).unwrap()).unwrap();
+    path
+}
+
+/// SIGINT, SIGTERM and SIGKILL to `rig hil` while the wheels turn: rig exits 130 / 143
+/// (or dies), the bus shows zero then idle for both drives after the signal (the
+/// bridge stops them as it exits, also when rig was killed: it gets SIGTERM when rig
+/// dies), and no process of the run is alive 2 s later. The runs are in lockstep
+/// through the CAN path, so the wheels turn steadily whatever the guest's load (a
+/// real-time run in a loaded guest may diverge, and be stopped, before the signal).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_signal_to_rig_hil_stops_the_wheels_and_leaves_no_process() {
     for (signal, status, robot) in [
@@ -820,11 +837,14 @@ async fn a_signal_to_rig_hil_stops_the_wheels_and_leaves_no_process() {
         (libc::SIGKILL, None, "hil-sigkill"),
     ] {
         let dir = scratch(robot);
+        let scenario = long_scenario(&dir);
         let seen = watch_bus();
-        let child = tokio::process::Command::new(bin("rig"))
+        let mut child = tokio::process::Command::new(bin("rig"))
             .current_dir(repo())
-            .args(["hil", "--can", "vcan0", "--virtual-drives", "--controller", "kanayama", "--robot", robot])
-            .args(["--scenario", PAPER_HIL, "--bridge-config", "deploy/can/bench-vm.toml", "--out"])
+            .args(["hil", "--lockstep", "--can", "vcan0", "--virtual-drives", "--controller", "kanayama"])
+            .args(["--robot", robot, "--bridge-config", "deploy/can/bench-lockstep.toml", "--scenario"])
+            .arg(&scenario)
+            .arg("--out")
             .arg(dir.join("hil"))
             .stdout(std::process::Stdio::null())
             .stderr(std::process::Stdio::piped())
@@ -832,7 +852,14 @@ async fn a_signal_to_rig_hil_stops_the_wheels_and_leaves_no_process() {
             .unwrap();
         let t0 = Instant::now();
         while set_points_after(&seen, t0) < 20 {
-            assert!(t0.elapsed() < Duration::from_secs(90), "{robot}: the wheels were never driven");
+            if let Some(status) = child.try_wait().unwrap() {
+                let out = child.wait_with_output().await.unwrap();
+                panic!(
+                    "{robot}: rig hil ended ({status}) before the signal:\n{}",
+                    String::from_utf8_lossy(&out.stderr)
+                );
+            }
+            assert!(t0.elapsed() < Duration::from_secs(120), "{robot}: the wheels were never driven");
             tokio::time::sleep(Duration::from_millis(50)).await;
         }
         let pids = run_processes(robot);
