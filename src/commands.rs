@@ -16,7 +16,7 @@ use crate::{procs, replay, report};
 use anyhow::{anyhow, bail, Context};
 use can_bridge::config::BridgeConfig;
 use proto::keys::Keys;
-use proto::{ClockKind, ControllerKind, DriveStatus, EStop, Header, Role, SenderId};
+use proto::{ControllerKind, DriveStatus, EStop, Role, SenderId};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
@@ -243,7 +243,7 @@ pub async fn estop(a: EstopArgs) -> anyhow::Result<()> {
     // Until one confirms, and a repeat period more for the others.
     while tokio::time::Instant::now() < deadline {
         let sender = SenderId { role: Role::Tool, instance: std::process::id() };
-        let header = Header { seq, stamp_ns: rig_node::monotonic_ns(), clock: ClockKind::Monotonic, sender };
+        let header = rig_node::monotonic_header(seq, sender);
         estop.put(&EStop { header, engaged: !a.release }).await?;
         seq += 1;
         let until = (tokio::time::Instant::now() + ESTOP_REPEAT_PERIOD).min(deadline);

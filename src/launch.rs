@@ -13,9 +13,9 @@ use can_bridge::config::BridgeConfig;
 use can_bridge::lockstep_drive::LatencyParams;
 use params::scenario::{Safety, Timing};
 use proto::keys::{Identity, Keys};
-use proto::{AnyMessage, ClockKind, ControllerKind, EStop, Header, Role, RunCommand, SenderId, SimControl, SimPhase};
+use proto::{AnyMessage, ControllerKind, EStop, Role, RunCommand, SenderId, SimControl, SimPhase};
 use rig_node::security::IdentitySet;
-use rig_node::{monotonic_ns, Pub};
+use rig_node::{monotonic_header, Pub};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
@@ -211,7 +211,7 @@ impl Guard {
         let (Some(at), Some(estop)) = (self.tripped, &self.estop) else { return Ok(None) };
         if self.last_put.is_none_or(|t| t.elapsed() >= ESTOP_REPEAT) {
             let sender = SenderId { role: Role::Rig, instance: std::process::id() };
-            let header = Header { seq: self.seq, stamp_ns: monotonic_ns(), clock: ClockKind::Monotonic, sender };
+            let header = monotonic_header(self.seq, sender);
             estop.put(&EStop { header, engaged: true }).await?;
             self.seq += 1;
             self.last_put = Some(Instant::now());
@@ -441,7 +441,7 @@ impl SimWatch {
             return Ok(());
         }
         let sender = SenderId { role: Role::Rig, instance: std::process::id() };
-        let header = Header { seq: self.start_seq, stamp_ns: monotonic_ns(), clock: ClockKind::Monotonic, sender };
+        let header = monotonic_header(self.start_seq, sender);
         self.control.put(&SimControl { header, command: RunCommand::Start }).await?;
         self.start_seq += 1;
         self.last_start = Some(Instant::now());

@@ -170,6 +170,11 @@ pub fn monotonic_ns() -> u64 {
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }
 
+/// A header stamped now on this host's monotonic clock (see [`monotonic_ns`]).
+pub fn monotonic_header(seq: u64, sender: proto::SenderId) -> proto::Header {
+    proto::Header { seq, stamp_ns: monotonic_ns(), clock: proto::ClockKind::Monotonic, sender }
+}
+
 /// Publishes one message type on one key, reliable, blocking on congestion (no
 /// sample of a run is dropped), express (not batched).
 pub struct Pub<M> {

@@ -4,8 +4,8 @@ use anyhow::{bail, Context};
 use clap::Parser;
 use plant_sim::{CommandOutcome, Lockstep, PlantConfig, RealTime};
 use proto::{
-    keys::Keys, AxisFault, AxisPhase, AxisStatus, ClockKind, DriveStatus, EStop, Header, LoopDelay, RobotState, Role,
-    RunCommand, SenderId, SimControl, SimStatus, WheelCommand,
+    keys::Keys, AxisFault, AxisPhase, AxisStatus, DriveStatus, EStop, LoopDelay, RobotState, Role, RunCommand,
+    SenderId, SimControl, SimStatus, WheelCommand,
 };
 use rig_node::{monotonic_ns, open_session, shutdown_signal, Pub, Sub, ZenohArgs};
 use std::path::PathBuf;
@@ -61,7 +61,7 @@ struct Io {
 impl Io {
     async fn confirm_estop(&self, id: SenderId, engaged: bool) -> anyhow::Result<()> {
         let seq = self.drive_seq.replace(self.drive_seq.get() + 1);
-        let header = Header { seq, stamp_ns: monotonic_ns(), clock: ClockKind::Monotonic, sender: id };
+        let header = rig_node::monotonic_header(seq, id);
         let phase = if engaged { AxisPhase::Idle } else { AxisPhase::Ready };
         let axis = |node_id| AxisStatus {
             node_id,

@@ -5,7 +5,7 @@
 
 use clap::Parser;
 use proto::keys::Keys;
-use proto::{ClockKind, EStop, Header, RobotState, Role, SenderId, WheelCommand, WheelSpeeds};
+use proto::{EStop, Header, RobotState, Role, SenderId, WheelCommand, WheelSpeeds};
 use rig_node::{Insecure, Pub, Sub, ZenohArgs};
 use std::time::{Duration, Instant};
 
@@ -35,7 +35,7 @@ async fn main() -> anyhow::Result<()> {
             seen += 1;
             last_seq = s.header.seq;
         }
-        let header = Header { seq: puts, stamp_ns: rig_node::monotonic_ns(), clock: ClockKind::Monotonic, sender };
+        let header = rig_node::monotonic_header(puts, sender);
         let wheels = WheelSpeeds { right_rad_s: 3.0, left_rad_s: -3.0 };
         cmds.put(&WheelCommand { header, state_seq: last_seq, wheels }).await?;
         estop
