@@ -144,3 +144,34 @@ fn a_figure_eight_with_varying_speeds_is_tracked_by_every_law() {
         assert!(worst < 0.02, "{kind:?}: position error up to {worst} m in the last 8 s of the lap");
     }
 }
+
+/// docs/model.md, "Defuzzification": the exact centroid (the default) and
+/// scikit-fuzzy's sampled one drive the robot along the same path on the paper
+/// scenario, within 1 mm and 0.001 rad at every step.
+#[test]
+fn the_exact_and_the_sampled_centroid_give_the_same_paper_trace() {
+    let dir = common::scratch("centroid-engines");
+    let exact = in_process(&common::paper_scenario(), ControllerKind::Fuzzy, None).unwrap();
+    let sampled_file = dir.join("sampled.toml");
+    let text = rig::sweep::derived_scenario(&common::paper_scenario(), |t| {
+        rig::sweep::set(t, "controller.fuzzy", "centroid", "sampled".into())
+    })
+    .unwrap();
+    std::fs::write(&sampled_file, text).unwrap();
+    let sampled = in_process(&sampled_file, ControllerKind::Fuzzy, None).unwrap();
+    let ((a, _), (b, _)) = (exact.rows(), sampled.rows());
+    assert_eq!(a.len(), 5000);
+    assert_eq!(b.len(), 5000);
+    let (mut worst_m, mut worst_rad, mut gains_differ) = (0.0f64, 0.0f64, 0);
+    for (x, y) in a.iter().zip(&b) {
+        let (p, q) = (x.state.pose, y.state.pose);
+        worst_m = worst_m.max((p.x_m - q.x_m).hypot(p.y_m - q.y_m));
+        worst_rad = worst_rad.max((p.theta_rad - q.theta_rad).abs());
+        gains_differ += usize::from(x.telemetry.k11 != y.telemetry.k11);
+    }
+    println!("largest difference {:.3e} m, {:.3e} rad; gains differ in {gains_differ} steps", worst_m, worst_rad);
+    // The sampled engine really ran: its gains are not the exact ones.
+    assert!(gains_differ > 0, "the sampled engine was not selected");
+    assert!(worst_m <= 1e-3, "positions differ by {worst_m} m");
+    assert!(worst_rad <= 1e-3, "headings differ by {worst_rad} rad");
+}

@@ -1,7 +1,10 @@
 //! The cost of one control step of each law, at a state in the middle of the paper
-//! scenario's transient, and of one fuzzy evaluation alone.
+//! scenario's transient, and of one fuzzy evaluation alone with the exact centroid (the
+//! default) and with scikit-fuzzy's sampled one (the reference). Target: the fuzzy
+//! step ≤ 1 µs here.
 
 use controller::config::fuzzy_from_text;
+use controller::fuzzy::Centroid;
 use controller::reference::RefSample;
 use controller::ControllerConfig;
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
@@ -38,6 +41,8 @@ fn step(c: &mut Criterion) {
     let mut fuzzy = fuzzy_from_text(&file, &text).unwrap();
     let mut out = [0.0; 2];
     c.bench_function("fuzzy_table1_evaluate", |b| b.iter(|| fuzzy.evaluate(black_box(&[0.37]), &mut out)));
+    let mut sampled = fuzzy.clone().with_centroid(Centroid::Sampled);
+    c.bench_function("fuzzy_table1_evaluate_sampled", |b| b.iter(|| sampled.evaluate(black_box(&[0.37]), &mut out)));
 }
 
 criterion_group!(benches, step);

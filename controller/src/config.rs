@@ -4,7 +4,7 @@
 //! The controller reads the `[timing]`, `[reference]` and `[controller]` sections
 //! only; the plant's true geometry (`[plant]`) is never read here.
 
-use crate::fuzzy::{FuzzyConfig, Mamdani};
+use crate::fuzzy::{Centroid, FuzzyConfig, Mamdani};
 use crate::law::{AdaptiveSmc, GainSchedule, Gains, Kanayama, KanayamaParams, Law, SmcParams};
 use crate::reference::{Profile, ReferenceGenerator};
 use kinematics::Pose;
@@ -40,6 +40,10 @@ pub struct RawFuzzy {
     pub s2: PathBuf,
     /// Names of the two outputs that are k_i1 and k_i2.
     pub gain_outputs: [String; 2],
+    /// Optional: the centroid engine, `exact` (the default) or scikit-fuzzy's
+    /// `sampled` one.
+    #[serde(default)]
+    pub centroid: Centroid,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -153,7 +157,7 @@ impl ControllerConfig {
             ControllerKind::Fuzzy => {
                 let load = |rel: &Path| -> Result<Mamdani, LoadError> {
                     let (name, text) = fuzzy(rel)?;
-                    fuzzy_from_text(&name, &text)
+                    Ok(fuzzy_from_text(&name, &text)?.with_centroid(raw.controller.fuzzy.centroid))
                 };
                 Some((load(&raw.controller.fuzzy.s1)?, load(&raw.controller.fuzzy.s2)?))
             }

@@ -1,12 +1,15 @@
 //! A small, general Mamdani fuzzy inference engine.
 //!
 //! Triangular and trapezoidal membership functions, AND = min, min implication, max
-//! aggregation and centroid defuzzification over a sampled output universe, computed
-//! the way scikit-fuzzy computes it (so its values can be checked against it; see
-//! `controller/tests/skfuzzy_reference.rs`). Built from a [`FuzzyConfig`] (TOML).
+//! aggregation and centroid defuzzification. Two centroid engines ([`Centroid`]):
+//! - [`Centroid::Exact`], the default: the exact integral of the aggregate, which is
+//!   piecewise linear (docs/model.md, "Defuzzification");
+//! - [`Centroid::Sampled`], the reference: scikit-fuzzy's discrete centroid over the
+//!   sampled output universe, computed the way scikit-fuzzy computes it (checked
+//!   against it in `controller/tests/skfuzzy_reference.rs`).
 //!
-//! Use: [`Mamdani::try_from`] a config once, then [`Mamdani::evaluate`] per step; it
-//! does not allocate.
+//! Built from a [`FuzzyConfig`] (TOML). Use: [`Mamdani::try_from`] a config once, then
+//! [`Mamdani::evaluate`] per step; after the first steps it does not allocate.
 
 use params::{Checker, ParamErrors};
 use serde::Deserialize;
@@ -22,6 +25,24 @@ pub enum Shape {
 }
 
 impl Shape {
+    /// The corner points, in order.
+    pub fn corners(&self) -> &[f64] {
+        match self {
+            Shape::Triangle(p) => p,
+            Shape::Trapezoid(p) => p,
+        }
+    }
+
+    /// Where the rising and the falling edge reach `level` in (0, 1] (none for an edge
+    /// of zero width).
+    fn level_crossings(&self, level: f64) -> [Option<f64>; 2] {
+        let (a, b, c, d) = match *self {
+            Shape::Triangle([a, b, c]) => (a, b, b, c),
+            Shape::Trapezoid([a, b, c, d]) => (a, b, c, d),
+        };
+        [(a < b).then_some(a + level * (b - a)), (c < d).then_some(d - level * (d - c))]
+    }
+
     /// Degree of membership of `x`.
     pub fn degree(&self, x: f64) -> f64 {
         match *self {
@@ -93,9 +114,29 @@ pub struct VariableConfig {
 pub struct OutputConfig {
     pub name: String,
     pub universe: [f64; 2],
-    /// Number of evenly spaced samples of the universe used by the centroid.
+    /// Number of evenly spaced samples of the universe used by the sampled centroid
+    /// ([`Centroid::Sampled`]; the exact one does not sample).
+    #[serde(default = "default_samples")]
     pub samples: usize,
     pub sets: Vec<SetConfig>,
+}
+
+fn default_samples() -> usize {
+    1001
+}
+
+/// How the crisp output is computed from the aggregate of the clipped output sets.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Centroid {
+    /// The exact centroid of the piecewise-linear aggregate: its area and first moment
+    /// integrated piece by piece between its break points (docs/model.md,
+    /// "Defuzzification").
+    #[default]
+    Exact,
+    /// scikit-fuzzy's discrete centroid over the output's `samples` points: the
+    /// reference the exact engine is checked against.
+    Sampled,
 }
 
 /// `if = [["input", "SET"], ...]` (AND of all), `then = [["output", "SET"], ...]`.
@@ -119,6 +160,12 @@ struct Input {
 #[derive(Debug, Clone)]
 struct Output {
     name: String,
+    lo: f64,
+    hi: f64,
+    sets: Vec<Shape>,
+    /// An earlier output with the same universe, samples and sets (Table 1's k1 and
+    /// k2): when its cuts are the same too, so is the crisp value.
+    same_as: Option<usize>,
     xs: Vec<f64>,
     /// `set_mf[set][j]`: membership of sample j in each set, precomputed.
     set_mf: Vec<Vec<f64>>,
@@ -139,6 +186,9 @@ pub struct Mamdani {
     firing: Vec<f64>,
     cuts: Vec<f64>,
     crossings: Vec<(usize, f64)>,
+    /// Break points of the aggregate, for the exact centroid.
+    breaks: Vec<f64>,
+    centroid: Centroid,
     /// One crisp value per output, for [`Mamdani::evaluate_in_place`].
     crisp: Vec<f64>,
 }
@@ -159,17 +209,24 @@ impl TryFrom<&FuzzyConfig> for Mamdani {
         c.require(!cfg.output.is_empty(), "output", "[]", "at least one output variable");
         c.require(!cfg.rule.is_empty(), "rule", "[]", "at least one rule");
         let inputs: Vec<Input> = cfg.input.iter().map(|v| check_input(&mut c, v)).collect();
-        let outputs: Vec<Output> = cfg.output.iter().map(|v| check_output(&mut c, v)).collect();
+        let mut outputs: Vec<Output> = cfg.output.iter().map(|v| check_output(&mut c, v)).collect();
+        for o in 1..outputs.len() {
+            let same = |p: &Output| p.lo == outputs[o].lo && p.hi == outputs[o].hi && p.sets == outputs[o].sets;
+            outputs[o].same_as = outputs[..o].iter().position(|p| same(p) && p.xs == outputs[o].xs);
+        }
         let rules: Vec<Rule> = cfg.rule.iter().enumerate().map(|(i, r)| check_rule(&mut c, cfg, i, r)).collect();
         let max_sets = outputs.iter().map(|o| o.set_mf.len()).max().unwrap_or(0);
         let (n_rules, n_outputs) = (rules.len(), outputs.len());
+        let max_sets = max_sets.max(1);
         c.finish(Mamdani {
             inputs,
             outputs,
             rules,
             firing: vec![0.0; n_rules],
-            cuts: vec![0.0; max_sets],
+            cuts: vec![0.0; max_sets * n_outputs],
             crossings: Vec::with_capacity(4 * max_sets),
+            breaks: Vec::with_capacity(2 + 6 * max_sets),
+            centroid: Centroid::default(),
             crisp: vec![0.0; n_outputs],
         })
     }
@@ -219,7 +276,7 @@ fn check_output(c: &mut Checker, v: &OutputConfig) -> Output {
     let xs: Vec<f64> = (0..n).map(|j| if j + 1 == n { hi } else { j as f64 * step + lo }).collect();
     let sets = check_shapes(c, &key, &v.sets);
     let set_mf = sets.iter().map(|s| xs.iter().map(|&x| s.degree(x)).collect()).collect();
-    Output { name: v.name.clone(), xs, set_mf }
+    Output { name: v.name.clone(), lo, hi, sets, same_as: None, xs, set_mf }
 }
 
 /// The (variable, set) indices of a rule term `[variable, set]` among `vars` (names
@@ -261,6 +318,16 @@ fn check_rule(c: &mut Checker, cfg: &FuzzyConfig, i: usize, r: &RuleConfig) -> R
 }
 
 impl Mamdani {
+    /// The same system with centroid engine `centroid`.
+    pub fn with_centroid(mut self, centroid: Centroid) -> Self {
+        self.centroid = centroid;
+        self
+    }
+
+    pub fn centroid(&self) -> Centroid {
+        self.centroid
+    }
+
     pub fn input_names(&self) -> impl Iterator<Item = &str> {
         self.inputs.iter().map(|i| i.name.as_str())
     }
@@ -298,16 +365,27 @@ impl Mamdani {
                 acc.min(input.sets[set].degree(x))
             });
         }
-        for (o, (output, crisp)) in self.outputs.iter().zip(outputs.iter_mut()).enumerate() {
+        let stride = self.cuts.len() / self.outputs.len();
+        for (o, output) in self.outputs.iter().enumerate() {
             // Cut level of each set: the strongest rule concluding it (max accumulation).
-            let cuts = &mut self.cuts[..output.set_mf.len()];
+            let (done, rest) = self.cuts.split_at_mut(o * stride);
+            let cuts = &mut rest[..output.set_mf.len()];
             cuts.fill(0.0);
             for (rule, &firing) in self.rules.iter().zip(self.firing.iter()) {
                 for &(_, set) in rule.consequent.iter().filter(|(var, _)| *var == o) {
                     cuts[set] = cuts[set].max(firing);
                 }
             }
-            *crisp = centroid_of_cuts(&output.xs, &output.set_mf, cuts, &mut self.crossings);
+            if let Some(p) = output.same_as {
+                if done[p * stride..p * stride + cuts.len()] == *cuts {
+                    outputs[o] = outputs[p];
+                    continue;
+                }
+            }
+            outputs[o] = match self.centroid {
+                Centroid::Exact => exact_centroid(output.lo, output.hi, &output.sets, cuts, &mut self.breaks),
+                Centroid::Sampled => centroid_of_cuts(&output.xs, &output.set_mf, cuts, &mut self.crossings),
+            };
         }
         Evaluation { input_clamped }
     }
@@ -391,6 +469,180 @@ fn centroid_of_active(xs: &[f64], active: &[(&[f64], f64)], crossings: &mut Vec<
         prev = p;
     }
     acc.value()
+}
+
+/// The crisp value of the output sets `sets` on `universe` clipped at `cuts` (one per
+/// set, in [0, 1]) and aggregated by max, by engine `centroid` (`samples`: the sampled
+/// engine's number of points). For checking and studying the engines; it allocates.
+pub fn clipped_centroid(centroid: Centroid, universe: [f64; 2], samples: usize, sets: &[Shape], cuts: &[f64]) -> f64 {
+    assert_eq!(sets.len(), cuts.len(), "one cut per set");
+    let [lo, hi] = universe;
+    match centroid {
+        Centroid::Exact => exact_centroid(lo, hi, sets, cuts, &mut Vec::new()),
+        Centroid::Sampled => {
+            let n = samples.max(2);
+            let step = (hi - lo) / (n - 1) as f64;
+            let xs: Vec<f64> = (0..n).map(|j| if j + 1 == n { hi } else { j as f64 * step + lo }).collect();
+            let set_mf: Vec<Vec<f64>> = sets.iter().map(|s| xs.iter().map(|&x| s.degree(x)).collect()).collect();
+            centroid_of_cuts(&xs, &set_mf, cuts, &mut Vec::new())
+        }
+    }
+}
+
+/// The exact centroid of μ(x) = max_i min(cut_i, set_i(x)) over [lo, hi]
+/// (docs/model.md, "Defuzzification"). Every clipped set is linear between its corners
+/// and the points where its edges reach its cut, so the aggregate is linear between
+/// those break points except where two clipped sets cross; those crossings are found
+/// interval by interval. On each linear piece from (x1, y1) to (x2, y2) the area is
+/// (x2 − x1)(y1 + y2)/2 and the first moment (x2 − x1)(x1(2y1 + y2) + x2(y1 + 2y2))/6.
+/// No fired rule: 0, as scikit-fuzzy's 0/eps.
+fn exact_centroid(lo: f64, hi: f64, sets: &[Shape], cuts: &[f64], breaks: &mut Vec<f64>) -> f64 {
+    // Usually two sets have fired; with at most four, every interval has at most six
+    // crossings of clipped sets, and everything fits on the stack.
+    let mut active: [(Shape, f64); MAX_FAST_SETS] = [(Shape::Triangle([0.0; 3]), 0.0); MAX_FAST_SETS];
+    let mut n = 0;
+    let mut points = [0.0f64; 2 + 6 * MAX_FAST_SETS];
+    points[..2].copy_from_slice(&[lo, hi]);
+    let mut m = 2;
+    for (shape, &y) in sets.iter().zip(cuts).filter(|(_, &y)| y > 0.0) {
+        if n == MAX_FAST_SETS {
+            return exact_centroid_many(lo, hi, sets, cuts, breaks);
+        }
+        active[n] = (*shape, y);
+        n += 1;
+        for x in shape.corners().iter().copied().chain(shape.level_crossings(y).into_iter().flatten()) {
+            if lo < x && x < hi {
+                points[m] = x;
+                m += 1;
+            }
+        }
+    }
+    if n == 0 {
+        return 0.0;
+    }
+    let points = &mut points[..m];
+    insertion_sort(points);
+    let active = &active[..n];
+    let mut acc = Moments::default();
+    let mut lines = [(0.0, 0.0); MAX_FAST_SETS];
+    for w in points.windows(2) {
+        let (p, q) = (w[0], w[1]);
+        if q <= p || !clipped_lines(active, p, q, &mut lines[..n]) {
+            continue;
+        }
+        let lines = &lines[..n];
+        let mut kinks = [1.0f64; MAX_FAST_SETS * (MAX_FAST_SETS - 1) / 2 + 1];
+        let mut k = 0;
+        for i in 0..n {
+            for j in i + 1..n {
+                if let Some(t) = crossing(lines[i], lines[j]) {
+                    kinks[k] = t;
+                    k += 1;
+                }
+            }
+        }
+        // The last entry stays 1.0: the interval's end.
+        insertion_sort(&mut kinks[..k]);
+        acc.max_of_lines(p, q, lines, &kinks[..=k]);
+    }
+    acc.centroid()
+}
+
+/// Sorts a short slice of numbers (no NaN: the corners are checked finite).
+fn insertion_sort(v: &mut [f64]) {
+    for i in 1..v.len() {
+        let x = v[i];
+        let mut j = i;
+        while j > 0 && v[j - 1] > x {
+            v[j] = v[j - 1];
+            j -= 1;
+        }
+        v[j] = x;
+    }
+}
+
+const MAX_FAST_SETS: usize = 4;
+
+/// Each clipped set's one-sided values at p and q, from two inner points (it is linear
+/// on (p, q); a set whose edge has zero width jumps at its corner). False when all are 0.
+fn clipped_lines(active: &[(Shape, f64)], p: f64, q: f64, lines: &mut [(f64, f64)]) -> bool {
+    let (m1, m2) = (p + 0.25 * (q - p), p + 0.75 * (q - p));
+    let mut any = false;
+    for (line, (shape, y)) in lines.iter_mut().zip(active) {
+        let (v1, v2) = (y.min(shape.degree(m1)), y.min(shape.degree(m2)));
+        *line = ((1.5 * v1 - 0.5 * v2).max(0.0), (1.5 * v2 - 0.5 * v1).max(0.0));
+        any |= v1 > 0.0 || v2 > 0.0;
+    }
+    any
+}
+
+/// Where, as a fraction of the interval, two lines given by their end values cross
+/// strictly inside it.
+fn crossing(a: (f64, f64), b: (f64, f64)) -> Option<f64> {
+    let (d0, d1) = (a.0 - b.0, a.1 - b.1);
+    ((d0 < 0.0 && d1 > 0.0) || (d0 > 0.0 && d1 < 0.0)).then(|| d0 / (d0 - d1))
+}
+
+/// Area and first moment of a piecewise-linear function.
+#[derive(Default)]
+struct Moments {
+    area: f64,
+    moment: f64,
+}
+
+impl Moments {
+    fn piece(&mut self, (x1, y1): (f64, f64), (x2, y2): (f64, f64)) {
+        self.area += 0.5 * (x2 - x1) * (y1 + y2);
+        self.moment += (x2 - x1) * (x1 * (2.0 * y1 + y2) + x2 * (y1 + 2.0 * y2)) / 6.0;
+    }
+
+    /// The max of `lines` on [p, q], linear between the fractions `ts` (sorted, the
+    /// last 1).
+    fn max_of_lines(&mut self, p: f64, q: f64, lines: &[(f64, f64)], ts: &[f64]) {
+        let at = |t: f64| lines.iter().fold(0.0f64, |m, &(a, b)| m.max(a + t * (b - a)));
+        let mut prev = (p, at(0.0));
+        for &t in ts {
+            let next = (p + t * (q - p), at(t));
+            self.piece(prev, next);
+            prev = next;
+        }
+    }
+
+    fn centroid(&self) -> f64 {
+        self.moment / self.area.max(f64::EPSILON)
+    }
+}
+
+/// [`exact_centroid`] for more than [`MAX_FAST_SETS`] fired sets (many overlapping
+/// sets), on the heap.
+#[cold]
+fn exact_centroid_many(lo: f64, hi: f64, sets: &[Shape], cuts: &[f64], breaks: &mut Vec<f64>) -> f64 {
+    let active: Vec<(Shape, f64)> = sets.iter().zip(cuts).filter(|(_, &y)| y > 0.0).map(|(s, &y)| (*s, y)).collect();
+    breaks.clear();
+    breaks.extend_from_slice(&[lo, hi]);
+    for (shape, y) in &active {
+        let inside = |x: &f64| lo < *x && *x < hi;
+        breaks.extend(shape.corners().iter().copied().filter(inside));
+        breaks.extend(shape.level_crossings(*y).into_iter().flatten().filter(inside));
+    }
+    breaks.sort_unstable_by(f64::total_cmp);
+    let mut acc = Moments::default();
+    let mut lines = vec![(0.0, 0.0); active.len()];
+    let mut kinks = Vec::new();
+    for w in breaks.windows(2) {
+        let (p, q) = (w[0], w[1]);
+        if q <= p || !clipped_lines(&active, p, q, &mut lines) {
+            continue;
+        }
+        kinks.clear();
+        for i in 0..lines.len() {
+            kinks.extend((i + 1..lines.len()).filter_map(|j| crossing(lines[i], lines[j])));
+        }
+        kinks.sort_unstable_by(f64::total_cmp);
+        kinks.push(1.0);
+        acc.max_of_lines(p, q, &lines, &kinks);
+    }
+    acc.centroid()
 }
 
 #[derive(Default)]

@@ -2,14 +2,15 @@
 //! scikit-fuzzy (tools/skfuzzy_reference.py → tests/data/skfuzzy_table1.csv).
 
 use controller::config::fuzzy_from_text;
+use controller::fuzzy::Centroid;
 use std::path::Path;
 
 #[test]
-fn table1_matches_scikit_fuzzy() {
+fn table1_with_the_sampled_centroid_matches_scikit_fuzzy() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let file = root.join("deploy/fuzzy/table1.toml");
     let text = std::fs::read_to_string(&file).expect("table1.toml exists");
-    let mut system = fuzzy_from_text(&file, &text).expect("table1.toml loads");
+    let mut system = fuzzy_from_text(&file, &text).expect("table1.toml loads").with_centroid(Centroid::Sampled);
     let csv =
         std::fs::read_to_string(root.join("controller/tests/data/skfuzzy_table1.csv")).expect("reference values exist");
     let mut lines = csv.lines();
