@@ -39,6 +39,11 @@ pub enum Cmd {
     /// controller's delay compensation (horizon = delay), at several control rates, in
     /// process and in lockstep; print the markdown table and write DIR/table.md.
     SweepDelay(SweepDelayArgs),
+    /// The robustness matrix: every combination of a sweep file's axes (plant errors,
+    /// delay, noise, limits, reference, controller, compensation, seeds), in process and
+    /// in lockstep on every core; DIR/results.csv, DIR/summary.md and heatmaps. A sweep
+    /// that was stopped resumes where it was.
+    Sweep(SweepArgs),
     /// Make a CA, one certificate per identity (controller, plant, rig, operator,
     /// observer) and a Zenoh config per identity (QUIC with mutual certificates and the
     /// rig's access control) into DIR, for a deployment on a robot and bench PCs.
@@ -191,6 +196,25 @@ pub struct CompareArgs {
     pub out: PathBuf,
     #[command(flatten)]
     pub run: RunArgs,
+}
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct SweepArgs {
+    /// Sweep file (TOML; README.md, "Robustness sweeps"), e.g. deploy/sweeps/robustness.toml.
+    pub file: PathBuf,
+    /// Output directory (default: runs/sweep/<the file's name>).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Worker threads (default: one per core).
+    #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u16).range(0..=1024))]
+    pub jobs: u16,
+    /// Keep every cell's trace as DIR/cells/NNNNN.trace.csv (what `rig sim --in-process
+    /// --scenario DIR/cells/NNNNN.toml` writes as trace.csv).
+    #[arg(long)]
+    pub traces: bool,
+    /// Discard the results of an earlier sweep in DIR instead of resuming it.
+    #[arg(long)]
+    pub restart: bool,
 }
 
 #[derive(Debug, Clone, clap::Args)]

@@ -3,7 +3,7 @@
 
 use crate::cli::{
     CertsArgs, CompareArgs, EstopArgs, HilArgs, RecordArgs, RecoverArgs, ReplayArgs, ReportArgs, RunArgs, SimArgs,
-    SweepDelayArgs,
+    SweepArgs, SweepDelayArgs,
 };
 use crate::launch::{self, CanSide, Launch, PlantSide, Recorded};
 use crate::progress::Progress;
@@ -330,5 +330,40 @@ pub fn sweep_delay(a: SweepDelayArgs) -> anyhow::Result<()> {
     let table = crate::sweep::sweep(&a.scenario, a.controller, &a.rates_hz, &a.delays_ms, &a.out)?;
     print!("{table}");
     println!("wrote {}/table.md (and the scenario of every run)", a.out.display());
+    Ok(())
+}
+
+pub fn sweep(a: SweepArgs) -> anyhow::Result<()> {
+    let sweep = crate::matrix::Sweep::load(&a.file)?;
+    let stem = a.file.file_stem().map_or("sweep".into(), |s| s.to_string_lossy().into_owned());
+    let out = a.out.clone().unwrap_or_else(|| PathBuf::from("runs/sweep").join(stem));
+    let cells = sweep.cells().len();
+    let jobs = match a.jobs {
+        0 => std::thread::available_parallelism().map_or(1, usize::from),
+        n => usize::from(n),
+    };
+    eprintln!("rig: sweep {}: {cells} cells of {} on {jobs} threads", a.file.display(), sweep.scenario.display());
+    let bar = std::sync::Mutex::new(Progress::with_unit("sweep", "cells"));
+    let progress = |done: usize, total: usize| {
+        if let Ok(bar) = bar.lock() {
+            bar.update(done as u64, total as u64)
+        }
+    };
+    let run = crate::matrix::run_sweep(
+        &sweep,
+        &crate::matrix::Options { out: &out, jobs, traces: a.traces, restart: a.restart, progress: &progress },
+    )?;
+    bar.lock().map_err(|_| anyhow!("a worker panicked"))?.finish();
+    let tracked = run.results.iter().filter(|r| r.outcome == crate::verdict::Outcome::Tracked).count();
+    let ran = run.results.len() - run.resumed;
+    let per_min = if run.wall_time_s > 0.0 { ran as f64 / run.wall_time_s * 60.0 } else { 0.0 };
+    println!(
+        "rig: sweep: {} cells ({ran} run, {} resumed) in {:.1} s ({per_min:.0} runs/min): {tracked} tracked, {} not",
+        run.results.len(),
+        run.resumed,
+        run.wall_time_s,
+        run.results.len() - tracked
+    );
+    println!("wrote {0}/results.csv, {0}/summary.md, {0}/verdict.png, {0}/rms.png (and .svg)", out.display());
     Ok(())
 }

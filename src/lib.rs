@@ -10,11 +10,14 @@
 //! * [`run_dir`]: the run directory (run.mcap, trace.csv, summary.json, [`summary`]);
 //! * [`verdict`]: how a run ended (tracked, diverged, incomplete) and the exit status;
 //! * [`sweep`]: `rig sweep-delay`, tracking against actuation delay;
+//! * [`matrix`] and [`heatmap`]: `rig sweep`, the robustness matrix on every core;
 //! * [`replay`] and [`report`]: reading recorded runs back.
 
 pub mod cli;
 pub mod commands;
+pub mod heatmap;
 pub mod launch;
+pub mod matrix;
 pub mod observer;
 pub mod procs;
 pub mod progress;

@@ -57,6 +57,7 @@ async fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
         Cmd::Report(a) => commands::report(a),
         Cmd::Compare(a) => commands::compare(a).await,
         Cmd::SweepDelay(a) => commands::sweep_delay(a),
+        Cmd::Sweep(a) => commands::sweep(a),
         Cmd::Certs(a) => commands::certs(a),
         Cmd::Recover(a) => commands::recover(a),
     }

@@ -280,13 +280,18 @@ pub fn table(runs: &[Run]) -> String {
     out
 }
 
+/// Makes the embedded font plotters' "sans-serif".
+pub(crate) fn register_font() -> anyhow::Result<()> {
+    plotters::style::register_font("sans-serif", FontStyle::Normal, FONT)
+        .map_err(|_| anyhow!("the embedded font does not load"))
+}
+
 /// Draws the figures of `dirs` into `out`; returns the files written.
 pub fn report(dirs: &[PathBuf], out: &Path) -> anyhow::Result<Vec<PathBuf>> {
     if dirs.is_empty() {
         bail!("no run directory given");
     }
-    plotters::style::register_font("sans-serif", FontStyle::Normal, FONT)
-        .map_err(|_| anyhow!("the embedded font does not load"))?;
+    register_font()?;
     let runs = dirs.iter().map(|d| Run::load(d)).collect::<anyhow::Result<Vec<_>>>()?;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let size = (720 * runs.len() as u32, 520);

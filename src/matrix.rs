@@ -1,0 +1,817 @@
+//! `rig sweep FILE --out DIR`: the robustness matrix. A sweep file names a base
+//! scenario and axes (plant errors, delay, noise, limits, reference profile,
+//! controller, compensation, seeds); every combination is one cell, run in process in
+//! lockstep — the same cores and code as `rig sim --in-process` — on every core. Each
+//! cell's scenario is written to DIR/cells/NNNNN.toml, so any cell can be run again
+//! alone; DIR/results.csv has one row per cell, DIR/summary.md and the heatmaps
+//! (DIR/verdict.{png,svg}, DIR/rms.{png,svg}) what they add up to. A sweep that was
+//! stopped resumes: cells already in DIR/results.csv are not run again.
+//! The file format is in README.md, "Robustness sweeps".
+
+use crate::run;
+use crate::summary::{self, RunInfo, Summary};
+use crate::sweep::{derived_scenario, set};
+use crate::verdict::Outcome;
+use anyhow::{anyhow, bail, Context};
+use proto::ControllerKind;
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+
+/// A numeric axis: its name in the sweep file, the allowed range, and what it sets.
+pub struct NumericAxis {
+    pub name: &'static str,
+    pub lo: f64,
+    pub hi: f64,
+    /// Scale (true) or set (false) `section.key` of the scenario.
+    pub scale: bool,
+    pub section: &'static str,
+    pub key: &'static str,
+}
+
+/// The numeric axes, in the order of results.csv's columns.
+pub const NUMERIC_AXES: [NumericAxis; 8] = [
+    NumericAxis {
+        name: "wheel_radius_scale",
+        lo: 0.01,
+        hi: 100.0,
+        scale: true,
+        section: "plant",
+        key: "wheel_radius_m",
+    },
+    NumericAxis { name: "half_track_scale", lo: 0.01, hi: 100.0, scale: true, section: "plant", key: "half_track_m" },
+    NumericAxis {
+        name: "actuation_delay_s",
+        lo: 0.0,
+        hi: 10.0,
+        scale: false,
+        section: "plant.latency",
+        key: "actuation_delay_s",
+    },
+    NumericAxis {
+        name: "position_noise_std_m",
+        lo: 0.0,
+        hi: 10.0,
+        scale: false,
+        section: "plant.noise",
+        key: "position_std_m",
+    },
+    NumericAxis {
+        name: "heading_noise_std_rad",
+        lo: 0.0,
+        hi: 10.0,
+        scale: false,
+        section: "plant.noise",
+        key: "heading_std_rad",
+    },
+    NumericAxis {
+        name: "wheel_speed_noise_std_rad_s",
+        lo: 0.0,
+        hi: 1e3,
+        scale: false,
+        section: "plant.noise",
+        key: "wheel_speed_std_rad_s",
+    },
+    NumericAxis {
+        name: "wheel_speed_limit_rad_s",
+        lo: 1e-3,
+        hi: f64::INFINITY,
+        scale: false,
+        section: "plant",
+        key: "wheel_speed_limit_rad_s",
+    },
+    NumericAxis {
+        name: "motor_time_constant_s",
+        lo: 0.0,
+        hi: 10.0,
+        scale: false,
+        section: "plant",
+        key: "motor_time_constant_s",
+    },
+];
+
+/// The other axes.
+pub const CHOICE_AXES: [&str; 4] = ["controller", "compensation", "profile", "seed"];
+
+/// Columns of DIR/results.csv (an interface: add columns at the end only).
+pub const RESULTS_HEADER: &str = "cell,controller,compensation,profile,wheel_radius_scale,half_track_scale,\
+actuation_delay_s,position_noise_std_m,heading_noise_std_rad,wheel_speed_noise_std_rad_s,wheel_speed_limit_rad_s,\
+motor_time_constant_s,seed,verdict,rms_position_error_m,final_position_error_m,settle_time_2cm_s,\
+max_abs_wheel_command_rad_s";
+
+/// Latency compensation of a cell: none, or predicting over the cell's actuation delay.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Compensation {
+    Off,
+    /// `[controller.latency] mode = "fixed"`, `horizon_s` = the cell's actuation delay.
+    Delay,
+}
+
+impl Compensation {
+    pub const fn name(self) -> &'static str {
+        match self {
+            Compensation::Off => "off",
+            Compensation::Delay => "delay",
+        }
+    }
+}
+
+/// A checked sweep file.
+#[derive(Debug, Clone)]
+pub struct Sweep {
+    /// The file it was read from, and its text.
+    pub file: PathBuf,
+    pub text: String,
+    /// The base scenario (absolute).
+    pub scenario: PathBuf,
+    pub controllers: Vec<ControllerKind>,
+    pub compensations: Vec<Compensation>,
+    /// Profile names and the scenario tables each merges in (empty: the base's).
+    pub profiles: Vec<(String, toml::Table)>,
+    /// Values of each numeric axis (empty: the base's value).
+    pub numeric: [Vec<f64>; 8],
+    pub seeds: Vec<u64>,
+    /// The heatmaps' x and y axes.
+    pub heatmap: [String; 2],
+}
+
+/// One cell: an index into the product of the axes, and its values.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Cell {
+    pub index: usize,
+    pub controller: ControllerKind,
+    pub compensation: Compensation,
+    /// Index into [`Sweep::profiles`] (None: the base scenario's reference).
+    pub profile: Option<usize>,
+    /// None: the base scenario's value.
+    pub numeric: [Option<f64>; 8],
+    pub seed: Option<u64>,
+}
+
+/// What a cell came to (one row of results.csv).
+#[derive(Debug, Clone, PartialEq)]
+pub struct CellResult {
+    pub index: usize,
+    /// The cell's parameter columns, as written.
+    pub params: String,
+    pub outcome: Outcome,
+    pub rms_position_error_m: f64,
+    pub final_position_error_m: f64,
+    pub settle_time_2cm_s: Option<f64>,
+    pub max_abs_wheel_command_rad_s: f64,
+}
+
+fn bad(file: &Path, key: &str, value: impl std::fmt::Display, allowed: &str) -> anyhow::Error {
+    anyhow!("invalid sweep file {}:\n  `{key}` = {value}: must be {allowed}", file.display())
+}
+
+impl Sweep {
+    /// Reads and checks a sweep file; errors name the file, the key and what is allowed.
+    pub fn load(file: &Path) -> anyhow::Result<Self> {
+        let text = std::fs::read_to_string(file).with_context(|| format!("reading {}", file.display()))?;
+        let t: toml::Table = text.parse().with_context(|| format!("parsing {}", file.display()))?;
+        for key in t.keys() {
+            if !["scenario", "axes", "profile", "heatmap"].contains(&key.as_str()) {
+                return Err(bad(file, key, "…", "one of scenario, axes, profile, heatmap"));
+            }
+        }
+        let base = file.parent().unwrap_or(Path::new("."));
+        let scenario = match t.get("scenario") {
+            Some(toml::Value::String(s)) => {
+                let p = base.join(s);
+                std::fs::canonicalize(&p).with_context(|| format!("{}: `scenario` = {s:?}", file.display()))?
+            }
+            Some(v) => return Err(bad(file, "scenario", v, "a path to a scenario, relative to the sweep file")),
+            None => return Err(bad(file, "scenario", "(missing)", "a path to a scenario, relative to the sweep file")),
+        };
+        let empty = toml::Table::new();
+        let axes = match t.get("axes") {
+            Some(toml::Value::Table(a)) => a,
+            None => &empty,
+            Some(v) => return Err(bad(file, "axes", v, "a table of axis = [values]")),
+        };
+        let profiles_table = match t.get("profile") {
+            Some(toml::Value::Table(p)) => p.clone(),
+            None => toml::Table::new(),
+            Some(v) => return Err(bad(file, "profile", v, "tables [profile.NAME] of scenario sections")),
+        };
+        let names: Vec<&str> = NUMERIC_AXES.iter().map(|a| a.name).chain(CHOICE_AXES).collect();
+        for key in axes.keys() {
+            if !names.contains(&key.as_str()) {
+                return Err(bad(file, &format!("axes.{key}"), "…", &format!("one of {}", names.join(", "))));
+            }
+        }
+        let list = |name: &str| -> anyhow::Result<Vec<toml::Value>> {
+            match axes.get(name) {
+                None => Ok(vec![]),
+                Some(toml::Value::Array(a)) if !a.is_empty() => Ok(a.clone()),
+                Some(v) => Err(bad(file, &format!("axes.{name}"), v, "a non-empty list of values")),
+            }
+        };
+        let strings = |name: &str, allowed: &[&str]| -> anyhow::Result<Vec<String>> {
+            list(name)?
+                .into_iter()
+                .map(|v| match v.as_str() {
+                    Some(s) if allowed.contains(&s) => Ok(s.to_owned()),
+                    _ => Err(bad(file, &format!("axes.{name}"), &v, &format!("one of {}", allowed.join(", ")))),
+                })
+                .collect()
+        };
+        let mut controllers: Vec<ControllerKind> = strings("controller", &["conventional", "fuzzy", "kanayama"])?
+            .iter()
+            .map(|s| s.parse().expect("a checked name"))
+            .collect();
+        if controllers.is_empty() {
+            controllers.push(ControllerKind::Fuzzy);
+        }
+        let mut compensations: Vec<Compensation> = strings("compensation", &["off", "delay"])?
+            .iter()
+            .map(|s| if s == "off" { Compensation::Off } else { Compensation::Delay })
+            .collect();
+        if compensations.is_empty() {
+            compensations.push(Compensation::Off);
+        }
+        let profile_names: Vec<&str> = profiles_table.keys().map(String::as_str).collect();
+        let mut profiles = Vec::new();
+        for name in strings("profile", &profile_names)? {
+            match &profiles_table[&name] {
+                toml::Value::Table(overlay) => profiles.push((name, overlay.clone())),
+                v => return Err(bad(file, &format!("profile.{name}"), v, "a table of scenario sections")),
+            }
+        }
+        let mut numeric: [Vec<f64>; 8] = Default::default();
+        for (axis, values) in NUMERIC_AXES.iter().zip(numeric.iter_mut()) {
+            for v in list(axis.name)? {
+                let x = v.as_float().or_else(|| v.as_integer().map(|i| i as f64));
+                match x {
+                    Some(x) if x >= axis.lo && x <= axis.hi => values.push(x),
+                    _ => {
+                        let range = format!("numbers in [{}, {}]", axis.lo, axis.hi);
+                        return Err(bad(file, &format!("axes.{}", axis.name), v, &range));
+                    }
+                }
+            }
+        }
+        let seeds = list("seed")?
+            .into_iter()
+            .map(|v| match v.as_integer() {
+                Some(i) if i >= 0 => Ok(i as u64),
+                _ => Err(bad(file, "axes.seed", &v, "non-negative integers")),
+            })
+            .collect::<anyhow::Result<Vec<u64>>>()?;
+        let swept: Vec<&str> = names.iter().copied().filter(|n| axes.contains_key(*n)).collect();
+        let heatmap = match t.get("heatmap") {
+            None => default_heatmap(&swept),
+            Some(toml::Value::Table(h)) => {
+                let pick = |k: &str| match h.get(k).and_then(|v| v.as_str()) {
+                    Some(n) if swept.contains(&n) && n != "controller" && n != "compensation" => Ok(n.to_owned()),
+                    other => Err(bad(
+                        file,
+                        &format!("heatmap.{k}"),
+                        other.map_or("(missing)".to_owned(), str::to_owned),
+                        &format!("a swept axis other than controller and compensation ({})", swept.join(", ")),
+                    )),
+                };
+                [pick("x")?, pick("y")?]
+            }
+            Some(v) => return Err(bad(file, "heatmap", v, "a table with x and y")),
+        };
+        let sweep = Sweep {
+            file: file.to_owned(),
+            text,
+            scenario,
+            controllers,
+            compensations,
+            profiles,
+            numeric,
+            seeds,
+            heatmap,
+        };
+        // The base scenario must load (a cell that does not is reported by its number).
+        rig_node::config::plant(&sweep.scenario)?;
+        Ok(sweep)
+    }
+
+    /// Every cell, in a fixed order (controller slowest, then compensation, profile,
+    /// the numeric axes in [`NUMERIC_AXES`] order, seed fastest).
+    pub fn cells(&self) -> Vec<Cell> {
+        fn opt<T: Clone>(v: &[T]) -> Vec<Option<T>> {
+            if v.is_empty() {
+                vec![None]
+            } else {
+                v.iter().cloned().map(Some).collect()
+            }
+        }
+        let mut numeric_combos: Vec<[Option<f64>; 8]> = vec![[None; 8]];
+        for (i, values) in self.numeric.iter().enumerate() {
+            numeric_combos = numeric_combos
+                .into_iter()
+                .flat_map(|combo| {
+                    opt(values).into_iter().map(move |v| {
+                        let mut c = combo;
+                        c[i] = v;
+                        c
+                    })
+                })
+                .collect();
+        }
+        let profiles: Vec<Option<usize>> =
+            if self.profiles.is_empty() { vec![None] } else { (0..self.profiles.len()).map(Some).collect() };
+        let mut cells = Vec::new();
+        for &controller in &self.controllers {
+            for &compensation in &self.compensations {
+                for &profile in &profiles {
+                    for numeric in &numeric_combos {
+                        for seed in opt(&self.seeds) {
+                            let index = cells.len();
+                            cells.push(Cell { index, controller, compensation, profile, numeric: *numeric, seed });
+                        }
+                    }
+                }
+            }
+        }
+        cells
+    }
+
+    /// The scenario text of `cell`.
+    pub fn cell_scenario(&self, cell: &Cell) -> anyhow::Result<String> {
+        let base: toml::Table = rig_node::config::read(&self.scenario)?.parse()?;
+        let get = |section: &str, key: &str| -> Option<f64> {
+            let mut v = base.get(section.split('.').next()?)?;
+            for part in section.split('.').skip(1) {
+                v = v.get(part)?;
+            }
+            v.get(key).and_then(|x| x.as_float().or_else(|| x.as_integer().map(|i| i as f64)))
+        };
+        let mut failed = None;
+        let text = derived_scenario(&self.scenario, |t| {
+            if let Some(p) = cell.profile {
+                merge_profile(t, &self.profiles[p].1);
+            }
+            for (axis, value) in NUMERIC_AXES.iter().zip(cell.numeric) {
+                let Some(v) = value else { continue };
+                let v = if axis.scale {
+                    match get(axis.section, axis.key) {
+                        Some(b) => b * v,
+                        None => {
+                            failed = Some(format!("{}.{} to scale", axis.section, axis.key));
+                            continue;
+                        }
+                    }
+                } else {
+                    v
+                };
+                if axis.section == "plant.latency" && t.get("plant").is_none_or(|p| p.get("latency").is_none()) {
+                    set(t, "plant.latency", "actuation_jitter_s", 0.0.into());
+                    set(t, "plant.latency", "seed", 1.into());
+                }
+                set(t, axis.section, axis.key, v.into());
+            }
+            if let Some(seed) = cell.seed {
+                let seed = toml::Value::Integer(seed as i64);
+                set(t, "plant.noise", "seed", seed.clone());
+                if t.get("plant").is_some_and(|p| p.get("latency").is_some()) {
+                    set(t, "plant.latency", "seed", seed);
+                }
+            }
+            match cell.compensation {
+                Compensation::Off => set(t, "controller.latency", "mode", "off".into()),
+                Compensation::Delay => {
+                    let delay = t
+                        .get("plant")
+                        .and_then(|p| p.get("latency"))
+                        .and_then(|l| l.get("actuation_delay_s"))
+                        .and_then(|d| d.as_float())
+                        .unwrap_or(0.0);
+                    set(t, "controller.latency", "mode", "fixed".into());
+                    set(t, "controller.latency", "horizon_s", delay.into());
+                }
+            }
+        })?;
+        if let Some(what) = failed {
+            bail!("{}: the base scenario has no {what}", self.scenario.display());
+        }
+        Ok(text)
+    }
+
+    /// The parameter columns of `cell` in results.csv: every axis, swept or not (the
+    /// base scenario's value when not).
+    pub fn params(&self, cell: &Cell, scenario_text: &str) -> String {
+        let t: toml::Table = scenario_text.parse().unwrap_or_default();
+        let value = |section: &str, key: &str| -> String {
+            let mut v = Some(toml::Value::Table(t.clone()));
+            for part in section.split('.') {
+                v = v.and_then(|x| x.get(part).cloned());
+            }
+            match v.and_then(|s| s.get(key).cloned()) {
+                Some(toml::Value::Float(f)) => fmt_f64(f),
+                Some(toml::Value::Integer(i)) => i.to_string(),
+                _ => "0".into(),
+            }
+        };
+        let profile = cell.profile.map_or("base", |p| self.profiles[p].0.as_str());
+        let mut s = format!("{},{},{profile}", cell.controller.name(), cell.compensation.name());
+        for (axis, v) in NUMERIC_AXES.iter().zip(cell.numeric) {
+            let text = match (axis.scale, v) {
+                (true, v) => fmt_f64(v.unwrap_or(1.0)),
+                (false, _) => value(axis.section, axis.key),
+            };
+            s.push(',');
+            s.push_str(&text);
+        }
+        s.push(',');
+        s.push_str(&value("plant.noise", "seed"));
+        s
+    }
+}
+
+fn default_heatmap(swept: &[&str]) -> [String; 2] {
+    let mut numeric = swept.iter().filter(|n| !["controller", "compensation"].contains(n));
+    let x = numeric.next().copied().unwrap_or("controller");
+    let y = numeric.next().copied().unwrap_or(x);
+    [x.to_owned(), y.to_owned()]
+}
+
+/// Merges a profile's `overlay` into the scenario `t`: its `[reference]` replaces the
+/// scenario's whole (the profiles have different keys), other tables are merged key by
+/// key.
+fn merge_profile(t: &mut toml::Table, overlay: &toml::Table) {
+    for (k, v) in overlay {
+        match (k.as_str(), t.get_mut(k), v) {
+            ("reference", _, _) => {
+                t.insert(k.clone(), v.clone());
+            }
+            (_, Some(toml::Value::Table(a)), toml::Value::Table(b)) => merge(a, b),
+            _ => {
+                t.insert(k.clone(), v.clone());
+            }
+        }
+    }
+}
+
+/// Merges `overlay` into `t`, table by table (values replace).
+fn merge(t: &mut toml::Table, overlay: &toml::Table) {
+    for (k, v) in overlay {
+        match (t.get_mut(k), v) {
+            (Some(toml::Value::Table(a)), toml::Value::Table(b)) => merge(a, b),
+            _ => {
+                t.insert(k.clone(), v.clone());
+            }
+        }
+    }
+}
+
+/// f64 for a CSV: shortest round trip, `inf` for infinity.
+fn fmt_f64(v: f64) -> String {
+    if v.is_infinite() {
+        if v > 0.0 { "inf" } else { "-inf" }.to_owned()
+    } else {
+        format!("{v}")
+    }
+}
+
+/// Runs one cell in process: writes its scenario to `cells/`, and (if `traces`) its
+/// trace next to it as `NNNNN.trace.csv`, byte for byte what `rig sim --in-process`
+/// writes for that scenario.
+pub fn run_cell(sweep: &Sweep, cell: &Cell, cells_dir: &Path, traces: bool) -> anyhow::Result<CellResult> {
+    let text = sweep.cell_scenario(cell)?;
+    let file = cells_dir.join(format!("{:05}.toml", cell.index));
+    std::fs::write(&file, &text).with_context(|| format!("writing {}", file.display()))?;
+    let rec = run::in_process(&file, cell.controller, None).with_context(|| format!("cell {}", cell.index))?;
+    let (rows, gaps) = rec.rows();
+    if rows.is_empty() {
+        bail!("cell {}: no step recorded", cell.index);
+    }
+    if traces {
+        let path = cells_dir.join(format!("{:05}.trace.csv", cell.index));
+        std::fs::write(&path, crate::trace::to_csv(&rows)).with_context(|| format!("writing {}", path.display()))?;
+    }
+    let plant = rig_node::config::plant(&file)?;
+    let g = plant.plant.geometry;
+    let s: Summary = summary::summarize(
+        &rows,
+        RunInfo {
+            controller: cell.controller.name(),
+            scenario: &file.display().to_string(),
+            clock: "lockstep",
+            transport: "in-process",
+            beta_true: [1.0 / g.wheel_radius_m, g.half_track_m / g.wheel_radius_m],
+            wall_time_s: 0.0,
+            status: rec.status,
+            loop_delay: rec.loop_delay.as_ref(),
+            gaps,
+            plant_changes: vec![],
+            foreign_reports: 0,
+            recording_dropped: 0,
+            rejected_samples: Default::default(),
+            controller_binary: None,
+            safety: rig_node::config::safety(&file)?,
+            cut_short: (rows.len() as u64 != plant.timing.steps)
+                .then(|| format!("{} of {} steps", rows.len(), plant.timing.steps)),
+        },
+    );
+    Ok(CellResult {
+        index: cell.index,
+        params: sweep.params(cell, &text),
+        outcome: s.verdict.outcome,
+        rms_position_error_m: s.rms_position_error_m,
+        final_position_error_m: s.final_error.x_e_m.hypot(s.final_error.y_e_m),
+        settle_time_2cm_s: s.settle_time_2cm_s,
+        max_abs_wheel_command_rad_s: s.max_abs_wheel_command_rad_s,
+    })
+}
+
+impl CellResult {
+    pub fn csv_row(&self) -> String {
+        format!(
+            "{},{},{},{},{},{},{}",
+            self.index,
+            self.params,
+            self.outcome.name(),
+            fmt_f64(self.rms_position_error_m),
+            fmt_f64(self.final_position_error_m),
+            self.settle_time_2cm_s.map_or(String::new(), fmt_f64),
+            fmt_f64(self.max_abs_wheel_command_rad_s),
+        )
+    }
+
+    fn parse(line: &str) -> Option<Self> {
+        let f: Vec<&str> = line.split(',').collect();
+        if f.len() != RESULTS_HEADER.split(',').count() {
+            return None;
+        }
+        let num = |s: &str| -> Option<f64> {
+            match s {
+                "inf" => Some(f64::INFINITY),
+                "NaN" => Some(f64::NAN),
+                _ => s.parse().ok(),
+            }
+        };
+        let outcome = match f[13] {
+            "tracked" => Outcome::Tracked,
+            "diverged" => Outcome::Diverged,
+            "incomplete" => Outcome::Incomplete,
+            _ => return None,
+        };
+        Some(CellResult {
+            index: f[0].parse().ok()?,
+            params: f[1..13].join(","),
+            outcome,
+            rms_position_error_m: num(f[14])?,
+            final_position_error_m: num(f[15])?,
+            settle_time_2cm_s: if f[16].is_empty() { None } else { Some(num(f[16])?) },
+            max_abs_wheel_command_rad_s: num(f[17])?,
+        })
+    }
+}
+
+/// How to run a sweep.
+pub struct Options<'a> {
+    pub out: &'a Path,
+    /// Worker threads (0: one per core).
+    pub jobs: usize,
+    /// Keep each cell's trace (DIR/cells/NNNNN.trace.csv).
+    pub traces: bool,
+    /// Discard the results of an earlier sweep in `out`.
+    pub restart: bool,
+    /// Called with (cells done, cells in all) as cells finish.
+    pub progress: &'a (dyn Fn(usize, usize) + Sync),
+}
+
+/// What [`run_sweep`] did.
+pub struct SweepRun {
+    pub results: Vec<CellResult>,
+    /// Cells found done in DIR/results.csv and not run again.
+    pub resumed: usize,
+    pub wall_time_s: f64,
+}
+
+/// Runs every cell of `sweep` not yet in DIR/results.csv, in parallel, appending each
+/// result as it finishes; then rewrites results.csv in cell order and writes
+/// summary.md and the heatmaps.
+pub fn run_sweep(sweep: &Sweep, opts: &Options<'_>) -> anyhow::Result<SweepRun> {
+    use rayon::prelude::*;
+    let started = std::time::Instant::now();
+    let out = opts.out;
+    let cells_dir = out.join("cells");
+    std::fs::create_dir_all(&cells_dir).with_context(|| format!("creating {}", cells_dir.display()))?;
+    let cells = sweep.cells();
+    let results_path = out.join("results.csv");
+    let copy_path = out.join("sweep.toml");
+    let mut done: BTreeMap<usize, CellResult> = BTreeMap::new();
+    if opts.restart {
+        let _ = std::fs::remove_file(&results_path);
+    } else if results_path.exists() {
+        let earlier = std::fs::read_to_string(&copy_path).unwrap_or_default();
+        if earlier != sweep.text {
+            bail!(
+                "{} holds the results of another sweep (its sweep.toml differs from {}): pass --restart to discard \
+                 them, or another --out",
+                out.display(),
+                sweep.file.display()
+            );
+        }
+        done = read_results(&results_path, &cells, sweep)?;
+    }
+    std::fs::write(&copy_path, &sweep.text).with_context(|| format!("writing {}", copy_path.display()))?;
+    let resumed = done.len();
+    // Rewrite what is kept (drops a row cut by a kill), then append as cells finish.
+    let mut kept = format!("{RESULTS_HEADER}\n");
+    for r in done.values() {
+        kept.push_str(&r.csv_row());
+        kept.push('\n');
+    }
+    std::fs::write(&results_path, kept).with_context(|| format!("writing {}", results_path.display()))?;
+    let file = std::sync::Mutex::new(
+        std::fs::OpenOptions::new()
+            .append(true)
+            .open(&results_path)
+            .with_context(|| format!("opening {}", results_path.display()))?,
+    );
+    let todo: Vec<&Cell> = cells.iter().filter(|c| !done.contains_key(&c.index)).collect();
+    let total = cells.len();
+    let finished = std::sync::atomic::AtomicUsize::new(resumed);
+    (opts.progress)(resumed, total);
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(opts.jobs).build()?;
+    let new: Vec<CellResult> = pool.install(|| {
+        todo.par_iter()
+            .map(|cell| {
+                let r = run_cell(sweep, cell, &cells_dir, opts.traces)?;
+                let mut f = file.lock().map_err(|_| anyhow!("a worker panicked"))?;
+                writeln!(f, "{}", r.csv_row()).with_context(|| format!("writing {}", results_path.display()))?;
+                drop(f);
+                let n = finished.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+                (opts.progress)(n, total);
+                Ok(r)
+            })
+            .collect::<anyhow::Result<Vec<_>>>()
+    })?;
+    for r in new {
+        done.insert(r.index, r);
+    }
+    let results: Vec<CellResult> = done.into_values().collect();
+    let mut csv = format!("{RESULTS_HEADER}\n");
+    for r in &results {
+        csv.push_str(&r.csv_row());
+        csv.push('\n');
+    }
+    let tmp = out.join("results.csv.tmp");
+    std::fs::write(&tmp, csv).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, &results_path).with_context(|| format!("writing {}", results_path.display()))?;
+    let wall_time_s = started.elapsed().as_secs_f64();
+    let md = summary_md(sweep, &cells, &results, wall_time_s, resumed);
+    let md_path = out.join("summary.md");
+    std::fs::write(&md_path, md).with_context(|| format!("writing {}", md_path.display()))?;
+    crate::heatmap::draw(sweep, &cells, &results, out)?;
+    Ok(SweepRun { results, resumed, wall_time_s })
+}
+
+/// The rows of an earlier run of the same sweep; a row whose parameters are not its
+/// cell's (the base scenario changed) is an error, a cut last row is dropped.
+fn read_results(path: &Path, cells: &[Cell], sweep: &Sweep) -> anyhow::Result<BTreeMap<usize, CellResult>> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut lines = text.lines();
+    if lines.next() != Some(RESULTS_HEADER) {
+        bail!("{}: not the results of `rig sweep` (its header differs); pass --restart", path.display());
+    }
+    let mut done = BTreeMap::new();
+    for line in lines {
+        let Some(r) = CellResult::parse(line) else { continue };
+        let Some(cell) = cells.get(r.index) else { continue };
+        let want = sweep.params(cell, &sweep.cell_scenario(cell)?);
+        if r.params != want {
+            bail!(
+                "{}: cell {} was run with {} but is now {} (the base scenario changed?): pass --restart",
+                path.display(),
+                r.index,
+                r.params,
+                want
+            );
+        }
+        done.insert(r.index, r);
+    }
+    Ok(done)
+}
+
+/// The label of a cell's panel: controller, plus the compensation when it is swept.
+pub fn panel_name(sweep: &Sweep, cell: &Cell) -> String {
+    match sweep.compensations.len() {
+        1 => cell.controller.name().to_owned(),
+        _ => format!("{}, compensation {}", cell.controller.name(), cell.compensation.name()),
+    }
+}
+
+/// The value of axis `name` of a cell, as text.
+pub fn axis_value(sweep: &Sweep, cell: &Cell, name: &str) -> String {
+    if let Some(i) = NUMERIC_AXES.iter().position(|a| a.name == name) {
+        return cell.numeric[i].map_or("base".into(), fmt_f64);
+    }
+    match name {
+        "profile" => cell.profile.map_or("base".into(), |p| sweep.profiles[p].0.clone()),
+        "seed" => cell.seed.map_or("base".into(), |s| s.to_string()),
+        "controller" => cell.controller.name().into(),
+        _ => cell.compensation.name().into(),
+    }
+}
+
+/// The values of axis `name`, in order.
+pub fn axis_values(sweep: &Sweep, name: &str) -> Vec<String> {
+    if let Some(i) = NUMERIC_AXES.iter().position(|a| a.name == name) {
+        return sweep.numeric[i].iter().map(|v| fmt_f64(*v)).collect();
+    }
+    match name {
+        "profile" => sweep.profiles.iter().map(|p| p.0.clone()).collect(),
+        "seed" => sweep.seeds.iter().map(|s| s.to_string()).collect(),
+        "controller" => sweep.controllers.iter().map(|c| c.name().to_owned()).collect(),
+        _ => sweep.compensations.iter().map(|c| c.name().to_owned()).collect(),
+    }
+}
+
+/// Per panel, per (x, y) value: the cells there (over every other axis).
+pub struct Grid {
+    pub panels: Vec<String>,
+    pub xs: Vec<String>,
+    pub ys: Vec<String>,
+    /// `[panel][y][x]`: (tracked, cells, worst RMS position error of the tracked).
+    pub cells: Vec<Vec<Vec<(usize, usize, f64)>>>,
+}
+
+impl Grid {
+    pub fn of(sweep: &Sweep, cells: &[Cell], results: &[CellResult]) -> Self {
+        let [xa, ya] = &sweep.heatmap;
+        let xs = axis_values(sweep, xa);
+        let ys = if ya == xa { vec!["—".to_owned()] } else { axis_values(sweep, ya) };
+        let xs = if xs.is_empty() { vec!["base".to_owned()] } else { xs };
+        let ys = if ys.is_empty() { vec!["base".to_owned()] } else { ys };
+        let mut panels: Vec<String> = Vec::new();
+        for c in cells {
+            let p = panel_name(sweep, c);
+            if !panels.contains(&p) {
+                panels.push(p);
+            }
+        }
+        let mut grid = vec![vec![vec![(0usize, 0usize, 0.0f64); xs.len()]; ys.len()]; panels.len()];
+        for r in results {
+            let cell = &cells[r.index];
+            let p = panels.iter().position(|n| *n == panel_name(sweep, cell)).expect("a panel per cell");
+            let x = xs.iter().position(|v| *v == axis_value(sweep, cell, xa)).unwrap_or(0);
+            let y = if ya == xa { 0 } else { ys.iter().position(|v| *v == axis_value(sweep, cell, ya)).unwrap_or(0) };
+            let slot = &mut grid[p][y][x];
+            slot.1 += 1;
+            if r.outcome == Outcome::Tracked {
+                slot.0 += 1;
+                slot.2 = slot.2.max(r.rms_position_error_m);
+            }
+        }
+        Grid { panels, xs, ys, cells: grid }
+    }
+}
+
+fn summary_md(sweep: &Sweep, cells: &[Cell], results: &[CellResult], wall_time_s: f64, resumed: usize) -> String {
+    let grid = Grid::of(sweep, cells, results);
+    let [xa, ya] = &sweep.heatmap;
+    let mut md = format!(
+        "# Robustness sweep `{}`\n\nBase scenario `{}`; {} cells ({} run now, {} from an earlier run), {:.1} s.\n\n",
+        sweep.file.display(),
+        sweep.scenario.display(),
+        results.len(),
+        results.len() - resumed,
+        resumed,
+        wall_time_s
+    );
+    md.push_str("| panel | tracked | diverged | worst RMS error of the tracked |\n|---|---|---|---|\n");
+    for (p, name) in grid.panels.iter().enumerate() {
+        let (t, n, worst) =
+            grid.cells[p].iter().flatten().fold((0, 0, 0.0f64), |a, c| (a.0 + c.0, a.1 + c.1, a.2.max(c.2)));
+        let _ = writeln!(md, "| {name} | {t} of {n} | {} | {:.2} cm |", n - t, worst * 100.0);
+    }
+    let _ = write!(
+        md,
+        "\nWhere each stops tracking: tracked cells of all at each `{ya}` (rows) and `{xa}` (columns), over every \
+         other axis; the worst RMS position error of the tracked ones.\n"
+    );
+    for (p, name) in grid.panels.iter().enumerate() {
+        let _ = write!(md, "\n### {name}\n\n| {ya} \\ {xa} |");
+        for x in &grid.xs {
+            let _ = write!(md, " {x} |");
+        }
+        md.push_str("\n|---|");
+        md.push_str(&"---|".repeat(grid.xs.len()));
+        md.push('\n');
+        for (y, yv) in grid.ys.iter().enumerate() {
+            let _ = write!(md, "| {yv} |");
+            for &(t, n, worst) in &grid.cells[p][y] {
+                let text = match (t, n) {
+                    (_, 0) => "–".to_owned(),
+                    (t, n) if t == n => format!("✓ {:.1} cm", worst * 100.0),
+                    (0, _) => "✗".to_owned(),
+                    (t, n) => format!("{t}/{n}"),
+                };
+                let _ = write!(md, " {text} |");
+            }
+            md.push('\n');
+        }
+    }
+    md
+}

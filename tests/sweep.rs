@@ -1,0 +1,176 @@
+//! `rig sweep`: a cell is the same run as `rig sim --in-process` of the same scenario,
+//! byte for byte; the axes change what they name; a stopped sweep resumes; bad sweep
+//! files are reported with the file, the key and what is allowed.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+
+fn sweep_file(dir: &Path, name: &str, body: &str) -> PathBuf {
+    let path = dir.join(name);
+    let scenario = common::paper_scenario();
+    std::fs::write(&path, format!("scenario = {:?}\n{body}", scenario.display().to_string())).unwrap();
+    path
+}
+
+fn rows(csv: &str) -> Vec<Vec<String>> {
+    csv.lines().skip(1).map(|l| l.split(',').map(str::to_owned).collect()).collect()
+}
+
+#[test]
+fn a_sweep_cell_is_the_in_process_run_of_its_scenario_byte_for_byte() {
+    let dir = common::scratch("sweep-cell");
+    let file =
+        sweep_file(&dir, "two.toml", "[axes]\ncontroller = [\"kanayama\", \"fuzzy\"]\nwheel_radius_scale = [2.0]\n");
+    let out = dir.join("out");
+    let text = common::run_ok(common::rig().arg("sweep").arg(&file).arg("--out").arg(&out).arg("--traces"));
+    assert!(text.contains("2 cells (2 run, 0 resumed)"), "{text}");
+    let results = std::fs::read_to_string(out.join("results.csv")).unwrap();
+    let rows = rows(&results);
+    assert_eq!(rows.len(), 2, "{results}");
+    // The same scenario written by hand: the paper's with r = 2 × 0.15 m.
+    let by_hand = common::scenario_with(&dir, &[("wheel_radius_m", "0.3")]);
+    for (cell, kind) in [(0, "kanayama"), (1, "fuzzy")] {
+        let sim = dir.join(format!("sim-{kind}"));
+        let _ = common::rig()
+            .args(["sim", "--in-process", "--controller", kind, "--out"])
+            .arg(&sim)
+            .arg("--scenario")
+            .arg(&by_hand)
+            .status()
+            .unwrap();
+        let want = std::fs::read(sim.join("trace.csv")).expect("rig sim wrote its trace");
+        let got = std::fs::read(out.join(format!("cells/{cell:05}.trace.csv"))).unwrap();
+        assert!(got == want, "cell {cell} ({kind}) differs from rig sim --in-process of the same scenario");
+        assert_eq!(rows[cell][1], kind);
+        assert_eq!(rows[cell][4], "2", "wheel_radius_scale column");
+        let summary: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(sim.join("summary.json")).unwrap()).unwrap();
+        assert_eq!(rows[cell][13], summary["verdict"]["outcome"].as_str().unwrap(), "verdict of cell {cell}");
+        let rms: f64 = rows[cell][14].parse().unwrap();
+        assert_eq!(rms, summary["rms_position_error_m"].as_f64().unwrap(), "RMS of cell {cell}");
+    }
+    // Kanayama's law needs r: at twice the radius it tracks worse than the fuzzy one.
+    let rms = |i: usize| rows[i][14].parse::<f64>().unwrap();
+    assert!(rms(0) > rms(1), "kanayama {} vs fuzzy {}", rms(0), rms(1));
+    for f in ["summary.md", "verdict.svg", "rms.svg"] {
+        assert!(out.join(f).metadata().unwrap().len() > 100, "{f}");
+    }
+    for f in ["verdict.png", "rms.png"] {
+        assert_eq!(&std::fs::read(out.join(f)).unwrap()[..4], b"\x89PNG", "{f}");
+    }
+}
+
+#[test]
+fn every_axis_reaches_the_cell_scenario() {
+    let dir = common::scratch("sweep-axes");
+    let body = r#"
+[axes]
+controller = ["conventional"]
+compensation = ["delay"]
+profile = ["line"]
+wheel_radius_scale = [0.5]
+half_track_scale = [2.0]
+actuation_delay_s = [0.004]
+position_noise_std_m = [0.001]
+heading_noise_std_rad = [0.002]
+wheel_speed_noise_std_rad_s = [0.003]
+wheel_speed_limit_rad_s = [50.0]
+motor_time_constant_s = [0.02]
+seed = [7]
+
+[profile.line]
+reference = { profile = "line", v_m_s = 1.5, start = { x_m = 0.0, y_m = 0.0, theta_rad = 0.0 } }
+plant.start = { x_m = 0.0, y_m = -1.0, theta_rad = 0.0 }
+"#;
+    let file = sweep_file(&dir, "axes.toml", body);
+    let out = dir.join("out");
+    common::run_ok(common::rig().arg("sweep").arg(&file).arg("--out").arg(&out));
+    let cell: toml::Table = std::fs::read_to_string(out.join("cells/00000.toml")).unwrap().parse().unwrap();
+    let get = |path: &str| {
+        let mut v = toml::Value::Table(cell.clone());
+        for p in path.split('.') {
+            v = v.get(p).unwrap_or_else(|| panic!("no {path}")).clone();
+        }
+        v
+    };
+    for (path, want) in [
+        ("plant.wheel_radius_m", toml::Value::Float(0.075)),
+        ("plant.half_track_m", 1.5.into()),
+        ("plant.latency.actuation_delay_s", 0.004.into()),
+        ("plant.noise.position_std_m", 0.001.into()),
+        ("plant.noise.heading_std_rad", 0.002.into()),
+        ("plant.noise.wheel_speed_std_rad_s", 0.003.into()),
+        ("plant.wheel_speed_limit_rad_s", 50.0.into()),
+        ("plant.motor_time_constant_s", 0.02.into()),
+        ("plant.noise.seed", 7.into()),
+        ("plant.latency.seed", 7.into()),
+        ("plant.start.y_m", (-1.0).into()),
+        ("reference.profile", "line".into()),
+        ("reference.v_m_s", 1.5.into()),
+        ("controller.latency.mode", "fixed".into()),
+        ("controller.latency.horizon_s", 0.004.into()),
+    ] {
+        assert_eq!(get(path), want, "{path}");
+    }
+    let results = std::fs::read_to_string(out.join("results.csv")).unwrap();
+    let row = &rows(&results)[0];
+    assert_eq!(
+        row[1..13].join(","),
+        "conventional,delay,line,0.5,2,0.004,0.001,0.002,0.003,50,0.02,7",
+        "parameter columns"
+    );
+}
+
+#[test]
+fn a_stopped_sweep_resumes_and_ends_with_the_same_results() {
+    let dir = common::scratch("sweep-resume");
+    let file = sweep_file(
+        &dir,
+        "six.toml",
+        "[axes]\ncontroller = [\"conventional\", \"fuzzy\"]\nactuation_delay_s = [0.0, 0.01, 0.03]\n",
+    );
+    let out = dir.join("out");
+    common::run_ok(common::rig().arg("sweep").arg(&file).arg("--out").arg(&out));
+    let full = std::fs::read_to_string(out.join("results.csv")).unwrap();
+    assert_eq!(rows(&full).len(), 6);
+    // As a killed sweep leaves it: two rows out of order, a row cut in the middle.
+    let lines: Vec<&str> = full.lines().collect();
+    let cut = format!("{}\n{}\n{}\n{}", lines[0], lines[4], lines[2], &lines[5][..10]);
+    std::fs::write(out.join("results.csv"), cut).unwrap();
+    let text = common::run_ok(common::rig().arg("sweep").arg(&file).arg("--out").arg(&out));
+    assert!(text.contains("6 cells (4 run, 2 resumed)"), "{text}");
+    assert_eq!(std::fs::read_to_string(out.join("results.csv")).unwrap(), full);
+    // Another sweep into the same directory is refused, not mixed in.
+    let other = sweep_file(&dir, "six.toml", "[axes]\ncontroller = [\"kanayama\"]\n");
+    let o = common::rig().arg("sweep").arg(&other).arg("--out").arg(&out).output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("--restart"), "{err}");
+    assert_eq!(std::fs::read_to_string(out.join("results.csv")).unwrap(), full, "the results are kept");
+}
+
+#[test]
+fn bad_sweep_files_name_the_file_the_key_and_what_is_allowed() {
+    let dir = common::scratch("sweep-bad");
+    for (body, want) in [
+        ("[axes]\nwheel_radius = [1.0]\n", "`axes.wheel_radius` = …: must be one of wheel_radius_scale,"),
+        ("[axes]\nactuation_delay_s = [-1.0]\n", "`axes.actuation_delay_s` = -1.0: must be numbers in [0, 10]"),
+        (
+            "[axes]\ncontroller = [\"pid\"]\n",
+            "`axes.controller` = \"pid\": must be one of conventional, fuzzy, kanayama",
+        ),
+        ("[axes]\nseed = []\n", "`axes.seed` = []: must be a non-empty list of values"),
+        ("[axes]\nprofile = [\"spiral\"]\n", "`axes.profile` = \"spiral\": must be one of "),
+        (
+            "[axes]\nseed = [1]\n[heatmap]\nx = \"seed\"\ny = \"motor_time_constant_s\"\n",
+            "`heatmap.y` = motor_time_constant_s: must be a swept axis other than controller and compensation (seed)",
+        ),
+    ] {
+        let file = sweep_file(&dir, "bad.toml", body);
+        let o = common::rig().arg("sweep").arg(&file).arg("--out").arg(dir.join("out")).output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{body} was accepted");
+        assert!(err.contains(&format!("invalid sweep file {}", file.display())), "{err}");
+        assert!(err.contains(want), "missing {want:?} in:\n{err}");
+    }
+}
