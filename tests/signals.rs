@@ -42,7 +42,21 @@ fn interrupted(robot: &str, signal: i32) -> (std::process::Output, std::path::Pa
         assert!(Instant::now() < deadline, "the run's nodes never started");
         std::thread::sleep(Duration::from_millis(50));
     }
-    std::thread::sleep(Duration::from_millis(1000));
+    // Until the recording holds whole chunks of messages (what a SIGKILL leaves must
+    // recover to something; on a loaded machine the run may take long to get going):
+    // `rig recover --out` reads the file being written without touching it.
+    let probe = dir.join("probe.mcap");
+    loop {
+        assert!(Instant::now() < deadline, "the recorder never wrote a whole chunk");
+        std::thread::sleep(Duration::from_millis(100));
+        let Ok(o) = rig().arg("recover").arg(out.join("run.mcap")).arg("--out").arg(&probe).output() else { continue };
+        let said = String::from_utf8_lossy(&o.stdout);
+        let n = said.split_whitespace().skip_while(|w| *w != "recovered").nth(1).and_then(|n| n.parse::<u64>().ok());
+        if n.is_some_and(|n| n > 0) {
+            break;
+        }
+    }
+    std::thread::sleep(Duration::from_millis(300));
     let pids = run_processes(robot);
     // SAFETY: kill(2) on our own child.
     unsafe { libc::kill(child.id() as i32, signal) };
