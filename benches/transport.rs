@@ -2,20 +2,28 @@
 //!
 //! 1. lockstep steps per second: in process (no transport), over Zenoh between two
 //!    sessions in this process, and with the real plant-sim and controller binaries;
-//! 2. the real-time loop's command round trip at 1 kHz (plant-sim's real-time clock
-//!    against the controller loop, over Zenoh) next to a bare Zenoh ping-pong of a
-//!    64-byte payload at 1 kHz with the same configuration.
+//! 2. `rig sim --realtime` (the real processes and the rig's recorder) at 1 kHz next to
+//!    a bare Zenoh ping-pong of a 64-byte payload between two processes, paced at the
+//!    same rate with the same configuration (QUIC, the run's certificates, access
+//!    control), three rounds interleaved, with the ratios of the medians; then the
+//!    real-time run against the control rate (100 Hz to 5 kHz, 10 runs each) and the
+//!    highest rate that keeps ≤ 0.1 % of commands late.
 //!
 //! Prints percentiles and ratios; asserts nothing about time (shared, noisy machines).
 //! Run: `cargo bench --bench transport` (after `cargo build --release --workspace`
 //! for the multi-process figure).
 
 use controller::{ControlLoop, Handled};
-use plant_sim::{CommandOutcome, Lockstep, RealTime};
+use plant_sim::{CommandOutcome, Lockstep};
+use proto::keys::Identity;
 use proto::{keys::Keys, ControllerKind, RobotState, Role, SenderId, WheelCommand};
+use rig_node::rt::Ticker;
+use rig_node::security::IdentitySet;
 use rig_node::{monotonic_ns, Pub, Sub, ZenohArgs};
 use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
+use zenoh::Wait;
 
 const PLANT: SenderId = SenderId { role: Role::PlantSim, instance: 0 };
 const CTRL: SenderId = SenderId { role: Role::Controller, instance: 0 };
@@ -112,86 +120,326 @@ async fn zenoh_lockstep_steps_per_s(kind: ControllerKind) -> f64 {
     rate
 }
 
-/// The real-time clock of plant-sim at 1 kHz against the controller loop.
-async fn realtime_rtt_us(ticks: u64) -> [f64; 4] {
-    let (ps, cs) = pair().await;
-    let keys = Keys::new("bench-rt").unwrap();
-    let mut plant_cfg = rig_node::config::plant(&scenario()).unwrap();
-    plant_cfg.timing.steps = ticks;
-    let ctrl_cfg = rig_node::config::controller(&scenario(), ControllerKind::Fuzzy).unwrap();
-    let states: Sub<RobotState> = Sub::declare(&cs, keys.state()).await.unwrap();
-    let cmds_out: Pub<WheelCommand> = Pub::declare(&cs, keys.wheel_cmd()).await.unwrap();
-    let controller = tokio::spawn(async move {
-        let mut l = ControlLoop::new(&ctrl_cfg, CTRL);
-        while let Some(s) = states.recv().await {
-            if let Handled::Fresh(o) = l.handle_state(&s, monotonic_ns()) {
-                if cmds_out.put(&o.command).await.is_err() {
-                    break;
-                }
-            }
-        }
-    });
-    let states_out: Pub<RobotState> = Pub::declare(&ps, keys.state()).await.unwrap();
-    let cmds: Sub<WheelCommand> = Sub::declare(&ps, keys.wheel_cmd()).await.unwrap();
-    tokio::time::sleep(Duration::from_millis(300)).await;
-    let mut sim = RealTime::new(&plant_cfg, PLANT);
-    let mut ticker = tokio::time::interval(Duration::from_millis(1));
-    ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-    while !sim.finished() {
-        tokio::select! {
-            _ = ticker.tick() => { let s = sim.tick(monotonic_ns()); states_out.put(&s).await.unwrap(); }
-            c = cmds.recv() => { let Some(c) = c else { break }; sim.handle_command(&c, monotonic_ns()); }
-        }
-    }
-    controller.abort();
-    let st = sim.status(monotonic_ns(), false);
-    let l = st.latency;
-    println!(
-        "{:<44} {} samples, {} late, {} missing of {ticks}",
-        "  (real-time loop counters)", l.samples, st.late_commands, st.missing_commands
-    );
-    [l.p50_ns as f64 / 1e3, l.p90_ns as f64 / 1e3, l.p99_ns as f64 / 1e3, l.max_ns as f64 / 1e3]
+/// What one real-time measurement gave: round trips and the share that missed the
+/// period.
+struct RealTimeFigures {
+    pct_us: [f64; 4],
+    /// Late or missing (rig), or round trips longer than the period (bare), of all.
+    late_share: f64,
 }
 
-/// A bare Zenoh ping-pong of 64 bytes at 1 kHz, same configuration and QoS.
-async fn bare_ping_pong_us(samples: usize) -> [f64; 4] {
-    let (a, b) = pair().await;
-    let pong_sub = b.declare_subscriber("bench/ping").await.unwrap();
-    let pong_pub = b
-        .declare_publisher("bench/pong")
+/// A bare Zenoh ping-pong between this process and a pong process (this benchmark
+/// binary run with `--pong`), paced at `rate_hz` by the rig's own ticker on a thread of
+/// its own, with the configs of the rig's plant (ping) and controller (pong)
+/// identities: QUIC with mutual certificates and access control, as `rig sim` runs.
+async fn bare_ping_pong(ids: &IdentitySet, rate_hz: f64, samples: usize) -> RealTimeFigures {
+    let configs = (ids.config_path(Identity::Plant), ids.config_path(Identity::Controller));
+    bare_ping_pong_with(&configs, "quic", rate_hz, samples).await
+}
+
+/// The same between processes with the configs (ping, pong) on links of `proto`.
+async fn bare_ping_pong_with(
+    configs: &(PathBuf, PathBuf),
+    proto: &str,
+    rate_hz: f64,
+    samples: usize,
+) -> RealTimeFigures {
+    let [port] = rig::procs::free_ports().unwrap();
+    let endpoint = format!("{proto}/127.0.0.1:{port}");
+    let mut pong = std::process::Command::new(std::env::current_exe().unwrap())
+        .arg("--pong")
+        .arg(&configs.1)
+        .arg(&endpoint)
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let ping = rig_node::open_session(
+        &ZenohArgs {
+            zenoh_config: Some(configs.0.clone()),
+            listen: vec![format!("{proto}/127.0.0.1:0")],
+            connect: vec![endpoint],
+            insecure: true,
+        },
+        rig_node::Insecure::Warn,
+    )
+    .await
+    .unwrap();
+    let keys = Keys::new("bench-bare").unwrap();
+    // The ping on the state key, the pong on the command key: the writers the access
+    // control allows for the two identities.
+    let ping_pub = ping
+        .declare_publisher(keys.state())
         .congestion_control(zenoh::qos::CongestionControl::Block)
         .express(true)
         .await
         .unwrap();
-    let echo = tokio::spawn(async move {
-        while let Ok(s) = pong_sub.recv_async().await {
-            if pong_pub.put(s.payload().clone()).await.is_err() {
-                break;
+    let sent = Arc::new(Mutex::new(Vec::<u64>::with_capacity(samples)));
+    let rtts = Arc::new(Mutex::new(Vec::<u64>::with_capacity(samples)));
+    let (s2, r2) = (sent.clone(), rtts.clone());
+    let _pong_sub = ping
+        .declare_subscriber(keys.wheel_cmd())
+        .callback(move |sample| {
+            let now = monotonic_ns();
+            let bytes = sample.payload().to_bytes();
+            let seq = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+            if let Some(&t) = s2.lock().unwrap().get(seq) {
+                r2.lock().unwrap().push(now - t);
             }
-        }
-    });
-    let ping_pub = a
-        .declare_publisher("bench/ping")
-        .congestion_control(zenoh::qos::CongestionControl::Block)
-        .express(true)
+        })
         .await
         .unwrap();
-    let ping_sub = a.declare_subscriber("bench/pong").await.unwrap();
-    tokio::time::sleep(Duration::from_millis(300)).await;
-    let mut ticker = tokio::time::interval(Duration::from_millis(1));
-    ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-    let mut rtts = Vec::with_capacity(samples);
-    let payload = vec![0u8; 64];
-    while rtts.len() < samples {
-        ticker.tick().await;
-        let t = Instant::now();
-        ping_pub.put(payload.clone()).await.unwrap();
-        if tokio::time::timeout(Duration::from_millis(100), ping_sub.recv_async()).await.is_ok() {
-            rtts.push(t.elapsed().as_nanos() as u64);
+    tokio::time::sleep(Duration::from_millis(1500)).await; // the pong process connects
+    let period_ns = (1e9 / rate_hz) as u64;
+    let pinger = std::thread::spawn(move || {
+        let mut ticker = Ticker::new(period_ns, monotonic_ns());
+        for seq in 0..samples as u64 {
+            ticker.wait();
+            let mut payload = vec![0u8; 64];
+            payload[..8].copy_from_slice(&seq.to_le_bytes());
+            sent.lock().unwrap().push(monotonic_ns());
+            ping_pub.put(payload).wait().unwrap();
         }
+        std::thread::sleep(Duration::from_millis(100));
+    });
+    tokio::task::spawn_blocking(move || pinger.join().unwrap()).await.unwrap();
+    let _ = pong.kill();
+    let _ = pong.wait();
+    let v = rtts.lock().unwrap().clone();
+    let late = samples - v.iter().filter(|&&r| r <= period_ns).count();
+    RealTimeFigures { pct_us: pct(v), late_share: late as f64 / samples as f64 }
+}
+
+/// A bare ping-pong back to back (the next ping as soon as the pong is back) between
+/// this process and a pong process with the configs of the rig's plant and controller
+/// identities, for `seconds`: round trips per second and their percentiles.
+async fn bare_back_to_back(ids: &IdentitySet, seconds: f64) -> (f64, [f64; 4]) {
+    let [port] = rig::procs::free_ports().unwrap();
+    let endpoint = rig::procs::endpoint(port);
+    let mut pong = std::process::Command::new(std::env::current_exe().unwrap())
+        .arg("--pong")
+        .arg(ids.config_path(Identity::Controller))
+        .arg(&endpoint)
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let ping = rig_node::open_session(
+        &ZenohArgs {
+            zenoh_config: Some(ids.config_path(Identity::Plant)),
+            listen: vec!["quic/127.0.0.1:0".into()],
+            connect: vec![endpoint],
+            insecure: false,
+        },
+        rig_node::Insecure::Refuse,
+    )
+    .await
+    .unwrap();
+    let keys = Keys::new("bench-bare").unwrap();
+    let publisher = Arc::new(
+        ping.declare_publisher(keys.state())
+            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .express(true)
+            .await
+            .unwrap(),
+    );
+    let rtts = Arc::new(Mutex::new(Vec::<u64>::new()));
+    let sent = Arc::new(std::sync::atomic::AtomicU64::new(0));
+    let running = Arc::new(std::sync::atomic::AtomicBool::new(true));
+    let (p2, r2, s2, run2) = (publisher.clone(), rtts.clone(), sent.clone(), running.clone());
+    let _sub = ping
+        .declare_subscriber(keys.wheel_cmd())
+        .callback(move |_| {
+            let now = monotonic_ns();
+            r2.lock().unwrap().push(now - s2.load(std::sync::atomic::Ordering::Relaxed));
+            if run2.load(std::sync::atomic::Ordering::Relaxed) {
+                s2.store(monotonic_ns(), std::sync::atomic::Ordering::Relaxed);
+                let _ = p2.put(vec![0u8; 64]).wait();
+            }
+        })
+        .await
+        .unwrap();
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    // Pings until the first pong comes back (the pong's subscription propagates).
+    while rtts.lock().unwrap().is_empty() {
+        sent.store(monotonic_ns(), std::sync::atomic::Ordering::Relaxed);
+        publisher.put(vec![0u8; 64]).await.unwrap();
+        tokio::time::sleep(Duration::from_millis(50)).await;
     }
-    echo.abort();
-    pct(rtts)
+    rtts.lock().unwrap().clear();
+    let t = Instant::now();
+    tokio::time::sleep(Duration::from_secs_f64(seconds)).await;
+    running.store(false, std::sync::atomic::Ordering::Relaxed);
+    let elapsed = t.elapsed().as_secs_f64();
+    tokio::time::sleep(Duration::from_millis(50)).await;
+    let v = rtts.lock().unwrap().clone();
+    let _ = pong.kill();
+    let _ = pong.wait();
+    (v.len() as f64 / elapsed, pct(v))
+}
+
+/// The pong process: echoes every ping (state key) back on the command key from
+/// Zenoh's receive path, as the controller answers states.
+fn pong_main(config: &str, listen: &str) {
+    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
+    rt.block_on(async {
+        let session = rig_node::open_session(
+            &ZenohArgs {
+                zenoh_config: Some(config.into()),
+                listen: vec![listen.to_owned()],
+                connect: vec![],
+                insecure: true,
+            },
+            rig_node::Insecure::Warn,
+        )
+        .await
+        .unwrap();
+        let keys = Keys::new("bench-bare").unwrap();
+        let publisher = session
+            .declare_publisher(keys.wheel_cmd())
+            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .express(true)
+            .await
+            .unwrap();
+        let _sub = session
+            .declare_subscriber(keys.state())
+            .callback(move |sample| {
+                let _ = publisher.put(sample.payload().clone()).wait();
+            })
+            .await
+            .unwrap();
+        tokio::time::sleep(Duration::from_secs(3600)).await;
+    });
+}
+
+/// `rig sim --realtime`: the real plant-sim and controller processes and the rig's
+/// recorder, the paper scenario at `rate_hz` for `steps` steps, fuzzy gains.
+async fn rig_realtime(dir: &Path, rate_hz: f64, steps: u64) -> Option<RealTimeFigures> {
+    let bin = bin_dir()?;
+    let text = rig::sweep::derived_scenario(&scenario(), |t| {
+        rig::sweep::set(t, "timing", "control_period_s", (1.0 / rate_hz).into());
+        rig::sweep::set(t, "timing", "duration_s", (steps as f64 / rate_hz).into());
+    })
+    .unwrap();
+    let file = dir.join(format!("rt-{rate_hz}.toml"));
+    std::fs::write(&file, text).unwrap();
+    let timing = rig_node::config::plant(&file).unwrap().timing;
+    let rec = rig::launch::run(rig::launch::Launch {
+        scenario: &file,
+        timing,
+        safety: params::scenario::Safety::DEFAULT,
+        kind: ControllerKind::Fuzzy,
+        plant: rig::launch::PlantSide::Sim { realtime: true, rt: Default::default() },
+        robot: "bench-rt",
+        bin_dir: bin,
+        log_dir: dir,
+        timeout: Duration::from_secs(120),
+        progress: &|_, _| {},
+        sink: None,
+    })
+    .await
+    .ok()?;
+    let s = rec.rec.status?;
+    let l = s.latency;
+    // A late command leaves its tick without a fresh one: counted as missing too.
+    let late = s.late_commands.max(s.missing_commands) as f64 / s.steps_done.max(1) as f64;
+    Some(RealTimeFigures { pct_us: [l.p50_ns, l.p90_ns, l.p99_ns, l.max_ns].map(|v| v as f64 / 1e3), late_share: late })
+}
+
+/// Configs (ping, pong) for the floor measurements: the run's identities' for QUIC,
+/// the embedded default's for TCP; with `lowlatency`, Zenoh's low-latency transport
+/// (no batching, QoS off).
+fn floor_configs(ids: &IdentitySet, dir: &Path, proto: &str, lowlatency: bool) -> (PathBuf, PathBuf) {
+    let texts = match proto {
+        "quic" => [Identity::Plant, Identity::Controller].map(|i| std::fs::read_to_string(ids.config_path(i)).unwrap()),
+        _ => [rig_node::DEFAULT_ZENOH_CONFIG.to_owned(), rig_node::DEFAULT_ZENOH_CONFIG.to_owned()],
+    };
+    let paths = [0, 1].map(|i| {
+        let mut c: serde_json::Value = json5_to_json(&texts[i]);
+        c["transport"]["unicast"]["lowlatency"] = lowlatency.into();
+        c["transport"]["unicast"]["qos"]["enabled"] = (!lowlatency).into();
+        let text = c.to_string();
+        let p = dir.join(format!("floor-{proto}-{lowlatency}-{i}.json5"));
+        std::fs::write(&p, text).unwrap();
+        p
+    });
+    (paths[0].clone(), paths[1].clone())
+}
+
+/// The rig's JSON5 configs without their `//` comment lines are JSON.
+fn json5_to_json(text: &str) -> serde_json::Value {
+    let body: String = text.lines().filter(|l| !l.trim_start().starts_with("//")).collect::<Vec<_>>().join("\n");
+    serde_json::from_str(&body).unwrap_or_else(|_| {
+        // The embedded default is JSON5 proper: rebuild it.
+        serde_json::json!({
+            "mode": "peer",
+            "listen": { "endpoints": ["tcp/127.0.0.1:0"] },
+            "connect": { "endpoints": [] },
+            "scouting": { "multicast": { "enabled": false }, "gossip": { "enabled": true } },
+            "transport": { "unicast": { "lowlatency": false, "qos": { "enabled": true } } },
+        })
+    })
+}
+
+/// Resident memory and CPU of each process of a `rig sim --realtime` run at 1 kHz: the
+/// real `rig` binary, its plant-sim and controller, found in /proc by the run's robot
+/// name and sampled every 50 ms.
+fn footprint(dir: &Path) -> Option<Vec<(String, u64, f64, f64)>> {
+    let bin = bin_dir()?;
+    let robot = format!("bench-fp-{}", std::process::id());
+    let mut child = std::process::Command::new(bin.join("rig"))
+        .args(["sim", "--realtime", "--controller", "fuzzy", "--robot", &robot, "--out"])
+        .arg(dir.join("footprint"))
+        .arg("--scenario")
+        .arg(scenario())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .ok()?;
+    let clock_hz = 100.0; // USER_HZ on Linux
+                          // pid → (name, max RSS KiB, CPU s, first seen, last seen)
+    let mut seen: std::collections::BTreeMap<u32, (String, u64, f64, Instant, Instant)> = Default::default();
+    while child.try_wait().ok()?.is_none() {
+        for e in std::fs::read_dir("/proc").ok()?.flatten() {
+            let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else { continue };
+            let Ok(cmdline) = std::fs::read(e.path().join("cmdline")) else { continue };
+            if !cmdline.split(|&b| b == 0).any(|a| a == robot.as_bytes()) {
+                continue;
+            }
+            let name = std::fs::read_to_string(e.path().join("comm")).unwrap_or_default().trim().to_owned();
+            let rss = std::fs::read_to_string(e.path().join("status"))
+                .ok()
+                .and_then(|t| t.lines().find_map(|l| l.strip_prefix("VmRSS:").map(|v| v.trim().to_owned())))
+                .and_then(|v| v.split_whitespace().next().and_then(|n| n.parse::<u64>().ok()))
+                .unwrap_or(0);
+            let cpu = std::fs::read_to_string(e.path().join("stat")).ok().and_then(|t| {
+                let after = t.rsplit_once(')')?.1.split_whitespace().collect::<Vec<_>>();
+                Some((after.get(11)?.parse::<f64>().ok()? + after.get(12)?.parse::<f64>().ok()?) / clock_hz)
+            });
+            let now = Instant::now();
+            let entry = seen.entry(pid).or_insert((name, 0, 0.0, now, now));
+            entry.1 = entry.1.max(rss);
+            if let Some(c) = cpu {
+                entry.2 = c;
+            }
+            entry.4 = now;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    Some(
+        seen.into_values()
+            .map(|(name, rss, cpu, first, last)| (name, rss, cpu, (last - first).as_secs_f64().max(1e-3)))
+            .collect(),
+    )
+}
+
+fn print_rt(name: &str, f: &RealTimeFigures) {
+    let p = f.pct_us;
+    println!(
+        "{name:<44} p50 {:>7.1} µs  p90 {:>7.1} µs  p99 {:>7.1} µs  late {:>6.2} %",
+        p[0],
+        p[1],
+        p[2],
+        f.late_share * 100.0
+    );
 }
 
 fn bin_dir() -> Option<PathBuf> {
@@ -202,10 +450,22 @@ fn bin_dir() -> Option<PathBuf> {
 }
 
 fn main() {
-    if std::env::args().any(|a| a == "--list") {
+    let args: Vec<String> = std::env::args().collect();
+    if args.iter().any(|a| a == "--list") {
         return; // cargo bench -- --list
     }
+    if let Some(i) = args.iter().position(|a| a == "--pong") {
+        return pong_main(&args[i + 1], &args[i + 2]);
+    }
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
+    let floor_only = args.iter().any(|a| a == "floor");
+    if !floor_only {
+        lockstep(&rt);
+    }
+    realtime(&rt, &args);
+}
+
+fn lockstep(rt: &tokio::runtime::Runtime) {
     println!("== lockstep, paper scenario (5000 steps) ==");
     let ip_conv = in_process_steps_per_s(ControllerKind::Conventional);
     let ip_fuzzy = in_process_steps_per_s(ControllerKind::Fuzzy);
@@ -226,6 +486,7 @@ fn main() {
     match bin_dir() {
         Some(dir) => {
             let t = Instant::now();
+            let marks = Mutex::new(Vec::<(Instant, u64)>::new());
             let out = std::env::temp_dir().join(format!("rig-bench-{}", std::process::id()));
             std::fs::create_dir_all(&out).unwrap();
             let rec = rt
@@ -234,12 +495,12 @@ fn main() {
                     timing: rig_node::config::plant(&scenario()).unwrap().timing,
                     safety: params::scenario::Safety::DEFAULT,
                     kind: ControllerKind::Fuzzy,
-                    plant: rig::launch::PlantSide::Sim { realtime: false },
+                    plant: rig::launch::PlantSide::Sim { realtime: false, rt: Default::default() },
                     robot: "bench-procs",
                     bin_dir: dir,
                     log_dir: &out,
                     timeout: Duration::from_secs(120),
-                    progress: &|_, _| {},
+                    progress: &|done, _| marks.lock().unwrap().push((Instant::now(), done)),
                     sink: None,
                 }))
                 .unwrap();
@@ -250,6 +511,20 @@ fn main() {
                 "{:<44} {rate:>10.0} steps/s  (whole run incl. process start-up)",
                 "zenoh, plant-sim + controller processes"
             );
+            // The run's own pace, from the launcher's progress reports (start-up excluded).
+            let marks = marks.into_inner().unwrap();
+            if let (Some(&(t0, d0)), Some(&(t1, d1))) = (marks.first(), marks.last()) {
+                let pace = (d1 - d0) as f64 / (t1 - t0).as_secs_f64();
+                println!("{:<44} {pace:>10.0} steps/s  (first state to last)", "  lockstep pace (processes)");
+                let ids = IdentitySet::ephemeral().unwrap();
+                let (per_s, p) = rt.block_on(bare_back_to_back(&ids, 2.0));
+                print_pct("bare zenoh ping-pong back to back, QUIC", p);
+                println!(
+                    "{:<44} {per_s:>10.0} round trips/s; lockstep pace / (1 / (1.5 × its p50)) = {:.2} (target ≥ 1)",
+                    "",
+                    pace * 1.5 * p[0] / 1e6
+                );
+            }
             if let Some(s) = rec.status {
                 let l = s.latency;
                 print_pct(
@@ -263,16 +538,82 @@ fn main() {
             "zenoh, plant-sim + controller processes"
         ),
     }
-    println!("\n== real-time round trip at 1 kHz, 3000 samples each ==");
-    let bare = rt.block_on(bare_ping_pong_us(3000));
-    let rig = rt.block_on(realtime_rtt_us(3000));
-    print_pct("bare zenoh ping-pong, 64 B", bare);
-    print_pct("rig real-time loop (state → command)", rig);
-    println!(
-        "{:<44} p50 {:>6.2}x       p90 {:>6.2}x       p99 {:>6.2}x",
-        "ratio rig / bare",
-        rig[0] / bare[0],
-        rig[1] / bare[1],
-        rig[2] / bare[2]
-    );
+}
+
+fn realtime(rt: &tokio::runtime::Runtime, args: &[String]) {
+    let ids = IdentitySet::ephemeral().unwrap();
+    let dir = std::env::temp_dir().join(format!("rig-bench-rt-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    println!("\n== the floor: bare ping-pong at 1 kHz between two processes, by link and mode ==");
+    for (name, proto, lowlatency) in [
+        ("QUIC, certificates + access control, batching", "quic", false),
+        ("QUIC, certificates + ACL, lowlatency (the rig's)", "quic", true),
+        ("TCP, no security, batching", "tcp", false),
+        ("TCP, no security, lowlatency", "tcp", true),
+    ] {
+        let configs = floor_configs(&ids, &dir, proto, lowlatency);
+        let f = rt.block_on(bare_ping_pong_with(&configs, proto, 1000.0, 3000));
+        print_rt(name, &f);
+    }
+    if args.iter().any(|a| a == "floor") {
+        return; // cargo bench --bench transport -- floor: the floors only
+    }
+    println!("\n== real time at 1 kHz, paper scenario, fuzzy: rig sim --realtime beside a bare ping-pong ==");
+    println!("   (both over QUIC with the run's certificates and access control; 3 rounds, interleaved)");
+    let (mut bare_all, mut rig_all) = (Vec::new(), Vec::new());
+    for _ in 0..3 {
+        let bare = rt.block_on(bare_ping_pong(&ids, 1000.0, 5000));
+        print_rt("bare zenoh ping-pong, 64 B, two processes", &bare);
+        bare_all.push(bare);
+        match rt.block_on(rig_realtime(&dir, 1000.0, 5000)) {
+            Some(r) => {
+                print_rt("rig sim --realtime (state → command)", &r);
+                rig_all.push(r);
+            }
+            None => println!("rig sim --realtime: skipped (build the binaries: cargo build --release --workspace)"),
+        }
+    }
+    let median = |v: &[RealTimeFigures], f: &dyn Fn(&RealTimeFigures) -> f64| {
+        let mut x: Vec<f64> = v.iter().map(f).collect();
+        x.sort_by(f64::total_cmp);
+        x.get(x.len() / 2).copied().unwrap_or(f64::NAN)
+    };
+    if !rig_all.is_empty() {
+        let (b50, r50) = (median(&bare_all, &|f| f.pct_us[0]), median(&rig_all, &|f| f.pct_us[0]));
+        let (b99, r99) = (median(&bare_all, &|f| f.pct_us[2]), median(&rig_all, &|f| f.pct_us[2]));
+        let (bl, rl) = (median(&bare_all, &|f| f.late_share), median(&rig_all, &|f| f.late_share));
+        println!(
+            "{:<44} p50 {:>6.2}x (target ≤ 1.2)  p99 {:>6.2}x (target ≤ 1.2)  late {:.2} % vs {:.2} % (target ≤ +0.1 pp)",
+            "median of 3: rig / bare",
+            r50 / b50,
+            r99 / b99,
+            rl * 100.0,
+            bl * 100.0
+        );
+        println!("\n== rig sim --realtime against the control rate: 10 runs of 1 s each ==");
+        let mut best = None;
+        for rate in [100.0, 200.0, 500.0, 1000.0, 2000.0, 5000.0] {
+            let runs: Vec<RealTimeFigures> =
+                (0..10).filter_map(|_| rt.block_on(rig_realtime(&dir, rate, rate as u64))).collect();
+            let worst = runs.iter().map(|r| r.late_share).fold(0.0, f64::max);
+            let p99 = median(&runs, &|f| f.pct_us[2]);
+            println!("{:<44} worst late {:>6.2} %  median p99 {p99:>7.1} µs", format!("{rate} Hz"), worst * 100.0);
+            if worst <= 0.001 {
+                best = Some(rate);
+            }
+        }
+        match best {
+            Some(r) => println!("highest rate with ≤ 0.1 % late in each of 10 runs: {r} Hz"),
+            None => println!("no rate kept ≤ 0.1 % late in each of 10 runs"),
+        }
+        println!("\n== footprint of rig sim --realtime at 1 kHz (target ≤ 30 MB resident per node) ==");
+        for (name, rss_kib, cpu_s, wall_s) in footprint(&dir).unwrap_or_default() {
+            println!(
+                "{name:<44} max RSS {:>6.1} MB  CPU {:>5.1} % of one core over {wall_s:.1} s",
+                rss_kib as f64 / 1024.0,
+                cpu_s / wall_s * 100.0
+            );
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
 }

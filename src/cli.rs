@@ -78,6 +78,9 @@ pub struct RunArgs {
     /// to OUT/scenario.toml.
     #[arg(long, value_name = "DIR")]
     pub latency_from: Option<PathBuf>,
+    /// With --realtime: plant-sim's tick thread's scheduling (SCHED_FIFO, CPU).
+    #[command(flatten)]
+    pub rt: rig_node::rt::RtArgs,
     #[command(flatten)]
     pub nodes: NodeArgs,
 }

@@ -115,7 +115,7 @@ async fn run_sim(kind: ControllerKind, out: &Path, args: &RunArgs) -> anyhow::Re
             timeout: Duration::from_secs_f64(args.nodes.timeout_s),
             progress: &|done, total| bar.update(done, total),
             sink: Some(dir.sink()),
-            plant: PlantSide::Sim { realtime: args.realtime },
+            plant: PlantSide::Sim { realtime: args.realtime, rt: args.rt },
         })
         .await;
         bar.finish();

@@ -62,8 +62,9 @@ pub struct Launch<'a> {
 
 /// What answers the controller's commands.
 pub enum PlantSide<'a> {
-    /// plant-sim over Zenoh, in lockstep (or against the wall clock with `realtime`).
-    Sim { realtime: bool },
+    /// plant-sim over Zenoh, in lockstep (or against the wall clock with `realtime`,
+    /// its tick thread scheduled as `rt` says).
+    Sim { realtime: bool, rt: rig_node::rt::RtArgs },
     /// can-bridge and motor drives on a CAN interface.
     Can(CanSide<'a>),
 }
@@ -157,7 +158,7 @@ pub async fn run(mut l: Launch<'_>) -> anyhow::Result<Recorded> {
     let ports = Ports::new()?;
     let mut observer = Observer::open(&keys, &ports.ids.config_path(Identity::Rig), ports.rig).await?;
     let mut nodes = match &l.plant {
-        PlantSide::Sim { realtime } => start_sim(&l, *realtime, &ports, &mut observer).await?,
+        PlantSide::Sim { realtime, rt } => start_sim(&l, *realtime, *rt, &ports, &mut observer).await?,
         PlantSide::Can(can) => start_can(&l, can, &ports, &mut observer).await?,
     };
     let mut watch = match &l.plant {
@@ -229,13 +230,25 @@ fn controller_args(l: &Launch<'_>, ports: &Ports, connect: &[u16], extra: &[&str
 }
 
 /// plant-sim (waiting for the start request) and the controller, both up.
-async fn start_sim(l: &Launch<'_>, realtime: bool, ports: &Ports, obs: &mut Observer) -> anyhow::Result<Nodes> {
+async fn start_sim(
+    l: &Launch<'_>,
+    realtime: bool,
+    rt: rig_node::rt::RtArgs,
+    ports: &Ports,
+    obs: &mut Observer,
+) -> anyhow::Result<Nodes> {
     let plant_bin = binary(&l.bin_dir, "plant-sim")?;
     let ctrl_bin = binary(&l.bin_dir, "controller")?;
     let mut plant_args = ports.node_args(l.robot, Identity::Plant, ports.plant, &[ports.rig]);
     plant_args.extend(["--scenario".to_owned(), l.scenario.display().to_string(), "--wait-for-start".to_owned()]);
     if realtime {
         plant_args.push("--realtime".to_owned());
+    }
+    if let Some(p) = rt.rt_priority {
+        plant_args.extend(["--rt-priority".to_owned(), p.to_string()]);
+    }
+    if let Some(c) = rt.cpu {
+        plant_args.extend(["--cpu".to_owned(), c.to_string()]);
     }
     let ctrl_args = controller_args(l, ports, &[ports.plant, ports.rig], &[]);
     let mut procs = vec![

@@ -10,6 +10,7 @@
 
 pub mod can;
 pub mod config;
+pub mod rt;
 pub mod security;
 
 use anyhow::{anyhow, bail, Context};
@@ -200,9 +201,69 @@ impl<M: Message> Pub<M> {
             .map_err(|e| anyhow!("publishing {} on {}: {e}", M::NAME, self.publisher.key_expr()))
     }
 
+    /// Publishes from any thread, without the async runtime: for the real-time loops,
+    /// which run on their own threads and answer from Zenoh's receive path.
+    pub fn put_now(&self, msg: &M) -> anyhow::Result<()> {
+        use zenoh::Wait;
+        self.publisher
+            .put(encode(msg))
+            .wait()
+            .map_err(|e| anyhow!("publishing {} on {}: {e}", M::NAME, self.publisher.key_expr()))
+    }
+
     pub fn key(&self) -> &str {
         self.publisher.key_expr().as_str()
     }
+}
+
+/// A subscription whose messages are handled where Zenoh receives them, with no
+/// channel and no task in between (the real-time paths). Payloads that do not decode
+/// are counted and dropped, as by [`Sub`]. Dropping it undeclares the subscription.
+pub struct CallbackSub {
+    _subscriber: Subscriber<()>,
+    malformed: Arc<AtomicU64>,
+}
+
+impl CallbackSub {
+    /// Calls `handle` with every message of type `M` on `key`, on Zenoh's receive
+    /// thread: it must be short and must not block on the async runtime.
+    pub async fn declare<M: Message>(
+        session: &Session,
+        key: String,
+        handle: impl Fn(M) + Send + Sync + 'static,
+    ) -> anyhow::Result<Self> {
+        let malformed: Arc<AtomicU64> = Arc::default();
+        let counter = malformed.clone();
+        let subscriber = session
+            .declare_subscriber(key.clone())
+            .callback(move |sample: Sample| {
+                if let Ok(m) = decode_counted::<M>(&sample, &counter) {
+                    handle(m);
+                }
+            })
+            .await
+            .map_err(|e| anyhow!("declaring subscriber on {key}: {e}"))?;
+        Ok(Self { _subscriber: subscriber, malformed })
+    }
+
+    /// How many payloads were dropped as malformed.
+    pub fn malformed(&self) -> u64 {
+        self.malformed.load(Ordering::Relaxed)
+    }
+}
+
+/// Decodes a sample's payload; a failure is counted in `malformed` (and logged the
+/// first time).
+fn decode_counted<M: Message>(sample: &Sample, malformed: &AtomicU64) -> Result<M, DecodeError> {
+    let result = decode::<M>(&sample.payload().to_bytes());
+    if let Err(e) = &result {
+        let n = malformed.fetch_add(1, Ordering::Relaxed);
+        if n == 0 {
+            let key = sample.key_expr();
+            tracing::warn!(%key, error = %e, "dropping malformed {} (further ones are counted)", M::NAME);
+        }
+    }
+    result
 }
 
 /// Subscribes to one message type on one key. Payloads that do not decode are
@@ -234,16 +295,19 @@ impl<M: Message> Sub<M> {
         }
     }
 
-    fn decode(&self, sample: &Sample) -> Result<M, DecodeError> {
-        let result = decode::<M>(&sample.payload().to_bytes());
-        if let Err(e) = &result {
-            let n = self.malformed.fetch_add(1, Ordering::Relaxed);
-            if n == 0 {
-                let key = sample.key_expr();
-                tracing::warn!(%key, error = %e, "dropping malformed {} (further ones are counted)", M::NAME);
+    /// The next message that decodes if one is waiting, without blocking (for loops
+    /// on their own threads); `None` when none is.
+    pub fn try_recv(&self) -> Option<M> {
+        while let Ok(Some(sample)) = self.subscriber.try_recv() {
+            if let Ok(m) = self.decode(&sample) {
+                return Some(m);
             }
         }
-        result
+        None
+    }
+
+    fn decode(&self, sample: &Sample) -> Result<M, DecodeError> {
+        decode_counted(sample, &self.malformed)
     }
 
     /// How many payloads were dropped as malformed.

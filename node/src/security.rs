@@ -229,7 +229,10 @@ pub fn zenoh_config_text(files_at: &Path, id: Identity, listen: &[String], conne
         "connect": { "endpoints": connect },
         "scouting": { "multicast": { "enabled": false }, "gossip": { "enabled": true } },
         "transport": {
-            "unicast": { "lowlatency": false, "qos": { "enabled": true } },
+            // Zenoh's low-latency transport: no batching (QoS must be off with it). It
+            // took a fifth off the round trip here (README, "Real time"); every peer
+            // must use it alike.
+            "unicast": { "lowlatency": true, "qos": { "enabled": false } },
             "link": { "tls": {
                 "root_ca_certificate": file("ca.pem".into()),
                 "listen_certificate": file(format!("{}.pem", id.name())),

@@ -10,8 +10,9 @@ use controller::{ControlLoop, Handled, TimeBase};
 use proto::{
     keys::Keys, ControllerKind, ControllerTelemetry, LoopDelay, Reference, RobotState, Role, SenderId, WheelCommand,
 };
-use rig_node::{monotonic_ns, open_session, shutdown_signal, Pub, Sub, ZenohArgs};
+use rig_node::{monotonic_ns, open_session, shutdown_signal, CallbackSub, Pub, Sub, ZenohArgs};
 use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
 
 /// Trajectory-tracking controller node (adaptive fuzzy sliding mode, Ma et al. 2017).
 #[derive(Debug, Parser)]
@@ -62,6 +63,12 @@ fn warm_up(control: &ControlLoop) {
     }
 }
 
+/// The loop's lock. A panic while it was held leaves the loop as it was; its state is
+/// still the last consistent one (a step either finished or did not start).
+fn lock(control: &Mutex<ControlLoop>) -> std::sync::MutexGuard<'_, ControlLoop> {
+    control.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
 #[tokio::main]
 async fn main() -> anyhow::Result<()> {
     rig_node::init_tracing();
@@ -77,43 +84,50 @@ async fn main() -> anyhow::Result<()> {
 
     let session = open_session(&args.zenoh, rig_node::Insecure::Warn).await?;
     let _watch = rig_node::watch_foreign_versions(&session, &keys).await?;
-    let states: Sub<RobotState> = Sub::declare(&session, keys.state()).await?;
     let delays: Sub<LoopDelay> = Sub::declare(&session, keys.loop_delay()).await?;
     let commands: Pub<WheelCommand> = Pub::declare(&session, keys.wheel_cmd()).await?;
     let telemetry: Pub<ControllerTelemetry> = Pub::declare(&session, keys.controller_telemetry()).await?;
     let reference: Pub<Reference> = Pub::declare(&session, keys.reference()).await?;
+    let cmd_key = commands.key().to_owned();
+    let control = Arc::new(Mutex::new(control));
+    // Each state is answered where Zenoh receives it: no channel, no task switch
+    // between the state and its command (README, "Real time").
+    let answer = control.clone();
+    let states = CallbackSub::declare(&session, keys.state(), move |state: RobotState| {
+        let handled = lock(&answer).handle_state(&state, monotonic_ns());
+        if let Handled::Fresh(out) | Handled::Repeat(out) = handled {
+            // The command first: it is what the plant waits for.
+            for result in
+                [commands.put_now(&out.command), telemetry.put_now(&out.telemetry), reference.put_now(&out.reference)]
+            {
+                if let Err(e) = result {
+                    tracing::debug!("{e:#}"); // the session is closing
+                }
+            }
+        }
+    })
+    .await?;
     let _alive = session
         .liveliness()
         .declare_token(keys.alive("controller"))
         .await
         .map_err(|e| anyhow::anyhow!("liveliness token: {e}"))?;
-    tracing::info!(kind = ?args.kind, state = %keys.state(), cmd = %commands.key(), "controller ready");
+    tracing::info!(kind = ?args.kind, state = %keys.state(), cmd = %cmd_key, "controller ready");
 
     let shutdown = shutdown_signal();
     tokio::pin!(shutdown);
     loop {
-        let state = tokio::select! {
+        tokio::select! {
             _ = &mut shutdown => break,
-            s = states.recv() => match s { Some(s) => s, None => break },
             d = delays.recv() => {
                 let Some(d) = d else { break };
-                if let Some(h) = control.handle_loop_delay(&d) {
+                if let Some(h) = lock(&control).handle_loop_delay(&d) {
                     tracing::debug!(horizon_us = h / 1000, "prediction horizon from the measured loop delay");
                 }
-                continue;
             }
-        };
-        match control.handle_state(&state, monotonic_ns()) {
-            Handled::Fresh(out) | Handled::Repeat(out) => {
-                // The command first: it is what the plant waits for.
-                commands.put(&out.command).await?;
-                telemetry.put(&out.telemetry).await?;
-                reference.put(&out.reference).await?;
-            }
-            Handled::Stale => {}
         }
     }
-    let s = control.stats();
+    let s = lock(&control).stats();
     tracing::info!(
         fresh = s.fresh,
         repeats = s.repeats,
@@ -125,6 +139,7 @@ async fn main() -> anyhow::Result<()> {
         malformed = states.malformed(),
         "controller stopped"
     );
+    drop(states);
     rig_node::close_session(session).await?;
     Ok(())
 }

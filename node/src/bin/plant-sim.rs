@@ -7,9 +7,13 @@ use proto::{
     keys::Keys, AxisFault, AxisPhase, AxisStatus, DriveStatus, EStop, LoopDelay, RobotState, Role, RunCommand,
     SenderId, SimControl, SimStatus, WheelCommand,
 };
-use rig_node::{monotonic_ns, open_session, shutdown_signal, Pub, Sub, ZenohArgs};
+use rig_node::rt::{RtArgs, Ticker};
+use rig_node::{monotonic_ns, open_session, shutdown_signal, CallbackSub, Pub, Sub, ZenohArgs};
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
+use zenoh::Session;
 
 /// plant-sim publishes its status this often while a run goes on.
 const STATUS_PERIOD: Duration = Duration::from_millis(500);
@@ -42,25 +46,33 @@ struct Args {
     #[arg(long)]
     instance: Option<u32>,
     #[command(flatten)]
+    rt: RtArgs,
+    #[command(flatten)]
     zenoh: ZenohArgs,
 }
 
 struct Io {
-    states: Pub<RobotState>,
+    states: Arc<Pub<RobotState>>,
     status: Pub<SimStatus>,
     loop_delay: Pub<LoopDelay>,
-    commands: Sub<WheelCommand>,
+    /// The key commands come on: lockstep receives them in its loop, real time where
+    /// Zenoh receives them.
+    command_key: String,
     control: Sub<SimControl>,
     estops: Sub<EStop>,
     /// plant-sim's answer to an e-stop, as a bridge's: a drive status saying whether
     /// it is engaged (so `rig estop` is confirmed in simulation too).
     drive: Pub<DriveStatus>,
-    drive_seq: std::cell::Cell<u64>,
+    drive_seq: AtomicU64,
 }
 
 impl Io {
     async fn confirm_estop(&self, id: SenderId, engaged: bool) -> anyhow::Result<()> {
-        let seq = self.drive_seq.replace(self.drive_seq.get() + 1);
+        self.drive.put(&self.estop_status(id, engaged)).await
+    }
+
+    fn estop_status(&self, id: SenderId, engaged: bool) -> DriveStatus {
+        let seq = self.drive_seq.fetch_add(1, Ordering::Relaxed);
         let header = rig_node::monotonic_header(seq, id);
         let phase = if engaged { AxisPhase::Idle } else { AxisPhase::Ready };
         let axis = |node_id| AxisStatus {
@@ -87,7 +99,7 @@ impl Io {
             malformed_frames: 0,
         };
         tracing::warn!(engaged, "e-stop");
-        self.drive.put(&status).await
+        status
     }
 }
 
@@ -102,14 +114,14 @@ async fn main() -> anyhow::Result<()> {
     let session = open_session(&args.zenoh, rig_node::Insecure::Warn).await?;
     let _watch = rig_node::watch_foreign_versions(&session, &keys).await?;
     let io = Io {
-        states: Pub::declare(&session, keys.state()).await?,
+        states: Arc::new(Pub::declare(&session, keys.state()).await?),
         status: Pub::declare(&session, keys.sim_status()).await?,
         loop_delay: Pub::declare(&session, keys.loop_delay()).await?,
-        commands: Sub::declare(&session, keys.wheel_cmd()).await?,
+        command_key: keys.wheel_cmd(),
         control: Sub::declare(&session, keys.sim_control()).await?,
         estops: Sub::declare(&session, keys.estop()).await?,
         drive: Pub::declare(&session, keys.drive_status()).await?,
-        drive_seq: std::cell::Cell::new(0),
+        drive_seq: AtomicU64::new(0),
     };
     let _alive = session
         .liveliness()
@@ -118,75 +130,105 @@ async fn main() -> anyhow::Result<()> {
         .map_err(|e| anyhow::anyhow!("liveliness token: {e}"))?;
     tracing::info!(realtime = args.realtime, steps = config.timing.steps, state = %keys.state(), "plant-sim ready");
 
-    if args.wait_for_start {
-        loop {
-            match io.control.recv().await {
-                Some(SimControl { command: RunCommand::Start, .. }) => break,
-                Some(_) => continue,
-                None => bail!("session closed before the run started"),
-            }
-        }
-    }
     let result = if args.realtime {
-        run_realtime(&args, &config, id, &io).await
+        run_realtime(&args, &config, id, &io, &session).await
     } else {
-        run_lockstep(&args, &config, id, &io).await
+        run_lockstep(&args, &config, id, &io, &session).await
     };
     // Let the last samples leave before the session goes.
     rig_node::close_session(session).await?;
     result
 }
 
-async fn run_lockstep(args: &Args, config: &PlantConfig, id: SenderId, io: &Io) -> anyhow::Result<()> {
-    let mut sim = Lockstep::new(config, id);
+async fn run_lockstep(
+    args: &Args,
+    config: &PlantConfig,
+    id: SenderId,
+    io: &Io,
+    session: &Session,
+) -> anyhow::Result<()> {
+    // Each command is handled where Zenoh receives it, and the next state goes out from
+    // there: no channel and no task switch per step (README, "Real time").
+    let step = Arc::new(Mutex::new(Step { sim: Lockstep::new(config, id), current: None, sent: Instant::now() }));
+    let progressed = Arc::new(tokio::sync::Notify::new());
+    let (receiver, notify, states) = (step.clone(), progressed.clone(), io.states.clone());
+    let commands = CallbackSub::declare(session, io.command_key.clone(), move |cmd: WheelCommand| {
+        let mut g = lock_step(&receiver);
+        if g.current.is_none() {
+            return; // before the first state
+        }
+        let rtt = g.sent.elapsed().as_nanos() as u64;
+        if ends_step(g.sim.handle_command(&cmd, Some(rtt)), cmd.state_seq) {
+            let next = (!g.sim.finished()).then(|| g.publish());
+            drop(g);
+            if let Some(state) = next {
+                if let Err(e) = states.put_now(&state) {
+                    tracing::debug!("{e:#}"); // the session is closing
+                }
+            }
+            notify.notify_one();
+        }
+    })
+    .await?;
+    wait_for_start(args, io).await?;
     let retransmit = Duration::from_millis(args.retransmit_ms.max(1));
     let give_up = Duration::from_secs_f64(args.command_timeout_s);
     let mut last_status = Instant::now();
     let mut retransmits = 0u64;
     let shutdown = shutdown_signal();
     tokio::pin!(shutdown);
-    'run: while !sim.finished() {
-        let state = sim.state();
-        io.states.put(&state).await?;
-        let sent = Instant::now();
-        loop {
-            tokio::select! {
-                _ = &mut shutdown => break 'run,
-                c = io.control.recv() => if stop_requested(&c) { break 'run },
-                Some(e) = io.estops.recv() => {
-                    sim.set_estop(e.engaged);
-                    io.confirm_estop(id, e.engaged).await?;
+    let first = lock_step(&step).publish();
+    io.states.put(&first).await?;
+    loop {
+        tokio::select! {
+            _ = &mut shutdown => break,
+            c = io.control.recv() => if stop_requested(&c) { break },
+            Some(e) = io.estops.recv() => {
+                lock_step(&step).sim.set_estop(e.engaged);
+                io.confirm_estop(id, e.engaged).await?;
+            }
+            _ = progressed.notified() => {
+                let mut g = lock_step(&step);
+                if g.sim.finished() {
+                    break;
                 }
-                cmd = io.commands.recv() => {
-                    let Some(cmd) = cmd else { break 'run };
-                    let rtt = sent.elapsed().as_nanos() as u64;
-                    if ends_step(sim.handle_command(&cmd, Some(rtt)), cmd.state_seq) {
-                        break;
-                    }
+                if last_status.elapsed() > STATUS_PERIOD {
+                    g.sim.set_malformed(commands.malformed());
+                    let (delay, status) = (g.sim.loop_delay(), g.sim.status(false));
+                    drop(g);
+                    io.loop_delay.put(&delay).await?;
+                    io.status.put(&status).await?;
+                    last_status = Instant::now();
                 }
-                _ = tokio::time::sleep(retransmit) => {
-                    if sent.elapsed() > give_up {
-                        sim.set_malformed(io.commands.malformed());
-                        io.status.put(&sim.status(true)).await?;
-                        bail!(
-                            "no command for step {} within {:.1} s (is a controller running on this robot's keys?)",
-                            sim.step_index(),
-                            give_up.as_secs_f64()
-                        );
-                    }
+            }
+            _ = tokio::time::sleep(retransmit) => {
+                let mut g = lock_step(&step);
+                if g.sim.finished() {
+                    break;
+                }
+                let waited = g.sent.elapsed();
+                if waited > give_up {
+                    g.sim.set_malformed(commands.malformed());
+                    let status = g.sim.status(true);
+                    let index = g.sim.step_index();
+                    drop(g);
+                    io.status.put(&status).await?;
+                    bail!(
+                        "no command for step {index} within {:.1} s (is a controller running on this robot's keys?)",
+                        give_up.as_secs_f64()
+                    );
+                }
+                if let (true, Some(state)) = (waited >= retransmit, g.current) {
+                    drop(g);
                     retransmits += 1;
                     io.states.put(&state).await?;
                 }
             }
         }
-        if last_status.elapsed() > STATUS_PERIOD {
-            sim.set_malformed(io.commands.malformed());
-            io.loop_delay.put(&sim.loop_delay()).await?;
-            io.status.put(&sim.status(false)).await?;
-            last_status = Instant::now();
-        }
     }
-    sim.set_malformed(io.commands.malformed());
+    let mut sim = std::mem::replace(&mut lock_step(&step).sim, Lockstep::new(config, id));
+    sim.set_malformed(commands.malformed());
+    drop(commands);
     // The loop delay before the final status: a supervisor ends its recording on that.
     io.loop_delay.put(&sim.loop_delay()).await?;
     let status = sim.status(false);
@@ -205,45 +247,47 @@ async fn run_lockstep(args: &Args, config: &PlantConfig, id: SenderId, io: &Io) 
     Ok(())
 }
 
-async fn run_realtime(_args: &Args, config: &PlantConfig, id: SenderId, io: &Io) -> anyhow::Result<()> {
-    let mut sim = RealTime::new(config, id);
-    let mut ticker = tokio::time::interval(Duration::from_nanos(sim.period_ns()));
-    ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-    let mut last_status = Instant::now();
-    let shutdown = shutdown_signal();
-    tokio::pin!(shutdown);
-    while !sim.finished() {
-        tokio::select! {
-            _ = &mut shutdown => break,
-            c = io.control.recv() => if stop_requested(&c) { break },
-            Some(e) = io.estops.recv() => {
-                sim.set_estop(e.engaged);
-                io.confirm_estop(id, e.engaged).await?;
-            }
-            _ = ticker.tick() => {
-                let state = sim.tick(monotonic_ns());
-                io.states.put(&state).await?;
-                if last_status.elapsed() > STATUS_PERIOD {
-                    sim.set_malformed(io.commands.malformed());
-                    io.loop_delay.put(&sim.loop_delay(monotonic_ns())).await?;
-                    io.status.put(&sim.status(monotonic_ns(), false)).await?;
-                    last_status = Instant::now();
-                }
-            }
-            cmd = io.commands.recv() => {
-                let Some(cmd) = cmd else { break };
-                if sim.handle_command(&cmd, monotonic_ns()) == CommandOutcome::Rejected {
-                    tracing::warn!(step = cmd.state_seq, "non-finite command rejected; previous command held");
-                }
-            }
+/// Real time: the tick loop runs on its own thread, sleeping to absolute deadlines on
+/// the monotonic clock (README, "Real time"); commands are applied where Zenoh
+/// receives them. The async runtime is not on the state → command path.
+async fn run_realtime(
+    args: &Args,
+    config: &PlantConfig,
+    id: SenderId,
+    io: &Io,
+    session: &Session,
+) -> anyhow::Result<()> {
+    let sim = Arc::new(Mutex::new(RealTime::new(config, id)));
+    let receiver = sim.clone();
+    let commands = CallbackSub::declare(session, io.command_key.clone(), move |cmd: WheelCommand| {
+        if lock(&receiver).handle_command(&cmd, monotonic_ns()) == CommandOutcome::Rejected {
+            tracing::warn!(step = cmd.state_seq, "non-finite command rejected; previous command held");
         }
-    }
+    })
+    .await?;
+    wait_for_start(args, io).await?;
+    let stop = Arc::new(AtomicBool::new(false));
+    let on_signal = stop.clone();
+    let signals = tokio::spawn(async move {
+        shutdown_signal().await;
+        on_signal.store(true, Ordering::Relaxed);
+    });
+    let rt = args.rt;
+    let result = tokio::task::block_in_place(|| {
+        std::thread::scope(|scope| {
+            let ticks = std::thread::Builder::new()
+                .name("tick".into())
+                .spawn_scoped(scope, || tick_loop(&sim, id, io, &commands, &stop, rt))
+                .context("starting the tick thread")?;
+            ticks.join().unwrap_or_else(|_| Err(anyhow::anyhow!("the tick thread panicked")))
+        })
+    });
+    signals.abort();
     // Give the answer to the last state a moment to arrive, so it is counted.
-    let deadline = Instant::now() + LAST_ANSWER_WAIT;
-    while let Ok(Some(cmd)) = tokio::time::timeout_at(deadline.into(), io.commands.recv()).await {
-        sim.handle_command(&cmd, monotonic_ns());
-    }
-    sim.set_malformed(io.commands.malformed());
+    tokio::time::sleep(LAST_ANSWER_WAIT).await;
+    let mut sim = lock(&sim);
+    sim.set_malformed(commands.malformed());
+    drop(commands);
     io.loop_delay.put(&sim.loop_delay(monotonic_ns())).await?;
     let status = sim.status(monotonic_ns(), false);
     io.status.put(&status).await?;
@@ -255,6 +299,93 @@ async fn run_realtime(_args: &Args, config: &PlantConfig, id: SenderId, io: &Io)
         rtt_p99_us = status.latency.p99_ns / 1000,
         "real-time run ended"
     );
+    result
+}
+
+/// The lockstep step being waited for: the state published for it and when.
+struct Step {
+    sim: Lockstep,
+    current: Option<RobotState>,
+    sent: Instant,
+}
+
+impl Step {
+    /// The current step's state, to publish now.
+    fn publish(&mut self) -> RobotState {
+        let state = self.sim.state();
+        self.current = Some(state);
+        self.sent = Instant::now();
+        state
+    }
+}
+
+fn lock_step(step: &Mutex<Step>) -> std::sync::MutexGuard<'_, Step> {
+    step.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+/// With `--wait-for-start`, waits for a Start on the sim/control key (the command
+/// subscription is declared before, so the first state's answer is not missed).
+async fn wait_for_start(args: &Args, io: &Io) -> anyhow::Result<()> {
+    while args.wait_for_start {
+        match io.control.recv().await {
+            Some(SimControl { command: RunCommand::Start, .. }) => break,
+            Some(_) => continue,
+            None => bail!("session closed before the run started"),
+        }
+    }
+    Ok(())
+}
+
+fn lock(sim: &Mutex<RealTime>) -> std::sync::MutexGuard<'_, RealTime> {
+    sim.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+/// The real-time loop: a tick every period, the state published at once; stop
+/// requests, e-stops and the periodic status handled between ticks.
+fn tick_loop(
+    sim: &Mutex<RealTime>,
+    id: SenderId,
+    io: &Io,
+    commands: &CallbackSub,
+    stop: &AtomicBool,
+    rt: RtArgs,
+) -> anyhow::Result<()> {
+    for refused in rt.apply_to_this_thread() {
+        tracing::warn!("{refused}");
+    }
+    let period_ns = lock(sim).period_ns();
+    let mut ticker = Ticker::new(period_ns, monotonic_ns());
+    let mut last_status = Instant::now();
+    loop {
+        let now = ticker.wait();
+        if stop.load(Ordering::Relaxed) || io.control.try_recv().is_some_and(|c| stop_requested(&Some(c))) {
+            break;
+        }
+        let state = {
+            let mut s = lock(sim);
+            if s.finished() {
+                break;
+            }
+            s.tick(now)
+        };
+        io.states.put_now(&state)?;
+        while let Some(e) = io.estops.try_recv() {
+            lock(sim).set_estop(e.engaged);
+            io.drive.put_now(&io.estop_status(id, e.engaged))?;
+        }
+        if last_status.elapsed() > STATUS_PERIOD {
+            let mut s = lock(sim);
+            s.set_malformed(commands.malformed());
+            let (delay, status) = (s.loop_delay(monotonic_ns()), s.status(monotonic_ns(), false));
+            drop(s);
+            io.loop_delay.put_now(&delay)?;
+            io.status.put_now(&status)?;
+            last_status = Instant::now();
+        }
+    }
+    if ticker.skipped() > 0 {
+        tracing::warn!(skipped = ticker.skipped(), "ticks skipped: the tick thread fell more than a period behind");
+    }
     Ok(())
 }
 
