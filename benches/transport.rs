@@ -144,26 +144,7 @@ async fn bare_ping_pong_with(
     rate_hz: f64,
     samples: usize,
 ) -> RealTimeFigures {
-    let [port] = rig::procs::free_ports().unwrap();
-    let endpoint = format!("{proto}/127.0.0.1:{port}");
-    let mut pong = std::process::Command::new(std::env::current_exe().unwrap())
-        .arg("--pong")
-        .arg(&configs.1)
-        .arg(&endpoint)
-        .stdout(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
-    let ping = rig_node::open_session(
-        &ZenohArgs {
-            zenoh_config: Some(configs.0.clone()),
-            listen: vec![format!("{proto}/127.0.0.1:0")],
-            connect: vec![endpoint],
-            insecure: true,
-        },
-        rig_node::Insecure::Warn,
-    )
-    .await
-    .unwrap();
+    let (mut pong, ping) = bare_pair(configs, proto).await;
     let keys = Keys::new("bench-bare").unwrap();
     // The ping on the state key, the pong on the command key: the writers the access
     // control allows for the two identities.
@@ -213,26 +194,8 @@ async fn bare_ping_pong_with(
 /// this process and a pong process with the configs of the rig's plant and controller
 /// identities, for `seconds`: round trips per second and their percentiles.
 async fn bare_back_to_back(ids: &IdentitySet, seconds: f64) -> (f64, [f64; 4]) {
-    let [port] = rig::procs::free_ports().unwrap();
-    let endpoint = rig::procs::endpoint(port);
-    let mut pong = std::process::Command::new(std::env::current_exe().unwrap())
-        .arg("--pong")
-        .arg(ids.config_path(Identity::Controller))
-        .arg(&endpoint)
-        .stdout(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
-    let ping = rig_node::open_session(
-        &ZenohArgs {
-            zenoh_config: Some(ids.config_path(Identity::Plant)),
-            listen: vec!["quic/127.0.0.1:0".into()],
-            connect: vec![endpoint],
-            insecure: false,
-        },
-        rig_node::Insecure::Refuse,
-    )
-    .await
-    .unwrap();
+    let configs = (ids.config_path(Identity::Plant), ids.config_path(Identity::Controller));
+    let (mut pong, ping) = bare_pair(&configs, "quic").await;
     let keys = Keys::new("bench-bare").unwrap();
     let publisher = Arc::new(
         ping.declare_publisher(keys.state())
@@ -274,6 +237,32 @@ async fn bare_back_to_back(ids: &IdentitySet, seconds: f64) -> (f64, [f64; 4]) {
     let _ = pong.kill();
     let _ = pong.wait();
     (v.len() as f64 / elapsed, pct(v))
+}
+
+/// A pong process with config `configs.1` listening on a free port of `proto`, and a
+/// ping session with `configs.0` connected to it.
+async fn bare_pair(configs: &(PathBuf, PathBuf), proto: &str) -> (std::process::Child, zenoh::Session) {
+    let [port] = rig::procs::free_ports().unwrap();
+    let endpoint = format!("{proto}/127.0.0.1:{port}");
+    let pong = std::process::Command::new(std::env::current_exe().unwrap())
+        .arg("--pong")
+        .arg(&configs.1)
+        .arg(&endpoint)
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let ping = rig_node::open_session(
+        &ZenohArgs {
+            zenoh_config: Some(configs.0.clone()),
+            listen: vec![format!("{proto}/127.0.0.1:0")],
+            connect: vec![endpoint],
+            insecure: true,
+        },
+        rig_node::Insecure::Warn,
+    )
+    .await
+    .unwrap();
+    (pong, ping)
 }
 
 /// The pong process: echoes every ping (state key) back on the command key from
