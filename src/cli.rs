@@ -65,7 +65,7 @@ pub struct RecoverArgs {
 #[derive(Debug, Clone, clap::Args)]
 pub struct RunArgs {
     /// Scenario file (the paper scenario by default).
-    #[arg(long, default_value = "deploy/scenarios/paper.toml")]
+    #[arg(long, default_value_os_t = rig_node::config::default_path("scenarios/paper.toml"))]
     pub scenario: PathBuf,
     /// Run against the wall clock instead of lockstep.
     #[arg(long)]
@@ -131,7 +131,7 @@ pub struct HilArgs {
     #[arg(long)]
     pub bridge_config: Option<PathBuf>,
     /// Scenario file (the paper scenario at 50 Hz by default).
-    #[arg(long, default_value = "deploy/scenarios/paper-hil.toml")]
+    #[arg(long, default_value_os_t = rig_node::config::default_path("scenarios/paper-hil.toml"))]
     pub scenario: PathBuf,
     #[arg(long, default_value = "runs/hil")]
     pub out: PathBuf,
@@ -222,7 +222,7 @@ pub struct SweepArgs {
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct SweepDelayArgs {
-    #[arg(long, default_value = "deploy/scenarios/paper.toml")]
+    #[arg(long, default_value_os_t = rig_node::config::default_path("scenarios/paper.toml"))]
     pub scenario: PathBuf,
     #[arg(long, default_value = "fuzzy", value_parser = rig_node::controller_kind_parser())]
     pub controller: ControllerKind,

@@ -126,7 +126,7 @@ async fn run_sim(kind: ControllerKind, out: &Path, args: &RunArgs) -> anyhow::Re
 
 pub async fn hil(a: HilArgs) -> anyhow::Result<()> {
     let bridge_config = a.bridge_config.clone().unwrap_or_else(|| {
-        PathBuf::from(if a.lockstep { "deploy/can/bench-lockstep.toml" } else { "deploy/can/bench.toml" })
+        rig_node::config::default_path(if a.lockstep { "can/bench-lockstep.toml" } else { "can/bench.toml" })
     });
     // Check every file here, so a bad one is reported once, clearly.
     let plant = rig_node::config::plant(&a.scenario)?;

@@ -9,6 +9,83 @@ use plant_sim::PlantConfig;
 use proto::ControllerKind;
 use std::path::{Path, PathBuf};
 
+/// The project's `deploy/` files, embedded in every binary: what a default file resolves
+/// to outside a checkout (README, "Configuration files").
+pub const EMBEDDED: [(&str, &str); 12] = [
+    ("scenarios/paper.toml", include_str!("../../deploy/scenarios/paper.toml")),
+    ("scenarios/paper-hil.toml", include_str!("../../deploy/scenarios/paper-hil.toml")),
+    ("scenarios/figure-eight.toml", include_str!("../../deploy/scenarios/figure-eight.toml")),
+    ("fuzzy/table1.toml", include_str!("../../deploy/fuzzy/table1.toml")),
+    ("can/bench.toml", include_str!("../../deploy/can/bench.toml")),
+    ("can/bench-lockstep.toml", include_str!("../../deploy/can/bench-lockstep.toml")),
+    ("can/bench-vm.toml", include_str!("../../deploy/can/bench-vm.toml")),
+    ("can/robot-odrive.toml", include_str!("../../deploy/can/robot-odrive.toml")),
+    ("zenoh/peer-loopback.json5", include_str!("../../deploy/zenoh/peer-loopback.json5")),
+    ("sweeps/robustness.toml", include_str!("../../deploy/sweeps/robustness.toml")),
+    ("sweeps/profiles.toml", include_str!("../../deploy/sweeps/profiles.toml")),
+    ("README", "The rig's default configuration files, written by the binaries that embed them.\n"),
+];
+
+/// Where a default configuration file `rel` (e.g. `scenarios/paper.toml`) is read from,
+/// the first that has it: `$RIG_CONFIG_DIR/rel`, `/etc/rig/rel`, `./deploy/rel` (a
+/// checkout of the project), else the embedded copy, written once to a directory of
+/// this build's defaults (under `$XDG_CACHE_HOME` or `~/.cache`, else the temp
+/// directory) so that the files it names beside it resolve too. A `--scenario` (or
+/// similar) given on the command line comes before all of these.
+pub fn default_path(rel: &str) -> PathBuf {
+    let dirs = std::env::var_os("RIG_CONFIG_DIR")
+        .map(PathBuf::from)
+        .into_iter()
+        .chain([PathBuf::from("/etc/rig"), PathBuf::from("deploy")]);
+    for dir in dirs {
+        let candidate = dir.join(rel);
+        if candidate.is_file() {
+            return candidate;
+        }
+    }
+    let dir = embedded_dir();
+    // Written when missing; a failure shows when the file is read (naming it).
+    let _ = write_embedded(&dir);
+    dir.join(rel)
+}
+
+/// The directory of this build's embedded defaults, named by a hash of their texts.
+pub fn embedded_dir() -> PathBuf {
+    let mut hash: u64 = 0xcbf2_9ce4_8422_2325; // FNV-1a
+    for (name, text) in EMBEDDED {
+        for b in name.bytes().chain(text.bytes()) {
+            hash = (hash ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
+        }
+    }
+    let base = std::env::var_os("XDG_CACHE_HOME")
+        .map(PathBuf::from)
+        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache")))
+        .unwrap_or_else(std::env::temp_dir);
+    base.join("rig").join(format!("defaults-{}-{hash:016x}", env!("CARGO_PKG_VERSION")))
+}
+
+/// Writes the embedded files into `dir` unless they are there (into a fresh directory
+/// renamed into place, so a reader never sees half of them).
+fn write_embedded(dir: &Path) -> std::io::Result<()> {
+    if EMBEDDED.iter().all(|(rel, _)| dir.join(rel).is_file()) {
+        return Ok(());
+    }
+    let parent = dir.parent().unwrap_or(Path::new("."));
+    std::fs::create_dir_all(parent)?;
+    let tmp = parent.join(format!(".{}-{}", dir.file_name().unwrap_or_default().to_string_lossy(), std::process::id()));
+    for (rel, text) in EMBEDDED {
+        let path = tmp.join(rel);
+        std::fs::create_dir_all(path.parent().unwrap_or(&tmp))?;
+        std::fs::write(path, text)?;
+    }
+    match std::fs::rename(&tmp, dir) {
+        Ok(()) => Ok(()),
+        // Another process put them there first.
+        Err(_) if dir.is_dir() => std::fs::remove_dir_all(&tmp),
+        Err(e) => Err(e),
+    }
+}
+
 /// The text of `file`.
 pub fn read(file: &Path) -> Result<String, LoadError> {
     std::fs::read_to_string(file).map_err(|source| LoadError::Read { file: file.to_owned(), source })
@@ -43,4 +120,38 @@ pub fn bridge(file: &Path) -> Result<BridgeConfig, LoadError> {
 /// The `[safety]` bounds of the scenario `file` (defaults when it has none).
 pub fn safety(file: &Path) -> Result<params::scenario::Safety, LoadError> {
     params::scenario::Safety::from_text(file, &read(file)?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_embedded_defaults_are_the_deploy_files() {
+        let deploy = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy");
+        for (rel, text) in EMBEDDED.iter().filter(|(rel, _)| *rel != "README") {
+            assert_eq!(std::fs::read_to_string(deploy.join(rel)).unwrap(), *text, "{rel}");
+        }
+        // Every file under deploy/ that a binary names by default is embedded.
+        for dir in ["scenarios", "fuzzy", "can", "sweeps", "zenoh"] {
+            for e in std::fs::read_dir(deploy.join(dir)).unwrap().flatten() {
+                let rel = format!("{dir}/{}", e.file_name().to_string_lossy());
+                assert!(EMBEDDED.iter().any(|(r, _)| *r == rel), "{rel} is not embedded");
+            }
+        }
+    }
+
+    #[test]
+    fn outside_a_checkout_the_default_scenario_is_the_embedded_one_and_loads() {
+        let dir = std::env::temp_dir().join(format!("rig-defaults-test-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        write_embedded(&dir).unwrap();
+        let scenario = dir.join("scenarios/paper.toml");
+        plant(&scenario).unwrap();
+        controller(&scenario, ControllerKind::Fuzzy).unwrap();
+        // Written once: a second call leaves the files as they are.
+        write_embedded(&dir).unwrap();
+        assert_eq!(read(&scenario).unwrap(), EMBEDDED[0].1);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }

@@ -19,7 +19,7 @@ use std::sync::{Arc, Mutex};
 #[command(version)]
 struct Args {
     /// Scenario file; the controller reads its [timing], [reference] and [controller].
-    #[arg(long, default_value = "deploy/scenarios/paper.toml")]
+    #[arg(long, default_value_os_t = rig_node::config::default_path("scenarios/paper.toml"))]
     scenario: PathBuf,
     /// Which control law to run.
     #[arg(long, value_parser = rig_node::controller_kind_parser())]

@@ -25,7 +25,7 @@ const LAST_ANSWER_WAIT: Duration = Duration::from_millis(50);
 #[command(version)]
 struct Args {
     /// Scenario file; plant-sim reads its [timing] and [plant].
-    #[arg(long, default_value = "deploy/scenarios/paper.toml")]
+    #[arg(long, default_value_os_t = rig_node::config::default_path("scenarios/paper.toml"))]
     scenario: PathBuf,
     /// Run against the wall clock, holding the latest command, instead of lockstep.
     #[arg(long)]
