@@ -269,14 +269,15 @@ async fn forged_commands_without_the_controllers_identity_move_no_wheel() {
     std::fs::create_dir_all(dir.join("foreign")).unwrap();
     let foreign = identities(&dir.join("foreign"));
     let (observer, impostor) = (l.ids.join("observer.json5"), foreign.join("controller.json5"));
-    let (a, b) = tokio::join!(forge(&dir, robot, &observer, &l, 3.0), forge(&dir, robot, &impostor, &l, 3.1));
+    // Long enough for a QUIC handshake and a session in the slow guest, with two at once.
+    let (a, b) = tokio::join!(forge(&dir, robot, &observer, &l, 8.0), forge(&dir, robot, &impostor, &l, 8.1));
     assert!(a > 0, "the observer saw no state: it was not connected to the bridge");
     assert_eq!(b, 0, "a certificate of another CA connected");
     let moved = set_points_after(&seen, stopped);
     assert_eq!(moved, 0, "forged commands reached the wheels; bridge log:\n{}", l.bridge.log_text());
     // The positive control: the run's own controller identity is obeyed.
     let before = Instant::now();
-    forge(&dir, robot, &l.ids.join("controller.json5"), &l, 4.0).await;
+    forge(&dir, robot, &l.ids.join("controller.json5"), &l, 8.0).await;
     let moved = set_points_after(&seen, before);
     assert!(moved > 0, "commands with the controller's identity moved nothing; bridge log:\n{}", l.bridge.log_text());
     drop(l.drives);
