@@ -53,8 +53,13 @@ fn mix(a: RGBColor, b: RGBColor, t: f64) -> RGBColor {
 
 /// A perceptually ordered ramp (viridis' ends and middle), t in [0, 1].
 fn ramp(t: f64) -> RGBColor {
-    let stops = [RGBColor(68, 1, 84), RGBColor(59, 82, 139), RGBColor(33, 145, 140), RGBColor(94, 201, 98)];
-    let stops = [stops[0], stops[1], stops[2], stops[3], RGBColor(253, 231, 37)];
+    let stops = [
+        RGBColor(68, 1, 84),
+        RGBColor(59, 82, 139),
+        RGBColor(33, 145, 140),
+        RGBColor(94, 201, 98),
+        RGBColor(253, 231, 37),
+    ];
     let t = t.clamp(0.0, 1.0) * (stops.len() - 1) as f64;
     let i = (t.floor() as usize).min(stops.len() - 2);
     mix(stops[i], stops[i + 1], t - i as f64)

@@ -338,11 +338,7 @@ impl Sweep {
     pub fn cell_scenario(&self, cell: &Cell) -> anyhow::Result<String> {
         let base: toml::Table = rig_node::config::read(&self.scenario)?.parse()?;
         let get = |section: &str, key: &str| -> Option<f64> {
-            let mut v = base.get(section.split('.').next()?)?;
-            for part in section.split('.').skip(1) {
-                v = v.get(part)?;
-            }
-            v.get(key).and_then(|x| x.as_float().or_else(|| x.as_integer().map(|i| i as f64)))
+            lookup(&base, section, key).and_then(|x| x.as_float().or_else(|| x.as_integer().map(|i| i as f64)))
         };
         let mut failed = None;
         let text = derived_scenario(&self.scenario, |t| {
@@ -378,12 +374,8 @@ impl Sweep {
             match cell.compensation {
                 Compensation::Off => set(t, "controller.latency", "mode", "off".into()),
                 Compensation::Delay => {
-                    let delay = t
-                        .get("plant")
-                        .and_then(|p| p.get("latency"))
-                        .and_then(|l| l.get("actuation_delay_s"))
-                        .and_then(|d| d.as_float())
-                        .unwrap_or(0.0);
+                    let delay =
+                        lookup(t, "plant.latency", "actuation_delay_s").and_then(|d| d.as_float()).unwrap_or(0.0);
                     set(t, "controller.latency", "mode", "fixed".into());
                     set(t, "controller.latency", "horizon_s", delay.into());
                 }
@@ -400,11 +392,7 @@ impl Sweep {
     pub fn params(&self, cell: &Cell, scenario_text: &str) -> String {
         let t: toml::Table = scenario_text.parse().unwrap_or_default();
         let value = |section: &str, key: &str| -> String {
-            let mut v = Some(toml::Value::Table(t.clone()));
-            for part in section.split('.') {
-                v = v.and_then(|x| x.get(part).cloned());
-            }
-            match v.and_then(|s| s.get(key).cloned()) {
+            match lookup(&t, section, key).cloned() {
                 Some(toml::Value::Float(f)) => fmt_f64(f),
                 Some(toml::Value::Integer(i)) => i.to_string(),
                 _ => "0".into(),
@@ -424,6 +412,15 @@ impl Sweep {
         s.push_str(&value("plant.noise", "seed"));
         s
     }
+}
+
+/// `section.key` of a scenario table (`section` dotted, e.g. `plant.latency`).
+fn lookup<'a>(t: &'a toml::Table, section: &str, key: &str) -> Option<&'a toml::Value> {
+    let mut v = t.get(section.split('.').next()?)?;
+    for part in section.split('.').skip(1) {
+        v = v.get(part)?;
+    }
+    v.get(key)
 }
 
 fn default_heatmap(swept: &[&str]) -> [String; 2] {
