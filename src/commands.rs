@@ -303,7 +303,11 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
     match r.first_mismatch {
         None if r.compared > 0 => {
             let (n, c, k) = (r.states, r.controller, r.compared);
-            println!("replayed {n} states through the {c} controller: all {k} commands identical");
+            print!("replayed {n} states through the {c} controller: all {k} commands identical");
+            match r.unreceived {
+                0 => println!(),
+                u => println!(" ({u} recorded states never reached the controller and were not replayed)"),
+            }
             Ok(())
         }
         None => bail!("{} holds no state with a recorded command to compare", a.file.display()),

@@ -7,7 +7,7 @@ use crate::sample::{Decoded, Sample};
 use anyhow::{anyhow, Context};
 use controller::{ControlLoop, ControllerConfig, Handled};
 use proto::{AnyMessage, ControllerKind, RobotState, WheelCommand};
-use std::collections::{BTreeMap, HashMap};
+use std::collections::{BTreeMap, HashMap, HashSet};
 use std::path::Path;
 
 /// The first difference between a recorded and a replayed command.
@@ -28,6 +28,8 @@ pub struct ReplayReport {
     /// Distinct states replayed (retransmitted copies count once).
     pub states: u64,
     pub compared: u64,
+    /// Distinct recorded states the controller never stepped on (not replayed).
+    pub unreceived: u64,
     pub first_mismatch: Option<Mismatch>,
 }
 
@@ -66,9 +68,15 @@ pub fn replay(file: &Path, scenario: Option<&Path>) -> anyhow::Result<ReplayRepo
         .next()
         .map(|c| c.header.sender)
         .ok_or_else(|| anyhow!("{} holds no wheel command", file.display()))?;
+    let handled = handled_states(&states, &commands).map_err(|e| anyhow!("{}: {e}", file.display()))?;
     let mut control = ControlLoop::new(&config, sender);
-    let mut report = ReplayReport { controller: name.clone(), states: 0, compared: 0, first_mismatch: None };
-    for state in &states {
+    let mut distinct: Vec<u64> = states.iter().map(|s| s.header.seq).collect();
+    distinct.sort_unstable();
+    distinct.dedup();
+    let unreceived = distinct.len().saturating_sub(handled.len()) as u64;
+    let mut report =
+        ReplayReport { controller: name.clone(), states: 0, compared: 0, unreceived, first_mismatch: None };
+    for state in states.iter().filter(|s| handled.contains(&s.header.seq)) {
         let recorded = commands.get(&state.header.seq);
         // The controller stamps real-time outputs with its clock: give it the recorded one.
         let now = recorded.map_or(0, |c| c.header.stamp_ns);
@@ -90,6 +98,65 @@ pub fn replay(file: &Path, scenario: Option<&Path>) -> anyhow::Result<ReplayRepo
         }
     }
     Ok(report)
+}
+
+/// A recording whose missing controller answers leave open which states the
+/// controller stepped on.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Unreplayable {
+    /// The answered state before the gap (`None`: the start of the run).
+    pub after: Option<u64>,
+    pub before: u64,
+    pub stepped: u64,
+    pub unanswered: usize,
+}
+
+impl std::fmt::Display for Unreplayable {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let after = self.after.map_or("the start".to_owned(), |a| format!("state {a}"));
+        write!(
+            f,
+            "the controller stepped {} times between {after} and state {} but the recording holds {} \
+             unanswered states there: which of them it stepped on is unknown, so it cannot be replayed",
+            self.stepped, self.before, self.unanswered
+        )
+    }
+}
+
+impl std::error::Error for Unreplayable {}
+
+/// The `seq`s of the recorded states the controller took a fresh step on, which are
+/// the ones to replay. A state the controller never received (in real time, the first
+/// state can go out before the plant side's session has matched the controller's
+/// subscription) is not one of them: replaying it would change the controller's
+/// history. Each command carries the controller's step count in its `header.seq`, so a
+/// gap between two recorded answers says how many steps' answers the recording lacks;
+/// when it lacks as many as there are unanswered states in between, the controller
+/// stepped on each of them, when it lacks none, on none of them, and otherwise the
+/// recording cannot be replayed.
+fn handled_states(states: &[RobotState], commands: &HashMap<u64, WheelCommand>) -> Result<HashSet<u64>, Unreplayable> {
+    let mut answers: Vec<(u64, u64)> = commands.values().map(|c| (c.header.seq, c.state_seq)).collect();
+    answers.sort_unstable();
+    let mut recorded: Vec<u64> = states.iter().map(|s| s.header.seq).collect();
+    recorded.sort_unstable();
+    recorded.dedup();
+    let mut handled = HashSet::with_capacity(answers.len());
+    let mut prev: Option<(u64, u64)> = None;
+    for &(step, state) in &answers {
+        let stepped = prev.map_or(step, |(p, _)| step.saturating_sub(p + 1));
+        let after = prev.map(|(_, s)| s);
+        let lo = after.map_or(0, |a| recorded.partition_point(|&s| s <= a));
+        let hi = recorded.partition_point(|&s| s < state).max(lo);
+        let between: Vec<u64> = recorded[lo..hi].iter().copied().filter(|s| !commands.contains_key(s)).collect();
+        if stepped == between.len() as u64 {
+            handled.extend(between);
+        } else if stepped != 0 {
+            return Err(Unreplayable { after, before: state, stepped, unanswered: between.len() });
+        }
+        handled.insert(state);
+        prev = Some((step, state));
+    }
+    Ok(handled)
 }
 
 /// The run metadata of a recording.
@@ -159,4 +226,80 @@ fn read_messages(file: &Path, bytes: &[u8]) -> anyhow::Result<Recorded> {
         }
     }
     Ok((states, commands, horizons))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proto::{ClockKind, Header, Role, SenderId};
+
+    fn header(seq: u64, role: Role) -> Header {
+        Header { seq, stamp_ns: 0, clock: ClockKind::Monotonic, sender: SenderId { role, instance: 1 } }
+    }
+
+    fn states(seqs: &[u64]) -> Vec<RobotState> {
+        seqs.iter()
+            .map(|&s| RobotState {
+                header: header(s, Role::PlantSim),
+                pose: Default::default(),
+                wheels: Default::default(),
+            })
+            .collect()
+    }
+
+    /// Answers as (controller step, state answered).
+    fn answers(pairs: &[(u64, u64)]) -> HashMap<u64, WheelCommand> {
+        pairs
+            .iter()
+            .map(|&(step, state)| {
+                (
+                    state,
+                    WheelCommand {
+                        header: header(step, Role::Controller),
+                        state_seq: state,
+                        wheels: Default::default(),
+                    },
+                )
+            })
+            .collect()
+    }
+
+    fn sorted(set: HashSet<u64>) -> Vec<u64> {
+        let mut v: Vec<u64> = set.into_iter().collect();
+        v.sort_unstable();
+        v
+    }
+
+    #[test]
+    fn a_state_the_controller_never_received_is_not_replayed() {
+        // The controller's first step answered state 1: state 0 never reached it.
+        let got = handled_states(&states(&[0, 1, 2, 3]), &answers(&[(0, 1), (1, 2), (2, 3)])).unwrap();
+        assert_eq!(sorted(got), [1, 2, 3]);
+        // Lost in the middle too: steps 1 and 2 answered states 1 and 3.
+        let got = handled_states(&states(&[0, 1, 2, 3]), &answers(&[(0, 0), (1, 1), (2, 3)])).unwrap();
+        assert_eq!(sorted(got), [0, 1, 3]);
+    }
+
+    #[test]
+    fn states_whose_answers_the_recording_lacks_are_replayed() {
+        // Step 1's answer (to state 1) and steps 0..2 before state 3 are missing.
+        let got = handled_states(&states(&[0, 1, 2]), &answers(&[(0, 0), (2, 2)])).unwrap();
+        assert_eq!(sorted(got), [0, 1, 2]);
+        let got = handled_states(&states(&[0, 1, 2, 3]), &answers(&[(3, 3)])).unwrap();
+        assert_eq!(sorted(got), [0, 1, 2, 3]);
+    }
+
+    #[test]
+    fn retransmitted_states_count_once() {
+        let got = handled_states(&states(&[0, 0, 1, 1, 1, 2]), &answers(&[(0, 0), (1, 1), (2, 2)])).unwrap();
+        assert_eq!(sorted(got), [0, 1, 2]);
+    }
+
+    #[test]
+    fn an_ambiguous_gap_is_an_error_naming_it() {
+        // Two steps between states 0 and 4, three unanswered states: which two?
+        let e = handled_states(&states(&[0, 1, 2, 3, 4]), &answers(&[(0, 0), (3, 4)])).unwrap_err();
+        assert_eq!(e, Unreplayable { after: Some(0), before: 4, stepped: 2, unanswered: 3 });
+        assert!(e.to_string().contains("stepped 2 times between state 0 and state 4"), "{e}");
+    }
 }

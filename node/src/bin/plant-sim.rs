@@ -188,38 +188,43 @@ async fn run_lockstep(
                 io.confirm_estop(id, e.engaged).await?;
             }
             _ = progressed.notified() => {
-                let mut g = lock_step(&step);
-                if g.sim.finished() {
-                    break;
-                }
-                if last_status.elapsed() > STATUS_PERIOD {
-                    g.sim.set_malformed(commands.malformed());
-                    let (delay, status) = (g.sim.loop_delay(), g.sim.status(false));
-                    drop(g);
+                let report = {
+                    let mut g = lock_step(&step);
+                    if g.sim.finished() {
+                        break;
+                    }
+                    (last_status.elapsed() > STATUS_PERIOD).then(|| {
+                        g.sim.set_malformed(commands.malformed());
+                        (g.sim.loop_delay(), g.sim.status(false))
+                    })
+                };
+                if let Some((delay, status)) = report {
                     io.loop_delay.put(&delay).await?;
                     io.status.put(&status).await?;
                     last_status = Instant::now();
                 }
             }
             _ = tokio::time::sleep(retransmit) => {
-                let mut g = lock_step(&step);
-                if g.sim.finished() {
-                    break;
-                }
-                let waited = g.sent.elapsed();
-                if waited > give_up {
-                    g.sim.set_malformed(commands.malformed());
-                    let status = g.sim.status(true);
-                    let index = g.sim.step_index();
-                    drop(g);
+                let (waited, current, gave_up) = {
+                    let mut g = lock_step(&step);
+                    if g.sim.finished() {
+                        break;
+                    }
+                    let waited = g.sent.elapsed();
+                    let gave_up = (waited > give_up).then(|| {
+                        g.sim.set_malformed(commands.malformed());
+                        (g.sim.status(true), g.sim.step_index())
+                    });
+                    (waited, g.current, gave_up)
+                };
+                if let Some((status, index)) = gave_up {
                     io.status.put(&status).await?;
                     bail!(
                         "no command for step {index} within {:.1} s (is a controller running on this robot's keys?)",
                         give_up.as_secs_f64()
                     );
                 }
-                if let (true, Some(state)) = (waited >= retransmit, g.current) {
-                    drop(g);
+                if let (true, Some(state)) = (waited >= retransmit, current) {
                     retransmits += 1;
                     io.states.put(&state).await?;
                 }
@@ -285,11 +290,13 @@ async fn run_realtime(
     signals.abort();
     // Give the answer to the last state a moment to arrive, so it is counted.
     tokio::time::sleep(LAST_ANSWER_WAIT).await;
-    let mut sim = lock(&sim);
-    sim.set_malformed(commands.malformed());
+    let (delay, status) = {
+        let mut sim = lock(&sim);
+        sim.set_malformed(commands.malformed());
+        (sim.loop_delay(monotonic_ns()), sim.status(monotonic_ns(), false))
+    };
     drop(commands);
-    io.loop_delay.put(&sim.loop_delay(monotonic_ns())).await?;
-    let status = sim.status(monotonic_ns(), false);
+    io.loop_delay.put(&delay).await?;
     io.status.put(&status).await?;
     tracing::info!(
         steps = status.steps_done,
@@ -326,7 +333,10 @@ fn lock_step(step: &Mutex<Step>) -> std::sync::MutexGuard<'_, Step> {
 /// With `--wait-for-start`, waits for a Start on the sim/control key (the command
 /// subscription is declared before, so the first state's answer is not missed).
 async fn wait_for_start(args: &Args, io: &Io) -> anyhow::Result<()> {
-    while args.wait_for_start {
+    if !args.wait_for_start {
+        return Ok(());
+    }
+    loop {
         match io.control.recv().await {
             Some(SimControl { command: RunCommand::Start, .. }) => break,
             Some(_) => continue,
