@@ -94,21 +94,36 @@ proptest! {
         let n = 200_000;
         let got = exact(u, &sets, &cuts);
         let want = quadrature(u, &sets, &cuts, n);
-        // The quadrature's own error: a set whose edge has zero width jumps by up to its
+        // The quadrature's own error. A set whose edge has zero width jumps by up to its
         // cut at that corner, which costs the midpoint rule up to h/2 of area there
-        // (times |x| ≤ 10 of moment); a kink costs O(h²).
+        // (times |x| ≤ 10 of moment). A kink where the slope changes by Δm costs at most
+        // Δm·h²/8: an edge of width w has slope 1/w and two kinks (at its foot and at
+        // its cut); a crossing of two sets changes the slope by at most twice the
+        // steepest edge's, and there are at most 4 per pair. An edge narrower than a
+        // cell costs no more than a jump.
         let area = quadrature_area(u, &sets, &cuts, n);
         let h = 20.0 / n as f64;
-        let jumps: f64 = sets
+        let mut steepest = 1.0 / 30.0f64;
+        let edges: f64 = sets
             .iter()
             .zip(&cuts)
             .map(|(s, &y)| {
                 let c = s.corners();
-                let edges = [c[0] == c[1], c[c.len() - 2] == c[c.len() - 1]];
-                y * edges.iter().filter(|&&e| e).count() as f64
+                [c[1] - c[0], c[c.len() - 1] - c[c.len() - 2]]
+                    .into_iter()
+                    .map(|w| {
+                        if w <= h {
+                            y * h / 2.0
+                        } else {
+                            steepest = steepest.max(1.0 / w);
+                            2.0 * (1.0 / w) * h * h / 8.0
+                        }
+                    })
+                    .sum::<f64>()
             })
             .sum();
-        let area_error = jumps * h / 2.0 + 4.0 * sets.len().pow(2) as f64 * h * h;
+        let crossings = 4.0 * sets.len().pow(2) as f64 * 2.0 * steepest * h * h / 8.0;
+        let area_error = edges + crossings;
         let tol = if area > 1e-3 { 1e-9 + 2.0 * 10.0 * area_error / (area - area_error) } else { 20.0 };
         prop_assert!(got.is_finite());
         prop_assert!((got - want).abs() <= tol, "exact {got}, quadrature {want}, tolerance {tol}, area {area}");
