@@ -234,10 +234,11 @@ async fn killing_the_controller_stops_the_wheels_within_600_ms_of_its_last_comma
 }
 
 /// Runs `forge-commands` with the Zenoh config `config` against the loop's bridge for
-/// `secs`; returns the states it saw.
-async fn forge(dir: &Path, robot: &str, config: &Path, l: &Loop, secs: f64) -> u64 {
+/// `secs` (and up to `wait_s` more until it saw a state); returns the states it saw.
+async fn forge(dir: &Path, robot: &str, config: &Path, l: &Loop, secs: f64, wait_s: f64) -> u64 {
     let out = tokio::process::Command::new(bin("forge-commands"))
-        .args(["--robot", robot, "--duration-s", &secs.to_string(), "--zenoh-config"])
+        .args(["--robot", robot, "--duration-s", &secs.to_string(), "--wait-for-state-s", &wait_s.to_string()])
+        .arg("--zenoh-config")
         .arg(config)
         .args(["--connect", &l.bridge_ep])
         .stderr(std::fs::File::create(dir.join(format!("forge-{secs}.log"))).unwrap())
@@ -269,15 +270,18 @@ async fn forged_commands_without_the_controllers_identity_move_no_wheel() {
     std::fs::create_dir_all(dir.join("foreign")).unwrap();
     let foreign = identities(&dir.join("foreign"));
     let (observer, impostor) = (l.ids.join("observer.json5"), foreign.join("controller.json5"));
-    // Long enough for a QUIC handshake and a session in the slow guest, with two at once.
-    let (a, b) = tokio::join!(forge(&dir, robot, &observer, &l, 8.0), forge(&dir, robot, &impostor, &l, 8.1));
+    // Long enough for a QUIC handshake and a session in the slow guest, with two at once:
+    // the observer keeps going until it saw states (its link is up, so the impostor's
+    // could have been), for up to a minute.
+    let (a, b) =
+        tokio::join!(forge(&dir, robot, &observer, &l, 8.0, 60.0), forge(&dir, robot, &impostor, &l, 8.1, 0.0));
     assert!(a > 0, "the observer saw no state: it was not connected to the bridge");
     assert_eq!(b, 0, "a certificate of another CA connected");
     let moved = set_points_after(&seen, stopped);
     assert_eq!(moved, 0, "forged commands reached the wheels; bridge log:\n{}", l.bridge.log_text());
     // The positive control: the run's own controller identity is obeyed.
     let before = Instant::now();
-    forge(&dir, robot, &l.ids.join("controller.json5"), &l, 8.0).await;
+    forge(&dir, robot, &l.ids.join("controller.json5"), &l, 8.0, 60.0).await;
     let moved = set_points_after(&seen, before);
     assert!(moved > 0, "commands with the controller's identity moved nothing; bridge log:\n{}", l.bridge.log_text());
     drop(l.drives);

@@ -1,7 +1,9 @@
 //! `forge-commands`: the attacker of the suite's HIL trust test. A Zenoh session with
 //! the given config (an identity's certificate) that answers every robot state it
 //! sees with a wheel command of ±3 rad/s claiming to be the controller, and puts an
-//! e-stop release with every command, for `--duration-s`. Prints what it saw and put.
+//! e-stop release with every command, for `--duration-s`; with `--wait-for-state-s W`,
+//! for up to W seconds more until it has seen a state, and 2 s past the first one (a
+//! loaded guest can take long for a QUIC handshake). Prints what it saw and put.
 
 use clap::Parser;
 use proto::keys::Keys;
@@ -15,6 +17,8 @@ struct Args {
     robot: String,
     #[arg(long)]
     duration_s: f64,
+    #[arg(long, default_value_t = 0.0)]
+    wait_for_state_s: f64,
     #[command(flatten)]
     zenoh: ZenohArgs,
 }
@@ -28,12 +32,20 @@ async fn main() -> anyhow::Result<()> {
     let cmds: Pub<WheelCommand> = Pub::declare(&session, keys.wheel_cmd()).await?;
     let estop: Pub<EStop> = Pub::declare(&session, keys.estop()).await?;
     let sender = SenderId { role: Role::Controller, instance: 0 };
-    let end = Instant::now() + Duration::from_secs_f64(args.duration_s);
+    let start = Instant::now();
+    let end = start + Duration::from_secs_f64(args.duration_s);
+    let cap = end + Duration::from_secs_f64(args.wait_for_state_s);
+    let mut first_state = None;
     let (mut seen, mut puts, mut last_seq) = (0u64, 0u64, 0u64);
-    while Instant::now() < end {
+    let going = |now: Instant, first: Option<Instant>| match first {
+        Some(t) => now < end.max(t + Duration::from_secs(2)).min(cap.max(end)),
+        None => now < cap,
+    };
+    while going(Instant::now(), first_state) {
         if let Ok(Some(s)) = tokio::time::timeout(Duration::from_millis(5), states.recv()).await {
             seen += 1;
             last_seq = s.header.seq;
+            first_state.get_or_insert_with(Instant::now);
         }
         let header = rig_node::monotonic_header(puts, sender);
         let wheels = WheelSpeeds { right_rad_s: 3.0, left_rad_s: -3.0 };
