@@ -52,6 +52,38 @@ pub enum Cmd {
     /// last chunk) as a complete MCAP file: every message up to the last whole chunk.
     /// The file is rewritten in place, the cut original kept as FILE.cut.
     Recover(RecoverArgs),
+    /// Start the run of a plant-sim waiting for it (`plant-sim --wait-for-start`, e.g. on
+    /// another host): repeat Start until the plant's first state is seen.
+    Start(RunControlArgs),
+    /// Stop a running plant-sim's run: repeat Stop until its final status is seen.
+    Stop(RunControlArgs),
+    /// A Zenoh router from a config file (the rig's own Zenoh, no plugins): the hub
+    /// the processes of one or many robots connect to across hosts.
+    Router(RouterArgs),
+}
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct RunControlArgs {
+    #[arg(long, default_value = "wheelbot")]
+    pub robot: String,
+    /// Give up (exit 1) when the plant has not answered within this many seconds.
+    #[arg(long, default_value_t = 10.0, value_parser = rig_node::number_in(0.1, 3600.0))]
+    pub timeout_s: f64,
+    #[command(flatten)]
+    pub zenoh: rig_node::ZenohArgs,
+}
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct RouterArgs {
+    /// The router's Zenoh config (its mode must be "router").
+    #[arg(long, default_value_os_t = rig_node::config::default_path("zenoh/router.json5"))]
+    pub config: PathBuf,
+    /// Listen on this endpoint instead of the config's (repeat for several).
+    #[arg(long, value_name = "ENDPOINT")]
+    pub listen: Vec<String>,
+    /// Print the router's link and session counts every this many seconds (0: never).
+    #[arg(long, default_value_t = 0.0, value_parser = rig_node::number_in(0.0, 3600.0))]
+    pub stats_every_s: f64,
 }
 
 #[derive(Debug, Clone, clap::Args)]
@@ -165,6 +197,11 @@ pub struct CertsArgs {
     /// /etc/rig/certs. Default: DIR itself.
     #[arg(long, value_name = "DIR")]
     pub install_dir: Option<PathBuf>,
+    /// Link the processes through one router at this endpoint (e.g.
+    /// quic/robot.local:7447) instead of a peer mesh: router.json5 is the router's
+    /// config (`rig router --config`), every other config a client of it.
+    #[arg(long, value_name = "ENDPOINT")]
+    pub router: Option<String>,
 }
 
 #[derive(Debug, Clone, clap::Args)]
@@ -173,6 +210,13 @@ pub struct RecordArgs {
     pub out: PathBuf,
     #[arg(long, default_value = "wheelbot")]
     pub robot: String,
+    /// The scenario the robot's controller runs, kept in the file so that `rig replay`
+    /// can replay it.
+    #[arg(long, default_value_os_t = rig_node::config::default_path("scenarios/paper.toml"))]
+    pub scenario: PathBuf,
+    /// The control law the robot's controller runs. Default: the one its telemetry names.
+    #[arg(long, value_parser = rig_node::controller_kind_parser())]
+    pub controller: Option<proto::ControllerKind>,
     #[command(flatten)]
     pub zenoh: rig_node::ZenohArgs,
 }

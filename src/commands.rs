@@ -2,8 +2,8 @@
 //! dispatches).
 
 use crate::cli::{
-    CertsArgs, CompareArgs, EstopArgs, HilArgs, RecordArgs, RecoverArgs, ReplayArgs, ReportArgs, RunArgs, SimArgs,
-    SweepArgs, SweepDelayArgs,
+    CertsArgs, CompareArgs, EstopArgs, HilArgs, RecordArgs, RecoverArgs, ReplayArgs, ReportArgs, RouterArgs, RunArgs,
+    RunControlArgs, SimArgs, SweepArgs, SweepDelayArgs,
 };
 use crate::launch::{self, CanSide, Launch, PlantSide, Recorded};
 use crate::progress::Progress;
@@ -16,18 +16,20 @@ use crate::{procs, replay, report};
 use anyhow::{anyhow, bail, Context};
 use can_bridge::config::BridgeConfig;
 use proto::keys::Keys;
-use proto::{ControllerKind, DriveStatus, EStop, Role, SenderId};
+use proto::{
+    ControllerKind, DriveStatus, EStop, RobotState, Role, RunCommand, SenderId, SimControl, SimPhase, SimStatus,
+};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-/// `rig estop` repeats its message this many times, this far apart: peers may still
-/// be discovering its session.
 /// `rig estop` repeats its request this often until a plant side confirms it in its
 /// drive status, for at most [`ESTOP_CONFIRM_TIMEOUT`].
 const ESTOP_REPEAT_PERIOD: Duration = Duration::from_millis(100);
 const ESTOP_CONFIRM_TIMEOUT: Duration = Duration::from_secs(1);
 /// Samples `rig record` buffers between the session and the file.
 const RECORD_QUEUE_SAMPLES: usize = 1 << 20;
+/// `rig start` and `rig stop` repeat their request this often until the plant answers.
+const RUN_CONTROL_REPEAT: Duration = Duration::from_millis(200);
 
 pub async fn sim(a: SimArgs) -> anyhow::Result<()> {
     let s = run_sim(a.controller, &a.out, &a.run).await?;
@@ -199,13 +201,20 @@ pub fn certs(a: CertsArgs) -> anyhow::Result<()> {
     if !a.hosts.is_empty() {
         options.hosts = a.hosts.clone();
     }
-    let set = IdentitySet::create(&a.out, &options, a.install_dir.as_deref(), &[], &[])?;
+    let set = match &a.router {
+        Some(r) if !r.starts_with("quic/") => bail!("--router {r}: the rig's secure links are QUIC (quic/HOST:PORT)"),
+        Some(r) => IdentitySet::create_routed(&a.out, &options, a.install_dir.as_deref(), r)?,
+        None => IdentitySet::create(&a.out, &options, a.install_dir.as_deref(), &[], &[])?,
+    };
     println!("wrote {}: ca.pem and, for each identity, NAME.pem, NAME.key and NAME.json5:", a.out.display());
     for id in proto::keys::Identity::ALL {
         println!("  {:<10} {}", id.name(), set.config_path(id).display());
     }
     println!("hosts: {}; valid for {} days", options.hosts.join(", "), a.valid_days);
     println!("give each process the config of its identity: --zenoh-config DIR/NAME.json5 (README, \"Security\")");
+    if let Some(r) = &a.router {
+        println!("linked through the router at {r}: run it with `rig router --config DIR/router.json5`");
+    }
     Ok(())
 }
 
@@ -277,8 +286,15 @@ pub async fn record(a: RecordArgs) -> anyhow::Result<()> {
         .with(zenoh::handlers::FifoChannel::new(RECORD_QUEUE_SAMPLES))
         .await
         .map_err(|e| anyhow!("subscribing to {}: {e}", keys.all()))?;
-    let meta = [("robot".to_owned(), a.robot.clone()), ("recorded_by".to_owned(), "rig record".to_owned())];
-    let mut sink = McapSink::create(&a.out, meta.into_iter().collect())?;
+    // The scenario (and the controller, when named) make the file replayable; without
+    // --controller, `rig replay` takes the law the recorded telemetry names.
+    let kind = a.controller.map(|k| k.to_string()).unwrap_or_default();
+    let extra = [("robot", a.robot.clone()), ("recorded_by", "rig record".to_owned())];
+    let mut meta = crate::run_dir::run_metadata(&a.scenario, &kind, &extra)?;
+    if a.controller.is_none() {
+        meta.remove("controller");
+    }
+    let mut sink = McapSink::create(&a.out, meta)?;
     eprintln!("rig: recording {} into {} (Ctrl-C to stop)", keys.all(), a.out.display());
     let stop = rig_node::shutdown_signal();
     tokio::pin!(stop);
@@ -370,4 +386,110 @@ pub fn sweep(a: SweepArgs) -> anyhow::Result<()> {
     );
     println!("wrote {0}/results.csv, {0}/summary.md, {0}/verdict.png, {0}/rms.png (and .svg)", out.display());
     Ok(())
+}
+
+/// `rig start` / `rig stop`: the run control of a plant-sim on another host. Start is
+/// repeated until the plant's first state arrives, Stop until its final status does.
+pub async fn run_control(a: RunControlArgs, command: RunCommand) -> anyhow::Result<()> {
+    let keys = Keys::new(&a.robot)?;
+    let session = rig_node::open_session(&a.zenoh, rig_node::Insecure::Warn).await?;
+    let control: rig_node::Pub<SimControl> = rig_node::Pub::declare(&session, keys.sim_control()).await?;
+    let states: rig_node::Sub<RobotState> = rig_node::Sub::declare(&session, keys.state()).await?;
+    let status: rig_node::Sub<SimStatus> = rig_node::Sub::declare(&session, keys.sim_status()).await?;
+    let deadline = tokio::time::Instant::now() + Duration::from_secs_f64(a.timeout_s);
+    let sender = SenderId { role: Role::Rig, instance: std::process::id() };
+    let mut answer = None;
+    let mut seq = 0;
+    while answer.is_none() && tokio::time::Instant::now() < deadline {
+        control.put(&SimControl { header: rig_node::monotonic_header(seq, sender), command }).await?;
+        seq += 1;
+        let until = (tokio::time::Instant::now() + RUN_CONTROL_REPEAT).min(deadline);
+        answer = match command {
+            RunCommand::Start => match tokio::time::timeout_at(until, states.recv()).await {
+                Ok(Some(s)) => Some(format!(
+                    "running: first state seq {} from {:?} {}",
+                    s.header.seq, s.header.sender.role, s.header.sender.instance
+                )),
+                _ => None,
+            },
+            RunCommand::Stop => loop {
+                match tokio::time::timeout_at(until, status.recv()).await {
+                    Ok(Some(s)) if s.phase != SimPhase::Running => {
+                        break Some(format!(
+                            "stopped after {} of {} steps ({:?})",
+                            s.steps_done, s.steps_total, s.phase
+                        ));
+                    }
+                    Ok(Some(_)) => continue,
+                    _ => break None,
+                }
+            },
+        };
+    }
+    rig_node::close_session(session).await?;
+    let what = match command {
+        RunCommand::Start => "Start",
+        RunCommand::Stop => "Stop",
+    };
+    let Some(answer) = answer else {
+        bail!(
+            "no plant answered {what} on {} within {} s (is plant-sim running with --wait-for-start on this robot's keys, reachable with this Zenoh config?)",
+            keys.sim_control(),
+            a.timeout_s
+        );
+    };
+    println!("{what} sent to {}: {answer}", a.robot);
+    Ok(())
+}
+
+/// `rig router`: a Zenoh session in router mode until SIGINT or SIGTERM.
+pub async fn router(a: RouterArgs) -> anyhow::Result<()> {
+    let zenoh =
+        rig_node::ZenohArgs { zenoh_config: Some(a.config.clone()), listen: a.listen.clone(), ..Default::default() };
+    let config = rig_node::zenoh_config(&zenoh)?;
+    let mode = config.get_json("mode").unwrap_or_default();
+    if mode.trim_matches('"') != "router" {
+        bail!("{}: mode is {mode}, a router's config says mode: \"router\"", a.config.display());
+    }
+    let why = rig_node::security::insecurities(&config);
+    if !why.is_empty() {
+        tracing::warn!(config = %a.config.display(), "insecure router config ({}): anyone who reaches it can put on every key", why.join("; "));
+    }
+    let listening = config.get_json("listen/endpoints").unwrap_or_default();
+    let session = zenoh::open(config).await.map_err(|e| anyhow!("opening the router ({}): {e}", a.config.display()))?;
+    println!("router {} listening on {listening} ({})", session.zid(), a.config.display());
+    let stop = rig_node::shutdown_signal();
+    tokio::pin!(stop);
+    let every = (a.stats_every_s > 0.0).then(|| Duration::from_secs_f64(a.stats_every_s));
+    loop {
+        tokio::select! {
+            _ = &mut stop => break,
+            _ = tokio::time::sleep(every.unwrap_or(Duration::from_secs(3600))) => {
+                if every.is_some() {
+                    println!("{}", router_stats(&session).await);
+                }
+            }
+        }
+    }
+    println!("router stopped");
+    rig_node::close_session(session).await
+}
+
+/// The robots and nodes alive through a router, and its peers and routers.
+async fn router_stats(session: &zenoh::Session) -> String {
+    let mut nodes = 0usize;
+    let mut robots = std::collections::BTreeSet::new();
+    if let Ok(replies) = session.liveliness().get(Keys::any_alive()).timeout(Duration::from_millis(500)).await {
+        while let Ok(reply) = replies.recv_async().await {
+            if let Ok(token) = reply.result() {
+                nodes += 1;
+                if let Some(robot) = token.key_expr().as_str().split('/').nth(2) {
+                    robots.insert(robot.to_owned());
+                }
+            }
+        }
+    }
+    let peers = session.info().peers_zid().await.count();
+    let routers = session.info().routers_zid().await.count();
+    format!("router: {} robots, {nodes} nodes alive; {peers} peers, {routers} routers linked", robots.len())
 }

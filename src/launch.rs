@@ -225,6 +225,8 @@ impl Guard {
 fn controller_args(l: &Launch<'_>, ports: &Ports, connect: &[u16], extra: &[&str]) -> Vec<String> {
     let mut a = ports.node_args(l.robot, Identity::Controller, ports.controller, connect);
     a.extend(["--scenario".to_owned(), l.scenario.display().to_string(), "--kind".to_owned(), l.kind.to_string()]);
+    // The launcher stops the controller itself, after the run's last answers are in.
+    a.push("--keep-running".to_owned());
     a.extend(extra.iter().map(|s| (*s).to_owned()));
     a
 }

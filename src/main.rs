@@ -60,5 +60,8 @@ async fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
         Cmd::Sweep(a) => commands::sweep(a),
         Cmd::Certs(a) => commands::certs(a),
         Cmd::Recover(a) => commands::recover(a),
+        Cmd::Start(a) => commands::run_control(a, proto::RunCommand::Start).await,
+        Cmd::Stop(a) => commands::run_control(a, proto::RunCommand::Stop).await,
+        Cmd::Router(a) => commands::router(a).await,
     }
 }

@@ -55,14 +55,21 @@ fn diff(rec: &WheelCommand, rep: &WheelCommand) -> Option<(&'static str, String,
 pub fn replay(file: &Path, scenario: Option<&Path>) -> anyhow::Result<ReplayReport> {
     let bytes = std::fs::read(file).with_context(|| format!("reading {}", file.display()))?;
     let meta = Metadata { file, map: read_metadata(file, &bytes)? };
-    let name = meta.get("controller")?;
-    let kind =
-        ControllerKind::from_name(name).ok_or_else(|| anyhow!("recording names an unknown controller {name:?}"))?;
+    let (states, commands, horizons, telemetry_kind) = read_messages(file, &bytes)?;
+    // `rig record` run without --controller: the law the telemetry names.
+    let kind = match meta.map.get("controller") {
+        Some(name) => {
+            ControllerKind::from_name(name).ok_or_else(|| anyhow!("recording names an unknown controller {name:?}"))?
+        }
+        None => telemetry_kind.ok_or_else(|| {
+            anyhow!("{}: metadata names no controller and no controller telemetry was recorded", file.display())
+        })?,
+    };
+    let name = &kind.to_string();
     let config = match scenario {
         Some(p) => rig_node::config::controller(p, kind)?,
         None => meta.controller(kind)?,
     };
-    let (states, commands, horizons) = read_messages(file, &bytes)?;
     let sender = commands
         .values()
         .next()
@@ -202,8 +209,9 @@ fn read_metadata(file: &Path, bytes: &[u8]) -> anyhow::Result<BTreeMap<String, S
 }
 
 /// What a recording holds for replay: the robot states in order, the first command
-/// for each state, and the prediction horizon each step's telemetry reports.
-type Recorded = (Vec<RobotState>, HashMap<u64, WheelCommand>, HashMap<u64, u64>);
+/// for each state, the prediction horizon each step's telemetry reports, and the law
+/// the telemetry names.
+type Recorded = (Vec<RobotState>, HashMap<u64, WheelCommand>, HashMap<u64, u64>, Option<ControllerKind>);
 
 /// The recorded robot states in order, the first recorded command for each state, and
 /// the horizon of each step.
@@ -211,6 +219,7 @@ fn read_messages(file: &Path, bytes: &[u8]) -> anyhow::Result<Recorded> {
     let mut states = Vec::new();
     let mut commands = HashMap::new();
     let mut horizons = HashMap::new();
+    let mut kind = None;
     for msg in mcap::MessageStream::new(bytes).map_err(|e| anyhow!("{}: {e}", file.display()))? {
         let msg = msg.map_err(|e| anyhow!("{}: {e}", file.display()))?;
         let Some(key) = msg.channel.topic.strip_prefix(RAW_PREFIX) else { continue };
@@ -220,12 +229,13 @@ fn read_messages(file: &Path, bytes: &[u8]) -> anyhow::Result<Recorded> {
                 commands.entry(c.state_seq).or_insert(c);
             }
             Decoded::Message(AnyMessage::ControllerTelemetry(t)) => {
+                kind.get_or_insert(t.kind);
                 horizons.entry(t.state_seq).or_insert((t.horizon_s * 1e9).round() as u64);
             }
             _ => {}
         }
     }
-    Ok((states, commands, horizons))
+    Ok((states, commands, horizons, kind))
 }
 
 #[cfg(test)]

@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 
 /// The project's `deploy/` files, embedded in every binary: what a default file resolves
 /// to outside a checkout (README, "Configuration files").
-pub const EMBEDDED: [(&str, &str); 12] = [
+pub const EMBEDDED: [(&str, &str); 21] = [
     ("scenarios/paper.toml", include_str!("../../deploy/scenarios/paper.toml")),
     ("scenarios/paper-hil.toml", include_str!("../../deploy/scenarios/paper-hil.toml")),
     ("scenarios/figure-eight.toml", include_str!("../../deploy/scenarios/figure-eight.toml")),
@@ -21,6 +21,15 @@ pub const EMBEDDED: [(&str, &str); 12] = [
     ("can/bench-vm.toml", include_str!("../../deploy/can/bench-vm.toml")),
     ("can/robot-odrive.toml", include_str!("../../deploy/can/robot-odrive.toml")),
     ("zenoh/peer-loopback.json5", include_str!("../../deploy/zenoh/peer-loopback.json5")),
+    ("zenoh/router.json5", include_str!("../../deploy/zenoh/router.json5")),
+    ("zenoh/robot.json5", include_str!("../../deploy/zenoh/robot.json5")),
+    ("zenoh/bench.json5", include_str!("../../deploy/zenoh/bench.json5")),
+    ("systemd/rig-router.service", include_str!("../../deploy/systemd/rig-router.service")),
+    ("systemd/rig-can-bridge.service", include_str!("../../deploy/systemd/rig-can-bridge.service")),
+    ("systemd/rig-controller.service", include_str!("../../deploy/systemd/rig-controller.service")),
+    ("systemd/rig.env", include_str!("../../deploy/systemd/rig.env")),
+    ("systemd/rig.sysusers", include_str!("../../deploy/systemd/rig.sysusers")),
+    ("network/80-can0.network", include_str!("../../deploy/network/80-can0.network")),
     ("sweeps/robustness.toml", include_str!("../../deploy/sweeps/robustness.toml")),
     ("sweeps/profiles.toml", include_str!("../../deploy/sweeps/profiles.toml")),
     ("README", "The rig's default configuration files, written by the binaries that embed them.\n"),

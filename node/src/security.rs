@@ -72,17 +72,35 @@ impl IdentitySet {
         listen: &[String],
         connect: &[String],
     ) -> Result<Self, SecurityError> {
+        Self::create_with(dir, options, |id| zenoh_config_text(files_at.unwrap_or(dir), id, listen, connect))
+    }
+
+    /// Makes the set into `dir` for processes linked through one router at
+    /// `router` (e.g. `quic/robot.local:7447`): `router.json5` is the router's config,
+    /// every other identity's config is a client of it.
+    pub fn create_routed(
+        dir: &Path,
+        options: &CertOptions,
+        files_at: Option<&Path>,
+        router: &str,
+    ) -> Result<Self, SecurityError> {
+        Self::create_with(dir, options, |id| routed_config_text(files_at.unwrap_or(dir), id, router))
+    }
+
+    fn create_with(
+        dir: &Path,
+        options: &CertOptions,
+        config_of: impl Fn(Identity) -> String,
+    ) -> Result<Self, SecurityError> {
         std::fs::DirBuilder::new().mode(0o700).create(dir).map_err(io(dir))?;
         let set = Self { dir: dir.to_owned(), ephemeral: false };
         let ca = certificate_authority(options)?;
         write_file(&set.ca_path(), ca.pem().as_bytes(), 0o644)?;
-        let files_at = files_at.unwrap_or(dir);
         for id in Identity::ALL {
             let (cert, key) = leaf(&ca, id, options)?;
             write_file(&set.cert_path(id), cert.as_bytes(), 0o644)?;
             write_file(&set.key_path(id), key.as_bytes(), 0o600)?;
-            let config = zenoh_config_text(files_at, id, listen, connect);
-            write_file(&set.config_path(id), config.as_bytes(), 0o644)?;
+            write_file(&set.config_path(id), config_of(id).as_bytes(), 0o644)?;
         }
         Ok(set)
     }
@@ -185,6 +203,16 @@ pub fn access_control() -> Value {
         }),
     ];
     let mut policies = vec![json!({ "id": "everyone", "rules": ["subscribe", "deliver"], "subjects": all })];
+    // What a router forwards was checked where it entered the router, against the
+    // certificate of the process that put it.
+    rules.push(json!({
+        "id": "forwarded",
+        "messages": ["put", "liveliness_token"],
+        "flows": ["ingress"],
+        "permission": "allow",
+        "key_exprs": [Keys::everything()],
+    }));
+    policies.push(json!({ "id": "router", "rules": ["forwarded"], "subjects": [Identity::Router.name()] }));
     for id in Identity::ALL {
         let mut own = Vec::new();
         let topics: Vec<String> =
@@ -221,19 +249,60 @@ fn ingress_allow(id: &str, message: &str, key_exprs: Vec<String>) -> Value {
 /// in `files_at`: the embedded default's settings, QUIC with mutual certificates on
 /// every link, and [`access_control`].
 pub fn zenoh_config_text(files_at: &Path, id: Identity, listen: &[String], connect: &[String]) -> String {
-    let file = |name: String| files_at.join(name).display().to_string();
     let listen = if listen.is_empty() { vec!["quic/127.0.0.1:0".to_owned()] } else { listen.to_vec() };
-    let config = json!({
+    let links = json!({
         "mode": "peer",
         "listen": { "endpoints": listen },
         "connect": { "endpoints": connect },
         "scouting": { "multicast": { "enabled": false }, "gossip": { "enabled": true } },
-        "transport": {
+    });
+    // Zenoh's 10 s lease: a loaded or emulated host must not lose the links of its
+    // loopback mesh over a pause.
+    config_text(files_at, id, links, None, "--listen and --connect replace the lists below")
+}
+
+/// The Zenoh config (JSON5) of a process of identity `id` linked through the router at
+/// `router`: the router listens on its port on every address; the others are its
+/// clients, waiting for it and reconnecting when it restarts. Leases of 1 s, so a dead
+/// process or router is noticed within 1 s (deploy/zenoh/router.json5).
+pub fn routed_config_text(files_at: &Path, id: Identity, router: &str) -> String {
+    let port = router.rsplit(':').next().unwrap_or("7447");
+    let links = if id == Identity::Router {
+        json!({
+            "mode": "router",
+            "listen": { "endpoints": [format!("quic/0.0.0.0:{port}")] },
+            "scouting": { "multicast": { "enabled": false } },
+        })
+    } else {
+        json!({
+            "mode": "client",
+            "listen": { "endpoints": [] },
+            "connect": { "endpoints": [router], "timeout_ms": -1, "exit_on_failure": false },
+            "scouting": { "multicast": { "enabled": false } },
+        })
+    };
+    // Between hosts, a 1 s lease: a dead process or router is noticed within 1 s.
+    config_text(
+        files_at,
+        id,
+        links,
+        Some(1000),
+        "--connect (clients) and --listen (the router) replace the lists below",
+    )
+}
+
+/// `links` (mode, listen, connect, scouting) with the rig's transport, TLS and access
+/// control settings, and a link lease of `lease_ms` (4 keep-alives per lease) if given.
+fn config_text(files_at: &Path, id: Identity, links: Value, lease_ms: Option<u64>, endpoints_note: &str) -> String {
+    let file = |name: String| files_at.join(name).display().to_string();
+    let mut config = links;
+    config["transport"] = json!({
             // Zenoh's low-latency transport: no batching (QoS must be off with it). It
             // took a fifth off the round trip here (README, "Real time"); every peer
             // must use it alike.
             "unicast": { "lowlatency": true, "qos": { "enabled": false } },
-            "link": { "tls": {
+            "link": {
+                "tls": {
                 "root_ca_certificate": file("ca.pem".into()),
                 "listen_certificate": file(format!("{}.pem", id.name())),
                 "listen_private_key": file(format!("{}.key", id.name())),
@@ -241,16 +310,19 @@ pub fn zenoh_config_text(files_at: &Path, id: Identity, listen: &[String], conne
                 "connect_private_key": file(format!("{}.key", id.name())),
                 "enable_mtls": true,
                 "verify_name_on_connect": true,
-            } },
+            },
         },
-        "access_control": access_control(),
     });
+    if let Some(ms) = lease_ms {
+        config["transport"]["link"]["tx"] = json!({ "lease": ms, "keep_alive": 4 });
+    }
+    config["access_control"] = access_control();
     let body = serde_json::to_string_pretty(&config).expect("a JSON value serialises");
     format!(
         "// Zenoh config of a rig process of identity `{}` (made by `rig certs`).\n\
          // Every link is QUIC (TLS 1.3) with mutual certificates of one CA (ca.pem); the\n\
          // access control drops every put not from the topic's writers (README, \"Security\").\n\
-         // Endpoints must be quic/...; --listen and --connect replace the lists below.\n{body}\n",
+         // Endpoints must be quic/...; {endpoints_note}.\n{body}\n",
         id.name()
     )
 }
@@ -335,7 +407,9 @@ mod tests {
         for t in Topic::ALL {
             for id in Identity::ALL {
                 let key = Keys::any_robot(t);
-                assert_eq!(allowed(id.name(), &key, "put"), t.writers().contains(&id), "{} put {t}", id.name());
+                // The router forwards what it let in (checked there against the writer).
+                let expected = t.writers().contains(&id) || id == Identity::Router;
+                assert_eq!(allowed(id.name(), &key, "put"), expected, "{} put {t}", id.name());
             }
         }
         assert!(!allowed("observer", &Keys::any_alive(), "liveliness_token"));

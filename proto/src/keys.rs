@@ -89,11 +89,20 @@ pub enum Identity {
     Operator,
     /// A read-only tool (`rig record`, a viewer): subscribes, never puts.
     Observer,
+    /// A Zenoh router (`rig router`) between hosts: it enforces the access control on
+    /// what each process puts, and the processes behind it accept what it forwards.
+    Router,
 }
 
 impl Identity {
-    pub const ALL: [Identity; 5] =
-        [Identity::Controller, Identity::Plant, Identity::Rig, Identity::Operator, Identity::Observer];
+    pub const ALL: [Identity; 6] = [
+        Identity::Controller,
+        Identity::Plant,
+        Identity::Rig,
+        Identity::Operator,
+        Identity::Observer,
+        Identity::Router,
+    ];
 
     /// The certificate's common name and the access-control subject's id.
     pub const fn name(self) -> &'static str {
@@ -103,6 +112,7 @@ impl Identity {
             Identity::Rig => "rig",
             Identity::Operator => "operator",
             Identity::Observer => "observer",
+            Identity::Router => "router",
         }
     }
 

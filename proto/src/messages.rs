@@ -194,6 +194,8 @@ pub enum SimPhase {
     Finished,
     /// Lockstep gave up waiting for a command.
     Failed,
+    /// Ended before its last step on a Stop request or a signal (`rig stop`, Ctrl-C).
+    Stopped,
 }
 
 /// Percentiles of the command round trip (state published → command received).

@@ -8,7 +8,8 @@ use anyhow::Context;
 use clap::Parser;
 use controller::{ControlLoop, Handled, TimeBase};
 use proto::{
-    keys::Keys, ControllerKind, ControllerTelemetry, LoopDelay, Reference, RobotState, Role, SenderId, WheelCommand,
+    keys::Keys, ControllerKind, ControllerTelemetry, LoopDelay, Reference, RobotState, Role, SenderId, SimPhase,
+    SimStatus, WheelCommand,
 };
 use rig_node::{monotonic_ns, open_session, shutdown_signal, CallbackSub, Pub, Sub, ZenohArgs};
 use std::path::PathBuf;
@@ -36,6 +37,10 @@ struct Args {
     /// a real-time plant.
     #[arg(long)]
     time_from_seq: bool,
+    /// Keep running when the plant reports its run finished (or failed), for the next
+    /// run; without it the controller exits then. A CAN bridge never finishes.
+    #[arg(long)]
+    keep_running: bool,
     #[command(flatten)]
     zenoh: ZenohArgs,
 }
@@ -85,6 +90,14 @@ async fn main() -> anyhow::Result<()> {
     let session = open_session(&args.zenoh, rig_node::Insecure::Warn).await?;
     let _watch = rig_node::watch_foreign_versions(&session, &keys).await?;
     let delays: Sub<LoopDelay> = Sub::declare(&session, keys.loop_delay()).await?;
+    let plant_status: Sub<SimStatus> = Sub::declare(&session, keys.sim_status()).await?;
+    // plant-sim's liveliness token going away also ends its run (a plant that was
+    // killed, or whose final status was lost).
+    let plant_alive = session
+        .liveliness()
+        .declare_subscriber(keys.alive("plant-sim"))
+        .await
+        .map_err(|e| anyhow::anyhow!("liveliness subscriber: {e}"))?;
     let commands: Pub<WheelCommand> = Pub::declare(&session, keys.wheel_cmd()).await?;
     let telemetry: Pub<ControllerTelemetry> = Pub::declare(&session, keys.controller_telemetry()).await?;
     let reference: Pub<Reference> = Pub::declare(&session, keys.reference()).await?;
@@ -123,6 +136,24 @@ async fn main() -> anyhow::Result<()> {
                 let Some(d) = d else { break };
                 if let Some(h) = lock(&control).handle_loop_delay(&d) {
                     tracing::debug!(horizon_us = h / 1000, "prediction horizon from the measured loop delay");
+                }
+            }
+            token = plant_alive.recv_async() => {
+                let Ok(token) = token else { break };
+                if token.kind() == zenoh::sample::SampleKind::Delete {
+                    tracing::info!("the plant's run ended: plant-sim is gone");
+                    if !args.keep_running {
+                        break;
+                    }
+                }
+            }
+            s = plant_status.recv() => {
+                let Some(s) = s else { break };
+                if s.header.sender.role == Role::PlantSim && s.phase != SimPhase::Running {
+                    tracing::info!(phase = ?s.phase, steps = s.steps_done, "the plant's run ended");
+                    if !args.keep_running {
+                        break;
+                    }
                 }
             }
         }

@@ -5,7 +5,7 @@ use clap::Parser;
 use plant_sim::{CommandOutcome, Lockstep, PlantConfig, RealTime};
 use proto::{
     keys::Keys, AxisFault, AxisPhase, AxisStatus, DriveStatus, EStop, LoopDelay, RobotState, Role, RunCommand,
-    SenderId, SimControl, SimStatus, WheelCommand,
+    SenderId, SimControl, SimPhase, SimStatus, WheelCommand,
 };
 use rig_node::rt::{RtArgs, Ticker};
 use rig_node::{monotonic_ns, open_session, shutdown_signal, CallbackSub, Pub, Sub, ZenohArgs};
@@ -135,7 +135,9 @@ async fn main() -> anyhow::Result<()> {
     } else {
         run_lockstep(&args, &config, id, &io, &session).await
     };
-    // Let the last samples leave before the session goes.
+    // Let the last samples (the final status) leave before the session goes: closing a
+    // QUIC link can drop what is still queued on it.
+    tokio::time::sleep(FINAL_STATUS_LINGER).await;
     rig_node::close_session(session).await?;
     result
 }
@@ -236,7 +238,7 @@ async fn run_lockstep(
     drop(commands);
     // The loop delay before the final status: a supervisor ends its recording on that.
     io.loop_delay.put(&sim.loop_delay()).await?;
-    let status = sim.status(false);
+    let status = final_status(sim.status(false));
     io.status.put(&status).await?;
     let c = sim.counters();
     tracing::info!(
@@ -293,7 +295,7 @@ async fn run_realtime(
     let (delay, status) = {
         let mut sim = lock(&sim);
         sim.set_malformed(commands.malformed());
-        (sim.loop_delay(monotonic_ns()), sim.status(monotonic_ns(), false))
+        (sim.loop_delay(monotonic_ns()), final_status(sim.status(monotonic_ns(), false)))
     };
     drop(commands);
     io.loop_delay.put(&delay).await?;
@@ -328,6 +330,17 @@ impl Step {
 
 fn lock_step(step: &Mutex<Step>) -> std::sync::MutexGuard<'_, Step> {
     step.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+/// How long plant-sim keeps its session after its final status.
+const FINAL_STATUS_LINGER: Duration = Duration::from_millis(100);
+
+/// The last status of a run: one that ended before its last step was stopped.
+fn final_status(mut status: SimStatus) -> SimStatus {
+    if status.phase == SimPhase::Running {
+        status.phase = SimPhase::Stopped;
+    }
+    status
 }
 
 /// With `--wait-for-start`, waits for a Start on the sim/control key (the command

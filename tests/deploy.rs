@@ -1,0 +1,367 @@
+//! What a deployment uses: the service units pass `systemd-analyze verify` with no
+//! complaint, the can0 network file says what README "Deploy on a robot" says, the
+//! Zenoh configs of deploy/zenoh load and carry the 1 s lease, and the two-host recipe
+//! works through `rig router` (here both "hosts" are this one, on loopback): plant-sim
+//! waiting for `rig start`, a controller that exits when its plant finishes, `rig
+//! record` from outside, and `rig replay` of that file.
+
+mod common;
+
+use common::*;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+const UNITS: [&str; 3] = ["rig-router.service", "rig-can-bridge.service", "rig-controller.service"];
+
+/// A root directory for `systemd-analyze verify --root`: the system's unit tree, the
+/// rig's units and env file where README "Deploy on a robot" installs them, and the
+/// built binaries in /usr/local/bin.
+fn unit_root(dir: &Path) -> PathBuf {
+    let root = dir.join("root");
+    let system = ["/usr/lib/systemd/system", "/lib/systemd/system"]
+        .into_iter()
+        .map(Path::new)
+        .find(|p| p.is_dir())
+        .expect("systemd's unit directory (tests/setup installs systemd)");
+    std::fs::create_dir_all(root.join("usr/lib/systemd")).unwrap();
+    let copied = Command::new("cp").arg("-a").arg(system).arg(root.join("usr/lib/systemd")).status().unwrap();
+    assert!(copied.success(), "copying {}", system.display());
+    for d in ["usr/local/bin", "etc/rig", "etc/systemd/system"] {
+        std::fs::create_dir_all(root.join(d)).unwrap();
+    }
+    for b in ["rig", "controller", "can-bridge"] {
+        let from = if b == "rig" { PathBuf::from(env!("CARGO_BIN_EXE_rig")) } else { sibling_binary(b) };
+        std::fs::copy(from, root.join("usr/local/bin").join(b)).unwrap();
+    }
+    std::fs::copy(repo().join("deploy/systemd/rig.env"), root.join("etc/rig/rig.env")).unwrap();
+    for u in UNITS {
+        std::fs::copy(repo().join("deploy/systemd").join(u), root.join("etc/systemd/system").join(u)).unwrap();
+    }
+    root
+}
+
+/// `systemd-analyze verify` of `units` under `root`: its exit status and everything
+/// it said (it reports unknown keys and bad values as warnings, exiting 0).
+fn verify(root: &Path, units: &[&str]) -> (bool, String) {
+    let out = Command::new("systemd-analyze")
+        .arg("verify")
+        .arg(format!("--root={}", root.display()))
+        .args(units)
+        .output()
+        .expect("systemd-analyze runs (tests/setup installs systemd)");
+    let said = String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr);
+    (out.status.success(), said)
+}
+
+#[test]
+fn every_unit_passes_systemd_analyze_verify_without_a_warning() {
+    let dir = scratch("deploy-verify");
+    let root = unit_root(&dir);
+    let (ok, said) = verify(&root, &UNITS);
+    assert!(ok && said.trim().is_empty(), "systemd-analyze verify:\n{said}");
+    // The check can fail: an unknown key and a bad signal are reported.
+    let unit = root.join("etc/systemd/system/rig-controller.service");
+    let text = std::fs::read_to_string(&unit).unwrap().replace("KillSignal=SIGINT", "KillSignal=SIGFOO");
+    std::fs::write(&unit, text + "\n[Service]\nRestartEverySecond=yes\n").unwrap();
+    let (_, said) = verify(&root, &["rig-controller.service"]);
+    assert!(said.contains("SIGFOO") && said.contains("RestartEverySecond"), "{said}");
+}
+
+/// The keys of an INI-style systemd file, per section (the last value of a key).
+fn sections(text: &str) -> BTreeMap<String, BTreeMap<String, Vec<String>>> {
+    let mut out: BTreeMap<String, BTreeMap<String, Vec<String>>> = BTreeMap::new();
+    let mut section = String::new();
+    for line in text.lines().map(str::trim).filter(|l| !l.is_empty() && !l.starts_with('#')) {
+        if let Some(name) = line.strip_prefix('[').and_then(|l| l.strip_suffix(']')) {
+            section = name.to_owned();
+            continue;
+        }
+        let (k, v) = line.split_once('=').unwrap_or_else(|| panic!("not key=value: {line}"));
+        out.entry(section.clone()).or_default().entry(k.trim().to_owned()).or_default().push(v.trim().to_owned());
+    }
+    out
+}
+
+#[test]
+fn the_units_restart_stop_on_sigint_log_to_the_journal_and_run_sandboxed() {
+    for u in UNITS {
+        let text = std::fs::read_to_string(repo().join("deploy/systemd").join(u)).unwrap();
+        let s = sections(&text);
+        let service = &s["Service"];
+        let one = |k: &str| service.get(k).and_then(|v| v.last()).map(String::as_str);
+        assert_eq!(one("Restart"), Some("on-failure"), "{u}");
+        assert_eq!(one("KillSignal"), Some("SIGINT"), "{u}");
+        assert_eq!(one("StandardOutput"), Some("journal"), "{u}");
+        assert_eq!(one("ProtectSystem"), Some("strict"), "{u}");
+        assert_eq!(one("NoNewPrivileges"), Some("yes"), "{u}");
+        assert!(one("User") == Some("rig") || one("DynamicUser") == Some("yes"), "{u}: a dedicated user");
+        // No capability at all: raw CAN sockets on an interface that is up need none.
+        assert_eq!(one("CapabilityBoundingSet"), Some(""), "{u}");
+        assert_eq!(one("AmbientCapabilities"), Some(""), "{u}");
+    }
+    let bridge = sections(&std::fs::read_to_string(repo().join("deploy/systemd/rig-can-bridge.service")).unwrap());
+    let unit = &bridge["Unit"];
+    let device = "sys-subsystem-net-devices-can0.device";
+    assert!(unit["BindsTo"].iter().any(|v| v.split_whitespace().any(|d| d == device)), "bound to can0");
+    assert!(unit["After"].iter().any(|v| v.split_whitespace().any(|d| d == device)), "ordered after can0");
+    assert!(bridge["Service"]["RestrictAddressFamilies"].iter().any(|v| v.contains("AF_CAN")));
+}
+
+/// A systemd time span ("100ms", "1s", "2min") in milliseconds.
+fn span_ms(v: &str) -> Option<f64> {
+    let split = v.find(|c: char| !c.is_ascii_digit() && c != '.').unwrap_or(v.len());
+    let (n, unit) = v.split_at(split);
+    let n: f64 = n.parse().ok()?;
+    Some(match unit.trim() {
+        "" | "s" | "sec" => n * 1e3,
+        "ms" | "msec" => n,
+        "us" | "usec" => n / 1e3,
+        "m" | "min" => n * 60e3,
+        _ => return None,
+    })
+}
+
+/// A networkd bit rate ("1M", "500K", "125000") in bit/s.
+fn bit_rate(v: &str) -> Option<u64> {
+    let (n, k) = match v.chars().last()? {
+        'K' => (&v[..v.len() - 1], 1_000),
+        'M' => (&v[..v.len() - 1], 1_000_000),
+        'G' => (&v[..v.len() - 1], 1_000_000_000),
+        _ => (v, 1),
+    };
+    Some(n.parse::<u64>().ok()? * k)
+}
+
+/// Checked by reading it, not by networkd (which cannot run here): only keys that
+/// systemd.network(5) of systemd 252 documents for [Match] and [CAN], the interface,
+/// the 1 Mbit/s bit rate and a bus-off restart.
+#[test]
+fn the_can0_network_file_brings_can0_up_at_1_mbit_with_a_bus_off_restart() {
+    let text = std::fs::read_to_string(repo().join("deploy/network/80-can0.network")).unwrap();
+    let s = sections(&text);
+    assert_eq!(s.keys().map(String::as_str).collect::<Vec<_>>(), ["CAN", "Match"]);
+    assert_eq!(s["Match"]["Name"], ["can0"]);
+    let documented = [
+        "BitRate",
+        "SamplePoint",
+        "TimeQuantaNSec",
+        "PropagationSegment",
+        "PhaseBufferSegment1",
+        "PhaseBufferSegment2",
+        "SyncJumpWidth",
+        "DataBitRate",
+        "DataSamplePoint",
+        "DataTimeQuantaNSec",
+        "DataPropagationSegment",
+        "DataPhaseBufferSegment1",
+        "DataPhaseBufferSegment2",
+        "DataSyncJumpWidth",
+        "FDMode",
+        "FDNonISO",
+        "RestartSec",
+        "Termination",
+        "TripleSampling",
+        "BusErrorReporting",
+        "ListenOnly",
+        "Loopback",
+        "OneShot",
+        "PresumeAck",
+        "ClassicDataLengthCode",
+    ];
+    let can = &s["CAN"];
+    for k in can.keys() {
+        assert!(documented.contains(&k.as_str()), "[CAN] {k} is not a networkd key");
+    }
+    assert_eq!(bit_rate(&can["BitRate"][0]), Some(1_000_000));
+    let restart = span_ms(&can["RestartSec"][0]).expect("RestartSec is a time span");
+    assert!(restart > 0.0 && restart <= 1000.0, "bus-off restart after {restart} ms");
+    assert_eq!(bit_rate("500K"), Some(500_000));
+    assert_eq!(span_ms("2min"), Some(120_000.0));
+}
+
+#[test]
+fn the_zenoh_configs_load_and_notice_a_dead_peer_within_a_second() {
+    for (file, mode) in [("router.json5", "router"), ("robot.json5", "client"), ("bench.json5", "client")] {
+        let path = repo().join("deploy/zenoh").join(file);
+        let config = zenoh::Config::from_file(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        let get = |k: &str| config.get_json(k).unwrap_or_else(|e| panic!("{file} {k}: {e}"));
+        assert_eq!(get("mode"), format!("\"{mode}\""), "{file}");
+        assert_eq!(get("transport/link/tx/lease"), "1000", "{file}");
+        assert_eq!(get("transport/link/tx/keep_alive"), "4", "{file}");
+        assert_eq!(get("transport/unicast/lowlatency"), "true", "{file}");
+        assert_eq!(get("scouting/multicast/enabled"), "false", "{file}");
+    }
+}
+
+/// Children killed when the test ends, however it ends.
+struct Procs(Vec<(&'static str, Child)>);
+
+impl Drop for Procs {
+    fn drop(&mut self) {
+        for (_, c) in &mut self.0 {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+impl Procs {
+    fn spawn(&mut self, name: &'static str, cmd: &mut Command, log: &Path) {
+        let log = std::fs::File::create(log.join(format!("{name}.log"))).unwrap();
+        let child = cmd.stdout(log.try_clone().unwrap()).stderr(log).stdin(Stdio::null()).spawn().unwrap();
+        self.0.push((name, child));
+    }
+
+    /// Waits for `name` to exit by itself; its status.
+    fn wait(&mut self, name: &str, within: Duration, log: &Path) -> std::process::ExitStatus {
+        let deadline = Instant::now() + within;
+        let (_, child) = self.0.iter_mut().find(|(n, _)| *n == name).unwrap();
+        loop {
+            if let Some(status) = child.try_wait().unwrap() {
+                return status;
+            }
+            let said = std::fs::read_to_string(log.join(format!("{name}.log"))).unwrap_or_default();
+            assert!(Instant::now() < deadline, "{name} did not exit within {within:?}:\n{said}");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    fn signal(&self, name: &str, signal: i32) {
+        let (_, child) = self.0.iter().find(|(n, _)| *n == name).unwrap();
+        // SAFETY: kill(2) on our own child.
+        unsafe { libc::kill(child.id() as i32, signal) };
+    }
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+/// `bin` with `args`, as a client of the router at `router` with Zenoh config `config`.
+fn client(bin: &Path, args: &[&str], config: &Path, router: &str) -> Command {
+    let mut c = Command::new(bin);
+    c.current_dir(repo()).args(args).arg("--zenoh-config").arg(config).arg("--connect").arg(router);
+    c
+}
+
+fn rig_client(args: &[&str], config: &Path, router: &str) -> Command {
+    client(Path::new(env!("CARGO_BIN_EXE_rig")), args, config, router)
+}
+
+fn deploy_zenoh(file: &str) -> PathBuf {
+    repo().join("deploy/zenoh").join(file)
+}
+
+/// Which Zenoh config each process of the two-host recipe takes.
+struct Configs {
+    router: PathBuf,
+    /// The robot's controller.
+    robot: PathBuf,
+    /// plant-sim on the bench PC.
+    plant: PathBuf,
+    /// `rig record` and `rig start` on the operator's PC.
+    recorder: PathBuf,
+    starter: PathBuf,
+    /// plant-sim's flags for its config (`--insecure` for plain TCP).
+    plant_flags: &'static [&'static str],
+}
+
+/// The two-host recipe of README "Two hosts", on loopback through `rig router` at
+/// `router`: rig record on the operator's PC, plant-sim waiting for Start on the bench
+/// PC, the controller on the robot; `rig start`; the controller exits when its plant
+/// finishes; the recording replays.
+fn two_hosts(dir: &Path, c: &Configs, router: &str, robot: &str) {
+    let scenario = scenario_with(dir, &[("duration_s", "1.0")]);
+    let mut procs = Procs(Vec::new());
+    let mut router_cmd = Command::new(env!("CARGO_BIN_EXE_rig"));
+    router_cmd.arg("router").arg("--config").arg(&c.router).args(["--listen", router]);
+    procs.spawn("router", &mut router_cmd, dir);
+    let rec = dir.join("rec.mcap");
+    let (rec_s, scenario_s) = (rec.display().to_string(), scenario.display().to_string());
+    let args = ["record", "--robot", robot, "--out", &rec_s, "--scenario", &scenario_s];
+    procs.spawn("record", &mut rig_client(&args, &c.recorder, router), dir);
+    let mut plant = client(&sibling_binary("plant-sim"), &["--wait-for-start"], &c.plant, router);
+    plant.args(c.plant_flags).args(["--robot", robot, "--scenario", &scenario_s]);
+    procs.spawn("plant-sim", &mut plant, dir);
+    let mut controller = client(&sibling_binary("controller"), &["--kind", "fuzzy"], &c.robot, router);
+    controller.args(["--robot", robot, "--scenario", &scenario_s]);
+    procs.spawn("controller", &mut controller, dir);
+    // The recorder subscribes before the run starts.
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while !std::fs::read_to_string(dir.join("record.log")).unwrap_or_default().contains("recording") {
+        assert!(Instant::now() < deadline, "rig record never started");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let started = run_ok(&mut rig_client(&["start", "--robot", robot, "--timeout-s", "30"], &c.starter, router));
+    assert!(started.contains(&format!("Start sent to {robot}: running")), "{started}");
+    // The controller exits by itself when its plant finishes; so does the plant.
+    assert!(procs.wait("plant-sim", Duration::from_secs(60), dir).success());
+    let status = procs.wait("controller", Duration::from_secs(10), dir);
+    let said = std::fs::read_to_string(dir.join("controller.log")).unwrap();
+    assert!(status.success() && said.contains("the plant's run ended"), "{status}:\n{said}");
+    procs.signal("record", libc::SIGINT);
+    assert!(procs.wait("record", Duration::from_secs(10), dir).success());
+    let replayed = run_ok(rig().arg("replay").arg(&rec));
+    assert!(replayed.contains("through the fuzzy controller: all 1000 commands identical"), "{replayed}");
+}
+
+#[test]
+fn two_hosts_through_a_plain_router_start_finish_record_and_replay() {
+    let dir = scratch("deploy-two-hosts");
+    let configs = Configs {
+        router: deploy_zenoh("router.json5"),
+        robot: deploy_zenoh("robot.json5"),
+        plant: deploy_zenoh("bench.json5"),
+        recorder: deploy_zenoh("bench.json5"),
+        starter: deploy_zenoh("bench.json5"),
+        plant_flags: &["--insecure"],
+    };
+    two_hosts(&dir, &configs, &format!("tcp/127.0.0.1:{}", free_port()), "two-hosts");
+}
+
+/// The same through a router of `rig certs --router`: QUIC with mutual certificates,
+/// the access control enforced at the router, each process with its identity.
+#[test]
+fn two_hosts_through_a_secure_router_start_finish_record_and_replay() {
+    let dir = scratch("deploy-two-hosts-secure");
+    let router = format!("quic/127.0.0.1:{}", free_port());
+    let certs = dir.join("certs");
+    run_ok(rig().args(["certs", "--router", &router, "--out"]).arg(&certs));
+    let id = |name: &str| certs.join(format!("{name}.json5"));
+    let configs = Configs {
+        router: id("router"),
+        robot: id("controller"),
+        plant: id("plant"),
+        recorder: id("observer"),
+        starter: id("rig"),
+        plant_flags: &[],
+    };
+    two_hosts(&dir, &configs, &router, "two-hosts-secure");
+}
+
+#[test]
+fn rig_stop_ends_a_running_plant_and_rig_start_fails_clearly_without_one() {
+    let dir = scratch("deploy-stop");
+    let router = format!("tcp/127.0.0.1:{}", free_port());
+    let robot = "stopped";
+    let mut procs = Procs(Vec::new());
+    let (router_config, bench) = (deploy_zenoh("router.json5"), deploy_zenoh("bench.json5"));
+    let mut router_cmd = Command::new(env!("CARGO_BIN_EXE_rig"));
+    router_cmd.arg("router").arg("--config").arg(&router_config).args(["--listen", &router]);
+    procs.spawn("router", &mut router_cmd, &dir);
+    let nobody = rig_client(&["start", "--robot", robot, "--timeout-s", "1"], &bench, &router).output().unwrap();
+    let said = String::from_utf8_lossy(&nobody.stderr);
+    assert!(!nobody.status.success() && said.contains("no plant answered Start"), "{said}");
+    // A real-time plant with no controller runs its 5 s on held commands: stop it early.
+    let args = ["--robot", robot, "--wait-for-start", "--realtime", "--insecure"];
+    let mut plant = client(&sibling_binary("plant-sim"), &args, &bench, &router);
+    procs.spawn("plant-sim", &mut plant, &dir);
+    run_ok(&mut rig_client(&["start", "--robot", robot, "--timeout-s", "30"], &bench, &router));
+    let stopped = run_ok(&mut rig_client(&["stop", "--robot", robot, "--timeout-s", "30"], &bench, &router));
+    assert!(stopped.contains("Stop sent to stopped: stopped after"), "{stopped}");
+    let steps: u64 = stopped.split("after ").nth(1).and_then(|s| s.split(' ').next()).unwrap().parse().unwrap();
+    assert!(steps < 5000, "{stopped}");
+    assert!(procs.wait("plant-sim", Duration::from_secs(10), &dir).success());
+}
