@@ -74,6 +74,24 @@ pub struct RawController {
     /// Delay compensation; absent = off.
     #[serde(default)]
     pub latency: Option<RawCompensation>,
+    /// What a real-time plant that restarted mid-run (a new sender of states) gets:
+    /// `"continue"` (the default) or `"restart"`; see [`PlantRestart`].
+    #[serde(default)]
+    pub on_plant_restart: Option<String>,
+}
+
+/// The controller's policy when a real-time plant restarts mid-run (its states come
+/// from a new sender, stamped on the monotonic clock). A lockstep plant's time is its
+/// own step count, so its restart always starts the controller afresh at t = 0.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum PlantRestart {
+    /// The reference goes on in time (the gap measured on the controller's clock) and
+    /// the law keeps its adaptive estimates: the robot is where it is, the plan is
+    /// where it would be by now.
+    #[default]
+    Continue,
+    /// Back to t = 0 and the initial estimates, as at start-up.
+    Restart,
 }
 
 /// `[controller.latency]`: predict the state over the delay to the wheels.
@@ -126,6 +144,8 @@ pub struct ControllerConfig {
     /// With `mode = "measured"`: the percentile of the measured loop delay the horizon
     /// follows.
     pub measured_percentile: Option<DelayPercentile>,
+    /// `controller.on_plant_restart`.
+    pub on_plant_restart: PlantRestart,
 }
 
 fn pair(c: &mut Checker, key: &str, v: [f64; 2], check: impl Fn(&mut Checker, &str, f64) -> f64) -> [f64; 2] {
@@ -203,6 +223,14 @@ impl ControllerConfig {
                 (h, p)
             }
         };
+        let on_plant_restart = match r.on_plant_restart.as_deref() {
+            None | Some("continue") => PlantRestart::Continue,
+            Some("restart") => PlantRestart::Restart,
+            Some(other) => {
+                c.require(false, "controller.on_plant_restart", other, "\"continue\" or \"restart\"");
+                PlantRestart::Continue
+            }
+        };
         c.finish(())?;
         Ok(ControllerConfig {
             timing,
@@ -213,6 +241,7 @@ impl ControllerConfig {
             law: law.expect("a law exists when no check failed"),
             prediction_horizon_ns,
             measured_percentile,
+            on_plant_restart,
         })
     }
 

@@ -10,7 +10,7 @@
 //! period per command and stamps its states with a wall clock (the CAN path with
 //! lockstep drives, `rig hil --lockstep`).
 
-use crate::config::{ControllerConfig, DelayPercentile};
+use crate::config::{ControllerConfig, DelayPercentile, PlantRestart};
 use crate::law::{Law, StepOutput};
 use crate::predictor::Predictor;
 use crate::reference::{RefSample, ReferenceGenerator};
@@ -70,6 +70,9 @@ struct Stream {
     clock: ClockKind,
     first_stamp_ns: u64,
     first_seq: u64,
+    /// Added to a monotonic stream's elapsed time: where the reference was when this
+    /// plant took over from a restarted one ([`PlantRestart::Continue`]).
+    t_offset_ns: u64,
     last_t_ns: u64,
     /// This node's clock when the last fresh state was handled.
     last_now_ns: u64,
@@ -101,6 +104,9 @@ pub struct ControlLoop {
     id: SenderId,
     seq: u64,
     stream: Option<Stream>,
+    on_plant_restart: PlantRestart,
+    /// The reference time the next stream starts at (a real-time plant restarted).
+    resume_at_ns: u64,
     stats: LoopStats,
 }
 
@@ -120,6 +126,8 @@ impl ControlLoop {
             id,
             seq: 0,
             stream: None,
+            on_plant_restart: config.on_plant_restart,
+            resume_at_ns: 0,
             stats: LoopStats::default(),
         }
     }
@@ -143,10 +151,11 @@ impl ControlLoop {
         }
         let first_stamp_ns = self.stream.map_or(h.stamp_ns, |s| s.first_stamp_ns);
         let first_seq = self.stream.map_or(h.seq, |s| s.first_seq);
+        let t_offset_ns = self.stream.map_or(self.resume_at_ns, |s| s.t_offset_ns);
         let t_ns = match (self.time_base, h.clock) {
             (TimeBase::Seq { period_ns }, _) => h.seq.saturating_sub(first_seq).saturating_mul(period_ns),
             (TimeBase::Stamp, ClockKind::Sim) => h.stamp_ns,
-            (TimeBase::Stamp, ClockKind::Monotonic) => h.stamp_ns.saturating_sub(first_stamp_ns),
+            (TimeBase::Stamp, ClockKind::Monotonic) => t_offset_ns + h.stamp_ns.saturating_sub(first_stamp_ns),
         };
         let mut guards = 0u8;
         let mut dt_ns = self.stream.map_or(0, |s| t_ns.saturating_sub(s.last_t_ns));
@@ -190,6 +199,7 @@ impl ControlLoop {
             clock: h.clock,
             first_stamp_ns,
             first_seq,
+            t_offset_ns,
             last_t_ns: t_ns,
             last_now_ns: now_ns,
             last: outputs,
@@ -204,10 +214,17 @@ impl ControlLoop {
     /// further ahead than the time since the last one allows (ignored, as stale); a
     /// state from another source starts the loop afresh.
     fn already_handled(&mut self, h: &Header, now_ns: u64) -> Option<Handled> {
-        if self.stream.is_some_and(|s| s.sender != h.sender || s.clock != h.clock) {
-            // Another source took over (a restarted plant or bridge): start afresh.
+        if let Some(s) = self.stream.filter(|s| s.sender != h.sender || s.clock != h.clock) {
+            // Another source took over (a restarted plant or bridge).
             self.stats.sender_changes += 1;
-            self.restart();
+            let real_time = s.clock == ClockKind::Monotonic && h.clock == ClockKind::Monotonic;
+            if real_time && self.on_plant_restart == PlantRestart::Continue && self.time_base == TimeBase::Stamp {
+                // The reference goes on from where it would be by now.
+                self.resume_at_ns = s.last_t_ns + now_ns.saturating_sub(s.last_now_ns);
+                self.stream = None;
+            } else {
+                self.restart();
+            }
         }
         let s = self.stream.as_ref()?;
         if h.seq == s.last.command.state_seq {
@@ -259,6 +276,7 @@ impl ControlLoop {
         self.reference = self.initial.1.clone();
         self.predictor = self.initial.2.clone();
         self.stream = None;
+        self.resume_at_ns = 0;
     }
 }
 
@@ -339,6 +357,7 @@ mod tests {
             },
             prediction_horizon_ns: None,
             measured_percentile: None,
+            on_plant_restart: PlantRestart::Continue,
         }
     }
 
@@ -386,6 +405,38 @@ mod tests {
         };
         assert_eq!(out.command.state_seq, 1001);
         assert_eq!(max_seq_jump(1000 * ms, ms), 2016);
+    }
+
+    #[test]
+    fn a_restarted_real_time_plant_gets_the_reference_where_it_is_by_now_unless_the_scenario_says_restart() {
+        let ms = 1_000_000u64;
+        let from = |instance: u32, seq: u64, stamp_ns: u64| {
+            let mut s = state(seq, stamp_ns, ClockKind::Monotonic, 0.0);
+            s.header.sender.instance = instance;
+            s
+        };
+        for (policy, want_t_s) in [(PlantRestart::Continue, 0.109), (PlantRestart::Restart, 0.0)] {
+            let mut l = ControlLoop::new(&ControllerConfig { on_plant_restart: policy, ..config() }, ME);
+            // The first plant for 10 states, 1 ms apart (our clock says the same).
+            for k in 0..10 {
+                l.handle_state(&from(1, k, 7_000 * ms + k * ms), 50 * ms + k * ms);
+            }
+            // It restarts: the new one's clock and seq start anew, 100 ms later on ours.
+            let Handled::Fresh(out) = l.handle_state(&from(2, 0, 3 * ms), 159 * ms) else { panic!() };
+            assert!((out.telemetry.t_s - want_t_s).abs() < 1e-9, "{policy:?}: t = {}", out.telemetry.t_s);
+            let Handled::Fresh(out) = l.handle_state(&from(2, 1, 4 * ms), 160 * ms) else { panic!() };
+            assert!((out.telemetry.t_s - want_t_s - 0.001).abs() < 1e-9, "{policy:?}: t = {}", out.telemetry.t_s);
+            assert_eq!(l.stats().sender_changes, 1);
+        }
+        // A lockstep plant's time is its own: a restart starts at t = 0 whatever the policy.
+        let mut l = ControlLoop::new(&config(), ME);
+        for k in 0..10 {
+            l.handle_state(&state(k, k * ms, ClockKind::Sim, 0.0), k * ms);
+        }
+        let mut s = state(0, 0, ClockKind::Sim, 0.0);
+        s.header.sender.instance = 4;
+        let Handled::Fresh(out) = l.handle_state(&s, 20 * ms) else { panic!() };
+        assert_eq!(out.telemetry.t_s, 0.0);
     }
 
     #[test]

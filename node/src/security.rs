@@ -400,7 +400,11 @@ mod tests {
                     let rule = rules.iter().find(|x| &x["id"] == r).expect("a policy names a defined rule");
                     rule["flows"].as_array().unwrap().iter().any(|f| f == "ingress")
                         && rule["messages"].as_array().unwrap().iter().any(|m| m == message)
-                        && rule["key_exprs"].as_array().unwrap().iter().any(|k| k.as_str() == Some(key))
+                        && rule["key_exprs"]
+                            .as_array()
+                            .unwrap()
+                            .iter()
+                            .any(|k| k.as_str() == Some(key) || k.as_str() == Some(&Keys::everything()))
                 })
             })
         };

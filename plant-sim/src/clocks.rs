@@ -235,6 +235,25 @@ pub struct RealTime {
     loop_delay: DelayMeter,
     /// E-stop engaged: the wheels are held at zero, commands act as zero.
     estop: bool,
+    /// Zero the wheels when no command came for this long (`None`: hold the last one).
+    command_timeout_ns: Option<u64>,
+    /// Arrival of the last applied command.
+    last_command_ns: Option<u64>,
+    /// The wheels were zeroed for want of commands, until the next command.
+    timed_out: bool,
+    gaps: CommandGaps,
+}
+
+/// Real time with a command timeout: the gaps in the commands that zeroed the wheels.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct CommandGaps {
+    /// Times the wheels were zeroed for want of commands.
+    pub timeouts: u64,
+    /// Ticks integrated with the wheels so zeroed.
+    pub zero_ticks: u64,
+    /// The longest time between two applied commands (or since the last, if none
+    /// came after it), over the run.
+    pub longest_ns: u64,
 }
 
 impl RealTime {
@@ -255,12 +274,45 @@ impl RealTime {
             rtts_ns: Vec::with_capacity(config.timing.steps as usize),
             loop_delay: DelayMeter::new(),
             estop: false,
+            command_timeout_ns: None,
+            last_command_ns: None,
+            timed_out: false,
+            gaps: CommandGaps::default(),
         }
+    }
+
+    /// Zero the wheels once no command came for `timeout_ns` after the last one, as
+    /// the CAN bridge's command timeout and the drives' watchdog do on the robot.
+    pub fn with_command_timeout(mut self, timeout_ns: u64) -> Self {
+        self.command_timeout_ns = Some(timeout_ns);
+        self
+    }
+
+    pub fn command_gaps(&self) -> CommandGaps {
+        self.gaps
     }
 
     /// Engages or releases the e-stop ([`estop_wheels`]).
     pub fn set_estop(&mut self, engaged: bool) {
         estop_wheels(&mut self.estop, engaged, &mut self.plant, &mut self.delay);
+    }
+
+    /// At a tick: zero the wheels if the command timeout passed since the last command.
+    fn check_command_timeout(&mut self, now_ns: u64) {
+        let (Some(timeout), Some(last)) = (self.command_timeout_ns, self.last_command_ns) else { return };
+        let gap = now_ns.saturating_sub(last);
+        self.gaps.longest_ns = self.gaps.longest_ns.max(gap);
+        if gap > timeout && !self.timed_out {
+            self.timed_out = true;
+            self.gaps.timeouts += 1;
+            if let Some(d) = &mut self.delay {
+                d.clear();
+            }
+            let _ = self.plant.apply_command(kinematics::WheelSpeeds::default());
+        }
+        if self.timed_out {
+            self.gaps.zero_ticks += 1;
+        }
     }
 
     pub fn period_ns(&self) -> u64 {
@@ -278,6 +330,7 @@ impl RealTime {
     /// One tick at `now_ns`: integrate the time since the previous tick with the held
     /// command (in sub-steps of at most one period), then return the state to publish.
     pub fn tick(&mut self, now_ns: u64) -> RobotState {
+        self.check_command_timeout(now_ns);
         if let Some(last) = self.last_tick_ns {
             if !self.fresh_since_tick {
                 self.counters.missing_commands += 1;
@@ -330,6 +383,11 @@ impl RealTime {
         self.loop_delay.record(effect_ns.saturating_sub(sent));
         self.rtts_ns.push(now_ns.saturating_sub(sent));
         self.held_seq = Some(cmd.state_seq);
+        if let Some(last) = self.last_command_ns {
+            self.gaps.longest_ns = self.gaps.longest_ns.max(now_ns.saturating_sub(last));
+        }
+        self.last_command_ns = Some(now_ns);
+        self.timed_out = false;
         if cmd.state_seq + 1 == self.k {
             self.fresh_since_tick = true;
             CommandOutcome::Applied
@@ -530,6 +588,43 @@ mod tests {
             last = due;
         }
         assert!(dues.windows(2).any(|w| w[1] - w[0] != 10), "no jitter seen");
+    }
+
+    #[test]
+    fn real_time_with_a_command_timeout_zeroes_the_wheels_in_a_gap_and_resumes() {
+        let config = config(1000);
+        let period = config.timing.control_period_ns;
+        let mut rt = RealTime::new(&config, ID).with_command_timeout(10 * period);
+        let mut now = 0;
+        for k in 0..5 {
+            rt.tick(now);
+            assert_eq!(rt.handle_command(&cmd(k, 5.0), now + 1000), CommandOutcome::Applied);
+            now += period;
+        }
+        // Commands stop: the wheels keep the last one until the timeout, then go to zero.
+        let mut speeds = Vec::new();
+        for _ in 0..30 {
+            speeds.push(rt.tick(now).wheels.right_rad_s);
+            now += period;
+        }
+        assert!(speeds[5] > 1.0, "{speeds:?}");
+        assert!(speeds[20..].iter().all(|w| w.abs() < 1e-9), "{speeds:?}");
+        let g = rt.command_gaps();
+        assert_eq!(g.timeouts, 1);
+        assert!((15..=20).contains(&g.zero_ticks), "{g:?}");
+        // A command again: driving resumes, the gap is on record.
+        let k = rt.k - 1;
+        assert_eq!(rt.handle_command(&cmd(k, 5.0), now), CommandOutcome::Applied);
+        rt.tick(now + period);
+        assert!(rt.tick(now + 2 * period).wheels.right_rad_s > 1.0);
+        assert!(rt.command_gaps().longest_ns >= 30 * period, "{:?}", rt.command_gaps());
+        assert_eq!(rt.command_gaps().timeouts, 1);
+        // Without a timeout the last command is held however long the gap.
+        let mut held = RealTime::new(&config, ID);
+        held.tick(0);
+        held.handle_command(&cmd(0, 5.0), 1000);
+        let last = (1..100).map(|k| held.tick(k * period).wheels.right_rad_s).last().unwrap();
+        assert!(last > 1.0);
     }
 
     #[test]

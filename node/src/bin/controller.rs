@@ -91,13 +91,6 @@ async fn main() -> anyhow::Result<()> {
     let _watch = rig_node::watch_foreign_versions(&session, &keys).await?;
     let delays: Sub<LoopDelay> = Sub::declare(&session, keys.loop_delay()).await?;
     let plant_status: Sub<SimStatus> = Sub::declare(&session, keys.sim_status()).await?;
-    // plant-sim's liveliness token going away also ends its run (a plant that was
-    // killed, or whose final status was lost).
-    let plant_alive = session
-        .liveliness()
-        .declare_subscriber(keys.alive("plant-sim"))
-        .await
-        .map_err(|e| anyhow::anyhow!("liveliness subscriber: {e}"))?;
     let commands: Pub<WheelCommand> = Pub::declare(&session, keys.wheel_cmd()).await?;
     let telemetry: Pub<ControllerTelemetry> = Pub::declare(&session, keys.controller_telemetry()).await?;
     let reference: Pub<Reference> = Pub::declare(&session, keys.reference()).await?;
@@ -106,8 +99,24 @@ async fn main() -> anyhow::Result<()> {
     // Each state is answered where Zenoh receives it: no channel, no task switch
     // between the state and its command (README, "Real time").
     let answer = control.clone();
+    let plant_changes = std::sync::atomic::AtomicU64::new(0);
     let states = CallbackSub::declare(&session, keys.state(), move |state: RobotState| {
-        let handled = lock(&answer).handle_state(&state, monotonic_ns());
+        let mut control = lock(&answer);
+        let handled = control.handle_state(&state, monotonic_ns());
+        let changes = control.stats().sender_changes;
+        drop(control);
+        if plant_changes.swap(changes, std::sync::atomic::Ordering::Relaxed) != changes {
+            if let Handled::Fresh(out) = &handled {
+                let sender = state.header.sender;
+                tracing::warn!(
+                    plant = ?sender.role,
+                    instance = sender.instance,
+                    t_s = out.telemetry.t_s,
+                    "a new plant took over; the reference is at t = {:.3} s",
+                    out.telemetry.t_s
+                );
+            }
+        }
         if let Handled::Fresh(out) | Handled::Repeat(out) = handled {
             // The command first: it is what the plant waits for.
             for result in
@@ -136,15 +145,6 @@ async fn main() -> anyhow::Result<()> {
                 let Some(d) = d else { break };
                 if let Some(h) = lock(&control).handle_loop_delay(&d) {
                     tracing::debug!(horizon_us = h / 1000, "prediction horizon from the measured loop delay");
-                }
-            }
-            token = plant_alive.recv_async() => {
-                let Ok(token) = token else { break };
-                if token.kind() == zenoh::sample::SampleKind::Delete {
-                    tracing::info!("the plant's run ended: plant-sim is gone");
-                    if !args.keep_running {
-                        break;
-                    }
                 }
             }
             s = plant_status.recv() => {

@@ -42,6 +42,11 @@ struct Args {
     /// Lockstep: give up when no command for the current state came for this long.
     #[arg(long, default_value_t = 10.0, value_parser = rig_node::number_in(0.01, 3600.0))]
     command_timeout_s: f64,
+    /// Real time: zero the wheels when no command came for this long, until the next
+    /// one (what can-bridge's command timeout and the drives' watchdog do on a robot).
+    /// 0: hold the last command however long the gap.
+    #[arg(long, default_value_t = 0.0, value_parser = rig_node::number_in(0.0, 3600.0))]
+    realtime_command_timeout_s: f64,
     /// Instance number in message headers (default: the process id).
     #[arg(long)]
     instance: Option<u32>,
@@ -264,7 +269,11 @@ async fn run_realtime(
     io: &Io,
     session: &Session,
 ) -> anyhow::Result<()> {
-    let sim = Arc::new(Mutex::new(RealTime::new(config, id)));
+    let mut sim = RealTime::new(config, id);
+    if args.realtime_command_timeout_s > 0.0 {
+        sim = sim.with_command_timeout((args.realtime_command_timeout_s * 1e9).round() as u64);
+    }
+    let sim = Arc::new(Mutex::new(sim));
     let receiver = sim.clone();
     let commands = CallbackSub::declare(session, io.command_key.clone(), move |cmd: WheelCommand| {
         if lock(&receiver).handle_command(&cmd, monotonic_ns()) == CommandOutcome::Rejected {
@@ -292,10 +301,10 @@ async fn run_realtime(
     signals.abort();
     // Give the answer to the last state a moment to arrive, so it is counted.
     tokio::time::sleep(LAST_ANSWER_WAIT).await;
-    let (delay, status) = {
+    let (delay, status, gaps) = {
         let mut sim = lock(&sim);
         sim.set_malformed(commands.malformed());
-        (sim.loop_delay(monotonic_ns()), final_status(sim.status(monotonic_ns(), false)))
+        (sim.loop_delay(monotonic_ns()), final_status(sim.status(monotonic_ns(), false)), sim.command_gaps())
     };
     drop(commands);
     io.loop_delay.put(&delay).await?;
@@ -306,6 +315,9 @@ async fn run_realtime(
         missing = status.missing_commands,
         rtt_p50_us = status.latency.p50_ns / 1000,
         rtt_p99_us = status.latency.p99_ns / 1000,
+        command_timeouts = gaps.timeouts,
+        zero_ticks = gaps.zero_ticks,
+        longest_gap_ms = gaps.longest_ns / 1_000_000,
         "real-time run ended"
     );
     result
