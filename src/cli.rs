@@ -60,6 +60,21 @@ pub enum Cmd {
     /// A Zenoh router from a config file (the rig's own Zenoh, no plugins): the hub
     /// the processes of one or many robots connect to across hosts.
     Router(RouterArgs),
+    /// Print the shell completion script of `rig` for SHELL (bash, zsh, fish, elvish,
+    /// powershell): e.g. `rig completions bash > /etc/bash_completion.d/rig`.
+    Completions { shell: clap_complete::Shell },
+    /// Write the man pages of `rig` and its commands (rig.1, rig-sim.1, …) into DIR.
+    Man {
+        #[arg(long, default_value = "man")]
+        out: PathBuf,
+    },
+}
+
+/// `--json`: the command's result as one JSON object on stdout instead of text.
+#[derive(Debug, Clone, Copy, Default, clap::Args)]
+pub struct JsonArg {
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Clone, clap::Args)]
@@ -140,6 +155,8 @@ pub struct SimArgs {
     pub out: PathBuf,
     #[command(flatten)]
     pub run: RunArgs,
+    #[command(flatten)]
+    pub json: JsonArg,
 }
 
 #[derive(Debug, Clone, clap::Args)]
@@ -169,6 +186,8 @@ pub struct HilArgs {
     pub out: PathBuf,
     #[command(flatten)]
     pub nodes: NodeArgs,
+    #[command(flatten)]
+    pub json: JsonArg,
 }
 
 #[derive(Debug, Clone, clap::Args)]
@@ -179,6 +198,8 @@ pub struct EstopArgs {
     pub robot: String,
     #[command(flatten)]
     pub zenoh: rig_node::ZenohArgs,
+    #[command(flatten)]
+    pub json: JsonArg,
 }
 
 #[derive(Debug, Clone, clap::Args)]
@@ -227,6 +248,8 @@ pub struct ReplayArgs {
     /// Configure the controller from this scenario instead of the recorded one.
     #[arg(long)]
     pub scenario: Option<PathBuf>,
+    #[command(flatten)]
+    pub json: JsonArg,
 }
 
 #[derive(Debug, Clone, clap::Args)]
@@ -243,6 +266,8 @@ pub struct CompareArgs {
     pub out: PathBuf,
     #[command(flatten)]
     pub run: RunArgs,
+    #[command(flatten)]
+    pub json: JsonArg,
 }
 
 #[derive(Debug, Clone, clap::Args)]

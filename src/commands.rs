@@ -31,18 +31,32 @@ const RECORD_QUEUE_SAMPLES: usize = 1 << 20;
 /// `rig start` and `rig stop` repeat their request this often until the plant answers.
 const RUN_CONTROL_REPEAT: Duration = Duration::from_millis(200);
 
+/// Prints `value` as one line of JSON.
+fn print_json(value: &impl serde::Serialize) -> anyhow::Result<()> {
+    println!("{}", serde_json::to_string(value)?);
+    Ok(())
+}
+
 pub async fn sim(a: SimArgs) -> anyhow::Result<()> {
     let s = run_sim(a.controller, &a.out, &a.run).await?;
-    print!("{}", summary::table(&[&s]));
-    println!("wrote {0}/trace.csv, {0}/summary.json and {0}/run.mcap", a.out.display());
+    if a.json.json {
+        print_json(&s)?;
+    } else {
+        print!("{}", summary::table(&[&s]));
+        println!("wrote {0}/trace.csv, {0}/summary.json and {0}/run.mcap", a.out.display());
+    }
     Ok(s.verdict.require_tracked(&format!("the {} run", s.controller))?)
 }
 
 pub async fn compare(a: CompareArgs) -> anyhow::Result<()> {
     let conv = run_sim(ControllerKind::Conventional, &a.out.join("conventional"), &a.run).await?;
     let fuzzy = run_sim(ControllerKind::Fuzzy, &a.out.join("fuzzy"), &a.run).await?;
-    print!("{}", summary::table(&[&conv, &fuzzy]));
-    println!("wrote {}/{{conventional,fuzzy}}/{{trace.csv,summary.json,run.mcap}}", a.out.display());
+    if a.json.json {
+        print_json(&serde_json::json!({ "conventional": conv, "fuzzy": fuzzy }))?;
+    } else {
+        print!("{}", summary::table(&[&conv, &fuzzy]));
+        println!("wrote {}/{{conventional,fuzzy}}/{{trace.csv,summary.json,run.mcap}}", a.out.display());
+    }
     conv.verdict.require_tracked("the conventional run")?;
     Ok(fuzzy.verdict.require_tracked("the fuzzy run")?)
 }
@@ -190,8 +204,12 @@ pub async fn hil(a: HilArgs) -> anyhow::Result<()> {
     .await?;
     bar.finish();
     let s = dir.finish(&rec.rec, &facts, rec.cut_short)?;
-    print!("{}", summary::table(&[&s]));
-    println!("wrote {0}/trace.csv, {0}/summary.json and {0}/run.mcap", a.out.display());
+    if a.json.json {
+        print_json(&s)?;
+    } else {
+        print!("{}", summary::table(&[&s]));
+        println!("wrote {0}/trace.csv, {0}/summary.json and {0}/run.mcap", a.out.display());
+    }
     Ok(s.verdict.require_tracked(&format!("the {} HIL run", s.controller))?)
 }
 
@@ -274,7 +292,11 @@ pub async fn estop(a: EstopArgs) -> anyhow::Result<()> {
         );
     }
     let by: Vec<String> = confirmed.iter().map(|s| format!("{:?} {}", s.role, s.instance)).collect();
-    println!("e-stop {what} on {}: confirmed by {}", keys.estop(), by.join(", "));
+    if a.json.json {
+        print_json(&serde_json::json!({ "estop": what, "key": keys.estop(), "confirmed_by": by }))?;
+    } else {
+        println!("e-stop {what} on {}: confirmed by {}", keys.estop(), by.join(", "));
+    }
     Ok(())
 }
 
@@ -316,7 +338,21 @@ pub async fn record(a: RecordArgs) -> anyhow::Result<()> {
 
 pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
     let r = replay::replay(&a.file, a.scenario.as_deref())?;
+    if a.json.json {
+        let m = r.first_mismatch.as_ref().map(|m| {
+            serde_json::json!({ "step": m.step, "t_s": m.t_s, "field": m.field, "recorded": m.recorded, "replayed": m.replayed })
+        });
+        print_json(&serde_json::json!({
+            "controller": r.controller,
+            "states": r.states,
+            "compared": r.compared,
+            "unreceived": r.unreceived,
+            "identical": m.is_none() && r.compared > 0,
+            "first_mismatch": m,
+        }))?;
+    }
     match r.first_mismatch {
+        None if r.compared > 0 && a.json.json => Ok(()),
         None if r.compared > 0 => {
             let (n, c, k) = (r.states, r.controller, r.compared);
             print!("replayed {n} states through the {c} controller: all {k} commands identical");
@@ -492,4 +528,23 @@ async fn router_stats(session: &zenoh::Session) -> String {
     let peers = session.info().peers_zid().await.count();
     let routers = session.info().routers_zid().await.count();
     format!("router: {} robots, {nodes} nodes alive; {peers} peers, {routers} routers linked", robots.len())
+}
+
+/// `rig man`: the man pages of `rig` and of each of its commands into `out`.
+pub fn man(out: &Path) -> anyhow::Result<()> {
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let rig = <crate::cli::Cli as clap::CommandFactory>::command();
+    let mut pages = vec![("rig".to_owned(), rig.clone())];
+    for sub in rig.get_subcommands() {
+        let name = format!("rig-{}", sub.get_name());
+        pages.push((name.clone(), sub.clone().display_name(name.clone()).bin_name(format!("rig {}", sub.get_name()))));
+    }
+    for (name, cmd) in pages {
+        let path = out.join(format!("{name}.1"));
+        let mut bytes = Vec::new();
+        clap_mangen::Man::new(cmd).title(name.to_uppercase()).render(&mut bytes)?;
+        std::fs::write(&path, bytes).with_context(|| format!("writing {}", path.display()))?;
+        println!("wrote {}", path.display());
+    }
+    Ok(())
 }

@@ -224,7 +224,12 @@ impl Guard {
 /// The controller's arguments: its node arguments, scenario and kind, and `extra`.
 fn controller_args(l: &Launch<'_>, ports: &Ports, connect: &[u16], extra: &[&str]) -> Vec<String> {
     let mut a = ports.node_args(l.robot, Identity::Controller, ports.controller, connect);
-    a.extend(["--scenario".to_owned(), l.scenario.display().to_string(), "--kind".to_owned(), l.kind.to_string()]);
+    a.extend([
+        "--scenario".to_owned(),
+        l.scenario.display().to_string(),
+        "--controller".to_owned(),
+        l.kind.to_string(),
+    ]);
     // The launcher stops the controller itself, after the run's last answers are in.
     a.push("--keep-running".to_owned());
     a.extend(extra.iter().map(|s| (*s).to_owned()));
@@ -279,8 +284,8 @@ async fn start_can(l: &Launch<'_>, can: &CanSide<'_>, ports: &Ports, obs: &mut O
     let deadline = Instant::now() + CAN_NODES_UP_TIMEOUT;
     obs.wait_alive(&mut procs, &["controller"], deadline).await?;
     let mut bridge_args = ports.node_args(l.robot, Identity::Plant, ports.plant, &[ports.rig, ports.controller]);
-    bridge_args.extend(["--config".to_owned(), can.bridge_config.display().to_string()]);
-    bridge_args.extend(["--interface".to_owned(), can.can.to_owned()]);
+    bridge_args.extend(["--bridge-config".to_owned(), can.bridge_config.display().to_string()]);
+    bridge_args.extend(["--can".to_owned(), can.can.to_owned()]);
     procs.push(Proc::spawn("can-bridge", &bridge_bin, &bridge_args, l.log_dir)?);
     obs.wait_alive(&mut procs, &["controller", "can-bridge"], deadline).await?;
     let exits_by_itself = vec![false; procs.len()];

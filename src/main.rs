@@ -63,5 +63,15 @@ async fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
         Cmd::Start(a) => commands::run_control(a, proto::RunCommand::Start).await,
         Cmd::Stop(a) => commands::run_control(a, proto::RunCommand::Stop).await,
         Cmd::Router(a) => commands::router(a).await,
+        Cmd::Completions { shell } => {
+            clap_complete::generate(
+                shell,
+                &mut <Cli as clap::CommandFactory>::command(),
+                "rig",
+                &mut std::io::stdout(),
+            );
+            Ok(())
+        }
+        Cmd::Man { out } => commands::man(&out),
     }
 }

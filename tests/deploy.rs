@@ -285,7 +285,7 @@ fn two_hosts(dir: &Path, c: &Configs, router: &str, robot: &str) {
     let mut plant = client(&sibling_binary("plant-sim"), &["--wait-for-start"], &c.plant, router);
     plant.args(c.plant_flags).args(["--robot", robot, "--scenario", &scenario_s]);
     procs.spawn("plant-sim", &mut plant, dir);
-    let mut controller = client(&sibling_binary("controller"), &["--kind", "fuzzy"], &c.robot, router);
+    let mut controller = client(&sibling_binary("controller"), &["--controller", "fuzzy"], &c.robot, router);
     controller.args(["--robot", robot, "--scenario", &scenario_s]);
     procs.spawn("controller", &mut controller, dir);
     // The recorder subscribes before the run starts.

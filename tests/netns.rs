@@ -163,7 +163,7 @@ fn plant(net: &Net, scenario: &str, wait: bool) -> Command {
 }
 
 fn controller(net: &Net, scenario: &str, extra: &[&str]) -> Command {
-    let mut args = vec!["--kind", "kanayama", "--scenario", scenario];
+    let mut args = vec!["--controller", "kanayama", "--scenario", scenario];
     args.extend(extra);
     client(net, "control", &sibling_binary("controller"), "robot.json5", &args)
 }

@@ -23,13 +23,15 @@ const READ_ERROR_BACKOFF: Duration = Duration::from_millis(10);
 
 /// Bridge between the rig's Zenoh protocol and ODrive axes on SocketCAN.
 #[derive(Debug, Parser)]
-#[command(version)]
+#[command(name = "can-bridge", version)]
 struct Args {
-    /// Bridge configuration (deploy/can/bench.toml, deploy/can/robot-odrive.toml).
-    #[arg(long)]
+    /// Bridge configuration (deploy/can/bench.toml, deploy/can/robot-odrive.toml);
+    /// `--config` is the old spelling.
+    #[arg(long = "bridge-config", alias = "config")]
     config: PathBuf,
-    /// Use this CAN interface for both wheels, whatever the file says.
-    #[arg(long)]
+    /// Use this CAN interface for both wheels, whatever the file says (`--interface`
+    /// is the old spelling).
+    #[arg(long = "can", alias = "interface")]
     interface: Option<String>,
     /// Robot name in the key expressions (rig/v2/<robot>/...).
     #[arg(long, default_value = "wheelbot")]

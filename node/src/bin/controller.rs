@@ -17,13 +17,13 @@ use std::sync::{Arc, Mutex};
 
 /// Trajectory-tracking controller node (adaptive fuzzy sliding mode, Ma et al. 2017).
 #[derive(Debug, Parser)]
-#[command(version)]
+#[command(name = "controller", version)]
 struct Args {
     /// Scenario file; the controller reads its [timing], [reference] and [controller].
     #[arg(long, default_value_os_t = rig_node::config::default_path("scenarios/paper.toml"))]
     scenario: PathBuf,
-    /// Which control law to run.
-    #[arg(long, value_parser = rig_node::controller_kind_parser())]
+    /// Which control law to run (`--kind` is the old spelling).
+    #[arg(long = "controller", alias = "kind", value_parser = rig_node::controller_kind_parser())]
     kind: ControllerKind,
     /// Robot name in the key expressions (rig/v2/<robot>/...).
     #[arg(long, default_value = "wheelbot")]

@@ -22,7 +22,7 @@ const LAST_ANSWER_WAIT: Duration = Duration::from_millis(50);
 
 /// Differential-drive plant simulator node.
 #[derive(Debug, Parser)]
-#[command(version)]
+#[command(name = "plant-sim", version)]
 struct Args {
     /// Scenario file; plant-sim reads its [timing] and [plant].
     #[arg(long, default_value_os_t = rig_node::config::default_path("scenarios/paper.toml"))]

@@ -19,7 +19,7 @@ const TICK: Duration = Duration::from_millis(1);
 
 /// Emulated ODrive axes (CANSimple) on a CAN interface.
 #[derive(Debug, Parser)]
-#[command(version)]
+#[command(name = "virtual-drive", version)]
 struct Args {
     /// CAN interface, e.g. vcan0.
     #[arg(long)]

@@ -1,0 +1,81 @@
+//! Command-line conventions (README, "Commands"): each binary's `--version` names it,
+//! one flag name per concept with the old spellings still accepted, `--json` output,
+//! shell completions, man pages and the documented exit codes.
+
+mod common;
+
+use common::*;
+use std::process::Command;
+
+fn exe(name: &str) -> Command {
+    let path = if name == "rig" { std::path::PathBuf::from(env!("CARGO_BIN_EXE_rig")) } else { sibling_binary(name) };
+    let mut c = Command::new(path);
+    c.current_dir(repo());
+    c
+}
+
+#[test]
+fn every_binary_names_itself_in_its_version() {
+    for name in ["rig", "controller", "plant-sim", "can-bridge", "virtual-drive"] {
+        let out = run_ok(exe(name).arg("--version"));
+        assert!(out.starts_with(&format!("{name} ")), "{name} --version: {out}");
+    }
+}
+
+#[test]
+fn the_new_flag_names_and_the_old_spellings_mean_the_same() {
+    // A bad control law is a usage error (exit 2) under either name.
+    for flag in ["--controller", "--kind"] {
+        let out = exe("controller").args([flag, "bogus"]).output().unwrap();
+        let said = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{flag}: {said}");
+        assert!(said.contains("bogus"), "{flag}: {said}");
+    }
+    // A missing bridge file is read (and so reported, exit 1) under either name.
+    for (config, can) in [("--bridge-config", "--can"), ("--config", "--interface")] {
+        let out = exe("can-bridge").args([config, "/nonexistent/bridge.toml", can, "can0"]).output().unwrap();
+        let said = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{config}: {said}");
+        assert!(said.contains("/nonexistent/bridge.toml"), "{config}: {said}");
+    }
+    // A usage error of rig is exit 2.
+    assert_eq!(exe("rig").arg("sim").output().unwrap().status.code(), Some(2));
+}
+
+#[test]
+fn json_output_of_a_run_and_its_replay() {
+    let dir = scratch("cli-json");
+    let scenario = scenario_with(&dir, &[("duration_s", "0.5")]);
+    let out = dir.join("run");
+    let said = run_ok(
+        exe("rig")
+            .args(["sim", "--controller", "kanayama", "--json", "--scenario"])
+            .arg(&scenario)
+            .arg("--out")
+            .arg(&out),
+    );
+    let summary: serde_json::Value = serde_json::from_str(said.trim()).unwrap_or_else(|e| panic!("{e}: {said}"));
+    let on_disk: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary, on_disk, "--json prints the run's summary.json");
+    let said = run_ok(exe("rig").args(["replay", "--json"]).arg(out.join("run.mcap")));
+    let replay: serde_json::Value = serde_json::from_str(said.trim()).unwrap_or_else(|e| panic!("{e}: {said}"));
+    assert_eq!(replay["identical"], true, "{replay}");
+    assert_eq!(replay["controller"], "kanayama", "{replay}");
+    assert_eq!(replay["compared"], 500, "{replay}");
+}
+
+#[test]
+fn completions_and_man_pages() {
+    let bash = run_ok(exe("rig").args(["completions", "bash"]));
+    assert!(bash.contains("_rig()") && bash.contains("sweep-delay") && bash.contains("--controller"), "{bash}");
+    let fish = run_ok(exe("rig").args(["completions", "fish"]));
+    assert!(fish.contains("complete -c rig"), "{fish}");
+    let dir = scratch("cli-man");
+    run_ok(exe("rig").args(["man", "--out"]).arg(&dir));
+    let sim = std::fs::read_to_string(dir.join("rig-sim.1")).unwrap();
+    assert!(sim.contains(".TH RIG-SIM 1") && sim.contains("controller"), "{sim}");
+    for page in ["rig.1", "rig-hil.1", "rig-router.1", "rig-start.1", "rig-completions.1"] {
+        assert!(dir.join(page).is_file(), "{page} missing");
+    }
+}
