@@ -45,8 +45,8 @@ pub enum Cmd {
     /// that was stopped resumes where it was.
     Sweep(SweepArgs),
     /// Make a CA, one certificate per identity (controller, plant, rig, operator,
-    /// observer) and a Zenoh config per identity (QUIC with mutual certificates and the
-    /// rig's access control) into DIR, for a deployment on a robot and bench PCs.
+    /// observer, router) and a Zenoh config per identity (QUIC with mutual certificates
+    /// and the rig's access control) into DIR, for a deployment on a robot and bench PCs.
     Certs(CertsArgs),
     /// Rewrite a recording whose writer was killed (no summary section, a half-written
     /// last chunk) as a complete MCAP file: every message up to the last whole chunk.
