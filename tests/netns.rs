@@ -257,6 +257,9 @@ fn a_restarted_plant_sim_is_answered_with_the_reference_where_it_is_by_now() {
     let log = procs.log("controller");
     let line = log.lines().find(|l| l.contains("a new plant took over")).unwrap_or_else(|| panic!("{log}"));
     let t: f64 = line.split("t_s=").nth(1).and_then(|v| v.split_whitespace().next()).unwrap().parse().unwrap();
-    // Killed after about 3 s, restarted half a second later: the reference went on.
-    assert!(t > 3.0, "the reference restarted at t = {t} s:\n{log}");
+    // Under `restart` the new plant's first state is answered at t = 0 exactly. Under
+    // `continue` it is answered where the reference is by now: the time the controller
+    // had been answering before the kill (about 3 s, less if its subscription took a
+    // while to reach the plant through the router) plus the half-second gap.
+    assert!(t > 0.5, "the reference restarted at t = {t} s:\n{log}");
 }
