@@ -213,13 +213,15 @@ fn the_router_killed_and_restarted_mid_run_zeroes_the_wheels_and_the_run_resumes
     let dir = scratch("netns-router");
     let net = Net::new("rtr");
     let mut procs = Procs { dir: dir.clone(), running: Vec::new() };
-    let scenario = scenario(&dir, 12.0);
+    // 20 s: however long the clients take to reconnect on a loaded machine, the run
+    // has most of its steps left to show that it resumed.
+    let scenario = scenario(&dir, 20.0);
     start_run(&net, &mut procs, &scenario, &[]);
     std::thread::sleep(Duration::from_secs(3));
     procs.kill("router");
     std::thread::sleep(Duration::from_secs(1));
     procs.spawn("router-again", &mut router(&net));
-    check_gap(&mut procs, 1200, 900);
+    check_gap(&mut procs, 2000, 900);
     // The controller exits with its plant.
     assert!(procs.wait("controller", Duration::from_secs(30)).success(), "{}", procs.log("controller"));
 }
