@@ -496,15 +496,11 @@ pub async fn router(a: RouterArgs) -> anyhow::Result<()> {
     println!("router {} listening on {listening} ({})", session.zid(), a.config.display());
     let stop = rig_node::shutdown_signal();
     tokio::pin!(stop);
-    let every = (a.stats_every_s > 0.0).then(|| Duration::from_secs_f64(a.stats_every_s));
+    let every = Duration::from_secs_f64(a.stats_every_s);
     loop {
         tokio::select! {
             _ = &mut stop => break,
-            _ = tokio::time::sleep(every.unwrap_or(Duration::from_secs(3600))) => {
-                if every.is_some() {
-                    println!("{}", router_stats(&session).await);
-                }
-            }
+            _ = tokio::time::sleep(every), if a.stats_every_s > 0.0 => println!("{}", router_stats(&session).await),
         }
     }
     println!("router stopped");

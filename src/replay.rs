@@ -65,7 +65,6 @@ pub fn replay(file: &Path, scenario: Option<&Path>) -> anyhow::Result<ReplayRepo
             anyhow!("{}: metadata names no controller and no controller telemetry was recorded", file.display())
         })?,
     };
-    let name = &kind.to_string();
     let config = match scenario {
         Some(p) => rig_node::config::controller(p, kind)?,
         None => meta.controller(kind)?,
@@ -75,15 +74,16 @@ pub fn replay(file: &Path, scenario: Option<&Path>) -> anyhow::Result<ReplayRepo
         .next()
         .map(|c| c.header.sender)
         .ok_or_else(|| anyhow!("{} holds no wheel command", file.display()))?;
-    let handled = handled_states(&states, &commands).map_err(|e| anyhow!("{}: {e}", file.display()))?;
+    let stepped = handled_states(&states, &commands).map_err(|e| anyhow!("{}: {e}", file.display()))?;
     let mut control = ControlLoop::new(&config, sender);
-    let mut distinct: Vec<u64> = states.iter().map(|s| s.header.seq).collect();
-    distinct.sort_unstable();
-    distinct.dedup();
-    let unreceived = distinct.len().saturating_sub(handled.len()) as u64;
-    let mut report =
-        ReplayReport { controller: name.clone(), states: 0, compared: 0, unreceived, first_mismatch: None };
-    for state in states.iter().filter(|s| handled.contains(&s.header.seq)) {
+    let mut report = ReplayReport {
+        controller: kind.to_string(),
+        states: 0,
+        compared: 0,
+        unreceived: stepped.unreceived,
+        first_mismatch: None,
+    };
+    for state in states.iter().filter(|s| stepped.seqs.contains(&s.header.seq)) {
         let recorded = commands.get(&state.header.seq);
         // The controller stamps real-time outputs with its clock: give it the recorded one.
         let now = recorded.map_or(0, |c| c.header.stamp_ns);
@@ -141,7 +141,7 @@ impl std::error::Error for Unreplayable {}
 /// when it lacks as many as there are unanswered states in between, the controller
 /// stepped on each of them, when it lacks none, on none of them, and otherwise the
 /// recording cannot be replayed.
-fn handled_states(states: &[RobotState], commands: &HashMap<u64, WheelCommand>) -> Result<HashSet<u64>, Unreplayable> {
+fn handled_states(states: &[RobotState], commands: &HashMap<u64, WheelCommand>) -> Result<Stepped, Unreplayable> {
     let mut answers: Vec<(u64, u64)> = commands.values().map(|c| (c.header.seq, c.state_seq)).collect();
     answers.sort_unstable();
     let mut recorded: Vec<u64> = states.iter().map(|s| s.header.seq).collect();
@@ -163,7 +163,16 @@ fn handled_states(states: &[RobotState], commands: &HashMap<u64, WheelCommand>) 
         handled.insert(state);
         prev = Some((step, state));
     }
-    Ok(handled)
+    let unreceived = recorded.len().saturating_sub(handled.len()) as u64;
+    Ok(Stepped { seqs: handled, unreceived })
+}
+
+/// The recorded states the controller stepped on ([`handled_states`]), and how many
+/// distinct recorded states it did not.
+#[derive(Debug)]
+struct Stepped {
+    seqs: HashSet<u64>,
+    unreceived: u64,
 }
 
 /// The run metadata of a recording.
@@ -274,8 +283,8 @@ mod tests {
             .collect()
     }
 
-    fn sorted(set: HashSet<u64>) -> Vec<u64> {
-        let mut v: Vec<u64> = set.into_iter().collect();
+    fn sorted(stepped: Stepped) -> Vec<u64> {
+        let mut v: Vec<u64> = stepped.seqs.into_iter().collect();
         v.sort_unstable();
         v
     }
@@ -284,6 +293,7 @@ mod tests {
     fn a_state_the_controller_never_received_is_not_replayed() {
         // The controller's first step answered state 1: state 0 never reached it.
         let got = handled_states(&states(&[0, 1, 2, 3]), &answers(&[(0, 1), (1, 2), (2, 3)])).unwrap();
+        assert_eq!(got.unreceived, 1);
         assert_eq!(sorted(got), [1, 2, 3]);
         // Lost in the middle too: steps 1 and 2 answered states 1 and 3.
         let got = handled_states(&states(&[0, 1, 2, 3]), &answers(&[(0, 0), (1, 1), (2, 3)])).unwrap();
