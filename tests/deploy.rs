@@ -10,8 +10,8 @@ mod common;
 use common::*;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+use std::process::Command;
+use std::time::Duration;
 
 const UNITS: [&str; 3] = ["rig-router.service", "rig-can-bridge.service", "rig-controller.service"];
 
@@ -195,50 +195,6 @@ fn the_zenoh_configs_load_and_notice_a_dead_peer_within_a_second() {
     }
 }
 
-/// Children killed when the test ends, however it ends.
-struct Procs(Vec<(&'static str, Child)>);
-
-impl Drop for Procs {
-    fn drop(&mut self) {
-        for (_, c) in &mut self.0 {
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-    }
-}
-
-impl Procs {
-    fn spawn(&mut self, name: &'static str, cmd: &mut Command, log: &Path) {
-        let log = std::fs::File::create(log.join(format!("{name}.log"))).unwrap();
-        let child = cmd.stdout(log.try_clone().unwrap()).stderr(log).stdin(Stdio::null()).spawn().unwrap();
-        self.0.push((name, child));
-    }
-
-    /// Waits for `name` to exit by itself; its status.
-    fn wait(&mut self, name: &str, within: Duration, log: &Path) -> std::process::ExitStatus {
-        let deadline = Instant::now() + within;
-        let (_, child) = self.0.iter_mut().find(|(n, _)| *n == name).unwrap();
-        loop {
-            if let Some(status) = child.try_wait().unwrap() {
-                return status;
-            }
-            let said = std::fs::read_to_string(log.join(format!("{name}.log"))).unwrap_or_default();
-            assert!(Instant::now() < deadline, "{name} did not exit within {within:?}:\n{said}");
-            std::thread::sleep(Duration::from_millis(50));
-        }
-    }
-
-    fn signal(&self, name: &str, signal: i32) {
-        let (_, child) = self.0.iter().find(|(n, _)| *n == name).unwrap();
-        // SAFETY: kill(2) on our own child.
-        unsafe { libc::kill(child.id() as i32, signal) };
-    }
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
-}
-
 /// `bin` with `args`, as a client of the router at `router` with Zenoh config `config`.
 fn client(bin: &Path, args: &[&str], config: &Path, router: &str) -> Command {
     let mut c = Command::new(bin);
@@ -274,35 +230,31 @@ struct Configs {
 /// finishes; the recording replays.
 fn two_hosts(dir: &Path, c: &Configs, router: &str, robot: &str) {
     let scenario = scenario_with(dir, &[("duration_s", "1.0")]);
-    let mut procs = Procs(Vec::new());
+    let mut procs = Procs::new(dir);
     let mut router_cmd = Command::new(env!("CARGO_BIN_EXE_rig"));
     router_cmd.arg("router").arg("--config").arg(&c.router).args(["--listen", router]);
-    procs.spawn("router", &mut router_cmd, dir);
+    procs.spawn("router", &mut router_cmd);
     let rec = dir.join("rec.mcap");
     let (rec_s, scenario_s) = (rec.display().to_string(), scenario.display().to_string());
     let args = ["record", "--robot", robot, "--out", &rec_s, "--scenario", &scenario_s];
-    procs.spawn("record", &mut rig_client(&args, &c.recorder, router), dir);
+    procs.spawn("record", &mut rig_client(&args, &c.recorder, router));
     let mut plant = client(&sibling_binary("plant-sim"), &["--wait-for-start"], &c.plant, router);
     plant.args(c.plant_flags).args(["--robot", robot, "--scenario", &scenario_s]);
-    procs.spawn("plant-sim", &mut plant, dir);
+    procs.spawn("plant-sim", &mut plant);
     let mut controller = client(&sibling_binary("controller"), &["--controller", "fuzzy"], &c.robot, router);
     controller.args(["--robot", robot, "--scenario", &scenario_s]);
-    procs.spawn("controller", &mut controller, dir);
+    procs.spawn("controller", &mut controller);
     // The recorder subscribes before the run starts.
-    let deadline = Instant::now() + Duration::from_secs(30);
-    while !std::fs::read_to_string(dir.join("record.log")).unwrap_or_default().contains("recording") {
-        assert!(Instant::now() < deadline, "rig record never started");
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    procs.wait_for_log("record", "recording", Duration::from_secs(30));
     let started = run_ok(&mut rig_client(&["start", "--robot", robot, "--timeout-s", "30"], &c.starter, router));
     assert!(started.contains(&format!("Start sent to {robot}: running")), "{started}");
     // The controller exits by itself when its plant finishes; so does the plant.
-    assert!(procs.wait("plant-sim", Duration::from_secs(60), dir).success());
-    let status = procs.wait("controller", Duration::from_secs(10), dir);
-    let said = std::fs::read_to_string(dir.join("controller.log")).unwrap();
+    assert!(procs.wait("plant-sim", Duration::from_secs(60)).success());
+    let status = procs.wait("controller", Duration::from_secs(10));
+    let said = procs.log("controller");
     assert!(status.success() && said.contains("the plant's run ended"), "{status}:\n{said}");
     procs.signal("record", libc::SIGINT);
-    assert!(procs.wait("record", Duration::from_secs(10), dir).success());
+    assert!(procs.wait("record", Duration::from_secs(10)).success());
     let replayed = run_ok(rig().arg("replay").arg(&rec));
     assert!(replayed.contains("through the fuzzy controller: all 1000 commands identical"), "{replayed}");
 }
@@ -346,22 +298,22 @@ fn rig_stop_ends_a_running_plant_and_rig_start_fails_clearly_without_one() {
     let dir = scratch("deploy-stop");
     let router = format!("tcp/127.0.0.1:{}", free_port());
     let robot = "stopped";
-    let mut procs = Procs(Vec::new());
+    let mut procs = Procs::new(&dir);
     let (router_config, bench) = (deploy_zenoh("router.json5"), deploy_zenoh("bench.json5"));
     let mut router_cmd = Command::new(env!("CARGO_BIN_EXE_rig"));
     router_cmd.arg("router").arg("--config").arg(&router_config).args(["--listen", &router]);
-    procs.spawn("router", &mut router_cmd, &dir);
+    procs.spawn("router", &mut router_cmd);
     let nobody = rig_client(&["start", "--robot", robot, "--timeout-s", "1"], &bench, &router).output().unwrap();
     let said = String::from_utf8_lossy(&nobody.stderr);
     assert!(!nobody.status.success() && said.contains("no plant answered Start"), "{said}");
     // A real-time plant with no controller runs its 5 s on held commands: stop it early.
     let args = ["--robot", robot, "--wait-for-start", "--realtime", "--insecure"];
     let mut plant = client(&sibling_binary("plant-sim"), &args, &bench, &router);
-    procs.spawn("plant-sim", &mut plant, &dir);
+    procs.spawn("plant-sim", &mut plant);
     run_ok(&mut rig_client(&["start", "--robot", robot, "--timeout-s", "30"], &bench, &router));
     let stopped = run_ok(&mut rig_client(&["stop", "--robot", robot, "--timeout-s", "30"], &bench, &router));
     assert!(stopped.contains("Stop sent to stopped: stopped after"), "{stopped}");
     let steps: u64 = stopped.split("after ").nth(1).and_then(|s| s.split(' ').next()).unwrap().parse().unwrap();
     assert!(steps < 5000, "{stopped}");
-    assert!(procs.wait("plant-sim", Duration::from_secs(10), &dir).success());
+    assert!(procs.wait("plant-sim", Duration::from_secs(10)).success());
 }

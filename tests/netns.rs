@@ -17,8 +17,8 @@ mod common;
 
 use common::*;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+use std::process::Command;
+use std::time::Duration;
 
 const HOSTS: [&str; 3] = ["robot", "control", "ops"];
 
@@ -82,52 +82,6 @@ impl Drop for Net {
     }
 }
 
-/// Processes of a test, killed when it ends, each logging to DIR/NAME.log.
-struct Procs {
-    dir: PathBuf,
-    running: Vec<(String, Child)>,
-}
-
-impl Procs {
-    fn spawn(&mut self, name: &str, cmd: &mut Command) {
-        let log = std::fs::File::create(self.dir.join(format!("{name}.log"))).unwrap();
-        let child = cmd.stdout(log.try_clone().unwrap()).stderr(log).stdin(Stdio::null()).spawn().unwrap();
-        self.running.push((name.to_owned(), child));
-    }
-
-    fn log(&self, name: &str) -> String {
-        std::fs::read_to_string(self.dir.join(format!("{name}.log"))).unwrap_or_default()
-    }
-
-    fn kill(&mut self, name: &str) {
-        let i = self.running.iter().position(|(n, _)| n == name).unwrap();
-        let (_, mut child) = self.running.remove(i);
-        child.kill().unwrap();
-        child.wait().unwrap();
-    }
-
-    fn wait(&mut self, name: &str, within: Duration) -> std::process::ExitStatus {
-        let deadline = Instant::now() + within;
-        let (_, child) = self.running.iter_mut().find(|(n, _)| n == name).unwrap();
-        loop {
-            if let Some(s) = child.try_wait().unwrap() {
-                return s;
-            }
-            assert!(Instant::now() < deadline, "{name} did not end within {within:?}:\n{}", self.log(name));
-            std::thread::sleep(Duration::from_millis(50));
-        }
-    }
-}
-
-impl Drop for Procs {
-    fn drop(&mut self) {
-        for (_, c) in &mut self.running {
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-    }
-}
-
 const ROUTER: &str = "tcp/10.99.0.3:7447";
 
 fn zenoh(file: &str) -> PathBuf {
@@ -171,16 +125,12 @@ fn controller(net: &Net, scenario: &str, extra: &[&str]) -> Command {
 /// Starts router, recorder, plant-sim and controller, and the run.
 fn start_run(net: &Net, procs: &mut Procs, scenario: &str, controller_flags: &[&str]) {
     procs.spawn("router", &mut router(net));
-    let rec = procs.dir.join("rec.mcap").display().to_string();
+    let rec = procs.dir().join("rec.mcap").display().to_string();
     let rig = Path::new(env!("CARGO_BIN_EXE_rig"));
     procs.spawn("record", &mut client(net, "ops", rig, "bench.json5", &["record", "--out", &rec]));
     procs.spawn("plant-sim", &mut plant(net, scenario, true));
     procs.spawn("controller", &mut controller(net, scenario, controller_flags));
-    let deadline = Instant::now() + Duration::from_secs(60);
-    while !procs.log("record").contains("recording") {
-        assert!(Instant::now() < deadline, "rig record never started:\n{}", procs.log("record"));
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    procs.wait_for_log("record", "recording", Duration::from_secs(60));
     run_ok(&mut client(net, "ops", rig, "bench.json5", &["start", "--timeout-s", "60"]));
 }
 
@@ -212,7 +162,7 @@ fn check_gap(procs: &mut Procs, steps: u64, gap_ms: u64) {
 fn the_router_killed_and_restarted_mid_run_zeroes_the_wheels_and_the_run_resumes() {
     let dir = scratch("netns-router");
     let net = Net::new("rtr");
-    let mut procs = Procs { dir: dir.clone(), running: Vec::new() };
+    let mut procs = Procs::new(&dir);
     // 20 s: however long the clients take to reconnect on a loaded machine, the run
     // has most of its steps left to show that it resumed.
     let scenario = scenario(&dir, 20.0);
@@ -230,7 +180,7 @@ fn the_router_killed_and_restarted_mid_run_zeroes_the_wheels_and_the_run_resumes
 fn the_robot_link_down_for_half_a_second_zeroes_the_wheels_and_the_run_resumes() {
     let dir = scratch("netns-link");
     let net = Net::new("lnk");
-    let mut procs = Procs { dir: dir.clone(), running: Vec::new() };
+    let mut procs = Procs::new(&dir);
     let scenario = scenario(&dir, 8.0);
     start_run(&net, &mut procs, &scenario, &[]);
     std::thread::sleep(Duration::from_secs(3));
@@ -244,7 +194,7 @@ fn the_robot_link_down_for_half_a_second_zeroes_the_wheels_and_the_run_resumes()
 fn a_restarted_plant_sim_is_answered_with_the_reference_where_it_is_by_now() {
     let dir = scratch("netns-plant");
     let net = Net::new("plt");
-    let mut procs = Procs { dir: dir.clone(), running: Vec::new() };
+    let mut procs = Procs::new(&dir);
     let scenario = scenario(&dir, 20.0);
     // A service-like controller, kept for the next plant.
     start_run(&net, &mut procs, &scenario, &["--keep-running"]);

@@ -13,7 +13,7 @@ use std::time::Duration;
 async fn plant_sim_counts_and_drops_bad_commands() {
     let dir = common::scratch("robustness");
     let scenario = common::scenario_with(&dir, &[("duration_s", "2.0")]);
-    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let port = common::free_port();
     let robot = "robust";
     let log = std::fs::File::create(dir.join("plant-sim.log")).unwrap();
     let mut plant = Command::new(common::sibling_binary("plant-sim"))

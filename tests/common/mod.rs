@@ -1,9 +1,10 @@
-//! Helpers shared by the integration tests: scenario files, the built binaries, and
-//! a scratch directory per test.
+//! Helpers shared by the integration tests: scenario files, the built binaries, a
+//! scratch directory per test, and the processes a test starts by hand.
 #![allow(dead_code)]
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
 
 pub fn repo() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -120,6 +121,86 @@ pub fn run_identities(child: &mut std::process::Child) -> (PathBuf, Vec<String>,
         if let Some((dir, endpoints)) = parse_run_line(&line) {
             let rest = std::thread::spawn(move || std::io::read_to_string(&mut stderr).unwrap());
             return (dir, endpoints, rest);
+        }
+    }
+}
+
+/// A free TCP port on loopback (free when asked; a test binds it soon after).
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+/// Processes a test starts by hand, each logging to DIR/NAME.log, killed when the test
+/// ends however it ends.
+pub struct Procs {
+    dir: PathBuf,
+    running: Vec<(String, Child)>,
+}
+
+impl Procs {
+    pub fn new(dir: &Path) -> Self {
+        Self { dir: dir.to_owned(), running: Vec::new() }
+    }
+
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    pub fn spawn(&mut self, name: &str, cmd: &mut Command) {
+        let log = std::fs::File::create(self.dir.join(format!("{name}.log"))).unwrap();
+        let child = cmd.stdout(log.try_clone().unwrap()).stderr(log).stdin(Stdio::null()).spawn().unwrap();
+        self.running.push((name.to_owned(), child));
+    }
+
+    /// What `name` has written to stdout and stderr so far.
+    pub fn log(&self, name: &str) -> String {
+        std::fs::read_to_string(self.dir.join(format!("{name}.log"))).unwrap_or_default()
+    }
+
+    /// Waits until `name`'s log contains `text`.
+    pub fn wait_for_log(&self, name: &str, text: &str, within: Duration) {
+        let deadline = Instant::now() + within;
+        while !self.log(name).contains(text) {
+            assert!(Instant::now() < deadline, "{name} never said {text:?}:\n{}", self.log(name));
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    /// SIGKILLs `name` and reaps it.
+    pub fn kill(&mut self, name: &str) {
+        let i = self.running.iter().position(|(n, _)| n == name).unwrap();
+        let (_, mut child) = self.running.remove(i);
+        child.kill().unwrap();
+        child.wait().unwrap();
+    }
+
+    pub fn signal(&self, name: &str, signal: i32) {
+        let (_, child) = self.running.iter().find(|(n, _)| n == name).unwrap();
+        // SAFETY: kill(2) on our own child.
+        unsafe { libc::kill(child.id() as i32, signal) };
+    }
+
+    /// Waits for `name` to exit by itself; its status.
+    pub fn wait(&mut self, name: &str, within: Duration) -> std::process::ExitStatus {
+        let deadline = Instant::now() + within;
+        let log = self.dir.join(format!("{name}.log"));
+        let (_, child) = self.running.iter_mut().find(|(n, _)| n == name).unwrap();
+        loop {
+            if let Some(status) = child.try_wait().unwrap() {
+                return status;
+            }
+            let said = || std::fs::read_to_string(&log).unwrap_or_default();
+            assert!(Instant::now() < deadline, "{name} did not exit within {within:?}:\n{}", said());
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+}
+
+impl Drop for Procs {
+    fn drop(&mut self) {
+        for (_, c) in &mut self.running {
+            let _ = c.kill();
+            let _ = c.wait();
         }
     }
 }
