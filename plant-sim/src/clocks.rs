@@ -46,11 +46,16 @@ fn state_msg(plant: &mut Plant, header: Header) -> RobotState {
 fn estop_wheels(flag: &mut bool, engaged: bool, plant: &mut Plant, delay: &mut Option<DelayLine>) {
     *flag = engaged;
     if engaged {
-        if let Some(d) = delay {
-            d.clear();
-        }
-        let _ = plant.apply_command(kinematics::WheelSpeeds::default());
+        zero_wheels(plant, delay);
     }
+}
+
+/// Drops the commands on their way to the wheels and commands zero at once.
+fn zero_wheels(plant: &mut Plant, delay: &mut Option<DelayLine>) {
+    if let Some(d) = delay {
+        d.clear();
+    }
+    let _ = plant.apply_command(kinematics::WheelSpeeds::default());
 }
 
 /// Lockstep clock: simulated time k·dt, stamped [`ClockKind::Sim`].
@@ -305,10 +310,7 @@ impl RealTime {
         if gap > timeout && !self.timed_out {
             self.timed_out = true;
             self.gaps.timeouts += 1;
-            if let Some(d) = &mut self.delay {
-                d.clear();
-            }
-            let _ = self.plant.apply_command(kinematics::WheelSpeeds::default());
+            zero_wheels(&mut self.plant, &mut self.delay);
         }
         if self.timed_out {
             self.gaps.zero_ticks += 1;
