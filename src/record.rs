@@ -1,18 +1,31 @@
-//! Every run as MCAP: each key of the rig's key space is a JSON channel (message
-//! encoding `json`, schema encoding `jsonschema`, generated from the wire types) that
-//! Foxglove's plot and table panels read without a plugin, plus a raw channel
-//! (`raw:<key>`, encoding `postcard`) keeping the exact payload bytes for replay.
-//! Robot and reference poses are also written as `foxglove.PoseInFrame` for the 3D
-//! panel. Publish times are the messages' header stamps; log times the recorder's
-//! receive time (CLOCK_MONOTONIC), or in lockstep the simulated stamp.
+//! Every run as MCAP, readable by Foxglove without a plugin and replayable bit for bit.
+//!
+//! - Each key of the rig's key space is a JSON channel (message encoding `json`, schema
+//!   encoding `jsonschema`, generated from the wire types: fields in wire order, all
+//!   `required`).
+//! - For the 3D panel: robot and reference poses as `foxglove.PoseInFrame`
+//!   (`<key>/pose`), their paths as `foxglove.PosesInFrame` (`<key>/path`) and the
+//!   transforms world → base_link and world → reference as `foxglove.FrameTransform`
+//!   (`rig/v2/<robot>/tf`).
+//! - The nodes' log lines as `foxglove.Log` (`log/<node>`).
+//! - Payloads that are no message of their key: `<key>/undecodable` (`rig.Undecodable`).
+//!
+//! The foxglove schemas are Foxglove's own files (assets/foxglove-schemas). Every
+//! channel's encoding is one of MCAP's well-known ones. The exact payload bytes, which
+//! replay needs (JSON cannot hold a NaN), are kept in attachments named
+//! [`WIRE_ATTACHMENT`], which viewers ignore: one after each chunk, holding the samples
+//! of that chunk as [`WireRecord`]s in arrival order. Publish times are the messages'
+//! header stamps; log times the recorder's receive time (CLOCK_MONOTONIC), or in
+//! lockstep the simulated stamp.
 
 use crate::sample::Sample;
 use anyhow::{anyhow, Context};
 use mcap::records::{MessageHeader, Metadata};
+use proto::keys::parse_key;
 use proto::{AnyMessage, Message};
 use schemars::JsonSchema;
-use serde::Serialize;
-use std::collections::{BTreeMap, HashMap};
+use serde::{Deserialize, Serialize};
+use std::collections::{BTreeMap, HashMap, VecDeque};
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
@@ -20,18 +33,40 @@ use std::time::{Duration, Instant};
 
 /// Name of the metadata record describing the run (scenario text, controller kind…).
 pub const RUN_METADATA: &str = "rig.run";
-/// Prefix of the raw (postcard) channels.
-pub const RAW_PREFIX: &str = "raw:";
+/// Name of the attachments holding the exact payload bytes ([`WireRecord`]s).
+pub const WIRE_ATTACHMENT: &str = "rig.wire";
+/// Their media type: postcard [`WireRecord`]s, one after another.
+pub const WIRE_MEDIA_TYPE: &str = "application/x-rig-wire-records";
 
-const POSE_SCHEMA: &str = concat!(
-    r#"{"type":"object","title":"foxglove.PoseInFrame","properties":{"#,
-    r#""timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},"#,
-    r#""frame_id":{"type":"string"},"#,
-    r#""pose":{"type":"object","properties":{"#,
-    r#""position":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"}}},"#,
-    r#""orientation":{"type":"object","properties":{"#,
-    r#""x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"},"w":{"type":"number"}}}}}}}"#
-);
+/// One sample as it came off the wire, in a [`WIRE_ATTACHMENT`]: postcard, the
+/// records back to back (a `String` and a `Vec<u8>` are a varint length, then bytes).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct WireRecord {
+    pub key: String,
+    pub log_time_ns: u64,
+    pub publish_time_ns: u64,
+    pub payload: Vec<u8>,
+}
+
+/// Foxglove's published JSON Schemas of the messages written here (kept in the repo;
+/// assets/foxglove-schemas/README.md names their source).
+pub mod foxglove_schema {
+    pub const POSE_IN_FRAME: &str = include_str!("../assets/foxglove-schemas/PoseInFrame.json");
+    pub const POSES_IN_FRAME: &str = include_str!("../assets/foxglove-schemas/PosesInFrame.json");
+    pub const FRAME_TRANSFORM: &str = include_str!("../assets/foxglove-schemas/FrameTransform.json");
+    pub const LOG: &str = include_str!("../assets/foxglove-schemas/Log.json");
+}
+
+/// The frames of the 3D view.
+pub const WORLD_FRAME: &str = "world";
+pub const ROBOT_FRAME: &str = "base_link";
+pub const REFERENCE_FRAME: &str = "reference";
+
+/// A path gets a point every this much of its stamps, and is published this often,
+/// holding at most [`PATH_MAX_POSES`] (the latest).
+const PATH_SPACING_NS: u64 = 10_000_000;
+const PATH_EVERY_NS: u64 = 100_000_000;
+pub const PATH_MAX_POSES: usize = 2000;
 
 /// A sample's message as the JSON channels write it.
 struct Json {
@@ -39,15 +74,17 @@ struct Json {
     schema: fn() -> String,
     json: Vec<u8>,
     stamp_ns: u64,
-    pose: Option<proto::Pose>,
+    /// A pose to show in the 3D panel, and its frame.
+    pose: Option<(proto::Pose, &'static str)>,
 }
 
-fn schema_of<M: JsonSchema>() -> String {
+/// The JSON Schema of a wire type: draft 7, inlined, fields in wire order.
+pub fn schema_of<M: JsonSchema>() -> String {
     let generator = schemars::generate::SchemaSettings::draft07().with(|s| s.inline_subschemas = true).into_generator();
     serde_json::to_string(&generator.into_root_schema_for::<M>()).expect("a schema serialises")
 }
 
-fn typed<M: Message + Serialize + JsonSchema>(m: &M, pose: Option<proto::Pose>) -> Json {
+fn typed<M: Message + Serialize + JsonSchema>(m: &M, pose: Option<(proto::Pose, &'static str)>) -> Json {
     Json {
         type_name: M::NAME,
         schema: schema_of::<M>,
@@ -59,9 +96,9 @@ fn typed<M: Message + Serialize + JsonSchema>(m: &M, pose: Option<proto::Pose>) 
 
 fn json_of(m: &AnyMessage) -> Json {
     match m {
-        AnyMessage::State(m) => typed(m, Some(m.pose)),
+        AnyMessage::State(m) => typed(m, Some((m.pose, ROBOT_FRAME))),
         AnyMessage::WheelCmd(m) => typed(m, None),
-        AnyMessage::Reference(m) => typed(m, Some(m.pose)),
+        AnyMessage::Reference(m) => typed(m, Some((m.pose, REFERENCE_FRAME))),
         AnyMessage::ControllerTelemetry(m) => typed(m, None),
         AnyMessage::SimStatus(m) => typed(m, None),
         AnyMessage::SimControl(m) => typed(m, None),
@@ -71,23 +108,78 @@ fn json_of(m: &AnyMessage) -> Json {
     }
 }
 
-fn pose_json(stamp_ns: u64, p: &proto::Pose) -> Vec<u8> {
+fn stamp(ns: u64) -> serde_json::Value {
+    serde_json::json!({ "sec": ns / 1_000_000_000, "nsec": ns % 1_000_000_000 })
+}
+
+/// A planar pose as a Foxglove pose (position, quaternion about z).
+fn foxglove_pose(p: &proto::Pose) -> serde_json::Value {
     let (s, c) = (p.theta_rad / 2.0).sin_cos();
-    serde_json::to_vec(&serde_json::json!({
-        "timestamp": { "sec": stamp_ns / 1_000_000_000, "nsec": stamp_ns % 1_000_000_000 },
-        "frame_id": "world",
-        "pose": {
-            "position": { "x": p.x_m, "y": p.y_m, "z": 0.0 },
-            "orientation": { "x": 0.0, "y": 0.0, "z": s, "w": c },
-        },
-    }))
-    .expect("JSON serialises")
+    serde_json::json!({
+        "position": { "x": p.x_m, "y": p.y_m, "z": 0.0 },
+        "orientation": { "x": 0.0, "y": 0.0, "z": s, "w": c },
+    })
+}
+
+fn pose_json(stamp_ns: u64, p: &proto::Pose) -> Vec<u8> {
+    let v = serde_json::json!({ "timestamp": stamp(stamp_ns), "frame_id": WORLD_FRAME, "pose": foxglove_pose(p) });
+    serde_json::to_vec(&v).expect("JSON serialises")
+}
+
+fn transform_json(stamp_ns: u64, child: &str, p: &proto::Pose) -> Vec<u8> {
+    let pose = foxglove_pose(p);
+    let v = serde_json::json!({
+        "timestamp": stamp(stamp_ns),
+        "parent_frame_id": WORLD_FRAME,
+        "child_frame_id": child,
+        "translation": pose["position"],
+        "rotation": pose["orientation"],
+    });
+    serde_json::to_vec(&v).expect("JSON serialises")
+}
+
+/// A pose track's path: a point every [`PATH_SPACING_NS`], the last [`PATH_MAX_POSES`].
+#[derive(Default)]
+struct Path2d {
+    poses: VecDeque<proto::Pose>,
+    last_point_ns: Option<u64>,
+    last_sent_ns: Option<u64>,
+}
+
+impl Path2d {
+    /// Adds a pose; the path's PosesInFrame when one is due.
+    fn add(&mut self, stamp_ns: u64, p: &proto::Pose) -> Option<Vec<u8>> {
+        if self.last_point_ns.is_none_or(|t| stamp_ns >= t + PATH_SPACING_NS || stamp_ns < t) {
+            self.poses.push_back(*p);
+            if self.poses.len() > PATH_MAX_POSES {
+                self.poses.pop_front();
+            }
+            self.last_point_ns = Some(stamp_ns);
+        }
+        if self.last_sent_ns.is_some_and(|t| stamp_ns < t + PATH_EVERY_NS && stamp_ns >= t) {
+            return None;
+        }
+        self.last_sent_ns = Some(stamp_ns);
+        let poses: Vec<_> = self.poses.iter().map(foxglove_pose).collect();
+        let v = serde_json::json!({ "timestamp": stamp(stamp_ns), "frame_id": WORLD_FRAME, "poses": poses });
+        Some(serde_json::to_vec(&v).expect("JSON serialises"))
+    }
+}
+
+/// What the `<key>/undecodable` channels say about a payload.
+#[derive(Serialize, JsonSchema)]
+struct Undecodable {
+    /// Why it is no message of its key.
+    error: String,
+    length: u64,
+    /// Its bytes, in hex.
+    hex: String,
 }
 
 /// A message of the recording is at most this large; a larger payload is dropped
 /// and counted (the rig's largest message, a loop delay, is a few KiB).
 pub const MAX_RECORDED_PAYLOAD: usize = 64 * 1024;
-/// Undecodable payloads recorded (raw) per key; further ones are only counted.
+/// Undecodable payloads recorded per key; further ones are only counted.
 pub const MAX_UNDECODABLE_PER_KEY: u64 = 1000;
 /// Samples queued for the writer thread; a full queue makes the recorder wait.
 const QUEUE_SAMPLES: usize = 1 << 14;
@@ -95,6 +187,10 @@ const QUEUE_SAMPLES: usize = 1 << 14;
 /// a recording cut by a kill loses at most this much.
 pub const CHUNK_AGE: Duration = Duration::from_millis(500);
 const CHUNK_BYTES: u64 = 1 << 20;
+
+/// Samples held back until the first robot state (see `Writer::write_now`); more are
+/// written at their receive times.
+const MAX_PENDING: usize = 10_000;
 
 /// What a finished recording holds.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -105,14 +201,24 @@ pub struct Recorded {
     pub dropped: u64,
 }
 
+/// What the writer thread is handed.
+enum Item {
+    Sample(Sample),
+    /// A node's log text (lines of its tracing output).
+    Log {
+        node: String,
+        text: String,
+    },
+}
+
 /// Writes an MCAP file as samples come, in a thread of its own: chunks of at most
 /// [`CHUNK_BYTES`] are closed at least every [`CHUNK_AGE`], so what is on disk is a
 /// readable file up to the last chunk whatever kills the rig (`rig recover` then
 /// writes its summary section). Memory stays bounded: a bounded queue, capped
-/// payloads.
+/// payloads, capped paths.
 pub struct McapSink {
     path: PathBuf,
-    tx: Option<std::sync::mpsc::SyncSender<Sample>>,
+    tx: Option<std::sync::mpsc::SyncSender<Item>>,
     thread: Option<std::thread::JoinHandle<anyhow::Result<u64>>>,
     dropped: u64,
     undecodable: HashMap<String, u64>,
@@ -121,13 +227,14 @@ pub struct McapSink {
 impl McapSink {
     pub fn create(path: &Path, metadata: BTreeMap<String, String>) -> anyhow::Result<Self> {
         let mut writer = Writer::create(path, metadata)?;
-        let (tx, rx) = std::sync::mpsc::sync_channel::<Sample>(QUEUE_SAMPLES);
+        let (tx, rx) = std::sync::mpsc::sync_channel::<Item>(QUEUE_SAMPLES);
         let thread = std::thread::Builder::new()
             .name("mcap-writer".into())
             .spawn(move || {
                 loop {
                     match rx.recv_timeout(CHUNK_AGE) {
-                        Ok(sample) => writer.write_now(&sample)?,
+                        Ok(Item::Sample(sample)) => writer.write_now(sample)?,
+                        Ok(Item::Log { node, text }) => writer.write_log(&node, &text)?,
                         Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
                         Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
                     }
@@ -139,9 +246,9 @@ impl McapSink {
         Ok(Self { path: path.to_owned(), tx: Some(tx), thread: Some(thread), dropped: 0, undecodable: HashMap::new() })
     }
 
-    /// Records one sample: its JSON form, its raw bytes, and for poses a
-    /// `foxglove.PoseInFrame`. Samples that are no message are kept raw only, up to
-    /// [`MAX_UNDECODABLE_PER_KEY`] per key.
+    /// Records one sample: its JSON form and its exact bytes, for poses the 3D
+    /// panel's messages. Samples that are no message are kept as `<key>/undecodable`,
+    /// up to [`MAX_UNDECODABLE_PER_KEY`] per key.
     pub fn write(&mut self, sample: Sample) -> anyhow::Result<()> {
         if sample.payload.len() > MAX_RECORDED_PAYLOAD {
             self.dropped += 1;
@@ -155,8 +262,19 @@ impl McapSink {
                 return Ok(());
             }
         }
+        self.send(Item::Sample(sample))
+    }
+
+    /// Records a node's log (the text of its tracing output on stderr) as
+    /// `foxglove.Log` messages on `log/<node>`, placed on the run's timeline by their
+    /// wall-clock stamps.
+    pub fn write_log(&mut self, node: &str, text: String) -> anyhow::Result<()> {
+        self.send(Item::Log { node: node.to_owned(), text })
+    }
+
+    fn send(&mut self, item: Item) -> anyhow::Result<()> {
         let tx = self.tx.as_ref().expect("the sender lives until finish");
-        if tx.send(sample).is_err() {
+        if tx.send(item).is_err() {
             // The writer stopped: its error says why.
             let thread = self.thread.take().expect("the writer is joined once");
             let err = thread.join().map_err(|_| anyhow!("the MCAP writer panicked"))?.err();
@@ -172,13 +290,68 @@ impl McapSink {
         let messages = thread.join().map_err(|_| anyhow!("the MCAP writer panicked"))??;
         let undecodable: u64 = self.undecodable.values().sum();
         if undecodable > 0 {
-            tracing::warn!(count = undecodable, "recorded undecodable payloads raw only");
+            tracing::warn!(count = undecodable, "recorded undecodable payloads");
         }
         if self.dropped > 0 {
             tracing::warn!(count = self.dropped, "samples not recorded (oversized, or junk past the per-key cap)");
         }
         Ok(Recorded { messages, dropped: self.dropped })
     }
+}
+
+/// Nanoseconds since the Unix epoch of a tracing line's stamp
+/// (`2026-12-15T02:58:01.123456Z`), if it starts with one.
+fn rfc3339_utc_ns(s: &str) -> Option<u64> {
+    let b = s.as_bytes();
+    if b.len() < 20 || b[4] != b'-' || b[7] != b'-' || b[10] != b'T' || b[13] != b':' || b[16] != b':' {
+        return None;
+    }
+    let num = |r: std::ops::Range<usize>| s.get(r)?.parse::<i64>().ok();
+    let (y, mo, d) = (num(0..4)?, num(5..7)?, num(8..10)?);
+    let (h, mi, sec) = (num(11..13)?, num(14..16)?, num(17..19)?);
+    let rest = &s[19..];
+    let (frac, tail) = match rest.strip_prefix('.') {
+        Some(r) => {
+            let digits = r.bytes().take_while(u8::is_ascii_digit).count();
+            (&r[..digits], &r[digits..])
+        }
+        None => ("", rest),
+    };
+    if tail != "Z" || frac.len() > 9 || !(1..=12).contains(&mo) || !(1..=31).contains(&d) {
+        return None;
+    }
+    let nanos = if frac.is_empty() { 0 } else { frac.parse::<i64>().ok()? * 10i64.pow(9 - frac.len() as u32) };
+    // Days from the civil date (H. Hinnant's algorithm).
+    let (y, m) = if mo <= 2 { (y - 1, mo + 9) } else { (y, mo - 3) };
+    let era = y.div_euclid(400);
+    let yoe = y - era * 400;
+    let doy = (153 * m + 2) / 5 + d - 1;
+    let days = era * 146_097 + yoe * 365 + yoe / 4 - yoe / 100 + doy - 719_468;
+    let secs = days * 86_400 + h * 3600 + mi * 60 + sec;
+    u64::try_from(secs).ok().map(|s| s * 1_000_000_000 + nanos as u64)
+}
+
+/// A tracing line (`<stamp> <LEVEL> <target>: <message>`) as (wall ns, Foxglove
+/// level, message); a line in another form is a message of unknown level.
+fn parse_log_line(line: &str) -> (Option<u64>, u8, &str) {
+    let mut parts = line.trim_start().splitn(2, char::is_whitespace);
+    let (first, rest) = (parts.next().unwrap_or(""), parts.next().unwrap_or("").trim_start());
+    let Some(wall) = rfc3339_utc_ns(first) else { return (None, 0, line) };
+    let mut parts = rest.splitn(2, char::is_whitespace);
+    let (level, message) = (parts.next().unwrap_or(""), parts.next().unwrap_or("").trim_start());
+    // foxglove.LogLevel: 1 DEBUG, 2 INFO, 3 WARNING, 4 ERROR (TRACE shown as DEBUG).
+    let level = match level {
+        "TRACE" | "DEBUG" => 1,
+        "INFO" => 2,
+        "WARN" => 3,
+        "ERROR" => 4,
+        _ => return (Some(wall), 0, rest),
+    };
+    (Some(wall), level, message)
+}
+
+fn wall_ns() -> u64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
 }
 
 /// The MCAP writer of a [`McapSink`]'s thread.
@@ -191,6 +364,49 @@ struct Writer {
     messages: u64,
     /// When the chunk being filled got its first message.
     chunk_started: Option<Instant>,
+    /// The [`WireRecord`]s of the samples since the last [`WIRE_ATTACHMENT`].
+    wire: Vec<u8>,
+    wire_first_log_ns: Option<u64>,
+    paths: HashMap<String, Path2d>,
+    /// Where log lines go on the recording's timeline.
+    timeline: Timeline,
+    /// The clock of the first robot state: the recording's timeline.
+    timeline_clock: Option<proto::ClockKind>,
+    /// Samples on the host clock that came before the first robot state, with the
+    /// wall time they were handed over.
+    pending: Vec<(Sample, u64)>,
+}
+
+/// (wall ns, log ns) pairs of the robot states as they were written, one every
+/// [`Timeline::SPACING_NS`] of wall time: a log line said at wall time w goes at
+/// the log time the run was at then (in lockstep, the simulated time).
+#[derive(Default)]
+struct Timeline {
+    pairs: Vec<(u64, u64)>,
+}
+
+impl Timeline {
+    const SPACING_NS: u64 = 10_000_000;
+
+    fn note(&mut self, wall_ns: u64, log_ns: u64) {
+        if self.pairs.last().is_none_or(|&(w, _)| wall_ns >= w + Self::SPACING_NS) {
+            self.pairs.push((wall_ns, log_ns));
+        }
+    }
+
+    /// The log time of wall time `w`: the last pair at or before it plus the wall
+    /// time since, but not past the next pair's log time.
+    fn log_ns(&self, w: u64) -> u64 {
+        let i = self.pairs.partition_point(|&(wall, _)| wall <= w);
+        match i {
+            0 => self.pairs.first().map_or(0, |&(wall, log)| log.saturating_sub(wall - w)),
+            i => {
+                let (wall, log) = self.pairs[i - 1];
+                let t = log + (w - wall);
+                self.pairs.get(i).map_or(t, |&(_, next)| t.min(next.max(log)))
+            }
+        }
+    }
 }
 
 impl Writer {
@@ -213,20 +429,45 @@ impl Writer {
             seq: 0,
             messages: 0,
             chunk_started: None,
+            wire: Vec::new(),
+            wire_first_log_ns: None,
+            paths: HashMap::new(),
+            timeline: Timeline::default(),
+            timeline_clock: None,
+            pending: Vec::new(),
         })
     }
 
-    /// Closes the chunk being filled and writes it out once it is [`CHUNK_AGE`] old.
+    /// Closes the chunk being filled and writes it out, with the wire bytes of its
+    /// samples, once it is [`CHUNK_AGE`] old (or the wire bytes [`CHUNK_BYTES`] large).
     fn flush_if_old(&mut self) -> anyhow::Result<()> {
-        if self.chunk_started.is_some_and(|t| t.elapsed() >= CHUNK_AGE) {
+        if self.chunk_started.is_some_and(|t| t.elapsed() >= CHUNK_AGE) || self.wire.len() as u64 >= CHUNK_BYTES {
+            self.flush()?;
+        }
+        Ok(())
+    }
+
+    fn flush(&mut self) -> anyhow::Result<()> {
+        self.writer.flush().map_err(|e| anyhow!("writing {}: {e}", self.path.display()))?;
+        self.chunk_started = None;
+        if let Some(log_time) = self.wire_first_log_ns.take() {
+            let attachment = mcap::Attachment {
+                log_time,
+                create_time: log_time,
+                name: WIRE_ATTACHMENT.to_owned(),
+                media_type: WIRE_MEDIA_TYPE.to_owned(),
+                data: std::borrow::Cow::Owned(std::mem::take(&mut self.wire)),
+            };
+            self.writer.attach(&attachment).map_err(|e| anyhow!("writing {}: {e}", self.path.display()))?;
             self.writer.flush().map_err(|e| anyhow!("writing {}: {e}", self.path.display()))?;
-            self.chunk_started = None;
         }
         Ok(())
     }
 
     /// Finishes the file; the number of messages written.
     fn finish(mut self) -> anyhow::Result<u64> {
+        self.write_pending()?;
+        self.flush()?;
         self.writer.finish().map_err(|e| anyhow!("finishing {}: {e}", self.path.display()))?;
         Ok(self.messages)
     }
@@ -264,6 +505,11 @@ impl Writer {
         Ok(id)
     }
 
+    /// A JSON channel of a foxglove schema (`foxglove.<name>`, Foxglove's own text).
+    fn foxglove_channel(&mut self, topic: &str, name: &str, schema: &'static str) -> anyhow::Result<u16> {
+        self.channel(topic, "json", Some((&format!("foxglove.{name}"), "jsonschema", &|| schema.to_owned())))
+    }
+
     /// Writes one message: logged at `log_ns`, published at `stamp_ns`.
     fn put(&mut self, channel_id: u16, log_ns: u64, stamp_ns: u64, data: &[u8]) -> anyhow::Result<()> {
         self.seq = self.seq.wrapping_add(1);
@@ -273,35 +519,167 @@ impl Writer {
         self.writer.write_to_known_channel(&header, data).map_err(|e| anyhow!("writing {}: {e}", self.path.display()))
     }
 
-    fn write_now(&mut self, sample: &Sample) -> anyhow::Result<()> {
-        let (key, payload) = (sample.key.as_str(), sample.payload.as_slice());
-        let Some(m) = sample.message() else {
-            let raw = self.channel(&format!("{RAW_PREFIX}{key}"), "postcard", None)?;
-            return self.put(raw, sample.received_ns, sample.received_ns, payload);
+    /// Keeps a sample's exact bytes for the next [`WIRE_ATTACHMENT`].
+    fn keep_wire(&mut self, key: &str, log_ns: u64, stamp_ns: u64, payload: &[u8]) {
+        self.wire_first_log_ns.get_or_insert(log_ns);
+        let record = WireRecord {
+            key: key.to_owned(),
+            log_time_ns: log_ns,
+            publish_time_ns: stamp_ns,
+            payload: payload.to_vec(),
         };
-        let d = json_of(m);
-        // Log time: simulated time in lockstep (the run's own timeline), else the
-        // recorder's receive time (one clock, in arrival order).
-        let log_ns = match m.header().clock {
-            proto::ClockKind::Monotonic if sample.received_ns > 0 => sample.received_ns,
-            _ => d.stamp_ns,
-        };
-        let json = self.channel(key, "json", Some((&format!("rig.{}", d.type_name), "jsonschema", &d.schema)))?;
-        self.put(json, log_ns, d.stamp_ns, &d.json)?;
-        let raw = self.channel(
-            &format!("{RAW_PREFIX}{key}"),
-            "postcard",
-            Some((&format!("rig.{}.postcard", d.type_name), "", &String::new)),
-        )?;
-        self.put(raw, log_ns, d.stamp_ns, payload)?;
-        if let Some(p) = d.pose {
-            let topic = format!("{key}/pose");
-            let ch =
-                self.channel(&topic, "json", Some(("foxglove.PoseInFrame", "jsonschema", &|| POSE_SCHEMA.to_owned())))?;
-            self.put(ch, log_ns, d.stamp_ns, &pose_json(d.stamp_ns, &p))?;
+        // Serialising strings, integers and bytes into a Vec cannot fail.
+        postcard::to_io(&record, &mut self.wire).expect("postcard serialisation into a Vec is infallible");
+    }
+
+    /// Writes a sample on the recording's timeline: the simulated time in lockstep,
+    /// else the recorder's receive time (one clock, in arrival order). Until the first
+    /// robot state says which it is, samples on the host clock wait; in lockstep they
+    /// (and later ones on the host clock: rig's own messages, junk) are placed where
+    /// the simulation was at their wall-clock time ([`Timeline`]).
+    fn write_now(&mut self, sample: Sample) -> anyhow::Result<()> {
+        let clock = sample.message().map(|m| m.header().clock);
+        if let Some(AnyMessage::State(st)) = sample.message() {
+            if self.timeline_clock.is_none() {
+                self.timeline_clock = Some(st.header.clock);
+                self.timeline.note(wall_ns(), self.log_time(&sample, clock));
+                for (s, wall) in std::mem::take(&mut self.pending) {
+                    let log_ns = match st.header.clock {
+                        proto::ClockKind::Sim => self.timeline.log_ns(wall),
+                        proto::ClockKind::Monotonic => s.received_ns,
+                    };
+                    self.write_at(&s, log_ns)?;
+                }
+            }
+        }
+        if self.timeline_clock.is_none() && clock != Some(proto::ClockKind::Sim) {
+            self.pending.push((sample, wall_ns()));
+            if self.pending.len() >= MAX_PENDING {
+                self.write_pending()?;
+            }
+            return Ok(());
+        }
+        let log_ns = self.log_time(&sample, clock);
+        self.write_at(&sample, log_ns)
+    }
+
+    /// A sample's log time once the timeline's clock is known (see [`Self::write_now`]).
+    fn log_time(&self, sample: &Sample, clock: Option<proto::ClockKind>) -> u64 {
+        let stamp = sample.message().map_or(0, |m| m.header().stamp_ns);
+        match (clock, self.timeline_clock) {
+            (Some(proto::ClockKind::Sim), _) => stamp,
+            (_, Some(proto::ClockKind::Sim)) => self.timeline.log_ns(wall_ns()),
+            _ if sample.received_ns > 0 => sample.received_ns,
+            _ => stamp,
+        }
+    }
+
+    /// Writes any samples still waiting for a robot state, at their receive times.
+    fn write_pending(&mut self) -> anyhow::Result<()> {
+        for (s, _) in std::mem::take(&mut self.pending) {
+            let log_ns = if s.received_ns > 0 { s.received_ns } else { s.message().map_or(0, |m| m.header().stamp_ns) };
+            self.write_at(&s, log_ns)?;
         }
         Ok(())
     }
+
+    fn write_at(&mut self, sample: &Sample, log_ns: u64) -> anyhow::Result<()> {
+        let (key, payload) = (sample.key.as_str(), sample.payload.as_slice());
+        let Some(m) = sample.message() else {
+            self.keep_wire(key, log_ns, log_ns, payload);
+            let error = match &sample.decoded {
+                crate::sample::Decoded::Malformed(e) => e.to_string(),
+                _ => format!("{key} is no data key of protocol v{}", proto::PROTOCOL_MAJOR),
+            };
+            let hex = payload.iter().map(|b| format!("{b:02x}")).collect();
+            let body = serde_json::to_vec(&Undecodable { error, length: payload.len() as u64, hex })?;
+            let schema = || schema_of::<Undecodable>();
+            let ch =
+                self.channel(&format!("{key}/undecodable"), "json", Some(("rig.Undecodable", "jsonschema", &schema)))?;
+            return self.put(ch, log_ns, log_ns, &body);
+        };
+        let d = json_of(m);
+        self.keep_wire(key, log_ns, d.stamp_ns, payload);
+        if matches!(m, AnyMessage::State(_)) {
+            self.timeline.note(wall_ns(), log_ns);
+        }
+        let json = self.channel(key, "json", Some((&format!("rig.{}", d.type_name), "jsonschema", &d.schema)))?;
+        self.put(json, log_ns, d.stamp_ns, &d.json)?;
+        if let Some((p, frame)) = d.pose {
+            let ch = self.foxglove_channel(&format!("{key}/pose"), "PoseInFrame", foxglove_schema::POSE_IN_FRAME)?;
+            self.put(ch, log_ns, d.stamp_ns, &pose_json(d.stamp_ns, &p))?;
+            let robot_keys = parse_key(key).and_then(|k| proto::keys::Keys::new(k.robot).ok());
+            if let Some(keys) = robot_keys {
+                let tf = format!("{}/tf", keys.all().trim_end_matches("/**"));
+                let ch = self.foxglove_channel(&tf, "FrameTransform", foxglove_schema::FRAME_TRANSFORM)?;
+                self.put(ch, log_ns, d.stamp_ns, &transform_json(d.stamp_ns, frame, &p))?;
+            }
+            let path = self.paths.entry(key.to_owned()).or_default().add(d.stamp_ns, &p);
+            if let Some(path) = path {
+                let ch =
+                    self.foxglove_channel(&format!("{key}/path"), "PosesInFrame", foxglove_schema::POSES_IN_FRAME)?;
+                self.put(ch, log_ns, d.stamp_ns, &path)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// A node's log lines as `foxglove.Log` on `log/<node>`. A line's log time is its
+    /// wall-clock stamp moved onto the recording's timeline ([`Timeline`]); a line
+    /// without a stamp takes the previous line's.
+    fn write_log(&mut self, node: &str, text: &str) -> anyhow::Result<()> {
+        self.write_pending()?;
+        let ch = self.foxglove_channel(&format!("log/{node}"), "Log", foxglove_schema::LOG)?;
+        let mut log_ns = self.timeline.log_ns(0);
+        for line in text.lines().filter(|l| !l.trim().is_empty()) {
+            let (wall, level, message) = parse_log_line(line);
+            if let Some(w) = wall {
+                log_ns = self.timeline.log_ns(w);
+            }
+            let v = serde_json::json!({
+                "timestamp": stamp(log_ns),
+                "level": level,
+                "message": message,
+                "name": node,
+                "file": "",
+                "line": 0,
+            });
+            self.put(ch, log_ns, log_ns, &serde_json::to_vec(&v)?)?;
+        }
+        Ok(())
+    }
+}
+
+/// The samples of a recording as they came off the wire, in arrival order: decoded
+/// again from the exact bytes its [`WIRE_ATTACHMENT`]s kept, `received_ns` set to
+/// each one's log time. Reads a cut recording too, up to its last whole attachment.
+pub fn wire_samples(file: &Path) -> anyhow::Result<Vec<Sample>> {
+    let bytes = std::fs::read(file).with_context(|| format!("reading {}", file.display()))?;
+    wire_samples_of(file, &bytes)
+}
+
+/// [`wire_samples`] of a recording already read into memory.
+pub fn wire_samples_of(file: &Path, bytes: &[u8]) -> anyhow::Result<Vec<Sample>> {
+    use mcap::read::{LinearReader, Options};
+    let lenient = Options::IgnoreEndMagic.into();
+    let mut out = Vec::new();
+    for record in LinearReader::new_with_options(bytes, lenient).map_err(|e| anyhow!("{}: {e}", file.display()))? {
+        let Ok(record) = record else { break };
+        let mcap::records::Record::Attachment { header, data, .. } = record else { continue };
+        if header.name != WIRE_ATTACHMENT {
+            continue;
+        }
+        let mut rest: &[u8] = &data;
+        while !rest.is_empty() {
+            let (r, tail) = postcard::take_from_bytes::<WireRecord>(rest)
+                .map_err(|e| anyhow!("{}: a {WIRE_ATTACHMENT} attachment is malformed: {e}", file.display()))?;
+            rest = tail;
+            let mut sample = Sample::from_wire(&r.key, r.payload);
+            sample.received_ns = r.log_time_ns;
+            out.push(sample);
+        }
+    }
+    Ok(out)
 }
 
 /// What [`recover`] found in a cut recording.
@@ -309,22 +687,31 @@ impl Writer {
 pub struct Recovered {
     pub messages: u64,
     pub metadata: u64,
+    pub attachments: u64,
     /// The file ended inside a record (cut by a kill), not at its end magic.
     pub was_cut: bool,
 }
 
 /// Rewrites the recording `cut` (a file whose writer was killed: no summary section,
-/// maybe a half-written last chunk) as the complete file `out`: every message and
-/// metadata record up to the last whole chunk, with summary and index.
+/// maybe a half-written last chunk) as the complete file `out`: every message,
+/// metadata record and attachment up to the last whole chunk, with summary and index.
 pub fn recover(cut: &Path, out: &Path) -> anyhow::Result<Recovered> {
     use mcap::read::{LinearReader, MessageStream, Options};
     let bytes = std::fs::read(cut).with_context(|| format!("reading {}", cut.display()))?;
     let lenient = Options::IgnoreEndMagic.into();
     let mut metadata = Vec::new();
+    let mut attachments = Vec::new();
     let mut was_cut = false;
     for record in LinearReader::new_with_options(&bytes, lenient).map_err(|e| anyhow!("{}: {e}", cut.display()))? {
         match record {
             Ok(mcap::records::Record::Metadata(m)) => metadata.push(m),
+            Ok(mcap::records::Record::Attachment { header, data, .. }) => attachments.push(mcap::Attachment {
+                log_time: header.log_time,
+                create_time: header.create_time,
+                name: header.name,
+                media_type: header.media_type,
+                data: std::borrow::Cow::Owned(data.into_owned()),
+            }),
             Ok(_) => {}
             Err(_) => {
                 was_cut = true;
@@ -346,6 +733,73 @@ pub fn recover(cut: &Path, out: &Path) -> anyhow::Result<Recovered> {
         writer.write(&m).map_err(|e| anyhow!("writing {}: {e}", out.display()))?;
         messages += 1;
     }
+    for a in &attachments {
+        writer.attach(a).map_err(|e| anyhow!("writing {}: {e}", out.display()))?;
+    }
     writer.finish().map_err(|e| anyhow!("finishing {}: {e}", out.display()))?;
-    Ok(Recovered { messages, metadata: metadata.len() as u64, was_cut })
+    Ok(Recovered { messages, metadata: metadata.len() as u64, attachments: attachments.len() as u64, was_cut })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tracing_stamps_parse_to_unix_nanoseconds() {
+        // 2026-12-15T02:58:01Z = 1797303481 s (date -u -d @1797303481).
+        assert_eq!(rfc3339_utc_ns("1970-01-01T00:00:00Z"), Some(0));
+        assert_eq!(rfc3339_utc_ns("2000-03-01T00:00:00.5Z"), Some(951_868_800_500_000_000));
+        assert_eq!(rfc3339_utc_ns("2026-12-15T02:58:01.123456Z"), Some(1_797_303_481_123_456_000));
+        assert_eq!(rfc3339_utc_ns("2026-12-15 02:58:01Z"), None);
+        assert_eq!(rfc3339_utc_ns("INFO"), None);
+    }
+
+    #[test]
+    fn tracing_lines_give_level_and_message() {
+        let (wall, level, msg) = parse_log_line("2026-12-15T02:58:01.000001Z  WARN plant_sim: late command seq=3");
+        assert_eq!((wall, level, msg), (Some(1_797_303_481_000_001_000), 3, "plant_sim: late command seq=3"));
+        assert_eq!(parse_log_line("thread 'main' panicked at x.rs:1"), (None, 0, "thread 'main' panicked at x.rs:1"));
+        assert_eq!(parse_log_line("2026-12-15T02:58:01Z ERROR x: y").1, 4);
+    }
+
+    #[test]
+    fn log_lines_go_where_the_run_was_when_they_were_said() {
+        let mut t = Timeline::default();
+        assert_eq!(t.log_ns(123), 0, "no states: the start");
+        // Lockstep: 1 s of simulated time per 0.1 s of wall time, from wall 10 s.
+        for k in 0..100u64 {
+            t.note(10_000_000_000 + k * 1_000_000, k * 10_000_000);
+        }
+        assert_eq!(t.pairs.len(), 10);
+        assert_eq!(t.log_ns(9_000_000_000), 0, "before the first state");
+        assert_eq!(t.log_ns(10_000_000_000), 0);
+        assert_eq!(t.log_ns(10_010_000_000), 100_000_000);
+        assert_eq!(t.log_ns(10_015_000_000), 105_000_000, "the pair before, plus wall time");
+        // A timeline slower than the wall clock: capped at the next pair's log time.
+        let mut slow = Timeline::default();
+        slow.note(10_000_000_000, 0);
+        slow.note(10_010_000_000, 5_000_000);
+        assert_eq!(slow.log_ns(10_008_000_000), 5_000_000);
+        assert_eq!(t.log_ns(10_091_000_000), 901_000_000, "after the last: wall time on");
+    }
+
+    #[test]
+    fn a_path_gets_a_point_per_spacing_and_is_sent_per_period_capped() {
+        let mut path = Path2d::default();
+        let mut sent = 0;
+        // 20 s at 1 kHz.
+        for k in 0..20_000u64 {
+            let p = proto::Pose { x_m: k as f64, y_m: 0.0, theta_rad: 0.0 };
+            if let Some(json) = path.add(k * 1_000_000, &p) {
+                sent += 1;
+                let v: serde_json::Value = serde_json::from_slice(&json).unwrap();
+                let poses = v["poses"].as_array().unwrap();
+                assert!(poses.len() <= PATH_MAX_POSES);
+                assert_eq!(poses.last().unwrap()["position"]["x"], (k - k % 10) as f64);
+            }
+        }
+        assert_eq!(sent, 200);
+        assert_eq!(path.poses.len(), PATH_MAX_POSES);
+        assert_eq!(path.poses[0].x_m, 0.0 + (20_000 - 10 * PATH_MAX_POSES as u64) as f64);
+    }
 }

@@ -2,8 +2,8 @@
 //! checks that it reproduces the recorded wheel commands bit for bit — the regression
 //! check for any controller change. Reports the first mismatch.
 
-use crate::record::{RAW_PREFIX, RUN_METADATA};
-use crate::sample::{Decoded, Sample};
+use crate::record::RUN_METADATA;
+use crate::sample::Decoded;
 use anyhow::{anyhow, Context};
 use controller::{ControlLoop, ControllerConfig, Handled};
 use proto::{AnyMessage, ControllerKind, RobotState, WheelCommand};
@@ -229,10 +229,8 @@ fn read_messages(file: &Path, bytes: &[u8]) -> anyhow::Result<Recorded> {
     let mut commands = HashMap::new();
     let mut horizons = HashMap::new();
     let mut kind = None;
-    for msg in mcap::MessageStream::new(bytes).map_err(|e| anyhow!("{}: {e}", file.display()))? {
-        let msg = msg.map_err(|e| anyhow!("{}: {e}", file.display()))?;
-        let Some(key) = msg.channel.topic.strip_prefix(RAW_PREFIX) else { continue };
-        match Sample::from_wire(key, msg.data.into_owned()).decoded {
+    for sample in crate::record::wire_samples_of(file, bytes)? {
+        match sample.decoded {
             Decoded::Message(AnyMessage::State(s)) => states.push(s),
             Decoded::Message(AnyMessage::WheelCmd(c)) => {
                 commands.entry(c.state_seq).or_insert(c);

@@ -30,6 +30,9 @@ pub struct RunFacts<'a> {
     pub safety: Safety,
 }
 
+/// The nodes a run starts, each logging to DIR/<node>.log.
+const NODES: [&str; 4] = ["plant-sim", "controller", "can-bridge", "virtual-drive"];
+
 /// A run directory being written.
 pub struct RunDir {
     out: PathBuf,
@@ -67,7 +70,13 @@ impl RunDir {
     /// Finishes DIR/run.mcap and writes DIR/trace.csv and DIR/summary.json; `cut_short`
     /// says what ended the run early, if anything.
     pub fn finish(self, rec: &Recorder, facts: &RunFacts<'_>, cut_short: Option<String>) -> anyhow::Result<Summary> {
-        let Self { out, sink, started } = self;
+        let Self { out, mut sink, started } = self;
+        // The nodes' logs, as foxglove.Log: they have exited (or been stopped) by now.
+        for node in NODES {
+            if let Ok(text) = std::fs::read_to_string(out.join(format!("{node}.log"))) {
+                sink.write_log(node, text)?;
+            }
+        }
         let recorded = sink.finish()?;
         let wall_time_s = started.elapsed().as_secs_f64();
         let (rows, gaps) = rec.rows();

@@ -118,18 +118,10 @@ async fn attack(insider: zenoh::Session, outsiders: Vec<zenoh::Session>, stop: A
     }
 }
 
-/// Every message of a run's recording, decoded from its raw (payload) channels.
+/// Every message of a run's recording, decoded from its exact payload bytes.
 fn recorded_messages(mcap: &Path) -> Vec<AnyMessage> {
-    let bytes = std::fs::read(mcap).unwrap();
-    let keys = Keys::new(ROBOT).unwrap();
-    mcap::MessageStream::new(&bytes)
-        .unwrap()
-        .map(|m| m.unwrap())
-        .filter_map(|m| {
-            let key = m.channel.topic.strip_prefix(rig::record::RAW_PREFIX)?;
-            keys.topic_of(key).map(|t| AnyMessage::decode(t, &m.data).unwrap())
-        })
-        .collect()
+    let samples = rig::record::wire_samples(mcap).unwrap();
+    samples.iter().map(|s| s.message().expect("every recorded sample decodes").clone()).collect()
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -31,7 +31,14 @@ fn python_mcap_reads_every_channel_and_message_of_a_run() {
         let count: u64 = line[want.len()..].trim().parse().unwrap();
         assert!((1000..1100).contains(&count), "{count} messages on {line:?}:\n{text}");
     }
-    for want in ["raw:rig/v2/wheelbot/cmd/wheels\tpostcard", "metadata ['rig.run']"] {
+    for want in [
+        "rig/v2/wheelbot/state/path\tjson\tfoxglove.PosesInFrame\tjsonschema\t",
+        "rig/v2/wheelbot/reference/path\tjson\tfoxglove.PosesInFrame\tjsonschema\t",
+        "rig/v2/wheelbot/tf\tjson\tfoxglove.FrameTransform\tjsonschema\t",
+        "log/controller\tjson\tfoxglove.Log\tjsonschema\t",
+        "log/plant-sim\tjson\tfoxglove.Log\tjsonschema\t",
+        "metadata ['rig.run']",
+    ] {
         assert!(text.contains(want), "missing {want:?} in:\n{text}");
     }
 }

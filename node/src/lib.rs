@@ -177,7 +177,8 @@ pub fn monotonic_header(seq: u64, sender: proto::SenderId) -> proto::Header {
 }
 
 /// Publishes one message type on one key, reliable, blocking on congestion (no
-/// sample of a run is dropped), express (not batched).
+/// sample of a run is dropped), express (not batched), with the Zenoh encoding
+/// `application/octet-stream;rig.v2.<Message>` ([`proto::encoding_schema`]).
 pub struct Pub<M> {
     publisher: Publisher<'static>,
     _m: PhantomData<M>,
@@ -189,6 +190,7 @@ impl<M: Message> Pub<M> {
             .declare_publisher(key.clone())
             .congestion_control(CongestionControl::Block)
             .express(true)
+            .encoding(zenoh::bytes::Encoding::APPLICATION_OCTET_STREAM.with_schema(proto::encoding_schema::<M>()))
             .await
             .map_err(|e| anyhow!("declaring publisher on {key}: {e}"))?;
         Ok(Self { publisher, _m: PhantomData })

@@ -57,6 +57,15 @@ macro_rules! any_message {
             }
         }
 
+        impl Topic {
+            /// The name ([`Message::NAME`]) of the message type this topic carries.
+            pub const fn message_name(self) -> &'static str {
+                match self {
+                    $(Topic::$topic => <$ty as Message>::NAME,)*
+                }
+            }
+        }
+
         $(impl From<$ty> for AnyMessage {
             fn from(m: $ty) -> Self {
                 Self::$topic(m)

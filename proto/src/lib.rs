@@ -28,6 +28,17 @@ use serde::{de::DeserializeOwned, Serialize};
 /// 2: `ControllerTelemetry` carries the prediction horizon and the predicted pose.
 pub const PROTOCOL_MAJOR: u8 = 2;
 
+/// The schema of the Zenoh encoding every publication of `M` carries:
+/// `rig.v2.RobotState` in `application/octet-stream;rig.v2.RobotState`
+/// (proto/WIRE.md, "Zenoh encoding"). A reader can pick the decoder from it
+/// without knowing the key space.
+pub fn encoding_schema<M: Message>() -> String {
+    format!("rig.v{PROTOCOL_MAJOR}.{}", M::NAME)
+}
+
+/// The MIME type of every publication's Zenoh encoding, before the schema.
+pub const ENCODING_MIME: &str = "application/octet-stream";
+
 /// Why bytes could not be decoded into a message.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum DecodeError {

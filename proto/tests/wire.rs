@@ -1,6 +1,10 @@
 //! Golden byte vectors pin the wire format of every message. The expected bytes are
 //! written out here from the postcard wire spec (varint integers, little-endian f64,
 //! enum variants as varint index), independently of the serde derive under test.
+//! Each message's golden payload is also kept in tests/golden/<Message>.json (bytes
+//! and values), which python/test_rig_wire.py decodes and re-encodes: a reader in
+//! another language is held to the same bytes. `RIG_BLESS_WIRE=1` rewrites those files
+//! from the hand-built bytes here after a deliberate protocol change.
 
 use proptest::prelude::*;
 use proto::*;
@@ -41,6 +45,41 @@ fn expect<M: Message + PartialEq + std::fmt::Debug>(msg: &M, body: &[Vec<u8>]) {
     }
     assert_eq!(encode(msg), expected, "{} wire bytes changed", M::NAME);
     assert_eq!(&decode::<M>(&expected).unwrap(), msg);
+    check_golden_file(M::NAME, serde_json::to_value(msg).unwrap(), &expected);
+}
+
+fn golden_dir() -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/golden")
+}
+
+fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// tests/golden/<name>.json holds these bytes and the message's values.
+fn check_golden_file(name: &str, value: serde_json::Value, bytes: &[u8]) {
+    let path = golden_dir().join(format!("{name}.json"));
+    let want = serde_json::json!({ "message": name, "hex": hex(bytes), "value": value });
+    if std::env::var_os("RIG_BLESS_WIRE").is_some() {
+        std::fs::create_dir_all(golden_dir()).unwrap();
+        std::fs::write(&path, serde_json::to_string_pretty(&want).unwrap() + "\n").unwrap();
+        return;
+    }
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let have: serde_json::Value = serde_json::from_str(&text).unwrap();
+    assert_eq!(have, want, "{} differs from the golden payload built here", path.display());
+}
+
+#[test]
+fn the_golden_files_are_one_per_message_type() {
+    let mut files: Vec<String> = std::fs::read_dir(golden_dir())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    files.sort();
+    let mut want: Vec<String> = Topic::ALL.iter().map(|t| format!("{}.json", t.message_name())).collect();
+    want.sort();
+    assert_eq!(files, want);
 }
 
 #[test]

@@ -78,8 +78,9 @@ pub fn column(trace: &str, name: &str) -> Vec<f64> {
     lines.map(|l| l.split(',').nth(i).unwrap().parse().unwrap()).collect()
 }
 
-/// A Python with the `mcap` package (a reader the rig did not write): a venv under
-/// the target dir, made on first use (once, however many tests ask at the same time).
+/// A Python with the packages of python/requirements-test.txt (`mcap`, a reader the
+/// rig did not write; `eclipse-zenoh`, `jsonschema`, `rosbags`, `websockets`): a venv
+/// under the target dir, made on first use (once, however many tests ask at once).
 pub fn python_with_mcap() -> PathBuf {
     static PYTHON: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
     PYTHON.get_or_init(make_venv).clone()
@@ -87,17 +88,27 @@ pub fn python_with_mcap() -> PathBuf {
 
 fn make_venv() -> PathBuf {
     // One venv per test binary: two binaries making one at once would collide.
-    let venv = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("py-mcap-{}", env!("CARGO_CRATE_NAME")));
+    let venv = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("py-{}", env!("CARGO_CRATE_NAME")));
     let python = venv.join("bin/python");
-    let ok = |p: &Path| Command::new(p).args(["-c", "import mcap"]).status().is_ok_and(|s| s.success());
-    if !ok(&python) {
-        let made = Command::new("python3").args(["-m", "venv"]).arg(&venv).status().expect("python3 runs");
-        assert!(made.success(), "python3 -m venv failed");
-        let pip =
-            Command::new(venv.join("bin/pip")).args(["install", "--quiet", "mcap==1.6.0"]).status().expect("pip runs");
-        assert!(pip.success(), "pip install mcap failed");
+    let requirements = repo().join("python/requirements-test.txt");
+    let stamp = venv.join("requirements.installed");
+    let wanted = std::fs::read_to_string(&requirements).unwrap();
+    if std::fs::read_to_string(&stamp).ok().as_deref() != Some(wanted.as_str()) {
+        if !python.is_file() {
+            let made = Command::new("python3").args(["-m", "venv"]).arg(&venv).status().expect("python3 runs");
+            assert!(made.success(), "python3 -m venv failed");
+        }
+        let pip = Command::new(venv.join("bin/pip"))
+            .args(["install", "--quiet", "--disable-pip-version-check", "-r"])
+            .arg(&requirements)
+            .status()
+            .expect("pip runs");
+        assert!(pip.success(), "pip install -r {} failed", requirements.display());
+        std::fs::write(&stamp, wanted).unwrap();
     }
-    assert!(ok(&python), "the venv has no mcap package");
+    let imports = "import mcap, zenoh, jsonschema, rosbags, websockets";
+    let ok = Command::new(&python).args(["-c", imports]).status().is_ok_and(|s| s.success());
+    assert!(ok, "the venv {} lacks a package of {}", venv.display(), requirements.display());
     python
 }
 
