@@ -130,6 +130,8 @@ pub struct RunArgs {
     pub rt: rig_node::rt::RtArgs,
     #[command(flatten)]
     pub nodes: NodeArgs,
+    #[command(flatten)]
+    pub live: crate::live::LiveArgs,
 }
 
 /// How a run finds and names its processes.
@@ -186,6 +188,8 @@ pub struct HilArgs {
     pub out: PathBuf,
     #[command(flatten)]
     pub nodes: NodeArgs,
+    #[command(flatten)]
+    pub live: crate::live::LiveArgs,
     #[command(flatten)]
     pub json: JsonArg,
 }

@@ -6,6 +6,7 @@ use crate::cli::{
     RunControlArgs, SimArgs, SweepArgs, SweepDelayArgs,
 };
 use crate::launch::{self, CanSide, Launch, PlantSide, Recorded};
+use crate::live::LiveView;
 use crate::progress::Progress;
 use crate::record::McapSink;
 use crate::run::{self, Recording};
@@ -113,7 +114,8 @@ async fn run_sim(kind: ControllerKind, out: &Path, args: &RunArgs) -> anyhow::Re
         complete: !args.realtime,
         safety,
     };
-    let mut dir = RunDir::create(out, &facts, &[("robot", args.nodes.robot.clone())])?;
+    let live = LiveView::start(&args.live).await?;
+    let mut dir = RunDir::create(out, &facts, &[("robot", args.nodes.robot.clone())], live.as_ref())?;
     let rec = if args.in_process {
         let keys = Keys::new(&args.nodes.robot)?;
         let rec = run::in_process(&args.scenario, kind, Some(Recording { keys: &keys, sink: dir.sink() }))?;
@@ -137,7 +139,11 @@ async fn run_sim(kind: ControllerKind, out: &Path, args: &RunArgs) -> anyhow::Re
         bar.finish();
         rec?
     };
-    dir.finish(&rec.rec, &facts, rec.cut_short)
+    let summary = dir.finish(&rec.rec, &facts, rec.cut_short);
+    if let Some(live) = live {
+        live.stop().await;
+    }
+    summary
 }
 
 pub async fn hil(a: HilArgs) -> anyhow::Result<()> {
@@ -178,7 +184,9 @@ pub async fn hil(a: HilArgs) -> anyhow::Result<()> {
         complete: a.lockstep,
         safety,
     };
-    let mut dir = RunDir::create(&a.out, &facts, &[("robot", a.nodes.robot.clone()), ("bridge_config", bridge_text)])?;
+    let live = LiveView::start(&a.live).await?;
+    let extra = [("robot", a.nodes.robot.clone()), ("bridge_config", bridge_text)];
+    let mut dir = RunDir::create(&a.out, &facts, &extra, live.as_ref())?;
     let bar = Progress::new(kind.name());
     let side = CanSide {
         can,
@@ -203,7 +211,11 @@ pub async fn hil(a: HilArgs) -> anyhow::Result<()> {
     })
     .await?;
     bar.finish();
-    let s = dir.finish(&rec.rec, &facts, rec.cut_short)?;
+    let s = dir.finish(&rec.rec, &facts, rec.cut_short);
+    if let Some(live) = live {
+        live.stop().await;
+    }
+    let s = s?;
     if a.json.json {
         print_json(&s)?;
     } else {

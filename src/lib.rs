@@ -6,7 +6,8 @@
 //!   ports, children and their logs) and [`observer`] (the launcher's Zenoh session);
 //! * [`run`]: the same scenario in one process, the cores stepped directly;
 //! * [`sample`]: the one ingest path, a message decoded once for the [`trace`]
-//!   recorder and the MCAP writer ([`record`]);
+//!   recorder and the MCAP writer ([`record`]), which also feeds the Foxglove live
+//!   view ([`live`]);
 //! * [`run_dir`]: the run directory (run.mcap, trace.csv, summary.json, [`summary`]);
 //! * [`verdict`]: how a run ended (tracked, diverged, incomplete) and the exit status;
 //! * [`sweep`]: `rig sweep-delay`, tracking against actuation delay;
@@ -17,6 +18,7 @@ pub mod cli;
 pub mod commands;
 pub mod heatmap;
 pub mod launch;
+pub mod live;
 pub mod matrix;
 pub mod observer;
 pub mod procs;

@@ -203,13 +203,29 @@ pub struct Recorded {
 
 /// What the writer thread is handed.
 enum Item {
-    Sample(Sample),
+    Sample(Box<Sample>),
     /// A node's log text (lines of its tracing output).
     Log {
         node: String,
         text: String,
     },
+    /// A node's log file, to follow as it grows.
+    Follow {
+        node: String,
+        path: PathBuf,
+    },
 }
+
+/// A log file being followed: what was read of it, and an unfinished last line.
+struct Followed {
+    node: String,
+    path: PathBuf,
+    offset: u64,
+    partial: String,
+}
+
+/// Followed log files are read this often.
+const LOG_POLL: Duration = Duration::from_millis(100);
 
 /// Writes an MCAP file as samples come, in a thread of its own: chunks of at most
 /// [`CHUNK_BYTES`] are closed at least every [`CHUNK_AGE`], so what is on disk is a
@@ -226,20 +242,35 @@ pub struct McapSink {
 
 impl McapSink {
     pub fn create(path: &Path, metadata: BTreeMap<String, String>) -> anyhow::Result<Self> {
+        Self::create_with_live(path, metadata, None)
+    }
+
+    /// As [`McapSink::create`], also serving every channel and message on `live`.
+    pub fn create_with_live(
+        path: &Path,
+        metadata: BTreeMap<String, String>,
+        live: Option<&crate::live::LiveView>,
+    ) -> anyhow::Result<Self> {
         let mut writer = Writer::create(path, metadata)?;
+        writer.live = live.map(crate::live::LiveView::channels);
         let (tx, rx) = std::sync::mpsc::sync_channel::<Item>(QUEUE_SAMPLES);
         let thread = std::thread::Builder::new()
             .name("mcap-writer".into())
             .spawn(move || {
                 loop {
-                    match rx.recv_timeout(CHUNK_AGE) {
-                        Ok(Item::Sample(sample)) => writer.write_now(sample)?,
+                    match rx.recv_timeout(LOG_POLL) {
+                        Ok(Item::Sample(sample)) => writer.write_now(*sample)?,
                         Ok(Item::Log { node, text }) => writer.write_log(&node, &text)?,
+                        Ok(Item::Follow { node, path }) => {
+                            writer.followed.push(Followed { node, path, offset: 0, partial: String::new() })
+                        }
                         Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
                         Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
                     }
+                    writer.poll_logs(false)?;
                     writer.flush_if_old()?;
                 }
+                writer.poll_logs(true)?;
                 writer.finish()
             })
             .context("starting the MCAP writer")?;
@@ -262,7 +293,7 @@ impl McapSink {
                 return Ok(());
             }
         }
-        self.send(Item::Sample(sample))
+        self.send(Item::Sample(Box::new(sample)))
     }
 
     /// Records a node's log (the text of its tracing output on stderr) as
@@ -270,6 +301,13 @@ impl McapSink {
     /// wall-clock stamps.
     pub fn write_log(&mut self, node: &str, text: String) -> anyhow::Result<()> {
         self.send(Item::Log { node: node.to_owned(), text })
+    }
+
+    /// Follows a node's log file (it need not exist yet) as it grows, writing its
+    /// lines as [`McapSink::write_log`] does, within [`LOG_POLL`] of their writing;
+    /// what is left is read when the sink finishes.
+    pub fn follow_log(&mut self, node: &str, path: &Path) -> anyhow::Result<()> {
+        self.send(Item::Follow { node: node.to_owned(), path: path.to_owned() })
     }
 
     fn send(&mut self, item: Item) -> anyhow::Result<()> {
@@ -375,6 +413,12 @@ struct Writer {
     /// Samples on the host clock that came before the first robot state, with the
     /// wall time they were handed over.
     pending: Vec<(Sample, u64)>,
+    /// The live view's copies of the channels, with `--live`.
+    live: Option<crate::live::LiveChannels>,
+    followed: Vec<Followed>,
+    logs_polled: Option<Instant>,
+    /// Log lines that came before the first robot state.
+    pending_logs: Vec<LogLine>,
 }
 
 /// (wall ns, log ns) pairs of the robot states as they were written, one every
@@ -435,6 +479,10 @@ impl Writer {
             timeline: Timeline::default(),
             timeline_clock: None,
             pending: Vec::new(),
+            live: None,
+            followed: Vec::new(),
+            logs_polled: None,
+            pending_logs: Vec::new(),
         })
     }
 
@@ -501,6 +549,9 @@ impl Writer {
             .writer
             .add_channel(schema_id, topic, encoding, &BTreeMap::new())
             .map_err(|e| anyhow!("adding channel {topic}: {e}"))?;
+        if let Some(live) = &mut self.live {
+            live.add(id, topic, encoding, schema.map(|(name, enc, data)| (name, enc, data().into_bytes())))?;
+        }
         self.channels.insert(topic.to_owned(), id);
         Ok(id)
     }
@@ -516,6 +567,9 @@ impl Writer {
         self.messages += 1;
         self.chunk_started.get_or_insert_with(Instant::now);
         let header = MessageHeader { channel_id, sequence: self.seq, log_time: log_ns, publish_time: stamp_ns };
+        if let Some(live) = &self.live {
+            live.log(channel_id, log_ns, data);
+        }
         self.writer.write_to_known_channel(&header, data).map_err(|e| anyhow!("writing {}: {e}", self.path.display()))
     }
 
@@ -550,6 +604,7 @@ impl Writer {
                     };
                     self.write_at(&s, log_ns)?;
                 }
+                self.write_pending_logs()?;
             }
         }
         if self.timeline_clock.is_none() && clock != Some(proto::ClockKind::Sim) {
@@ -579,6 +634,13 @@ impl Writer {
         for (s, _) in std::mem::take(&mut self.pending) {
             let log_ns = if s.received_ns > 0 { s.received_ns } else { s.message().map_or(0, |m| m.header().stamp_ns) };
             self.write_at(&s, log_ns)?;
+        }
+        self.write_pending_logs()
+    }
+
+    fn write_pending_logs(&mut self) -> anyhow::Result<()> {
+        for line in std::mem::take(&mut self.pending_logs) {
+            self.put_log(&line)?;
         }
         Ok(())
     }
@@ -624,30 +686,80 @@ impl Writer {
         Ok(())
     }
 
+    /// Writes the lines added to the followed log files since the last poll (at most
+    /// every [`LOG_POLL`]; at the `end`, now, with an unfinished last line too).
+    fn poll_logs(&mut self, end: bool) -> anyhow::Result<()> {
+        if !end && self.logs_polled.is_some_and(|t| t.elapsed() < LOG_POLL) {
+            return Ok(());
+        }
+        self.logs_polled = Some(Instant::now());
+        let mut lines = Vec::new();
+        for f in &mut self.followed {
+            use std::io::{Read, Seek};
+            let Ok(mut file) = File::open(&f.path) else { continue };
+            let len = file.metadata().map_or(0, |m| m.len());
+            if len < f.offset {
+                // Made anew (a node started again): read it from its start.
+                (f.offset, f.partial) = (0, String::new());
+            }
+            let mut added = Vec::new();
+            file.seek(std::io::SeekFrom::Start(f.offset))?;
+            file.take(len - f.offset).read_to_end(&mut added)?;
+            f.offset += added.len() as u64;
+            f.partial.push_str(&String::from_utf8_lossy(&added));
+            let complete = match (end, f.partial.rfind('\n')) {
+                (true, _) => std::mem::take(&mut f.partial),
+                (false, Some(i)) => f.partial.drain(..=i).collect(),
+                (false, None) => continue,
+            };
+            lines.push((f.node.clone(), complete));
+        }
+        for (node, text) in lines {
+            self.write_log(&node, &text)?;
+        }
+        Ok(())
+    }
+
     /// A node's log lines as `foxglove.Log` on `log/<node>`. A line's log time is its
     /// wall-clock stamp moved onto the recording's timeline ([`Timeline`]); a line
     /// without a stamp takes the previous line's.
     fn write_log(&mut self, node: &str, text: &str) -> anyhow::Result<()> {
-        self.write_pending()?;
-        let ch = self.foxglove_channel(&format!("log/{node}"), "Log", foxglove_schema::LOG)?;
-        let mut log_ns = self.timeline.log_ns(0);
+        let mut wall = wall_ns();
         for line in text.lines().filter(|l| !l.trim().is_empty()) {
-            let (wall, level, message) = parse_log_line(line);
-            if let Some(w) = wall {
-                log_ns = self.timeline.log_ns(w);
+            let (stamp, level, message) = parse_log_line(line);
+            wall = stamp.unwrap_or(wall);
+            let line = LogLine { node: node.to_owned(), wall_ns: wall, level, message: message.to_owned() };
+            match self.timeline_clock {
+                // Where a line goes is known once the first robot state has come.
+                None if self.pending_logs.len() < MAX_PENDING => self.pending_logs.push(line),
+                _ => self.put_log(&line)?,
             }
-            let v = serde_json::json!({
-                "timestamp": stamp(log_ns),
-                "level": level,
-                "message": message,
-                "name": node,
-                "file": "",
-                "line": 0,
-            });
-            self.put(ch, log_ns, log_ns, &serde_json::to_vec(&v)?)?;
         }
         Ok(())
     }
+
+    fn put_log(&mut self, line: &LogLine) -> anyhow::Result<()> {
+        let ch = self.foxglove_channel(&format!("log/{}", line.node), "Log", foxglove_schema::LOG)?;
+        let log_ns = self.timeline.log_ns(line.wall_ns);
+        let v = serde_json::json!({
+            "timestamp": stamp(log_ns),
+            "level": line.level,
+            "message": line.message,
+            "name": line.node,
+            "file": "",
+            "line": 0,
+        });
+        self.put(ch, log_ns, log_ns, &serde_json::to_vec(&v)?)
+    }
+}
+
+/// A node's log line, parsed.
+struct LogLine {
+    node: String,
+    wall_ns: u64,
+    /// foxglove.LogLevel.
+    level: u8,
+    message: String,
 }
 
 /// The samples of a recording as they came off the wire, in arrival order: decoded

@@ -43,12 +43,18 @@ pub struct RunDir {
 impl RunDir {
     /// Creates `out` and DIR/run.mcap with the run's metadata (`extra` besides the
     /// scenario's texts and the controller); messages are written when the run ends.
-    pub fn create(out: &Path, facts: &RunFacts<'_>, extra: &[(&str, String)]) -> anyhow::Result<Self> {
+    pub fn create(
+        out: &Path,
+        facts: &RunFacts<'_>,
+        extra: &[(&str, String)],
+        live: Option<&crate::live::LiveView>,
+    ) -> anyhow::Result<Self> {
         let started = Instant::now();
         std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
         // A summary or trace of an earlier run in this directory must not pass for
         // this run's, should this one end without writing its own.
-        for old in ["summary.json", "trace.csv", "loop_delay.csv"] {
+        let logs = NODES.map(|n| format!("{n}.log"));
+        for old in ["summary.json", "trace.csv", "loop_delay.csv"].into_iter().chain(logs.iter().map(String::as_str)) {
             match std::fs::remove_file(out.join(old)) {
                 Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
                     return Err(e).with_context(|| format!("removing {}", out.join(old).display()))
@@ -59,7 +65,11 @@ impl RunDir {
         let mut all = vec![("clock", facts.clock.to_owned()), ("transport", facts.transport.to_owned())];
         all.extend(extra.iter().cloned());
         let meta = run_metadata(facts.scenario, facts.kind.name(), &all)?;
-        let sink = McapSink::create(&out.join("run.mcap"), meta)?;
+        let mut sink = McapSink::create_with_live(&out.join("run.mcap"), meta, live)?;
+        // The nodes' logs, as foxglove.Log, as they are written.
+        for node in NODES {
+            sink.follow_log(node, &out.join(format!("{node}.log")))?;
+        }
         Ok(Self { out: out.to_owned(), sink, started })
     }
 
@@ -70,13 +80,7 @@ impl RunDir {
     /// Finishes DIR/run.mcap and writes DIR/trace.csv and DIR/summary.json; `cut_short`
     /// says what ended the run early, if anything.
     pub fn finish(self, rec: &Recorder, facts: &RunFacts<'_>, cut_short: Option<String>) -> anyhow::Result<Summary> {
-        let Self { out, mut sink, started } = self;
-        // The nodes' logs, as foxglove.Log: they have exited (or been stopped) by now.
-        for node in NODES {
-            if let Ok(text) = std::fs::read_to_string(out.join(format!("{node}.log"))) {
-                sink.write_log(node, text)?;
-            }
-        }
+        let Self { out, sink, started } = self;
         let recorded = sink.finish()?;
         let wall_time_s = started.elapsed().as_secs_f64();
         let (rows, gaps) = rec.rows();

@@ -59,7 +59,7 @@ fn a_python_client_decodes_a_live_run_by_its_zenoh_encodings() {
 
     let lines: Vec<serde_json::Value> =
         String::from_utf8(watched.stdout).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
-    let of = |m: &str| lines.iter().filter(move |l| l["message"] == m);
+    let of = |m: &'static str| lines.iter().filter(move |l| l["message"] == m);
     let states: Vec<_> = of("RobotState").collect();
     assert!(states.len() >= 500, "Python saw {} states:\n{said}", states.len());
     assert!(of("SimStatus").any(|l| l["value"]["phase"] == "Finished"), "no final status seen:\n{said}");

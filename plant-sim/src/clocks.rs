@@ -554,7 +554,7 @@ mod tests {
 
     #[test]
     fn a_zero_delay_gives_the_undelayed_states_bit_for_bit() {
-        let w = |k: u64| 10.0 * ((k as f64) * 0.01).sin() + if k % 7 == 0 { f64::NAN } else { 0.0 };
+        let w = |k: u64| 10.0 * ((k as f64) * 0.01).sin() + if k.is_multiple_of(7) { f64::NAN } else { 0.0 };
         let plain = run(&mut Lockstep::new(&config(300), ID), w);
         let zero = run(&mut Lockstep::new(&delayed(300, 0, 0), ID), w);
         assert_eq!(plain, zero);

@@ -1,0 +1,59 @@
+//! The live view (`--live`): a Foxglove WebSocket client (tests/foxglove_live_check.py,
+//! the `websockets` package speaking foxglove.sdk.v1) connects to a run as it happens,
+//! subscribes to everything advertised, and must receive every channel the recording
+//! gets, each message valid against its channel's schema (Foxglove's own for
+//! `foxglove.*`).
+
+mod common;
+
+use common::*;
+use std::process::{Command, Stdio};
+
+#[test]
+fn a_foxglove_client_receives_every_channel_of_a_live_run() {
+    let dir = scratch("live");
+    let out = dir.join("run");
+    let port = free_port().to_string();
+    let run = rig()
+        .args(["sim", "--controller", "fuzzy", "--live", "--live-port", &port, "--live-wait-s", "60", "--out"])
+        .arg(&out)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut check = Command::new(python_with_mcap());
+    check.arg(repo().join("tests/foxglove_live_check.py")).arg(format!("ws://127.0.0.1:{port}"));
+    let required = [
+        "rig/v2/wheelbot/state",
+        "rig/v2/wheelbot/cmd/wheels",
+        "rig/v2/wheelbot/reference",
+        "rig/v2/wheelbot/telemetry/controller",
+        "rig/v2/wheelbot/sim/status",
+        "rig/v2/wheelbot/state/pose",
+        "rig/v2/wheelbot/state/path",
+        "rig/v2/wheelbot/tf",
+        "log/controller",
+        "log/plant-sim",
+    ];
+    for t in required {
+        check.args(["--require", t]);
+    }
+    let checked = check.output().unwrap();
+    let ran = run.wait_with_output().unwrap();
+    let said = String::from_utf8_lossy(&ran.stderr);
+    assert!(ran.status.success(), "the run failed:\n{said}");
+    assert!(said.contains(&format!("live view on ws://127.0.0.1:{port}")), "{said}");
+    assert!(said.contains("1 live client(s) connected"), "the run did not wait for the client:\n{said}");
+    let text = String::from_utf8_lossy(&checked.stdout);
+    assert!(checked.status.success(), "{text}{}", String::from_utf8_lossy(&checked.stderr));
+    // The client connected before the run started; a client slower than the run may
+    // lose the oldest of its backlog, never all.
+    let states: u64 = text
+        .lines()
+        .find_map(|l| l.strip_prefix("rig/v2/wheelbot/state\trig.RobotState\t"))
+        .unwrap_or_else(|| panic!("{text}"))
+        .parse()
+        .unwrap();
+    assert!((100..=5000).contains(&states), "{states} states:\n{text}");
+    assert!(text.contains("server rig: "), "{text}");
+}
