@@ -22,7 +22,7 @@ ENCODING_MIME = "application/octet-stream"
 # Unit-only enums: variant names in index order (WIRE.md, "Enums").
 ENUMS = {
     "ClockKind": ["Sim", "Monotonic"],
-    "Role": ["Controller", "PlantSim", "CanBridge", "Rig", "Tool"],
+    "Role": ["Controller", "PlantSim", "CanBridge", "Rig", "Tool", "Teleop"],
     "ControllerKind": ["Conventional", "Fuzzy", "Kanayama"],
     "SimPhase": ["Running", "Finished", "Failed", "Stopped"],
     "RunCommand": ["Start", "Stop"],
@@ -137,8 +137,9 @@ TOPICS = {
     "drive/status": "DriveStatus",
     "estop": "EStop",
     "loop_delay": "LoopDelay",
+    "cmd/teleop": "WheelCommand",
 }
-MESSAGES = list(TOPICS.values())
+MESSAGES = list(dict.fromkeys(TOPICS.values()))
 
 _VARINT_BITS = {"u32": 32, "u64": 64}
 

@@ -94,6 +94,7 @@ class LayoutOfWireMd(unittest.TestCase):
     def test_keys_and_encodings(self):
         rows = self.tables["Keys"]
         self.assertEqual(len(rows), len(rig_wire.TOPICS))
+        self.assertEqual(sorted(r[0].split("/", 3)[3] for r in rows), sorted(rig_wire.TOPICS))
         for key, message, enc in rows:
             self.assertEqual(rig_wire.message_of_key(key.replace("<robot>", "wheelbot")), message)
             self.assertEqual(enc, rig_wire.encoding(message))

@@ -97,7 +97,7 @@ fn typed<M: Message + Serialize + JsonSchema>(m: &M, pose: Option<(proto::Pose, 
 fn json_of(m: &AnyMessage) -> Json {
     match m {
         AnyMessage::State(m) => typed(m, Some((m.pose, ROBOT_FRAME))),
-        AnyMessage::WheelCmd(m) => typed(m, None),
+        AnyMessage::WheelCmd(m) | AnyMessage::TeleopCmd(m) => typed(m, None),
         AnyMessage::Reference(m) => typed(m, Some((m.pose, REFERENCE_FRAME))),
         AnyMessage::ControllerTelemetry(m) => typed(m, None),
         AnyMessage::SimStatus(m) => typed(m, None),

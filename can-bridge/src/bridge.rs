@@ -235,12 +235,14 @@ impl Bridge {
         }
     }
 
-    /// Whether `cmd` may drive: from the expected controller, finite, and answering a
-    /// state published no longer than `max_command_age` ago (counted otherwise). Its
-    /// age if so.
+    /// Whether `cmd` may drive: from the expected controller (or, with
+    /// `accept_teleop`, a teleop sender, the first heard being latched like a
+    /// controller), finite, and answering a state published no longer than
+    /// `max_command_age` ago (counted otherwise). Its age if so.
     fn admit(&mut self, cmd: &WheelCommand, now_ns: u64) -> Option<u64> {
         let sender = cmd.header.sender;
         let expected = match (self.cfg.controller_instance, self.controller) {
+            _ if sender.role == Role::Teleop && self.cfg.accept_teleop => self.controller.is_none_or(|c| c == sender),
             _ if sender.role != Role::Controller => false,
             (Some(i), _) => sender.instance == i,
             (None, Some(c)) => c == sender,

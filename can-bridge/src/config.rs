@@ -17,6 +17,10 @@ pub struct RawBridge {
     /// Instance of the only controller whose commands are accepted; absent: the first
     /// controller heard is latched.
     pub controller_instance: Option<u32>,
+    /// Also heed teleop commands (role Teleop, on the teleop key: a person driving
+    /// through the ROS 2 adapter) while no controller drives. Default: false.
+    #[serde(default)]
+    pub accept_teleop: bool,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -94,6 +98,7 @@ pub struct BridgeConfig {
     pub startup_timeout_ns: u64,
     pub status_period_ns: u64,
     pub controller_instance: Option<u32>,
+    pub accept_teleop: bool,
     pub geometry: Geometry,
     pub start: Pose,
     pub right: WheelConfig,
@@ -143,6 +148,7 @@ impl BridgeConfig {
             startup_timeout_ns: ns(startup),
             status_period_ns: ns(status),
             controller_instance: b.controller_instance,
+            accept_teleop: b.accept_teleop,
             geometry,
             start,
             right: right.expect("checked"),

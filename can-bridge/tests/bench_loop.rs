@@ -25,8 +25,14 @@ struct Bench {
 
 impl Bench {
     fn new() -> Self {
+        Self::with(|_| {})
+    }
+
+    /// A bench whose bridge config (deploy/can/bench.toml) is changed by `edit`.
+    fn with(edit: impl FnOnce(&mut BridgeConfig)) -> Self {
         let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/can/bench.toml");
-        let cfg = BridgeConfig::from_text(&file, &std::fs::read_to_string(&file).unwrap()).unwrap();
+        let mut cfg = BridgeConfig::from_text(&file, &std::fs::read_to_string(&file).unwrap()).unwrap();
+        edit(&mut cfg);
         let t =
             OdriveTiming { heartbeat_period_ns: cfg.heartbeat_period_ns, startup_timeout_ns: cfg.startup_timeout_ns };
         let (r, l) = (cfg.right.node_id, cfg.left.node_id);
@@ -231,6 +237,32 @@ fn stale_non_finite_and_foreign_commands_are_dropped() {
     let c = b.bridge.counters();
     assert_eq!((c.foreign, c.non_finite, c.stale), (2, 2, 1));
     assert_eq!(b.sent.len(), before, "nothing was sent for them");
+}
+
+#[test]
+fn teleop_commands_drive_only_when_accepted_and_no_controller_drives() {
+    const TELEOP: SenderId = SenderId { role: Role::Teleop, instance: 5 };
+    let mut b = Bench::new();
+    b.until_driving();
+    b.run_ms(10);
+    assert!(b.command(TELEOP, 3.0, 3.0).frames.is_empty(), "teleop without accept_teleop");
+    assert_eq!(b.bridge.counters().foreign, 1);
+
+    let mut b = Bench::with(|c| c.accept_teleop = true);
+    b.until_driving();
+    b.run_ms(10);
+    assert!(!b.command(TELEOP, 3.0, 3.0).frames.is_empty(), "an accepted teleop command drives");
+    // The teleop sender is latched: a controller is now foreign, as a second one would be.
+    assert!(b.command(CONTROLLER, 50.0, 50.0).frames.is_empty());
+    assert_eq!(b.bridge.counters().foreign, 1);
+
+    // A controller that drove first keeps the wheels; teleop is then foreign.
+    let mut b = Bench::with(|c| c.accept_teleop = true);
+    b.until_driving();
+    b.run_ms(10);
+    b.drive_ms(50, 3.0, 3.0);
+    assert!(b.command(TELEOP, 9.0, 9.0).frames.is_empty());
+    assert_eq!(b.bridge.counters().foreign, 1);
 }
 
 #[test]

@@ -222,7 +222,7 @@ impl<M: Message> Pub<M> {
 /// channel and no task in between (the real-time paths). Payloads that do not decode
 /// are counted and dropped, as by [`Sub`]. Dropping it undeclares the subscription.
 pub struct CallbackSub {
-    _subscriber: Subscriber<()>,
+    _subscribers: Vec<Subscriber<()>>,
     malformed: Arc<AtomicU64>,
 }
 
@@ -234,18 +234,32 @@ impl CallbackSub {
         key: String,
         handle: impl Fn(M) + Send + Sync + 'static,
     ) -> anyhow::Result<Self> {
+        Self::declare_many(session, &[key], handle).await
+    }
+
+    /// As [`CallbackSub::declare`], for messages of type `M` on any of `keys`.
+    pub async fn declare_many<M: Message>(
+        session: &Session,
+        keys: &[String],
+        handle: impl Fn(M) + Send + Sync + 'static,
+    ) -> anyhow::Result<Self> {
         let malformed: Arc<AtomicU64> = Arc::default();
-        let counter = malformed.clone();
-        let subscriber = session
-            .declare_subscriber(key.clone())
-            .callback(move |sample: Sample| {
-                if let Ok(m) = decode_counted::<M>(&sample, &counter) {
-                    handle(m);
-                }
-            })
-            .await
-            .map_err(|e| anyhow!("declaring subscriber on {key}: {e}"))?;
-        Ok(Self { _subscriber: subscriber, malformed })
+        let handle = Arc::new(handle);
+        let mut subscribers = Vec::new();
+        for key in keys {
+            let (counter, handle) = (malformed.clone(), handle.clone());
+            let subscriber = session
+                .declare_subscriber(key.clone())
+                .callback(move |sample: Sample| {
+                    if let Ok(m) = decode_counted::<M>(&sample, &counter) {
+                        handle(m);
+                    }
+                })
+                .await
+                .map_err(|e| anyhow!("declaring subscriber on {key}: {e}"))?;
+            subscribers.push(subscriber);
+        }
+        Ok(Self { _subscribers: subscribers, malformed })
     }
 
     /// How many payloads were dropped as malformed.

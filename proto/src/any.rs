@@ -8,11 +8,12 @@ use crate::{
 };
 
 macro_rules! any_message {
-    ($($topic:ident => $ty:ident),* $(,)?) => {
+    ($($topic:ident => $ty:ident),* $(,)?; also $($also:ident => $also_ty:ident),* $(,)?) => {
         /// One message of the protocol, tagged with its [`Topic`].
         #[derive(Debug, Clone, PartialEq)]
         pub enum AnyMessage {
             $($topic($ty),)*
+            $($also($also_ty),)*
         }
 
         impl AnyMessage {
@@ -20,6 +21,7 @@ macro_rules! any_message {
             pub fn decode(topic: Topic, bytes: &[u8]) -> Result<Self, DecodeError> {
                 Ok(match topic {
                     $(Topic::$topic => Self::$topic(decode(bytes)?),)*
+                    $(Topic::$also => Self::$also(decode(bytes)?),)*
                 })
             }
 
@@ -27,18 +29,21 @@ macro_rules! any_message {
             pub fn topic(&self) -> Topic {
                 match self {
                     $(Self::$topic(_) => Topic::$topic,)*
+                    $(Self::$also(_) => Topic::$also,)*
                 }
             }
 
             pub fn header(&self) -> &Header {
                 match self {
                     $(Self::$topic(m) => m.header(),)*
+                    $(Self::$also(m) => m.header(),)*
                 }
             }
 
             pub fn header_mut(&mut self) -> &mut Header {
                 match self {
                     $(Self::$topic(m) => m.header_mut(),)*
+                    $(Self::$also(m) => m.header_mut(),)*
                 }
             }
 
@@ -46,6 +51,7 @@ macro_rules! any_message {
             pub fn name(&self) -> &'static str {
                 match self {
                     $(Self::$topic(_) => <$ty as Message>::NAME,)*
+                    $(Self::$also(_) => <$also_ty as Message>::NAME,)*
                 }
             }
 
@@ -53,6 +59,7 @@ macro_rules! any_message {
             pub fn encode(&self) -> Vec<u8> {
                 match self {
                     $(Self::$topic(m) => encode(m),)*
+                    $(Self::$also(m) => encode(m),)*
                 }
             }
         }
@@ -62,6 +69,7 @@ macro_rules! any_message {
             pub const fn message_name(self) -> &'static str {
                 match self {
                     $(Topic::$topic => <$ty as Message>::NAME,)*
+                    $(Topic::$also => <$also_ty as Message>::NAME,)*
                 }
             }
         }
@@ -75,7 +83,7 @@ macro_rules! any_message {
         #[cfg(test)]
         #[test]
         fn every_topic_has_its_message_type() {
-            assert_eq!([$(Topic::$topic),*], Topic::ALL);
+            assert_eq!([$(Topic::$topic,)* $(Topic::$also,)*], Topic::ALL);
         }
     };
 }
@@ -90,4 +98,6 @@ any_message!(
     DriveStatus => DriveStatus,
     EStop => EStop,
     LoopDelay => LoopDelay,
+    // Topics of a message type listed above (no `From` of the type: it is the first's).
+    ; also TeleopCmd => WheelCommand,
 );

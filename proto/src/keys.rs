@@ -38,10 +38,13 @@ pub enum Topic {
     EStop,
     /// [`crate::LoopDelay`], from plant-sim or can-bridge.
     LoopDelay,
+    /// [`crate::WheelCommand`] of a person driving by hand (role `Teleop`), from the
+    /// ROS 2 adapter; plant-sim and can-bridge heed it only when configured to.
+    TeleopCmd,
 }
 
 impl Topic {
-    pub const ALL: [Topic; 9] = [
+    pub const ALL: [Topic; 10] = [
         Topic::State,
         Topic::WheelCmd,
         Topic::Reference,
@@ -51,6 +54,7 @@ impl Topic {
         Topic::DriveStatus,
         Topic::EStop,
         Topic::LoopDelay,
+        Topic::TeleopCmd,
     ];
 
     /// The topic's part of the key, after `rig/v2/<robot>/`.
@@ -65,6 +69,7 @@ impl Topic {
             Topic::DriveStatus => "drive/status",
             Topic::EStop => "estop",
             Topic::LoopDelay => "loop_delay",
+            Topic::TeleopCmd => "cmd/teleop",
         }
     }
 
@@ -92,16 +97,19 @@ pub enum Identity {
     /// A Zenoh router (`rig router`) between hosts: it enforces the access control on
     /// what each process puts, and the processes behind it accept what it forwards.
     Router,
+    /// The ROS 2 adapter (`ros2-bridge`): reads the robot, may put teleop commands.
+    Teleop,
 }
 
 impl Identity {
-    pub const ALL: [Identity; 6] = [
+    pub const ALL: [Identity; 7] = [
         Identity::Controller,
         Identity::Plant,
         Identity::Rig,
         Identity::Operator,
         Identity::Observer,
         Identity::Router,
+        Identity::Teleop,
     ];
 
     /// The certificate's common name and the access-control subject's id.
@@ -113,6 +121,7 @@ impl Identity {
             Identity::Operator => "operator",
             Identity::Observer => "observer",
             Identity::Router => "router",
+            Identity::Teleop => "teleop",
         }
     }
 
@@ -122,7 +131,7 @@ impl Identity {
 
     /// May declare a node's liveliness token (`alive/<node>`): the processes of a run.
     pub const fn declares_liveliness(self) -> bool {
-        matches!(self, Identity::Controller | Identity::Plant | Identity::Rig)
+        matches!(self, Identity::Controller | Identity::Plant | Identity::Rig | Identity::Teleop)
     }
 }
 
@@ -135,6 +144,7 @@ impl Topic {
             Topic::WheelCmd | Topic::Reference | Topic::ControllerTelemetry => &[Identity::Controller],
             Topic::SimControl => &[Identity::Rig],
             Topic::EStop => &[Identity::Operator, Identity::Rig],
+            Topic::TeleopCmd => &[Identity::Teleop],
         }
     }
 }

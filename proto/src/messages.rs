@@ -19,6 +19,9 @@ pub enum Role {
     CanBridge,
     Rig,
     Tool,
+    /// A person driving the robot by hand (the ROS 2 adapter's `cmd_vel`), on the
+    /// teleop key, which a plant heeds only when configured to.
+    Teleop,
 }
 
 /// Who sent a message: its role and an instance number chosen at start-up.

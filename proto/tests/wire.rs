@@ -79,6 +79,7 @@ fn the_golden_files_are_one_per_message_type() {
     files.sort();
     let mut want: Vec<String> = Topic::ALL.iter().map(|t| format!("{}.json", t.message_name())).collect();
     want.sort();
+    want.dedup();
     assert_eq!(files, want);
 }
 

@@ -92,8 +92,12 @@ fn layout() -> String {
         let key = keys.key(t).replace("robot-name", "<robot>");
         writeln!(s, "| `{key}` | `{name}` | `{ENCODING_MIME};rig.v{PROTOCOL_MAJOR}.{name}` |").unwrap();
     }
+    let mut documented = std::collections::BTreeSet::new();
     for t in Topic::ALL {
         let name = t.message_name();
+        if !documented.insert(name) {
+            continue; // a second topic of a message type already laid out
+        }
         writeln!(s, "\n### `{name}`\n").unwrap();
         writeln!(s, "| # | field | type | on the wire |\n|---|---|---|---|").unwrap();
         writeln!(s, "| 0 | (version) | u8 | 1 byte: {PROTOCOL_MAJOR} |").unwrap();

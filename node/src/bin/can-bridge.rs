@@ -99,6 +99,7 @@ async fn main() -> anyhow::Result<()> {
         OdriveTiming { heartbeat_period_ns: cfg.heartbeat_period_ns, startup_timeout_ns: cfg.startup_timeout_ns };
     let right = Box::new(OdriveAxis::new(cfg.right.node_id, timing));
     let left = Box::new(OdriveAxis::new(cfg.left.node_id, timing));
+    let accept_teleop = cfg.accept_teleop;
     let mut bridge = Bridge::new(cfg, right, left, id);
 
     let session = open_session(&args.zenoh, rig_node::Insecure::Refuse).await?;
@@ -106,6 +107,10 @@ async fn main() -> anyhow::Result<()> {
     let mut inputs = Inputs {
         frames: spawn_readers(&sockets),
         commands: Sub::declare(&session, keys.wheel_cmd()).await?,
+        teleop: match accept_teleop {
+            true => Some(Sub::declare(&session, keys.key(proto::Topic::TeleopCmd)).await?),
+            false => None,
+        },
         estops: Sub::declare(&session, keys.estop()).await?,
     };
     let io = Io {
@@ -138,7 +143,17 @@ async fn main() -> anyhow::Result<()> {
 struct Inputs {
     frames: tokio::sync::mpsc::Receiver<Result<CanFrame, String>>,
     commands: Sub<WheelCommand>,
+    /// The teleop key, with `accept_teleop` in the bridge config.
+    teleop: Option<Sub<WheelCommand>>,
     estops: Sub<EStop>,
+}
+
+/// The next teleop command, or never without the teleop subscription.
+async fn next_teleop(teleop: &mut Option<Sub<WheelCommand>>) -> Option<WheelCommand> {
+    match teleop {
+        Some(s) => s.recv().await,
+        None => std::future::pending().await,
+    }
 }
 
 /// One socket per interface the wheels are on, and the socket index of each node id.
@@ -202,6 +217,7 @@ async fn run(bridge: &mut Bridge, io: &Io, inputs: &mut Inputs) -> anyhow::Resul
                 Some(c) => bridge.handle_command(&c, monotonic_ns()),
                 None => return Ok(()),
             },
+            Some(c) = next_teleop(&mut inputs.teleop) => bridge.handle_command(&c, monotonic_ns()),
             e = inputs.estops.recv() => match e {
                 Some(e) => {
                     tracing::warn!(engaged = e.engaged, "e-stop");

@@ -50,6 +50,10 @@ struct Args {
     /// Instance number in message headers (default: the process id).
     #[arg(long)]
     instance: Option<u32>,
+    /// Also heed commands on the teleop key (rig/v2/<robot>/cmd/teleop: a person
+    /// driving through the ROS 2 adapter), as commands of the controller's key.
+    #[arg(long)]
+    accept_teleop: bool,
     #[command(flatten)]
     rt: RtArgs,
     #[command(flatten)]
@@ -60,9 +64,9 @@ struct Io {
     states: Arc<Pub<RobotState>>,
     status: Pub<SimStatus>,
     loop_delay: Pub<LoopDelay>,
-    /// The key commands come on: lockstep receives them in its loop, real time where
-    /// Zenoh receives them.
-    command_key: String,
+    /// The keys commands come on (the controller's, and the teleop key with
+    /// `--accept-teleop`), handled where Zenoh receives them.
+    command_keys: Vec<String>,
     control: Sub<SimControl>,
     estops: Sub<EStop>,
     /// plant-sim's answer to an e-stop, as a bridge's: a drive status saying whether
@@ -122,7 +126,11 @@ async fn main() -> anyhow::Result<()> {
         states: Arc::new(Pub::declare(&session, keys.state()).await?),
         status: Pub::declare(&session, keys.sim_status()).await?,
         loop_delay: Pub::declare(&session, keys.loop_delay()).await?,
-        command_key: keys.wheel_cmd(),
+        command_keys: if args.accept_teleop {
+            vec![keys.wheel_cmd(), keys.key(proto::Topic::TeleopCmd)]
+        } else {
+            vec![keys.wheel_cmd()]
+        },
         control: Sub::declare(&session, keys.sim_control()).await?,
         estops: Sub::declare(&session, keys.estop()).await?,
         drive: Pub::declare(&session, keys.drive_status()).await?,
@@ -159,7 +167,7 @@ async fn run_lockstep(
     let step = Arc::new(Mutex::new(Step { sim: Lockstep::new(config, id), current: None, sent: Instant::now() }));
     let progressed = Arc::new(tokio::sync::Notify::new());
     let (receiver, notify, states) = (step.clone(), progressed.clone(), io.states.clone());
-    let commands = CallbackSub::declare(session, io.command_key.clone(), move |cmd: WheelCommand| {
+    let commands = CallbackSub::declare_many(session, &io.command_keys, move |cmd: WheelCommand| {
         let mut g = lock_step(&receiver);
         if g.current.is_none() {
             return; // before the first state
@@ -275,7 +283,7 @@ async fn run_realtime(
     }
     let sim = Arc::new(Mutex::new(sim));
     let receiver = sim.clone();
-    let commands = CallbackSub::declare(session, io.command_key.clone(), move |cmd: WheelCommand| {
+    let commands = CallbackSub::declare_many(session, &io.command_keys, move |cmd: WheelCommand| {
         if lock(&receiver).handle_command(&cmd, monotonic_ns()) == CommandOutcome::Rejected {
             tracing::warn!(step = cmd.state_seq, "non-finite command rejected; previous command held");
         }
