@@ -45,7 +45,7 @@ pub enum Cmd {
     /// that was stopped resumes where it was.
     Sweep(SweepArgs),
     /// Make a CA, one certificate per identity (controller, plant, rig, operator,
-    /// observer, router) and a Zenoh config per identity (QUIC with mutual certificates
+    /// observer, router, teleop) and a Zenoh config per identity (QUIC with mutual certificates
     /// and the rig's access control) into DIR, for a deployment on a robot and bench PCs.
     Certs(CertsArgs),
     /// Rewrite a recording whose writer was killed (no summary section, a half-written

@@ -1,5 +1,5 @@
 //! The layering the rig relies on: the sans-IO libraries (controller, plant-sim,
-//! can-bridge, and the proto, params and kinematics crates under them) cannot do I/O,
+//! can-bridge, ros2-bridge, and the proto, params and kinematics crates under them) cannot do I/O,
 //! because nothing that could is among their dependencies, and their sources use no
 //! part of `std` that reaches the clock, files, sockets, threads or the environment.
 //! The binaries that do the I/O live in rig-node.
@@ -7,7 +7,7 @@
 use std::path::Path;
 use std::process::Command;
 
-const LIBRARIES: [&str; 6] = ["controller", "plant-sim", "can-bridge", "proto", "params", "kinematics"];
+const LIBRARIES: [&str; 7] = ["controller", "plant-sim", "can-bridge", "ros2-bridge", "proto", "params", "kinematics"];
 /// Crates that do I/O: the async runtime, the transport, the CAN sockets, the rig's
 /// own runtime plumbing.
 const IO_CRATES: [&str; 4] = ["tokio", "zenoh", "socketcan", "rig-node"];

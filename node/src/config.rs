@@ -11,10 +11,11 @@ use std::path::{Path, PathBuf};
 
 /// The project's `deploy/` files, embedded in every binary: what a default file resolves
 /// to outside a checkout (README, "Configuration files").
-pub const EMBEDDED: [(&str, &str); 21] = [
+pub const EMBEDDED: [(&str, &str); 22] = [
     ("scenarios/paper.toml", include_str!("../../deploy/scenarios/paper.toml")),
     ("scenarios/paper-hil.toml", include_str!("../../deploy/scenarios/paper-hil.toml")),
     ("scenarios/figure-eight.toml", include_str!("../../deploy/scenarios/figure-eight.toml")),
+    ("scenarios/teleop.toml", include_str!("../../deploy/scenarios/teleop.toml")),
     ("fuzzy/table1.toml", include_str!("../../deploy/fuzzy/table1.toml")),
     ("can/bench.toml", include_str!("../../deploy/can/bench.toml")),
     ("can/bench-lockstep.toml", include_str!("../../deploy/can/bench-lockstep.toml")),

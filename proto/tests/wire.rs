@@ -238,9 +238,10 @@ fn truncated_and_padded_payloads_are_errors() {
 }
 
 fn arb_header() -> impl Strategy<Value = Header> {
-    (any::<u64>(), any::<u64>(), any::<bool>(), 0u8..5, any::<u32>()).prop_map(
+    (any::<u64>(), any::<u64>(), any::<bool>(), 0u8..6, any::<u32>()).prop_map(
         |(seq, stamp_ns, sim, role, instance)| {
-            let role = [Role::Controller, Role::PlantSim, Role::CanBridge, Role::Rig, Role::Tool][role as usize];
+            let roles = [Role::Controller, Role::PlantSim, Role::CanBridge, Role::Rig, Role::Tool, Role::Teleop];
+            let role = roles[role as usize];
             Header {
                 seq,
                 stamp_ns,

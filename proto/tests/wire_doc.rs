@@ -149,9 +149,9 @@ fn the_layout_names_every_enum_variant_with_its_postcard_index() {
     let registry = registry();
     let ContainerFormat::Enum(roles) = &registry["Role"] else { panic!("Role is an enum") };
     let names: Vec<_> = roles.values().map(|v| v.name.as_str()).collect();
-    assert_eq!(names, ["Controller", "PlantSim", "CanBridge", "Rig", "Tool"]);
-    for (i, role) in [Role::Controller, Role::PlantSim, Role::CanBridge, Role::Rig, Role::Tool].into_iter().enumerate()
-    {
+    assert_eq!(names, ["Controller", "PlantSim", "CanBridge", "Rig", "Tool", "Teleop"]);
+    let all = [Role::Controller, Role::PlantSim, Role::CanBridge, Role::Rig, Role::Tool, Role::Teleop];
+    for (i, role) in all.into_iter().enumerate() {
         assert_eq!(postcard::to_allocvec(&role).unwrap(), [i as u8]);
     }
 }

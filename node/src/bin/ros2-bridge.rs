@@ -180,16 +180,19 @@ async fn main() -> anyhow::Result<()> {
             next_id += 1;
             declare_token(node.entity_token(id, EntityKind::Subscription, &cmd_topic, &ty, 10))?;
             let key = rmw::data_key(mapping, &cmd_topic, &ty);
+            // With zenoh-bridge-ros2dds both types share the topic's one key: a payload
+            // that is no Twist is read as a TwistStamped.
             let stamped = ty.name == TwistStamped::TYPE;
-            // With zenoh-bridge-ros2dds both types share one key: tell them by length.
             let loop_ = teleop.clone();
             let sub = ros
                 .declare_subscriber(key.clone())
                 .callback(move |sample: zenoh::sample::Sample| {
                     let bytes = sample.payload().to_bytes();
-                    let twist = match stamped {
-                        true => msg::decode::<TwistStamped>(&bytes).map(|t| t.twist),
-                        false => msg::decode::<Twist>(&bytes),
+                    let as_stamped = || msg::decode::<TwistStamped>(&bytes).map(|t| t.twist);
+                    let twist = match (stamped, rmw_on) {
+                        (true, _) => as_stamped(),
+                        (false, true) => msg::decode::<Twist>(&bytes),
+                        (false, false) => msg::decode::<Twist>(&bytes).or_else(|_| as_stamped()),
                     };
                     match twist {
                         Ok(t) => {
@@ -208,7 +211,6 @@ async fn main() -> anyhow::Result<()> {
             }
         }
     }
-    drop(declare_token);
 
     // Robot states in: odometry out, and the teleop answer.
     let odom = Arc::new(Mutex::new(Odom::new(geometry, OdomFrames::default())));
