@@ -16,7 +16,7 @@ fn exe(name: &str) -> Command {
 
 #[test]
 fn every_binary_names_itself_in_its_version() {
-    for name in ["rig", "controller", "plant-sim", "can-bridge", "virtual-drive"] {
+    for name in ["rig", "controller", "plant-sim", "can-bridge", "virtual-drive", "ros2-bridge"] {
         let out = run_ok(exe(name).arg("--version"));
         assert!(out.starts_with(&format!("{name} ")), "{name} --version: {out}");
     }
