@@ -11,6 +11,8 @@ use std::process::{Command, Stdio};
 
 #[test]
 fn a_foxglove_client_receives_every_channel_of_a_live_run() {
+    // The venv first: making it must not eat into the time the run waits for a client.
+    let python = python_with_mcap();
     let dir = scratch("live");
     let out = dir.join("run");
     let port = free_port().to_string();
@@ -21,7 +23,7 @@ fn a_foxglove_client_receives_every_channel_of_a_live_run() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    let mut check = Command::new(python_with_mcap());
+    let mut check = Command::new(python);
     check.arg(repo().join("tests/foxglove_live_check.py")).arg(format!("ws://127.0.0.1:{port}"));
     let required = [
         "rig/v2/wheelbot/state",

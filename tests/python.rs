@@ -21,11 +21,14 @@ fn python_rig_wire_passes_its_tests() {
     assert!(out.status.success(), "{log}");
     let ran: u32 = log.split("Ran ").nth(1).and_then(|s| s.split(' ').next()).and_then(|n| n.parse().ok()).unwrap();
     assert!(ran >= 10, "only {ran} Python tests ran:\n{log}");
-    assert!(log.contains("test_golden_payloads_decode_to_their_values ... ok"), "{log}");
+    let ran_ok = |name: &str| log.lines().any(|l| l.starts_with(&format!("{name} (")) && l.ends_with("... ok"));
+    assert!(ran_ok("test_golden_payloads_decode_to_their_values"), "{log}");
 }
 
 #[test]
 fn a_python_client_decodes_a_live_run_by_its_zenoh_encodings() {
+    // The venv first: making it can take longer than the run.
+    let python = python_with_mcap();
     let dir = scratch("python-live");
     let out = dir.join("run");
     let mut child = rig()
@@ -44,7 +47,7 @@ fn a_python_client_decodes_a_live_run_by_its_zenoh_encodings() {
     }
     let config = observer.join("observer.json5");
     std::fs::write(&config, rig_node::security::zenoh_config_text(&observer, Identity::Observer, &[], &[])).unwrap();
-    let mut watch = Command::new(python_with_mcap());
+    let mut watch = Command::new(python);
     watch.arg(repo().join("python/watch.py")).arg("--config").arg(&config);
     for e in &endpoints {
         watch.args(["--connect", e]);
