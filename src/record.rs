@@ -23,6 +23,7 @@ use anyhow::{anyhow, Context};
 use mcap::records::{MessageHeader, Metadata};
 use proto::keys::parse_key;
 use proto::{AnyMessage, Message};
+use rig_node::wall_ns;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, HashMap, VecDeque};
@@ -386,10 +387,6 @@ fn parse_log_line(line: &str) -> (Option<u64>, u8, &str) {
         _ => return (Some(wall), 0, rest),
     };
     (Some(wall), level, message)
-}
-
-fn wall_ns() -> u64 {
-    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
 }
 
 /// The MCAP writer of a [`McapSink`]'s thread.

@@ -171,6 +171,22 @@ pub fn monotonic_ns() -> u64 {
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }
 
+/// Nanoseconds since the Unix epoch on this host's wall clock (what ROS 2 stamps and
+/// log lines carry; 0 before 1970).
+pub fn wall_ns() -> u64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
+}
+
+/// Declares the liveliness token `alive/<node>` of `keys`' robot: the node is up
+/// while the token lives (`rig router --stats-every-s` and the launcher watch them).
+pub async fn declare_alive(
+    session: &Session,
+    keys: &Keys,
+    node: &str,
+) -> anyhow::Result<zenoh::liveliness::LivelinessToken> {
+    session.liveliness().declare_token(keys.alive(node)).await.map_err(|e| anyhow!("liveliness token: {e}"))
+}
+
 /// A header stamped now on this host's monotonic clock (see [`monotonic_ns`]).
 pub fn monotonic_header(seq: u64, sender: proto::SenderId) -> proto::Header {
     proto::Header { seq, stamp_ns: monotonic_ns(), clock: proto::ClockKind::Monotonic, sender }

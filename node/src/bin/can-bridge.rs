@@ -2,7 +2,7 @@
 //! commands and e-stops, drives two motor axes over CAN, and publishes the odometry as
 //! the same robot-state message on the same key as plant-sim, plus the drive status.
 
-use anyhow::{anyhow, Context};
+use anyhow::Context;
 use can_bridge::bridge::{Bridge, Outputs};
 use can_bridge::config::BridgeConfig;
 use can_bridge::driver::{OdriveAxis, OdriveTiming};
@@ -120,11 +120,7 @@ async fn main() -> anyhow::Result<()> {
         sockets,
         route,
     };
-    let _alive = session
-        .liveliness()
-        .declare_token(keys.alive("can-bridge"))
-        .await
-        .map_err(|e| anyhow!("liveliness token: {e}"))?;
+    let _alive = rig_node::declare_alive(&session, &keys, "can-bridge").await?;
 
     let out = bridge.start(monotonic_ns());
     io.emit(&mut bridge, out).await?;

@@ -129,11 +129,7 @@ async fn main() -> anyhow::Result<()> {
         }
     })
     .await?;
-    let _alive = session
-        .liveliness()
-        .declare_token(keys.alive("controller"))
-        .await
-        .map_err(|e| anyhow::anyhow!("liveliness token: {e}"))?;
+    let _alive = rig_node::declare_alive(&session, &keys, "controller").await?;
     tracing::info!(kind = ?args.kind, state = %keys.state(), cmd = %cmd_key, "controller ready");
 
     let shutdown = shutdown_signal();

@@ -136,11 +136,7 @@ async fn main() -> anyhow::Result<()> {
         drive: Pub::declare(&session, keys.drive_status()).await?,
         drive_seq: AtomicU64::new(0),
     };
-    let _alive = session
-        .liveliness()
-        .declare_token(keys.alive("plant-sim"))
-        .await
-        .map_err(|e| anyhow::anyhow!("liveliness token: {e}"))?;
+    let _alive = rig_node::declare_alive(&session, &keys, "plant-sim").await?;
     tracing::info!(realtime = args.realtime, steps = config.timing.steps, state = %keys.state(), "plant-sim ready");
 
     let result = if args.realtime {

@@ -13,7 +13,7 @@ use anyhow::Context;
 use clap::Parser;
 use proto::keys::Keys;
 use proto::{RobotState, Role, SenderId, Topic, WheelCommand};
-use rig_node::{monotonic_header, open_session, shutdown_signal, CallbackSub, Pub, ZenohArgs};
+use rig_node::{monotonic_header, open_session, shutdown_signal, wall_ns, CallbackSub, Pub, ZenohArgs};
 use ros2_bridge::msg::{self, RosMessage, Time, Twist, TwistStamped};
 use ros2_bridge::rmw::{self, Attachment, EntityKind, Mapping, RosType, TopicName};
 use ros2_bridge::{Odom, OdomFrames, Teleop, TeleopLoop};
@@ -93,10 +93,6 @@ impl RosPub {
             // closing
         }
     }
-}
-
-fn wall_ns() -> u64 {
-    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
 }
 
 /// A GID for entity `id` of the session `zid`: 16 bytes, unique per entity.
@@ -231,11 +227,7 @@ async fn main() -> anyhow::Result<()> {
         joints_pub.put(&o.joint_state(&s, stamp));
     })
     .await?;
-    let _alive = rig
-        .liveliness()
-        .declare_token(keys.alive("ros2-bridge"))
-        .await
-        .map_err(|e| anyhow::anyhow!("liveliness token: {e}"))?;
+    let _alive = rig_node::declare_alive(&rig, &keys, "ros2-bridge").await?;
     tracing::info!(
         state = %keys.state(),
         odom = %rmw::data_key(mapping, &odom_topic, &RosType::of::<msg::Odometry>()),
