@@ -257,6 +257,7 @@ async fn bare_pair(configs: &(PathBuf, PathBuf), proto: &str) -> (std::process::
             listen: vec![format!("{proto}/127.0.0.1:0")],
             connect: vec![endpoint],
             insecure: true,
+            ..Default::default()
         },
         rig_node::Insecure::Warn,
     )
@@ -276,6 +277,7 @@ fn pong_main(config: &str, listen: &str) {
                 listen: vec![listen.to_owned()],
                 connect: vec![],
                 insecure: true,
+                ..Default::default()
             },
             rig_node::Insecure::Warn,
         )

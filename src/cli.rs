@@ -104,9 +104,12 @@ pub struct RouterArgs {
 #[derive(Debug, Clone, clap::Args)]
 pub struct RecoverArgs {
     pub file: PathBuf,
-    /// Write the recovered file here instead (FILE is left as it is).
+    /// Write the recovered file here instead (FILE is left as it is; OUT must not exist).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Rewrite a file that is already complete too (the original is still kept).
+    #[arg(long)]
+    pub force: bool,
 }
 
 #[derive(Debug, Clone, clap::Args)]
@@ -198,6 +201,10 @@ pub struct HilArgs {
 pub struct EstopArgs {
     #[arg(long)]
     pub release: bool,
+    /// Give up (exit 1) when no link to the router is up within this many seconds (a
+    /// client config); a plant side then has 1 s more to confirm.
+    #[arg(long, default_value_t = 2.0, value_parser = rig_node::number_in(0.1, 60.0))]
+    pub timeout_s: f64,
     #[arg(long, default_value = "wheelbot")]
     pub robot: String,
     #[command(flatten)]
@@ -233,6 +240,10 @@ pub struct CertsArgs {
 pub struct RecordArgs {
     #[arg(long)]
     pub out: PathBuf,
+    /// Give up (exit 1) when no link to the router is up within this many seconds (a
+    /// client config).
+    #[arg(long, default_value_t = 10.0, value_parser = rig_node::number_in(0.1, 3600.0))]
+    pub timeout_s: f64,
     #[arg(long, default_value = "wheelbot")]
     pub robot: String,
     /// The scenario the robot's controller runs, kept in the file so that `rig replay`

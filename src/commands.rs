@@ -248,31 +248,101 @@ pub fn certs(a: CertsArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// `rig recover`: never loses a byte. A file that is no MCAP, or already complete
+/// (without `--force`), is refused untouched; the original is kept as FILE.cut (or
+/// FILE.cut.N when that exists), and the recovered file is written beside it first,
+/// then renamed over FILE.
 pub fn recover(a: RecoverArgs) -> anyhow::Result<()> {
-    let (out, keep) = match &a.out {
-        Some(out) => (out.clone(), None),
-        None => (a.file.with_extension("mcap.recovering"), Some(a.file.with_extension("mcap.cut"))),
-    };
-    let r = crate::record::recover(&a.file, &out)?;
-    if let Some(cut) = keep {
-        std::fs::rename(&a.file, &cut).with_context(|| format!("keeping {} as {}", a.file.display(), cut.display()))?;
-        std::fs::rename(&out, &a.file).with_context(|| format!("writing {}", a.file.display()))?;
-        println!("kept the original as {}", cut.display());
+    use crate::record::{mcap_state, McapState};
+    let file = &a.file;
+    let bytes = std::fs::read(file).with_context(|| format!("reading {}", file.display()))?;
+    match mcap_state(&bytes) {
+        McapState::NotMcap => {
+            bail!("{} is not an MCAP file (it does not start with the MCAP magic); it is left as it is", file.display())
+        }
+        McapState::Complete if !a.force => bail!(
+            "{} is a complete MCAP file (summary and closing magic): nothing to recover; it is left as it is \
+             (--force rewrites it anyway, keeping the original)",
+            file.display()
+        ),
+        _ => {}
     }
-    let end = if r.was_cut { "cut inside a record" } else { "complete" };
-    let target = a.out.as_ref().unwrap_or(&a.file);
+    let Some(out) = &a.out else { return recover_in_place(file, &bytes) };
+    if out.exists() {
+        bail!("{} exists: --out names a new file ({} is left as it is)", out.display(), file.display());
+    }
+    let r = crate::record::recover_bytes(file, &bytes, out)?;
+    print_recovered(&r, out);
+    Ok(())
+}
+
+fn recover_in_place(file: &Path, bytes: &[u8]) -> anyhow::Result<()> {
+    let name = |suffix: &str| {
+        let mut n = file.as_os_str().to_owned();
+        n.push(suffix);
+        PathBuf::from(n)
+    };
+    let keep = std::iter::once(name(".cut"))
+        .chain((1..1000).map(|i| name(&format!(".cut.{i}"))))
+        .find(|p| !p.exists())
+        .ok_or_else(|| anyhow!("{}.cut and 999 numbered copies exist: remove some first", file.display()))?;
+    let tmp = name(&format!(".recovering-{}", std::process::id()));
+    let r = crate::record::recover_bytes(file, bytes, &tmp);
+    let r = match r {
+        Ok(r) => r,
+        Err(e) => {
+            let _ = std::fs::remove_file(&tmp);
+            return Err(e);
+        }
+    };
+    // The original gets its second name before the recovered file takes the first.
+    if std::fs::hard_link(file, &keep).is_err() {
+        std::fs::copy(file, &keep).with_context(|| format!("keeping {} as {}", file.display(), keep.display()))?;
+    }
+    std::fs::rename(&tmp, file).with_context(|| format!("writing {}", file.display()))?;
+    println!("kept the original as {}", keep.display());
+    print_recovered(&r, file);
+    Ok(())
+}
+
+fn print_recovered(r: &crate::record::Recovered, target: &Path) {
+    let end = if r.was_cut { "cut inside a record" } else { "whole up to its last record" };
     println!(
         "recovered {} messages and {} metadata records into {} (the original was {end})",
         r.messages,
         r.metadata,
         target.display()
     );
-    Ok(())
 }
 
-pub async fn estop(a: EstopArgs) -> anyhow::Result<()> {
+pub async fn estop(mut a: EstopArgs) -> anyhow::Result<()> {
     let keys = Keys::new(&a.robot)?;
-    let session = rig_node::open_session(&a.zenoh, rig_node::Insecure::Warn).await?;
+    a.zenoh.connect_timeout_s.get_or_insert(a.timeout_s);
+    // However the link behaves, the e-stop returns: link, confirmation, closing.
+    let bound = Duration::from_secs_f64(a.zenoh.connect_timeout_s.unwrap_or(a.timeout_s) + 5.0);
+    match tokio::time::timeout(bound, estop_within(&a, &keys)).await {
+        Ok(r) => r,
+        Err(_) => bail!(
+            "the e-stop was not confirmed within {:.1} s on {}: the link did not answer; {}",
+            bound.as_secs_f64(),
+            keys.estop(),
+            unconfirmed(&a)
+        ),
+    }
+}
+
+/// What an unconfirmed e-stop means for the operator (README, "E-stop").
+fn unconfirmed(a: &EstopArgs) -> &'static str {
+    match a.release {
+        false => "the wheels may still turn: use the robot's own emergency stop",
+        true => "the e-stop may still be engaged",
+    }
+}
+
+async fn estop_within(a: &EstopArgs, keys: &Keys) -> anyhow::Result<()> {
+    let session = rig_node::open_session(&a.zenoh, rig_node::Insecure::Warn)
+        .await
+        .with_context(|| format!("the e-stop was not sent on {}; {}", keys.estop(), unconfirmed(a)))?;
     let estop: rig_node::Pub<EStop> = rig_node::Pub::declare(&session, keys.estop()).await?;
     let status: rig_node::Sub<DriveStatus> = rig_node::Sub::declare(&session, keys.drive_status()).await?;
     let what = if a.release { "released" } else { "engaged" };
@@ -298,9 +368,10 @@ pub async fn estop(a: EstopArgs) -> anyhow::Result<()> {
     rig_node::close_session(session).await?;
     if confirmed.is_empty() {
         bail!(
-            "no plant side confirmed the e-stop {what} within {:.0} s on {} (is a bridge or plant-sim running on this robot's keys, with an identity this one can reach?)",
+            "no plant side confirmed the e-stop {what} within {:.0} s on {} (is a bridge or plant-sim running on this robot's keys, with an identity this one can reach?); {}",
             ESTOP_CONFIRM_TIMEOUT.as_secs_f64(),
-            keys.estop()
+            keys.estop(),
+            unconfirmed(a)
         );
     }
     let by: Vec<String> = confirmed.iter().map(|s| format!("{:?} {}", s.role, s.instance)).collect();
@@ -312,8 +383,9 @@ pub async fn estop(a: EstopArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-pub async fn record(a: RecordArgs) -> anyhow::Result<()> {
+pub async fn record(mut a: RecordArgs) -> anyhow::Result<()> {
     let keys = Keys::new(&a.robot)?;
+    a.zenoh.connect_timeout_s.get_or_insert(a.timeout_s);
     let session = rig_node::open_session(&a.zenoh, rig_node::Insecure::Warn).await?;
     let sub = session
         .declare_subscriber(keys.all())
@@ -438,8 +510,9 @@ pub fn sweep(a: SweepArgs) -> anyhow::Result<()> {
 
 /// `rig start` / `rig stop`: the run control of a plant-sim on another host. Start is
 /// repeated until the plant's first state arrives, Stop until its final status does.
-pub async fn run_control(a: RunControlArgs, command: RunCommand) -> anyhow::Result<()> {
+pub async fn run_control(mut a: RunControlArgs, command: RunCommand) -> anyhow::Result<()> {
     let keys = Keys::new(&a.robot)?;
+    a.zenoh.connect_timeout_s.get_or_insert(a.timeout_s);
     let session = rig_node::open_session(&a.zenoh, rig_node::Insecure::Warn).await?;
     let control: rig_node::Pub<SimControl> = rig_node::Pub::declare(&session, keys.sim_control()).await?;
     let states: rig_node::Sub<RobotState> = rig_node::Sub::declare(&session, keys.state()).await?;
@@ -495,6 +568,7 @@ pub async fn router(a: RouterArgs) -> anyhow::Result<()> {
     let zenoh =
         rig_node::ZenohArgs { zenoh_config: Some(a.config.clone()), listen: a.listen.clone(), ..Default::default() };
     let config = rig_node::zenoh_config(&zenoh)?;
+    rig_node::security::check_tls_files(&config).with_context(|| format!("in {}", a.config.display()))?;
     let mode = config.get_json("mode").unwrap_or_default();
     if mode.trim_matches('"') != "router" {
         bail!("{}: mode is {mode}, a router's config says mode: \"router\"", a.config.display());

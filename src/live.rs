@@ -2,6 +2,12 @@
 //! `foxglove` crate's server), with exactly the channels, schemas and messages the
 //! run's MCAP gets, as they are written. Open Foxglove, "Open connection", "Foxglove
 //! WebSocket", `ws://HOST:PORT` (README.md, "Foxglove").
+//!
+//! The crate's server speaks the subprotocol `foxglove.sdk.v1` only; clients built on
+//! `@foxglove/ws-protocol` (Lichtblick among them) offer `foxglove.websocket.v1`, which
+//! carries the same messages. So the port clients reach is a small proxy
+//! ([`negotiate`]): it names `foxglove.sdk.v1` in such a client's handshake request,
+//! the older name in the server's answer, and then passes the bytes both ways.
 
 use anyhow::{anyhow, Context as _};
 use foxglove::{ChannelBuilder, Context, PartialMetadata, RawChannel, Schema, WebSocketServer, WebSocketServerHandle};
@@ -37,11 +43,102 @@ pub struct LiveArgs {
     pub live_linger_s: f64,
 }
 
+/// The subprotocol of the foxglove crate's server, and the older name of the same
+/// protocol that `@foxglove/ws-protocol` clients offer.
+pub const SUBPROTOCOL_SDK: &str = "foxglove.sdk.v1";
+pub const SUBPROTOCOL_LEGACY: &str = "foxglove.websocket.v1";
+/// The longest HTTP handshake head the proxy reads.
+const MAX_HANDSHAKE_BYTES: usize = 16 * 1024;
+
 /// A running live view.
 pub struct LiveView {
     context: Arc<Context>,
     server: WebSocketServerHandle,
     linger: Duration,
+    port: u16,
+    proxy: tokio::task::JoinHandle<()>,
+}
+
+/// The value of header `name` in an HTTP head, and the byte range of that value.
+fn header<'a>(head: &'a str, name: &str) -> Option<(&'a str, std::ops::Range<usize>)> {
+    let mut at = 0;
+    for line in head.split_inclusive("\r\n") {
+        if let Some((k, v)) = line.split_once(':') {
+            if k.trim().eq_ignore_ascii_case(name) {
+                let start = at + k.len() + 1;
+                let value = v.trim_end_matches("\r\n");
+                let lead = value.len() - value.trim_start().len();
+                let value = value.trim();
+                return Some((value, start + lead..start + lead + value.len()));
+            }
+        }
+        at += line.len();
+    }
+    None
+}
+
+/// The handshake request as the server gets it: a client that offers only the older
+/// subprotocol name offers the server's instead. True when it did.
+pub fn negotiate(request: &str) -> (String, bool) {
+    let Some((value, range)) = header(request, "Sec-WebSocket-Protocol") else { return (request.to_owned(), false) };
+    let offered: Vec<&str> = value.split(',').map(str::trim).collect();
+    if !offered.contains(&SUBPROTOCOL_LEGACY) || offered.iter().any(|p| p.starts_with("foxglove.sdk.")) {
+        return (request.to_owned(), false);
+    }
+    let mut out = request.to_owned();
+    out.replace_range(range, SUBPROTOCOL_SDK);
+    (out, true)
+}
+
+/// The server's handshake answer as a client that offered the older name gets it.
+pub fn answer(response: &str, legacy: bool) -> String {
+    match header(response, "Sec-WebSocket-Protocol") {
+        Some((SUBPROTOCOL_SDK, range)) if legacy => {
+            let mut out = response.to_owned();
+            out.replace_range(range, SUBPROTOCOL_LEGACY);
+            out
+        }
+        _ => response.to_owned(),
+    }
+}
+
+/// Reads an HTTP head (up to and including the blank line) from `from`; returns it
+/// and whatever came after it in the same reads.
+async fn read_head(from: &mut tokio::net::TcpStream) -> std::io::Result<(String, Vec<u8>)> {
+    use tokio::io::AsyncReadExt;
+    let mut buf = Vec::with_capacity(1024);
+    let mut chunk = [0u8; 2048];
+    loop {
+        if let Some(end) = buf.windows(4).position(|w| w == b"\r\n\r\n") {
+            let rest = buf.split_off(end + 4);
+            return Ok((String::from_utf8_lossy(&buf).into_owned(), rest));
+        }
+        if buf.len() > MAX_HANDSHAKE_BYTES {
+            return Err(std::io::Error::new(std::io::ErrorKind::InvalidData, "handshake head too long"));
+        }
+        let n = from.read(&mut chunk).await?;
+        if n == 0 {
+            return Err(std::io::ErrorKind::UnexpectedEof.into());
+        }
+        buf.extend_from_slice(&chunk[..n]);
+    }
+}
+
+/// One client through the proxy to the server at `server`.
+async fn proxy_one(mut client: tokio::net::TcpStream, server: std::net::SocketAddr) -> std::io::Result<()> {
+    use tokio::io::AsyncWriteExt;
+    client.set_nodelay(true)?;
+    let (request, early) = read_head(&mut client).await?;
+    let (request, legacy) = negotiate(&request);
+    let mut upstream = tokio::net::TcpStream::connect(server).await?;
+    upstream.set_nodelay(true)?;
+    upstream.write_all(request.as_bytes()).await?;
+    upstream.write_all(&early).await?;
+    let (response, early) = read_head(&mut upstream).await?;
+    client.write_all(answer(&response, legacy).as_bytes()).await?;
+    client.write_all(&early).await?;
+    tokio::io::copy_bidirectional(&mut client, &mut upstream).await?;
+    Ok(())
 }
 
 impl LiveView {
@@ -51,20 +148,30 @@ impl LiveView {
             return Ok(None);
         }
         let context = Context::new();
+        let listener = tokio::net::TcpListener::bind((args.live_host.as_str(), args.live_port))
+            .await
+            .with_context(|| format!("starting the live view on {}:{}", args.live_host, args.live_port))?;
+        let port = listener.local_addr()?.port();
         let server = WebSocketServer::new()
             .name("rig")
-            .bind(args.live_host.clone(), args.live_port)
+            .bind("127.0.0.1", 0)
             .context(&context)
             .message_backlog_size(LIVE_BACKLOG_MESSAGES)
             .start()
             .await
-            .map_err(|e| anyhow!("starting the live view on {}:{}: {e}", args.live_host, args.live_port))?;
-        eprintln!(
-            "rig: live view on ws://{}:{} (Foxglove: Open connection, Foxglove WebSocket)",
-            args.live_host,
-            server.port()
-        );
-        let view = Self { context, server, linger: Duration::from_secs_f64(args.live_linger_s) };
+            .map_err(|e| anyhow!("starting the live view's server: {e}"))?;
+        let upstream = std::net::SocketAddr::from(([127, 0, 0, 1], server.port()));
+        let proxy = tokio::spawn(async move {
+            while let Ok((client, from)) = listener.accept().await {
+                tokio::spawn(async move {
+                    if let Err(e) = proxy_one(client, upstream).await {
+                        tracing::debug!("live view client {from}: {e}");
+                    }
+                });
+            }
+        });
+        eprintln!("rig: live view on ws://{}:{port} (Foxglove: Open connection, Foxglove WebSocket)", args.live_host);
+        let view = Self { context, server, linger: Duration::from_secs_f64(args.live_linger_s), port, proxy };
         if args.live_wait_s > 0.0 {
             let until = Instant::now() + Duration::from_secs_f64(args.live_wait_s);
             while view.server.client_count() == 0 && Instant::now() < until {
@@ -79,7 +186,7 @@ impl LiveView {
     }
 
     pub fn port(&self) -> u16 {
-        self.server.port()
+        self.port
     }
 
     /// The channels of one recording, for its writer thread.
@@ -94,6 +201,7 @@ impl LiveView {
         while self.server.client_count() > 0 && Instant::now() < until {
             tokio::time::sleep(Duration::from_millis(50)).await;
         }
+        self.proxy.abort();
         self.server.stop().wait().await;
     }
 }
@@ -137,5 +245,32 @@ impl Drop for LiveChannels {
         for c in self.channels.values() {
             c.close();
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const REQUEST: &str = "GET / HTTP/1.1\r\nHost: 127.0.0.1:8765\r\nUpgrade: websocket\r\n\
+        Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nsec-websocket-protocol:  PROTOS\r\n\r\n";
+
+    #[test]
+    fn a_client_of_the_older_name_is_offered_as_the_servers_and_answered_by_its_own() {
+        for (offered, sent, legacy) in [
+            ("foxglove.websocket.v1", "foxglove.sdk.v1", true),
+            ("foxglove.sdk.v1", "foxglove.sdk.v1", false),
+            ("foxglove.websocket.v1, foxglove.sdk.v1.1", "foxglove.websocket.v1, foxglove.sdk.v1.1", false),
+            ("chat", "chat", false),
+        ] {
+            let (out, was) = negotiate(&REQUEST.replace("PROTOS", offered));
+            assert_eq!(out, REQUEST.replace("PROTOS", sent), "{offered}");
+            assert_eq!(was, legacy, "{offered}");
+        }
+        let (none, was) = negotiate("GET / HTTP/1.1\r\nHost: x\r\n\r\n");
+        assert_eq!((none.as_str(), was), ("GET / HTTP/1.1\r\nHost: x\r\n\r\n", false));
+        let response = "HTTP/1.1 101 Switching Protocols\r\nSec-WebSocket-Protocol: foxglove.sdk.v1\r\n\r\n";
+        assert_eq!(answer(response, true), response.replace("foxglove.sdk.v1", "foxglove.websocket.v1"));
+        assert_eq!(answer(response, false), response);
     }
 }

@@ -24,6 +24,9 @@ fn main() -> std::process::ExitCode {
         }
         dispatch(cli.cmd).await
     });
+    // A session whose open was given up on may leave Zenoh's tasks waiting on a link:
+    // they must not hold the exit.
+    runtime.shutdown_timeout(std::time::Duration::from_millis(500));
     if let Some(signal) = rig::signals::received() {
         if let Err(e) = &result {
             eprintln!("rig: {e:#}");

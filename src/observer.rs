@@ -40,7 +40,7 @@ impl Observer {
             zenoh_config: Some(zenoh_config.to_owned()),
             listen: vec![endpoint(port)],
             connect: vec![],
-            insecure: false,
+            ..Default::default()
         };
         let session = rig_node::open_session(&args, Insecure::Refuse).await?;
         let all = session

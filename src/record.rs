@@ -805,13 +805,47 @@ pub struct Recovered {
 /// maybe a half-written last chunk) as the complete file `out`: every message,
 /// metadata record and attachment up to the last whole chunk, with summary and index.
 pub fn recover(cut: &Path, out: &Path) -> anyhow::Result<Recovered> {
-    use mcap::read::{LinearReader, MessageStream, Options};
     let bytes = std::fs::read(cut).with_context(|| format!("reading {}", cut.display()))?;
+    recover_bytes(cut, &bytes, out)
+}
+
+/// What a file is to `rig recover`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum McapState {
+    /// It does not start with the MCAP magic: no recording.
+    NotMcap,
+    /// Its summary section and closing magic are there: nothing to recover.
+    Complete,
+    /// An MCAP file that ends early (its writer was killed).
+    Cut,
+}
+
+/// Tells whether `bytes` are no MCAP file, a complete one, or a cut one.
+pub fn mcap_state(bytes: &[u8]) -> McapState {
+    if !bytes.starts_with(mcap::MAGIC) {
+        McapState::NotMcap
+    } else if bytes.len() >= 2 * mcap::MAGIC.len()
+        && bytes.ends_with(mcap::MAGIC)
+        && matches!(mcap::read::Summary::read(bytes), Ok(Some(_)))
+    {
+        McapState::Complete
+    } else {
+        McapState::Cut
+    }
+}
+
+/// [`recover`] of the bytes of `cut`, already read.
+pub fn recover_bytes(cut: &Path, bytes: &[u8], out: &Path) -> anyhow::Result<Recovered> {
+    use mcap::read::{LinearReader, MessageStream, Options};
+    if mcap_state(bytes) == McapState::NotMcap {
+        anyhow::bail!("{} is not an MCAP file (it does not start with the MCAP magic)", cut.display());
+    }
+    let bytes = &bytes[..];
     let lenient = Options::IgnoreEndMagic.into();
     let mut metadata = Vec::new();
     let mut attachments = Vec::new();
     let mut was_cut = false;
-    for record in LinearReader::new_with_options(&bytes, lenient).map_err(|e| anyhow!("{}: {e}", cut.display()))? {
+    for record in LinearReader::new_with_options(bytes, lenient).map_err(|e| anyhow!("{}: {e}", cut.display()))? {
         match record {
             Ok(mcap::records::Record::Metadata(m)) => metadata.push(m),
             Ok(mcap::records::Record::Attachment { header, data, .. }) => attachments.push(mcap::Attachment {
@@ -828,7 +862,11 @@ pub fn recover(cut: &Path, out: &Path) -> anyhow::Result<Recovered> {
             }
         }
     }
-    let file = File::create(out).with_context(|| format!("creating {}", out.display()))?;
+    let file = std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .open(out)
+        .with_context(|| format!("creating {}", out.display()))?;
     let mut writer = mcap::WriteOptions::new()
         .profile("rig")
         .create(BufWriter::new(file))
@@ -837,7 +875,7 @@ pub fn recover(cut: &Path, out: &Path) -> anyhow::Result<Recovered> {
         writer.write_metadata(m).map_err(|e| anyhow!("writing metadata: {e}"))?;
     }
     let mut messages = 0;
-    for m in MessageStream::new_with_options(&bytes, lenient).map_err(|e| anyhow!("{}: {e}", cut.display()))? {
+    for m in MessageStream::new_with_options(bytes, lenient).map_err(|e| anyhow!("{}: {e}", cut.display()))? {
         let Ok(m) = m else { break };
         writer.write(&m).map_err(|e| anyhow!("writing {}: {e}", out.display()))?;
         messages += 1;

@@ -30,7 +30,8 @@ fn sim(out: &Path) -> Command {
 }
 
 async fn session(config: PathBuf, connect: &[String]) -> zenoh::Session {
-    let args = ZenohArgs { zenoh_config: Some(config), listen: vec![], connect: connect.to_vec(), insecure: false };
+    let args =
+        ZenohArgs { zenoh_config: Some(config), listen: vec![], connect: connect.to_vec(), ..Default::default() };
     rig_node::open_session(&args, rig_node::Insecure::Refuse).await.unwrap()
 }
 

@@ -273,24 +273,95 @@ fn two_hosts_through_a_plain_router_start_finish_record_and_replay() {
     two_hosts(&dir, &configs, &format!("tcp/127.0.0.1:{}", free_port()), "two-hosts");
 }
 
-/// The same through a router of `rig certs --router`: QUIC with mutual certificates,
-/// the access control enforced at the router, each process with its identity.
+/// The shell lines of README "Two hosts", first recipe: the fenced `sh` blocks from the
+/// section's start to the second recipe, comments removed.
+fn readme_two_hosts_lines() -> Vec<String> {
+    let readme = std::fs::read_to_string(repo().join("README.md")).unwrap();
+    let section = readme.split("\n## Two hosts\n").nth(1).expect("README has a section \"Two hosts\"");
+    let recipe = section.split("**Controller and can-bridge").next().unwrap();
+    let mut lines = Vec::new();
+    for block in recipe.split("```sh\n").skip(1) {
+        let body = block.split("```").next().unwrap();
+        for line in body.lines() {
+            let line = line.split(" # ").next().unwrap().trim();
+            if !line.is_empty() {
+                lines.push(line.to_owned());
+            }
+        }
+    }
+    lines
+}
+
+/// README "Two hosts" as written, on loopback: `robot.local` is 127.0.0.1 and its port
+/// a free one; `rig certs` runs in one directory and every other command in another
+/// (so the configs' file names must not depend on the current directory), each
+/// `certs/` argument naming the set from there; lines ending in `&` run in the
+/// background; `rig record` is stopped with SIGINT (Ctrl-C) once plant-sim and the
+/// controller have exited by themselves, before the replay.
 #[test]
-fn two_hosts_through_a_secure_router_start_finish_record_and_replay() {
-    let dir = scratch("deploy-two-hosts-secure");
-    let router = format!("quic/127.0.0.1:{}", free_port());
-    let certs = dir.join("certs");
-    run_ok(rig().args(["certs", "--router", &router, "--out"]).arg(&certs));
-    let id = |name: &str| certs.join(format!("{name}.json5"));
-    let configs = Configs {
-        router: id("router"),
-        robot: id("controller"),
-        plant: id("plant"),
-        recorder: id("observer"),
-        starter: id("rig"),
-        plant_flags: &[],
-    };
-    two_hosts(&dir, &configs, &router, "two-hosts-secure");
+fn readme_two_hosts_runs_as_written_from_another_directory_than_the_certificates() {
+    let dir = scratch("deploy-readme-two-hosts");
+    let elsewhere = dir.join("elsewhere");
+    std::fs::create_dir_all(&elsewhere).unwrap();
+    let port = free_port().to_string();
+    let lines = readme_two_hosts_lines();
+    let wanted = ["rig certs", "rig router", "controller", "plant-sim", "rig record", "rig start", "rig replay"];
+    for w in wanted {
+        assert!(lines.iter().any(|l| l.starts_with(w)), "README \"Two hosts\" has no `{w}` line: {lines:?}");
+    }
+    let mut procs = Procs::new(&dir);
+    let mut replayed = None;
+    for line in &lines {
+        let line = line.replace("robot.local:7447", &format!("127.0.0.1:{port}")).replace("robot.local", "127.0.0.1");
+        let (line, background) = match line.strip_suffix('&') {
+            Some(l) => (l.trim().to_owned(), true),
+            None => (line, false),
+        };
+        let mut words = line.split_whitespace();
+        let (program, first) = (words.next().unwrap(), line.split_whitespace().nth(1).unwrap_or(""));
+        let certs = program == "rig" && first == "certs";
+        let args: Vec<String> = words
+            .map(|w| match w.strip_prefix("certs/") {
+                Some(rest) if !certs => format!("../certs/{rest}"),
+                _ => w.to_owned(),
+            })
+            .collect();
+        let binary = match program {
+            "rig" => PathBuf::from(env!("CARGO_BIN_EXE_rig")),
+            other => sibling_binary(other),
+        };
+        let mut cmd = Command::new(binary);
+        cmd.args(&args).current_dir(if certs { &dir } else { &elsewhere });
+        let name = if program == "rig" { format!("rig-{first}") } else { program.to_owned() };
+        match (background, first) {
+            (true, _) => {
+                procs.spawn(&name, &mut cmd);
+                if name == "rig-record" {
+                    // The recorder subscribes before the run starts.
+                    procs.wait_for_log(&name, "recording", Duration::from_secs(30));
+                }
+            }
+            (false, "replay") => {
+                // The run is over when plant-sim and the controller exit by themselves.
+                assert!(procs.wait("plant-sim", Duration::from_secs(120)).success(), "{}", procs.log("plant-sim"));
+                let status = procs.wait("controller", Duration::from_secs(10));
+                let said = procs.log("controller");
+                assert!(status.success() && said.contains("the plant's run ended"), "{status}:\n{said}");
+                procs.signal("rig-record", libc::SIGINT);
+                assert!(procs.wait("rig-record", Duration::from_secs(10)).success(), "{}", procs.log("rig-record"));
+                replayed = Some(run_ok(&mut cmd));
+            }
+            (false, _) => {
+                let said = run_ok(&mut cmd);
+                if first == "start" {
+                    assert!(said.contains("Start sent to wheelbot: running"), "{said}");
+                }
+            }
+        }
+    }
+    let replayed = replayed.expect("the recipe replays its recording");
+    assert!(replayed.contains("through the fuzzy controller: all 5000 commands identical"), "{replayed}");
+    assert!(elsewhere.join("run.mcap").is_file());
 }
 
 #[test]

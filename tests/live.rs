@@ -2,12 +2,67 @@
 //! the `websockets` package speaking foxglove.sdk.v1) connects to a run as it happens,
 //! subscribes to everything advertised, and must receive every channel the recording
 //! gets, each message valid against its channel's schema (Foxglove's own for
-//! `foxglove.*`).
+//! `foxglove.*`). A client of Foxglove's own library, `@foxglove/ws-protocol`
+//! (tests/foxglove_ws_protocol_check.js), which offers only `foxglove.websocket.v1`,
+//! must be accepted too and receive every channel.
 
 mod common;
 
 use common::*;
 use std::process::{Command, Stdio};
+
+/// The channels every live client must receive a message of.
+const REQUIRED: [&str; 10] = [
+    "rig/v2/wheelbot/state",
+    "rig/v2/wheelbot/cmd/wheels",
+    "rig/v2/wheelbot/reference",
+    "rig/v2/wheelbot/telemetry/controller",
+    "rig/v2/wheelbot/sim/status",
+    "rig/v2/wheelbot/state/pose",
+    "rig/v2/wheelbot/state/path",
+    "rig/v2/wheelbot/tf",
+    "log/controller",
+    "log/plant-sim",
+];
+
+#[test]
+fn a_client_of_foxgloves_ws_protocol_library_is_accepted_and_receives_every_channel() {
+    let modules = node_modules_for_tests();
+    let dir = scratch("live-ws-protocol");
+    let out = dir.join("run");
+    let port = free_port().to_string();
+    let run = rig()
+        .args(["sim", "--controller", "fuzzy", "--live", "--live-port", &port, "--live-wait-s", "60", "--out"])
+        .arg(&out)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut check = Command::new("node");
+    check.env("NODE_PATH", &modules).arg(repo().join("tests/foxglove_ws_protocol_check.js"));
+    check.arg(format!("ws://127.0.0.1:{port}"));
+    for t in REQUIRED {
+        check.args(["--require", t]);
+    }
+    let checked = check.output().unwrap();
+    let ran = run.wait_with_output().unwrap();
+    let said = String::from_utf8_lossy(&ran.stderr);
+    assert!(ran.status.success(), "the run failed:\n{said}");
+    assert!(!said.contains("handshake failed"), "{said}");
+    let text = String::from_utf8_lossy(&checked.stdout);
+    assert!(checked.status.success(), "{text}{}", String::from_utf8_lossy(&checked.stderr));
+    assert!(text.contains("subprotocol foxglove.websocket.v1"), "{text}");
+    assert!(text.contains("server rig: "), "{text}");
+    for t in REQUIRED {
+        let n: u64 = text
+            .lines()
+            .find_map(|l| l.strip_prefix(&format!("{t}\t")).and_then(|r| r.rsplit('\t').next()))
+            .unwrap_or_else(|| panic!("no line for {t}:\n{text}"))
+            .parse()
+            .unwrap();
+        assert!(n > 0, "{t}: {n} messages\n{text}");
+    }
+}
 
 #[test]
 fn a_foxglove_client_receives_every_channel_of_a_live_run() {
@@ -25,19 +80,7 @@ fn a_foxglove_client_receives_every_channel_of_a_live_run() {
         .unwrap();
     let mut check = Command::new(python);
     check.arg(repo().join("tests/foxglove_live_check.py")).arg(format!("ws://127.0.0.1:{port}"));
-    let required = [
-        "rig/v2/wheelbot/state",
-        "rig/v2/wheelbot/cmd/wheels",
-        "rig/v2/wheelbot/reference",
-        "rig/v2/wheelbot/telemetry/controller",
-        "rig/v2/wheelbot/sim/status",
-        "rig/v2/wheelbot/state/pose",
-        "rig/v2/wheelbot/state/path",
-        "rig/v2/wheelbot/tf",
-        "log/controller",
-        "log/plant-sim",
-    ];
-    for t in required {
+    for t in REQUIRED {
         check.args(["--require", t]);
     }
     let checked = check.output().unwrap();

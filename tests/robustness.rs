@@ -38,6 +38,7 @@ async fn plant_sim_counts_and_drops_bad_commands() {
             listen: vec!["tcp/127.0.0.1:0".into()],
             connect: vec![format!("tcp/127.0.0.1:{port}")],
             insecure: true,
+            ..Default::default()
         },
         rig_node::Insecure::Refuse,
     )

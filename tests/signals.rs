@@ -21,14 +21,36 @@ fn run_processes(robot: &str) -> Vec<u32> {
     pids
 }
 
-/// A real-time Kanayama run on `robot` into `out`, of the paper scenario or `scenario`.
+/// A real-time Kanayama run on `robot` into `out`, of the paper scenario or `scenario`;
+/// its temporary files (the run's identities) go into `out`'s sibling `tmp`.
 fn realtime_run(robot: &str, scenario: Option<&std::path::Path>, out: &std::path::Path) -> std::process::Child {
     let mut cmd = rig();
+    cmd.env("TMPDIR", tmp_of(out));
     cmd.args(["sim", "--controller", "kanayama", "--realtime", "--robot", robot, "--out"]).arg(out);
     if let Some(s) = scenario {
         cmd.arg("--scenario").arg(s);
     }
     cmd.stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped()).spawn().unwrap()
+}
+
+/// The temporary directory of the run writing into `out`.
+fn tmp_of(out: &std::path::Path) -> std::path::PathBuf {
+    let tmp = out.parent().unwrap().join("tmp");
+    std::fs::create_dir_all(&tmp).unwrap();
+    tmp
+}
+
+/// The private keys under `dir`.
+fn private_keys(dir: &std::path::Path) -> Vec<std::path::PathBuf> {
+    let mut keys = Vec::new();
+    for e in std::fs::read_dir(dir).unwrap().flatten() {
+        if e.path().is_dir() {
+            keys.extend(private_keys(&e.path()));
+        } else if e.path().extension().is_some_and(|x| x == "key") {
+            keys.push(e.path());
+        }
+    }
+    keys
 }
 
 /// Starts a 5 s real-time run on `robot`, waits until its nodes run, sends `signal`.
@@ -49,6 +71,7 @@ fn interrupted(robot: &str, signal: i32) -> (std::process::Output, std::path::Pa
     loop {
         assert!(Instant::now() < deadline, "the recorder never wrote a whole chunk");
         std::thread::sleep(Duration::from_millis(100));
+        let _ = std::fs::remove_file(&probe);
         let Ok(o) = rig().arg("recover").arg(out.join("run.mcap")).arg("--out").arg(&probe).output() else { continue };
         let said = String::from_utf8_lossy(&o.stdout);
         let n = said.split_whitespace().skip_while(|w| *w != "recovered").nth(1).and_then(|n| n.parse::<u64>().ok());
@@ -115,6 +138,19 @@ fn after_a_sigkill_of_rig_its_nodes_stop_and_its_recording_recovers_to_within_a_
     // Log times are the recorder's receive times on this host's monotonic clock.
     let lost_s = killed_ns.saturating_sub(last) as f64 / 1e9;
     assert!(lost_s < 1.0, "the recording ends {lost_s:.3} s before the kill");
+    // The killed launcher could not remove its run's identities; the next one does.
+    let tmp = dir.join("tmp");
+    let left = private_keys(&tmp);
+    assert!(!left.is_empty(), "the killed run left no key in {}: did it use that TMPDIR?", tmp.display());
+    let next = dir.join("next");
+    let mut sim = rig();
+    sim.env("TMPDIR", &tmp).args(["sim", "--controller", "kanayama", "--out"]).arg(&next);
+    // A 0.2 s run may not settle (its verdict is its exit status): that it ran is what counts.
+    let ran = sim.arg("--scenario").arg(scenario_with(&dir, &[("duration_s", "0.2")])).output().unwrap();
+    assert!(next.join("summary.json").is_file(), "{}", String::from_utf8_lossy(&ran.stderr));
+    let still: Vec<_> = left.iter().filter(|k| k.exists()).collect();
+    assert!(still.is_empty(), "keys of the killed run left after the next run: {still:?}");
+    assert!(private_keys(&tmp).is_empty(), "the next run left keys: {:?}", private_keys(&tmp));
 }
 
 #[test]

@@ -67,7 +67,16 @@ pub struct ZenohArgs {
     /// control: anyone who reaches the network can then put on every key.
     #[arg(long)]
     pub insecure: bool,
+    /// A client (a config of mode "client", e.g. one of `rig certs --router`) gives up,
+    /// naming the router, when no link to it is up within this many seconds (0: wait
+    /// for ever). Default: the command's own timeout, or 30 s for the nodes.
+    #[arg(long, value_name = "S", value_parser = number_in(0.0, 86400.0))]
+    pub connect_timeout_s: Option<f64>,
 }
+
+/// How long a node's client session waits for its router when `--connect-timeout-s`
+/// is not given; a service restarted on failure then says why every half minute.
+pub const DEFAULT_CONNECT_TIMEOUT_S: f64 = 30.0;
 
 /// What a process does with a Zenoh config that does not protect the rig's keys
 /// ([`security::insecurities`]) and no `--insecure`.
@@ -103,12 +112,17 @@ pub fn zenoh_config(args: &ZenohArgs) -> anyhow::Result<zenoh::Config> {
 
 /// Opens a Zenoh session as the arguments say; a config that does not protect the
 /// rig's keys is refused or warned about, as `insecure` says, unless `--insecure`.
+///
+/// It returns within its bound whatever the config and the network: every TLS file the
+/// config names is checked first (an error names the key and the file); a client's
+/// wait for its router is bounded by `--connect-timeout-s` (else
+/// [`DEFAULT_CONNECT_TIMEOUT_S`]), after which the error names the router and the config.
 pub async fn open_session(args: &ZenohArgs, insecure: Insecure) -> anyhow::Result<Session> {
-    let config = zenoh_config(args)?;
+    let mut config = zenoh_config(args)?;
+    let source = config_source(args);
+    security::check_tls_files(&config).with_context(|| format!("in {source}"))?;
     let why = security::insecurities(&config);
     if !why.is_empty() && !args.insecure {
-        let source =
-            args.zenoh_config.as_ref().map_or("the embedded Zenoh config".to_owned(), |p| p.display().to_string());
         match insecure {
             Insecure::Refuse => bail!(
                 "{source} is not secure ({}); use a config made by `rig certs`, or pass --insecure",
@@ -121,9 +135,50 @@ pub async fn open_session(args: &ZenohArgs, insecure: Insecure) -> anyhow::Resul
             ),
         }
     }
-    zenoh::open(config)
-        .await
-        .map_err(|e| anyhow!("opening Zenoh session (listen {:?}, connect {:?}): {e}", args.listen, args.connect))
+    let mode = config.get_json("mode").unwrap_or_default();
+    let client = mode.trim_matches('"') == "client";
+    let bound_s = args.connect_timeout_s.unwrap_or(DEFAULT_CONNECT_TIMEOUT_S);
+    let endpoints = config.get_json("connect/endpoints").unwrap_or_default();
+    let endpoints = match serde_json::from_str::<Vec<String>>(&endpoints) {
+        Ok(list) if !list.is_empty() => list.join(", "),
+        _ => endpoints,
+    };
+    if client && bound_s > 0.0 {
+        // Zenoh's own wait gives up at the bound (a router config waits for ever)...
+        let ms = (bound_s * 1000.0).round().max(1.0);
+        config.insert_json5("connect/timeout_ms", &format!("{ms}")).map_err(|e| anyhow!("connect/timeout_ms: {e}"))?;
+        config.insert_json5("connect/exit_on_failure", "true").map_err(|e| anyhow!("connect/exit_on_failure: {e}"))?;
+        tracing::info!("connecting to the router at {endpoints} ({source}), for at most {bound_s} s");
+    } else if client {
+        tracing::info!("connecting to the router at {endpoints} ({source}), waiting for it for ever");
+    }
+    let no_link = || {
+        format!(
+            "no link to the router at {endpoints} within {bound_s} s ({source}): is it running and reachable from \
+             here, and are its certificates of the same `rig certs` set? (--connect-timeout-s waits longer)"
+        )
+    };
+    let open = zenoh::open(config);
+    let opened = if client && bound_s > 0.0 {
+        // ... and this one holds whatever else a handshake may wait on.
+        let hard = std::time::Duration::from_secs_f64(bound_s + 2.0);
+        match tokio::time::timeout(hard, open).await {
+            Ok(r) => r,
+            Err(_) => bail!("{}", no_link()),
+        }
+    } else {
+        open.await
+    };
+    opened.map_err(|e| match client {
+        // Zenoh's own words add only where in its source it gave up.
+        true => anyhow!("{}", no_link()),
+        false => anyhow!("opening Zenoh session ({source}; listen {:?}, connect {:?}): {e}", args.listen, args.connect),
+    })
+}
+
+/// The config's name in messages: its file, or the embedded default.
+fn config_source(args: &ZenohArgs) -> String {
+    args.zenoh_config.as_ref().map_or("the embedded Zenoh config".to_owned(), |p| p.display().to_string())
 }
 
 /// How long closing a session may take. Closing a QUIC link waits for the peer to

@@ -29,6 +29,8 @@ pub enum SecurityError {
     Cert(#[from] rcgen::Error),
     #[error("{path}: {source}")]
     Io { path: PathBuf, source: std::io::Error },
+    #[error("the install directory {0} is relative: the configs name their files by absolute paths")]
+    RelativeInstallDir(PathBuf),
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> SecurityError + '_ {
@@ -72,7 +74,8 @@ impl IdentitySet {
         listen: &[String],
         connect: &[String],
     ) -> Result<Self, SecurityError> {
-        Self::create_with(dir, options, |id| zenoh_config_text(files_at.unwrap_or(dir), id, listen, connect))
+        let files_at = files_at_absolute(dir, files_at)?;
+        Self::create_with(dir, options, |id| zenoh_config_text(&files_at, id, listen, connect))
     }
 
     /// Makes the set into `dir` for processes linked through one router at
@@ -84,7 +87,8 @@ impl IdentitySet {
         files_at: Option<&Path>,
         router: &str,
     ) -> Result<Self, SecurityError> {
-        Self::create_with(dir, options, |id| routed_config_text(files_at.unwrap_or(dir), id, router))
+        let files_at = files_at_absolute(dir, files_at)?;
+        Self::create_with(dir, options, |id| routed_config_text(&files_at, id, router))
     }
 
     fn create_with(
@@ -93,6 +97,7 @@ impl IdentitySet {
         config_of: impl Fn(Identity) -> String,
     ) -> Result<Self, SecurityError> {
         std::fs::DirBuilder::new().mode(0o700).create(dir).map_err(io(dir))?;
+        let dir = &std::path::absolute(dir).map_err(io(dir))?;
         let set = Self { dir: dir.to_owned(), ephemeral: false };
         let ca = certificate_authority(options)?;
         write_file(&set.ca_path(), ca.pem().as_bytes(), 0o644)?;
@@ -106,10 +111,14 @@ impl IdentitySet {
     }
 
     /// A fresh set for one run on this host, in a new directory under the system's
-    /// temporary directory, removed when the set is dropped.
+    /// temporary directory, removed when the set is dropped. Its name holds this
+    /// process's pid and start time, so that the sets of launchers that were killed
+    /// before they could remove theirs (SIGKILL) are removed here, by the next one.
     pub fn ephemeral() -> Result<Self, SecurityError> {
-        let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default().as_nanos();
-        let dir = std::env::temp_dir().join(format!("rig-identities-{}-{nanos}", std::process::id()));
+        let tmp = std::env::temp_dir();
+        remove_dead_ephemeral_sets(&tmp);
+        let pid = std::process::id();
+        let dir = tmp.join(format!("{EPHEMERAL_PREFIX}{pid}-{}", process_start_ticks(pid).unwrap_or(0)));
         let mut set = Self::create(&dir, &CertOptions::loopback(2), None, &[], &[])?;
         set.ephemeral = true;
         Ok(set)
@@ -133,11 +142,57 @@ impl IdentitySet {
     }
 }
 
+/// The directory names of the per-run sets: `rig-identities-<pid>-<start ticks>`.
+pub const EPHEMERAL_PREFIX: &str = "rig-identities-";
+
+/// When process `pid` started, in clock ticks after boot (field 22 of
+/// /proc/PID/stat): with the pid, it names one process, even after the pid is reused.
+pub fn process_start_ticks(pid: u32) -> Option<u64> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // The command name (field 2) is in parentheses and may hold spaces.
+    let after = &stat[stat.rfind(')')? + 1..];
+    after.split_whitespace().nth(19)?.parse().ok()
+}
+
+/// Removes, from `tmp`, the per-run identity sets of this user whose launcher is no
+/// longer running (no process with that pid and start time). Returns how many.
+pub fn remove_dead_ephemeral_sets(tmp: &Path) -> usize {
+    use std::os::unix::fs::MetadataExt;
+    let Ok(entries) = std::fs::read_dir(tmp) else { return 0 };
+    // SAFETY: geteuid has no preconditions and cannot fail.
+    let uid = unsafe { libc::geteuid() };
+    let mut removed = 0;
+    for entry in entries.flatten() {
+        let name = entry.file_name();
+        let Some(rest) = name.to_str().and_then(|n| n.strip_prefix(EPHEMERAL_PREFIX)) else { continue };
+        let Some((pid, start)) = rest.split_once('-') else { continue };
+        let (Ok(pid), Ok(start)) = (pid.parse::<u32>(), start.parse::<u64>()) else { continue };
+        let path = entry.path();
+        let ours = std::fs::symlink_metadata(&path).is_ok_and(|m| m.is_dir() && m.uid() == uid);
+        if ours && process_start_ticks(pid) != Some(start) && std::fs::remove_dir_all(&path).is_ok() {
+            tracing::info!("removed {}, the identities of a launcher that is gone (pid {pid})", path.display());
+            removed += 1;
+        }
+    }
+    removed
+}
+
 impl Drop for IdentitySet {
     fn drop(&mut self) {
         if self.ephemeral {
             let _ = std::fs::remove_dir_all(&self.dir);
         }
+    }
+}
+
+/// Where the configs say the files are, as an absolute path, so that a process reads
+/// them from whatever directory it starts in: `files_at` (which must be absolute: it
+/// names a place on the host the files are installed on) or `dir` made absolute.
+fn files_at_absolute(dir: &Path, files_at: Option<&Path>) -> Result<PathBuf, SecurityError> {
+    match files_at {
+        Some(p) if p.is_absolute() => Ok(p.to_owned()),
+        Some(p) => Err(SecurityError::RelativeInstallDir(p.to_owned())),
+        None => std::path::absolute(dir).map_err(io(dir)),
     }
 }
 
@@ -327,6 +382,59 @@ fn config_text(files_at: &Path, id: Identity, links: Value, lease_ms: Option<u64
     )
 }
 
+/// The TLS files a Zenoh config may name, and whether each is a certificate (else a
+/// private key).
+const TLS_FILES: [(&str, bool); 5] = [
+    ("root_ca_certificate", true),
+    ("listen_certificate", true),
+    ("listen_private_key", false),
+    ("connect_certificate", true),
+    ("connect_private_key", false),
+];
+
+/// What is wrong with a TLS file a Zenoh config names.
+#[derive(Debug, thiserror::Error)]
+pub enum TlsFileError {
+    #[error("transport/link/tls/{key} names {path}{relative}: {source}")]
+    Unreadable { key: &'static str, path: PathBuf, relative: String, source: std::io::Error },
+    #[error("transport/link/tls/{key} names {path}, which holds no PEM {expected}")]
+    NotPem { key: &'static str, path: PathBuf, expected: &'static str },
+}
+
+/// Checks every TLS file `config` names: it can be read and holds a PEM certificate
+/// or private key as its key says. Zenoh itself reports a bad file without its
+/// name, or (a client) retries for ever. A relative path is read from the current
+/// directory, as Zenoh does; the error says so (`rig certs` writes absolute paths).
+pub fn check_tls_files(config: &zenoh::Config) -> Result<(), TlsFileError> {
+    for (key, is_cert) in TLS_FILES {
+        let Ok(text) = config.get_json(&format!("transport/link/tls/{key}")) else { continue };
+        let Ok(Value::String(name)) = serde_json::from_str::<Value>(&text) else { continue };
+        if name.is_empty() {
+            continue;
+        }
+        let path = PathBuf::from(&name);
+        let relative = match (path.is_relative(), std::env::current_dir()) {
+            (true, Ok(cwd)) => format!(" (relative to the current directory, {})", cwd.display()),
+            _ => String::new(),
+        };
+        let bytes = std::fs::read(&path).map_err(|source| TlsFileError::Unreadable {
+            key,
+            path: path.clone(),
+            relative: relative.clone(),
+            source,
+        })?;
+        let text = String::from_utf8_lossy(&bytes);
+        let (marker, expected) = match is_cert {
+            true => ("-----BEGIN CERTIFICATE-----", "certificate"),
+            false => ("PRIVATE KEY-----", "private key"),
+        };
+        if !text.contains(marker) {
+            return Err(TlsFileError::NotPem { key, path, expected });
+        }
+    }
+    Ok(())
+}
+
 /// The Zenoh link protocols the rig accepts as secure: QUIC, whose TLS 1.3 with
 /// mutual certificates proves each peer's identity. Not Zenoh's TLS-over-TCP link:
 /// in zenoh 1.10 it reads and writes one rustls connection from two tasks at once
@@ -438,5 +546,59 @@ mod tests {
         assert!(IdentitySet::create(&dir, &CertOptions::loopback(1), None, &[], &[]).is_err(), "an existing dir");
         drop(set);
         assert!(!dir.exists());
+    }
+
+    #[test]
+    fn the_sets_of_dead_launchers_are_removed_and_live_ones_kept() {
+        let tmp = std::env::temp_dir().join(format!("rig-security-test-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&tmp);
+        std::fs::create_dir_all(&tmp).unwrap();
+        let mut child = std::process::Command::new("true").spawn().unwrap();
+        let dead = child.id();
+        child.wait().unwrap();
+        let me = std::process::id();
+        let start = process_start_ticks(me).expect("this process's start time");
+        let keep = [format!("{EPHEMERAL_PREFIX}{me}-{start}"), "other-dir".into(), format!("{EPHEMERAL_PREFIX}junk")];
+        let gone = [format!("{EPHEMERAL_PREFIX}{dead}-{start}"), format!("{EPHEMERAL_PREFIX}{me}-{}", start + 1)];
+        for name in keep.iter().chain(&gone) {
+            std::fs::create_dir(tmp.join(name)).unwrap();
+            std::fs::write(tmp.join(name).join("controller.key"), "secret").unwrap();
+        }
+        assert_eq!(remove_dead_ephemeral_sets(&tmp), gone.len());
+        for name in &keep {
+            assert!(tmp.join(name).exists(), "{name} was removed");
+        }
+        for name in &gone {
+            assert!(!tmp.join(name).exists(), "{name} was kept");
+        }
+        std::fs::remove_dir_all(&tmp).unwrap();
+    }
+
+    #[test]
+    fn a_set_names_its_files_by_absolute_paths_and_a_bad_file_is_named() {
+        let tmp = std::env::temp_dir().join(format!("rig-security-abs-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&tmp);
+        std::fs::create_dir_all(&tmp).unwrap();
+        // A relative directory, in the current one (the crate's), made absolute.
+        let rel = PathBuf::from(format!("rig-security-rel-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&rel);
+        let set = IdentitySet::create_routed(&rel, &CertOptions::loopback(1), None, "quic/127.0.0.1:7447").unwrap();
+        let text = std::fs::read_to_string(set.config_path(Identity::Rig)).unwrap();
+        let abs = std::path::absolute(&rel).unwrap();
+        assert!(text.contains(&format!("{:?}", abs.join("rig.key").display().to_string())), "{text}");
+        assert!(check_tls_files(&parse(&text)).is_ok());
+        std::fs::remove_file(set.key_path(Identity::Rig)).unwrap();
+        let e = check_tls_files(&parse(&text)).unwrap_err().to_string();
+        assert!(e.contains(&abs.join("rig.key").display().to_string()) && e.contains("No such file"), "{e}");
+        std::fs::write(set.key_path(Identity::Rig), "not a key").unwrap();
+        let e = check_tls_files(&parse(&text)).unwrap_err().to_string();
+        assert!(e.contains("rig.key, which holds no PEM private key"), "{e}");
+        let relative = text.replace(&abs.display().to_string(), "nowhere/certs");
+        let e = check_tls_files(&parse(&relative)).unwrap_err().to_string();
+        assert!(e.contains("nowhere/certs/ca.pem (relative to the current directory"), "{e}");
+        let err = IdentitySet::create(&tmp.join("x"), &CertOptions::loopback(1), Some(Path::new("etc/rig")), &[], &[]);
+        assert!(err.is_err_and(|e| e.to_string().contains("etc/rig is relative")));
+        std::fs::remove_dir_all(&rel).unwrap();
+        std::fs::remove_dir_all(&tmp).unwrap();
     }
 }

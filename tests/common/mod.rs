@@ -112,6 +112,40 @@ fn make_venv() -> PathBuf {
     python
 }
 
+/// A node_modules directory (for NODE_PATH) with the packages of tests/node's lock
+/// file (`@foxglove/ws-protocol`, Foxglove's own client library, and `ws`), installed
+/// under the target dir on first use with `npm ci`.
+pub fn node_modules_for_tests() -> PathBuf {
+    static MODULES: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    MODULES
+        .get_or_init(|| {
+            let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("node-{}", env!("CARGO_CRATE_NAME")));
+            let lock = std::fs::read_to_string(repo().join("tests/node/package-lock.json")).unwrap();
+            let stamp = dir.join("lock.installed");
+            if std::fs::read_to_string(&stamp).ok().as_deref() != Some(lock.as_str()) {
+                std::fs::create_dir_all(&dir).unwrap();
+                for f in ["package.json", "package-lock.json"] {
+                    std::fs::copy(repo().join("tests/node").join(f), dir.join(f)).unwrap();
+                }
+                let npm = Command::new("npm")
+                    .args(["ci", "--no-audit", "--no-fund", "--loglevel=error"])
+                    .current_dir(&dir)
+                    .status()
+                    .expect("npm runs (Node.js and npm are needed by the live-view test)");
+                assert!(npm.success(), "npm ci in {} failed", dir.display());
+                std::fs::write(&stamp, lock).unwrap();
+            }
+            let modules = dir.join("node_modules");
+            assert!(
+                modules.join("@foxglove/ws-protocol").is_dir(),
+                "{} lacks @foxglove/ws-protocol",
+                modules.display()
+            );
+            modules
+        })
+        .clone()
+}
+
 /// The run's certificate directory and its processes' endpoints, from rig's line
 /// "this run's certificates are in DIR until it ends; ... listen on E1 E2 E3".
 pub fn parse_run_line(line: &str) -> Option<(PathBuf, Vec<String>)> {

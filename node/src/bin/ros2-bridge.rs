@@ -128,6 +128,7 @@ async fn main() -> anyhow::Result<()> {
         // The ROS 2 side is ROS 2's own network: rmw_zenoh has no access control of
         // ours, and nothing put there moves a wheel but through the teleop key.
         insecure: true,
+        ..Default::default()
     };
     let ros = open_session(&ros_args, rig_node::Insecure::Warn).await.context("the ROS 2 side's Zenoh session")?;
     let zid = ros.zid();
