@@ -99,7 +99,13 @@ fn against_router(set: &Path, router: &str) -> Vec<Case> {
         case("rig estop", &rig_bin(), &["estop"], &id("operator"), &[&no_link, "use the robot's own emergency stop"]),
         case("rig estop --release", &rig_bin(), &["estop", "--release"], &id("operator"), &says),
         case("rig record", &rig_bin(), &["record", "--timeout-s", "2", "--out", out], &id("observer"), &says),
-        case("controller", &sibling_binary("controller"), &["--connect-timeout-s", "2"], &id("controller"), &says),
+        case(
+            "controller",
+            &sibling_binary("controller"),
+            &["--controller", "fuzzy", "--connect-timeout-s", "2"],
+            &id("controller"),
+            &says,
+        ),
         case("plant-sim", &sibling_binary("plant-sim"), &["--connect-timeout-s", "2"], &id("plant"), &says),
     ]
 }
@@ -165,7 +171,13 @@ fn a_missing_or_bad_key_file_is_named_by_every_command_peer_and_router_configs()
         add("rig stop", rig_bin(), &["stop", "--timeout-s", "2"], "rig", missing("rig.key"));
         add("rig estop", rig_bin(), &["estop"], "operator", missing("operator.key"));
         add("rig record", rig_bin(), &["record", "--out", &out], "observer", missing("observer.key"));
-        add("controller", sibling_binary("controller"), &[], "controller", missing("controller.key"));
+        add(
+            "controller",
+            sibling_binary("controller"),
+            &["--controller", "fuzzy"],
+            "controller",
+            missing("controller.key"),
+        );
         let no_pem = vec![abs("plant.key"), "holds no PEM private key".to_owned()];
         add("plant-sim", sibling_binary("plant-sim"), &[], "plant", no_pem);
         if routed.is_some() {
