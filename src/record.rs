@@ -74,6 +74,10 @@ struct Json {
     type_name: &'static str,
     schema: fn() -> String,
     json: Vec<u8>,
+    /// The message holds a NaN or an infinity: it goes to `<key>/nonfinite` instead,
+    /// with every float as text ([`crate::float_text`]), as `nonfinite_json`.
+    nonfinite_json: Option<Vec<u8>>,
+    nonfinite_schema: fn() -> String,
     stamp_ns: u64,
     /// A pose to show in the 3D panel, and its frame.
     pose: Option<(proto::Pose, &'static str)>,
@@ -85,11 +89,33 @@ pub fn schema_of<M: JsonSchema>() -> String {
     serde_json::to_string(&generator.into_root_schema_for::<M>()).expect("a schema serialises")
 }
 
+/// The JSON Schema of a wire type's `<key>/nonfinite` form: floats as text.
+pub fn nonfinite_schema_of<M: JsonSchema>() -> String {
+    let mut schema: serde_json::Value = serde_json::from_str(&schema_of::<M>()).expect("a schema is JSON");
+    crate::float_text::schema(&mut schema);
+    serde_json::to_string(&schema).expect("a schema serialises")
+}
+
+/// The topic of the messages of `key` that hold a non-finite float.
+pub fn nonfinite_topic(key: &str) -> String {
+    format!("{key}/nonfinite")
+}
+
 fn typed<M: Message + Serialize + JsonSchema>(m: &M, pose: Option<(proto::Pose, &'static str)>) -> Json {
+    let json = serde_json::to_vec(m).expect("messages serialise to JSON");
+    // serde_json writes a non-finite float as null, and the messages have no other
+    // null (no options, no units): a cheap test on the common path.
+    let nonfinite_json = json.windows(4).any(|w| w == b"null").then(|| {
+        let v = crate::float_text::to_value(m).expect("messages serialise");
+        serde_json::to_vec(&v).expect("JSON serialises")
+    });
+    let pose = pose.filter(|(p, _)| p.x_m.is_finite() && p.y_m.is_finite() && p.theta_rad.is_finite());
     Json {
         type_name: M::NAME,
         schema: schema_of::<M>,
-        json: serde_json::to_vec(m).expect("messages serialise to JSON"),
+        json,
+        nonfinite_json,
+        nonfinite_schema: nonfinite_schema_of::<M>,
         stamp_ns: m.header().stamp_ns,
         pose,
     }
@@ -662,8 +688,19 @@ impl Writer {
         if matches!(m, AnyMessage::State(_)) {
             self.timeline.note(wall_ns(), log_ns);
         }
-        let json = self.channel(key, "json", Some((&format!("rig.{}", d.type_name), "jsonschema", &d.schema)))?;
-        self.put(json, log_ns, d.stamp_ns, &d.json)?;
+        match &d.nonfinite_json {
+            None => {
+                let json =
+                    self.channel(key, "json", Some((&format!("rig.{}", d.type_name), "jsonschema", &d.schema)))?;
+                self.put(json, log_ns, d.stamp_ns, &d.json)?;
+            }
+            Some(text) => {
+                let name = format!("rig.{}.nonfinite", d.type_name);
+                let ch =
+                    self.channel(&nonfinite_topic(key), "json", Some((&name, "jsonschema", &d.nonfinite_schema)))?;
+                self.put(ch, log_ns, d.stamp_ns, text)?;
+            }
+        }
         if let Some((p, frame)) = d.pose {
             let ch = self.foxglove_channel(&format!("{key}/pose"), "PoseInFrame", foxglove_schema::POSE_IN_FRAME)?;
             self.put(ch, log_ns, d.stamp_ns, &pose_json(d.stamp_ns, &p))?;

@@ -9,7 +9,8 @@ write) and checks what Foxglove and replay need of it. Exits non-zero on any pro
   against it; every `rig.*` schema states all its fields as required and every
   message validates against it.
 - The exact payloads (the `rig.wire` attachments) decode with python/rig_wire.py, and
-  each equals, value for value, its message on the key's JSON channel.
+  each equals, value for value, its message on the key's JSON channel (or, for one
+  holding a NaN or an infinity, on `<key>/nonfinite`, whose floats are text).
 
 Prints one line per channel (topic, message encoding, schema name, schema encoding,
 message count), then totals and the last log time.
@@ -89,6 +90,7 @@ def wire_records(data):
 
 def identity(topic, obj):
     h = obj["header"]
+    topic = topic.removesuffix("/nonfinite")
     return (topic, h["seq"], h["sender"]["role"], h["sender"]["instance"], h["stamp_ns"])
 
 

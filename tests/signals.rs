@@ -139,7 +139,7 @@ fn after_a_sigkill_of_rig_its_nodes_stop_and_its_recording_recovers_to_within_a_
     let lost_s = killed_ns.saturating_sub(last) as f64 / 1e9;
     assert!(lost_s < 1.0, "the recording ends {lost_s:.3} s before the kill");
     // The killed launcher could not remove its run's identities; the next one does.
-    let tmp = dir.join("tmp");
+    let tmp = tmp_of(&dir);
     let left = private_keys(&tmp);
     assert!(!left.is_empty(), "the killed run left no key in {}: did it use that TMPDIR?", tmp.display());
     let next = dir.join("next");
