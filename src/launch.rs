@@ -168,6 +168,11 @@ pub async fn run(mut l: Launch<'_>) -> anyhow::Result<Recorded> {
     let mut guard = Guard::new(&l, &observer, &keys).await?;
     let (mut rec, cut_short) = record(&mut l, &mut observer, &mut nodes, &mut watch, &mut guard).await?;
     nodes.stop(cut_short.is_some()).await?;
+    if cut_short.is_some() {
+        // What the nodes said while they stopped, the plant's final status among it
+        // (its count of missing commands is the run's).
+        drain(&mut l, &mut observer, &mut rec).await?;
+    }
     rec.rejected = observer.rejected.clone();
     observer.close().await?;
     let rec = finish_recording(rec, &watch, cut_short.is_some())?;
@@ -366,6 +371,27 @@ async fn record(
         }
     }
 }
+
+/// The samples still arriving after the nodes of a cut-short run were stopped: until
+/// none came for [`DRAIN_QUIET`], for [`DRAIN_MAX`] at most.
+async fn drain(l: &mut Launch<'_>, obs: &mut Observer, rec: &mut Recorder) -> anyhow::Result<()> {
+    let until = Instant::now() + DRAIN_MAX;
+    let mut last = Instant::now();
+    while Instant::now() < until && last.elapsed() < DRAIN_QUIET {
+        let Some(sample) = obs.next().await? else { continue };
+        last = Instant::now();
+        if let Some(m) = sample.message() {
+            rec.ingest(m);
+        }
+        if let Some(sink) = l.sink.as_deref_mut() {
+            sink.write(sample)?;
+        }
+    }
+    Ok(())
+}
+
+const DRAIN_QUIET: Duration = Duration::from_millis(300);
+const DRAIN_MAX: Duration = Duration::from_secs(2);
 
 /// When the run's states and the controller's answers last arrived.
 #[derive(Default)]

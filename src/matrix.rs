@@ -459,13 +459,9 @@ fn merge(t: &mut toml::Table, overlay: &toml::Table) {
     }
 }
 
-/// f64 for a CSV: shortest round trip, `inf` for infinity.
+/// f64 for a CSV: shortest round trip (exponent form when long), `inf` for infinity.
 fn fmt_f64(v: f64) -> String {
-    if v.is_infinite() {
-        if v > 0.0 { "inf" } else { "-inf" }.to_owned()
-    } else {
-        format!("{v}")
-    }
+    rig_node::shortest(v)
 }
 
 /// Runs one cell in process: writes its scenario to `cells/`, and (if `traces`) its
@@ -495,6 +491,7 @@ pub fn run_cell(sweep: &Sweep, cell: &Cell, cells_dir: &Path, traces: bool) -> a
             transport: "in-process",
             beta_true: [1.0 / g.wheel_radius_m, g.half_track_m / g.wheel_radius_m],
             wall_time_s: 0.0,
+            states_span_s: None,
             status: rec.status,
             loop_delay: rec.loop_delay.as_ref(),
             gaps,

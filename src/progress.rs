@@ -8,13 +8,21 @@ use std::time::{Duration, Instant};
 /// Without a terminal, a progress line is printed this often.
 const PRINT_PERIOD: Duration = Duration::from_secs(2);
 
+/// Seconds left for `left` units at the rate of `done` units in `elapsed_s` (none
+/// before a unit was done).
+fn eta_s(done: u64, elapsed_s: f64, left: u64) -> Option<f64> {
+    (done > 0 && elapsed_s > 0.0).then(|| left as f64 * elapsed_s / done as f64)
+}
+
 pub struct Progress {
     bar: Option<indicatif::ProgressBar>,
     name: String,
     unit: &'static str,
     started: Instant,
-    /// Units done when the first update came (resumed work), for the ETA.
-    first: Cell<Option<u64>>,
+    /// Units done when the first update came (resumed work), and when it came: the
+    /// rate of the ETA is measured from there, not from before the work started
+    /// (a run's processes take seconds to start).
+    first: Cell<Option<(u64, Instant)>>,
     last_print: Cell<Instant>,
 }
 
@@ -41,7 +49,10 @@ impl Progress {
 
     pub fn update(&self, done: u64, total: u64) {
         if self.first.get().is_none() {
-            self.first.set(Some(done));
+            self.first.set(Some((done, Instant::now())));
+            if let Some(b) = &self.bar {
+                b.reset_eta();
+            }
         }
         match &self.bar {
             Some(b) => {
@@ -49,12 +60,9 @@ impl Progress {
                 b.set_position(done);
             }
             None if self.last_print.get().elapsed() > PRINT_PERIOD => {
-                let first = *self.first.get().get_or_insert(0);
-                let rate = done.saturating_sub(first) as f64 / self.started.elapsed().as_secs_f64();
-                let eta = match rate > 0.0 {
-                    true => format!(", ETA {:.0} s", total.saturating_sub(done) as f64 / rate),
-                    false => String::new(),
-                };
+                let (first, at) = self.first.get().unwrap_or((0, self.started));
+                let left = eta_s(done.saturating_sub(first), at.elapsed().as_secs_f64(), total.saturating_sub(done));
+                let eta = left.map_or(String::new(), |s| format!(", ETA {s:.0} s"));
                 eprintln!("rig: {}: {done}/{total} {}{eta}", self.name, self.unit);
                 self.last_print.set(Instant::now());
             }
@@ -66,5 +74,16 @@ impl Progress {
         if let Some(b) = &self.bar {
             b.finish_and_clear();
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn the_eta_is_the_rate_since_the_first_update_applied_to_what_is_left() {
+        // 1000 steps a second since the first update: 3500 steps left take 3.5 s.
+        assert_eq!(super::eta_s(1500, 1.5, 3500), Some(3.5));
+        assert_eq!(super::eta_s(0, 1.5, 3500), None);
+        assert_eq!(super::eta_s(10, 0.0, 3500), None);
     }
 }

@@ -195,7 +195,7 @@ impl Metadata<'_> {
                 Some(text) => Ok((name, text.clone())),
                 None => Err(params::LoadError::Read {
                     file: name,
-                    source: std::io::Error::new(std::io::ErrorKind::NotFound, "not in the recording"),
+                    error: std::io::Error::new(std::io::ErrorKind::NotFound, "not in the recording"),
                 }),
             }
         };

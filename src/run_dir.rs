@@ -98,6 +98,7 @@ impl RunDir {
             transport: facts.transport,
             beta_true: [1.0 / g.wheel_radius_m, g.half_track_m / g.wheel_radius_m],
             wall_time_s,
+            states_span_s: rec.states_span_s(),
             status: rec.status,
             loop_delay: rec.loop_delay.as_ref(),
             gaps,

@@ -146,7 +146,13 @@ pub struct Summary {
     pub clock: String,
     /// "zenoh" (separate processes) or "in-process".
     pub transport: String,
+    /// Steps with a state and the command that answered it (the trace's rows).
     pub steps: u64,
+    /// Steps the plant integrated, by its final status (a real-time plant goes on
+    /// when commands stop: `missing_commands` counts those steps); absent when it
+    /// reported none.
+    #[serde(default)]
+    pub plant_steps: Option<u64>,
     #[serde(deserialize_with = "null_is_nan")]
     pub position_error_at_0_2_s_m: f64,
     /// First time after which the position error stays within [`SETTLE_BAND_M`];
@@ -199,6 +205,8 @@ pub struct RunInfo<'a> {
     pub transport: &'a str,
     pub beta_true: [f64; 2],
     pub wall_time_s: f64,
+    /// From the first state to the last (the rate of the steps), if known.
+    pub states_span_s: Option<f64>,
     pub status: Option<SimStatus>,
     pub loop_delay: Option<&'a LoopDelay>,
     pub gaps: Gaps,
@@ -244,6 +252,7 @@ pub fn summarize(rows: &[Row], info: RunInfo<'_>) -> Summary {
         clock: info.clock.to_owned(),
         transport: info.transport.to_owned(),
         steps: rows.len() as u64,
+        plant_steps: status.map(|s| s.steps_done),
         position_error_at_0_2_s_m: at(0.2).position_error_m(),
         settle_time_2cm_s,
         rms_position_error_m: rms,
@@ -265,7 +274,11 @@ pub fn summarize(rows: &[Row], info: RunInfo<'_>) -> Summary {
         beta_true: info.beta_true,
         guard_steps: guards,
         wall_time_s: info.wall_time_s,
-        steps_per_second: rows.len() as f64 / info.wall_time_s.max(1e-9),
+        // Over the run's own time: the processes' start-up is no step.
+        steps_per_second: match info.states_span_s {
+            Some(span) if rows.len() > 1 => (rows.len() - 1) as f64 / span,
+            _ => rows.len() as f64 / info.wall_time_s.max(1e-9),
+        },
         command_round_trip: status.filter(|s| s.latency.samples > 0).map(|s| s.latency.into()),
         loop_delay: info.loop_delay.filter(|d| d.samples > 0).map(LoopDelaySummary::of),
         late_commands: status.map_or(0, |s| s.late_commands),
@@ -285,6 +298,8 @@ fn opt_s(v: Option<f64>) -> String {
     v.map_or_else(|| "never".to_owned(), |t| format!("{t:.3} s"))
 }
 
+use rig_node::fixed;
+
 /// The lines printed for one or more runs, side by side.
 pub fn table(summaries: &[&Summary]) -> String {
     let mut lines: Vec<(String, Vec<String>)> = Vec::new();
@@ -294,20 +309,24 @@ pub fn table(summaries: &[&Summary]) -> String {
     row("controller", &|s| s.controller.clone());
     row("verdict", &|s| s.verdict.outcome.name().to_owned());
     row("run", &|s| format!("{}, {}", s.clock, s.transport));
-    row("position error at 0.2 s", &|s| format!("{:.4} m", s.position_error_at_0_2_s_m));
+    row("position error at 0.2 s", &|s| format!("{} m", fixed(s.position_error_at_0_2_s_m, 4)));
     row("settled within 2 cm", &|s| opt_s(s.settle_time_2cm_s));
-    row("RMS position error", &|s| format!("{:.4} m", s.rms_position_error_m));
+    row("RMS position error", &|s| format!("{} m", fixed(s.rms_position_error_m, 4)));
     row("final (x_e, y_e, θ_e)", &|s| {
         format!("{:.1e} m, {:.1e} m, {:.1e} rad", s.final_error.x_e_m, s.final_error.y_e_m, s.final_error.theta_e_rad)
     });
     row("estimates β1, β2 (true)", &|s| {
+        let b = |v: f64| fixed(v, 2);
         format!(
-            "{:.2} ({:.2}), {:.2} ({:.2})",
-            s.beta_hat_final[0], s.beta_true[0], s.beta_hat_final[1], s.beta_true[1]
+            "{} ({}), {} ({})",
+            b(s.beta_hat_final[0]),
+            b(s.beta_true[0]),
+            b(s.beta_hat_final[1]),
+            b(s.beta_true[1])
         )
     });
-    row("max |wheel command|", &|s| format!("{:.1} rad/s", s.max_abs_wheel_command_rad_s));
-    row("steps per second", &|s| format!("{:.0} ({} steps)", s.steps_per_second, s.steps));
+    row("max |wheel command|", &|s| format!("{} rad/s", fixed(s.max_abs_wheel_command_rad_s, 1)));
+    row("steps per second", &|s| format!("{} ({} steps)", fixed(s.steps_per_second, 0), s.steps));
     row("command round trip p50/p90/p99", &|s| match &s.command_round_trip {
         Some(l) => format!("{:.0}/{:.0}/{:.0} µs", l.p50_us, l.p90_us, l.p99_us),
         None => "n/a".to_owned(),

@@ -4,7 +4,6 @@
 
 use proto::{AnyMessage, ControllerTelemetry, LoopDelay, Reference, RobotState, SenderId, SimStatus};
 use std::collections::BTreeMap;
-use std::fmt::Write as _;
 
 /// The trace CSV header, exactly as docs/model.md gives it.
 pub const TRACE_HEADER: &str =
@@ -69,7 +68,7 @@ pub fn to_csv(rows: &[Row]) -> String {
             if i > 0 {
                 out.push(',');
             }
-            write!(out, "{v}").expect("writing to a String cannot fail");
+            out.push_str(&rig_node::shortest(*v));
         }
         out.push('\n');
     }
@@ -96,6 +95,9 @@ pub struct Recorder {
     /// What the recorder received that was no message (unknown keys, malformed
     /// payloads by key).
     pub rejected: crate::sample::Rejected,
+    /// When the first and the latest state arrived here: the run's own time, without
+    /// the processes' start-up and shut-down.
+    pub states_seen: Option<(std::time::Instant, std::time::Instant)>,
 }
 
 /// A state from another sender than the plant of the states before it.
@@ -139,6 +141,11 @@ impl Recorder {
         true
     }
 
+    /// Seconds from the first state to the latest, when more than one arrived.
+    pub fn states_span_s(&self) -> Option<f64> {
+        self.states_seen.map(|(a, b)| (b - a).as_secs_f64()).filter(|s| *s > 0.0)
+    }
+
     /// Whether `sender` is the plant (the first sender of a state or status is).
     fn is_plant(&mut self, sender: SenderId) -> bool {
         *self.plant.get_or_insert(sender) == sender
@@ -163,6 +170,8 @@ impl Recorder {
     }
 
     pub fn state(&mut self, s: RobotState) {
+        let now = std::time::Instant::now();
+        self.states_seen = Some(self.states_seen.map_or((now, now), |(first, _)| (first, now)));
         let sender = s.header.sender;
         if let Some(from) = self.plant.filter(|p| *p != sender) {
             self.plant_changes.push(PlantChange { at_seq: s.header.seq, from, to: sender });

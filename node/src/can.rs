@@ -24,3 +24,26 @@ pub fn to_socketcan(f: &Frame) -> CanFrame {
         CanFrame::Data(CanDataFrame::new(id, f.payload()).expect("≤ 8 bytes"))
     }
 }
+
+/// How to bring `interface` up, for the error of a socket that could not be opened: a
+/// virtual interface (`vcan…`) is made, a real one gets its bit rate.
+pub fn bring_up_hint(interface: &str) -> String {
+    if interface.starts_with("vcan") {
+        format!("is it there? `sudo modprobe vcan && sudo ip link add dev {interface} type vcan && sudo ip link set up {interface}`")
+    } else {
+        format!(
+            "is it up? `sudo ip link set {interface} up type can bitrate 1000000`, or deploy/network/80-can0.network"
+        )
+    }
+}
+
+#[cfg(test)]
+mod hint_tests {
+    #[test]
+    fn a_virtual_interface_is_made_and_a_real_one_given_its_bit_rate() {
+        let v = super::bring_up_hint("vcan0");
+        assert!(v.contains("ip link add dev vcan0 type vcan") && !v.contains("bitrate"), "{v}");
+        let c = super::bring_up_hint("can1");
+        assert!(c.contains("ip link set can1 up type can bitrate 1000000"), "{c}");
+    }
+}

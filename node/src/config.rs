@@ -98,7 +98,7 @@ fn write_embedded(dir: &Path) -> std::io::Result<()> {
 
 /// The text of `file`.
 pub fn read(file: &Path) -> Result<String, LoadError> {
-    std::fs::read_to_string(file).map_err(|source| LoadError::Read { file: file.to_owned(), source })
+    std::fs::read_to_string(file).map_err(|error| LoadError::Read { file: file.to_owned(), error })
 }
 
 /// The plant part of the scenario `file`; a histogram file it names is relative to it.

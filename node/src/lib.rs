@@ -46,8 +46,20 @@ pub fn number_in(lo: f64, hi: f64) -> impl Fn(&str) -> Result<f64, String> + Clo
         if v.is_finite() && (lo..=hi).contains(&v) {
             Ok(v)
         } else {
-            Err(format!("{v} is not in [{lo}, {hi}]"))
+            Err(format!("{} is not in [{}, {}]", shortest(v), shortest(lo), shortest(hi)))
         }
+    }
+}
+
+pub use params::shortest;
+
+/// A float for a person: `decimals` places, or from 10⁹ on 4 significant digits in
+/// exponent form (`1.000e300`, not 301 digits).
+pub fn fixed(v: f64, decimals: usize) -> String {
+    if v.is_finite() && v.abs() >= 1e9 {
+        format!("{v:.3e}")
+    } else {
+        format!("{v:.decimals$}")
     }
 }
 
@@ -202,7 +214,13 @@ pub async fn close_session(session: Session) -> anyhow::Result<()> {
 pub fn init_tracing() {
     // The access control warns at every link on loopback that it matches no
     // interfaces; the rig's subjects are certificates, not interfaces.
-    init_tracing_with("info,zenoh=warn,zenoh::net::routing::interceptor::access_control=error");
+    // Zenoh's orchestrator warns at every start that "Scouting delay elapsed before
+    // start conditions are met" (its wait for the peers' declarations, which the rig's
+    // processes do not need: the launcher waits for their liveliness tokens), and on a
+    // failed connect, which `open_session` reports itself, naming router and config.
+    init_tracing_with(
+        "info,zenoh=warn,zenoh::net::routing::interceptor::access_control=error,zenoh::net::runtime::orchestrator=error",
+    );
 }
 
 /// Logs to stderr, filtered by RUST_LOG, else by `default_filter`.
@@ -434,5 +452,27 @@ pub async fn shutdown_signal() {
     tokio::select! {
         _ = tokio::signal::ctrl_c() => {}
         _ = term.recv() => {}
+    }
+}
+
+#[cfg(test)]
+mod number_tests {
+    use super::*;
+
+    #[test]
+    fn numbers_print_short_and_read_back() {
+        for v in [0.0, 0.1, -2.5, 1e300, -1e-300, 123456789.0, 1e22, f64::MAX, f64::MIN_POSITIVE] {
+            let t = shortest(v);
+            assert!(t.len() <= 24, "{t}");
+            assert_eq!(t.parse::<f64>().unwrap().to_bits(), v.to_bits(), "{t}");
+        }
+        assert_eq!(shortest(0.25), "0.25", "the plain form while it is short");
+        assert_eq!(shortest(1e300), "1e300");
+        assert_eq!(fixed(0.00694, 4), "0.0069");
+        assert_eq!(fixed(186.46, 1), "186.5");
+        assert_eq!(fixed(1e300, 1), "1.000e300");
+        assert_eq!(fixed(-2.5e12, 0), "-2.500e12");
+        let e = number_in(0.0, 3600.0)("1e300").unwrap_err();
+        assert_eq!(e, "1e300 is not in [0, 3600]");
     }
 }

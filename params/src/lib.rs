@@ -53,13 +53,28 @@ impl ParamErrors {
     }
 }
 
+/// A float as text that a program reads back, or a person reads in a message: the
+/// shortest text that reads back to the same bits, in exponent form when the plain one
+/// would be long (`1e300`, not 301 digits; `3e13`); `inf`, `-inf` and `NaN` as Rust
+/// reads them.
+pub fn shortest(v: f64) -> String {
+    let plain = format!("{v}");
+    if plain.len() <= 24 {
+        plain
+    } else {
+        format!("{v:e}")
+    }
+}
+
 /// Why a TOML file could not be loaded.
 #[derive(Debug, thiserror::Error)]
 pub enum LoadError {
-    #[error("cannot read {}: {source}", file.display())]
-    Read { file: PathBuf, source: std::io::Error },
-    #[error("{} is not a valid configuration: {source}", file.display())]
-    Parse { file: PathBuf, source: toml::de::Error },
+    // The causes are fields, not `source`s: their text is in the message already, and
+    // a chain printer (anyhow's `{:#}`) would print it a second time.
+    #[error("cannot read {}: {error}", file.display())]
+    Read { file: PathBuf, error: std::io::Error },
+    #[error("{} is not a valid configuration: {error}", file.display())]
+    Parse { file: PathBuf, error: toml::de::Error },
     #[error("{}: unknown key `{key}` (allowed: {allowed})", file.display())]
     UnknownKey { file: PathBuf, key: String, allowed: String },
     #[error(transparent)]
@@ -69,7 +84,7 @@ pub enum LoadError {
 /// Parses the TOML text of `file` into its raw struct (stage one); `file` names the
 /// text in errors.
 pub fn parse_toml<T: DeserializeOwned>(file: &Path, text: &str) -> Result<T, LoadError> {
-    toml::from_str(text).map_err(|source| LoadError::Parse { file: file.to_owned(), source })
+    toml::from_str(text).map_err(|error| LoadError::Parse { file: file.to_owned(), error })
 }
 
 /// Stage one and two of a configuration text: parse into the raw struct, then `check`
@@ -101,7 +116,7 @@ impl Checker {
     /// `lo <= value <= hi`, and finite.
     pub fn range(&mut self, key: &str, value: f64, lo: f64, hi: f64) -> f64 {
         if !(value.is_finite() && value >= lo && value <= hi) {
-            self.reject(key, value, format!("in [{lo}, {hi}]"));
+            self.reject(key, shortest(value), format!("in [{}, {}]", shortest(lo), shortest(hi)));
         }
         value
     }
@@ -109,7 +124,7 @@ impl Checker {
     /// `value > 0`, and finite.
     pub fn positive(&mut self, key: &str, value: f64) -> f64 {
         if !(value.is_finite() && value > 0.0) {
-            self.reject(key, value, "finite and > 0");
+            self.reject(key, shortest(value), "finite and > 0");
         }
         value
     }
@@ -125,7 +140,7 @@ impl Checker {
     /// `lo < value < hi` (open interval).
     pub fn open_range(&mut self, key: &str, value: f64, lo: f64, hi: f64) -> f64 {
         if !(value.is_finite() && value > lo && value < hi) {
-            self.reject(key, value, format!("in ({lo}, {hi})"));
+            self.reject(key, shortest(value), format!("in ({}, {})", shortest(lo), shortest(hi)));
         }
         value
     }

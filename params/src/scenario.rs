@@ -1,5 +1,6 @@
 //! Sections shared by every process that reads a scenario file.
 
+use crate::shortest;
 use crate::{Checker, LoadError};
 use kinematics::Pose;
 use serde::Deserialize;
@@ -47,10 +48,14 @@ impl Timing {
         let duration = c.range("timing.duration_s", raw.duration_s, 1e-3, 86_400.0);
         let control_period_ns = (period * 1e9).round().max(1.0) as u64;
         let steps = (duration * 1e9 / control_period_ns as f64).round() as u64;
+        // Counted from the values as written (a period the range check rejected, a
+        // zero one among them, is reported there, not here).
+        let period_ok = period.is_finite() && (1e-5..=1.0).contains(&period);
+        let written = duration / period;
         c.require(
-            steps <= MAX_STEPS,
+            !period_ok || steps <= MAX_STEPS,
             "timing.duration_s",
-            format!("{duration} ({steps} steps of {period} s)"),
+            format!("{} ({} steps of {} s)", shortest(duration), shortest(written.round()), shortest(period)),
             &format!("at most {MAX_STEPS} steps (duration_s / control_period_s)"),
         );
         Timing { control_period_ns, steps: steps.min(MAX_STEPS) }

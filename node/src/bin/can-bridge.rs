@@ -161,10 +161,7 @@ fn open_sockets(cfg: &BridgeConfig) -> anyhow::Result<(Sockets, [usize; 64])> {
             Some(i) => i,
             None => {
                 let s = CanSocket::open(&w.interface).with_context(|| {
-                    format!(
-                        "opening CAN interface {} (is it up? `ip link set {} up type can bitrate 1000000`)",
-                        w.interface, w.interface
-                    )
+                    format!("opening CAN interface {} ({})", w.interface, rig_node::can::bring_up_hint(&w.interface))
                 })?;
                 s.set_error_filter_accept_all().context("enabling CAN error frames")?;
                 sockets.push((w.interface.clone(), Arc::new(s)));

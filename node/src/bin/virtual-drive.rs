@@ -81,7 +81,8 @@ async fn main() -> anyhow::Result<()> {
         accel_limit_turns_s2: args.accel_limit_turns_s2,
         watchdog_ns: ns(args.watchdog_s),
     };
-    let socket = CanSocket::open(&args.can).with_context(|| format!("opening CAN interface {}", args.can))?;
+    let socket = CanSocket::open(&args.can)
+        .with_context(|| format!("opening CAN interface {} ({})", args.can, rig_node::can::bring_up_hint(&args.can)))?;
     if let Some(period_s) = args.lockstep_period_s {
         if !(1e-5..=1.0).contains(&period_s) {
             bail!("--lockstep-period-s {period_s}: must be in [0.00001, 1]");
