@@ -374,6 +374,8 @@ fn rig_stop_ends_a_running_plant_and_rig_start_fails_clearly_without_one() {
     let mut router_cmd = Command::new(env!("CARGO_BIN_EXE_rig"));
     router_cmd.arg("router").arg("--config").arg(&router_config).args(["--listen", &router]);
     procs.spawn("router", &mut router_cmd);
+    // `--timeout-s` bounds the link to the router too: it must be up first.
+    procs.wait_for_log("router", "listening", Duration::from_secs(30));
     let nobody = rig_client(&["start", "--robot", robot, "--timeout-s", "1"], &bench, &router).output().unwrap();
     let said = String::from_utf8_lossy(&nobody.stderr);
     assert!(!nobody.status.success() && said.contains("no plant answered Start"), "{said}");
