@@ -18,6 +18,7 @@ pub mod cli;
 pub mod commands;
 pub mod float_text;
 pub mod heatmap;
+pub mod judge;
 pub mod launch;
 pub mod live;
 pub mod matrix;

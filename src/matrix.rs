@@ -482,6 +482,8 @@ pub fn run_cell(sweep: &Sweep, cell: &Cell, cells_dir: &Path, traces: bool) -> a
     }
     let plant = rig_node::config::plant(&file)?;
     let g = plant.plant.geometry;
+    let (judged, reference_mismatch) =
+        crate::judge::judge_rows(&file, cell.controller, controller::TimeBase::Stamp, &rows)?;
     let s: Summary = summary::summarize(
         &rows,
         RunInfo {
@@ -501,6 +503,8 @@ pub fn run_cell(sweep: &Sweep, cell: &Cell, cells_dir: &Path, traces: bool) -> a
             rejected_samples: Default::default(),
             controller_binary: None,
             safety: rig_node::config::safety(&file)?,
+            judged: Some(&judged),
+            reference_mismatch,
             cut_short: (rows.len() as u64 != plant.timing.steps)
                 .then(|| format!("{} of {} steps", rows.len(), plant.timing.steps)),
         },

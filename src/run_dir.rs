@@ -90,6 +90,16 @@ impl RunDir {
         }
         let cut_short = cut_short.or_else(|| rec.untrusted()).or_else(|| missing_steps(&rows, gaps, facts));
         write(&out.join("trace.csv"), trace::to_csv(&rows))?;
+        // The rig's own judgment: the scenario's reference at each state's time, on the
+        // timeline the controller was given (HIL lockstep counts periods).
+        let time_base = match (facts.clock, facts.transport.starts_with("can:")) {
+            ("lockstep", true) => {
+                let period_ns = facts.plant.timing.control_period_ns;
+                controller::TimeBase::Seq { period_ns }
+            }
+            _ => controller::TimeBase::Stamp,
+        };
+        let (judged, reference_mismatch) = crate::judge::judge_rows(facts.scenario, facts.kind, time_base, &rows)?;
         let g = facts.plant.plant.geometry;
         let info = RunInfo {
             controller: facts.kind.name(),
@@ -108,6 +118,8 @@ impl RunDir {
             rejected_samples: rec.rejected.clone(),
             controller_binary: Some(facts.controller_binary.display().to_string()),
             safety: facts.safety,
+            judged: Some(&judged),
+            reference_mismatch,
             cut_short,
         };
         let summary = summary::summarize(&rows, info);

@@ -119,6 +119,16 @@ pub fn first_crossing(safety: &Safety, rows: &[Row]) -> Option<Crossing> {
     rows.iter().find_map(|r| check_step(safety, Some(&r.state), &r.telemetry))
 }
 
+/// The first bound a run crosses, judged by the rig: the position error of each state
+/// against the scenario's reference (`judged`, one per row), not the one the
+/// controller reported.
+pub fn first_crossing_judged(safety: &Safety, rows: &[Row], judged: &[crate::judge::Judged]) -> Option<Crossing> {
+    rows.iter().zip(judged).find_map(|(r, j)| {
+        let t = ControllerTelemetry { x_e_m: j.error.x_e_m, y_e_m: j.error.y_e_m, ..r.telemetry };
+        check_step(safety, Some(&r.state), &t)
+    })
+}
+
 /// The first bound a step crosses: the controller's telemetry for it and, where it
 /// is known, its state.
 pub fn check_step(safety: &Safety, state: Option<&RobotState>, t: &ControllerTelemetry) -> Option<Crossing> {

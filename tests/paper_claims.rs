@@ -22,6 +22,8 @@ fn run(kind: ControllerKind) -> (Vec<Row>, Summary) {
             beta_true: [1.0 / 0.15, 0.75 / 0.15],
             wall_time_s: 1.0,
             states_span_s: None,
+            judged: None,
+            reference_mismatch: None,
             status: rec.status,
             loop_delay: rec.loop_delay.as_ref(),
             gaps,

@@ -9,6 +9,29 @@ fn summary(dir: &std::path::Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap()
 }
 
+/// The tracking figures from the trace's error columns (what the controller reported):
+/// RMS position error, final (x_e, y_e), the largest error after 1 s.
+fn trace_figures(trace: &str) -> (f64, f64, f64, f64) {
+    let (t, x, y) = (column(trace, "t"), column(trace, "x_e"), column(trace, "y_e"));
+    let e: Vec<f64> = x.iter().zip(&y).map(|(x, y)| x.hypot(*y)).collect();
+    let rms = (e.iter().map(|e| e.powi(2)).sum::<f64>() / e.len() as f64).sqrt();
+    let after = t.iter().zip(&e).filter(|(t, _)| **t >= 1.0).map(|(_, e)| *e).fold(0.0, f64::max);
+    (rms, *x.last().unwrap(), *y.last().unwrap(), after)
+}
+
+/// The rig judged the run itself (the scenario's reference at each recorded state),
+/// and for a built-in law its figures are the ones the controller reported, to the bit.
+fn judged_by_the_rig_as_reported(dir: &std::path::Path) {
+    let s = summary(dir);
+    assert_eq!(s["judged_by"], "rig", "{s}");
+    assert!(s["reference_mismatch"].is_null(), "{s}");
+    let (rms, x_e, y_e, after) = trace_figures(&std::fs::read_to_string(dir.join("trace.csv")).unwrap());
+    assert_eq!(s["rms_position_error_m"].as_f64().unwrap().to_bits(), rms.to_bits(), "{s}");
+    assert_eq!(s["final_error"]["x_e_m"].as_f64().unwrap().to_bits(), x_e.to_bits(), "{s}");
+    assert_eq!(s["final_error"]["y_e_m"].as_f64().unwrap().to_bits(), y_e.to_bits(), "{s}");
+    assert_eq!(s["max_position_error_after_1_s_m"].as_f64().unwrap().to_bits(), after.to_bits(), "{s}");
+}
+
 #[test]
 fn lockstep_over_zenoh_gives_the_in_process_trace_byte_for_byte() {
     let dir = scratch("lockstep-bytes");
@@ -24,6 +47,8 @@ fn lockstep_over_zenoh_gives_the_in_process_trace_byte_for_byte() {
     assert_eq!(String::from_utf8_lossy(&ta).lines().count(), 5001, "header and 5000 rows");
     assert!(ta == tb, "two multi-process lockstep runs wrote different traces");
     assert!(ta == tc, "the multi-process and the in-process run wrote different traces");
+    judged_by_the_rig_as_reported(&a);
+    judged_by_the_rig_as_reported(&c);
     let s = summary(&a);
     assert_eq!(s["transport"], "zenoh");
     assert!(s["command_round_trip"]["samples"].as_u64().unwrap() >= 5000, "{s}");
@@ -55,6 +80,7 @@ fn realtime_run_tracks_and_counts_late_commands() {
     let trace = std::fs::read_to_string(out.join("trace.csv")).unwrap();
     let t = column(&trace, "t");
     assert!(t.windows(2).all(|w| w[1] > w[0]), "real-time rows in time order");
+    judged_by_the_rig_as_reported(&out);
 }
 
 #[test]
