@@ -112,13 +112,16 @@ impl IdentitySet {
 
     /// A fresh set for one run on this host, in a new directory under the system's
     /// temporary directory, removed when the set is dropped. Its name holds this
-    /// process's pid and start time, so that the sets of launchers that were killed
-    /// before they could remove theirs (SIGKILL) are removed here, by the next one.
+    /// process's pid namespace ([`pid_space`]), pid and start time, so that the sets of
+    /// launchers that were killed before they could remove theirs (SIGKILL) are
+    /// removed here, by the next one; a set of another kernel or pid namespace sharing
+    /// the directory (a VM, a container) is never taken for a dead one.
     pub fn ephemeral() -> Result<Self, SecurityError> {
         let tmp = std::env::temp_dir();
         remove_dead_ephemeral_sets(&tmp);
         let pid = std::process::id();
-        let dir = tmp.join(format!("{EPHEMERAL_PREFIX}{pid}-{}", process_start_ticks(pid).unwrap_or(0)));
+        let start = process_start_ticks(pid).unwrap_or(0);
+        let dir = tmp.join(format!("{EPHEMERAL_PREFIX}{}-{pid}-{start}", pid_space()));
         let mut set = Self::create(&dir, &CertOptions::loopback(2), None, &[], &[])?;
         set.ephemeral = true;
         Ok(set)
@@ -142,8 +145,20 @@ impl IdentitySet {
     }
 }
 
-/// The directory names of the per-run sets: `rig-identities-<pid>-<start ticks>`.
+/// The directory names of the per-run sets:
+/// `rig-identities-<pid space>-<pid>-<start ticks>`.
 pub const EPHEMERAL_PREFIX: &str = "rig-identities-";
+
+/// This process's space of pids: the kernel's boot id (its first 8 hex digits) and
+/// the pid namespace's inode, e.g. `3586c5c7.4026531836`. Only there do a pid and a
+/// start time name one process.
+pub fn pid_space() -> String {
+    let boot = std::fs::read_to_string("/proc/sys/kernel/random/boot_id").unwrap_or_default();
+    let boot: String = boot.chars().filter(char::is_ascii_hexdigit).take(8).collect();
+    let ns = std::fs::read_link("/proc/self/ns/pid").map(|p| p.display().to_string()).unwrap_or_default();
+    let ns: String = ns.chars().filter(char::is_ascii_digit).collect();
+    format!("{}.{}", if boot.is_empty() { "0" } else { &boot }, if ns.is_empty() { "0" } else { &ns })
+}
 
 /// When process `pid` started, in clock ticks after boot (field 22 of
 /// /proc/PID/stat): with the pid, it names one process, even after the pid is reused.
@@ -154,17 +169,19 @@ pub fn process_start_ticks(pid: u32) -> Option<u64> {
     after.split_whitespace().nth(19)?.parse().ok()
 }
 
-/// Removes, from `tmp`, the per-run identity sets of this user whose launcher is no
-/// longer running (no process with that pid and start time). Returns how many.
+/// Removes, from `tmp`, the per-run identity sets of this user and pid space whose
+/// launcher is no longer running (no process with that pid and start time). Returns
+/// how many.
 pub fn remove_dead_ephemeral_sets(tmp: &Path) -> usize {
     use std::os::unix::fs::MetadataExt;
     let Ok(entries) = std::fs::read_dir(tmp) else { return 0 };
     // SAFETY: geteuid has no preconditions and cannot fail.
     let uid = unsafe { libc::geteuid() };
+    let ours = format!("{EPHEMERAL_PREFIX}{}-", pid_space());
     let mut removed = 0;
     for entry in entries.flatten() {
         let name = entry.file_name();
-        let Some(rest) = name.to_str().and_then(|n| n.strip_prefix(EPHEMERAL_PREFIX)) else { continue };
+        let Some(rest) = name.to_str().and_then(|n| n.strip_prefix(ours.as_str())) else { continue };
         let Some((pid, start)) = rest.split_once('-') else { continue };
         let (Ok(pid), Ok(start)) = (pid.parse::<u32>(), start.parse::<u64>()) else { continue };
         let path = entry.path();
@@ -558,8 +575,19 @@ mod tests {
         child.wait().unwrap();
         let me = std::process::id();
         let start = process_start_ticks(me).expect("this process's start time");
-        let keep = [format!("{EPHEMERAL_PREFIX}{me}-{start}"), "other-dir".into(), format!("{EPHEMERAL_PREFIX}junk")];
-        let gone = [format!("{EPHEMERAL_PREFIX}{dead}-{start}"), format!("{EPHEMERAL_PREFIX}{me}-{}", start + 1)];
+        let space = pid_space();
+        let keep = [
+            format!("{EPHEMERAL_PREFIX}{space}-{me}-{start}"),
+            "other-dir".into(),
+            format!("{EPHEMERAL_PREFIX}junk"),
+            // Another kernel's or pid namespace's (a VM sharing /tmp): its pids are not ours.
+            format!("{EPHEMERAL_PREFIX}0badb00t.1-{dead}-{start}"),
+            format!("{EPHEMERAL_PREFIX}{dead}-{start}"),
+        ];
+        let gone = [
+            format!("{EPHEMERAL_PREFIX}{space}-{dead}-{start}"),
+            format!("{EPHEMERAL_PREFIX}{space}-{me}-{}", start + 1),
+        ];
         for name in keep.iter().chain(&gone) {
             std::fs::create_dir(tmp.join(name)).unwrap();
             std::fs::write(tmp.join(name).join("controller.key"), "secret").unwrap();
