@@ -259,7 +259,7 @@ mod tests {
             wheels: proto::WheelSpeeds { right_rad_s: f64::NAN, left_rad_s: 2.5 },
         };
         let text = to_value(&m).unwrap();
-        let plain = serde_json::to_value(&m).unwrap();
+        let plain = serde_json::to_value(m).unwrap();
         assert_eq!(text["wheels"]["right_rad_s"], "NaN");
         assert_eq!(text["wheels"]["left_rad_s"], "2.5");
         assert_eq!(text["header"], plain["header"], "integers, strings and enums as serde_json writes them");

@@ -93,7 +93,7 @@ impl Judge {
             .abs()
             .max((p.y_m - r.pose.y_m).abs())
             .max(kinematics::wrap_angle(p.theta_rad - r.pose.theta_rad).abs());
-        if !(by <= REFERENCE_TOLERANCE) {
+        if by.is_nan() || by > REFERENCE_TOLERANCE {
             self.note_mismatch(reported, by);
         }
     }

@@ -877,7 +877,6 @@ pub fn recover_bytes(cut: &Path, bytes: &[u8], out: &Path) -> anyhow::Result<Rec
     if mcap_state(bytes) == McapState::NotMcap {
         anyhow::bail!("{} is not an MCAP file (it does not start with the MCAP magic)", cut.display());
     }
-    let bytes = &bytes[..];
     let lenient = Options::IgnoreEndMagic.into();
     let mut metadata = Vec::new();
     let mut attachments = Vec::new();
