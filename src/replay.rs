@@ -83,7 +83,15 @@ pub fn replay(file: &Path, scenario: Option<&Path>) -> anyhow::Result<ReplayRepo
         unreceived: stepped.unreceived,
         first_mismatch: None,
     };
-    for state in states.iter().filter(|s| stepped.seqs.contains(&s.header.seq)) {
+    // In the order the controller stepped on them: it takes no fresh step on a state
+    // older than its last, so by seq. The recorder may have received them otherwise
+    // (a first state delivered after the next ones). A plant that changed mid-run
+    // starts its own seqs: then the recorded order stands.
+    let mut ordered: Vec<&RobotState> = states.iter().filter(|s| stepped.seqs.contains(&s.header.seq)).collect();
+    if ordered.windows(2).all(|w| w[0].header.sender == w[1].header.sender) {
+        ordered.sort_by_key(|s| s.header.seq);
+    }
+    for state in ordered {
         let recorded = commands.get(&state.header.seq);
         // The controller stamps real-time outputs with its clock: give it the recorded one.
         let now = recorded.map_or(0, |c| c.header.stamp_ns);

@@ -54,6 +54,23 @@ fn replay_reproduces_a_recorded_run_and_a_changed_gain_fails_at_its_first_step()
         ok.contains("replayed 5000 states through the conventional controller: all 5000 commands identical"),
         "{ok}"
     );
+    // The recorder may receive a state after later ones (the first one, delivered late,
+    // was seen here): the controller stepped on them in seq order, and so does replay.
+    let samples = rig::record::wire_samples(&file).unwrap();
+    let first = samples.iter().position(|s| s.key.ends_with("/state")).unwrap();
+    let mut late = samples;
+    let state0 = late.remove(first);
+    let after = late.iter().enumerate().filter(|(_, s)| s.key.ends_with("/state")).nth(3).unwrap().0;
+    late.insert(after + 1, state0);
+    let meta = rig::run_dir::run_metadata(&paper_scenario(), "conventional", &[]).unwrap();
+    let reordered = dir.join("reordered.mcap");
+    let mut sink = rig::record::McapSink::create(&reordered, meta).unwrap();
+    for sample in late {
+        sink.write(sample).unwrap();
+    }
+    sink.finish().unwrap();
+    let ok = run_ok(rig().arg("replay").arg(&reordered));
+    assert!(ok.contains("all 5000 commands identical"), "{ok}");
     // One gain changed by 10 %: the first command with non-zero estimates differs.
     let changed = scenario_with(&dir, &[("k11", "5.5")]);
     let fail = rig().arg("replay").arg(&file).arg("--scenario").arg(&changed).output().unwrap();
