@@ -291,6 +291,10 @@ async fn start_can(l: &Launch<'_>, can: &CanSide<'_>, ports: &Ports, obs: &mut O
     let mut bridge_args = ports.node_args(l.robot, Identity::Plant, ports.plant, &[ports.rig, ports.controller]);
     bridge_args.extend(["--bridge-config".to_owned(), can.bridge_config.display().to_string()]);
     bridge_args.extend(["--can".to_owned(), can.can.to_owned()]);
+    // Its first state must reach the recorder and the controller: the bridge waits for
+    // their tokens, so their subscriptions are known to it (a state published before
+    // was lost to the recorder under load, and a lockstep run shifted by one step).
+    bridge_args.extend(["--wait-for", "rig", "--wait-for", "controller"].map(str::to_owned));
     procs.push(Proc::spawn("can-bridge", &bridge_bin, &bridge_args, l.log_dir)?);
     obs.wait_alive(&mut procs, &["controller", "can-bridge"], deadline).await?;
     let exits_by_itself = vec![false; procs.len()];

@@ -29,6 +29,10 @@ pub struct Observer {
     alive: SampleSub,
     seen: HashSet<String>,
     pub rejected: Rejected,
+    /// `alive/rig`, declared after the subscriptions: a node that has seen it knows
+    /// the recorder's subscription too (can-bridge `--wait-for rig` waits for it before
+    /// its first state).
+    _token: zenoh::liveliness::LivelinessToken,
 }
 
 impl Observer {
@@ -54,7 +58,16 @@ impl Observer {
             .history(true)
             .await
             .map_err(|e| anyhow!("liveliness subscriber: {e}"))?;
-        Ok(Self { session, keys: keys.clone(), all, alive, seen: HashSet::new(), rejected: Rejected::default() })
+        let _token = rig_node::declare_alive(&session, keys, "rig").await?;
+        Ok(Self {
+            session,
+            keys: keys.clone(),
+            all,
+            alive,
+            seen: HashSet::new(),
+            rejected: Rejected::default(),
+            _token,
+        })
     }
 
     pub fn session(&self) -> &zenoh::Session {
@@ -95,6 +108,7 @@ impl Observer {
     /// Reports what was rejected and closes the session.
     pub async fn close(self) -> anyhow::Result<()> {
         self.rejected.report();
+        drop(self._token);
         drop(self.all);
         drop(self.alive);
         rig_node::close_session(self.session).await

@@ -20,6 +20,7 @@ use std::marker::PhantomData;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
+use std::time::Duration;
 use zenoh::handlers::{FifoChannel, FifoChannelHandler};
 use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::qos::CongestionControl;
@@ -258,6 +259,37 @@ pub async fn declare_alive(
     node: &str,
 ) -> anyhow::Result<zenoh::liveliness::LivelinessToken> {
     session.liveliness().declare_token(keys.alive(node)).await.map_err(|e| anyhow!("liveliness token: {e}"))
+}
+
+/// Waits until the liveliness tokens of all `nodes` of this robot are seen, for at most
+/// `within`. A token comes over the same link as its node's earlier declarations, so
+/// a node seen here has its subscriptions known here too: what is published next
+/// reaches it.
+pub async fn wait_for_alive(session: &Session, keys: &Keys, nodes: &[String], within: Duration) -> anyhow::Result<()> {
+    let sub = session
+        .liveliness()
+        .declare_subscriber(keys.alive("*"))
+        .history(true)
+        .await
+        .map_err(|e| anyhow!("liveliness subscriber: {e}"))?;
+    let mut seen = HashSet::new();
+    let deadline = tokio::time::Instant::now() + within;
+    while !nodes.iter().all(|n| seen.contains(n)) {
+        match tokio::time::timeout_at(deadline, sub.recv_async()).await {
+            Ok(Ok(token)) if token.kind() == zenoh::sample::SampleKind::Put => {
+                if let Some(node) = keys.alive_node(token.key_expr().as_str()) {
+                    seen.insert(node.to_owned());
+                }
+            }
+            Ok(Ok(_)) => {}
+            Ok(Err(e)) => bail!("liveliness subscriber closed: {e}"),
+            Err(_) => {
+                let missing: Vec<&String> = nodes.iter().filter(|n| !seen.contains(*n)).collect();
+                bail!("no liveliness token of {missing:?} on {} within {} s", keys.alive("*"), within.as_secs_f64());
+            }
+        }
+    }
+    Ok(())
 }
 
 /// A header stamped now on this host's monotonic clock (see [`monotonic_ns`]).

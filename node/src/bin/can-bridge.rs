@@ -39,6 +39,14 @@ struct Args {
     /// Instance number in message headers (default: the process id).
     #[arg(long)]
     instance: Option<u32>,
+    /// Before bringing the axes up, wait for the liveliness token of this node of the
+    /// robot (repeat for several; `rig hil` names `rig` and `controller`), so that its
+    /// subscriptions are known when the first state goes out.
+    #[arg(long = "wait-for", value_name = "NODE")]
+    wait_for: Vec<String>,
+    /// How long `--wait-for` waits before giving up (exit 1).
+    #[arg(long, default_value_t = 30.0, value_parser = rig_node::number_in(0.1, 3600.0), value_name = "S")]
+    wait_for_s: f64,
     #[command(flatten)]
     zenoh: ZenohArgs,
 }
@@ -121,6 +129,11 @@ async fn main() -> anyhow::Result<()> {
         route,
     };
     let _alive = rig_node::declare_alive(&session, &keys, "can-bridge").await?;
+    if !args.wait_for.is_empty() {
+        tracing::info!(nodes = ?args.wait_for, "waiting for their liveliness before the first state");
+        let within = std::time::Duration::from_secs_f64(args.wait_for_s);
+        rig_node::wait_for_alive(&session, &keys, &args.wait_for, within).await?;
+    }
 
     let out = bridge.start(monotonic_ns());
     io.emit(&mut bridge, out).await?;
