@@ -185,6 +185,11 @@ pub async fn run(mut l: Launch<'_>) -> anyhow::Result<Recorded> {
 struct Guard {
     safety: Safety,
     estop: Option<Pub<EStop>>,
+    /// The rig's own judgment of each state (the scenario's reference then): the
+    /// controller's telemetry alone is not trusted to say that the robot left its path.
+    judge: Option<crate::judge::Judge>,
+    /// The time of the latest judged state, for a command's crossing.
+    last_t_s: f64,
     seq: u64,
     tripped: Option<Instant>,
     last_put: Option<Instant>,
@@ -192,20 +197,41 @@ struct Guard {
 
 impl Guard {
     async fn new(l: &Launch<'_>, obs: &Observer, keys: &Keys) -> anyhow::Result<Self> {
-        let estop = match l.plant {
-            PlantSide::Can(_) => Some(Pub::declare(obs.session(), keys.estop()).await?),
-            PlantSide::Sim { .. } => None,
+        let (estop, judge) = match &l.plant {
+            PlantSide::Can(can) => {
+                let config = rig_node::config::controller(l.scenario, l.kind)?;
+                let time_base = match can.lockstep {
+                    true => controller::TimeBase::Seq { period_ns: l.timing.control_period_ns },
+                    false => controller::TimeBase::Stamp,
+                };
+                let judge = crate::judge::Judge::new(&config, time_base);
+                (Some(Pub::declare(obs.session(), keys.estop()).await?), Some(judge))
+            }
+            PlantSide::Sim { .. } => (None, None),
         };
-        Ok(Self { safety: l.safety, estop, seq: 0, tripped: None, last_put: None })
+        Ok(Self { safety: l.safety, estop, judge, last_t_s: 0.0, seq: 0, tripped: None, last_put: None })
     }
 
-    /// Checks a telemetry sample; trips on the first crossing.
+    /// Checks a state (against the scenario's reference, by the rig), a wheel command
+    /// (its wheel speeds) and the controller's telemetry (its estimates); trips on the
+    /// first crossing.
     fn observe(&mut self, m: &AnyMessage, rec: &Recorder) {
-        let AnyMessage::ControllerTelemetry(t) = m else { return };
         if self.estop.is_none() || self.tripped.is_some() {
             return;
         }
-        if let Some(c) = verdict::check_step(&self.safety, rec.state_of(t.state_seq), t) {
+        let crossing = match m {
+            AnyMessage::ControllerTelemetry(t) => verdict::check_step(&self.safety, rec.state_of(t.state_seq), t),
+            AnyMessage::State(s) if rec.plant == Some(s.header.sender) => self.judge.as_mut().and_then(|j| {
+                let judged = j.step(s);
+                self.last_t_s = judged.t_s;
+                verdict::check_judged_state(&self.safety, s, &judged)
+            }),
+            AnyMessage::WheelCmd(c) if c.header.sender.role == Role::Controller => {
+                verdict::check_command(&self.safety, c, self.last_t_s)
+            }
+            _ => None,
+        };
+        if let Some(c) = crossing {
             eprintln!("rig: diverged: {}; e-stop engaged", c.describe());
             self.tripped = Some(Instant::now());
         }

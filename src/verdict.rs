@@ -129,6 +129,40 @@ pub fn first_crossing_judged(safety: &Safety, rows: &[Row], judged: &[crate::jud
     })
 }
 
+/// The bound a state crosses by the rig's own judgment of it: not finite, or further
+/// from the scenario's reference than `[safety] max_position_error_m`.
+pub fn check_judged_state(safety: &Safety, s: &RobotState, j: &crate::judge::Judged) -> Option<Crossing> {
+    let at = |bound: &str, limit: Option<f64>, value: Option<f64>| {
+        Some(Crossing { bound: bound.to_owned(), limit, value, t_s: j.t_s, step: s.header.seq })
+    };
+    let pose = [s.pose.x_m, s.pose.y_m, s.pose.theta_rad];
+    if !(pose.iter().all(|v| v.is_finite()) && s.wheels.is_finite()) {
+        return at("finite", None, None);
+    }
+    let error = j.error.position_m();
+    if error > safety.max_position_error_m {
+        return at("safety.max_position_error_m", Some(safety.max_position_error_m), Some(error));
+    }
+    None
+}
+
+/// The bound a wheel command crosses: not finite, or faster than `[safety]
+/// max_wheel_speed_rad_s`.
+/// `t_s` is the time of the state it answers.
+pub fn check_command(safety: &Safety, c: &proto::WheelCommand, t_s: f64) -> Option<Crossing> {
+    let at = |bound: &str, limit: Option<f64>, value: Option<f64>| {
+        Some(Crossing { bound: bound.to_owned(), limit, value, t_s, step: c.state_seq })
+    };
+    if !c.wheels.is_finite() {
+        return at("finite", None, None);
+    }
+    let wheel = c.wheels.right_rad_s.abs().max(c.wheels.left_rad_s.abs());
+    if wheel > safety.max_wheel_speed_rad_s {
+        return at("safety.max_wheel_speed_rad_s", Some(safety.max_wheel_speed_rad_s), Some(wheel));
+    }
+    None
+}
+
 /// The first bound a step crosses: the controller's telemetry for it and, where it
 /// is known, its state.
 pub fn check_step(safety: &Safety, state: Option<&RobotState>, t: &ControllerTelemetry) -> Option<Crossing> {
@@ -213,6 +247,30 @@ mod tests {
         assert_eq!((c.bound.as_str(), c.value), ("safety.max_wheel_speed_rad_s", Some(11.0)));
         assert_eq!(check(0.5, 9.0, f64::NAN).unwrap().bound, "finite");
         assert_eq!(check(0.5, f64::INFINITY, 1.0).unwrap().bound, "finite");
+    }
+
+    #[test]
+    fn the_rig_judges_states_by_its_own_error_and_commands_by_their_wheels_not_the_telemetry() {
+        let safety = Safety { max_position_error_m: 1.0, max_wheel_speed_rad_s: 10.0 };
+        // The telemetry says all is well (x_e = 0.1 m, wheels 1 rad/s) ...
+        let (s, t) = step(0.1, 1.0, 1.0);
+        assert_eq!(check_step(&safety, Some(&s), &t), None);
+        // ... but the rig's own error of the state is 1.5 m.
+        let error = controller::law::TrackingError { x_e_m: 1.2, y_e_m: 0.9, theta_e_rad: 0.0 };
+        let judged = crate::judge::Judged { t_s: 0.07, reference: kinematics::Pose::new(1.2, 0.9, 0.0), error };
+        let c = check_judged_state(&safety, &s, &judged).unwrap();
+        assert_eq!((c.bound.as_str(), c.step, c.t_s), ("safety.max_position_error_m", 7, 0.07));
+        assert!((c.value.unwrap() - 1.5).abs() < 1e-12);
+        let near = crate::judge::Judged { error: controller::law::TrackingError::default(), ..judged };
+        assert_eq!(check_judged_state(&safety, &s, &near), None);
+        // ... and the command it sent is 11 rad/s, or not finite.
+        let mut c = proto::WheelCommand { header: s.header, state_seq: 7, wheels: WheelSpeeds::default() };
+        assert_eq!(check_command(&safety, &c, 0.07), None);
+        c.wheels.left_rad_s = -11.0;
+        let x = check_command(&safety, &c, 0.07).unwrap();
+        assert_eq!((x.bound.as_str(), x.value), ("safety.max_wheel_speed_rad_s", Some(11.0)));
+        c.wheels.left_rad_s = f64::NAN;
+        assert_eq!(check_command(&safety, &c, 0.07).unwrap().bound, "finite");
     }
 
     #[test]
