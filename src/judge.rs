@@ -58,6 +58,14 @@ impl Judge {
         Self { reference: config.reference(), reported: config.reference(), time_base, first: None, mismatch: None }
     }
 
+    /// Counts a real-time timeline from `first` (the state the controller took its
+    /// first step on) instead of from the first state judged: a first step whose
+    /// answers the recorder missed does not shift the timeline.
+    pub fn with_origin(mut self, first: &RobotState) -> Self {
+        self.first = Some((first.header.stamp_ns, first.header.seq));
+        self
+    }
+
     /// The time of `state` on the run's timeline, as the controller was told to count
     /// it: simulated stamps as they are, real-time stamps from the first state, or the
     /// sequence number times the period.
@@ -120,10 +128,14 @@ pub fn judge_rows(
     file: &std::path::Path,
     kind: proto::ControllerKind,
     time_base: TimeBase,
+    origin: Option<&RobotState>,
     rows: &[crate::trace::Row],
 ) -> anyhow::Result<(Vec<Judged>, Option<ReferenceMismatch>)> {
     let config = rig_node::config::controller(file, kind)?;
     let mut judge = Judge::new(&config, time_base);
+    if let Some(first) = origin {
+        judge = judge.with_origin(first);
+    }
     let judged = rows
         .iter()
         .map(|r| {
@@ -177,6 +189,10 @@ mod tests {
         let mut rt = Judge::new(&c, TimeBase::Stamp);
         assert_eq!(rt.step(&state(7, 5_000_000_000, ClockKind::Monotonic, 0.0)).t_s, 0.0);
         assert_eq!(rt.step(&state(8, 5_002_000_000, ClockKind::Monotonic, 0.0)).t_s, 0.002);
+        // From the controller's first state, when the first judged is a later one.
+        let first = state(6, 4_999_000_000, ClockKind::Monotonic, 0.0);
+        let mut from = Judge::new(&c, TimeBase::Stamp).with_origin(&first);
+        assert_eq!(from.step(&state(7, 5_000_000_000, ClockKind::Monotonic, 0.0)).t_s, 0.001);
         let mut seq = Judge::new(&c, TimeBase::Seq { period_ns: 20_000_000 });
         assert_eq!(seq.step(&state(3, 1, ClockKind::Monotonic, 0.0)).t_s, 0.0);
         assert_eq!(seq.step(&state(5, 2, ClockKind::Monotonic, 0.0)).t_s, 0.04);

@@ -483,7 +483,7 @@ pub fn run_cell(sweep: &Sweep, cell: &Cell, cells_dir: &Path, traces: bool) -> a
     let plant = rig_node::config::plant(&file)?;
     let g = plant.plant.geometry;
     let (judged, reference_mismatch) =
-        crate::judge::judge_rows(&file, cell.controller, controller::TimeBase::Stamp, &rows)?;
+        crate::judge::judge_rows(&file, cell.controller, controller::TimeBase::Stamp, None, &rows)?;
     let s: Summary = summary::summarize(
         &rows,
         RunInfo {

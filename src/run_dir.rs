@@ -99,7 +99,8 @@ impl RunDir {
             }
             _ => controller::TimeBase::Stamp,
         };
-        let (judged, reference_mismatch) = crate::judge::judge_rows(facts.scenario, facts.kind, time_base, &rows)?;
+        let (judged, reference_mismatch) =
+            crate::judge::judge_rows(facts.scenario, facts.kind, time_base, rec.controllers_first_state(), &rows)?;
         let g = facts.plant.plant.geometry;
         let info = RunInfo {
             controller: facts.kind.name(),

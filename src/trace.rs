@@ -189,6 +189,14 @@ impl Recorder {
         self.telemetry.entry(t.state_seq).or_insert(t);
     }
 
+    /// The state the controller took its first step on (the one its outputs of step 0
+    /// answer), if both were recorded: the origin of its real-time timeline.
+    pub fn controllers_first_state(&self) -> Option<&RobotState> {
+        let first = self.telemetry.values().find(|t| t.header.seq == 0).map(|t| t.state_seq);
+        let first = first.or_else(|| self.references.values().find(|r| r.header.seq == 0).map(|r| r.state_seq));
+        self.states.get(&first?)
+    }
+
     /// The recorded state of sequence number `seq`.
     pub fn state_of(&self, seq: u64) -> Option<&RobotState> {
         self.states.get(&seq)
