@@ -50,7 +50,9 @@ pub enum Cmd {
     Certs(CertsArgs),
     /// Rewrite a recording whose writer was killed (no summary section, a half-written
     /// last chunk) as a complete MCAP file: every message up to the last whole chunk.
-    /// The file is rewritten in place, the cut original kept as FILE.cut.
+    /// The file is rewritten in place, the cut original kept as FILE.cut (FILE.cut.N
+    /// when that exists). A file that is no MCAP, or already complete (unless
+    /// --force), is refused and left as it is.
     Recover(RecoverArgs),
     /// Start the run of a plant-sim waiting for it (`plant-sim --wait-for-start`, e.g. on
     /// another host): repeat Start until the plant's first state is seen.
