@@ -121,6 +121,15 @@ impl Judge {
     }
 }
 
+/// The timeline a launch gives its controller: `rig hil --lockstep` counts periods
+/// (`controller --time-from-seq`), every other run the states' stamps.
+pub fn time_base(hil_lockstep: bool, period_ns: u64) -> TimeBase {
+    match hil_lockstep {
+        true => TimeBase::Seq { period_ns },
+        false => TimeBase::Stamp,
+    }
+}
+
 /// The judgment of a run's rows (states in order, each with what answered it), with
 /// the scenario `file`'s reference for a controller of `kind`; and where the reported
 /// references left the scenario's.

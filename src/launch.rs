@@ -200,10 +200,7 @@ impl Guard {
         let (estop, judge) = match &l.plant {
             PlantSide::Can(can) => {
                 let config = rig_node::config::controller(l.scenario, l.kind)?;
-                let time_base = match can.lockstep {
-                    true => controller::TimeBase::Seq { period_ns: l.timing.control_period_ns },
-                    false => controller::TimeBase::Stamp,
-                };
+                let time_base = crate::judge::time_base(can.lockstep, l.timing.control_period_ns);
                 let judge = crate::judge::Judge::new(&config, time_base);
                 (Some(Pub::declare(obs.session(), keys.estop()).await?), Some(judge))
             }

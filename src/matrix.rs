@@ -503,7 +503,7 @@ pub fn run_cell(sweep: &Sweep, cell: &Cell, cells_dir: &Path, traces: bool) -> a
             rejected_samples: Default::default(),
             controller_binary: None,
             safety: rig_node::config::safety(&file)?,
-            judged: Some(&judged),
+            judged: &judged,
             reference_mismatch,
             cut_short: (rows.len() as u64 != plant.timing.steps)
                 .then(|| format!("{} of {} steps", rows.len(), plant.timing.steps)),

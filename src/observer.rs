@@ -52,12 +52,7 @@ impl Observer {
             .with(FifoChannel::new(QUEUE_SAMPLES))
             .await
             .map_err(|e| anyhow!("subscribing to {}: {e}", keys.all()))?;
-        let alive = session
-            .liveliness()
-            .declare_subscriber(keys.alive("*"))
-            .history(true)
-            .await
-            .map_err(|e| anyhow!("liveliness subscriber: {e}"))?;
+        let alive = rig_node::alive_subscriber(&session, keys).await?;
         let _token = rig_node::declare_alive(&session, keys, "rig").await?;
         Ok(Self {
             session,

@@ -92,13 +92,8 @@ impl RunDir {
         write(&out.join("trace.csv"), trace::to_csv(&rows))?;
         // The rig's own judgment: the scenario's reference at each state's time, on the
         // timeline the controller was given (HIL lockstep counts periods).
-        let time_base = match (facts.clock, facts.transport.starts_with("can:")) {
-            ("lockstep", true) => {
-                let period_ns = facts.plant.timing.control_period_ns;
-                controller::TimeBase::Seq { period_ns }
-            }
-            _ => controller::TimeBase::Stamp,
-        };
+        let hil_lockstep = facts.clock == "lockstep" && facts.transport.starts_with("can:");
+        let time_base = crate::judge::time_base(hil_lockstep, facts.plant.timing.control_period_ns);
         let (judged, reference_mismatch) =
             crate::judge::judge_rows(facts.scenario, facts.kind, time_base, rec.controllers_first_state(), &rows)?;
         let g = facts.plant.plant.geometry;
@@ -119,7 +114,7 @@ impl RunDir {
             rejected_samples: rec.rejected.clone(),
             controller_binary: Some(facts.controller_binary.display().to_string()),
             safety: facts.safety,
-            judged: Some(&judged),
+            judged: &judged,
             reference_mismatch,
             cut_short,
         };

@@ -183,9 +183,9 @@ pub struct Summary {
     /// afresh at each): such a run is never `tracked`.
     #[serde(default)]
     pub plant_changes: Vec<PlantChange>,
-    /// Who computed the tracking figures and the verdict's errors: "rig" (the
-    /// scenario's reference at each recorded state, docs/model.md "Verdict") or
-    /// "telemetry" (an in-process run of a built-in law, the same computation).
+    /// Who computed the tracking figures and the verdict's errors: always "rig" (the
+    /// scenario's reference at each recorded state, docs/model.md "Verdict"), never the
+    /// controller's telemetry.
     #[serde(default)]
     pub judged_by: String,
     /// Steps whose reference, as the controller reported it, is not the scenario's:
@@ -228,9 +228,7 @@ pub struct RunInfo<'a> {
     pub safety: Safety,
     /// The rig's own judgment of each row (the scenario's reference at the state's
     /// time, the error against it): the verdict and the tracking figures come from it.
-    /// `None` for the in-process runs of the built-in laws, whose telemetry is the
-    /// same computation.
-    pub judged: Option<&'a [crate::judge::Judged]>,
+    pub judged: &'a [crate::judge::Judged],
     /// Where the controller's reported reference left the scenario's.
     pub reference_mismatch: Option<crate::judge::ReferenceMismatch>,
     /// What cut the run short, if anything.
@@ -240,30 +238,19 @@ pub struct RunInfo<'a> {
 /// Computes the summary. `rows` must not be empty.
 pub fn summarize(rows: &[Row], info: RunInfo<'_>) -> Summary {
     let last = rows.last().expect("a run has rows");
-    // Each row's time and tracking error: the rig's own judgment where it was made.
-    let judged: Vec<(f64, controller::law::TrackingError)> = match info.judged {
-        Some(j) => {
-            assert_eq!(j.len(), rows.len(), "one judgment per row");
-            j.iter().map(|j| (j.t_s, j.error)).collect()
-        }
-        None => rows
-            .iter()
-            .map(|r| {
-                let t = &r.telemetry;
-                (r.t_s(), controller::law::TrackingError { x_e_m: t.x_e_m, y_e_m: t.y_e_m, theta_e_rad: t.theta_e_rad })
-            })
-            .collect(),
+    let judged = info.judged;
+    assert_eq!(judged.len(), rows.len(), "one judgment per row");
+    let error_at = |t: f64| {
+        judged.iter().min_by(|a, b| (a.t_s - t).abs().total_cmp(&(b.t_s - t).abs())).expect("rows").error.position_m()
     };
-    let error_at =
-        |t: f64| judged.iter().min_by(|a, b| (a.0 - t).abs().total_cmp(&(b.0 - t).abs())).expect("rows").1.position_m();
     // The last row outside the band; settled from the row after it.
-    let settle_time_2cm_s = match judged.iter().rposition(|(_, e)| e.position_m() >= SETTLE_BAND_M) {
-        None => Some(judged[0].0),
-        Some(i) if i + 1 < judged.len() => Some(judged[i + 1].0),
+    let settle_time_2cm_s = match judged.iter().rposition(|j| j.error.position_m() >= SETTLE_BAND_M) {
+        None => Some(judged[0].t_s),
+        Some(i) if i + 1 < judged.len() => Some(judged[i + 1].t_s),
         Some(_) => None,
     };
-    let rms = (judged.iter().map(|(_, e)| e.position_m().powi(2)).sum::<f64>() / judged.len() as f64).sqrt();
-    let final_error = judged.last().expect("rows").1;
+    let rms = (judged.iter().map(|j| j.error.position_m().powi(2)).sum::<f64>() / judged.len() as f64).sqrt();
+    let final_error = judged.last().expect("rows").error;
     let mut guards = GuardCounts::default();
     for r in rows {
         let g = r.telemetry.guards;
@@ -276,10 +263,7 @@ pub fn summarize(rows: &[Row], info: RunInfo<'_>) -> Summary {
         count(guard::DT_CLAMPED, &mut guards.dt_clamped);
     }
     let status = info.status;
-    let crossing = match info.judged {
-        Some(j) => verdict::first_crossing_judged(&info.safety, rows, j),
-        None => verdict::first_crossing(&info.safety, rows),
-    };
+    let crossing = verdict::first_crossing_judged(&info.safety, rows, judged);
     Summary {
         verdict: Verdict::judge(crossing, info.cut_short),
         controller: info.controller.to_owned(),
@@ -293,15 +277,15 @@ pub fn summarize(rows: &[Row], info: RunInfo<'_>) -> Summary {
         rms_position_error_m: rms,
         max_position_error_after_1_s_m: judged
             .iter()
-            .filter(|(t, _)| *t >= 1.0)
-            .map(|(_, e)| e.position_m())
+            .filter(|j| j.t_s >= 1.0)
+            .map(|j| j.error.position_m())
             .fold(0.0, f64::max),
         final_error: FinalError {
             x_e_m: final_error.x_e_m,
             y_e_m: final_error.y_e_m,
             theta_e_rad: final_error.theta_e_rad,
         },
-        judged_by: if info.judged.is_some() { "rig" } else { "telemetry" }.to_owned(),
+        judged_by: "rig".to_owned(),
         reference_mismatch: info.reference_mismatch,
         max_abs_wheel_command_rad_s: rows
             .iter()

@@ -137,15 +137,9 @@ async fn forged_messages_from_outside_the_run_change_nothing() {
     let mut child = sim(&attacked).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
     let (ids, endpoints, rest) = run_identities(&mut child);
     // The observer certificate is the run's; copy its config before the run removes it.
-    let observer = dir.join("observer");
-    std::fs::create_dir(&observer).unwrap();
-    for f in ["ca.pem", "observer.pem", "observer.key"] {
-        std::fs::copy(ids.join(f), observer.join(f)).unwrap();
-    }
-    let config = rig_node::security::zenoh_config_text(&observer, Identity::Observer, &[], &[]);
-    std::fs::write(observer.join("observer.json5"), config).unwrap();
+    let observer = copy_run_identity(&ids, &dir.join("observer"), Identity::Observer);
 
-    let insider = session(observer.join("observer.json5"), &endpoints).await;
+    let insider = session(observer, &endpoints).await;
     let mut outsiders = Vec::new();
     for id in [Identity::Controller, Identity::Plant] {
         outsiders.push(session(foreign.config_path(id), &endpoints).await);

@@ -25,10 +25,11 @@ const REQUIRED: [&str; 10] = [
     "log/plant-sim",
 ];
 
-#[test]
-fn a_client_of_foxgloves_ws_protocol_library_is_accepted_and_receives_every_channel() {
-    let modules = node_modules_for_tests();
-    let dir = scratch("live-ws-protocol");
+/// A lockstep `rig sim --live` that waits up to 60 s for a client, and `client` (given
+/// the run's URL and `--require` for each of [`REQUIRED`]) run against it; the run's
+/// output, the client's, and the port.
+fn live_run_with(name: &str, mut client: Command) -> (std::process::Output, std::process::Output, String) {
+    let dir = scratch(name);
     let out = dir.join("run");
     let port = free_port().to_string();
     let run = rig()
@@ -38,14 +39,20 @@ fn a_client_of_foxgloves_ws_protocol_library_is_accepted_and_receives_every_chan
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
+    client.arg(format!("ws://127.0.0.1:{port}"));
+    for t in REQUIRED {
+        client.args(["--require", t]);
+    }
+    let checked = client.output().unwrap();
+    (run.wait_with_output().unwrap(), checked, port)
+}
+
+#[test]
+fn a_client_of_foxgloves_ws_protocol_library_is_accepted_and_receives_every_channel() {
+    let modules = node_modules_for_tests();
     let mut check = Command::new("node");
     check.env("NODE_PATH", &modules).arg(repo().join("tests/foxglove_ws_protocol_check.js"));
-    check.arg(format!("ws://127.0.0.1:{port}"));
-    for t in REQUIRED {
-        check.args(["--require", t]);
-    }
-    let checked = check.output().unwrap();
-    let ran = run.wait_with_output().unwrap();
+    let (ran, checked, _) = live_run_with("live-ws-protocol", check);
     let said = String::from_utf8_lossy(&ran.stderr);
     assert!(ran.status.success(), "the run failed:\n{said}");
     assert!(!said.contains("handshake failed"), "{said}");
@@ -68,23 +75,9 @@ fn a_client_of_foxgloves_ws_protocol_library_is_accepted_and_receives_every_chan
 fn a_foxglove_client_receives_every_channel_of_a_live_run() {
     // The venv first: making it must not eat into the time the run waits for a client.
     let python = python_with_mcap();
-    let dir = scratch("live");
-    let out = dir.join("run");
-    let port = free_port().to_string();
-    let run = rig()
-        .args(["sim", "--controller", "fuzzy", "--live", "--live-port", &port, "--live-wait-s", "60", "--out"])
-        .arg(&out)
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
     let mut check = Command::new(python);
-    check.arg(repo().join("tests/foxglove_live_check.py")).arg(format!("ws://127.0.0.1:{port}"));
-    for t in REQUIRED {
-        check.args(["--require", t]);
-    }
-    let checked = check.output().unwrap();
-    let ran = run.wait_with_output().unwrap();
+    check.arg(repo().join("tests/foxglove_live_check.py"));
+    let (ran, checked, port) = live_run_with("live", check);
     let said = String::from_utf8_lossy(&ran.stderr);
     assert!(ran.status.success(), "the run failed:\n{said}");
     assert!(said.contains(&format!("live view on ws://127.0.0.1:{port}")), "{said}");

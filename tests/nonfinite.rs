@@ -74,15 +74,9 @@ async fn non_finite_floats_from_the_runs_own_identities_keep_the_recording_valid
         .unwrap();
     let (ids, endpoints, rest) = run_identities(&mut child);
     // The run's own certificates, copied before the run removes them.
-    let own = dir.join("own");
-    std::fs::create_dir(&own).unwrap();
     let mut sessions = Vec::new();
     for id in [Identity::Controller, Identity::Plant] {
-        for f in ["ca.pem".to_owned(), format!("{}.pem", id.name()), format!("{}.key", id.name())] {
-            std::fs::copy(ids.join(&f), own.join(&f)).unwrap();
-        }
-        let config = own.join(format!("{}.json5", id.name()));
-        std::fs::write(&config, rig_node::security::zenoh_config_text(&own, id, &[], &[])).unwrap();
+        let config = copy_run_identity(&ids, &dir.join("own"), id);
         sessions.push((id, session(config, &endpoints).await));
     }
     let keys = Keys::new(ROBOT).unwrap();

@@ -12,6 +12,9 @@ fn run(kind: ControllerKind) -> (Vec<Row>, Summary) {
     let rec = in_process(&common::paper_scenario(), kind, None).expect("paper scenario runs");
     let (rows, gaps) = rec.rows();
     assert_eq!(rows.len(), 5000, "5 s at 1 kHz");
+    let stamps = controller::TimeBase::Stamp;
+    let (judged, reference_mismatch) =
+        rig::judge::judge_rows(&common::paper_scenario(), kind, stamps, None, &rows).expect("the paper scenario");
     let s = summarize(
         &rows,
         RunInfo {
@@ -22,8 +25,8 @@ fn run(kind: ControllerKind) -> (Vec<Row>, Summary) {
             beta_true: [1.0 / 0.15, 0.75 / 0.15],
             wall_time_s: 1.0,
             states_span_s: None,
-            judged: None,
-            reference_mismatch: None,
+            judged: &judged,
+            reference_mismatch,
             status: rec.status,
             loop_delay: rec.loop_delay.as_ref(),
             gaps,

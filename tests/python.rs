@@ -40,13 +40,7 @@ fn a_python_client_decodes_a_live_run_by_its_zenoh_encodings() {
         .unwrap();
     let (ids, endpoints, rest) = run_identities(&mut child);
     // The observer's certificate is the run's; copy it before the run removes it.
-    let observer = dir.join("observer");
-    std::fs::create_dir(&observer).unwrap();
-    for f in ["ca.pem", "observer.pem", "observer.key"] {
-        std::fs::copy(ids.join(f), observer.join(f)).unwrap();
-    }
-    let config = observer.join("observer.json5");
-    std::fs::write(&config, rig_node::security::zenoh_config_text(&observer, Identity::Observer, &[], &[])).unwrap();
+    let config = copy_run_identity(&ids, &dir.join("observer"), Identity::Observer);
     let mut watch = Command::new(python);
     watch.arg(repo().join("python/watch.py")).arg("--config").arg(&config);
     for e in &endpoints {

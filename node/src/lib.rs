@@ -261,17 +261,26 @@ pub async fn declare_alive(
     session.liveliness().declare_token(keys.alive(node)).await.map_err(|e| anyhow!("liveliness token: {e}"))
 }
 
+/// A subscriber to the liveliness tokens of this robot's nodes, those already declared
+/// included.
+pub async fn alive_subscriber(
+    session: &Session,
+    keys: &Keys,
+) -> anyhow::Result<Subscriber<FifoChannelHandler<Sample>>> {
+    session
+        .liveliness()
+        .declare_subscriber(keys.alive("*"))
+        .history(true)
+        .await
+        .map_err(|e| anyhow!("liveliness subscriber: {e}"))
+}
+
 /// Waits until the liveliness tokens of all `nodes` of this robot are seen, for at most
 /// `within`. A token comes over the same link as its node's earlier declarations, so
 /// a node seen here has its subscriptions known here too: what is published next
 /// reaches it.
 pub async fn wait_for_alive(session: &Session, keys: &Keys, nodes: &[String], within: Duration) -> anyhow::Result<()> {
-    let sub = session
-        .liveliness()
-        .declare_subscriber(keys.alive("*"))
-        .history(true)
-        .await
-        .map_err(|e| anyhow!("liveliness subscriber: {e}"))?;
+    let sub = alive_subscriber(session, keys).await?;
     let mut seen = HashSet::new();
     let deadline = tokio::time::Instant::now() + within;
     while !nodes.iter().all(|n| seen.contains(n)) {

@@ -170,6 +170,19 @@ pub fn run_identities(child: &mut std::process::Child) -> (PathBuf, Vec<String>,
     }
 }
 
+/// A copy of the run's identity `id` (its certificate and key, and the CA) from the
+/// run's certificate directory `ids` into `dir`, with a Zenoh config for it there;
+/// the config's path. Copied while the run lasts: the run removes `ids` at its end.
+pub fn copy_run_identity(ids: &Path, dir: &Path, id: proto::keys::Identity) -> PathBuf {
+    std::fs::create_dir_all(dir).unwrap();
+    for f in ["ca.pem".to_owned(), format!("{}.pem", id.name()), format!("{}.key", id.name())] {
+        std::fs::copy(ids.join(&f), dir.join(&f)).unwrap();
+    }
+    let config = dir.join(format!("{}.json5", id.name()));
+    std::fs::write(&config, rig_node::security::zenoh_config_text(dir, id, &[], &[])).unwrap();
+    config
+}
+
 /// A free TCP port on loopback (free when asked; a test binds it soon after).
 pub fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
