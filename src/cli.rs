@@ -154,10 +154,29 @@ pub struct NodeArgs {
     pub timeout_s: f64,
 }
 
+/// Which controller runs: a built-in law, or a program of the user's own.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ControllerArgs {
+    /// A built-in control law.
+    #[arg(long, value_parser = rig_node::controller_kind_parser(), required_unless_present = "controller_cmd")]
+    pub controller: Option<ControllerKind>,
+    /// Any program as the controller: the command line is run with `sh -c` and given
+    /// the run in RIG_ZENOH_CONFIG, RIG_ROBOT, RIG_SCENARIO, RIG_CONTROL_PERIOD_S and
+    /// RIG_LOCKSTEP (README, "Your own controller").
+    #[arg(long, value_name = "'PROGRAM ARGS…'", conflicts_with = "controller")]
+    pub controller_cmd: Option<String>,
+}
+
+impl ControllerArgs {
+    pub fn controller(&self) -> anyhow::Result<crate::controller_proc::Controller> {
+        crate::controller_proc::Controller::from_args(self.controller, self.controller_cmd.as_deref())
+    }
+}
+
 #[derive(Debug, Clone, clap::Args)]
 pub struct SimArgs {
-    #[arg(long, value_parser = rig_node::controller_kind_parser())]
-    pub controller: ControllerKind,
+    #[command(flatten)]
+    pub controller: ControllerArgs,
     #[arg(long, default_value = "runs/sim")]
     pub out: PathBuf,
     #[command(flatten)]
@@ -168,8 +187,8 @@ pub struct SimArgs {
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct HilArgs {
-    #[arg(long, value_parser = rig_node::controller_kind_parser())]
-    pub controller: ControllerKind,
+    #[command(flatten)]
+    pub controller: ControllerArgs,
     /// CAN interface of both wheels (e.g. can0, vcan0).
     #[arg(long)]
     pub can: String,
@@ -262,6 +281,11 @@ pub struct RecordArgs {
 #[derive(Debug, Clone, clap::Args)]
 pub struct ReplayArgs {
     pub file: PathBuf,
+    /// Replay through this program instead of the recorded built-in law: it is started
+    /// as `rig sim` starts it, fed the recorded states one at a time, and each of its
+    /// commands compared with the recorded one.
+    #[arg(long, value_name = "'PROGRAM ARGS…'")]
+    pub controller_cmd: Option<String>,
     /// Configure the controller from this scenario instead of the recorded one.
     #[arg(long)]
     pub scenario: Option<PathBuf>,
@@ -281,6 +305,9 @@ pub struct ReportArgs {
 pub struct CompareArgs {
     #[arg(long, default_value = "runs/compare")]
     pub out: PathBuf,
+    /// A program of the user's own, run beside the built-in laws (DIR/program/).
+    #[arg(long, value_name = "'PROGRAM ARGS…'")]
+    pub controller_cmd: Option<String>,
     #[command(flatten)]
     pub run: RunArgs,
     #[command(flatten)]

@@ -5,6 +5,7 @@ use crate::cli::{
     CertsArgs, CompareArgs, EstopArgs, HilArgs, RecordArgs, RecoverArgs, ReplayArgs, ReportArgs, RouterArgs, RunArgs,
     RunControlArgs, SimArgs, SweepArgs, SweepDelayArgs,
 };
+use crate::controller_proc::Controller;
 use crate::launch::{self, CanSide, Launch, PlantSide, Recorded};
 use crate::live::LiveView;
 use crate::progress::Progress;
@@ -39,7 +40,7 @@ fn print_json(value: &impl serde::Serialize) -> anyhow::Result<()> {
 }
 
 pub async fn sim(a: SimArgs) -> anyhow::Result<()> {
-    let s = run_sim(a.controller, &a.out, &a.run).await?;
+    let s = run_sim(&a.controller.controller()?, &a.out, &a.run).await?;
     if a.json.json {
         print_json(&s)?;
     } else {
@@ -50,15 +51,26 @@ pub async fn sim(a: SimArgs) -> anyhow::Result<()> {
 }
 
 pub async fn compare(a: CompareArgs) -> anyhow::Result<()> {
-    let conv = run_sim(ControllerKind::Conventional, &a.out.join("conventional"), &a.run).await?;
-    let fuzzy = run_sim(ControllerKind::Fuzzy, &a.out.join("fuzzy"), &a.run).await?;
+    let builtin = |k| Controller::Builtin(k);
+    let conv = run_sim(&builtin(ControllerKind::Conventional), &a.out.join("conventional"), &a.run).await?;
+    let fuzzy = run_sim(&builtin(ControllerKind::Fuzzy), &a.out.join("fuzzy"), &a.run).await?;
+    let program = match &a.controller_cmd {
+        Some(line) => Some(run_sim(&Controller::from_args(None, Some(line))?, &a.out.join("program"), &a.run).await?),
+        None => None,
+    };
     if a.json.json {
-        print_json(&serde_json::json!({ "conventional": conv, "fuzzy": fuzzy }))?;
+        print_json(&serde_json::json!({ "conventional": conv, "fuzzy": fuzzy, "program": program }))?;
     } else {
-        print!("{}", summary::table(&[&conv, &fuzzy]));
-        println!("wrote {}/{{conventional,fuzzy}}/{{trace.csv,summary.json,run.mcap}}", a.out.display());
+        let mut all = vec![&conv, &fuzzy];
+        all.extend(&program);
+        print!("{}", summary::table(&all));
+        let dirs = if program.is_some() { "conventional,fuzzy,program" } else { "conventional,fuzzy" };
+        println!("wrote {}/{{{dirs}}}/{{trace.csv,summary.json,run.mcap}}", a.out.display());
     }
     conv.verdict.require_tracked("the conventional run")?;
+    if let Some(p) = &program {
+        p.verdict.require_tracked("the program's run")?;
+    }
     Ok(fuzzy.verdict.require_tracked("the fuzzy run")?)
 }
 
@@ -90,22 +102,28 @@ fn sim_scenario(args: &RunArgs, out: &Path) -> anyhow::Result<PathBuf> {
 }
 
 /// One controller against plant-sim (or in process), written to `out`.
-async fn run_sim(kind: ControllerKind, out: &Path, args: &RunArgs) -> anyhow::Result<Summary> {
+async fn run_sim(controller: &Controller, out: &Path, args: &RunArgs) -> anyhow::Result<Summary> {
     let scenario = sim_scenario(args, out)?;
     let args = &RunArgs { scenario, ..args.clone() };
     // Check both halves of the scenario here, so a bad file is reported once, clearly.
     let plant = rig_node::config::plant(&args.scenario)?;
-    rig_node::config::controller(&args.scenario, kind)?;
+    controller.check_scenario(&args.scenario)?;
     let safety = rig_node::config::safety(&args.scenario)?;
+    let in_process_kind = match (args.in_process, controller) {
+        (true, Controller::Program(_)) => bail!("--in-process steps the built-in laws only, not a program"),
+        (true, Controller::Builtin(k)) => Some(*k),
+        (false, _) => None,
+    };
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let realtime = if args.realtime { " in real time" } else { "" };
-    eprintln!("rig: {kind}: {} steps of {}{realtime}", plant.timing.steps, args.scenario.display());
-    let controller_binary = match args.in_process {
-        true => std::env::current_exe()?,
-        false => procs::bin_dir(args.nodes.bin_dir.as_deref())?.join("controller"),
+    eprintln!("rig: {controller}: {} steps of {}{realtime}", plant.timing.steps, args.scenario.display());
+    let controller_binary = match (args.in_process, controller) {
+        (true, _) => std::env::current_exe()?,
+        (false, Controller::Program(line)) => PathBuf::from(line),
+        (false, Controller::Builtin(_)) => procs::bin_dir(args.nodes.bin_dir.as_deref())?.join("controller"),
     };
     let facts = RunFacts {
-        kind,
+        controller,
         scenario: &args.scenario,
         clock: if args.realtime { "realtime" } else { "lockstep" },
         transport: if args.in_process { "in-process" } else { "zenoh" },
@@ -116,17 +134,17 @@ async fn run_sim(kind: ControllerKind, out: &Path, args: &RunArgs) -> anyhow::Re
     };
     let live = LiveView::start(&args.live).await?;
     let mut dir = RunDir::create(out, &facts, &[("robot", args.nodes.robot.clone())], live.as_ref())?;
-    let rec = if args.in_process {
+    let rec = if let Some(kind) = in_process_kind {
         let keys = Keys::new(&args.nodes.robot)?;
         let rec = run::in_process(&args.scenario, kind, Some(Recording { keys: &keys, sink: dir.sink() }))?;
         Recorded { rec, cut_short: None }
     } else {
-        let bar = Progress::new(kind.name());
+        let bar = Progress::new(controller.name());
         let rec = launch::run(Launch {
             scenario: &args.scenario,
             timing: plant.timing,
             safety,
-            kind,
+            controller,
             robot: &args.nodes.robot,
             bin_dir: procs::bin_dir(args.nodes.bin_dir.as_deref())?,
             log_dir: out,
@@ -152,7 +170,8 @@ pub async fn hil(a: HilArgs) -> anyhow::Result<()> {
     });
     // Check every file here, so a bad one is reported once, clearly.
     let plant = rig_node::config::plant(&a.scenario)?;
-    rig_node::config::controller(&a.scenario, a.controller)?;
+    let controller = a.controller.controller()?;
+    controller.check_scenario(&a.scenario)?;
     let safety = rig_node::config::safety(&a.scenario)?;
     let bridge_text = rig_node::config::read(&bridge_config)?;
     let bridge = BridgeConfig::from_text(&bridge_config, &bridge_text)?;
@@ -162,8 +181,11 @@ pub async fn hil(a: HilArgs) -> anyhow::Result<()> {
         _ => "",
     };
     let duration_s = plant.timing.steps as f64 * plant.timing.control_period_s();
-    let (kind, can, scenario) = (a.controller, &a.can, a.scenario.display());
-    eprintln!("rig: {kind}: HIL on {can}{drives} with {}, {scenario} for {duration_s:.1} s", bridge_config.display());
+    let (can, scenario) = (&a.can, a.scenario.display());
+    eprintln!(
+        "rig: {controller}: HIL on {can}{drives} with {}, {scenario} for {duration_s:.1} s",
+        bridge_config.display()
+    );
     if a.lockstep && plant.plant.latency.as_ref().is_some_and(|l| l.histogram.is_some()) {
         bail!("{}: the lockstep drives take a fixed delay and a uniform jitter, not a histogram", a.scenario.display());
     }
@@ -174,20 +196,24 @@ pub async fn hil(a: HilArgs) -> anyhow::Result<()> {
     }
     let bin_dir = procs::bin_dir(a.nodes.bin_dir.as_deref())?;
     let transport = format!("can:{can}");
+    let controller_binary = match &controller {
+        Controller::Program(line) => PathBuf::from(line),
+        Controller::Builtin(_) => bin_dir.join("controller"),
+    };
     let facts = RunFacts {
-        kind,
+        controller: &controller,
         scenario: &a.scenario,
         clock: if a.lockstep { "lockstep" } else { "realtime" },
         transport: &transport,
         plant: &plant,
-        controller_binary: bin_dir.join("controller"),
+        controller_binary,
         complete: a.lockstep,
         safety,
     };
     let live = LiveView::start(&a.live).await?;
     let extra = [("robot", a.nodes.robot.clone()), ("bridge_config", bridge_text)];
     let mut dir = RunDir::create(&a.out, &facts, &extra, live.as_ref())?;
-    let bar = Progress::new(kind.name());
+    let bar = Progress::new(controller.name());
     let side = CanSide {
         can,
         virtual_drives: a.virtual_drives,
@@ -200,7 +226,7 @@ pub async fn hil(a: HilArgs) -> anyhow::Result<()> {
         scenario: &a.scenario,
         timing: plant.timing,
         safety,
-        kind,
+        controller: &controller,
         robot: &a.nodes.robot,
         bin_dir,
         log_dir: &a.out,

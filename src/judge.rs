@@ -148,7 +148,9 @@ pub fn judge_rows(
     let judged = rows
         .iter()
         .map(|r| {
-            judge.check_reported(&r.reference);
+            if let Some(reported) = &r.reference {
+                judge.check_reported(reported);
+            }
             judge.step(&r.state)
         })
         .collect();

@@ -3,6 +3,7 @@
 //! drives on a CAN interface ([`PlantSide::Can`]) — recorded by the launcher's
 //! observer session until the scenario is covered.
 
+use crate::controller_proc::{self as cp, Controller};
 use crate::observer::Observer;
 use crate::procs::{binary, endpoint, free_ports, node_args, Proc};
 use crate::record::McapSink;
@@ -13,7 +14,7 @@ use can_bridge::config::BridgeConfig;
 use can_bridge::lockstep_drive::LatencyParams;
 use params::scenario::{Safety, Timing};
 use proto::keys::{Identity, Keys};
-use proto::{AnyMessage, ControllerKind, EStop, Role, RunCommand, SenderId, SimControl, SimPhase};
+use proto::{AnyMessage, EStop, Role, RunCommand, SenderId, SimControl, SimPhase};
 use rig_node::security::IdentitySet;
 use rig_node::{monotonic_header, Pub};
 use std::path::{Path, PathBuf};
@@ -47,7 +48,7 @@ pub struct Launch<'a> {
     pub timing: Timing,
     /// The scenario's `[safety]`: a HIL run that crosses a bound is stopped at once.
     pub safety: Safety,
-    pub kind: ControllerKind,
+    pub controller: &'a Controller,
     pub robot: &'a str,
     pub bin_dir: PathBuf,
     /// Where the nodes' logs go.
@@ -157,10 +158,17 @@ pub async fn run(mut l: Launch<'_>) -> anyhow::Result<Recorded> {
     let keys = Keys::new(l.robot)?;
     let ports = Ports::new()?;
     let mut observer = Observer::open(&keys, &ports.ids.config_path(Identity::Rig), ports.rig).await?;
-    let mut nodes = match &l.plant {
-        PlantSide::Sim { realtime, rt } => start_sim(&l, *realtime, *rt, &ports, &mut observer).await?,
-        PlantSide::Can(can) => start_can(&l, can, &ports, &mut observer).await?,
+    let started = match &l.plant {
+        PlantSide::Sim { realtime, rt } => start_sim(&l, *realtime, *rt, &ports, &mut observer).await,
+        PlantSide::Can(can) => start_can(&l, can, &ports, &mut observer).await,
     };
+    // A node (the controller program above all) that never started or never declared
+    // itself: the run is incomplete, no step was taken.
+    let mut nodes = started.map_err(|e| verdict::NotTracked {
+        outcome: verdict::Outcome::Incomplete,
+        what: "the run".into(),
+        reason: format!("{e:#}"),
+    })?;
     let mut watch = match &l.plant {
         PlantSide::Sim { .. } => Watch::Sim(SimWatch::new(&observer, &keys).await?),
         PlantSide::Can(c) => Watch::Can(CanWatch::new(l.timing, c.lockstep, c.latency.clone())),
@@ -199,7 +207,7 @@ impl Guard {
     async fn new(l: &Launch<'_>, obs: &Observer, keys: &Keys) -> anyhow::Result<Self> {
         let (estop, judge) = match &l.plant {
             PlantSide::Can(can) => {
-                let config = rig_node::config::controller(l.scenario, l.kind)?;
+                let config = l.controller.check_scenario(l.scenario)?;
                 let time_base = crate::judge::time_base(can.lockstep, l.timing.control_period_ns);
                 let judge = crate::judge::Judge::new(&config, time_base);
                 (Some(Pub::declare(obs.session(), keys.estop()).await?), Some(judge))
@@ -249,19 +257,48 @@ impl Guard {
     }
 }
 
-/// The controller's arguments: its node arguments, scenario and kind, and `extra`.
-fn controller_args(l: &Launch<'_>, ports: &Ports, connect: &[u16], extra: &[&str]) -> Vec<String> {
+/// Starts the controller: the built-in `controller` binary with its node arguments,
+/// scenario, kind and `extra` (its flags for the HIL lockstep timeline); or the
+/// user's program with the run in its environment ([`cp::ENV_ZENOH_CONFIG`] …), its
+/// Zenoh config made for it here: the run's controller identity, listening on the
+/// controller's port and connecting to `connect`.
+fn start_controller(
+    l: &Launch<'_>,
+    ports: &Ports,
+    connect: &[u16],
+    extra: &[&str],
+    lockstep: bool,
+) -> anyhow::Result<Proc> {
+    let kind = match l.controller {
+        Controller::Builtin(kind) => kind,
+        Controller::Program(line) => {
+            let dir = ports.ids.dir();
+            let connect: Vec<String> = connect.iter().map(|&p| endpoint(p)).collect();
+            let text = rig_node::security::zenoh_config_text(
+                dir,
+                proto::keys::Identity::Controller,
+                &[endpoint(ports.controller)],
+                &connect,
+            );
+            let config = dir.join("controller-program.json5");
+            std::fs::write(&config, text)?;
+            let scenario = std::path::absolute(l.scenario)?;
+            let env = [
+                (cp::ENV_ZENOH_CONFIG, config.display().to_string()),
+                (cp::ENV_ROBOT, l.robot.to_owned()),
+                (cp::ENV_SCENARIO, scenario.display().to_string()),
+                (cp::ENV_CONTROL_PERIOD_S, rig_node::shortest(l.timing.control_period_s())),
+                (cp::ENV_LOCKSTEP, if lockstep { "1" } else { "0" }.to_owned()),
+            ];
+            return Proc::spawn_shell("controller", line, &env, l.log_dir);
+        }
+    };
     let mut a = ports.node_args(l.robot, Identity::Controller, ports.controller, connect);
-    a.extend([
-        "--scenario".to_owned(),
-        l.scenario.display().to_string(),
-        "--controller".to_owned(),
-        l.kind.to_string(),
-    ]);
+    a.extend(["--scenario".to_owned(), l.scenario.display().to_string(), "--controller".to_owned(), kind.to_string()]);
     // The launcher stops the controller itself, after the run's last answers are in.
     a.push("--keep-running".to_owned());
     a.extend(extra.iter().map(|s| (*s).to_owned()));
-    a
+    Proc::spawn("controller", &binary(&l.bin_dir, "controller")?, &a, l.log_dir)
 }
 
 /// plant-sim (waiting for the start request) and the controller, both up.
@@ -273,7 +310,6 @@ async fn start_sim(
     obs: &mut Observer,
 ) -> anyhow::Result<Nodes> {
     let plant_bin = binary(&l.bin_dir, "plant-sim")?;
-    let ctrl_bin = binary(&l.bin_dir, "controller")?;
     let mut plant_args = ports.node_args(l.robot, Identity::Plant, ports.plant, &[ports.rig]);
     plant_args.extend(["--scenario".to_owned(), l.scenario.display().to_string(), "--wait-for-start".to_owned()]);
     if realtime {
@@ -285,18 +321,14 @@ async fn start_sim(
     if let Some(c) = rt.cpu {
         plant_args.extend(["--cpu".to_owned(), c.to_string()]);
     }
-    let ctrl_args = controller_args(l, ports, &[ports.plant, ports.rig], &[]);
-    let mut procs = vec![
-        Proc::spawn("plant-sim", &plant_bin, &plant_args, l.log_dir)?,
-        Proc::spawn("controller", &ctrl_bin, &ctrl_args, l.log_dir)?,
-    ];
+    let mut procs = vec![Proc::spawn("plant-sim", &plant_bin, &plant_args, l.log_dir)?];
+    procs.push(start_controller(l, ports, &[ports.plant, ports.rig], &[], !realtime)?);
     obs.wait_alive(&mut procs, &["plant-sim", "controller"], Instant::now() + SIM_NODES_UP_TIMEOUT).await?;
     Ok(Nodes { procs, exits_by_itself: vec![true, false] })
 }
 
 /// The emulated drives (if asked for), the controller, then can-bridge, all up.
 async fn start_can(l: &Launch<'_>, can: &CanSide<'_>, ports: &Ports, obs: &mut Observer) -> anyhow::Result<Nodes> {
-    let ctrl_bin = binary(&l.bin_dir, "controller")?;
     let bridge_bin = binary(&l.bin_dir, "can-bridge")?;
     let mut procs = Vec::new();
     if can.virtual_drives {
@@ -307,8 +339,7 @@ async fn start_can(l: &Launch<'_>, can: &CanSide<'_>, ports: &Ports, obs: &mut O
     }
     // The controller first, so it is listening when the first states come.
     let extra: &[&str] = if can.lockstep { &["--time-from-seq"] } else { &[] };
-    let ctrl_args = controller_args(l, ports, &[ports.rig], extra);
-    procs.push(Proc::spawn("controller", &ctrl_bin, &ctrl_args, l.log_dir)?);
+    procs.push(start_controller(l, ports, &[ports.rig], extra, can.lockstep)?);
     let deadline = Instant::now() + CAN_NODES_UP_TIMEOUT;
     obs.wait_alive(&mut procs, &["controller"], deadline).await?;
     let mut bridge_args = ports.node_args(l.robot, Identity::Plant, ports.plant, &[ports.rig, ports.controller]);
@@ -389,7 +420,7 @@ async fn record(
         if let Some(m) = sample.message().filter(|m| rec.ingest(m)) {
             stall.observe(m);
             guard.observe(m, &rec);
-            if let Err(e) = watch.observe(m, l.progress, nodes) {
+            if let Err(e) = watch.observe(m, &rec, l.progress, nodes) {
                 return Ok((rec, Some(format!("{e:#}"))));
             }
         }
@@ -431,7 +462,9 @@ impl Stall {
     fn observe(&mut self, m: &AnyMessage) {
         match m {
             AnyMessage::State(_) => self.last_state = Some(Instant::now()),
-            AnyMessage::ControllerTelemetry(_) => self.last_answer = Some(Instant::now()),
+            AnyMessage::WheelCmd(c) if c.header.sender.role == Role::Controller => {
+                self.last_answer = Some(Instant::now())
+            }
             _ => {}
         }
     }
@@ -499,6 +532,8 @@ struct CanWatch {
     /// The delay the lockstep drives add.
     latency: Option<LatencyParams>,
     last_t_s: f64,
+    /// The stamp of the first state the controller answered.
+    first_stamp_ns: Option<u64>,
     started: Instant,
 }
 
@@ -543,7 +578,11 @@ impl SimWatch {
             }
             _ => {}
         }
-        nodes.get("controller").expect("the controller was started").check_running("during the run")
+        // A program may exit by itself once the plant reported the end.
+        match self.finished_at {
+            None => nodes.get("controller").expect("the controller was started").check_running("during the run"),
+            Some(_) => Ok(()),
+        }
     }
 
     fn observe(&mut self, m: &AnyMessage, progress: &dyn Fn(u64, u64), nodes: &mut Nodes) -> anyhow::Result<()> {
@@ -567,7 +606,17 @@ impl CanWatch {
         let period_s = timing.control_period_s();
         let duration_s = steps.saturating_sub(1) as f64 * period_s;
         let period_ns = timing.control_period_ns;
-        Self { steps, period_s, duration_s, lockstep, period_ns, latency, last_t_s: 0.0, started: Instant::now() }
+        Self {
+            steps,
+            period_s,
+            duration_s,
+            lockstep,
+            period_ns,
+            latency,
+            last_t_s: 0.0,
+            first_stamp_ns: None,
+            started: Instant::now(),
+        }
     }
 
     fn done(&self, rec: &Recorder) -> bool {
@@ -592,11 +641,17 @@ impl CanWatch {
         Ok(())
     }
 
-    fn observe(&mut self, m: &AnyMessage, progress: &dyn Fn(u64, u64)) {
-        if let AnyMessage::ControllerTelemetry(t) = m {
-            self.last_t_s = self.last_t_s.max(t.t_s);
-            progress((t.t_s / self.period_s) as u64, self.steps);
-        }
+    /// A controller's command: the time of the state it answers, from the first
+    /// answered state's stamp (what any controller's own timeline is in real time).
+    fn observe(&mut self, m: &AnyMessage, rec: &Recorder, progress: &dyn Fn(u64, u64)) {
+        let AnyMessage::WheelCmd(c) = m else { return };
+        let Some(state) = rec.state_of(c.state_seq).filter(|_| c.header.sender.role == Role::Controller) else {
+            return;
+        };
+        let first = *self.first_stamp_ns.get_or_insert(state.header.stamp_ns);
+        let t_s = state.header.stamp_ns.saturating_sub(first) as f64 / 1e9;
+        self.last_t_s = self.last_t_s.max(t_s);
+        progress((self.last_t_s / self.period_s) as u64, self.steps);
     }
 }
 
@@ -630,11 +685,17 @@ impl Watch {
         }
     }
 
-    fn observe(&mut self, m: &AnyMessage, progress: &dyn Fn(u64, u64), nodes: &mut Nodes) -> anyhow::Result<()> {
+    fn observe(
+        &mut self,
+        m: &AnyMessage,
+        rec: &Recorder,
+        progress: &dyn Fn(u64, u64),
+        nodes: &mut Nodes,
+    ) -> anyhow::Result<()> {
         match self {
             Watch::Sim(w) => w.observe(m, progress, nodes),
             Watch::Can(w) => {
-                w.observe(m, progress);
+                w.observe(m, rec, progress);
                 Ok(())
             }
         }
@@ -650,7 +711,7 @@ fn check_single_steps(rec: &Recorder, lag: usize) -> anyhow::Result<()> {
     let (rows, _) = rec.rows();
     for (i, pair) in rows.windows(2).enumerate().skip(lag) {
         let (a, b) = (&pair[0], &pair[1]);
-        let acting = rows[i - lag].telemetry.wheels;
+        let acting = rows[i - lag].command;
         let moving = acting.right_rad_s != 0.0 || acting.left_rad_s != 0.0;
         if moving && a.state.pose == b.state.pose {
             bail!(

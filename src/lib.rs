@@ -16,6 +16,7 @@
 
 pub mod cli;
 pub mod commands;
+pub mod controller_proc;
 pub mod float_text;
 pub mod heatmap;
 pub mod judge;

@@ -550,6 +550,7 @@ impl CellResult {
             "tracked" => Outcome::Tracked,
             "diverged" => Outcome::Diverged,
             "incomplete" => Outcome::Incomplete,
+            "off_track" => Outcome::OffTrack,
             _ => return None,
         };
         Some(CellResult {

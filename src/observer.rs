@@ -77,7 +77,13 @@ impl Observer {
                 p.check_running("before the run started")?;
             }
             if Instant::now() > deadline {
-                bail!("{names:?} did not all come up in time");
+                let missing: Vec<String> =
+                    names.iter().filter(|n| !self.seen.contains(**n)).map(|n| self.keys.alive(n)).collect();
+                bail!(
+                    "not up in time: no liveliness token {} (a node must declare it once it listens; a controller \
+                     program too, README \"Your own controller\")",
+                    missing.join(", ")
+                );
             }
             if let Ok(Ok(token)) = tokio::time::timeout(POLL_INTERVAL, self.alive.recv_async()).await {
                 if token.kind() == SampleKind::Put {

@@ -72,13 +72,36 @@ pub struct Proc {
     pub name: &'static str,
     child: Child,
     log: PathBuf,
+    /// A program of the user's own: ending on the launcher's SIGTERM is a clean exit
+    /// (the rig's nodes exit 0 on it).
+    term_is_clean: bool,
 }
 
 impl Proc {
     pub fn spawn(name: &'static str, bin: &Path, args: &[String], log_dir: &Path) -> anyhow::Result<Self> {
+        let mut cmd = Command::new(bin);
+        cmd.args(args);
+        Self::start(name, cmd, &bin.display().to_string(), log_dir, false)
+    }
+
+    /// A command line of the user's own, run as `sh -c 'exec LINE'` (so signals reach
+    /// the program itself) with `env` added to the environment.
+    pub fn spawn_shell(name: &'static str, line: &str, env: &[(&str, String)], log_dir: &Path) -> anyhow::Result<Self> {
+        let mut cmd = Command::new("/bin/sh");
+        cmd.arg("-c").arg(format!("exec {line}"));
+        cmd.envs(env.iter().map(|(k, v)| (*k, v)));
+        Self::start(name, cmd, &format!("`{line}`"), log_dir, true)
+    }
+
+    fn start(
+        name: &'static str,
+        mut cmd: Command,
+        what: &str,
+        log_dir: &Path,
+        term_is_clean: bool,
+    ) -> anyhow::Result<Self> {
         let log = log_dir.join(format!("{name}.log"));
         let file = std::fs::File::create(&log).with_context(|| format!("creating {}", log.display()))?;
-        let mut cmd = Command::new(bin);
         let parent = std::process::id();
         // SAFETY: between fork and exec only async-signal-safe calls (prctl, getppid).
         // The child is sent SIGTERM when the thread that started it ends: a runtime
@@ -97,14 +120,13 @@ impl Proc {
             });
         }
         let child = cmd
-            .args(args)
             .stdin(Stdio::null())
             .stdout(file.try_clone()?)
             .stderr(file)
             .kill_on_drop(true)
             .spawn()
-            .with_context(|| format!("starting {}", bin.display()))?;
-        Ok(Self { name, child, log })
+            .with_context(|| format!("starting {what}"))?;
+        Ok(Self { name, child, log, term_is_clean })
     }
 
     /// The last lines of its log.
@@ -159,7 +181,8 @@ impl Proc {
     /// Waits for it to exit and fails unless it exited successfully.
     pub async fn wait_success(&mut self) -> anyhow::Result<()> {
         let status = self.wait(EXIT_TIMEOUT).await?;
-        if !status.success() {
+        let termed = std::os::unix::process::ExitStatusExt::signal(&status) == Some(libc::SIGTERM);
+        if !(status.success() || self.term_is_clean && termed) {
             bail!("{} failed ({status}); its log:\n{}", self.name, self.tail());
         }
         Ok(())

@@ -1,6 +1,7 @@
 //! The run directory a run writes: DIR/run.mcap (every message, with the run's
 //! metadata), DIR/trace.csv and DIR/summary.json.
 
+use crate::controller_proc::Controller;
 use crate::record::McapSink;
 use crate::summary::{self, RunInfo, Summary};
 use crate::trace::{self, Gaps, Recorder, Row};
@@ -8,14 +9,13 @@ use crate::verdict::{NotTracked, Outcome};
 use anyhow::Context;
 use params::scenario::Safety;
 use plant_sim::PlantConfig;
-use proto::ControllerKind;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 /// What a run's summary says about it besides its rows.
 pub struct RunFacts<'a> {
-    pub kind: ControllerKind,
+    pub controller: &'a Controller,
     pub scenario: &'a Path,
     /// "lockstep" or "realtime".
     pub clock: &'a str,
@@ -64,7 +64,10 @@ impl RunDir {
         }
         let mut all = vec![("clock", facts.clock.to_owned()), ("transport", facts.transport.to_owned())];
         all.extend(extra.iter().cloned());
-        let meta = run_metadata(facts.scenario, facts.kind.name(), &all)?;
+        if let Controller::Program(line) = facts.controller {
+            all.push(("controller_cmd", line.clone()));
+        }
+        let meta = run_metadata(facts.scenario, facts.controller.name(), &all)?;
         let mut sink = McapSink::create_with_live(&out.join("run.mcap"), meta, live)?;
         // The nodes' logs, as foxglove.Log, as they are written.
         for node in NODES {
@@ -88,17 +91,22 @@ impl RunDir {
             let why = cut_short.unwrap_or_else(|| "nothing recorded".to_owned());
             return Err(NotTracked { outcome: Outcome::Incomplete, what: "the run".into(), reason: why }.into());
         }
-        let cut_short = cut_short.or_else(|| rec.untrusted()).or_else(|| missing_steps(&rows, gaps, facts));
-        write(&out.join("trace.csv"), trace::to_csv(&rows))?;
         // The rig's own judgment: the scenario's reference at each state's time, on the
         // timeline the controller was given (HIL lockstep counts periods).
         let hil_lockstep = facts.clock == "lockstep" && facts.transport.starts_with("can:");
         let time_base = crate::judge::time_base(hil_lockstep, facts.plant.timing.control_period_ns);
+        let kind = facts.controller.reference_kind();
         let (judged, reference_mismatch) =
-            crate::judge::judge_rows(facts.scenario, facts.kind, time_base, rec.controllers_first_state(), &rows)?;
+            crate::judge::judge_rows(facts.scenario, kind, time_base, rec.controllers_first_state(), &rows)?;
+        let mut rows = rows;
+        for (r, j) in rows.iter_mut().zip(&judged) {
+            r.set_judged_time(j.t_s);
+        }
+        let cut_short = cut_short.or_else(|| rec.untrusted()).or_else(|| missing_steps(&rows, gaps, facts));
+        write(&out.join("trace.csv"), trace::to_csv(&rows))?;
         let g = facts.plant.plant.geometry;
         let info = RunInfo {
-            controller: facts.kind.name(),
+            controller: facts.controller.name(),
             scenario: &facts.scenario.display().to_string(),
             clock: facts.clock,
             transport: facts.transport,

@@ -252,8 +252,8 @@ pub fn summarize(rows: &[Row], info: RunInfo<'_>) -> Summary {
     let rms = (judged.iter().map(|j| j.error.position_m().powi(2)).sum::<f64>() / judged.len() as f64).sqrt();
     let final_error = judged.last().expect("rows").error;
     let mut guards = GuardCounts::default();
-    for r in rows {
-        let g = r.telemetry.guards;
+    for r in rows.iter().filter_map(|r| r.telemetry) {
+        let g = r.guards;
         let count = |bit: u8, c: &mut u64| *c += u64::from(g & bit != 0);
         count(guard::DENOMINATOR_CLAMPED, &mut guards.denominator_clamped);
         count(guard::PROJECTION_ACTIVE, &mut guards.projection_active);
@@ -264,8 +264,10 @@ pub fn summarize(rows: &[Row], info: RunInfo<'_>) -> Summary {
     }
     let status = info.status;
     let crossing = verdict::first_crossing_judged(&info.safety, rows, judged);
+    let steps: Vec<u64> = rows.iter().map(|r| r.state.header.seq).collect();
+    let miss = verdict::first_miss(&info.safety, judged, &steps);
     Summary {
-        verdict: Verdict::judge(crossing, info.cut_short),
+        verdict: Verdict::judge_tracking(crossing, info.cut_short, miss),
         controller: info.controller.to_owned(),
         scenario: info.scenario.to_owned(),
         clock: info.clock.to_owned(),
@@ -289,9 +291,9 @@ pub fn summarize(rows: &[Row], info: RunInfo<'_>) -> Summary {
         reference_mismatch: info.reference_mismatch,
         max_abs_wheel_command_rad_s: rows
             .iter()
-            .map(|r| r.telemetry.wheels.right_rad_s.abs().max(r.telemetry.wheels.left_rad_s.abs()))
+            .map(|r| r.command.right_rad_s.abs().max(r.command.left_rad_s.abs()))
             .fold(0.0, f64::max),
-        beta_hat_final: [last.telemetry.beta1_hat, last.telemetry.beta2_hat],
+        beta_hat_final: last.telemetry.map_or([f64::NAN; 2], |t| [t.beta1_hat, t.beta2_hat]),
         beta_true: info.beta_true,
         guard_steps: guards,
         wall_time_s: info.wall_time_s,

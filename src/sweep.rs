@@ -142,7 +142,11 @@ fn judge(rows: &[Row], undelayed: &[Row], safety: &params::scenario::Safety) -> 
         .iter()
         .zip(undelayed)
         .filter(|(r, _)| r.t_s() >= end - 1.0)
-        .map(|(r, u)| (r.state.pose.x_m - u.reference.pose.x_m).hypot(r.state.pose.y_m - u.reference.pose.y_m))
+        .map(|(r, u)| {
+            // The in-process built-in laws report their reference at every step.
+            let q = u.reference.map_or(proto::Pose { x_m: f64::NAN, y_m: f64::NAN, theta_rad: f64::NAN }, |r| r.pose);
+            (r.state.pose.x_m - q.x_m).hypot(r.state.pose.y_m - q.y_m)
+        })
         .fold(0.0, f64::max);
     Cell { error_m, outcome }
 }

@@ -2,58 +2,79 @@
 //! from the messages of a run, whichever transport carried them, the CSV writer, and
 //! the reader `rig report` uses.
 
-use proto::{AnyMessage, ControllerTelemetry, LoopDelay, Reference, RobotState, SenderId, SimStatus};
+use proto::{
+    AnyMessage, ControllerTelemetry, LoopDelay, Reference, RobotState, Role, SenderId, SimStatus, WheelCommand,
+    WheelSpeeds,
+};
 use std::collections::BTreeMap;
 
 /// The trace CSV header, exactly as docs/model.md gives it.
 pub const TRACE_HEADER: &str =
     "t,x,y,theta,x_r,y_r,theta_r,x_e,y_e,theta_e,s1,s2,v,omega,omega_1,omega_2,beta1_hat,beta2_hat,k11,k12,k21,k22";
 
-/// Row k: the state at t = k·dt before the plant integrates the step, the control
-/// computed from it, and the estimates used for it.
+/// Row k: the state at t = k·dt before the plant integrates the step, the wheel
+/// command that answered it and, when the controller publishes them, its reference
+/// and telemetry for it (a controller of the user's own may publish neither: those
+/// columns are then empty, docs/model.md "Trace format").
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Row {
     pub state: RobotState,
-    pub reference: Reference,
-    pub telemetry: ControllerTelemetry,
+    /// The wheel speeds commanded for this state.
+    pub command: WheelSpeeds,
+    pub reference: Option<Reference>,
+    pub telemetry: Option<ControllerTelemetry>,
+    /// The state's time on the run's timeline: the controller's, when it reports one
+    /// (its telemetry), else the rig's (set by [`Row::set_judged_time`]; NaN before).
+    pub time_s: f64,
 }
 
 impl Row {
     pub fn t_s(&self) -> f64 {
-        self.telemetry.t_s
+        self.time_s
     }
 
-    pub fn position_error_m(&self) -> f64 {
-        self.telemetry.x_e_m.hypot(self.telemetry.y_e_m)
+    /// Gives a row without telemetry the rig's time of its state.
+    pub fn set_judged_time(&mut self, t_s: f64) {
+        if self.telemetry.is_none() {
+            self.time_s = t_s;
+        }
     }
 
-    /// The CSV fields in header order. Floats are written in Rust's shortest
-    /// round-trip form, so the text is exact and deterministic.
-    pub fn fields(&self) -> [f64; 22] {
-        let (s, r, c) = (&self.state, &self.reference, &self.telemetry);
+    /// The CSV fields in header order, `None` for what the controller did not report.
+    /// Floats are written in Rust's shortest round-trip form, so the text is exact and
+    /// deterministic.
+    pub fn fields(&self) -> [Option<f64>; 22] {
+        let s = &self.state;
+        let r = self.reference.map(|r| [r.pose.x_m, r.pose.y_m, r.pose.theta_rad]);
+        let c = self.telemetry.map(|c| [c.x_e_m, c.y_e_m, c.theta_e_rad, c.s1, c.s2, c.v_m_s, c.omega_rad_s]);
+        let e = self.telemetry.map(|c| [c.beta1_hat, c.beta2_hat, c.k11, c.k12, c.k21, c.k22]);
+        let wheels = self.telemetry.map_or(self.command, |c| c.wheels);
+        let r = |i: usize| r.map(|v| v[i]);
+        let c = |i: usize| c.map(|v| v[i]);
+        let e = |i: usize| e.map(|v| v[i]);
         [
-            c.t_s,
-            s.pose.x_m,
-            s.pose.y_m,
-            s.pose.theta_rad,
-            r.pose.x_m,
-            r.pose.y_m,
-            r.pose.theta_rad,
-            c.x_e_m,
-            c.y_e_m,
-            c.theta_e_rad,
-            c.s1,
-            c.s2,
-            c.v_m_s,
-            c.omega_rad_s,
-            c.wheels.right_rad_s,
-            c.wheels.left_rad_s,
-            c.beta1_hat,
-            c.beta2_hat,
-            c.k11,
-            c.k12,
-            c.k21,
-            c.k22,
+            Some(self.time_s),
+            Some(s.pose.x_m),
+            Some(s.pose.y_m),
+            Some(s.pose.theta_rad),
+            r(0),
+            r(1),
+            r(2),
+            c(0),
+            c(1),
+            c(2),
+            c(3),
+            c(4),
+            c(5),
+            c(6),
+            Some(wheels.right_rad_s),
+            Some(wheels.left_rad_s),
+            e(0),
+            e(1),
+            e(2),
+            e(3),
+            e(4),
+            e(5),
         ]
     }
 }
@@ -68,7 +89,9 @@ pub fn to_csv(rows: &[Row]) -> String {
             if i > 0 {
                 out.push(',');
             }
-            out.push_str(&rig_node::shortest(*v));
+            if let Some(v) = v {
+                out.push_str(&rig_node::shortest(*v));
+            }
         }
         out.push('\n');
     }
@@ -82,6 +105,10 @@ pub struct Recorder {
     states: BTreeMap<u64, RobotState>,
     references: BTreeMap<u64, Reference>,
     telemetry: BTreeMap<u64, ControllerTelemetry>,
+    /// The controller's wheel commands, by the state they answer.
+    commands: BTreeMap<u64, WheelCommand>,
+    /// Wheel commands from another sender than a controller: not taken.
+    pub foreign_commands: u64,
     pub status: Option<SimStatus>,
     /// The plant side's loop delay, the latest report.
     pub loop_delay: Option<LoopDelay>,
@@ -112,9 +139,9 @@ pub struct PlantChange {
 /// What the recorder could not match up.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 pub struct Gaps {
-    /// States without the controller's telemetry or reference for them.
+    /// States without a wheel command (or the controller's telemetry) for them.
     pub unanswered_states: u64,
-    /// Telemetry or references for a state that was not recorded.
+    /// Commands, telemetry or references for a state that was not recorded.
     pub orphan_outputs: u64,
 }
 
@@ -127,6 +154,7 @@ impl Recorder {
             AnyMessage::State(s) => self.state(*s),
             AnyMessage::Reference(r) => self.reference(*r),
             AnyMessage::ControllerTelemetry(t) => self.telemetry(*t),
+            AnyMessage::WheelCmd(c) => self.command(*c),
             AnyMessage::SimStatus(_) | AnyMessage::LoopDelay(_) if !self.is_plant(m.header().sender) => {
                 self.foreign_reports += 1;
                 return false;
@@ -189,11 +217,31 @@ impl Recorder {
         self.telemetry.entry(t.state_seq).or_insert(t);
     }
 
+    /// A wheel command: the controller's are kept (by the state they answer), any
+    /// other sender's only counted.
+    pub fn command(&mut self, c: WheelCommand) {
+        match c.header.sender.role {
+            Role::Controller => {
+                self.commands.entry(c.state_seq).or_insert(c);
+            }
+            _ => self.foreign_commands += 1,
+        }
+    }
+
+    /// Whether the controller answered state `seq`: a command (or its telemetry) for
+    /// it, and its reference and telemetry too if it publishes those at all.
+    fn answered(&self, seq: &u64) -> bool {
+        (self.commands.contains_key(seq) || self.telemetry.contains_key(seq))
+            && (self.telemetry.is_empty() || self.telemetry.contains_key(seq))
+            && (self.references.is_empty() || self.references.contains_key(seq))
+    }
+
     /// The state the controller took its first step on (the one its outputs of step 0
     /// answer), if both were recorded: the origin of its real-time timeline.
     pub fn controllers_first_state(&self) -> Option<&RobotState> {
         let first = self.telemetry.values().find(|t| t.header.seq == 0).map(|t| t.state_seq);
         let first = first.or_else(|| self.references.values().find(|r| r.header.seq == 0).map(|r| r.state_seq));
+        let first = first.or_else(|| self.commands.values().find(|c| c.header.seq == 0).map(|c| c.state_seq));
         self.states.get(&first?)
     }
 
@@ -206,26 +254,21 @@ impl Recorder {
         self.states.len()
     }
 
-    /// Number of states with all three messages.
+    /// Number of states the controller answered (with everything it publishes).
     pub fn complete_rows(&self) -> usize {
-        self.states.keys().filter(|k| self.telemetry.contains_key(k) && self.references.contains_key(k)).count()
+        self.states.keys().filter(|k| self.answered(k)).count()
     }
 
     /// Keeps the first `n` complete rows and the states between them: states before
     /// the first answered one (published before the controller heard) and after the
     /// `n`-th are dropped.
     pub fn keep_answered(&mut self, n: usize) {
-        let answered: Vec<u64> = self
-            .states
-            .keys()
-            .copied()
-            .filter(|k| self.telemetry.contains_key(k) && self.references.contains_key(k))
-            .take(n)
-            .collect();
+        let answered: Vec<u64> = self.states.keys().copied().filter(|k| self.answered(k)).take(n).collect();
         let (Some(&first), Some(&last)) = (answered.first(), answered.last()) else { return };
         self.states.retain(|k, _| (first..=last).contains(k));
         self.telemetry.retain(|k, _| (first..=last).contains(k));
         self.references.retain(|k, _| (first..=last).contains(k));
+        self.commands.retain(|k, _| (first..=last).contains(k));
     }
 
     /// The rows in step order, and what did not match.
@@ -233,14 +276,24 @@ impl Recorder {
         let mut gaps = Gaps::default();
         let mut rows = Vec::with_capacity(self.states.len());
         for (seq, state) in &self.states {
-            match (self.references.get(seq), self.telemetry.get(seq)) {
-                (Some(r), Some(t)) => rows.push(Row { state: *state, reference: *r, telemetry: *t }),
-                _ => gaps.unanswered_states += 1,
+            if !self.answered(seq) {
+                gaps.unanswered_states += 1;
+                continue;
             }
+            let telemetry = self.telemetry.get(seq).copied();
+            let command = self.commands.get(seq).map(|c| c.wheels);
+            rows.push(Row {
+                state: *state,
+                command: command.or(telemetry.map(|t| t.wheels)).expect("an answered state has a command"),
+                reference: self.references.get(seq).copied(),
+                telemetry,
+                time_s: telemetry.map_or(f64::NAN, |t| t.t_s),
+            });
         }
         let orphan = |seq: &u64| !self.states.contains_key(seq);
         gaps.orphan_outputs = (self.references.keys().filter(|s| orphan(s)).count()
-            + self.telemetry.keys().filter(|s| orphan(s)).count()) as u64;
+            + self.telemetry.keys().filter(|s| orphan(s)).count()
+            + self.commands.keys().filter(|s| orphan(s)).count()) as u64;
         (rows, gaps)
     }
 }
@@ -263,7 +316,8 @@ pub struct TraceTable {
 }
 
 impl TraceTable {
-    /// Reads CSV text written by [`to_csv`].
+    /// Reads CSV text written by [`to_csv`]; an empty field (a column the controller
+    /// did not report) reads as NaN.
     pub fn parse(text: &str) -> Result<Self, TraceError> {
         let mut lines = text.lines();
         if lines.next() != Some(TRACE_HEADER) {
@@ -278,6 +332,10 @@ impl TraceTable {
                 return Err(TraceError::FieldCount { line: line_no, found: fields.len(), expected });
             }
             for (col, v) in columns.iter_mut().zip(fields) {
+                if v.is_empty() {
+                    col.push(f64::NAN);
+                    continue;
+                }
                 col.push(v.parse().map_err(|_| TraceError::NotANumber { line: line_no, value: v.to_owned() })?);
             }
         }

@@ -10,12 +10,18 @@ use serde::{Deserialize, Serialize};
 pub const EXIT_DIVERGED: u8 = 3;
 /// Exit status of a run that is incomplete.
 pub const EXIT_INCOMPLETE: u8 = 4;
+/// Exit status of a run that stayed within `[safety]` but missed `[verdict]`.
+pub const EXIT_OFF_TRACK: u8 = 5;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Outcome {
-    /// Every step recorded, nothing crossed a bound of `[safety]`.
+    /// Every step recorded, nothing crossed a bound of `[safety]`, and from
+    /// `[verdict] settle_time_s` on every state within its tolerances.
     Tracked,
+    /// Bounded and complete, but a state after the settling time outside a tolerance
+    /// of `[verdict]`.
+    OffTrack,
     /// A non-finite state or estimate, or a bound of `[safety]` crossed.
     Diverged,
     /// Steps missing from the record, a process that died, a stop before the end.
@@ -48,10 +54,17 @@ impl Verdict {
     /// From the rows' first crossing (if any) and what cut the run short (if
     /// anything): a crossing makes the run diverged even when it was then stopped.
     pub fn judge(crossing: Option<Crossing>, cut_short: Option<String>) -> Self {
-        match (crossing, cut_short) {
-            (Some(c), _) => Verdict { outcome: Outcome::Diverged, reason: c.describe(), crossing: Some(c) },
-            (None, Some(why)) => Verdict { outcome: Outcome::Incomplete, reason: why, crossing: None },
-            (None, None) => {
+        Self::judge_tracking(crossing, cut_short, None)
+    }
+
+    /// As [`Verdict::judge`], and a complete, bounded run whose first `miss` of a
+    /// `[verdict]` tolerance is given is `off_track`.
+    pub fn judge_tracking(crossing: Option<Crossing>, cut_short: Option<String>, miss: Option<Crossing>) -> Self {
+        match (crossing, cut_short, miss) {
+            (Some(c), _, _) => Verdict { outcome: Outcome::Diverged, reason: c.describe(), crossing: Some(c) },
+            (None, Some(why), _) => Verdict { outcome: Outcome::Incomplete, reason: why, crossing: None },
+            (None, None, Some(m)) => Verdict { outcome: Outcome::OffTrack, reason: m.describe(), crossing: Some(m) },
+            (None, None, None) => {
                 Verdict { outcome: Outcome::Tracked, reason: "every step within [safety]".into(), crossing: None }
             }
         }
@@ -69,11 +82,18 @@ impl Verdict {
 impl Crossing {
     /// One line for people: which bound was crossed, when, and by what.
     pub fn describe(&self) -> String {
+        if self.bound.starts_with("verdict.") {
+            let (limit, value) = (self.limit.unwrap_or(f64::NAN), self.value.unwrap_or(f64::NAN));
+            return format!(
+                "{} = {limit} missed at t = {} s (step {}), after the settling time: {value:.6e}",
+                self.bound, self.t_s, self.step
+            );
+        }
         match (self.limit, self.value) {
             (Some(limit), Some(value)) => {
                 format!("{} = {limit} crossed at t = {} s (step {}): {value:.6e}", self.bound, self.t_s, self.step)
             }
-            _ => format!("a non-finite state or estimate at t = {} s (step {})", self.t_s, self.step),
+            _ => format!("a non-finite state, estimate or command at t = {} s (step {})", self.t_s, self.step),
         }
     }
 }
@@ -92,6 +112,7 @@ fn outcome_name(o: Outcome) -> &'static str {
         Outcome::Tracked => "tracked",
         Outcome::Diverged => "diverged",
         Outcome::Incomplete => "is incomplete",
+        Outcome::OffTrack => "is off track",
     }
 }
 
@@ -99,6 +120,7 @@ impl NotTracked {
     pub fn exit_code(&self) -> u8 {
         match self.outcome {
             Outcome::Diverged => EXIT_DIVERGED,
+            Outcome::OffTrack => EXIT_OFF_TRACK,
             _ => EXIT_INCOMPLETE,
         }
     }
@@ -110,22 +132,52 @@ impl Outcome {
             Outcome::Tracked => "tracked",
             Outcome::Diverged => "diverged",
             Outcome::Incomplete => "incomplete",
+            Outcome::OffTrack => "off_track",
         }
     }
 }
 
-/// The first step of `rows` that crosses a bound, if any.
+/// The first state after `[verdict] settle_time_s` outside a tolerance, by the rig's
+/// judgment of each (`judged`); none without a `[verdict]`.
+pub fn first_miss(safety: &Safety, judged: &[crate::judge::Judged], steps: &[u64]) -> Option<Crossing> {
+    let v = safety.tracking?;
+    judged.iter().zip(steps).filter(|(j, _)| j.t_s >= v.settle_time_s).find_map(|(j, &step)| {
+        let at = |bound: &str, limit: f64, value: f64| {
+            Some(Crossing { bound: bound.to_owned(), limit: Some(limit), value: Some(value), t_s: j.t_s, step })
+        };
+        let (position, heading) = (j.error.position_m(), j.error.theta_e_rad.abs());
+        if position > v.position_tolerance_m {
+            return at("verdict.position_tolerance_m", v.position_tolerance_m, position);
+        }
+        if heading > v.heading_tolerance_rad {
+            return at("verdict.heading_tolerance_rad", v.heading_tolerance_rad, heading);
+        }
+        None
+    })
+}
+
+/// The first step of `rows` that crosses a bound, by the controller's telemetry
+/// (rows without it are not judged here), if any.
 pub fn first_crossing(safety: &Safety, rows: &[Row]) -> Option<Crossing> {
-    rows.iter().find_map(|r| check_step(safety, Some(&r.state), &r.telemetry))
+    rows.iter().find_map(|r| check_step(safety, Some(&r.state), r.telemetry.as_ref()?))
 }
 
 /// The first bound a run crosses, judged by the rig: the position error of each state
 /// against the scenario's reference (`judged`, one per row), not the one the
-/// controller reported.
+/// controller reported, and the wheel command that answered it; a controller's
+/// non-finite estimates count too.
 pub fn first_crossing_judged(safety: &Safety, rows: &[Row], judged: &[crate::judge::Judged]) -> Option<Crossing> {
     rows.iter().zip(judged).find_map(|(r, j)| {
-        let t = ControllerTelemetry { x_e_m: j.error.x_e_m, y_e_m: j.error.y_e_m, ..r.telemetry };
-        check_step(safety, Some(&r.state), &t)
+        let estimates_finite = r.telemetry.is_none_or(|t| {
+            [t.beta1_hat, t.beta2_hat].iter().all(|v| v.is_finite())
+                && t.guards & (guard::NON_FINITE_INPUT | guard::NON_FINITE_OUTPUT) == 0
+        });
+        if !(estimates_finite && r.command.is_finite()) {
+            let step = r.state.header.seq;
+            return Some(Crossing { bound: "finite".into(), limit: None, value: None, t_s: j.t_s, step });
+        }
+        let command = proto::WheelCommand { header: r.state.header, state_seq: r.state.header.seq, wheels: r.command };
+        check_judged_state(safety, &r.state, j).or_else(|| check_command(safety, &command, j.t_s))
     })
 }
 
@@ -232,7 +284,7 @@ mod tests {
 
     #[test]
     fn each_bound_is_named_with_its_value_and_time() {
-        let safety = Safety { max_position_error_m: 1.0, max_wheel_speed_rad_s: 10.0 };
+        let safety = Safety { max_position_error_m: 1.0, max_wheel_speed_rad_s: 10.0, tracking: None };
         let check = |x, w, b| {
             let (s, t) = step(x, w, b);
             check_step(&safety, Some(&s), &t)
@@ -251,7 +303,7 @@ mod tests {
 
     #[test]
     fn the_rig_judges_states_by_its_own_error_and_commands_by_their_wheels_not_the_telemetry() {
-        let safety = Safety { max_position_error_m: 1.0, max_wheel_speed_rad_s: 10.0 };
+        let safety = Safety { max_position_error_m: 1.0, max_wheel_speed_rad_s: 10.0, tracking: None };
         // The telemetry says all is well (x_e = 0.1 m, wheels 1 rad/s) ...
         let (s, t) = step(0.1, 1.0, 1.0);
         assert_eq!(check_step(&safety, Some(&s), &t), None);

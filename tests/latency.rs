@@ -43,7 +43,7 @@ fn last_second_error_m(rows: &[Row], undelayed: &[Row]) -> f64 {
         .filter(|(r, _)| r.t_s() >= end - 1.0)
         .map(|(r, u)| {
             assert_eq!(r.t_s(), u.t_s());
-            let (p, q) = (r.state.pose, u.reference.pose);
+            let (p, q) = (r.state.pose, u.reference.expect("a reference").pose);
             let e = (p.x_m - q.x_m).hypot(p.y_m - q.y_m);
             if e.is_finite() {
                 e

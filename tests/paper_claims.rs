@@ -86,7 +86,7 @@ fn the_path_follows_the_circle_and_the_estimates_stay_bounded() {
             s.max_position_error_after_1_s_m
         );
         for r in &rows {
-            let t = &r.telemetry;
+            let t = r.telemetry.as_ref().expect("a built-in law reports its telemetry");
             assert!(
                 t.beta1_hat.is_finite() && t.beta2_hat.is_finite(),
                 "{kind:?}: estimate not finite at t = {}",
@@ -102,12 +102,12 @@ fn the_path_follows_the_circle_and_the_estimates_stay_bounded() {
         }
         // β̂1 settles near 1/r (it is excited by the large initial x_e); β̂2 stays
         // positive and below R/r: the projection keeps it above λ once it passed it.
-        let last = rows.last().unwrap().telemetry;
+        let last = rows.last().unwrap().telemetry.unwrap();
         assert!((last.beta1_hat - 1.0 / 0.15).abs() < 1.0, "{kind:?}: β̂1 = {}", last.beta1_hat);
         assert!(last.beta2_hat > 1.0 && last.beta2_hat < 0.75 / 0.15, "{kind:?}: β̂2 = {}", last.beta2_hat);
         // The wheel speeds settle to a bounded state: over the last second, within
         // 5 % of their mean.
-        let tail: Vec<f64> = rows[4000..].iter().map(|r| r.telemetry.wheels.right_rad_s).collect();
+        let tail: Vec<f64> = rows[4000..].iter().map(|r| r.command.right_rad_s).collect();
         let mean = tail.iter().sum::<f64>() / tail.len() as f64;
         assert!(tail.iter().all(|w| (w - mean).abs() < 0.05 * mean.abs()), "{kind:?}: ω1 not settled around {mean}");
     }
@@ -144,8 +144,12 @@ fn a_figure_eight_with_varying_speeds_is_tracked_by_every_law() {
         let (rows, _) = rec.rows();
         assert_eq!(rows.len(), 20_000, "one 20 s lap at 1 kHz");
         // v̇_r ≠ 0 here: the term ξ_v v̇_r of (13) is exercised.
-        assert!(rows.iter().any(|r| r.reference.v_dot_m_s2.abs() > 0.1));
-        let late: Vec<f64> = rows.iter().filter(|r| r.t_s() > 12.0).map(Row::position_error_m).collect();
+        assert!(rows.iter().any(|r| r.reference.unwrap().v_dot_m_s2.abs() > 0.1));
+        let late: Vec<f64> = rows
+            .iter()
+            .filter(|r| r.t_s() > 12.0)
+            .map(|r| r.telemetry.map_or(f64::NAN, |t| t.x_e_m.hypot(t.y_e_m)))
+            .collect();
         let worst = late.iter().cloned().fold(0.0, f64::max);
         assert!(worst < 0.02, "{kind:?}: position error up to {worst} m in the last 8 s of the lap");
     }
@@ -173,7 +177,7 @@ fn the_exact_and_the_sampled_centroid_give_the_same_paper_trace() {
         let (p, q) = (x.state.pose, y.state.pose);
         worst_m = worst_m.max((p.x_m - q.x_m).hypot(p.y_m - q.y_m));
         worst_rad = worst_rad.max((p.theta_rad - q.theta_rad).abs());
-        gains_differ += usize::from(x.telemetry.k11 != y.telemetry.k11);
+        gains_differ += usize::from(x.telemetry.unwrap().k11 != y.telemetry.unwrap().k11);
     }
     println!("largest difference {:.3e} m, {:.3e} rad; gains differ in {gains_differ} steps", worst_m, worst_rad);
     // The sampled engine really ran: its gains are not the exact ones.

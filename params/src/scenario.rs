@@ -75,10 +75,32 @@ pub struct RawSafety {
     pub max_wheel_speed_rad_s: f64,
 }
 
+/// `[verdict]` of a scenario (optional; absent = judged by `[safety]` alone): what
+/// "tracked" means. From `settle_time_s` on, every state's position error must be
+/// within `position_tolerance_m` and its heading error within
+/// `heading_tolerance_rad`; a run that stays within `[safety]` but misses them is
+/// `off_track` (docs/model.md, "Verdict").
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawTracking {
+    pub settle_time_s: f64,
+    pub position_tolerance_m: f64,
+    pub heading_tolerance_rad: f64,
+}
+
 /// The sections of a scenario file the verdict reads. Other sections are ignored.
 #[derive(Debug, Clone, Deserialize)]
 pub struct RawSafetyFile {
     pub safety: Option<RawSafety>,
+    pub verdict: Option<RawTracking>,
+}
+
+/// Checked `[verdict]`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Tracking {
+    pub settle_time_s: f64,
+    pub position_tolerance_m: f64,
+    pub heading_tolerance_rad: f64,
 }
 
 /// Checked `[safety]`.
@@ -88,25 +110,39 @@ pub struct Safety {
     pub max_position_error_m: f64,
     /// Largest |ω1|, |ω2| commanded in a run that tracked.
     pub max_wheel_speed_rad_s: f64,
+    /// `[verdict]`: the tracking a run must achieve to be `tracked` (none: bounded is
+    /// enough).
+    pub tracking: Option<Tracking>,
 }
 
 impl Safety {
     /// Without a `[safety]` section: five times the paper's initial error, and three
     /// times the largest wheel command of the paper's fuzzy transient at 50 Hz
     /// (337 rad/s).
-    pub const DEFAULT: Safety = Safety { max_position_error_m: 5.0, max_wheel_speed_rad_s: 1000.0 };
+    pub const DEFAULT: Safety = Safety { max_position_error_m: 5.0, max_wheel_speed_rad_s: 1000.0, tracking: None };
 
     /// The checked `[safety]` of the scenario `text`, read from `file` (named in errors).
     pub fn from_text(file: &std::path::Path, text: &str) -> Result<Self, crate::LoadError> {
         crate::load_text(file, text, |raw: &RawSafetyFile| {
             let mut c = Checker::new();
-            let s = match &raw.safety {
+            let mut s = match &raw.safety {
                 None => Self::DEFAULT,
                 Some(s) => Safety {
                     max_position_error_m: c.range("safety.max_position_error_m", s.max_position_error_m, 1e-3, 1e3),
                     max_wheel_speed_rad_s: c.range("safety.max_wheel_speed_rad_s", s.max_wheel_speed_rad_s, 1e-3, 1e5),
+                    tracking: None,
                 },
             };
+            s.tracking = raw.verdict.map(|v| Tracking {
+                settle_time_s: c.range("verdict.settle_time_s", v.settle_time_s, 0.0, 1e6),
+                position_tolerance_m: c.range("verdict.position_tolerance_m", v.position_tolerance_m, 1e-6, 1e3),
+                heading_tolerance_rad: c.range(
+                    "verdict.heading_tolerance_rad",
+                    v.heading_tolerance_rad,
+                    1e-6,
+                    std::f64::consts::PI,
+                ),
+            });
             c.finish(s)
         })
     }
@@ -122,7 +158,12 @@ mod tests {
         let file = Path::new("s.toml");
         assert_eq!(Safety::from_text(file, "[timing]\nx = 1\n").unwrap(), Safety::DEFAULT);
         let s = Safety::from_text(file, "[safety]\nmax_position_error_m = 0.5\nmax_wheel_speed_rad_s = 60\n").unwrap();
-        assert_eq!(s, Safety { max_position_error_m: 0.5, max_wheel_speed_rad_s: 60.0 });
+        assert_eq!(s, Safety { max_position_error_m: 0.5, max_wheel_speed_rad_s: 60.0, tracking: None });
+        let v = "[verdict]\nsettle_time_s = 1\nposition_tolerance_m = 0.06\nheading_tolerance_rad = 0.025\n";
+        let t = Safety::from_text(file, v).unwrap().tracking.unwrap();
+        assert_eq!((t.settle_time_s, t.position_tolerance_m, t.heading_tolerance_rad), (1.0, 0.06, 0.025));
+        let bad = Safety::from_text(file, &v.replace("0.025", "4")).unwrap_err().to_string();
+        assert!(bad.contains("`verdict.heading_tolerance_rad` = 4: must be in"), "{bad}");
         let err = Safety::from_text(file, "[safety]\nmax_position_error_m = -1\nmax_wheel_speed_rad_s = inf\n")
             .unwrap_err()
             .to_string();
@@ -135,7 +176,7 @@ mod tests {
 }
 
 /// The sections a scenario file may have; each process reads some of them.
-pub const SECTIONS: [&str; 5] = ["timing", "reference", "plant", "controller", "safety"];
+pub const SECTIONS: [&str; 6] = ["timing", "reference", "plant", "controller", "safety", "verdict"];
 
 /// Refuses a scenario text with a top-level key that is none of [`SECTIONS`] (a
 /// misspelt optional section would otherwise be ignored).

@@ -547,7 +547,7 @@ fn a_real_time_run_through_can_completes_and_reports_its_tracking() {
         .output()
         .unwrap();
     let code = out.status.code();
-    assert!(matches!(code, Some(0 | 3)), "rig hil: {code:?}\n{}", String::from_utf8_lossy(&out.stderr));
+    assert!(matches!(code, Some(0 | 3 | 5)), "rig hil: {code:?}\n{}", String::from_utf8_lossy(&out.stderr));
     let (s_sim, s_hil) = (summary(&sim), summary(&hil));
     let outcome = s_hil["verdict"]["outcome"].as_str().unwrap().to_owned();
     assert_eq!(code == Some(0), outcome == "tracked", "exit status and verdict agree: {code:?}, {outcome}");
@@ -736,7 +736,7 @@ fn a_real_time_fuzzy_run_over_can_with_a_measured_horizon_reports_its_delay_and_
             .output()
             .unwrap();
         let code = o.status.code();
-        assert!(matches!(code, Some(0 | 3)), "rig {args:?}: {code:?}\n{}", String::from_utf8_lossy(&o.stderr));
+        assert!(matches!(code, Some(0 | 3 | 5)), "rig {args:?}: {code:?}\n{}", String::from_utf8_lossy(&o.stderr));
         code
     };
     let code = run(

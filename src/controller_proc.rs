@@ -1,0 +1,77 @@
+//! Which program is a run's controller: one of the built-in laws (the rig's
+//! `controller` binary) or any program of the user's own (`--controller-cmd`), given
+//! the run through its environment (README, "Your own controller").
+
+use proto::ControllerKind;
+use std::path::Path;
+
+/// The environment a controller program gets (proto/WIRE.md, "A controller of your
+/// own"): a Zenoh config file holding the run's controller identity and the endpoints
+/// to connect to, the robot name, the checked scenario file, the control period, and
+/// whether each state is to be answered in lockstep.
+pub const ENV_ZENOH_CONFIG: &str = "RIG_ZENOH_CONFIG";
+pub const ENV_ROBOT: &str = "RIG_ROBOT";
+pub const ENV_SCENARIO: &str = "RIG_SCENARIO";
+pub const ENV_CONTROL_PERIOD_S: &str = "RIG_CONTROL_PERIOD_S";
+pub const ENV_LOCKSTEP: &str = "RIG_LOCKSTEP";
+
+/// A run's controller.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Controller {
+    /// A built-in law, run by the rig's `controller` binary.
+    Builtin(ControllerKind),
+    /// A command line, run with `sh -c`; it is the controller process.
+    Program(String),
+}
+
+impl Controller {
+    /// From `--controller KIND` or `--controller-cmd 'PROGRAM ARGS…'` (clap makes
+    /// them exclusive and requires one).
+    pub fn from_args(kind: Option<ControllerKind>, cmd: Option<&str>) -> anyhow::Result<Self> {
+        match (kind, cmd) {
+            (Some(k), None) => Ok(Self::Builtin(k)),
+            (None, Some(c)) if !c.trim().is_empty() => Ok(Self::Program(c.to_owned())),
+            (None, Some(_)) => anyhow::bail!("--controller-cmd is empty: give the command line of the controller"),
+            _ => anyhow::bail!("give --controller KIND or --controller-cmd 'PROGRAM ARGS…'"),
+        }
+    }
+
+    /// Its name in summaries, tables and the recording's metadata: the kind, or
+    /// `program`.
+    pub fn name(&self) -> &str {
+        match self {
+            Self::Builtin(k) => k.name(),
+            Self::Program(_) => "program",
+        }
+    }
+
+    /// The built-in kind, if it is one.
+    pub fn kind(&self) -> Option<ControllerKind> {
+        match self {
+            Self::Builtin(k) => Some(*k),
+            Self::Program(_) => None,
+        }
+    }
+
+    /// The kind whose checked configuration gives the reference the rig judges by:
+    /// the scenario's `[reference]` (and `controller.p_offset_m`) is the same for every
+    /// kind, and the Kanayama one needs no other file.
+    pub fn reference_kind(&self) -> ControllerKind {
+        self.kind().unwrap_or(ControllerKind::Kanayama)
+    }
+
+    /// Checks the scenario's controller half for this controller (for a program: its
+    /// reference and timing).
+    pub fn check_scenario(&self, scenario: &Path) -> anyhow::Result<controller::ControllerConfig> {
+        Ok(rig_node::config::controller(scenario, self.reference_kind())?)
+    }
+}
+
+impl std::fmt::Display for Controller {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Builtin(k) => write!(f, "{k}"),
+            Self::Program(c) => write!(f, "`{c}`"),
+        }
+    }
+}

@@ -1,0 +1,157 @@
+//! A controller of the user's own as the rig's controller (`--controller-cmd`): the
+//! Python SDK's Kanayama example against the built-in law, a controller written from
+//! proto/WIRE.md alone, and each way a controller can misbehave, with the verdict and
+//! exit status the README documents for it.
+
+mod common;
+
+use common::*;
+use std::path::Path;
+use std::process::Output;
+
+/// The fields of a trace column; an empty field (not reported) is `None`.
+fn fields(trace: &str, name: &str) -> Vec<Option<f64>> {
+    let mut lines = trace.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let i = header.iter().position(|h| *h == name).unwrap_or_else(|| panic!("no column {name}"));
+    lines.map(|l| l.split(',').nth(i).unwrap()).map(|v| (!v.is_empty()).then(|| v.parse().unwrap())).collect()
+}
+
+fn summary(dir: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap()
+}
+
+/// `rig sim` of `controller` (`--controller KIND` or `--controller-cmd LINE`) into `out`.
+fn sim(flag: &str, controller: &str, out: &Path, robot: &str) -> Output {
+    rig().args(["sim", flag, controller, "--robot", robot, "--out"]).arg(out).output().unwrap()
+}
+
+fn python_cmd(script: &str) -> String {
+    format!("{} {}", python_with_mcap().display(), repo().join(script).display())
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+#[test]
+fn the_python_sdks_kanayama_example_reproduces_the_built_in_law_bit_for_bit() {
+    let dir = scratch("own-python");
+    let (mine, theirs) = (dir.join("python"), dir.join("builtin"));
+    let o = sim("--controller-cmd", &python_cmd("python/examples/kanayama.py"), &mine, "own-py");
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = sim("--controller", "kanayama", &theirs, "own-builtin");
+    assert!(o.status.success(), "{}", stderr(&o));
+    let read = |d: &Path| std::fs::read_to_string(d.join("trace.csv")).unwrap();
+    let (a, b) = (read(&mine), read(&theirs));
+    // Bit for bit: the SDK computes the reference and the law with the same IEEE
+    // operations in the same order, and the C library's sin, cos and hypot that Rust's
+    // f64 methods call; no bound is needed, so none is allowed.
+    for col in ["t", "x", "y", "theta", "x_r", "y_r", "theta_r", "omega_1", "omega_2"] {
+        let (p, q) = (fields(&a, col), fields(&b, col));
+        assert_eq!(p.len(), 5000, "{col}");
+        let bits = |v: &[Option<f64>]| v.iter().map(|x| x.map(f64::to_bits)).collect::<Vec<_>>();
+        assert_eq!(bits(&p), bits(&q), "column {col} differs");
+    }
+    // It reports no telemetry: those columns are empty, not zero.
+    for col in ["x_e", "s1", "beta1_hat", "k22"] {
+        assert!(fields(&a, col).iter().all(Option::is_none), "{col} is not empty");
+        assert!(fields(&b, col).iter().all(Option::is_some), "{col} of the built-in law");
+    }
+    let s = summary(&mine);
+    assert_eq!(s["verdict"]["outcome"], "tracked", "{s:#}");
+    assert_eq!((&s["controller"], &s["judged_by"]), (&"program".into(), &"rig".into()));
+    assert!(s["reference_mismatch"].is_null(), "the SDK's reference is the scenario's: {s:#}");
+    // The rig's figures, from the trace's own poses and references.
+    let (x, y, xr, yr) = (fields(&a, "x"), fields(&a, "y"), fields(&a, "x_r"), fields(&a, "y_r"));
+    let e: Vec<f64> =
+        (0..x.len()).map(|i| (xr[i].unwrap() - x[i].unwrap()).hypot(yr[i].unwrap() - y[i].unwrap())).collect();
+    let rms = (e.iter().map(|v| v * v).sum::<f64>() / e.len() as f64).sqrt();
+    let rig_rms = s["rms_position_error_m"].as_f64().unwrap();
+    assert!((rms - rig_rms).abs() <= 1e-12 * rms, "trace {rms}, summary {rig_rms}");
+    assert_eq!(summary(&theirs)["rms_position_error_m"], s["rms_position_error_m"]);
+}
+
+#[test]
+fn a_controller_written_from_wire_md_alone_tracks() {
+    let dir = scratch("own-minimal");
+    let o = sim("--controller-cmd", &python_cmd("tests/controllers/minimal.py"), &dir, "own-min");
+    assert!(o.status.success(), "{}", stderr(&o));
+    let s = summary(&dir);
+    assert_eq!(s["verdict"]["outcome"], "tracked", "{s:#}");
+    assert_eq!(s["steps"], 5000);
+    // The closed-form circle and RK4 of the same model agree to far below a
+    // micrometre over 5 s; the law is the built-in Kanayama's.
+    let builtin = dir.join("builtin");
+    run_ok(rig().args(["sim", "--in-process", "--controller", "kanayama", "--out"]).arg(&builtin));
+    let (rms, theirs) =
+        (s["rms_position_error_m"].as_f64().unwrap(), summary(&builtin)["rms_position_error_m"].as_f64().unwrap());
+    assert!((rms - theirs).abs() < 1e-9, "{rms} against the built-in law's {theirs}");
+}
+
+/// Each misbehaviour of a controller program, its outcome, exit status and what the
+/// rig names.
+#[test]
+fn a_misbehaving_controller_gets_the_right_verdict_and_exit_status() {
+    let cases: &[(&str, &str, i32, &str, &str)] = &[
+        // (mode, outcome, exit status, what the reason or the message says, robot)
+        ("zero", "off_track", 5, "verdict.position_tolerance_m", "mb-zero"),
+        ("stop 200", "incomplete", 4, "no controller answer for 4 s", "mb-stop"),
+        ("crash 200", "incomplete", 4, "controller exited during the run (exit status: 3)", "mb-crash"),
+        ("wrong-seq 200", "incomplete", 4, "plant-sim gave up at step 200", "mb-seq"),
+        ("nan 200", "diverged", 3, "non-finite", "mb-nan"),
+        ("huge 200", "diverged", 3, "safety.max_wheel_speed_rad_s", "mb-huge"),
+        ("foreign 200", "tracked", 0, "every step within", "mb-foreign"),
+    ];
+    let dir = scratch("own-misbehave");
+    let runs: Vec<_> = cases
+        .iter()
+        .map(|&(mode, outcome, code, says, robot)| {
+            let out = dir.join(robot);
+            let cmd = format!("{} {mode}", python_cmd("tests/controllers/minimal.py"));
+            std::thread::spawn(move || (sim("--controller-cmd", &cmd, &out, robot), out, mode, outcome, code, says))
+        })
+        .collect();
+    for run in runs {
+        let (o, out, mode, outcome, code, says) = run.join().unwrap();
+        let log = stderr(&o);
+        assert_eq!(o.status.code(), Some(code), "{mode}: {log}");
+        let s = summary(&out);
+        assert_eq!(s["verdict"]["outcome"], outcome, "{mode}: {s:#}");
+        assert!(s["verdict"]["reason"].as_str().unwrap().contains(says), "{mode}: {:#}", s["verdict"]);
+        match mode {
+            // Counted: the answers for no recorded state.
+            "wrong-seq 200" => assert!(s["recorder_gaps"]["orphan_outputs"].as_u64().unwrap() > 0, "{s:#}"),
+            // The forgeries never reached the plant or the recorder: every step is the plant's.
+            "foreign 200" => {
+                assert_eq!((&s["steps"], &s["plant_changes"]), (&5000.into(), &serde_json::json!([])), "{s:#}");
+                assert_eq!(s["foreign_reports"], 0);
+            }
+            _ => {}
+        }
+    }
+}
+
+#[test]
+fn a_controller_that_never_starts_or_never_declares_itself_makes_the_run_incomplete() {
+    let dir = scratch("own-absent");
+    let never = std::thread::spawn({
+        let out = dir.join("never");
+        move || sim("--controller-cmd", "/nonexistent/controller --flag", &out, "abs-never")
+    });
+    let silent = sim(
+        "--controller-cmd",
+        &format!("{} silent", python_cmd("tests/controllers/minimal.py")),
+        &dir.join("silent"),
+        "abs-silent",
+    );
+    let never = never.join().unwrap();
+    assert_eq!(never.status.code(), Some(4), "{}", stderr(&never));
+    assert!(
+        stderr(&never).contains("controller exited before the run started (exit status: 127)"),
+        "{}",
+        stderr(&never)
+    );
+    assert_eq!(silent.status.code(), Some(4), "{}", stderr(&silent));
+    assert!(stderr(&silent).contains("no liveliness token rig/v2/abs-silent/alive/controller"), "{}", stderr(&silent));
+}
