@@ -281,11 +281,6 @@ pub struct RecordArgs {
 #[derive(Debug, Clone, clap::Args)]
 pub struct ReplayArgs {
     pub file: PathBuf,
-    /// Replay through this program instead of the recorded built-in law: it is started
-    /// as `rig sim` starts it, fed the recorded states one at a time, and each of its
-    /// commands compared with the recorded one.
-    #[arg(long, value_name = "'PROGRAM ARGS…'")]
-    pub controller_cmd: Option<String>,
     /// Configure the controller from this scenario instead of the recorded one.
     #[arg(long)]
     pub scenario: Option<PathBuf>,

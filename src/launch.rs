@@ -493,6 +493,13 @@ impl Stall {
 /// short) each was answered once.
 fn finish_recording(mut rec: Recorder, watch: &Watch, cut_short: bool) -> anyhow::Result<Recorder> {
     if let Watch::Can(w) = watch {
+        // A real-time trace keeps at most one row per step: the bridge publishes a
+        // state per pair of fresh drive estimates, and under load in a guest those came
+        // faster than the control period (253 states in the 4.98 s of 250 steps, a
+        // bunched pair counted twice); the rows are the first `steps` answered states.
+        if !w.lockstep {
+            rec.keep_answered(w.steps as usize);
+        }
         if w.lockstep {
             rec.keep_answered(w.steps as usize);
             if !cut_short {

@@ -779,7 +779,7 @@ fn summary_md(sweep: &Sweep, cells: &[Cell], results: &[CellResult], wall_time_s
         resumed,
         wall_time_s
     );
-    md.push_str("| panel | tracked | diverged | worst RMS error of the tracked |\n|---|---|---|---|\n");
+    md.push_str("| panel | tracked | not tracked | worst RMS error of the tracked |\n|---|---|---|---|\n");
     for (p, name) in grid.panels.iter().enumerate() {
         let (t, n, worst) =
             grid.cells[p].iter().flatten().fold((0, 0, 0.0f64), |a, c| (a.0 + c.0, a.1 + c.1, a.2.max(c.2)));

@@ -86,11 +86,16 @@ fn with_a_zero_horizon_the_compensated_controller_gives_the_uncompensated_trace_
     }
 }
 
+/// The paper scenario at 100 Hz, with the tolerances of the shipped 50 Hz scenario
+/// (paper-hil.toml): the 1 kHz ones are twice what the laws achieve at 1 kHz.
+const HUNDRED_HZ: &[(&str, &str)] =
+    &[("control_period_s", "0.01"), ("position_tolerance_m", "0.08"), ("heading_tolerance_rad", "0.04")];
+
 /// `rig sim --in-process` of the paper scenario at 100 Hz with `extra`: its exit code
 /// and summary.json.
 fn rig_sim(name: &str, extra: &str) -> (Option<i32>, serde_json::Value) {
     let dir = scratch(&format!("latency-cli-{name}"));
-    let scenario = scenario_with(&dir, &[("control_period_s", "0.01")]);
+    let scenario = scenario_with(&dir, HUNDRED_HZ);
     let text = std::fs::read_to_string(&scenario).unwrap() + extra;
     std::fs::write(&scenario, text).unwrap();
     let out = dir.join("run");
@@ -155,7 +160,7 @@ fn the_readme_delay_table_is_what_rig_sweep_delay_prints() {
 #[test]
 fn latency_from_a_run_simulates_the_delay_it_measured() {
     let dir = scratch("latency-from");
-    let scenario = scenario_with(&dir, &[("control_period_s", "0.01")]);
+    let scenario = scenario_with(&dir, HUNDRED_HZ);
     let text = std::fs::read_to_string(&scenario).unwrap() + &delay(0.02) + &horizon(0.02);
     std::fs::write(&scenario, text).unwrap();
     let (a, b) = (dir.join("measured"), dir.join("reproduced"));

@@ -155,3 +155,22 @@ fn a_controller_that_never_starts_or_never_declares_itself_makes_the_run_incompl
     assert_eq!(silent.status.code(), Some(4), "{}", stderr(&silent));
     assert!(stderr(&silent).contains("no liveliness token rig/v2/abs-silent/alive/controller"), "{}", stderr(&silent));
 }
+
+#[test]
+fn a_rust_law_of_ones_own_on_rig_node_is_one_small_binary_and_tracks() {
+    let dir = scratch("own-rust");
+    let pursuit = sibling_binary("pure-pursuit");
+    let o = sim("--controller-cmd", &format!("{} --lookahead-s 0.1", pursuit.display()), &dir, "own-rust");
+    assert!(o.status.success(), "{}", stderr(&o));
+    let s = summary(&dir);
+    assert_eq!(s["verdict"]["outcome"], "tracked", "{s:#}");
+    assert!(s["reference_mismatch"].is_null(), "rig_node::law publishes the scenario's reference: {s:#}");
+    let trace = std::fs::read_to_string(dir.join("trace.csv")).unwrap();
+    let (x, y, xr, yr) = (fields(&trace, "x"), fields(&trace, "y"), fields(&trace, "x_r"), fields(&trace, "y_r"));
+    let last = x.len() - 1;
+    let final_m = (xr[last].unwrap() - x[last].unwrap()).hypot(yr[last].unwrap() - y[last].unwrap());
+    let f = &s["final_error"];
+    let rig_final = f["x_e_m"].as_f64().unwrap().hypot(f["y_e_m"].as_f64().unwrap());
+    assert!((final_m - rig_final).abs() <= 1e-12, "trace {final_m}, summary {rig_final}");
+    assert!(fields(&trace, "beta1_hat").iter().all(Option::is_none), "it reports no telemetry");
+}

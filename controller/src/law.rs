@@ -253,6 +253,34 @@ impl Kanayama {
     }
 }
 
+/// A tracking law: the measured pose of P, the scenario's reference sample for its
+/// time and the time since the previous step in; the wheel speeds, and what it
+/// computed on the way, out. It cannot fail (a law guards its own singularities and
+/// says so in [`StepOutput::guards`]). The built-in laws implement it; any law runs
+/// as a controller node through `rig_node::law::run` on the sans-IO
+/// [`crate::law_loop::LawLoop`] (README, "Your own controller").
+pub trait ControlLaw: Send {
+    fn step(&mut self, pose: &Pose, r: &RefSample, dt_s: f64) -> StepOutput;
+}
+
+impl ControlLaw for AdaptiveSmc {
+    fn step(&mut self, pose: &Pose, r: &RefSample, dt_s: f64) -> StepOutput {
+        AdaptiveSmc::step(self, pose, r, dt_s)
+    }
+}
+
+impl ControlLaw for Kanayama {
+    fn step(&mut self, pose: &Pose, r: &RefSample, _dt_s: f64) -> StepOutput {
+        Kanayama::step(self, pose, r)
+    }
+}
+
+impl ControlLaw for Law {
+    fn step(&mut self, pose: &Pose, r: &RefSample, dt_s: f64) -> StepOutput {
+        Law::step(self, pose, r, dt_s)
+    }
+}
+
 /// Any of the rig's tracking laws.
 #[derive(Debug, Clone)]
 pub enum Law {
@@ -270,8 +298,8 @@ impl Law {
 
     pub fn step(&mut self, pose: &Pose, r: &RefSample, dt_s: f64) -> StepOutput {
         match self {
-            Law::Smc { smc, .. } => smc.step(pose, r, dt_s),
-            Law::Kanayama(k) => k.step(pose, r),
+            Law::Smc { smc, .. } => ControlLaw::step(smc, pose, r, dt_s),
+            Law::Kanayama(k) => ControlLaw::step(k, pose, r, dt_s),
         }
     }
 }

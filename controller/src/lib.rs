@@ -16,8 +16,11 @@ pub mod config;
 pub mod control_loop;
 pub mod fuzzy;
 pub mod law;
+pub mod law_loop;
 pub mod predictor;
 pub mod reference;
 
 pub use config::ControllerConfig;
 pub use control_loop::{ControlLoop, Handled, Outputs, TimeBase};
+pub use law::ControlLaw;
+pub use law_loop::LawLoop;

@@ -10,6 +10,7 @@
 
 pub mod can;
 pub mod config;
+pub mod law;
 pub mod rt;
 pub mod security;
 
