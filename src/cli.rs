@@ -157,19 +157,25 @@ pub struct NodeArgs {
 /// Which controller runs: a built-in law, or a program of the user's own.
 #[derive(Debug, Clone, clap::Args)]
 pub struct ControllerArgs {
-    /// A built-in control law.
-    #[arg(long, value_parser = rig_node::controller_kind_parser(), required_unless_present = "controller_cmd")]
-    pub controller: Option<ControllerKind>,
+    /// A built-in control law, or `ros2`: a ROS 2 node's cmd_vel through ros2-bridge
+    /// (README, "Your own controller").
+    #[arg(long, value_parser = crate::controller_proc::choice_parser(), required_unless_present = "controller_cmd")]
+    pub controller: Option<crate::controller_proc::ControllerChoice>,
     /// Any program as the controller: the command line is run with `sh -c` and given
     /// the run in RIG_ZENOH_CONFIG, RIG_ROBOT, RIG_SCENARIO, RIG_CONTROL_PERIOD_S and
     /// RIG_LOCKSTEP (README, "Your own controller").
     #[arg(long, value_name = "'PROGRAM ARGS…'", conflicts_with = "controller")]
     pub controller_cmd: Option<String>,
+    /// With `--controller ros2`: the Zenoh endpoint of the ROS 2 side (rmw_zenoh's
+    /// router; repeat for several).
+    #[arg(long, value_name = "ENDPOINT", default_value = "tcp/127.0.0.1:7447")]
+    pub ros_connect: Vec<String>,
 }
 
 impl ControllerArgs {
     pub fn controller(&self) -> anyhow::Result<crate::controller_proc::Controller> {
-        crate::controller_proc::Controller::from_args(self.controller, self.controller_cmd.as_deref())
+        let cmd = self.controller_cmd.as_deref();
+        crate::controller_proc::Controller::from_choice(self.controller, cmd, &self.ros_connect)
     }
 }
 
@@ -281,6 +287,12 @@ pub struct RecordArgs {
 #[derive(Debug, Clone, clap::Args)]
 pub struct ReplayArgs {
     pub file: PathBuf,
+    /// Replay through this program (a controller of your own, started as `rig sim
+    /// --controller-cmd` starts it): each recorded state is put to it, one at a time,
+    /// and its answer compared with the recorded command. Default for a recording of a
+    /// program's run: the command line it recorded.
+    #[arg(long, value_name = "'PROGRAM ARGS…'")]
+    pub controller_cmd: Option<String>,
     /// Configure the controller from this scenario instead of the recorded one.
     #[arg(long)]
     pub scenario: Option<PathBuf>,

@@ -110,7 +110,9 @@ async fn run_sim(controller: &Controller, out: &Path, args: &RunArgs) -> anyhow:
     controller.check_scenario(&args.scenario)?;
     let safety = rig_node::config::safety(&args.scenario)?;
     let in_process_kind = match (args.in_process, controller) {
-        (true, Controller::Program(_)) => bail!("--in-process steps the built-in laws only, not a program"),
+        (true, Controller::Program(_) | Controller::Ros2 { .. }) => {
+            bail!("--in-process steps the built-in laws only, not a program or ROS 2")
+        }
         (true, Controller::Builtin(k)) => Some(*k),
         (false, _) => None,
     };
@@ -121,6 +123,7 @@ async fn run_sim(controller: &Controller, out: &Path, args: &RunArgs) -> anyhow:
         (true, _) => std::env::current_exe()?,
         (false, Controller::Program(line)) => PathBuf::from(line),
         (false, Controller::Builtin(_)) => procs::bin_dir(args.nodes.bin_dir.as_deref())?.join("controller"),
+        (false, Controller::Ros2 { .. }) => procs::bin_dir(args.nodes.bin_dir.as_deref())?.join("ros2-bridge"),
     };
     let facts = RunFacts {
         controller,
@@ -199,6 +202,7 @@ pub async fn hil(a: HilArgs) -> anyhow::Result<()> {
     let controller_binary = match &controller {
         Controller::Program(line) => PathBuf::from(line),
         Controller::Builtin(_) => bin_dir.join("controller"),
+        Controller::Ros2 { .. } => bin_dir.join("ros2-bridge"),
     };
     let facts = RunFacts {
         controller: &controller,
@@ -446,8 +450,15 @@ pub async fn record(mut a: RecordArgs) -> anyhow::Result<()> {
     rig_node::close_session(session).await
 }
 
-pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
-    let r = replay::replay(&a.file, a.scenario.as_deref())?;
+pub async fn replay(a: ReplayArgs) -> anyhow::Result<()> {
+    let recorded_cmd = match &a.controller_cmd {
+        Some(_) => None,
+        None => replay::recorded_program(&a.file)?,
+    };
+    let r = match a.controller_cmd.as_deref().or(recorded_cmd.as_deref()) {
+        Some(line) => replay::replay_program(&a.file, a.scenario.as_deref(), line).await?,
+        None => replay::replay(&a.file, a.scenario.as_deref())?,
+    };
     if a.json.json {
         let m = r.first_mismatch.as_ref().map(|m| {
             serde_json::json!({ "step": m.step, "t_s": m.t_s, "field": m.field, "recorded": m.recorded, "replayed": m.replayed })

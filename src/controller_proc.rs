@@ -22,14 +22,44 @@ pub enum Controller {
     Builtin(ControllerKind),
     /// A command line, run with `sh -c`; it is the controller process.
     Program(String),
+    /// A ROS 2 node's `cmd_vel`, through `ros2-bridge --as-controller` connected to
+    /// the ROS 2 side at these endpoints (rmw_zenoh's router by default).
+    Ros2 { ros_connect: Vec<String> },
+}
+
+/// What `--controller` names: a built-in law, or `ros2`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ControllerChoice {
+    Builtin(ControllerKind),
+    Ros2,
+}
+
+/// The parser of `--controller`: the built-in kinds' names and `ros2`.
+pub fn choice_parser() -> impl clap::builder::TypedValueParser<Value = ControllerChoice> {
+    use clap::builder::TypedValueParser;
+    let names: Vec<&str> = ControllerKind::ALL.iter().map(|k| k.name()).chain(["ros2"]).collect();
+    clap::builder::PossibleValuesParser::new(names).map(|name| match ControllerKind::from_name(&name) {
+        Some(k) => ControllerChoice::Builtin(k),
+        None => ControllerChoice::Ros2,
+    })
 }
 
 impl Controller {
     /// From `--controller KIND` or `--controller-cmd 'PROGRAM ARGS…'` (clap makes
     /// them exclusive and requires one).
     pub fn from_args(kind: Option<ControllerKind>, cmd: Option<&str>) -> anyhow::Result<Self> {
-        match (kind, cmd) {
-            (Some(k), None) => Ok(Self::Builtin(k)),
+        Self::from_choice(kind.map(ControllerChoice::Builtin), cmd, &[])
+    }
+
+    /// From `--controller KIND|ros2` (with `--ros-connect`) or `--controller-cmd`.
+    pub fn from_choice(
+        choice: Option<ControllerChoice>,
+        cmd: Option<&str>,
+        ros_connect: &[String],
+    ) -> anyhow::Result<Self> {
+        match (choice, cmd) {
+            (Some(ControllerChoice::Builtin(k)), None) => Ok(Self::Builtin(k)),
+            (Some(ControllerChoice::Ros2), None) => Ok(Self::Ros2 { ros_connect: ros_connect.to_vec() }),
             (None, Some(c)) if !c.trim().is_empty() => Ok(Self::Program(c.to_owned())),
             (None, Some(_)) => anyhow::bail!("--controller-cmd is empty: give the command line of the controller"),
             _ => anyhow::bail!("give --controller KIND or --controller-cmd 'PROGRAM ARGS…'"),
@@ -42,6 +72,7 @@ impl Controller {
         match self {
             Self::Builtin(k) => k.name(),
             Self::Program(_) => "program",
+            Self::Ros2 { .. } => "ros2",
         }
     }
 
@@ -49,7 +80,7 @@ impl Controller {
     pub fn kind(&self) -> Option<ControllerKind> {
         match self {
             Self::Builtin(k) => Some(*k),
-            Self::Program(_) => None,
+            Self::Program(_) | Self::Ros2 { .. } => None,
         }
     }
 
@@ -72,6 +103,7 @@ impl std::fmt::Display for Controller {
         match self {
             Self::Builtin(k) => write!(f, "{k}"),
             Self::Program(c) => write!(f, "`{c}`"),
+            Self::Ros2 { ros_connect } => write!(f, "ros2 (cmd_vel from {})", ros_connect.join(", ")),
         }
     }
 }

@@ -292,6 +292,18 @@ fn start_controller(
             ];
             return Proc::spawn_shell("controller", line, &env, l.log_dir);
         }
+        Controller::Ros2 { ros_connect } => {
+            let mut a = ports.node_args(l.robot, Identity::Controller, ports.controller, connect);
+            a.extend(["--scenario".to_owned(), l.scenario.display().to_string(), "--as-controller".to_owned()]);
+            for e in ros_connect {
+                a.extend(["--ros-connect".to_owned(), e.clone()]);
+            }
+            if lockstep {
+                // Simulated time: a twist holds until the next.
+                a.push("--hold-twist".to_owned());
+            }
+            return Proc::spawn("controller", &binary(&l.bin_dir, "ros2-bridge")?, &a, l.log_dir);
+        }
     };
     let mut a = ports.node_args(l.robot, Identity::Controller, ports.controller, connect);
     a.extend(["--scenario".to_owned(), l.scenario.display().to_string(), "--controller".to_owned(), kind.to_string()]);

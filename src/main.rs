@@ -56,7 +56,7 @@ async fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
         Cmd::Hil(a) => commands::hil(a).await,
         Cmd::Estop(a) => commands::estop(a).await,
         Cmd::Record(a) => commands::record(a).await,
-        Cmd::Replay(a) => commands::replay(a),
+        Cmd::Replay(a) => commands::replay(a).await,
         Cmd::Report(a) => commands::report(a),
         Cmd::Compare(a) => commands::compare(a).await,
         Cmd::SweepDelay(a) => commands::sweep_delay(a),

@@ -50,6 +50,17 @@ fn diff(rec: &WheelCommand, rep: &WheelCommand) -> Option<(&'static str, String,
     None
 }
 
+/// The command line of the program whose run `file` recorded (`--controller-cmd`),
+/// if it was one.
+pub fn recorded_program(file: &Path) -> anyhow::Result<Option<String>> {
+    let bytes = std::fs::read(file).with_context(|| format!("reading {}", file.display()))?;
+    let map = read_metadata(file, &bytes)?;
+    Ok(match map.get("controller").map(String::as_str) {
+        Some("program") => map.get("controller_cmd").cloned(),
+        _ => None,
+    })
+}
+
 /// Replays `file`. The controller is configured from the scenario kept in the
 /// recording, or from `scenario` (e.g. with a changed gain) when given.
 pub fn replay(file: &Path, scenario: Option<&Path>) -> anyhow::Result<ReplayReport> {
@@ -112,6 +123,137 @@ pub fn replay(file: &Path, scenario: Option<&Path>) -> anyhow::Result<ReplayRepo
             break;
         }
     }
+    Ok(report)
+}
+
+/// How long a program has to declare itself, and to answer one replayed state.
+const PROGRAM_UP_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(30);
+const PROGRAM_ANSWER_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(4);
+/// A replayed state is put again this often until its answer comes (the program's
+/// subscription may not be known yet for the first).
+const PROGRAM_REPEAT: std::time::Duration = std::time::Duration::from_millis(200);
+
+/// Replays `file` through the program `line` (a controller of the user's own, started
+/// as `rig sim --controller-cmd` starts it, on a robot name of its own): each recorded
+/// state it stepped on is put, one at a time, and the program's answer compared with
+/// the recorded command (its `state_seq` and wheel speeds to the bit; its header is the
+/// program's own). The program gets the recorded scenario (or `scenario`) and
+/// `RIG_LOCKSTEP` as the run had it.
+pub async fn replay_program(file: &Path, scenario: Option<&Path>, line: &str) -> anyhow::Result<ReplayReport> {
+    use crate::controller_proc as cp;
+    use crate::procs::{endpoint, free_ports, Proc};
+    use proto::keys::{Identity, Keys};
+    use rig_node::{Pub, Sub};
+    let bytes = std::fs::read(file).with_context(|| format!("reading {}", file.display()))?;
+    let meta = Metadata { file, map: read_metadata(file, &bytes)? };
+    let (states, commands, _, _) = read_messages(file, &bytes)?;
+    if commands.is_empty() {
+        anyhow::bail!("{} holds no wheel command", file.display());
+    }
+    let stepped = handled_states(&states, &commands).map_err(|e| anyhow!("{}: {e}", file.display()))?;
+    let ids = rig_node::security::IdentitySet::ephemeral()?;
+    let scenario_path = match scenario {
+        Some(p) => std::path::absolute(p)?,
+        None => {
+            let p = ids.dir().join("scenario.toml");
+            std::fs::write(&p, meta.get("scenario")?)?;
+            p
+        }
+    };
+    let timing = rig_node::config::plant(&scenario_path)?.timing;
+    let robot = format!("replay-{}", std::process::id());
+    let keys = Keys::new(&robot)?;
+    let [plant_port, controller_port] = free_ports()?;
+    let config = ids.dir().join("controller-program.json5");
+    let text = rig_node::security::zenoh_config_text(
+        ids.dir(),
+        Identity::Controller,
+        &[endpoint(controller_port)],
+        &[endpoint(plant_port)],
+    );
+    std::fs::write(&config, text)?;
+    let lockstep = meta.map.get("clock").is_none_or(|c| c == "lockstep");
+    let env = [
+        (cp::ENV_ZENOH_CONFIG, config.display().to_string()),
+        (cp::ENV_ROBOT, robot.clone()),
+        (cp::ENV_SCENARIO, scenario_path.display().to_string()),
+        (cp::ENV_CONTROL_PERIOD_S, rig_node::shortest(timing.control_period_s())),
+        (cp::ENV_LOCKSTEP, if lockstep { "1" } else { "0" }.to_owned()),
+    ];
+    let zenoh = rig_node::ZenohArgs {
+        zenoh_config: Some(ids.config_path(Identity::Plant)),
+        listen: vec![endpoint(plant_port)],
+        connect: vec![],
+        insecure: false,
+        connect_timeout_s: None,
+    };
+    let session = rig_node::open_session(&zenoh, rig_node::Insecure::Refuse).await?;
+    let alive = rig_node::alive_subscriber(&session, &keys).await?;
+    let state_pub: Pub<RobotState> = Pub::declare(&session, keys.state()).await?;
+    let answers: Sub<WheelCommand> = Sub::declare(&session, keys.wheel_cmd()).await?;
+    let log_dir = ids.dir().to_owned();
+    let mut program = Proc::spawn_shell("controller", line, &env, &log_dir)?;
+    let deadline = std::time::Instant::now() + PROGRAM_UP_TIMEOUT;
+    loop {
+        program.check_running("before the replay started")?;
+        if std::time::Instant::now() > deadline {
+            anyhow::bail!("`{line}` declared no liveliness token {} within 30 s", keys.alive("controller"));
+        }
+        let got = tokio::time::timeout(PROGRAM_REPEAT, alive.recv_async()).await;
+        if let Ok(Ok(token)) = got {
+            if keys.alive_node(token.key_expr().as_str()) == Some("controller") {
+                break;
+            }
+        }
+    }
+    let mut report = ReplayReport {
+        controller: format!("`{line}`"),
+        states: 0,
+        compared: 0,
+        unreceived: stepped.unreceived,
+        first_mismatch: None,
+    };
+    let mut ordered: Vec<&RobotState> = states.iter().filter(|s| stepped.seqs.contains(&s.header.seq)).collect();
+    if ordered.windows(2).all(|w| w[0].header.sender == w[1].header.sender) {
+        ordered.sort_by_key(|s| s.header.seq);
+    }
+    ordered.dedup_by_key(|s| s.header.seq);
+    let period_s = timing.control_period_s();
+    for state in ordered {
+        let seq = state.header.seq;
+        let answered = async {
+            loop {
+                state_pub.put(state).await?;
+                let until = tokio::time::Instant::now() + PROGRAM_REPEAT;
+                while let Ok(Some(c)) = tokio::time::timeout_at(until, answers.recv()).await {
+                    if c.state_seq == seq && c.header.sender.role == proto::Role::Controller {
+                        return anyhow::Ok(c);
+                    }
+                }
+            }
+        };
+        let replayed = match tokio::time::timeout(PROGRAM_ANSWER_TIMEOUT, answered).await {
+            Ok(c) => c?,
+            Err(_) => {
+                program.check_running("during the replay")?;
+                anyhow::bail!("`{line}` did not answer state {seq} within 4 s ({} answered before)", report.states);
+            }
+        };
+        report.states += 1;
+        let Some(recorded) = commands.get(&seq) else { continue };
+        report.compared += 1;
+        let header = recorded.header;
+        if let Some((field, rec, rep)) = diff(recorded, &WheelCommand { header, ..replayed }) {
+            let t_s = seq as f64 * period_s;
+            report.first_mismatch = Some(Mismatch { step: seq, t_s, field, recorded: rec, replayed: rep });
+            break;
+        }
+    }
+    program.terminate();
+    program.wait_success().await?;
+    drop(state_pub);
+    drop(answers);
+    rig_node::close_session(session).await?;
     Ok(report)
 }
 

@@ -70,6 +70,15 @@ fn the_python_sdks_kanayama_example_reproduces_the_built_in_law_bit_for_bit() {
     let rig_rms = s["rms_position_error_m"].as_f64().unwrap();
     assert!((rms - rig_rms).abs() <= 1e-12 * rms, "trace {rms}, summary {rig_rms}");
     assert_eq!(summary(&theirs)["rms_position_error_m"], s["rms_position_error_m"]);
+
+    // Replayable: the recorded command line by default, and another program is told
+    // apart at its first differing command.
+    let replay = run_ok(rig().arg("replay").arg(mine.join("run.mcap")));
+    assert!(replay.contains("all 5000 commands identical"), "{replay}");
+    let other = format!("{} zero", python_cmd("tests/controllers/minimal.py"));
+    let o = rig().arg("replay").arg(mine.join("run.mcap")).args(["--controller-cmd", &other]).output().unwrap();
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(stderr(&o).contains("first mismatch at step 0"), "{}", stderr(&o));
 }
 
 #[test]

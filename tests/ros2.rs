@@ -9,6 +9,8 @@
 //!   rosbags Twist on /<robot>/cmd_vel; ros2-bridge drives a lockstep plant-sim
 //!   (`--accept-teleop`) with it, and the odometry the peer receives shows the robot
 //!   turning as model (2) says.
+//! - As the controller: `rig sim --controller ros2` starts ros2-bridge `--as-controller`,
+//!   the peer's cmd_vel answers every state, and the rig judges the run.
 
 mod common;
 
@@ -162,4 +164,49 @@ fn a_rosbags_twist_over_zenoh_drives_the_plant_sim_robot_as_model_2_says() {
     assert!((turn - w).abs() < 1e-6, "turn rate {turn} rad/s, twist {w}");
     let p_speed = (v * v + (d * w).powi(2)).sqrt();
     assert!((speed - p_speed).abs() < 1e-6, "P's speed {speed} m/s, model (2) {p_speed}");
+}
+
+#[test]
+fn a_ros2_nodes_cmd_vel_is_the_controller_of_rig_sim_and_gets_the_rigs_verdict() {
+    let dir = scratch("ros2-controller");
+    let robot = format!("rosc{}", std::process::id());
+    let ros_port = free_port();
+    // The stand-in ROS 2 node sends the reference's own twist (v_r, ω_r): open loop,
+    // from the paper's initial error of 1 m it never converges.
+    let (v, w) = (2.0, 1.0);
+    let mut peer = Command::new(python_with_mcap());
+    peer.arg(repo().join("tests/ros2_check.py"))
+        .args(["live", "--listen", &format!("tcp/127.0.0.1:{ros_port}"), "--robot", &robot])
+        .args(["--v", &v.to_string(), "--w", &w.to_string(), "--seconds", "90", "--odoms", "5000"])
+        .stdout(Stdio::piped());
+    let peer = peer.spawn().unwrap();
+    let out = dir.join("run");
+    let ros = format!("tcp/127.0.0.1:{ros_port}");
+    let o = rig()
+        .args(["sim", "--controller", "ros2", "--ros-connect", &ros, "--robot", &robot, "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    let log = String::from_utf8_lossy(&o.stderr);
+    let said = peer.wait_with_output().unwrap();
+    assert!(said.status.success(), "the ROS 2 peer failed: {}", String::from_utf8_lossy(&said.stdout));
+    // Every state answered through the bridge, judged by the rig: bounded, never on track.
+    assert_eq!(o.status.code(), Some(i32::from(rig::verdict::EXIT_OFF_TRACK)), "{log}");
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(
+        (&s["verdict"]["outcome"], &s["controller"], &s["steps"]),
+        (&"off_track".into(), &"ros2".into(), &5000.into())
+    );
+    assert!(s["controller_binary"].as_str().unwrap().ends_with("ros2-bridge"), "{s:#}");
+    // Once the twist arrived, the wheels are eq. (3) inverted with the nominal r, R of
+    // the scenario's [controller.kanayama] (0.15 m, 0.75 m), not the plant's.
+    let trace = std::fs::read_to_string(out.join("trace.csv")).unwrap();
+    let (w1, w2) = (column(&trace, "omega_1"), column(&trace, "omega_2"));
+    let driven: Vec<usize> = (0..w1.len()).filter(|&i| w1[i] != 0.0).collect();
+    assert!(driven.len() > 4000 && driven.windows(2).all(|p| p[1] == p[0] + 1), "{} driven steps", driven.len());
+    let (r, half) = (0.15, 0.75);
+    for &i in &driven {
+        assert!((w1[i] - (v + half * w) / r).abs() < 1e-9 && (w2[i] - (v - half * w) / r).abs() < 1e-9, "step {i}");
+    }
 }

@@ -227,6 +227,10 @@ impl Kanayama {
         Self { params }
     }
 
+    pub fn params(&self) -> &KanayamaParams {
+        &self.params
+    }
+
     pub fn step(&mut self, pose: &Pose, r: &RefSample) -> StepOutput {
         let p = &self.params;
         let e = TrackingError::between(pose, &r.pose);

@@ -97,16 +97,23 @@ impl TeleopLoop {
 
     /// The command answering `state` at `now_ns`, once a twist has come.
     pub fn answer(&mut self, state: &proto::RobotState, stamp: proto::Header) -> Option<proto::WheelCommand> {
-        let (wheels, at) = self.latest?;
+        self.latest?;
+        Some(self.answer_or_zero(state, stamp))
+    }
+
+    /// The command answering `state`: zero before the first twist (the bridge as the
+    /// run's controller answers every state).
+    pub fn answer_or_zero(&mut self, state: &proto::RobotState, stamp: proto::Header) -> proto::WheelCommand {
+        let (wheels, at) = self.latest.unwrap_or((WheelSpeeds::ZERO, stamp.stamp_ns));
         let fresh = self.timeout_ns.is_none_or(|t| stamp.stamp_ns.saturating_sub(at) <= t);
         let wheels = if fresh { wheels } else { WheelSpeeds::ZERO };
         let header = proto::Header { seq: self.seq, sender: self.sender, ..stamp };
         self.seq += 1;
-        Some(proto::WheelCommand {
+        proto::WheelCommand {
             header,
             state_seq: state.header.seq,
             wheels: proto::WheelSpeeds { right_rad_s: wheels.right_rad_s, left_rad_s: wheels.left_rad_s },
-        })
+        }
     }
 }
 

@@ -55,6 +55,12 @@ struct Args {
     /// Read only: publish odometry, never command the wheels.
     #[arg(long)]
     no_teleop: bool,
+    /// Be the run's controller (`rig sim --controller ros2`): answer every state with
+    /// a wheel command on the controller's key (zero before the first twist), as the
+    /// controller, with the scenario's nominal geometry (`[controller]`), not the
+    /// plant's; run with the controller's identity.
+    #[arg(long, conflicts_with = "no_teleop")]
+    as_controller: bool,
     /// Instance number in message headers (default: the process id).
     #[arg(long)]
     instance: Option<u32>,
@@ -164,10 +170,24 @@ async fn main() -> anyhow::Result<()> {
 
     let geometry = plant.plant.geometry;
     let limit = plant.plant.wheel_speed_limit_rad_s.min(safety.max_wheel_speed_rad_s);
-    let sender = SenderId { role: Role::Teleop, instance: args.instance.unwrap_or_else(std::process::id) };
+    let (role, cmd_topic_key, twist_geometry) = match args.as_controller {
+        // The controller knows the nominal robot only (the Kanayama section's r and R).
+        true => {
+            let c = rig_node::config::controller(&args.scenario, proto::ControllerKind::Kanayama)?;
+            let controller::law::Law::Kanayama(k) = &c.law else { unreachable!("the Kanayama kind") };
+            let nominal = kinematics::Geometry {
+                wheel_radius_m: k.params().nominal_wheel_radius_m,
+                half_track_m: k.params().nominal_half_track_m,
+                p_offset_m: c.p_offset_m,
+            };
+            (Role::Controller, Topic::WheelCmd, nominal)
+        }
+        false => (Role::Teleop, Topic::TeleopCmd, geometry),
+    };
+    let sender = SenderId { role, instance: args.instance.unwrap_or_else(std::process::id) };
     let timeout = (!args.hold_twist).then(|| (args.twist_timeout_s * 1e9).round() as u64);
-    let teleop = Arc::new(Mutex::new(TeleopLoop::new(Teleop::new(geometry, limit), sender, timeout)));
-    let commands = Arc::new(Pub::<WheelCommand>::declare(&rig, keys.key(Topic::TeleopCmd)).await?);
+    let teleop = Arc::new(Mutex::new(TeleopLoop::new(Teleop::new(twist_geometry, limit), sender, timeout)));
+    let commands = Arc::new(Pub::<WheelCommand>::declare(&rig, keys.key(cmd_topic_key)).await?);
 
     // cmd_vel in, Twist or TwistStamped.
     let mut twist_subs = Vec::new();
@@ -211,11 +231,17 @@ async fn main() -> anyhow::Result<()> {
 
     // Robot states in: odometry out, and the teleop answer.
     let odom = Arc::new(Mutex::new(Odom::new(geometry, OdomFrames::default())));
-    let (loop_, teleop_on) = (teleop.clone(), !args.no_teleop);
+    let (loop_, teleop_on, as_controller) = (teleop.clone(), !args.no_teleop, args.as_controller);
     let states = CallbackSub::declare(&rig, keys.state(), move |s: RobotState| {
+        if as_controller && !matches!(s.header.sender.role, Role::PlantSim | Role::CanBridge) {
+            return;
+        }
         if teleop_on {
             let header = monotonic_header(0, sender);
-            if let Some(cmd) = loop_.lock().expect("teleop lock").answer(&s, header) {
+            let mut l = loop_.lock().expect("teleop lock");
+            let cmd = if as_controller { Some(l.answer_or_zero(&s, header)) } else { l.answer(&s, header) };
+            drop(l);
+            if let Some(cmd) = cmd {
                 if let Err(e) = commands.put_now(&cmd) {
                     tracing::debug!("{e:#}");
                 }
@@ -229,6 +255,10 @@ async fn main() -> anyhow::Result<()> {
     })
     .await?;
     let _alive = rig_node::declare_alive(&rig, &keys, "ros2-bridge").await?;
+    let _as_controller = match args.as_controller {
+        true => Some(rig_node::declare_alive(&rig, &keys, "controller").await?),
+        false => None,
+    };
     tracing::info!(
         state = %keys.state(),
         odom = %rmw::data_key(mapping, &odom_topic, &RosType::of::<msg::Odometry>()),
