@@ -892,3 +892,79 @@ async fn a_signal_to_rig_hil_stops_the_wheels_and_leaves_no_process() {
         }
     }
 }
+
+/// The Python of the venv tests/vcan/setup makes (eclipse-zenoh), for controller
+/// programs.
+fn controller_python() -> String {
+    let p = repo().join("target/tmp/vcan-py/bin/python");
+    assert!(p.exists(), "{} is missing: run tests/vcan/setup", p.display());
+    p.display().to_string()
+}
+
+/// A controller of the user's own (the Python SDK's Kanayama example,
+/// `--controller-cmd`) through the real CAN path in lockstep: two runs byte-identical,
+/// within the quantisation bound of the built-in Kanayama law in simulation, tracked.
+#[test]
+fn a_python_controller_program_through_can_in_lockstep_tracks_as_the_built_in_law_in_simulation() {
+    let dir = scratch("program-lockstep");
+    let sim = dir.join("sim");
+    rig(&["sim", "--controller", "kanayama", "--scenario", PAPER_HIL, "--robot", "pg-sim"], &sim);
+    let cmd = format!("{} {}", controller_python(), repo().join("python/examples/kanayama.py").display());
+    let hil = [dir.join("hil-1"), dir.join("hil-2")];
+    for out in &hil {
+        rig(
+            &["hil", "--lockstep", "--can", "vcan0", "--virtual-drives", "--controller-cmd", &cmd, "--robot", "pg-can"],
+            out,
+        );
+    }
+    let s = summary(&hil[0]);
+    assert_eq!((&s["verdict"]["outcome"], &s["controller"]), (&"tracked".into(), &"program".into()), "{s:#}");
+    assert_eq!(s["steps"], 250);
+    let read = |d: &Path| std::fs::read_to_string(d.join("trace.csv")).unwrap();
+    let (ts, th) = (read(&sim), read(&hil[0]));
+    assert!(th == read(&hil[1]), "two lockstep HIL runs of the program gave different traces");
+    assert_eq!(column(&th, "t"), column(&ts, "t"), "the same steps at the same times");
+    let b = quantisation_bound(&th);
+    let worst = |c: &str| column(&th, c).iter().zip(column(&ts, c)).map(|(h, s)| (h - s).abs()).fold(0.0, f64::max);
+    let (dx, dy, dtheta) = (worst("x"), worst("y"), worst("theta"));
+    eprintln!("program: |HIL − sim| x {dx:.2e} m, y {dy:.2e} m, θ {dtheta:.2e} rad; bound {:.2e} m", b.position_m);
+    assert!(dx.hypot(dy) <= b.position_m && dtheta <= b.heading_rad, "the program's HIL run departs from simulation");
+}
+
+/// A controller program that commands 10⁶ rad/s after 50 steps: `rig hil` judges the
+/// command itself, engages the e-stop, and the bridge sends each drive zero then idle.
+#[tokio::test]
+async fn a_controller_program_commanding_huge_speeds_is_stopped_by_the_rigs_estop() {
+    let dir = scratch("program-huge");
+    let seen = watch_bus();
+    let start = Instant::now();
+    let cmd = format!("{} {} huge 50", controller_python(), repo().join("tests/controllers/minimal.py").display());
+    let out = tokio::process::Command::new(bin("rig"))
+        .current_dir(repo())
+        .args(["hil", "--lockstep", "--can", "vcan0", "--virtual-drives", "--robot", "pg-huge", "--controller-cmd"])
+        .arg(&cmd)
+        .arg("--out")
+        .arg(dir.join("hil"))
+        .output()
+        .await
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(3), "rig hil must exit with the diverged status:\n{stderr}");
+    assert!(stderr.contains("e-stop engaged"), "{stderr}");
+    let s = summary(&dir.join("hil"));
+    assert_eq!(s["verdict"]["crossing"]["bound"], "safety.max_wheel_speed_rad_s", "{:#}", s["verdict"]);
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let frames = seen.lock().unwrap().clone();
+    for node in [0u8, 1] {
+        let last_moving = frames
+            .iter()
+            .filter(|(t, n, c, d)| *t >= start && *n == node && *c == SET_INPUT_VEL && f32_at(d, 0) != 0.0)
+            .map(|(t, ..)| *t)
+            .next_back()
+            .expect("the wheels were driven");
+        assert!(
+            zero_then_idle_in(&frames, node, last_moving).is_some(),
+            "node {node}: no zero-then-idle after the last non-zero set-point"
+        );
+    }
+}
