@@ -373,6 +373,10 @@ fn config_text(files_at: &Path, id: Identity, links: Value, lease_ms: Option<u64
             // took a fifth off the round trip here (README, "Real time"); every peer
             // must use it alike.
             "unicast": { "lowlatency": true, "qos": { "enabled": false } },
+            // Every link is a network link: no shared memory. A client built with it
+            // (eclipse-zenoh's Python wheel) would otherwise map a POSIX segment at
+            // start-up, which fails where there is no /dev/shm (the vcan guest).
+            "shared_memory": { "enabled": false },
             "link": {
                 "tls": {
                 "root_ca_certificate": file("ca.pem".into()),

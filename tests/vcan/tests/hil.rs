@@ -905,7 +905,7 @@ fn controller_python() -> String {
 /// `--controller-cmd`) through the real CAN path in lockstep: two runs byte-identical,
 /// within the quantisation bound of the built-in Kanayama law in simulation, tracked.
 #[test]
-fn a_python_controller_program_through_can_in_lockstep_tracks_as_the_built_in_law_in_simulation() {
+fn a_python_controller_program_in_lockstep_over_can_tracks_as_the_built_in_law_in_simulation() {
     let dir = scratch("program-lockstep");
     let sim = dir.join("sim");
     rig(&["sim", "--controller", "kanayama", "--scenario", PAPER_HIL, "--robot", "pg-sim"], &sim);
