@@ -11,13 +11,15 @@
 //! encoder estimates into the pose, [`odrive`] holds the CANSimple codec,
 //! [`virtual_drive`] the emulated ODrive axis of the `virtual-drive` binary
 //! ([`fault_schedule`] its scheduled faults), and [`lockstep_drive`] the same axes
-//! stepping in lockstep (`virtual-drive --lockstep-period-s`).
+//! stepping in lockstep (`virtual-drive --lockstep-period-s`). [`canopen`] holds the
+//! CANopen (CiA 301) services and the CiA 402 drive profile, sans-IO.
 //!
 //! The library does no I/O and depends on no runtime, transport or socket crate: the
 //! `can-bridge` and `virtual-drive` binaries (in `rig-node`) own the sockets, Zenoh
 //! and the clock, and convert the codecs' [`Frame`] to and from SocketCAN frames.
 
 pub mod bridge;
+pub mod canopen;
 pub mod config;
 pub mod driver;
 pub mod fault_schedule;
