@@ -183,3 +183,37 @@ fn a_rust_law_of_ones_own_on_rig_node_is_one_small_binary_and_tracks() {
     assert!((final_m - rig_final).abs() <= 1e-12, "trace {final_m}, summary {rig_final}");
     assert!(fields(&trace, "beta1_hat").iter().all(Option::is_none), "it reports no telemetry");
 }
+
+/// The SDK in real time (`RIG_LOCKSTEP=0`): it answers the states as they come. How
+/// well a Python law keeps up at 1 kHz depends on the machine, so the tracking is
+/// printed, not asserted; asserted is that the run ends with a verdict that agrees
+/// with its exit status, and no more rows than steps.
+#[test]
+fn the_python_sdk_answers_in_real_time_and_the_run_gets_a_verdict() {
+    let dir = scratch("own-realtime");
+    let o = rig()
+        .args(["sim", "--realtime", "--robot", "own-rt", "--controller-cmd"])
+        .arg(python_cmd("python/examples/kanayama.py"))
+        .arg("--out")
+        .arg(&dir)
+        .output()
+        .unwrap();
+    let code = o.status.code();
+    assert!(matches!(code, Some(0 | 3 | 4 | 5)), "{}", stderr(&o));
+    let s = summary(&dir);
+    let outcome = s["verdict"]["outcome"].as_str().unwrap().to_owned();
+    let want = match outcome.as_str() {
+        "tracked" => 0,
+        "diverged" => 3,
+        "incomplete" => 4,
+        _ => 5,
+    };
+    assert_eq!(code, Some(want), "{outcome}: {}", stderr(&o));
+    assert_eq!(s["clock"], "realtime");
+    let steps = s["steps"].as_u64().unwrap();
+    assert!(steps > 0 && steps <= 5000, "{steps} rows");
+    eprintln!(
+        "measurement: the Python SDK at 1 kHz in real time: {outcome}, {steps} rows, RMS {} m",
+        s["rms_position_error_m"]
+    );
+}
