@@ -9,9 +9,12 @@
 //!   and packing and unpacking by it;
 //! * [`emcy`]: emergency messages, their error codes and register named;
 //! * [`cia402`]: the statusword's states, the controlword's commands and the modes of
-//!   operation.
+//!   operation;
+//! * [`device`]: an emulated CiA 402 drive (one axis, or two on one node), for the
+//!   bench and for CI.
 
 pub mod cia402;
+pub mod device;
 pub mod emcy;
 pub mod nmt;
 pub mod pdo;

@@ -17,16 +17,25 @@ use std::time::Duration;
 /// The free-running axes' time step.
 const TICK: Duration = Duration::from_millis(1);
 
-/// Emulated ODrive axes (CANSimple) on a CAN interface.
+/// Emulated wheel drives on a CAN interface: ODrive axes (CANSimple), or CANopen
+/// CiA 402 drives (one node per wheel, or the ZLAC8015D's two motors on one node).
 #[derive(Debug, Parser)]
 #[command(name = "virtual-drive", version)]
 struct Args {
     /// CAN interface, e.g. vcan0.
     #[arg(long)]
     can: String,
-    /// Node ids of the emulated axes.
-    #[arg(long, value_delimiter = ',', default_value = "0,1")]
+    /// Which drive to emulate.
+    #[arg(long, value_enum, default_value = "odrive")]
+    drive: DriveKind,
+    /// Node ids: one per ODrive axis or `cia402` drive, one for `zlac8015d` (default
+    /// 0,1 for ODrive, 1,2 for cia402, 1 for zlac8015d).
+    #[arg(long, value_delimiter = ',')]
     nodes: Vec<u8>,
+    /// CiA 402 drives: encoder counts per motor turn (0x60FF and 0x606C are in
+    /// counts/s, 0x6064 in counts).
+    #[arg(long, default_value_t = 4096.0, value_parser = rig_node::number_in(1.0, 1e9))]
+    counts_per_turn: f64,
     #[arg(long, default_value_t = 0.1, value_parser = rig_node::number_in(1e-4, 10.0))]
     heartbeat_period_s: f64,
     #[arg(long, default_value_t = 0.01, value_parser = rig_node::number_in(1e-4, 10.0))]
@@ -64,10 +73,27 @@ struct Args {
     latency_seed: u64,
 }
 
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum DriveKind {
+    Odrive,
+    Cia402,
+    Zlac8015d,
+}
+
 #[tokio::main]
 async fn main() -> anyhow::Result<()> {
     rig_node::init_tracing();
-    let args = Args::parse();
+    let mut args = Args::parse();
+    if args.nodes.is_empty() {
+        args.nodes = match args.drive {
+            DriveKind::Odrive => vec![0, 1],
+            DriveKind::Cia402 => vec![1, 2],
+            DriveKind::Zlac8015d => vec![1],
+        };
+    }
+    if args.drive != DriveKind::Odrive {
+        return canopen_drives(&args).await;
+    }
     let faults = args
         .fault
         .iter()
@@ -189,6 +215,62 @@ async fn lockstep(socket: CanSocket, mut drives: LockstepDrives, args: &Args) ->
     }
     let s = drives.stats();
     tracing::info!(steps = s.steps, idle_sets = s.idle_sets, retransmits = s.retransmits, "virtual drives stopped");
+    Ok(())
+}
+
+/// Emulated CiA 402 nodes, free-running: boot-up, heartbeats at 0x1017, SDO, NMT,
+/// PDOs as the master maps them, the state machine.
+async fn canopen_drives(args: &Args) -> anyhow::Result<()> {
+    use can_bridge::canopen::device::{DeviceParams, VirtualCia402};
+    use can_bridge::canopen::NodeId;
+    if args.lockstep_period_s.is_some() || !args.fault.is_empty() {
+        bail!("--drive {:?}: lockstep and --fault are implemented for odrive only", args.drive);
+    }
+    let channels = match args.drive {
+        DriveKind::Zlac8015d if args.nodes.len() != 1 => {
+            bail!("--drive zlac8015d takes one node id (both motors on it)")
+        }
+        DriveKind::Zlac8015d => 2,
+        _ => 1,
+    };
+    let p = DeviceParams {
+        channels,
+        heartbeat_ms: (args.heartbeat_period_s * 1e3).round().clamp(0.0, 65535.0) as u16,
+        velocity_time_constant_s: args.velocity_time_constant_s,
+        accel_limit_counts_s2: args.accel_limit_turns_s2 * args.counts_per_turn,
+    };
+    let mut nodes = Vec::new();
+    for &n in &args.nodes {
+        let id = NodeId::new(n).ok_or_else(|| anyhow::anyhow!("--nodes {n}: a CANopen node id is 1 to 127"))?;
+        nodes.push(VirtualCia402::new(id, p));
+    }
+    let socket = CanSocket::open(&args.can)
+        .with_context(|| format!("opening CAN interface {} ({})", args.can, rig_node::can::bring_up_hint(&args.can)))?;
+    tracing::info!(can = %args.can, drive = ?args.drive, nodes = ?args.nodes, "virtual CANopen drives up");
+    let mut ticker = tokio::time::interval(TICK);
+    ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let shutdown = shutdown_signal();
+    tokio::pin!(shutdown);
+    loop {
+        let out: Vec<Frame> = tokio::select! {
+            _ = &mut shutdown => break,
+            f = socket.read_frame() => {
+                let f = f.context("reading CAN")?;
+                let now = monotonic_ns();
+                match from_socketcan(&f) {
+                    Some(f) => nodes.iter_mut().flat_map(|d| d.handle_frame(&f, now)).collect(),
+                    None => Vec::new(),
+                }
+            }
+            _ = ticker.tick() => {
+                let now = monotonic_ns();
+                nodes.iter_mut().flat_map(|d| d.poll(now)).collect()
+            }
+        };
+        write_all(&socket, &out).await;
+    }
+    let aborts: u64 = nodes.iter().map(|d| d.count("sdo_aborts")).sum();
+    tracing::info!(sdo_aborts = aborts, "virtual CANopen drives stopped");
     Ok(())
 }
 

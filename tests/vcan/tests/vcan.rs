@@ -190,3 +190,24 @@ async fn vcan0_and_vcan1_are_separate_buses() {
     assert_eq!(recv(&on0).await, f0);
     assert_eq!(recv(&on1).await, f1, "vcan1 sees only its own frame");
 }
+
+/// A plain python-canopen master (no EDS, an empty object dictionary of its own)
+/// against `virtual-drive --drive cia402 --nodes 1,2`: boot-up, heartbeat, 0x1000, the
+/// CiA 402 state machine by SDO, 0x60FF -> 0x606C, a position that increases, and SDO
+/// abort 0x06020000 for a missing object (tests/vcan/canopen_master.py).
+#[test]
+fn a_python_canopen_master_brings_up_and_drives_the_emulated_cia402_drives() {
+    let python = vcan_tests::repo().join("target/tmp/vcan-py/bin/python");
+    assert!(python.exists(), "{} is missing: run tests/vcan/setup", python.display());
+    let out = std::process::Command::new(python)
+        .arg(vcan_tests::repo().join("tests/vcan/canopen_master.py"))
+        .args(["vcan1"])
+        .arg(vcan_tests::bin("virtual-drive"))
+        .args(["1", "2"])
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{said}\n{}", String::from_utf8_lossy(&out.stderr));
+    assert!(said.contains("canopen master: all checks passed"), "{said}");
+    assert_eq!(said.lines().filter(|l| l.starts_with("ok: ")).count(), 1 + 2 * 9 + 1, "{said}");
+}

@@ -1,0 +1,650 @@
+//! An emulated CiA 402 drive, sans-IO: one CANopen node with an object dictionary
+//! and its SDO server (expedited transfers), the NMT slave with its boot-up and
+//! heartbeat producer (0x1017), RPDOs and TPDOs mapped as the master writes them,
+//! and per axis the CiA 402 state machine with fault and quick stop, and a velocity
+//! loop with a first-order lag and an acceleration limit. `channels` is 1 for a servo
+//! drive per wheel, 2 for a drive with two motors on one node (sub-indices 1 and 2 of
+//! the per-axis objects, as the ZLAC8015D has).
+//!
+//! Velocities (0x60FF, 0x606C) are in counts/s and positions (0x6064) in counts of
+//! the motor's encoder, `counts_per_turn` a motor turn.
+
+use super::cia402::{self, State};
+use super::nmt::{NmtCommand, NmtState};
+use super::pdo::{Entry, Mapping, Pdo};
+use super::{cob, NodeId, Object};
+use crate::Frame;
+use std::collections::BTreeMap;
+
+/// Device type (0x1000): profile 402, servo drive.
+pub const DEVICE_TYPE_402: u32 = 0x0002_0192;
+/// EMCY code of a fault injected into an emulated axis: "device specific".
+pub const EMCY_INJECTED_FAULT: u16 = 0xFF00;
+
+/// Parameters of an emulated drive.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DeviceParams {
+    /// 1 (one axis) or 2 (two axes on sub-indices 1 and 2).
+    pub channels: u8,
+    /// The heartbeat producer time at boot (0x1017), ms; 0 for none.
+    pub heartbeat_ms: u16,
+    pub velocity_time_constant_s: f64,
+    pub accel_limit_counts_s2: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Axis {
+    state: State,
+    controlword: u16,
+    mode: i8,
+    target: i32,
+    vel: f64,
+    pos: f64,
+    fault: bool,
+}
+
+impl Axis {
+    fn new() -> Self {
+        Self { state: State::SwitchOnDisabled, controlword: 0, mode: 0, target: 0, vel: 0.0, pos: 0.0, fault: false }
+    }
+
+    /// CiA 402's transitions on a new controlword (figure 15).
+    fn on_controlword(&mut self, cw: u16) {
+        let rising_reset = cw & 0x80 != 0 && self.controlword & 0x80 == 0;
+        self.controlword = cw;
+        use State::*;
+        self.state = match self.state {
+            Fault if rising_reset && !self.fault => SwitchOnDisabled,
+            Fault | FaultReactionActive | NotReadyToSwitchOn => self.state,
+            _ if cw & 0x02 == 0 => SwitchOnDisabled, // disable voltage
+            OperationEnabled if cw & 0x04 == 0 => QuickStopActive,
+            QuickStopActive => QuickStopActive,
+            _ if cw & 0x04 == 0 => SwitchOnDisabled, // quick stop from a state without power
+            _ if cw & 0x87 == 0x06 => ReadyToSwitchOn,
+            SwitchOnDisabled => SwitchOnDisabled,
+            ReadyToSwitchOn | SwitchedOn | OperationEnabled if cw & 0x8F == 0x0F => OperationEnabled,
+            ReadyToSwitchOn | SwitchedOn | OperationEnabled if cw & 0x8F == 0x07 => SwitchedOn,
+            s => s,
+        };
+    }
+
+    fn statusword(&self) -> u16 {
+        self.state.statusword()
+    }
+}
+
+/// One emulated CiA 402 node.
+#[derive(Debug, Clone)]
+pub struct VirtualCia402 {
+    node: NodeId,
+    p: DeviceParams,
+    nmt: NmtState,
+    booted: bool,
+    heartbeat_ms: u16,
+    next_heartbeat_ns: u64,
+    axes: Vec<Axis>,
+    /// PDO communication and mapping parameters, as written (0x1400–0x1BFF).
+    pdo_params: BTreeMap<Object, u32>,
+    last_ns: Option<u64>,
+    counts: BTreeMap<&'static str, u64>,
+}
+
+/// Why an SDO access is refused (the abort code sent).
+const ABORT_NO_OBJECT: u32 = 0x0602_0000;
+const ABORT_NO_SUB: u32 = 0x0609_0011;
+const ABORT_READ_ONLY: u32 = 0x0601_0002;
+const ABORT_RANGE: u32 = 0x0609_0030;
+const ABORT_LENGTH: u32 = 0x0607_0010;
+const ABORT_COMMAND: u32 = 0x0504_0001;
+const ABORT_STATE: u32 = 0x0800_0022;
+
+impl VirtualCia402 {
+    pub fn new(node: NodeId, p: DeviceParams) -> Self {
+        let axes = vec![Axis::new(); usize::from(p.channels.clamp(1, 2))];
+        let mut d = Self {
+            node,
+            p,
+            nmt: NmtState::PreOperational,
+            booted: false,
+            heartbeat_ms: p.heartbeat_ms,
+            next_heartbeat_ns: 0,
+            axes,
+            pdo_params: BTreeMap::new(),
+            last_ns: None,
+            counts: BTreeMap::new(),
+        };
+        d.default_pdos();
+        d
+    }
+
+    pub fn node(&self) -> NodeId {
+        self.node
+    }
+
+    pub fn nmt_state(&self) -> NmtState {
+        self.nmt
+    }
+
+    pub fn state(&self, axis: usize) -> State {
+        self.axes[axis].state
+    }
+
+    pub fn velocity_counts_s(&self, axis: usize) -> f64 {
+        self.axes[axis].vel
+    }
+
+    /// Counters: SDO aborts sent, frames not understood.
+    pub fn count(&self, what: &str) -> u64 {
+        self.counts.get(what).copied().unwrap_or(0)
+    }
+
+    fn bump(&mut self, what: &'static str) {
+        *self.counts.entry(what).or_default() += 1;
+    }
+
+    /// The default mapping: RPDO1 controlword + target velocity, TPDO1 statusword +
+    /// velocity actual, TPDO2 position actual (per axis, the first axis's objects for
+    /// one channel, sub-indices 1 and 2 for two).
+    fn default_pdos(&mut self) {
+        let n = u32::from(self.node.get());
+        let sub = |i: u8| if self.p.channels == 2 { i + 1 } else { 0 };
+        let mut set = |pdo: Pdo, cob_id: u32, tt: u32, entries: &[(u16, u8, u8)]| {
+            let (comm, map) = pdo.parameter_indices();
+            self.pdo_params.insert(Object::new(comm, 1), cob_id + n);
+            self.pdo_params.insert(Object::new(comm, 2), tt);
+            self.pdo_params.insert(Object::new(map, 0), entries.len() as u32);
+            for (i, &(index, s, bits)) in entries.iter().enumerate() {
+                let e = Entry { object: Object::new(index, s), bits };
+                self.pdo_params.insert(Object::new(map, i as u8 + 1), e.word());
+            }
+        };
+        set(Pdo::Rpdo(1), u32::from(cob::RPDO1), 0xFF, &[(0x6040, 0, 16), (0x60FF, sub(0), 32)]);
+        set(Pdo::Tpdo(1), u32::from(cob::TPDO1), 0xFF, &[(0x6041, 0, 16), (0x606C, sub(0), 32)]);
+        set(Pdo::Tpdo(2), u32::from(cob::TPDO2), 0xFF, &[(0x6064, sub(0), 32)]);
+    }
+
+    /// The mapping of `pdo` as the parameters now say, if it is enabled and valid.
+    fn mapping(&self, pdo: Pdo) -> Option<Mapping> {
+        let (comm, map) = pdo.parameter_indices();
+        let cob_id = *self.pdo_params.get(&Object::new(comm, 1))?;
+        if cob_id & 0x8000_0000 != 0 {
+            return None;
+        }
+        let n = *self.pdo_params.get(&Object::new(map, 0))?;
+        let entries = (1..=n as u8)
+            .map(|i| self.pdo_params.get(&Object::new(map, i)).map(|w| Entry::from_word(*w)))
+            .collect::<Option<Vec<_>>>()?;
+        let tt = *self.pdo_params.get(&Object::new(comm, 2)).unwrap_or(&0xFF) as u8;
+        Mapping::new(pdo, (cob_id & 0x7FF) as u16, tt, entries).ok()
+    }
+
+    /// The axis an object's sub-index addresses: 0 for one channel; 1 or 2 for two.
+    fn axis_of(&self, sub: u8) -> Option<usize> {
+        match (self.p.channels, sub) {
+            (1, 0) => Some(0),
+            (2, 1 | 2) => Some(usize::from(sub - 1)),
+            _ => None,
+        }
+    }
+
+    /// Reads an object: its bytes, or the abort code.
+    fn read(&self, o: Object) -> Result<Vec<u8>, u32> {
+        let axis = |sub: u8| self.axis_of(sub).ok_or(ABORT_NO_SUB);
+        Ok(match (o.index, o.sub) {
+            (0x1000, 0) => DEVICE_TYPE_402.to_le_bytes().to_vec(),
+            (0x1001, 0) => vec![u8::from(self.axes.iter().any(|a| a.fault))],
+            (0x1017, 0) => self.heartbeat_ms.to_le_bytes().to_vec(),
+            (0x1018, 0) => vec![4],
+            (0x1018, 1..=4) => 0u32.to_le_bytes().to_vec(),
+            (0x1400..=0x1BFF, _) => match self.pdo_params.get(&o) {
+                Some(v) if o.sub == 0 => vec![*v as u8],
+                Some(v) if (o.index & 0x0200) == 0 && o.sub == 2 => vec![*v as u8],
+                Some(v) => v.to_le_bytes().to_vec(),
+                None if o.sub == 0 => vec![0],
+                None => return Err(if self.is_pdo_index(o.index) { ABORT_NO_SUB } else { ABORT_NO_OBJECT }),
+            },
+            (0x6040, 0) => self.axes[0].controlword.to_le_bytes().to_vec(),
+            (0x6041, 0) => self.statusword().to_le_bytes().to_vec(),
+            (0x605A, 0) => 2i16.to_le_bytes().to_vec(),
+            (0x6060, 0) => vec![self.axes[0].mode as u8],
+            (0x6061, 0) => vec![self.axes[0].mode as u8],
+            (0x6064 | 0x606C | 0x60FF, 0) if self.p.channels == 2 => vec![2],
+            (0x6064, s) => (self.axes[axis(s)?].pos.round() as i32).to_le_bytes().to_vec(),
+            (0x606C, s) => (self.axes[axis(s)?].vel.round() as i32).to_le_bytes().to_vec(),
+            (0x60FF, 3) if self.p.channels == 2 => {
+                // The two motors' targets in one word: left low, right high (i16 each).
+                let lo = (self.axes[0].target as i16).to_le_bytes();
+                let hi = (self.axes[1].target as i16).to_le_bytes();
+                vec![lo[0], lo[1], hi[0], hi[1]]
+            }
+            (0x60FF, s) => self.axes[axis(s)?].target.to_le_bytes().to_vec(),
+            (0x6040 | 0x6041 | 0x605A | 0x6060 | 0x6061 | 0x1000 | 0x1001 | 0x1017, _) => return Err(ABORT_NO_SUB),
+            _ => return Err(ABORT_NO_OBJECT),
+        })
+    }
+
+    fn is_pdo_index(&self, index: u16) -> bool {
+        [0x1400u16, 0x1600, 0x1800, 0x1A00].iter().any(|b| (*b..*b + 4).contains(&index))
+    }
+
+    /// The statusword: the first axis's state (with two axes, the lower of the two:
+    /// a fault of either shows).
+    fn statusword(&self) -> u16 {
+        match self.axes.iter().find(|a| a.state.is_fault()) {
+            Some(a) => a.statusword(),
+            None => self.axes[0].statusword(),
+        }
+    }
+
+    /// Writes an object, or the abort code.
+    fn write(&mut self, o: Object, data: &[u8]) -> Result<(), u32> {
+        let int = |n: usize| -> Result<i64, u32> {
+            if data.len() != n {
+                return Err(ABORT_LENGTH);
+            }
+            let mut b = [0u8; 8];
+            b[..n].copy_from_slice(data);
+            let shift = 64 - 8 * n as u32;
+            Ok(((u64::from_le_bytes(b) << shift) as i64) >> shift)
+        };
+        match (o.index, o.sub) {
+            (0x1017, 0) => self.heartbeat_ms = int(2)? as u16,
+            (0x1400..=0x1BFF, _) if self.is_pdo_index(o.index) => {
+                let n = if o.sub == 0 || ((o.index & 0x0200) == 0 && o.sub == 2) { 1 } else { 4 };
+                let v = int(n)? as u32 & if n == 1 { 0xFF } else { 0xFFFF_FFFF };
+                let is_map = o.index & 0x0200 != 0;
+                let comm = if is_map { o.index - 0x0200 } else { o.index };
+                let enabled = self.pdo_params.get(&Object::new(comm, 1)).is_some_and(|c| c & 0x8000_0000 == 0);
+                if is_map && enabled {
+                    return Err(ABORT_STATE); // a mapping is written only while its PDO is disabled
+                }
+                if is_map && o.sub > 0 {
+                    let e = Entry::from_word(v);
+                    if !matches!(e.bits, 8 | 16 | 32) || self.read(e.object).is_err() {
+                        return Err(0x0604_0041); // object cannot be mapped
+                    }
+                }
+                if is_map && o.sub == 0 {
+                    let bits: u32 = (1..=v as u8)
+                        .map(|i| self.pdo_params.get(&Object::new(o.index, i)).map_or(0, |w| w & 0xFF))
+                        .sum();
+                    if v > 8 || bits > 64 {
+                        return Err(0x0604_0042);
+                    }
+                }
+                self.pdo_params.insert(o, v);
+            }
+            (0x6040, 0) => {
+                let cw = int(2)? as u16;
+                for a in &mut self.axes {
+                    a.on_controlword(cw);
+                }
+            }
+            (0x6060, 0) => {
+                let m = int(1)? as i8;
+                if !matches!(m, cia402::MODE_PROFILE_VELOCITY | cia402::MODE_CYCLIC_SYNC_VELOCITY) {
+                    return Err(ABORT_RANGE);
+                }
+                for a in &mut self.axes {
+                    a.mode = m;
+                }
+            }
+            (0x60FF, 3) if self.p.channels == 2 => {
+                let v = int(4)? as u32;
+                self.axes[0].target = i32::from(v as u16 as i16);
+                self.axes[1].target = i32::from((v >> 16) as u16 as i16);
+            }
+            (0x60FF, s) => {
+                let axis = self.axis_of(s).ok_or(ABORT_NO_SUB)?;
+                self.axes[axis].target = int(4)? as i32;
+            }
+            _ => return Err(self.read(o).map_or_else(|code| code, |_| ABORT_READ_ONLY)),
+        }
+        Ok(())
+    }
+
+    fn sdo_answer(&self, data: [u8; 8]) -> Frame {
+        Frame::data(cob::SDO_TX + u16::from(self.node.get()), &data)
+    }
+
+    fn abort(&mut self, o: Object, code: u32) -> Frame {
+        self.bump("sdo_aborts");
+        let [lo, hi] = o.index.to_le_bytes();
+        let c = code.to_le_bytes();
+        self.sdo_answer([0x80, lo, hi, o.sub, c[0], c[1], c[2], c[3]])
+    }
+
+    /// An SDO request: expedited download and upload (segmented ones are refused
+    /// with 0x05040001, as is any other command); a master's abort gets no answer.
+    fn on_sdo(&mut self, d: &[u8]) -> Option<Frame> {
+        if d.len() != 8 {
+            self.bump("malformed");
+            return Some(self.abort(Object::new(0, 0), ABORT_COMMAND));
+        }
+        let o = Object::new(u16::from_le_bytes([d[1], d[2]]), d[3]);
+        let [lo, hi] = o.index.to_le_bytes();
+        Some(match d[0] & 0xE0 {
+            0x20 if d[0] & 0x02 != 0 => {
+                let n = if d[0] & 0x01 != 0 { 4 - usize::from((d[0] >> 2) & 0x03) } else { 4 };
+                match self.write(o, &d[4..4 + n]) {
+                    Ok(()) => self.sdo_answer([0x60, lo, hi, o.sub, 0, 0, 0, 0]),
+                    Err(code) => self.abort(o, code),
+                }
+            }
+            0x40 => match self.read(o) {
+                Ok(v) if v.len() <= 4 => {
+                    let mut a = [0x43 | (((4 - v.len()) as u8) << 2), lo, hi, o.sub, 0, 0, 0, 0];
+                    a[4..4 + v.len()].copy_from_slice(&v);
+                    self.sdo_answer(a)
+                }
+                Ok(_) => self.abort(o, ABORT_COMMAND),
+                Err(code) => self.abort(o, code),
+            },
+            0x80 => return None,
+            _ => self.abort(o, ABORT_COMMAND),
+        })
+    }
+
+    /// A frame from the bus at `now_ns`: the frames the node answers with.
+    pub fn handle_frame(&mut self, f: &Frame, now_ns: u64) -> Vec<Frame> {
+        self.advance_to(now_ns);
+        let me = u16::from(self.node.get());
+        if let Some((cmd, node)) = NmtCommand::decode(f) {
+            if node == 0 || node == self.node.get() {
+                return self.on_nmt(cmd, now_ns);
+            }
+            return Vec::new();
+        }
+        if !self.booted || f.rtr || self.nmt == NmtState::Stopped {
+            return Vec::new();
+        }
+        if f.id == cob::SDO_RX + me {
+            return self.on_sdo(f.payload()).into_iter().collect();
+        }
+        if self.nmt == NmtState::Operational {
+            for n in 1..=4 {
+                let Some(m) = self.mapping(Pdo::Rpdo(n)) else { continue };
+                if m.cob_id == f.id {
+                    return self.on_rpdo(&m, f.payload(), now_ns);
+                }
+            }
+        }
+        Vec::new()
+    }
+
+    fn on_rpdo(&mut self, m: &Mapping, data: &[u8], now_ns: u64) -> Vec<Frame> {
+        let Ok(values) = m.unpack(data, |o| o.index == 0x60FF) else {
+            self.bump("malformed");
+            return Vec::new();
+        };
+        for (e, v) in m.entries.iter().zip(values) {
+            let bytes = v.to_le_bytes();
+            let _ = self.write(e.object, &bytes[..usize::from(e.bits / 8)]);
+        }
+        // Event-driven TPDOs answer an RPDO (a master without SYNC sees its effect).
+        self.tpdos(now_ns)
+    }
+
+    fn tpdos(&mut self, _now_ns: u64) -> Vec<Frame> {
+        let mut out = Vec::new();
+        for n in 1..=4 {
+            let Some(m) = self.mapping(Pdo::Tpdo(n)) else { continue };
+            let values: Vec<i64> = m
+                .entries
+                .iter()
+                .map(|e| {
+                    let b = self.read(e.object).unwrap_or_default();
+                    let mut w = [0u8; 8];
+                    w[..b.len().min(8)].copy_from_slice(&b[..b.len().min(8)]);
+                    i64::from_le_bytes(w)
+                })
+                .collect();
+            out.push(Frame::data(m.cob_id, &m.pack(&values)));
+        }
+        out
+    }
+
+    fn on_nmt(&mut self, cmd: NmtCommand, now_ns: u64) -> Vec<Frame> {
+        match cmd {
+            NmtCommand::Start => self.nmt = NmtState::Operational,
+            NmtCommand::Stop => self.nmt = NmtState::Stopped,
+            NmtCommand::EnterPreOperational => self.nmt = NmtState::PreOperational,
+            NmtCommand::ResetNode | NmtCommand::ResetCommunication => {
+                if cmd == NmtCommand::ResetNode {
+                    self.axes = vec![Axis::new(); self.axes.len()];
+                    self.heartbeat_ms = self.p.heartbeat_ms;
+                }
+                self.pdo_params.clear();
+                self.default_pdos();
+                self.nmt = NmtState::PreOperational;
+                self.next_heartbeat_ns = now_ns + u64::from(self.heartbeat_ms) * 1_000_000;
+                return vec![NmtState::BootUp.heartbeat(self.node)];
+            }
+        }
+        Vec::new()
+    }
+
+    /// Injects a drive fault into `axis`: FAULT, and an EMCY.
+    pub fn inject_fault(&mut self, axis: usize) -> Frame {
+        let a = &mut self.axes[axis];
+        a.fault = true;
+        a.state = State::Fault;
+        super::emcy::Emcy {
+            node: self.node,
+            code: EMCY_INJECTED_FAULT,
+            register: 0x01,
+            manufacturer: [axis as u8, 0, 0, 0, 0],
+        }
+        .frame()
+    }
+
+    /// Clears an injected fault's cause (the drive stays in FAULT until reset).
+    pub fn clear_fault_cause(&mut self, axis: usize) {
+        self.axes[axis].fault = false;
+    }
+
+    /// Time passing: the velocity loops up to `now_ns`.
+    pub fn advance_to(&mut self, now_ns: u64) {
+        let Some(last) = self.last_ns.replace(now_ns) else { return };
+        let dt = now_ns.saturating_sub(last) as f64 / 1e9;
+        if dt <= 0.0 {
+            return;
+        }
+        for a in &mut self.axes {
+            let driving = a.state == State::OperationEnabled && matches!(a.mode, 3 | 9);
+            let target = if driving { f64::from(a.target) } else { 0.0 };
+            let (tau, accel) = (self.p.velocity_time_constant_s, self.p.accel_limit_counts_s2);
+            if tau > 0.0 {
+                // A first-order lag within the acceleration limit, in sub-steps of 1 ms.
+                let n = (dt / 1e-3).ceil().max(1.0);
+                let h = dt / n;
+                for _ in 0..n as u64 {
+                    let wanted = (target - a.vel) * (1.0 - (-h / tau).exp());
+                    let dv = wanted.clamp(-accel * h, accel * h);
+                    a.pos += (a.vel + dv / 2.0) * h;
+                    a.vel += dv;
+                }
+            } else {
+                // A ramp at the acceleration limit, then the target held: exact.
+                let dv = target - a.vel;
+                let ramp_s = if accel.is_infinite() { 0.0 } else { dv.abs() / accel };
+                if ramp_s <= dt {
+                    a.pos += (a.vel + dv / 2.0) * ramp_s + target * (dt - ramp_s);
+                    a.vel = target;
+                } else {
+                    let dv = dv.signum() * accel * dt;
+                    a.pos += (a.vel + dv / 2.0) * dt;
+                    a.vel += dv;
+                }
+            }
+            if a.state == State::QuickStopActive && a.vel == 0.0 {
+                a.state = State::SwitchOnDisabled; // quick stop option 2: stop, then disabled
+            }
+        }
+    }
+
+    /// At `now_ns`: the boot-up message first, then heartbeats at the producer time.
+    pub fn poll(&mut self, now_ns: u64) -> Vec<Frame> {
+        self.advance_to(now_ns);
+        if !self.booted {
+            self.booted = true;
+            self.next_heartbeat_ns = now_ns + u64::from(self.heartbeat_ms) * 1_000_000;
+            return vec![NmtState::BootUp.heartbeat(self.node)];
+        }
+        if self.heartbeat_ms > 0 && now_ns >= self.next_heartbeat_ns {
+            self.next_heartbeat_ns = now_ns + u64::from(self.heartbeat_ms) * 1_000_000;
+            return vec![self.nmt.heartbeat(self.node)];
+        }
+        Vec::new()
+    }
+
+    /// When [`VirtualCia402::poll`] next has something to send.
+    pub fn next_due_ns(&self) -> Option<u64> {
+        match (self.booted, self.heartbeat_ms) {
+            (false, _) => Some(0),
+            (true, 0) => None,
+            (true, _) => Some(self.next_heartbeat_ns),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::canopen::sdo::{SdoClient, SdoError, SdoRequest};
+
+    fn drive(channels: u8) -> VirtualCia402 {
+        let p = DeviceParams {
+            channels,
+            heartbeat_ms: 100,
+            velocity_time_constant_s: 0.0,
+            accel_limit_counts_s2: f64::INFINITY,
+        };
+        VirtualCia402::new(NodeId::new(1).unwrap(), p)
+    }
+
+    /// An SDO transfer between this crate's client and the emulated drive.
+    fn sdo(d: &mut VirtualCia402, req: SdoRequest) -> Result<Vec<u8>, SdoError> {
+        let now = d.last_ns.unwrap_or(0);
+        let mut c = SdoClient::new(d.node(), 1_000_000, 1);
+        let mut f = c.start(req, now).unwrap();
+        loop {
+            let answers = d.handle_frame(&f, now);
+            let step = c.on_frame(answers.first().expect("an answer"), now);
+            if let Some(done) = step.done {
+                return done;
+            }
+            f = step.send.expect("a next request");
+        }
+    }
+
+    fn write(d: &mut VirtualCia402, o: Object, data: &[u8]) -> Result<Vec<u8>, SdoError> {
+        sdo(d, SdoRequest::Download { object: o, data: data.to_vec() })
+    }
+
+    fn read(d: &mut VirtualCia402, o: Object) -> Vec<u8> {
+        sdo(d, SdoRequest::Upload { object: o }).unwrap()
+    }
+
+    #[test]
+    fn it_boots_up_beats_and_follows_nmt() {
+        let mut d = drive(1);
+        assert_eq!(d.poll(0), [Frame::data(0x701, &[0x00])], "boot-up first");
+        assert_eq!(d.poll(50_000_000), []);
+        assert_eq!(d.poll(100_000_000), [Frame::data(0x701, &[0x7F])], "pre-operational heartbeat");
+        d.handle_frame(&NmtCommand::Start.frame(None), 150_000_000);
+        assert_eq!(d.poll(200_000_000), [Frame::data(0x701, &[0x05])]);
+        assert_eq!(
+            d.handle_frame(&NmtCommand::ResetCommunication.frame(Some(d.node())), 210_000_000),
+            [Frame::data(0x701, &[0])]
+        );
+        assert_eq!(d.nmt_state(), NmtState::PreOperational);
+        write(&mut d, cia402::HEARTBEAT_PRODUCER_TIME, &[50, 0]).unwrap();
+        assert_eq!(read(&mut d, cia402::HEARTBEAT_PRODUCER_TIME), [50, 0]);
+    }
+
+    #[test]
+    fn its_object_dictionary_answers_by_sdo_and_aborts_what_it_has_not() {
+        let mut d = drive(1);
+        d.poll(0);
+        assert_eq!(read(&mut d, cia402::DEVICE_TYPE), DEVICE_TYPE_402.to_le_bytes());
+        let code = |e: SdoError| match e {
+            SdoError::Aborted { code, .. } => code,
+            other => panic!("{other:?}"),
+        };
+        assert_eq!(code(sdo(&mut d, SdoRequest::Upload { object: Object::new(0x2000, 0) }).unwrap_err()), 0x0602_0000);
+        assert_eq!(code(write(&mut d, cia402::STATUSWORD, &[0, 0]).unwrap_err()), 0x0601_0002);
+        assert_eq!(
+            code(write(&mut d, cia402::MODES_OF_OPERATION, &[1]).unwrap_err()),
+            0x0609_0030,
+            "profile position refused"
+        );
+        assert_eq!(code(write(&mut d, Object::new(0x60FF, 1), &[0; 4]).unwrap_err()), 0x0609_0011);
+        assert_eq!(d.count("sdo_aborts"), 4);
+    }
+
+    #[test]
+    fn the_state_machine_by_sdo_drives_the_velocity_and_a_fault_needs_a_reset() {
+        let mut d = drive(1);
+        d.poll(0);
+        write(&mut d, cia402::MODES_OF_OPERATION, &[3]).unwrap();
+        assert_eq!(read(&mut d, cia402::MODES_OF_OPERATION_DISPLAY), [3]);
+        let state = |d: &mut VirtualCia402| {
+            State::of_statusword(u16::from_le_bytes(read(d, cia402::STATUSWORD).try_into().unwrap()))
+        };
+        assert_eq!(state(&mut d), Some(State::SwitchOnDisabled));
+        for (cw, want) in
+            [(0x06u16, State::ReadyToSwitchOn), (0x07, State::SwitchedOn), (0x0F, State::OperationEnabled)]
+        {
+            write(&mut d, cia402::CONTROLWORD, &cw.to_le_bytes()).unwrap();
+            assert_eq!(state(&mut d), Some(want), "after 0x{cw:02X}");
+        }
+        write(&mut d, cia402::TARGET_VELOCITY, &1000i32.to_le_bytes()).unwrap();
+        d.advance_to(1_000_000_000);
+        assert_eq!(read(&mut d, cia402::VELOCITY_ACTUAL), 1000i32.to_le_bytes(), "same unit as 0x60FF");
+        d.advance_to(2_000_000_000);
+        let pos = i32::from_le_bytes(read(&mut d, cia402::POSITION_ACTUAL).try_into().unwrap());
+        assert_eq!(pos, 2000, "two seconds at 1000 counts/s, position increasing with the velocity");
+        d.inject_fault(0);
+        assert_eq!(state(&mut d), Some(State::Fault));
+        write(&mut d, cia402::CONTROLWORD, &0x80u16.to_le_bytes()).unwrap();
+        assert_eq!(state(&mut d), Some(State::Fault), "the cause is still there");
+        d.clear_fault_cause(0);
+        write(&mut d, cia402::CONTROLWORD, &0u16.to_le_bytes()).unwrap();
+        write(&mut d, cia402::CONTROLWORD, &0x80u16.to_le_bytes()).unwrap();
+        assert_eq!(state(&mut d), Some(State::SwitchOnDisabled), "reset on the rising edge");
+    }
+
+    #[test]
+    fn a_mapping_the_master_writes_is_the_one_used_and_two_channels_share_a_node() {
+        let mut d = drive(2);
+        d.poll(0);
+        for req in Mapping::new(
+            Pdo::Rpdo(1),
+            0x201,
+            0xFF,
+            vec![Entry { object: cia402::CONTROLWORD, bits: 16 }, Entry { object: Object::new(0x60FF, 3), bits: 32 }],
+        )
+        .unwrap()
+        .configuration()
+        {
+            sdo(&mut d, req).unwrap();
+        }
+        write(&mut d, cia402::MODES_OF_OPERATION, &[3]).unwrap();
+        d.handle_frame(&NmtCommand::Start.frame(None), 0);
+        // Shutdown, switch on, enable, each with both targets: left 100, right -200.
+        let word = ((-200i16 as u16 as u32) << 16) | 100;
+        for cw in [0x06u16, 0x07, 0x0F] {
+            let [a, b] = cw.to_le_bytes();
+            let w = word.to_le_bytes();
+            d.handle_frame(&Frame::data(0x201, &[a, b, w[0], w[1], w[2], w[3]]), 0);
+        }
+        assert_eq!((d.state(0), d.state(1)), (State::OperationEnabled, State::OperationEnabled));
+        d.advance_to(1_000_000_000);
+        assert_eq!((d.velocity_counts_s(0), d.velocity_counts_s(1)), (100.0, -200.0));
+        assert_eq!(read(&mut d, Object::new(0x606C, 2)), (-200i32).to_le_bytes());
+        // A mapping written while its PDO is enabled is refused.
+        let e = write(&mut d, Object::new(0x1600, 0), &[0]).unwrap_err();
+        assert!(matches!(e, SdoError::Aborted { code: 0x0800_0022, .. }), "{e}");
+    }
+}
