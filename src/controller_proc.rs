@@ -98,6 +98,35 @@ impl Controller {
     }
 }
 
+/// Writes the Zenoh config of a controller program into `dir` (the run's identity
+/// set): the controller's identity, listening on `listen` and connecting to `connect`.
+pub fn program_zenoh_config(dir: &Path, listen: u16, connect: &[u16]) -> std::io::Result<std::path::PathBuf> {
+    use crate::procs::endpoint;
+    let connect: Vec<String> = connect.iter().map(|&p| endpoint(p)).collect();
+    let text =
+        rig_node::security::zenoh_config_text(dir, proto::keys::Identity::Controller, &[endpoint(listen)], &connect);
+    let config = dir.join("controller-program.json5");
+    std::fs::write(&config, text)?;
+    Ok(config)
+}
+
+/// The environment of a controller program (the names above).
+pub fn program_env(
+    zenoh_config: &Path,
+    robot: &str,
+    scenario: &Path,
+    period_s: f64,
+    lockstep: bool,
+) -> [(&'static str, String); 5] {
+    [
+        (ENV_ZENOH_CONFIG, zenoh_config.display().to_string()),
+        (ENV_ROBOT, robot.to_owned()),
+        (ENV_SCENARIO, scenario.display().to_string()),
+        (ENV_CONTROL_PERIOD_S, rig_node::shortest(period_s)),
+        (ENV_LOCKSTEP, if lockstep { "1" } else { "0" }.to_owned()),
+    ]
+}
+
 impl std::fmt::Display for Controller {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {

@@ -272,24 +272,9 @@ fn start_controller(
     let kind = match l.controller {
         Controller::Builtin(kind) => kind,
         Controller::Program(line) => {
-            let dir = ports.ids.dir();
-            let connect: Vec<String> = connect.iter().map(|&p| endpoint(p)).collect();
-            let text = rig_node::security::zenoh_config_text(
-                dir,
-                proto::keys::Identity::Controller,
-                &[endpoint(ports.controller)],
-                &connect,
-            );
-            let config = dir.join("controller-program.json5");
-            std::fs::write(&config, text)?;
+            let config = cp::program_zenoh_config(ports.ids.dir(), ports.controller, connect)?;
             let scenario = std::path::absolute(l.scenario)?;
-            let env = [
-                (cp::ENV_ZENOH_CONFIG, config.display().to_string()),
-                (cp::ENV_ROBOT, l.robot.to_owned()),
-                (cp::ENV_SCENARIO, scenario.display().to_string()),
-                (cp::ENV_CONTROL_PERIOD_S, rig_node::shortest(l.timing.control_period_s())),
-                (cp::ENV_LOCKSTEP, if lockstep { "1" } else { "0" }.to_owned()),
-            ];
+            let env = cp::program_env(&config, l.robot, &scenario, l.timing.control_period_s(), lockstep);
             return Proc::spawn_shell("controller", line, &env, l.log_dir);
         }
         Controller::Ros2 { ros_connect } => {

@@ -33,6 +33,26 @@ pub struct ReplayReport {
     pub first_mismatch: Option<Mismatch>,
 }
 
+impl ReplayReport {
+    fn new(controller: String, stepped: &Stepped) -> Self {
+        Self { controller, states: 0, compared: 0, unreceived: stepped.unreceived, first_mismatch: None }
+    }
+}
+
+impl Stepped {
+    /// The states the controller stepped on, in the order it did: it takes no fresh
+    /// step on a state older than its last, so by seq. The recorder may have received
+    /// them otherwise (a first state delivered after the next ones). A plant that
+    /// changed mid-run starts its own seqs: then the recorded order stands.
+    fn in_order<'s>(&self, states: &'s [RobotState]) -> Vec<&'s RobotState> {
+        let mut ordered: Vec<&RobotState> = states.iter().filter(|s| self.seqs.contains(&s.header.seq)).collect();
+        if ordered.windows(2).all(|w| w[0].header.sender == w[1].header.sender) {
+            ordered.sort_by_key(|s| s.header.seq);
+        }
+        ordered
+    }
+}
+
 fn diff(rec: &WheelCommand, rep: &WheelCommand) -> Option<(&'static str, String, String)> {
     let f = |v: f64| format!("{v:?}");
     if rec.state_seq != rep.state_seq {
@@ -87,22 +107,8 @@ pub fn replay(file: &Path, scenario: Option<&Path>) -> anyhow::Result<ReplayRepo
         .ok_or_else(|| anyhow!("{} holds no wheel command", file.display()))?;
     let stepped = handled_states(&states, &commands).map_err(|e| anyhow!("{}: {e}", file.display()))?;
     let mut control = ControlLoop::new(&config, sender);
-    let mut report = ReplayReport {
-        controller: kind.to_string(),
-        states: 0,
-        compared: 0,
-        unreceived: stepped.unreceived,
-        first_mismatch: None,
-    };
-    // In the order the controller stepped on them: it takes no fresh step on a state
-    // older than its last, so by seq. The recorder may have received them otherwise
-    // (a first state delivered after the next ones). A plant that changed mid-run
-    // starts its own seqs: then the recorded order stands.
-    let mut ordered: Vec<&RobotState> = states.iter().filter(|s| stepped.seqs.contains(&s.header.seq)).collect();
-    if ordered.windows(2).all(|w| w[0].header.sender == w[1].header.sender) {
-        ordered.sort_by_key(|s| s.header.seq);
-    }
-    for state in ordered {
+    let mut report = ReplayReport::new(kind.to_string(), &stepped);
+    for state in stepped.in_order(&states) {
         let recorded = commands.get(&state.header.seq);
         // The controller stamps real-time outputs with its clock: give it the recorded one.
         let now = recorded.map_or(0, |c| c.header.stamp_ns);
@@ -164,22 +170,9 @@ pub async fn replay_program(file: &Path, scenario: Option<&Path>, line: &str) ->
     let robot = format!("replay-{}", std::process::id());
     let keys = Keys::new(&robot)?;
     let [plant_port, controller_port] = free_ports()?;
-    let config = ids.dir().join("controller-program.json5");
-    let text = rig_node::security::zenoh_config_text(
-        ids.dir(),
-        Identity::Controller,
-        &[endpoint(controller_port)],
-        &[endpoint(plant_port)],
-    );
-    std::fs::write(&config, text)?;
+    let config = cp::program_zenoh_config(ids.dir(), controller_port, &[plant_port])?;
     let lockstep = meta.map.get("clock").is_none_or(|c| c == "lockstep");
-    let env = [
-        (cp::ENV_ZENOH_CONFIG, config.display().to_string()),
-        (cp::ENV_ROBOT, robot.clone()),
-        (cp::ENV_SCENARIO, scenario_path.display().to_string()),
-        (cp::ENV_CONTROL_PERIOD_S, rig_node::shortest(timing.control_period_s())),
-        (cp::ENV_LOCKSTEP, if lockstep { "1" } else { "0" }.to_owned()),
-    ];
+    let env = cp::program_env(&config, &robot, &scenario_path, timing.control_period_s(), lockstep);
     let zenoh = rig_node::ZenohArgs {
         zenoh_config: Some(ids.config_path(Identity::Plant)),
         listen: vec![endpoint(plant_port)],
@@ -206,17 +199,8 @@ pub async fn replay_program(file: &Path, scenario: Option<&Path>, line: &str) ->
             }
         }
     }
-    let mut report = ReplayReport {
-        controller: format!("`{line}`"),
-        states: 0,
-        compared: 0,
-        unreceived: stepped.unreceived,
-        first_mismatch: None,
-    };
-    let mut ordered: Vec<&RobotState> = states.iter().filter(|s| stepped.seqs.contains(&s.header.seq)).collect();
-    if ordered.windows(2).all(|w| w[0].header.sender == w[1].header.sender) {
-        ordered.sort_by_key(|s| s.header.seq);
-    }
+    let mut report = ReplayReport::new(format!("`{line}`"), &stepped);
+    let mut ordered = stepped.in_order(&states);
     ordered.dedup_by_key(|s| s.header.seq);
     let period_s = timing.control_period_s();
     for state in ordered {

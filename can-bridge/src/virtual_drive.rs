@@ -6,6 +6,32 @@
 use crate::frame::Frame;
 use crate::odrive::{self, Message};
 
+/// A velocity loop without a lag over `dt`: a ramp to `target` at the acceleration
+/// limit, then the target held, integrated exactly (with no limit, the zero-order
+/// hold of plant-sim). Shared by the emulated ODrive axis and CiA 402 drive.
+pub(crate) fn ramp_and_hold(vel: &mut f64, pos: &mut f64, target: f64, accel: f64, dt: f64) {
+    let dv = target - *vel;
+    let ramp_s = if accel.is_infinite() { 0.0 } else { dv.abs() / accel };
+    if ramp_s <= dt {
+        *pos += (*vel + dv / 2.0) * ramp_s + target * (dt - ramp_s);
+        *vel = target;
+    } else {
+        let dv = dv.signum() * accel * dt;
+        *pos += (*vel + dv / 2.0) * dt;
+        *vel += dv;
+    }
+}
+
+/// One sub-step `dt` of a velocity loop with a first-order lag `tau` within the
+/// acceleration limit.
+pub(crate) fn lagged_substep(vel: &mut f64, pos: &mut f64, target: f64, tau: f64, accel: f64, dt: f64) {
+    let wanted = (target - *vel) * (1.0 - (-dt / tau).exp());
+    let max = accel * dt;
+    let dv = wanted.clamp(-max, max);
+    *pos += (*vel + dv / 2.0) * dt;
+    *vel += dv;
+}
+
 /// Parameters of an emulated axis.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct VirtualAxisParams {
@@ -164,25 +190,12 @@ impl VirtualAxis {
     }
 
     fn ramp_and_hold(&mut self, target: f64, dt: f64) {
-        let a = self.p.accel_limit_turns_s2;
-        let dv = target - self.vel_turns_s;
-        let ramp_s = if a.is_infinite() { 0.0 } else { dv.abs() / a };
-        if ramp_s <= dt {
-            self.pos_turns += (self.vel_turns_s + dv / 2.0) * ramp_s + target * (dt - ramp_s);
-            self.vel_turns_s = target;
-        } else {
-            let dv = dv.signum() * a * dt;
-            self.pos_turns += (self.vel_turns_s + dv / 2.0) * dt;
-            self.vel_turns_s += dv;
-        }
+        ramp_and_hold(&mut self.vel_turns_s, &mut self.pos_turns, target, self.p.accel_limit_turns_s2, dt);
     }
 
     fn lagged_substep(&mut self, target: f64, dt: f64) {
-        let wanted = (target - self.vel_turns_s) * (1.0 - (-dt / self.p.velocity_time_constant_s).exp());
-        let max = self.p.accel_limit_turns_s2 * dt;
-        let dv = wanted.clamp(-max, max);
-        self.pos_turns += (self.vel_turns_s + dv / 2.0) * dt;
-        self.vel_turns_s += dv;
+        let (tau, a) = (self.p.velocity_time_constant_s, self.p.accel_limit_turns_s2);
+        lagged_substep(&mut self.vel_turns_s, &mut self.pos_turns, target, tau, a, dt);
     }
 
     /// The heartbeat, when one is due at `now_ns` (and not stopped by a fault).

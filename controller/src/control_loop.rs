@@ -315,15 +315,7 @@ fn outputs_of(
             horizon_s: 0.0,
             predicted_pose: proto::Pose::default(),
         },
-        reference: Reference {
-            header,
-            state_seq,
-            t_s: r.t_s,
-            pose: r.pose.into(),
-            v_m_s: r.v_m_s,
-            omega_rad_s: r.omega_rad_s,
-            v_dot_m_s2: r.v_dot_m_s2,
-        },
+        reference: r.message(header, state_seq),
     }
 }
 

@@ -9,7 +9,7 @@
 //! another sender starts the reference afresh.
 
 use crate::law::{ControlLaw, StepOutput};
-use crate::reference::{RefSample, ReferenceGenerator};
+use crate::reference::ReferenceGenerator;
 use kinematics::Pose;
 use proto::{ClockKind, Header, Reference, RobotState, SenderId, WheelCommand, WheelSpeeds};
 
@@ -86,28 +86,16 @@ impl<L: ControlLaw> LawLoop<L> {
             sender: self.id,
         };
         self.seq += 1;
-        let answer = (WheelCommand { header, state_seq: h.seq, wheels }, reference_message(header, h.seq, &r));
+        let answer = (WheelCommand { header, state_seq: h.seq, wheels }, r.message(header, h.seq));
         self.stream = Some(Stream { sender: h.sender, first_stamp_ns, first_seq, last_t_ns: t_ns, last: answer });
         Some(answer)
-    }
-}
-
-fn reference_message(header: Header, state_seq: u64, r: &RefSample) -> Reference {
-    Reference {
-        header,
-        state_seq,
-        t_s: r.t_s,
-        pose: r.pose.into(),
-        v_m_s: r.v_m_s,
-        omega_rad_s: r.omega_rad_s,
-        v_dot_m_s2: r.v_dot_m_s2,
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::reference::Profile;
+    use crate::reference::{Profile, RefSample};
     use proto::Role;
 
     /// Drives at the reference's speeds, whatever the pose: its command shows the

@@ -48,6 +48,21 @@ pub struct RefSample {
 }
 
 /// Integrates the reference robot forward in time.
+impl RefSample {
+    /// The `Reference` message of this sample, answering state `state_seq`.
+    pub fn message(&self, header: proto::Header, state_seq: u64) -> proto::Reference {
+        proto::Reference {
+            header,
+            state_seq,
+            t_s: self.t_s,
+            pose: self.pose.into(),
+            v_m_s: self.v_m_s,
+            omega_rad_s: self.omega_rad_s,
+            v_dot_m_s2: self.v_dot_m_s2,
+        }
+    }
+}
+
 #[derive(Debug, Clone)]
 pub struct ReferenceGenerator {
     profile: Profile,

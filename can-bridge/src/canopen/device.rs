@@ -455,27 +455,13 @@ impl VirtualCia402 {
             let target = if driving { f64::from(a.target) } else { 0.0 };
             let (tau, accel) = (self.p.velocity_time_constant_s, self.p.accel_limit_counts_s2);
             if tau > 0.0 {
-                // A first-order lag within the acceleration limit, in sub-steps of 1 ms.
+                // In sub-steps of at most 1 ms, as the emulated ODrive axis.
                 let n = (dt / 1e-3).ceil().max(1.0);
-                let h = dt / n;
                 for _ in 0..n as u64 {
-                    let wanted = (target - a.vel) * (1.0 - (-h / tau).exp());
-                    let dv = wanted.clamp(-accel * h, accel * h);
-                    a.pos += (a.vel + dv / 2.0) * h;
-                    a.vel += dv;
+                    crate::virtual_drive::lagged_substep(&mut a.vel, &mut a.pos, target, tau, accel, dt / n);
                 }
             } else {
-                // A ramp at the acceleration limit, then the target held: exact.
-                let dv = target - a.vel;
-                let ramp_s = if accel.is_infinite() { 0.0 } else { dv.abs() / accel };
-                if ramp_s <= dt {
-                    a.pos += (a.vel + dv / 2.0) * ramp_s + target * (dt - ramp_s);
-                    a.vel = target;
-                } else {
-                    let dv = dv.signum() * accel * dt;
-                    a.pos += (a.vel + dv / 2.0) * dt;
-                    a.vel += dv;
-                }
+                crate::virtual_drive::ramp_and_hold(&mut a.vel, &mut a.pos, target, accel, dt);
             }
             if a.state == State::QuickStopActive && a.vel == 0.0 {
                 a.state = State::SwitchOnDisabled; // quick stop option 2: stop, then disabled

@@ -684,14 +684,7 @@ async fn a_20_ms_delay_over_can_in_lockstep_diverges_uncompensated_and_the_rig_s
     let frames = seen.lock().unwrap().clone();
     for node in [0u8, 1] {
         // After the last non-zero set-point: zero, then idle, then the drive's e-stop.
-        let last_moving = frames
-            .iter()
-            .filter(|(t, n, c, d)| *t >= start && *n == node && *c == SET_INPUT_VEL && f32_at(d, 0) != 0.0)
-            .map(|(t, ..)| *t)
-            .next_back()
-            .expect("the wheels were driven");
-        let (zero, idle) = zero_then_idle_in(&frames, node, last_moving)
-            .unwrap_or_else(|| panic!("node {node}: no zero-then-idle after the last non-zero set-point"));
+        let (zero, idle) = stopped_after_driving(&frames, node, start);
         assert!(zero <= idle);
         let estop = frames.iter().any(|(t, n, c, _)| *t >= idle && *n == node && *c == ESTOP);
         assert!(estop, "node {node}: no e-stop frame after the idle request");
@@ -956,15 +949,19 @@ async fn a_controller_program_commanding_huge_speeds_is_stopped_by_the_rigs_esto
     tokio::time::sleep(Duration::from_millis(200)).await;
     let frames = seen.lock().unwrap().clone();
     for node in [0u8, 1] {
-        let last_moving = frames
-            .iter()
-            .filter(|(t, n, c, d)| *t >= start && *n == node && *c == SET_INPUT_VEL && f32_at(d, 0) != 0.0)
-            .map(|(t, ..)| *t)
-            .next_back()
-            .expect("the wheels were driven");
-        assert!(
-            zero_then_idle_in(&frames, node, last_moving).is_some(),
-            "node {node}: no zero-then-idle after the last non-zero set-point"
-        );
+        stopped_after_driving(&frames, node, start);
     }
+}
+
+/// When `node` got zero, then idle, after its last non-zero set-point since `start`
+/// (it must have been driven, and stopped).
+fn stopped_after_driving(frames: &Frames, node: u8, start: Instant) -> (Instant, Instant) {
+    let last_moving = frames
+        .iter()
+        .filter(|(t, n, c, d)| *t >= start && *n == node && *c == SET_INPUT_VEL && f32_at(d, 0) != 0.0)
+        .map(|(t, ..)| *t)
+        .next_back()
+        .expect("the wheels were driven");
+    zero_then_idle_in(frames, node, last_moving)
+        .unwrap_or_else(|| panic!("node {node}: no zero-then-idle after the last non-zero set-point"))
 }
