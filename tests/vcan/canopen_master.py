@@ -4,6 +4,7 @@ interface) against the rig's emulated CiA 402 drives, with its own empty object
 dictionary and no EDS: nothing here is the rig's code.
 
     canopen_master.py IFACE VIRTUAL_DRIVE_BINARY NODE [NODE ...]
+    canopen_master.py --zlac8015d IFACE VIRTUAL_DRIVE_BINARY NODE
 
 Starts `virtual-drive --drive cia402 --can IFACE --nodes NODE,...` itself (after the
 master listens, so it sees the boot-ups) and checks, for every node: the boot-up
@@ -11,6 +12,9 @@ message, a heartbeat in PRE-OPERATIONAL, device type 0x1000 = profile 402, the C
 state machine driven by SDO (controlword 6 -> 7 -> 0xF with the statusword's states),
 a target velocity 0x60FF read back in 0x606C (the same unit), a position 0x6064 that
 increases while driving, and SDO abort 0x06020000 for an object the drive has not.
+With --zlac8015d, one node with two motors (`--drive zlac8015d`): the same, with the
+per-motor objects on sub-indices 1 (left) and 2 (right), and 0x60FF:03 setting both
+targets at once (left in the low 16 bits, right in the high).
 Prints one line per check and exits 1 on the first that fails.
 """
 import struct
@@ -36,14 +40,19 @@ def state_of(sw):
 
 
 def main():
-    iface, drive_bin, nodes = sys.argv[1], sys.argv[2], [int(n) for n in sys.argv[3:]]
+    args = sys.argv[1:]
+    zlac = args[0] == "--zlac8015d"
+    if zlac:
+        args = args[1:]
+    iface, drive_bin, nodes = args[0], args[1], [int(n) for n in args[2:]]
     network = canopen.Network()
     network.connect(interface="socketcan", channel=iface)
     remotes = {n: network.add_node(n, canopen.ObjectDictionary()) for n in nodes}
     booted = set()
     for n in nodes:
         network.subscribe(0x700 + n, lambda cob, data, ts: booted.add(cob - 0x700) if data == b"\x00" else None)
-    drive = subprocess.Popen([drive_bin, "--drive", "cia402", "--can", iface, "--nodes", ",".join(map(str, nodes)),
+    kind = "zlac8015d" if zlac else "cia402"
+    drive = subprocess.Popen([drive_bin, "--drive", kind, "--can", iface, "--nodes", ",".join(map(str, nodes)),
                               "--heartbeat-period-s", "0.1"])
     try:
         deadline = time.monotonic() + 20
@@ -61,14 +70,23 @@ def main():
                 node.sdo.download(0x6040, 0, struct.pack("<H", cw))
                 sw = struct.unpack("<H", node.sdo.upload(0x6041, 0))[0]
                 check(f"node {n} controlword 0x{cw:02X}", state_of(sw) == want, f"statusword 0x{sw:04X}")
-            node.sdo.download(0x60FF, 0, struct.pack("<i", 2048 * n))
+            channels = [1, 2] if zlac else [0]
+            for ch in channels:
+                node.sdo.download(0x60FF, ch, struct.pack("<i", 1000 * (ch + n)))
             time.sleep(0.3)
-            vel = struct.unpack("<i", node.sdo.upload(0x606C, 0))[0]
-            check(f"node {n} 0x60FF -> 0x606C", vel == 2048 * n, vel)
-            p1 = struct.unpack("<i", node.sdo.upload(0x6064, 0))[0]
-            time.sleep(0.2)
-            p2 = struct.unpack("<i", node.sdo.upload(0x6064, 0))[0]
-            check(f"node {n} position increases while driving", p2 > p1 > 0, (p1, p2))
+            for ch in channels:
+                vel = struct.unpack("<i", node.sdo.upload(0x606C, ch))[0]
+                check(f"node {n}:{ch} 0x60FF -> 0x606C", vel == 1000 * (ch + n), vel)
+                p1 = struct.unpack("<i", node.sdo.upload(0x6064, ch))[0]
+                time.sleep(0.2)
+                p2 = struct.unpack("<i", node.sdo.upload(0x6064, ch))[0]
+                check(f"node {n}:{ch} position increases while driving", p2 > p1 > 0, (p1, p2))
+            if zlac:
+                # Both targets in one write: left 300 (low 16 bits), right -400 (high).
+                node.sdo.download(0x60FF, 3, struct.pack("<hh", 300, -400))
+                time.sleep(0.3)
+                vels = [struct.unpack("<i", node.sdo.upload(0x606C, ch))[0] for ch in (1, 2)]
+                check(f"node {n} 0x60FF:03 sets both motors", vels == [300, -400], vels)
             try:
                 node.sdo.upload(0x2000, 0)
                 check(f"node {n} abort for a missing object", False, "no abort")

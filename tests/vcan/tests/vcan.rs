@@ -191,23 +191,40 @@ async fn vcan0_and_vcan1_are_separate_buses() {
     assert_eq!(recv(&on1).await, f1, "vcan1 sees only its own frame");
 }
 
-/// A plain python-canopen master (no EDS, an empty object dictionary of its own)
-/// against `virtual-drive --drive cia402 --nodes 1,2`: boot-up, heartbeat, 0x1000, the
-/// CiA 402 state machine by SDO, 0x60FF -> 0x606C, a position that increases, and SDO
-/// abort 0x06020000 for a missing object (tests/vcan/canopen_master.py).
-#[test]
-fn a_python_canopen_master_brings_up_and_drives_the_emulated_cia402_drives() {
+/// Runs tests/vcan/canopen_master.py with `args` (after the interface and the
+/// virtual-drive binary): its checks must all pass, `checks` of them.
+fn python_canopen_master(mode: &[&str], nodes: &[&str], checks: usize) {
     let python = vcan_tests::repo().join("target/tmp/vcan-py/bin/python");
     assert!(python.exists(), "{} is missing: run tests/vcan/setup", python.display());
     let out = std::process::Command::new(python)
         .arg(vcan_tests::repo().join("tests/vcan/canopen_master.py"))
-        .args(["vcan1"])
+        .args(mode)
+        .arg("vcan1")
         .arg(vcan_tests::bin("virtual-drive"))
-        .args(["1", "2"])
+        .args(nodes)
         .output()
         .unwrap();
     let said = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{said}\n{}", String::from_utf8_lossy(&out.stderr));
     assert!(said.contains("canopen master: all checks passed"), "{said}");
-    assert_eq!(said.lines().filter(|l| l.starts_with("ok: ")).count(), 1 + 2 * 9 + 1, "{said}");
+    assert_eq!(said.lines().filter(|l| l.starts_with("ok: ")).count(), checks, "{said}");
+}
+
+/// A plain python-canopen master (no EDS, an empty object dictionary of its own)
+/// against `virtual-drive --drive cia402 --nodes 1,2`: boot-up, heartbeat, 0x1000, the
+/// CiA 402 state machine by SDO, 0x60FF -> 0x606C, a position that increases, and SDO
+/// abort 0x06020000 for a missing object (tests/vcan/canopen_master.py); and
+/// python-can's periodic sends through CAN_BCM.
+#[test]
+fn a_python_canopen_master_brings_up_and_drives_the_emulated_cia402_drives() {
+    // Boot-up, then per node 9 checks, then CAN_BCM.
+    python_canopen_master(&[], &["1", "2"], 1 + 2 * 9 + 1);
+}
+
+/// The same master against `virtual-drive --drive zlac8015d --nodes 1`: both motors on
+/// sub-indices 1 and 2, and both targets at once through 0x60FF:03.
+#[test]
+fn a_python_canopen_master_drives_both_motors_of_the_emulated_zlac8015d() {
+    // Boot-up; heartbeat, 0x1000, mode, 3 controlwords; 2 per motor; 0x60FF:03; abort; CAN_BCM.
+    python_canopen_master(&["--zlac8015d"], &["1"], 1 + 6 + 2 * 2 + 1 + 1 + 1);
 }
