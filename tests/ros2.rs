@@ -190,7 +190,8 @@ fn a_ros2_nodes_cmd_vel_is_the_controller_of_rig_sim_and_gets_the_rigs_verdict()
     let log = String::from_utf8_lossy(&o.stderr);
     let said = peer.wait_with_output().unwrap();
     assert!(said.status.success(), "the ROS 2 peer failed: {}", String::from_utf8_lossy(&said.stdout));
-    // Every state answered through the bridge, judged by the rig: bounded, never on track.
+    // Every state answered through the bridge (which declares itself once the node's
+    // first twist came), judged by the rig: bounded, never on track.
     assert_eq!(o.status.code(), Some(i32::from(rig::verdict::EXIT_OFF_TRACK)), "{log}");
     let s: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
@@ -199,12 +200,12 @@ fn a_ros2_nodes_cmd_vel_is_the_controller_of_rig_sim_and_gets_the_rigs_verdict()
         (&"off_track".into(), &"ros2".into(), &5000.into())
     );
     assert!(s["controller_binary"].as_str().unwrap().ends_with("ros2-bridge"), "{s:#}");
-    // Once the twist arrived, the wheels are eq. (3) inverted with the nominal r, R of
+    // The wheels are eq. (3) inverted with the nominal r, R of
     // the scenario's [controller.kanayama] (0.15 m, 0.75 m), not the plant's.
     let trace = std::fs::read_to_string(out.join("trace.csv")).unwrap();
     let (w1, w2) = (column(&trace, "omega_1"), column(&trace, "omega_2"));
     let driven: Vec<usize> = (0..w1.len()).filter(|&i| w1[i] != 0.0).collect();
-    assert!(driven.len() > 4000 && driven.windows(2).all(|p| p[1] == p[0] + 1), "{} driven steps", driven.len());
+    assert_eq!(driven.len(), 5000, "every step driven by the twist");
     let (r, half) = (0.15, 0.75);
     for &i in &driven {
         assert!((w1[i] - (v + half * w) / r).abs() < 1e-9 && (w2[i] - (v - half * w) / r).abs() < 1e-9, "step {i}");

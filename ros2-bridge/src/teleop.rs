@@ -95,6 +95,11 @@ impl TeleopLoop {
         }
     }
 
+    /// Whether a twist has come.
+    pub fn has_twist(&self) -> bool {
+        self.latest.is_some()
+    }
+
     /// The command answering `state` at `now_ns`, once a twist has come.
     pub fn answer(&mut self, state: &proto::RobotState, stamp: proto::Header) -> Option<proto::WheelCommand> {
         self.latest?;

@@ -55,10 +55,10 @@ struct Args {
     /// Read only: publish odometry, never command the wheels.
     #[arg(long)]
     no_teleop: bool,
-    /// Be the run's controller (`rig sim --controller ros2`): answer every state with
-    /// a wheel command on the controller's key (zero before the first twist), as the
-    /// controller, with the scenario's nominal geometry (`[controller]`), not the
-    /// plant's; run with the controller's identity.
+    /// Be the run's controller (`rig sim --controller ros2`): declare the controller's
+    /// liveliness token once the ROS 2 node's first twist came, then answer every
+    /// state with a wheel command on the controller's key, with the scenario's nominal
+    /// geometry (`[controller]`), not the plant's; run with the controller's identity.
     #[arg(long, conflicts_with = "no_teleop")]
     as_controller: bool,
     /// Instance number in message headers (default: the process id).
@@ -255,8 +255,16 @@ async fn main() -> anyhow::Result<()> {
     })
     .await?;
     let _alive = rig_node::declare_alive(&rig, &keys, "ros2-bridge").await?;
+    // As the controller, it is up once the ROS 2 node is: its first twist came (the
+    // run then starts, and no state is answered before the node is heard).
     let _as_controller = match args.as_controller {
-        true => Some(rig_node::declare_alive(&rig, &keys, "controller").await?),
+        true => {
+            tracing::info!(cmd_vel = %cmd_topic.as_str(), "waiting for the ROS 2 node's first twist");
+            while !teleop.lock().expect("teleop lock").has_twist() {
+                tokio::time::sleep(std::time::Duration::from_millis(10)).await;
+            }
+            Some(rig_node::declare_alive(&rig, &keys, "controller").await?)
+        }
         false => None,
     };
     tracing::info!(
