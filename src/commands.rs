@@ -119,11 +119,9 @@ async fn run_sim(controller: &Controller, out: &Path, args: &RunArgs) -> anyhow:
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let realtime = if args.realtime { " in real time" } else { "" };
     eprintln!("rig: {controller}: {} steps of {}{realtime}", plant.timing.steps, args.scenario.display());
-    let controller_binary = match (args.in_process, controller) {
-        (true, _) => std::env::current_exe()?,
-        (false, Controller::Program(line)) => PathBuf::from(line),
-        (false, Controller::Builtin(_)) => procs::bin_dir(args.nodes.bin_dir.as_deref())?.join("controller"),
-        (false, Controller::Ros2 { .. }) => procs::bin_dir(args.nodes.bin_dir.as_deref())?.join("ros2-bridge"),
+    let controller_binary = match args.in_process {
+        true => std::env::current_exe()?,
+        false => controller.binary(&procs::bin_dir(args.nodes.bin_dir.as_deref())?),
     };
     let facts = RunFacts {
         controller,
@@ -199,11 +197,7 @@ pub async fn hil(a: HilArgs) -> anyhow::Result<()> {
     }
     let bin_dir = procs::bin_dir(a.nodes.bin_dir.as_deref())?;
     let transport = format!("can:{can}");
-    let controller_binary = match &controller {
-        Controller::Program(line) => PathBuf::from(line),
-        Controller::Builtin(_) => bin_dir.join("controller"),
-        Controller::Ros2 { .. } => bin_dir.join("ros2-bridge"),
-    };
+    let controller_binary = controller.binary(&bin_dir);
     let facts = RunFacts {
         controller: &controller,
         scenario: &a.scenario,

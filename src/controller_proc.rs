@@ -91,6 +91,16 @@ impl Controller {
         self.kind().unwrap_or(ControllerKind::Kanayama)
     }
 
+    /// What the summary names as the controller's executable: the built-in
+    /// `controller` or `ros2-bridge` in `bin_dir`, or the program's command line.
+    pub fn binary(&self, bin_dir: &Path) -> std::path::PathBuf {
+        match self {
+            Self::Builtin(_) => bin_dir.join("controller"),
+            Self::Program(line) => line.into(),
+            Self::Ros2 { .. } => bin_dir.join("ros2-bridge"),
+        }
+    }
+
     /// Checks the scenario's controller half for this controller (for a program: its
     /// reference and timing).
     pub fn check_scenario(&self, scenario: &Path) -> anyhow::Result<controller::ControllerConfig> {

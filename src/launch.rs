@@ -486,25 +486,19 @@ impl Stall {
     }
 }
 
-/// In lockstep, the recorded run keeps the scenario's steps and (unless it was cut
-/// short) each was answered once.
+/// A CAN run keeps the scenario's steps: at most one row per step, the first `steps`
+/// answered states; in lockstep (unless it was cut short) each was answered once.
 fn finish_recording(mut rec: Recorder, watch: &Watch, cut_short: bool) -> anyhow::Result<Recorder> {
     if let Watch::Can(w) = watch {
-        // A real-time trace keeps at most one row per step: the bridge publishes a
-        // state per pair of fresh drive estimates, and under load in a guest those came
-        // faster than the control period (253 states in the 4.98 s of 250 steps, a
-        // bunched pair counted twice); the rows are the first `steps` answered states.
-        if !w.lockstep {
-            rec.keep_answered(w.steps as usize);
-        }
-        if w.lockstep {
-            rec.keep_answered(w.steps as usize);
-            if !cut_short {
-                // With an actuation delay a command moves the wheels only this many
-                // steps later.
-                let lag = w.latency.as_ref().map_or(0, |l| l.max_ns().div_ceil(w.period_ns.max(1)) as usize);
-                check_single_steps(&rec, lag)?;
-            }
+        // In real time too: the bridge publishes a state per pair of fresh drive
+        // estimates, and under load in a guest those came faster than the control
+        // period (253 states in the 4.98 s of 250 steps, a bunched pair counted twice).
+        rec.keep_answered(w.steps as usize);
+        if w.lockstep && !cut_short {
+            // With an actuation delay a command moves the wheels only this many steps
+            // later.
+            let lag = w.latency.as_ref().map_or(0, |l| l.max_ns().div_ceil(w.period_ns.max(1)) as usize);
+            check_single_steps(&rec, lag)?;
         }
     }
     Ok(rec)

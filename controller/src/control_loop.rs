@@ -177,12 +177,7 @@ impl ControlLoop {
             self.stats.non_finite_states += 1;
             StepOutput { guards: guard::NON_FINITE_INPUT, ..Default::default() }
         };
-        let header = Header {
-            seq: self.seq,
-            stamp_ns: if h.clock == ClockKind::Sim { h.stamp_ns } else { now_ns },
-            clock: h.clock,
-            sender: self.id,
-        };
+        let header = answer_header(self.seq, &h, self.id, now_ns);
         self.seq += 1;
         if let Some(p) = &mut self.predictor {
             p.sent(t_ns, Twist { v_m_s: out.v_m_s, omega_rad_s: out.omega_rad_s });
@@ -278,6 +273,13 @@ impl ControlLoop {
         self.stream = None;
         self.resume_at_ns = 0;
     }
+}
+
+/// The header of a controller's answer `seq` to a state of header `state`: a
+/// simulated state's stamp and clock, else this node's monotonic clock `now_ns`.
+pub(crate) fn answer_header(seq: u64, state: &Header, id: SenderId, now_ns: u64) -> Header {
+    let stamp_ns = if state.clock == ClockKind::Sim { state.stamp_ns } else { now_ns };
+    Header { seq, stamp_ns, clock: state.clock, sender: id }
 }
 
 /// The messages of one step: the command, the telemetry and the reference sample, all

@@ -11,7 +11,7 @@
 use crate::law::{ControlLaw, StepOutput};
 use crate::reference::ReferenceGenerator;
 use kinematics::Pose;
-use proto::{ClockKind, Header, Reference, RobotState, SenderId, WheelCommand, WheelSpeeds};
+use proto::{ClockKind, Reference, RobotState, SenderId, WheelCommand, WheelSpeeds};
 
 #[derive(Debug, Clone, Copy)]
 struct Stream {
@@ -79,12 +79,7 @@ impl<L: ControlLaw> LawLoop<L> {
             true => out.wheels.into(),
             false => WheelSpeeds::default(),
         };
-        let header = Header {
-            seq: self.seq,
-            stamp_ns: if h.clock == ClockKind::Sim { h.stamp_ns } else { now_ns },
-            clock: h.clock,
-            sender: self.id,
-        };
+        let header = crate::control_loop::answer_header(self.seq, &h, self.id, now_ns);
         self.seq += 1;
         let answer = (WheelCommand { header, state_seq: h.seq, wheels }, r.message(header, h.seq));
         self.stream = Some(Stream { sender: h.sender, first_stamp_ns, first_seq, last_t_ns: t_ns, last: answer });
@@ -96,7 +91,7 @@ impl<L: ControlLaw> LawLoop<L> {
 mod tests {
     use super::*;
     use crate::reference::{Profile, RefSample};
-    use proto::Role;
+    use proto::{Header, Role};
 
     /// Drives at the reference's speeds, whatever the pose: its command shows the
     /// reference sample it was given.

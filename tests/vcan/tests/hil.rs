@@ -661,22 +661,9 @@ async fn a_20_ms_delay_over_can_in_lockstep_diverges_uncompensated_and_the_rig_s
     let scenario = delayed_scenario(&dir, None);
     let seen = watch_bus();
     let start = Instant::now();
-    let args = ["hil", "--lockstep", "--can", "vcan0", "--virtual-drives", "--controller", "fuzzy", "--robot"];
-    let out = tokio::process::Command::new(bin("rig"))
-        .current_dir(repo())
-        .args(args)
-        .arg("delay-off")
-        .arg("--scenario")
-        .arg(&scenario)
-        .arg("--out")
-        .arg(dir.join("hil"))
-        .output()
-        .await
-        .unwrap();
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(3), "rig hil must exit with the diverged status:\n{stderr}");
-    assert!(stderr.contains("e-stop engaged"), "{stderr}");
-    let s = summary(&dir.join("hil"));
+    let scenario = scenario.display().to_string();
+    let args = ["--controller", "fuzzy", "--robot", "delay-off", "--scenario", &scenario];
+    let s = hil_stopped_by_the_rigs_estop(&args, &dir.join("hil")).await;
     assert_eq!(s["verdict"]["outcome"], "diverged", "{:#}", s["verdict"]);
     let t_cross = s["verdict"]["crossing"]["t_s"].as_f64().unwrap();
     assert!(t_cross < 4.0, "crossed at {t_cross} s");
@@ -932,25 +919,31 @@ async fn a_controller_program_commanding_huge_speeds_is_stopped_by_the_rigs_esto
     let seen = watch_bus();
     let start = Instant::now();
     let cmd = format!("{} {} huge 50", controller_python(), repo().join("tests/controllers/minimal.py").display());
-    let out = tokio::process::Command::new(bin("rig"))
-        .current_dir(repo())
-        .args(["hil", "--lockstep", "--can", "vcan0", "--virtual-drives", "--robot", "pg-huge", "--controller-cmd"])
-        .arg(&cmd)
-        .arg("--out")
-        .arg(dir.join("hil"))
-        .output()
-        .await
-        .unwrap();
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(3), "rig hil must exit with the diverged status:\n{stderr}");
-    assert!(stderr.contains("e-stop engaged"), "{stderr}");
-    let s = summary(&dir.join("hil"));
+    let s = hil_stopped_by_the_rigs_estop(&["--robot", "pg-huge", "--controller-cmd", &cmd], &dir.join("hil")).await;
     assert_eq!(s["verdict"]["crossing"]["bound"], "safety.max_wheel_speed_rad_s", "{:#}", s["verdict"]);
     tokio::time::sleep(Duration::from_millis(200)).await;
     let frames = seen.lock().unwrap().clone();
     for node in [0u8, 1] {
         stopped_after_driving(&frames, node, start);
     }
+}
+
+/// `rig hil --lockstep` with the emulated drives and `args` into `out`, which must end
+/// diverged (exit 3) with the rig's e-stop engaged: its summary.
+async fn hil_stopped_by_the_rigs_estop(args: &[&str], out: &Path) -> serde_json::Value {
+    let run = tokio::process::Command::new(bin("rig"))
+        .current_dir(repo())
+        .args(["hil", "--lockstep", "--can", "vcan0", "--virtual-drives"])
+        .args(args)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .await
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert_eq!(run.status.code(), Some(3), "rig hil must exit with the diverged status:\n{stderr}");
+    assert!(stderr.contains("e-stop engaged"), "{stderr}");
+    summary(out)
 }
 
 /// When `node` got zero, then idle, after its last non-zero set-point since `start`
