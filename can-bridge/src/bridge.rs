@@ -136,29 +136,39 @@ pub struct Counters {
 
 struct Wheel {
     cfg: WheelConfig,
-    axis: Box<dyn MotorDriver>,
+    /// Its drive (an index into the bridge's drivers) and the axis of that drive.
+    driver: usize,
+    axis: usize,
     /// Last set-point sent, wheel rad/s, and when.
     sent: Option<(f64, u64)>,
 }
 
 impl Wheel {
     /// The set-point for `target` wheel rad/s within the wheel's speed and
-    /// acceleration limits, sent.
-    fn drive(&mut self, target: f64, now_ns: u64) -> Vec<Frame> {
+    /// acceleration limits, in motor turns/s.
+    fn limited(&mut self, target: f64, now_ns: u64) -> f64 {
         let mut v = target.clamp(-self.cfg.max_wheel_speed_rad_s, self.cfg.max_wheel_speed_rad_s);
         if let Some((prev, at)) = self.sent {
             let dv = self.cfg.max_wheel_accel_rad_s2 * (now_ns.saturating_sub(at) as f64 / 1e9);
             v = v.clamp(prev - dv, prev + dv);
         }
         self.sent = Some((v, now_ns));
-        self.axis.velocity(self.cfg.motor_turns_s(v))
+        self.cfg.motor_turns_s(v)
     }
+}
+
+/// Which drive, and which of its axes, turns each wheel (right, left).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Seats {
+    pub right: (usize, usize),
+    pub left: (usize, usize),
 }
 
 /// The bridge core.
 pub struct Bridge {
     cfg: BridgeConfig,
     wheels: [Wheel; 2],
+    drivers: Vec<Box<dyn MotorDriver>>,
     id: SenderId,
     state: State,
     ever_ready: bool,
@@ -177,11 +187,25 @@ pub struct Bridge {
 }
 
 impl Bridge {
-    /// `right` and `left` are the two axes' drivers (any [`MotorDriver`]).
+    /// `right` and `left` are the two wheels' drivers (any [`MotorDriver`] of one axis).
     pub fn new(cfg: BridgeConfig, right: Box<dyn MotorDriver>, left: Box<dyn MotorDriver>, id: SenderId) -> Self {
-        let wheel = |cfg: &WheelConfig, axis| Wheel { cfg: cfg.clone(), axis, sent: None };
+        Self::with_drivers(cfg, vec![right, left], Seats { right: (0, 0), left: (1, 0) }, id)
+    }
+
+    /// The wheels on `drivers` as `seats` say: a drive of two axes (both motors on one
+    /// node) turns both wheels.
+    ///
+    /// # Panics
+    /// If a seat names a drive or an axis that is not there, or both wheels one axis.
+    pub fn with_drivers(cfg: BridgeConfig, drivers: Vec<Box<dyn MotorDriver>>, seats: Seats, id: SenderId) -> Self {
+        for (d, a) in [seats.right, seats.left] {
+            assert!(d < drivers.len() && a < drivers[d].axes(), "seat ({d}, {a}) names no axis");
+        }
+        assert_ne!(seats.right, seats.left, "one axis for both wheels");
+        let wheel = |cfg: &WheelConfig, (driver, axis)| Wheel { cfg: cfg.clone(), driver, axis, sent: None };
         Self {
-            wheels: [wheel(&cfg.right, right), wheel(&cfg.left, left)],
+            wheels: [wheel(&cfg.right, seats.right), wheel(&cfg.left, seats.left)],
+            drivers,
             odometry: Odometry::new(cfg.geometry, cfg.start),
             cfg,
             id,
@@ -212,7 +236,32 @@ impl Bridge {
 
     /// Each axis' fault (right, left): why a `Stopped(Fault)` stopped.
     pub fn axis_faults(&self, now_ns: u64) -> [proto::AxisFault; 2] {
-        [self.wheels[0].axis.status(now_ns, 0.0).fault, self.wheels[1].axis.status(now_ns, 0.0).fault]
+        [0, 1].map(|i| self.axis_status(i, now_ns, 0.0).fault)
+    }
+
+    /// What the drives say of their faults, in words (node and object), where they
+    /// say more than the fault's kind.
+    pub fn fault_details(&self) -> Vec<String> {
+        self.drivers.iter().filter_map(|d| d.fault_detail()).collect()
+    }
+
+    fn axis_status(&self, wheel: usize, now_ns: u64, wheel_speed_rad_s: f64) -> proto::AxisStatus {
+        let w = &self.wheels[wheel];
+        self.drivers[w.driver].status(w.axis, now_ns, wheel_speed_rad_s)
+    }
+
+    /// Sends the wheels' set-points (motor turns/s, right and left), each drive all of
+    /// its axes' at once.
+    fn send_velocities(&mut self, motor_turns_s: [f64; 2], out: &mut Vec<Frame>) {
+        for (i, d) in self.drivers.iter_mut().enumerate() {
+            let mut v = vec![0.0; d.axes()];
+            for (w, m) in self.wheels.iter().zip(motor_turns_s) {
+                if w.driver == i {
+                    v[w.axis] = m;
+                }
+            }
+            out.extend(d.velocity(&v));
+        }
     }
 
     /// The start-up sequence of both axes.
@@ -221,7 +270,9 @@ impl Bridge {
         let mut out = Outputs::default();
         for w in &mut self.wheels {
             w.sent = None;
-            out.frames.extend(w.axis.start(now_ns));
+        }
+        for d in &mut self.drivers {
+            out.frames.extend(d.start(now_ns));
         }
         out
     }
@@ -231,7 +282,9 @@ impl Bridge {
         self.state = state;
         for w in &mut self.wheels {
             w.sent = None;
-            out.frames.extend(if estop { w.axis.estop() } else { w.axis.stop() });
+        }
+        for d in &mut self.drivers {
+            out.frames.extend(if estop { d.estop() } else { d.stop() });
         }
     }
 
@@ -278,14 +331,14 @@ impl Bridge {
             State::Armed { .. } | State::Driving { .. } => {
                 self.state = State::Driving { last_fresh_ns: now_ns };
                 let targets = [cmd.wheels.right_rad_s, cmd.wheels.left_rad_s];
-                for (w, target) in self.wheels.iter_mut().zip(targets) {
-                    out.frames.extend(w.drive(target, now_ns));
-                }
+                let [r, l] = &mut self.wheels;
+                let motor = [r.limited(targets[0], now_ns), l.limited(targets[1], now_ns)];
+                self.send_velocities(motor, &mut out.frames);
                 self.counters.applied += 1;
                 // The set-points are written as this call returns, at `now_ns`.
                 self.delay.record(age_ns);
             }
-            s if s.restartable() && self.wheels.iter().all(|w| w.axis.healthy(now_ns)) => {
+            s if s.restartable() && self.drivers.iter().all(|d| d.healthy(now_ns)) => {
                 out.frames = self.start(now_ns).frames;
             }
             _ => {}
@@ -304,8 +357,8 @@ impl Bridge {
             }
         } else if self.state == State::EStopped || self.state.restartable() {
             self.state = State::Released;
-            for w in &mut self.wheels {
-                out.frames.extend(w.axis.clear_errors());
+            for d in &mut self.drivers {
+                out.frames.extend(d.clear_errors());
             }
         }
         out.status = Some(self.status(now_ns));
@@ -329,8 +382,8 @@ impl Bridge {
     pub fn handle_frame(&mut self, frame: &Frame, now_ns: u64) -> Outputs {
         let mut out = Outputs::default();
         let mut encoder = false;
-        for w in &mut self.wheels {
-            match w.axis.handle_frame(frame, now_ns) {
+        for d in &mut self.drivers {
+            match d.handle_frame(frame, now_ns, &mut out.frames) {
                 FrameOutcome::Encoder => encoder = true,
                 FrameOutcome::Malformed => self.counters.malformed += 1,
                 _ => {}
@@ -343,7 +396,8 @@ impl Bridge {
     }
 
     fn odometry(&mut self, now_ns: u64) -> Option<RobotState> {
-        let samples = [self.wheels[0].axis.encoder()?, self.wheels[1].axis.encoder()?];
+        let sample = |w: &Wheel| self.drivers[w.driver].encoder(w.axis);
+        let samples = [sample(&self.wheels[0])?, sample(&self.wheels[1])?];
         let advanced = self.odometry.update([&self.wheels[0].cfg, &self.wheels[1].cfg], samples);
         if !advanced || !self.ever_ready {
             return None;
@@ -361,8 +415,8 @@ impl Bridge {
     /// timeout, and the periodic status.
     pub fn poll(&mut self, now_ns: u64) -> Outputs {
         let mut out = Outputs::default();
-        for w in &mut self.wheels {
-            w.axis.handle_timeout(now_ns);
+        for d in &mut self.drivers {
+            d.handle_timeout(now_ns, &mut out.frames);
         }
         if self.transition(now_ns, &mut out) {
             out.status = Some(self.status(now_ns));
@@ -378,7 +432,7 @@ impl Bridge {
 
     /// The state change time and the axes call for, if any (true if the state changed).
     fn transition(&mut self, now_ns: u64, out: &mut Outputs) -> bool {
-        let faulted = self.wheels.iter().any(|w| w.axis.phase() == AxisPhase::Fault);
+        let faulted = self.drivers.iter().any(|d| d.phase() == AxisPhase::Fault);
         match self.state {
             State::Faulted { .. } | State::EStopped | State::Released => {}
             _ if faulted => {
@@ -390,10 +444,10 @@ impl Bridge {
         match self.state {
             State::Faulted { retry_at_ns } if self.may_retry_start(retry_at_ns, now_ns) => {
                 self.start_retries += 1;
-                out.frames = self.start(now_ns).frames;
+                out.frames.extend(self.start(now_ns).frames);
                 true
             }
-            State::Starting if self.wheels.iter().all(|w| w.axis.phase() == AxisPhase::Ready) => {
+            State::Starting if self.drivers.iter().all(|d| d.phase() == AxisPhase::Ready) => {
                 self.ever_ready = true;
                 // Armed: holding zero in closed loop until the first fresh command (at
                 // most the start-up timeout); the command timeout runs from then on.
@@ -411,9 +465,7 @@ impl Bridge {
             // watchdogs fed (there is no controller whose death this could hide).
             State::Armed { since_ns, next_hold_ns } if now_ns >= next_hold_ns => {
                 self.state = State::Armed { since_ns, next_hold_ns: now_ns + HOLD_PERIOD_NS };
-                for w in &mut self.wheels {
-                    out.frames.extend(w.axis.velocity(0.0));
-                }
+                self.send_velocities([0.0, 0.0], &mut out.frames);
                 false
             }
             _ => false,
@@ -432,7 +484,7 @@ impl Bridge {
     }
 
     fn all_heard(&self, now_ns: u64) -> bool {
-        self.wheels.iter().all(|w| w.axis.heard(now_ns))
+        self.drivers.iter().all(|d| d.heard(now_ns))
     }
 
     /// The command timeout of the current state: the start-up timeout while armed.
@@ -459,7 +511,7 @@ impl Bridge {
             }
             _ => None,
         };
-        let axes = self.wheels.iter().filter_map(|w| w.axis.poll_timeout());
+        let axes = self.drivers.iter().filter_map(|d| d.poll_timeout());
         axes.chain(state_due).fold(self.next_status_ns, u64::min)
     }
 
@@ -477,8 +529,8 @@ impl Bridge {
         let c = self.counters;
         DriveStatus {
             header,
-            right: self.wheels[0].axis.status(now_ns, speeds.right_rad_s),
-            left: self.wheels[1].axis.status(now_ns, speeds.left_rad_s),
+            right: self.axis_status(0, now_ns, speeds.right_rad_s),
+            left: self.axis_status(1, now_ns, speeds.left_rad_s),
             driving: self.mode() == Mode::Driving,
             estop_engaged: self.state == State::EStopped,
             commands_applied: c.applied,

@@ -4,6 +4,7 @@ use kinematics::{Geometry, Pose};
 use params::scenario::RawPose;
 use params::{load_text, Checker, LoadError, ParamErrors};
 use serde::Deserialize;
+use crate::cia402_driver::VelocityUnit;
 use std::path::Path;
 
 #[derive(Debug, Clone, Deserialize)]
@@ -39,16 +40,75 @@ pub enum Side {
     Left,
 }
 
+/// A wheel's drive family.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DriveKind {
+    /// ODrive CANSimple, one axis per node id (0 to 63).
+    #[default]
+    Odrive,
+    /// A CANopen CiA 402 servo drive, one node (1 to 127) per wheel.
+    Cia402,
+    /// The ZLAC8015D: both motors on one CANopen node, channel 1 (left) and 2 (right).
+    Zlac8015d,
+}
+
+impl DriveKind {
+    pub fn is_canopen(self) -> bool {
+        self != DriveKind::Odrive
+    }
+
+    /// The node a frame of this family is addressed to (for routing to an interface).
+    pub fn frame_node(self, f: &crate::Frame) -> u8 {
+        match self {
+            DriveKind::Odrive => ((f.id >> 5) & 63) as u8,
+            // NMT names its node in the data; every other COB-ID ends in it.
+            _ if f.id == 0 => f.payload().get(1).copied().unwrap_or(0),
+            _ => (f.id & 0x7F) as u8,
+        }
+    }
+}
+
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawWheel {
     pub side: Side,
     pub interface: String,
+    /// `odrive` (the default), `cia402` or `zlac8015d`.
+    #[serde(default)]
+    pub drive: DriveKind,
     pub node_id: u32,
+    /// zlac8015d: the motor's channel on the node, 1 (left) or 2 (right).
+    pub channel: Option<u32>,
+    /// CANopen drives: encoder counts per motor turn (0x6064).
+    pub counts_per_turn: Option<f64>,
+    /// CANopen drives: the unit of 0x60FF and 0x606C: "rpm", "0.1rpm" or "counts/s".
+    pub velocity_unit: Option<String>,
     pub gear_ratio: f64,
     pub direction: i32,
     pub max_wheel_speed_rad_s: f64,
     pub max_wheel_accel_rad_s2: f64,
+}
+
+/// `[canopen]`: how the bridge talks to CANopen drives (all optional).
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawCanopen {
+    /// How long an SDO request waits for its answer (default 0.1 s).
+    pub sdo_timeout_s: Option<f64>,
+    /// How often an SDO request is tried before it fails (default 3).
+    pub sdo_attempts: Option<u32>,
+    /// How often the drive sends its TPDOs (0x1800+n:05), ms (default 10).
+    pub tpdo_event_timer_ms: Option<u32>,
+    /// 0x6060: 3 profile velocity (default) or 9 cyclic synchronous velocity.
+    pub mode: Option<i32>,
+    /// 0x605A, what the drive does on the e-stop's quick stop (default 2: stop on the
+    /// quick stop ramp, then SWITCH ON DISABLED).
+    pub quick_stop_option: Option<i32>,
+    /// The RPDO's COB-ID, as base + node id (default 0x200, RPDO1).
+    pub rpdo_cob_base: Option<u32>,
+    /// The TPDOs' COB-IDs, as base + node id (default 0x180, 0x280, 0x380).
+    pub tpdo_cob_bases: Option<Vec<u32>>,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -56,6 +116,8 @@ pub struct RawWheel {
 pub struct RawBridgeFile {
     pub bridge: RawBridge,
     pub odometry: RawOdometry,
+    #[serde(default)]
+    pub canopen: RawCanopen,
     pub wheel: Vec<RawWheel>,
 }
 
@@ -63,7 +125,13 @@ pub struct RawBridgeFile {
 #[derive(Debug, Clone, PartialEq)]
 pub struct WheelConfig {
     pub interface: String,
+    pub drive: DriveKind,
     pub node_id: u8,
+    /// zlac8015d: 1 (left motor) or 2 (right); 0 for the other drives.
+    pub channel: u8,
+    /// CANopen drives: encoder counts per motor turn.
+    pub counts_per_turn: f64,
+    pub velocity_unit: VelocityUnit,
     /// Motor turns per wheel turn.
     pub gear_ratio: f64,
     /// +1 or −1: a mirrored side turns the other way for forward.
@@ -89,6 +157,32 @@ impl WheelConfig {
     }
 }
 
+/// Checked `[canopen]`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CanopenConfig {
+    pub sdo_timeout_ns: u64,
+    pub sdo_attempts: u32,
+    pub tpdo_event_timer_ms: u16,
+    pub mode: i8,
+    pub quick_stop_option: i16,
+    pub rpdo_cob_base: u16,
+    pub tpdo_cob_bases: Vec<u16>,
+}
+
+impl Default for CanopenConfig {
+    fn default() -> Self {
+        Self {
+            sdo_timeout_ns: 100_000_000,
+            sdo_attempts: 3,
+            tpdo_event_timer_ms: 10,
+            mode: 3,
+            quick_stop_option: 2,
+            rpdo_cob_base: 0x200,
+            tpdo_cob_bases: vec![0x180, 0x280, 0x380],
+        }
+    }
+}
+
 /// Checked bridge configuration.
 #[derive(Debug, Clone, PartialEq)]
 pub struct BridgeConfig {
@@ -103,6 +197,14 @@ pub struct BridgeConfig {
     pub start: Pose,
     pub right: WheelConfig,
     pub left: WheelConfig,
+    pub canopen: CanopenConfig,
+}
+
+impl BridgeConfig {
+    /// The drive family of both wheels.
+    pub fn drive(&self) -> DriveKind {
+        self.right.drive
+    }
 }
 
 fn ns(s: f64) -> u64 {
@@ -134,12 +236,40 @@ impl BridgeConfig {
         let left = check_wheel(&mut c, &raw.wheel, Side::Left);
         if let (Some(r), Some(l)) = (&right, &left) {
             c.require(
-                r.node_id != l.node_id,
+                r.drive == l.drive,
                 "wheel",
-                format!("node_id {} on both sides", r.node_id),
-                "a different node id per wheel",
+                format!("drive {:?} on the right, {:?} on the left", r.drive, l.drive),
+                "one drive family for both wheels",
             );
+            if r.drive == DriveKind::Zlac8015d {
+                c.require(
+                    r.node_id == l.node_id && r.interface == l.interface,
+                    "wheel",
+                    format!("node_id {} and {}", r.node_id, l.node_id),
+                    "one node id and interface for both wheels of a zlac8015d (its two motors)",
+                );
+                c.require(
+                    r.counts_per_turn == l.counts_per_turn && r.velocity_unit == l.velocity_unit,
+                    "wheel",
+                    "counts_per_turn or velocity_unit differ",
+                    "the same counts_per_turn and velocity_unit for both motors of a zlac8015d",
+                );
+                c.require(
+                    r.channel != l.channel,
+                    "wheel",
+                    format!("channel {} on both sides", r.channel),
+                    "channel 1 on one wheel and 2 on the other",
+                );
+            } else {
+                c.require(
+                    r.node_id != l.node_id,
+                    "wheel",
+                    format!("node_id {} on both sides", r.node_id),
+                    "a different node id per wheel",
+                );
+            }
         }
+        let canopen = check_canopen(&mut c, &raw.canopen);
         c.finish(())?;
         Ok(BridgeConfig {
             cmd_timeout_ns: ns(cmd_timeout),
@@ -153,6 +283,7 @@ impl BridgeConfig {
             start,
             right: right.expect("checked"),
             left: left.expect("checked"),
+            canopen,
         })
     }
 }
@@ -170,16 +301,88 @@ fn check_wheel(c: &mut Checker, wheels: &[RawWheel], side: Side) -> Option<Wheel
     let &(i, w) = found.first()?;
     let key = |k: &str| format!("wheel[{i}].{k}");
     c.require(!w.interface.is_empty(), &key("interface"), "\"\"", "a CAN interface name, e.g. can0");
-    c.int_range(&key("node_id"), u64::from(w.node_id), 0, 63);
+    let canopen = w.drive.is_canopen();
+    let node_id = if canopen {
+        c.int_range(&key("node_id"), u64::from(w.node_id), 1, 127)
+    } else {
+        c.int_range(&key("node_id"), u64::from(w.node_id), 0, 63)
+    };
+    let channel = match (w.drive, w.channel) {
+        (DriveKind::Zlac8015d, Some(ch)) => c.int_range(&key("channel"), u64::from(ch), 1, 2) as u8,
+        (DriveKind::Zlac8015d, None) => {
+            c.require(false, &key("channel"), "missing", "1 (the left motor) or 2 (the right) for a zlac8015d");
+            1
+        }
+        (_, Some(ch)) => {
+            c.require(false, &key("channel"), ch, "no channel: only a zlac8015d wheel has one");
+            0
+        }
+        (_, None) => 0,
+    };
+    let counts_per_turn = match w.counts_per_turn {
+        Some(v) => c.range(&key("counts_per_turn"), v, 1.0, 1e9),
+        None if canopen => {
+            c.require(false, &key("counts_per_turn"), "missing", "the encoder counts per motor turn, in [1, 1e9]");
+            1.0
+        }
+        None => 1.0,
+    };
+    let velocity_unit = match (w.velocity_unit.as_deref(), canopen) {
+        (Some("rpm"), _) => VelocityUnit::Rpm,
+        (Some("0.1rpm"), _) => VelocityUnit::DeciRpm,
+        (Some("counts/s"), _) | (None, false) => VelocityUnit::CountsPerS,
+        (other, _) => {
+            let v = other.map_or("missing".to_owned(), |o| format!("{o:?}"));
+            c.require(false, &key("velocity_unit"), v, "\"rpm\", \"0.1rpm\" or \"counts/s\" (the drive's 0x60FF unit)");
+            VelocityUnit::CountsPerS
+        }
+    };
     c.require(w.direction == 1 || w.direction == -1, &key("direction"), w.direction, "1 or -1");
     Some(WheelConfig {
         interface: w.interface.clone(),
-        node_id: w.node_id.min(63) as u8,
+        drive: w.drive,
+        node_id: node_id as u8,
+        channel,
+        counts_per_turn,
+        velocity_unit,
         gear_ratio: c.range(&key("gear_ratio"), w.gear_ratio, 1e-3, 1e4),
         direction: f64::from(w.direction.signum()),
         max_wheel_speed_rad_s: c.range(&key("max_wheel_speed_rad_s"), w.max_wheel_speed_rad_s, 1e-3, 1e5),
         max_wheel_accel_rad_s2: c.range(&key("max_wheel_accel_rad_s2"), w.max_wheel_accel_rad_s2, 1e-3, 1e7),
     })
+}
+
+/// `[canopen]`, checked; defaults where a key is absent.
+fn check_canopen(c: &mut Checker, raw: &RawCanopen) -> CanopenConfig {
+    let d = CanopenConfig::default();
+    let cob = |c: &mut Checker, key: &str, v: u32| {
+        let ok = [0x180, 0x200, 0x280, 0x300, 0x380, 0x400, 0x480, 0x500].contains(&v);
+        c.require(ok, key, format!("0x{v:X}"), "a PDO function code of the predefined set: 0x180 to 0x500");
+        v as u16
+    };
+    CanopenConfig {
+        sdo_timeout_ns: raw.sdo_timeout_s.map_or(d.sdo_timeout_ns, |v| ns(c.range("canopen.sdo_timeout_s", v, 0.001, 10.0))),
+        sdo_attempts: raw.sdo_attempts.map_or(d.sdo_attempts, |v| c.int_range("canopen.sdo_attempts", u64::from(v), 1, 10) as u32),
+        tpdo_event_timer_ms: raw
+            .tpdo_event_timer_ms
+            .map_or(d.tpdo_event_timer_ms, |v| c.int_range("canopen.tpdo_event_timer_ms", u64::from(v), 1, 65535) as u16),
+        mode: match raw.mode {
+            None => d.mode,
+            Some(m @ (3 | 9)) => m as i8,
+            Some(m) => {
+                c.require(false, "canopen.mode", m, "3 (profile velocity) or 9 (cyclic synchronous velocity)");
+                d.mode
+            }
+        },
+        quick_stop_option: raw.quick_stop_option.map_or(d.quick_stop_option, |q| {
+            c.require((0..=7).contains(&q), "canopen.quick_stop_option", q, "an option code of CiA 402, 0 to 7");
+            q.clamp(0, 7) as i16
+        }),
+        rpdo_cob_base: raw.rpdo_cob_base.map_or(d.rpdo_cob_base, |v| cob(c, "canopen.rpdo_cob_base", v)),
+        tpdo_cob_bases: raw.tpdo_cob_bases.as_ref().map_or(d.tpdo_cob_bases, |v| {
+            v.iter().enumerate().map(|(i, b)| cob(c, &format!("canopen.tpdo_cob_bases[{i}]"), *b)).collect()
+        }),
+    }
 }
 
 #[cfg(test)]
@@ -190,6 +393,10 @@ mod tests {
     fn units_and_mirroring() {
         let w = WheelConfig {
             interface: "can0".into(),
+            drive: DriveKind::Odrive,
+            channel: 0,
+            counts_per_turn: 1.0,
+            velocity_unit: VelocityUnit::CountsPerS,
             node_id: 0,
             gear_ratio: 10.0,
             direction: -1.0,
@@ -204,7 +411,15 @@ mod tests {
     #[test]
     fn the_shipped_configs_check_and_bad_values_name_their_key() {
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/can");
-        for f in ["bench.toml", "robot-odrive.toml"] {
+        for f in [
+            "bench.toml",
+            "bench-lockstep.toml",
+            "robot-odrive.toml",
+            "bench-cia402.toml",
+            "bench-zlac8015d.toml",
+            "robot-cia402.toml",
+            "robot-zlac8015d.toml",
+        ] {
             let text = std::fs::read_to_string(dir.join(f)).unwrap();
             BridgeConfig::from_text(&dir.join(f), &text).unwrap_or_else(|e| panic!("{f}: {e}"));
         }

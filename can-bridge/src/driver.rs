@@ -1,9 +1,13 @@
-//! The motor-driver seam: [`MotorDriver`] is what the bridge loop needs from one axis,
-//! whatever protocol it speaks. [`OdriveAxis`] implements it for ODrive CANSimple; a
-//! CANopen CiA 402 drive (profile velocity mode) would be one more implementation in a
-//! file of its own, with no change to the bridge.
+//! The motor-driver seam: [`MotorDriver`] is what the bridge loop needs from one drive
+//! on the bus, whatever protocol it speaks: one axis (an ODrive axis, a CiA 402 servo
+//! drive per wheel) or two on one node (the ZLAC8015D's two motors). [`OdriveAxis`]
+//! implements it for ODrive CANSimple, [`crate::cia402_driver::Cia402Driver`] for
+//! CANopen CiA 402 drives.
 //!
-//! Sans-IO: frames and time in, frames and status out.
+//! Sans-IO: frames and time in, frames and status out. A driver may answer what it
+//! receives and what time brings (a CANopen bring-up is a chain of SDO round trips):
+//! [`MotorDriver::handle_frame`] and [`MotorDriver::handle_timeout`] push the frames
+//! to send onto `out`.
 
 use crate::frame::Frame;
 use crate::odrive::{self, Message};
@@ -32,22 +36,29 @@ pub enum FrameOutcome {
     Malformed,
 }
 
-/// One motor axis, as the bridge drives it.
+/// One drive on the bus, as the bridge drives it: [`MotorDriver::axes`] axes on one
+/// node (or, for ODrive, one axis of a board), started, stopped and faulted together.
 pub trait MotorDriver: Send {
     fn node_id(&self) -> u8;
-    /// Frames that bring the axis into closed-loop velocity control.
+    /// How many axes it drives: 1, or 2 for two motors on one node.
+    fn axes(&self) -> usize {
+        1
+    }
+    /// Frames that bring the axes into closed-loop velocity control.
     fn start(&mut self, now_ns: u64) -> Vec<Frame>;
-    /// A velocity set-point in motor turns/s (limits already applied).
-    fn velocity(&mut self, motor_turns_s: f64) -> Vec<Frame>;
+    /// Velocity set-points in motor turns/s, one per axis (limits already applied).
+    fn velocity(&mut self, motor_turns_s: &[f64]) -> Vec<Frame>;
     /// Zero velocity, then idle.
     fn stop(&mut self) -> Vec<Frame>;
     /// Emergency stop.
     fn estop(&mut self) -> Vec<Frame>;
     /// Clears the errors latched in the drive.
     fn clear_errors(&mut self) -> Vec<Frame>;
-    fn handle_frame(&mut self, frame: &Frame, now_ns: u64) -> FrameOutcome;
-    /// Lets time pass: heartbeat loss and start-up timeout are detected here.
-    fn handle_timeout(&mut self, now_ns: u64);
+    /// A frame from the bus; frames the driver answers with go to `out`.
+    fn handle_frame(&mut self, frame: &Frame, now_ns: u64, out: &mut Vec<Frame>) -> FrameOutcome;
+    /// Lets time pass: heartbeat loss and start-up timeout are detected here; frames
+    /// it calls for (a retried request, the next step of a start-up) go to `out`.
+    fn handle_timeout(&mut self, now_ns: u64, out: &mut Vec<Frame>);
     /// When [`MotorDriver::handle_timeout`] may next change something, if ever.
     fn poll_timeout(&self) -> Option<u64>;
     fn phase(&self) -> AxisPhase;
@@ -56,8 +67,14 @@ pub trait MotorDriver: Send {
     /// True while the drive is heard and reports no error: a fault it had is gone, and
     /// a start may succeed. A drive error stays until cleared.
     fn healthy(&self, now_ns: u64) -> bool;
-    fn encoder(&self) -> Option<EncoderSample>;
-    fn status(&self, now_ns: u64, wheel_speed_rad_s: f64) -> AxisStatus;
+    /// The latest encoder estimate of `axis`.
+    fn encoder(&self, axis: usize) -> Option<EncoderSample>;
+    fn status(&self, axis: usize, now_ns: u64, wheel_speed_rad_s: f64) -> AxisStatus;
+    /// Why the drive faulted, in words naming its node and the object, if it says more
+    /// than [`AxisStatus::fault`].
+    fn fault_detail(&self) -> Option<String> {
+        None
+    }
 }
 
 /// Timing of an ODrive axis.
@@ -127,11 +144,12 @@ impl MotorDriver for OdriveAxis {
         .collect()
     }
 
-    fn velocity(&mut self, motor_turns_s: f64) -> Vec<Frame> {
+    fn velocity(&mut self, motor_turns_s: &[f64]) -> Vec<Frame> {
         if self.phase != AxisPhase::Ready {
             return Vec::new();
         }
-        vec![odrive::encode(self.node, &Message::SetInputVel { vel_turns_s: motor_turns_s as f32, torque_ff_nm: 0.0 })]
+        let v = motor_turns_s.first().copied().unwrap_or(0.0);
+        vec![odrive::encode(self.node, &Message::SetInputVel { vel_turns_s: v as f32, torque_ff_nm: 0.0 })]
     }
 
     fn stop(&mut self) -> Vec<Frame> {
@@ -161,7 +179,7 @@ impl MotorDriver for OdriveAxis {
         vec![odrive::encode(self.node, &Message::ClearErrors)]
     }
 
-    fn handle_frame(&mut self, frame: &Frame, now_ns: u64) -> FrameOutcome {
+    fn handle_frame(&mut self, frame: &Frame, now_ns: u64, _out: &mut Vec<Frame>) -> FrameOutcome {
         if odrive::split_id(frame.id).0 != self.node {
             return FrameOutcome::NotMine;
         }
@@ -196,7 +214,7 @@ impl MotorDriver for OdriveAxis {
         }
     }
 
-    fn handle_timeout(&mut self, now_ns: u64) {
+    fn handle_timeout(&mut self, now_ns: u64, _out: &mut Vec<Frame>) {
         let heard = self.heard(now_ns);
         match self.phase {
             AxisPhase::Starting if now_ns.saturating_sub(self.started_at_ns) > self.timing.startup_timeout_ns => {
@@ -230,11 +248,11 @@ impl MotorDriver for OdriveAxis {
         self.axis_error == 0 && self.heard(now_ns)
     }
 
-    fn encoder(&self) -> Option<EncoderSample> {
+    fn encoder(&self, _axis: usize) -> Option<EncoderSample> {
         self.encoder
     }
 
-    fn status(&self, now_ns: u64, wheel_speed_rad_s: f64) -> AxisStatus {
+    fn status(&self, _axis: usize, now_ns: u64, wheel_speed_rad_s: f64) -> AxisStatus {
         AxisStatus {
             node_id: self.node,
             phase: self.phase,
@@ -269,42 +287,42 @@ mod tests {
         assert_eq!(msgs[0], Message::ClearErrors);
         assert_eq!(msgs[1], Message::SetControllerMode { control_mode: 2, input_mode: 1 });
         assert_eq!(msgs[3], Message::SetAxisState { requested_state: 8 });
-        assert!(a.velocity(1.0).is_empty(), "no driving before closed loop");
-        assert_eq!(a.handle_frame(&hb(2, 0, 8), 10 * MS), FrameOutcome::NotMine);
-        a.handle_frame(&hb(1, 0, 1), 20 * MS);
+        assert!(a.velocity(&[1.0]).is_empty(), "no driving before closed loop");
+        assert_eq!(a.handle_frame(&hb(2, 0, 8), 10 * MS, &mut vec![]), FrameOutcome::NotMine);
+        a.handle_frame(&hb(1, 0, 1), 20 * MS, &mut vec![]);
         assert_eq!(a.phase(), AxisPhase::Starting);
-        a.handle_frame(&hb(1, 0, 8), 120 * MS);
+        a.handle_frame(&hb(1, 0, 8), 120 * MS, &mut vec![]);
         assert_eq!(a.phase(), AxisPhase::Ready);
-        assert_eq!(a.velocity(1.5).len(), 1);
+        assert_eq!(a.velocity(&[1.5]).len(), 1);
     }
 
     #[test]
     fn refuses_to_drive_when_closed_loop_never_comes() {
         let mut a = OdriveAxis::new(0, TIMING);
         a.start(0);
-        a.handle_frame(&hb(0, 0, 1), 500 * MS);
-        a.handle_timeout(1001 * MS);
-        assert_eq!(a.status(1001 * MS, 0.0).fault, AxisFault::StartupTimeout);
-        assert!(a.velocity(1.0).is_empty());
+        a.handle_frame(&hb(0, 0, 1), 500 * MS, &mut vec![]);
+        a.handle_timeout(1001 * MS, &mut vec![]);
+        assert_eq!(a.status(0, 1001 * MS, 0.0).fault, AxisFault::StartupTimeout);
+        assert!(a.velocity(&[1.0]).is_empty());
     }
 
     #[test]
     fn heartbeat_loss_and_drive_errors_are_faults() {
         let mut a = OdriveAxis::new(0, TIMING);
         a.start(0);
-        a.handle_frame(&hb(0, 0, 8), 0);
-        a.handle_timeout(300 * MS);
+        a.handle_frame(&hb(0, 0, 8), 0, &mut vec![]);
+        a.handle_timeout(300 * MS, &mut vec![]);
         assert_eq!(a.phase(), AxisPhase::Ready, "three periods are allowed");
-        a.handle_timeout(301 * MS);
-        assert_eq!((a.phase(), a.status(301 * MS, 0.0).fault), (AxisPhase::Fault, AxisFault::HeartbeatLost));
+        a.handle_timeout(301 * MS, &mut vec![]);
+        assert_eq!((a.phase(), a.status(0, 301 * MS, 0.0).fault), (AxisPhase::Fault, AxisFault::HeartbeatLost));
         assert!(!a.healthy(301 * MS));
-        a.handle_frame(&hb(0, 0, 8), 400 * MS);
+        a.handle_frame(&hb(0, 0, 8), 400 * MS, &mut vec![]);
         assert!(a.healthy(400 * MS), "the fault is gone once heartbeats are back");
         a.start(400 * MS);
-        a.handle_frame(&hb(0, 0, 8), 450 * MS);
-        a.handle_frame(&hb(0, 0x40, 1), 550 * MS);
-        assert_eq!(a.status(550 * MS, 0.0).fault, AxisFault::DriveError);
-        assert_eq!(a.status(550 * MS, 0.0).axis_error, 0x40);
+        a.handle_frame(&hb(0, 0, 8), 450 * MS, &mut vec![]);
+        a.handle_frame(&hb(0, 0x40, 1), 550 * MS, &mut vec![]);
+        assert_eq!(a.status(0, 550 * MS, 0.0).fault, AxisFault::DriveError);
+        assert_eq!(a.status(0, 550 * MS, 0.0).axis_error, 0x40);
     }
 
     #[test]

@@ -20,8 +20,10 @@
 
 pub mod bridge;
 pub mod canopen;
+pub mod cia402_driver;
 pub mod config;
 pub mod driver;
+pub mod drives;
 pub mod fault_schedule;
 pub mod frame;
 pub mod lockstep_drive;

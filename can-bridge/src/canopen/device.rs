@@ -6,8 +6,10 @@
 //! drive per wheel, 2 for a drive with two motors on one node (sub-indices 1 and 2 of
 //! the per-axis objects, as the ZLAC8015D has).
 //!
-//! Velocities (0x60FF, 0x606C) are in counts/s and positions (0x6064) in counts of
-//! the motor's encoder, `counts_per_turn` a motor turn.
+//! Positions (0x6064) are in counts of the motor's encoder; velocities (0x60FF,
+//! 0x606C) in the drive's velocity unit, `counts_s_per_unit` counts/s each (1 for
+//! counts/s; counts per turn / 60 for rpm). TPDOs go out at their event timer
+//! (0x1800+n:05, ms) in OPERATIONAL or, with no timer, in answer to each RPDO.
 
 use super::cia402::{self, State};
 use super::nmt::{NmtCommand, NmtState};
@@ -30,6 +32,8 @@ pub struct DeviceParams {
     pub heartbeat_ms: u16,
     pub velocity_time_constant_s: f64,
     pub accel_limit_counts_s2: f64,
+    /// Counts/s of one unit of 0x60FF and 0x606C.
+    pub counts_s_per_unit: f64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -87,6 +91,15 @@ pub struct VirtualCia402 {
     pdo_params: BTreeMap<Object, u32>,
     last_ns: Option<u64>,
     counts: BTreeMap<&'static str, u64>,
+    quick_stop_option: i16,
+    /// 0x200F: the ZLAC8015D's synchronous (1) or asynchronous (0) update.
+    sync_update: u16,
+    /// When each TPDO (1 to 4) with an event timer is next due.
+    next_tpdo_ns: [u64; 4],
+    /// A bad drive, for tests: writes to this object are refused with this abort code.
+    refuse: Option<(Object, u32)>,
+    /// A bad drive, for tests: the controlword is taken and ignored.
+    stuck: bool,
 }
 
 /// Why an SDO access is refused (the abort code sent).
@@ -112,6 +125,11 @@ impl VirtualCia402 {
             pdo_params: BTreeMap::new(),
             last_ns: None,
             counts: BTreeMap::new(),
+            quick_stop_option: 2,
+            sync_update: 0,
+            next_tpdo_ns: [0; 4],
+            refuse: None,
+            stuck: false,
         };
         d.default_pdos();
         d
@@ -131,6 +149,58 @@ impl VirtualCia402 {
 
     pub fn velocity_counts_s(&self, axis: usize) -> f64 {
         self.axes[axis].vel
+    }
+
+    /// The target of `axis`, in counts/s.
+    pub fn target_counts_s(&self, axis: usize) -> f64 {
+        f64::from(self.axes[axis].target) * self.p.counts_s_per_unit
+    }
+
+    /// Makes this a bad drive: every write to `object` is refused with the abort `code`.
+    pub fn refuse_writes(&mut self, object: Object, code: u32) {
+        self.refuse = Some((object, code));
+    }
+
+    /// Makes this a bad drive: its statusword stays in its state, whatever the
+    /// controlword says.
+    pub fn ignore_controlword(&mut self) {
+        self.stuck = true;
+    }
+
+    /// Every axis stands still with a zero target.
+    pub fn at_rest(&self) -> bool {
+        self.axes.iter().all(|a| a.target == 0 && a.vel == 0.0)
+    }
+
+    /// Every axis in OPERATION ENABLED in a velocity mode, the node OPERATIONAL.
+    pub fn enabled(&self) -> bool {
+        self.nmt == NmtState::Operational
+            && self.axes.iter().all(|a| a.state == State::OperationEnabled && matches!(a.mode, 3 | 9))
+    }
+
+    /// The heartbeat producer time (0x1017) now, ms.
+    pub fn heartbeat_ms(&self) -> u16 {
+        self.heartbeat_ms
+    }
+
+    pub fn channels(&self) -> usize {
+        self.axes.len()
+    }
+
+    /// If `f` is one of this node's RPDOs (as mapped now, OPERATIONAL): whether every
+    /// target velocity it carries is zero.
+    pub fn rpdo_is_zero(&self, f: &Frame) -> Option<bool> {
+        if self.nmt != NmtState::Operational || f.rtr {
+            return None;
+        }
+        let m = (1..=4).filter_map(|n| self.mapping(Pdo::Rpdo(n))).find(|m| m.cob_id == f.id)?;
+        let values = m.unpack(f.payload(), |_| false).ok()?;
+        Some(m.entries.iter().zip(values).all(|(e, v)| e.object.index != 0x60FF || v == 0))
+    }
+
+    /// Every enabled TPDO, now (the lockstep drives send them per step).
+    pub fn tpdo_frames(&mut self) -> Vec<Frame> {
+        self.tpdos(|_| true)
     }
 
     /// Counters: SDO aborts sent, frames not understood.
@@ -199,18 +269,23 @@ impl VirtualCia402 {
             (0x1400..=0x1BFF, _) => match self.pdo_params.get(&o) {
                 Some(v) if o.sub == 0 => vec![*v as u8],
                 Some(v) if (o.index & 0x0200) == 0 && o.sub == 2 => vec![*v as u8],
+                Some(v) if (o.index & 0x0200) == 0 && matches!(o.sub, 3 | 5) => (*v as u16).to_le_bytes().to_vec(),
+                None if (o.index & 0x0A00) == 0x0800 && matches!(o.sub, 3 | 5) && self.is_pdo_index(o.index) => {
+                    vec![0, 0]
+                }
                 Some(v) => v.to_le_bytes().to_vec(),
                 None if o.sub == 0 => vec![0],
                 None => return Err(if self.is_pdo_index(o.index) { ABORT_NO_SUB } else { ABORT_NO_OBJECT }),
             },
             (0x6040, 0) => self.axes[0].controlword.to_le_bytes().to_vec(),
             (0x6041, 0) => self.statusword().to_le_bytes().to_vec(),
-            (0x605A, 0) => 2i16.to_le_bytes().to_vec(),
+            (0x605A, 0) => self.quick_stop_option.to_le_bytes().to_vec(),
+            (0x200F, 0) if self.p.channels == 2 => self.sync_update.to_le_bytes().to_vec(),
             (0x6060, 0) => vec![self.axes[0].mode as u8],
             (0x6061, 0) => vec![self.axes[0].mode as u8],
             (0x6064 | 0x606C | 0x60FF, 0) if self.p.channels == 2 => vec![2],
-            (0x6064, s) => (self.axes[axis(s)?].pos.round() as i32).to_le_bytes().to_vec(),
-            (0x606C, s) => (self.axes[axis(s)?].vel.round() as i32).to_le_bytes().to_vec(),
+            (0x6064, s) => (self.axes[axis(s)?].pos.round() as i64 as i32).to_le_bytes().to_vec(),
+            (0x606C, s) => ((self.axes[axis(s)?].vel / self.p.counts_s_per_unit).round() as i32).to_le_bytes().to_vec(),
             (0x60FF, 3) if self.p.channels == 2 => {
                 // The two motors' targets in one word: left low, right high (i16 each).
                 let lo = (self.axes[0].target as i16).to_le_bytes();
@@ -247,11 +322,20 @@ impl VirtualCia402 {
             let shift = 64 - 8 * n as u32;
             Ok(((u64::from_le_bytes(b) << shift) as i64) >> shift)
         };
+        if let Some((_, code)) = self.refuse.filter(|(r, _)| *r == o) {
+            return Err(code);
+        }
         match (o.index, o.sub) {
             (0x1017, 0) => self.heartbeat_ms = int(2)? as u16,
             (0x1400..=0x1BFF, _) if self.is_pdo_index(o.index) => {
-                let n = if o.sub == 0 || ((o.index & 0x0200) == 0 && o.sub == 2) { 1 } else { 4 };
-                let v = int(n)? as u32 & if n == 1 { 0xFF } else { 0xFFFF_FFFF };
+                let comm_param = o.index & 0x0200 == 0;
+                let n = match o.sub {
+                    0 => 1,
+                    2 if comm_param => 1,
+                    3 | 5 if comm_param => 2,
+                    _ => 4,
+                };
+                let v = int(n)? as u32 & if n == 1 { 0xFF } else if n == 2 { 0xFFFF } else { 0xFFFF_FFFF };
                 let is_map = o.index & 0x0200 != 0;
                 let comm = if is_map { o.index - 0x0200 } else { o.index };
                 let enabled = self.pdo_params.get(&Object::new(comm, 1)).is_some_and(|c| c & 0x8000_0000 == 0);
@@ -276,9 +360,26 @@ impl VirtualCia402 {
             }
             (0x6040, 0) => {
                 let cw = int(2)? as u16;
+                if self.stuck {
+                    return Ok(());
+                }
                 for a in &mut self.axes {
                     a.on_controlword(cw);
                 }
+            }
+            (0x605A, 0) => {
+                let q = int(2)? as i16;
+                if !(0..=7).contains(&q) {
+                    return Err(ABORT_RANGE);
+                }
+                self.quick_stop_option = q;
+            }
+            (0x200F, 0) if self.p.channels == 2 => {
+                let v = int(2)? as u16;
+                if v > 1 {
+                    return Err(ABORT_RANGE);
+                }
+                self.sync_update = v;
             }
             (0x6060, 0) => {
                 let m = int(1)? as i8;
@@ -381,27 +482,36 @@ impl VirtualCia402 {
             let bytes = v.to_le_bytes();
             let _ = self.write(e.object, &bytes[..usize::from(e.bits / 8)]);
         }
-        // Event-driven TPDOs answer an RPDO (a master without SYNC sees its effect).
-        self.tpdos(now_ns)
+        // TPDOs without an event timer answer an RPDO (a master without SYNC sees its
+        // effect); those with one keep their own time.
+        let _ = now_ns;
+        self.tpdos(|timer_ms| timer_ms == 0)
     }
 
-    fn tpdos(&mut self, _now_ns: u64) -> Vec<Frame> {
-        let mut out = Vec::new();
-        for n in 1..=4 {
-            let Some(m) = self.mapping(Pdo::Tpdo(n)) else { continue };
-            let values: Vec<i64> = m
-                .entries
-                .iter()
-                .map(|e| {
-                    let b = self.read(e.object).unwrap_or_default();
-                    let mut w = [0u8; 8];
-                    w[..b.len().min(8)].copy_from_slice(&b[..b.len().min(8)]);
-                    i64::from_le_bytes(w)
-                })
-                .collect();
-            out.push(Frame::data(m.cob_id, &m.pack(&values)));
-        }
-        out
+    /// The event timer of TPDO `n`, ms.
+    fn event_timer_ms(&self, n: u16) -> u32 {
+        let comm = Pdo::Tpdo(n).parameter_indices().0;
+        self.pdo_params.get(&Object::new(comm, 5)).copied().unwrap_or(0)
+    }
+
+    fn tpdos(&mut self, which: impl Fn(u32) -> bool) -> Vec<Frame> {
+        (1..=4).filter(|&n| which(self.event_timer_ms(n))).filter_map(|n| self.tpdo_frame(n)).collect()
+    }
+
+    /// TPDO `n` with the values its mapping carries now, if it is enabled.
+    fn tpdo_frame(&self, n: u16) -> Option<Frame> {
+        let m = self.mapping(Pdo::Tpdo(n))?;
+        let values: Vec<i64> = m
+            .entries
+            .iter()
+            .map(|e| {
+                let b = self.read(e.object).unwrap_or_default();
+                let mut w = [0u8; 8];
+                w[..b.len().min(8)].copy_from_slice(&b[..b.len().min(8)]);
+                i64::from_le_bytes(w)
+            })
+            .collect();
+        Some(Frame::data(m.cob_id, &m.pack(&values)))
     }
 
     fn on_nmt(&mut self, cmd: NmtCommand, now_ns: u64) -> Vec<Frame> {
@@ -452,7 +562,7 @@ impl VirtualCia402 {
         }
         for a in &mut self.axes {
             let driving = a.state == State::OperationEnabled && matches!(a.mode, 3 | 9);
-            let target = if driving { f64::from(a.target) } else { 0.0 };
+            let target = if driving { f64::from(a.target) * self.p.counts_s_per_unit } else { 0.0 };
             let (tau, accel) = (self.p.velocity_time_constant_s, self.p.accel_limit_counts_s2);
             if tau > 0.0 {
                 // In sub-steps of at most 1 ms, as the emulated ODrive axis.
@@ -477,20 +587,36 @@ impl VirtualCia402 {
             self.next_heartbeat_ns = now_ns + u64::from(self.heartbeat_ms) * 1_000_000;
             return vec![NmtState::BootUp.heartbeat(self.node)];
         }
+        let mut out = Vec::new();
         if self.heartbeat_ms > 0 && now_ns >= self.next_heartbeat_ns {
             self.next_heartbeat_ns = now_ns + u64::from(self.heartbeat_ms) * 1_000_000;
-            return vec![self.nmt.heartbeat(self.node)];
+            out.push(self.nmt.heartbeat(self.node));
         }
-        Vec::new()
+        if self.nmt == NmtState::Operational {
+            for n in 1..=4u16 {
+                let timer_ns = u64::from(self.event_timer_ms(n)) * 1_000_000;
+                let due = &mut self.next_tpdo_ns[usize::from(n - 1)];
+                if timer_ns == 0 || now_ns < *due {
+                    continue;
+                }
+                *due = if now_ns - *due < timer_ns { *due + timer_ns } else { now_ns + timer_ns };
+                out.extend(self.tpdo_frame(n));
+            }
+        }
+        out
     }
 
     /// When [`VirtualCia402::poll`] next has something to send.
     pub fn next_due_ns(&self) -> Option<u64> {
-        match (self.booted, self.heartbeat_ms) {
-            (false, _) => Some(0),
-            (true, 0) => None,
-            (true, _) => Some(self.next_heartbeat_ns),
+        if !self.booted {
+            return Some(0);
         }
+        let hb = (self.heartbeat_ms > 0).then_some(self.next_heartbeat_ns);
+        let operational = self.nmt == NmtState::Operational;
+        let tpdos = (1..=4u16)
+            .filter(|&n| operational && self.event_timer_ms(n) > 0)
+            .map(|n| self.next_tpdo_ns[usize::from(n - 1)]);
+        hb.into_iter().chain(tpdos).min()
     }
 }
 
@@ -505,6 +631,7 @@ mod tests {
             heartbeat_ms: 100,
             velocity_time_constant_s: 0.0,
             accel_limit_counts_s2: f64::INFINITY,
+            counts_s_per_unit: 1.0,
         };
         VirtualCia402::new(NodeId::new(1).unwrap(), p)
     }

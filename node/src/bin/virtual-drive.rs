@@ -32,10 +32,12 @@ struct Args {
     /// 0,1 for ODrive, 1,2 for cia402, 1 for zlac8015d).
     #[arg(long, value_delimiter = ',')]
     nodes: Vec<u8>,
-    /// CiA 402 drives: encoder counts per motor turn (0x60FF and 0x606C are in
-    /// counts/s, 0x6064 in counts).
+    /// CiA 402 drives: encoder counts per motor turn (0x6064 is in counts).
     #[arg(long, default_value_t = 4096.0, value_parser = rig_node::number_in(1.0, 1e9))]
     counts_per_turn: f64,
+    /// CiA 402 drives: the unit of 0x60FF and 0x606C.
+    #[arg(long, value_enum, default_value = "counts-s")]
+    velocity_unit: Unit,
     #[arg(long, default_value_t = 0.1, value_parser = rig_node::number_in(1e-4, 10.0))]
     heartbeat_period_s: f64,
     #[arg(long, default_value_t = 0.01, value_parser = rig_node::number_in(1e-4, 10.0))]
@@ -71,6 +73,24 @@ struct Args {
     /// Lockstep: the seed of the jitter.
     #[arg(long, default_value_t = 0, requires = "lockstep_period_s")]
     latency_seed: u64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum Unit {
+    Rpm,
+    #[value(name = "0.1rpm")]
+    DeciRpm,
+    CountsS,
+}
+
+impl Unit {
+    fn counts_s_per_unit(self, counts_per_turn: f64) -> f64 {
+        match self {
+            Unit::Rpm => counts_per_turn / 60.0,
+            Unit::DeciRpm => counts_per_turn / 600.0,
+            Unit::CountsS => 1.0,
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -238,6 +258,7 @@ async fn canopen_drives(args: &Args) -> anyhow::Result<()> {
         heartbeat_ms: (args.heartbeat_period_s * 1e3).round().clamp(0.0, 65535.0) as u16,
         velocity_time_constant_s: args.velocity_time_constant_s,
         accel_limit_counts_s2: args.accel_limit_turns_s2 * args.counts_per_turn,
+        counts_s_per_unit: args.velocity_unit.counts_s_per_unit(args.counts_per_turn),
     };
     let mut nodes = Vec::new();
     for &n in &args.nodes {

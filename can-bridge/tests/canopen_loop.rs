@@ -1,0 +1,393 @@
+//! The bridge core against emulated CANopen CiA 402 drives on a simulated bus, in
+//! virtual time (1 ms steps): two servo drives (deploy/can/bench-cia402.toml) and the
+//! ZLAC8015D's two motors on one node (bench-zlac8015d.toml). The bring-up's order on
+//! the bus (read by this test's own decoder, not the bridge's codec), driving with the
+//! profile's units, the safety rules, and drives that refuse.
+
+use can_bridge::bridge::{Bridge, Mode, Outputs, StopReason};
+use can_bridge::canopen::device::{DeviceParams, VirtualCia402};
+use can_bridge::canopen::{NodeId, Object};
+use can_bridge::config::BridgeConfig;
+use can_bridge::drives;
+use can_bridge::Frame;
+use proto::{AxisFault, ClockKind, Header, RobotState, Role, SenderId, WheelCommand, WheelSpeeds};
+use std::f64::consts::TAU;
+use std::path::Path;
+
+const MS: u64 = 1_000_000;
+const CONTROLLER: SenderId = SenderId { role: Role::Controller, instance: 7 };
+
+struct Bench {
+    bridge: Bridge,
+    devices: Vec<VirtualCia402>,
+    /// Devices that are not polled (their heartbeats stop).
+    silent: Vec<bool>,
+    now: u64,
+    /// Every frame the bridge sent, with its time.
+    sent: Vec<(u64, Frame)>,
+    states: Vec<RobotState>,
+    cmd_seq: u64,
+}
+
+fn config(file: &str, edit: impl FnOnce(&mut BridgeConfig)) -> BridgeConfig {
+    let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/can").join(file);
+    let mut cfg = BridgeConfig::from_text(&file, &std::fs::read_to_string(&file).unwrap()).unwrap();
+    // A robot's timing, not the lockstep guest's.
+    cfg.cmd_timeout_ns = 100 * MS;
+    cfg.max_command_age_ns = 100 * MS;
+    cfg.heartbeat_period_ns = 100 * MS;
+    cfg.startup_timeout_ns = 3000 * MS;
+    cfg.canopen.sdo_timeout_ns = 50 * MS;
+    edit(&mut cfg);
+    cfg
+}
+
+impl Bench {
+    /// The bridge of `file` (timing of a robot, changed by `edit`) and its emulated
+    /// drives, each changed by `bad` (a bad drive) before the start.
+    fn new(file: &str, edit: impl FnOnce(&mut BridgeConfig), bad: impl Fn(&mut VirtualCia402)) -> Self {
+        Self::with_drives(file, edit, bad, true)
+    }
+
+    fn with_drives(
+        file: &str,
+        edit: impl FnOnce(&mut BridgeConfig),
+        bad: impl Fn(&mut VirtualCia402),
+        drives_there: bool,
+    ) -> Self {
+        let cfg = config(file, edit);
+        let zlac = cfg.right.node_id == cfg.left.node_id;
+        let w = &cfg.right;
+        let p = DeviceParams {
+            channels: if zlac { 2 } else { 1 },
+            heartbeat_ms: 0,
+            velocity_time_constant_s: 0.0,
+            accel_limit_counts_s2: f64::INFINITY,
+            counts_s_per_unit: w.velocity_unit.turns_s(w.counts_per_turn) * w.counts_per_turn,
+        };
+        let nodes: Vec<u8> = if zlac { vec![cfg.right.node_id] } else { vec![cfg.right.node_id, cfg.left.node_id] };
+        let mut devices: Vec<VirtualCia402> =
+            nodes.iter().map(|&n| VirtualCia402::new(NodeId::new(n).unwrap(), p)).collect();
+        devices.iter_mut().for_each(&bad);
+        if !drives_there {
+            devices.clear();
+        }
+        let (drivers, seats) = drives::drivers(&cfg);
+        let bridge = Bridge::with_drivers(cfg, drivers, seats, SenderId { role: Role::CanBridge, instance: 0 });
+        let silent = vec![false; devices.len()];
+        let mut b = Bench { bridge, devices, silent, now: 0, sent: vec![], states: vec![], cmd_seq: 0 };
+        // The drives boot first, then the bridge starts.
+        b.run_ms(1);
+        let out = b.bridge.start(b.now);
+        b.deliver(out);
+        b
+    }
+
+    fn deliver(&mut self, out: Outputs) {
+        self.states.extend(out.state);
+        let mut replies = vec![];
+        for f in out.frames {
+            self.sent.push((self.now, f));
+            for d in &mut self.devices {
+                replies.extend(d.handle_frame(&f, self.now));
+            }
+        }
+        self.deliver_to_bridge(replies);
+    }
+
+    fn deliver_to_bridge(&mut self, frames: Vec<Frame>) {
+        for f in frames {
+            // Every node sees every frame (the other drive ignores it).
+            let mut replies = vec![];
+            for d in &mut self.devices {
+                replies.extend(d.handle_frame(&f, self.now));
+            }
+            let out = self.bridge.handle_frame(&f, self.now);
+            self.deliver(out);
+            self.deliver_to_bridge(replies);
+        }
+    }
+
+    fn run_ms(&mut self, ms: u64) {
+        for _ in 0..ms {
+            self.now += MS;
+            let mut frames = vec![];
+            for (d, silent) in self.devices.iter_mut().zip(&self.silent) {
+                // A silent drive's heartbeats are lost; its PDOs still come.
+                frames.extend(d.poll(self.now).into_iter().filter(|f| !silent || f.id & 0x780 != 0x700));
+            }
+            self.deliver_to_bridge(frames);
+            let out = self.bridge.poll(self.now);
+            self.deliver(out);
+        }
+    }
+
+    fn command(&mut self, right: f64, left: f64) {
+        let state_seq = self.states.last().expect("a state to answer").header.seq;
+        self.cmd_seq += 1;
+        let cmd = WheelCommand {
+            header: Header { seq: self.cmd_seq, stamp_ns: 0, clock: ClockKind::Monotonic, sender: CONTROLLER },
+            state_seq,
+            wheels: WheelSpeeds { right_rad_s: right, left_rad_s: left },
+        };
+        let out = self.bridge.handle_command(&cmd, self.now);
+        self.deliver(out);
+    }
+
+    fn drive_ms(&mut self, ms: u64, right: f64, left: f64) {
+        for _ in 0..ms / 10 {
+            self.command(right, left);
+            self.run_ms(10);
+        }
+    }
+
+    fn until(&mut self, what: &str, done: impl Fn(&Bench) -> bool, within_ms: u64) {
+        for _ in 0..within_ms {
+            if done(self) {
+                return;
+            }
+            self.run_ms(1);
+        }
+        panic!("not {what} within {within_ms} ms: {:?} {:?}", self.bridge.mode(), self.bridge.fault_details());
+    }
+
+    fn until_driving(&mut self) {
+        self.until("driving", |b| b.bridge.mode() == Mode::Driving && !b.states.is_empty(), 3000);
+    }
+
+    /// The bus log from `t` on, decoded by [`decode`].
+    fn log_since(&self, t: u64) -> Vec<Decoded> {
+        self.sent.iter().filter(|(at, _)| *at >= t).map(|(_, f)| decode(f)).collect()
+    }
+}
+
+/// A frame as CiA 301 reads: this test's own decoder.
+#[derive(Debug, Clone, PartialEq)]
+enum Decoded {
+    Nmt { cs: u8, node: u8 },
+    /// An expedited SDO download (client to server).
+    SdoWrite { node: u8, index: u16, sub: u8, value: u32 },
+    SdoRead { node: u8, index: u16, sub: u8 },
+    Rpdo { node: u8, data: Vec<u8> },
+    Other(u16),
+}
+
+fn decode(f: &Frame) -> Decoded {
+    let d = f.payload();
+    let node = (f.id & 0x7F) as u8;
+    match f.id & 0x780 {
+        0x000 if f.id == 0 => Decoded::Nmt { cs: d[0], node: d[1] },
+        0x600 if d[0] & 0xE3 == 0x23 => Decoded::SdoWrite {
+            node,
+            index: u16::from_le_bytes([d[1], d[2]]),
+            sub: d[3],
+            value: u32::from_le_bytes([d[4], d[5], d[6], d[7]]),
+        },
+        0x600 if d[0] == 0x40 => Decoded::SdoRead { node, index: u16::from_le_bytes([d[1], d[2]]), sub: d[3] },
+        0x200 => Decoded::Rpdo { node, data: d.to_vec() },
+        _ => Decoded::Other(f.id),
+    }
+}
+
+/// The first position in `log` where `pred` holds, after `from`.
+fn find(log: &[Decoded], from: usize, what: &str, pred: impl Fn(&Decoded) -> bool) -> usize {
+    from + log[from..].iter().position(pred).unwrap_or_else(|| panic!("no {what} after {from} in {log:#?}"))
+}
+
+fn assert_bring_up_in_order(log: &[Decoded], node: u8) {
+    let pre_op = find(log, 0, "NMT pre-operational", |d| *d == Decoded::Nmt { cs: 0x80, node });
+    let pdo = find(log, pre_op, "a PDO mapping write", |d| {
+        matches!(d, Decoded::SdoWrite { node: n, index: 0x1600..=0x1BFF, .. } if *n == node)
+    });
+    let start = find(log, pdo, "NMT start", |d| *d == Decoded::Nmt { cs: 0x01, node });
+    assert!(
+        !log[start..].iter().any(|d| matches!(d, Decoded::SdoWrite { node: n, index: 0x1400..=0x1BFF, .. } if *n == node)),
+        "PDO configuration after NMT start"
+    );
+    let mode = find(log, start, "the mode", |d| {
+        matches!(d, Decoded::SdoWrite { node: n, index: 0x6060, sub: 0, value: 3 } if *n == node)
+    });
+    let cw = |v: u32| move |d: &Decoded| matches!(d, Decoded::SdoWrite { node: n, index: 0x6040, sub: 0, value } if *n == node && *value == v);
+    let six = find(log, mode, "controlword 6", cw(6));
+    let seven = find(log, six, "controlword 7", cw(7));
+    let f = find(log, seven, "controlword 0xF", cw(0xF));
+    let first_rpdo = log.iter().position(|d| matches!(d, Decoded::Rpdo { node: n, .. } if *n == node)).expect("an RPDO");
+    assert!(first_rpdo > f, "an RPDO at {first_rpdo} before enable operation at {f}");
+}
+
+fn motor_units(wheel_rad_s: f64, gear: f64, dir: f64, per_turn_s: f64) -> f64 {
+    (dir * gear * wheel_rad_s / TAU / per_turn_s).round()
+}
+
+#[test]
+fn cia402_drives_come_up_in_cia_301s_order_then_rpdos_drive_them_in_counts() {
+    let mut b = Bench::new("bench-cia402.toml", |_| {}, |_| {});
+    b.until_driving();
+    for node in [1, 2] {
+        assert_bring_up_in_order(&b.log_since(0), node);
+        assert!(b.devices[usize::from(node - 1)].enabled());
+    }
+    b.drive_ms(500, 2.0, 1.0);
+    // bench-cia402.toml: 9 motor turns per wheel turn, 4096 counts, the left mirrored.
+    let per_count = 1.0 / 4096.0;
+    let right = motor_units(2.0, 9.0, 1.0, per_count);
+    let left = motor_units(1.0, 9.0, -1.0, per_count);
+    assert_eq!(b.devices[0].target_counts_s(0), right);
+    assert_eq!(b.devices[1].target_counts_s(0), left);
+    let s = b.states.last().unwrap();
+    // The speeds come back quantised to a count/s: within one count's wheel speed.
+    let quantum = TAU / (9.0 * 4096.0);
+    assert!((s.wheels.right_rad_s - 2.0).abs() <= quantum, "{:?}", s.wheels);
+    assert!((s.wheels.left_rad_s - 1.0).abs() <= quantum, "{:?}", s.wheels);
+    // States at the TPDO event timer (10 ms): about 50 in the half second.
+    let n = b.states.len();
+    assert!((40..=60).contains(&n), "{n} states");
+    // The pose advanced as the wheels say: forward (heading +y in the paper's start).
+    assert!(s.pose.y_m > -1.0 + 0.1, "{:?}", s.pose);
+}
+
+#[test]
+fn a_zlac8015d_drives_both_motors_on_one_node_by_sub_index_in_rpm() {
+    let mut b = Bench::new("bench-zlac8015d.toml", |_| {}, |_| {});
+    b.until_driving();
+    assert_bring_up_in_order(&b.log_since(0), 1);
+    let log = b.log_since(0);
+    assert!(log.contains(&Decoded::SdoWrite { node: 1, index: 0x200F, sub: 0, value: 1 }), "synchronous update");
+    b.drive_ms(300, 3.0, 1.0);
+    // Channel 1 (sub-index 1, the low half of 0x60FF:03) is the left motor, mirrored.
+    let rpm = 1.0 / 60.0;
+    let left = motor_units(1.0, 1.0, -1.0, rpm);
+    let right = motor_units(3.0, 1.0, 1.0, rpm);
+    let d = &b.devices[0];
+    assert_eq!((d.target_counts_s(0), d.target_counts_s(1)), (left * 4096.0 / 60.0, right * 4096.0 / 60.0));
+    let last_rpdo = log.iter().rev().find_map(|d| match d {
+        Decoded::Rpdo { data, .. } => Some(data.clone()),
+        _ => None,
+    });
+    assert_eq!(last_rpdo.unwrap().len(), 6, "controlword and 0x60FF:03");
+    let s = b.states.last().unwrap();
+    let quantum = TAU / 60.0;
+    assert!((s.wheels.right_rad_s - 3.0).abs() <= quantum / 2.0 + 1e-9, "{:?}", s.wheels);
+    assert!((s.wheels.left_rad_s - 1.0).abs() <= quantum / 2.0 + 1e-9, "{:?}", s.wheels);
+}
+
+/// After a stop, the RPDOs to `node` end in disable operation (controlword 7, zero).
+fn ends_disabled(b: &Bench, since: u64, node: u8) -> bool {
+    let last = b.log_since(since).into_iter().rev().find_map(|d| match d {
+        Decoded::Rpdo { node: n, data } if n == node => Some(data),
+        _ => None,
+    });
+    last.is_some_and(|d| d[0..2] == [7, 0] && d[2..].iter().all(|&x| x == 0))
+}
+
+#[test]
+fn an_emcy_a_lost_heartbeat_and_a_command_timeout_stop_every_wheel() {
+    // EMCY from node 2: both wheels stopped, the fault named.
+    let mut b = Bench::new("bench-cia402.toml", |_| {}, |_| {});
+    b.until_driving();
+    b.drive_ms(100, 1.0, 1.0);
+    let t = b.now;
+    let emcy = b.devices[1].inject_fault(0);
+    b.deliver_to_bridge(vec![emcy]);
+    b.run_ms(1);
+    assert_eq!(b.bridge.mode(), Mode::Stopped(StopReason::Fault));
+    assert!(ends_disabled(&b, t, 1) && ends_disabled(&b, t, 2));
+    let details = b.bridge.fault_details().join("; ");
+    assert!(details.contains("node 2 EMCY 0xFF00"), "{details}");
+    assert_eq!(b.bridge.status(b.now).left.fault, AxisFault::DriveError);
+    assert_eq!(b.bridge.status(b.now).left.axis_error, 0xFF00);
+
+    // Node 1 falls silent: lost after three heartbeat periods.
+    let mut b = Bench::new("bench-cia402.toml", |_| {}, |_| {});
+    b.until_driving();
+    b.silent[0] = true;
+    let t = b.now;
+    for _ in 0..40 {
+        b.drive_ms(10, 1.0, 1.0);
+        if b.bridge.mode() != Mode::Driving {
+            break;
+        }
+    }
+    assert_eq!(b.bridge.mode(), Mode::Stopped(StopReason::Fault));
+    assert_eq!(b.bridge.status(b.now).right.fault, AxisFault::HeartbeatLost);
+    let after = b.now - t;
+    assert!((300 * MS..=400 * MS).contains(&after), "lost after {} ms", after / MS);
+    assert!(ends_disabled(&b, t, 2));
+
+    // No command for the command timeout: zero, then disable operation.
+    let mut b = Bench::new("bench-cia402.toml", |_| {}, |_| {});
+    b.until_driving();
+    b.drive_ms(100, 1.0, -1.0);
+    let t = b.now;
+    b.run_ms(120);
+    assert_eq!(b.bridge.mode(), Mode::Stopped(StopReason::CommandTimeout));
+    assert!(ends_disabled(&b, t, 1) && ends_disabled(&b, t, 2));
+    assert_eq!(b.devices[0].target_counts_s(0), 0.0);
+    // A fresh command brings them up again and drives.
+    b.command(1.0, 1.0);
+    b.until_driving();
+    b.drive_ms(100, 1.0, 1.0);
+    assert!(b.devices[0].target_counts_s(0) > 0.0);
+}
+
+#[test]
+fn the_estop_is_a_quick_stop_on_the_bus_then_disable_voltage() {
+    let mut b = Bench::new("bench-zlac8015d.toml", |_| {}, |_| {});
+    b.until_driving();
+    b.drive_ms(100, 2.0, 2.0);
+    let t = b.now;
+    let out = b.bridge.handle_estop(true, b.now);
+    b.deliver(out);
+    let log = b.log_since(t);
+    assert!(
+        matches!(&log[0], Decoded::Rpdo { node: 1, data } if data[0..2] == [2, 0]),
+        "first the quick stop by RPDO: {log:?}"
+    );
+    assert!(log.contains(&Decoded::SdoWrite { node: 1, index: 0x6040, sub: 0, value: 2 }), "and by SDO");
+    b.run_ms(50);
+    assert_eq!(b.devices[0].state(0), can_bridge::canopen::cia402::State::SwitchOnDisabled);
+    let cw0 = b.log_since(t).iter().any(|d| matches!(d, Decoded::Rpdo { data, .. } if data[0..2] == [0, 0]));
+    assert!(cw0, "disable voltage once the quick stop ended");
+    assert_eq!(b.bridge.mode(), Mode::Stopped(StopReason::EStop));
+}
+
+/// A bad drive: nothing is driven, the bridge stops on a fault that names the node and
+/// the object.
+fn refuses(file: &str, bad: impl Fn(&mut VirtualCia402), want: &[&str]) {
+    let mut b = Bench::new(file, |_| {}, bad);
+    b.until("faulted", |b| b.bridge.mode() == Mode::Stopped(StopReason::Fault), 4000);
+    let details = b.bridge.fault_details().join("; ");
+    for w in want {
+        assert!(details.contains(w), "{w:?} not in {details:?}");
+    }
+    // Only stops went out: no RPDO enabling operation or with a target.
+    let drove = |f: &Frame| matches!(decode(f), Decoded::Rpdo { data, .. } if data[0] & 0x0F == 0x0F || data[2..].iter().any(|&x| x != 0));
+    assert!(!b.sent.iter().any(|(_, f)| drove(f)), "an RPDO drove");
+    assert!(b.states.is_empty(), "a state was published");
+}
+
+#[test]
+fn drives_that_never_boot_abort_refuse_the_mode_or_the_mapping_or_stick_get_a_clear_error() {
+    // No drive answers: the first SDO times out.
+    let mut b = Bench::with_drives("bench-cia402.toml", |_| {}, |_| {}, false);
+    b.until("faulted", |b| b.bridge.mode() == Mode::Stopped(StopReason::Fault), 4000);
+    let d = b.bridge.fault_details().join("; ");
+    assert!(d.contains("node 1 did not answer the SDO transfer of 0x1017:00") && d.contains("does it boot"), "{d}");
+    assert_eq!(b.bridge.status(b.now).right.fault, AxisFault::StartupTimeout);
+
+    refuses(
+        "bench-cia402.toml",
+        |d| d.refuse_writes(Object::new(0x6060, 0), 0x0609_0030),
+        &["aborted the SDO transfer of 0x6060:00: 0x06090030 (invalid value for parameter"],
+    );
+    refuses(
+        "bench-cia402.toml",
+        |d| d.refuse_writes(Object::new(0x1A00, 1), 0x0604_0041),
+        &["0x1A00:01", "0x06040041", "the PDO mapping is refused"],
+    );
+    refuses(
+        "bench-zlac8015d.toml",
+        |d| d.ignore_controlword(),
+        &["node 1: statusword 0x0250 stuck in SwitchOnDisabled (0x6041:00) after controlword 0x0006"],
+    );
+}
