@@ -10,7 +10,8 @@ use crate::record::McapSink;
 use crate::trace::Recorder;
 use crate::verdict;
 use anyhow::bail;
-use can_bridge::config::BridgeConfig;
+use can_bridge::cia402_driver::VelocityUnit;
+use can_bridge::config::{BridgeConfig, DriveKind};
 use can_bridge::lockstep_drive::LatencyParams;
 use params::scenario::{Safety, Timing};
 use proto::keys::{Identity, Keys};
@@ -346,6 +347,8 @@ async fn start_can(l: &Launch<'_>, can: &CanSide<'_>, ports: &Ports, obs: &mut O
     // their tokens, so their subscriptions are known to it (a state published before
     // was lost to the recorder under load, and a lockstep run shifted by one step).
     bridge_args.extend(["--wait-for", "rig", "--wait-for", "controller"].map(str::to_owned));
+    // Drives that do not come up end the run, with their errors, instead of a wait.
+    bridge_args.push("--exit-on-start-failure".to_owned());
     procs.push(Proc::spawn("can-bridge", &bridge_bin, &bridge_args, l.log_dir)?);
     obs.wait_alive(&mut procs, &["controller", "can-bridge"], deadline).await?;
     let exits_by_itself = vec![false; procs.len()];
@@ -361,6 +364,7 @@ fn virtual_drive_args(can: &CanSide<'_>, timing: Timing) -> Vec<String> {
     // the drives too.
     let watchdog_s = (5.0 * can.bridge.cmd_timeout_ns as f64 / 1e9).max(0.5);
     let mut args = vec!["--can".to_owned(), can.can.to_owned(), "--watchdog-s".to_owned(), watchdog_s.to_string()];
+    args.extend(drive_args(can.bridge));
     if can.lockstep {
         // Set-points followed at once, held for the step: plant-sim's zero-order hold.
         args.extend(["--lockstep-period-s".into(), period, "--accel-limit-turns-s2".into(), "inf".into()]);
@@ -372,6 +376,28 @@ fn virtual_drive_args(can: &CanSide<'_>, timing: Timing) -> Vec<String> {
         }
     } else {
         args.extend(["--encoder-period-s".into(), period]);
+    }
+    args
+}
+
+/// The emulation of the drives the bridge config names: ODrive axes, CiA 402 nodes
+/// (one per wheel) or a ZLAC8015D, with its node ids and units.
+fn drive_args(bridge: &BridgeConfig) -> Vec<String> {
+    let (r, l) = (&bridge.right, &bridge.left);
+    let (drive, nodes) = match bridge.drive() {
+        DriveKind::Odrive => ("odrive", format!("{},{}", r.node_id, l.node_id)),
+        DriveKind::Cia402 => ("cia402", format!("{},{}", r.node_id, l.node_id)),
+        DriveKind::Zlac8015d => ("zlac8015d", r.node_id.to_string()),
+    };
+    let mut args = vec!["--drive".to_owned(), drive.to_owned(), "--nodes".to_owned(), nodes];
+    if bridge.drive().is_canopen() {
+        let unit = match r.velocity_unit {
+            VelocityUnit::Rpm => "rpm",
+            VelocityUnit::DeciRpm => "0.1rpm",
+            VelocityUnit::CountsPerS => "counts-s",
+        };
+        args.extend(["--counts-per-turn".to_owned(), r.counts_per_turn.to_string()]);
+        args.extend(["--velocity-unit".to_owned(), unit.to_owned()]);
     }
     args
 }

@@ -472,6 +472,17 @@ impl Bridge {
         }
     }
 
+    /// The start-up failed for good: the bridge was never ready and is faulted, with
+    /// no start-up retry left, or with a drive not heard for the start-up timeout
+    /// since the fault. (A bridge on a robot waits for its drives; `rig hil` ends the
+    /// run with the drives' errors instead.)
+    pub fn start_failed(&self, now_ns: u64) -> bool {
+        let State::Faulted { retry_at_ns } = self.state else { return false };
+        let faulted_at = retry_at_ns.saturating_sub(START_RETRY_NS);
+        let unheard = !self.all_heard(now_ns) && now_ns > faulted_at + self.cfg.startup_timeout_ns;
+        !self.ever_ready && (self.start_retries >= START_RETRIES || unheard)
+    }
+
     /// A start-up that faulted before the bridge was ever ready is retried, a few
     /// times, once every drive is heard again.
     fn may_retry_start(&self, retry_at_ns: u64, now_ns: u64) -> bool {

@@ -243,7 +243,11 @@ impl Cia402Driver {
         plan.push_back(w(cia402::QUICK_STOP_OPTION, self.p.quick_stop_option.to_le_bytes().to_vec()));
         plan.push_back(Step::Nmt(NmtCommand::Start));
         plan.push_back(w(cia402::MODES_OF_OPERATION, vec![self.p.mode as u8]));
-        plan.push_back(Step::Check(cia402::MODES_OF_OPERATION_DISPLAY, vec![self.p.mode as u8], "the mode of operation"));
+        plan.push_back(Step::Check(
+            cia402::MODES_OF_OPERATION_DISPLAY,
+            vec![self.p.mode as u8],
+            "the mode of operation",
+        ));
         for sub in self.subs() {
             plan.push_back(w(Object::new(0x60FF, sub), 0i32.to_le_bytes().to_vec()));
         }
@@ -336,7 +340,8 @@ impl Cia402Driver {
                 return;
             }
             Step::Enable | Step::ResetCleared if data.len() != 2 => {
-                let detail = format!("{}: statusword {} is {} bytes, not 2", self.p.node, cia402::STATUSWORD, data.len());
+                let detail =
+                    format!("{}: statusword {} is {} bytes, not 2", self.p.node, cia402::STATUSWORD, data.len());
                 self.fail(AxisFault::DriveError, 0, detail, false);
                 return;
             }
@@ -675,7 +680,10 @@ impl MotorDriver for Cia402Driver {
     fn poll_timeout(&self) -> Option<u64> {
         let startup = (self.phase == AxisPhase::Starting).then_some(self.started_at_ns + self.p.startup_timeout_ns + 1);
         let reset = self.reset_due.then_some(0);
-        [self.sdo.deadline_ns(), self.heartbeat.deadline_ns(), startup, self.retry_at_ns, reset].into_iter().flatten().min()
+        [self.sdo.deadline_ns(), self.heartbeat.deadline_ns(), startup, self.retry_at_ns, reset]
+            .into_iter()
+            .flatten()
+            .min()
     }
 
     fn phase(&self) -> AxisPhase {

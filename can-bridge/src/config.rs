@@ -1,10 +1,10 @@
 //! The bridge's configuration file (e.g. `deploy/can/bench.toml`), in two stages.
 
+use crate::cia402_driver::VelocityUnit;
 use kinematics::{Geometry, Pose};
 use params::scenario::RawPose;
 use params::{load_text, Checker, LoadError, ParamErrors};
 use serde::Deserialize;
-use crate::cia402_driver::VelocityUnit;
 use std::path::Path;
 
 #[derive(Debug, Clone, Deserialize)]
@@ -361,11 +361,15 @@ fn check_canopen(c: &mut Checker, raw: &RawCanopen) -> CanopenConfig {
         v as u16
     };
     CanopenConfig {
-        sdo_timeout_ns: raw.sdo_timeout_s.map_or(d.sdo_timeout_ns, |v| ns(c.range("canopen.sdo_timeout_s", v, 0.001, 10.0))),
-        sdo_attempts: raw.sdo_attempts.map_or(d.sdo_attempts, |v| c.int_range("canopen.sdo_attempts", u64::from(v), 1, 10) as u32),
-        tpdo_event_timer_ms: raw
-            .tpdo_event_timer_ms
-            .map_or(d.tpdo_event_timer_ms, |v| c.int_range("canopen.tpdo_event_timer_ms", u64::from(v), 1, 65535) as u16),
+        sdo_timeout_ns: raw
+            .sdo_timeout_s
+            .map_or(d.sdo_timeout_ns, |v| ns(c.range("canopen.sdo_timeout_s", v, 0.001, 10.0))),
+        sdo_attempts: raw
+            .sdo_attempts
+            .map_or(d.sdo_attempts, |v| c.int_range("canopen.sdo_attempts", u64::from(v), 1, 10) as u32),
+        tpdo_event_timer_ms: raw.tpdo_event_timer_ms.map_or(d.tpdo_event_timer_ms, |v| {
+            c.int_range("canopen.tpdo_event_timer_ms", u64::from(v), 1, 65535) as u16
+        }),
         mode: match raw.mode {
             None => d.mode,
             Some(m @ (3 | 9)) => m as i8,

@@ -20,8 +20,7 @@ pub fn cia402_params(cfg: &BridgeConfig, wheel: &WheelConfig, channels: u8) -> C
     for (t, base) in tpdos.iter_mut().zip(&co.tpdo_cob_bases) {
         t.cob_id = base + n;
     }
-    let extra_writes =
-        if channels == 2 { vec![(ZLAC_SYNC_UPDATE, 1u16.to_le_bytes().to_vec())] } else { Vec::new() };
+    let extra_writes = if channels == 2 { vec![(ZLAC_SYNC_UPDATE, 1u16.to_le_bytes().to_vec())] } else { Vec::new() };
     Cia402Params {
         node,
         channels,
@@ -45,7 +44,10 @@ pub fn drivers(cfg: &BridgeConfig) -> (Vec<Box<dyn MotorDriver>>, Seats) {
     let one = Seats { right: (0, 0), left: (1, 0) };
     match cfg.drive() {
         DriveKind::Odrive => {
-            let t = OdriveTiming { heartbeat_period_ns: cfg.heartbeat_period_ns, startup_timeout_ns: cfg.startup_timeout_ns };
+            let t = OdriveTiming {
+                heartbeat_period_ns: cfg.heartbeat_period_ns,
+                startup_timeout_ns: cfg.startup_timeout_ns,
+            };
             let d: Vec<Box<dyn MotorDriver>> =
                 vec![Box::new(OdriveAxis::new(cfg.right.node_id, t)), Box::new(OdriveAxis::new(cfg.left.node_id, t))];
             (d, one)

@@ -28,12 +28,131 @@
 //! answered twice; the timeout must exceed the loop's longest round trip (the launcher
 //! checks the recorded run for it).
 
+use crate::canopen::device::VirtualCia402;
 use crate::frame::Frame;
 use crate::odrive::{self, Message};
 use crate::virtual_drive::{VirtualAxis, VirtualAxisParams};
 use kinematics::delay::DelaySchedule;
 pub use kinematics::delay::LatencyParams;
 use std::collections::VecDeque;
+
+/// One emulated drive as the lockstep needs it: an ODrive axis ([`VirtualAxis`]) or a
+/// CANopen node of one or two axes ([`VirtualCia402`], whose RPDO is its set-point).
+pub trait Stepped {
+    /// If `f` is a (finite) set-point for this drive: whether it is all zero.
+    fn set_point(&self, f: &Frame) -> Option<bool>;
+    /// A frame at virtual time `t_ns`: the drive's answers.
+    fn handle_frame(&mut self, f: &Frame, t_ns: u64) -> Vec<Frame>;
+    fn advance_to(&mut self, t_ns: u64);
+    /// Standing still with zero targets.
+    fn at_rest(&self) -> bool;
+    /// In velocity control (closed loop, OPERATION ENABLED).
+    fn ready(&self) -> bool;
+    /// The encoder frames of now.
+    fn estimates(&mut self) -> Vec<Frame>;
+    /// The heartbeat due at wall time `wall_ns`, if any.
+    fn heartbeat(&mut self, wall_ns: u64) -> Option<Frame>;
+    fn next_heartbeat_ns(&self) -> u64;
+}
+
+impl Stepped for VirtualAxis {
+    fn set_point(&self, f: &Frame) -> Option<bool> {
+        match odrive::decode(f) {
+            Ok((node, Message::SetInputVel { vel_turns_s, .. })) if vel_turns_s.is_finite() && node == self.node() => {
+                Some(vel_turns_s == 0.0)
+            }
+            _ => None,
+        }
+    }
+
+    fn handle_frame(&mut self, f: &Frame, t_ns: u64) -> Vec<Frame> {
+        VirtualAxis::handle_frame(self, f, t_ns)
+    }
+
+    fn advance_to(&mut self, t_ns: u64) {
+        VirtualAxis::advance_to(self, t_ns)
+    }
+
+    fn at_rest(&self) -> bool {
+        self.target_turns_s() == 0.0 && self.velocity_turns_s() == 0.0
+    }
+
+    fn ready(&self) -> bool {
+        self.is_closed_loop()
+    }
+
+    fn estimates(&mut self) -> Vec<Frame> {
+        self.encoder_estimates().into_iter().collect()
+    }
+
+    fn heartbeat(&mut self, wall_ns: u64) -> Option<Frame> {
+        VirtualAxis::heartbeat(self, wall_ns)
+    }
+
+    fn next_heartbeat_ns(&self) -> u64 {
+        VirtualAxis::next_heartbeat_ns(self)
+    }
+}
+
+/// A CANopen node in lockstep: its TPDOs go out per step, not at their event timer;
+/// its heartbeat (at the producer time the master wrote, 0x1017) keeps wall time.
+#[derive(Debug, Clone)]
+pub struct SteppedCia402 {
+    pub node: VirtualCia402,
+    booted: bool,
+    next_heartbeat_ns: u64,
+}
+
+impl SteppedCia402 {
+    pub fn new(node: VirtualCia402) -> Self {
+        Self { node, booted: false, next_heartbeat_ns: 0 }
+    }
+}
+
+impl Stepped for SteppedCia402 {
+    fn set_point(&self, f: &Frame) -> Option<bool> {
+        self.node.rpdo_is_zero(f)
+    }
+
+    fn handle_frame(&mut self, f: &Frame, t_ns: u64) -> Vec<Frame> {
+        let mut out = self.node.handle_frame(f, t_ns);
+        // TPDOs answering an RPDO are the step's, sent when the step is complete.
+        out.retain(|f| !(0x180..0x580).contains(&(f.id & 0x780)));
+        out
+    }
+
+    fn advance_to(&mut self, t_ns: u64) {
+        self.node.advance_to(t_ns)
+    }
+
+    fn at_rest(&self) -> bool {
+        self.node.at_rest()
+    }
+
+    fn ready(&self) -> bool {
+        self.node.enabled()
+    }
+
+    fn estimates(&mut self) -> Vec<Frame> {
+        self.node.tpdo_frames()
+    }
+
+    fn heartbeat(&mut self, wall_ns: u64) -> Option<Frame> {
+        if wall_ns < self.next_heartbeat_ns {
+            return None;
+        }
+        let period_ns = u64::from(self.node.heartbeat_ms().max(1)) * 1_000_000;
+        self.next_heartbeat_ns = wall_ns + period_ns;
+        if !std::mem::replace(&mut self.booted, true) {
+            return Some(self.node.boot(wall_ns));
+        }
+        (self.node.heartbeat_ms() > 0).then(|| self.node.nmt_state().heartbeat(self.node.node()))
+    }
+
+    fn next_heartbeat_ns(&self) -> u64 {
+        self.next_heartbeat_ns
+    }
+}
 
 /// Timing of the lockstep drives.
 #[derive(Debug, Clone, PartialEq)]
@@ -55,10 +174,10 @@ pub struct LockstepStats {
     pub retransmits: u64,
 }
 
-/// Emulated axes stepping in lockstep.
+/// Emulated drives stepping in lockstep.
 #[derive(Debug, Clone)]
-pub struct LockstepDrives {
-    axes: Vec<VirtualAxis>,
+pub struct LockstepDrives<A: Stepped = VirtualAxis> {
+    axes: Vec<A>,
     p: LockstepParams,
     /// Virtual time of the current step.
     t_ns: u64,
@@ -75,11 +194,22 @@ pub struct LockstepDrives {
     in_flight: VecDeque<(u64, Vec<Frame>)>,
 }
 
-impl LockstepDrives {
-    /// One axis per node id, with the parameters of a real-time emulated axis (its
-    /// encoder period is unused: estimates go out per step).
+impl LockstepDrives<VirtualAxis> {
+    /// One ODrive axis per node id, with the parameters of a real-time emulated axis
+    /// (its encoder period is unused: estimates go out per step).
     pub fn new(nodes: &[u8], axis: VirtualAxisParams, p: LockstepParams) -> Self {
-        let mut axes: Vec<VirtualAxis> = nodes.iter().map(|&n| VirtualAxis::new(n, axis)).collect();
+        Self::of(nodes.iter().map(|&n| VirtualAxis::new(n, axis)).collect(), p)
+    }
+
+    /// Injects a fault into the axis of `node` (see [`crate::virtual_drive::Fault`]).
+    pub fn axis_mut(&mut self, node: u8) -> Option<&mut VirtualAxis> {
+        self.axes.iter_mut().find(|a| a.node() == node)
+    }
+}
+
+impl<A: Stepped> LockstepDrives<A> {
+    /// These drives, in lockstep.
+    pub fn of(mut axes: Vec<A>, p: LockstepParams) -> Self {
         for a in &mut axes {
             a.advance_to(0);
         }
@@ -105,21 +235,20 @@ impl LockstepDrives {
         self.t_ns
     }
 
-    pub fn axes(&self) -> &[VirtualAxis] {
+    pub fn axes(&self) -> &[A] {
         &self.axes
+    }
+
+    pub fn axes_mut(&mut self) -> &mut [A] {
+        &mut self.axes
     }
 
     /// A frame from the bus, at wall time `wall_ns`; returns the frames to send.
     pub fn handle_frame(&mut self, frame: &Frame, wall_ns: u64) -> Vec<Frame> {
         let mut out = Vec::new();
-        let set_point = matches!(
-            odrive::decode(frame),
-            Ok((_, Message::SetInputVel { vel_turns_s, .. })) if vel_turns_s.is_finite()
-        );
-        let node = odrive::split_id(frame.id).0;
         let delayed = self.schedule.is_some();
         for ((a, pending), held) in self.axes.iter_mut().zip(&mut self.pending).zip(&mut self.held) {
-            let mine = set_point && a.node() == node;
+            let mine = a.set_point(frame).is_some();
             if mine && delayed {
                 // Held until the step is complete: then it is applied or sent on its way.
                 *held = Some(*frame);
@@ -134,18 +263,14 @@ impl LockstepDrives {
         }
         self.pending.iter_mut().for_each(|p| *p = false);
         let held: Vec<Frame> = self.held.iter_mut().filter_map(Option::take).collect();
-        let zero_held = held.iter().all(
-            |f| matches!(odrive::decode(f), Ok((_, Message::SetInputVel { vel_turns_s, .. })) if vel_turns_s == 0.0),
-        );
-        let at_rest = zero_held
-            && self.in_flight.is_empty()
-            && self.axes.iter().all(|a| a.target_turns_s() == 0.0 && a.velocity_turns_s() == 0.0);
+        let zero_held = held.iter().all(|f| self.axes.iter().all(|a| a.set_point(f).unwrap_or(true)));
+        let at_rest = zero_held && self.in_flight.is_empty() && self.axes.iter().all(Stepped::at_rest);
         if at_rest {
             for (a, f) in self.axes.iter_mut().zip(&held) {
                 out.extend(a.handle_frame(f, self.t_ns));
             }
             self.stats.idle_sets += 1;
-            if self.sent_at_ns.is_none() && self.axes.iter().all(VirtualAxis::is_closed_loop) {
+            if self.sent_at_ns.is_none() && self.axes.iter().all(Stepped::ready) {
                 out.extend(self.estimates(wall_ns));
             }
             return out;
@@ -180,7 +305,7 @@ impl LockstepDrives {
 
     fn estimates(&mut self, wall_ns: u64) -> Vec<Frame> {
         self.sent_at_ns = Some(wall_ns);
-        self.axes.iter().filter_map(VirtualAxis::encoder_estimates).collect()
+        self.axes.iter_mut().flat_map(Stepped::estimates).collect()
     }
 
     /// Lets wall time pass: heartbeats, and retransmission of unanswered estimates.
@@ -195,13 +320,8 @@ impl LockstepDrives {
 
     /// Wall time of the next heartbeat or retransmission.
     pub fn next_due_ns(&self) -> u64 {
-        let hb = self.axes.iter().map(VirtualAxis::next_heartbeat_ns).min().unwrap_or(u64::MAX);
+        let hb = self.axes.iter().map(Stepped::next_heartbeat_ns).min().unwrap_or(u64::MAX);
         self.sent_at_ns.map_or(hb, |t| hb.min(t + self.p.retransmit_ns))
-    }
-
-    /// Injects a fault into the axis of `node` (see [`crate::virtual_drive::Fault`]).
-    pub fn axis_mut(&mut self, node: u8) -> Option<&mut VirtualAxis> {
-        self.axes.iter_mut().find(|a| a.node() == node)
     }
 }
 

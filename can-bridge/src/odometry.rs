@@ -68,7 +68,11 @@ mod tests {
     fn wheel(direction: f64) -> WheelConfig {
         WheelConfig {
             interface: "vcan0".into(),
+            drive: crate::config::DriveKind::Odrive,
             node_id: 0,
+            channel: 0,
+            counts_per_turn: 1.0,
+            velocity_unit: crate::cia402_driver::VelocityUnit::CountsPerS,
             gear_ratio: 2.0,
             direction,
             max_wheel_speed_rad_s: 10.0,

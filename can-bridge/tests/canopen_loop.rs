@@ -164,11 +164,26 @@ impl Bench {
 /// A frame as CiA 301 reads: this test's own decoder.
 #[derive(Debug, Clone, PartialEq)]
 enum Decoded {
-    Nmt { cs: u8, node: u8 },
+    Nmt {
+        cs: u8,
+        node: u8,
+    },
     /// An expedited SDO download (client to server).
-    SdoWrite { node: u8, index: u16, sub: u8, value: u32 },
-    SdoRead { node: u8, index: u16, sub: u8 },
-    Rpdo { node: u8, data: Vec<u8> },
+    SdoWrite {
+        node: u8,
+        index: u16,
+        sub: u8,
+        value: u32,
+    },
+    SdoRead {
+        node: u8,
+        index: u16,
+        sub: u8,
+    },
+    Rpdo {
+        node: u8,
+        data: Vec<u8>,
+    },
     Other(u16),
 }
 
@@ -196,22 +211,31 @@ fn find(log: &[Decoded], from: usize, what: &str, pred: impl Fn(&Decoded) -> boo
 
 fn assert_bring_up_in_order(log: &[Decoded], node: u8) {
     let pre_op = find(log, 0, "NMT pre-operational", |d| *d == Decoded::Nmt { cs: 0x80, node });
-    let pdo = find(log, pre_op, "a PDO mapping write", |d| {
-        matches!(d, Decoded::SdoWrite { node: n, index: 0x1600..=0x1BFF, .. } if *n == node)
-    });
+    let pdo = find(
+        log,
+        pre_op,
+        "a PDO mapping write",
+        |d| matches!(d, Decoded::SdoWrite { node: n, index: 0x1600..=0x1BFF, .. } if *n == node),
+    );
     let start = find(log, pdo, "NMT start", |d| *d == Decoded::Nmt { cs: 0x01, node });
     assert!(
-        !log[start..].iter().any(|d| matches!(d, Decoded::SdoWrite { node: n, index: 0x1400..=0x1BFF, .. } if *n == node)),
+        !log[start..]
+            .iter()
+            .any(|d| matches!(d, Decoded::SdoWrite { node: n, index: 0x1400..=0x1BFF, .. } if *n == node)),
         "PDO configuration after NMT start"
     );
-    let mode = find(log, start, "the mode", |d| {
-        matches!(d, Decoded::SdoWrite { node: n, index: 0x6060, sub: 0, value: 3 } if *n == node)
-    });
+    let mode = find(
+        log,
+        start,
+        "the mode",
+        |d| matches!(d, Decoded::SdoWrite { node: n, index: 0x6060, sub: 0, value: 3 } if *n == node),
+    );
     let cw = |v: u32| move |d: &Decoded| matches!(d, Decoded::SdoWrite { node: n, index: 0x6040, sub: 0, value } if *n == node && *value == v);
     let six = find(log, mode, "controlword 6", cw(6));
     let seven = find(log, six, "controlword 7", cw(7));
     let f = find(log, seven, "controlword 0xF", cw(0xF));
-    let first_rpdo = log.iter().position(|d| matches!(d, Decoded::Rpdo { node: n, .. } if *n == node)).expect("an RPDO");
+    let first_rpdo =
+        log.iter().position(|d| matches!(d, Decoded::Rpdo { node: n, .. } if *n == node)).expect("an RPDO");
     assert!(first_rpdo > f, "an RPDO at {first_rpdo} before enable operation at {f}");
 }
 
@@ -390,4 +414,79 @@ fn drives_that_never_boot_abort_refuse_the_mode_or_the_mapping_or_stick_get_a_cl
         |d| d.ignore_controlword(),
         &["node 1: statusword 0x0250 stuck in SwitchOnDisabled (0x6041:00) after controlword 0x0006"],
     );
+}
+
+/// The bridge and emulated ZLAC8015D in lockstep (`virtual-drive --lockstep-period-s`):
+/// the bring-up by SDO is answered at once, the zero the armed bridge holds sends step
+/// 0's TPDOs, and every RPDO after is one step of exactly one period.
+#[test]
+fn in_lockstep_each_rpdo_is_one_step_and_the_tpdos_of_the_step_answer_it() {
+    use can_bridge::lockstep_drive::{LockstepDrives, LockstepParams, SteppedCia402};
+    let cfg = config("bench-zlac8015d.toml", |_| {});
+    let p = DeviceParams {
+        channels: 2,
+        heartbeat_ms: 100,
+        velocity_time_constant_s: 0.0,
+        accel_limit_counts_s2: f64::INFINITY,
+        counts_s_per_unit: 4096.0 / 60.0,
+    };
+    let node = VirtualCia402::new(NodeId::new(1).unwrap(), p);
+    let lp = LockstepParams { period_ns: 20 * MS, retransmit_ns: 2000 * MS, latency: None };
+    let mut drives = LockstepDrives::of(vec![SteppedCia402::new(node)], lp);
+    let (drivers, seats) = drives::drivers(&cfg);
+    let mut bridge = Bridge::with_drivers(cfg, drivers, seats, SenderId { role: Role::CanBridge, instance: 0 });
+    let mut now = 0;
+    let mut states = vec![];
+    // Frames to the drives, answers back to the bridge, until nothing is left.
+    fn exchange(
+        bridge: &mut Bridge,
+        drives: &mut LockstepDrives<SteppedCia402>,
+        mut to_drives: Vec<Frame>,
+        now: u64,
+        states: &mut Vec<RobotState>,
+    ) {
+        while !to_drives.is_empty() {
+            let answers: Vec<Frame> = to_drives.iter().flat_map(|f| drives.handle_frame(f, now)).collect();
+            to_drives.clear();
+            for a in answers {
+                let out = bridge.handle_frame(&a, now);
+                states.extend(out.state);
+                to_drives.extend(out.frames);
+            }
+        }
+    }
+    let boot = drives.poll(0);
+    for f in boot {
+        bridge.handle_frame(&f, 0);
+    }
+    let out = bridge.start(0);
+    exchange(&mut bridge, &mut drives, out.frames, now, &mut states);
+    while states.is_empty() {
+        now += MS;
+        assert!(now < 1000 * MS, "no state: {:?} {:?}", bridge.mode(), bridge.fault_details());
+        let f = drives.poll(now);
+        for f in f {
+            let out = bridge.handle_frame(&f, now);
+            exchange(&mut bridge, &mut drives, out.frames, now, &mut states);
+        }
+        let out = bridge.poll(now);
+        exchange(&mut bridge, &mut drives, out.frames, now, &mut states);
+    }
+    assert_eq!((drives.stats().steps, drives.time_ns()), (0, 0), "step 0 is the armed bridge's");
+    // 60 rpm on the right motor (channel 2): one motor turn per second, 4096 counts per
+    // 20 ms step ... × 0.02 s.
+    for k in 1..=5u64 {
+        let cmd = WheelCommand {
+            header: Header { seq: k, stamp_ns: 0, clock: ClockKind::Monotonic, sender: CONTROLLER },
+            state_seq: states.last().unwrap().header.seq,
+            wheels: WheelSpeeds { right_rad_s: TAU, left_rad_s: 0.0 },
+        };
+        let out = bridge.handle_command(&cmd, now);
+        exchange(&mut bridge, &mut drives, out.frames, now, &mut states);
+        assert_eq!(drives.stats().steps, k);
+        assert_eq!(states.len() as u64, k + 1, "one state per step");
+    }
+    let s = states.last().unwrap();
+    assert!((s.wheels.right_rad_s - TAU).abs() < 1e-9, "{:?}", s.wheels);
+    assert_eq!(drives.axes()[0].node.velocity_counts_s(1), 4096.0);
 }

@@ -335,7 +335,14 @@ impl VirtualCia402 {
                     3 | 5 if comm_param => 2,
                     _ => 4,
                 };
-                let v = int(n)? as u32 & if n == 1 { 0xFF } else if n == 2 { 0xFFFF } else { 0xFFFF_FFFF };
+                let v = int(n)? as u32
+                    & if n == 1 {
+                        0xFF
+                    } else if n == 2 {
+                        0xFFFF
+                    } else {
+                        0xFFFF_FFFF
+                    };
                 let is_map = o.index & 0x0200 != 0;
                 let comm = if is_map { o.index - 0x0200 } else { o.index };
                 let enabled = self.pdo_params.get(&Object::new(comm, 1)).is_some_and(|c| c & 0x8000_0000 == 0);
@@ -577,6 +584,13 @@ impl VirtualCia402 {
                 a.state = State::SwitchOnDisabled; // quick stop option 2: stop, then disabled
             }
         }
+    }
+
+    /// Boots the node (if it did not yet): its boot-up message.
+    pub fn boot(&mut self, now_ns: u64) -> Frame {
+        self.booted = true;
+        self.next_heartbeat_ns = now_ns + u64::from(self.heartbeat_ms) * 1_000_000;
+        NmtState::BootUp.heartbeat(self.node)
     }
 
     /// At `now_ns`: the boot-up message first, then heartbeats at the producer time.

@@ -4,8 +4,7 @@
 
 use anyhow::Context;
 use can_bridge::bridge::{Bridge, Outputs};
-use can_bridge::config::BridgeConfig;
-use can_bridge::driver::{OdriveAxis, OdriveTiming};
+use can_bridge::config::{BridgeConfig, DriveKind};
 use clap::Parser;
 use proto::{keys::Keys, DriveStatus, EStop, LoopDelay, RobotState, Role, SenderId, WheelCommand};
 use rig_node::can::{from_socketcan, to_socketcan};
@@ -21,7 +20,8 @@ const FRAME_QUEUE: usize = 4096;
 /// After a failed CAN read, the next is tried this much later.
 const READ_ERROR_BACKOFF: Duration = Duration::from_millis(10);
 
-/// Bridge between the rig's Zenoh protocol and ODrive axes on SocketCAN.
+/// Bridge between the rig's Zenoh protocol and wheel drives on SocketCAN: ODrive axes,
+/// CANopen CiA 402 drives or a ZLAC8015D, as the bridge config names them.
 #[derive(Debug, Parser)]
 #[command(name = "can-bridge", version)]
 struct Args {
@@ -47,6 +47,11 @@ struct Args {
     /// How long `--wait-for` waits before giving up (exit 1).
     #[arg(long, default_value_t = 30.0, value_parser = rig_node::number_in(0.1, 3600.0), value_name = "S")]
     wait_for_s: f64,
+    /// Exit (status 1, the drives' errors logged) when the start-up failed for good:
+    /// never ready, and no retry left or a drive unheard for the start-up timeout.
+    /// Without it the bridge waits for its drives (`rig hil` passes it).
+    #[arg(long)]
+    exit_on_start_failure: bool,
     #[command(flatten)]
     zenoh: ZenohArgs,
 }
@@ -57,7 +62,8 @@ type Sockets = Vec<(String, Arc<CanSocket>)>;
 struct Io {
     sockets: Sockets,
     /// Socket index per node id.
-    route: [usize; 64],
+    route: [usize; 128],
+    drive: DriveKind,
     states: Pub<RobotState>,
     status: Pub<DriveStatus>,
     loop_delay: Pub<LoopDelay>,
@@ -66,7 +72,7 @@ struct Io {
 impl Io {
     async fn emit(&self, bridge: &mut Bridge, out: Outputs) -> anyhow::Result<()> {
         for f in &out.frames {
-            let (iface, sock) = &self.sockets[self.route[(f.id >> 5) as usize & 63]];
+            let (iface, sock) = &self.sockets[self.route[usize::from(self.drive.frame_node(f)) & 127]];
             if let Err(e) = sock.write_frame(to_socketcan(f)).await {
                 bridge.count_bus_error();
                 tracing::warn!(interface = %iface, error = %e, "CAN write failed");
@@ -103,12 +109,9 @@ async fn main() -> anyhow::Result<()> {
     let keys = Keys::new(&args.robot).context("--robot")?;
     let id = SenderId { role: Role::CanBridge, instance: args.instance.unwrap_or_else(std::process::id) };
     let (sockets, route) = open_sockets(&cfg)?;
-    let timing =
-        OdriveTiming { heartbeat_period_ns: cfg.heartbeat_period_ns, startup_timeout_ns: cfg.startup_timeout_ns };
-    let right = Box::new(OdriveAxis::new(cfg.right.node_id, timing));
-    let left = Box::new(OdriveAxis::new(cfg.left.node_id, timing));
-    let accept_teleop = cfg.accept_teleop;
-    let mut bridge = Bridge::new(cfg, right, left, id);
+    let (drivers, seats) = can_bridge::drives::drivers(&cfg);
+    let (accept_teleop, drive) = (cfg.accept_teleop, cfg.drive());
+    let mut bridge = Bridge::with_drivers(cfg, drivers, seats, id);
 
     let session = open_session(&args.zenoh, rig_node::Insecure::Refuse).await?;
     let _watch = rig_node::watch_foreign_versions(&session, &keys).await?;
@@ -127,6 +130,7 @@ async fn main() -> anyhow::Result<()> {
         loop_delay: Pub::declare(&session, keys.loop_delay()).await?,
         sockets,
         route,
+        drive,
     };
     let _alive = rig_node::declare_alive(&session, &keys, "can-bridge").await?;
     if !args.wait_for.is_empty() {
@@ -138,14 +142,14 @@ async fn main() -> anyhow::Result<()> {
     let out = bridge.start(monotonic_ns());
     io.emit(&mut bridge, out).await?;
     let (config, state) = (args.config.display(), keys.state());
-    tracing::info!(%config, %state, "can-bridge started; waiting for both axes in closed loop");
-    run(&mut bridge, &io, &mut inputs).await?;
+    tracing::info!(%config, %state, ?drive, "can-bridge started; waiting for both axes in closed loop");
+    let ran = run(&mut bridge, &io, &mut inputs, args.exit_on_start_failure).await;
     // Leave the wheels stopped and idle.
     let out = bridge.stop_now();
     io.emit(&mut bridge, out).await?;
     log_counters(&bridge, inputs.commands.malformed());
     rig_node::close_session(session).await?;
-    Ok(())
+    ran
 }
 
 /// What the bridge loop waits on.
@@ -166,9 +170,9 @@ async fn next_teleop(teleop: &mut Option<Sub<WheelCommand>>) -> Option<WheelComm
 }
 
 /// One socket per interface the wheels are on, and the socket index of each node id.
-fn open_sockets(cfg: &BridgeConfig) -> anyhow::Result<(Sockets, [usize; 64])> {
+fn open_sockets(cfg: &BridgeConfig) -> anyhow::Result<(Sockets, [usize; 128])> {
     let mut sockets: Sockets = Vec::new();
-    let mut route = [0usize; 64];
+    let mut route = [0usize; 128];
     for w in [&cfg.right, &cfg.left] {
         let idx = match sockets.iter().position(|(n, _)| *n == w.interface) {
             Some(i) => i,
@@ -205,7 +209,7 @@ fn spawn_readers(sockets: &[(String, Arc<CanSocket>)]) -> tokio::sync::mpsc::Rec
 
 /// The bridge loop, until shutdown: inputs to the core as they come, and a poll after
 /// each and whenever the core's next deadline is reached.
-async fn run(bridge: &mut Bridge, io: &Io, inputs: &mut Inputs) -> anyhow::Result<()> {
+async fn run(bridge: &mut Bridge, io: &Io, inputs: &mut Inputs, exit_on_start_failure: bool) -> anyhow::Result<()> {
     let shutdown = shutdown_signal();
     tokio::pin!(shutdown);
     let mut last_mode = bridge.mode();
@@ -243,7 +247,15 @@ async fn run(bridge: &mut Bridge, io: &Io, inputs: &mut Inputs) -> anyhow::Resul
             let [right, left] = bridge.axis_faults(monotonic_ns());
             let (from, to, state) = (last_mode, bridge.mode(), bridge.state());
             tracing::info!(?from, ?to, ?state, ?right, ?left, "bridge mode");
+            for detail in bridge.fault_details() {
+                tracing::error!(%detail, "drive fault");
+            }
             last_mode = to;
+        }
+        if exit_on_start_failure && bridge.start_failed(monotonic_ns()) {
+            let [right, left] = bridge.axis_faults(monotonic_ns());
+            let details = bridge.fault_details().join("; ");
+            anyhow::bail!("the drives did not come up (right: {right:?}, left: {left:?}): {details}");
         }
     }
 }

@@ -5,7 +5,7 @@
 
 use anyhow::{bail, Context};
 use can_bridge::fault_schedule::{FaultEvent, FaultSchedule, ScheduledFault};
-use can_bridge::lockstep_drive::{LatencyParams, LockstepDrives, LockstepParams};
+use can_bridge::lockstep_drive::{LatencyParams, LockstepDrives, LockstepParams, Stepped, SteppedCia402};
 use can_bridge::virtual_drive::{VirtualAxis, VirtualAxisParams};
 use can_bridge::Frame;
 use clap::Parser;
@@ -111,9 +111,6 @@ async fn main() -> anyhow::Result<()> {
             DriveKind::Zlac8015d => vec![1],
         };
     }
-    if args.drive != DriveKind::Odrive {
-        return canopen_drives(&args).await;
-    }
     let faults = args
         .fault
         .iter()
@@ -129,6 +126,22 @@ async fn main() -> anyhow::Result<()> {
     };
     let socket = CanSocket::open(&args.can)
         .with_context(|| format!("opening CAN interface {} ({})", args.can, rig_node::can::bring_up_hint(&args.can)))?;
+    let lockstep_params = lockstep_params(&args)?;
+    if args.drive != DriveKind::Odrive {
+        return canopen_drives(socket, &args, lockstep_params).await;
+    }
+    if let Some(lp) = lockstep_params {
+        return lockstep(socket, LockstepDrives::new(&args.nodes, p, lp), &args).await;
+    }
+    let axes: Vec<VirtualAxis> = args.nodes.iter().map(|&n| VirtualAxis::new(n, p)).collect();
+    let schedule = FaultSchedule::new(&faults, axes.len());
+    tracing::info!(can = %args.can, nodes = ?args.nodes, faults = schedule.len(), "virtual drives up");
+    free_running(socket, axes, schedule).await
+}
+
+/// The lockstep timing the flags ask for, if any.
+fn lockstep_params(args: &Args) -> anyhow::Result<Option<LockstepParams>> {
+    let ns = |s: f64| (s * 1e9).round() as u64;
     if let Some(period_s) = args.lockstep_period_s {
         if !(1e-5..=1.0).contains(&period_s) {
             bail!("--lockstep-period-s {period_s}: must be in [0.00001, 1]");
@@ -144,12 +157,9 @@ async fn main() -> anyhow::Result<()> {
             LatencyParams::uniform(ns(args.actuation_delay_s), ns(args.actuation_jitter_s), args.latency_seed)
         });
         let lp = LockstepParams { period_ns: ns(period_s), retransmit_ns: args.retransmit_ms * 1_000_000, latency };
-        return lockstep(socket, LockstepDrives::new(&args.nodes, p, lp), &args).await;
+        return Ok(Some(lp));
     }
-    let axes: Vec<VirtualAxis> = args.nodes.iter().map(|&n| VirtualAxis::new(n, p)).collect();
-    let schedule = FaultSchedule::new(&faults, axes.len());
-    tracing::info!(can = %args.can, nodes = ?args.nodes, faults = schedule.len(), "virtual drives up");
-    free_running(socket, axes, schedule).await
+    Ok(None)
 }
 
 /// The free-running loop: frames in, and every millisecond the axes' own frames
@@ -203,7 +213,7 @@ async fn write_all(socket: &CanSocket, frames: &[Frame]) {
 
 /// The lockstep loop: frames in, frames out, and a sleep until the next heartbeat or
 /// retransmission.
-async fn lockstep(socket: CanSocket, mut drives: LockstepDrives, args: &Args) -> anyhow::Result<()> {
+async fn lockstep<A: Stepped>(socket: CanSocket, mut drives: LockstepDrives<A>, args: &Args) -> anyhow::Result<()> {
     tracing::info!(
         can = %args.can,
         nodes = ?args.nodes,
@@ -240,11 +250,11 @@ async fn lockstep(socket: CanSocket, mut drives: LockstepDrives, args: &Args) ->
 
 /// Emulated CiA 402 nodes, free-running: boot-up, heartbeats at 0x1017, SDO, NMT,
 /// PDOs as the master maps them, the state machine.
-async fn canopen_drives(args: &Args) -> anyhow::Result<()> {
+async fn canopen_drives(socket: CanSocket, args: &Args, lockstep_params: Option<LockstepParams>) -> anyhow::Result<()> {
     use can_bridge::canopen::device::{DeviceParams, VirtualCia402};
     use can_bridge::canopen::NodeId;
-    if args.lockstep_period_s.is_some() || !args.fault.is_empty() {
-        bail!("--drive {:?}: lockstep and --fault are implemented for odrive only", args.drive);
+    if !args.fault.is_empty() {
+        bail!("--drive {:?}: --fault is implemented for odrive only", args.drive);
     }
     let channels = match args.drive {
         DriveKind::Zlac8015d if args.nodes.len() != 1 => {
@@ -265,8 +275,10 @@ async fn canopen_drives(args: &Args) -> anyhow::Result<()> {
         let id = NodeId::new(n).ok_or_else(|| anyhow::anyhow!("--nodes {n}: a CANopen node id is 1 to 127"))?;
         nodes.push(VirtualCia402::new(id, p));
     }
-    let socket = CanSocket::open(&args.can)
-        .with_context(|| format!("opening CAN interface {} ({})", args.can, rig_node::can::bring_up_hint(&args.can)))?;
+    if let Some(lp) = lockstep_params {
+        let drives = LockstepDrives::of(nodes.into_iter().map(SteppedCia402::new).collect(), lp);
+        return lockstep(socket, drives, args).await;
+    }
     tracing::info!(can = %args.can, drive = ?args.drive, nodes = ?args.nodes, "virtual CANopen drives up");
     let mut ticker = tokio::time::interval(TICK);
     ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
