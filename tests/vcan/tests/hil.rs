@@ -392,8 +392,8 @@ struct QuantisationBound {
     heading_rad: f64,
 }
 
-fn quantisation_bound(t: &str) -> QuantisationBound {
-    let bench: toml::Table = std::fs::read_to_string(repo().join(LOCKSTEP_BENCH)).unwrap().parse().unwrap();
+fn quantisation_bound(bench_file: &str, t: &str) -> QuantisationBound {
+    let bench: toml::Table = std::fs::read_to_string(repo().join(bench_file)).unwrap().parse().unwrap();
     let odo = &bench["odometry"];
     let (r, big_r, d) = (
         odo["wheel_radius_m"].as_float().unwrap(),
@@ -408,14 +408,34 @@ fn quantisation_bound(t: &str) -> QuantisationBound {
     let turned = |c: &str| column(t, c).iter().map(|w| w.abs() * dt).sum::<f64>();
     let turned_rad = turned("omega_1").max(turned("omega_2"));
     let motor_turns_max = turned_rad * gear / std::f64::consts::TAU;
-    // Encoder estimates are f32 motor turns: the latest is off by at most half an ulp;
-    // odometry integrates the differences of consecutive ones, so earlier roundings
-    // cancel and only the latest one is left in the wheel angle.
-    let encoder_rad = 0.5 * ulp_f32(motor_turns_max) * std::f64::consts::TAU / gear;
-    // Set-points are f32 motor turns/s: each is off by at most 2⁻²⁴ of itself, and the
-    // drive integrates them, so over the run at most 2⁻²⁴ of the angle turned (plus
-    // f64 roundings of gear ratio, direction and 2π, far smaller).
-    let command_rad = (f64::from(f32::EPSILON) / 2.0 + 16.0 * f64::EPSILON) * turned_rad;
+    let wheel = &bench["wheel"].as_array().unwrap()[0];
+    let (encoder_rad, command_rad) = match wheel.get("drive").and_then(|d| d.as_str()) {
+        None | Some("odrive") => {
+            // Encoder estimates are f32 motor turns: the latest is off by at most half
+            // an ulp; odometry integrates the differences of consecutive ones, so
+            // earlier roundings cancel and only the latest one is left in the angle.
+            let encoder_rad = 0.5 * ulp_f32(motor_turns_max) * std::f64::consts::TAU / gear;
+            // Set-points are f32 motor turns/s: each is off by at most 2⁻²⁴ of itself,
+            // and the drive integrates them, so over the run at most 2⁻²⁴ of the angle
+            // turned (plus f64 roundings of gear ratio, direction and 2π, far smaller).
+            (encoder_rad, (f64::from(f32::EPSILON) / 2.0 + 16.0 * f64::EPSILON) * turned_rad)
+        }
+        Some(_) => {
+            // CANopen: positions (0x6064) are whole counts, so the latest is off by at
+            // most half a count; set-points (0x60FF) are whole units of the drive's
+            // velocity unit, each off by at most half a unit for one step, and the
+            // drive integrates them: over the run at most half a unit times its length.
+            let counts = wheel["counts_per_turn"].as_integer().map(|c| c as f64).unwrap();
+            let unit_turns_s = match wheel["velocity_unit"].as_str().unwrap() {
+                "rpm" => 1.0 / 60.0,
+                "0.1rpm" => 1.0 / 600.0,
+                _ => 1.0 / counts,
+            };
+            let t_run = column(t, "t").len() as f64 * dt;
+            let to_wheel = std::f64::consts::TAU / gear;
+            (0.5 / counts * to_wheel, 0.5 * unit_turns_s * t_run * to_wheel)
+        }
+    };
     let wheel_rad = encoder_rad + command_rad;
     // Model (2): the heading is r/(2R)·(φ_right − φ_left), so a wheel-angle error of
     // δφ on each side turns it by at most (r/R)·δφ. P moves by at most r·δφ with the
@@ -440,7 +460,15 @@ fn quantisation_bound(t: &str) -> QuantisationBound {
 ///   quantisation alone ([`quantisation_bound`]); it holds only if the closed loop does
 ///   not amplify the difference, which is part of what is checked.
 fn lockstep_through_can(kind: &str, candump: bool) {
-    let dir = scratch(&format!("lockstep-{kind}"));
+    lockstep_through(kind, LOCKSTEP_BENCH, candump.then_some("tests/vcan/decode_cansimple.py"));
+}
+
+/// [`lockstep_through_can`] with the drives of `bench` (its emulation started by `rig
+/// hil --virtual-drives`), the bus recorded and read by `decoder` if given.
+fn lockstep_through(kind: &str, bench: &str, decoder: Option<&str>) {
+    let candump = decoder.is_some();
+    let profile = Path::new(bench).file_stem().unwrap().to_string_lossy().into_owned();
+    let dir = scratch(&format!("lockstep-{kind}-{profile}"));
     let mut dump = candump.then(|| {
         Command::new("candump")
             .args(["-L", "vcan0"])
@@ -452,8 +480,19 @@ fn lockstep_through_can(kind: &str, candump: bool) {
     rig(&["sim", "--controller", kind, "--scenario", PAPER_HIL, "--robot", "ls-sim"], &sim);
     let hil = [dir.join("hil-1"), dir.join("hil-2")];
     for out in &hil {
-        let args =
-            ["hil", "--lockstep", "--can", "vcan0", "--virtual-drives", "--controller", kind, "--robot", "ls-can"];
+        let args = [
+            "hil",
+            "--lockstep",
+            "--can",
+            "vcan0",
+            "--virtual-drives",
+            "--bridge-config",
+            bench,
+            "--controller",
+            kind,
+            "--robot",
+            "ls-can",
+        ];
         rig(&args, out);
     }
     if let Some(c) = &mut dump {
@@ -469,11 +508,11 @@ fn lockstep_through_can(kind: &str, candump: bool) {
     assert!(th == read(&hil[1]), "{kind}: two lockstep HIL runs gave different traces");
     assert_eq!(column(&th, "t"), column(&ts, "t"), "{kind}: the same steps at the same times");
 
-    let b = quantisation_bound(&th);
+    let b = quantisation_bound(bench, &th);
     let worst = |c: &str| column(&th, c).iter().zip(column(&ts, c)).map(|(h, s)| (h - s).abs()).fold(0.0, f64::max);
     let (dx, dy, dtheta) = (worst("x"), worst("y"), worst("theta"));
     eprintln!(
-        "{kind}: |HIL − sim| x {dx:.2e} m, y {dy:.2e} m, θ {dtheta:.2e} rad; bound {:.2e} m, {:.2e} rad",
+        "{kind} ({profile}): |HIL − sim| x {dx:.2e} m, y {dy:.2e} m, θ {dtheta:.2e} rad; bound {:.2e} m, {:.2e} rad",
         b.position_m, b.heading_rad
     );
     assert!(dx.hypot(dy) <= b.position_m, "{kind}: position departs from simulation by {dx}, {dy} m");
@@ -481,6 +520,16 @@ fn lockstep_through_can(kind: &str, candump: bool) {
     // Not a trace that merely matches itself: the controller moved the robot.
     assert!(column(&th, "omega_1").iter().any(|w| w.abs() > 1.0), "{kind}: the wheels never turned");
 
+    if bench != LOCKSTEP_BENCH {
+        // A CANopen profile: the bring-up in CiA 301's order, read by the test's own
+        // decoder (not the bridge's codec).
+        let Some(decoder) = decoder else { return };
+        let decoded = Command::new("python3").arg(repo().join(decoder)).arg(dir.join("candump.log")).output().unwrap();
+        let text = String::from_utf8_lossy(&decoded.stdout);
+        assert!(decoded.status.success(), "{profile}: bus log: {text}{}", String::from_utf8_lossy(&decoded.stderr));
+        assert!(text.contains("bring-up in order"), "{profile}: {text}");
+        return;
+    }
     if candump {
         let decoded = Command::new("python3")
             .arg(repo().join("tests/vcan/decode_cansimple.py"))
@@ -520,6 +569,40 @@ fn fuzzy_gains_through_can_in_lockstep_are_deterministic_and_within_the_quantisa
 #[test]
 fn kanayama_through_can_in_lockstep_is_deterministic_and_within_the_quantisation_bound_of_simulation() {
     lockstep_through_can("kanayama", false);
+}
+
+const CIA402_BENCH: &str = "deploy/can/bench-cia402.toml";
+const ZLAC_BENCH: &str = "deploy/can/bench-zlac8015d.toml";
+const CANOPEN_DECODER: &str = "tests/vcan/decode_canopen.py";
+
+#[test]
+fn conventional_gains_through_cia402_drives_in_lockstep_are_deterministic_and_within_their_quantisation_bound() {
+    lockstep_through("conventional", CIA402_BENCH, None);
+}
+
+#[test]
+fn fuzzy_gains_through_cia402_drives_in_lockstep_are_deterministic_and_within_their_quantisation_bound() {
+    lockstep_through("fuzzy", CIA402_BENCH, Some(CANOPEN_DECODER));
+}
+
+#[test]
+fn kanayama_through_cia402_drives_in_lockstep_is_deterministic_and_within_its_quantisation_bound() {
+    lockstep_through("kanayama", CIA402_BENCH, None);
+}
+
+#[test]
+fn conventional_gains_through_a_zlac8015d_in_lockstep_are_deterministic_and_within_their_quantisation_bound() {
+    lockstep_through("conventional", ZLAC_BENCH, None);
+}
+
+#[test]
+fn fuzzy_gains_through_a_zlac8015d_in_lockstep_are_deterministic_and_within_their_quantisation_bound() {
+    lockstep_through("fuzzy", ZLAC_BENCH, Some(CANOPEN_DECODER));
+}
+
+#[test]
+fn kanayama_through_a_zlac8015d_in_lockstep_is_deterministic_and_within_its_quantisation_bound() {
+    lockstep_through("kanayama", ZLAC_BENCH, None);
 }
 
 /// The paper scenario through the CAN path in real time, with Kanayama's law (the
@@ -904,7 +987,7 @@ fn a_python_controller_program_in_lockstep_over_can_tracks_as_the_built_in_law_i
     let (ts, th) = (read(&sim), read(&hil[0]));
     assert!(th == read(&hil[1]), "two lockstep HIL runs of the program gave different traces");
     assert_eq!(column(&th, "t"), column(&ts, "t"), "the same steps at the same times");
-    let b = quantisation_bound(&th);
+    let b = quantisation_bound(LOCKSTEP_BENCH, &th);
     let worst = |c: &str| column(&th, c).iter().zip(column(&ts, c)).map(|(h, s)| (h - s).abs()).fold(0.0, f64::max);
     let (dx, dy, dtheta) = (worst("x"), worst("y"), worst("theta"));
     eprintln!("program: |HIL − sim| x {dx:.2e} m, y {dy:.2e} m, θ {dtheta:.2e} rad; bound {:.2e} m", b.position_m);
