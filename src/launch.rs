@@ -349,6 +349,11 @@ async fn start_can(l: &Launch<'_>, can: &CanSide<'_>, ports: &Ports, obs: &mut O
     bridge_args.extend(["--wait-for", "rig", "--wait-for", "controller"].map(str::to_owned));
     // Drives that do not come up end the run, with their errors, instead of a wait.
     bridge_args.push("--exit-on-start-failure".to_owned());
+    if can.bridge.drive().is_canopen() {
+        // A state per control period, as the emulated ODrive's encoder estimates.
+        let ms = (l.timing.control_period_s() * 1e3).round().clamp(1.0, 65535.0);
+        bridge_args.extend(["--tpdo-event-timer-ms".to_owned(), format!("{ms}")]);
+    }
     procs.push(Proc::spawn("can-bridge", &bridge_bin, &bridge_args, l.log_dir)?);
     obs.wait_alive(&mut procs, &["controller", "can-bridge"], deadline).await?;
     let exits_by_itself = vec![false; procs.len()];

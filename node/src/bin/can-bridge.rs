@@ -52,6 +52,10 @@ struct Args {
     /// Without it the bridge waits for its drives (`rig hil` passes it).
     #[arg(long)]
     exit_on_start_failure: bool,
+    /// CANopen drives: how often they send their TPDOs (a state each), ms, whatever
+    /// `[canopen] tpdo_event_timer_ms` says (`rig hil` passes the control period).
+    #[arg(long, value_parser = clap::value_parser!(u16).range(1..), value_name = "MS")]
+    tpdo_event_timer_ms: Option<u16>,
     #[command(flatten)]
     zenoh: ZenohArgs,
 }
@@ -105,6 +109,9 @@ async fn main() -> anyhow::Result<()> {
     if let Some(i) = &args.interface {
         cfg.right.interface = i.clone();
         cfg.left.interface = i.clone();
+    }
+    if let Some(ms) = args.tpdo_event_timer_ms {
+        cfg.canopen.tpdo_event_timer_ms = ms;
     }
     let keys = Keys::new(&args.robot).context("--robot")?;
     let id = SenderId { role: Role::CanBridge, instance: args.instance.unwrap_or_else(std::process::id) };

@@ -615,7 +615,25 @@ fn kanayama_through_a_zlac8015d_in_lockstep_is_deterministic_and_within_its_quan
 /// binary, and its every row is a step of the scenario.
 #[test]
 fn a_real_time_run_through_can_completes_and_reports_its_tracking() {
-    let dir = scratch("realtime");
+    real_time_run("deploy/can/bench-vm.toml");
+}
+
+/// [`a_real_time_run_through_can_completes_and_reports_its_tracking`] with the CiA 402
+/// drives of `bench-cia402.toml`, their emulation started by `rig hil`.
+#[test]
+fn a_real_time_run_through_cia402_drives_completes_and_reports_its_tracking() {
+    real_time_run(CIA402_BENCH);
+}
+
+/// The same with the ZLAC8015D of `bench-zlac8015d.toml`.
+#[test]
+fn a_real_time_run_through_a_zlac8015d_completes_and_reports_its_tracking() {
+    real_time_run(ZLAC_BENCH);
+}
+
+fn real_time_run(bench: &str) {
+    let profile = Path::new(bench).file_stem().unwrap().to_string_lossy().into_owned();
+    let dir = scratch(&format!("realtime-{profile}"));
     let (sim, hil) = (dir.join("sim"), dir.join("hil"));
     rig(&["sim", "--controller", "kanayama", "--scenario", PAPER_HIL, "--robot", "rt-sim"], &sim);
     let args = ["hil", "--can", "vcan0", "--virtual-drives", "--controller", "kanayama", "--robot", "rt-can"];
@@ -624,7 +642,7 @@ fn a_real_time_run_through_can_completes_and_reports_its_tracking() {
     // that agrees with the exit status.
     let out = Command::new(bin("rig"))
         .current_dir(repo())
-        .args([&args[..], &["--bridge-config", "deploy/can/bench-vm.toml"]].concat())
+        .args([&args[..], &["--bridge-config", bench]].concat())
         .arg("--out")
         .arg(&hil)
         .output()
@@ -649,8 +667,8 @@ fn a_real_time_run_through_can_completes_and_reports_its_tracking() {
         .map(|(t, e)| (e - e_sim[t_sim.partition_point(|s| s < t).min(t_sim.len() - 1)]).abs())
         .fold(0.0, f64::max);
     eprintln!(
-        "measurement: real-time HIL in the guest: verdict {outcome}, {} of {} rows, largest |e_hil − e_sim| after \
-         1.5 s {worst:.4} m, final error {:.4} m (simulation {:.4} m)",
+        "measurement: real-time HIL in the guest ({profile}): verdict {outcome}, {} of {} rows, largest |e_hil − \
+         e_sim| after 1.5 s {worst:.4} m, final error {:.4} m (simulation {:.4} m)",
         t_hil.len(),
         t_sim.len(),
         e_hil.last().unwrap(),
