@@ -22,6 +22,13 @@ use std::collections::BTreeMap;
 pub const DEVICE_TYPE_402: u32 = 0x0002_0192;
 /// EMCY code of a fault injected into an emulated axis: "device specific".
 pub const EMCY_INJECTED_FAULT: u16 = 0xFF00;
+/// 0x6502, the drive modes supported: profile velocity (bit 2) and cyclic synchronous
+/// velocity (bit 8).
+pub const SUPPORTED_MODES: u32 = (1 << 2) | (1 << 8);
+/// A test hook of the emulation (a manufacturer object): writing 1 injects a drive
+/// fault into every axis (FAULT and an EMCY), 0 clears its cause (FAULT stays until a
+/// fault reset).
+pub const FAULT_TRIGGER: Object = Object::new(0x2FFF, 0);
 
 /// Parameters of an emulated drive.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -100,6 +107,8 @@ pub struct VirtualCia402 {
     refuse: Option<(Object, u32)>,
     /// A bad drive, for tests: the controlword is taken and ignored.
     stuck: bool,
+    /// EMCYs to send after the current answer (a fault injected by SDO).
+    emcy_out: Vec<Frame>,
 }
 
 /// Why an SDO access is refused (the abort code sent).
@@ -130,6 +139,7 @@ impl VirtualCia402 {
             next_tpdo_ns: [0; 4],
             refuse: None,
             stuck: false,
+            emcy_out: Vec::new(),
         };
         d.default_pdos();
         d
@@ -212,11 +222,22 @@ impl VirtualCia402 {
         *self.counts.entry(what).or_default() += 1;
     }
 
-    /// The default mapping: RPDO1 controlword + target velocity, TPDO1 statusword +
-    /// velocity actual, TPDO2 position actual (per axis, the first axis's objects for
-    /// one channel, sub-indices 1 and 2 for two).
+    /// The default mapping (deploy/can/eds/ says the same): one axis, RPDO1
+    /// controlword + target velocity, TPDO1 statusword + velocity actual, TPDO2
+    /// position actual; two axes, RPDO1 controlword + both targets (0x60FF:03), TPDO1
+    /// both velocities, TPDO2 both positions, TPDO3 the statusword.
     fn default_pdos(&mut self) {
         let n = u32::from(self.node.get());
+        // Every PDO of the predefined set exists, disabled (bit 31), with no mapping;
+        // the defaults below enable some.
+        let rx = [cob::RPDO1, cob::RPDO2, cob::RPDO3, cob::RPDO4].map(|c| (Pdo::Rpdo as fn(u16) -> Pdo, c));
+        let tx = [cob::TPDO1, cob::TPDO2, cob::TPDO3, cob::TPDO4].map(|c| (Pdo::Tpdo as fn(u16) -> Pdo, c));
+        for (i, (pdo, base)) in rx.into_iter().chain(tx).enumerate() {
+            let (comm, map) = pdo(i as u16 % 4 + 1).parameter_indices();
+            self.pdo_params.insert(Object::new(comm, 1), 0x8000_0000 | (u32::from(base) + n));
+            self.pdo_params.insert(Object::new(comm, 2), 0xFF);
+            self.pdo_params.insert(Object::new(map, 0), 0);
+        }
         let sub = |i: u8| if self.p.channels == 2 { i + 1 } else { 0 };
         let mut set = |pdo: Pdo, cob_id: u32, tt: u32, entries: &[(u16, u8, u8)]| {
             let (comm, map) = pdo.parameter_indices();
@@ -228,6 +249,14 @@ impl VirtualCia402 {
                 self.pdo_params.insert(Object::new(map, i as u8 + 1), e.word());
             }
         };
+        if self.p.channels == 2 {
+            // Both motors at once, as the ZLAC8015D's public drivers map it.
+            set(Pdo::Rpdo(1), u32::from(cob::RPDO1), 0xFF, &[(0x6040, 0, 16), (0x60FF, 3, 32)]);
+            set(Pdo::Tpdo(1), u32::from(cob::TPDO1), 0xFF, &[(0x606C, 1, 32), (0x606C, 2, 32)]);
+            set(Pdo::Tpdo(2), u32::from(cob::TPDO2), 0xFF, &[(0x6064, 1, 32), (0x6064, 2, 32)]);
+            set(Pdo::Tpdo(3), u32::from(cob::TPDO3), 0xFF, &[(0x6041, 0, 16)]);
+            return;
+        }
         set(Pdo::Rpdo(1), u32::from(cob::RPDO1), 0xFF, &[(0x6040, 0, 16), (0x60FF, sub(0), 32)]);
         set(Pdo::Tpdo(1), u32::from(cob::TPDO1), 0xFF, &[(0x6041, 0, 16), (0x606C, sub(0), 32)]);
         set(Pdo::Tpdo(2), u32::from(cob::TPDO2), 0xFF, &[(0x6064, sub(0), 32)]);
@@ -283,7 +312,10 @@ impl VirtualCia402 {
             (0x200F, 0) if self.p.channels == 2 => self.sync_update.to_le_bytes().to_vec(),
             (0x6060, 0) => vec![self.axes[0].mode as u8],
             (0x6061, 0) => vec![self.axes[0].mode as u8],
-            (0x6064 | 0x606C | 0x60FF, 0) if self.p.channels == 2 => vec![2],
+            (0x6064 | 0x606C, 0) if self.p.channels == 2 => vec![2],
+            (0x60FF, 0) if self.p.channels == 2 => vec![3],
+            (0x6502, 0) => SUPPORTED_MODES.to_le_bytes().to_vec(),
+            (0x2FFF, 0) => vec![u8::from(self.axes.iter().any(|a| a.fault))],
             (0x6064, s) => (self.axes[axis(s)?].pos.round() as i64 as i32).to_le_bytes().to_vec(),
             (0x606C, s) => ((self.axes[axis(s)?].vel / self.p.counts_s_per_unit).round() as i32).to_le_bytes().to_vec(),
             (0x60FF, 3) if self.p.channels == 2 => {
@@ -374,6 +406,14 @@ impl VirtualCia402 {
                     a.on_controlword(cw);
                 }
             }
+            (0x2FFF, 0) => match int(1)? {
+                0 => (0..self.axes.len()).for_each(|a| self.clear_fault_cause(a)),
+                1 => {
+                    let frames: Vec<Frame> = (0..self.axes.len()).map(|a| self.inject_fault(a)).collect();
+                    self.emcy_out.extend(frames.into_iter().take(1));
+                }
+                _ => return Err(ABORT_RANGE),
+            },
             (0x605A, 0) => {
                 let q = int(2)? as i16;
                 if !(0..=7).contains(&q) {
@@ -467,7 +507,9 @@ impl VirtualCia402 {
             return Vec::new();
         }
         if f.id == cob::SDO_RX + me {
-            return self.on_sdo(f.payload()).into_iter().collect();
+            let mut out: Vec<Frame> = self.on_sdo(f.payload()).into_iter().collect();
+            out.append(&mut self.emcy_out);
+            return out;
         }
         if self.nmt == NmtState::Operational {
             for n in 1..=4 {

@@ -228,3 +228,40 @@ fn a_python_canopen_master_drives_both_motors_of_the_emulated_zlac8015d() {
     // Boot-up; heartbeat, 0x1000, mode, 3 controlwords; 2 per motor; 0x60FF:03; abort; CAN_BCM.
     python_canopen_master(&["--zlac8015d"], &["1"], 1 + 6 + 2 * 2 + 1 + 1 + 1);
 }
+
+/// Runs tests/vcan/canopen_402.py: python-canopen's `BaseNode402` with the shipped EDS
+/// `eds` against `virtual-drive --drive ...`; its checks must all pass, `checks` of them.
+fn python_canopen_402(mode: &[&str], eds: &str, nodes: &[&str], checks: usize) {
+    let python = vcan_tests::repo().join("target/tmp/vcan-py/bin/python");
+    assert!(python.exists(), "{} is missing: run tests/vcan/setup", python.display());
+    let out = std::process::Command::new(python)
+        .arg(vcan_tests::repo().join("tests/vcan/canopen_402.py"))
+        .args(mode)
+        .arg("vcan1")
+        .arg(vcan_tests::bin("virtual-drive"))
+        .arg(vcan_tests::repo().join(eds))
+        .args(nodes)
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{said}\n{}", String::from_utf8_lossy(&out.stderr));
+    assert!(said.contains("python-canopen BaseNode402 drove"), "{said}");
+    assert_eq!(said.lines().filter(|l| l.starts_with("ok: ")).count(), checks, "{said}");
+}
+
+/// python-canopen's CiA 402 master (`BaseNode402`) with deploy/can/eds/virtual-cia402.eds
+/// brings each emulated drive to OPERATION ENABLED in profile velocity, sets a target
+/// velocity by PDO and by SDO and reads it back, sees it reached within the lag, and
+/// faults and resets the node (tests/vcan/canopen_402.py).
+#[test]
+fn python_canopens_cia402_master_with_the_shipped_eds_drives_faults_and_resets_the_emulated_drives() {
+    // Per node: boot-up, mapping, event timers, mode, enabled, 2 + 2 targets, EMCY,
+    // FAULT, reset.
+    python_canopen_402(&[], "deploy/can/eds/virtual-cia402.eds", &["1", "2"], 2 * 12);
+}
+
+/// The same with deploy/can/eds/virtual-zlac8015d.eds, both motors of the one node.
+#[test]
+fn python_canopens_cia402_master_with_the_shipped_eds_drives_both_motors_of_the_emulated_zlac8015d() {
+    python_canopen_402(&["--zlac8015d"], "deploy/can/eds/virtual-zlac8015d.eds", &["1"], 12);
+}
