@@ -198,10 +198,15 @@ pub struct HilArgs {
     /// CAN interface of both wheels (e.g. can0, vcan0).
     #[arg(long)]
     pub can: String,
-    /// Start emulated ODrive axes on the interface (the bench); without it real
-    /// drives are expected there.
+    /// Start the emulated drives the bridge config names on the interface (ODrive
+    /// axes, CiA 402 drives or a ZLAC8015D: `virtual-drive`, the bench); without it
+    /// real drives are expected there.
     #[arg(long)]
     pub virtual_drives: bool,
+    /// One more argument for `virtual-drive` (repeat for several), e.g.
+    /// `--virtual-drive-arg=--velocity-time-constant-s=0.05`.
+    #[arg(long, requires = "virtual_drives", allow_hyphen_values = true, value_name = "ARG")]
+    pub virtual_drive_arg: Vec<String>,
     /// Step the emulated drives in lockstep (one control period per command, in
     /// virtual time): a deterministic run through the real CAN path, bridge and
     /// controller, however slow the machine.

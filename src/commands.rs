@@ -215,6 +215,7 @@ pub async fn hil(a: HilArgs) -> anyhow::Result<()> {
     let side = CanSide {
         can,
         virtual_drives: a.virtual_drives,
+        virtual_drive_args: &a.virtual_drive_arg,
         lockstep: a.lockstep,
         bridge_config: &bridge_config,
         bridge: &bridge,

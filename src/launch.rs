@@ -75,8 +75,10 @@ pub enum PlantSide<'a> {
 pub struct CanSide<'a> {
     /// Interface of both wheels.
     pub can: &'a str,
-    /// Start emulated ODrive axes (`virtual-drive`) on the interface.
+    /// Start the emulated drives (`virtual-drive`) on the interface.
     pub virtual_drives: bool,
+    /// More arguments for `virtual-drive`.
+    pub virtual_drive_args: &'a [String],
     /// The emulated drives step in lockstep and the controller takes time from the
     /// state's sequence number (needs `virtual_drives`).
     pub lockstep: bool,
@@ -382,6 +384,7 @@ fn virtual_drive_args(can: &CanSide<'_>, timing: Timing) -> Vec<String> {
     } else {
         args.extend(["--encoder-period-s".into(), period]);
     }
+    args.extend(can.virtual_drive_args.iter().cloned());
     args
 }
 

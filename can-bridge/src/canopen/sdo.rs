@@ -114,6 +114,7 @@ pub struct SdoClient {
     timeout_ns: u64,
     attempts: u32,
     transfer: Option<Transfer>,
+    strays: u64,
 }
 
 fn header(cmd: u8, o: Object) -> [u8; 8] {
@@ -125,7 +126,12 @@ impl SdoClient {
     /// A client whose every request waits `timeout_ns` for its answer, and is tried
     /// `attempts` times (at least once) from its start before it fails.
     pub fn new(node: NodeId, timeout_ns: u64, attempts: u32) -> Self {
-        Self { node, timeout_ns, attempts: attempts.max(1), transfer: None }
+        Self { node, timeout_ns, attempts: attempts.max(1), transfer: None, strays: 0 }
+    }
+
+    /// Answers ignored because they named another object than the transfer's.
+    pub fn strays(&self) -> u64 {
+        self.strays
     }
 
     pub fn is_busy(&self) -> bool {
@@ -233,6 +239,14 @@ impl SdoClient {
         let object = t.req.object();
         let cmd = d[0];
         let echoed = Object::new(u16::from_le_bytes([d[1], d[2]]), d[3]);
+        // An answer naming another object is a stray (a late answer to an earlier
+        // transfer, or to a request of another master): ignored, the request waits on.
+        let names_object =
+            cmd & 0xE0 == 0x80 || (cmd & 0xE0 == 0x60 || cmd & 0xE0 == 0x40) && t.phase == Phase::Initiate;
+        if names_object && echoed != object {
+            self.strays += 1;
+            return SdoStep::default();
+        }
         if cmd == 0x80 {
             let code = u32::from_le_bytes([d[4], d[5], d[6], d[7]]);
             self.transfer = None;
@@ -402,8 +416,16 @@ mod tests {
         // Another node's answers are not this client's.
         c.start(SdoRequest::Upload { object: MODE }, 0).unwrap();
         assert_eq!(c.on_frame(&Frame::data(0x586, &[0x4F, 0x60, 0x60, 0, 3, 0, 0, 0]), 1), SdoStep::default());
+        // An answer for another object (a late one, to an earlier transfer) is a
+        // stray: counted and ignored, the transfer waits on for its own.
+        assert_eq!(c.on_frame(&from_server([0x4F, 0x61, 0x60, 0, 3, 0, 0, 0]), 1), SdoStep::default());
+        assert_eq!(c.on_frame(&from_server([0x80, 0x61, 0x60, 0, 0, 0, 2, 6]), 1), SdoStep::default());
+        assert_eq!((c.strays(), c.is_busy()), (2, true));
+        assert_eq!(c.on_frame(&from_server([0x4F, 0x60, 0x60, 0, 3, 0, 0, 0]), 1).done, Some(Ok(vec![3])));
+        // An answer of the wrong kind for the object is out of protocol.
+        c.start(SdoRequest::Upload { object: MODE }, 0).unwrap();
         assert!(matches!(
-            c.on_frame(&from_server([0x4F, 0x61, 0x60, 0, 3, 0, 0, 0]), 1).done,
+            c.on_frame(&from_server([0x60, 0x60, 0x60, 0, 0, 0, 0, 0]), 1).done,
             Some(Err(SdoError::Protocol { .. }))
         ));
     }

@@ -156,7 +156,13 @@ async fn main() -> anyhow::Result<()> {
     io.emit(&mut bridge, out).await?;
     log_counters(&bridge, inputs.commands.malformed());
     rig_node::close_session(session).await?;
-    ran
+    if let Err(e) = ran {
+        // The drives' error is the last line of the log, as `rig hil` shows its tail
+        // (no backtrace after it: it is the drives' fault, not the bridge's).
+        eprintln!("Error: {e:#}");
+        std::process::exit(1);
+    }
+    Ok(())
 }
 
 /// What the bridge loop waits on.

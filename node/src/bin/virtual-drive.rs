@@ -30,7 +30,8 @@ struct Args {
     drive: DriveKind,
     /// Node ids: one per ODrive axis or `cia402` drive, one for `zlac8015d` (default
     /// 0,1 for ODrive, 1,2 for cia402, 1 for zlac8015d).
-    #[arg(long, value_delimiter = ',')]
+    /// A later `--nodes` replaces an earlier one.
+    #[arg(long, value_delimiter = ',', action = clap::ArgAction::Set, overrides_with = "nodes")]
     nodes: Vec<u8>,
     /// CiA 402 drives: encoder counts per motor turn (0x6064 is in counts).
     #[arg(long, default_value_t = 4096.0, value_parser = rig_node::number_in(1.0, 1e9))]
@@ -73,6 +74,26 @@ struct Args {
     /// Lockstep: the seed of the jitter.
     #[arg(long, default_value_t = 0, requires = "lockstep_period_s")]
     latency_seed: u64,
+    /// CANopen drives, a bad drive for tests: refuse every SDO write to this object
+    /// with this abort code, `INDEX:SUB=CODE` (e.g. `0x6060:00=0x06090030`).
+    #[arg(long, value_name = "INDEX:SUB=CODE", value_parser = refusal)]
+    refuse: Vec<(u16, u8, u32)>,
+    /// CANopen drives, a bad drive for tests: take the controlword and ignore it (the
+    /// statusword stays in its state).
+    #[arg(long)]
+    ignore_controlword: bool,
+}
+
+/// `INDEX:SUB=CODE`, each a hexadecimal number (0x optional).
+fn refusal(text: &str) -> Result<(u16, u8, u32), String> {
+    let hex = |t: &str| u32::from_str_radix(t.trim().trim_start_matches("0x"), 16).map_err(|e| format!("{t:?}: {e}"));
+    let (object, code) = text.split_once('=').ok_or("INDEX:SUB=CODE, e.g. 0x6060:00=0x06090030")?;
+    let (index, sub) = object.split_once(':').ok_or("INDEX:SUB=CODE, e.g. 0x6060:00=0x06090030")?;
+    let (index, sub, code) = (hex(index)?, hex(sub)?, hex(code)?);
+    if index > 0xFFFF || sub > 0xFF {
+        return Err(format!("{text}: an index is 16 bits, a sub-index 8"));
+    }
+    Ok((index as u16, sub as u8, code))
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -273,7 +294,14 @@ async fn canopen_drives(socket: CanSocket, args: &Args, lockstep_params: Option<
     let mut nodes = Vec::new();
     for &n in &args.nodes {
         let id = NodeId::new(n).ok_or_else(|| anyhow::anyhow!("--nodes {n}: a CANopen node id is 1 to 127"))?;
-        nodes.push(VirtualCia402::new(id, p));
+        let mut node = VirtualCia402::new(id, p);
+        for &(index, sub, code) in &args.refuse {
+            node.refuse_writes(can_bridge::canopen::Object::new(index, sub), code);
+        }
+        if args.ignore_controlword {
+            node.ignore_controlword();
+        }
+        nodes.push(node);
     }
     if let Some(lp) = lockstep_params {
         let drives = LockstepDrives::of(nodes.into_iter().map(SteppedCia402::new).collect(), lp);

@@ -1059,3 +1059,58 @@ fn stopped_after_driving(frames: &Frames, node: u8, start: Instant) -> (Instant,
     zero_then_idle_in(frames, node, last_moving)
         .unwrap_or_else(|| panic!("node {node}: no zero-then-idle after the last non-zero set-point"))
 }
+
+/// `rig hil` on emulated CiA 402 drives that do not come up: the run ends non-zero
+/// within the bridge's start-up timeouts (never a hang), drives nothing, and the
+/// bridge's error names the node and the object.
+#[test]
+fn rig_hil_on_drives_that_never_boot_refuse_the_mode_or_the_mapping_or_stick_ends_with_their_error() {
+    let dir = scratch("bad-drives");
+    // bench-cia402.toml with a robot's start-up timeout, so each case is quick.
+    let text = std::fs::read_to_string(repo().join(CIA402_BENCH))
+        .unwrap()
+        .replace("startup_timeout_s = 30.0", "startup_timeout_s = 2.0")
+        .replace("sdo_timeout_s = 0.5", "sdo_timeout_s = 0.3");
+    let config = dir.join("bench-cia402-quick.toml");
+    std::fs::write(&config, text).unwrap();
+    for (case, vd_args, want) in [
+        (
+            "never-boots",
+            &["--nodes=1"][..],
+            &["node 2 did not answer the SDO transfer of 0x1017:00", "does it boot"][..],
+        ),
+        (
+            "mode-refused",
+            &["--refuse=0x6060:00=0x06090030"][..],
+            &["node 1 aborted the SDO transfer of 0x6060:00: 0x06090030"][..],
+        ),
+        ("mapping-refused", &["--refuse=0x1A00:01=0x06040041"][..], &["0x1A00:01", "the PDO mapping is refused"][..]),
+        (
+            "stuck",
+            &["--ignore-controlword"][..],
+            &["stuck in SwitchOnDisabled (0x6041:00) after controlword 0x0006"][..],
+        ),
+    ] {
+        let out_dir = dir.join(case);
+        let mut args: Vec<String> =
+            ["hil", "--can", "vcan0", "--virtual-drives", "--controller", "kanayama"].map(str::to_owned).into();
+        args.extend(["--robot".into(), format!("bad-{case}"), "--bridge-config".into(), config.display().to_string()]);
+        args.extend(vd_args.iter().map(|a| format!("--virtual-drive-arg={a}")));
+        let started = std::time::Instant::now();
+        let out = Command::new(bin("rig")).current_dir(repo()).args(&args).arg("--out").arg(&out_dir).output().unwrap();
+        let took = started.elapsed();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{case}: rig hil succeeded:\n{stderr}");
+        // Six start-ups at most (the first and five retries), each within the timeouts.
+        assert!(took < std::time::Duration::from_secs(90), "{case}: rig hil took {took:?}");
+        let log = std::fs::read_to_string(out_dir.join("can-bridge.log")).unwrap_or_default();
+        for w in want {
+            assert!(
+                log.contains(w) || stderr.contains(w),
+                "{case}: {w:?} in neither the bridge's log nor rig's:\n{stderr}\n{log}"
+            );
+        }
+        assert!(stderr.contains("the drives did not come up"), "{case}: rig says why:\n{stderr}");
+        eprintln!("{case}: rig hil exit {:?} after {:.1} s", out.status.code(), took.as_secs_f64());
+    }
+}
