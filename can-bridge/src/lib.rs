@@ -1,8 +1,9 @@
 //! can-bridge: the rig's wheels on SocketCAN.
 //!
 //! Sans-IO library, in the order the bridge uses it: check the bridge file's text
-//! with [`config::BridgeConfig::from_text`]; build one [`driver::MotorDriver`] per
-//! wheel ([`driver::OdriveAxis`] for ODrive CANSimple); build a [`bridge::Bridge`] and
+//! with [`config::BridgeConfig::from_text`]; build the [`driver::MotorDriver`]s its
+//! drive profile names with [`drives::drivers`] ([`driver::OdriveAxis`] per ODrive
+//! axis, [`cia402_driver::Cia402Driver`] per CANopen node); build a [`bridge::Bridge`] and
 //! call [`bridge::Bridge::start`]; then feed it every CAN frame
 //! ([`bridge::Bridge::handle_frame`]), every wheel command
 //! ([`bridge::Bridge::handle_command`]), e-stops, and regular
