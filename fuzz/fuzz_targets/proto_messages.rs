@@ -3,14 +3,5 @@
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
-use proto::{AnyMessage, Topic};
 
-fuzz_target!(|data: &[u8]| {
-    for topic in Topic::ALL {
-        if let Ok(m) = AnyMessage::decode(topic, data) {
-            let again = AnyMessage::decode(topic, &m.encode()).expect("an encoded message decodes");
-            // NaN fields compare unequal; compare the bytes instead.
-            assert_eq!(again.encode(), m.encode(), "{topic}: re-encoding changed the message");
-        }
-    }
-});
+fuzz_target!(|data: &[u8]| fuzz_bodies::proto_messages(data));
