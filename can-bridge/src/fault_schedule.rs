@@ -2,6 +2,8 @@
 //! KIND:NODE@T[+D]`), sans-IO: time is passed in. T counts from the moment the axis
 //! first entered closed loop, so a fault lands while the bridge is driving.
 
+use crate::canopen::device::VirtualCia402;
+use crate::frame::Frame;
 use crate::virtual_drive::{Fault, VirtualAxis};
 
 /// What a specification looks like.
@@ -92,30 +94,104 @@ impl FaultSchedule {
 
     /// Injects the faults due at `now_ns` and clears those that are over.
     pub fn apply(&mut self, axes: &mut [VirtualAxis], now_ns: u64) -> Vec<FaultEvent> {
+        self.apply_to(axes, now_ns).0
+    }
+
+    /// [`FaultSchedule::apply`] for any emulated drive, with the frames the faults
+    /// send (a CANopen drive's EMCY).
+    pub fn apply_to<A: Faultable>(&mut self, axes: &mut [A], now_ns: u64) -> (Vec<FaultEvent>, Vec<Frame>) {
         let mut events = Vec::new();
+        let mut frames = Vec::new();
         for (i, a) in axes.iter_mut().enumerate() {
-            if a.is_closed_loop() && self.closed_since_ns[i].is_none() {
+            if a.in_control() && self.closed_since_ns[i].is_none() {
                 self.closed_since_ns[i] = Some(now_ns);
             }
             let Some(t0) = self.closed_since_ns[i] else { continue };
             let t_s = now_ns.saturating_sub(t0) as f64 / 1e9;
-            let node = a.node();
+            let node = a.node_id();
             for e in self.entries.iter_mut().filter(|e| e.fault.node == node) {
                 if !e.injected && t_s >= e.fault.at_s {
-                    a.inject(e.fault.fault);
+                    frames.extend(a.inject_fault(e.fault.fault));
                     e.injected = true;
                     events.push(FaultEvent::Injected { node: e.fault.node, fault: e.fault.fault });
                 }
                 if let (true, false, Some(d)) = (e.injected, e.cleared, e.fault.for_s) {
                     if t_s >= e.fault.at_s + d {
-                        a.clear_fault();
+                        a.end_fault();
                         e.cleared = true;
                         events.push(FaultEvent::Over { node: e.fault.node });
                     }
                 }
             }
         }
-        events
+        (events, frames)
+    }
+}
+
+/// An emulated drive faults can be injected into.
+pub trait Faultable {
+    fn node_id(&self) -> u8;
+    /// In velocity control (closed loop, OPERATION ENABLED): the schedule's time runs
+    /// from the first time it is.
+    fn in_control(&self) -> bool;
+    /// Injects `fault`: the frames it sends at once.
+    fn inject_fault(&mut self, fault: Fault) -> Vec<Frame>;
+    /// Ends heartbeat stops and frame dropping, and an error's cause (the error itself
+    /// stays until the master clears it).
+    fn end_fault(&mut self);
+}
+
+impl Faultable for VirtualAxis {
+    fn node_id(&self) -> u8 {
+        self.node()
+    }
+
+    fn in_control(&self) -> bool {
+        self.is_closed_loop()
+    }
+
+    fn inject_fault(&mut self, fault: Fault) -> Vec<Frame> {
+        self.inject(fault);
+        Vec::new()
+    }
+
+    fn end_fault(&mut self) {
+        self.clear_fault()
+    }
+}
+
+impl Faultable for VirtualCia402 {
+    fn node_id(&self) -> u8 {
+        self.node().get()
+    }
+
+    fn in_control(&self) -> bool {
+        self.enabled()
+    }
+
+    /// An axis error is FAULT on every axis of the node and its EMCY; a heartbeat stop
+    /// and dropped frames as for ODrive.
+    fn inject_fault(&mut self, fault: Fault) -> Vec<Frame> {
+        match fault {
+            Fault::AxisError(_) => {
+                let emcys: Vec<Frame> = (0..self.channels()).map(|a| VirtualCia402::inject_fault(self, a)).collect();
+                emcys.into_iter().take(1).collect()
+            }
+            Fault::HeartbeatStop => {
+                self.stop_heartbeats(true);
+                Vec::new()
+            }
+            Fault::DropFrames => {
+                self.drop_frames(true);
+                Vec::new()
+            }
+        }
+    }
+
+    fn end_fault(&mut self) {
+        self.stop_heartbeats(false);
+        self.drop_frames(false);
+        (0..self.channels()).for_each(|a| self.clear_fault_cause(a));
     }
 }
 

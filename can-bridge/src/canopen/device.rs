@@ -109,6 +109,9 @@ pub struct VirtualCia402 {
     stuck: bool,
     /// EMCYs to send after the current answer (a fault injected by SDO).
     emcy_out: Vec<Frame>,
+    /// Injected faults: no heartbeats; every frame dropped, received and sent.
+    heartbeat_stopped: bool,
+    dropping: bool,
 }
 
 /// Why an SDO access is refused (the abort code sent).
@@ -140,6 +143,8 @@ impl VirtualCia402 {
             refuse: None,
             stuck: false,
             emcy_out: Vec::new(),
+            heartbeat_stopped: false,
+            dropping: false,
         };
         d.default_pdos();
         d
@@ -164,6 +169,16 @@ impl VirtualCia402 {
     /// The target of `axis`, in counts/s.
     pub fn target_counts_s(&self, axis: usize) -> f64 {
         f64::from(self.axes[axis].target) * self.p.counts_s_per_unit
+    }
+
+    /// An injected fault: heartbeats stop (or resume).
+    pub fn stop_heartbeats(&mut self, stopped: bool) {
+        self.heartbeat_stopped = stopped;
+    }
+
+    /// An injected fault: every frame is dropped, received and sent (or no longer).
+    pub fn drop_frames(&mut self, dropping: bool) {
+        self.dropping = dropping;
     }
 
     /// Makes this a bad drive: every write to `object` is refused with the abort `code`.
@@ -496,6 +511,9 @@ impl VirtualCia402 {
     /// A frame from the bus at `now_ns`: the frames the node answers with.
     pub fn handle_frame(&mut self, f: &Frame, now_ns: u64) -> Vec<Frame> {
         self.advance_to(now_ns);
+        if self.dropping {
+            return Vec::new();
+        }
         let me = u16::from(self.node.get());
         if let Some((cmd, node)) = NmtCommand::decode(f) {
             if node == 0 || node == self.node.get() {
@@ -646,7 +664,9 @@ impl VirtualCia402 {
         let mut out = Vec::new();
         if self.heartbeat_ms > 0 && now_ns >= self.next_heartbeat_ns {
             self.next_heartbeat_ns = now_ns + u64::from(self.heartbeat_ms) * 1_000_000;
-            out.push(self.nmt.heartbeat(self.node));
+            if !self.heartbeat_stopped {
+                out.push(self.nmt.heartbeat(self.node));
+            }
         }
         if self.nmt == NmtState::Operational {
             for n in 1..=4u16 {
@@ -658,6 +678,9 @@ impl VirtualCia402 {
                 *due = if now_ns - *due < timer_ns { *due + timer_ns } else { now_ns + timer_ns };
                 out.extend(self.tpdo_frame(n));
             }
+        }
+        if self.dropping {
+            out.clear();
         }
         out
     }

@@ -52,9 +52,10 @@ struct Args {
     /// The drives' own watchdog (0 disables it).
     #[arg(long, default_value_t = 0.5, value_parser = rig_node::number_in(0.0, 3600.0))]
     watchdog_s: f64,
-    /// A fault to inject, `KIND:NODE@T[+D]`: KIND is axis-error (raises 0x40),
-    /// heartbeat-stop or drop-frames; T seconds after the axis first entered closed
-    /// loop; for D seconds (heartbeat-stop, drop-frames), or for good.
+    /// A fault to inject, `KIND:NODE@T[+D]`: KIND is axis-error (ODrive: raises 0x40;
+    /// CANopen: FAULT on every axis of the node and EMCY 0xFF00), heartbeat-stop or
+    /// drop-frames; T seconds after the axis first entered closed loop (OPERATION
+    /// ENABLED); for D seconds (heartbeat-stop, drop-frames), or for good.
     #[arg(long, value_name = "KIND:NODE@T[+D]")]
     fault: Vec<String>,
     /// Step in lockstep: advance the axes by this period (virtual time) each time
@@ -274,8 +275,13 @@ async fn lockstep<A: Stepped>(socket: CanSocket, mut drives: LockstepDrives<A>, 
 async fn canopen_drives(socket: CanSocket, args: &Args, lockstep_params: Option<LockstepParams>) -> anyhow::Result<()> {
     use can_bridge::canopen::device::{DeviceParams, VirtualCia402};
     use can_bridge::canopen::NodeId;
-    if !args.fault.is_empty() {
-        bail!("--drive {:?}: --fault is implemented for odrive only", args.drive);
+    let faults = args
+        .fault
+        .iter()
+        .map(|f| f.parse::<ScheduledFault>().map_err(|e| anyhow::anyhow!("--fault {e}")))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    if lockstep_params.is_some() && !faults.is_empty() {
+        bail!("--fault: the lockstep drives take no faults");
     }
     let channels = match args.drive {
         DriveKind::Zlac8015d if args.nodes.len() != 1 => {
@@ -307,7 +313,8 @@ async fn canopen_drives(socket: CanSocket, args: &Args, lockstep_params: Option<
         let drives = LockstepDrives::of(nodes.into_iter().map(SteppedCia402::new).collect(), lp);
         return lockstep(socket, drives, args).await;
     }
-    tracing::info!(can = %args.can, drive = ?args.drive, nodes = ?args.nodes, "virtual CANopen drives up");
+    let mut schedule = FaultSchedule::new(&faults, nodes.len());
+    tracing::info!(can = %args.can, drive = ?args.drive, nodes = ?args.nodes, faults = schedule.len(), "virtual CANopen drives up");
     let mut ticker = tokio::time::interval(TICK);
     ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let shutdown = shutdown_signal();
@@ -325,7 +332,15 @@ async fn canopen_drives(socket: CanSocket, args: &Args, lockstep_params: Option<
             }
             _ = ticker.tick() => {
                 let now = monotonic_ns();
-                nodes.iter_mut().flat_map(|d| d.poll(now)).collect()
+                let (events, mut frames) = schedule.apply_to(&mut nodes, now);
+                for event in events {
+                    match event {
+                        FaultEvent::Injected { node, fault } => tracing::warn!(node, ?fault, "injecting fault"),
+                        FaultEvent::Over { node } => tracing::warn!(node, "fault over"),
+                    }
+                }
+                frames.extend(nodes.iter_mut().flat_map(|d| d.poll(now)));
+                frames
             }
         };
         write_all(&socket, &out).await;

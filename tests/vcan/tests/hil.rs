@@ -29,10 +29,19 @@ fn watch_bus() -> Seen {
     let s = seen.clone();
     let sock = CanSocket::open("vcan0").expect("vcan0 (run through tests/vcan/run)");
     tokio::spawn(async move {
-        while let Ok(f) = sock.read_frame().await {
-            if let (CanFrame::Data(_), Id::Standard(id)) = (&f, f.id()) {
-                let id = id.as_raw();
-                s.lock().unwrap().push((Instant::now(), (id >> 5) as u8, (id & 0x1F) as u8, f.data().to_vec()));
+        loop {
+            match sock.read_frame().await {
+                Ok(f) => {
+                    if let (CanFrame::Data(_), Id::Standard(id)) = (&f, f.id()) {
+                        let id = id.as_raw();
+                        s.lock().unwrap().push((Instant::now(), (id >> 5) as u8, (id & 0x1F) as u8, f.data().to_vec()));
+                    }
+                }
+                // A failed read is not the end of the bus: the watch goes on.
+                Err(e) => {
+                    eprintln!("watching vcan0: {e}");
+                    tokio::time::sleep(Duration::from_millis(1)).await;
+                }
             }
         }
     });
@@ -72,14 +81,20 @@ struct Loop {
 }
 
 fn start_loop(dir: &Path, robot: &str, faults: &[&str]) -> Loop {
-    let [bp, cp] = free_ports();
     // The drives' own watchdog is off: a stop seen on the bus is then the bridge's, and
     // a guest stall while the bridge starts up cannot trip it.
     let mut vd = ["--can", "vcan0", "--encoder-period-s", "0.02", "--watchdog-s", "0"].map(str::to_owned).to_vec();
     for f in faults {
         vd.extend(["--fault".to_owned(), (*f).to_owned()]);
     }
-    let drives = Proc::spawn(dir, "virtual-drive", &vd);
+    start_loop_with(dir, robot, &vd, &safety_bench_config(dir), &[])
+}
+
+/// [`start_loop`] with these `virtual-drive` arguments, bridge config and more
+/// `can-bridge` arguments.
+fn start_loop_with(dir: &Path, robot: &str, vd: &[String], bridge_config: &Path, bridge_args: &[&str]) -> Loop {
+    let [bp, cp] = free_ports();
+    let drives = Proc::spawn(dir, "virtual-drive", vd);
     let ep = |p: u16| format!("quic/127.0.0.1:{p}");
     let ids = identities(dir);
     let common = |listen: u16, identity: &str| {
@@ -109,10 +124,11 @@ fn start_loop(dir: &Path, robot: &str, faults: &[&str]) -> Loop {
         "--connect".into(),
         ep(cp),
         "--config".into(),
-        safety_bench_config(dir).display().to_string(),
+        bridge_config.display().to_string(),
         "--interface".into(),
         "vcan0".into(),
     ]);
+    b.extend(bridge_args.iter().map(|a| (*a).to_owned()));
     let bridge = Proc::spawn(dir, "can-bridge", &b);
     Loop { drives, bridge, controller, bridge_ep: ep(bp), ids }
 }
@@ -1113,4 +1129,202 @@ fn rig_hil_on_drives_that_never_boot_refuse_the_mode_or_the_mapping_or_stick_end
         assert!(stderr.contains("the drives did not come up"), "{case}: rig says why:\n{stderr}");
         eprintln!("{case}: rig hil exit {:?} after {:.1} s", out.status.code(), took.as_secs_f64());
     }
+}
+
+/// Every frame seen on vcan0 from this test's own socket: (t, COB-ID, payload).
+type CanopenSeen = std::sync::Arc<std::sync::Mutex<Vec<(Instant, u16, Vec<u8>)>>>;
+
+fn watch_canopen_bus() -> CanopenSeen {
+    let seen: CanopenSeen = Default::default();
+    let s = seen.clone();
+    let sock = CanSocket::open("vcan0").expect("vcan0 (run through tests/vcan/run)");
+    tokio::spawn(async move {
+        loop {
+            match sock.read_frame().await {
+                Ok(f) => {
+                    if let (CanFrame::Data(_), Id::Standard(id)) = (&f, f.id()) {
+                        s.lock().unwrap().push((Instant::now(), id.as_raw(), f.data().to_vec()));
+                    }
+                }
+                // A failed read is not the end of the bus: the watch goes on.
+                Err(e) => {
+                    eprintln!("watching vcan0: {e}");
+                    tokio::time::sleep(Duration::from_millis(1)).await;
+                }
+            }
+        }
+    });
+    seen
+}
+
+/// An RPDO1 of bench-cia402.toml's mapping (CiA 301 and this test's reading of it):
+/// controlword (u16), target velocity (i32), to `node`.
+fn rpdo_to(cob: u16, d: &[u8], node: u8) -> Option<(u16, i32)> {
+    (cob == 0x200 + u16::from(node) && d.len() == 6)
+        .then(|| (u16::from_le_bytes([d[0], d[1]]), i32::from_le_bytes([d[2], d[3], d[4], d[5]])))
+}
+
+/// `deploy/can/bench-cia402.toml` with a robot's timeouts (those of bench.toml, a command
+/// age of 0.5 s as in [`safety_bench_config`]).
+fn cia402_safety_config(dir: &Path) -> PathBuf {
+    let mut bench: toml::Table = std::fs::read_to_string(repo().join(CIA402_BENCH)).unwrap().parse().unwrap();
+    let b = bench["bridge"].as_table_mut().unwrap();
+    for (k, v) in
+        [("cmd_timeout_s", 0.1), ("max_command_age_s", 0.5), ("heartbeat_period_s", 0.1), ("startup_timeout_s", 5.0)]
+    {
+        b.insert(k.into(), v.into());
+    }
+    let path = dir.join("bench-cia402-safety.toml");
+    std::fs::write(&path, toml::to_string(&bench).unwrap()).unwrap();
+    path
+}
+
+fn start_cia402_loop(dir: &Path, robot: &str, faults: &[&str]) -> Loop {
+    let mut vd = ["--can", "vcan0", "--drive", "cia402", "--nodes", "1,2"].map(str::to_owned).to_vec();
+    for f in faults {
+        vd.extend(["--fault".to_owned(), (*f).to_owned()]);
+    }
+    start_loop_with(dir, robot, &vd, &cia402_safety_config(dir), &["--tpdo-event-timer-ms", "20"])
+}
+
+async fn until_cia402_driving(seen: &CanopenSeen, l: &Loop) {
+    let t0 = Instant::now();
+    loop {
+        let driving = {
+            let s = seen.lock().unwrap();
+            [1, 2]
+                .iter()
+                .all(|&n| s.iter().filter(|(_, cob, d)| rpdo_to(*cob, d, n).is_some_and(|(_, v)| v != 0)).count() >= 20)
+        };
+        if driving {
+            return;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "wheels never driven; bridge log:\n{}\ncontroller log:\n{}",
+            l.bridge.log_text(),
+            l.controller.log_text()
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+/// How long after `since` the bridge had `node` stopped: its first RPDO with disable
+/// operation (controlword 7) and a zero target after `since` (0 if it had already
+/// stopped and driven it no more since).
+fn cia402_ms_until_stopped(seen: &CanopenSeen, node: u8, since: Instant) -> Option<u128> {
+    let s = seen.lock().unwrap();
+    let rpdos = || s.iter().filter_map(|(t, cob, d)| rpdo_to(*cob, d, node).map(|r| (*t, r)));
+    let stopped = |(cw, v): (u16, i32)| cw == 7 && v == 0;
+    if let Some((t_stop, _)) = rpdos().filter(|(t, r)| *t < since && stopped(*r)).last() {
+        if !rpdos().any(|(t, (_, v))| t > t_stop && v != 0) {
+            return Some(0);
+        }
+    }
+    rpdos().find(|(t, r)| *t >= since && stopped(*r)).map(|(t, _)| t.duration_since(since).as_millis())
+}
+
+fn cia402_driven_after(seen: &CanopenSeen, after: Instant) -> usize {
+    let s = seen.lock().unwrap();
+    s.iter()
+        .filter(|(t, cob, d)| *t > after && [1, 2].iter().any(|&n| rpdo_to(*cob, d, n).is_some_and(|(_, v)| v != 0)))
+        .count()
+}
+
+/// The CiA 402 profile's safety timings, as [`killing_the_controller_stops_the_wheels_within_600_ms_of_its_last_command`]
+/// for ODrive: the controller killed, then the bridge's RPDOs to both drives end in
+/// zero and disable operation within the same bound, and nothing drives them after.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn cia402_killing_the_controller_stops_the_wheels_within_600_ms_of_its_last_command() {
+    let dir = scratch("cia402-kill");
+    let seen = watch_canopen_bus();
+    let mut l = start_cia402_loop(&dir, "hil-cia402-kill", &[]);
+    until_cia402_driving(&seen, &l).await;
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    l.controller.kill9();
+    let killed = Instant::now();
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    let last_cmd = {
+        let s = seen.lock().unwrap();
+        let driving = |(_, cob, d): &&(Instant, u16, Vec<u8>)| {
+            [1, 2].iter().any(|&n| rpdo_to(*cob, d, n).is_some_and(|(_, v)| v != 0))
+        };
+        s.iter().filter(driving).map(|(t, ..)| *t).max().unwrap()
+    };
+    assert!(last_cmd <= killed + Duration::from_millis(100), "RPDOs with targets kept flowing after the kill");
+    for node in [1, 2] {
+        let ms = cia402_ms_until_stopped(&seen, node, last_cmd).unwrap_or_else(|| {
+            panic!("node {node}: never disabled after the kill; bridge log:\n{}", l.bridge.log_text())
+        });
+        assert!(ms <= KILL_BOUND_MS, "node {node}: disabled {ms} ms after the last command");
+        eprintln!("cia402 node {node}: zero and disable operation {ms} ms after the last command");
+    }
+    assert_eq!(cia402_driven_after(&seen, last_cmd), 0, "targets after the stop");
+    assert!(l.bridge.log_text().contains("to=Stopped(CommandTimeout)"), "{}", l.bridge.log_text());
+    drop(l.drives);
+}
+
+async fn cia402_fault_stops_every_wheel(fault: &str, name: &str, bound_ms: u128) {
+    let dir = scratch(&format!("cia402-{name}"));
+    let seen = watch_canopen_bus();
+    let l = start_cia402_loop(&dir, &format!("hil-cia402-{name}"), &[fault]);
+    let t0 = Instant::now();
+    let stop = loop {
+        let evidence = {
+            let s = seen.lock().unwrap();
+            match name {
+                // The last heartbeat node 2 sent before it went silent.
+                "heartbeat" => s
+                    .iter()
+                    .filter(|(_, cob, _)| *cob == 0x702)
+                    .map(|(t, ..)| *t)
+                    .max()
+                    .filter(|t| t.elapsed() > Duration::from_millis(1500)),
+                // Node 2's EMCY.
+                _ => s.iter().find(|(_, cob, d)| *cob == 0x082 && d.len() == 8 && d[..2] != [0, 0]).map(|(t, ..)| *t),
+            }
+        };
+        if let Some(t) = evidence {
+            tokio::time::sleep(Duration::from_millis(bound_ms as u64 + 500)).await;
+            break t;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(90),
+            "{name}: fault never seen on the bus; drives log:\n{}",
+            l.drives.log_text()
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    };
+    for node in [1, 2] {
+        let driven = {
+            let s = seen.lock().unwrap();
+            s.iter().any(|(t, cob, d)| *t < stop && rpdo_to(*cob, d, node).is_some_and(|(_, v)| v != 0))
+        };
+        assert!(driven, "{name}: node {node} never driven before the fault; bridge log:\n{}", l.bridge.log_text());
+        let ms = cia402_ms_until_stopped(&seen, node, stop)
+            .unwrap_or_else(|| panic!("{name}: node {node} not stopped; bridge log:\n{}", l.bridge.log_text()));
+        assert!(
+            ms <= bound_ms,
+            "{name}: node {node} disabled {ms} ms after the fault's evidence (bound {bound_ms} ms)"
+        );
+        eprintln!("cia402 {name}: node {node} disabled {ms} ms after the fault's evidence");
+    }
+    assert_eq!(
+        cia402_driven_after(&seen, stop + Duration::from_millis(bound_ms as u64)),
+        0,
+        "{name}: targets after the stop"
+    );
+    assert!(l.bridge.log_text().contains("to=Stopped(Fault)"), "{}", l.bridge.log_text());
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn cia402_heartbeat_loss_stops_every_wheel() {
+    // Three missed 100 ms periods, as for ODrive: the same bound.
+    cia402_fault_stops_every_wheel("heartbeat-stop:2@6", "heartbeat", 600).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn cia402_a_drive_fault_and_its_emcy_stop_every_wheel() {
+    // The EMCY, then zero and disable operation: as ODrive's drive error.
+    cia402_fault_stops_every_wheel("axis-error:2@6", "drive-fault", 150).await;
 }
