@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 
 /// The project's `deploy/` files, embedded in every binary: what a default file resolves
 /// to outside a checkout (README, "Configuration files").
-pub const EMBEDDED: [(&str, &str); 22] = [
+pub const EMBEDDED: [(&str, &str); 28] = [
     ("scenarios/paper.toml", include_str!("../../deploy/scenarios/paper.toml")),
     ("scenarios/paper-hil.toml", include_str!("../../deploy/scenarios/paper-hil.toml")),
     ("scenarios/figure-eight.toml", include_str!("../../deploy/scenarios/figure-eight.toml")),
@@ -21,6 +21,12 @@ pub const EMBEDDED: [(&str, &str); 22] = [
     ("can/bench-lockstep.toml", include_str!("../../deploy/can/bench-lockstep.toml")),
     ("can/bench-vm.toml", include_str!("../../deploy/can/bench-vm.toml")),
     ("can/robot-odrive.toml", include_str!("../../deploy/can/robot-odrive.toml")),
+    ("can/bench-cia402.toml", include_str!("../../deploy/can/bench-cia402.toml")),
+    ("can/bench-zlac8015d.toml", include_str!("../../deploy/can/bench-zlac8015d.toml")),
+    ("can/robot-cia402.toml", include_str!("../../deploy/can/robot-cia402.toml")),
+    ("can/robot-zlac8015d.toml", include_str!("../../deploy/can/robot-zlac8015d.toml")),
+    ("can/eds/virtual-cia402.eds", include_str!("../../deploy/can/eds/virtual-cia402.eds")),
+    ("can/eds/virtual-zlac8015d.eds", include_str!("../../deploy/can/eds/virtual-zlac8015d.eds")),
     ("zenoh/peer-loopback.json5", include_str!("../../deploy/zenoh/peer-loopback.json5")),
     ("zenoh/router.json5", include_str!("../../deploy/zenoh/router.json5")),
     ("zenoh/robot.json5", include_str!("../../deploy/zenoh/robot.json5")),
@@ -143,8 +149,8 @@ mod tests {
             assert_eq!(std::fs::read_to_string(deploy.join(rel)).unwrap(), *text, "{rel}");
         }
         // Every file under deploy/ that a binary names by default is embedded.
-        for dir in ["scenarios", "fuzzy", "can", "sweeps", "zenoh"] {
-            for e in std::fs::read_dir(deploy.join(dir)).unwrap().flatten() {
+        for dir in ["scenarios", "fuzzy", "can", "can/eds", "sweeps", "zenoh"] {
+            for e in std::fs::read_dir(deploy.join(dir)).unwrap().flatten().filter(|e| e.path().is_file()) {
                 let rel = format!("{dir}/{}", e.file_name().to_string_lossy());
                 assert!(EMBEDDED.iter().any(|(r, _)| *r == rel), "{rel} is not embedded");
             }

@@ -8,8 +8,11 @@ use can_bridge::frame::Frame;
 use proto::{AnyMessage, Topic};
 use std::path::{Path, PathBuf};
 
+/// A target's body: any bytes, no panic.
+pub type Body = fn(&[u8]);
+
 /// The targets, by name (the corpus directory of each), and their bodies.
-pub const TARGETS: &[(&str, fn(&[u8]))] = &[
+pub const TARGETS: &[(&str, Body)] = &[
     ("proto_messages", proto_messages),
     ("cansimple_frames", cansimple_frames),
     ("config_loaders", config_loaders),

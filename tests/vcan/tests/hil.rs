@@ -1216,7 +1216,7 @@ fn cia402_ms_until_stopped(seen: &CanopenSeen, node: u8, since: Instant) -> Opti
     let s = seen.lock().unwrap();
     let rpdos = || s.iter().filter_map(|(t, cob, d)| rpdo_to(*cob, d, node).map(|r| (*t, r)));
     let stopped = |(cw, v): (u16, i32)| cw == 7 && v == 0;
-    if let Some((t_stop, _)) = rpdos().filter(|(t, r)| *t < since && stopped(*r)).last() {
+    if let Some((t_stop, _)) = rpdos().rfind(|(t, r)| *t < since && stopped(*r)) {
         if !rpdos().any(|(t, (_, v))| t > t_stop && v != 0) {
             return Some(0);
         }
