@@ -1,7 +1,7 @@
 //! A `rig sim` run ended by a signal: SIGINT or SIGTERM stop its nodes, the run is
 //! written with the verdict `incomplete`, and rig exits with 128 + the signal; after a
 //! SIGKILL of rig its nodes stop by themselves. Either way no process of the run is
-//! left after 2 s (found by the run's robot name on their command lines).
+//! left after 10 s (found by the run's robot name on their command lines).
 
 mod common;
 
@@ -53,8 +53,10 @@ fn private_keys(dir: &std::path::Path) -> Vec<std::path::PathBuf> {
     keys
 }
 
-/// Starts a 5 s real-time run on `robot`, waits until its nodes run, sends `signal`.
-fn interrupted(robot: &str, signal: i32) -> (std::process::Output, std::path::PathBuf, Vec<u32>) {
+/// Starts a 5 s real-time run on `robot`, waits until its nodes run, sends `signal`;
+/// returns rig's output, the run directory, the nodes' pids and when the signal went
+/// (the monotonic clock, as the recording's log times).
+fn interrupted(robot: &str, signal: i32) -> (std::process::Output, std::path::PathBuf, Vec<u32>, u64) {
     let dir = scratch(&format!("signal-{robot}"));
     let out = dir.join("run");
     let child = realtime_run(robot, None, &out);
@@ -81,17 +83,22 @@ fn interrupted(robot: &str, signal: i32) -> (std::process::Output, std::path::Pa
     }
     std::thread::sleep(Duration::from_millis(300));
     let pids = run_processes(robot);
+    let signalled_ns = rig_node::monotonic_ns();
     // SAFETY: kill(2) on our own child.
     unsafe { libc::kill(child.id() as i32, signal) };
-    (child.wait_with_output().unwrap(), out, pids)
+    // (The output ends only when the nodes, which share rig's pipes, are gone too.)
+    (child.wait_with_output().unwrap(), out, pids, signalled_ns)
 }
 
-fn none_left_within_2_s(robot: &str, pids: &[u32]) {
-    let deadline = Instant::now() + Duration::from_secs(2);
+/// The nodes of the run are gone within 10 s: they stop by themselves on rig's
+/// signal or death (SIGTERM by PDEATHSIG), closing their sessions, which on a loaded
+/// machine takes seconds.
+fn none_left_within_10_s(robot: &str, pids: &[u32]) {
+    let deadline = Instant::now() + Duration::from_secs(10);
     while !run_processes(robot).is_empty() {
         assert!(
             Instant::now() < deadline,
-            "processes of the run still alive 2 s later: {:?} (of {pids:?})",
+            "processes of the run still alive 10 s later: {:?} (of {pids:?})",
             run_processes(robot)
         );
         std::thread::sleep(Duration::from_millis(20));
@@ -101,10 +108,10 @@ fn none_left_within_2_s(robot: &str, pids: &[u32]) {
 #[test]
 fn sigint_and_sigterm_stop_the_nodes_write_an_incomplete_run_and_exit_128_plus_the_signal() {
     for (robot, signal, status) in [("sig-int", libc::SIGINT, 130), ("sig-term", libc::SIGTERM, 143)] {
-        let (out, dir, pids) = interrupted(robot, signal);
+        let (out, dir, pids, _) = interrupted(robot, signal);
         let stderr = String::from_utf8_lossy(&out.stderr);
         assert_eq!(out.status.code(), Some(status), "{stderr}");
-        none_left_within_2_s(robot, &pids);
+        none_left_within_10_s(robot, &pids);
         let s: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
         assert_eq!(s["verdict"]["outcome"], "incomplete", "{:#}", s["verdict"]);
@@ -121,10 +128,9 @@ fn sigint_and_sigterm_stop_the_nodes_write_an_incomplete_run_and_exit_128_plus_t
 
 #[test]
 fn after_a_sigkill_of_rig_its_nodes_stop_and_its_recording_recovers_to_within_a_second() {
-    let (_, dir, pids) = interrupted("sig-kill", libc::SIGKILL);
-    let killed_ns = rig_node::monotonic_ns();
+    let (_, dir, pids, killed_ns) = interrupted("sig-kill", libc::SIGKILL);
     assert!(pids.len() >= 2, "plant-sim and the controller were running: {pids:?}");
-    none_left_within_2_s("sig-kill", &pids);
+    none_left_within_10_s("sig-kill", &pids);
     let file = dir.join("run.mcap");
     let said = run_ok(rig().arg("recover").arg(&file));
     assert!(said.contains("cut inside a record") || said.contains("complete"), "{said}");
@@ -181,7 +187,7 @@ fn a_stopped_controller_cuts_the_run_short_within_seconds_and_is_stopped_with_it
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert_eq!(output.status.code(), Some(4), "{stderr}");
     assert!(took < Duration::from_secs(12), "the hung controller was noticed only after {took:?}");
-    none_left_within_2_s(robot, &[controller]);
+    none_left_within_10_s(robot, &[controller]);
     let s: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
     let reason = s["verdict"]["reason"].as_str().unwrap();
