@@ -85,13 +85,14 @@ fn a_foxglove_client_receives_every_channel_of_a_live_run() {
     let text = String::from_utf8_lossy(&checked.stdout);
     assert!(checked.status.success(), "{text}{}", String::from_utf8_lossy(&checked.stderr));
     // The client connected before the run started; a client slower than the run may
-    // lose the oldest of its backlog, never all.
+    // lose the oldest of its backlog, never all. A run of 5000 steps publishes 5001
+    // states: the start and one after each step.
     let states: u64 = text
         .lines()
         .find_map(|l| l.strip_prefix("rig/v2/wheelbot/state\trig.RobotState\t"))
         .unwrap_or_else(|| panic!("{text}"))
         .parse()
         .unwrap();
-    assert!((100..=5000).contains(&states), "{states} states:\n{text}");
+    assert!((100..=5001).contains(&states), "{states} states:\n{text}");
     assert!(text.contains("server rig: "), "{text}");
 }
