@@ -186,7 +186,7 @@ fn a_stopped_controller_cuts_the_run_short_within_seconds_and_is_stopped_with_it
     let took = stopped_at.elapsed();
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert_eq!(output.status.code(), Some(4), "{stderr}");
-    assert!(took < Duration::from_secs(12), "the hung controller was noticed only after {took:?}");
+    assert!(took < Duration::from_secs(12), "the hung controller was noticed only after {took:?}:\n{stderr}");
     none_left_within_10_s(robot, &[controller]);
     let s: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
