@@ -67,8 +67,20 @@ fn interrupted(robot: &str, signal: i32) -> (std::process::Output, std::path::Pa
         std::thread::sleep(Duration::from_millis(50));
     }
     // Until the recording holds whole chunks of messages (what a SIGKILL leaves must
-    // recover to something; on a loaded machine the run may take long to get going):
-    // `rig recover --out` reads the file being written without touching it.
+    // recover to something; on a loaded machine the run may take long to get going).
+    until_recorded(&dir, &out, deadline);
+    std::thread::sleep(Duration::from_millis(300));
+    let pids = run_processes(robot);
+    let signalled_ns = rig_node::monotonic_ns();
+    // SAFETY: kill(2) on our own child.
+    unsafe { libc::kill(child.id() as i32, signal) };
+    // (The output ends only when the nodes, which share rig's pipes, are gone too.)
+    (child.wait_with_output().unwrap(), out, pids, signalled_ns)
+}
+
+/// Waits until the recording in `out` holds whole chunks of messages (by `rig recover
+/// --out`, which reads the file being written without touching it), until `deadline`.
+fn until_recorded(dir: &std::path::Path, out: &std::path::Path, deadline: Instant) {
     let probe = dir.join("probe.mcap");
     loop {
         assert!(Instant::now() < deadline, "the recorder never wrote a whole chunk");
@@ -78,16 +90,9 @@ fn interrupted(robot: &str, signal: i32) -> (std::process::Output, std::path::Pa
         let said = String::from_utf8_lossy(&o.stdout);
         let n = said.split_whitespace().skip_while(|w| *w != "recovered").nth(1).and_then(|n| n.parse::<u64>().ok());
         if n.is_some_and(|n| n > 0) {
-            break;
+            return;
         }
     }
-    std::thread::sleep(Duration::from_millis(300));
-    let pids = run_processes(robot);
-    let signalled_ns = rig_node::monotonic_ns();
-    // SAFETY: kill(2) on our own child.
-    unsafe { libc::kill(child.id() as i32, signal) };
-    // (The output ends only when the nodes, which share rig's pipes, are gone too.)
-    (child.wait_with_output().unwrap(), out, pids, signalled_ns)
 }
 
 /// The nodes of the run are gone within 10 s: they stop by themselves on rig's
@@ -178,7 +183,10 @@ fn a_stopped_controller_cuts_the_run_short_within_seconds_and_is_stopped_with_it
         assert!(Instant::now() < deadline, "the controller never started");
         std::thread::sleep(Duration::from_millis(50));
     };
-    std::thread::sleep(Duration::from_millis(1500));
+    // Until the run is under way (its recording holds messages): a controller stopped
+    // before that, on a loaded machine, is a start-up that failed, not a hung run.
+    until_recorded(&dir, &out, deadline);
+    std::thread::sleep(Duration::from_millis(1000));
     let stopped_at = Instant::now();
     // SAFETY: kill(2) on a process of our own run.
     unsafe { libc::kill(controller as i32, libc::SIGSTOP) };
