@@ -63,7 +63,8 @@ struct Args {
     #[arg(long, conflicts_with = "fault", value_parser = rig_node::number_in(1e-5, 1.0))]
     lockstep_period_s: Option<f64>,
     /// Lockstep: send unanswered encoder estimates again after this long (wall time).
-    #[arg(long, default_value_t = 2000, requires = "lockstep_period_s")]
+    /// (A later `--retransmit-ms` replaces an earlier one.)
+    #[arg(long, default_value_t = 2000, requires = "lockstep_period_s", overrides_with = "retransmit_ms")]
     retransmit_ms: u64,
     /// Lockstep: a step's set-points take effect this long after its sample instant
     /// (virtual time; the model of plant-sim's `[plant.latency]`).
