@@ -36,9 +36,6 @@ pub const FIRST_STATE_TIMEOUT: Duration = Duration::from_secs(60);
 /// A run whose states or controller answers stop for this long is cut short: a node
 /// hung or stopped (the nodes' own timeouts and --timeout-s are longer).
 const STALL_TIMEOUT: Duration = Duration::from_secs(4);
-/// How long the lockstep drives wait for an answer before they send a step's
-/// estimates again.
-const LOCKSTEP_RETRANSMIT_MS: u64 = 5000;
 /// After the rig engaged the e-stop of a diverging HIL run, the run is recorded this
 /// much longer (the bridge's stop and its status are in the recording), with the
 /// e-stop repeated every [`ESTOP_REPEAT`].
@@ -378,10 +375,6 @@ fn virtual_drive_args(can: &CanSide<'_>, timing: Timing) -> Vec<String> {
     if can.lockstep {
         // Set-points followed at once, held for the step: plant-sim's zero-order hold.
         args.extend(["--lockstep-period-s".into(), period, "--accel-limit-turns-s2".into(), "inf".into()]);
-        // A retransmission while the answer is on its way breaks the run: in a loaded
-        // guest a round trip reached 2 s (virtual-drive's default), so the launcher
-        // waits 5 s, within the lockstep bench's 10 s command timeout.
-        args.extend(["--retransmit-ms".into(), LOCKSTEP_RETRANSMIT_MS.to_string()]);
         if let Some(l) = &can.latency {
             let s = |ns: u64| format!("{}", ns as f64 / 1e9);
             args.extend(["--actuation-delay-s".into(), s(l.actuation_delay_ns)]);
