@@ -311,17 +311,29 @@ impl<A: Stepped> LockstepDrives<A> {
     /// Lets wall time pass: heartbeats, and retransmission of unanswered estimates.
     pub fn poll(&mut self, wall_ns: u64) -> Vec<Frame> {
         let mut out: Vec<Frame> = self.axes.iter_mut().filter_map(|a| a.heartbeat(wall_ns)).collect();
-        if self.sent_at_ns.is_some_and(|t| wall_ns.saturating_sub(t) >= self.p.retransmit_ns) {
+        if self.sent_at_ns.is_some_and(|t| wall_ns.saturating_sub(t) >= self.retransmit_ns()) {
             self.stats.retransmits += 1;
             out.extend(self.estimates(wall_ns));
         }
         out
     }
 
+    /// How long unanswered estimates wait before they are sent again: the retransmit
+    /// timeout for step 0 (whose first copy the controller may miss while its route is
+    /// new), four times that once steps run, where a re-sent step that is answered
+    /// twice breaks the run and a loaded guest's round trip has exceeded 2 s.
+    fn retransmit_ns(&self) -> u64 {
+        if self.stats.steps == 0 {
+            self.p.retransmit_ns
+        } else {
+            4 * self.p.retransmit_ns
+        }
+    }
+
     /// Wall time of the next heartbeat or retransmission.
     pub fn next_due_ns(&self) -> u64 {
         let hb = self.axes.iter().map(Stepped::next_heartbeat_ns).min().unwrap_or(u64::MAX);
-        self.sent_at_ns.map_or(hb, |t| hb.min(t + self.p.retransmit_ns))
+        self.sent_at_ns.map_or(hb, |t| hb.min(t + self.retransmit_ns()))
     }
 }
 
