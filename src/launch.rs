@@ -528,6 +528,10 @@ fn finish_recording(mut rec: Recorder, watch: &Watch, cut_short: bool) -> anyhow
         // estimates, and under load in a guest those came faster than the control
         // period (253 states in the 4.98 s of 250 steps, a bunched pair counted twice).
         rec.keep_answered(w.steps as usize);
+        if let Some((seq, _)) = w.end {
+            // Nothing after the state that reached the scenario's end.
+            rec.keep_through(seq);
+        }
         if w.lockstep && !cut_short {
             // With an actuation delay a command moves the wheels only this many steps
             // later.
@@ -566,6 +570,9 @@ struct CanWatch {
     last_t_s: f64,
     /// The stamp of the first state the controller answered.
     first_stamp_ns: Option<u64>,
+    /// Real time: the first answered state at or past the scenario's end, and when its
+    /// command came (its telemetry and reference are then drained for a moment).
+    end: Option<(u64, Instant)>,
     started: Instant,
 }
 
@@ -647,6 +654,7 @@ impl CanWatch {
             latency,
             last_t_s: 0.0,
             first_stamp_ns: None,
+            end: None,
             started: Instant::now(),
         }
     }
@@ -654,8 +662,14 @@ impl CanWatch {
     fn done(&self, rec: &Recorder) -> bool {
         match self.lockstep {
             true => rec.complete_rows() as u64 >= self.steps,
-            false => self.last_t_s >= self.duration_s - 1e-9,
+            // The last step's telemetry and reference follow its command: drained until
+            // they are in, for a few periods at most.
+            false => self.end.is_some_and(|(seq, at)| rec.is_answered(seq) || at.elapsed() > self.end_drain()),
         }
+    }
+
+    fn end_drain(&self) -> Duration {
+        Duration::from_secs_f64((5.0 * self.period_s).max(0.2))
     }
 
     fn check(&self, rec: &Recorder, nodes: &mut Nodes) -> anyhow::Result<()> {
@@ -683,7 +697,10 @@ impl CanWatch {
         let first = *self.first_stamp_ns.get_or_insert(state.header.stamp_ns);
         let t_s = state.header.stamp_ns.saturating_sub(first) as f64 / 1e9;
         self.last_t_s = self.last_t_s.max(t_s);
-        progress((self.last_t_s / self.period_s) as u64, self.steps);
+        if !self.lockstep && self.end.is_none() && t_s >= self.duration_s - 1e-9 {
+            self.end = Some((c.state_seq, Instant::now()));
+        }
+        progress(((self.last_t_s / self.period_s) as u64).min(self.steps), self.steps);
     }
 }
 

@@ -143,12 +143,27 @@ fn missing_steps(rows: &[Row], gaps: Gaps, facts: &RunFacts<'_>) -> Option<Strin
     if facts.complete && (gaps.unanswered_states > 0 || rows.len() as u64 != steps) {
         return Some(format!("{} of {steps} steps recorded ({gaps:?})", rows.len()));
     }
-    let end_s = steps.saturating_sub(1) as f64 * timing.control_period_s();
-    let last_s = rows.last().map_or(0.0, Row::t_s);
-    // Real time: a state may go unanswered (counted as missing commands), but the
-    // record must reach the end, to within ten periods or 2 % of the run.
-    let slack_s = (10.0 * timing.control_period_s()).max(0.02 * end_s);
-    (last_s < end_s - slack_s).then(|| format!("the record ends at t = {last_s} s of {end_s} s"))
+    let times: Vec<f64> = rows.iter().map(Row::t_s).collect();
+    short_of_the_end(&times, steps, timing.control_period_s())
+}
+
+/// Real time: a state may go unanswered (counted as missing commands), but the answered
+/// ones (at `times_s`) must reach the end of `steps` steps of `period_s`, and must not
+/// leave a hole (a loop that stalled), each to within ten periods or 2 % of the run.
+fn short_of_the_end(times_s: &[f64], steps: u64, period_s: f64) -> Option<String> {
+    let end_s = steps.saturating_sub(1) as f64 * period_s;
+    let slack_s = (10.0 * period_s).max(0.02 * end_s);
+    let last_s = times_s.last().copied().unwrap_or(0.0);
+    if last_s < end_s - slack_s {
+        return Some(format!("the record ends at t = {last_s} s of {end_s} s"));
+    }
+    let hole = times_s.windows(2).map(|w| (w[0], w[1] - w[0])).max_by(|a, b| a.1.total_cmp(&b.1));
+    match hole {
+        Some((from_s, gap_s)) if gap_s > slack_s => {
+            Some(format!("no step recorded for {gap_s:.3} s after t = {from_s} s (at most {slack_s:.3} s)"))
+        }
+        _ => None,
+    }
 }
 
 fn write(path: &Path, text: String) -> anyhow::Result<()> {
@@ -178,4 +193,35 @@ pub fn run_metadata(scenario: &Path, kind: &str, extra: &[(&str, String)]) -> an
         m.insert((*k).to_owned(), v.clone());
     }
     Ok(m)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::short_of_the_end;
+
+    fn every(period_s: f64, from_s: f64, to_s: f64) -> Vec<f64> {
+        (0..).map(|k| from_s + k as f64 * period_s).take_while(|t| *t <= to_s + 1e-9).collect()
+    }
+
+    #[test]
+    fn a_real_time_record_reaching_the_end_without_holes_is_whole() {
+        // 250 steps of 20 ms end at 4.98 s; the slack is 0.2 s.
+        assert_eq!(short_of_the_end(&every(0.02, 0.0, 4.98), 250, 0.02), None);
+        assert_eq!(short_of_the_end(&every(0.02, 0.0, 4.80), 250, 0.02), None, "within the slack of the end");
+        let mut jittered = every(0.02, 0.0, 4.98);
+        jittered.retain(|t| !(1.0..1.15).contains(t));
+        assert_eq!(short_of_the_end(&jittered, 250, 0.02), None, "a 0.18 s hole is within the slack");
+    }
+
+    #[test]
+    fn a_real_time_record_that_ends_early_or_has_a_hole_is_short() {
+        let early = short_of_the_end(&every(0.02, 0.0, 3.16), 250, 0.02).unwrap();
+        assert!(early.contains("ends at t = 3.16"), "{early}");
+        // States to 3.15 s, then none until 5.29 s: the scenario's time passed, its steps did not.
+        let mut holed = every(0.02, 0.0, 3.16);
+        holed.extend(every(0.02, 5.29, 5.30));
+        let hole = short_of_the_end(&holed, 250, 0.02).unwrap();
+        assert!(hole.contains("no step recorded for 2.130 s after t = 3.16"), "{hole}");
+        assert!(short_of_the_end(&[], 250, 0.02).is_some(), "nothing recorded");
+    }
 }

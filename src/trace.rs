@@ -271,6 +271,20 @@ impl Recorder {
         self.commands.retain(|k, _| (first..=last).contains(k));
     }
 
+    /// Keeps the states up to `seq` and what answers them.
+    pub fn keep_through(&mut self, seq: u64) {
+        self.states.retain(|k, _| *k <= seq);
+        self.telemetry.retain(|k, _| *k <= seq);
+        self.references.retain(|k, _| *k <= seq);
+        self.commands.retain(|k, _| *k <= seq);
+    }
+
+    /// Whether state `seq` was answered: its command (or telemetry) and whatever else
+    /// the controller publishes for a step are in.
+    pub fn is_answered(&self, seq: u64) -> bool {
+        self.answered(&seq)
+    }
+
     /// The rows in step order, and what did not match.
     pub fn rows(&self) -> (Vec<Row>, Gaps) {
         let mut gaps = Gaps::default();

@@ -1,6 +1,7 @@
 //! Faults injected into emulated axes on a schedule (`virtual-drive --fault
 //! KIND:NODE@T[+D]`), sans-IO: time is passed in. T counts from the moment the axis
-//! first entered closed loop, so a fault lands while the bridge is driving.
+//! was first driven (in closed loop with a non-zero velocity target), so a fault lands
+//! while the bridge is driving, however long the bring-up and the first command took.
 
 use crate::canopen::device::VirtualCia402;
 use crate::frame::Frame;
@@ -25,7 +26,7 @@ pub enum FaultSpecError {
 pub struct ScheduledFault {
     pub node: u8,
     pub fault: Fault,
-    /// Seconds after the axis first entered closed loop.
+    /// Seconds after the axis was first driven.
     pub at_s: f64,
     /// How long it lasts; for good if `None`.
     pub for_s: Option<f64>,
@@ -73,15 +74,15 @@ struct Entry {
 #[derive(Debug, Clone)]
 pub struct FaultSchedule {
     entries: Vec<Entry>,
-    /// When each axis first entered closed loop.
-    closed_since_ns: Vec<Option<u64>>,
+    /// When each axis was first driven.
+    driven_since_ns: Vec<Option<u64>>,
 }
 
 impl FaultSchedule {
     /// The schedule for `axes` axes (in the order [`FaultSchedule::apply`] gets them).
     pub fn new(faults: &[ScheduledFault], axes: usize) -> Self {
         let entries = faults.iter().map(|&fault| Entry { fault, injected: false, cleared: false }).collect();
-        Self { entries, closed_since_ns: vec![None; axes] }
+        Self { entries, driven_since_ns: vec![None; axes] }
     }
 
     pub fn len(&self) -> usize {
@@ -103,10 +104,10 @@ impl FaultSchedule {
         let mut events = Vec::new();
         let mut frames = Vec::new();
         for (i, a) in axes.iter_mut().enumerate() {
-            if a.in_control() && self.closed_since_ns[i].is_none() {
-                self.closed_since_ns[i] = Some(now_ns);
+            if a.driven() && self.driven_since_ns[i].is_none() {
+                self.driven_since_ns[i] = Some(now_ns);
             }
-            let Some(t0) = self.closed_since_ns[i] else { continue };
+            let Some(t0) = self.driven_since_ns[i] else { continue };
             let t_s = now_ns.saturating_sub(t0) as f64 / 1e9;
             let node = a.node_id();
             for e in self.entries.iter_mut().filter(|e| e.fault.node == node) {
@@ -131,9 +132,9 @@ impl FaultSchedule {
 /// An emulated drive faults can be injected into.
 pub trait Faultable {
     fn node_id(&self) -> u8;
-    /// In velocity control (closed loop, OPERATION ENABLED): the schedule's time runs
-    /// from the first time it is.
-    fn in_control(&self) -> bool;
+    /// In velocity control (closed loop, OPERATION ENABLED) with a non-zero target: the
+    /// schedule's time runs from the first time it is.
+    fn driven(&self) -> bool;
     /// Injects `fault`: the frames it sends at once.
     fn inject_fault(&mut self, fault: Fault) -> Vec<Frame>;
     /// Ends heartbeat stops and frame dropping, and an error's cause (the error itself
@@ -146,8 +147,8 @@ impl Faultable for VirtualAxis {
         self.node()
     }
 
-    fn in_control(&self) -> bool {
-        self.is_closed_loop()
+    fn driven(&self) -> bool {
+        self.is_closed_loop() && self.target_turns_s() != 0.0
     }
 
     fn inject_fault(&mut self, fault: Fault) -> Vec<Frame> {
@@ -165,8 +166,8 @@ impl Faultable for VirtualCia402 {
         self.node().get()
     }
 
-    fn in_control(&self) -> bool {
-        self.enabled()
+    fn driven(&self) -> bool {
+        self.enabled() && (0..self.channels()).any(|a| self.target_counts_s(a) != 0.0)
     }
 
     /// An axis error is FAULT on every axis of the node and its EMCY; a heartbeat stop
@@ -217,7 +218,7 @@ mod tests {
     }
 
     #[test]
-    fn a_fault_lands_t_after_closed_loop_on_its_node_only_and_ends_after_d() {
+    fn a_fault_lands_t_after_the_axis_is_first_driven_on_its_node_only_and_ends_after_d() {
         let p = VirtualAxisParams {
             heartbeat_period_ns: 100 * MS,
             encoder_period_ns: 10 * MS,
@@ -234,11 +235,21 @@ mod tests {
             a.handle_frame(&odrive::encode(node, &Message::SetControllerMode { control_mode: 2, input_mode: 1 }), 0);
             a.handle_frame(&odrive::encode(node, &Message::SetAxisState { requested_state: 8 }), 0);
         }
-        assert!(s.apply(&mut axes, 1000 * MS).is_empty(), "closed loop from 1 s");
-        assert!(s.apply(&mut axes, 1499 * MS).is_empty());
-        assert_eq!(s.apply(&mut axes, 1500 * MS), vec![FaultEvent::Injected { node: 1, fault: Fault::DropFrames }]);
-        assert!(s.apply(&mut axes, 1600 * MS).is_empty(), "injected once");
-        assert_eq!(s.apply(&mut axes, 1750 * MS), vec![FaultEvent::Over { node: 1 }]);
+        // In closed loop from 0 s but standing still: the clock waits for a set-point.
+        assert!(s.apply(&mut axes, 1000 * MS).is_empty());
+        let drive = |a: &mut VirtualAxis, v: f32| {
+            let node = a.node();
+            a.handle_frame(&odrive::encode(node, &Message::SetInputVel { vel_turns_s: v, torque_ff_nm: 0.0 }), 0)
+        };
+        drive(&mut axes[1], 0.0);
+        assert!(s.apply(&mut axes, 1200 * MS).is_empty(), "a zero set-point is not driving");
+        drive(&mut axes[1], 1.0);
+        assert!(s.apply(&mut axes, 1400 * MS).is_empty(), "driven from 1.4 s");
+        drive(&mut axes[1], 0.0);
+        assert!(s.apply(&mut axes, 1899 * MS).is_empty(), "the clock runs on once started");
+        assert_eq!(s.apply(&mut axes, 1900 * MS), vec![FaultEvent::Injected { node: 1, fault: Fault::DropFrames }]);
+        assert!(s.apply(&mut axes, 2000 * MS).is_empty(), "injected once");
+        assert_eq!(s.apply(&mut axes, 2150 * MS), vec![FaultEvent::Over { node: 1 }]);
         assert!(s.apply(&mut axes, 5000 * MS).is_empty());
     }
 }

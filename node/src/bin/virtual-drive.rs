@@ -54,8 +54,9 @@ struct Args {
     watchdog_s: f64,
     /// A fault to inject, `KIND:NODE@T[+D]`: KIND is axis-error (ODrive: raises 0x40;
     /// CANopen: FAULT on every axis of the node and EMCY 0xFF00), heartbeat-stop or
-    /// drop-frames; T seconds after the axis first entered closed loop (OPERATION
-    /// ENABLED); for D seconds (heartbeat-stop, drop-frames), or for good.
+    /// drop-frames; T seconds after the axis was first driven (a non-zero velocity
+    /// target in closed loop, OPERATION ENABLED); for D seconds (heartbeat-stop,
+    /// drop-frames), or for good.
     #[arg(long, value_name = "KIND:NODE@T[+D]")]
     fault: Vec<String>,
     /// Step in lockstep: advance the axes by this period (virtual time) each time

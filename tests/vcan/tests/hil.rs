@@ -307,9 +307,8 @@ async fn fault_stops_every_wheel(fault: &str, name: &str, bound_ms: u128) {
     let dir = scratch(name);
     let seen = watch_bus();
     let l = start_loop(&dir, &format!("hil-{name}"), &[fault]);
-    // The fault comes 6 s after closed loop (in a loaded guest the first commands can
-    // take seconds to flow, and a stall may stop and restart the wheels before); wait
-    // for the stop.
+    // The fault comes 3 s after the axis is first driven (a stall may stop and restart
+    // the wheels before); wait for the stop.
     let t0 = Instant::now();
     let stop = loop {
         let faulted_at = {
@@ -364,7 +363,7 @@ async fn heartbeat_loss_stops_every_wheel() {
     // the guest's stalls. Measured over 20 runs in the TCG guest: quiet host
     // min/p50/p90/max 301/305/310/310 ms, one host core loaded 301/313/334/356 ms; the
     // bound leaves 5× the worst seen beyond the 300 ms rule.
-    fault_stops_every_wheel("heartbeat-stop:1@6", "heartbeat", 600).await;
+    fault_stops_every_wheel("heartbeat-stop:1@3", "heartbeat", 600).await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -372,7 +371,7 @@ async fn a_drive_error_stops_every_wheel() {
     // The first heartbeat with the error, then zero and idle. Measured over 20 runs in
     // the TCG guest: quiet host min/p50/p90/max 1/5/8/9 ms, one host core loaded
     // 2/11/25/34 ms.
-    fault_stops_every_wheel("axis-error:1@6", "drive-error", 150).await;
+    fault_stops_every_wheel("axis-error:1@3", "drive-error", 150).await;
 }
 
 fn summary(dir: &Path) -> serde_json::Value {
@@ -627,7 +626,7 @@ fn kanayama_through_a_zlac8015d_in_lockstep_is_deterministic_and_within_its_quan
 /// tracks depends on the host's load, so that is printed, not asserted; asserted is
 /// what the guest cannot change: the run ends with a verdict that agrees with its exit
 /// status (a stall long enough for a wheel command past `[safety]` makes it diverged,
-/// stopped by the rig), reports itself as a real-time CAN run of the same controller
+/// stopped by the rig; one that leaves a hole in the states, incomplete), reports itself as a real-time CAN run of the same controller
 /// binary, and its every row is a step of the scenario.
 #[test]
 fn a_real_time_run_through_can_completes_and_reports_its_tracking() {
@@ -654,8 +653,9 @@ fn real_time_run(bench: &str) {
     rig(&["sim", "--controller", "kanayama", "--scenario", PAPER_HIL, "--robot", "rt-sim"], &sim);
     let args = ["hil", "--can", "vcan0", "--virtual-drives", "--controller", "kanayama", "--robot", "rt-can"];
     // A loaded host can stall the guest long enough for a wheel command past [safety]:
-    // the rig then stops the run as diverged. Either way the run ends with a verdict
-    // that agrees with the exit status.
+    // the rig then stops the run as diverged; or for a hole in the states, which makes
+    // it incomplete. Either way the run ends with a verdict that agrees with the exit
+    // status.
     let out = Command::new(bin("rig"))
         .current_dir(repo())
         .args([&args[..], &["--bridge-config", bench]].concat())
@@ -664,7 +664,16 @@ fn real_time_run(bench: &str) {
         .output()
         .unwrap();
     let code = out.status.code();
-    assert!(matches!(code, Some(0 | 3 | 5)), "rig hil: {code:?}\n{}", String::from_utf8_lossy(&out.stderr));
+    let log = |f: &str| std::fs::read_to_string(hil.join(f)).unwrap_or_default();
+    // A stall of the guest can also leave a hole in the record (incomplete, and said so).
+    let hole = code == Some(4) && log("summary.json").contains("no step recorded for");
+    assert!(
+        matches!(code, Some(0 | 3 | 5)) || hole,
+        "rig hil: {code:?}\n{}\ncan-bridge.log:\n{}\nvirtual-drive.log:\n{}",
+        String::from_utf8_lossy(&out.stderr),
+        log("can-bridge.log"),
+        log("virtual-drive.log")
+    );
     let (s_sim, s_hil) = (summary(&sim), summary(&hil));
     let outcome = s_hil["verdict"]["outcome"].as_str().unwrap().to_owned();
     assert_eq!(code == Some(0), outcome == "tracked", "exit status and verdict agree: {code:?}, {outcome}");
@@ -673,7 +682,9 @@ fn real_time_run(bench: &str) {
     let read = |d: &Path| std::fs::read_to_string(d.join("trace.csv")).unwrap();
     let (ts, th) = (read(&sim), read(&hil));
     let (t_sim, t_hil) = (column(&ts, "t"), column(&th, "t"));
-    assert!(!t_hil.is_empty() && t_hil.iter().all(|t| (0.0..=5.0).contains(t)), "rows outside the scenario");
+    // The last row is the state that reached the scenario's end: after a hole, late.
+    let steps = &t_hil[..t_hil.len().saturating_sub(usize::from(hole))];
+    assert!(!t_hil.is_empty() && steps.iter().all(|t| (0.0..=5.0).contains(t)), "rows outside the scenario");
     let err = |t: &str| column(t, "x_e").iter().zip(column(t, "y_e")).map(|(x, y)| x.hypot(y)).collect::<Vec<_>>();
     let (e_sim, e_hil) = (err(&ts), err(&th));
     let worst = t_hil
@@ -1305,7 +1316,9 @@ async fn cia402_fault_stops_every_wheel(fault: &str, name: &str, bound_ms: u128)
             .unwrap_or_else(|| panic!("{name}: node {node} not stopped; bridge log:\n{}", l.bridge.log_text()));
         assert!(
             ms <= bound_ms,
-            "{name}: node {node} disabled {ms} ms after the fault's evidence (bound {bound_ms} ms)"
+            "{name}: node {node} disabled {ms} ms after the fault's evidence (bound {bound_ms} ms); bridge log:\n{}\ndrives log:\n{}",
+            l.bridge.log_text(),
+            l.drives.log_text()
         );
         eprintln!("cia402 {name}: node {node} disabled {ms} ms after the fault's evidence");
     }
@@ -1320,11 +1333,11 @@ async fn cia402_fault_stops_every_wheel(fault: &str, name: &str, bound_ms: u128)
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn cia402_heartbeat_loss_stops_every_wheel() {
     // Three missed 100 ms periods, as for ODrive: the same bound.
-    cia402_fault_stops_every_wheel("heartbeat-stop:2@6", "heartbeat", 600).await;
+    cia402_fault_stops_every_wheel("heartbeat-stop:2@3", "heartbeat", 600).await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn cia402_a_drive_fault_and_its_emcy_stop_every_wheel() {
     // The EMCY, then zero and disable operation: as ODrive's drive error.
-    cia402_fault_stops_every_wheel("axis-error:2@6", "drive-fault", 150).await;
+    cia402_fault_stops_every_wheel("axis-error:2@3", "drive-fault", 150).await;
 }
