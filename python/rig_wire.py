@@ -27,7 +27,8 @@ ENUMS = {
     "SimPhase": ["Running", "Finished", "Failed", "Stopped"],
     "RunCommand": ["Start", "Stop"],
     "AxisPhase": ["Offline", "Starting", "Ready", "Idle", "Fault"],
-    "AxisFault": ["None", "HeartbeatLost", "DriveError", "LeftClosedLoop", "StartupTimeout"],
+    "AxisFault": ["None", "HeartbeatLost", "DriveError", "LeftClosedLoop", "StartupTimeout", "BusOff"],
+    "BusState": ["ErrorActive", "ErrorWarning", "ErrorPassive", "BusOff"],
 }
 
 # Structs: (field, type) in wire order. A type is a primitive (u8, u32, u64, f64,
@@ -124,6 +125,20 @@ STRUCTS = {
         ("max_ns", "u64"),
         ("histogram", "DelayHistogram"),
     ],
+    "BusStatus": [
+        ("header", "Header"),
+        ("state", "BusState"),
+        ("error_frames", "u64"),
+        ("error_warnings", "u64"),
+        ("error_passive", "u64"),
+        ("bus_off", "u64"),
+        ("restarts", "u64"),
+        ("tx_failures", "u64"),
+        ("tx_timeouts", "u64"),
+        ("overflows", "u64"),
+        ("tx_error_counter", "u8"),
+        ("rx_error_counter", "u8"),
+    ],
 }
 
 # Topic path (after rig/v2/<robot>/) -> message carried there (WIRE.md, "Keys").
@@ -137,6 +152,7 @@ TOPICS = {
     "drive/status": "DriveStatus",
     "estop": "EStop",
     "loop_delay": "LoopDelay",
+    "drive/bus": "BusStatus",
     "cmd/teleop": "WheelCommand",
 }
 MESSAGES = list(dict.fromkeys(TOPICS.values()))

@@ -694,7 +694,12 @@ impl CanWatch {
         let Some(state) = rec.state_of(c.state_seq).filter(|_| c.header.sender.role == Role::Controller) else {
             return;
         };
-        let first = *self.first_stamp_ns.get_or_insert(state.header.stamp_ns);
+        // The controller's own timeline starts at the state it took its first step on
+        // (the rows' time); the first answer seen here, until that one is known.
+        let first = match rec.controllers_first_state() {
+            Some(s) => *self.first_stamp_ns.insert(s.header.stamp_ns),
+            None => *self.first_stamp_ns.get_or_insert(state.header.stamp_ns),
+        };
         let t_s = state.header.stamp_ns.saturating_sub(first) as f64 / 1e9;
         self.last_t_s = self.last_t_s.max(t_s);
         if !self.lockstep && self.end.is_none() && t_s >= self.duration_s - 1e-9 {

@@ -496,6 +496,7 @@ pub fn run_cell(sweep: &Sweep, cell: &Cell, cells_dir: &Path, traces: bool) -> a
             states_span_s: None,
             status: rec.status,
             loop_delay: rec.loop_delay.as_ref(),
+            bus: rec.bus.as_ref(),
             gaps,
             plant_changes: vec![],
             foreign_reports: 0,

@@ -132,6 +132,7 @@ fn json_of(m: &AnyMessage) -> Json {
         AnyMessage::DriveStatus(m) => typed(m, None),
         AnyMessage::EStop(m) => typed(m, None),
         AnyMessage::LoopDelay(m) => typed(m, None),
+        AnyMessage::BusStatus(m) => typed(m, None),
     }
 }
 

@@ -115,6 +115,7 @@ impl RunDir {
             states_span_s: rec.states_span_s(),
             status: rec.status,
             loop_delay: rec.loop_delay.as_ref(),
+            bus: rec.bus.as_ref(),
             gaps,
             plant_changes: rec.plant_changes.clone(),
             foreign_reports: rec.foreign_reports,

@@ -5,7 +5,7 @@ use crate::sample::Rejected;
 use crate::trace::{Gaps, PlantChange, Row};
 use crate::verdict::{self, Verdict};
 use params::scenario::Safety;
-use proto::{guard, ClockKind, LatencySummary, LoopDelay, Role, SimStatus};
+use proto::{guard, BusState, BusStatus, ClockKind, LatencySummary, LoopDelay, Role, SimStatus};
 use serde::{Deserialize, Serialize};
 
 /// Position error band for "settled" (the paper's claims are about convergence;
@@ -204,6 +204,65 @@ pub struct Summary {
     pub rejected_samples: Rejected,
     /// The controller executable that ran (the same file for `rig sim` and `rig hil`).
     pub controller_binary: Option<String>,
+    /// The CAN bus as the bridge saw it (CAN runs; absent in simulation): error
+    /// states, restarts and failed writes. A bus-off makes the run incomplete.
+    #[serde(default)]
+    pub can_bus: Option<CanBusSummary>,
+}
+
+/// The CAN bus over a run, from the bridge's last [`BusStatus`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CanBusSummary {
+    /// At the end: error_active, error_warning, error_passive or bus_off.
+    pub state: String,
+    pub error_frames: u64,
+    pub error_warnings: u64,
+    pub error_passive: u64,
+    pub bus_off: u64,
+    pub restarts: u64,
+    pub tx_failures: u64,
+    pub tx_timeouts: u64,
+    pub overflows: u64,
+}
+
+impl CanBusSummary {
+    pub fn of(b: &BusStatus) -> Self {
+        let state = match b.state {
+            BusState::ErrorActive => "error_active",
+            BusState::ErrorWarning => "error_warning",
+            BusState::ErrorPassive => "error_passive",
+            BusState::BusOff => "bus_off",
+        };
+        Self {
+            state: state.to_owned(),
+            error_frames: b.error_frames,
+            error_warnings: b.error_warnings,
+            error_passive: b.error_passive,
+            bus_off: b.bus_off,
+            restarts: b.restarts,
+            tx_failures: b.tx_failures,
+            tx_timeouts: b.tx_timeouts,
+            overflows: b.overflows,
+        }
+    }
+
+    /// What went wrong on the bus, for the verdict's reason (`None` if nothing did).
+    pub fn trouble(&self) -> Option<String> {
+        let parts: Vec<String> = [
+            (self.bus_off, "bus-off"),
+            (self.restarts, "controller restart"),
+            (self.error_passive, "error passive"),
+            (self.tx_failures, "failed write"),
+            (self.tx_timeouts, "TX timeout"),
+            (self.overflows, "overflow"),
+        ]
+        .iter()
+        .filter(|(n, _)| *n > 0)
+        .map(|(n, what)| format!("{n} × {what}"))
+        .collect();
+        (!parts.is_empty() || self.state != "error_active")
+            .then(|| format!("the CAN bus: {} (ended {})", parts.join(", "), self.state))
+    }
 }
 
 /// Everything about a run that is not in its rows.
@@ -218,6 +277,8 @@ pub struct RunInfo<'a> {
     pub states_span_s: Option<f64>,
     pub status: Option<SimStatus>,
     pub loop_delay: Option<&'a LoopDelay>,
+    /// The CAN bridge's last bus report (CAN runs).
+    pub bus: Option<&'a BusStatus>,
     pub gaps: Gaps,
     pub plant_changes: Vec<PlantChange>,
     pub foreign_reports: u64,
@@ -266,8 +327,18 @@ pub fn summarize(rows: &[Row], info: RunInfo<'_>) -> Summary {
     let crossing = verdict::first_crossing_judged(&info.safety, rows, judged);
     let steps: Vec<u64> = rows.iter().map(|r| r.state.header.seq).collect();
     let miss = verdict::first_miss(&info.safety, judged, &steps);
+    // A bus-off stopped the wheels whatever the controller said: the run is not what
+    // the controller did. Any trouble on the bus is named in the verdict.
+    let can_bus = info.bus.map(CanBusSummary::of);
+    let trouble = can_bus.as_ref().and_then(CanBusSummary::trouble);
+    let bus_off = can_bus.as_ref().filter(|b| b.bus_off > 0).and(trouble.clone());
+    let mut verdict = Verdict::judge_tracking(crossing, info.cut_short.or(bus_off), miss);
+    if let Some(t) = trouble.filter(|t| !verdict.reason.contains(t.as_str())) {
+        verdict.reason = format!("{}; {t}", verdict.reason);
+    }
     Summary {
-        verdict: Verdict::judge_tracking(crossing, info.cut_short, miss),
+        verdict,
+        can_bus,
         controller: info.controller.to_owned(),
         scenario: info.scenario.to_owned(),
         clock: info.clock.to_owned(),

@@ -3,8 +3,8 @@
 //! the reader `rig report` uses.
 
 use proto::{
-    AnyMessage, ControllerTelemetry, LoopDelay, Reference, RobotState, Role, SenderId, SimStatus, WheelCommand,
-    WheelSpeeds,
+    AnyMessage, BusStatus, ControllerTelemetry, LoopDelay, Reference, RobotState, Role, SenderId, SimStatus,
+    WheelCommand, WheelSpeeds,
 };
 use std::collections::BTreeMap;
 
@@ -112,6 +112,8 @@ pub struct Recorder {
     pub status: Option<SimStatus>,
     /// The plant side's loop delay, the latest report.
     pub loop_delay: Option<LoopDelay>,
+    /// The CAN bridge's bus health, the latest report (CAN runs).
+    pub bus: Option<BusStatus>,
     /// The sender of the run's first state or status: the plant.
     pub plant: Option<SenderId>,
     /// States from another sender than the plant before them (a restarted plant or
@@ -155,7 +157,9 @@ impl Recorder {
             AnyMessage::Reference(r) => self.reference(*r),
             AnyMessage::ControllerTelemetry(t) => self.telemetry(*t),
             AnyMessage::WheelCmd(c) => self.command(*c),
-            AnyMessage::SimStatus(_) | AnyMessage::LoopDelay(_) if !self.is_plant(m.header().sender) => {
+            AnyMessage::SimStatus(_) | AnyMessage::LoopDelay(_) | AnyMessage::BusStatus(_)
+                if !self.is_plant(m.header().sender) =>
+            {
                 self.foreign_reports += 1;
                 return false;
             }
@@ -164,6 +168,8 @@ impl Recorder {
             AnyMessage::LoopDelay(d) if self.loop_delay.as_ref().is_none_or(|l| d.samples >= l.samples) => {
                 self.loop_delay = Some(d.clone())
             }
+            // Counts only grow: the latest report holds everything before it.
+            AnyMessage::BusStatus(b) if self.bus.is_none_or(|l| b.header.seq >= l.header.seq) => self.bus = Some(*b),
             _ => {}
         }
         true
@@ -423,6 +429,35 @@ mod tests {
         rec.ingest(&state(1, other));
         assert_eq!(rec.plant_changes, [PlantChange { at_seq: 1, from: plant, to: other }]);
         assert!(rec.untrusted().unwrap().contains("the plant changed during the run"), "{:?}", rec.untrusted());
+    }
+
+    #[test]
+    fn the_plants_latest_bus_report_is_kept_and_anyone_elses_is_not_taken() {
+        use proto::{BusState, BusStatus, ClockKind, Header, Role};
+        let bridge = SenderId { role: Role::CanBridge, instance: 3 };
+        let other = SenderId { role: Role::CanBridge, instance: 4 };
+        let bus = |seq, sender, bus_off| {
+            AnyMessage::BusStatus(BusStatus {
+                header: Header { seq, stamp_ns: seq, clock: ClockKind::Monotonic, sender },
+                state: BusState::ErrorActive,
+                error_frames: bus_off,
+                error_warnings: 0,
+                error_passive: 0,
+                bus_off,
+                restarts: 0,
+                tx_failures: 0,
+                tx_timeouts: 0,
+                overflows: 0,
+                tx_error_counter: 0,
+                rx_error_counter: 0,
+            })
+        };
+        let mut rec = Recorder::default();
+        assert!(rec.ingest(&bus(0, bridge, 0)) && rec.ingest(&bus(2, bridge, 1)));
+        assert!(rec.ingest(&bus(1, bridge, 0)), "a late, older report is a message");
+        assert_eq!(rec.bus.map(|b| (b.header.seq, b.bus_off)), Some((2, 1)), "the latest is kept");
+        assert!(!rec.ingest(&bus(3, other, 0)), "a report of another sender is not taken");
+        assert_eq!((rec.foreign_reports, rec.bus.map(|b| b.bus_off)), (1, Some(1)));
     }
 
     #[test]

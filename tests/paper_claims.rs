@@ -9,6 +9,11 @@ use rig::summary::{summarize, RunInfo, Summary};
 use rig::trace::{to_csv, Row};
 
 fn run(kind: ControllerKind) -> (Vec<Row>, Summary) {
+    run_with_bus(kind, None)
+}
+
+/// The run, as if a CAN bridge had reported `bus` about it.
+fn run_with_bus(kind: ControllerKind, bus: Option<proto::BusStatus>) -> (Vec<Row>, Summary) {
     let rec = in_process(&common::paper_scenario(), kind, None).expect("paper scenario runs");
     let (rows, gaps) = rec.rows();
     assert_eq!(rows.len(), 5000, "5 s at 1 kHz");
@@ -29,6 +34,7 @@ fn run(kind: ControllerKind) -> (Vec<Row>, Summary) {
             reference_mismatch,
             status: rec.status,
             loop_delay: rec.loop_delay.as_ref(),
+            bus: bus.as_ref().or(rec.bus.as_ref()),
             gaps,
             plant_changes: rec.plant_changes.clone(),
             foreign_reports: rec.foreign_reports,
@@ -48,6 +54,49 @@ fn every_controller_tracks_the_paper_scenario_within_the_default_safety_bounds()
         let (_, s) = run(kind);
         assert_eq!(s.verdict.outcome, rig::verdict::Outcome::Tracked, "{kind}: {}", s.verdict.reason);
     }
+}
+
+/// A bus-off stopped the wheels, whatever the run's rows say: the run is incomplete,
+/// and says why. An error-passive bus leaves a tracked run tracked, and is named.
+#[test]
+fn a_bus_off_makes_a_run_incomplete_and_any_trouble_on_the_bus_is_named_in_the_verdict() {
+    use proto::{BusState, BusStatus, ClockKind, Header, Role, SenderId};
+    let header = Header {
+        seq: 9,
+        stamp_ns: 0,
+        clock: ClockKind::Monotonic,
+        sender: SenderId { role: Role::CanBridge, instance: 1 },
+    };
+    let clean = BusStatus {
+        header,
+        state: BusState::ErrorActive,
+        error_frames: 0,
+        error_warnings: 0,
+        error_passive: 0,
+        bus_off: 0,
+        restarts: 0,
+        tx_failures: 0,
+        tx_timeouts: 0,
+        overflows: 0,
+        tx_error_counter: 0,
+        rx_error_counter: 0,
+    };
+    let (_, s) = run_with_bus(ControllerKind::Kanayama, Some(clean));
+    assert_eq!(s.verdict.outcome, rig::verdict::Outcome::Tracked, "{}", s.verdict.reason);
+    assert!(!s.verdict.reason.contains("CAN"), "{}", s.verdict.reason);
+    assert_eq!(s.can_bus.as_ref().map(|b| b.bus_off), Some(0));
+
+    let passive = BusStatus { error_frames: 2, error_passive: 1, state: BusState::ErrorPassive, ..clean };
+    let (_, s) = run_with_bus(ControllerKind::Kanayama, Some(passive));
+    assert_eq!(s.verdict.outcome, rig::verdict::Outcome::Tracked);
+    assert!(s.verdict.reason.contains("the CAN bus: 1 × error passive (ended error_passive)"), "{}", s.verdict.reason);
+
+    let off = BusStatus { error_frames: 3, bus_off: 1, restarts: 1, tx_failures: 4, ..clean };
+    let (_, s) = run_with_bus(ControllerKind::Kanayama, Some(off));
+    assert_eq!(s.verdict.outcome, rig::verdict::Outcome::Incomplete);
+    assert!(s.verdict.reason.contains("1 × bus-off, 1 × controller restart, 4 × failed write"), "{}", s.verdict.reason);
+    let b = s.can_bus.unwrap();
+    assert_eq!((b.bus_off, b.restarts, b.tx_failures, b.state.as_str()), (1, 1, 4, "error_active"));
 }
 
 #[test]

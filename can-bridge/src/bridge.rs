@@ -13,7 +13,11 @@
 //!   non-finite one, or one from an unexpected sender → dropped and counted;
 //! * a heartbeat missing for three periods or a drive error → every wheel stopped,
 //!   reported in the status;
-//! * an e-stop → Estop to every axis at once.
+//! * an e-stop → Estop to every axis at once;
+//! * the bus-off of a CAN controller (an error frame) → every wheel stopped, the axes
+//!   reported `BusOff`; after the kernel reports the controller restarted, the next
+//!   fresh command once every drive is heard again restarts the axes, as after a fault.
+//!   Warnings, error passive and failed writes are counted in [`BusStatus`].
 //!
 //! A start-up that faults before both axes were ever ready (a heartbeat lost while
 //! starting, a drive's watchdog tripped by a stalled bridge) is retried once every
@@ -30,12 +34,14 @@
 //! Each of these situations is a variant of [`State`]; [`Mode`] is the coarse view
 //! the drive status reports. The binary sleeps until [`Bridge::poll_timeout`].
 
+use crate::bus::{BusEvent, BusMonitor};
 use crate::config::{BridgeConfig, WheelConfig};
 use crate::driver::{FrameOutcome, MotorDriver};
 use crate::frame::Frame;
 use crate::odometry::Odometry;
 use proto::{
-    AxisPhase, ClockKind, DelayMeter, DriveStatus, Header, LoopDelay, RobotState, Role, SenderId, WheelCommand,
+    AxisFault, AxisPhase, BusState, BusStatus, ClockKind, DelayMeter, DriveStatus, Header, LoopDelay, RobotState, Role,
+    SenderId, WheelCommand,
 };
 use std::collections::VecDeque;
 
@@ -184,6 +190,7 @@ pub struct Bridge {
     /// Loop delay of every applied command: from the arrival of the encoder frame that
     /// completed the state it answers to the set-point frames (docs/model.md).
     delay: DelayMeter,
+    bus: BusMonitor,
 }
 
 impl Bridge {
@@ -219,7 +226,14 @@ impl Bridge {
             next_status_ns: 0,
             counters: Counters::default(),
             delay: DelayMeter::new(),
+            bus: BusMonitor::new(1, id),
         }
+    }
+
+    /// The bridge's wheels are on `n` CAN interfaces (error frames name theirs by index).
+    pub fn with_interfaces(mut self, n: usize) -> Self {
+        self.bus = BusMonitor::new(n, self.id);
+        self
     }
 
     pub fn mode(&self) -> Mode {
@@ -247,7 +261,12 @@ impl Bridge {
 
     fn axis_status(&self, wheel: usize, now_ns: u64, wheel_speed_rad_s: f64) -> proto::AxisStatus {
         let w = &self.wheels[wheel];
-        self.drivers[w.driver].status(w.axis, now_ns, wheel_speed_rad_s)
+        let mut s = self.drivers[w.driver].status(w.axis, now_ns, wheel_speed_rad_s);
+        if self.bus.is_off() {
+            // Whatever the drive said last, nothing reaches it now.
+            (s.phase, s.fault) = (AxisPhase::Fault, AxisFault::BusOff);
+        }
+        s
     }
 
     /// Sends the wheels' set-points (motor turns/s, right and left), each drive all of
@@ -338,7 +357,7 @@ impl Bridge {
                 // The set-points are written as this call returns, at `now_ns`.
                 self.delay.record(age_ns);
             }
-            s if s.restartable() && self.drivers.iter().all(|d| d.healthy(now_ns)) => {
+            s if s.restartable() && !self.bus.is_off() && self.drivers.iter().all(|d| d.healthy(now_ns)) => {
                 out.frames = self.start(now_ns).frames;
             }
             _ => {}
@@ -372,9 +391,43 @@ impl Bridge {
         out
     }
 
-    /// A CAN error frame or a failed write: counted.
+    /// A frame the binary could not write (a full TX queue, an interface down):
+    /// counted, in the drive status's `bus_errors` and [`BusStatus`]'s `tx_failures`.
     pub fn count_bus_error(&mut self) {
-        self.counters.bus_errors += 1;
+        self.bus.on_tx_failure();
+        self.counters.bus_errors = self.bus.errors();
+    }
+
+    /// A CAN error frame on interface `interface` (its class bits and data, as
+    /// `linux/can/error.h` lays them out). Bus-off stops every wheel at once; a
+    /// restart lets a fresh command start the axes again once every drive is heard.
+    /// Returns the frames to send (the stop, which a bus-off controller may not send:
+    /// the drives' own watchdogs and heartbeat consumers then stop the wheels), and the
+    /// status if the state changed, with what changed.
+    pub fn handle_bus_error(
+        &mut self,
+        interface: usize,
+        class_bits: u32,
+        data: &[u8],
+        now_ns: u64,
+    ) -> (Outputs, Vec<BusEvent>) {
+        let mut out = Outputs::default();
+        let events = self.bus.on_error_frame(interface, class_bits, data);
+        self.counters.bus_errors = self.bus.errors();
+        let off = events.iter().any(|e| matches!(e, BusEvent::State { to: BusState::BusOff, .. }));
+        if off && !matches!(self.state, State::EStopped) {
+            self.stop_all(State::Faulted { retry_at_ns: now_ns + START_RETRY_NS }, &mut out);
+        }
+        if !events.is_empty() {
+            out.status = Some(self.status(now_ns));
+            self.next_status_ns = now_ns + self.cfg.status_period_ns;
+        }
+        (out, events)
+    }
+
+    /// The bus's state and counts, published with each status.
+    pub fn bus_status(&mut self, now_ns: u64) -> BusStatus {
+        self.bus.status(now_ns)
     }
 
     /// A frame from the bus. A new pair of encoder estimates advances the odometry and,
@@ -486,7 +539,7 @@ impl Bridge {
     /// A start-up that faulted before the bridge was ever ready is retried, a few
     /// times, once every drive is heard again.
     fn may_retry_start(&self, retry_at_ns: u64, now_ns: u64) -> bool {
-        self.start_retry_left() && now_ns >= retry_at_ns && self.all_heard(now_ns)
+        self.start_retry_left() && now_ns >= retry_at_ns && !self.bus.is_off() && self.all_heard(now_ns)
     }
 
     /// The bridge was never ready and has start-up retries left.

@@ -8,7 +8,9 @@
 //! ([`bridge::Bridge::handle_frame`]), every wheel command
 //! ([`bridge::Bridge::handle_command`]), e-stops, and regular
 //! [`bridge::Bridge::poll`]s; send the frames and publish the states and statuses it
-//! returns, and sleep until [`bridge::Bridge::poll_timeout`]. [`odometry`] turns the
+//! returns, and sleep until [`bridge::Bridge::poll_timeout`]; error frames and failed
+//! writes go to [`bridge::Bridge::handle_bus_error`] and
+//! [`bridge::Bridge::count_bus_error`] ([`bus`] follows the bus's state). [`odometry`] turns the
 //! encoder estimates into the pose, [`odrive`] holds the CANSimple codec,
 //! [`virtual_drive`] the emulated ODrive axis of the `virtual-drive` binary
 //! ([`fault_schedule`] its scheduled faults), and [`lockstep_drive`] the same axes
@@ -20,6 +22,7 @@
 //! and the clock, and convert the codecs' [`Frame`] to and from SocketCAN frames.
 
 pub mod bridge;
+pub mod bus;
 pub mod canopen;
 pub mod cia402_driver;
 pub mod config;

@@ -310,6 +310,63 @@ fn heartbeat_loss_and_drive_error_stop_every_wheel() {
     }
 }
 
+/// Bus-off (an error frame of the kernel's) stops every wheel at once; commands move
+/// nothing until the controller restarted, and then only fresh ones, once every drive
+/// is heard, restart the axes. Warnings and error passive are counted, and stop nothing.
+#[test]
+fn bus_off_stops_every_wheel_and_only_fresh_commands_after_the_restart_drive_again() {
+    use can_bridge::bus::{class, controller};
+    use proto::BusState;
+    let mut b = Bench::new();
+    b.until_driving();
+    b.run_ms(10);
+    b.drive_ms(100, 8.0, 8.0);
+    let (out, _) = b.bridge.handle_bus_error(0, class::CONTROLLER, &[0, controller::TX_PASSIVE], b.now);
+    assert!(out.frames.is_empty(), "error passive stops nothing");
+    b.deliver(out);
+    b.drive_ms(50, 8.0, 8.0);
+    assert_eq!(b.bridge.mode(), Mode::Driving);
+    let t = b.now;
+    let (out, events) = b.bridge.handle_bus_error(0, class::BUS_OFF, &[], b.now);
+    assert!(!events.is_empty());
+    let status = out.status.expect("a status at once");
+    assert_eq!((status.right.fault, status.left.fault), (AxisFault::BusOff, AxisFault::BusOff));
+    assert!(!status.driving);
+    // The stop goes out at once (if the controller can still send it): both wheels.
+    let stopped: Vec<u8> = out
+        .frames
+        .iter()
+        .filter_map(|f| odrive::decode(f).ok())
+        .filter(|(_, m)| *m == Message::SetAxisState { requested_state: odrive::AXIS_STATE_IDLE })
+        .map(|(n, _)| n)
+        .collect();
+    assert_eq!(stopped, [b.axes[0].node(), b.axes[1].node()]);
+    b.deliver(out);
+    assert_eq!(b.bridge.mode(), Mode::Stopped(StopReason::Fault));
+    // Commands keep coming (the drives are still heard here): nothing moves.
+    b.drive_ms(500, 8.0, 8.0);
+    assert_eq!(b.bridge.mode(), Mode::Stopped(StopReason::Fault));
+    let moved = b
+        .messages_since(t)
+        .iter()
+        .filter(|(_, _, m)| matches!(m, Message::SetInputVel { vel_turns_s, .. } if *vel_turns_s != 0.0))
+        .count();
+    assert_eq!(moved, 0, "set-points during bus-off");
+    assert!(!b.axes[0].is_closed_loop() && !b.axes[1].is_closed_loop());
+    // The restart: the next fresh command starts the axes, and driving resumes.
+    let (out, _) = b.bridge.handle_bus_error(0, class::RESTARTED, &[], b.now);
+    b.deliver(out);
+    assert_eq!(b.bridge.mode(), Mode::Stopped(StopReason::Fault), "a restart alone starts nothing");
+    b.drive_ms(600, 8.0, 8.0);
+    assert_eq!(b.bridge.mode(), Mode::Driving, "resumed on fresh commands after the restart");
+    let bus = b.bridge.bus_status(b.now);
+    assert_eq!(
+        (bus.state, bus.error_passive, bus.bus_off, bus.restarts, bus.error_frames),
+        (BusState::ErrorActive, 1, 1, 1, 3)
+    );
+    assert_eq!(b.bridge.status(b.now).bus_errors, 3);
+}
+
 #[test]
 fn estop_stops_at_once_and_release_needs_fresh_commands() {
     let mut b = Bench::new();

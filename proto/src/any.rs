@@ -3,8 +3,8 @@
 
 use crate::keys::Topic;
 use crate::{
-    decode, encode, ControllerTelemetry, DecodeError, DriveStatus, EStop, Header, LoopDelay, Message, Reference,
-    RobotState, SimControl, SimStatus, WheelCommand,
+    decode, encode, BusStatus, ControllerTelemetry, DecodeError, DriveStatus, EStop, Header, LoopDelay, Message,
+    Reference, RobotState, SimControl, SimStatus, WheelCommand,
 };
 
 macro_rules! any_message {
@@ -98,6 +98,7 @@ any_message!(
     DriveStatus => DriveStatus,
     EStop => EStop,
     LoopDelay => LoopDelay,
+    BusStatus => BusStatus,
     // Topics of a message type listed above (no `From` of the type: it is the first's).
     ; also TeleopCmd => WheelCommand,
 );

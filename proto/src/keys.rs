@@ -38,13 +38,15 @@ pub enum Topic {
     EStop,
     /// [`crate::LoopDelay`], from plant-sim or can-bridge.
     LoopDelay,
+    /// [`crate::BusStatus`], from the CAN bridge.
+    BusStatus,
     /// [`crate::WheelCommand`] of a person driving by hand (role `Teleop`), from the
     /// ROS 2 adapter; plant-sim and can-bridge heed it only when configured to.
     TeleopCmd,
 }
 
 impl Topic {
-    pub const ALL: [Topic; 10] = [
+    pub const ALL: [Topic; 11] = [
         Topic::State,
         Topic::WheelCmd,
         Topic::Reference,
@@ -54,6 +56,7 @@ impl Topic {
         Topic::DriveStatus,
         Topic::EStop,
         Topic::LoopDelay,
+        Topic::BusStatus,
         Topic::TeleopCmd,
     ];
 
@@ -69,6 +72,7 @@ impl Topic {
             Topic::DriveStatus => "drive/status",
             Topic::EStop => "estop",
             Topic::LoopDelay => "loop_delay",
+            Topic::BusStatus => "drive/bus",
             Topic::TeleopCmd => "cmd/teleop",
         }
     }
@@ -140,7 +144,9 @@ impl Topic {
     /// dropped by the receiving process.
     pub const fn writers(self) -> &'static [Identity] {
         match self {
-            Topic::State | Topic::SimStatus | Topic::DriveStatus | Topic::LoopDelay => &[Identity::Plant],
+            Topic::State | Topic::SimStatus | Topic::DriveStatus | Topic::LoopDelay | Topic::BusStatus => {
+                &[Identity::Plant]
+            }
             Topic::WheelCmd | Topic::Reference | Topic::ControllerTelemetry => &[Identity::Controller],
             Topic::SimControl => &[Identity::Rig],
             Topic::EStop => &[Identity::Operator, Identity::Rig],
@@ -210,6 +216,9 @@ impl Keys {
     }
     pub fn loop_delay(&self) -> String {
         self.key(Topic::LoopDelay)
+    }
+    pub fn bus_status(&self) -> String {
+        self.key(Topic::BusStatus)
     }
     /// Liveliness token of a node, e.g. `alive/controller`.
     pub fn alive(&self, node: &str) -> String {

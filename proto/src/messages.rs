@@ -272,6 +272,9 @@ pub enum AxisFault {
     LeftClosedLoop,
     /// The drive did not reach closed loop in time at start-up.
     StartupTimeout,
+    /// The bridge's CAN controller went bus-off: no frame leaves it, every wheel was
+    /// stopped (see [`BusStatus`]).
+    BusOff,
 }
 
 /// One axis in a [`DriveStatus`].
@@ -307,6 +310,44 @@ pub struct DriveStatus {
     pub malformed_frames: u64,
 }
 
+/// A CAN controller's error state (ISO 11898-1 fault confinement), from its error
+/// frames: error active is normal; warning and passive mean a growing error count (a
+/// loose connector, a missing terminator); bus-off sends nothing until restarted.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+pub enum BusState {
+    ErrorActive,
+    ErrorWarning,
+    ErrorPassive,
+    BusOff,
+}
+
+/// The CAN bus as the bridge sees it (the kernel's error frames and the bridge's own
+/// failed writes), published with each [`DriveStatus`]; counts since the bridge started,
+/// over all of its interfaces.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct BusStatus {
+    pub header: Header,
+    /// The worst state of the bridge's interfaces now.
+    pub state: BusState,
+    /// Error frames received.
+    pub error_frames: u64,
+    /// Entries into error warning, error passive and bus-off.
+    pub error_warnings: u64,
+    pub error_passive: u64,
+    pub bus_off: u64,
+    /// Controller restarts (after bus-off: the driver's restart-ms, or by hand).
+    pub restarts: u64,
+    /// Frames the bridge could not write (a full TX queue, ENOBUFS; an interface down),
+    /// and transmissions the driver timed out.
+    pub tx_failures: u64,
+    pub tx_timeouts: u64,
+    /// Frames lost to a controller's RX or TX buffer overflow.
+    pub overflows: u64,
+    /// The controller's TX and RX error counters, as last reported (0 if never).
+    pub tx_error_counter: u8,
+    pub rx_error_counter: u8,
+}
+
 /// Emergency stop: `engaged` stops every wheel at once; releasing lets the bridge
 /// start up again, and driving resumes on fresh commands.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
@@ -334,5 +375,6 @@ impl_message!(
     SimControl,
     DriveStatus,
     EStop,
-    LoopDelay
+    LoopDelay,
+    BusStatus
 );

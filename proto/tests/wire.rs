@@ -219,6 +219,27 @@ fn drive_status_golden() {
 }
 
 #[test]
+fn bus_status_golden() {
+    let msg = BusStatus {
+        header: header(),
+        state: BusState::ErrorPassive,
+        error_frames: 300,
+        error_warnings: 2,
+        error_passive: 1,
+        bus_off: 0,
+        restarts: 0,
+        tx_failures: 5,
+        tx_timeouts: 0,
+        overflows: 1,
+        tx_error_counter: 128,
+        rx_error_counter: 7,
+    };
+    // ErrorPassive = variant 2; 300 → 0xAC 0x02; the error counters are raw bytes.
+    let counts = [300, 2, 1, 0, 0, 5, 0, 1].map(varint);
+    expect(&msg, &[vec![vec![2]], counts.to_vec(), vec![vec![128, 7]]].concat());
+}
+
+#[test]
 fn wrong_version_is_reported_not_decoded() {
     let mut bytes = encode(&WheelCommand { header: header(), state_seq: 0, wheels: WheelSpeeds::default() });
     bytes[0] = 1;
@@ -267,6 +288,7 @@ proptest! {
             let _ = decode::<DriveStatus>(b);
             let _ = decode::<EStop>(b);
             let _ = decode::<LoopDelay>(b);
+            let _ = decode::<BusStatus>(b);
         }
     }
 

@@ -19,7 +19,7 @@ fn registry() -> Registry {
         ($($t:ty),*) => {$( tracer.trace_simple_type::<$t>().expect(stringify!($t)); )*};
     }
     // Enums first: tracing a struct explores only one variant of an enum it holds.
-    trace!(ClockKind, Role, ControllerKind, SimPhase, RunCommand, AxisPhase, AxisFault);
+    trace!(ClockKind, Role, ControllerKind, SimPhase, RunCommand, AxisPhase, AxisFault, BusState);
     trace!(
         RobotState,
         WheelCommand,
@@ -29,7 +29,8 @@ fn registry() -> Registry {
         SimControl,
         DriveStatus,
         EStop,
-        LoopDelay
+        LoopDelay,
+        BusStatus
     );
     tracer.registry().expect("every traced type is complete")
 }

@@ -4,13 +4,14 @@
 
 use anyhow::Context;
 use can_bridge::bridge::{Bridge, Outputs};
+use can_bridge::bus::BusEvent;
 use can_bridge::config::{BridgeConfig, DriveKind};
 use clap::Parser;
-use proto::{keys::Keys, DriveStatus, EStop, LoopDelay, RobotState, Role, SenderId, WheelCommand};
+use proto::{keys::Keys, BusState, BusStatus, DriveStatus, EStop, LoopDelay, RobotState, Role, SenderId, WheelCommand};
 use rig_node::can::{from_socketcan, to_socketcan};
 use rig_node::{monotonic_ns, open_session, shutdown_signal, Pub, Sub, ZenohArgs};
 use socketcan::tokio::CanSocket;
-use socketcan::{CanFrame, SocketOptions};
+use socketcan::{CanFrame, EmbeddedFrame, SocketOptions};
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
@@ -71,6 +72,7 @@ struct Io {
     states: Pub<RobotState>,
     status: Pub<DriveStatus>,
     loop_delay: Pub<LoopDelay>,
+    bus: Pub<BusStatus>,
 }
 
 impl Io {
@@ -96,6 +98,7 @@ impl Io {
         if let Some(s) = &out.status {
             self.status.put(s).await?;
             self.loop_delay.put(&bridge.loop_delay(s.header.stamp_ns)).await?;
+            self.bus.put(&bridge.bus_status(s.header.stamp_ns)).await?;
         }
         Ok(())
     }
@@ -118,7 +121,7 @@ async fn main() -> anyhow::Result<()> {
     let (sockets, route) = open_sockets(&cfg)?;
     let (drivers, seats) = can_bridge::drives::drivers(&cfg);
     let (accept_teleop, drive) = (cfg.accept_teleop, cfg.drive());
-    let mut bridge = Bridge::with_drivers(cfg, drivers, seats, id);
+    let mut bridge = Bridge::with_drivers(cfg, drivers, seats, id).with_interfaces(sockets.len());
 
     let session = open_session(&args.zenoh, rig_node::Insecure::Refuse).await?;
     let _watch = rig_node::watch_foreign_versions(&session, &keys).await?;
@@ -135,6 +138,7 @@ async fn main() -> anyhow::Result<()> {
         states: Pub::declare(&session, keys.state()).await?,
         status: Pub::declare(&session, keys.drive_status()).await?,
         loop_delay: Pub::declare(&session, keys.loop_delay()).await?,
+        bus: Pub::declare(&session, keys.bus_status()).await?,
         sockets,
         route,
         drive,
@@ -154,7 +158,7 @@ async fn main() -> anyhow::Result<()> {
     // Leave the wheels stopped and idle.
     let out = bridge.stop_now();
     io.emit(&mut bridge, out).await?;
-    log_counters(&bridge, inputs.commands.malformed());
+    log_counters(&mut bridge, inputs.commands.malformed());
     rig_node::close_session(session).await?;
     if let Err(e) = ran {
         // The drives' error is the last line of the log, as `rig hil` shows its tail
@@ -167,7 +171,8 @@ async fn main() -> anyhow::Result<()> {
 
 /// What the bridge loop waits on.
 struct Inputs {
-    frames: tokio::sync::mpsc::Receiver<Result<CanFrame, String>>,
+    /// Each with the index of its interface.
+    frames: tokio::sync::mpsc::Receiver<(usize, Result<CanFrame, String>)>,
     commands: Sub<WheelCommand>,
     /// The teleop key, with `accept_teleop` in the bridge config.
     teleop: Option<Sub<WheelCommand>>,
@@ -204,14 +209,16 @@ fn open_sockets(cfg: &BridgeConfig) -> anyhow::Result<(Sockets, [usize; 128])> {
 }
 
 /// One reader task per interface feeds a channel, so the loop sees frames from all.
-fn spawn_readers(sockets: &[(String, Arc<CanSocket>)]) -> tokio::sync::mpsc::Receiver<Result<CanFrame, String>> {
+fn spawn_readers(
+    sockets: &[(String, Arc<CanSocket>)],
+) -> tokio::sync::mpsc::Receiver<(usize, Result<CanFrame, String>)> {
     let (tx, rx) = tokio::sync::mpsc::channel(FRAME_QUEUE);
-    for (iface, sock) in sockets {
+    for (i, (iface, sock)) in sockets.iter().enumerate() {
         let (tx, sock, iface) = (tx.clone(), sock.clone(), iface.clone());
         tokio::spawn(async move {
             loop {
                 let r = sock.read_frame().await.map_err(|e| format!("{iface}: {e}"));
-                if tx.send(r).await.is_err() {
+                if tx.send((i, r)).await.is_err() {
                     break;
                 }
             }
@@ -233,7 +240,7 @@ async fn run(bridge: &mut Bridge, io: &Io, inputs: &mut Inputs, exit_on_start_fa
         let out = tokio::select! {
             _ = &mut shutdown => return Ok(()),
             f = inputs.frames.recv() => match f {
-                Some(f) => on_frame(bridge, f).await,
+                Some((i, f)) => on_frame(bridge, &io.sockets[i].0, i, f).await,
                 None => return Ok(()),
             },
             c = inputs.commands.recv() => match c {
@@ -273,8 +280,9 @@ async fn run(bridge: &mut Bridge, io: &Io, inputs: &mut Inputs, exit_on_start_fa
     }
 }
 
-fn log_counters(bridge: &Bridge, malformed_messages: u64) {
+fn log_counters(bridge: &mut Bridge, malformed_messages: u64) {
     let c = bridge.counters();
+    let b = bridge.bus_status(monotonic_ns());
     tracing::info!(
         applied = c.applied,
         stale = c.stale,
@@ -284,17 +292,40 @@ fn log_counters(bridge: &Bridge, malformed_messages: u64) {
         bus_errors = c.bus_errors,
         malformed_frames = c.malformed,
         malformed_messages,
+        bus_state = ?b.state,
+        error_passive = b.error_passive,
+        bus_off = b.bus_off,
+        restarts = b.restarts,
+        tx_failures = b.tx_failures,
         "can-bridge stopped"
     );
 }
 
 /// A frame (or a read error) from one of the interfaces.
-async fn on_frame(bridge: &mut Bridge, f: Result<CanFrame, String>) -> Outputs {
+async fn on_frame(bridge: &mut Bridge, iface: &str, i: usize, f: Result<CanFrame, String>) -> Outputs {
     match f {
         Ok(CanFrame::Error(e)) => {
-            bridge.count_bus_error();
-            tracing::debug!(?e, "CAN error frame");
-            Outputs::default()
+            let (class, data) = (e.error_bits(), e.data());
+            tracing::debug!(interface = %iface, class = format!("0x{class:03X}"), ?data, "CAN error frame");
+            let (out, events) = bridge.handle_bus_error(i, class, data, monotonic_ns());
+            for ev in events {
+                match ev {
+                    BusEvent::State { from, to: BusState::BusOff } => {
+                        tracing::error!(interface = %iface, ?from, "CAN bus-off: every wheel stopped until the controller restarts")
+                    }
+                    BusEvent::State { from, to: to @ (BusState::ErrorWarning | BusState::ErrorPassive) } => {
+                        tracing::warn!(interface = %iface, ?from, ?to, "CAN controller error state (check the wiring and the terminators)")
+                    }
+                    BusEvent::State { from, to } => {
+                        tracing::info!(interface = %iface, ?from, ?to, "CAN controller error state")
+                    }
+                    BusEvent::Restarted => tracing::warn!(
+                        interface = %iface,
+                        "CAN controller restarted: driving resumes on fresh commands once every drive is heard"
+                    ),
+                }
+            }
+            out
         }
         Ok(f) => match from_socketcan(&f) {
             Some(f) => {

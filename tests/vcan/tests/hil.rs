@@ -303,6 +303,65 @@ async fn forged_commands_without_the_controllers_identity_move_no_wheel() {
     drop(l.drives);
 }
 
+/// Writes a Linux CAN error frame (`linux/can/error.h`: class bits, data) on vcan0, as
+/// a CAN controller's driver reports its error state.
+async fn inject_error_frame(class: u32, data: &[u8]) {
+    let sock = CanSocket::open("vcan0").unwrap();
+    let err = socketcan::CanErrorFrame::new_error(class, data).unwrap();
+    sock.write_frame(CanFrame::Error(err)).await.unwrap();
+}
+
+/// The bus itself, for every drive family (here ODrive's): error passive is reported
+/// and stops nothing; bus-off stops every wheel within the drive-error bound and nothing
+/// drives them while it lasts, commands or not; after the controller's restart the
+/// fresh commands drive the wheels again. The bridge names each in its log and counts
+/// them in its final counters.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bus_off_stops_every_wheel_and_after_the_restart_fresh_commands_drive_again() {
+    const BUS_OFF_BOUND_MS: u128 = 150;
+    let dir = scratch("bus-off");
+    let seen = watch_bus();
+    let mut l = start_loop(&dir, "hil-bus-off", &[]);
+    until_driving(&seen, &l).await;
+    // Error passive (CAN_ERR_CRTL, TX passive): reported, the wheels keep going.
+    inject_error_frame(0x004, &[0, 0x20]).await;
+    let passive = Instant::now();
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    assert!(set_points_after(&seen, passive) > 0, "error passive stopped the wheels");
+    // Bus-off (CAN_ERR_BUSOFF).
+    inject_error_frame(0x040, &[]).await;
+    let off = Instant::now();
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    for node in [0, 1] {
+        let ms = ms_until_stopped(&seen, node, off)
+            .unwrap_or_else(|| panic!("node {node} not stopped at bus-off; bridge log:\n{}", l.bridge.log_text()));
+        assert!(ms <= BUS_OFF_BOUND_MS, "node {node} idle {ms} ms after the bus-off (bound {BUS_OFF_BOUND_MS} ms)");
+        eprintln!("bus-off: node {node} idle {ms} ms after the error frame");
+    }
+    let during = set_points_after(&seen, off + Duration::from_millis(BUS_OFF_BOUND_MS as u64));
+    assert_eq!(during, 0, "set-points during bus-off; bridge log:\n{}", l.bridge.log_text());
+    // The restart (CAN_ERR_RESTARTED): fresh commands drive the wheels again.
+    inject_error_frame(0x100, &[]).await;
+    let restarted = Instant::now();
+    let t0 = Instant::now();
+    while set_points_after(&seen, restarted) == 0 {
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "never driven again after the restart; bridge log:\n{}",
+            l.bridge.log_text()
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    eprintln!("bus-off: driven again {} ms after the restart", restarted.elapsed().as_millis());
+    l.controller.kill9();
+    l.bridge.terminate();
+    let log = l.bridge.log_text();
+    for said in ["CAN controller error state", "ErrorPassive", "CAN bus-off", "CAN controller restarted"] {
+        assert!(log.contains(said), "{said:?} not in the bridge log:\n{log}");
+    }
+    assert!(log.contains("bus_off=1") && log.contains("restarts=1") && log.contains("error_passive=1"), "{log}");
+}
+
 async fn fault_stops_every_wheel(fault: &str, name: &str, bound_ms: u128) {
     let dir = scratch(name);
     let seen = watch_bus();
@@ -682,8 +741,9 @@ fn real_time_run(bench: &str) {
     let read = |d: &Path| std::fs::read_to_string(d.join("trace.csv")).unwrap();
     let (ts, th) = (read(&sim), read(&hil));
     let (t_sim, t_hil) = (column(&ts, "t"), column(&th, "t"));
-    // The last row is the state that reached the scenario's end: after a hole, late.
-    let steps = &t_hil[..t_hil.len().saturating_sub(usize::from(hole))];
+    // The last row is the state that reached the scenario's end: after the last period
+    // (late after a stall), or before it in an incomplete run.
+    let steps = &t_hil[..t_hil.len().saturating_sub(1)];
     assert!(!t_hil.is_empty() && steps.iter().all(|t| (0.0..=5.0).contains(t)), "rows outside the scenario");
     let err = |t: &str| column(t, "x_e").iter().zip(column(t, "y_e")).map(|(x, y)| x.hypot(y)).collect::<Vec<_>>();
     let (e_sim, e_hil) = (err(&ts), err(&th));
