@@ -448,7 +448,17 @@ impl Cia402Driver {
         if state.is_some_and(State::is_fault) {
             self.latched = true;
         }
-        if self.estopped && state.is_some_and(|s| s != State::QuickStopActive) && self.controlword != 0 {
+        // After the e-stop's quick stop, disable voltage once the drive has stopped: it
+        // left QUICK STOP ACTIVE by itself (quick stop options 1–3), or stands still
+        // in it (options 5–7 stay there). A statusword still showing OPERATION ENABLED
+        // was sent before the drive took the quick stop: its ramp must not be cut short.
+        let standstill = self.vel_turns_s[..usize::from(self.p.channels)].iter().all(|v| *v == 0.0);
+        let stopped = match state {
+            Some(State::QuickStopActive) => standstill,
+            Some(State::OperationEnabled) | None => false,
+            Some(_) => true,
+        };
+        if self.estopped && stopped && self.controlword != cw::DISABLE_VOLTAGE {
             self.controlword = cw::DISABLE_VOLTAGE;
             out.push(self.rpdo(cw::DISABLE_VOLTAGE, &self.zeros()));
         }

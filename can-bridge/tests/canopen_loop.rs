@@ -361,6 +361,10 @@ fn the_estop_is_a_quick_stop_on_the_bus_then_disable_voltage() {
     b.drive_ms(100, 2.0, 2.0);
     let t = b.now;
     let out = b.bridge.handle_estop(true, b.now);
+    // A TPDO the drive sent before it took the quick stop (statusword OPERATION ENABLED,
+    // TPDO3 of bench-zlac8015d.toml's mapping): no disable voltage, the ramp goes on.
+    let stale = b.bridge.handle_frame(&Frame::data(0x381, &0x0027u16.to_le_bytes()), b.now);
+    assert!(stale.frames.is_empty(), "a stale statusword cut the quick stop short: {:?}", stale.frames);
     b.deliver(out);
     let log = b.log_since(t);
     assert!(

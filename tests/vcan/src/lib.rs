@@ -52,9 +52,14 @@ pub struct Proc {
 
 impl Proc {
     pub fn spawn(dir: &Path, name: &str, args: &[String]) -> Proc {
+        Self::spawn_program(dir, name, &bin(name), args)
+    }
+
+    /// `program` (not a workspace binary), its output in DIR/NAME.log.
+    pub fn spawn_program(dir: &Path, name: &str, program: &Path, args: &[String]) -> Proc {
         let log = dir.join(format!("{name}.log"));
         let f = std::fs::File::create(&log).unwrap();
-        let child = Command::new(bin(name))
+        let child = Command::new(program)
             .args(args)
             .current_dir(repo())
             .stdin(Stdio::null())

@@ -93,8 +93,12 @@ fn start_loop(dir: &Path, robot: &str, faults: &[&str]) -> Loop {
 /// [`start_loop`] with these `virtual-drive` arguments, bridge config and more
 /// `can-bridge` arguments.
 fn start_loop_with(dir: &Path, robot: &str, vd: &[String], bridge_config: &Path, bridge_args: &[&str]) -> Loop {
+    start_loop_on(dir, robot, Proc::spawn(dir, "virtual-drive", vd), bridge_config, bridge_args)
+}
+
+/// The loop on drives already started (`drives`).
+fn start_loop_on(dir: &Path, robot: &str, drives: Proc, bridge_config: &Path, bridge_args: &[&str]) -> Loop {
     let [bp, cp] = free_ports();
-    let drives = Proc::spawn(dir, "virtual-drive", vd);
     let ep = |p: u16| format!("quic/127.0.0.1:{p}");
     let ids = identities(dir);
     let common = |listen: u16, identity: &str| {
@@ -1388,6 +1392,185 @@ async fn cia402_fault_stops_every_wheel(fault: &str, name: &str, bound_ms: u128)
         "{name}: targets after the stop"
     );
     assert!(l.bridge.log_text().contains("to=Stopped(Fault)"), "{}", l.bridge.log_text());
+}
+
+/// Non-zero targets to both nodes after `after`, the fewer of the two counts.
+fn cia402_driven_both_after(seen: &CanopenSeen, after: Instant) -> usize {
+    let s = seen.lock().unwrap();
+    [1, 2]
+        .map(|n| s.iter().filter(|(t, cob, d)| *t > after && rpdo_to(*cob, d, n).is_some_and(|(_, v)| v != 0)).count())
+        .into_iter()
+        .min()
+        .unwrap()
+}
+
+/// Waits until both nodes are driven again after `after` (fresh commands after a stop).
+async fn until_cia402_driven_again(seen: &CanopenSeen, after: Instant, what: &str, l: &Loop) {
+    let t0 = Instant::now();
+    while cia402_driven_both_after(seen, after) < 5 {
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "{what}: never driven again; bridge log:\n{}\ndrives log:\n{}",
+            l.bridge.log_text(),
+            l.drives.log_text()
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+/// `rig estop [--release]` as the operator, to the loop's bridge.
+fn operator_estop(l: &Loop, robot: &str, release: bool) {
+    let mut args = vec!["estop".to_owned(), "--robot".into(), robot.into(), "--timeout-s".into(), "30".into()];
+    args.extend(["--zenoh-config".into(), l.ids.join("operator.json5").display().to_string()]);
+    args.extend(["--connect".into(), l.bridge_ep.clone()]);
+    if release {
+        args.push("--release".into());
+    }
+    // Its confirmation window is 1 s from the link: a loaded guest can miss it, and an
+    // operator tries again (engaging and releasing are idempotent).
+    let mut errors = Vec::new();
+    for _ in 0..3 {
+        let out = Command::new(bin("rig")).current_dir(repo()).args(&args).output().unwrap();
+        if out.status.success() {
+            return;
+        }
+        errors.push(String::from_utf8_lossy(&out.stderr).into_owned());
+    }
+    panic!("rig {args:?} failed three times: {errors:#?}");
+}
+
+/// Item 5b of the CANopen work: python-canopen's `LocalNode`, built from the shipped
+/// EDS (its SDO server, NMT slave, heartbeat producer and PDOs; the CiA 402 state
+/// machine in tests/vcan/canopen_local_drive.py), is the drive. can-bridge brings both
+/// nodes up and drives them; the operator's e-stop is a quick stop on the bus, and its
+/// release lets fresh commands drive again; an EMCY and a lost heartbeat each stop
+/// every wheel within the bounds of the emulation's timings, and after each the wheels
+/// are driven again; a killed controller's commands time out and the wheels stop.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn python_canopen_local_nodes_as_the_drives_are_brought_up_driven_and_stopped_by_every_safety_rule() {
+    let robot = "hil-cia402-local";
+    let dir = scratch("cia402-local");
+    let seen = watch_canopen_bus();
+    let python = repo().join("target/tmp/vcan-py/bin/python");
+    let args = ["tests/vcan/canopen_local_drive.py", "vcan0", "deploy/can/eds/virtual-cia402.eds", "1", "2"];
+    let drives = Proc::spawn_program(&dir, "python-drives", &python, &args.map(str::to_owned));
+    // The safety config's timings, with a command timeout a loaded guest rarely trips.
+    let config = cia402_safety_config(&dir);
+    let text = std::fs::read_to_string(&config).unwrap().replace("cmd_timeout_s = 0.1", "cmd_timeout_s = 0.3");
+    assert!(text.contains("cmd_timeout_s = 0.3"), "{text}");
+    std::fs::write(&config, text).unwrap();
+    let mut l = start_loop_on(&dir, robot, drives, &config, &["--tpdo-event-timer-ms", "20"]);
+    until_cia402_driving(&seen, &l).await;
+    let log = l.drives.log_text();
+    for n in [1, 2] {
+        for said in ["NMT OPERATIONAL", "mode 3", "SWITCHED ON -> OPERATION ENABLED", "PDOs read, TPDOs 0x18"] {
+            assert!(log.contains(&format!("node {n}: {said}")), "node {n}: {said:?} not in the drives' log:\n{log}");
+        }
+    }
+    let drive_pid = l.drives.child.id() as i32;
+    let signal = |sig| {
+        // SAFETY: kill(2) on our own child.
+        unsafe { libc::kill(drive_pid, sig) };
+    };
+
+    // The operator's e-stop: a quick stop (controlword 0x02) to both nodes on the bus.
+    let mark = l.drives.log_text().len();
+    let t = Instant::now();
+    operator_estop(&l, robot, false);
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let engaged = Instant::now();
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    assert_eq!(cia402_driven_after(&seen, engaged), 0, "targets while the e-stop is engaged");
+    let log = l.drives.log_text()[mark..].to_owned();
+    for n in [1u8, 2] {
+        let quick = seen
+            .lock()
+            .unwrap()
+            .iter()
+            .any(|(at, cob, d)| *at > t && rpdo_to(*cob, d, n).is_some_and(|(cw, _)| cw == 0x02));
+        assert!(quick, "node {n}: no quick stop after the e-stop; bridge log:\n{}", l.bridge.log_text());
+        // Driven, it enters QUICK STOP ACTIVE and stays (as with quick stop options
+        // 5–7): the bridge disables voltage once it stands still. Stopped a moment
+        // before (a command timeout in a loaded guest), the quick stop disables it.
+        let disabled = format!("node {n}: QUICK STOP ACTIVE -> SWITCH ON DISABLED");
+        let from_switched_on = format!("node {n}: SWITCHED ON -> SWITCH ON DISABLED");
+        assert!(
+            log.contains(&disabled) || log.contains(&from_switched_on),
+            "node {n} not disabled after the e-stop; the drives' log since:\n{log}"
+        );
+        let path = if log.contains(&disabled) { "quick stop active, then disabled at standstill" } else { "disabled" };
+        eprintln!("python-canopen drives: node {n} e-stopped: {path}");
+    }
+    let t = Instant::now();
+    operator_estop(&l, robot, true);
+    until_cia402_driven_again(&seen, t, "e-stop release", &l).await;
+
+    // An EMCY of node 2 (and FAULT): every wheel stopped; the release's fault reset
+    // clears it, and fresh commands drive again.
+    let t = Instant::now();
+    signal(libc::SIGUSR1);
+    let emcy_at = loop {
+        let at = seen.lock().unwrap().iter().find(|(at, cob, _)| *at > t && *cob == 0x082).map(|(at, ..)| *at);
+        if let Some(at) = at {
+            break at;
+        }
+        assert!(t.elapsed() < Duration::from_secs(10), "no EMCY on the bus:\n{}", l.drives.log_text());
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    };
+    tokio::time::sleep(Duration::from_millis(700)).await;
+    for n in [1, 2] {
+        let ms = cia402_ms_until_stopped(&seen, n, emcy_at)
+            .unwrap_or_else(|| panic!("EMCY: node {n} not stopped; bridge log:\n{}", l.bridge.log_text()));
+        assert!(ms <= 150, "EMCY: node {n} disabled {ms} ms after it (bound 150 ms)");
+        eprintln!("python-canopen drives: node {n} disabled {ms} ms after the EMCY");
+    }
+    assert_eq!(cia402_driven_after(&seen, emcy_at + Duration::from_millis(150)), 0, "targets after the EMCY's stop");
+    let t = Instant::now();
+    operator_estop(&l, robot, true);
+    until_cia402_driven_again(&seen, t, "fault reset", &l).await;
+    assert!(l.drives.log_text().contains("node 2: FAULT -> SWITCH ON DISABLED"), "the fault reset by bit 7");
+
+    // Node 2's heartbeat stops: every wheel stopped within three periods and a margin;
+    // heartbeats back, fresh commands drive again.
+    signal(libc::SIGUSR2);
+    let t = Instant::now();
+    let last_hb = loop {
+        let last = seen.lock().unwrap().iter().filter(|(_, cob, _)| *cob == 0x702).map(|(at, ..)| *at).max();
+        if let Some(at) = last.filter(|at| at.elapsed() > Duration::from_millis(1000)) {
+            break at;
+        }
+        assert!(t.elapsed() < Duration::from_secs(10), "heartbeats never stopped:\n{}", l.drives.log_text());
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    };
+    for n in [1, 2] {
+        let ms = cia402_ms_until_stopped(&seen, n, last_hb)
+            .unwrap_or_else(|| panic!("heartbeat: node {n} not stopped; bridge log:\n{}", l.bridge.log_text()));
+        assert!(ms <= 600, "heartbeat: node {n} disabled {ms} ms after node 2's last heartbeat (bound 600 ms)");
+        eprintln!("python-canopen drives: node {n} disabled {ms} ms after node 2's last heartbeat");
+    }
+    assert_eq!(
+        cia402_driven_after(&seen, last_hb + Duration::from_millis(600)),
+        0,
+        "targets without node 2's heartbeat"
+    );
+    let t = Instant::now();
+    signal(libc::SIGUSR2);
+    until_cia402_driven_again(&seen, t, "heartbeat back", &l).await;
+
+    // The controller killed: its commands time out, both wheels stop.
+    l.controller.kill9();
+    let killed = Instant::now();
+    tokio::time::sleep(Duration::from_millis(1000)).await;
+    for n in [1, 2] {
+        let ms = cia402_ms_until_stopped(&seen, n, killed)
+            .unwrap_or_else(|| panic!("timeout: node {n} not stopped; bridge log:\n{}", l.bridge.log_text()));
+        assert!(ms <= 900, "timeout: node {n} disabled {ms} ms after the kill (bound 900 ms: 0.3 s timeout)");
+    }
+    assert_eq!(cia402_driven_after(&seen, killed + Duration::from_millis(900)), 0, "targets after the timeout");
+    let bridge = l.bridge.log_text();
+    for said in ["to=Stopped(EStop)", "to=Stopped(Fault)", "to=Stopped(CommandTimeout)", "EMCY"] {
+        assert!(bridge.contains(said), "{said:?} not in the bridge log:\n{bridge}");
+    }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
