@@ -528,9 +528,14 @@ fn finish_recording(mut rec: Recorder, watch: &Watch, cut_short: bool) -> anyhow
         // estimates, and under load in a guest those came faster than the control
         // period (253 states in the 4.98 s of 250 steps, a bunched pair counted twice).
         rec.keep_answered(w.steps as usize);
-        if let Some((seq, _)) = w.end {
+        match (w.end, w.first_stamp_ns) {
             // Nothing after the state that reached the scenario's end.
-            rec.keep_through(seq);
+            (Some((seq, _)), _) => rec.keep_through(seq),
+            // Cut short (by the rig's e-stop, say) and drained: nothing past the end.
+            (None, Some(first)) if !w.lockstep => {
+                rec.keep_stamped_until(first + (w.duration_s * 1e9) as u64 + w.period_ns / 2)
+            }
+            _ => {}
         }
         if w.lockstep && !cut_short {
             // With an actuation delay a command moves the wheels only this many steps

@@ -285,6 +285,17 @@ impl Recorder {
         self.commands.retain(|k, _| *k <= seq);
     }
 
+    /// Keeps the states stamped at or before `stamp_ns` and what answers them.
+    pub fn keep_stamped_until(&mut self, stamp_ns: u64) {
+        let Some(cut) = self.states.iter().find(|(_, s)| s.header.stamp_ns > stamp_ns).map(|(k, _)| *k) else {
+            return;
+        };
+        self.states.retain(|k, _| *k < cut);
+        self.telemetry.retain(|k, _| *k < cut);
+        self.references.retain(|k, _| *k < cut);
+        self.commands.retain(|k, _| *k < cut);
+    }
+
     /// Whether state `seq` was answered: its command (or telemetry) and whatever else
     /// the controller publishes for a step are in.
     pub fn is_answered(&self, seq: u64) -> bool {
@@ -458,6 +469,34 @@ mod tests {
         assert_eq!(rec.bus.map(|b| (b.header.seq, b.bus_off)), Some((2, 1)), "the latest is kept");
         assert!(!rec.ingest(&bus(3, other, 0)), "a report of another sender is not taken");
         assert_eq!((rec.foreign_reports, rec.bus.map(|b| b.bus_off)), (1, Some(1)));
+    }
+
+    #[test]
+    fn a_record_is_cut_after_a_state_or_at_a_stamp_with_what_answers_it() {
+        use proto::{ClockKind, Header, Role};
+        let plant = SenderId { role: Role::CanBridge, instance: 0 };
+        let controller = SenderId { role: Role::Controller, instance: 0 };
+        let mut rec = Recorder::default();
+        for seq in 0..6u64 {
+            let stamp_ns = 1000 + 20 * seq;
+            rec.ingest(&AnyMessage::State(RobotState {
+                header: Header { seq, stamp_ns, clock: ClockKind::Monotonic, sender: plant },
+                pose: proto::Pose::default(),
+                wheels: proto::WheelSpeeds::default(),
+            }));
+            rec.ingest(&AnyMessage::WheelCmd(WheelCommand {
+                header: Header { seq, stamp_ns, clock: ClockKind::Monotonic, sender: controller },
+                state_seq: seq,
+                wheels: proto::WheelSpeeds::default(),
+            }));
+        }
+        rec.keep_stamped_until(1059);
+        assert_eq!((rec.states(), rec.rows().0.len()), (3, 3), "stamps 1000, 1020, 1040");
+        assert!(!rec.is_answered(3), "the command of a state cut is gone too");
+        rec.keep_through(1);
+        assert_eq!(rec.rows().0.len(), 2);
+        rec.keep_stamped_until(0);
+        assert_eq!((rec.states(), rec.rows().0.len()), (0, 0));
     }
 
     #[test]
