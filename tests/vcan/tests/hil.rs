@@ -1241,33 +1241,62 @@ fn rpdo_to(cob: u16, d: &[u8], node: u8) -> Option<(u16, i32)> {
 
 /// `deploy/can/bench-cia402.toml` with a robot's timeouts (those of bench.toml, a command
 /// age of 0.5 s as in [`safety_bench_config`]).
+/// A CANopen drive profile as the safety tests run it: the emulation's `--drive`, its
+/// node ids (the last one gets the faults), and the bench config.
+#[derive(Clone, Copy)]
+struct Canopen {
+    drive: &'static str,
+    nodes: &'static [u8],
+    bench: &'static str,
+}
+
+const CIA402: Canopen = Canopen { drive: "cia402", nodes: &[1, 2], bench: CIA402_BENCH };
+const ZLAC8015D: Canopen = Canopen { drive: "zlac8015d", nodes: &[1], bench: ZLAC_BENCH };
+
+impl Canopen {
+    /// The node the faults are injected into.
+    fn faulty(self) -> u8 {
+        *self.nodes.last().unwrap()
+    }
+}
+
 fn cia402_safety_config(dir: &Path) -> PathBuf {
-    let mut bench: toml::Table = std::fs::read_to_string(repo().join(CIA402_BENCH)).unwrap().parse().unwrap();
+    canopen_safety_config(dir, CIA402)
+}
+
+fn canopen_safety_config(dir: &Path, p: Canopen) -> PathBuf {
+    let mut bench: toml::Table = std::fs::read_to_string(repo().join(p.bench)).unwrap().parse().unwrap();
     let b = bench["bridge"].as_table_mut().unwrap();
     for (k, v) in
         [("cmd_timeout_s", 0.1), ("max_command_age_s", 0.5), ("heartbeat_period_s", 0.1), ("startup_timeout_s", 5.0)]
     {
         b.insert(k.into(), v.into());
     }
-    let path = dir.join("bench-cia402-safety.toml");
+    let path = dir.join(format!("bench-{}-safety.toml", p.drive));
     std::fs::write(&path, toml::to_string(&bench).unwrap()).unwrap();
     path
 }
 
-fn start_cia402_loop(dir: &Path, robot: &str, faults: &[&str]) -> Loop {
-    let mut vd = ["--can", "vcan0", "--drive", "cia402", "--nodes", "1,2"].map(str::to_owned).to_vec();
+fn start_canopen_loop(dir: &Path, robot: &str, p: Canopen, faults: &[&str]) -> Loop {
+    let nodes: Vec<String> = p.nodes.iter().map(u8::to_string).collect();
+    let mut vd = ["--can", "vcan0", "--drive", p.drive, "--nodes"].map(str::to_owned).to_vec();
+    vd.push(nodes.join(","));
     for f in faults {
         vd.extend(["--fault".to_owned(), (*f).to_owned()]);
     }
-    start_loop_with(dir, robot, &vd, &cia402_safety_config(dir), &["--tpdo-event-timer-ms", "20"])
+    start_loop_with(dir, robot, &vd, &canopen_safety_config(dir, p), &["--tpdo-event-timer-ms", "20"])
 }
 
 async fn until_cia402_driving(seen: &CanopenSeen, l: &Loop) {
+    until_canopen_driving(seen, l, CIA402).await
+}
+
+async fn until_canopen_driving(seen: &CanopenSeen, l: &Loop, p: Canopen) {
     let t0 = Instant::now();
     loop {
         let driving = {
             let s = seen.lock().unwrap();
-            [1, 2]
+            p.nodes
                 .iter()
                 .all(|&n| s.iter().filter(|(_, cob, d)| rpdo_to(*cob, d, n).is_some_and(|(_, v)| v != 0)).count() >= 20)
         };
@@ -1311,10 +1340,20 @@ fn cia402_driven_after(seen: &CanopenSeen, after: Instant) -> usize {
 /// zero and disable operation within the same bound, and nothing drives them after.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn cia402_killing_the_controller_stops_the_wheels_within_600_ms_of_its_last_command() {
-    let dir = scratch("cia402-kill");
+    canopen_kill_stops_the_wheels(CIA402).await;
+}
+
+/// The same for the ZLAC8015D: one node, both motors in one RPDO.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn zlac8015d_killing_the_controller_stops_both_motors_within_600_ms_of_its_last_command() {
+    canopen_kill_stops_the_wheels(ZLAC8015D).await;
+}
+
+async fn canopen_kill_stops_the_wheels(p: Canopen) {
+    let dir = scratch(&format!("{}-kill", p.drive));
     let seen = watch_canopen_bus();
-    let mut l = start_cia402_loop(&dir, "hil-cia402-kill", &[]);
-    until_cia402_driving(&seen, &l).await;
+    let mut l = start_canopen_loop(&dir, &format!("hil-{}-kill", p.drive), p, &[]);
+    until_canopen_driving(&seen, &l, p).await;
     tokio::time::sleep(Duration::from_millis(500)).await;
     l.controller.kill9();
     let killed = Instant::now();
@@ -1322,41 +1361,43 @@ async fn cia402_killing_the_controller_stops_the_wheels_within_600_ms_of_its_las
     let last_cmd = {
         let s = seen.lock().unwrap();
         let driving = |(_, cob, d): &&(Instant, u16, Vec<u8>)| {
-            [1, 2].iter().any(|&n| rpdo_to(*cob, d, n).is_some_and(|(_, v)| v != 0))
+            p.nodes.iter().any(|&n| rpdo_to(*cob, d, n).is_some_and(|(_, v)| v != 0))
         };
         s.iter().filter(driving).map(|(t, ..)| *t).max().unwrap()
     };
     assert!(last_cmd <= killed + Duration::from_millis(100), "RPDOs with targets kept flowing after the kill");
-    for node in [1, 2] {
+    for &node in p.nodes {
         let ms = cia402_ms_until_stopped(&seen, node, last_cmd).unwrap_or_else(|| {
             panic!("node {node}: never disabled after the kill; bridge log:\n{}", l.bridge.log_text())
         });
         assert!(ms <= KILL_BOUND_MS, "node {node}: disabled {ms} ms after the last command");
-        eprintln!("cia402 node {node}: zero and disable operation {ms} ms after the last command");
+        eprintln!("{} node {node}: zero and disable operation {ms} ms after the last command", p.drive);
     }
     assert_eq!(cia402_driven_after(&seen, last_cmd), 0, "targets after the stop");
     assert!(l.bridge.log_text().contains("to=Stopped(CommandTimeout)"), "{}", l.bridge.log_text());
     drop(l.drives);
 }
 
-async fn cia402_fault_stops_every_wheel(fault: &str, name: &str, bound_ms: u128) {
-    let dir = scratch(&format!("cia402-{name}"));
+async fn canopen_fault_stops_every_wheel(p: Canopen, fault: &str, name: &str, bound_ms: u128) {
+    let dir = scratch(&format!("{}-{name}", p.drive));
     let seen = watch_canopen_bus();
-    let l = start_cia402_loop(&dir, &format!("hil-cia402-{name}"), &[fault]);
+    let fault = format!("{fault}:{}@3", p.faulty());
+    let l = start_canopen_loop(&dir, &format!("hil-{}-{name}", p.drive), p, &[fault.as_str()]);
+    let (heartbeat, emcy) = (0x700 + u16::from(p.faulty()), 0x080 + u16::from(p.faulty()));
     let t0 = Instant::now();
     let stop = loop {
         let evidence = {
             let s = seen.lock().unwrap();
             match name {
-                // The last heartbeat node 2 sent before it went silent.
+                // The last heartbeat the faulty node sent before it went silent.
                 "heartbeat" => s
                     .iter()
-                    .filter(|(_, cob, _)| *cob == 0x702)
+                    .filter(|(_, cob, _)| *cob == heartbeat)
                     .map(|(t, ..)| *t)
                     .max()
                     .filter(|t| t.elapsed() > Duration::from_millis(1500)),
-                // Node 2's EMCY.
-                _ => s.iter().find(|(_, cob, d)| *cob == 0x082 && d.len() == 8 && d[..2] != [0, 0]).map(|(t, ..)| *t),
+                // The faulty node's EMCY.
+                _ => s.iter().find(|(_, cob, d)| *cob == emcy && d.len() == 8 && d[..2] != [0, 0]).map(|(t, ..)| *t),
             }
         };
         if let Some(t) = evidence {
@@ -1370,7 +1411,7 @@ async fn cia402_fault_stops_every_wheel(fault: &str, name: &str, bound_ms: u128)
         );
         tokio::time::sleep(Duration::from_millis(50)).await;
     };
-    for node in [1, 2] {
+    for &node in p.nodes {
         let driven = {
             let s = seen.lock().unwrap();
             s.iter().any(|(t, cob, d)| *t < stop && rpdo_to(*cob, d, node).is_some_and(|(_, v)| v != 0))
@@ -1384,7 +1425,7 @@ async fn cia402_fault_stops_every_wheel(fault: &str, name: &str, bound_ms: u128)
             l.bridge.log_text(),
             l.drives.log_text()
         );
-        eprintln!("cia402 {name}: node {node} disabled {ms} ms after the fault's evidence");
+        eprintln!("{} {name}: node {node} disabled {ms} ms after the fault's evidence", p.drive);
     }
     assert_eq!(
         cia402_driven_after(&seen, stop + Duration::from_millis(bound_ms as u64)),
@@ -1576,11 +1617,23 @@ async fn python_canopen_local_nodes_as_the_drives_are_brought_up_driven_and_stop
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn cia402_heartbeat_loss_stops_every_wheel() {
     // Three missed 100 ms periods, as for ODrive: the same bound.
-    cia402_fault_stops_every_wheel("heartbeat-stop:2@3", "heartbeat", 600).await;
+    canopen_fault_stops_every_wheel(CIA402, "heartbeat-stop", "heartbeat", 600).await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn cia402_a_drive_fault_and_its_emcy_stop_every_wheel() {
     // The EMCY, then zero and disable operation: as ODrive's drive error.
-    cia402_fault_stops_every_wheel("axis-error:2@3", "drive-fault", 150).await;
+    canopen_fault_stops_every_wheel(CIA402, "axis-error", "drive-fault", 150).await;
+}
+
+/// The ZLAC8015D's heartbeat lost: both motors (one node) stopped, as for CiA 402.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn zlac8015d_heartbeat_loss_stops_both_motors() {
+    canopen_fault_stops_every_wheel(ZLAC8015D, "heartbeat-stop", "heartbeat", 600).await;
+}
+
+/// A ZLAC8015D fault (both motors FAULT, one EMCY): both motors stopped.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn zlac8015d_a_drive_fault_and_its_emcy_stop_both_motors() {
+    canopen_fault_stops_every_wheel(ZLAC8015D, "axis-error", "drive-fault", 150).await;
 }
