@@ -578,6 +578,8 @@ struct CanWatch {
     /// Real time: the first answered state at or past the scenario's end, and when its
     /// command came (its telemetry and reference are then drained for a moment).
     end: Option<(u64, Instant)>,
+    /// States answered before they arrived here.
+    unresolved: std::collections::BTreeSet<u64>,
     started: Instant,
 }
 
@@ -660,6 +662,7 @@ impl CanWatch {
             last_t_s: 0.0,
             first_stamp_ns: None,
             end: None,
+            unresolved: Default::default(),
             started: Instant::now(),
         }
     }
@@ -669,7 +672,11 @@ impl CanWatch {
             true => rec.complete_rows() as u64 >= self.steps,
             // The last step's telemetry and reference follow its command: drained until
             // they are in, for a few periods at most.
-            false => self.end.is_some_and(|(seq, at)| rec.is_answered(seq) || at.elapsed() > self.end_drain()),
+            // An earlier state answered before it arrived may still turn out the end.
+            false => self.end.is_some_and(|(seq, at)| {
+                let settled = rec.is_answered(seq) && self.unresolved.range(..seq).next().is_none();
+                settled || at.elapsed() > self.end_drain()
+            }),
         }
     }
 
@@ -695,8 +702,15 @@ impl CanWatch {
     /// A controller's command: the time of the state it answers, from the first
     /// answered state's stamp (what any controller's own timeline is in real time).
     fn observe(&mut self, m: &AnyMessage, rec: &Recorder, progress: &dyn Fn(u64, u64)) {
-        let AnyMessage::WheelCmd(c) = m else { return };
-        let Some(state) = rec.state_of(c.state_seq).filter(|_| c.header.sender.role == Role::Controller) else {
+        // The controller's command and the bridge's state come over different links: a
+        // command can arrive before the state it answers, which then settles it.
+        let seq = match m {
+            AnyMessage::WheelCmd(c) if c.header.sender.role == Role::Controller => c.state_seq,
+            AnyMessage::State(s) if self.unresolved.remove(&s.header.seq) => s.header.seq,
+            _ => return,
+        };
+        let Some(state) = rec.state_of(seq) else {
+            self.unresolved.insert(seq);
             return;
         };
         // The controller's own timeline starts at the state it took its first step on
@@ -707,8 +721,9 @@ impl CanWatch {
         };
         let t_s = state.header.stamp_ns.saturating_sub(first) as f64 / 1e9;
         self.last_t_s = self.last_t_s.max(t_s);
-        if !self.lockstep && self.end.is_none() && t_s >= self.duration_s - 1e-9 {
-            self.end = Some((c.state_seq, Instant::now()));
+        // The first answered state at the end: one settled late may come before it.
+        if !self.lockstep && t_s >= self.duration_s - 1e-9 && self.end.is_none_or(|(e, _)| seq < e) {
+            self.end = Some((seq, self.end.map_or_else(Instant::now, |(_, at)| at)));
         }
         progress(((self.last_t_s / self.period_s) as u64).min(self.steps), self.steps);
     }
@@ -783,4 +798,88 @@ fn check_single_steps(rec: &Recorder, lag: usize) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proto::{ClockKind, ControllerKind, ControllerTelemetry, Header, RobotState, WheelCommand};
+
+    const PERIOD_NS: u64 = 20_000_000;
+    const BRIDGE: SenderId = SenderId { role: Role::CanBridge, instance: 0 };
+    const CONTROLLER: SenderId = SenderId { role: Role::Controller, instance: 0 };
+
+    fn state(seq: u64) -> AnyMessage {
+        AnyMessage::State(RobotState {
+            header: Header { seq, stamp_ns: 1_000 + seq * PERIOD_NS, clock: ClockKind::Monotonic, sender: BRIDGE },
+            pose: proto::Pose::default(),
+            wheels: proto::WheelSpeeds::default(),
+        })
+    }
+
+    fn command(seq: u64) -> AnyMessage {
+        AnyMessage::WheelCmd(WheelCommand {
+            header: Header { seq, stamp_ns: 0, clock: ClockKind::Monotonic, sender: CONTROLLER },
+            state_seq: seq,
+            wheels: proto::WheelSpeeds::default(),
+        })
+    }
+
+    fn telemetry(seq: u64) -> AnyMessage {
+        AnyMessage::ControllerTelemetry(ControllerTelemetry {
+            header: Header { seq, stamp_ns: 0, clock: ClockKind::Monotonic, sender: CONTROLLER },
+            state_seq: seq,
+            kind: ControllerKind::Kanayama,
+            t_s: seq as f64 * PERIOD_NS as f64 / 1e9,
+            x_e_m: 0.0,
+            y_e_m: 0.0,
+            theta_e_rad: 0.0,
+            s1: 0.0,
+            s2: 0.0,
+            k11: 0.0,
+            k12: 0.0,
+            k21: 0.0,
+            k22: 0.0,
+            beta1_hat: 0.0,
+            beta2_hat: 0.0,
+            v_m_s: 0.0,
+            omega_rad_s: 0.0,
+            wheels: proto::WheelSpeeds::default(),
+            guards: 0,
+            horizon_s: 0.0,
+            predicted_pose: proto::Pose::default(),
+        })
+    }
+
+    /// A real-time run of 10 steps ends at the first answered state at t ≥ 0.18 s (state
+    /// 9), even when commands arrive before the states they answer (another link), and
+    /// only once that state's telemetry is in; the record is cut there.
+    #[test]
+    fn a_real_time_run_ends_at_the_first_answered_state_at_the_end_whatever_the_arrival_order() {
+        let mut w = CanWatch::new(Timing { control_period_ns: PERIOD_NS, steps: 10 }, false, None);
+        let mut rec = Recorder::default();
+        let feed = |m: AnyMessage, rec: &mut Recorder, w: &mut CanWatch| {
+            assert!(rec.ingest(&m));
+            w.observe(&m, rec, &|_, _| {});
+        };
+        for k in 0..8 {
+            feed(state(k), &mut rec, &mut w);
+            feed(command(k), &mut rec, &mut w);
+            feed(telemetry(k), &mut rec, &mut w);
+        }
+        // States 8 and 9 come after their commands; 10's before.
+        for m in [command(8), telemetry(8), state(8), command(9), state(10), command(10), telemetry(10)] {
+            feed(m, &mut rec, &mut w);
+        }
+        assert!(!w.done(&rec), "state 9's own arrival is still to come");
+        feed(state(9), &mut rec, &mut w);
+        assert_eq!(w.end.map(|(s, _)| s), Some(9), "the first at the end, settled late");
+        assert!(!w.done(&rec), "its telemetry is still to come");
+        feed(telemetry(9), &mut rec, &mut w);
+        assert!(w.done(&rec));
+        let rec = finish_recording(rec, &Watch::Can(w), false).unwrap();
+        let (rows, _) = rec.rows();
+        assert_eq!(rows.last().map(|r| r.state.header.seq), Some(9), "nothing after the end");
+        assert_eq!(rows.len(), 10);
+    }
 }
