@@ -237,6 +237,10 @@ pub struct EstopArgs {
     /// client config); a plant side then has 1 s more to confirm.
     #[arg(long, default_value_t = 2.0, value_parser = rig_node::number_in(0.1, 60.0))]
     pub timeout_s: f64,
+    /// How long a plant side has to confirm, once the link is up (the request is
+    /// repeated every 100 ms meanwhile); more over a slow or lossy link.
+    #[arg(long, default_value_t = 1.0, value_parser = rig_node::number_in(0.1, 60.0))]
+    pub confirm_s: f64,
     #[arg(long, default_value = "wheelbot")]
     pub robot: String,
     #[command(flatten)]

@@ -25,9 +25,8 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 /// `rig estop` repeats its request this often until a plant side confirms it in its
-/// drive status, for at most [`ESTOP_CONFIRM_TIMEOUT`].
+/// drive status, for at most `--confirm-s`.
 const ESTOP_REPEAT_PERIOD: Duration = Duration::from_millis(100);
-const ESTOP_CONFIRM_TIMEOUT: Duration = Duration::from_secs(1);
 /// Samples `rig record` buffers between the session and the file.
 const RECORD_QUEUE_SAMPLES: usize = 1 << 20;
 /// `rig start` and `rig stop` repeat their request this often until the plant answers.
@@ -344,7 +343,7 @@ pub async fn estop(mut a: EstopArgs) -> anyhow::Result<()> {
     let keys = Keys::new(&a.robot)?;
     a.zenoh.connect_timeout_s.get_or_insert(a.timeout_s);
     // However the link behaves, the e-stop returns: link, confirmation, closing.
-    let bound = Duration::from_secs_f64(a.zenoh.connect_timeout_s.unwrap_or(a.timeout_s) + 5.0);
+    let bound = Duration::from_secs_f64(a.zenoh.connect_timeout_s.unwrap_or(a.timeout_s) + a.confirm_s + 4.0);
     match tokio::time::timeout(bound, estop_within(&a, &keys)).await {
         Ok(r) => r,
         Err(_) => bail!(
@@ -371,7 +370,8 @@ async fn estop_within(a: &EstopArgs, keys: &Keys) -> anyhow::Result<()> {
     let estop: rig_node::Pub<EStop> = rig_node::Pub::declare(&session, keys.estop()).await?;
     let status: rig_node::Sub<DriveStatus> = rig_node::Sub::declare(&session, keys.drive_status()).await?;
     let what = if a.release { "released" } else { "engaged" };
-    let deadline = tokio::time::Instant::now() + ESTOP_CONFIRM_TIMEOUT;
+    let confirm = Duration::from_secs_f64(a.confirm_s);
+    let deadline = tokio::time::Instant::now() + confirm;
     let mut confirmed: Vec<SenderId> = Vec::new();
     let mut seq = 0;
     // Until one confirms, and a repeat period more for the others.
@@ -393,8 +393,8 @@ async fn estop_within(a: &EstopArgs, keys: &Keys) -> anyhow::Result<()> {
     rig_node::close_session(session).await?;
     if confirmed.is_empty() {
         bail!(
-            "no plant side confirmed the e-stop {what} within {:.0} s on {} (is a bridge or plant-sim running on this robot's keys, with an identity this one can reach?); {}",
-            ESTOP_CONFIRM_TIMEOUT.as_secs_f64(),
+            "no plant side confirmed the e-stop {what} within {} s on {} (is a bridge or plant-sim running on this robot's keys, with an identity this one can reach?); {}",
+            a.confirm_s,
             keys.estop(),
             unconfirmed(a)
         );

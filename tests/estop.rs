@@ -16,6 +16,10 @@ fn an_estop_nobody_confirms_fails_within_seconds() {
     assert!(!out.status.success(), "an unconfirmed e-stop exited 0: {stderr}");
     assert!(stderr.contains("no plant side confirmed the e-stop engaged within 1 s"), "{stderr}");
     assert!(t0.elapsed() < Duration::from_secs(10), "{:?}", t0.elapsed());
+    // A longer confirmation window is waited for, and said.
+    let out = rig().args(["estop", "--robot", "nobody-here", "--confirm-s", "2.5"]).output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("no plant side confirmed the e-stop engaged within 2.5 s"), "{stderr}");
 }
 
 #[test]

@@ -1461,14 +1461,16 @@ async fn until_cia402_driven_again(seen: &CanopenSeen, after: Instant, what: &st
 
 /// `rig estop [--release]` as the operator, to the loop's bridge.
 fn operator_estop(l: &Loop, robot: &str, release: bool) {
+    // A confirmation window for a loaded guest (its default is 1 s).
     let mut args = vec!["estop".to_owned(), "--robot".into(), robot.into(), "--timeout-s".into(), "30".into()];
+    args.extend(["--confirm-s".into(), "15".into()]);
     args.extend(["--zenoh-config".into(), l.ids.join("operator.json5").display().to_string()]);
     args.extend(["--connect".into(), l.bridge_ep.clone()]);
     if release {
         args.push("--release".into());
     }
-    // Its confirmation window is 1 s from the link: a loaded guest can miss it, and an
-    // operator tries again (engaging and releasing are idempotent).
+    // A loaded guest can still miss it, and an operator tries again (engaging and
+    // releasing are idempotent).
     let mut errors = Vec::new();
     for _ in 0..3 {
         let out = Command::new(bin("rig")).current_dir(repo()).args(&args).output().unwrap();
