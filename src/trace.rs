@@ -444,24 +444,12 @@ mod tests {
 
     #[test]
     fn the_plants_latest_bus_report_is_kept_and_anyone_elses_is_not_taken() {
-        use proto::{BusState, BusStatus, ClockKind, Header, Role};
+        use proto::{BusStatus, ClockKind, Header, Role};
         let bridge = SenderId { role: Role::CanBridge, instance: 3 };
         let other = SenderId { role: Role::CanBridge, instance: 4 };
         let bus = |seq, sender, bus_off| {
-            AnyMessage::BusStatus(BusStatus {
-                header: Header { seq, stamp_ns: seq, clock: ClockKind::Monotonic, sender },
-                state: BusState::ErrorActive,
-                error_frames: bus_off,
-                error_warnings: 0,
-                error_passive: 0,
-                bus_off,
-                restarts: 0,
-                tx_failures: 0,
-                tx_timeouts: 0,
-                overflows: 0,
-                tx_error_counter: 0,
-                rx_error_counter: 0,
-            })
+            let header = Header { seq, stamp_ns: seq, clock: ClockKind::Monotonic, sender };
+            AnyMessage::BusStatus(BusStatus { error_frames: bus_off, bus_off, ..BusStatus::clean(header) })
         };
         let mut rec = Recorder::default();
         assert!(rec.ingest(&bus(0, bridge, 0)) && rec.ingest(&bus(2, bridge, 1)));

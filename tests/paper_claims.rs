@@ -67,20 +67,7 @@ fn a_bus_off_makes_a_run_incomplete_and_any_trouble_on_the_bus_is_named_in_the_v
         clock: ClockKind::Monotonic,
         sender: SenderId { role: Role::CanBridge, instance: 1 },
     };
-    let clean = BusStatus {
-        header,
-        state: BusState::ErrorActive,
-        error_frames: 0,
-        error_warnings: 0,
-        error_passive: 0,
-        bus_off: 0,
-        restarts: 0,
-        tx_failures: 0,
-        tx_timeouts: 0,
-        overflows: 0,
-        tx_error_counter: 0,
-        rx_error_counter: 0,
-    };
+    let clean = BusStatus::clean(header);
     let (_, s) = run_with_bus(ControllerKind::Kanayama, Some(clean));
     assert_eq!(s.verdict.outcome, rig::verdict::Outcome::Tracked, "{}", s.verdict.reason);
     assert!(!s.verdict.reason.contains("CAN"), "{}", s.verdict.reason);

@@ -63,20 +63,7 @@ impl BusMonitor {
         let header = Header { seq: 0, stamp_ns: 0, clock: ClockKind::Monotonic, sender };
         Self {
             interfaces: vec![Interface { state: BusState::ErrorActive }; interfaces.max(1)],
-            status: BusStatus {
-                header,
-                state: BusState::ErrorActive,
-                error_frames: 0,
-                error_warnings: 0,
-                error_passive: 0,
-                bus_off: 0,
-                restarts: 0,
-                tx_failures: 0,
-                tx_timeouts: 0,
-                overflows: 0,
-                tx_error_counter: 0,
-                rx_error_counter: 0,
-            },
+            status: BusStatus::clean(header),
         }
     }
 

@@ -348,6 +348,26 @@ pub struct BusStatus {
     pub rx_error_counter: u8,
 }
 
+impl BusStatus {
+    /// A bus that is error active with nothing counted yet.
+    pub fn clean(header: Header) -> Self {
+        Self {
+            header,
+            state: BusState::ErrorActive,
+            error_frames: 0,
+            error_warnings: 0,
+            error_passive: 0,
+            bus_off: 0,
+            restarts: 0,
+            tx_failures: 0,
+            tx_timeouts: 0,
+            overflows: 0,
+            tx_error_counter: 0,
+            rx_error_counter: 0,
+        }
+    }
+}
+
 /// Emergency stop: `engaged` stops every wheel at once; releasing lets the bridge
 /// start up again, and driving resumes on fresh commands.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
