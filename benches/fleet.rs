@@ -1,5 +1,5 @@
 //! A fleet through one router: N robots (plant-sim and controller each, every robot in
-//! its own key space `rig/v2/<robot>/`) as clients of one `rig router`, in lockstep and
+//! its own key space `rig/v3/<robot>/`) as clients of one `rig router`, in lockstep and
 //! in real time at 100 Hz, for N = 1, 4, 16, 64 (or the N given). For each: steps per
 //! second over the fleet, the command round trip (p50 and p99 over the robots' own
 //! p50 and p99, from their final status), late and missing commands (real time), and
@@ -133,9 +133,9 @@ async fn fleet(n: usize, realtime: bool, dir: &Path) -> Outcome {
         ..Default::default()
     };
     let session = rig_node::open_session(&args, rig_node::Insecure::Warn).await.unwrap();
-    let states = session.declare_subscriber("rig/v2/*/state").await.unwrap();
-    let statuses = session.declare_subscriber("rig/v2/*/sim/status").await.unwrap();
-    let commands = session.declare_subscriber("rig/v2/*/cmd/wheels").await.unwrap();
+    let states = session.declare_subscriber("rig/v3/*/state").await.unwrap();
+    let statuses = session.declare_subscriber("rig/v3/*/sim/status").await.unwrap();
+    let commands = session.declare_subscriber("rig/v3/*/cmd/wheels").await.unwrap();
     let index: HashMap<String, u32> = robots.iter().enumerate().map(|(i, r)| (r.clone(), i as u32 + 1)).collect();
     let mut misrouted = 0u64;
     for (i, robot) in robots.iter().enumerate() {

@@ -17,13 +17,13 @@ The rig starts the program with the run in its environment (README, "Your own
 controller"; proto/WIRE.md, "A controller of your own"):
 
     RIG_ZENOH_CONFIG      Zenoh config: the run's controller identity and endpoints
-    RIG_ROBOT             robot name in the keys rig/v2/<robot>/...
+    RIG_ROBOT             robot name in the keys rig/v3/<robot>/...
     RIG_SCENARIO          the checked scenario file (TOML)
     RIG_CONTROL_PERIOD_S  the control period
     RIG_LOCKSTEP          1: every state is answered (lockstep), 0: real time
 
 The SDK opens the session, subscribes to the robot state, declares the liveliness
-token rig/v2/<robot>/alive/controller once it listens, answers every state with one
+token rig/v3/<robot>/alive/controller once it listens, answers every state with one
 WheelCommand carrying that state's seq (a state sent again gets the same answer; an
 older one is dropped), publishes the reference sample it used, and exits 0 on the
 plant's final status or on SIGTERM/SIGINT.

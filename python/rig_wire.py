@@ -16,7 +16,7 @@ bytes. No dependency beyond the standard library.
 
 import struct
 
-PROTOCOL_MAJOR = 2
+PROTOCOL_MAJOR = 3
 ENCODING_MIME = "application/octet-stream"
 
 # Unit-only enums: variant names in index order (WIRE.md, "Enums").
@@ -89,6 +89,9 @@ STRUCTS = {
         ("guards", "u8"),
         ("horizon_s", "f64"),
         ("predicted_pose", "Pose"),
+        ("limits_on", "bool"),
+        ("limit_factor", "f64"),
+        ("unlimited", "WheelSpeeds"),
     ],
     "SimStatus": [
         ("header", "Header"),
@@ -141,7 +144,7 @@ STRUCTS = {
     ],
 }
 
-# Topic path (after rig/v2/<robot>/) -> message carried there (WIRE.md, "Keys").
+# Topic path (after rig/v3/<robot>/) -> message carried there (WIRE.md, "Keys").
 TOPICS = {
     "state": "RobotState",
     "cmd/wheels": "WheelCommand",
@@ -183,7 +186,7 @@ def message_of_key(k):
 
 
 def message_of_encoding(enc):
-    """The message an encoding string (`application/octet-stream;rig.v2.X`) names, or None."""
+    """The message an encoding string (`application/octet-stream;rig.v3.X`) names, or None."""
     mime, _, schema = str(enc).partition(";")
     prefix = f"rig.v{PROTOCOL_MAJOR}."
     if mime != ENCODING_MIME or not schema.startswith(prefix):

@@ -122,17 +122,17 @@ class Malformed(unittest.TestCase):
             rig_wire.decode("SimControl", control[:-1] + b"\x02")
         # seq as an 11-byte varint
         with self.assertRaisesRegex(rig_wire.WireError, "longer than 10 bytes"):
-            rig_wire.decode("EStop", b"\x02" + b"\xff" * 10 + b"\x01")
+            rig_wire.decode("EStop", bytes([rig_wire.PROTOCOL_MAJOR]) + b"\xff" * 10 + b"\x01")
         # instance (u32) = 2^32
         with self.assertRaisesRegex(rig_wire.WireError, "overflows u32"):
-            rig_wire.decode("EStop", b"\x02\x00\x00\x00\x00" + b"\x80\x80\x80\x80\x10" + b"\x01")
+            rig_wire.decode("EStop", bytes([rig_wire.PROTOCOL_MAJOR]) + b"\x00\x00\x00\x00" + b"\x80\x80\x80\x80\x10" + b"\x01")
 
     def test_random_and_mutated_bytes_raise_only_wire_errors(self):
         rng = random.Random(7)
         payloads = [(g["message"], bytes.fromhex(g["hex"])) for g in goldens()]
         decoded = 0
         for _ in range(3000):
-            junk = bytes([2]) + bytes(rng.randrange(256) for _ in range(rng.randrange(80)))
+            junk = bytes([rig_wire.PROTOCOL_MAJOR]) + bytes(rng.randrange(256) for _ in range(rng.randrange(80)))
             message, golden = rng.choice(payloads)
             mutated = bytearray(golden)
             for _ in range(rng.randrange(1, 4)):
@@ -162,7 +162,7 @@ class Samples(unittest.TestCase):
         g = next(g for g in goldens() if g["message"] == "RobotState")
         data = bytes.fromhex(g["hex"])
         self.assertEqual(rig_wire.decode_sample(rig_wire.encoding("RobotState"), data)[0], "RobotState")
-        self.assertEqual(rig_wire.decode_sample("zenoh/bytes", data, "rig/v2/r1/state")[0], "RobotState")
+        self.assertEqual(rig_wire.decode_sample("zenoh/bytes", data, "rig/v3/r1/state")[0], "RobotState")
         with self.assertRaises(rig_wire.WireError):
             rig_wire.decode_sample("zenoh/bytes", data, "rig/v1/r1/state")
 

@@ -803,7 +803,7 @@ fn check_single_steps(rec: &Recorder, lag: usize) -> anyhow::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use proto::{ClockKind, ControllerKind, ControllerTelemetry, Header, RobotState, WheelCommand};
+    use proto::{ClockKind, ControllerKind, Header, RobotState, WheelCommand};
 
     const PERIOD_NS: u64 = 20_000_000;
     const BRIDGE: SenderId = SenderId { role: Role::CanBridge, instance: 0 };
@@ -826,29 +826,9 @@ mod tests {
     }
 
     fn telemetry(seq: u64) -> AnyMessage {
-        AnyMessage::ControllerTelemetry(ControllerTelemetry {
-            header: Header { seq, stamp_ns: 0, clock: ClockKind::Monotonic, sender: CONTROLLER },
-            state_seq: seq,
-            kind: ControllerKind::Kanayama,
-            t_s: seq as f64 * PERIOD_NS as f64 / 1e9,
-            x_e_m: 0.0,
-            y_e_m: 0.0,
-            theta_e_rad: 0.0,
-            s1: 0.0,
-            s2: 0.0,
-            k11: 0.0,
-            k12: 0.0,
-            k21: 0.0,
-            k22: 0.0,
-            beta1_hat: 0.0,
-            beta2_hat: 0.0,
-            v_m_s: 0.0,
-            omega_rad_s: 0.0,
-            wheels: proto::WheelSpeeds::default(),
-            guards: 0,
-            horizon_s: 0.0,
-            predicted_pose: proto::Pose::default(),
-        })
+        let header = Header { seq, stamp_ns: 0, clock: ClockKind::Monotonic, sender: CONTROLLER };
+        let t_s = seq as f64 * PERIOD_NS as f64 / 1e9;
+        AnyMessage::ControllerTelemetry(crate::trace::zero_telemetry(header, ControllerKind::Kanayama, t_s))
     }
 
     /// A real-time run of 10 steps ends at the first answered state at t ≥ 0.18 s (state

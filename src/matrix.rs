@@ -91,14 +91,16 @@ pub const NUMERIC_AXES: [NumericAxis; 8] = [
     },
 ];
 
-/// The other axes.
-pub const CHOICE_AXES: [&str; 4] = ["controller", "compensation", "profile", "seed"];
+/// The other axes. `limit_rad_s` sets the wheel speed limit of the plant and the
+/// controller (`[controller.limits]`) to one number, `none` for no limit in either;
+/// `saturation` (`clip` or `scale`) is the controller's.
+pub const CHOICE_AXES: [&str; 6] = ["controller", "compensation", "profile", "seed", "limit_rad_s", "saturation"];
 
 /// Columns of DIR/results.csv (an interface: add columns at the end only).
 pub const RESULTS_HEADER: &str = "cell,controller,compensation,profile,wheel_radius_scale,half_track_scale,\
 actuation_delay_s,position_noise_std_m,heading_noise_std_rad,wheel_speed_noise_std_rad_s,wheel_speed_limit_rad_s,\
 motor_time_constant_s,seed,verdict,rms_position_error_m,final_position_error_m,settle_time_2cm_s,\
-max_abs_wheel_command_rad_s";
+max_abs_wheel_command_rad_s,limit_rad_s,saturation";
 
 /// Latency compensation of a cell: none, or predicting over the cell's actuation delay.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
@@ -132,6 +134,10 @@ pub struct Sweep {
     /// Values of each numeric axis (empty: the base's value).
     pub numeric: [Vec<f64>; 8],
     pub seeds: Vec<u64>,
+    /// Wheel speed limits of plant and controller (`None`: no limit).
+    pub limits: Vec<Option<f64>>,
+    /// `clip` or `scale`.
+    pub saturations: Vec<&'static str>,
     /// The heatmaps' x and y axes.
     pub heatmap: [String; 2],
 }
@@ -147,6 +153,9 @@ pub struct Cell {
     /// None: the base scenario's value.
     pub numeric: [Option<f64>; 8],
     pub seed: Option<u64>,
+    /// None: the base scenario's limits; Some(None): no limit.
+    pub limit: Option<Option<f64>>,
+    pub saturation: Option<&'static str>,
 }
 
 /// What a cell came to (one row of results.csv).
@@ -155,6 +164,8 @@ pub struct CellResult {
     pub index: usize,
     /// The cell's parameter columns, as written.
     pub params: String,
+    /// Its `limit_rad_s,saturation` columns (at the end of the row).
+    pub limit_params: String,
     pub outcome: Outcome,
     pub rms_position_error_m: f64,
     pub final_position_error_m: f64,
@@ -260,6 +271,22 @@ impl Sweep {
                 _ => Err(bad(file, "axes.seed", &v, "non-negative integers")),
             })
             .collect::<anyhow::Result<Vec<u64>>>()?;
+        let limits = list("limit_rad_s")?
+            .into_iter()
+            .map(|v| match (v.as_str(), v.as_float().or_else(|| v.as_integer().map(|i| i as f64))) {
+                (Some("none"), _) => Ok(None),
+                (_, Some(x)) if x > 0.0 && x.is_finite() => Ok(Some(x)),
+                _ => Err(bad(file, "axes.limit_rad_s", &v, "numbers > 0 [rad/s], or \"none\" for no limit")),
+            })
+            .collect::<anyhow::Result<Vec<Option<f64>>>>()?;
+        let saturations: Vec<&'static str> = strings("saturation", &["clip", "scale"])?
+            .iter()
+            .map(|s| if s == "clip" { "clip" } else { "scale" })
+            .collect();
+        if !limits.is_empty() && axes.contains_key("wheel_speed_limit_rad_s") {
+            let why = "swept without limit_rad_s (which sets the plant's limit too)";
+            return Err(bad(file, "axes.wheel_speed_limit_rad_s", "…", why));
+        }
         let swept: Vec<&str> = names.iter().copied().filter(|n| axes.contains_key(*n)).collect();
         let heatmap = match t.get("heatmap") {
             None => default_heatmap(&swept),
@@ -286,6 +313,8 @@ impl Sweep {
             profiles,
             numeric,
             seeds,
+            limits,
+            saturations,
             heatmap,
         };
         // The base scenario must load (a cell that does not is reported by its number).
@@ -294,7 +323,7 @@ impl Sweep {
     }
 
     /// Every cell, in a fixed order (controller slowest, then compensation, profile,
-    /// the numeric axes in [`NUMERIC_AXES`] order, seed fastest).
+    /// limit, saturation, the numeric axes in [`NUMERIC_AXES`] order, seed fastest).
     pub fn cells(&self) -> Vec<Cell> {
         fn opt<T: Clone>(v: &[T]) -> Vec<Option<T>> {
             if v.is_empty() {
@@ -322,10 +351,24 @@ impl Sweep {
         for &controller in &self.controllers {
             for &compensation in &self.compensations {
                 for &profile in &profiles {
-                    for numeric in &numeric_combos {
-                        for seed in opt(&self.seeds) {
-                            let index = cells.len();
-                            cells.push(Cell { index, controller, compensation, profile, numeric: *numeric, seed });
+                    for limit in opt(&self.limits) {
+                        for saturation in opt(&self.saturations) {
+                            for numeric in &numeric_combos {
+                                for seed in opt(&self.seeds) {
+                                    let index = cells.len();
+                                    let numeric = *numeric;
+                                    cells.push(Cell {
+                                        index,
+                                        controller,
+                                        compensation,
+                                        profile,
+                                        numeric,
+                                        seed,
+                                        limit,
+                                        saturation,
+                                    });
+                                }
+                            }
                         }
                     }
                 }
@@ -371,6 +414,27 @@ impl Sweep {
                     set(t, "plant.latency", "seed", seed);
                 }
             }
+            match cell.limit {
+                None => {}
+                Some(None) => {
+                    set(t, "plant", "wheel_speed_limit_rad_s", f64::INFINITY.into());
+                    if let Some(toml::Value::Table(c)) = t.get_mut("controller") {
+                        c.remove("limits");
+                    }
+                }
+                Some(Some(lim)) => {
+                    set(t, "plant", "wheel_speed_limit_rad_s", lim.into());
+                    set(t, "controller.limits", "wheel_speed_limit_rad_s", lim.into());
+                    if lookup(t, "controller.limits", "saturation").is_none() {
+                        set(t, "controller.limits", "saturation", "scale".into());
+                    }
+                }
+            }
+            if let Some(sat) = cell.saturation {
+                if lookup(t, "controller.limits", "wheel_speed_limit_rad_s").is_some() {
+                    set(t, "controller.limits", "saturation", sat.into());
+                }
+            }
             match cell.compensation {
                 Compensation::Off => set(t, "controller.latency", "mode", "off".into()),
                 Compensation::Delay => {
@@ -411,6 +475,21 @@ impl Sweep {
         s.push(',');
         s.push_str(&value("plant.noise", "seed"));
         s
+    }
+
+    /// The `limit_rad_s,saturation` columns of `cell` in results.csv: the controller's
+    /// wheel limits in the cell's scenario, `none,none` without them. (A cell of
+    /// `limit_rad_s = "none"` keeps its swept saturation, which then changes nothing.)
+    pub fn limit_params(&self, cell: &Cell, scenario_text: &str) -> String {
+        let t: toml::Table = scenario_text.parse().unwrap_or_default();
+        let limit = lookup(&t, "controller.limits", "wheel_speed_limit_rad_s")
+            .and_then(|v| v.as_float().or_else(|| v.as_integer().map(|i| i as f64)));
+        let saturation = lookup(&t, "controller.limits", "saturation").and_then(|v| v.as_str());
+        match (limit, cell.saturation) {
+            (Some(l), _) => format!("{},{}", fmt_f64(l), saturation.unwrap_or("none")),
+            (None, Some(sat)) => format!("none,{sat}"),
+            (None, None) => "none,none".to_owned(),
+        }
     }
 }
 
@@ -513,6 +592,7 @@ pub fn run_cell(sweep: &Sweep, cell: &Cell, cells_dir: &Path, traces: bool) -> a
     Ok(CellResult {
         index: cell.index,
         params: sweep.params(cell, &text),
+        limit_params: sweep.limit_params(cell, &text),
         outcome: s.verdict.outcome,
         rms_position_error_m: s.rms_position_error_m,
         final_position_error_m: s.final_error.x_e_m.hypot(s.final_error.y_e_m),
@@ -524,7 +604,7 @@ pub fn run_cell(sweep: &Sweep, cell: &Cell, cells_dir: &Path, traces: bool) -> a
 impl CellResult {
     pub fn csv_row(&self) -> String {
         format!(
-            "{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{}",
             self.index,
             self.params,
             self.outcome.name(),
@@ -532,6 +612,7 @@ impl CellResult {
             fmt_f64(self.final_position_error_m),
             self.settle_time_2cm_s.map_or(String::new(), fmt_f64),
             fmt_f64(self.max_abs_wheel_command_rad_s),
+            self.limit_params,
         )
     }
 
@@ -557,6 +638,7 @@ impl CellResult {
         Some(CellResult {
             index: f[0].parse().ok()?,
             params: f[1..13].join(","),
+            limit_params: f[18..20].join(","),
             outcome,
             rms_position_error_m: num(f[14])?,
             final_position_error_m: num(f[15])?,
@@ -679,13 +761,15 @@ fn read_results(path: &Path, cells: &[Cell], sweep: &Sweep) -> anyhow::Result<BT
     for line in lines {
         let Some(r) = CellResult::parse(line) else { continue };
         let Some(cell) = cells.get(r.index) else { continue };
-        let want = sweep.params(cell, &sweep.cell_scenario(cell)?);
-        if r.params != want {
+        let text = sweep.cell_scenario(cell)?;
+        let want = format!("{},{}", sweep.params(cell, &text), sweep.limit_params(cell, &text));
+        let had = format!("{},{}", r.params, r.limit_params);
+        if had != want {
             bail!(
                 "{}: cell {} was run with {} but is now {} (the base scenario changed?): pass --restart",
                 path.display(),
                 r.index,
-                r.params,
+                had,
                 want
             );
         }
@@ -694,12 +778,17 @@ fn read_results(path: &Path, cells: &[Cell], sweep: &Sweep) -> anyhow::Result<BT
     Ok(done)
 }
 
-/// The label of a cell's panel: controller, plus the compensation when it is swept.
+/// The label of a cell's panel: controller, plus the compensation and the saturation
+/// when they are swept.
 pub fn panel_name(sweep: &Sweep, cell: &Cell) -> String {
-    match sweep.compensations.len() {
-        1 => cell.controller.name().to_owned(),
-        _ => format!("{}, compensation {}", cell.controller.name(), cell.compensation.name()),
+    let mut name = cell.controller.name().to_owned();
+    if sweep.compensations.len() > 1 {
+        name += &format!(", compensation {}", cell.compensation.name());
     }
+    if let (true, Some(sat)) = (sweep.saturations.len() > 1, cell.saturation) {
+        name += &format!(", {sat}");
+    }
+    name
 }
 
 /// The value of axis `name` of a cell, as text.
@@ -711,6 +800,8 @@ pub fn axis_value(sweep: &Sweep, cell: &Cell, name: &str) -> String {
         "profile" => cell.profile.map_or("base".into(), |p| sweep.profiles[p].0.clone()),
         "seed" => cell.seed.map_or("base".into(), |s| s.to_string()),
         "controller" => cell.controller.name().into(),
+        "limit_rad_s" => cell.limit.map_or("base".into(), |l| l.map_or("none".into(), fmt_f64)),
+        "saturation" => cell.saturation.unwrap_or("base").into(),
         _ => cell.compensation.name().into(),
     }
 }
@@ -724,6 +815,8 @@ pub fn axis_values(sweep: &Sweep, name: &str) -> Vec<String> {
         "profile" => sweep.profiles.iter().map(|p| p.0.clone()).collect(),
         "seed" => sweep.seeds.iter().map(|s| s.to_string()).collect(),
         "controller" => sweep.controllers.iter().map(|c| c.name().to_owned()).collect(),
+        "limit_rad_s" => sweep.limits.iter().map(|l| l.map_or("none".into(), fmt_f64)).collect(),
+        "saturation" => sweep.saturations.iter().map(|s| s.to_string()).collect(),
         _ => sweep.compensations.iter().map(|c| c.name().to_owned()).collect(),
     }
 }

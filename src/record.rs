@@ -6,7 +6,7 @@
 //! - For the 3D panel: robot and reference poses as `foxglove.PoseInFrame`
 //!   (`<key>/pose`), their paths as `foxglove.PosesInFrame` (`<key>/path`) and the
 //!   transforms world → base_link and world → reference as `foxglove.FrameTransform`
-//!   (`rig/v2/<robot>/tf`).
+//!   (`rig/v3/<robot>/tf`).
 //! - The nodes' log lines as `foxglove.Log` (`log/<node>`).
 //! - Payloads that are no message of their key: `<key>/undecodable` (`rig.Undecodable`).
 //!

@@ -116,7 +116,7 @@ mod tests {
         let keys = Keys::new("bot").unwrap();
         let mut r = Rejected::default();
         for s in [
-            Sample::from_wire("rig/v2/bot/estopp", proto::encode(&estop())),
+            Sample::from_wire("rig/v3/bot/estopp", proto::encode(&estop())),
             Sample::from_wire(&keys.state(), proto::encode(&estop())),
             Sample::from_wire(&keys.estop(), vec![]),
             Sample::from_wire(&keys.sim_control(), vec![0xFF]),

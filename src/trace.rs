@@ -12,6 +12,11 @@ use std::collections::BTreeMap;
 pub const TRACE_HEADER: &str =
     "t,x,y,theta,x_r,y_r,theta_r,x_e,y_e,theta_e,s1,s2,v,omega,omega_1,omega_2,beta1_hat,beta2_hat,k11,k12,k21,k22";
 
+/// The columns a trace adds at the end when its controller ran with wheel limits
+/// (`[controller.limits]`, docs/model.md "Trace format"): by what factor the command was
+/// cut, and the command the law computed before the limits.
+pub const LIMIT_COLUMNS: &str = "limit_factor,omega_1_unlimited,omega_2_unlimited";
+
 /// Row k: the state at t = k·dt before the plant integrates the step, the wheel
 /// command that answered it and, when the controller publishes them, its reference
 /// and telemetry for it (a controller of the user's own may publish neither: those
@@ -77,15 +82,29 @@ impl Row {
             e(5),
         ]
     }
+
+    /// The [`LIMIT_COLUMNS`] fields, `None` for what the controller did not report.
+    pub fn limit_fields(&self) -> [Option<f64>; 3] {
+        let t = self.telemetry.filter(|t| t.limits_on);
+        [t.map(|t| t.limit_factor), t.map(|t| t.unlimited.right_rad_s), t.map(|t| t.unlimited.left_rad_s)]
+    }
 }
 
-/// Writes rows as CSV text with [`TRACE_HEADER`].
+/// Writes rows as CSV text with [`TRACE_HEADER`], and [`LIMIT_COLUMNS`] after it when
+/// the controller reported running with wheel limits (so a run without them is the
+/// same bytes as before the limits existed).
 pub fn to_csv(rows: &[Row]) -> String {
-    let mut out = String::with_capacity(rows.len() * 400 + TRACE_HEADER.len() + 1);
+    let limits = rows.iter().any(|r| r.telemetry.is_some_and(|t| t.limits_on));
+    let mut out = String::with_capacity(rows.len() * 460 + TRACE_HEADER.len() + LIMIT_COLUMNS.len() + 2);
     out.push_str(TRACE_HEADER);
+    if limits {
+        out.push(',');
+        out.push_str(LIMIT_COLUMNS);
+    }
     out.push('\n');
     for row in rows {
-        for (i, v) in row.fields().iter().enumerate() {
+        let extra = if limits { &row.limit_fields()[..] } else { &[] };
+        for (i, v) in row.fields().iter().chain(extra).enumerate() {
             if i > 0 {
                 out.push(',');
             }
@@ -329,6 +348,38 @@ impl Recorder {
     }
 }
 
+/// Telemetry of state `state_seq` with every computed value zero and nothing limited,
+/// for tests to fill in what they look at.
+#[cfg(test)]
+pub(crate) fn zero_telemetry(header: proto::Header, kind: proto::ControllerKind, t_s: f64) -> ControllerTelemetry {
+    ControllerTelemetry {
+        header,
+        state_seq: header.seq,
+        kind,
+        t_s,
+        x_e_m: 0.0,
+        y_e_m: 0.0,
+        theta_e_rad: 0.0,
+        s1: 0.0,
+        s2: 0.0,
+        k11: 0.0,
+        k12: 0.0,
+        k21: 0.0,
+        k22: 0.0,
+        beta1_hat: 0.0,
+        beta2_hat: 0.0,
+        v_m_s: 0.0,
+        omega_rad_s: 0.0,
+        wheels: WheelSpeeds::default(),
+        guards: 0,
+        horizon_s: 0.0,
+        predicted_pose: proto::Pose::default(),
+        limits_on: false,
+        limit_factor: 1.0,
+        unlimited: WheelSpeeds::default(),
+    }
+}
+
 /// Why a trace file could not be read.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum TraceError {
@@ -343,6 +394,7 @@ pub enum TraceError {
 /// A trace read back from its CSV text: one column per header field.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TraceTable {
+    names: Vec<String>,
     columns: Vec<Vec<f64>>,
 }
 
@@ -351,10 +403,13 @@ impl TraceTable {
     /// did not report) reads as NaN.
     pub fn parse(text: &str) -> Result<Self, TraceError> {
         let mut lines = text.lines();
-        if lines.next() != Some(TRACE_HEADER) {
+        let header = lines.next().unwrap_or_default();
+        let with_limits = format!("{TRACE_HEADER},{LIMIT_COLUMNS}");
+        if header != TRACE_HEADER && header != with_limits {
             return Err(TraceError::Header);
         }
-        let expected = TRACE_HEADER.split(',').count();
+        let names: Vec<String> = header.split(',').map(str::to_owned).collect();
+        let expected = names.len();
         let mut columns = vec![Vec::new(); expected];
         for (i, line) in lines.enumerate() {
             let line_no = i + 2;
@@ -370,12 +425,12 @@ impl TraceTable {
                 col.push(v.parse().map_err(|_| TraceError::NotANumber { line: line_no, value: v.to_owned() })?);
             }
         }
-        Ok(Self { columns })
+        Ok(Self { names, columns })
     }
 
     /// The column of header field `name`, if there is one.
     pub fn col(&self, name: &str) -> Option<&[f64]> {
-        let i = TRACE_HEADER.split(',').position(|n| n == name)?;
+        let i = self.names.iter().position(|n| n == name)?;
         Some(&self.columns[i])
     }
 

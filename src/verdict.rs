@@ -257,27 +257,10 @@ mod tests {
         let wheels = WheelSpeeds { right_rad_s: wheel, left_rad_s: -wheel };
         let state = RobotState { header, pose: Pose::default(), wheels: WheelSpeeds::default() };
         let t = ControllerTelemetry {
-            header,
-            state_seq: 7,
-            kind: ControllerKind::Fuzzy,
-            t_s: 0.07,
             x_e_m,
-            y_e_m: 0.0,
-            theta_e_rad: 0.0,
-            s1: 0.0,
-            s2: 0.0,
-            k11: 0.0,
-            k12: 0.0,
-            k21: 0.0,
-            k22: 0.0,
             beta1_hat: beta,
-            beta2_hat: 0.0,
-            v_m_s: 0.0,
-            omega_rad_s: 0.0,
             wheels,
-            guards: 0,
-            horizon_s: 0.0,
-            predicted_pose: Pose::default(),
+            ..crate::trace::zero_telemetry(header, ControllerKind::Fuzzy, 0.07)
         };
         (state, t)
     }

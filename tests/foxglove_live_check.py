@@ -5,7 +5,7 @@ and checks what it receives: every channel's encoding is JSON with a JSON Schema
 every `foxglove.*` schema is Foxglove's own (assets/foxglove-schemas) and every
 message parses, the first --validate of each channel validated against its schema.
 
-    python3 tests/foxglove_live_check.py ws://127.0.0.1:8765 --require rig/v2/wheelbot/state ...
+    python3 tests/foxglove_live_check.py ws://127.0.0.1:8765 --require rig/v3/wheelbot/state ...
 
 Prints one line per channel (topic, schema name, messages received) and exits
 non-zero on a problem, or when a required topic got no message before the server

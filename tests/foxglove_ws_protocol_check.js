@@ -6,7 +6,7 @@
 // every message of a JSON channel must parse.
 //
 //   NODE_PATH=.../node_modules node tests/foxglove_ws_protocol_check.js ws://127.0.0.1:8765 \
-//       --require rig/v2/wheelbot/state ...
+//       --require rig/v3/wheelbot/state ...
 //
 // Prints the negotiated subprotocol, the server's name and one line per channel
 // (topic, schema name, messages received); exits non-zero on an error event, a

@@ -13,14 +13,14 @@ use std::process::{Command, Stdio};
 
 /// The channels every live client must receive a message of.
 const REQUIRED: [&str; 10] = [
-    "rig/v2/wheelbot/state",
-    "rig/v2/wheelbot/cmd/wheels",
-    "rig/v2/wheelbot/reference",
-    "rig/v2/wheelbot/telemetry/controller",
-    "rig/v2/wheelbot/sim/status",
-    "rig/v2/wheelbot/state/pose",
-    "rig/v2/wheelbot/state/path",
-    "rig/v2/wheelbot/tf",
+    "rig/v3/wheelbot/state",
+    "rig/v3/wheelbot/cmd/wheels",
+    "rig/v3/wheelbot/reference",
+    "rig/v3/wheelbot/telemetry/controller",
+    "rig/v3/wheelbot/sim/status",
+    "rig/v3/wheelbot/state/pose",
+    "rig/v3/wheelbot/state/path",
+    "rig/v3/wheelbot/tf",
     "log/controller",
     "log/plant-sim",
 ];
@@ -89,7 +89,7 @@ fn a_foxglove_client_receives_every_channel_of_a_live_run() {
     // states: the start and one after each step.
     let states: u64 = text
         .lines()
-        .find_map(|l| l.strip_prefix("rig/v2/wheelbot/state\trig.RobotState\t"))
+        .find_map(|l| l.strip_prefix("rig/v3/wheelbot/state\trig.RobotState\t"))
         .unwrap_or_else(|| panic!("{text}"))
         .parse()
         .unwrap();

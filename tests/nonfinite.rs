@@ -103,7 +103,7 @@ async fn non_finite_floats_from_the_runs_own_identities_keep_the_recording_valid
     let text = String::from_utf8_lossy(&check.stdout);
     assert!(check.status.success(), "{text}{}", String::from_utf8_lossy(&check.stderr));
     for topic in ["cmd/wheels", "state", "reference"] {
-        let prefix = format!("rig/v2/{ROBOT}/{topic}/nonfinite\tjson\t");
+        let prefix = format!("rig/v3/{ROBOT}/{topic}/nonfinite\tjson\t");
         let line = text.lines().find(|l| l.starts_with(&prefix)).unwrap_or_else(|| panic!("no {prefix}:\n{text}"));
         let n: u64 = line.rsplit('\t').next().unwrap().parse().unwrap();
         assert!(n > 0, "{line}");

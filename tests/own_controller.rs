@@ -162,7 +162,7 @@ fn a_controller_that_never_starts_or_never_declares_itself_makes_the_run_incompl
         stderr(&never)
     );
     assert_eq!(silent.status.code(), Some(4), "{}", stderr(&silent));
-    assert!(stderr(&silent).contains("no liveliness token rig/v2/abs-silent/alive/controller"), "{}", stderr(&silent));
+    assert!(stderr(&silent).contains("no liveliness token rig/v3/abs-silent/alive/controller"), "{}", stderr(&silent));
 }
 
 #[test]

@@ -65,7 +65,7 @@ fn a_python_client_decodes_a_live_run_by_its_zenoh_encodings() {
     }
     assert!(said.contains("; 0 problems"), "{said}");
     for l in &states {
-        assert_eq!(l["encoding"], "application/octet-stream;rig.v2.RobotState");
+        assert_eq!(l["encoding"], "application/octet-stream;rig.v3.RobotState");
     }
 
     // Every state Python decoded is, value for value, a state the run recorded.

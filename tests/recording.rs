@@ -22,19 +22,19 @@ fn python_mcap_reads_every_channel_and_message_of_a_run() {
     // whose answer is late, and the controller answers the copy from its cache, so a
     // channel may hold a few identical copies more.
     for want in [
-        "rig/v2/wheelbot/state\tjson\trig.RobotState\tjsonschema\t",
-        "rig/v2/wheelbot/cmd/wheels\tjson\trig.WheelCommand\tjsonschema\t",
-        "rig/v2/wheelbot/telemetry/controller\tjson\trig.ControllerTelemetry\tjsonschema\t",
-        "rig/v2/wheelbot/state/pose\tjson\tfoxglove.PoseInFrame\tjsonschema\t",
+        "rig/v3/wheelbot/state\tjson\trig.RobotState\tjsonschema\t",
+        "rig/v3/wheelbot/cmd/wheels\tjson\trig.WheelCommand\tjsonschema\t",
+        "rig/v3/wheelbot/telemetry/controller\tjson\trig.ControllerTelemetry\tjsonschema\t",
+        "rig/v3/wheelbot/state/pose\tjson\tfoxglove.PoseInFrame\tjsonschema\t",
     ] {
         let line = text.lines().find(|l| l.starts_with(want)).unwrap_or_else(|| panic!("no {want:?} in:\n{text}"));
         let count: u64 = line[want.len()..].trim().parse().unwrap();
         assert!((1000..1100).contains(&count), "{count} messages on {line:?}:\n{text}");
     }
     for want in [
-        "rig/v2/wheelbot/state/path\tjson\tfoxglove.PosesInFrame\tjsonschema\t",
-        "rig/v2/wheelbot/reference/path\tjson\tfoxglove.PosesInFrame\tjsonschema\t",
-        "rig/v2/wheelbot/tf\tjson\tfoxglove.FrameTransform\tjsonschema\t",
+        "rig/v3/wheelbot/state/path\tjson\tfoxglove.PosesInFrame\tjsonschema\t",
+        "rig/v3/wheelbot/reference/path\tjson\tfoxglove.PosesInFrame\tjsonschema\t",
+        "rig/v3/wheelbot/tf\tjson\tfoxglove.FrameTransform\tjsonschema\t",
         "log/controller\tjson\tfoxglove.Log\tjsonschema\t",
         "log/plant-sim\tjson\tfoxglove.Log\tjsonschema\t",
         "metadata ['rig.run']",
@@ -126,5 +126,5 @@ fn rig_record_records_a_running_rig_from_outside_and_stops_cleanly_on_ctrl_c() {
         "the file is not a valid, finished MCAP: {text}{}",
         String::from_utf8_lossy(&check.stderr)
     );
-    assert!(text.contains("rig/v2/recorded/state\tjson\trig.RobotState"), "{text}");
+    assert!(text.contains("rig/v3/recorded/state\tjson\trig.RobotState"), "{text}");
 }

@@ -149,6 +149,46 @@ fn a_stopped_sweep_resumes_and_ends_with_the_same_results() {
     assert_eq!(std::fs::read_to_string(out.join("results.csv")).unwrap(), full, "the results are kept");
 }
 
+/// `limit_rad_s` sets one wheel speed limit for the plant and the controller (`none`:
+/// neither has one), `saturation` the controller's; both are results.csv columns of
+/// their names, at the end of the row.
+#[test]
+fn the_limit_axes_set_the_plant_and_the_controller_alike() {
+    let dir = common::scratch("sweep-limits");
+    let body =
+        "[axes]\ncontroller = [\"kanayama\"]\nlimit_rad_s = [\"none\", 25.0]\nsaturation = [\"clip\", \"scale\"]\n";
+    let file = sweep_file(&dir, "limits.toml", body);
+    let out = dir.join("out");
+    common::run_ok(common::rig().arg("sweep").arg(&file).arg("--out").arg(&out));
+    let cell = |i: usize| -> toml::Table {
+        std::fs::read_to_string(out.join(format!("cells/{i:05}.toml"))).unwrap().parse().unwrap()
+    };
+    let plant_limit = |t: &toml::Table| t["plant"]["wheel_speed_limit_rad_s"].as_float().unwrap();
+    // Cells: (none, clip), (none, scale), (25, clip), (25, scale).
+    for i in [0, 1] {
+        assert_eq!(plant_limit(&cell(i)), f64::INFINITY, "cell {i}");
+        assert!(cell(i)["controller"].get("limits").is_none(), "cell {i}: no controller limits");
+    }
+    for (i, sat) in [(2, "clip"), (3, "scale")] {
+        let t = cell(i);
+        assert_eq!(plant_limit(&t), 25.0, "cell {i}");
+        let limits = &t["controller"]["limits"];
+        assert_eq!(limits["wheel_speed_limit_rad_s"].as_float(), Some(25.0), "cell {i}");
+        assert_eq!(limits["saturation"].as_str(), Some(sat), "cell {i}");
+    }
+    let results = std::fs::read_to_string(out.join("results.csv")).unwrap();
+    assert!(results.lines().next().unwrap().ends_with(",max_abs_wheel_command_rad_s,limit_rad_s,saturation"));
+    let rows = rows(&results);
+    let tails: Vec<String> = rows.iter().map(|r| r[18..].join(",")).collect();
+    assert_eq!(tails, ["none,clip", "none,scale", "25,clip", "25,scale"]);
+    // The plant's limit column shows the cell's plant; the commands stay within the limit.
+    for r in &rows[2..] {
+        assert_eq!(r[10], "25");
+        assert!(r[17].parse::<f64>().unwrap() <= 25.0, "max |command| {}", r[17]);
+    }
+    assert!(rows[0][17].parse::<f64>().unwrap() > 25.0, "the paper's Kanayama transient passes 25 rad/s unlimited");
+}
+
 #[test]
 fn bad_sweep_files_name_the_file_the_key_and_what_is_allowed() {
     let dir = common::scratch("sweep-bad");
@@ -161,6 +201,15 @@ fn bad_sweep_files_name_the_file_the_key_and_what_is_allowed() {
         ),
         ("[axes]\nseed = []\n", "`axes.seed` = []: must be a non-empty list of values"),
         ("[axes]\nprofile = [\"spiral\"]\n", "`axes.profile` = \"spiral\": must be one of "),
+        (
+            "[axes]\nlimit_rad_s = [-3.0]\n",
+            "`axes.limit_rad_s` = -3.0: must be numbers > 0 [rad/s], or \"none\" for no limit",
+        ),
+        ("[axes]\nsaturation = [\"soft\"]\n", "`axes.saturation` = \"soft\": must be one of clip, scale"),
+        (
+            "[axes]\nlimit_rad_s = [30.0]\nwheel_speed_limit_rad_s = [20.0]\n",
+            "`axes.wheel_speed_limit_rad_s` = …: must be swept without limit_rad_s",
+        ),
         (
             "[axes]\nseed = [1]\n[heatmap]\nx = \"seed\"\ny = \"motor_time_constant_s\"\n",
             "`heatmap.y` = motor_time_constant_s: must be a swept axis other than controller and compensation (seed)",

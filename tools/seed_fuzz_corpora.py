@@ -13,7 +13,7 @@ import struct
 
 ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
 CORPUS = os.path.join(ROOT, "fuzz", "corpus")
-MAJOR = 2
+MAJOR = 3
 
 
 def varint(v):

@@ -6,6 +6,7 @@
 
 use crate::fuzzy::{Centroid, FuzzyConfig, Mamdani};
 use crate::law::{AdaptiveSmc, GainSchedule, Gains, Kanayama, KanayamaParams, Law, SmcParams};
+use crate::limits::{Adaptation, Saturation, WheelLimits};
 use crate::reference::{Profile, ReferenceGenerator};
 use kinematics::Pose;
 use params::scenario::{RawPose, RawTiming, Timing};
@@ -74,10 +75,34 @@ pub struct RawController {
     /// Delay compensation; absent = off.
     #[serde(default)]
     pub latency: Option<RawCompensation>,
+    /// Wheel limits; absent = none (the paper's law as printed).
+    #[serde(default)]
+    pub limits: Option<RawLimits>,
     /// What a real-time plant that restarted mid-run (a new sender of states) gets:
     /// `"continue"` (the default) or `"restart"`; see [`PlantRestart`].
     #[serde(default)]
     pub on_plant_restart: Option<String>,
+}
+
+/// `[controller.limits]` (docs/model.md, "Wheel limits").
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawLimits {
+    /// Largest |wheel speed| commanded, > 0 rad/s.
+    pub wheel_speed_limit_rad_s: f64,
+    /// Largest change of a wheel's command per second; absent or `inf` for none.
+    #[serde(default = "infinity")]
+    pub wheel_accel_limit_rad_s2: f64,
+    /// `"clip"` (each wheel on its own) or `"scale"` (both by one factor).
+    pub saturation: String,
+    /// `"applied"` (the default: adapt from the limited command) or `"conditional"`
+    /// (no update while limited).
+    #[serde(default)]
+    pub adaptation: Option<String>,
+}
+
+fn infinity() -> f64 {
+    f64::INFINITY
 }
 
 /// The controller's policy when a real-time plant restarts mid-run (its states come
@@ -146,6 +171,8 @@ pub struct ControllerConfig {
     pub measured_percentile: Option<DelayPercentile>,
     /// `controller.on_plant_restart`.
     pub on_plant_restart: PlantRestart,
+    /// `[controller.limits]`; `None` without the section.
+    pub limits: Option<WheelLimits>,
 }
 
 fn pair(c: &mut Checker, key: &str, v: [f64; 2], check: impl Fn(&mut Checker, &str, f64) -> f64) -> [f64; 2] {
@@ -231,6 +258,7 @@ impl ControllerConfig {
                 PlantRestart::Continue
             }
         };
+        let limits = r.limits.as_ref().map(|l| check_limits(&mut c, l));
         c.finish(())?;
         Ok(ControllerConfig {
             timing,
@@ -242,6 +270,7 @@ impl ControllerConfig {
             prediction_horizon_ns,
             measured_percentile,
             on_plant_restart,
+            limits,
         })
     }
 
@@ -249,6 +278,29 @@ impl ControllerConfig {
     pub fn reference(&self) -> ReferenceGenerator {
         ReferenceGenerator::new(self.profile, self.reference_start, self.p_offset_m, self.timing.control_period_ns)
     }
+}
+
+fn check_limits(c: &mut Checker, l: &RawLimits) -> WheelLimits {
+    let key = |n: &str| format!("controller.limits.{n}");
+    let speed = c.range(&key("wheel_speed_limit_rad_s"), l.wheel_speed_limit_rad_s, 1e-3, 1e5);
+    let accel = c.limit(&key("wheel_accel_limit_rad_s2"), l.wheel_accel_limit_rad_s2);
+    let saturation = match l.saturation.as_str() {
+        "clip" => Saturation::Clip,
+        "scale" => Saturation::Scale,
+        other => {
+            c.require(false, &key("saturation"), format!("{other:?}"), "\"clip\" or \"scale\"");
+            Saturation::Clip
+        }
+    };
+    let adaptation = match l.adaptation.as_deref() {
+        None | Some("applied") => Adaptation::Applied,
+        Some("conditional") => Adaptation::Conditional,
+        Some(other) => {
+            c.require(false, &key("adaptation"), format!("{other:?}"), "\"applied\" or \"conditional\"");
+            Adaptation::Applied
+        }
+    };
+    WheelLimits { wheel_speed_limit_rad_s: speed, wheel_accel_limit_rad_s2: accel, saturation, adaptation }
 }
 
 fn check_profile(c: &mut Checker, raw: &RawProfile) -> (Profile, Pose) {

@@ -11,7 +11,8 @@
 //! lockstep drives, `rig hil --lockstep`).
 
 use crate::config::{ControllerConfig, DelayPercentile, PlantRestart};
-use crate::law::{Law, StepOutput};
+use crate::law::{ControlLaw, Law, StepOutput};
+use crate::limits::{applied_twist, Limited, Limiter};
 use crate::predictor::Predictor;
 use crate::reference::{RefSample, ReferenceGenerator};
 use kinematics::{Pose, Twist};
@@ -93,6 +94,8 @@ pub fn max_seq_jump(elapsed_ns: u64, period_ns: u64) -> u64 {
 pub struct ControlLoop {
     law: Law,
     reference: ReferenceGenerator,
+    /// `[controller.limits]`, if set: every command goes through it.
+    limiter: Option<Limiter>,
     /// Delay compensation, if on.
     predictor: Option<Predictor>,
     /// `mode = "measured"`: the percentile of the plant side's loop delay it follows.
@@ -116,6 +119,7 @@ impl ControlLoop {
         let predictor = config.prediction_horizon_ns.map(|h| Predictor::new(h, config.p_offset_m));
         Self {
             law: config.law.clone(),
+            limiter: config.limits.map(Limiter::new),
             initial: (config.law.clone(), reference.clone(), predictor.clone()),
             reference,
             predictor,
@@ -171,18 +175,41 @@ impl ControlLoop {
             _ => (pose, t_ns),
         };
         let r = self.reference.sample_at(t_act_ns);
-        let out = if pose.is_finite() {
+        let mut out = if pose.is_finite() {
             self.law.step(&pose, &r, dt_ns as f64 / 1e9)
         } else {
             self.stats.non_finite_states += 1;
             StepOutput { guards: guard::NON_FINITE_INPUT, ..Default::default() }
         };
+        // The wheel limits (docs/model.md, "Wheel limits"), and the law told what was sent.
+        // A step that could not compute a command sends zero at once, not ramped down.
+        let stop = out.guards & (guard::NON_FINITE_INPUT | guard::NON_FINITE_OUTPUT) != 0;
+        let limited = self.limiter.as_mut().map(|l| {
+            if stop {
+                l.reset();
+                return Limited::unchanged(out.wheels);
+            }
+            let limited = l.apply(out.wheels, dt_ns as f64 / 1e9);
+            self.law.applied(&limited, l.limits().adaptation);
+            limited
+        });
+        let unlimited = out.wheels;
+        let (mut v_sent, mut omega_sent) = (out.v_m_s, out.omega_rad_s);
+        if let Some(l) = &limited {
+            out.wheels = l.wheels;
+            (v_sent, omega_sent) = applied_twist(out.v_m_s, out.omega_rad_s, out.beta_hat, l);
+            guards |= if l.is_limited() { guard::COMMAND_LIMITED } else { 0 };
+        }
         let header = answer_header(self.seq, &h, self.id, now_ns);
         self.seq += 1;
         if let Some(p) = &mut self.predictor {
-            p.sent(t_ns, Twist { v_m_s: out.v_m_s, omega_rad_s: out.omega_rad_s });
+            p.sent(t_ns, Twist { v_m_s: v_sent, omega_rad_s: omega_sent });
         }
         let mut outputs = outputs_of(header, h.seq, self.law.kind(), &r, &out, guards | out.guards);
+        let limits = limited.unwrap_or_else(|| Limited::unchanged(unlimited));
+        outputs.telemetry.limits_on = limited.is_some();
+        outputs.telemetry.limit_factor = limits.factor;
+        outputs.telemetry.unlimited = limits.unlimited.into();
         outputs.telemetry.predicted_pose = pose.into();
         if self.predictor.is_some() {
             // The telemetry is of the state's time; the reference sample is of t + h.
@@ -270,6 +297,9 @@ impl ControlLoop {
         self.law = self.initial.0.clone();
         self.reference = self.initial.1.clone();
         self.predictor = self.initial.2.clone();
+        if let Some(l) = &mut self.limiter {
+            l.reset();
+        }
         self.stream = None;
         self.resume_at_ns = 0;
     }
@@ -316,6 +346,9 @@ fn outputs_of(
             guards,
             horizon_s: 0.0,
             predicted_pose: proto::Pose::default(),
+            limits_on: false,
+            limit_factor: 1.0,
+            unlimited: out.wheels.into(),
         },
         reference: r.message(header, state_seq),
     }
@@ -325,6 +358,7 @@ fn outputs_of(
 mod tests {
     use super::*;
     use crate::law::{AdaptiveSmc, GainSchedule, Gains, SmcParams};
+    use crate::limits::{Adaptation, Saturation, WheelLimits};
     use crate::reference::Profile;
     use params::scenario::Timing;
     use proto::{Pose as WirePose, WheelSpeeds};
@@ -352,7 +386,74 @@ mod tests {
             prediction_horizon_ns: None,
             measured_percentile: None,
             on_plant_restart: PlantRestart::Continue,
+            limits: None,
         }
+    }
+
+    fn limited(saturation: Saturation, adaptation: Adaptation) -> ControllerConfig {
+        let limits = WheelLimits {
+            wheel_speed_limit_rad_s: 3.0,
+            wheel_accel_limit_rad_s2: f64::INFINITY,
+            saturation,
+            adaptation,
+        };
+        ControllerConfig { limits: Some(limits), ..config() }
+    }
+
+    proptest::proptest! {
+        /// Under conditional integration the estimates stand still across a step whose
+        /// command was limited; with `applied` they move, and the command sent is
+        /// within the limit either way.
+        #[test]
+        fn conditional_integration_holds_the_estimates_while_the_command_is_limited(
+            xs in proptest::collection::vec(-3.0..3.0f64, 2..30),
+            scale in proptest::bool::ANY,
+        ) {
+            let sat = if scale { Saturation::Scale } else { Saturation::Clip };
+            let id = SenderId { role: Role::Controller, instance: 1 };
+            let mut held = ControlLoop::new(&limited(sat, Adaptation::Conditional), id);
+            let mut learning = ControlLoop::new(&limited(sat, Adaptation::Applied), id);
+            let mut previous: Option<ControllerTelemetry> = None;
+            let mut moved = false;
+            for (k, x) in xs.iter().enumerate() {
+                let st = state(k as u64, k as u64 * 1_000_000, ClockKind::Sim, *x);
+                let Handled::Fresh(out) = held.handle_state(&st, 0) else { panic!("state {k} not fresh") };
+                let Handled::Fresh(other) = learning.handle_state(&st, 0) else { panic!("state {k} not fresh") };
+                let t = out.telemetry;
+                proptest::prop_assert!(t.limits_on);
+                for w in [out.command.wheels, other.command.wheels] {
+                    proptest::prop_assert!(w.right_rad_s.abs().max(w.left_rad_s.abs()) <= 3.0, "{w:?}");
+                }
+                if let Some(p) = previous.filter(|p| p.guards & guard::COMMAND_LIMITED != 0) {
+                    proptest::prop_assert_eq!((t.beta1_hat, t.beta2_hat), (p.beta1_hat, p.beta2_hat), "step {}", k);
+                    moved |= other.telemetry.beta1_hat != t.beta1_hat || other.telemetry.beta2_hat != t.beta2_hat;
+                }
+                previous = Some(t);
+            }
+            // β̂(0) = (1, 1) and |x_e| up to 3 m: the first command is past 3 rad/s.
+            proptest::prop_assert!(xs[0].abs() < 0.1 || moved || xs.len() < 3);
+        }
+    }
+
+    #[test]
+    fn a_limited_command_is_reported_in_the_telemetry() {
+        let id = SenderId { role: Role::Controller, instance: 1 };
+        let mut free = ControlLoop::new(&config(), id);
+        let mut capped = ControlLoop::new(&limited(Saturation::Scale, Adaptation::Applied), id);
+        let st = state(0, 0, ClockKind::Sim, -2.0);
+        let (Handled::Fresh(a), Handled::Fresh(b)) = (free.handle_state(&st, 0), capped.handle_state(&st, 0)) else {
+            panic!("not fresh")
+        };
+        let (ta, tb) = (a.telemetry, b.telemetry);
+        assert!(!ta.limits_on && ta.limit_factor == 1.0 && ta.unlimited == ta.wheels, "{ta:?}");
+        assert_eq!(ta.guards & guard::COMMAND_LIMITED, 0);
+        assert!(tb.limits_on && tb.guards & guard::COMMAND_LIMITED != 0, "{tb:?}");
+        assert_eq!(tb.unlimited, ta.wheels, "the law's own command, before the limits");
+        let peak = ta.wheels.right_rad_s.abs().max(ta.wheels.left_rad_s.abs());
+        assert!(peak > 3.0, "the test needs a command past the limit: {peak}");
+        assert!((tb.limit_factor - 3.0 / peak).abs() < 1e-15, "{}", tb.limit_factor);
+        assert_eq!(b.command.wheels, tb.wheels);
+        assert!((tb.wheels.right_rad_s - tb.limit_factor * ta.wheels.right_rad_s).abs() < 1e-12);
     }
 
     fn state(seq: u64, stamp_ns: u64, clock: ClockKind, x_m: f64) -> RobotState {

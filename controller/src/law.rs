@@ -6,6 +6,7 @@
 //! projects the estimate of (18), and reports which guard fired.
 
 use crate::fuzzy::Mamdani;
+use crate::limits::{applied_twist, Adaptation, Limited};
 use crate::reference::RefSample;
 use kinematics::{wrap_angle, Pose, WheelSpeeds};
 use proto::guard;
@@ -116,11 +117,24 @@ pub struct AdaptiveSmc {
     beta_hat: [f64; 2],
     /// d/dt β̂ computed in the previous step, applied once the step's length is known.
     pending_rate: [f64; 2],
+    /// What the previous step's adaptation was computed from, for [`ControlLaw::applied`].
+    last: Option<AdaptInputs>,
+}
+
+/// The terms of the adaptive law (18) one step computed with, but v and ω.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct AdaptInputs {
+    s: [f64; 2],
+    y_e: f64,
+    g: f64,
+    v: f64,
+    omega: f64,
+    beta_hat: [f64; 2],
 }
 
 impl AdaptiveSmc {
     pub fn new(params: SmcParams, schedule: GainSchedule) -> Self {
-        Self { beta_hat: params.beta_hat_init, params, schedule, pending_rate: [0.0; 2] }
+        Self { beta_hat: params.beta_hat_init, params, schedule, pending_rate: [0.0; 2], last: None }
     }
 
     pub fn beta_hat(&self) -> [f64; 2] {
@@ -175,7 +189,7 @@ impl AdaptiveSmc {
         let [b1, b2] = self.beta_hat;
         let mut wheels = WheelSpeeds { right_rad_s: b1 * v + b2 * omega, left_rad_s: b1 * v - b2 * omega };
 
-        let (rate1, rate2, projected) = adaptation(p, [s1, s2], y_e, v, omega, g, b2);
+        let (rate1, rate2, projected) = adaptation_rates(p, [s1, s2], y_e, v, omega, g, b2);
         guards |= if projected { guard::PROJECTION_ACTIVE } else { 0 };
 
         if !(wheels.is_finite() && rate1.is_finite() && rate2.is_finite()) {
@@ -183,18 +197,42 @@ impl AdaptiveSmc {
             guards |= guard::NON_FINITE_OUTPUT;
             wheels = WheelSpeeds::ZERO;
             self.pending_rate = [0.0; 2];
+            self.last = None;
         } else {
             self.pending_rate = [rate1, rate2];
+            self.last = Some(AdaptInputs { s: [s1, s2], y_e, g, v, omega, beta_hat: [b1, b2] });
         }
 
         StepOutput { error: e, s1, s2, gains, beta_hat: [b1, b2], v_m_s: v, omega_rad_s: omega, wheels, guards }
+    }
+
+    /// The wheel limits changed this step's command (docs/model.md, "Wheel limits"):
+    /// the estimates' next update, eq. (18), is computed from the body speeds the
+    /// applied wheel speeds stand for ([`Adaptation::Applied`]), or is none at all
+    /// ([`Adaptation::Conditional`]).
+    pub fn applied(&mut self, limited: &Limited, adaptation: Adaptation) {
+        let Some(a) = self.last else { return };
+        if !limited.is_limited() {
+            return;
+        }
+        self.pending_rate = match adaptation {
+            Adaptation::Conditional => [0.0; 2],
+            Adaptation::Applied => {
+                let (v, omega) = applied_twist(a.v, a.omega, a.beta_hat, limited);
+                let (rate1, rate2, _) = adaptation_rates(&self.params, a.s, a.y_e, v, omega, a.g, a.beta_hat[1]);
+                match rate1.is_finite() && rate2.is_finite() {
+                    true => [rate1, rate2],
+                    false => [0.0; 2],
+                }
+            }
+        };
     }
 }
 
 /// Adaptive law, eq. (18) as corrected in docs/model.md ("Adaptive law"): s1, not s2,
 /// in the first term of β̂2's law; the unguarded g of (13); the projection f(β̂2).
 /// The rates (dβ̂1/dt, dβ̂2/dt) and whether the projection was active.
-fn adaptation(p: &SmcParams, s: [f64; 2], y_e: f64, v: f64, omega: f64, g: f64, b2: f64) -> (f64, f64, bool) {
+fn adaptation_rates(p: &SmcParams, s: [f64; 2], y_e: f64, v: f64, omega: f64, g: f64, b2: f64) -> (f64, f64, bool) {
     let rate1 = p.gamma[0] * s[0] * v;
     let f0 = p.gamma[1] * (-s[0] * y_e * omega + s[1] * omega * g);
     // Written so that a NaN estimate projects, as `β̂2 > λ` is false for it.
@@ -263,13 +301,29 @@ impl Kanayama {
 /// says so in [`StepOutput::guards`]). The built-in laws implement it; any law runs
 /// as a controller node through `rig_node::law::run` on the sans-IO
 /// [`crate::law_loop::LawLoop`] (README, "Your own controller").
+///
+/// With `[controller.limits]` the loop running the law limits each command it returns
+/// ([`crate::limits::Limiter`]) and tells it what was sent through
+/// [`ControlLaw::applied`], so a law that learns can learn from the command the
+/// wheels got.
 pub trait ControlLaw: Send {
     fn step(&mut self, pose: &Pose, r: &RefSample, dt_s: f64) -> StepOutput;
+
+    /// The command of the last [`ControlLaw::step`] as the wheel limits let it through
+    /// (called after every step when the limits are on); `adaptation` is the
+    /// scenario's choice of what to learn from then. Nothing, by default.
+    fn applied(&mut self, limited: &Limited, adaptation: Adaptation) {
+        let _ = (limited, adaptation);
+    }
 }
 
 impl ControlLaw for AdaptiveSmc {
     fn step(&mut self, pose: &Pose, r: &RefSample, dt_s: f64) -> StepOutput {
         AdaptiveSmc::step(self, pose, r, dt_s)
+    }
+
+    fn applied(&mut self, limited: &Limited, adaptation: Adaptation) {
+        AdaptiveSmc::applied(self, limited, adaptation)
     }
 }
 
@@ -282,6 +336,12 @@ impl ControlLaw for Kanayama {
 impl ControlLaw for Law {
     fn step(&mut self, pose: &Pose, r: &RefSample, dt_s: f64) -> StepOutput {
         Law::step(self, pose, r, dt_s)
+    }
+
+    fn applied(&mut self, limited: &Limited, adaptation: Adaptation) {
+        if let Law::Smc { smc, .. } = self {
+            smc.applied(limited, adaptation);
+        }
     }
 }
 

@@ -9,6 +9,7 @@
 //! another sender starts the reference afresh.
 
 use crate::law::{ControlLaw, StepOutput};
+use crate::limits::{Limiter, WheelLimits};
 use crate::reference::ReferenceGenerator;
 use kinematics::Pose;
 use proto::{ClockKind, Reference, RobotState, SenderId, WheelCommand, WheelSpeeds};
@@ -33,13 +34,23 @@ pub struct LawLoop<L> {
     id: SenderId,
     seq: u64,
     stream: Option<Stream>,
+    /// `[controller.limits]`, if set: every command goes through it.
+    limiter: Option<Limiter>,
 }
 
 impl<L: ControlLaw> LawLoop<L> {
     /// `reference` is the scenario's; `lockstep` as the rig says (RIG_LOCKSTEP).
     pub fn new(law: L, reference: ReferenceGenerator, period_ns: u64, lockstep: bool, id: SenderId) -> Self {
         let initial_reference = reference.clone();
-        Self { law, reference, initial_reference, period_ns, lockstep, id, seq: 0, stream: None }
+        Self { law, reference, initial_reference, period_ns, lockstep, id, seq: 0, stream: None, limiter: None }
+    }
+
+    /// The same loop with the scenario's wheel limits (docs/model.md, "Wheel limits"):
+    /// every command the law computes is limited, and the law is told what was sent
+    /// ([`ControlLaw::applied`]).
+    pub fn with_limits(mut self, limits: Option<WheelLimits>) -> Self {
+        self.limiter = limits.map(Limiter::new);
+        self
     }
 
     pub fn law(&self) -> &L {
@@ -53,6 +64,9 @@ impl<L: ControlLaw> LawLoop<L> {
         if self.stream.is_some_and(|s| s.sender != h.sender) {
             self.reference = self.initial_reference.clone();
             self.stream = None;
+            if let Some(l) = &mut self.limiter {
+                l.reset();
+            }
         }
         if let Some(s) = &self.stream {
             if h.seq == s.last.0.state_seq {
@@ -75,9 +89,20 @@ impl<L: ControlLaw> LawLoop<L> {
             true => self.law.step(&pose, &r, dt_s),
             false => StepOutput::default(),
         };
-        let wheels = match out.wheels.is_finite() {
-            true => out.wheels.into(),
-            false => WheelSpeeds::default(),
+        let wheels = match (out.wheels.is_finite() && pose.is_finite(), &mut self.limiter) {
+            (true, Some(l)) => {
+                let limited = l.apply(out.wheels, dt_s);
+                self.law.applied(&limited, l.limits().adaptation);
+                limited.wheels.into()
+            }
+            (true, None) => out.wheels.into(),
+            (false, limiter) => {
+                // Nothing to send but a stop, at once.
+                if let Some(l) = limiter {
+                    l.reset();
+                }
+                WheelSpeeds::default()
+            }
         };
         let header = crate::control_loop::answer_header(self.seq, &h, self.id, now_ns);
         self.seq += 1;
@@ -158,5 +183,40 @@ mod tests {
         let mut s = state(1, 10_000_000, ClockKind::Sim, 1);
         s.pose.x_m = f64::INFINITY;
         assert_eq!(l.handle_state(&s, 0).unwrap().0.wheels, proto::WheelSpeeds::default());
+    }
+
+    /// A law of one's own gets the scenario's limits: its command is limited, and it is
+    /// told what was sent.
+    #[test]
+    fn a_law_of_ones_own_is_limited_and_told_what_was_sent() {
+        use crate::limits::{Adaptation, Limited, Saturation, WheelLimits};
+        #[derive(Default)]
+        struct Greedy {
+            told: Vec<(Limited, Adaptation)>,
+        }
+        impl ControlLaw for Greedy {
+            fn step(&mut self, _: &Pose, _: &RefSample, _: f64) -> StepOutput {
+                let wheels = kinematics::WheelSpeeds { right_rad_s: 80.0, left_rad_s: 40.0 };
+                StepOutput { wheels, ..Default::default() }
+            }
+            fn applied(&mut self, limited: &Limited, adaptation: Adaptation) {
+                self.told.push((*limited, adaptation));
+            }
+        }
+        let start = Pose::new(0.0, 0.0, 0.0);
+        let g = ReferenceGenerator::new(Profile::Line { v_m_s: 2.0 }, start, 0.0, 10_000_000);
+        let limits = WheelLimits {
+            wheel_speed_limit_rad_s: 20.0,
+            wheel_accel_limit_rad_s2: f64::INFINITY,
+            saturation: Saturation::Scale,
+            adaptation: Adaptation::Conditional,
+        };
+        let id = SenderId { role: Role::Controller, instance: 0 };
+        let mut l = LawLoop::new(Greedy::default(), g, 10_000_000, true, id).with_limits(Some(limits));
+        let c = l.handle_state(&state(0, 0, ClockKind::Sim, 1), 0).unwrap().0;
+        assert_eq!((c.wheels.right_rad_s, c.wheels.left_rad_s), (20.0, 10.0));
+        let told = &l.law().told;
+        assert_eq!(told.len(), 1);
+        assert_eq!((told[0].0.factor, told[0].1), (0.25, Adaptation::Conditional));
     }
 }

@@ -17,6 +17,7 @@ pub mod control_loop;
 pub mod fuzzy;
 pub mod law;
 pub mod law_loop;
+pub mod limits;
 pub mod predictor;
 pub mod reference;
 
@@ -24,3 +25,4 @@ pub use config::ControllerConfig;
 pub use control_loop::{ControlLoop, Handled, Outputs, TimeBase};
 pub use law::ControlLaw;
 pub use law_loop::LawLoop;
+pub use limits::{Limited, Limiter, WheelLimits};

@@ -64,7 +64,9 @@ pub async fn run<L: ControlLaw + 'static>(env: &LawEnv, law: L) -> anyhow::Resul
     let keys = Keys::new(&env.robot).context("RIG_ROBOT")?;
     let id = SenderId { role: Role::Controller, instance: std::process::id() };
     let period_ns = config.timing.control_period_ns;
-    let looped = Arc::new(Mutex::new(LawLoop::new(law, config.reference(), period_ns, env.lockstep, id)));
+    let looped = Arc::new(Mutex::new(
+        LawLoop::new(law, config.reference(), period_ns, env.lockstep, id).with_limits(config.limits),
+    ));
     let zenoh = ZenohArgs {
         zenoh_config: Some(env.zenoh_config.clone()),
         listen: vec![],

@@ -309,7 +309,7 @@ pub fn monotonic_header(seq: u64, sender: proto::SenderId) -> proto::Header {
 
 /// Publishes one message type on one key, reliable, blocking on congestion (no
 /// sample of a run is dropped), express (not batched), with the Zenoh encoding
-/// `application/octet-stream;rig.v2.<Message>` ([`proto::encoding_schema`]).
+/// `application/octet-stream;rig.v3.<Message>` ([`proto::encoding_schema`]).
 pub struct Pub<M> {
     publisher: Publisher<'static>,
     _m: PhantomData<M>,

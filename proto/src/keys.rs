@@ -15,7 +15,7 @@ pub struct InvalidRobotName {
     pub name: String,
 }
 
-/// Every data topic of a robot's key space (`rig/v2/<robot>/<topic>`), one per
+/// Every data topic of a robot's key space (`rig/v3/<robot>/<topic>`), one per
 /// message type. The one table of the key space: keys are built with
 /// [`Keys::key`] and taken apart with [`parse_key`], nowhere by hand.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -60,7 +60,7 @@ impl Topic {
         Topic::TeleopCmd,
     ];
 
-    /// The topic's part of the key, after `rig/v2/<robot>/`.
+    /// The topic's part of the key, after `rig/v3/<robot>/`.
     pub const fn path(self) -> &'static str {
         match self {
             Topic::State => "state",
@@ -269,7 +269,7 @@ pub struct ParsedKey<'k> {
 }
 
 /// The robot and topic of `key`, if it is a data key of this protocol version
-/// (`rig/v2/<robot>/<topic>`); `None` for anything else, which callers count as
+/// (`rig/v3/<robot>/<topic>`); `None` for anything else, which callers count as
 /// unknown.
 pub fn parse_key(key: &str) -> Option<ParsedKey<'_>> {
     let mut parts = key.splitn(4, '/');
@@ -311,10 +311,10 @@ mod tests {
     #[test]
     fn keys_carry_version_and_robot() {
         let k = Keys::new("bot-1").unwrap();
-        assert_eq!(k.state(), "rig/v2/bot-1/state");
-        assert_eq!(k.wheel_cmd(), "rig/v2/bot-1/cmd/wheels");
+        assert_eq!(k.state(), "rig/v3/bot-1/state");
+        assert_eq!(k.wheel_cmd(), "rig/v3/bot-1/cmd/wheels");
         assert_eq!(k.all_versions(), "rig/*/bot-1/**");
-        assert_eq!(version_of(&k.state()), Some(2));
+        assert_eq!(version_of(&k.state()), Some(3));
         assert_eq!(version_of("rig/v7/bot-1/state"), Some(7));
         assert_eq!(version_of("other/v1/x"), None);
         assert_eq!(version_of("rig/vx/bot"), None);
@@ -330,12 +330,12 @@ mod tests {
         }
         let paths: std::collections::HashSet<_> = Topic::ALL.iter().map(|t| t.path()).collect();
         assert_eq!(paths.len(), Topic::ALL.len(), "two topics share a path");
-        for bad in ["rig/v2/bot-1/stat", "rig/v1/bot-1/state", "rig/v2/Bot/state", "rig/v2/bot-1", "x/v2/bot-1/state"] {
+        for bad in ["rig/v3/bot-1/stat", "rig/v2/bot-1/state", "rig/v3/Bot/state", "rig/v3/bot-1", "x/v2/bot-1/state"] {
             assert_eq!(parse_key(bad), None, "{bad}");
         }
         assert_eq!(parse_key(&k.alive("controller")), None);
         assert_eq!(k.alive_node(&k.alive("controller")), Some("controller"));
-        assert_eq!(k.alive_node("rig/v2/other/alive/controller"), None);
+        assert_eq!(k.alive_node("rig/v3/other/alive/controller"), None);
     }
 
     #[test]

@@ -3,7 +3,7 @@
 //! Every message that crosses a process boundary is defined here, together with its
 //! encoding and the Zenoh key expression it travels on. A payload is one byte of
 //! protocol major version ([`PROTOCOL_MAJOR`]) followed by the message in postcard.
-//! The major version is also a segment of every key (`rig/v2/<robot>/...`), so peers
+//! The major version is also a segment of every key (`rig/v3/<robot>/...`), so peers
 //! of different major versions never exchange samples; [`keys::version_of`] lets a
 //! node notice and report such a peer instead of decoding it.
 //!
@@ -26,10 +26,11 @@ use serde::{de::DeserializeOwned, Serialize};
 
 /// Major version of the protocol. Bump on any incompatible change of a message.
 /// 2: `ControllerTelemetry` carries the prediction horizon and the predicted pose.
-pub const PROTOCOL_MAJOR: u8 = 2;
+/// 3: `ControllerTelemetry` says whether the wheel limits cut the command, and by how much.
+pub const PROTOCOL_MAJOR: u8 = 3;
 
 /// The schema of the Zenoh encoding every publication of `M` carries:
-/// `rig.v2.RobotState` in `application/octet-stream;rig.v2.RobotState`
+/// `rig.v3.RobotState` in `application/octet-stream;rig.v3.RobotState`
 /// (proto/WIRE.md, "Zenoh encoding"). A reader can pick the decoder from it
 /// without knowing the key space.
 pub fn encoding_schema<M: Message>() -> String {

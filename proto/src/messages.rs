@@ -157,6 +157,9 @@ pub mod guard {
     pub const DT_CLAMPED: u8 = 1 << 4;
     /// The state itself was not finite; zero wheel speeds were sent.
     pub const NON_FINITE_INPUT: u8 = 1 << 5;
+    /// The wheel limits (`[controller.limits]`) changed the command: it was clipped or
+    /// scaled to the speed limit, or its change to the acceleration limit.
+    pub const COMMAND_LIMITED: u8 = 1 << 6;
 }
 
 /// Everything the controller computed in one step.
@@ -188,6 +191,14 @@ pub struct ControllerTelemetry {
     /// The pose the law acted on: the measured one predicted over the horizon (the
     /// measured one itself without compensation).
     pub predicted_pose: Pose,
+    /// The controller runs with wheel limits (`[controller.limits]`); without them the
+    /// next two fields are 1 and `wheels`.
+    pub limits_on: bool,
+    /// How far the limits cut the command: the largest |wheel speed| sent over the
+    /// largest computed (1 when the command was not limited, or was zero).
+    pub limit_factor: f64,
+    /// The wheel command the law computed, before the limits (`wheels` is what was sent).
+    pub unlimited: WheelSpeeds,
 }
 
 /// Phase of a plant simulation run.

@@ -149,12 +149,17 @@ fn controller_telemetry_golden() {
         guards: guard::PROJECTION_ACTIVE | guard::DENOMINATOR_CLAMPED,
         horizon_s: 0.02,
         predicted_pose: Pose { x_m: 2.5, y_m: -1.0, theta_rad: 0.25 },
+        limits_on: true,
+        limit_factor: 0.5,
+        unlimited: WheelSpeeds { right_rad_s: 60.0, left_rad_s: -30.0 },
     };
     let floats = [0.001, 1.0, 0.0, -0.0, 1.0, 0.0, 25.0, 25.0, 8.0, 8.0, 0.0, 0.0, 50.0, 1.0, 0.0, 0.0];
     let mut body = vec![varint(1), varint(1)]; // state_seq, Fuzzy = variant 1
     body.extend(floats.iter().map(|&v| f64le(v)));
     body.push(vec![0b11]); // u8 is one raw byte
     body.extend([0.02, 2.5, -1.0, 0.25].iter().map(|&v| f64le(v))); // horizon, predicted pose
+    body.push(vec![1]); // a bool is one byte, 0 or 1
+    body.extend([0.5, 60.0, -30.0].iter().map(|&v| f64le(v))); // limit factor, unlimited wheels
     expect(&msg, &body);
 }
 

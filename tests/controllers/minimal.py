@@ -29,7 +29,7 @@ import tomllib
 
 import zenoh
 
-MAJOR = 2
+MAJOR = 3
 ROLES = ["Controller", "PlantSim", "CanBridge", "Rig", "Tool", "Teleop"]
 CLOCKS = ["Sim", "Monotonic"]
 PHASES = ["Running", "Finished", "Failed", "Stopped"]
@@ -100,8 +100,8 @@ def main():
     b2 = float(k["nominal_half_track_m"]) / float(k["nominal_wheel_radius_m"])
     done = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: done.set())
-    key = lambda topic: f"rig/v2/{robot}/{topic}"  # noqa: E731
-    enc = lambda m: zenoh.Encoding("application/octet-stream;rig.v2." + m)  # noqa: E731
+    key = lambda topic: f"rig/v3/{robot}/{topic}"  # noqa: E731
+    enc = lambda m: zenoh.Encoding("application/octet-stream;rig.v3." + m)  # noqa: E731
     conf = zenoh.Config.from_file(os.environ["RIG_ZENOH_CONFIG"])
     st = {"seq": 0, "answered": 0, "first": None, "last_seq": None, "last": None}
     with zenoh.open(conf) as session:

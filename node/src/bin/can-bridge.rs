@@ -34,7 +34,7 @@ struct Args {
     /// is the old spelling).
     #[arg(long = "can", alias = "interface")]
     interface: Option<String>,
-    /// Robot name in the key expressions (rig/v2/<robot>/...).
+    /// Robot name in the key expressions (rig/v3/<robot>/...).
     #[arg(long, default_value = "wheelbot")]
     robot: String,
     /// Instance number in message headers (default: the process id).

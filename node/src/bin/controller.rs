@@ -25,7 +25,7 @@ struct Args {
     /// Which control law to run (`--kind` is the old spelling).
     #[arg(long = "controller", alias = "kind", value_parser = rig_node::controller_kind_parser())]
     kind: ControllerKind,
-    /// Robot name in the key expressions (rig/v2/<robot>/...).
+    /// Robot name in the key expressions (rig/v3/<robot>/...).
     #[arg(long, default_value = "wheelbot")]
     robot: String,
     /// Instance number in message headers (default: the process id).

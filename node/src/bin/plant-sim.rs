@@ -30,7 +30,7 @@ struct Args {
     /// Run against the wall clock, holding the latest command, instead of lockstep.
     #[arg(long)]
     realtime: bool,
-    /// Robot name in the key expressions (rig/v2/<robot>/...).
+    /// Robot name in the key expressions (rig/v3/<robot>/...).
     #[arg(long, default_value = "wheelbot")]
     robot: String,
     /// Wait for a Start on the sim/control key before the first step.
@@ -50,7 +50,7 @@ struct Args {
     /// Instance number in message headers (default: the process id).
     #[arg(long)]
     instance: Option<u32>,
-    /// Also heed commands on the teleop key (rig/v2/<robot>/cmd/teleop: a person
+    /// Also heed commands on the teleop key (rig/v3/<robot>/cmd/teleop: a person
     /// driving through the ROS 2 adapter), as commands of the controller's key.
     #[arg(long)]
     accept_teleop: bool,
