@@ -28,8 +28,11 @@ fn main() {
     let mut rates = Vec::new();
     for jobs in [1, cores] {
         let out = dir.join(format!("out-{jobs}"));
-        let run = run_sweep(&sweep, &Options { out: &out, jobs, traces: false, restart: true, progress: &|_, _| {} })
-            .unwrap();
+        let run = run_sweep(
+            &sweep,
+            &Options { out: &out, jobs, traces: false, restart: true, shard: None, progress: &|_, _| {} },
+        )
+        .unwrap();
         let per_min = run.results.len() as f64 / run.wall_time_s * 60.0;
         println!(
             "sweep/{jobs}-thread: {} fuzzy paper runs in {:.2} s: {per_min:.0} runs/min ({:.1} ms a run)",

@@ -331,9 +331,17 @@ pub struct CompareArgs {
 }
 
 #[derive(Debug, Clone, clap::Args)]
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
 pub struct SweepArgs {
+    #[command(subcommand)]
+    pub merge: Option<SweepCmd>,
     /// Sweep file (TOML; README.md, "Robustness sweeps"), e.g. deploy/sweeps/robustness.toml.
-    pub file: PathBuf,
+    #[arg(required = true)]
+    pub file: Option<PathBuf>,
+    /// Run only shard K of N (0 ≤ K < N): the cells whose index is K modulo N, the same
+    /// split on every machine; `rig sweep merge` joins the shards' DIRs.
+    #[arg(long, value_name = "K/N")]
+    pub shard: Option<crate::matrix::Shard>,
     /// Output directory (default: runs/sweep/<the file's name>).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -347,6 +355,21 @@ pub struct SweepArgs {
     /// Discard the results of an earlier sweep in DIR instead of resuming it.
     #[arg(long)]
     pub restart: bool,
+}
+
+#[derive(Debug, Clone, clap::Subcommand)]
+pub enum SweepCmd {
+    /// Join the shards of one sweep (`rig sweep FILE --shard K/N --out DIR`, every K of
+    /// 0..N) into OUT: results.csv (the bytes the unsharded sweep writes), summary.md and
+    /// the heatmaps. Shards of another sweep, missing, overlapping or unfinished ones are
+    /// refused by name.
+    Merge {
+        /// Output directory.
+        out: PathBuf,
+        /// The shards' output directories.
+        #[arg(required = true)]
+        dirs: Vec<PathBuf>,
+    },
 }
 
 #[derive(Debug, Clone, clap::Args)]

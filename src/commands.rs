@@ -506,15 +506,29 @@ pub fn sweep_delay(a: SweepDelayArgs) -> anyhow::Result<()> {
 }
 
 pub fn sweep(a: SweepArgs) -> anyhow::Result<()> {
-    let sweep = crate::matrix::Sweep::load(&a.file)?;
-    let stem = a.file.file_stem().map_or("sweep".into(), |s| s.to_string_lossy().into_owned());
+    if let Some(crate::cli::SweepCmd::Merge { out, dirs }) = &a.merge {
+        let results = crate::matrix::merge_shards(out, dirs)?;
+        let tracked = results.iter().filter(|r| r.outcome == crate::verdict::Outcome::Tracked).count();
+        println!(
+            "rig: sweep merge: {} shards, {} cells: {tracked} tracked, {} not",
+            dirs.len(),
+            results.len(),
+            results.len() - tracked
+        );
+        println!("wrote {0}/results.csv, {0}/summary.md, {0}/verdict.png, {0}/rms.png (and .svg)", out.display());
+        return Ok(());
+    }
+    let file = a.file.clone().ok_or_else(|| anyhow!("rig sweep: no sweep file given"))?;
+    let sweep = crate::matrix::Sweep::load(&file)?;
+    let stem = file.file_stem().map_or("sweep".into(), |s| s.to_string_lossy().into_owned());
     let out = a.out.clone().unwrap_or_else(|| PathBuf::from("runs/sweep").join(stem));
-    let cells = sweep.cells().len();
+    let cells = sweep.cells().iter().filter(|c| a.shard.is_none_or(|s| s.holds(c.index))).count();
     let jobs = match a.jobs {
         0 => std::thread::available_parallelism().map_or(1, usize::from),
         n => usize::from(n),
     };
-    eprintln!("rig: sweep {}: {cells} cells of {} on {jobs} threads", a.file.display(), sweep.scenario.display());
+    let part = a.shard.map_or(String::new(), |s| format!(" (shard {s})"));
+    eprintln!("rig: sweep {}{part}: {cells} cells of {} on {jobs} threads", file.display(), sweep.scenario.display());
     let bar = std::sync::Mutex::new(Progress::with_unit("sweep", "cells"));
     let progress = |done: usize, total: usize| {
         if let Ok(bar) = bar.lock() {
@@ -523,7 +537,14 @@ pub fn sweep(a: SweepArgs) -> anyhow::Result<()> {
     };
     let run = crate::matrix::run_sweep(
         &sweep,
-        &crate::matrix::Options { out: &out, jobs, traces: a.traces, restart: a.restart, progress: &progress },
+        &crate::matrix::Options {
+            out: &out,
+            jobs,
+            traces: a.traces,
+            restart: a.restart,
+            shard: a.shard,
+            progress: &progress,
+        },
     )?;
     bar.lock().map_err(|_| anyhow!("a worker panicked"))?.finish();
     let tracked = run.results.iter().filter(|r| r.outcome == crate::verdict::Outcome::Tracked).count();

@@ -657,8 +657,55 @@ pub struct Options<'a> {
     pub traces: bool,
     /// Discard the results of an earlier sweep in `out`.
     pub restart: bool,
+    /// Run only this shard's cells ([`Shard`]).
+    pub shard: Option<Shard>,
     /// Called with (cells done, cells in all) as cells finish.
     pub progress: &'a (dyn Fn(usize, usize) + Sync),
+}
+
+/// Shard K of N (`--shard K/N`, 0 ≤ K < N): the cells whose index is K modulo N. The
+/// split depends on the sweep file alone, not on the machine or the threads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Shard {
+    pub k: usize,
+    pub n: usize,
+}
+
+impl Shard {
+    pub fn holds(&self, cell: usize) -> bool {
+        cell % self.n == self.k
+    }
+}
+
+impl std::str::FromStr for Shard {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        let bad = || format!("{s:?}: must be K/N with integers 0 ≤ K < N (N ≤ 100000), e.g. 0/4");
+        let (k, n) = s.split_once('/').ok_or_else(bad)?;
+        let (k, n): (usize, usize) = (k.parse().map_err(|_| bad())?, n.parse().map_err(|_| bad())?);
+        if n == 0 || n > 100_000 || k >= n {
+            return Err(bad());
+        }
+        Ok(Self { k, n })
+    }
+}
+
+impl std::fmt::Display for Shard {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}/{}", self.k, self.n)
+    }
+}
+
+/// DIR/shard.toml of a shard's run: what `rig sweep merge` checks the shards by.
+fn shard_toml(sweep: &Sweep, shard: Shard) -> String {
+    use sha2::Digest;
+    let digest = format!("{:x}", sha2::Sha256::digest(sweep.text.as_bytes()));
+    let file = std::fs::canonicalize(&sweep.file).unwrap_or_else(|_| sweep.file.clone());
+    let mut t = toml::Table::new();
+    t.insert("sweep".into(), file.display().to_string().into());
+    t.insert("sweep_sha256".into(), digest.into());
+    t.insert("shard".into(), shard.to_string().into());
+    toml::to_string(&t).unwrap_or_default()
 }
 
 /// What [`run_sweep`] did.
@@ -681,6 +728,8 @@ pub fn run_sweep(sweep: &Sweep, opts: &Options<'_>) -> anyhow::Result<SweepRun> 
     let cells = sweep.cells();
     let results_path = out.join("results.csv");
     let copy_path = out.join("sweep.toml");
+    let shard_path = out.join("shard.toml");
+    let mine = |c: &Cell| opts.shard.is_none_or(|s| s.holds(c.index));
     let mut done: BTreeMap<usize, CellResult> = BTreeMap::new();
     if opts.restart {
         let _ = std::fs::remove_file(&results_path);
@@ -694,9 +743,26 @@ pub fn run_sweep(sweep: &Sweep, opts: &Options<'_>) -> anyhow::Result<SweepRun> 
                 sweep.file.display()
             );
         }
+        let earlier_shard = std::fs::read_to_string(&shard_path).ok();
+        if earlier_shard != opts.shard.map(|s| shard_toml(sweep, s)) {
+            let what = opts.shard.map_or("the whole sweep".to_owned(), |s| format!("shard {s}"));
+            bail!(
+                "{} holds the results of another shard of this sweep (its shard.toml is not {what}'s): pass \
+                 --restart to discard them, or another --out",
+                out.display()
+            );
+        }
         done = read_results(&results_path, &cells, sweep)?;
+        done.retain(|i, _| mine(&cells[*i]));
     }
     std::fs::write(&copy_path, &sweep.text).with_context(|| format!("writing {}", copy_path.display()))?;
+    match opts.shard {
+        Some(s) => std::fs::write(&shard_path, shard_toml(sweep, s))
+            .with_context(|| format!("writing {}", shard_path.display()))?,
+        None => {
+            let _ = std::fs::remove_file(&shard_path);
+        }
+    }
     let resumed = done.len();
     // Rewrite what is kept (drops a row cut by a kill), then append as cells finish.
     let mut kept = format!("{RESULTS_HEADER}\n");
@@ -711,8 +777,8 @@ pub fn run_sweep(sweep: &Sweep, opts: &Options<'_>) -> anyhow::Result<SweepRun> 
             .open(&results_path)
             .with_context(|| format!("opening {}", results_path.display()))?,
     );
-    let todo: Vec<&Cell> = cells.iter().filter(|c| !done.contains_key(&c.index)).collect();
-    let total = cells.len();
+    let todo: Vec<&Cell> = cells.iter().filter(|c| mine(c) && !done.contains_key(&c.index)).collect();
+    let total = cells.iter().filter(|c| mine(c)).count();
     let finished = std::sync::atomic::AtomicUsize::new(resumed);
     (opts.progress)(resumed, total);
     let pool = rayon::ThreadPoolBuilder::new().num_threads(opts.jobs).build()?;
@@ -733,20 +799,113 @@ pub fn run_sweep(sweep: &Sweep, opts: &Options<'_>) -> anyhow::Result<SweepRun> 
         done.insert(r.index, r);
     }
     let results: Vec<CellResult> = done.into_values().collect();
+    let wall_time_s = started.elapsed().as_secs_f64();
+    write_outputs(sweep, &cells, &results, out, wall_time_s, resumed)?;
+    Ok(SweepRun { results, resumed, wall_time_s })
+}
+
+/// DIR/results.csv (in cell order), summary.md and the heatmaps of `results`.
+fn write_outputs(
+    sweep: &Sweep,
+    cells: &[Cell],
+    results: &[CellResult],
+    out: &Path,
+    wall_time_s: f64,
+    resumed: usize,
+) -> anyhow::Result<()> {
+    let results_path = out.join("results.csv");
     let mut csv = format!("{RESULTS_HEADER}\n");
-    for r in &results {
+    for r in results {
         csv.push_str(&r.csv_row());
         csv.push('\n');
     }
     let tmp = out.join("results.csv.tmp");
     std::fs::write(&tmp, csv).with_context(|| format!("writing {}", tmp.display()))?;
     std::fs::rename(&tmp, &results_path).with_context(|| format!("writing {}", results_path.display()))?;
-    let wall_time_s = started.elapsed().as_secs_f64();
-    let md = summary_md(sweep, &cells, &results, wall_time_s, resumed);
+    let md = summary_md(sweep, cells, results, wall_time_s, resumed);
     let md_path = out.join("summary.md");
     std::fs::write(&md_path, md).with_context(|| format!("writing {}", md_path.display()))?;
-    crate::heatmap::draw(sweep, &cells, &results, out)?;
-    Ok(SweepRun { results, resumed, wall_time_s })
+    crate::heatmap::draw(sweep, cells, results, out)
+}
+
+/// `rig sweep merge OUT DIR…`: the shards of one sweep (`--shard K/N` runs into the
+/// DIRs) as the whole sweep's results in OUT. The shards must be of the same sweep file
+/// (its text's SHA-256), and together complete and disjoint: every K of 0..N once, each
+/// with all its cells. OUT/results.csv is then the bytes an unsharded run writes.
+pub fn merge_shards(out: &Path, dirs: &[PathBuf]) -> anyhow::Result<Vec<CellResult>> {
+    if dirs.is_empty() {
+        bail!("rig sweep merge: no shard directories given");
+    }
+    let mut shards: Vec<(PathBuf, toml::Table)> = Vec::new();
+    for d in dirs {
+        let path = d.join("shard.toml");
+        let text = std::fs::read_to_string(&path).with_context(|| {
+            format!("{}: no shard of a sweep (`rig sweep FILE --shard K/N --out DIR`)", path.display())
+        })?;
+        let t: toml::Table = text.parse().with_context(|| format!("parsing {}", path.display()))?;
+        shards.push((d.clone(), t));
+    }
+    let field = |t: &toml::Table, k: &str, d: &Path| -> anyhow::Result<String> {
+        t.get(k)
+            .and_then(|v| v.as_str())
+            .map(str::to_owned)
+            .ok_or_else(|| anyhow!("{}/shard.toml: no `{k}`", d.display()))
+    };
+    let (first_dir, first) = &shards[0];
+    let (file, digest) = (field(first, "sweep", first_dir)?, field(first, "sweep_sha256", first_dir)?);
+    let mut by_k: BTreeMap<usize, PathBuf> = BTreeMap::new();
+    let mut n_all = None;
+    for (d, t) in &shards {
+        if field(t, "sweep_sha256", d)? != digest {
+            bail!(
+                "{} is a shard of another sweep than {} ({} there, {} here): merge the shards of one sweep file",
+                d.display(),
+                first_dir.display(),
+                field(t, "sweep", d)?,
+                file
+            );
+        }
+        let shard: Shard =
+            field(t, "shard", d)?.parse().map_err(|e| anyhow!("{}/shard.toml: `shard` = {e}", d.display()))?;
+        if *n_all.get_or_insert(shard.n) != shard.n {
+            bail!("{} is shard {shard}, but {} is of {} shards", d.display(), first_dir.display(), n_all.unwrap_or(0));
+        }
+        if let Some(other) = by_k.insert(shard.k, d.clone()) {
+            bail!("{} and {} are both shard {shard}: the shards overlap", other.display(), d.display());
+        }
+    }
+    let n = n_all.unwrap_or(1);
+    let missing: Vec<String> = (0..n).filter(|k| !by_k.contains_key(k)).map(|k| format!("{k}/{n}")).collect();
+    if !missing.is_empty() {
+        bail!("shard {} of the sweep {file} missing: run it and merge it with the others", missing.join(", "));
+    }
+    let sweep = Sweep::load(Path::new(&file)).with_context(|| format!("the sweep file of the shards, {file}"))?;
+    if sweep.text != std::fs::read_to_string(first_dir.join("sweep.toml")).unwrap_or_default() {
+        bail!("{file} changed since the shards were run (its text is not {}/sweep.toml)", first_dir.display());
+    }
+    let cells = sweep.cells();
+    let mut all: BTreeMap<usize, CellResult> = BTreeMap::new();
+    for (k, d) in &by_k {
+        let shard = Shard { k: *k, n };
+        let done = read_results(&d.join("results.csv"), &cells, &sweep)?;
+        let want = cells.iter().filter(|c| shard.holds(c.index)).count();
+        if let Some(i) = done.keys().find(|i| !shard.holds(**i)) {
+            bail!("{}: cell {i} is not shard {shard}'s", d.display());
+        }
+        if done.len() != want {
+            bail!(
+                "{}: shard {shard} has {} of its {want} cells: run it again (it resumes) before merging",
+                d.display(),
+                done.len()
+            );
+        }
+        all.extend(done);
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    std::fs::write(out.join("sweep.toml"), &sweep.text).with_context(|| format!("writing {}", out.display()))?;
+    let results: Vec<CellResult> = all.into_values().collect();
+    write_outputs(&sweep, &cells, &results, out, 0.0, results.len())?;
+    Ok(results)
 }
 
 /// The rows of an earlier run of the same sweep; a row whose parameters are not its

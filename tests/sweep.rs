@@ -223,3 +223,58 @@ fn bad_sweep_files_name_the_file_the_key_and_what_is_allowed() {
         assert!(err.contains(want), "missing {want:?} in:\n{err}");
     }
 }
+
+/// `rig sweep FILE --shard K/N` on four processes at once (`xargs -P 4`, as a batch
+/// engine would start them), then `rig sweep merge`: the results.csv of the unsharded
+/// sweep, byte for byte. Missing, overlapping and foreign shards are refused by name.
+#[test]
+fn four_shards_merged_are_the_unsharded_sweep_byte_for_byte() {
+    let dir = common::scratch("sweep-shards");
+    let file = common::repo().join("deploy/sweeps/robustness.toml");
+    let whole = dir.join("whole");
+    common::run_ok(common::rig().arg("sweep").arg(&file).arg("--out").arg(&whole).args(["--jobs", "2"]));
+    let rig = env!("CARGO_BIN_EXE_rig");
+    let script = format!(
+        "printf '%s\\n' 0 1 2 3 | xargs -P 4 -I K {rig} sweep {} --shard K/4 --jobs 1 --out {}/shard-K",
+        file.display(),
+        dir.display()
+    );
+    common::run_ok(std::process::Command::new("sh").arg("-c").arg(&script));
+    let shard = |k: usize| dir.join(format!("shard-{k}"));
+    let rows = |p: &Path| std::fs::read_to_string(p.join("results.csv")).unwrap().lines().count() - 1;
+    let per: Vec<usize> = (0..4).map(|k| rows(&shard(k))).collect();
+    assert_eq!(per.iter().sum::<usize>(), rows(&whole), "the shards split the cells: {per:?}");
+    assert!(per.iter().all(|&n| n > 0), "{per:?}");
+    let merged = dir.join("merged");
+    common::run_ok(common::rig().args(["sweep", "merge"]).arg(&merged).args((0..4).map(shard)));
+    let (a, b) =
+        (std::fs::read(whole.join("results.csv")).unwrap(), std::fs::read(merged.join("results.csv")).unwrap());
+    assert!(a == b, "merged results.csv differs from the unsharded one");
+    assert!(merged.join("verdict.png").is_file() && merged.join("summary.md").is_file());
+
+    let refused = |dirs: &[PathBuf], want: &str| {
+        let o = common::rig().args(["sweep", "merge"]).arg(dir.join("refused")).args(dirs).output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success() && err.contains(want), "{dirs:?}: missing {want:?} in {err}");
+    };
+    refused(&[shard(0), shard(1), shard(3)], "shard 2/4 of the sweep");
+    refused(&[shard(0), shard(1), shard(1), shard(2), shard(3)], "are both shard 1/4: the shards overlap");
+    refused(std::slice::from_ref(&whole), "no shard of a sweep");
+    // A shard cut short (a killed job) is named, with how many of its cells it has.
+    let cut = dir.join("shard-cut");
+    std::fs::create_dir_all(&cut).unwrap();
+    for f in ["shard.toml", "sweep.toml"] {
+        std::fs::copy(shard(2).join(f), cut.join(f)).unwrap();
+    }
+    let text = std::fs::read_to_string(shard(2).join("results.csv")).unwrap();
+    let kept: Vec<&str> = text.lines().take(4).collect();
+    std::fs::write(cut.join("results.csv"), kept.join("\n") + "\n").unwrap();
+    refused(&[shard(0), shard(1), cut, shard(3)], &format!("has 3 of its {} cells", per[2]));
+    // Another sweep's shard.
+    let other = sweep_file(&dir, "other.toml", "[axes]\ncontroller = [\"kanayama\"]\n");
+    common::run_ok(common::rig().arg("sweep").arg(&other).args(["--shard", "1/4", "--out"]).arg(dir.join("other")));
+    refused(&[shard(0), dir.join("other"), shard(2), shard(3)], "is a shard of another sweep");
+    // A bad --shard is a usage error.
+    let o = common::rig().arg("sweep").arg(&file).args(["--shard", "4/4"]).output().unwrap();
+    assert_eq!(o.status.code(), Some(2), "{}", String::from_utf8_lossy(&o.stderr));
+}

@@ -346,21 +346,37 @@ pub fn routed_config_text(files_at: &Path, id: Identity, router: &str) -> String
             "scouting": { "multicast": { "enabled": false } },
         })
     } else {
+        let mut connect = robot_client()["connect"].clone();
+        connect["endpoints"] = json!([router]);
         json!({
             "mode": "client",
             "listen": { "endpoints": [] },
-            "connect": { "endpoints": [router], "timeout_ms": -1, "exit_on_failure": false },
+            "connect": connect,
             "scouting": { "multicast": { "enabled": false } },
         })
     };
-    // Between hosts, a 1 s lease: a dead process or router is noticed within 1 s.
+    // Between hosts, the robot config's lease (1 s): a dead process or router is
+    // noticed within it.
+    let lease_ms = robot_client()["transport"]["link"]["tx"]["lease"].as_u64().unwrap_or(1000);
     config_text(
         files_at,
         id,
         links,
-        Some(1000),
+        Some(lease_ms),
         "--connect (clients) and --listen (the router) replace the lists below",
     )
+}
+
+/// deploy/zenoh/robot.json5 (a node's plain client config for a router), the one source
+/// of the client settings a routed secure config takes: how it waits for and retries the
+/// router (`connect`: timeout, exit_on_failure, retry) and its link lease.
+fn robot_client() -> Value {
+    let text = crate::config::EMBEDDED
+        .iter()
+        .find(|(rel, _)| *rel == "zenoh/robot.json5")
+        .map(|(_, text)| *text)
+        .expect("deploy/zenoh/robot.json5 is embedded");
+    json5::from_str(text).expect("deploy/zenoh/robot.json5 parses (checked by the config tests)")
 }
 
 /// `links` (mode, listen, connect, scouting) with the rig's transport, TLS and access
@@ -504,6 +520,22 @@ mod tests {
 
     fn parse(text: &str) -> zenoh::Config {
         zenoh::Config::from_json5(text).unwrap_or_else(|e| panic!("{e}\n{text}"))
+    }
+
+    /// A routed client waits for and retries the router as the plain robot config does
+    /// (one source: deploy/zenoh/robot.json5), over QUIC to the router given.
+    #[test]
+    fn a_routed_client_connects_and_retries_as_the_robot_config_does() {
+        let text = routed_config_text(Path::new("/c"), Identity::Plant, "quic/10.0.0.1:7447");
+        let made: Value = json5::from_str(&text).unwrap();
+        let robot = robot_client();
+        assert_eq!(made["connect"]["endpoints"], json!(["quic/10.0.0.1:7447"]));
+        for key in ["timeout_ms", "exit_on_failure", "retry"] {
+            assert!(!robot["connect"][key].is_null(), "robot.json5 sets connect.{key}");
+            assert_eq!(made["connect"][key], robot["connect"][key], "connect.{key}");
+        }
+        assert_eq!(made["transport"]["link"]["tx"], robot["transport"]["link"]["tx"]);
+        parse(&text);
     }
 
     #[test]

@@ -397,15 +397,24 @@ macro_rules! impl_message {
     )*};
 }
 
-impl_message!(
-    WheelCommand,
-    RobotState,
-    Reference,
-    ControllerTelemetry,
-    SimStatus,
-    SimControl,
-    DriveStatus,
-    EStop,
-    LoopDelay,
-    BusStatus
-);
+/// Calls the macro `$m` with every message type of the protocol, the one list of them
+/// (the [`Message`] impls here, proto/tests/wire_doc.rs's generated layout).
+#[macro_export]
+macro_rules! for_each_message {
+    ($m:ident) => {
+        $m! {
+            WheelCommand,
+            RobotState,
+            Reference,
+            ControllerTelemetry,
+            SimStatus,
+            SimControl,
+            DriveStatus,
+            EStop,
+            LoopDelay,
+            BusStatus
+        }
+    };
+}
+
+for_each_message!(impl_message);

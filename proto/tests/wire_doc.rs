@@ -20,18 +20,7 @@ fn registry() -> Registry {
     }
     // Enums first: tracing a struct explores only one variant of an enum it holds.
     trace!(ClockKind, Role, ControllerKind, SimPhase, RunCommand, AxisPhase, AxisFault, BusState);
-    trace!(
-        RobotState,
-        WheelCommand,
-        Reference,
-        ControllerTelemetry,
-        SimStatus,
-        SimControl,
-        DriveStatus,
-        EStop,
-        LoopDelay,
-        BusStatus
-    );
+    proto::for_each_message!(trace);
     tracer.registry().expect("every traced type is complete")
 }
 
