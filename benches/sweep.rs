@@ -3,7 +3,7 @@
 //! 1000 runs per minute on a 2-core machine. Prints; asserts nothing (a shared machine
 //! is noisy): `cargo bench --bench sweep`.
 
-use rig::matrix::{run_sweep, Options, Sweep};
+use rig::batch::matrix::{run_sweep, Options, Sweep};
 use std::path::Path;
 
 fn main() {

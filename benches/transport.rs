@@ -242,7 +242,7 @@ async fn bare_back_to_back(ids: &IdentitySet, seconds: f64) -> (f64, [f64; 4]) {
 /// A pong process with config `configs.1` listening on a free port of `proto`, and a
 /// ping session with `configs.0` connected to it.
 async fn bare_pair(configs: &(PathBuf, PathBuf), proto: &str) -> (std::process::Child, zenoh::Session) {
-    let [port] = rig::procs::free_ports().unwrap();
+    let [port] = rig::run::procs::free_ports().unwrap();
     let endpoint = format!("{proto}/127.0.0.1:{port}");
     let pong = std::process::Command::new(std::env::current_exe().unwrap())
         .arg("--pong")
@@ -305,20 +305,20 @@ fn pong_main(config: &str, listen: &str) {
 /// recorder, the paper scenario at `rate_hz` for `steps` steps, fuzzy gains.
 async fn rig_realtime(dir: &Path, rate_hz: f64, steps: u64) -> Option<RealTimeFigures> {
     let bin = bin_dir()?;
-    let text = rig::sweep::derived_scenario(&scenario(), |t| {
-        rig::sweep::set(t, "timing", "control_period_s", (1.0 / rate_hz).into());
-        rig::sweep::set(t, "timing", "duration_s", (steps as f64 / rate_hz).into());
+    let text = rig::batch::sweep::derived_scenario(&scenario(), |t| {
+        rig::batch::sweep::set(t, "timing", "control_period_s", (1.0 / rate_hz).into());
+        rig::batch::sweep::set(t, "timing", "duration_s", (steps as f64 / rate_hz).into());
     })
     .unwrap();
     let file = dir.join(format!("rt-{rate_hz}.toml"));
     std::fs::write(&file, text).unwrap();
     let timing = rig_node::config::plant(&file).unwrap().timing;
-    let rec = rig::launch::run(rig::launch::Launch {
+    let rec = rig::run::launch::run(rig::run::launch::Launch {
         scenario: &file,
         timing,
         safety: params::scenario::Safety::DEFAULT,
-        controller: &rig::controller_proc::Controller::Builtin(ControllerKind::Fuzzy),
-        plant: rig::launch::PlantSide::Sim { realtime: true, rt: Default::default() },
+        controller: &rig::run::controller_proc::Controller::Builtin(ControllerKind::Fuzzy),
+        plant: rig::run::launch::PlantSide::Sim { realtime: true, rt: Default::default() },
         robot: "bench-rt",
         bin_dir: bin,
         log_dir: dir,
@@ -481,12 +481,12 @@ fn lockstep(rt: &tokio::runtime::Runtime) {
             let out = std::env::temp_dir().join(format!("rig-bench-{}", std::process::id()));
             std::fs::create_dir_all(&out).unwrap();
             let rec = rt
-                .block_on(rig::launch::run(rig::launch::Launch {
+                .block_on(rig::run::launch::run(rig::run::launch::Launch {
                     scenario: &scenario(),
                     timing: rig_node::config::plant(&scenario()).unwrap().timing,
                     safety: params::scenario::Safety::DEFAULT,
-                    controller: &rig::controller_proc::Controller::Builtin(ControllerKind::Fuzzy),
-                    plant: rig::launch::PlantSide::Sim { realtime: false, rt: Default::default() },
+                    controller: &rig::run::controller_proc::Controller::Builtin(ControllerKind::Fuzzy),
+                    plant: rig::run::launch::PlantSide::Sim { realtime: false, rt: Default::default() },
                     robot: "bench-procs",
                     bin_dir: dir,
                     log_dir: &out,

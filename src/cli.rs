@@ -136,7 +136,7 @@ pub struct RunArgs {
     #[command(flatten)]
     pub nodes: NodeArgs,
     #[command(flatten)]
-    pub live: crate::live::LiveArgs,
+    pub live: crate::record::live::LiveArgs,
 }
 
 /// How a run finds and names its processes.
@@ -159,8 +159,8 @@ pub struct NodeArgs {
 pub struct ControllerArgs {
     /// A built-in control law, or `ros2`: a ROS 2 node's cmd_vel through ros2-bridge
     /// (README, "Your own controller").
-    #[arg(long, value_parser = crate::controller_proc::choice_parser(), required_unless_present = "controller_cmd")]
-    pub controller: Option<crate::controller_proc::ControllerChoice>,
+    #[arg(long, value_parser = crate::run::controller_proc::choice_parser(), required_unless_present = "controller_cmd")]
+    pub controller: Option<crate::run::controller_proc::ControllerChoice>,
     /// Any program as the controller: the command line is run with `sh -c` and given
     /// the run in RIG_ZENOH_CONFIG, RIG_ROBOT, RIG_SCENARIO, RIG_CONTROL_PERIOD_S and
     /// RIG_LOCKSTEP (README, "Your own controller").
@@ -173,9 +173,9 @@ pub struct ControllerArgs {
 }
 
 impl ControllerArgs {
-    pub fn controller(&self) -> anyhow::Result<crate::controller_proc::Controller> {
+    pub fn controller(&self) -> anyhow::Result<crate::run::controller_proc::Controller> {
         let cmd = self.controller_cmd.as_deref();
-        crate::controller_proc::Controller::from_choice(self.controller, cmd, &self.ros_connect)
+        crate::run::controller_proc::Controller::from_choice(self.controller, cmd, &self.ros_connect)
     }
 }
 
@@ -224,7 +224,7 @@ pub struct HilArgs {
     #[command(flatten)]
     pub nodes: NodeArgs,
     #[command(flatten)]
-    pub live: crate::live::LiveArgs,
+    pub live: crate::record::live::LiveArgs,
     #[command(flatten)]
     pub json: JsonArg,
 }
@@ -341,7 +341,7 @@ pub struct SweepArgs {
     /// Run only shard K of N (0 ≤ K < N): the cells whose index is K modulo N, the same
     /// split on every machine; `rig sweep merge` joins the shards' DIRs.
     #[arg(long, value_name = "K/N")]
-    pub shard: Option<crate::matrix::Shard>,
+    pub shard: Option<crate::batch::matrix::Shard>,
     /// Output directory (default: runs/sweep/<the file's name>).
     #[arg(long)]
     pub out: Option<PathBuf>,

@@ -1,20 +1,21 @@
 //! What each `rig` command does, one function per command (`src/main.rs` only
 //! dispatches).
 
+use crate::batch::progress::Progress;
+use crate::batch::{replay, report};
 use crate::cli::{
     CertsArgs, CompareArgs, EstopArgs, HilArgs, RecordArgs, RecoverArgs, ReplayArgs, ReportArgs, RouterArgs, RunArgs,
     RunControlArgs, SimArgs, SweepArgs, SweepDelayArgs,
 };
-use crate::controller_proc::Controller;
-use crate::launch::{self, CanSide, Launch, PlantSide, Recorded};
-use crate::live::LiveView;
-use crate::progress::Progress;
+use crate::record::live::LiveView;
+use crate::record::sample::{Rejected, Sample};
 use crate::record::McapSink;
+use crate::run::controller_proc::Controller;
+use crate::run::launch::{self, CanSide, Launch, PlantSide, Recorded};
+use crate::run::procs;
+use crate::run::run_dir::{RunDir, RunFacts};
+use crate::run::summary::{self, Summary};
 use crate::run::{self, Recording};
-use crate::run_dir::{RunDir, RunFacts};
-use crate::sample::{Rejected, Sample};
-use crate::summary::{self, Summary};
-use crate::{procs, replay, report};
 use anyhow::{anyhow, bail, Context};
 use can_bridge::config::BridgeConfig;
 use proto::keys::Keys;
@@ -84,14 +85,14 @@ fn sim_scenario(args: &RunArgs, out: &Path) -> anyhow::Result<PathBuf> {
             csv.display()
         );
     }
-    let text = crate::sweep::derived_scenario(&args.scenario, |t| {
+    let text = crate::batch::sweep::derived_scenario(&args.scenario, |t| {
         for (key, value) in [
             ("actuation_delay_s", toml::Value::from(0.0)),
             ("actuation_jitter_s", 0.0.into()),
             ("seed", 1.into()),
             ("histogram", csv.display().to_string().into()),
         ] {
-            crate::sweep::set(t, "plant.latency", key, value);
+            crate::batch::sweep::set(t, "plant.latency", key, value);
         }
     })?;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
@@ -421,7 +422,7 @@ pub async fn record(mut a: RecordArgs) -> anyhow::Result<()> {
     // --controller, `rig replay` takes the law the recorded telemetry names.
     let kind = a.controller.map(|k| k.to_string()).unwrap_or_default();
     let extra = [("robot", a.robot.clone()), ("recorded_by", "rig record".to_owned())];
-    let mut meta = crate::run_dir::run_metadata(&a.scenario, &kind, &extra)?;
+    let mut meta = crate::run::run_dir::run_metadata(&a.scenario, &kind, &extra)?;
     if a.controller.is_none() {
         meta.remove("controller");
     }
@@ -499,7 +500,7 @@ pub fn report(a: ReportArgs) -> anyhow::Result<()> {
 }
 
 pub fn sweep_delay(a: SweepDelayArgs) -> anyhow::Result<()> {
-    let table = crate::sweep::sweep(&a.scenario, a.controller, &a.rates_hz, &a.delays_ms, &a.out)?;
+    let table = crate::batch::sweep::sweep(&a.scenario, a.controller, &a.rates_hz, &a.delays_ms, &a.out)?;
     print!("{table}");
     println!("wrote {}/table.md (and the scenario of every run)", a.out.display());
     Ok(())
@@ -507,8 +508,8 @@ pub fn sweep_delay(a: SweepDelayArgs) -> anyhow::Result<()> {
 
 pub fn sweep(a: SweepArgs) -> anyhow::Result<()> {
     if let Some(crate::cli::SweepCmd::Merge { out, dirs }) = &a.merge {
-        let results = crate::matrix::merge_shards(out, dirs)?;
-        let tracked = results.iter().filter(|r| r.outcome == crate::verdict::Outcome::Tracked).count();
+        let results = crate::batch::matrix::merge_shards(out, dirs)?;
+        let tracked = results.iter().filter(|r| r.outcome == crate::run::verdict::Outcome::Tracked).count();
         println!(
             "rig: sweep merge: {} shards, {} cells: {tracked} tracked, {} not",
             dirs.len(),
@@ -519,7 +520,7 @@ pub fn sweep(a: SweepArgs) -> anyhow::Result<()> {
         return Ok(());
     }
     let file = a.file.clone().ok_or_else(|| anyhow!("rig sweep: no sweep file given"))?;
-    let sweep = crate::matrix::Sweep::load(&file)?;
+    let sweep = crate::batch::matrix::Sweep::load(&file)?;
     let stem = file.file_stem().map_or("sweep".into(), |s| s.to_string_lossy().into_owned());
     let out = a.out.clone().unwrap_or_else(|| PathBuf::from("runs/sweep").join(stem));
     let cells = sweep.cells().iter().filter(|c| a.shard.is_none_or(|s| s.holds(c.index))).count();
@@ -535,9 +536,9 @@ pub fn sweep(a: SweepArgs) -> anyhow::Result<()> {
             bar.update(done as u64, total as u64)
         }
     };
-    let run = crate::matrix::run_sweep(
+    let run = crate::batch::matrix::run_sweep(
         &sweep,
-        &crate::matrix::Options {
+        &crate::batch::matrix::Options {
             out: &out,
             jobs,
             traces: a.traces,
@@ -547,7 +548,7 @@ pub fn sweep(a: SweepArgs) -> anyhow::Result<()> {
         },
     )?;
     bar.lock().map_err(|_| anyhow!("a worker panicked"))?.finish();
-    let tracked = run.results.iter().filter(|r| r.outcome == crate::verdict::Outcome::Tracked).count();
+    let tracked = run.results.iter().filter(|r| r.outcome == crate::run::verdict::Outcome::Tracked).count();
     let ran = run.results.len() - run.resumed;
     let per_min = if run.wall_time_s > 0.0 { ran as f64 / run.wall_time_s * 60.0 } else { 0.0 };
     println!(

@@ -20,23 +20,23 @@ fn main() -> std::process::ExitCode {
         // A run ends early on a signal, written as incomplete; `rig record` stops on
         // Ctrl-C by design and handles it itself.
         if matches!(cli.cmd, Cmd::Sim(_) | Cmd::Hil(_) | Cmd::Compare(_)) {
-            rig::signals::install()?;
+            rig::run::signals::install()?;
         }
         dispatch(cli.cmd).await
     });
     // A session whose open was given up on may leave Zenoh's tasks waiting on a link:
     // they must not hold the exit.
     runtime.shutdown_timeout(std::time::Duration::from_millis(500));
-    if let Some(signal) = rig::signals::received() {
+    if let Some(signal) = rig::run::signals::received() {
         if let Err(e) = &result {
             eprintln!("rig: {e:#}");
         }
         eprintln!("rig: stopped by signal {signal}");
-        return std::process::ExitCode::from(rig::signals::exit_status(signal));
+        return std::process::ExitCode::from(rig::run::signals::exit_status(signal));
     }
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
-        Err(e) => match e.downcast_ref::<rig::verdict::NotTracked>() {
+        Err(e) => match e.downcast_ref::<rig::run::verdict::NotTracked>() {
             // The run's files are written; its verdict is the exit status.
             Some(n) => {
                 eprintln!("rig: {n}");

@@ -83,3 +83,114 @@ fn sans_io_library_sources_use_no_clock_files_sockets_or_environment() {
     }
     assert!(files >= 20, "found only {files} library files");
 }
+
+/// The launcher's modules (`src/`, by path: `run/launch`, `record`, `batch/matrix`…)
+/// and, for each, the modules its code names through `crate::` paths (a path names
+/// its longest prefix that is a module), its own unit tests left out.
+fn launcher_imports() -> std::collections::BTreeMap<String, std::collections::BTreeSet<String>> {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    let mut files = Vec::new();
+    let mut stack = vec![src.clone()];
+    while let Some(dir) = stack.pop() {
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.is_dir() {
+                stack.push(path);
+            } else if path.extension().is_some_and(|e| e == "rs") {
+                let rel = path.strip_prefix(&src).unwrap().with_extension("");
+                let module = rel.to_string_lossy().trim_end_matches("/mod").to_owned();
+                files.push((module, path));
+            }
+        }
+    }
+    let modules: std::collections::BTreeSet<String> = files.iter().map(|(m, _)| m.clone()).collect();
+    let mut graph = std::collections::BTreeMap::new();
+    for (module, path) in &files {
+        let text = std::fs::read_to_string(path).unwrap();
+        let code = text.split("#[cfg(test)]").next().unwrap_or_default();
+        let mut uses = std::collections::BTreeSet::new();
+        // `crate::a::b::c` and `crate::a::{b, c}`: the segments after `crate::`.
+        for (i, _) in code.match_indices("crate::") {
+            let rest = &code[i + "crate::".len()..];
+            let end = rest
+                .find(|c: char| !(c.is_alphanumeric() || c == '_' || c == ':' || c == '{' || c == ',' || c == ' '))
+                .unwrap_or(rest.len());
+            let path = &rest[..end];
+            let (head, group) = match path.find('{') {
+                Some(b) => (&path[..b], path[b + 1..].split(',').map(str::trim).collect::<Vec<_>>()),
+                None => (path, vec![""]),
+            };
+            for tail in group {
+                let full = format!("{head}{tail}").trim_end_matches(':').replace("::", "/");
+                let mut candidate = full.as_str();
+                loop {
+                    if modules.contains(candidate) {
+                        if candidate != module {
+                            uses.insert(candidate.to_owned());
+                        }
+                        break;
+                    }
+                    match candidate.rfind('/') {
+                        Some(k) => candidate = &candidate[..k],
+                        None => break,
+                    }
+                }
+            }
+        }
+        graph.insert(module.clone(), uses);
+    }
+    assert!(graph.len() >= 20 && graph.contains_key("run/launch") && graph.contains_key("batch/matrix"), "{graph:?}");
+    graph
+}
+
+#[test]
+fn the_launcher_s_rooms_import_downwards_and_in_no_circle() {
+    let graph = launcher_imports();
+    // The scan sees imports: the command functions use every room.
+    for room in ["run", "record", "batch"] {
+        assert!(
+            graph["commands"].iter().any(|m| m.starts_with(room)),
+            "commands uses no {room}: {:?}",
+            graph["commands"]
+        );
+    }
+    // What each room may not name: the rooms above it and the command line.
+    let forbidden = [
+        ("record", ["run", "batch", "cli", "commands"].as_slice()),
+        ("run", &["batch", "cli", "commands"]),
+        ("batch", &["cli", "commands"]),
+    ];
+    for (module, uses) in &graph {
+        for (room, above) in forbidden {
+            if module == room || module.starts_with(&format!("{room}/")) {
+                for u in uses {
+                    assert!(!above.iter().any(|a| u == a || u.starts_with(&format!("{a}/"))), "{module} imports {u}");
+                }
+            }
+        }
+    }
+    // No circle: a depth-first walk never meets a module still on its path.
+    fn walk<'a>(
+        m: &'a str,
+        graph: &'a std::collections::BTreeMap<String, std::collections::BTreeSet<String>>,
+        path: &mut Vec<&'a str>,
+        done: &mut std::collections::BTreeSet<&'a str>,
+    ) {
+        if done.contains(m) {
+            return;
+        }
+        if let Some(at) = path.iter().position(|p| *p == m) {
+            panic!("import circle: {} -> {m}", path[at..].join(" -> "));
+        }
+        path.push(m);
+        for u in graph.get(m).into_iter().flatten() {
+            walk(u, graph, path, done);
+        }
+        path.pop();
+        done.insert(m);
+    }
+    let mut done = std::collections::BTreeSet::new();
+    for m in graph.keys() {
+        walk(m, &graph, &mut Vec::new(), &mut done);
+    }
+}

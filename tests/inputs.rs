@@ -52,7 +52,7 @@ fn a_report_of_a_trace_without_steps_fails_at_once() {
     let dir = scratch("report-empty");
     let run = dir.join("run");
     std::fs::create_dir_all(&run).unwrap();
-    std::fs::write(run.join("trace.csv"), format!("{}\n", rig::trace::TRACE_HEADER)).unwrap();
+    std::fs::write(run.join("trace.csv"), format!("{}\n", rig::run::trace::TRACE_HEADER)).unwrap();
     std::fs::write(run.join("summary.json"), "{}").unwrap();
     fails_with(
         &["report", &run.display().to_string(), "--out", &dir.join("out").display().to_string()],

@@ -6,7 +6,7 @@ mod common;
 
 use common::*;
 use proto::ControllerKind;
-use rig::trace::Row;
+use rig::run::trace::Row;
 
 /// The paper scenario at `period_s`, with `extra` TOML appended, run in process.
 fn run(name: &str, kind: ControllerKind, period_s: &str, extra: &str) -> Vec<Row> {
@@ -81,7 +81,7 @@ fn with_a_zero_horizon_the_compensated_controller_gives_the_uncompensated_trace_
         for (j, d) in [0.0, 0.007, 0.03].into_iter().enumerate() {
             let plain = run(&format!("zero-{i}-{j}-off"), kind, "0.01", &delay(d));
             let zero = run(&format!("zero-{i}-{j}-on"), kind, "0.01", &(delay(d) + &horizon(0.0)));
-            assert!(rig::trace::to_csv(&plain) == rig::trace::to_csv(&zero), "{kind}, delay {d} s");
+            assert!(rig::run::trace::to_csv(&plain) == rig::run::trace::to_csv(&zero), "{kind}, delay {d} s");
         }
     }
 }
@@ -114,7 +114,7 @@ fn rig_sim(name: &str, extra: &str) -> (Option<i32>, serde_json::Value) {
 #[test]
 fn an_uncompensated_delayed_run_ends_diverged_with_a_non_zero_exit_and_a_compensated_one_tracked() {
     let (code, s) = rig_sim("off", &delay(0.02));
-    assert_eq!(code, Some(i32::from(rig::verdict::EXIT_DIVERGED)), "{s:#}");
+    assert_eq!(code, Some(i32::from(rig::run::verdict::EXIT_DIVERGED)), "{s:#}");
     let v = &s["verdict"];
     assert_eq!(v["outcome"], "diverged", "{v:#}");
     let bound = v["crossing"]["bound"].as_str().unwrap();

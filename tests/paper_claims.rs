@@ -5,8 +5,8 @@ mod common;
 
 use proto::ControllerKind;
 use rig::run::in_process;
-use rig::summary::{summarize, RunInfo, Summary};
-use rig::trace::{to_csv, Row};
+use rig::run::summary::{summarize, RunInfo, Summary};
+use rig::run::trace::{to_csv, Row};
 
 fn run(kind: ControllerKind) -> (Vec<Row>, Summary) {
     run_with_bus(kind, None)
@@ -19,7 +19,7 @@ fn run_with_bus(kind: ControllerKind, bus: Option<proto::BusStatus>) -> (Vec<Row
     assert_eq!(rows.len(), 5000, "5 s at 1 kHz");
     let stamps = controller::TimeBase::Stamp;
     let (judged, reference_mismatch) =
-        rig::judge::judge_rows(&common::paper_scenario(), kind, stamps, None, &rows).expect("the paper scenario");
+        rig::run::judge::judge_rows(&common::paper_scenario(), kind, stamps, None, &rows).expect("the paper scenario");
     let s = summarize(
         &rows,
         RunInfo {
@@ -52,7 +52,7 @@ fn run_with_bus(kind: ControllerKind, bus: Option<proto::BusStatus>) -> (Vec<Row
 fn every_controller_tracks_the_paper_scenario_within_the_default_safety_bounds() {
     for kind in ControllerKind::ALL {
         let (_, s) = run(kind);
-        assert_eq!(s.verdict.outcome, rig::verdict::Outcome::Tracked, "{kind}: {}", s.verdict.reason);
+        assert_eq!(s.verdict.outcome, rig::run::verdict::Outcome::Tracked, "{kind}: {}", s.verdict.reason);
     }
 }
 
@@ -69,18 +69,18 @@ fn a_bus_off_makes_a_run_incomplete_and_any_trouble_on_the_bus_is_named_in_the_v
     };
     let clean = BusStatus::clean(header);
     let (_, s) = run_with_bus(ControllerKind::Kanayama, Some(clean));
-    assert_eq!(s.verdict.outcome, rig::verdict::Outcome::Tracked, "{}", s.verdict.reason);
+    assert_eq!(s.verdict.outcome, rig::run::verdict::Outcome::Tracked, "{}", s.verdict.reason);
     assert!(!s.verdict.reason.contains("CAN"), "{}", s.verdict.reason);
     assert_eq!(s.can_bus.as_ref().map(|b| b.bus_off), Some(0));
 
     let passive = BusStatus { error_frames: 2, error_passive: 1, state: BusState::ErrorPassive, ..clean };
     let (_, s) = run_with_bus(ControllerKind::Kanayama, Some(passive));
-    assert_eq!(s.verdict.outcome, rig::verdict::Outcome::Tracked);
+    assert_eq!(s.verdict.outcome, rig::run::verdict::Outcome::Tracked);
     assert!(s.verdict.reason.contains("the CAN bus: 1 × error passive (ended error_passive)"), "{}", s.verdict.reason);
 
     let off = BusStatus { error_frames: 3, bus_off: 1, restarts: 1, tx_failures: 4, ..clean };
     let (_, s) = run_with_bus(ControllerKind::Kanayama, Some(off));
-    assert_eq!(s.verdict.outcome, rig::verdict::Outcome::Incomplete);
+    assert_eq!(s.verdict.outcome, rig::run::verdict::Outcome::Incomplete);
     assert!(s.verdict.reason.contains("1 × bus-off, 1 × controller restart, 4 × failed write"), "{}", s.verdict.reason);
     let b = s.can_bus.unwrap();
     assert_eq!((b.bus_off, b.restarts, b.tx_failures, b.state.as_str()), (1, 1, 4, "error_active"));
@@ -199,8 +199,8 @@ fn the_exact_and_the_sampled_centroid_give_the_same_paper_trace() {
     let dir = common::scratch("centroid-engines");
     let exact = in_process(&common::paper_scenario(), ControllerKind::Fuzzy, None).unwrap();
     let sampled_file = dir.join("sampled.toml");
-    let text = rig::sweep::derived_scenario(&common::paper_scenario(), |t| {
-        rig::sweep::set(t, "controller.fuzzy", "centroid", "sampled".into())
+    let text = rig::batch::sweep::derived_scenario(&common::paper_scenario(), |t| {
+        rig::batch::sweep::set(t, "controller.fuzzy", "centroid", "sampled".into())
     })
     .unwrap();
     std::fs::write(&sampled_file, text).unwrap();

@@ -62,7 +62,7 @@ fn replay_reproduces_a_recorded_run_and_a_changed_gain_fails_at_its_first_step()
     let state0 = late.remove(first);
     let after = late.iter().enumerate().filter(|(_, s)| s.key.ends_with("/state")).nth(3).unwrap().0;
     late.insert(after + 1, state0);
-    let meta = rig::run_dir::run_metadata(&paper_scenario(), "conventional", &[]).unwrap();
+    let meta = rig::run::run_dir::run_metadata(&paper_scenario(), "conventional", &[]).unwrap();
     let reordered = dir.join("reordered.mcap");
     let mut sink = rig::record::McapSink::create(&reordered, meta).unwrap();
     for sample in late {

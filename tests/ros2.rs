@@ -192,7 +192,7 @@ fn a_ros2_nodes_cmd_vel_is_the_controller_of_rig_sim_and_gets_the_rigs_verdict()
     assert!(said.status.success(), "the ROS 2 peer failed: {}", String::from_utf8_lossy(&said.stdout));
     // Every state answered through the bridge (which declares itself once the node's
     // first twist came), judged by the rig: bounded, never on track.
-    assert_eq!(o.status.code(), Some(i32::from(rig::verdict::EXIT_OFF_TRACK)), "{log}");
+    assert_eq!(o.status.code(), Some(i32::from(rig::run::verdict::EXIT_OFF_TRACK)), "{log}");
     let s: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
     assert_eq!(

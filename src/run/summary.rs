@@ -1,9 +1,9 @@
 //! The figures of merit of a run, written as DIR/summary.json and printed, and read
 //! back by `rig report`.
 
-use crate::sample::Rejected;
-use crate::trace::{Gaps, PlantChange, Row};
-use crate::verdict::{self, Verdict};
+use crate::record::sample::Rejected;
+use crate::run::trace::{Gaps, PlantChange, Row};
+use crate::run::verdict::{self, Verdict};
 use params::scenario::Safety;
 use proto::{guard, BusState, BusStatus, ClockKind, LatencySummary, LoopDelay, Role, SimStatus};
 use serde::{Deserialize, Serialize};
@@ -191,7 +191,7 @@ pub struct Summary {
     /// Steps whose reference, as the controller reported it, is not the scenario's:
     /// the figures above do not use it.
     #[serde(default)]
-    pub reference_mismatch: Option<crate::judge::ReferenceMismatch>,
+    pub reference_mismatch: Option<crate::run::judge::ReferenceMismatch>,
     /// Status and loop-delay reports from another sender than the plant (not taken).
     #[serde(default)]
     pub foreign_reports: u64,
@@ -289,9 +289,9 @@ pub struct RunInfo<'a> {
     pub safety: Safety,
     /// The rig's own judgment of each row (the scenario's reference at the state's
     /// time, the error against it): the verdict and the tracking figures come from it.
-    pub judged: &'a [crate::judge::Judged],
+    pub judged: &'a [crate::run::judge::Judged],
     /// Where the controller's reported reference left the scenario's.
-    pub reference_mismatch: Option<crate::judge::ReferenceMismatch>,
+    pub reference_mismatch: Option<crate::run::judge::ReferenceMismatch>,
     /// What cut the run short, if anything.
     pub cut_short: Option<String>,
 }

@@ -8,10 +8,11 @@
 //! stopped resumes: cells already in DIR/results.csv are not run again.
 //! The file format is in README.md, "Robustness sweeps".
 
+use crate::batch::heatmap::Grid;
+use crate::batch::sweep::{derived_scenario, set};
 use crate::run;
-use crate::summary::{self, RunInfo, Summary};
-use crate::sweep::{derived_scenario, set};
-use crate::verdict::Outcome;
+use crate::run::summary::{self, RunInfo, Summary};
+use crate::run::verdict::Outcome;
 use anyhow::{anyhow, bail, Context};
 use proto::ControllerKind;
 use std::collections::BTreeMap;
@@ -557,12 +558,13 @@ pub fn run_cell(sweep: &Sweep, cell: &Cell, cells_dir: &Path, traces: bool) -> a
     }
     if traces {
         let path = cells_dir.join(format!("{:05}.trace.csv", cell.index));
-        std::fs::write(&path, crate::trace::to_csv(&rows)).with_context(|| format!("writing {}", path.display()))?;
+        std::fs::write(&path, crate::run::trace::to_csv(&rows))
+            .with_context(|| format!("writing {}", path.display()))?;
     }
     let plant = rig_node::config::plant(&file)?;
     let g = plant.plant.geometry;
     let (judged, reference_mismatch) =
-        crate::judge::judge_rows(&file, cell.controller, controller::TimeBase::Stamp, None, &rows)?;
+        crate::run::judge::judge_rows(&file, cell.controller, controller::TimeBase::Stamp, None, &rows)?;
     let s: Summary = summary::summarize(
         &rows,
         RunInfo {
@@ -825,7 +827,7 @@ fn write_outputs(
     let md = summary_md(sweep, cells, results, wall_time_s, resumed);
     let md_path = out.join("summary.md");
     std::fs::write(&md_path, md).with_context(|| format!("writing {}", md_path.display()))?;
-    crate::heatmap::draw(sweep, cells, results, out)
+    crate::batch::heatmap::draw(&grid(sweep, cells, results), out)
 }
 
 /// `rig sweep merge OUT DIR…`: the shards of one sweep (`--shard K/N` runs into the
@@ -980,48 +982,39 @@ pub fn axis_values(sweep: &Sweep, name: &str) -> Vec<String> {
     }
 }
 
-/// Per panel, per (x, y) value: the cells there (over every other axis).
-pub struct Grid {
-    pub panels: Vec<String>,
-    pub xs: Vec<String>,
-    pub ys: Vec<String>,
-    /// `[panel][y][x]`: (tracked, cells, worst RMS position error of the tracked).
-    pub cells: Vec<Vec<Vec<(usize, usize, f64)>>>,
-}
-
-impl Grid {
-    pub fn of(sweep: &Sweep, cells: &[Cell], results: &[CellResult]) -> Self {
-        let [xa, ya] = &sweep.heatmap;
-        let xs = axis_values(sweep, xa);
-        let ys = if ya == xa { vec!["—".to_owned()] } else { axis_values(sweep, ya) };
-        let xs = if xs.is_empty() { vec!["base".to_owned()] } else { xs };
-        let ys = if ys.is_empty() { vec!["base".to_owned()] } else { ys };
-        let mut panels: Vec<String> = Vec::new();
-        for c in cells {
-            let p = panel_name(sweep, c);
-            if !panels.contains(&p) {
-                panels.push(p);
-            }
+/// The heatmaps' data: per panel, per (x, y) value, the cells there (over every other
+/// axis).
+pub fn grid(sweep: &Sweep, cells: &[Cell], results: &[CellResult]) -> Grid {
+    let [xa, ya] = &sweep.heatmap;
+    let xs = axis_values(sweep, xa);
+    let ys = if ya == xa { vec!["—".to_owned()] } else { axis_values(sweep, ya) };
+    let xs = if xs.is_empty() { vec!["base".to_owned()] } else { xs };
+    let ys = if ys.is_empty() { vec!["base".to_owned()] } else { ys };
+    let mut panels: Vec<String> = Vec::new();
+    for c in cells {
+        let p = panel_name(sweep, c);
+        if !panels.contains(&p) {
+            panels.push(p);
         }
-        let mut grid = vec![vec![vec![(0usize, 0usize, 0.0f64); xs.len()]; ys.len()]; panels.len()];
-        for r in results {
-            let cell = &cells[r.index];
-            let p = panels.iter().position(|n| *n == panel_name(sweep, cell)).expect("a panel per cell");
-            let x = xs.iter().position(|v| *v == axis_value(sweep, cell, xa)).unwrap_or(0);
-            let y = if ya == xa { 0 } else { ys.iter().position(|v| *v == axis_value(sweep, cell, ya)).unwrap_or(0) };
-            let slot = &mut grid[p][y][x];
-            slot.1 += 1;
-            if r.outcome == Outcome::Tracked {
-                slot.0 += 1;
-                slot.2 = slot.2.max(r.rms_position_error_m);
-            }
-        }
-        Grid { panels, xs, ys, cells: grid }
     }
+    let mut grid = vec![vec![vec![(0usize, 0usize, 0.0f64); xs.len()]; ys.len()]; panels.len()];
+    for r in results {
+        let cell = &cells[r.index];
+        let p = panels.iter().position(|n| *n == panel_name(sweep, cell)).expect("a panel per cell");
+        let x = xs.iter().position(|v| *v == axis_value(sweep, cell, xa)).unwrap_or(0);
+        let y = if ya == xa { 0 } else { ys.iter().position(|v| *v == axis_value(sweep, cell, ya)).unwrap_or(0) };
+        let slot = &mut grid[p][y][x];
+        slot.1 += 1;
+        if r.outcome == Outcome::Tracked {
+            slot.0 += 1;
+            slot.2 = slot.2.max(r.rms_position_error_m);
+        }
+    }
+    Grid { axes: sweep.heatmap.clone(), panels, xs, ys, cells: grid }
 }
 
 fn summary_md(sweep: &Sweep, cells: &[Cell], results: &[CellResult], wall_time_s: f64, resumed: usize) -> String {
-    let grid = Grid::of(sweep, cells, results);
+    let grid = grid(sweep, cells, results);
     let [xa, ya] = &sweep.heatmap;
     let mut md = format!(
         "# Robustness sweep `{}`\n\nBase scenario `{}`; {} cells ({} run now, {} from an earlier run), {:.1} s.\n\n",

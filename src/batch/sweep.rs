@@ -3,8 +3,8 @@
 //! lockstep (deterministic), as a markdown table (README, "Delay").
 
 use crate::run;
-use crate::trace::Row;
-use crate::verdict::{self, Outcome, Verdict};
+use crate::run::trace::Row;
+use crate::run::verdict::{self, Outcome, Verdict};
 use anyhow::{anyhow, Context};
 use proto::ControllerKind;
 use std::fmt::Write as _;

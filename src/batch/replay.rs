@@ -2,8 +2,8 @@
 //! checks that it reproduces the recorded wheel commands bit for bit — the regression
 //! check for any controller change. Reports the first mismatch.
 
+use crate::record::sample::Decoded;
 use crate::record::RUN_METADATA;
-use crate::sample::Decoded;
 use anyhow::{anyhow, Context};
 use controller::{ControlLoop, ControllerConfig, Handled};
 use proto::{AnyMessage, ControllerKind, RobotState, WheelCommand};
@@ -146,8 +146,8 @@ const PROGRAM_REPEAT: std::time::Duration = std::time::Duration::from_millis(200
 /// program's own). The program gets the recorded scenario (or `scenario`) and
 /// `RIG_LOCKSTEP` as the run had it.
 pub async fn replay_program(file: &Path, scenario: Option<&Path>, line: &str) -> anyhow::Result<ReplayReport> {
-    use crate::controller_proc as cp;
-    use crate::procs::{endpoint, free_ports, Proc};
+    use crate::run::controller_proc as cp;
+    use crate::run::procs::{endpoint, free_ports, Proc};
     use proto::keys::{Identity, Keys};
     use rig_node::{Pub, Sub};
     let bytes = std::fs::read(file).with_context(|| format!("reading {}", file.display()))?;

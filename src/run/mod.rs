@@ -1,9 +1,27 @@
-//! Lockstep in one process: the sans-IO cores of plant-sim and the controller stepped
-//! directly, no transport — the reference every multi-process run is compared with.
+//! Running a run: one launch description for every multi-process run ([`launch`], the
+//! controller against plant-sim or against can-bridge and drives), with [`procs`]
+//! (binaries, ports, children and their logs), [`observer`] (the launcher's Zenoh
+//! session) and [`controller_proc`] (which program is the controller); the rig's own
+//! judgment of each state ([`judge`]), the trace recorder ([`trace`]), the run's verdict
+//! and exit status ([`verdict`]), its summary ([`summary`]) and directory ([`run_dir`]);
+//! signals ([`signals`]). This module itself is the same scenario in one process:
+//!
+//! lockstep, the sans-IO cores of plant-sim and the controller stepped directly, no transport — the reference every multi-process run is compared with.
 
+pub mod controller_proc;
+pub mod judge;
+pub mod launch;
+pub mod observer;
+pub mod procs;
+pub mod run_dir;
+pub mod signals;
+pub mod summary;
+pub mod trace;
+pub mod verdict;
+
+use crate::record::sample::Sample;
 use crate::record::McapSink;
-use crate::sample::Sample;
-use crate::trace::Recorder;
+use crate::run::trace::Recorder;
 use anyhow::bail;
 use controller::{ControlLoop, Handled};
 use plant_sim::Lockstep;

@@ -1,7 +1,7 @@
 //! How a run ended (docs/model.md, "Verdict"): `tracked`, `diverged` or `incomplete`,
 //! in summary.json and as the exit status of `rig` (0 only for `tracked`).
 
-use crate::trace::Row;
+use crate::run::trace::Row;
 use params::scenario::Safety;
 use proto::{guard, ControllerTelemetry, RobotState};
 use serde::{Deserialize, Serialize};
@@ -139,7 +139,7 @@ impl Outcome {
 
 /// The first state after `[verdict] settle_time_s` outside a tolerance, by the rig's
 /// judgment of each (`judged`); none without a `[verdict]`.
-pub fn first_miss(safety: &Safety, judged: &[crate::judge::Judged], steps: &[u64]) -> Option<Crossing> {
+pub fn first_miss(safety: &Safety, judged: &[crate::run::judge::Judged], steps: &[u64]) -> Option<Crossing> {
     let v = safety.tracking?;
     judged.iter().zip(steps).filter(|(j, _)| j.t_s >= v.settle_time_s).find_map(|(j, &step)| {
         let at = |bound: &str, limit: f64, value: f64| {
@@ -166,7 +166,7 @@ pub fn first_crossing(safety: &Safety, rows: &[Row]) -> Option<Crossing> {
 /// against the scenario's reference (`judged`, one per row), not the one the
 /// controller reported, and the wheel command that answered it; a controller's
 /// non-finite estimates count too.
-pub fn first_crossing_judged(safety: &Safety, rows: &[Row], judged: &[crate::judge::Judged]) -> Option<Crossing> {
+pub fn first_crossing_judged(safety: &Safety, rows: &[Row], judged: &[crate::run::judge::Judged]) -> Option<Crossing> {
     rows.iter().zip(judged).find_map(|(r, j)| {
         let estimates_finite = r.telemetry.is_none_or(|t| {
             [t.beta1_hat, t.beta2_hat].iter().all(|v| v.is_finite())
@@ -183,7 +183,7 @@ pub fn first_crossing_judged(safety: &Safety, rows: &[Row], judged: &[crate::jud
 
 /// The bound a state crosses by the rig's own judgment of it: not finite, or further
 /// from the scenario's reference than `[safety] max_position_error_m`.
-pub fn check_judged_state(safety: &Safety, s: &RobotState, j: &crate::judge::Judged) -> Option<Crossing> {
+pub fn check_judged_state(safety: &Safety, s: &RobotState, j: &crate::run::judge::Judged) -> Option<Crossing> {
     let at = |bound: &str, limit: Option<f64>, value: Option<f64>| {
         Some(Crossing { bound: bound.to_owned(), limit, value, t_s: j.t_s, step: s.header.seq })
     };
@@ -260,7 +260,7 @@ mod tests {
             x_e_m,
             beta1_hat: beta,
             wheels,
-            ..crate::trace::zero_telemetry(header, ControllerKind::Fuzzy, 0.07)
+            ..crate::run::trace::zero_telemetry(header, ControllerKind::Fuzzy, 0.07)
         };
         (state, t)
     }
@@ -292,11 +292,11 @@ mod tests {
         assert_eq!(check_step(&safety, Some(&s), &t), None);
         // ... but the rig's own error of the state is 1.5 m.
         let error = controller::law::TrackingError { x_e_m: 1.2, y_e_m: 0.9, theta_e_rad: 0.0 };
-        let judged = crate::judge::Judged { t_s: 0.07, reference: kinematics::Pose::new(1.2, 0.9, 0.0), error };
+        let judged = crate::run::judge::Judged { t_s: 0.07, reference: kinematics::Pose::new(1.2, 0.9, 0.0), error };
         let c = check_judged_state(&safety, &s, &judged).unwrap();
         assert_eq!((c.bound.as_str(), c.step, c.t_s), ("safety.max_position_error_m", 7, 0.07));
         assert!((c.value.unwrap() - 1.5).abs() < 1e-12);
-        let near = crate::judge::Judged { error: controller::law::TrackingError::default(), ..judged };
+        let near = crate::run::judge::Judged { error: controller::law::TrackingError::default(), ..judged };
         assert_eq!(check_judged_state(&safety, &s, &near), None);
         // ... and the command it sent is 11 rad/s, or not finite.
         let mut c = proto::WheelCommand { header: s.header, state_seq: 7, wheels: WheelSpeeds::default() };

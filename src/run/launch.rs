@@ -3,12 +3,12 @@
 //! drives on a CAN interface ([`PlantSide::Can`]) — recorded by the launcher's
 //! observer session until the scenario is covered.
 
-use crate::controller_proc::{self as cp, Controller};
-use crate::observer::Observer;
-use crate::procs::{binary, endpoint, free_ports, node_args, Proc};
 use crate::record::McapSink;
-use crate::trace::Recorder;
-use crate::verdict;
+use crate::run::controller_proc::{self as cp, Controller};
+use crate::run::observer::Observer;
+use crate::run::procs::{binary, endpoint, free_ports, node_args, Proc};
+use crate::run::trace::Recorder;
+use crate::run::verdict;
 use anyhow::bail;
 use can_bridge::cia402_driver::VelocityUnit;
 use can_bridge::config::{BridgeConfig, DriveKind};
@@ -198,7 +198,7 @@ struct Guard {
     estop: Option<Pub<EStop>>,
     /// The rig's own judgment of each state (the scenario's reference then): the
     /// controller's telemetry alone is not trusted to say that the robot left its path.
-    judge: Option<crate::judge::Judge>,
+    judge: Option<crate::run::judge::Judge>,
     /// The time of the latest judged state, for a command's crossing.
     last_t_s: f64,
     seq: u64,
@@ -211,8 +211,8 @@ impl Guard {
         let (estop, judge) = match &l.plant {
             PlantSide::Can(can) => {
                 let config = l.controller.check_scenario(l.scenario)?;
-                let time_base = crate::judge::time_base(can.lockstep, l.timing.control_period_ns);
-                let judge = crate::judge::Judge::new(&config, time_base);
+                let time_base = crate::run::judge::time_base(can.lockstep, l.timing.control_period_ns);
+                let judge = crate::run::judge::Judge::new(&config, time_base);
                 (Some(Pub::declare(obs.session(), keys.estop()).await?), Some(judge))
             }
             PlantSide::Sim { .. } => (None, None),
@@ -428,7 +428,7 @@ async fn record(
         if let Some(why) = guard.tick().await? {
             return Ok((rec, Some(why)));
         }
-        if let Some(signal) = crate::signals::received() {
+        if let Some(signal) = crate::run::signals::received() {
             return Ok((rec, Some(format!("interrupted by signal {signal}"))));
         }
         if watch.done(&rec) {
@@ -828,7 +828,7 @@ mod tests {
     fn telemetry(seq: u64) -> AnyMessage {
         let header = Header { seq, stamp_ns: 0, clock: ClockKind::Monotonic, sender: CONTROLLER };
         let t_s = seq as f64 * PERIOD_NS as f64 / 1e9;
-        AnyMessage::ControllerTelemetry(crate::trace::zero_telemetry(header, ControllerKind::Kanayama, t_s))
+        AnyMessage::ControllerTelemetry(crate::run::trace::zero_telemetry(header, ControllerKind::Kanayama, t_s))
     }
 
     /// A real-time run of 10 steps ends at the first answered state at t ≥ 0.18 s (state

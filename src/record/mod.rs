@@ -1,3 +1,7 @@
+//! Recording a run: the one ingest path ([`sample`], each message decoded once for the
+//! trace recorder and this MCAP writer), the Foxglove live view it feeds ([`live`]), and
+//! floats as text for the `nonfinite` channels ([`float_text`]).
+//!
 //! Every run as MCAP, readable by Foxglove without a plugin and replayable bit for bit.
 //!
 //! - Each key of the rig's key space is a JSON channel (message encoding `json`, schema
@@ -18,7 +22,11 @@
 //! header stamps; log times the recorder's receive time (CLOCK_MONOTONIC), or in
 //! lockstep the simulated stamp.
 
-use crate::sample::Sample;
+pub mod float_text;
+pub mod live;
+pub mod sample;
+
+use crate::record::sample::Sample;
 use anyhow::{anyhow, Context};
 use mcap::records::{MessageHeader, Metadata};
 use proto::keys::parse_key;
@@ -52,10 +60,10 @@ pub struct WireRecord {
 /// Foxglove's published JSON Schemas of the messages written here (kept in the repo;
 /// assets/foxglove-schemas/README.md names their source).
 pub mod foxglove_schema {
-    pub const POSE_IN_FRAME: &str = include_str!("../assets/foxglove-schemas/PoseInFrame.json");
-    pub const POSES_IN_FRAME: &str = include_str!("../assets/foxglove-schemas/PosesInFrame.json");
-    pub const FRAME_TRANSFORM: &str = include_str!("../assets/foxglove-schemas/FrameTransform.json");
-    pub const LOG: &str = include_str!("../assets/foxglove-schemas/Log.json");
+    pub const POSE_IN_FRAME: &str = include_str!("../../assets/foxglove-schemas/PoseInFrame.json");
+    pub const POSES_IN_FRAME: &str = include_str!("../../assets/foxglove-schemas/PosesInFrame.json");
+    pub const FRAME_TRANSFORM: &str = include_str!("../../assets/foxglove-schemas/FrameTransform.json");
+    pub const LOG: &str = include_str!("../../assets/foxglove-schemas/Log.json");
 }
 
 /// The frames of the 3D view.
@@ -75,7 +83,7 @@ struct Json {
     schema: fn() -> String,
     json: Vec<u8>,
     /// The message holds a NaN or an infinity: it goes to `<key>/nonfinite` instead,
-    /// with every float as text ([`crate::float_text`]), as `nonfinite_json`.
+    /// with every float as text ([`crate::record::float_text`]), as `nonfinite_json`.
     nonfinite_json: Option<Vec<u8>>,
     nonfinite_schema: fn() -> String,
     stamp_ns: u64,
@@ -92,7 +100,7 @@ pub fn schema_of<M: JsonSchema>() -> String {
 /// The JSON Schema of a wire type's `<key>/nonfinite` form: floats as text.
 pub fn nonfinite_schema_of<M: JsonSchema>() -> String {
     let mut schema: serde_json::Value = serde_json::from_str(&schema_of::<M>()).expect("a schema is JSON");
-    crate::float_text::schema(&mut schema);
+    crate::record::float_text::schema(&mut schema);
     serde_json::to_string(&schema).expect("a schema serialises")
 }
 
@@ -106,7 +114,7 @@ fn typed<M: Message + Serialize + JsonSchema>(m: &M, pose: Option<(proto::Pose, 
     // serde_json writes a non-finite float as null, and the messages have no other
     // null (no options, no units): a cheap test on the common path.
     let nonfinite_json = json.windows(4).any(|w| w == b"null").then(|| {
-        let v = crate::float_text::to_value(m).expect("messages serialise");
+        let v = crate::record::float_text::to_value(m).expect("messages serialise");
         serde_json::to_vec(&v).expect("JSON serialises")
     });
     let pose = pose.filter(|(p, _)| p.x_m.is_finite() && p.y_m.is_finite() && p.theta_rad.is_finite());
@@ -277,10 +285,10 @@ impl McapSink {
     pub fn create_with_live(
         path: &Path,
         metadata: BTreeMap<String, String>,
-        live: Option<&crate::live::LiveView>,
+        live: Option<&crate::record::live::LiveView>,
     ) -> anyhow::Result<Self> {
         let mut writer = Writer::create(path, metadata)?;
-        writer.live = live.map(crate::live::LiveView::channels);
+        writer.live = live.map(crate::record::live::LiveView::channels);
         let (tx, rx) = std::sync::mpsc::sync_channel::<Item>(QUEUE_SAMPLES);
         let thread = std::thread::Builder::new()
             .name("mcap-writer".into())
@@ -438,7 +446,7 @@ struct Writer {
     /// wall time they were handed over.
     pending: Vec<(Sample, u64)>,
     /// The live view's copies of the channels, with `--live`.
-    live: Option<crate::live::LiveChannels>,
+    live: Option<crate::record::live::LiveChannels>,
     followed: Vec<Followed>,
     logs_polled: Option<Instant>,
     /// Log lines that came before the first robot state.
@@ -674,7 +682,7 @@ impl Writer {
         let Some(m) = sample.message() else {
             self.keep_wire(key, log_ns, log_ns, payload);
             let error = match &sample.decoded {
-                crate::sample::Decoded::Malformed(e) => e.to_string(),
+                crate::record::sample::Decoded::Malformed(e) => e.to_string(),
                 _ => format!("{key} is no data key of protocol v{}", proto::PROTOCOL_MAJOR),
             };
             let hex = payload.iter().map(|b| format!("{b:02x}")).collect();

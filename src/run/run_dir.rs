@@ -1,11 +1,11 @@
 //! The run directory a run writes: DIR/run.mcap (every message, with the run's
 //! metadata), DIR/trace.csv and DIR/summary.json.
 
-use crate::controller_proc::Controller;
 use crate::record::McapSink;
-use crate::summary::{self, RunInfo, Summary};
-use crate::trace::{self, Gaps, Recorder, Row};
-use crate::verdict::{NotTracked, Outcome};
+use crate::run::controller_proc::Controller;
+use crate::run::summary::{self, RunInfo, Summary};
+use crate::run::trace::{self, Gaps, Recorder, Row};
+use crate::run::verdict::{NotTracked, Outcome};
 use anyhow::Context;
 use params::scenario::Safety;
 use plant_sim::PlantConfig;
@@ -47,7 +47,7 @@ impl RunDir {
         out: &Path,
         facts: &RunFacts<'_>,
         extra: &[(&str, String)],
-        live: Option<&crate::live::LiveView>,
+        live: Option<&crate::record::live::LiveView>,
     ) -> anyhow::Result<Self> {
         let started = Instant::now();
         std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
@@ -94,10 +94,10 @@ impl RunDir {
         // The rig's own judgment: the scenario's reference at each state's time, on the
         // timeline the controller was given (HIL lockstep counts periods).
         let hil_lockstep = facts.clock == "lockstep" && facts.transport.starts_with("can:");
-        let time_base = crate::judge::time_base(hil_lockstep, facts.plant.timing.control_period_ns);
+        let time_base = crate::run::judge::time_base(hil_lockstep, facts.plant.timing.control_period_ns);
         let kind = facts.controller.reference_kind();
         let (judged, reference_mismatch) =
-            crate::judge::judge_rows(facts.scenario, kind, time_base, rec.controllers_first_state(), &rows)?;
+            crate::run::judge::judge_rows(facts.scenario, kind, time_base, rec.controllers_first_state(), &rows)?;
         let mut rows = rows;
         for (r, j) in rows.iter_mut().zip(&judged) {
             r.set_judged_time(j.t_s);

@@ -111,7 +111,7 @@ impl Controller {
 /// Writes the Zenoh config of a controller program into `dir` (the run's identity
 /// set): the controller's identity, listening on `listen` and connecting to `connect`.
 pub fn program_zenoh_config(dir: &Path, listen: u16, connect: &[u16]) -> std::io::Result<std::path::PathBuf> {
-    use crate::procs::endpoint;
+    use crate::run::procs::endpoint;
     let connect: Vec<String> = connect.iter().map(|&p| endpoint(p)).collect();
     let text =
         rig_node::security::zenoh_config_text(dir, proto::keys::Identity::Controller, &[endpoint(listen)], &connect);

@@ -1,27 +1,39 @@
 //! The heatmaps of `rig sweep` (PNG and SVG): the verdict and the RMS position error
 //! over the sweep's two heatmap axes, one panel per controller (and compensation), each
 //! square over every other axis (the share of tracked cells; the worst RMS error of
-//! the tracked ones).
+//! the tracked ones). They are drawn from plain data, a [`Grid`], which the matrix
+//! fills.
 
-use crate::matrix::{Cell, CellResult, Grid, Sweep};
 use anyhow::{anyhow, Context};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::path::Path;
 
+/// What a heatmap shows: the results of a sweep over two axes, one panel per
+/// controller (and compensation).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Grid {
+    /// The names of the x and y axes.
+    pub axes: [String; 2],
+    pub panels: Vec<String>,
+    pub xs: Vec<String>,
+    pub ys: Vec<String>,
+    /// `[panel][y][x]`: (tracked, cells, worst RMS position error of the tracked).
+    pub cells: Vec<Vec<Vec<(usize, usize, f64)>>>,
+}
+
 /// Writes DIR/verdict.{png,svg} and DIR/rms.{png,svg}.
-pub fn draw(sweep: &Sweep, cells: &[Cell], results: &[CellResult], out: &Path) -> anyhow::Result<()> {
-    crate::report::register_font()?;
-    let grid = Grid::of(sweep, cells, results);
+pub fn draw(grid: &Grid, out: &Path) -> anyhow::Result<()> {
+    crate::batch::report::register_font()?;
     let cols = grid.panels.len().clamp(1, 3);
     let rows = grid.panels.len().div_ceil(cols).max(1);
     let size = (460 * cols as u32, 400 * rows as u32 + 40);
     for which in [Which::Verdict, Which::Rms] {
         let png = out.join(format!("{}.png", which.name()));
-        panels(BitMapBackend::new(&png, size).into_drawing_area(), which, sweep, &grid, cols)
+        panels(BitMapBackend::new(&png, size).into_drawing_area(), which, grid, cols)
             .with_context(|| format!("drawing {}", png.display()))?;
         let svg = out.join(format!("{}.svg", which.name()));
-        panels(SVGBackend::new(&svg, size).into_drawing_area(), which, sweep, &grid, cols)
+        panels(SVGBackend::new(&svg, size).into_drawing_area(), which, grid, cols)
             .with_context(|| format!("drawing {}", svg.display()))?;
     }
     Ok(())
@@ -68,7 +80,6 @@ fn ramp(t: f64) -> RGBColor {
 fn panels<DB: DrawingBackend>(
     root: DrawingArea<DB, Shift>,
     which: Which,
-    sweep: &Sweep,
     grid: &Grid,
     cols: usize,
 ) -> anyhow::Result<()>
@@ -76,7 +87,7 @@ where
     DB::ErrorType: 'static,
 {
     root.fill(&WHITE).map_err(|e| anyhow!("{e}"))?;
-    let [xa, ya] = &sweep.heatmap;
+    let [xa, ya] = &grid.axes;
     // The RMS colour scale: log10 over every tracked square of every panel.
     let rms: Vec<f64> = grid.cells.iter().flatten().flatten().filter(|c| c.0 > 0).map(|c| c.2.max(1e-6)).collect();
     let (lo, hi) = rms.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), v| (l.min(*v), h.max(*v)));

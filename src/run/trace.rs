@@ -142,7 +142,7 @@ pub struct Recorder {
     pub foreign_reports: u64,
     /// What the recorder received that was no message (unknown keys, malformed
     /// payloads by key).
-    pub rejected: crate::sample::Rejected,
+    pub rejected: crate::record::sample::Rejected,
     /// When the first and the latest state arrived here: the run's own time, without
     /// the processes' start-up and shut-down.
     pub states_seen: Option<(std::time::Instant, std::time::Instant)>,

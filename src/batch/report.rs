@@ -10,14 +10,14 @@
 //! and a markdown summary table. Text is drawn with an embedded DejaVu Sans, so it
 //! renders on machines without system fonts.
 
-use crate::summary::Summary;
-use crate::trace::TraceTable;
+use crate::run::summary::Summary;
+use crate::run::trace::TraceTable;
 use anyhow::{anyhow, bail, Context};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};
 
-static FONT: &[u8] = include_bytes!("../assets/fonts/DejaVuSans.ttf");
+static FONT: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
 
 /// One recorded run, as the figures need it.
 pub struct Run {

@@ -138,7 +138,7 @@ pub fn judge_rows(
     kind: proto::ControllerKind,
     time_base: TimeBase,
     origin: Option<&RobotState>,
-    rows: &[crate::trace::Row],
+    rows: &[crate::run::trace::Row],
 ) -> anyhow::Result<(Vec<Judged>, Option<ReferenceMismatch>)> {
     let config = rig_node::config::controller(file, kind)?;
     let mut judge = Judge::new(&config, time_base);

@@ -2,8 +2,8 @@
 //! nodes connect to, sees their liveliness tokens, and receives every sample of the
 //! robot's key space, each decoded once into a [`Sample`].
 
-use crate::procs::{endpoint, Proc};
-use crate::sample::{Rejected, Sample};
+use crate::record::sample::{Rejected, Sample};
+use crate::run::procs::{endpoint, Proc};
 use anyhow::{anyhow, bail};
 use proto::keys::Keys;
 use rig_node::{Insecure, ZenohArgs};
