@@ -65,7 +65,8 @@ pub enum Cmd {
     /// Print the shell completion script of `rig` for SHELL (bash, zsh, fish, elvish,
     /// powershell): e.g. `rig completions bash > /etc/bash_completion.d/rig`.
     Completions { shell: clap_complete::Shell },
-    /// Write the man pages of `rig` and its commands (rig.1, rig-sim.1, …) into DIR.
+    /// Write the man pages of `rig` and its commands (rig.1, rig-sim.1, …) and of the node
+    /// binaries next to it (controller.1, plant-sim.1, can-bridge.1, …) into DIR.
     Man {
         #[arg(long, default_value = "man")]
         out: PathBuf,

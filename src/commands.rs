@@ -666,7 +666,11 @@ async fn router_stats(session: &zenoh::Session) -> String {
     format!("router: {} robots, {nodes} nodes alive; {peers} peers, {routers} routers linked", robots.len())
 }
 
-/// `rig man`: the man pages of `rig` and of each of its commands into `out`.
+/// The node binaries whose man pages `rig man` collects (each prints its own with `--man`).
+pub const NODE_BINARIES: [&str; 5] = ["controller", "plant-sim", "can-bridge", "virtual-drive", "ros2-bridge"];
+
+/// `rig man`: the man pages of `rig` and of each of its commands into `out`, and those
+/// of the node binaries next to rig (or in `$RIG_BIN_DIR`), each asked with `--man`.
 pub fn man(out: &Path) -> anyhow::Result<()> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let rig = <crate::cli::Cli as clap::CommandFactory>::command();
@@ -680,6 +684,26 @@ pub fn man(out: &Path) -> anyhow::Result<()> {
         let mut bytes = Vec::new();
         clap_mangen::Man::new(cmd).title(name.to_uppercase()).render(&mut bytes)?;
         std::fs::write(&path, bytes).with_context(|| format!("writing {}", path.display()))?;
+        println!("wrote {}", path.display());
+    }
+    let dir = procs::bin_dir(None)?;
+    for name in NODE_BINARIES {
+        let bin = procs::binary(&dir, name)?;
+        let page = std::process::Command::new(&bin)
+            .arg("--man")
+            .stdin(std::process::Stdio::null())
+            .output()
+            .with_context(|| format!("running {} --man", bin.display()))?;
+        if !page.status.success() || !String::from_utf8_lossy(&page.stdout).contains(".TH ") {
+            bail!(
+                "{} --man gave no man page ({}): {}",
+                bin.display(),
+                page.status,
+                String::from_utf8_lossy(&page.stderr)
+            );
+        }
+        let path = out.join(format!("{name}.1"));
+        std::fs::write(&path, page.stdout).with_context(|| format!("writing {}", path.display()))?;
         println!("wrote {}", path.display());
     }
     Ok(())

@@ -78,4 +78,30 @@ fn completions_and_man_pages() {
     for page in ["rig.1", "rig-hil.1", "rig-router.1", "rig-start.1", "rig-completions.1"] {
         assert!(dir.join(page).is_file(), "{page} missing");
     }
+    // The node binaries: each answers --completions and --man itself (without its
+    // required options), and rig man collected each page.
+    for (name, option) in [
+        ("controller", "--controller"),
+        ("plant-sim", "--retransmit-ms"),
+        ("can-bridge", "--can"),
+        ("virtual-drive", "--can"),
+        ("ros2-bridge", "--robot"),
+    ] {
+        let bash = run_ok(exe(name).args(["--completions", "bash"]));
+        let function = format!("_{}()", name.replace('-', "__"));
+        assert!(bash.contains(&function) && bash.contains(option), "{name} --completions bash: {bash}");
+        let zsh = run_ok(exe(name).args(["--completions", "zsh"]));
+        assert!(zsh.contains(&format!("#compdef {name}")), "{name} --completions zsh: {zsh}");
+        let page = run_ok(exe(name).arg("--man"));
+        assert!(
+            page.contains(&format!(".TH {} 1", name.to_uppercase())) && page.contains(&option.replace('-', "\\-")),
+            "{name} --man: {page}"
+        );
+        let written =
+            std::fs::read_to_string(dir.join(format!("{name}.1"))).unwrap_or_else(|e| panic!("{name}.1: {e}"));
+        assert_eq!(written, page, "rig man wrote {name}.1 as {name} --man prints it");
+        // Beside each other (or any option) they are an error, not a run.
+        let out = exe(name).args(["--man", "--completions", "bash"]).output().unwrap();
+        assert_eq!(out.status.code(), Some(2), "{name} --man --completions bash");
+    }
 }

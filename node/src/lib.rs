@@ -9,6 +9,7 @@
 //! Everything here does I/O; the sans-IO libraries never depend on this crate.
 
 pub mod can;
+pub mod cli;
 pub mod config;
 pub mod law;
 pub mod rt;

@@ -107,7 +107,7 @@ impl Io {
 #[tokio::main]
 async fn main() -> anyhow::Result<()> {
     rig_node::init_tracing();
-    let args = Args::parse();
+    let args: Args = rig_node::cli::parse();
     let mut cfg = rig_node::config::bridge(&args.config)?;
     if let Some(i) = &args.interface {
         cfg.right.interface = i.clone();

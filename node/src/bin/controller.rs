@@ -77,7 +77,7 @@ fn lock(control: &Mutex<ControlLoop>) -> std::sync::MutexGuard<'_, ControlLoop> 
 #[tokio::main]
 async fn main() -> anyhow::Result<()> {
     rig_node::init_tracing();
-    let args = Args::parse();
+    let args: Args = rig_node::cli::parse();
     let config = rig_node::config::controller(&args.scenario, args.kind)?;
     let keys = Keys::new(&args.robot).context("--robot")?;
     let id = SenderId { role: Role::Controller, instance: args.instance.unwrap_or_else(std::process::id) };

@@ -115,7 +115,7 @@ impl Io {
 #[tokio::main]
 async fn main() -> anyhow::Result<()> {
     rig_node::init_tracing();
-    let args = Args::parse();
+    let args: Args = rig_node::cli::parse();
     let config = rig_node::config::plant(&args.scenario)?;
     let keys = Keys::new(&args.robot).context("--robot")?;
     let id = SenderId { role: Role::PlantSim, instance: args.instance.unwrap_or_else(std::process::id) };

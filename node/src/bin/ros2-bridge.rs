@@ -113,7 +113,7 @@ fn gid(zid: &zenoh::session::ZenohId, id: u32) -> [u8; 16] {
 #[tokio::main]
 async fn main() -> anyhow::Result<()> {
     rig_node::init_tracing();
-    let args = Args::parse();
+    let args: Args = rig_node::cli::parse();
     let plant = rig_node::config::plant(&args.scenario)?;
     let safety = rig_node::config::safety(&args.scenario)?;
     let keys = Keys::new(&args.robot).context("--robot")?;

@@ -127,7 +127,7 @@ enum DriveKind {
 #[tokio::main]
 async fn main() -> anyhow::Result<()> {
     rig_node::init_tracing();
-    let mut args = Args::parse();
+    let mut args: Args = rig_node::cli::parse();
     if args.nodes.is_empty() {
         args.nodes = match args.drive {
             DriveKind::Odrive => vec![0, 1],
