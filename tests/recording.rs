@@ -128,3 +128,51 @@ fn rig_record_records_a_running_rig_from_outside_and_stops_cleanly_on_ctrl_c() {
     );
     assert!(text.contains("rig/v3/recorded/state\tjson\trig.RobotState"), "{text}");
 }
+
+/// With a tap (as in `rig sim`), the launcher's session is no subscriber of the state
+/// and wheel-command keys, so no state or command is sent to it on the control path;
+/// every other topic it still subscribes to.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn with_a_tap_the_recorder_subscribes_to_no_state_or_command() {
+    use proto::keys::{Identity, Keys, Topic};
+    use rig_node::security::{CertOptions, IdentitySet};
+    let dir = scratch("tap-subscriptions");
+    let ids = IdentitySet::create(&dir.join("ids"), &CertOptions::loopback(1), None, &[], &[]).unwrap();
+    let keys = Keys::new("tapped").unwrap();
+    for tapped in [false, true] {
+        let [port] = rig::run::procs::free_ports::<1>().unwrap();
+        let tap = tapped.then(|| dir.join(format!("tap-{tapped}.sock")));
+        let observer =
+            rig::run::observer::Observer::open(&keys, &ids.config_path(Identity::Rig), port, tap).await.unwrap();
+        let args = rig_node::ZenohArgs {
+            zenoh_config: Some(ids.config_path(Identity::Plant)),
+            connect: vec![rig::run::procs::endpoint(port)],
+            ..Default::default()
+        };
+        let plant = rig_node::open_session(&args, rig_node::Insecure::Refuse).await.unwrap();
+        // Declarations travel: a publisher's match is awaited up to `wait_s`.
+        let matching = |topic: Topic, wait_s: u64| {
+            let (plant, key) = (plant.clone(), keys.key(topic));
+            async move {
+                let publisher = plant.declare_publisher(key).await.unwrap();
+                let until = std::time::Instant::now() + std::time::Duration::from_secs(wait_s);
+                loop {
+                    let m = publisher.matching_status().await.unwrap().matching();
+                    if m || std::time::Instant::now() > until {
+                        return m;
+                    }
+                    tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+                }
+            }
+        };
+        // The other subscriptions arrived (long waits: a loaded machine) before the two
+        // are asked; they were declared together, so 2 s more is ample for those.
+        assert!(matching(Topic::ControllerTelemetry, 30).await, "tap {tapped}: telemetry not subscribed");
+        assert!(matching(Topic::SimStatus, 30).await, "tap {tapped}: sim status not subscribed");
+        for topic in [Topic::State, Topic::WheelCmd] {
+            assert_eq!(matching(topic, if tapped { 2 } else { 30 }).await, !tapped, "tap {tapped}: {topic:?}");
+        }
+        rig_node::close_session(plant).await.unwrap();
+        observer.close().await.unwrap();
+    }
+}

@@ -14,6 +14,7 @@ pub mod config;
 pub mod law;
 pub mod rt;
 pub mod security;
+pub mod tap;
 
 use anyhow::{anyhow, bail, Context};
 use proto::{decode, encode, keys::Keys, DecodeError, Message};
@@ -313,6 +314,8 @@ pub fn monotonic_header(seq: u64, sender: proto::SenderId) -> proto::Header {
 /// `application/octet-stream;rig.v3.<Message>` ([`proto::encoding_schema`]).
 pub struct Pub<M> {
     publisher: Publisher<'static>,
+    /// Where a copy of each message goes after its put, if anywhere ([`tap`]).
+    tap: Option<tap::Tap>,
     _m: PhantomData<M>,
 }
 
@@ -325,24 +328,45 @@ impl<M: Message> Pub<M> {
             .encoding(zenoh::bytes::Encoding::APPLICATION_OCTET_STREAM.with_schema(proto::encoding_schema::<M>()))
             .await
             .map_err(|e| anyhow!("declaring publisher on {key}: {e}"))?;
-        Ok(Self { publisher, _m: PhantomData })
+        Ok(Self { publisher, tap: None, _m: PhantomData })
+    }
+
+    /// The same publisher, handing a copy of each message to `tap` after its put.
+    pub fn tapped(mut self, tap: Option<tap::Tap>) -> Self {
+        self.tap = tap;
+        self
     }
 
     pub async fn put(&self, msg: &M) -> anyhow::Result<()> {
+        let bytes = encode(msg);
+        let copy = self.tap.as_ref().map(|_| bytes.clone());
         self.publisher
-            .put(encode(msg))
+            .put(bytes)
             .await
-            .map_err(|e| anyhow!("publishing {} on {}: {e}", M::NAME, self.publisher.key_expr()))
+            .map_err(|e| anyhow!("publishing {} on {}: {e}", M::NAME, self.publisher.key_expr()))?;
+        self.copy(copy);
+        Ok(())
     }
 
     /// Publishes from any thread, without the async runtime: for the real-time loops,
     /// which run on their own threads and answer from Zenoh's receive path.
     pub fn put_now(&self, msg: &M) -> anyhow::Result<()> {
         use zenoh::Wait;
+        let bytes = encode(msg);
+        let copy = self.tap.as_ref().map(|_| bytes.clone());
         self.publisher
-            .put(encode(msg))
+            .put(bytes)
             .wait()
-            .map_err(|e| anyhow!("publishing {} on {}: {e}", M::NAME, self.publisher.key_expr()))
+            .map_err(|e| anyhow!("publishing {} on {}: {e}", M::NAME, self.publisher.key_expr()))?;
+        self.copy(copy);
+        Ok(())
+    }
+
+    /// The tap's copy of a message just put.
+    fn copy(&self, bytes: Option<Vec<u8>>) {
+        if let (Some(tap), Some(bytes)) = (&self.tap, bytes) {
+            tap.copy(self.publisher.key_expr().as_str(), monotonic_ns(), bytes);
+        }
     }
 
     pub fn key(&self) -> &str {
@@ -375,16 +399,34 @@ impl CallbackSub {
         keys: &[String],
         handle: impl Fn(M) + Send + Sync + 'static,
     ) -> anyhow::Result<Self> {
+        Self::declare_tapped(session, keys, None, handle).await
+    }
+
+    /// As [`CallbackSub::declare_many`]; what arrives on `tap`'s key (the first of the
+    /// pair) is also copied to its tap after `handle` returned, undecodable payloads
+    /// too, stamped with the time it arrived.
+    pub async fn declare_tapped<M: Message>(
+        session: &Session,
+        keys: &[String],
+        tap: Option<(String, tap::Tap)>,
+        handle: impl Fn(M) + Send + Sync + 'static,
+    ) -> anyhow::Result<Self> {
         let malformed: Arc<AtomicU64> = Arc::default();
         let handle = Arc::new(handle);
         let mut subscribers = Vec::new();
         for key in keys {
             let (counter, handle) = (malformed.clone(), handle.clone());
+            let tap = tap.as_ref().filter(|(k, _)| k == key).map(|(_, t)| t.clone());
             let subscriber = session
                 .declare_subscriber(key.clone())
                 .callback(move |sample: Sample| {
-                    if let Ok(m) = decode_counted::<M>(&sample, &counter) {
+                    let arrived_ns = monotonic_ns();
+                    let payload = sample.payload().to_bytes();
+                    if let Ok(m) = decode_payload_counted::<M>(&payload, &sample, &counter) {
                         handle(m);
+                    }
+                    if let Some(tap) = &tap {
+                        tap.copy(sample.key_expr().as_str(), arrived_ns, payload.into_owned());
                     }
                 })
                 .await
@@ -403,7 +445,16 @@ impl CallbackSub {
 /// Decodes a sample's payload; a failure is counted in `malformed` (and logged the
 /// first time).
 fn decode_counted<M: Message>(sample: &Sample, malformed: &AtomicU64) -> Result<M, DecodeError> {
-    let result = decode::<M>(&sample.payload().to_bytes());
+    decode_payload_counted(&sample.payload().to_bytes(), sample, malformed)
+}
+
+/// As [`decode_counted`], of the sample's payload already in one piece.
+fn decode_payload_counted<M: Message>(
+    payload: &[u8],
+    sample: &Sample,
+    malformed: &AtomicU64,
+) -> Result<M, DecodeError> {
+    let result = decode::<M>(payload);
     if let Err(e) = &result {
         let n = malformed.fetch_add(1, Ordering::Relaxed);
         if n == 0 {

@@ -11,8 +11,9 @@ pub struct Sample {
     pub key: String,
     pub payload: Vec<u8>,
     pub decoded: Decoded,
-    /// When the recorder received it (CLOCK_MONOTONIC); 0 for a message made in
-    /// process.
+    /// When the recorder received it (CLOCK_MONOTONIC); for a copy from the plant
+    /// side's tap, when the plant side put or got it (the same clock); 0 for a message
+    /// made in process.
     pub received_ns: u64,
 }
 
@@ -29,6 +30,11 @@ pub enum Decoded {
 impl Sample {
     /// A sample as it arrived, decoded by its key's topic.
     pub fn from_wire(key: &str, payload: Vec<u8>) -> Self {
+        Self::received_at(key, payload, rig_node::monotonic_ns())
+    }
+
+    /// A sample that was received (or, from the tap, put or got) at `received_ns`.
+    pub fn received_at(key: &str, payload: Vec<u8>, received_ns: u64) -> Self {
         let decoded = match parse_key(key) {
             None => Decoded::UnknownKey,
             Some(k) => match AnyMessage::decode(k.topic, &payload) {
@@ -36,7 +42,7 @@ impl Sample {
                 Err(e) => Decoded::Malformed(e),
             },
         };
-        Self { key: key.to_owned(), payload, decoded, received_ns: rig_node::monotonic_ns() }
+        Self { key: key.to_owned(), payload, decoded, received_ns }
     }
 
     /// A message made in this process, on `keys`' key for its topic; encoded once, for

@@ -160,7 +160,10 @@ pub struct Recorded {
 pub async fn run(mut l: Launch<'_>) -> anyhow::Result<Recorded> {
     let keys = Keys::new(l.robot)?;
     let ports = Ports::new()?;
-    let mut observer = Observer::open(&keys, &ports.ids.config_path(Identity::Rig), ports.rig).await?;
+    // In simulation the states and commands reach the recording through plant-sim's
+    // tap, not as a third peer of theirs (ARCHITECTURE.md, "Recording").
+    let tap = matches!(l.plant, PlantSide::Sim { .. }).then(|| ports.ids.dir().join("tap.sock"));
+    let mut observer = Observer::open(&keys, &ports.ids.config_path(Identity::Rig), ports.rig, tap).await?;
     let started = match &l.plant {
         PlantSide::Sim { realtime, rt } => start_sim(&l, *realtime, *rt, &ports, &mut observer).await,
         PlantSide::Can(can) => start_can(&l, can, &ports, &mut observer).await,
@@ -184,6 +187,8 @@ pub async fn run(mut l: Launch<'_>) -> anyhow::Result<Recorded> {
         // (its count of missing commands is the run's).
         drain(&mut l, &mut observer, &mut rec).await?;
     }
+    // A recording that lost samples is not the whole run.
+    let cut_short = cut_short.or_else(|| observer.lost());
     rec.rejected = observer.rejected.clone();
     observer.close().await?;
     let rec = finish_recording(rec, &watch, cut_short.is_some())?;
@@ -321,7 +326,12 @@ async fn start_sim(
     if let Some(c) = rt.cpu {
         plant_args.extend(["--cpu".to_owned(), c.to_string()]);
     }
-    let mut procs = vec![Proc::spawn("plant-sim", &plant_bin, &plant_args, l.log_dir)?];
+    if let Some(tap) = obs.tap_path() {
+        plant_args.extend(["--tap".to_owned(), tap.display().to_string()]);
+    }
+    let plant = Proc::spawn("plant-sim", &plant_bin, &plant_args, l.log_dir)?;
+    obs.expect_tap_from(plant.pid().unwrap_or(0));
+    let mut procs = vec![plant];
     procs.push(start_controller(l, ports, &[ports.plant, ports.rig], &[], !realtime)?);
     obs.wait_alive(&mut procs, &["plant-sim", "controller"], Instant::now() + SIM_NODES_UP_TIMEOUT).await?;
     Ok(Nodes { procs, exits_by_itself: vec![true, false] })

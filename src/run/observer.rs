@@ -1,16 +1,27 @@
 //! The launcher's own Zenoh session during a run: it listens on a loopback port the
 //! nodes connect to, sees their liveliness tokens, and receives every sample of the
 //! robot's key space, each decoded once into a [`Sample`].
+//!
+//! With a tap ([`rig_node::tap`]), the states and the controller's commands are not
+//! among them: the session subscribes to every other topic, and the plant side's
+//! copies of those two come over the tap's socket, from the one process allowed to
+//! connect, into the same queue.
 
 use crate::record::sample::{Rejected, Sample};
 use crate::run::procs::{endpoint, Proc};
-use anyhow::{anyhow, bail};
+use anyhow::{anyhow, bail, Context};
 use proto::keys::Keys;
+use proto::keys::Topic;
+use rig_node::tap::{read_frame, TapFrame};
 use rig_node::{Insecure, ZenohArgs};
 use std::collections::HashSet;
-use std::path::Path;
+use std::os::unix::net::UnixListener;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, AtomicUsize, Ordering};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
-use zenoh::handlers::{FifoChannel, FifoChannelHandler};
+use tokio::sync::mpsc::{unbounded_channel, UnboundedReceiver, UnboundedSender};
+use zenoh::handlers::FifoChannelHandler;
 use zenoh::sample::SampleKind;
 
 /// How long one wait for a sample or a token lasts before the caller checks its
@@ -21,11 +32,52 @@ const QUEUE_SAMPLES: usize = 1 << 20;
 
 type SampleSub = zenoh::pubsub::Subscriber<FifoChannelHandler<zenoh::sample::Sample>>;
 
+/// How long the tap's reader waits for the plant side's process id to be known.
+const TAP_PID_WAIT: Duration = Duration::from_secs(10);
+
+/// Samples from the session's subscriptions and from the tap, in one queue.
+#[derive(Clone)]
+struct Queue {
+    tx: UnboundedSender<Sample>,
+    queued: Arc<AtomicUsize>,
+    /// Samples dropped because the queue was full.
+    overflowed: Arc<AtomicU64>,
+}
+
+impl Queue {
+    fn push(&self, sample: Sample) {
+        if self.queued.fetch_add(1, Ordering::Relaxed) >= QUEUE_SAMPLES {
+            self.queued.fetch_sub(1, Ordering::Relaxed);
+            self.overflowed.fetch_add(1, Ordering::Relaxed);
+            return;
+        }
+        if self.tx.send(sample).is_err() {
+            self.queued.fetch_sub(1, Ordering::Relaxed);
+        }
+    }
+}
+
+/// The launcher's end of the plant side's tap.
+pub struct TapEnd {
+    path: PathBuf,
+    /// The process allowed to connect (0 until it was started).
+    pid: Arc<AtomicU32>,
+    /// Copies the plant side reported lost.
+    lost: Arc<AtomicU64>,
+    /// The stream broke or carried a frame that does not decode, or another process
+    /// connected: the recording cannot be complete.
+    broken: Arc<std::sync::Mutex<Option<String>>>,
+    connected: Arc<AtomicBool>,
+}
+
 /// The observer session of one run.
 pub struct Observer {
     session: zenoh::Session,
     keys: Keys,
-    all: SampleSub,
+    _subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
+    queue: Queue,
+    samples: UnboundedReceiver<Sample>,
+    tap: Option<TapEnd>,
     alive: SampleSub,
     seen: HashSet<String>,
     pub rejected: Rejected,
@@ -38,8 +90,10 @@ pub struct Observer {
 impl Observer {
     /// Opens the session with the Zenoh config `zenoh_config` (the rig's identity),
     /// listening on `port`, subscribed to every key of the robot and to its nodes'
-    /// liveliness tokens.
-    pub async fn open(keys: &Keys, zenoh_config: &Path, port: u16) -> anyhow::Result<Self> {
+    /// liveliness tokens. With `tap` (a socket path in the run's private directory),
+    /// the state and wheel-command keys come from the plant side's tap there instead
+    /// (see [`Observer::expect_tap_from`]).
+    pub async fn open(keys: &Keys, zenoh_config: &Path, port: u16, tap: Option<PathBuf>) -> anyhow::Result<Self> {
         let args = ZenohArgs {
             zenoh_config: Some(zenoh_config.to_owned()),
             listen: vec![endpoint(port)],
@@ -47,22 +101,76 @@ impl Observer {
             ..Default::default()
         };
         let session = rig_node::open_session(&args, Insecure::Refuse).await?;
-        let all = session
-            .declare_subscriber(keys.all())
-            .with(FifoChannel::new(QUEUE_SAMPLES))
-            .await
-            .map_err(|e| anyhow!("subscribing to {}: {e}", keys.all()))?;
+        let (tx, samples) = unbounded_channel();
+        let queue = Queue { tx, queued: Arc::default(), overflowed: Arc::default() };
+        let subscribed: Vec<String> = match &tap {
+            None => vec![keys.all()],
+            Some(_) => Topic::ALL
+                .iter()
+                .filter(|t| !matches!(t, Topic::State | Topic::WheelCmd))
+                .map(|t| keys.key(*t))
+                .collect(),
+        };
+        let mut subscribers = Vec::new();
+        for key in subscribed {
+            let q = queue.clone();
+            let sub = session
+                .declare_subscriber(key.clone())
+                .callback(move |s: zenoh::sample::Sample| {
+                    q.push(Sample::from_wire(s.key_expr().as_str(), s.payload().to_bytes().into_owned()))
+                })
+                .await
+                .map_err(|e| anyhow!("subscribing to {key}: {e}"))?;
+            subscribers.push(sub);
+        }
+        let tap = match tap {
+            Some(path) => Some(TapEnd::listen(path, queue.clone())?),
+            None => None,
+        };
         let alive = rig_node::alive_subscriber(&session, keys).await?;
         let _token = rig_node::declare_alive(&session, keys, "rig").await?;
         Ok(Self {
             session,
             keys: keys.clone(),
-            all,
+            _subscribers: subscribers,
+            queue,
+            samples,
+            tap,
             alive,
             seen: HashSet::new(),
             rejected: Rejected::default(),
             _token,
         })
+    }
+
+    /// The tap's socket path, if the run has a tap.
+    pub fn tap_path(&self) -> Option<&Path> {
+        self.tap.as_ref().map(|t| t.path.as_path())
+    }
+
+    /// The process that may connect to the tap: the plant side just started.
+    pub fn expect_tap_from(&self, pid: u32) {
+        if let Some(t) = &self.tap {
+            t.pid.store(pid, Ordering::Relaxed);
+        }
+    }
+
+    /// Why the recording cannot be complete, if it cannot: samples the queue or the
+    /// tap lost, a tap that broke or was never connected.
+    pub fn lost(&self) -> Option<String> {
+        let overflowed = self.queue.overflowed.load(Ordering::Relaxed);
+        if overflowed > 0 {
+            return Some(format!("the recorder's queue overflowed: {overflowed} samples were not recorded"));
+        }
+        let t = self.tap.as_ref()?;
+        if let Some(why) = t.broken.lock().unwrap_or_else(std::sync::PoisonError::into_inner).clone() {
+            return Some(why);
+        }
+        let lost = t.lost.load(Ordering::Relaxed);
+        if lost > 0 {
+            return Some(format!("the plant side's tap lost {lost} copies of states and commands"));
+        }
+        (!t.connected.load(Ordering::Relaxed)).then(|| "the plant side never connected its tap".to_owned())
     }
 
     pub fn session(&self) -> &zenoh::Session {
@@ -99,9 +207,9 @@ impl Observer {
     /// The next sample, or `None` after [`POLL_INTERVAL`] without one. Samples that
     /// are no message of the protocol are counted in [`Observer::rejected`].
     pub async fn next(&mut self) -> anyhow::Result<Option<Sample>> {
-        let Ok(s) = tokio::time::timeout(POLL_INTERVAL, self.all.recv_async()).await else { return Ok(None) };
-        let s = s.map_err(|e| anyhow!("recorder subscription closed: {e}"))?;
-        let sample = Sample::from_wire(s.key_expr().as_str(), s.payload().to_bytes().into_owned());
+        let Ok(s) = tokio::time::timeout(POLL_INTERVAL, self.samples.recv()).await else { return Ok(None) };
+        let sample = s.ok_or_else(|| anyhow!("recorder subscription closed"))?;
+        self.queue.queued.fetch_sub(1, Ordering::Relaxed);
         self.rejected.count(&sample);
         Ok(Some(sample))
     }
@@ -110,8 +218,176 @@ impl Observer {
     pub async fn close(self) -> anyhow::Result<()> {
         self.rejected.report();
         drop(self._token);
-        drop(self.all);
+        drop(self._subscribers);
         drop(self.alive);
+        if let Some(t) = &self.tap {
+            let _ = std::fs::remove_file(&t.path);
+        }
         rig_node::close_session(self.session).await
+    }
+}
+
+impl TapEnd {
+    /// Listens at `path`; a thread of its own accepts the plant side (the process
+    /// [`Observer::expect_tap_from`] names, by the socket's peer credentials) and puts
+    /// its copies into `queue`. Any other process that connects is turned away and
+    /// noted.
+    fn listen(path: PathBuf, queue: Queue) -> anyhow::Result<Self> {
+        let _ = std::fs::remove_file(&path);
+        let listener =
+            UnixListener::bind(&path).with_context(|| format!("listening for the tap at {}", path.display()))?;
+        let end =
+            Self { path, pid: Arc::default(), lost: Arc::default(), broken: Arc::default(), connected: Arc::default() };
+        let (pid, lost, broken, connected) =
+            (end.pid.clone(), end.lost.clone(), end.broken.clone(), end.connected.clone());
+        let note = Arc::new(move |why: String| {
+            let mut b = broken.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+            b.get_or_insert(why);
+        });
+        std::thread::Builder::new()
+            .name("tap".into())
+            .spawn(move || {
+                for conn in listener.incoming() {
+                    let Ok(conn) = conn else { continue };
+                    let waited = Instant::now();
+                    while pid.load(Ordering::Relaxed) == 0 && waited.elapsed() < TAP_PID_WAIT {
+                        std::thread::sleep(Duration::from_millis(5));
+                    }
+                    let peer = peer_pid(&conn);
+                    let expected = pid.load(Ordering::Relaxed);
+                    if connected.load(Ordering::Relaxed) || peer != Some(expected) {
+                        note(format!(
+                            "a process ({}) that is not the plant side ({expected}) connected to the tap",
+                            peer.map_or("unknown".to_owned(), |p| format!("pid {p}"))
+                        ));
+                        continue;
+                    }
+                    connected.store(true, Ordering::Relaxed);
+                    // Read on a thread of its own, so a later connection is seen too.
+                    let (queue, lost, note) = (queue.clone(), lost.clone(), note.clone());
+                    std::thread::spawn(move || {
+                        let mut r = std::io::BufReader::with_capacity(1 << 16, conn);
+                        loop {
+                            match read_frame(&mut r) {
+                                Ok(Some(TapFrame::Copy { key, time_ns, payload })) => {
+                                    queue.push(Sample::received_at(&key, payload, time_ns))
+                                }
+                                Ok(Some(TapFrame::Lost(n))) => lost.store(n, Ordering::Relaxed),
+                                Ok(None) => break,
+                                Err(e) => {
+                                    note(format!("the plant side's tap: {e}"));
+                                    break;
+                                }
+                            }
+                        }
+                    });
+                }
+            })
+            .context("starting the tap's reader")?;
+        Ok(end)
+    }
+}
+
+/// The process id at the other end of a Unix socket (SO_PEERCRED).
+fn peer_pid(conn: &std::os::unix::net::UnixStream) -> Option<u32> {
+    use std::os::fd::AsRawFd;
+    let mut cred = libc::ucred { pid: 0, uid: 0, gid: 0 };
+    let mut len = std::mem::size_of::<libc::ucred>() as libc::socklen_t;
+    // SAFETY: getsockopt writes at most `len` bytes into the ucred it is given.
+    let rc = unsafe {
+        libc::getsockopt(
+            conn.as_raw_fd(),
+            libc::SOL_SOCKET,
+            libc::SO_PEERCRED,
+            (&mut cred as *mut libc::ucred).cast(),
+            &mut len,
+        )
+    };
+    (rc == 0 && cred.pid > 0).then_some(cred.pid as u32)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rig_node::tap::Tap;
+
+    fn tap_end(name: &str) -> (TapEnd, UnboundedReceiver<Sample>, PathBuf) {
+        let dir = std::env::temp_dir().join(format!("rig-observer-{name}-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let (tx, rx) = unbounded_channel();
+        let queue = Queue { tx, queued: Arc::default(), overflowed: Arc::default() };
+        let end = TapEnd::listen(dir.join("tap.sock"), queue).unwrap();
+        (end, rx, dir)
+    }
+
+    fn broken(end: &TapEnd) -> Option<String> {
+        end.broken.lock().unwrap().clone()
+    }
+
+    /// Waits (a while, on a loaded machine) for `f` to hold.
+    fn eventually(what: &str, f: impl Fn() -> bool) {
+        let until = Instant::now() + Duration::from_secs(30);
+        while !f() {
+            assert!(Instant::now() < until, "{what}");
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
+    #[test]
+    fn the_plant_side_s_copies_become_samples_at_their_own_times() {
+        let (end, mut rx, dir) = tap_end("copies");
+        end.pid.store(std::process::id(), Ordering::Relaxed);
+        let tap = Tap::connect(&end.path).unwrap();
+        let keys = Keys::new("tapbot").unwrap();
+        // A state's exact bytes: the protocol's golden payload.
+        let golden: serde_json::Value =
+            serde_json::from_str(include_str!("../../proto/tests/golden/RobotState.json")).unwrap();
+        let hex = golden["hex"].as_str().unwrap();
+        let bytes: Vec<u8> =
+            (0..hex.len()).step_by(2).map(|i| u8::from_str_radix(&hex[i..i + 2], 16).unwrap()).collect();
+        let state: proto::RobotState = proto::decode(&bytes).unwrap();
+        tap.copy(&keys.state(), 123_456, bytes.clone());
+        tap.copy(&keys.wheel_cmd(), 123_999, vec![0xff, 0x00]);
+        tap.flush(Duration::from_secs(30)).unwrap();
+        let first = rx.blocking_recv().unwrap();
+        assert_eq!(
+            (first.key.as_str(), first.payload.as_slice(), first.received_ns),
+            (keys.state().as_str(), bytes.as_slice(), 123_456)
+        );
+        assert!(matches!(first.message(), Some(proto::AnyMessage::State(s)) if *s == state));
+        let second = rx.blocking_recv().unwrap();
+        assert_eq!(second.received_ns, 123_999);
+        assert!(matches!(second.decoded, crate::record::sample::Decoded::Malformed(_)), "{:?}", second.decoded);
+        assert!(end.connected.load(Ordering::Relaxed) && broken(&end).is_none());
+        // A second connection, even from the same process, is turned away and noted.
+        let _other = std::os::unix::net::UnixStream::connect(&end.path).unwrap();
+        eventually("the second connection noted", || broken(&end).is_some());
+        assert!(broken(&end).unwrap().contains("not the plant side"), "{:?}", broken(&end));
+        let _ = std::fs::remove_dir_all(dir);
+    }
+
+    #[test]
+    fn another_process_on_the_tap_or_lost_copies_are_noted() {
+        let (end, _rx, dir) = tap_end("impostor");
+        // The plant side is some other process: this one is an impostor.
+        end.pid.store(1, Ordering::Relaxed);
+        let mut conn = std::os::unix::net::UnixStream::connect(&end.path).unwrap();
+        let mut frame = Vec::new();
+        TapFrame::Lost(3).encode_into(&mut frame);
+        let _ = std::io::Write::write_all(&mut conn, &frame);
+        eventually("the impostor noted", || broken(&end).is_some());
+        assert!(broken(&end).unwrap().contains("pid"), "{:?}", broken(&end));
+        assert_eq!(end.lost.load(Ordering::Relaxed), 0, "an impostor's frames are not read");
+        let _ = std::fs::remove_dir_all(dir);
+
+        let (end, _rx, dir) = tap_end("lost");
+        end.pid.store(std::process::id(), Ordering::Relaxed);
+        let mut conn = std::os::unix::net::UnixStream::connect(&end.path).unwrap();
+        std::io::Write::write_all(&mut conn, &frame).unwrap();
+        eventually("the loss counted", || end.lost.load(Ordering::Relaxed) == 3);
+        // A frame that does not decode breaks the stream.
+        std::io::Write::write_all(&mut conn, &[2, 0, 0, 0, 7, 7]).unwrap();
+        eventually("the bad frame noted", || broken(&end).is_some());
+        let _ = std::fs::remove_dir_all(dir);
     }
 }

@@ -8,6 +8,7 @@ use proto::{
     SenderId, SimControl, SimPhase, SimStatus, WheelCommand,
 };
 use rig_node::rt::{RtArgs, Ticker};
+use rig_node::tap::Tap;
 use rig_node::{monotonic_ns, open_session, shutdown_signal, CallbackSub, Pub, Sub, ZenohArgs};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -54,6 +55,11 @@ struct Args {
     /// driving through the ROS 2 adapter), as commands of the controller's key.
     #[arg(long)]
     accept_teleop: bool,
+    /// Hand the launcher a copy of every state put and every command got, over the
+    /// Unix socket at this path, instead of making it a third peer on that path (`rig
+    /// sim` passes it; ARCHITECTURE.md, "Recording").
+    #[arg(long, value_name = "SOCKET")]
+    tap: Option<PathBuf>,
     #[command(flatten)]
     rt: RtArgs,
     #[command(flatten)]
@@ -67,6 +73,9 @@ struct Io {
     /// The keys commands come on (the controller's, and the teleop key with
     /// `--accept-teleop`), handled where Zenoh receives them.
     command_keys: Vec<String>,
+    /// With `--tap`: the launcher's copy of the states and of the controller's key's
+    /// commands.
+    tap: Option<Tap>,
     control: Sub<SimControl>,
     estops: Sub<EStop>,
     /// plant-sim's answer to an e-stop, as a bridge's: a drive status saying whether
@@ -76,6 +85,23 @@ struct Io {
 }
 
 impl Io {
+    /// The command key whose commands go to the tap, and the tap, with `--tap`.
+    fn tapped_commands(&self) -> Option<(String, Tap)> {
+        self.tap.clone().map(|t| (self.command_keys[0].clone(), t))
+    }
+
+    /// Everything copied to the tap written out, before the final status.
+    fn flush_tap(&self) {
+        if let Some(tap) = &self.tap {
+            if let Err(e) = tap.flush(TAP_FLUSH_TIMEOUT) {
+                tracing::warn!("{e:#}");
+            }
+            if tap.lost() > 0 {
+                tracing::warn!(lost = tap.lost(), "the recorder's tap lost copies");
+            }
+        }
+    }
+
     async fn confirm_estop(&self, id: SenderId, engaged: bool) -> anyhow::Result<()> {
         self.drive.put(&self.estop_status(id, engaged)).await
     }
@@ -122,8 +148,15 @@ async fn main() -> anyhow::Result<()> {
 
     let session = open_session(&args.zenoh, rig_node::Insecure::Warn).await?;
     let _watch = rig_node::watch_foreign_versions(&session, &keys).await?;
+    let tap = args.tap.as_deref().map(Tap::connect).transpose()?;
+    // The launcher does not see the state key itself: another process's states, which
+    // the controller would see, reach its recording through this one's tap.
+    let _foreign_states = match &tap {
+        Some(tap) => Some(tap_foreign(&session, keys.state(), tap.clone()).await?),
+        None => None,
+    };
     let io = Io {
-        states: Arc::new(Pub::declare(&session, keys.state()).await?),
+        states: Arc::new(Pub::declare(&session, keys.state()).await?.tapped(tap.clone())),
         status: Pub::declare(&session, keys.sim_status()).await?,
         loop_delay: Pub::declare(&session, keys.loop_delay()).await?,
         command_keys: if args.accept_teleop {
@@ -131,6 +164,7 @@ async fn main() -> anyhow::Result<()> {
         } else {
             vec![keys.wheel_cmd()]
         },
+        tap,
         control: Sub::declare(&session, keys.sim_control()).await?,
         estops: Sub::declare(&session, keys.estop()).await?,
         drive: Pub::declare(&session, keys.drive_status()).await?,
@@ -144,6 +178,7 @@ async fn main() -> anyhow::Result<()> {
     } else {
         run_lockstep(&args, &config, id, &io, &session).await
     };
+    io.flush_tap();
     // Let the last samples (the final status) leave before the session goes: closing a
     // QUIC link can drop what is still queued on it.
     tokio::time::sleep(FINAL_STATUS_LINGER).await;
@@ -163,24 +198,25 @@ async fn run_lockstep(
     let step = Arc::new(Mutex::new(Step { sim: Lockstep::new(config, id), current: None, sent: Instant::now() }));
     let progressed = Arc::new(tokio::sync::Notify::new());
     let (receiver, notify, states) = (step.clone(), progressed.clone(), io.states.clone());
-    let commands = CallbackSub::declare_many(session, &io.command_keys, move |cmd: WheelCommand| {
-        let mut g = lock_step(&receiver);
-        if g.current.is_none() {
-            return; // before the first state
-        }
-        let rtt = g.sent.elapsed().as_nanos() as u64;
-        if ends_step(g.sim.handle_command(&cmd, Some(rtt)), cmd.state_seq) {
-            let next = (!g.sim.finished()).then(|| g.publish());
-            drop(g);
-            if let Some(state) = next {
-                if let Err(e) = states.put_now(&state) {
-                    tracing::debug!("{e:#}"); // the session is closing
-                }
+    let commands =
+        CallbackSub::declare_tapped(session, &io.command_keys, io.tapped_commands(), move |cmd: WheelCommand| {
+            let mut g = lock_step(&receiver);
+            if g.current.is_none() {
+                return; // before the first state
             }
-            notify.notify_one();
-        }
-    })
-    .await?;
+            let rtt = g.sent.elapsed().as_nanos() as u64;
+            if ends_step(g.sim.handle_command(&cmd, Some(rtt)), cmd.state_seq) {
+                let next = (!g.sim.finished()).then(|| g.publish());
+                drop(g);
+                if let Some(state) = next {
+                    if let Err(e) = states.put_now(&state) {
+                        tracing::debug!("{e:#}"); // the session is closing
+                    }
+                }
+                notify.notify_one();
+            }
+        })
+        .await?;
     wait_for_start(args, io).await?;
     let retransmit = Duration::from_millis(args.retransmit_ms.max(1));
     let give_up = Duration::from_secs_f64(args.command_timeout_s);
@@ -245,6 +281,7 @@ async fn run_lockstep(
     let mut sim = std::mem::replace(&mut lock_step(&step).sim, Lockstep::new(config, id));
     sim.set_malformed(commands.malformed());
     drop(commands);
+    io.flush_tap();
     // The loop delay before the final status: a supervisor ends its recording on that.
     io.loop_delay.put(&sim.loop_delay()).await?;
     let status = final_status(sim.status(false));
@@ -279,12 +316,13 @@ async fn run_realtime(
     }
     let sim = Arc::new(Mutex::new(sim));
     let receiver = sim.clone();
-    let commands = CallbackSub::declare_many(session, &io.command_keys, move |cmd: WheelCommand| {
-        if lock(&receiver).handle_command(&cmd, monotonic_ns()) == CommandOutcome::Rejected {
-            tracing::warn!(step = cmd.state_seq, "non-finite command rejected; previous command held");
-        }
-    })
-    .await?;
+    let commands =
+        CallbackSub::declare_tapped(session, &io.command_keys, io.tapped_commands(), move |cmd: WheelCommand| {
+            if lock(&receiver).handle_command(&cmd, monotonic_ns()) == CommandOutcome::Rejected {
+                tracing::warn!(step = cmd.state_seq, "non-finite command rejected; previous command held");
+            }
+        })
+        .await?;
     wait_for_start(args, io).await?;
     let stop = Arc::new(AtomicBool::new(false));
     let on_signal = stop.clone();
@@ -311,6 +349,7 @@ async fn run_realtime(
         (sim.loop_delay(monotonic_ns()), final_status(sim.status(monotonic_ns(), false)), sim.command_gaps())
     };
     drop(commands);
+    io.flush_tap();
     io.loop_delay.put(&delay).await?;
     io.status.put(&status).await?;
     tracing::info!(
@@ -346,6 +385,22 @@ impl Step {
 
 fn lock_step(step: &Mutex<Step>) -> std::sync::MutexGuard<'_, Step> {
     step.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+/// How long the final flush of the tap may take.
+const TAP_FLUSH_TIMEOUT: Duration = Duration::from_secs(5);
+
+/// Copies to `tap` every state that another process puts on `key` (this one's own
+/// are copied by its publisher).
+async fn tap_foreign(session: &Session, key: String, tap: Tap) -> anyhow::Result<zenoh::pubsub::Subscriber<()>> {
+    session
+        .declare_subscriber(key.clone())
+        .allowed_origin(zenoh::sample::Locality::Remote)
+        .callback(move |sample: zenoh::sample::Sample| {
+            tap.copy(sample.key_expr().as_str(), monotonic_ns(), sample.payload().to_bytes().into_owned());
+        })
+        .await
+        .map_err(|e| anyhow::anyhow!("declaring subscriber on {key}: {e}"))
 }
 
 /// How long plant-sim keeps its session after its final status.
