@@ -27,8 +27,11 @@ const REQUIRED: [&str; 10] = [
 
 /// A lockstep `rig sim --live` that waits up to 60 s for a client, and `client` (given
 /// the run's URL and `--require` for each of [`REQUIRED`]) run against it; the run's
-/// output, the client's, and the port.
-fn live_run_with(name: &str, mut client: Command) -> (std::process::Output, std::process::Output, String) {
+/// output, the client's, the port and the run's directory.
+fn live_run_with(
+    name: &str,
+    mut client: Command,
+) -> (std::process::Output, std::process::Output, String, std::path::PathBuf) {
     let dir = scratch(name);
     let out = dir.join("run");
     let port = free_port().to_string();
@@ -44,7 +47,7 @@ fn live_run_with(name: &str, mut client: Command) -> (std::process::Output, std:
         client.args(["--require", t]);
     }
     let checked = client.output().unwrap();
-    (run.wait_with_output().unwrap(), checked, port)
+    (run.wait_with_output().unwrap(), checked, port, out)
 }
 
 #[test]
@@ -52,7 +55,7 @@ fn a_client_of_foxgloves_ws_protocol_library_is_accepted_and_receives_every_chan
     let modules = node_modules_for_tests();
     let mut check = Command::new("node");
     check.env("NODE_PATH", &modules).arg(repo().join("tests/foxglove_ws_protocol_check.js"));
-    let (ran, checked, _) = live_run_with("live-ws-protocol", check);
+    let (ran, checked, _, _) = live_run_with("live-ws-protocol", check);
     let said = String::from_utf8_lossy(&ran.stderr);
     assert!(ran.status.success(), "the run failed:\n{said}");
     assert!(!said.contains("handshake failed"), "{said}");
@@ -77,7 +80,7 @@ fn a_foxglove_client_receives_every_channel_of_a_live_run() {
     let python = python_with_mcap();
     let mut check = Command::new(python);
     check.arg(repo().join("tests/foxglove_live_check.py"));
-    let (ran, checked, port) = live_run_with("live", check);
+    let (ran, checked, port, out) = live_run_with("live", check);
     let said = String::from_utf8_lossy(&ran.stderr);
     assert!(ran.status.success(), "the run failed:\n{said}");
     assert!(said.contains(&format!("live view on ws://127.0.0.1:{port}")), "{said}");
@@ -85,14 +88,21 @@ fn a_foxglove_client_receives_every_channel_of_a_live_run() {
     let text = String::from_utf8_lossy(&checked.stdout);
     assert!(checked.status.success(), "{text}{}", String::from_utf8_lossy(&checked.stderr));
     // The client connected before the run started; a client slower than the run may
-    // lose the oldest of its backlog, never all. A run of 5000 steps publishes 5001
-    // states: the start and one after each step.
+    // lose the oldest of its backlog, never all, and gets none twice: at most the
+    // states the run recorded (5001 for 5000 steps, the start and one after each step,
+    // and any state plant-sim sent again for want of an answer on a loaded machine).
     let states: u64 = text
         .lines()
         .find_map(|l| l.strip_prefix("rig/v3/wheelbot/state\trig.RobotState\t"))
         .unwrap_or_else(|| panic!("{text}"))
         .parse()
         .unwrap();
-    assert!((100..=5001).contains(&states), "{states} states:\n{text}");
+    let recorded = rig::record::wire_samples(&out.join("run.mcap"))
+        .unwrap()
+        .iter()
+        .filter(|s| s.key == "rig/v3/wheelbot/state")
+        .count() as u64;
+    assert!(recorded >= 5001, "{recorded} states recorded");
+    assert!((100..=recorded).contains(&states), "{states} states of the {recorded} recorded:\n{text}");
     assert!(text.contains("server rig: "), "{text}");
 }
