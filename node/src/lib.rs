@@ -403,8 +403,10 @@ impl CallbackSub {
     }
 
     /// As [`CallbackSub::declare_many`]; what arrives on `tap`'s key (the first of the
-    /// pair) is also copied to its tap after `handle` returned, undecodable payloads
-    /// too, stamped with the time it arrived.
+    /// pair) is also copied to its tap, undecodable payloads too, stamped with the time
+    /// it arrived. The copy is queued before `handle` runs (a copy and a queue push,
+    /// no send), so whatever `handle` sets off, the end of a run included, comes after
+    /// it in the tap.
     pub async fn declare_tapped<M: Message>(
         session: &Session,
         keys: &[String],
@@ -420,13 +422,12 @@ impl CallbackSub {
             let subscriber = session
                 .declare_subscriber(key.clone())
                 .callback(move |sample: Sample| {
-                    let arrived_ns = monotonic_ns();
                     let payload = sample.payload().to_bytes();
+                    if let Some(tap) = &tap {
+                        tap.copy(sample.key_expr().as_str(), monotonic_ns(), payload.to_vec());
+                    }
                     if let Ok(m) = decode_payload_counted::<M>(&payload, &sample, &counter) {
                         handle(m);
-                    }
-                    if let Some(tap) = &tap {
-                        tap.copy(sample.key_expr().as_str(), arrived_ns, payload.into_owned());
                     }
                 })
                 .await

@@ -21,7 +21,7 @@ use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, AtomicUsize, Ordering}
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 use tokio::sync::mpsc::{unbounded_channel, UnboundedReceiver, UnboundedSender};
-use zenoh::handlers::FifoChannelHandler;
+use zenoh::handlers::{FifoChannel, FifoChannelHandler};
 use zenoh::sample::SampleKind;
 
 /// How long one wait for a sample or a token lasts before the caller checks its
@@ -57,6 +57,14 @@ impl Queue {
     }
 }
 
+/// Where the samples come from.
+enum Feed {
+    /// Every key of the robot, as the session receives it (no tap).
+    Wire(SampleSub),
+    /// Every topic but the two the tap brings, and the tap, into one queue.
+    Tapped { _subscribers: Vec<zenoh::pubsub::Subscriber<()>>, queue: Queue, samples: UnboundedReceiver<Sample> },
+}
+
 /// The launcher's end of the plant side's tap.
 pub struct TapEnd {
     path: PathBuf,
@@ -74,9 +82,7 @@ pub struct TapEnd {
 pub struct Observer {
     session: zenoh::Session,
     keys: Keys,
-    _subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
-    queue: Queue,
-    samples: UnboundedReceiver<Sample>,
+    feed: Feed,
     tap: Option<TapEnd>,
     alive: SampleSub,
     seen: HashSet<String>,
@@ -101,40 +107,40 @@ impl Observer {
             ..Default::default()
         };
         let session = rig_node::open_session(&args, Insecure::Refuse).await?;
-        let (tx, samples) = unbounded_channel();
-        let queue = Queue { tx, queued: Arc::default(), overflowed: Arc::default() };
-        let subscribed: Vec<String> = match &tap {
-            None => vec![keys.all()],
-            Some(_) => Topic::ALL
-                .iter()
-                .filter(|t| !matches!(t, Topic::State | Topic::WheelCmd))
-                .map(|t| keys.key(*t))
-                .collect(),
-        };
-        let mut subscribers = Vec::new();
-        for key in subscribed {
-            let q = queue.clone();
-            let sub = session
-                .declare_subscriber(key.clone())
-                .callback(move |s: zenoh::sample::Sample| {
-                    q.push(Sample::from_wire(s.key_expr().as_str(), s.payload().to_bytes().into_owned()))
-                })
-                .await
-                .map_err(|e| anyhow!("subscribing to {key}: {e}"))?;
-            subscribers.push(sub);
-        }
-        let tap = match tap {
-            Some(path) => Some(TapEnd::listen(path, queue.clone())?),
-            None => None,
+        let (feed, tap) = match tap {
+            None => {
+                let all = session
+                    .declare_subscriber(keys.all())
+                    .with(FifoChannel::new(QUEUE_SAMPLES))
+                    .await
+                    .map_err(|e| anyhow!("subscribing to {}: {e}", keys.all()))?;
+                (Feed::Wire(all), None)
+            }
+            Some(path) => {
+                let (tx, samples) = unbounded_channel();
+                let queue = Queue { tx, queued: Arc::default(), overflowed: Arc::default() };
+                let mut subscribers = Vec::new();
+                for topic in Topic::ALL.iter().filter(|t| !matches!(t, Topic::State | Topic::WheelCmd)) {
+                    let (q, key) = (queue.clone(), keys.key(*topic));
+                    let sub = session
+                        .declare_subscriber(key.clone())
+                        .callback(move |s: zenoh::sample::Sample| {
+                            q.push(Sample::from_wire(s.key_expr().as_str(), s.payload().to_bytes().into_owned()))
+                        })
+                        .await
+                        .map_err(|e| anyhow!("subscribing to {key}: {e}"))?;
+                    subscribers.push(sub);
+                }
+                let tap = TapEnd::listen(path, queue.clone())?;
+                (Feed::Tapped { _subscribers: subscribers, queue, samples }, Some(tap))
+            }
         };
         let alive = rig_node::alive_subscriber(&session, keys).await?;
         let _token = rig_node::declare_alive(&session, keys, "rig").await?;
         Ok(Self {
             session,
             keys: keys.clone(),
-            _subscribers: subscribers,
-            queue,
-            samples,
+            feed,
             tap,
             alive,
             seen: HashSet::new(),
@@ -158,9 +164,11 @@ impl Observer {
     /// Why the recording cannot be complete, if it cannot: samples the queue or the
     /// tap lost, a tap that broke or was never connected.
     pub fn lost(&self) -> Option<String> {
-        let overflowed = self.queue.overflowed.load(Ordering::Relaxed);
-        if overflowed > 0 {
-            return Some(format!("the recorder's queue overflowed: {overflowed} samples were not recorded"));
+        if let Feed::Tapped { queue, .. } = &self.feed {
+            let overflowed = queue.overflowed.load(Ordering::Relaxed);
+            if overflowed > 0 {
+                return Some(format!("the recorder's queue overflowed: {overflowed} samples were not recorded"));
+            }
         }
         let t = self.tap.as_ref()?;
         if let Some(why) = t.broken.lock().unwrap_or_else(std::sync::PoisonError::into_inner).clone() {
@@ -207,9 +215,18 @@ impl Observer {
     /// The next sample, or `None` after [`POLL_INTERVAL`] without one. Samples that
     /// are no message of the protocol are counted in [`Observer::rejected`].
     pub async fn next(&mut self) -> anyhow::Result<Option<Sample>> {
-        let Ok(s) = tokio::time::timeout(POLL_INTERVAL, self.samples.recv()).await else { return Ok(None) };
-        let sample = s.ok_or_else(|| anyhow!("recorder subscription closed"))?;
-        self.queue.queued.fetch_sub(1, Ordering::Relaxed);
+        let sample = match &mut self.feed {
+            Feed::Wire(all) => {
+                let Ok(s) = tokio::time::timeout(POLL_INTERVAL, all.recv_async()).await else { return Ok(None) };
+                let s = s.map_err(|e| anyhow!("recorder subscription closed: {e}"))?;
+                Sample::from_wire(s.key_expr().as_str(), s.payload().to_bytes().into_owned())
+            }
+            Feed::Tapped { queue, samples, .. } => {
+                let Ok(s) = tokio::time::timeout(POLL_INTERVAL, samples.recv()).await else { return Ok(None) };
+                queue.queued.fetch_sub(1, Ordering::Relaxed);
+                s.ok_or_else(|| anyhow!("recorder subscription closed"))?
+            }
+        };
         self.rejected.count(&sample);
         Ok(Some(sample))
     }
@@ -218,7 +235,7 @@ impl Observer {
     pub async fn close(self) -> anyhow::Result<()> {
         self.rejected.report();
         drop(self._token);
-        drop(self._subscribers);
+        drop(self.feed);
         drop(self.alive);
         if let Some(t) = &self.tap {
             let _ = std::fs::remove_file(&t.path);
