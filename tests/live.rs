@@ -89,20 +89,25 @@ fn a_foxglove_client_receives_every_channel_of_a_live_run() {
     assert!(checked.status.success(), "{text}{}", String::from_utf8_lossy(&checked.stderr));
     // The client connected before the run started; a client slower than the run may
     // lose the oldest of its backlog, never all, and gets none twice: at most the
-    // states the run recorded (5001 for 5000 steps, the start and one after each step,
-    // and any state plant-sim sent again for want of an answer on a loaded machine).
+    // states the run recorded (one for each of the 5000 steps, 0 to 4999, and any
+    // state plant-sim sent again for want of an answer on a loaded machine).
     let states: u64 = text
         .lines()
         .find_map(|l| l.strip_prefix("rig/v3/wheelbot/state\trig.RobotState\t"))
         .unwrap_or_else(|| panic!("{text}"))
         .parse()
         .unwrap();
-    let recorded = rig::record::wire_samples(&out.join("run.mcap"))
+    let seqs: Vec<u64> = rig::record::wire_samples(&out.join("run.mcap"))
         .unwrap()
         .iter()
-        .filter(|s| s.key == "rig/v3/wheelbot/state")
-        .count() as u64;
-    assert!(recorded >= 5001, "{recorded} states recorded");
+        .filter_map(|s| match &s.decoded {
+            rig::record::sample::Decoded::Message(proto::AnyMessage::State(m)) => Some(m.header.seq),
+            _ => None,
+        })
+        .collect();
+    let recorded = seqs.len() as u64;
+    let distinct: std::collections::BTreeSet<u64> = seqs.iter().copied().collect();
+    assert_eq!(distinct, (0..5000).collect(), "the recording lacks a step's state ({recorded} states recorded)");
     assert!((100..=recorded).contains(&states), "{states} states of the {recorded} recorded:\n{text}");
     assert!(text.contains("server rig: "), "{text}");
 }
