@@ -76,6 +76,8 @@ pub struct TapEnd {
     /// connected: the recording cannot be complete.
     broken: Arc<std::sync::Mutex<Option<String>>>,
     connected: Arc<AtomicBool>,
+    /// Set when the observer closes: the accepting thread then ends.
+    closing: Arc<AtomicBool>,
 }
 
 /// The observer session of one run.
@@ -238,7 +240,7 @@ impl Observer {
         drop(self.feed);
         drop(self.alive);
         if let Some(t) = &self.tap {
-            let _ = std::fs::remove_file(&t.path);
+            t.close();
         }
         rig_node::close_session(self.session).await
     }
@@ -253,10 +255,16 @@ impl TapEnd {
         let _ = std::fs::remove_file(&path);
         let listener =
             UnixListener::bind(&path).with_context(|| format!("listening for the tap at {}", path.display()))?;
-        let end =
-            Self { path, pid: Arc::default(), lost: Arc::default(), broken: Arc::default(), connected: Arc::default() };
-        let (pid, lost, broken, connected) =
-            (end.pid.clone(), end.lost.clone(), end.broken.clone(), end.connected.clone());
+        let end = Self {
+            path,
+            pid: Arc::default(),
+            lost: Arc::default(),
+            broken: Arc::default(),
+            connected: Arc::default(),
+            closing: Arc::default(),
+        };
+        let (pid, lost, broken, connected, closing) =
+            (end.pid.clone(), end.lost.clone(), end.broken.clone(), end.connected.clone(), end.closing.clone());
         let note = Arc::new(move |why: String| {
             let mut b = broken.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
             b.get_or_insert(why);
@@ -265,6 +273,9 @@ impl TapEnd {
             .name("tap".into())
             .spawn(move || {
                 for conn in listener.incoming() {
+                    if closing.load(Ordering::Relaxed) {
+                        return;
+                    }
                     let Ok(conn) = conn else { continue };
                     let waited = Instant::now();
                     while pid.load(Ordering::Relaxed) == 0 && waited.elapsed() < TAP_PID_WAIT {
@@ -302,6 +313,16 @@ impl TapEnd {
             })
             .context("starting the tap's reader")?;
         Ok(end)
+    }
+}
+
+impl TapEnd {
+    /// Ends the accepting thread (woken by a connection of this process's own) and
+    /// removes the socket.
+    fn close(&self) {
+        self.closing.store(true, Ordering::Relaxed);
+        let _ = std::os::unix::net::UnixStream::connect(&self.path);
+        let _ = std::fs::remove_file(&self.path);
     }
 }
 
@@ -380,6 +401,8 @@ mod tests {
         let _other = std::os::unix::net::UnixStream::connect(&end.path).unwrap();
         eventually("the second connection noted", || broken(&end).is_some());
         assert!(broken(&end).unwrap().contains("not the plant side"), "{:?}", broken(&end));
+        end.close();
+        assert!(std::os::unix::net::UnixStream::connect(&end.path).is_err(), "the tap still listens");
         let _ = std::fs::remove_dir_all(dir);
     }
 
