@@ -59,29 +59,35 @@ fn sans_io_library_sources_use_no_clock_files_sockets_or_environment() {
     let mut files = 0;
     for lib in LIBRARIES {
         let src = root.join(lib).join("src");
-        let mut stack = vec![src.clone()];
-        while let Some(dir) = stack.pop() {
-            for entry in std::fs::read_dir(&dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display())) {
-                let path = entry.unwrap().path();
-                if path.is_dir() {
-                    stack.push(path);
-                    continue;
-                }
-                if path.extension().is_none_or(|e| e != "rs") {
-                    continue;
-                }
-                let text = std::fs::read_to_string(&path).unwrap();
-                // Unit tests may read the shipped files.
-                let code = text.split("#[cfg(test)]").next().unwrap_or_default();
-                for word in forbidden {
-                    assert!(!code.contains(word), "{} uses `{word}`", path.display());
-                }
-                files += 1;
+        for path in rust_files(&src) {
+            let text = std::fs::read_to_string(&path).unwrap();
+            // Unit tests may read the shipped files.
+            let code = text.split("#[cfg(test)]").next().unwrap_or_default();
+            for word in forbidden {
+                assert!(!code.contains(word), "{} uses `{word}`", path.display());
             }
+            files += 1;
         }
         assert!(!src.join("main.rs").exists() && !src.join("bin").exists(), "{lib} has a binary again");
     }
     assert!(files >= 20, "found only {files} library files");
+}
+
+/// Every `.rs` file under `dir`, at any depth.
+fn rust_files(dir: &Path) -> Vec<std::path::PathBuf> {
+    let mut files = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(dir) = stack.pop() {
+        for entry in std::fs::read_dir(&dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display())) {
+            let path = entry.unwrap().path();
+            if path.is_dir() {
+                stack.push(path);
+            } else if path.extension().is_some_and(|e| e == "rs") {
+                files.push(path);
+            }
+        }
+    }
+    files
 }
 
 /// The launcher's modules (`src/`, by path: `run/launch`, `record`, `batch/matrix`…)
@@ -89,20 +95,13 @@ fn sans_io_library_sources_use_no_clock_files_sockets_or_environment() {
 /// its longest prefix that is a module), its own unit tests left out.
 fn launcher_imports() -> std::collections::BTreeMap<String, std::collections::BTreeSet<String>> {
     let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
-    let mut files = Vec::new();
-    let mut stack = vec![src.clone()];
-    while let Some(dir) = stack.pop() {
-        for entry in std::fs::read_dir(&dir).unwrap() {
-            let path = entry.unwrap().path();
-            if path.is_dir() {
-                stack.push(path);
-            } else if path.extension().is_some_and(|e| e == "rs") {
-                let rel = path.strip_prefix(&src).unwrap().with_extension("");
-                let module = rel.to_string_lossy().trim_end_matches("/mod").to_owned();
-                files.push((module, path));
-            }
-        }
-    }
+    let files: Vec<(String, std::path::PathBuf)> = rust_files(&src)
+        .into_iter()
+        .map(|path| {
+            let rel = path.strip_prefix(&src).unwrap().with_extension("");
+            (rel.to_string_lossy().trim_end_matches("/mod").to_owned(), path)
+        })
+        .collect();
     let modules: std::collections::BTreeSet<String> = files.iter().map(|(m, _)| m.clone()).collect();
     let mut graph = std::collections::BTreeMap::new();
     for (module, path) in &files {

@@ -315,7 +315,7 @@ pub fn monotonic_header(seq: u64, sender: proto::SenderId) -> proto::Header {
 pub struct Pub<M> {
     publisher: Publisher<'static>,
     /// Where a copy of each message goes after its put, if anywhere ([`tap`]).
-    tap: Option<tap::Tap>,
+    tap: Option<tap::KeyTap>,
     _m: PhantomData<M>,
 }
 
@@ -333,7 +333,7 @@ impl<M: Message> Pub<M> {
 
     /// The same publisher, handing a copy of each message to `tap` after its put.
     pub fn tapped(mut self, tap: Option<tap::Tap>) -> Self {
-        self.tap = tap;
+        self.tap = tap.map(|t| t.for_key(self.publisher.key_expr().as_str()));
         self
     }
 
@@ -365,7 +365,7 @@ impl<M: Message> Pub<M> {
     /// The tap's copy of a message just put.
     fn copy(&self, bytes: Option<Vec<u8>>) {
         if let (Some(tap), Some(bytes)) = (&self.tap, bytes) {
-            tap.copy(self.publisher.key_expr().as_str(), monotonic_ns(), bytes);
+            tap.copy(monotonic_ns(), bytes);
         }
     }
 
@@ -418,13 +418,13 @@ impl CallbackSub {
         let mut subscribers = Vec::new();
         for key in keys {
             let (counter, handle) = (malformed.clone(), handle.clone());
-            let tap = tap.as_ref().filter(|(k, _)| k == key).map(|(_, t)| t.clone());
+            let tap = tap.as_ref().filter(|(k, _)| k == key).map(|(k, t)| t.for_key(k));
             let subscriber = session
                 .declare_subscriber(key.clone())
                 .callback(move |sample: Sample| {
                     let payload = sample.payload().to_bytes();
                     if let Some(tap) = &tap {
-                        tap.copy(sample.key_expr().as_str(), monotonic_ns(), payload.to_vec());
+                        tap.copy(monotonic_ns(), payload.to_vec());
                     }
                     if let Ok(m) = decode_payload_counted::<M>(&payload, &sample, &counter) {
                         handle(m);

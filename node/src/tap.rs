@@ -32,17 +32,18 @@ const TAP_QUEUE: usize = 1 << 15;
 /// no payload over 64 KiB).
 pub const MAX_FRAME_BYTES: usize = 1 << 20;
 
-/// One frame of the tap's stream.
+/// One frame of the tap's stream; the tap's thread writes its key borrowed
+/// (`TapFrame<&str>`), a reader gets it owned.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub enum TapFrame {
+pub enum TapFrame<K = String> {
     /// A message as the plant side put it or got it: its key, its CLOCK_MONOTONIC
     /// time then (ns), and its exact bytes.
-    Copy { key: String, time_ns: u64, payload: Vec<u8> },
+    Copy { key: K, time_ns: u64, payload: Vec<u8> },
     /// Copies lost so far (the queue was full), counted since the tap started.
     Lost(u64),
 }
 
-impl TapFrame {
+impl<K: Serialize> TapFrame<K> {
     /// The frame as it goes on the stream: its length, then its postcard bytes.
     pub fn encode_into(&self, out: &mut Vec<u8>) {
         let at = out.len();
@@ -82,7 +83,7 @@ pub fn read_frame(r: &mut impl std::io::Read) -> Result<Option<TapFrame>, TapRea
 }
 
 enum Item {
-    Copy(TapFrame),
+    Copy { key: Arc<str>, time_ns: u64, payload: Vec<u8> },
     Flush(SyncSender<()>),
 }
 
@@ -107,12 +108,9 @@ impl Tap {
         Ok(Self { tx, lost })
     }
 
-    /// Queues a copy of `payload`, put or got on `key` at `time_ns`; never blocks.
-    pub fn copy(&self, key: &str, time_ns: u64, payload: Vec<u8>) {
-        let frame = TapFrame::Copy { key: key.to_owned(), time_ns, payload };
-        if let Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) = self.tx.try_send(Item::Copy(frame)) {
-            self.lost.fetch_add(1, Ordering::Relaxed);
-        }
+    /// This tap for the messages of one key, the key held once for all of them.
+    pub fn for_key(&self, key: &str) -> KeyTap {
+        KeyTap { tap: self.clone(), key: key.into() }
     }
 
     /// Waits (at most `timeout`) until everything copied so far was written to the
@@ -129,6 +127,24 @@ impl Tap {
     }
 }
 
+/// A [`Tap`] for one key's messages.
+#[derive(Clone)]
+pub struct KeyTap {
+    tap: Tap,
+    key: Arc<str>,
+}
+
+impl KeyTap {
+    /// Queues a copy of `payload`, put or got on this key at `time_ns`; never blocks
+    /// and allocates nothing beyond the queue's slot.
+    pub fn copy(&self, time_ns: u64, payload: Vec<u8>) {
+        let item = Item::Copy { key: self.key.clone(), time_ns, payload };
+        if let Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) = self.tap.tx.try_send(item) {
+            self.tap.lost.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+}
+
 /// The tap's thread: every [`TAP_PERIOD`], whatever was queued, in one write.
 fn send_loop(mut stream: UnixStream, rx: Receiver<Item>, lost: &AtomicU64) {
     let mut buf = Vec::new();
@@ -141,7 +157,9 @@ fn send_loop(mut stream: UnixStream, rx: Receiver<Item>, lost: &AtomicU64) {
         let mut closed = false;
         loop {
             match rx.try_recv() {
-                Ok(Item::Copy(frame)) => frame.encode_into(&mut buf),
+                Ok(Item::Copy { key, time_ns, payload }) => {
+                    TapFrame::Copy { key: &*key, time_ns, payload }.encode_into(&mut buf)
+                }
                 Ok(Item::Flush(ack)) => {
                     acks.push(ack);
                     break; // write what came before the flush now
@@ -155,7 +173,7 @@ fn send_loop(mut stream: UnixStream, rx: Receiver<Item>, lost: &AtomicU64) {
         }
         let now_lost = lost.load(Ordering::Relaxed);
         if now_lost > reported {
-            TapFrame::Lost(now_lost).encode_into(&mut buf);
+            TapFrame::<&str>::Lost(now_lost).encode_into(&mut buf);
             reported = now_lost;
         }
         if !buf.is_empty() && !broken {
@@ -185,6 +203,12 @@ mod tests {
             TapFrame::Lost(2),
             TapFrame::Copy { key: String::new(), time_ns: u64::MAX, payload: vec![] },
         ];
+        // As the tap's thread writes them, keys borrowed: the same bytes.
+        let mut borrowed = Vec::new();
+        TapFrame::Copy { key: "rig/v3/r/state", time_ns: 7, payload: vec![3, 1, 2] }.encode_into(&mut borrowed);
+        let mut owned = Vec::new();
+        frames[0].encode_into(&mut owned);
+        assert_eq!(borrowed, owned);
         let mut bytes = Vec::new();
         for f in &frames {
             f.encode_into(&mut bytes);
@@ -211,8 +235,9 @@ mod tests {
         let listener = std::os::unix::net::UnixListener::bind(&path).unwrap();
         let tap = Tap::connect(&path).unwrap();
         let (mut conn, _) = listener.accept().unwrap();
+        let k = tap.for_key("k");
         for i in 0..100u64 {
-            tap.copy("k", i, vec![i as u8]);
+            k.copy(i, vec![i as u8]);
         }
         tap.flush(Duration::from_secs(10)).unwrap();
         conn.set_nonblocking(true).unwrap();

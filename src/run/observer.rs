@@ -17,10 +17,10 @@ use rig_node::{Insecure, ZenohArgs};
 use std::collections::HashSet;
 use std::os::unix::net::UnixListener;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
-use tokio::sync::mpsc::{unbounded_channel, UnboundedReceiver, UnboundedSender};
+use tokio::sync::mpsc::{channel, error::TrySendError, Receiver, Sender};
 use zenoh::handlers::{FifoChannel, FifoChannelHandler};
 use zenoh::sample::SampleKind;
 
@@ -38,21 +38,27 @@ const TAP_PID_WAIT: Duration = Duration::from_secs(10);
 /// Samples from the session's subscriptions and from the tap, in one queue.
 #[derive(Clone)]
 struct Queue {
-    tx: UnboundedSender<Sample>,
-    queued: Arc<AtomicUsize>,
+    tx: Sender<Sample>,
     /// Samples dropped because the queue was full.
     overflowed: Arc<AtomicU64>,
 }
 
 impl Queue {
+    /// A bounded queue of [`QUEUE_SAMPLES`] (its blocks allocated as it fills) and its
+    /// receiving end.
+    fn new() -> (Self, Receiver<Sample>) {
+        Self::with_capacity(QUEUE_SAMPLES)
+    }
+
+    fn with_capacity(samples: usize) -> (Self, Receiver<Sample>) {
+        let (tx, rx) = channel(samples);
+        (Self { tx, overflowed: Arc::default() }, rx)
+    }
+
+    /// Queues `sample`, or counts it overflowed when the queue is full; never blocks.
     fn push(&self, sample: Sample) {
-        if self.queued.fetch_add(1, Ordering::Relaxed) >= QUEUE_SAMPLES {
-            self.queued.fetch_sub(1, Ordering::Relaxed);
+        if let Err(TrySendError::Full(_)) = self.tx.try_send(sample) {
             self.overflowed.fetch_add(1, Ordering::Relaxed);
-            return;
-        }
-        if self.tx.send(sample).is_err() {
-            self.queued.fetch_sub(1, Ordering::Relaxed);
         }
     }
 }
@@ -62,7 +68,7 @@ enum Feed {
     /// Every key of the robot, as the session receives it (no tap).
     Wire(SampleSub),
     /// Every topic but the two the tap brings, and the tap, into one queue.
-    Tapped { _subscribers: Vec<zenoh::pubsub::Subscriber<()>>, queue: Queue, samples: UnboundedReceiver<Sample> },
+    Tapped { _subscribers: Vec<zenoh::pubsub::Subscriber<()>>, queue: Queue, samples: Receiver<Sample> },
 }
 
 /// The launcher's end of the plant side's tap.
@@ -78,6 +84,9 @@ pub struct TapEnd {
     connected: Arc<AtomicBool>,
     /// Set when the observer closes: the accepting thread then ends.
     closing: Arc<AtomicBool>,
+    /// The accepting thread, kept to be asked whether it ended.
+    #[cfg_attr(not(test), allow(dead_code))]
+    accepting: std::sync::Mutex<Option<std::thread::JoinHandle<()>>>,
 }
 
 /// The observer session of one run.
@@ -119,8 +128,7 @@ impl Observer {
                 (Feed::Wire(all), None)
             }
             Some(path) => {
-                let (tx, samples) = unbounded_channel();
-                let queue = Queue { tx, queued: Arc::default(), overflowed: Arc::default() };
+                let (queue, samples) = Queue::new();
                 let mut subscribers = Vec::new();
                 for topic in Topic::ALL.iter().filter(|t| !matches!(t, Topic::State | Topic::WheelCmd)) {
                     let (q, key) = (queue.clone(), keys.key(*topic));
@@ -223,9 +231,8 @@ impl Observer {
                 let s = s.map_err(|e| anyhow!("recorder subscription closed: {e}"))?;
                 Sample::from_wire(s.key_expr().as_str(), s.payload().to_bytes().into_owned())
             }
-            Feed::Tapped { queue, samples, .. } => {
+            Feed::Tapped { samples, .. } => {
                 let Ok(s) = tokio::time::timeout(POLL_INTERVAL, samples.recv()).await else { return Ok(None) };
-                queue.queued.fetch_sub(1, Ordering::Relaxed);
                 s.ok_or_else(|| anyhow!("recorder subscription closed"))?
             }
         };
@@ -262,6 +269,7 @@ impl TapEnd {
             broken: Arc::default(),
             connected: Arc::default(),
             closing: Arc::default(),
+            accepting: std::sync::Mutex::default(),
         };
         let (pid, lost, broken, connected, closing) =
             (end.pid.clone(), end.lost.clone(), end.broken.clone(), end.connected.clone(), end.closing.clone());
@@ -269,7 +277,7 @@ impl TapEnd {
             let mut b = broken.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
             b.get_or_insert(why);
         });
-        std::thread::Builder::new()
+        let accepting = std::thread::Builder::new()
             .name("tap".into())
             .spawn(move || {
                 for conn in listener.incoming() {
@@ -312,6 +320,7 @@ impl TapEnd {
                 }
             })
             .context("starting the tap's reader")?;
+        *end.accepting.lock().unwrap_or_else(std::sync::PoisonError::into_inner) = Some(accepting);
         Ok(end)
     }
 }
@@ -323,6 +332,16 @@ impl TapEnd {
         self.closing.store(true, Ordering::Relaxed);
         let _ = std::os::unix::net::UnixStream::connect(&self.path);
         let _ = std::fs::remove_file(&self.path);
+    }
+
+    /// Whether the accepting thread has ended.
+    #[cfg(test)]
+    fn accepting_ended(&self) -> bool {
+        self.accepting
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .as_ref()
+            .is_some_and(|t| t.is_finished())
     }
 }
 
@@ -349,11 +368,10 @@ mod tests {
     use super::*;
     use rig_node::tap::Tap;
 
-    fn tap_end(name: &str) -> (TapEnd, UnboundedReceiver<Sample>, PathBuf) {
+    fn tap_end(name: &str) -> (TapEnd, Receiver<Sample>, PathBuf) {
         let dir = std::env::temp_dir().join(format!("rig-observer-{name}-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
-        let (tx, rx) = unbounded_channel();
-        let queue = Queue { tx, queued: Arc::default(), overflowed: Arc::default() };
+        let (queue, rx) = Queue::new();
         let end = TapEnd::listen(dir.join("tap.sock"), queue).unwrap();
         (end, rx, dir)
     }
@@ -384,8 +402,8 @@ mod tests {
         let bytes: Vec<u8> =
             (0..hex.len()).step_by(2).map(|i| u8::from_str_radix(&hex[i..i + 2], 16).unwrap()).collect();
         let state: proto::RobotState = proto::decode(&bytes).unwrap();
-        tap.copy(&keys.state(), 123_456, bytes.clone());
-        tap.copy(&keys.wheel_cmd(), 123_999, vec![0xff, 0x00]);
+        tap.for_key(&keys.state()).copy(123_456, bytes.clone());
+        tap.for_key(&keys.wheel_cmd()).copy(123_999, vec![0xff, 0x00]);
         tap.flush(Duration::from_secs(30)).unwrap();
         let first = rx.blocking_recv().unwrap();
         assert_eq!(
@@ -401,9 +419,24 @@ mod tests {
         let _other = std::os::unix::net::UnixStream::connect(&end.path).unwrap();
         eventually("the second connection noted", || broken(&end).is_some());
         assert!(broken(&end).unwrap().contains("not the plant side"), "{:?}", broken(&end));
+        assert!(!end.accepting_ended());
         end.close();
+        eventually("the accepting thread ended", || end.accepting_ended());
         assert!(std::os::unix::net::UnixStream::connect(&end.path).is_err(), "the tap still listens");
         let _ = std::fs::remove_dir_all(dir);
+    }
+
+    #[test]
+    fn a_full_queue_counts_what_it_drops_and_keeps_what_it_had() {
+        let (queue, mut rx) = Queue::with_capacity(3);
+        for seq in 0..5u8 {
+            queue.push(Sample::received_at("rig/v3/q/state", vec![seq], u64::from(seq)));
+        }
+        assert_eq!(queue.overflowed.load(Ordering::Relaxed), 2);
+        let kept: Vec<u64> = std::iter::from_fn(|| rx.try_recv().ok()).map(|s| s.received_ns).collect();
+        assert_eq!(kept, [0, 1, 2]);
+        queue.push(Sample::received_at("rig/v3/q/state", vec![5], 5));
+        assert_eq!((rx.try_recv().unwrap().received_ns, queue.overflowed.load(Ordering::Relaxed)), (5, 2));
     }
 
     #[test]
@@ -413,7 +446,7 @@ mod tests {
         end.pid.store(1, Ordering::Relaxed);
         let mut conn = std::os::unix::net::UnixStream::connect(&end.path).unwrap();
         let mut frame = Vec::new();
-        TapFrame::Lost(3).encode_into(&mut frame);
+        TapFrame::<String>::Lost(3).encode_into(&mut frame);
         let _ = std::io::Write::write_all(&mut conn, &frame);
         eventually("the impostor noted", || broken(&end).is_some());
         assert!(broken(&end).unwrap().contains("pid"), "{:?}", broken(&end));

@@ -393,11 +393,12 @@ const TAP_FLUSH_TIMEOUT: Duration = Duration::from_secs(5);
 /// Copies to `tap` every state that another process puts on `key` (this one's own
 /// are copied by its publisher).
 async fn tap_foreign(session: &Session, key: String, tap: Tap) -> anyhow::Result<zenoh::pubsub::Subscriber<()>> {
+    let tap = tap.for_key(&key);
     session
         .declare_subscriber(key.clone())
         .allowed_origin(zenoh::sample::Locality::Remote)
         .callback(move |sample: zenoh::sample::Sample| {
-            tap.copy(sample.key_expr().as_str(), monotonic_ns(), sample.payload().to_bytes().into_owned());
+            tap.copy(monotonic_ns(), sample.payload().to_bytes().into_owned());
         })
         .await
         .map_err(|e| anyhow::anyhow!("declaring subscriber on {key}: {e}"))
