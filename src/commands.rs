@@ -13,7 +13,7 @@ use crate::record::McapSink;
 use crate::run::controller_proc::Controller;
 use crate::run::launch::{self, CanSide, Launch, PlantSide, Recorded};
 use crate::run::procs;
-use crate::run::run_dir::{RunDir, RunFacts};
+use crate::run::run_dir::{RunDir, RunFacts, NODES};
 use crate::run::summary::{self, Summary};
 use crate::run::{self, Recording};
 use anyhow::{anyhow, bail, Context};
@@ -133,7 +133,7 @@ async fn run_sim(controller: &Controller, out: &Path, args: &RunArgs) -> anyhow:
         complete: !args.realtime,
         safety,
     };
-    let live = LiveView::start(&args.live).await?;
+    let live = LiveView::start(&args.live, &live_channels(&args.nodes.robot)?).await?;
     let mut dir = RunDir::create(out, &facts, &[("robot", args.nodes.robot.clone())], live.as_ref())?;
     let rec = if let Some(kind) = in_process_kind {
         let keys = Keys::new(&args.nodes.robot)?;
@@ -208,7 +208,7 @@ pub async fn hil(a: HilArgs) -> anyhow::Result<()> {
         complete: a.lockstep,
         safety,
     };
-    let live = LiveView::start(&a.live).await?;
+    let live = LiveView::start(&a.live, &live_channels(&a.nodes.robot)?).await?;
     let extra = [("robot", a.nodes.robot.clone()), ("bridge_config", bridge_text)];
     let mut dir = RunDir::create(&a.out, &facts, &extra, live.as_ref())?;
     let bar = Progress::new(controller.name());
@@ -338,6 +338,11 @@ fn print_recovered(r: &crate::record::Recovered, target: &Path) {
         r.metadata,
         target.display()
     );
+}
+
+/// The channels of a run on `robot` that the live view makes before a client connects.
+fn live_channels(robot: &str) -> anyhow::Result<Vec<crate::record::live::ChannelSpec>> {
+    Ok(crate::record::run_channels(&Keys::new(robot)?, &NODES))
 }
 
 pub async fn estop(mut a: EstopArgs) -> anyhow::Result<()> {

@@ -60,7 +60,7 @@ fn a_client_of_foxgloves_ws_protocol_library_is_accepted_and_receives_every_chan
     assert!(ran.status.success(), "the run failed:\n{said}");
     assert!(!said.contains("handshake failed"), "{said}");
     let text = String::from_utf8_lossy(&checked.stdout);
-    assert!(checked.status.success(), "{text}{}", String::from_utf8_lossy(&checked.stderr));
+    assert!(checked.status.success(), "{text}{}\nthe run said:\n{said}", String::from_utf8_lossy(&checked.stderr));
     assert!(text.contains("subprotocol foxglove.websocket.v1"), "{text}");
     assert!(text.contains("server rig: "), "{text}");
     for t in REQUIRED {

@@ -50,9 +50,29 @@ pub const SUBPROTOCOL_LEGACY: &str = "foxglove.websocket.v1";
 /// The longest HTTP handshake head the proxy reads.
 const MAX_HANDSHAKE_BYTES: usize = 16 * 1024;
 
+/// A channel the live view advertises before it lets its first client in.
+///
+/// The foxglove server (0.30) advertises a channel made while a client is connected
+/// before it notes the channel for that client; a client that subscribes at once (as
+/// `@foxglove/ws-protocol` clients do) can be told "unknown channel" and then never
+/// gets its messages. The channels a client finds at connecting are noted before the
+/// server reads the client's first message, so the live view makes every channel a
+/// run is known to write up front ([`crate::record::run_channels`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ChannelSpec {
+    pub topic: String,
+    pub encoding: &'static str,
+    /// Schema name, schema encoding, schema text.
+    pub schema: Option<(String, &'static str, Vec<u8>)>,
+}
+
 /// A running live view.
 pub struct LiveView {
     context: Arc<Context>,
+    /// The channels made up front ([`ChannelSpec`]), by topic.
+    preset: Arc<HashMap<String, foxglove::ChannelId>>,
+    /// Topics a recording advertised that were not made up front.
+    late: Arc<std::sync::Mutex<Vec<String>>>,
     server: WebSocketServerHandle,
     linger: Duration,
     port: u16,
@@ -142,12 +162,18 @@ async fn proxy_one(mut client: tokio::net::TcpStream, server: std::net::SocketAd
 }
 
 impl LiveView {
-    /// Starts the server when `--live` was given.
-    pub async fn start(args: &LiveArgs) -> anyhow::Result<Option<Self>> {
+    /// Starts the server when `--live` was given, with the channels of `known` made
+    /// before any client can connect ([`ChannelSpec`]).
+    pub async fn start(args: &LiveArgs, known: &[ChannelSpec]) -> anyhow::Result<Option<Self>> {
         if !args.live {
             return Ok(None);
         }
         let context = Context::new();
+        let mut preset = HashMap::new();
+        for spec in known {
+            let channel = build_channel(&context, &spec.topic, spec.encoding, spec.schema.clone())?;
+            preset.insert(spec.topic.clone(), channel.id());
+        }
         let listener = tokio::net::TcpListener::bind((args.live_host.as_str(), args.live_port))
             .await
             .with_context(|| format!("starting the live view on {}:{}", args.live_host, args.live_port))?;
@@ -171,7 +197,15 @@ impl LiveView {
             }
         });
         eprintln!("rig: live view on ws://{}:{port} (Foxglove: Open connection, Foxglove WebSocket)", args.live_host);
-        let view = Self { context, server, linger: Duration::from_secs_f64(args.live_linger_s), port, proxy };
+        let view = Self {
+            context,
+            preset: Arc::new(preset),
+            late: Arc::default(),
+            server,
+            linger: Duration::from_secs_f64(args.live_linger_s),
+            port,
+            proxy,
+        };
         if args.live_wait_s > 0.0 {
             let until = Instant::now() + Duration::from_secs_f64(args.live_wait_s);
             while view.server.client_count() == 0 && Instant::now() < until {
@@ -191,7 +225,18 @@ impl LiveView {
 
     /// The channels of one recording, for its writer thread.
     pub(crate) fn channels(&self) -> LiveChannels {
-        LiveChannels { context: self.context.clone(), channels: HashMap::new() }
+        LiveChannels {
+            context: self.context.clone(),
+            channels: HashMap::new(),
+            preset: self.preset.clone(),
+            late: self.late.clone(),
+        }
+    }
+
+    /// The topics recordings advertised that were not made up front: channels a
+    /// client subscribing at once may miss.
+    pub fn late_channels(&self) -> Vec<String> {
+        self.late.lock().unwrap_or_else(std::sync::PoisonError::into_inner).clone()
     }
 
     /// Stops serving once no client is connected or `--live-linger-s` has passed
@@ -210,6 +255,25 @@ impl LiveView {
 pub(crate) struct LiveChannels {
     context: Arc<Context>,
     channels: HashMap<u16, Arc<RawChannel>>,
+    preset: Arc<HashMap<String, foxglove::ChannelId>>,
+    late: Arc<std::sync::Mutex<Vec<String>>>,
+}
+
+/// A channel of `context`: the one made before if it is the same (topic, encoding,
+/// schema), else a new one, advertised to the clients.
+fn build_channel(
+    context: &Arc<Context>,
+    topic: &str,
+    encoding: &str,
+    schema: Option<(String, &str, Vec<u8>)>,
+) -> anyhow::Result<Arc<RawChannel>> {
+    let schema = schema.map(|(name, enc, data)| Schema::new(name, enc, data));
+    ChannelBuilder::new(topic)
+        .message_encoding(encoding)
+        .schema(schema)
+        .context(context)
+        .build_raw()
+        .with_context(|| format!("advertising {topic} on the live view"))
 }
 
 impl LiveChannels {
@@ -221,13 +285,11 @@ impl LiveChannels {
         encoding: &str,
         schema: Option<(&str, &str, Vec<u8>)>,
     ) -> anyhow::Result<()> {
-        let schema = schema.map(|(name, enc, data)| Schema::new(name, enc, data));
-        let channel = ChannelBuilder::new(topic)
-            .message_encoding(encoding)
-            .schema(schema)
-            .context(&self.context)
-            .build_raw()
-            .with_context(|| format!("advertising {topic} on the live view"))?;
+        let channel = build_channel(&self.context, topic, encoding, schema.map(|(n, e, d)| (n.to_owned(), e, d)))?;
+        if self.preset.get(topic) != Some(&channel.id()) {
+            tracing::debug!("{topic} was advertised on the live view after it opened");
+            self.late.lock().unwrap_or_else(std::sync::PoisonError::into_inner).push(topic.to_owned());
+        }
         self.channels.insert(id, channel);
         Ok(())
     }

@@ -144,6 +144,60 @@ fn json_of(m: &AnyMessage) -> Json {
     }
 }
 
+/// The schema name and JSON Schema of a topic's messages (as [`json_of`] gives them
+/// for a message), and whether they carry a pose.
+fn topic_schema(topic: proto::keys::Topic) -> (&'static str, String, bool) {
+    use proto::keys::Topic;
+    fn of<M: Message + JsonSchema>(pose: bool) -> (&'static str, String, bool) {
+        (M::NAME, schema_of::<M>(), pose)
+    }
+    match topic {
+        Topic::State => of::<proto::RobotState>(true),
+        Topic::WheelCmd | Topic::TeleopCmd => of::<proto::WheelCommand>(false),
+        Topic::Reference => of::<proto::Reference>(true),
+        Topic::ControllerTelemetry => of::<proto::ControllerTelemetry>(false),
+        Topic::SimStatus => of::<proto::SimStatus>(false),
+        Topic::SimControl => of::<proto::SimControl>(false),
+        Topic::DriveStatus => of::<proto::DriveStatus>(false),
+        Topic::EStop => of::<proto::EStop>(false),
+        Topic::LoopDelay => of::<proto::LoopDelay>(false),
+        Topic::BusStatus => of::<proto::BusStatus>(false),
+    }
+}
+
+/// The channels a recording of `keys` writes whenever their messages come: each
+/// topic's JSON channel, the pose, path and transform of states and references, and
+/// `log/<node>` of each of `nodes`. Not the channels of anomalies (`…/undecodable`,
+/// `…/nonfinite`). The live view makes these before its first client connects
+/// ([`live::ChannelSpec`]).
+pub fn run_channels(keys: &proto::keys::Keys, nodes: &[&str]) -> Vec<live::ChannelSpec> {
+    let foxglove = |topic: String, name: &str, schema: &str| live::ChannelSpec {
+        topic,
+        encoding: "json",
+        schema: Some((format!("foxglove.{name}"), "jsonschema", schema.as_bytes().to_vec())),
+    };
+    let mut out = Vec::new();
+    for topic in proto::keys::Topic::ALL {
+        let key = keys.key(topic);
+        let (name, schema, pose) = topic_schema(topic);
+        out.push(live::ChannelSpec {
+            topic: key.clone(),
+            encoding: "json",
+            schema: Some((format!("rig.{name}"), "jsonschema", schema.into_bytes())),
+        });
+        if pose {
+            out.push(foxglove(format!("{key}/pose"), "PoseInFrame", foxglove_schema::POSE_IN_FRAME));
+            out.push(foxglove(format!("{key}/path"), "PosesInFrame", foxglove_schema::POSES_IN_FRAME));
+        }
+    }
+    let tf = format!("{}/tf", keys.all().trim_end_matches("/**"));
+    out.push(foxglove(tf, "FrameTransform", foxglove_schema::FRAME_TRANSFORM));
+    for node in nodes {
+        out.push(foxglove(format!("log/{node}"), "Log", foxglove_schema::LOG));
+    }
+    out
+}
+
 fn stamp(ns: u64) -> serde_json::Value {
     serde_json::json!({ "sec": ns / 1_000_000_000, "nsec": ns % 1_000_000_000 })
 }
@@ -935,6 +989,47 @@ pub fn recover_bytes(cut: &Path, bytes: &[u8], out: &Path) -> anyhow::Result<Rec
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The exact bytes of a message type's golden payload (proto/tests/golden).
+    fn golden(name: &str) -> Vec<u8> {
+        let path = format!("{}/proto/tests/golden/{name}.json", env!("CARGO_MANIFEST_DIR"));
+        let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{path}: {e}"));
+        let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        let hex = v["hex"].as_str().unwrap();
+        (0..hex.len()).step_by(2).map(|i| u8::from_str_radix(&hex[i..i + 2], 16).unwrap()).collect()
+    }
+
+    #[tokio::test]
+    async fn every_channel_a_run_writes_is_on_the_live_view_before_a_client_can_connect() {
+        let keys = proto::keys::Keys::new("preset").unwrap();
+        let args = live::LiveArgs {
+            live: true,
+            live_host: "127.0.0.1".into(),
+            live_port: 0,
+            live_wait_s: 0.0,
+            live_linger_s: 0.0,
+        };
+        let view = live::LiveView::start(&args, &run_channels(&keys, &["controller"])).await.unwrap().unwrap();
+        let dir = std::env::temp_dir().join(format!("rig-live-preset-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = dir.join("run.mcap");
+        let mut sink = McapSink::create_with_live(&file, BTreeMap::new(), Some(&view)).unwrap();
+        for topic in proto::keys::Topic::ALL {
+            let sample = Sample::received_at(&keys.key(topic), golden(topic.message_name()), 1);
+            assert!(sample.message().is_some(), "{topic:?}: the golden payload does not decode");
+            sink.write(sample).unwrap();
+        }
+        sink.write_log("controller", "2026-12-17T00:00:00Z  INFO controller: up\n".into()).unwrap();
+        sink.finish().unwrap();
+        let bytes = std::fs::read(&file).unwrap();
+        let summary = mcap::read::Summary::read(&bytes).unwrap().unwrap();
+        let topics: std::collections::BTreeSet<&str> = summary.channels.values().map(|c| c.topic.as_str()).collect();
+        // Every topic, pose, path and transform of the two posed topics, the log.
+        assert_eq!(topics.len(), proto::keys::Topic::ALL.len() + 2 * 2 + 1 + 1, "{topics:?}");
+        assert_eq!(view.late_channels(), Vec::<String>::new(), "channels advertised after the view opened");
+        view.stop().await;
+        let _ = std::fs::remove_dir_all(dir);
+    }
 
     #[test]
     fn tracing_stamps_parse_to_unix_nanoseconds() {

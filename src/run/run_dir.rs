@@ -31,7 +31,7 @@ pub struct RunFacts<'a> {
 }
 
 /// The nodes a run starts, each logging to DIR/<node>.log.
-const NODES: [&str; 4] = ["plant-sim", "controller", "can-bridge", "virtual-drive"];
+pub const NODES: [&str; 4] = ["plant-sim", "controller", "can-bridge", "virtual-drive"];
 
 /// A run directory being written.
 pub struct RunDir {
