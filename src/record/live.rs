@@ -57,7 +57,7 @@ const MAX_HANDSHAKE_BYTES: usize = 16 * 1024;
 /// `@foxglove/ws-protocol` clients do) can be told "unknown channel" and then never
 /// gets its messages. The channels a client finds at connecting are noted before the
 /// server reads the client's first message, so the live view makes every channel a
-/// run is known to write up front ([`crate::record::run_channels`]).
+/// run is known to write up front (`run_channels` of the recorder).
 #[derive(Debug, Clone, PartialEq)]
 pub struct ChannelSpec {
     pub topic: String,
