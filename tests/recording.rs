@@ -141,7 +141,7 @@ async fn with_a_tap_the_recorder_subscribes_to_no_state_or_command() {
     let keys = Keys::new("tapped").unwrap();
     for tapped in [false, true] {
         let [port] = rig::run::procs::free_ports::<1>().unwrap();
-        let tap = tapped.then(|| dir.join(format!("tap-{tapped}.sock")));
+        let tap = tapped.then(|| rig::run::observer::TapSocket::new(None, &dir).unwrap());
         let observer =
             rig::run::observer::Observer::open(&keys, &ids.config_path(Identity::Rig), port, tap).await.unwrap();
         let args = rig_node::ZenohArgs {

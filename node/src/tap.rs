@@ -5,7 +5,7 @@
 //! those keys, and the plant side hands a copy of each (its key, the plant side's
 //! CLOCK_MONOTONIC just after it put or got it, and its exact bytes) to a [`Tap`]
 //! after the put, or as the command is handled. A thread of the tap's own sends the copies
-//! every [`TAP_PERIOD`] over a Unix socket in the run's private directory to the
+//! every [`TAP_PERIOD`] over a Unix socket in a private directory to the
 //! launcher, which checks the peer's process id and records the copies as it records
 //! samples off the wire (ARCHITECTURE.md, "Recording").
 //!

@@ -5,7 +5,7 @@
 
 use crate::record::McapSink;
 use crate::run::controller_proc::{self as cp, Controller};
-use crate::run::observer::Observer;
+use crate::run::observer::{Observer, TapSocket};
 use crate::run::procs::{binary, endpoint, free_ports, node_args, Proc};
 use crate::run::trace::Recorder;
 use crate::run::verdict;
@@ -162,7 +162,10 @@ pub async fn run(mut l: Launch<'_>) -> anyhow::Result<Recorded> {
     let ports = Ports::new()?;
     // In simulation the states and commands reach the recording through plant-sim's
     // tap, not as a third peer of theirs (ARCHITECTURE.md, "Recording").
-    let tap = matches!(l.plant, PlantSide::Sim { .. }).then(|| ports.ids.dir().join("tap.sock"));
+    let tap = match l.plant {
+        PlantSide::Sim { .. } => Some(TapSocket::in_runtime_dir_or(ports.ids.dir())?),
+        PlantSide::Can(_) => None,
+    };
     let mut observer = Observer::open(&keys, &ports.ids.config_path(Identity::Rig), ports.rig, tap).await?;
     let started = match &l.plant {
         PlantSide::Sim { realtime, rt } => start_sim(&l, *realtime, *rt, &ports, &mut observer).await,

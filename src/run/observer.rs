@@ -74,6 +74,8 @@ enum Feed {
 /// The launcher's end of the plant side's tap.
 pub struct TapEnd {
     path: PathBuf,
+    /// The private directory made for the socket, removed with it.
+    own_dir: Option<PathBuf>,
     /// The process allowed to connect (0 until it was started).
     pid: Arc<AtomicU32>,
     /// Copies the plant side reported lost.
@@ -107,10 +109,10 @@ pub struct Observer {
 impl Observer {
     /// Opens the session with the Zenoh config `zenoh_config` (the rig's identity),
     /// listening on `port`, subscribed to every key of the robot and to its nodes'
-    /// liveliness tokens. With `tap` (a socket path in the run's private directory),
+    /// liveliness tokens. With `tap` (a socket in a private directory),
     /// the state and wheel-command keys come from the plant side's tap there instead
     /// (see [`Observer::expect_tap_from`]).
-    pub async fn open(keys: &Keys, zenoh_config: &Path, port: u16, tap: Option<PathBuf>) -> anyhow::Result<Self> {
+    pub async fn open(keys: &Keys, zenoh_config: &Path, port: u16, tap: Option<TapSocket>) -> anyhow::Result<Self> {
         let args = ZenohArgs {
             zenoh_config: Some(zenoh_config.to_owned()),
             listen: vec![endpoint(port)],
@@ -127,7 +129,7 @@ impl Observer {
                     .map_err(|e| anyhow!("subscribing to {}: {e}", keys.all()))?;
                 (Feed::Wire(all), None)
             }
-            Some(path) => {
+            Some(socket) => {
                 let (queue, samples) = Queue::new();
                 let mut subscribers = Vec::new();
                 for topic in Topic::ALL.iter().filter(|t| !matches!(t, Topic::State | Topic::WheelCmd)) {
@@ -141,7 +143,7 @@ impl Observer {
                         .map_err(|e| anyhow!("subscribing to {key}: {e}"))?;
                     subscribers.push(sub);
                 }
-                let tap = TapEnd::listen(path, queue.clone())?;
+                let tap = TapEnd::listen(socket, queue.clone())?;
                 (Feed::Tapped { _subscribers: subscribers, queue, samples }, Some(tap))
             }
         };
@@ -258,12 +260,14 @@ impl TapEnd {
     /// [`Observer::expect_tap_from`] names, by the socket's peer credentials) and puts
     /// its copies into `queue`. Any other process that connects is turned away and
     /// noted.
-    fn listen(path: PathBuf, queue: Queue) -> anyhow::Result<Self> {
+    fn listen(socket: TapSocket, queue: Queue) -> anyhow::Result<Self> {
+        let TapSocket { path, own_dir } = socket;
         let _ = std::fs::remove_file(&path);
         let listener =
             UnixListener::bind(&path).with_context(|| format!("listening for the tap at {}", path.display()))?;
         let end = Self {
             path,
+            own_dir,
             pid: Arc::default(),
             lost: Arc::default(),
             broken: Arc::default(),
@@ -331,7 +335,14 @@ impl TapEnd {
     fn close(&self) {
         self.closing.store(true, Ordering::Relaxed);
         let _ = std::os::unix::net::UnixStream::connect(&self.path);
+        self.remove_socket();
+    }
+
+    fn remove_socket(&self) {
         let _ = std::fs::remove_file(&self.path);
+        if let Some(dir) = &self.own_dir {
+            let _ = std::fs::remove_dir(dir);
+        }
     }
 
     /// Whether the accepting thread has ended.
@@ -342,6 +353,49 @@ impl TapEnd {
             .unwrap_or_else(std::sync::PoisonError::into_inner)
             .as_ref()
             .is_some_and(|t| t.is_finished())
+    }
+}
+
+impl Drop for TapEnd {
+    fn drop(&mut self) {
+        self.remove_socket();
+    }
+}
+
+/// Where the tap's socket is made.
+#[derive(Debug)]
+pub struct TapSocket {
+    path: PathBuf,
+    own_dir: Option<PathBuf>,
+}
+
+impl TapSocket {
+    /// A socket in a private directory (mode 0700) of its own under `runtime_dir`
+    /// (`$XDG_RUNTIME_DIR`, the user's own tmpfs for sockets) when that is a
+    /// directory, else in `fallback` (the run's private identity directory). A Unix
+    /// socket cannot be made on every file system (9p, some network ones), and the
+    /// temporary directory may be one of those.
+    pub fn new(runtime_dir: Option<&Path>, fallback: &Path) -> anyhow::Result<Self> {
+        let Some(runtime) = runtime_dir.filter(|d| d.is_absolute() && d.is_dir()) else {
+            return Ok(Self { path: fallback.join("tap.sock"), own_dir: None });
+        };
+        static MADE: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+        let n = MADE.fetch_add(1, Ordering::Relaxed);
+        let dir = runtime.join(format!("rig-tap-{}-{n}", std::process::id()));
+        let _ = std::fs::remove_file(dir.join("tap.sock"));
+        let _ = std::fs::remove_dir(&dir);
+        use std::os::unix::fs::DirBuilderExt;
+        std::fs::DirBuilder::new()
+            .mode(0o700)
+            .create(&dir)
+            .with_context(|| format!("making the tap's directory {}", dir.display()))?;
+        Ok(Self { path: dir.join("tap.sock"), own_dir: Some(dir) })
+    }
+
+    /// As [`TapSocket::new`] with `$XDG_RUNTIME_DIR`.
+    pub fn in_runtime_dir_or(fallback: &Path) -> anyhow::Result<Self> {
+        let runtime = std::env::var_os("XDG_RUNTIME_DIR").map(PathBuf::from);
+        Self::new(runtime.as_deref(), fallback)
     }
 }
 
@@ -372,7 +426,7 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("rig-observer-{name}-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let (queue, rx) = Queue::new();
-        let end = TapEnd::listen(dir.join("tap.sock"), queue).unwrap();
+        let end = TapEnd::listen(TapSocket::new(None, &dir).unwrap(), queue).unwrap();
         (end, rx, dir)
     }
 
@@ -423,6 +477,32 @@ mod tests {
         end.close();
         eventually("the accepting thread ended", || end.accepting_ended());
         assert!(std::os::unix::net::UnixStream::connect(&end.path).is_err(), "the tap still listens");
+        let _ = std::fs::remove_dir_all(dir);
+    }
+
+    #[test]
+    fn the_tap_s_socket_goes_to_a_private_directory_of_the_runtime_dir_and_leaves_with_it() {
+        let dir = std::env::temp_dir().join(format!("rig-observer-runtime-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let (runtime, fallback) = (dir.join("runtime"), dir.join("ids"));
+        std::fs::create_dir_all(&runtime).unwrap();
+        std::fs::create_dir_all(&fallback).unwrap();
+        // No runtime directory, or one that is not there: the fallback.
+        for r in [None, Some(dir.join("absent").as_path()), Some(Path::new("relative"))] {
+            let s = TapSocket::new(r, &fallback).unwrap();
+            assert_eq!((s.path.as_path(), s.own_dir.is_none()), (fallback.join("tap.sock").as_path(), true), "{r:?}");
+        }
+        let s = TapSocket::new(Some(&runtime), &fallback).unwrap();
+        let own = s.own_dir.clone().unwrap();
+        assert_eq!(own.parent(), Some(runtime.as_path()));
+        use std::os::unix::fs::PermissionsExt;
+        assert_eq!(std::fs::metadata(&own).unwrap().permissions().mode() & 0o777, 0o700);
+        let (queue, _rx) = Queue::new();
+        let end = TapEnd::listen(s, queue).unwrap();
+        assert!(std::os::unix::net::UnixStream::connect(&end.path).is_ok());
+        end.close();
+        drop(end);
+        assert!(!own.exists(), "the tap's directory is left behind");
         let _ = std::fs::remove_dir_all(dir);
     }
 
