@@ -190,6 +190,16 @@ pub async fn run(mut l: Launch<'_>) -> anyhow::Result<Recorded> {
         // (its count of missing commands is the run's).
         drain(&mut l, &mut observer, &mut rec).await?;
     }
+    // The tap's last copies (the last command's, above all) may be read after the
+    // final status, which came by Zenoh: plant-sim has exited, so its stream ends.
+    for sample in observer.rest_of_tap(TAP_END_WAIT).await {
+        if let Some(m) = sample.message() {
+            rec.ingest(m);
+        }
+        if let Some(sink) = l.sink.as_deref_mut() {
+            sink.write(sample)?;
+        }
+    }
     // A recording that lost samples is not the whole run.
     let cut_short = cut_short.or_else(|| observer.lost());
     rec.rejected = observer.rejected.clone();
@@ -493,6 +503,8 @@ async fn drain(l: &mut Launch<'_>, obs: &mut Observer, rec: &mut Recorder) -> an
 }
 
 const DRAIN_QUIET: Duration = Duration::from_millis(300);
+/// How long the tap's stream may take to end once plant-sim has exited.
+const TAP_END_WAIT: Duration = Duration::from_secs(5);
 const DRAIN_MAX: Duration = Duration::from_secs(2);
 
 /// When the run's states and the controller's answers last arrived.

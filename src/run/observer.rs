@@ -84,6 +84,9 @@ pub struct TapEnd {
     /// connected: the recording cannot be complete.
     broken: Arc<std::sync::Mutex<Option<String>>>,
     connected: Arc<AtomicBool>,
+    /// The plant side's stream ended (it closed the socket, or exited) and all of it
+    /// was read.
+    ended: Arc<AtomicBool>,
     /// Set when the observer closes: the accepting thread then ends.
     closing: Arc<AtomicBool>,
     /// The accepting thread, kept to be asked whether it ended.
@@ -193,6 +196,30 @@ impl Observer {
         (!t.connected.load(Ordering::Relaxed)).then(|| "the plant side never connected its tap".to_owned())
     }
 
+    /// Once the plant side has exited: waits (`within` at most) until its tap's
+    /// stream has been read to its end, and returns what is queued, its last copies
+    /// among them (read after the final status came by Zenoh, perhaps). A stream that
+    /// does not end in time makes the recording incomplete ([`Observer::lost`]).
+    pub async fn rest_of_tap(&mut self, within: Duration) -> Vec<Sample> {
+        let Some(t) = &self.tap else { return Vec::new() };
+        if t.connected.load(Ordering::Relaxed) {
+            let until = Instant::now() + within;
+            while !t.ended.load(Ordering::Acquire) && Instant::now() < until {
+                tokio::time::sleep(Duration::from_millis(2)).await;
+            }
+            if !t.ended.load(Ordering::Acquire) {
+                let mut b = t.broken.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+                b.get_or_insert(format!("the plant side's tap did not end within {within:?} of its exit"));
+            }
+        }
+        let Feed::Tapped { samples, .. } = &mut self.feed else { return Vec::new() };
+        let rest: Vec<Sample> = std::iter::from_fn(|| samples.try_recv().ok()).collect();
+        for s in &rest {
+            self.rejected.count(s);
+        }
+        rest
+    }
+
     pub fn session(&self) -> &zenoh::Session {
         &self.session
     }
@@ -272,11 +299,18 @@ impl TapEnd {
             lost: Arc::default(),
             broken: Arc::default(),
             connected: Arc::default(),
+            ended: Arc::default(),
             closing: Arc::default(),
             accepting: std::sync::Mutex::default(),
         };
-        let (pid, lost, broken, connected, closing) =
-            (end.pid.clone(), end.lost.clone(), end.broken.clone(), end.connected.clone(), end.closing.clone());
+        let (pid, lost, broken, connected, closing, ended) = (
+            end.pid.clone(),
+            end.lost.clone(),
+            end.broken.clone(),
+            end.connected.clone(),
+            end.closing.clone(),
+            end.ended.clone(),
+        );
         let note = Arc::new(move |why: String| {
             let mut b = broken.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
             b.get_or_insert(why);
@@ -304,7 +338,7 @@ impl TapEnd {
                     }
                     connected.store(true, Ordering::Relaxed);
                     // Read on a thread of its own, so a later connection is seen too.
-                    let (queue, lost, note) = (queue.clone(), lost.clone(), note.clone());
+                    let (queue, lost, note, ended) = (queue.clone(), lost.clone(), note.clone(), ended.clone());
                     std::thread::spawn(move || {
                         let mut r = std::io::BufReader::with_capacity(1 << 16, conn);
                         loop {
@@ -320,6 +354,7 @@ impl TapEnd {
                                 }
                             }
                         }
+                        ended.store(true, Ordering::Release);
                     });
                 }
             })
@@ -469,6 +504,10 @@ mod tests {
         assert_eq!(second.received_ns, 123_999);
         assert!(matches!(second.decoded, crate::record::sample::Decoded::Malformed(_)), "{:?}", second.decoded);
         assert!(end.connected.load(Ordering::Relaxed) && broken(&end).is_none());
+        assert!(!end.ended.load(Ordering::Acquire));
+        // The plant side goes: its stream ends, and the launcher knows it has all.
+        drop(tap);
+        eventually("the tap's stream ended", || end.ended.load(Ordering::Acquire));
         // A second connection, even from the same process, is turned away and noted.
         let _other = std::os::unix::net::UnixStream::connect(&end.path).unwrap();
         eventually("the second connection noted", || broken(&end).is_some());
