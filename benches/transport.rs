@@ -326,8 +326,14 @@ async fn rig_realtime(dir: &Path, rate_hz: f64, steps: u64) -> Option<RealTimeFi
         progress: &|_, _| {},
         sink: None,
     })
-    .await
-    .ok()?;
+    .await;
+    let rec = match rec {
+        Ok(r) => r,
+        Err(e) => {
+            println!("rig sim --realtime failed: {e:#}");
+            return None;
+        }
+    };
     let s = rec.rec.status?;
     let l = s.latency;
     // A late command leaves its tick without a fresh one: counted as missing too.

@@ -112,7 +112,8 @@ impl IdentitySet {
 
     /// A fresh set for one run on this host, in a new directory under the system's
     /// temporary directory, removed when the set is dropped. Its name holds this
-    /// process's pid namespace ([`pid_space`]), pid and start time, so that the sets of
+    /// process's pid namespace ([`pid_space`]), pid and start time (and the set's
+    /// number in this process), so that the sets of
     /// launchers that were killed before they could remove theirs (SIGKILL) are
     /// removed here, by the next one; a set of another kernel or pid namespace sharing
     /// the directory (a VM, a container) is never taken for a dead one.
@@ -121,7 +122,10 @@ impl IdentitySet {
         remove_dead_ephemeral_sets(&tmp);
         let pid = std::process::id();
         let start = process_start_ticks(pid).unwrap_or(0);
-        let dir = tmp.join(format!("{EPHEMERAL_PREFIX}{}-{pid}-{start}", pid_space()));
+        // A process may hold several (a benchmark beside the runs it launches).
+        static MADE: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+        let n = MADE.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let dir = tmp.join(format!("{EPHEMERAL_PREFIX}{}-{pid}-{start}-{n}", pid_space()));
         let mut set = Self::create(&dir, &CertOptions::loopback(2), None, &[], &[])?;
         set.ephemeral = true;
         Ok(set)
@@ -182,7 +186,9 @@ pub fn remove_dead_ephemeral_sets(tmp: &Path) -> usize {
     for entry in entries.flatten() {
         let name = entry.file_name();
         let Some(rest) = name.to_str().and_then(|n| n.strip_prefix(ours.as_str())) else { continue };
-        let Some((pid, start)) = rest.split_once('-') else { continue };
+        // `<pid>-<start>`, then the set's number in its process, if any.
+        let mut parts = rest.split('-');
+        let (Some(pid), Some(start)) = (parts.next(), parts.next()) else { continue };
         let (Ok(pid), Ok(start)) = (pid.parse::<u32>(), start.parse::<u64>()) else { continue };
         let path = entry.path();
         let ours = std::fs::symlink_metadata(&path).is_ok_and(|m| m.is_dir() && m.uid() == uid);
@@ -585,6 +591,11 @@ mod tests {
     #[test]
     fn a_set_has_a_private_key_per_identity_and_goes_away_when_ephemeral() {
         let set = IdentitySet::ephemeral().unwrap();
+        // A second one beside it (a benchmark holds one while it launches runs).
+        let other = IdentitySet::ephemeral().unwrap();
+        assert_ne!(set.dir(), other.dir());
+        drop(other);
+        assert!(set.dir().exists());
         let dir = set.dir().to_owned();
         use std::os::unix::fs::PermissionsExt;
         assert_eq!(std::fs::metadata(&dir).unwrap().permissions().mode() & 0o777, 0o700);
@@ -614,6 +625,7 @@ mod tests {
         let space = pid_space();
         let keep = [
             format!("{EPHEMERAL_PREFIX}{space}-{me}-{start}"),
+            format!("{EPHEMERAL_PREFIX}{space}-{me}-{start}-3"),
             "other-dir".into(),
             format!("{EPHEMERAL_PREFIX}junk"),
             // Another kernel's or pid namespace's (a VM sharing /tmp): its pids are not ours.
@@ -623,6 +635,7 @@ mod tests {
         let gone = [
             format!("{EPHEMERAL_PREFIX}{space}-{dead}-{start}"),
             format!("{EPHEMERAL_PREFIX}{space}-{me}-{}", start + 1),
+            format!("{EPHEMERAL_PREFIX}{space}-{dead}-{start}-1"),
         ];
         for name in keep.iter().chain(&gone) {
             std::fs::create_dir(tmp.join(name)).unwrap();
