@@ -193,12 +193,7 @@ pub async fn run(mut l: Launch<'_>) -> anyhow::Result<Recorded> {
     // The tap's last copies (the last command's, above all) may be read after the
     // final status, which came by Zenoh: plant-sim has exited, so its stream ends.
     for sample in observer.rest_of_tap(TAP_END_WAIT).await {
-        if let Some(m) = sample.message() {
-            rec.ingest(m);
-        }
-        if let Some(sink) = l.sink.as_deref_mut() {
-            sink.write(sample)?;
-        }
+        keep_late(&mut l, &mut rec, sample)?;
     }
     // A recording that lost samples is not the whole run.
     let cut_short = cut_short.or_else(|| observer.lost());
@@ -492,12 +487,18 @@ async fn drain(l: &mut Launch<'_>, obs: &mut Observer, rec: &mut Recorder) -> an
     while Instant::now() < until && last.elapsed() < DRAIN_QUIET {
         let Some(sample) = obs.next().await? else { continue };
         last = Instant::now();
-        if let Some(m) = sample.message() {
-            rec.ingest(m);
-        }
-        if let Some(sink) = l.sink.as_deref_mut() {
-            sink.write(sample)?;
-        }
+        keep_late(l, rec, sample)?;
+    }
+    Ok(())
+}
+
+/// A sample that came after the run was judged: recorded and counted, not judged.
+fn keep_late(l: &mut Launch<'_>, rec: &mut Recorder, sample: crate::record::sample::Sample) -> anyhow::Result<()> {
+    if let Some(m) = sample.message() {
+        rec.ingest(m);
+    }
+    if let Some(sink) = l.sink.as_deref_mut() {
+        sink.write(sample)?;
     }
     Ok(())
 }
