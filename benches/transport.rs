@@ -11,7 +11,8 @@
 //!
 //! Prints percentiles and ratios; asserts nothing about time (shared, noisy machines).
 //! Run: `cargo bench --bench transport` (after `cargo build --release --workspace`
-//! for the multi-process figure).
+//! for the multi-process figure); `-- floor` for the floors only, `-- realtime` for
+//! the interleaved comparison of item 2 only.
 
 use controller::{ControlLoop, Handled};
 use plant_sim::{CommandOutcome, Lockstep};
@@ -456,7 +457,7 @@ fn main() {
     }
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
     let floor_only = args.iter().any(|a| a == "floor");
-    if !floor_only {
+    if !floor_only && !args.iter().any(|a| a == "realtime") {
         lockstep(&rt);
     }
     realtime(&rt, &args);
@@ -541,16 +542,19 @@ fn realtime(rt: &tokio::runtime::Runtime, args: &[String]) {
     let ids = IdentitySet::ephemeral().unwrap();
     let dir = std::env::temp_dir().join(format!("rig-bench-rt-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    println!("\n== the floor: bare ping-pong at 1 kHz between two processes, by link and mode ==");
-    for (name, proto, lowlatency) in [
-        ("QUIC, certificates + access control, batching", "quic", false),
-        ("QUIC, certificates + ACL, lowlatency (the rig's)", "quic", true),
-        ("TCP, no security, batching", "tcp", false),
-        ("TCP, no security, lowlatency", "tcp", true),
-    ] {
-        let configs = floor_configs(&ids, &dir, proto, lowlatency);
-        let f = rt.block_on(bare_ping_pong_with(&configs, proto, 1000.0, 3000));
-        print_rt(name, &f);
+    let compare_only = args.iter().any(|a| a == "realtime");
+    if !compare_only {
+        println!("\n== the floor: bare ping-pong at 1 kHz between two processes, by link and mode ==");
+        for (name, proto, lowlatency) in [
+            ("QUIC, certificates + access control, batching", "quic", false),
+            ("QUIC, certificates + ACL, lowlatency (the rig's)", "quic", true),
+            ("TCP, no security, batching", "tcp", false),
+            ("TCP, no security, lowlatency", "tcp", true),
+        ] {
+            let configs = floor_configs(&ids, &dir, proto, lowlatency);
+            let f = rt.block_on(bare_ping_pong_with(&configs, proto, 1000.0, 3000));
+            print_rt(name, &f);
+        }
     }
     if args.iter().any(|a| a == "floor") {
         return; // cargo bench --bench transport -- floor: the floors only
@@ -587,6 +591,10 @@ fn realtime(rt: &tokio::runtime::Runtime, args: &[String]) {
             rl * 100.0,
             bl * 100.0
         );
+        if compare_only {
+            let _ = std::fs::remove_dir_all(&dir);
+            return;
+        }
         println!("\n== rig sim --realtime against the control rate: 10 runs of 1 s each ==");
         let mut best = None;
         for rate in [100.0, 200.0, 500.0, 1000.0, 2000.0, 5000.0] {

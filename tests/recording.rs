@@ -129,21 +129,25 @@ fn rig_record_records_a_running_rig_from_outside_and_stops_cleanly_on_ctrl_c() {
     assert!(text.contains("rig/v3/recorded/state\tjson\trig.RobotState"), "{text}");
 }
 
-/// With a tap (as in `rig sim`), the launcher's session is no subscriber of the state
-/// and wheel-command keys, so no state or command is sent to it on the control path;
-/// every other topic it still subscribes to.
+/// With a tap (as in `rig sim`), the launcher's session is no subscriber of the
+/// topics its peers copy: not of the state and wheel-command keys (plant-sim's), so no
+/// state or command is sent to it on the control path, and, when the controller is the
+/// rig's own, not of the reference and telemetry keys either; every other topic it
+/// still subscribes to.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn with_a_tap_the_recorder_subscribes_to_no_state_or_command() {
+async fn with_a_tap_the_recorder_subscribes_to_no_topic_its_peers_copy() {
     use proto::keys::{Identity, Keys, Topic};
+    use rig::run::observer::{CONTROLLER_TAP, PLANT_TAP};
     use rig_node::security::{CertOptions, IdentitySet};
     let dir = scratch("tap-subscriptions");
     let ids = IdentitySet::create(&dir.join("ids"), &CertOptions::loopback(1), None, &[], &[]).unwrap();
     let keys = Keys::new("tapped").unwrap();
-    for tapped in [false, true] {
+    for peers in [None, Some(&[PLANT_TAP][..]), Some(&[PLANT_TAP, CONTROLLER_TAP][..])] {
         let [port] = rig::run::procs::free_ports::<1>().unwrap();
-        let tap = tapped.then(|| rig::run::observer::TapSocket::new(None, &dir).unwrap());
+        let tap = peers.map(|p| (rig::run::observer::TapSocket::new(None, &dir).unwrap(), p));
         let observer =
             rig::run::observer::Observer::open(&keys, &ids.config_path(Identity::Rig), port, tap).await.unwrap();
+        let tapped = |t: Topic| peers.is_some_and(|p| p.iter().any(|p| p.topics.contains(&t)));
         let args = rig_node::ZenohArgs {
             zenoh_config: Some(ids.config_path(Identity::Plant)),
             connect: vec![rig::run::procs::endpoint(port)],
@@ -165,12 +169,12 @@ async fn with_a_tap_the_recorder_subscribes_to_no_state_or_command() {
                 }
             }
         };
-        // The other subscriptions arrived (long waits: a loaded machine) before the two
-        // are asked; they were declared together, so 2 s more is ample for those.
-        assert!(matching(Topic::ControllerTelemetry, 30).await, "tap {tapped}: telemetry not subscribed");
-        assert!(matching(Topic::SimStatus, 30).await, "tap {tapped}: sim status not subscribed");
-        for topic in [Topic::State, Topic::WheelCmd] {
-            assert_eq!(matching(topic, if tapped { 2 } else { 30 }).await, !tapped, "tap {tapped}: {topic:?}");
+        // The other subscriptions arrived (long waits: a loaded machine) before the
+        // tapped ones are asked; they were declared together, so 2 s more is ample.
+        assert!(matching(Topic::SimStatus, 30).await, "peers {peers:?}: sim status not subscribed");
+        for topic in [Topic::State, Topic::WheelCmd, Topic::Reference, Topic::ControllerTelemetry] {
+            let wait_s = if tapped(topic) { 2 } else { 30 };
+            assert_eq!(matching(topic, wait_s).await, !tapped(topic), "peers {peers:?}: {topic:?}");
         }
         rig_node::close_session(plant).await.unwrap();
         observer.close().await.unwrap();

@@ -516,28 +516,40 @@ impl<M: Message> Sub<M> {
     }
 }
 
-/// Watches every protocol version's keys of a robot and reports, once per version,
-/// a peer that speaks another major version than this node. Its samples are never
-/// decoded. The returned subscriber must be kept alive.
-pub async fn watch_foreign_versions(session: &Session, keys: &Keys) -> anyhow::Result<Subscriber<()>> {
-    let seen = std::sync::Mutex::new(HashSet::new());
-    session
-        .declare_subscriber(keys.all_versions())
-        .callback(move |sample: Sample| {
-            let key = sample.key_expr().as_str();
-            if let Some(v) = proto::keys::version_of(key) {
-                if v != proto::PROTOCOL_MAJOR as u32 && seen.lock().map(|mut s| s.insert(v)).unwrap_or(false) {
-                    tracing::error!(
-                        key,
-                        peer_version = v,
-                        our_version = proto::PROTOCOL_MAJOR,
-                        "a peer speaks another protocol version; its messages are ignored"
-                    );
+/// Watches a robot's keys in every other protocol version
+/// ([`Keys::other_versions`]) and reports, once per version, a peer that speaks
+/// another major version than this node. Its samples are never decoded, and no
+/// message of this version reaches the watch. The returned watch must be kept alive.
+pub async fn watch_foreign_versions(session: &Session, keys: &Keys) -> anyhow::Result<VersionWatch> {
+    let seen = Arc::new(std::sync::Mutex::new(HashSet::new()));
+    let mut subscribers = Vec::new();
+    for expr in keys.other_versions() {
+        let seen = seen.clone();
+        let sub = session
+            .declare_subscriber(expr.clone())
+            .callback(move |sample: Sample| {
+                let key = sample.key_expr().as_str();
+                if let Some(v) = proto::keys::version_of(key) {
+                    if v != proto::PROTOCOL_MAJOR as u32 && seen.lock().map(|mut s| s.insert(v)).unwrap_or(false) {
+                        tracing::error!(
+                            key,
+                            peer_version = v,
+                            our_version = proto::PROTOCOL_MAJOR,
+                            "a peer speaks another protocol version; its messages are ignored"
+                        );
+                    }
                 }
-            }
-        })
-        .await
-        .map_err(|e| anyhow!("declaring version watch on {}: {e}", keys.all_versions()))
+            })
+            .await
+            .map_err(|e| anyhow!("declaring version watch on {expr}: {e}"))?;
+        subscribers.push(sub);
+    }
+    Ok(VersionWatch { _subscribers: subscribers })
+}
+
+/// The subscriptions of [`watch_foreign_versions`]; dropping it ends the watch.
+pub struct VersionWatch {
+    _subscribers: Vec<Subscriber<()>>,
 }
 
 /// Resolves when the process gets SIGINT or SIGTERM.
@@ -547,6 +559,32 @@ pub async fn shutdown_signal() {
     tokio::select! {
         _ = tokio::signal::ctrl_c() => {}
         _ = term.recv() => {}
+    }
+}
+
+#[cfg(test)]
+mod version_watch_tests {
+    use zenoh::key_expr::KeyExpr;
+
+    /// Whether one of the watch's expressions matches `key`.
+    fn watched(keys: &proto::keys::Keys, key: &str) -> bool {
+        let key = KeyExpr::try_from(key).unwrap();
+        keys.other_versions().iter().any(|e| KeyExpr::try_from(e.as_str()).unwrap().intersects(&key))
+    }
+
+    #[test]
+    fn the_version_watch_sees_every_other_version_and_none_of_this_one() {
+        let keys = proto::keys::Keys::new("bot").unwrap();
+        for topic in proto::keys::Topic::ALL {
+            let ours = keys.key(topic);
+            assert!(!watched(&keys, &ours), "{ours} is this version's");
+            for v in (0..=1000).filter(|&v| v != u32::from(proto::PROTOCOL_MAJOR)) {
+                let theirs = ours.replacen(&format!("/v{}/", proto::PROTOCOL_MAJOR), &format!("/v{v}/"), 1);
+                assert!(watched(&keys, &theirs), "{theirs} is not watched");
+            }
+        }
+        assert!(!watched(&keys, &format!("rig/v{}/bot/alive/controller", proto::PROTOCOL_MAJOR)));
+        assert!(!watched(&keys, "rig/v9/other-bot/state"), "another robot's keys");
     }
 }
 

@@ -4,7 +4,8 @@
 //! peer of its states and the commands it gets: the launcher does not subscribe to
 //! those keys, and the plant side hands a copy of each (its key, the plant side's
 //! CLOCK_MONOTONIC just after it put or got it, and its exact bytes) to a [`Tap`]
-//! after the put, or as the command is handled. A thread of the tap's own sends the copies
+//! after the put, or as the command is handled; the rig's own controller does the
+//! same with its references and telemetry. A thread of the tap's own sends the copies
 //! every [`TAP_PERIOD`] over a Unix socket in a private directory to the
 //! launcher, which checks the peer's process id and records the copies as it records
 //! samples off the wire (ARCHITECTURE.md, "Recording").
@@ -125,7 +126,22 @@ impl Tap {
     pub fn lost(&self) -> u64 {
         self.lost.load(Ordering::Relaxed)
     }
+
+    /// [`Tap::flush`] with [`FINAL_FLUSH_TIMEOUT`], before a node's last word (plant-sim's
+    /// final status) or its exit; a flush that fails and copies lost are logged (the
+    /// launcher learns of both from the stream).
+    pub fn final_flush(&self) {
+        if let Err(e) = self.flush(FINAL_FLUSH_TIMEOUT) {
+            tracing::warn!("{e:#}");
+        }
+        if self.lost() > 0 {
+            tracing::warn!(lost = self.lost(), "the recorder's tap lost copies");
+        }
+    }
 }
+
+/// How long [`Tap::final_flush`] waits.
+pub const FINAL_FLUSH_TIMEOUT: Duration = Duration::from_secs(5);
 
 /// A [`Tap`] for one key's messages.
 #[derive(Clone)]

@@ -245,10 +245,25 @@ impl Keys {
     pub fn everything() -> String {
         format!("{ROOT}/**")
     }
-    /// Every key of this robot in *any* protocol version: subscribe to it to notice
-    /// peers that speak another version (see [`version_of`]).
-    pub fn all_versions(&self) -> String {
-        format!("{ROOT}/*/{}/**", self.robot)
+    /// Every key of this robot in *any other* protocol version than this one, as key
+    /// expressions that together match those keys and no key of this version:
+    /// subscribe to them to notice peers that speak another version (see
+    /// [`version_of`]). A subscription that matched this version too (`rig/*/…`)
+    /// would draw every message of the robot to every node that watches.
+    ///
+    /// The version chunk is `v` and digits, so the other versions are those whose
+    /// digits part from this version's at some position (`v0$*`, `v1$*`, `v2$*`,
+    /// `v4$*`, … for v3) or go on after them (`v30$*` … `v39$*`).
+    pub fn other_versions(&self) -> Vec<String> {
+        let ours = PROTOCOL_MAJOR.to_string();
+        let mut chunks = Vec::new();
+        for (i, d) in ours.char_indices() {
+            for c in ('0'..='9').filter(|&c| c != d) {
+                chunks.push(format!("v{}{c}$*", &ours[..i]));
+            }
+        }
+        chunks.extend(('0'..='9').map(|c| format!("v{ours}{c}$*")));
+        chunks.into_iter().map(|v| format!("{ROOT}/{v}/{}/**", self.robot)).collect()
     }
 }
 
@@ -313,7 +328,7 @@ mod tests {
         let k = Keys::new("bot-1").unwrap();
         assert_eq!(k.state(), "rig/v3/bot-1/state");
         assert_eq!(k.wheel_cmd(), "rig/v3/bot-1/cmd/wheels");
-        assert_eq!(k.all_versions(), "rig/*/bot-1/**");
+        assert!(k.other_versions().contains(&"rig/v2$*/bot-1/**".to_owned()), "{:?}", k.other_versions());
         assert_eq!(version_of(&k.state()), Some(3));
         assert_eq!(version_of("rig/v7/bot-1/state"), Some(7));
         assert_eq!(version_of("other/v1/x"), None);

@@ -5,7 +5,7 @@
 
 use crate::record::McapSink;
 use crate::run::controller_proc::{self as cp, Controller};
-use crate::run::observer::{Observer, TapSocket};
+use crate::run::observer::{Observer, TapPeer, TapSocket, CONTROLLER_TAP, PLANT_TAP};
 use crate::run::procs::{binary, endpoint, free_ports, node_args, Proc};
 use crate::run::trace::Recorder;
 use crate::run::verdict;
@@ -161,9 +161,10 @@ pub async fn run(mut l: Launch<'_>) -> anyhow::Result<Recorded> {
     let keys = Keys::new(l.robot)?;
     let ports = Ports::new()?;
     // In simulation the states and commands reach the recording through plant-sim's
-    // tap, not as a third peer of theirs (ARCHITECTURE.md, "Recording").
+    // tap, not as a third peer of theirs, and the rig's own controller's references
+    // and telemetry through its tap (ARCHITECTURE.md, "Recording").
     let tap = match l.plant {
-        PlantSide::Sim { .. } => Some(TapSocket::in_runtime_dir_or(ports.ids.dir())?),
+        PlantSide::Sim { .. } => Some((TapSocket::in_runtime_dir_or(ports.ids.dir())?, tap_peers(l.controller))),
         PlantSide::Can(_) => None,
     };
     let mut observer = Observer::open(&keys, &ports.ids.config_path(Identity::Rig), ports.rig, tap).await?;
@@ -284,6 +285,7 @@ fn start_controller(
     connect: &[u16],
     extra: &[&str],
     lockstep: bool,
+    tap: Option<&Path>,
 ) -> anyhow::Result<Proc> {
     let kind = match l.controller {
         Controller::Builtin(kind) => kind,
@@ -311,7 +313,19 @@ fn start_controller(
     // The launcher stops the controller itself, after the run's last answers are in.
     a.push("--keep-running".to_owned());
     a.extend(extra.iter().map(|s| (*s).to_owned()));
+    if let Some(tap) = tap {
+        a.extend(["--tap".to_owned(), tap.display().to_string()]);
+    }
     Proc::spawn("controller", &binary(&l.bin_dir, "controller")?, &a, l.log_dir)
+}
+
+/// Who hands the recorder copies in `rig sim`: plant-sim, and the controller when
+/// it is the rig's own (a program or the ROS 2 adapter is recorded off the wire).
+fn tap_peers(controller: &Controller) -> &'static [TapPeer] {
+    match controller {
+        Controller::Builtin(_) => &[PLANT_TAP, CONTROLLER_TAP],
+        Controller::Program(_) | Controller::Ros2 { .. } => &[PLANT_TAP],
+    }
 }
 
 /// plant-sim (waiting for the start request) and the controller, both up.
@@ -338,9 +352,12 @@ async fn start_sim(
         plant_args.extend(["--tap".to_owned(), tap.display().to_string()]);
     }
     let plant = Proc::spawn("plant-sim", &plant_bin, &plant_args, l.log_dir)?;
-    obs.expect_tap_from(plant.pid().unwrap_or(0));
+    obs.expect_tap_from(PLANT_TAP, plant.pid().unwrap_or(0));
     let mut procs = vec![plant];
-    procs.push(start_controller(l, ports, &[ports.plant, ports.rig], &[], !realtime)?);
+    let controller_tap = obs.tap_path().filter(|_| tap_peers(l.controller).contains(&CONTROLLER_TAP));
+    let controller = start_controller(l, ports, &[ports.plant, ports.rig], &[], !realtime, controller_tap)?;
+    obs.expect_tap_from(CONTROLLER_TAP, controller.pid().unwrap_or(0));
+    procs.push(controller);
     obs.wait_alive(&mut procs, &["plant-sim", "controller"], Instant::now() + SIM_NODES_UP_TIMEOUT).await?;
     Ok(Nodes { procs, exits_by_itself: vec![true, false] })
 }
@@ -357,7 +374,7 @@ async fn start_can(l: &Launch<'_>, can: &CanSide<'_>, ports: &Ports, obs: &mut O
     }
     // The controller first, so it is listening when the first states come.
     let extra: &[&str] = if can.lockstep { &["--time-from-seq"] } else { &[] };
-    procs.push(start_controller(l, ports, &[ports.rig], extra, can.lockstep)?);
+    procs.push(start_controller(l, ports, &[ports.rig], extra, can.lockstep, None)?);
     let deadline = Instant::now() + CAN_NODES_UP_TIMEOUT;
     obs.wait_alive(&mut procs, &["controller"], deadline).await?;
     let mut bridge_args = ports.node_args(l.robot, Identity::Plant, ports.plant, &[ports.rig, ports.controller]);

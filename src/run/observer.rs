@@ -2,10 +2,11 @@
 //! nodes connect to, sees their liveliness tokens, and receives every sample of the
 //! robot's key space, each decoded once into a [`Sample`].
 //!
-//! With a tap ([`rig_node::tap`]), the states and the controller's commands are not
-//! among them: the session subscribes to every other topic, and the plant side's
-//! copies of those two come over the tap's socket, from the one process allowed to
-//! connect, into the same queue.
+//! With a tap ([`rig_node::tap`]), the topics its peers copy are not among them:
+//! the session subscribes to every other topic, and the copies come over the tap's
+//! socket into the same queue, each from a process the launcher started and named
+//! ([`TapPeer`]), each on the keys that process may copy: the plant side's states
+//! and the commands it got, and the rig's own controller's references and telemetry.
 
 use crate::record::sample::{Rejected, Sample};
 use crate::run::procs::{endpoint, Proc};
@@ -17,7 +18,7 @@ use rig_node::{Insecure, ZenohArgs};
 use std::collections::HashSet;
 use std::os::unix::net::UnixListener;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 use tokio::sync::mpsc::{channel, error::TrySendError, Receiver, Sender};
@@ -32,8 +33,42 @@ const QUEUE_SAMPLES: usize = 1 << 20;
 
 type SampleSub = zenoh::pubsub::Subscriber<FifoChannelHandler<zenoh::sample::Sample>>;
 
-/// How long the tap's reader waits for the plant side's process id to be known.
+/// How long the tap's reader waits for a connecting process's id to be named.
 const TAP_PID_WAIT: Duration = Duration::from_secs(10);
+
+/// A process allowed on the tap: who it is, and the topics whose copies it brings
+/// (the observer does not subscribe to those).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TapPeer {
+    pub name: &'static str,
+    pub topics: &'static [Topic],
+}
+
+/// plant-sim: the states it puts and the commands it gets.
+pub const PLANT_TAP: TapPeer = TapPeer { name: "plant side", topics: &[Topic::State, Topic::WheelCmd] };
+/// The rig's own controller: the references and telemetry it puts.
+pub const CONTROLLER_TAP: TapPeer =
+    TapPeer { name: "controller", topics: &[Topic::Reference, Topic::ControllerTelemetry] };
+
+/// A [`TapPeer`] of one run, and how its stream goes.
+struct Peer {
+    peer: TapPeer,
+    /// Its keys, of this robot.
+    keys: Arc<HashSet<String>>,
+    /// Its process id (0 until it was started).
+    pid: u32,
+    connected: bool,
+    stream: Arc<PeerStream>,
+}
+
+/// What a peer's reader thread learnt.
+#[derive(Default)]
+struct PeerStream {
+    /// Copies the peer reported lost.
+    lost: AtomicU64,
+    /// Its stream ended (it closed the socket, or exited) and all of it was read.
+    ended: AtomicBool,
+}
 
 /// Samples from the session's subscriptions and from the tap, in one queue.
 #[derive(Clone)]
@@ -71,22 +106,16 @@ enum Feed {
     Tapped { _subscribers: Vec<zenoh::pubsub::Subscriber<()>>, queue: Queue, samples: Receiver<Sample> },
 }
 
-/// The launcher's end of the plant side's tap.
+/// The launcher's end of the tap.
 pub struct TapEnd {
     path: PathBuf,
     /// The private directory made for the socket, removed with it.
     own_dir: Option<PathBuf>,
-    /// The process allowed to connect (0 until it was started).
-    pid: Arc<AtomicU32>,
-    /// Copies the plant side reported lost.
-    lost: Arc<AtomicU64>,
-    /// The stream broke or carried a frame that does not decode, or another process
-    /// connected: the recording cannot be complete.
+    /// The processes allowed to connect, one connection each.
+    peers: Arc<std::sync::Mutex<Vec<Peer>>>,
+    /// A stream broke or carried a frame that does not decode or a key not its
+    /// peer's, or another process connected: the recording cannot be complete.
     broken: Arc<std::sync::Mutex<Option<String>>>,
-    connected: Arc<AtomicBool>,
-    /// The plant side's stream ended (it closed the socket, or exited) and all of it
-    /// was read.
-    ended: Arc<AtomicBool>,
     /// Set when the observer closes: the accepting thread then ends.
     closing: Arc<AtomicBool>,
     /// The accepting thread, kept to be asked whether it ended.
@@ -112,10 +141,15 @@ pub struct Observer {
 impl Observer {
     /// Opens the session with the Zenoh config `zenoh_config` (the rig's identity),
     /// listening on `port`, subscribed to every key of the robot and to its nodes'
-    /// liveliness tokens. With `tap` (a socket in a private directory),
-    /// the state and wheel-command keys come from the plant side's tap there instead
-    /// (see [`Observer::expect_tap_from`]).
-    pub async fn open(keys: &Keys, zenoh_config: &Path, port: u16, tap: Option<TapSocket>) -> anyhow::Result<Self> {
+    /// liveliness tokens. With `tap` (a socket in a private directory, and the
+    /// processes that will connect to it), the topics those copy come from the tap
+    /// instead (see [`Observer::expect_tap_from`]).
+    pub async fn open(
+        keys: &Keys,
+        zenoh_config: &Path,
+        port: u16,
+        tap: Option<(TapSocket, &[TapPeer])>,
+    ) -> anyhow::Result<Self> {
         let args = ZenohArgs {
             zenoh_config: Some(zenoh_config.to_owned()),
             listen: vec![endpoint(port)],
@@ -132,10 +166,11 @@ impl Observer {
                     .map_err(|e| anyhow!("subscribing to {}: {e}", keys.all()))?;
                 (Feed::Wire(all), None)
             }
-            Some(socket) => {
+            Some((socket, peers)) => {
                 let (queue, samples) = Queue::new();
                 let mut subscribers = Vec::new();
-                for topic in Topic::ALL.iter().filter(|t| !matches!(t, Topic::State | Topic::WheelCmd)) {
+                let tapped = |t: &Topic| peers.iter().any(|p| p.topics.contains(t));
+                for topic in Topic::ALL.iter().filter(|t| !tapped(t)) {
                     let (q, key) = (queue.clone(), keys.key(*topic));
                     let sub = session
                         .declare_subscriber(key.clone())
@@ -146,7 +181,7 @@ impl Observer {
                         .map_err(|e| anyhow!("subscribing to {key}: {e}"))?;
                     subscribers.push(sub);
                 }
-                let tap = TapEnd::listen(socket, queue.clone())?;
+                let tap = TapEnd::listen(socket, keys, peers, queue.clone())?;
                 (Feed::Tapped { _subscribers: subscribers, queue, samples }, Some(tap))
             }
         };
@@ -169,10 +204,10 @@ impl Observer {
         self.tap.as_ref().map(|t| t.path.as_path())
     }
 
-    /// The process that may connect to the tap: the plant side just started.
-    pub fn expect_tap_from(&self, pid: u32) {
+    /// The process that may connect to the tap as `peer`: one just started.
+    pub fn expect_tap_from(&self, peer: TapPeer, pid: u32) {
         if let Some(t) = &self.tap {
-            t.pid.store(pid, Ordering::Relaxed);
+            t.expect(peer, pid);
         }
     }
 
@@ -189,28 +224,33 @@ impl Observer {
         if let Some(why) = t.broken.lock().unwrap_or_else(std::sync::PoisonError::into_inner).clone() {
             return Some(why);
         }
-        let lost = t.lost.load(Ordering::Relaxed);
-        if lost > 0 {
-            return Some(format!("the plant side's tap lost {lost} copies of states and commands"));
+        for p in t.peers().iter() {
+            let lost = p.stream.lost.load(Ordering::Relaxed);
+            if lost > 0 {
+                let topics: Vec<&str> = p.peer.topics.iter().map(|t| t.path()).collect();
+                return Some(format!("the {}'s tap lost {lost} copies (of {})", p.peer.name, topics.join(", ")));
+            }
+            if !p.connected {
+                return Some(format!("the {} never connected its tap", p.peer.name));
+            }
         }
-        (!t.connected.load(Ordering::Relaxed)).then(|| "the plant side never connected its tap".to_owned())
+        None
     }
 
-    /// Once the plant side has exited: waits (`within` at most) until its tap's
-    /// stream has been read to its end, and returns what is queued, its last copies
-    /// among them (read after the final status came by Zenoh, perhaps). A stream that
-    /// does not end in time makes the recording incomplete ([`Observer::lost`]).
+    /// Once the tap's peers have exited: waits (`within` at most) until their
+    /// streams have been read to their ends, and returns what is queued, their last
+    /// copies among them (read after the final status came by Zenoh, perhaps). A
+    /// stream that does not end in time makes the recording incomplete
+    /// ([`Observer::lost`]).
     pub async fn rest_of_tap(&mut self, within: Duration) -> Vec<Sample> {
         let Some(t) = &self.tap else { return Vec::new() };
-        if t.connected.load(Ordering::Relaxed) {
-            let until = Instant::now() + within;
-            while !t.ended.load(Ordering::Acquire) && Instant::now() < until {
-                tokio::time::sleep(Duration::from_millis(2)).await;
-            }
-            if !t.ended.load(Ordering::Acquire) {
-                let mut b = t.broken.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
-                b.get_or_insert(format!("the plant side's tap did not end within {within:?} of its exit"));
-            }
+        let until = Instant::now() + within;
+        while t.unended().is_some() && Instant::now() < until {
+            tokio::time::sleep(Duration::from_millis(2)).await;
+        }
+        if let Some(name) = t.unended() {
+            let mut b = t.broken.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+            b.get_or_insert(format!("the {name}'s tap did not end within {within:?} of its exit"));
         }
         let Feed::Tapped { samples, .. } = &mut self.feed else { return Vec::new() };
         let rest: Vec<Sample> = std::iter::from_fn(|| samples.try_recv().ok()).collect();
@@ -283,34 +323,34 @@ impl Observer {
 }
 
 impl TapEnd {
-    /// Listens at `path`; a thread of its own accepts the plant side (the process
+    /// Listens at `path` for `peers`; a thread of its own accepts each (the process
     /// [`Observer::expect_tap_from`] names, by the socket's peer credentials) and puts
-    /// its copies into `queue`. Any other process that connects is turned away and
-    /// noted.
-    fn listen(socket: TapSocket, queue: Queue) -> anyhow::Result<Self> {
+    /// its copies, on its own keys only, into `queue`. Any other process that
+    /// connects is turned away and noted.
+    fn listen(socket: TapSocket, keys: &Keys, peers: &[TapPeer], queue: Queue) -> anyhow::Result<Self> {
         let TapSocket { path, own_dir } = socket;
         let _ = std::fs::remove_file(&path);
         let listener =
             UnixListener::bind(&path).with_context(|| format!("listening for the tap at {}", path.display()))?;
+        let peers = peers
+            .iter()
+            .map(|&peer| Peer {
+                peer,
+                keys: Arc::new(peer.topics.iter().map(|t| keys.key(*t)).collect()),
+                pid: 0,
+                connected: false,
+                stream: Arc::default(),
+            })
+            .collect();
         let end = Self {
             path,
             own_dir,
-            pid: Arc::default(),
-            lost: Arc::default(),
+            peers: Arc::new(std::sync::Mutex::new(peers)),
             broken: Arc::default(),
-            connected: Arc::default(),
-            ended: Arc::default(),
             closing: Arc::default(),
             accepting: std::sync::Mutex::default(),
         };
-        let (pid, lost, broken, connected, closing, ended) = (
-            end.pid.clone(),
-            end.lost.clone(),
-            end.broken.clone(),
-            end.connected.clone(),
-            end.closing.clone(),
-            end.ended.clone(),
-        );
+        let (peers, broken, closing) = (end.peers.clone(), end.broken.clone(), end.closing.clone());
         let note = Arc::new(move |why: String| {
             let mut b = broken.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
             b.get_or_insert(why);
@@ -323,44 +363,88 @@ impl TapEnd {
                         return;
                     }
                     let Ok(conn) = conn else { continue };
-                    let waited = Instant::now();
-                    while pid.load(Ordering::Relaxed) == 0 && waited.elapsed() < TAP_PID_WAIT {
-                        std::thread::sleep(Duration::from_millis(5));
-                    }
-                    let peer = peer_pid(&conn);
-                    let expected = pid.load(Ordering::Relaxed);
-                    if connected.load(Ordering::Relaxed) || peer != Some(expected) {
+                    let Some(pid) = peer_pid(&conn) else {
+                        note("a process of unknown id connected to the tap".to_owned());
+                        continue;
+                    };
+                    let Some((peer, keys, stream)) = claim(&peers, pid) else {
+                        let expected: Vec<String> =
+                            lock_peers(&peers).iter().map(|p| format!("the {} ({})", p.peer.name, p.pid)).collect();
                         note(format!(
-                            "a process ({}) that is not the plant side ({expected}) connected to the tap",
-                            peer.map_or("unknown".to_owned(), |p| format!("pid {p}"))
+                            "a process (pid {pid}) that is not {} connected to the tap",
+                            expected.join(" or ")
                         ));
                         continue;
-                    }
-                    connected.store(true, Ordering::Relaxed);
+                    };
                     // Read on a thread of its own, so a later connection is seen too.
-                    let (queue, lost, note, ended) = (queue.clone(), lost.clone(), note.clone(), ended.clone());
+                    let (queue, note) = (queue.clone(), note.clone());
                     std::thread::spawn(move || {
                         let mut r = std::io::BufReader::with_capacity(1 << 16, conn);
                         loop {
                             match read_frame(&mut r) {
+                                Ok(Some(TapFrame::Copy { key, .. })) if !keys.contains(&key) => {
+                                    note(format!("the {}'s tap brought a copy on {key}, not its to copy", peer.name));
+                                    break;
+                                }
                                 Ok(Some(TapFrame::Copy { key, time_ns, payload })) => {
                                     queue.push(Sample::received_at(&key, payload, time_ns))
                                 }
-                                Ok(Some(TapFrame::Lost(n))) => lost.store(n, Ordering::Relaxed),
+                                Ok(Some(TapFrame::Lost(n))) => stream.lost.store(n, Ordering::Relaxed),
                                 Ok(None) => break,
                                 Err(e) => {
-                                    note(format!("the plant side's tap: {e}"));
+                                    note(format!("the {}'s tap: {e}", peer.name));
                                     break;
                                 }
                             }
                         }
-                        ended.store(true, Ordering::Release);
+                        stream.ended.store(true, Ordering::Release);
                     });
                 }
             })
             .context("starting the tap's reader")?;
         *end.accepting.lock().unwrap_or_else(std::sync::PoisonError::into_inner) = Some(accepting);
         Ok(end)
+    }
+
+    /// `pid` is the process that connects as `peer`.
+    fn expect(&self, peer: TapPeer, pid: u32) {
+        if let Some(p) = self.peers().iter_mut().find(|p| p.peer == peer) {
+            p.pid = pid;
+        }
+    }
+
+    fn peers(&self) -> std::sync::MutexGuard<'_, Vec<Peer>> {
+        lock_peers(&self.peers)
+    }
+
+    /// A peer that connected and whose stream has not ended, if any.
+    fn unended(&self) -> Option<&'static str> {
+        self.peers().iter().find(|p| p.connected && !p.stream.ended.load(Ordering::Acquire)).map(|p| p.peer.name)
+    }
+}
+
+fn lock_peers(peers: &std::sync::Mutex<Vec<Peer>>) -> std::sync::MutexGuard<'_, Vec<Peer>> {
+    peers.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+/// The peer that process `pid` connects as, marked connected: the first named
+/// `pid` that has not connected yet, waiting (a while) for the launcher to name the
+/// process it just started. None for any other process.
+fn claim(peers: &std::sync::Mutex<Vec<Peer>>, pid: u32) -> Option<(TapPeer, Arc<HashSet<String>>, Arc<PeerStream>)> {
+    let waited = Instant::now();
+    loop {
+        {
+            let mut peers = lock_peers(peers);
+            if let Some(p) = peers.iter_mut().find(|p| p.pid == pid && !p.connected) {
+                p.connected = true;
+                return Some((p.peer, p.keys.clone(), p.stream.clone()));
+            }
+            let all_named = peers.iter().all(|p| p.pid != 0);
+            if all_named || waited.elapsed() >= TAP_PID_WAIT {
+                return None;
+            }
+        }
+        std::thread::sleep(Duration::from_millis(5));
     }
 }
 
@@ -461,8 +545,19 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("rig-observer-{name}-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let (queue, rx) = Queue::new();
-        let end = TapEnd::listen(TapSocket::new(None, &dir).unwrap(), queue).unwrap();
+        let keys = Keys::new("tapbot").unwrap();
+        let end =
+            TapEnd::listen(TapSocket::new(None, &dir).unwrap(), &keys, &[PLANT_TAP, CONTROLLER_TAP], queue).unwrap();
         (end, rx, dir)
+    }
+
+    /// The stream of the peer named `name`.
+    fn stream(end: &TapEnd, peer: TapPeer) -> Arc<PeerStream> {
+        end.peers().iter().find(|p| p.peer == peer).unwrap().stream.clone()
+    }
+
+    fn connected(end: &TapEnd, peer: TapPeer) -> bool {
+        end.peers().iter().any(|p| p.peer == peer && p.connected)
     }
 
     fn broken(end: &TapEnd) -> Option<String> {
@@ -481,7 +576,8 @@ mod tests {
     #[test]
     fn the_plant_side_s_copies_become_samples_at_their_own_times() {
         let (end, mut rx, dir) = tap_end("copies");
-        end.pid.store(std::process::id(), Ordering::Relaxed);
+        end.expect(PLANT_TAP, std::process::id());
+        end.expect(CONTROLLER_TAP, 1);
         let tap = Tap::connect(&end.path).unwrap();
         let keys = Keys::new("tapbot").unwrap();
         // A state's exact bytes: the protocol's golden payload.
@@ -503,11 +599,13 @@ mod tests {
         let second = rx.blocking_recv().unwrap();
         assert_eq!(second.received_ns, 123_999);
         assert!(matches!(second.decoded, crate::record::sample::Decoded::Malformed(_)), "{:?}", second.decoded);
-        assert!(end.connected.load(Ordering::Relaxed) && broken(&end).is_none());
-        assert!(!end.ended.load(Ordering::Acquire));
+        assert!(connected(&end, PLANT_TAP) && broken(&end).is_none());
+        assert!(!stream(&end, PLANT_TAP).ended.load(Ordering::Acquire));
+        assert_eq!(end.unended(), Some("plant side"));
         // The plant side goes: its stream ends, and the launcher knows it has all.
         drop(tap);
-        eventually("the tap's stream ended", || end.ended.load(Ordering::Acquire));
+        eventually("the tap's stream ended", || stream(&end, PLANT_TAP).ended.load(Ordering::Acquire));
+        assert_eq!(end.unended(), None, "a peer that never connected has no stream to wait for");
         // A second connection, even from the same process, is turned away and noted.
         let _other = std::os::unix::net::UnixStream::connect(&end.path).unwrap();
         eventually("the second connection noted", || broken(&end).is_some());
@@ -537,7 +635,7 @@ mod tests {
         use std::os::unix::fs::PermissionsExt;
         assert_eq!(std::fs::metadata(&own).unwrap().permissions().mode() & 0o777, 0o700);
         let (queue, _rx) = Queue::new();
-        let end = TapEnd::listen(s, queue).unwrap();
+        let end = TapEnd::listen(s, &Keys::new("tapbot").unwrap(), &[PLANT_TAP], queue).unwrap();
         assert!(std::os::unix::net::UnixStream::connect(&end.path).is_ok());
         end.close();
         drop(end);
@@ -561,25 +659,63 @@ mod tests {
     #[test]
     fn another_process_on_the_tap_or_lost_copies_are_noted() {
         let (end, _rx, dir) = tap_end("impostor");
-        // The plant side is some other process: this one is an impostor.
-        end.pid.store(1, Ordering::Relaxed);
+        // The plant side and the controller are other processes: this one is an impostor.
+        end.expect(PLANT_TAP, 1);
+        end.expect(CONTROLLER_TAP, 2);
         let mut conn = std::os::unix::net::UnixStream::connect(&end.path).unwrap();
         let mut frame = Vec::new();
         TapFrame::<String>::Lost(3).encode_into(&mut frame);
         let _ = std::io::Write::write_all(&mut conn, &frame);
         eventually("the impostor noted", || broken(&end).is_some());
-        assert!(broken(&end).unwrap().contains("pid"), "{:?}", broken(&end));
-        assert_eq!(end.lost.load(Ordering::Relaxed), 0, "an impostor's frames are not read");
+        let why = broken(&end).unwrap();
+        assert!(why.contains("is not the plant side (1) or the controller (2)"), "{why}");
+        assert_eq!(stream(&end, PLANT_TAP).lost.load(Ordering::Relaxed), 0, "an impostor's frames are not read");
         let _ = std::fs::remove_dir_all(dir);
 
         let (end, _rx, dir) = tap_end("lost");
-        end.pid.store(std::process::id(), Ordering::Relaxed);
+        end.expect(PLANT_TAP, std::process::id());
         let mut conn = std::os::unix::net::UnixStream::connect(&end.path).unwrap();
         std::io::Write::write_all(&mut conn, &frame).unwrap();
-        eventually("the loss counted", || end.lost.load(Ordering::Relaxed) == 3);
+        eventually("the loss counted", || stream(&end, PLANT_TAP).lost.load(Ordering::Relaxed) == 3);
         // A frame that does not decode breaks the stream.
         std::io::Write::write_all(&mut conn, &[2, 0, 0, 0, 7, 7]).unwrap();
         eventually("the bad frame noted", || broken(&end).is_some());
+        let _ = std::fs::remove_dir_all(dir);
+    }
+
+    #[test]
+    fn each_peer_copies_its_own_topics_only_and_each_stream_is_waited_for() {
+        let (end, mut rx, dir) = tap_end("peers");
+        let keys = Keys::new("tapbot").unwrap();
+        // Both peers are this process here: each connection takes the next name.
+        end.expect(PLANT_TAP, std::process::id());
+        end.expect(CONTROLLER_TAP, std::process::id());
+        let plant = Tap::connect(&end.path).unwrap();
+        eventually("the plant side connected", || connected(&end, PLANT_TAP));
+        let controller = Tap::connect(&end.path).unwrap();
+        eventually("the controller connected", || connected(&end, CONTROLLER_TAP));
+        plant.for_key(&keys.state()).copy(1, vec![3]);
+        controller.for_key(&keys.controller_telemetry()).copy(2, vec![3]);
+        controller.for_key(&keys.reference()).copy(3, vec![3]);
+        plant.flush(Duration::from_secs(30)).unwrap();
+        controller.flush(Duration::from_secs(30)).unwrap();
+        let mut got: Vec<(String, u64)> =
+            (0..3).map(|_| rx.blocking_recv().unwrap()).map(|s| (s.key, s.received_ns)).collect();
+        got.sort_by_key(|g| g.1);
+        assert_eq!(got, [(keys.state(), 1), (keys.controller_telemetry(), 2), (keys.reference(), 3)]);
+        assert!(broken(&end).is_none());
+        // One stream ends: the other is still waited for.
+        drop(plant);
+        eventually("the plant side's stream ended", || stream(&end, PLANT_TAP).ended.load(Ordering::Acquire));
+        assert_eq!(end.unended(), Some("controller"));
+        // A copy on a key that is not the controller's (a state) breaks the recording.
+        controller.for_key(&keys.state()).copy(4, vec![3]);
+        controller.flush(Duration::from_secs(30)).unwrap();
+        eventually("the foreign copy noted", || broken(&end).is_some());
+        let why = broken(&end).unwrap();
+        assert!(why.contains("controller's tap brought a copy on rig/v3/tapbot/state"), "{why}");
+        assert!(rx.try_recv().is_err(), "the copy was queued");
+        eventually("the controller's stream ended", || end.unended().is_none());
         let _ = std::fs::remove_dir_all(dir);
     }
 }

@@ -11,6 +11,7 @@ use proto::{
     keys::Keys, ControllerKind, ControllerTelemetry, LoopDelay, Reference, RobotState, Role, SenderId, SimPhase,
     SimStatus, WheelCommand,
 };
+use rig_node::tap::Tap;
 use rig_node::{monotonic_ns, open_session, shutdown_signal, CallbackSub, Pub, Sub, ZenohArgs};
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
@@ -41,6 +42,12 @@ struct Args {
     /// run; without it the controller exits then. A CAN bridge never finishes.
     #[arg(long)]
     keep_running: bool,
+    /// Hand the launcher a copy of every reference and telemetry message put, over
+    /// the Unix socket at this path, so it need not take them by Zenoh beside the
+    /// control path (`rig sim` passes it; ARCHITECTURE.md, "Recording"). They are put
+    /// on Zenoh as well, for any other subscriber.
+    #[arg(long, value_name = "SOCKET")]
+    tap: Option<PathBuf>,
     #[command(flatten)]
     zenoh: ZenohArgs,
 }
@@ -92,8 +99,10 @@ async fn main() -> anyhow::Result<()> {
     let delays: Sub<LoopDelay> = Sub::declare(&session, keys.loop_delay()).await?;
     let plant_status: Sub<SimStatus> = Sub::declare(&session, keys.sim_status()).await?;
     let commands: Pub<WheelCommand> = Pub::declare(&session, keys.wheel_cmd()).await?;
-    let telemetry: Pub<ControllerTelemetry> = Pub::declare(&session, keys.controller_telemetry()).await?;
-    let reference: Pub<Reference> = Pub::declare(&session, keys.reference()).await?;
+    let tap = args.tap.as_deref().map(Tap::connect).transpose()?;
+    let telemetry: Pub<ControllerTelemetry> =
+        Pub::declare(&session, keys.controller_telemetry()).await?.tapped(tap.clone());
+    let reference: Pub<Reference> = Pub::declare(&session, keys.reference()).await?.tapped(tap.clone());
     let cmd_key = commands.key().to_owned();
     let control = Arc::new(Mutex::new(control));
     // Each state is answered where Zenoh receives it: no channel, no task switch
@@ -167,6 +176,11 @@ async fn main() -> anyhow::Result<()> {
         "controller stopped"
     );
     drop(states);
+    if let Some(tap) = &tap {
+        // Everything copied written out before this process goes: the launcher reads
+        // the tap to its end once the controller has exited.
+        tap.final_flush();
+    }
     rig_node::close_session(session).await?;
     Ok(())
 }

@@ -93,12 +93,7 @@ impl Io {
     /// Everything copied to the tap written out, before the final status.
     fn flush_tap(&self) {
         if let Some(tap) = &self.tap {
-            if let Err(e) = tap.flush(TAP_FLUSH_TIMEOUT) {
-                tracing::warn!("{e:#}");
-            }
-            if tap.lost() > 0 {
-                tracing::warn!(lost = tap.lost(), "the recorder's tap lost copies");
-            }
+            tap.final_flush();
         }
     }
 
@@ -386,9 +381,6 @@ impl Step {
 fn lock_step(step: &Mutex<Step>) -> std::sync::MutexGuard<'_, Step> {
     step.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
 }
-
-/// How long the final flush of the tap may take.
-const TAP_FLUSH_TIMEOUT: Duration = Duration::from_secs(5);
 
 /// Copies to `tap` every state that another process puts on `key` (this one's own
 /// are copied by its publisher).
