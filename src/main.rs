@@ -15,6 +15,9 @@ fn main() -> std::process::ExitCode {
     // stops at error level; its real failures come back as errors of the calls.
     rig_node::init_tracing_with("info,zenoh=off");
     let cli = Cli::parse();
+    if matches!(cli.cmd, Cmd::Sim(_) | Cmd::Hil(_) | Cmd::Compare(_) | Cmd::Record(_)) {
+        one_malloc_arena();
+    }
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().expect("starting the tokio runtime");
     let result = runtime.block_on(async {
         // A run ends early on a signal, written as incomplete; `rig record` stops on
@@ -47,6 +50,19 @@ fn main() -> std::process::ExitCode {
                 std::process::ExitCode::FAILURE
             }
         },
+    }
+}
+
+/// A run's launcher has some forty threads (Zenoh's, the runtime's, the recorder's),
+/// and glibc would give most of them an arena of their own, each holding freed memory
+/// resident: one arena keeps the launcher's footprint down (about 1 MB of a 30 MB
+/// one at 1 kHz), and none of its threads is on the control path. Batch commands
+/// (`rig sweep`), whose workers allocate in parallel, keep glibc's default.
+fn one_malloc_arena() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only sets a malloc parameter; called before any thread starts.
+    unsafe {
+        libc::mallopt(libc::M_ARENA_MAX, 1);
     }
 }
 

@@ -374,6 +374,22 @@ impl<M: Message> Pub<M> {
     }
 }
 
+/// Copies to `tap` every message that another process puts on `key` (this one's
+/// own are copied by its publisher, [`Pub::tapped`]): the launcher takes the key from
+/// the tap alone, so a message of anyone else on it reaches the recording this way.
+/// Nothing of this process's own comes back through it (a remote-only subscription).
+pub async fn tap_others(session: &Session, key: String, tap: &tap::Tap) -> anyhow::Result<Subscriber<()>> {
+    let tap = tap.for_key(&key);
+    session
+        .declare_subscriber(key.clone())
+        .allowed_origin(zenoh::sample::Locality::Remote)
+        .callback(move |sample: Sample| {
+            tap.copy(monotonic_ns(), sample.payload().to_bytes().into_owned());
+        })
+        .await
+        .map_err(|e| anyhow!("declaring subscriber on {key}: {e}"))
+}
+
 /// A subscription whose messages are handled where Zenoh receives them, with no
 /// channel and no task in between (the real-time paths). Payloads that do not decode
 /// are counted and dropped, as by [`Sub`]. Dropping it undeclares the subscription.

@@ -271,8 +271,11 @@ struct Undecodable {
 pub const MAX_RECORDED_PAYLOAD: usize = 64 * 1024;
 /// Undecodable payloads recorded per key; further ones are only counted.
 pub const MAX_UNDECODABLE_PER_KEY: u64 = 1000;
-/// Samples queued for the writer thread; a full queue makes the recorder wait.
-const QUEUE_SAMPLES: usize = 1 << 14;
+/// Samples queued for the writer thread (about 1 s of a 1 kHz run's); a full queue
+/// makes the recorder wait, and the observer's queue holds what comes meanwhile. The
+/// queue's slots are allocated and touched when it is made: a larger one is resident
+/// memory for the whole run.
+const QUEUE_SAMPLES: usize = 1 << 12;
 /// A chunk is closed and written out when it is this old (or [`CHUNK_BYTES`] large):
 /// a recording cut by a kill loses at most this much.
 pub const CHUNK_AGE: Duration = Duration::from_millis(500);

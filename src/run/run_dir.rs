@@ -103,7 +103,13 @@ impl RunDir {
             r.set_judged_time(j.t_s);
         }
         let cut_short = cut_short.or_else(|| rec.untrusted()).or_else(|| missing_steps(&rows, gaps, facts));
-        write(&out.join("trace.csv"), trace::to_csv(&rows))?;
+        let trace_path = out.join("trace.csv");
+        let written = std::fs::File::create(&trace_path).and_then(|f| {
+            let mut w = std::io::BufWriter::new(f);
+            trace::write_csv(&rows, &mut w)?;
+            std::io::Write::flush(&mut w)
+        });
+        written.with_context(|| format!("writing {}", trace_path.display()))?;
         let g = facts.plant.plant.geometry;
         let info = RunInfo {
             controller: facts.controller.name(),

@@ -6,7 +6,6 @@ use proto::{
     AnyMessage, BusStatus, ControllerTelemetry, LoopDelay, Reference, RobotState, Role, SenderId, SimStatus,
     WheelCommand, WheelSpeeds,
 };
-use std::collections::BTreeMap;
 
 /// The trace CSV header, exactly as docs/model.md gives it.
 pub const TRACE_HEADER: &str =
@@ -94,38 +93,117 @@ impl Row {
 /// the controller reported running with wheel limits (so a run without them is the
 /// same bytes as before the limits existed).
 pub fn to_csv(rows: &[Row]) -> String {
+    let mut out = Vec::with_capacity(rows.len() * 460 + TRACE_HEADER.len() + LIMIT_COLUMNS.len() + 2);
+    write_csv(rows, &mut out).expect("writing to memory");
+    String::from_utf8(out).expect("the trace is ASCII")
+}
+
+/// [`to_csv`] written to `out` as it is made: a run's trace is never held in memory
+/// whole (a 1 kHz run's is 2 MB for 5 s).
+pub fn write_csv(rows: &[Row], out: &mut impl std::io::Write) -> std::io::Result<()> {
     let limits = rows.iter().any(|r| r.telemetry.is_some_and(|t| t.limits_on));
-    let mut out = String::with_capacity(rows.len() * 460 + TRACE_HEADER.len() + LIMIT_COLUMNS.len() + 2);
-    out.push_str(TRACE_HEADER);
+    out.write_all(TRACE_HEADER.as_bytes())?;
     if limits {
-        out.push(',');
-        out.push_str(LIMIT_COLUMNS);
+        out.write_all(b",")?;
+        out.write_all(LIMIT_COLUMNS.as_bytes())?;
     }
-    out.push('\n');
+    out.write_all(b"\n")?;
+    let mut line = String::with_capacity(512);
     for row in rows {
+        line.clear();
         let extra = if limits { &row.limit_fields()[..] } else { &[] };
         for (i, v) in row.fields().iter().chain(extra).enumerate() {
             if i > 0 {
-                out.push(',');
+                line.push(',');
             }
             if let Some(v) = v {
-                out.push_str(&rig_node::shortest(*v));
+                line.push_str(&rig_node::shortest(*v));
             }
         }
-        out.push('\n');
+        line.push('\n');
+        out.write_all(line.as_bytes())?;
     }
-    out
+    Ok(())
+}
+
+/// Messages by sequence number, in order, the first of each number kept: a sorted
+/// vector, as they mostly come in order (appended), in half the memory of a B-tree's
+/// half-full nodes (a 1 kHz run holds four of these, 5000 entries each per 5 s).
+#[derive(Debug, Clone)]
+struct SeqMap<T> {
+    entries: Vec<(u64, T)>,
+}
+
+impl<T> Default for SeqMap<T> {
+    fn default() -> Self {
+        Self { entries: Vec::new() }
+    }
+}
+
+impl<T> SeqMap<T> {
+    /// Adds `value` under `seq` unless one is there already (that one is kept).
+    fn insert_first(&mut self, seq: u64, value: T) {
+        if self.entries.last().is_none_or(|(last, _)| *last < seq) {
+            self.entries.push((seq, value));
+        } else if let Err(at) = self.position(seq) {
+            self.entries.insert(at, (seq, value));
+        }
+    }
+
+    fn position(&self, seq: u64) -> Result<usize, usize> {
+        self.entries.binary_search_by_key(&seq, |(k, _)| *k)
+    }
+
+    fn get(&self, seq: &u64) -> Option<&T> {
+        self.position(*seq).ok().map(|i| &self.entries[i].1)
+    }
+
+    fn contains_key(&self, seq: &u64) -> bool {
+        self.position(*seq).is_ok()
+    }
+
+    fn len(&self) -> usize {
+        self.entries.len()
+    }
+
+    fn is_empty(&self) -> bool {
+        self.entries.is_empty()
+    }
+
+    fn iter(&self) -> impl Iterator<Item = (&u64, &T)> {
+        self.entries.iter().map(|(k, v)| (k, v))
+    }
+
+    fn keys(&self) -> impl Iterator<Item = &u64> {
+        self.entries.iter().map(|(k, _)| k)
+    }
+
+    fn values(&self) -> impl Iterator<Item = &T> {
+        self.entries.iter().map(|(_, v)| v)
+    }
+
+    fn retain(&mut self, mut keep: impl FnMut(&u64, &T) -> bool) {
+        self.entries.retain(|(k, v)| keep(k, v));
+    }
+}
+
+impl<'a, T> IntoIterator for &'a SeqMap<T> {
+    type Item = (&'a u64, &'a T);
+    type IntoIter = std::iter::Map<std::slice::Iter<'a, (u64, T)>, fn(&'a (u64, T)) -> (&'a u64, &'a T)>;
+    fn into_iter(self) -> Self::IntoIter {
+        self.entries.iter().map(|(k, v)| (k, v))
+    }
 }
 
 /// Collects the messages of a run, keyed by the state they belong to. Duplicates
 /// (lockstep retransmissions) collapse: the first copy is kept.
 #[derive(Debug, Default)]
 pub struct Recorder {
-    states: BTreeMap<u64, RobotState>,
-    references: BTreeMap<u64, Reference>,
-    telemetry: BTreeMap<u64, ControllerTelemetry>,
+    states: SeqMap<RobotState>,
+    references: SeqMap<Reference>,
+    telemetry: SeqMap<ControllerTelemetry>,
     /// The controller's wheel commands, by the state they answer.
-    commands: BTreeMap<u64, WheelCommand>,
+    commands: SeqMap<WheelCommand>,
     /// Wheel commands from another sender than a controller: not taken.
     pub foreign_commands: u64,
     pub status: Option<SimStatus>,
@@ -231,15 +309,15 @@ impl Recorder {
             self.plant = Some(sender);
         }
         self.plant.get_or_insert(sender);
-        self.states.entry(s.header.seq).or_insert(s);
+        self.states.insert_first(s.header.seq, s);
     }
 
     pub fn reference(&mut self, r: Reference) {
-        self.references.entry(r.state_seq).or_insert(r);
+        self.references.insert_first(r.state_seq, r);
     }
 
     pub fn telemetry(&mut self, t: ControllerTelemetry) {
-        self.telemetry.entry(t.state_seq).or_insert(t);
+        self.telemetry.insert_first(t.state_seq, t);
     }
 
     /// A wheel command: the controller's are kept (by the state they answer), any
@@ -247,7 +325,7 @@ impl Recorder {
     pub fn command(&mut self, c: WheelCommand) {
         match c.header.sender.role {
             Role::Controller => {
-                self.commands.entry(c.state_seq).or_insert(c);
+                self.commands.insert_first(c.state_seq, c);
             }
             _ => self.foreign_commands += 1,
         }
@@ -446,6 +524,20 @@ impl TraceTable {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_seq_map_keeps_the_first_of_each_number_in_order_whatever_order_they_come_in() {
+        let mut m = SeqMap::default();
+        for (seq, v) in [(5, 'a'), (7, 'b'), (6, 'c'), (5, 'd'), (1, 'e'), (9, 'f'), (7, 'g')] {
+            m.insert_first(seq, v);
+        }
+        let all: Vec<(u64, char)> = m.iter().map(|(k, v)| (*k, *v)).collect();
+        assert_eq!(all, [(1, 'e'), (5, 'a'), (6, 'c'), (7, 'b'), (9, 'f')]);
+        assert_eq!((m.get(&6), m.get(&8), m.contains_key(&9), m.len()), (Some(&'c'), None, true, 5));
+        m.retain(|k, _| *k > 5);
+        assert_eq!(m.keys().copied().collect::<Vec<_>>(), [6, 7, 9]);
+        assert_eq!(m.values().copied().collect::<String>(), "cbf");
+    }
 
     #[test]
     fn a_trace_reads_back_what_was_written() {

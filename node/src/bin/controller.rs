@@ -103,6 +103,14 @@ async fn main() -> anyhow::Result<()> {
     let telemetry: Pub<ControllerTelemetry> =
         Pub::declare(&session, keys.controller_telemetry()).await?.tapped(tap.clone());
     let reference: Pub<Reference> = Pub::declare(&session, keys.reference()).await?.tapped(tap.clone());
+    // The launcher does not see these keys itself: another process's references and
+    // telemetry reach its recording through this one's tap.
+    let mut _others = Vec::new();
+    if let Some(tap) = &tap {
+        for key in [keys.reference(), keys.controller_telemetry()] {
+            _others.push(rig_node::tap_others(&session, key, tap).await?);
+        }
+    }
     let cmd_key = commands.key().to_owned();
     let control = Arc::new(Mutex::new(control));
     // Each state is answered where Zenoh receives it: no channel, no task switch

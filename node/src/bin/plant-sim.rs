@@ -147,7 +147,7 @@ async fn main() -> anyhow::Result<()> {
     // The launcher does not see the state key itself: another process's states, which
     // the controller would see, reach its recording through this one's tap.
     let _foreign_states = match &tap {
-        Some(tap) => Some(tap_foreign(&session, keys.state(), tap.clone()).await?),
+        Some(tap) => Some(rig_node::tap_others(&session, keys.state(), tap).await?),
         None => None,
     };
     let io = Io {
@@ -380,20 +380,6 @@ impl Step {
 
 fn lock_step(step: &Mutex<Step>) -> std::sync::MutexGuard<'_, Step> {
     step.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
-}
-
-/// Copies to `tap` every state that another process puts on `key` (this one's own
-/// are copied by its publisher).
-async fn tap_foreign(session: &Session, key: String, tap: Tap) -> anyhow::Result<zenoh::pubsub::Subscriber<()>> {
-    let tap = tap.for_key(&key);
-    session
-        .declare_subscriber(key.clone())
-        .allowed_origin(zenoh::sample::Locality::Remote)
-        .callback(move |sample: zenoh::sample::Sample| {
-            tap.copy(monotonic_ns(), sample.payload().to_bytes().into_owned());
-        })
-        .await
-        .map_err(|e| anyhow::anyhow!("declaring subscriber on {key}: {e}"))
 }
 
 /// How long plant-sim keeps its session after its final status.
