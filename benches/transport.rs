@@ -413,7 +413,12 @@ fn footprint(dir: &Path) -> Option<Vec<(String, u64, f64, f64)>> {
                 Some((after.get(11)?.parse::<f64>().ok()? + after.get(12)?.parse::<f64>().ok()?) / clock_hz)
             });
             let now = Instant::now();
-            let entry = seen.entry(pid).or_insert((name, 0, 0.0, now, now));
+            // A child's first sight may be between fork and exec, under the
+            // launcher's name: the latest name is the one kept.
+            let entry = seen.entry(pid).or_insert((String::new(), 0, 0.0, now, now));
+            if !name.is_empty() {
+                entry.0 = name;
+            }
             entry.1 = entry.1.max(rss);
             if let Some(c) = cpu {
                 entry.2 = c;

@@ -26,9 +26,10 @@ use std::time::Duration;
 
 /// How often the tap's thread sends what was copied since.
 pub const TAP_PERIOD: Duration = Duration::from_millis(10);
-/// Copies queued for the tap's thread at most (about 16 s of a 1 kHz run's states and
-/// commands); beyond, they are lost and counted.
-const TAP_QUEUE: usize = 1 << 15;
+/// Copies queued for the tap's thread at most (4 s of a 1 kHz run's states and
+/// commands; the thread empties it every [`TAP_PERIOD`]); beyond, they are lost and
+/// counted. The queue's slots are made, and resident, when the tap connects.
+const TAP_QUEUE: usize = 1 << 13;
 /// The longest frame a reader accepts: a copy holds one message (the launcher records
 /// no payload over 64 KiB).
 pub const MAX_FRAME_BYTES: usize = 1 << 20;

@@ -455,7 +455,7 @@ async fn record(
     watch: &mut Watch,
     guard: &mut Guard,
 ) -> anyhow::Result<(Recorder, Option<String>)> {
-    let mut rec = Recorder::default();
+    let mut rec = Recorder::with_steps(l.timing.steps);
     let mut stall = Stall::default();
     let deadline = Instant::now() + l.timeout;
     loop {
