@@ -415,11 +415,13 @@ mod tests {
             let mut learning = ControlLoop::new(&limited(sat, Adaptation::Applied), id);
             let mut previous: Option<ControllerTelemetry> = None;
             let mut moved = false;
+            let mut first_limited = false;
             for (k, x) in xs.iter().enumerate() {
                 let st = state(k as u64, k as u64 * 1_000_000, ClockKind::Sim, *x);
                 let Handled::Fresh(out) = held.handle_state(&st, 0) else { panic!("state {k} not fresh") };
                 let Handled::Fresh(other) = learning.handle_state(&st, 0) else { panic!("state {k} not fresh") };
                 let t = out.telemetry;
+                first_limited |= k == 0 && t.guards & guard::COMMAND_LIMITED != 0;
                 proptest::prop_assert!(t.limits_on);
                 for w in [out.command.wheels, other.command.wheels] {
                     proptest::prop_assert!(w.right_rad_s.abs().max(w.left_rad_s.abs()) <= 3.0, "{w:?}");
@@ -430,8 +432,12 @@ mod tests {
                 }
                 previous = Some(t);
             }
-            // β̂(0) = (1, 1) and |x_e| up to 3 m: the first command is past 3 rad/s.
-            proptest::prop_assert!(xs[0].abs() < 0.1 || moved || xs.len() < 3);
+            // A first command past the limit (β̂(0) = (1, 1), |x_e| up to 3 m: most of
+            // them) is a step the two ways of adapting part at. Whether a small x_e
+            // gives one is the law's to say, not this test's (x_e = 0.16 m does not).
+            proptest::prop_assert!(!first_limited || moved || xs.len() < 3);
+            // And such steps are not rare: the check above is not vacuous.
+            proptest::prop_assert!(xs[0].abs() < 1.0 || first_limited, "x_e = {} m: not limited", xs[0]);
         }
     }
 
