@@ -348,13 +348,13 @@ async fn start_sim(
     if let Some(c) = rt.cpu {
         plant_args.extend(["--cpu".to_owned(), c.to_string()]);
     }
-    if let Some(tap) = obs.tap_path() {
+    if let Some(tap) = obs.tap_path_for(PLANT_TAP) {
         plant_args.extend(["--tap".to_owned(), tap.display().to_string()]);
     }
     let plant = Proc::spawn("plant-sim", &plant_bin, &plant_args, l.log_dir)?;
     obs.expect_tap_from(PLANT_TAP, plant.pid().unwrap_or(0));
     let mut procs = vec![plant];
-    let controller_tap = obs.tap_path().filter(|_| tap_peers(l.controller).contains(&CONTROLLER_TAP));
+    let controller_tap = obs.tap_path_for(CONTROLLER_TAP);
     let controller = start_controller(l, ports, &[ports.plant, ports.rig], &[], !realtime, controller_tap)?;
     obs.expect_tap_from(CONTROLLER_TAP, controller.pid().unwrap_or(0));
     procs.push(controller);
@@ -455,7 +455,7 @@ async fn record(
     watch: &mut Watch,
     guard: &mut Guard,
 ) -> anyhow::Result<(Recorder, Option<String>)> {
-    let mut rec = Recorder::with_steps(l.timing.steps);
+    let mut rec = Recorder::default();
     let mut stall = Stall::default();
     let deadline = Instant::now() + l.timeout;
     loop {

@@ -199,9 +199,10 @@ impl Observer {
         })
     }
 
-    /// The tap's socket path, if the run has a tap.
-    pub fn tap_path(&self) -> Option<&Path> {
-        self.tap.as_ref().map(|t| t.path.as_path())
+    /// The tap's socket path, if the run has a tap and `peer` is one of its peers.
+    pub fn tap_path_for(&self, peer: TapPeer) -> Option<&Path> {
+        let t = self.tap.as_ref()?;
+        t.peers().iter().any(|p| p.peer == peer).then_some(t.path.as_path())
     }
 
     /// The process that may connect to the tap as `peer`: one just started.

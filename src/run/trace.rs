@@ -141,13 +141,6 @@ impl<T> Default for SeqMap<T> {
 }
 
 impl<T> SeqMap<T> {
-    /// Room for `n` entries up front: grown by doubling instead, a run's map would
-    /// leave its outgrown buffers behind as holes in the heap (resident memory about
-    /// twice the map's).
-    fn with_capacity(n: usize) -> Self {
-        Self { entries: Vec::with_capacity(n) }
-    }
-
     /// Adds `value` under `seq` unless one is there already (that one is kept).
     fn insert_first(&mut self, seq: u64, value: T) {
         if self.entries.last().is_none_or(|(last, _)| *last < seq) {
@@ -178,7 +171,7 @@ impl<T> SeqMap<T> {
     }
 
     fn iter(&self) -> impl Iterator<Item = (&u64, &T)> {
-        self.entries.iter().map(|(k, v)| (k, v))
+        self.into_iter()
     }
 
     fn keys(&self) -> impl Iterator<Item = &u64> {
@@ -201,9 +194,6 @@ impl<'a, T> IntoIterator for &'a SeqMap<T> {
         self.entries.iter().map(|(k, v)| (k, v))
     }
 }
-
-/// The most steps [`Recorder::with_steps`] reserves room for (an hour at 1 kHz).
-pub const MAX_RESERVED_STEPS: u64 = 3_600_000;
 
 /// Collects the messages of a run, keyed by the state they belong to. Duplicates
 /// (lockstep retransmissions) collapse: the first copy is kept.
@@ -255,20 +245,6 @@ pub struct Gaps {
 }
 
 impl Recorder {
-    /// A recorder with room for a run of `steps` steps (at most [`MAX_RESERVED_STEPS`]
-    /// are reserved; a longer run's maps grow as they need). The room is address space
-    /// until it is filled.
-    pub fn with_steps(steps: u64) -> Self {
-        let n = steps.min(MAX_RESERVED_STEPS) as usize;
-        Self {
-            states: SeqMap::with_capacity(n),
-            references: SeqMap::with_capacity(n),
-            telemetry: SeqMap::with_capacity(n),
-            commands: SeqMap::with_capacity(n),
-            ..Self::default()
-        }
-    }
-
     /// Takes what the trace needs from a message of the run; other messages pass.
     /// Returns false for a status or loop delay that is not the plant's (ignored,
     /// counted in [`Recorder::foreign_reports`]).
