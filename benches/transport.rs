@@ -12,7 +12,7 @@
 //! Prints percentiles and ratios; asserts nothing about time (shared, noisy machines).
 //! Run: `cargo bench --bench transport` (after `cargo build --release --workspace`
 //! for the multi-process figure); `-- floor` for the floors only, `-- realtime` for
-//! the interleaved comparison of item 2 only.
+//! the interleaved comparison of item 2 only, `-- footprint` for the nodes' memory only.
 
 use controller::{ControlLoop, Handled};
 use plant_sim::{CommandOutcome, Lockstep};
@@ -380,7 +380,20 @@ fn json5_to_json(text: &str) -> serde_json::Value {
 /// Resident memory and CPU of each process of a `rig sim --realtime` run at 1 kHz: the
 /// real `rig` binary, its plant-sim and controller, found in /proc by the run's robot
 /// name and sampled every 50 ms.
-fn footprint(dir: &Path) -> Option<Vec<(String, u64, f64, f64)>> {
+/// One process's footprint over a run: the sample of its largest resident set.
+struct Footprint {
+    name: String,
+    /// VmRSS, and of it RssAnon (heap, stacks) and RssFile (the executable's and the
+    /// libraries' pages mapped from the page cache, shared with every process that
+    /// maps them), at the largest VmRSS seen; KiB.
+    rss_kib: u64,
+    anon_kib: u64,
+    file_kib: u64,
+    cpu_s: f64,
+    wall_s: f64,
+}
+
+fn footprint(dir: &Path) -> Option<Vec<Footprint>> {
     let bin = bin_dir()?;
     let robot = format!("bench-fp-{}", std::process::id());
     let mut child = std::process::Command::new(bin.join("rig"))
@@ -393,8 +406,9 @@ fn footprint(dir: &Path) -> Option<Vec<(String, u64, f64, f64)>> {
         .spawn()
         .ok()?;
     let clock_hz = 100.0; // USER_HZ on Linux
-                          // pid → (name, max RSS KiB, CPU s, first seen, last seen)
-    let mut seen: std::collections::BTreeMap<u32, (String, u64, f64, Instant, Instant)> = Default::default();
+                          // pid → (name, (RSS, anon, file) KiB at the largest RSS, CPU s, first seen, last seen)
+    type Seen = (String, (u64, u64, u64), f64, Instant, Instant);
+    let mut seen: std::collections::BTreeMap<u32, Seen> = Default::default();
     while child.try_wait().ok()?.is_none() {
         for e in std::fs::read_dir("/proc").ok()?.flatten() {
             let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else { continue };
@@ -403,11 +417,15 @@ fn footprint(dir: &Path) -> Option<Vec<(String, u64, f64, f64)>> {
                 continue;
             }
             let name = std::fs::read_to_string(e.path().join("comm")).unwrap_or_default().trim().to_owned();
-            let rss = std::fs::read_to_string(e.path().join("status"))
-                .ok()
-                .and_then(|t| t.lines().find_map(|l| l.strip_prefix("VmRSS:").map(|v| v.trim().to_owned())))
-                .and_then(|v| v.split_whitespace().next().and_then(|n| n.parse::<u64>().ok()))
-                .unwrap_or(0);
+            let status = std::fs::read_to_string(e.path().join("status")).unwrap_or_default();
+            let kib = |field: &str| {
+                status
+                    .lines()
+                    .find_map(|l| l.strip_prefix(field))
+                    .and_then(|v| v.split_whitespace().next().and_then(|n| n.parse::<u64>().ok()))
+                    .unwrap_or(0)
+            };
+            let rss = (kib("VmRSS:"), kib("RssAnon:"), kib("RssFile:"));
             let cpu = std::fs::read_to_string(e.path().join("stat")).ok().and_then(|t| {
                 let after = t.rsplit_once(')')?.1.split_whitespace().collect::<Vec<_>>();
                 Some((after.get(11)?.parse::<f64>().ok()? + after.get(12)?.parse::<f64>().ok()?) / clock_hz)
@@ -415,11 +433,13 @@ fn footprint(dir: &Path) -> Option<Vec<(String, u64, f64, f64)>> {
             let now = Instant::now();
             // A child's first sight may be between fork and exec, under the
             // launcher's name: the latest name is the one kept.
-            let entry = seen.entry(pid).or_insert((String::new(), 0, 0.0, now, now));
+            let entry = seen.entry(pid).or_insert((String::new(), (0, 0, 0), 0.0, now, now));
             if !name.is_empty() {
                 entry.0 = name;
             }
-            entry.1 = entry.1.max(rss);
+            if rss.0 > entry.1 .0 {
+                entry.1 = rss;
+            }
             if let Some(c) = cpu {
                 entry.2 = c;
             }
@@ -429,7 +449,14 @@ fn footprint(dir: &Path) -> Option<Vec<(String, u64, f64, f64)>> {
     }
     Some(
         seen.into_values()
-            .map(|(name, rss, cpu, first, last)| (name, rss, cpu, (last - first).as_secs_f64().max(1e-3)))
+            .map(|(name, (rss_kib, anon_kib, file_kib), cpu_s, first, last)| Footprint {
+                name,
+                rss_kib,
+                anon_kib,
+                file_kib,
+                cpu_s,
+                wall_s: (last - first).as_secs_f64().max(1e-3),
+            })
             .collect(),
     )
 }
@@ -462,7 +489,7 @@ fn main() {
     }
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
     let floor_only = args.iter().any(|a| a == "floor");
-    if !floor_only && !args.iter().any(|a| a == "realtime") {
+    if !floor_only && !args.iter().any(|a| a == "realtime" || a == "footprint") {
         lockstep(&rt);
     }
     realtime(&rt, &args);
@@ -547,6 +574,11 @@ fn realtime(rt: &tokio::runtime::Runtime, args: &[String]) {
     let ids = IdentitySet::ephemeral().unwrap();
     let dir = std::env::temp_dir().join(format!("rig-bench-rt-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
+    if args.iter().any(|a| a == "footprint") {
+        print_footprint(&dir); // cargo bench --bench transport -- footprint
+        let _ = std::fs::remove_dir_all(&dir);
+        return;
+    }
     let compare_only = args.iter().any(|a| a == "realtime");
     if !compare_only {
         println!("\n== the floor: bare ping-pong at 1 kHz between two processes, by link and mode ==");
@@ -616,14 +648,23 @@ fn realtime(rt: &tokio::runtime::Runtime, args: &[String]) {
             Some(r) => println!("highest rate with ≤ 0.1 % late in each of 10 runs: {r} Hz"),
             None => println!("no rate kept ≤ 0.1 % late in each of 10 runs"),
         }
-        println!("\n== footprint of rig sim --realtime at 1 kHz (target ≤ 30 MB resident per node) ==");
-        for (name, rss_kib, cpu_s, wall_s) in footprint(&dir).unwrap_or_default() {
-            println!(
-                "{name:<44} max RSS {:>6.1} MB  CPU {:>5.1} % of one core over {wall_s:.1} s",
-                rss_kib as f64 / 1024.0,
-                cpu_s / wall_s * 100.0
-            );
-        }
+        print_footprint(&dir);
     }
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+fn print_footprint(dir: &Path) {
+    println!("\n== footprint of rig sim --realtime at 1 kHz (target ≤ 30 MB resident per node) ==");
+    let mb = |kib: u64| kib as f64 / 1024.0;
+    for f in footprint(dir).unwrap_or_default() {
+        println!(
+            "{:<44} max RSS {:>6.1} MB (anon {:>4.1}, file {:>4.1})  CPU {:>5.1} % of one core over {:.1} s",
+            f.name,
+            mb(f.rss_kib),
+            mb(f.anon_kib),
+            mb(f.file_kib),
+            f.cpu_s / f.wall_s * 100.0,
+            f.wall_s
+        );
+    }
 }
