@@ -47,6 +47,16 @@ pub const WIRE_ATTACHMENT: &str = "rig.wire";
 /// Their media type: postcard [`WireRecord`]s, one after another.
 pub const WIRE_MEDIA_TYPE: &str = "application/x-rig-wire-records";
 
+/// The MCAP writer's options for every file the rig writes: its profile, and chunks
+/// compressed (zstd) in the writing thread itself. The mcap crate's default starts one
+/// zstd worker thread per physical core (with some 40 MB of buffers reserved, little of
+/// it touched): beside a real-time run those would compress each chunk on the cores
+/// the control path runs on; one thread that also writes the file keeps up with
+/// what a 1 kHz run writes (about 1 MB a second).
+fn mcap_options() -> mcap::WriteOptions {
+    mcap::WriteOptions::new().profile("rig").compression_threads(0)
+}
+
 /// One sample as it came off the wire, in a [`WIRE_ATTACHMENT`]: postcard, the
 /// records back to back (a `String` and a `Vec<u8>` are a varint length, then bytes).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -545,8 +555,7 @@ impl Timeline {
 impl Writer {
     fn create(path: &Path, metadata: BTreeMap<String, String>) -> anyhow::Result<Self> {
         let file = File::create(path).with_context(|| format!("creating {}", path.display()))?;
-        let mut writer = mcap::WriteOptions::new()
-            .profile("rig")
+        let mut writer = mcap_options()
             .chunk_size(Some(CHUNK_BYTES))
             .create(BufWriter::new(file))
             .map_err(|e| anyhow!("starting {}: {e}", path.display()))?;
@@ -969,10 +978,8 @@ pub fn recover_bytes(cut: &Path, bytes: &[u8], out: &Path) -> anyhow::Result<Rec
         .create_new(true)
         .open(out)
         .with_context(|| format!("creating {}", out.display()))?;
-    let mut writer = mcap::WriteOptions::new()
-        .profile("rig")
-        .create(BufWriter::new(file))
-        .map_err(|e| anyhow!("starting {}: {e}", out.display()))?;
+    let mut writer =
+        mcap_options().create(BufWriter::new(file)).map_err(|e| anyhow!("starting {}: {e}", out.display()))?;
     for m in &metadata {
         writer.write_metadata(m).map_err(|e| anyhow!("writing metadata: {e}"))?;
     }
