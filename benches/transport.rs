@@ -377,9 +377,6 @@ fn json5_to_json(text: &str) -> serde_json::Value {
     })
 }
 
-/// Resident memory and CPU of each process of a `rig sim --realtime` run at 1 kHz: the
-/// real `rig` binary, its plant-sim and controller, found in /proc by the run's robot
-/// name and sampled every 50 ms.
 /// One process's footprint over a run: the sample of its largest resident set.
 struct Footprint {
     name: String,
@@ -393,6 +390,9 @@ struct Footprint {
     wall_s: f64,
 }
 
+/// Resident memory and CPU of each process of a `rig sim --realtime` run at 1 kHz: the
+/// real `rig` binary, its plant-sim and controller, found in /proc by the run's robot
+/// name and sampled every 50 ms.
 fn footprint(dir: &Path) -> Option<Vec<Footprint>> {
     let bin = bin_dir()?;
     let robot = format!("bench-fp-{}", std::process::id());
@@ -406,9 +406,8 @@ fn footprint(dir: &Path) -> Option<Vec<Footprint>> {
         .spawn()
         .ok()?;
     let clock_hz = 100.0; // USER_HZ on Linux
-                          // pid → (name, (RSS, anon, file) KiB at the largest RSS, CPU s, first seen, last seen)
-    type Seen = (String, (u64, u64, u64), f64, Instant, Instant);
-    let mut seen: std::collections::BTreeMap<u32, Seen> = Default::default();
+                          // pid → (its footprint so far, when it was first seen)
+    let mut seen: std::collections::BTreeMap<u32, (Footprint, Instant)> = Default::default();
     while child.try_wait().ok()?.is_none() {
         for e in std::fs::read_dir("/proc").ok()?.flatten() {
             let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else { continue };
@@ -425,40 +424,33 @@ fn footprint(dir: &Path) -> Option<Vec<Footprint>> {
                     .and_then(|v| v.split_whitespace().next().and_then(|n| n.parse::<u64>().ok()))
                     .unwrap_or(0)
             };
-            let rss = (kib("VmRSS:"), kib("RssAnon:"), kib("RssFile:"));
             let cpu = std::fs::read_to_string(e.path().join("stat")).ok().and_then(|t| {
                 let after = t.rsplit_once(')')?.1.split_whitespace().collect::<Vec<_>>();
                 Some((after.get(11)?.parse::<f64>().ok()? + after.get(12)?.parse::<f64>().ok()?) / clock_hz)
             });
             let now = Instant::now();
+            let (f, first) = seen.entry(pid).or_insert_with(|| {
+                let f =
+                    Footprint { name: String::new(), rss_kib: 0, anon_kib: 0, file_kib: 0, cpu_s: 0.0, wall_s: 0.0 };
+                (f, now)
+            });
             // A child's first sight may be between fork and exec, under the
             // launcher's name: the latest name is the one kept.
-            let entry = seen.entry(pid).or_insert((String::new(), (0, 0, 0), 0.0, now, now));
             if !name.is_empty() {
-                entry.0 = name;
+                f.name = name;
             }
-            if rss.0 > entry.1 .0 {
-                entry.1 = rss;
+            let rss_kib = kib("VmRSS:");
+            if rss_kib > f.rss_kib {
+                (f.rss_kib, f.anon_kib, f.file_kib) = (rss_kib, kib("RssAnon:"), kib("RssFile:"));
             }
             if let Some(c) = cpu {
-                entry.2 = c;
+                f.cpu_s = c;
             }
-            entry.4 = now;
+            f.wall_s = (now - *first).as_secs_f64().max(1e-3);
         }
         std::thread::sleep(Duration::from_millis(50));
     }
-    Some(
-        seen.into_values()
-            .map(|(name, (rss_kib, anon_kib, file_kib), cpu_s, first, last)| Footprint {
-                name,
-                rss_kib,
-                anon_kib,
-                file_kib,
-                cpu_s,
-                wall_s: (last - first).as_secs_f64().max(1e-3),
-            })
-            .collect(),
-    )
+    Some(seen.into_values().map(|(f, _)| f).collect())
 }
 
 fn print_rt(name: &str, f: &RealTimeFigures) {
