@@ -132,6 +132,7 @@ async fn run_sim(controller: &Controller, out: &Path, args: &RunArgs) -> anyhow:
         controller_binary,
         complete: !args.realtime,
         safety,
+        unwatched_drives: Vec::new(),
     };
     let live = LiveView::start(&args.live, &live_channels(&args.nodes.robot)?).await?;
     let mut dir = RunDir::create(out, &facts, &[("robot", args.nodes.robot.clone())], live.as_ref())?;
@@ -207,6 +208,7 @@ pub async fn hil(a: HilArgs) -> anyhow::Result<()> {
         controller_binary,
         complete: a.lockstep,
         safety,
+        unwatched_drives: bridge.unwatched_nodes(),
     };
     let live = LiveView::start(&a.live, &live_channels(&a.nodes.robot)?).await?;
     let extra = [("robot", a.nodes.robot.clone()), ("bridge_config", bridge_text)];

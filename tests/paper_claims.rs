@@ -42,6 +42,7 @@ fn run_with_bus(kind: ControllerKind, bus: Option<proto::BusStatus>) -> (Vec<Row
             rejected_samples: Default::default(),
             controller_binary: None,
             safety: params::scenario::Safety::DEFAULT,
+            unwatched_drives: Vec::new(),
             cut_short: None,
         },
     );

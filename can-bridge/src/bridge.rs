@@ -35,6 +35,8 @@
 //! the drive status reports. The binary sleeps until [`Bridge::poll_timeout`].
 
 use crate::bus::{BusEvent, BusMonitor};
+use crate::canopen::nmt::{HeartbeatProducer, NmtState};
+use crate::canopen::NodeId;
 use crate::config::{BridgeConfig, WheelConfig};
 use crate::driver::{FrameOutcome, MotorDriver};
 use crate::frame::Frame;
@@ -191,6 +193,10 @@ pub struct Bridge {
     /// completed the state it answers to the set-point frames (docs/model.md).
     delay: DelayMeter,
     bus: BusMonitor,
+    /// CANopen drives: the bridge's own heartbeat, which their consumers watch
+    /// (0x1016): a bridge that dies, hangs or loses the bus falls silent, and each
+    /// drive stops itself (0x6007).
+    heartbeat: Option<HeartbeatProducer>,
 }
 
 impl Bridge {
@@ -210,6 +216,10 @@ impl Bridge {
         }
         assert_ne!(seats.right, seats.left, "one axis for both wheels");
         let wheel = |cfg: &WheelConfig, (driver, axis)| Wheel { cfg: cfg.clone(), driver, axis, sent: None };
+        let heartbeat = cfg.drive().is_canopen().then(|| {
+            let node = NodeId::new(cfg.canopen.master_node_id).expect("a checked CANopen node id");
+            HeartbeatProducer::new(node, cfg.canopen.master_heartbeat_period_ns)
+        });
         Self {
             wheels: [wheel(&cfg.right, seats.right), wheel(&cfg.left, seats.left)],
             drivers,
@@ -227,6 +237,7 @@ impl Bridge {
             counters: Counters::default(),
             delay: DelayMeter::new(),
             bus: BusMonitor::new(1, id),
+            heartbeat,
         }
     }
 
@@ -468,6 +479,9 @@ impl Bridge {
     /// timeout, and the periodic status.
     pub fn poll(&mut self, now_ns: u64) -> Outputs {
         let mut out = Outputs::default();
+        if let Some(f) = self.heartbeat.as_mut().and_then(|h| h.poll(NmtState::Operational, now_ns)) {
+            out.frames.push(f);
+        }
         for d in &mut self.drivers {
             d.handle_timeout(now_ns, &mut out.frames);
         }
@@ -576,10 +590,17 @@ impl Bridge {
             _ => None,
         };
         let axes = self.drivers.iter().filter_map(|d| d.poll_timeout());
-        axes.chain(state_due).fold(self.next_status_ns, u64::min)
+        let heartbeat = self.heartbeat.as_ref().map(HeartbeatProducer::deadline_ns);
+        axes.chain(state_due).chain(heartbeat).fold(self.next_status_ns, u64::min)
     }
 
     /// The loop delay measured so far (published with each status).
+    /// The COB-ID of the bridge's own heartbeat, if it sends one (CANopen drives): a
+    /// frame for every interface.
+    pub fn heartbeat_cob_id(&self) -> Option<u16> {
+        self.heartbeat.as_ref().map(|h| crate::canopen::cob::HEARTBEAT + u16::from(h.node().get()))
+    }
+
     pub fn loop_delay(&mut self, now_ns: u64) -> LoopDelay {
         let header = Header { seq: 0, stamp_ns: now_ns, clock: ClockKind::Monotonic, sender: self.id };
         self.delay.message(header)

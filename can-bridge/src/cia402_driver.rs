@@ -4,9 +4,12 @@
 //! objects). docs/canopen.md ("The bridge's CiA 402 driver") describes it.
 //!
 //! The bring-up, one SDO at a time, in this order: NMT pre-operational; the heartbeat
-//! producer time (0x1017); every PDO configured in the standard order (disable, count
-//! 0, entries, count, enable) with the TPDOs' event timer; the profile's own writes
-//! (the ZLAC8015D's synchronous update 0x200F = 1); the quick stop option (0x605A); NMT
+//! producer time (0x1017); the drive's watch of the bridge, each write read back: its
+//! heartbeat consumer (0x1016:01 = the bridge's node id << 16 | the consumer time in
+//! ms); every PDO configured in the standard order (disable, count 0, entries, count,
+//! enable) with the TPDOs' event timer and the RPDO's deadline (0x1400:05, read back);
+//! the profile's own writes (the ZLAC8015D's synchronous update 0x200F = 1); the quick
+//! stop option (0x605A); the abort connection option (0x6007, read back); NMT
 //! start; the mode (0x6060), checked in 0x6061; zero targets; then the controlword
 //! step by step (shutdown 6, switch on 7, enable operation 0xF), each step's statusword
 //! read back, a fault reset as a rising edge of bit 7 where the drive is in FAULT, and
@@ -77,6 +80,23 @@ pub struct Cia402Params {
     pub tpdo_event_timer_ms: u16,
     /// Writes of the profile's own, after the PDOs (the ZLAC8015D's 0x200F = 1).
     pub extra_writes: Vec<(Object, Vec<u8>)>,
+    /// How the drive watches the bridge; `None` for a drive the config says has no
+    /// heartbeat consumer (nothing is written, and nothing stops it if the bridge dies).
+    pub watch: Option<DriveWatch>,
+    /// The RPDO's deadline (0x1400+n:05), ms; 0: not written.
+    pub rpdo_deadline_ms: u16,
+}
+
+/// What the bridge asks of a drive for the bridge's own death: a heartbeat consumer of
+/// the bridge's heartbeat, and what to do when it falls silent.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct DriveWatch {
+    /// The bridge's node id (its heartbeat is 0x700 + it).
+    pub master: NodeId,
+    /// 0x1016:01's time, ms.
+    pub consumer_time_ms: u16,
+    /// 0x6007.
+    pub abort_option: i16,
 }
 
 /// The default mappings of a profile: `cia402` one axis on sub-index 0, `zlac8015d`
@@ -154,6 +174,12 @@ pub struct Cia402Driver {
     encoder: [Option<EncoderSample>; 2],
 }
 
+/// The objects of the drive's watch of the bridge (0x1016, 0x6007).
+const WATCH_OBJECTS: [u16; 2] = [0x1016, 0x6007];
+/// What a drive without them means, and the config's way to run it anyway.
+const NO_WATCH_HINT: &str = "the drive cannot watch the bridge, so nothing would stop it if can-bridge died; \
+     to run it anyway, set heartbeat_consumer = false on its [[wheel]]";
+
 /// A statusword read again after this long when the state did not change yet.
 const STATE_POLL_NS: u64 = 5_000_000;
 /// Fault resets tried in one bring-up.
@@ -220,27 +246,51 @@ impl Cia402Driver {
         let w = |o: Object, d: Vec<u8>| Step::Write(o, d);
         let mut plan = VecDeque::new();
         plan.push_back(Step::Nmt(NmtCommand::EnterPreOperational));
+        // A write read back: a drive that takes the write and keeps another value has
+        // refused it as surely as one that aborts.
+        let checked = |plan: &mut VecDeque<Step>, o: Object, d: Vec<u8>, what: &'static str| {
+            plan.push_back(Step::Write(o, d.clone()));
+            plan.push_back(Step::Check(o, d, what));
+        };
         let hb_ms = (self.p.heartbeat_period_ns / 1_000_000).clamp(1, 65535) as u16;
         plan.push_back(w(cia402::HEARTBEAT_PRODUCER_TIME, hb_ms.to_le_bytes().to_vec()));
+        if let Some(watch) = self.p.watch {
+            let entry = cia402::consumer_entry(watch.master.get(), watch.consumer_time_ms);
+            checked(&mut plan, cia402::CONSUMER_HEARTBEAT_TIME, entry.to_le_bytes().to_vec(), "the heartbeat consumer");
+        }
         for m in std::iter::once(&self.p.rpdo).chain(&self.p.tpdos) {
             let mut writes = m.configuration();
-            if let Pdo::Tpdo(_) = m.pdo {
-                let enable = writes.pop().expect("the enable write");
-                let comm = m.pdo.parameter_indices().0;
-                let timer = self.p.tpdo_event_timer_ms.to_le_bytes().to_vec();
-                writes.push(SdoRequest::Download { object: Object::new(comm, 5), data: timer });
-                writes.push(enable);
-            }
+            let enable = writes.pop().expect("the enable write");
+            let comm = m.pdo.parameter_indices().0;
+            let timer = match m.pdo {
+                Pdo::Tpdo(_) => Some((self.p.tpdo_event_timer_ms, None)),
+                Pdo::Rpdo(_) if self.p.rpdo_deadline_ms > 0 => {
+                    Some((self.p.rpdo_deadline_ms, Some("the RPDO deadline")))
+                }
+                Pdo::Rpdo(_) => None,
+            };
             for r in writes {
                 if let SdoRequest::Download { object, data } = r {
                     plan.push_back(w(object, data));
                 }
+            }
+            match timer {
+                Some((ms, Some(what))) => checked(&mut plan, Object::new(comm, 5), ms.to_le_bytes().to_vec(), what),
+                Some((ms, None)) => plan.push_back(w(Object::new(comm, 5), ms.to_le_bytes().to_vec())),
+                None => {}
+            }
+            if let SdoRequest::Download { object, data } = enable {
+                plan.push_back(w(object, data));
             }
         }
         for (o, d) in &self.p.extra_writes {
             plan.push_back(w(*o, d.clone()));
         }
         plan.push_back(w(cia402::QUICK_STOP_OPTION, self.p.quick_stop_option.to_le_bytes().to_vec()));
+        if let Some(watch) = self.p.watch {
+            let option = watch.abort_option.to_le_bytes().to_vec();
+            checked(&mut plan, cia402::ABORT_CONNECTION_OPTION, option, "the abort connection option");
+        }
         plan.push_back(Step::Nmt(NmtCommand::Start));
         plan.push_back(w(cia402::MODES_OF_OPERATION, vec![self.p.mode as u8]));
         plan.push_back(Step::Check(
@@ -327,6 +377,14 @@ impl Cia402Driver {
                     (SdoError::Aborted { object, .. }, _) if object.index >= 0x1600 && object.index < 0x1C00 => {
                         format!("{e}: the PDO mapping is refused")
                     }
+                    (SdoError::Aborted { object, .. }, _) if WATCH_OBJECTS.contains(&object.index) => {
+                        format!("{e}: {}", NO_WATCH_HINT)
+                    }
+                    (SdoError::Aborted { object, .. }, _)
+                        if (0x1400..0x1600).contains(&object.index) && object.sub == 5 =>
+                    {
+                        format!("{e}: the drive has no RPDO deadline; set canopen.rpdo_deadline_ms = 0")
+                    }
                     _ => e.to_string(),
                 };
                 self.fail(fault, code, why, latch);
@@ -335,7 +393,8 @@ impl Cia402Driver {
         };
         match step {
             Step::Check(o, want, what) if data != want => {
-                let detail = format!("{}: {what} in {o} is {data:02X?}, not {want:02X?}: refused", self.p.node);
+                let hint = if WATCH_OBJECTS.contains(&o.index) { format!("; {NO_WATCH_HINT}") } else { String::new() };
+                let detail = format!("{}: {what} in {o} is {data:02X?}, not {want:02X?}: refused{hint}", self.p.node);
                 self.fail(AxisFault::DriveError, 0, detail, true);
                 return;
             }

@@ -84,6 +84,11 @@ pub struct RawWheel {
     pub counts_per_turn: Option<f64>,
     /// CANopen drives: the unit of 0x60FF and 0x606C: "rpm", "0.1rpm" or "counts/s".
     pub velocity_unit: Option<String>,
+    /// CANopen drives: whether the drive has a heartbeat consumer (0x1016) and the
+    /// abort connection option (0x6007), which stop it when the bridge falls silent
+    /// (default true). `false` runs a drive that has neither, loudly: if the bridge
+    /// dies, such a drive keeps its last target velocity.
+    pub heartbeat_consumer: Option<bool>,
     pub gear_ratio: f64,
     pub direction: i32,
     pub max_wheel_speed_rad_s: f64,
@@ -109,6 +114,20 @@ pub struct RawCanopen {
     pub rpdo_cob_base: Option<u32>,
     /// The TPDOs' COB-IDs, as base + node id (default 0x180, 0x280, 0x380).
     pub tpdo_cob_bases: Option<Vec<u32>>,
+    /// The bridge's own node id: it produces its heartbeat on 0x700 + this id (default
+    /// 127; no drive's id).
+    pub master_node_id: Option<u32>,
+    /// How often the bridge sends its heartbeat (default 0.05 s).
+    pub master_heartbeat_period_s: Option<f64>,
+    /// Written to each drive's heartbeat consumer, 0x1016:01: the drive acts (0x6007)
+    /// when the bridge's heartbeat is missing this long (default 0.2 s).
+    pub consumer_time_s: Option<f64>,
+    /// 0x6007, what a drive does when the bridge falls silent: 1 fault, 2 disable
+    /// voltage, 3 quick stop (default 3).
+    pub abort_connection_option: Option<i32>,
+    /// The RPDO's deadline, 0x1400:05, ms: a drive that has one acts (0x6007) when no
+    /// RPDO came this long while it is enabled. 0 (the default): not written.
+    pub rpdo_deadline_ms: Option<u32>,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -132,6 +151,9 @@ pub struct WheelConfig {
     /// CANopen drives: encoder counts per motor turn.
     pub counts_per_turn: f64,
     pub velocity_unit: VelocityUnit,
+    /// CANopen drives: it has a heartbeat consumer (0x1016) and 0x6007 (module docs of
+    /// [`RawWheel::heartbeat_consumer`]).
+    pub heartbeat_consumer: bool,
     /// Motor turns per wheel turn.
     pub gear_ratio: f64,
     /// +1 or −1: a mirrored side turns the other way for forward.
@@ -167,6 +189,15 @@ pub struct CanopenConfig {
     pub quick_stop_option: i16,
     pub rpdo_cob_base: u16,
     pub tpdo_cob_bases: Vec<u16>,
+    /// The bridge's heartbeat: its node id and period.
+    pub master_node_id: u8,
+    pub master_heartbeat_period_ns: u64,
+    /// 0x1016:01's consumer time, ms.
+    pub consumer_time_ms: u16,
+    /// 0x6007.
+    pub abort_connection_option: i16,
+    /// 0x1400:05, ms; 0: not written.
+    pub rpdo_deadline_ms: u16,
 }
 
 impl Default for CanopenConfig {
@@ -179,6 +210,11 @@ impl Default for CanopenConfig {
             quick_stop_option: 2,
             rpdo_cob_base: 0x200,
             tpdo_cob_bases: vec![0x180, 0x280, 0x380],
+            master_node_id: 127,
+            master_heartbeat_period_ns: 50_000_000,
+            consumer_time_ms: 200,
+            abort_connection_option: 3,
+            rpdo_deadline_ms: 0,
         }
     }
 }
@@ -204,6 +240,18 @@ impl BridgeConfig {
     /// The drive family of both wheels.
     pub fn drive(&self) -> DriveKind {
         self.right.drive
+    }
+
+    /// The CANopen drives the config says have no heartbeat consumer: nothing stops
+    /// them when the bridge falls silent. Their node ids, each once.
+    pub fn unwatched_nodes(&self) -> Vec<u8> {
+        let mut nodes: Vec<u8> = [&self.right, &self.left]
+            .into_iter()
+            .filter(|w| w.drive.is_canopen() && !w.heartbeat_consumer)
+            .map(|w| w.node_id)
+            .collect();
+        nodes.dedup();
+        nodes
     }
 }
 
@@ -270,6 +318,36 @@ impl BridgeConfig {
             }
         }
         let canopen = check_canopen(&mut c, &raw.canopen);
+        if let (Some(r), Some(l)) = (&right, &left) {
+            if r.drive.is_canopen() {
+                let id = canopen.master_node_id;
+                c.require(
+                    r.node_id != id && l.node_id != id,
+                    "canopen.master_node_id",
+                    id,
+                    "the bridge's own node id, which no drive has",
+                );
+                if r.drive == DriveKind::Zlac8015d {
+                    c.require(
+                        r.heartbeat_consumer == l.heartbeat_consumer,
+                        "wheel",
+                        "heartbeat_consumer differs",
+                        "the same heartbeat_consumer for both motors of a zlac8015d (one node)",
+                    );
+                }
+            }
+            if canopen.rpdo_deadline_ms > 0 {
+                c.require(
+                    f64::from(canopen.rpdo_deadline_ms) > cmd_timeout * 1e3,
+                    "canopen.rpdo_deadline_ms",
+                    canopen.rpdo_deadline_ms,
+                    &format!(
+                        "0 (none), or more than bridge.cmd_timeout_s ({} ms): a live bridge sends an RPDO at least that often while a drive is enabled",
+                        cmd_timeout * 1e3
+                    ),
+                );
+            }
+        }
         c.finish(())?;
         Ok(BridgeConfig {
             cmd_timeout_ns: ns(cmd_timeout),
@@ -338,6 +416,14 @@ fn check_wheel(c: &mut Checker, wheels: &[RawWheel], side: Side) -> Option<Wheel
         }
     };
     c.require(w.direction == 1 || w.direction == -1, &key("direction"), w.direction, "1 or -1");
+    if !canopen && w.heartbeat_consumer.is_some() {
+        c.require(
+            false,
+            &key("heartbeat_consumer"),
+            "set",
+            "absent: only a CANopen drive has one (ODrive's watchdog is its own)",
+        );
+    }
     Some(WheelConfig {
         interface: w.interface.clone(),
         drive: w.drive,
@@ -345,6 +431,7 @@ fn check_wheel(c: &mut Checker, wheels: &[RawWheel], side: Side) -> Option<Wheel
         channel,
         counts_per_turn,
         velocity_unit,
+        heartbeat_consumer: w.heartbeat_consumer.unwrap_or(true),
         gear_ratio: c.range(&key("gear_ratio"), w.gear_ratio, 1e-3, 1e4),
         direction: f64::from(w.direction.signum()),
         max_wheel_speed_rad_s: c.range(&key("max_wheel_speed_rad_s"), w.max_wheel_speed_rad_s, 1e-3, 1e5),
@@ -355,6 +442,7 @@ fn check_wheel(c: &mut Checker, wheels: &[RawWheel], side: Side) -> Option<Wheel
 /// `[canopen]`, checked; defaults where a key is absent.
 fn check_canopen(c: &mut Checker, raw: &RawCanopen) -> CanopenConfig {
     let d = CanopenConfig::default();
+    let period = raw.master_heartbeat_period_s.map(|v| c.range("canopen.master_heartbeat_period_s", v, 0.001, 10.0));
     let cob = |c: &mut Checker, key: &str, v: u32| {
         let ok = [0x180, 0x200, 0x280, 0x300, 0x380, 0x400, 0x480, 0x500].contains(&v);
         c.require(ok, key, format!("0x{v:X}"), "a PDO function code of the predefined set: 0x180 to 0x500");
@@ -386,6 +474,34 @@ fn check_canopen(c: &mut Checker, raw: &RawCanopen) -> CanopenConfig {
         tpdo_cob_bases: raw.tpdo_cob_bases.as_ref().map_or(d.tpdo_cob_bases, |v| {
             v.iter().enumerate().map(|(i, b)| cob(c, &format!("canopen.tpdo_cob_bases[{i}]"), *b)).collect()
         }),
+        master_node_id: raw
+            .master_node_id
+            .map_or(d.master_node_id, |v| c.int_range("canopen.master_node_id", u64::from(v), 1, 127) as u8),
+        master_heartbeat_period_ns: period.map_or(d.master_heartbeat_period_ns, ns),
+        consumer_time_ms: {
+            let least = 2.0 * period.unwrap_or(d.master_heartbeat_period_ns as f64 / 1e9);
+            let v = raw.consumer_time_s.unwrap_or(f64::from(d.consumer_time_ms) / 1e3);
+            let what = if raw.consumer_time_s.is_some() { v.to_string() } else { format!("{v} (the default)") };
+            c.require(
+                v.is_finite() && (least..=65.535).contains(&v),
+                "canopen.consumer_time_s",
+                what,
+                &format!("in [{least}, 65.535] s: at least twice canopen.master_heartbeat_period_s"),
+            );
+            (v * 1e3).round().clamp(1.0, 65535.0) as u16
+        },
+        abort_connection_option: raw.abort_connection_option.map_or(d.abort_connection_option, |q| {
+            c.require(
+                (1..=3).contains(&q),
+                "canopen.abort_connection_option",
+                q,
+                "1 (fault), 2 (disable voltage) or 3 (quick stop): what a drive does when the bridge falls silent",
+            );
+            q.clamp(1, 3) as i16
+        }),
+        rpdo_deadline_ms: raw
+            .rpdo_deadline_ms
+            .map_or(d.rpdo_deadline_ms, |v| c.int_range("canopen.rpdo_deadline_ms", u64::from(v), 0, 65535) as u16),
     }
 }
 
@@ -401,6 +517,7 @@ mod tests {
             channel: 0,
             counts_per_turn: 1.0,
             velocity_unit: VelocityUnit::CountsPerS,
+            heartbeat_consumer: true,
             node_id: 0,
             gear_ratio: 10.0,
             direction: -1.0,

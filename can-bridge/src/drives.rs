@@ -3,7 +3,7 @@
 
 use crate::bridge::Seats;
 use crate::canopen::{NodeId, Object};
-use crate::cia402_driver::{default_mappings, Cia402Driver, Cia402Params};
+use crate::cia402_driver::{default_mappings, Cia402Driver, Cia402Params, DriveWatch};
 use crate::config::{BridgeConfig, DriveKind, WheelConfig};
 use crate::driver::{MotorDriver, OdriveAxis, OdriveTiming};
 
@@ -36,6 +36,12 @@ pub fn cia402_params(cfg: &BridgeConfig, wheel: &WheelConfig, channels: u8) -> C
         tpdos,
         tpdo_event_timer_ms: co.tpdo_event_timer_ms,
         extra_writes,
+        watch: wheel.heartbeat_consumer.then(|| DriveWatch {
+            master: NodeId::new(co.master_node_id).expect("a checked CANopen node id"),
+            consumer_time_ms: co.consumer_time_ms,
+            abort_option: co.abort_connection_option,
+        }),
+        rpdo_deadline_ms: co.rpdo_deadline_ms,
     }
 }
 

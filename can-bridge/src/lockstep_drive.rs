@@ -18,7 +18,10 @@
 //! * estimates not answered by a step within the retransmit timeout are sent again
 //!   (a state lost on the way, or a controller that commanded zero at rest, which a
 //!   step with the same state answers exactly as plant-sim's zero step would);
-//! * heartbeats keep the wall clock, as the bridge's heartbeat watch needs;
+//! * heartbeats keep the wall clock, as the bridge's heartbeat watch needs; so does a
+//!   CANopen node's watch of the bridge (its heartbeat consumer and RPDO deadline):
+//!   a bridge that dies mid-run is a communication error at once, though the axes'
+//!   virtual time stands still with it;
 //! * with an actuation delay ([`LockstepParams::latency`], the model of plant-sim's
 //!   `[plant.latency]`), the set-points completing step k take effect τ after the
 //!   step's sample instant k·dt, in virtual time: the axes integrate the step with
@@ -53,6 +56,17 @@ pub trait Stepped {
     /// The heartbeat due at wall time `wall_ns`, if any.
     fn heartbeat(&mut self, wall_ns: u64) -> Option<Frame>;
     fn next_heartbeat_ns(&self) -> u64;
+    /// A frame from the bus at wall time `wall_ns`, for the drive's watch of its
+    /// master (a CANopen node's heartbeat consumer and RPDO deadline).
+    fn hear(&mut self, _f: &Frame, _wall_ns: u64) {}
+    /// The watch at wall time `wall_ns`: the frames a communication error sends.
+    fn watch(&mut self, _wall_ns: u64) -> Vec<Frame> {
+        Vec::new()
+    }
+    /// When [`Stepped::watch`] next has something to check, in wall time.
+    fn next_watch_ns(&self) -> Option<u64> {
+        None
+    }
 }
 
 impl Stepped for VirtualAxis {
@@ -115,7 +129,7 @@ impl Stepped for SteppedCia402 {
     }
 
     fn handle_frame(&mut self, f: &Frame, t_ns: u64) -> Vec<Frame> {
-        let mut out = self.node.handle_frame(f, t_ns);
+        let mut out = self.node.handle_frame_unwatched(f, t_ns);
         // TPDOs answering an RPDO are the step's, sent when the step is complete.
         out.retain(|f| !(0x180..0x580).contains(&(f.id & 0x780)));
         out
@@ -151,6 +165,18 @@ impl Stepped for SteppedCia402 {
 
     fn next_heartbeat_ns(&self) -> u64 {
         self.next_heartbeat_ns
+    }
+
+    fn hear(&mut self, f: &Frame, wall_ns: u64) {
+        self.node.watch_frame(f, wall_ns);
+    }
+
+    fn watch(&mut self, wall_ns: u64) -> Vec<Frame> {
+        self.node.watch(wall_ns)
+    }
+
+    fn next_watch_ns(&self) -> Option<u64> {
+        self.node.watch_due_ns()
     }
 }
 
@@ -246,6 +272,9 @@ impl<A: Stepped> LockstepDrives<A> {
     /// A frame from the bus, at wall time `wall_ns`; returns the frames to send.
     pub fn handle_frame(&mut self, frame: &Frame, wall_ns: u64) -> Vec<Frame> {
         let mut out = Vec::new();
+        for a in &mut self.axes {
+            a.hear(frame, wall_ns);
+        }
         let delayed = self.schedule.is_some();
         for ((a, pending), held) in self.axes.iter_mut().zip(&mut self.pending).zip(&mut self.held) {
             let mine = a.set_point(frame).is_some();
@@ -311,6 +340,9 @@ impl<A: Stepped> LockstepDrives<A> {
     /// Lets wall time pass: heartbeats, and retransmission of unanswered estimates.
     pub fn poll(&mut self, wall_ns: u64) -> Vec<Frame> {
         let mut out: Vec<Frame> = self.axes.iter_mut().filter_map(|a| a.heartbeat(wall_ns)).collect();
+        for a in &mut self.axes {
+            out.extend(a.watch(wall_ns));
+        }
         if self.sent_at_ns.is_some_and(|t| wall_ns.saturating_sub(t) >= self.retransmit_ns()) {
             self.stats.retransmits += 1;
             out.extend(self.estimates(wall_ns));
@@ -330,9 +362,10 @@ impl<A: Stepped> LockstepDrives<A> {
         }
     }
 
-    /// Wall time of the next heartbeat or retransmission.
+    /// Wall time of the next heartbeat, watch check or retransmission.
     pub fn next_due_ns(&self) -> u64 {
         let hb = self.axes.iter().map(Stepped::next_heartbeat_ns).min().unwrap_or(u64::MAX);
+        let hb = self.axes.iter().filter_map(Stepped::next_watch_ns).fold(hb, u64::min);
         self.sent_at_ns.map_or(hb, |t| hb.min(t + self.retransmit_ns()))
     }
 }

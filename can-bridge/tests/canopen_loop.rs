@@ -122,6 +122,19 @@ impl Bench {
         }
     }
 
+    /// The bridge is dead (killed, hung, unplugged): only the drives' time passes.
+    /// Returns what they sent.
+    fn run_without_bridge_ms(&mut self, ms: u64) -> Vec<(u64, Frame)> {
+        let mut sent = vec![];
+        for _ in 0..ms {
+            self.now += MS;
+            for d in &mut self.devices {
+                sent.extend(d.poll(self.now).into_iter().map(|f| (self.now, f)));
+            }
+        }
+        sent
+    }
+
     fn command(&mut self, right: f64, left: f64) {
         let state_seq = self.states.last().expect("a state to answer").header.seq;
         self.cmd_seq += 1;
@@ -217,7 +230,24 @@ fn assert_bring_up_in_order(log: &[Decoded], node: u8) {
         "a PDO mapping write",
         |d| matches!(d, Decoded::SdoWrite { node: n, index: 0x1600..=0x1BFF, .. } if *n == node),
     );
+    // The drive's watch of the bridge, each write read back: 0x1016:01 = the bridge's
+    // node id (127) << 16 | its consumer time (ms); 0x6007 = 3, quick stop.
+    let consumer = find(
+        log,
+        pre_op,
+        "the heartbeat consumer",
+        |d| matches!(d, Decoded::SdoWrite { node: n, index: 0x1016, sub: 1, value } if *n == node && value >> 16 == 127 && value & 0xFFFF > 0),
+    );
+    find(log, consumer, "0x1016:01 read back", |d| *d == Decoded::SdoRead { node, index: 0x1016, sub: 1 });
+    let abort = find(
+        log,
+        pre_op,
+        "the abort connection option",
+        |d| matches!(d, Decoded::SdoWrite { node: n, index: 0x6007, sub: 0, value: 3 } if *n == node),
+    );
+    find(log, abort, "0x6007 read back", |d| *d == Decoded::SdoRead { node, index: 0x6007, sub: 0 });
     let start = find(log, pdo, "NMT start", |d| *d == Decoded::Nmt { cs: 0x01, node });
+    assert!(consumer < start && abort < start, "the watch is set up before NMT start");
     assert!(
         !log[start..]
             .iter()
@@ -379,6 +409,78 @@ fn the_estop_is_a_quick_stop_on_the_bus_then_disable_voltage() {
     assert_eq!(b.bridge.mode(), Mode::Stopped(StopReason::EStop));
 }
 
+/// The bridge dies mid-run (no frame of its own ever again): each drive's heartbeat
+/// consumer misses the bridge's heartbeat within the consumer time, sends its EMCY
+/// (0x8130) and quick-stops (0x6007 = 3): at rest, SWITCH ON DISABLED. Without the
+/// consumer (`heartbeat_consumer = false`), the wheels keep their last target.
+fn a_dead_bridge_is_stopped_by_the_drives_themselves(file: &str, consumer_ms: u64) {
+    use can_bridge::canopen::cia402::State;
+    let mut b = Bench::new(file, |c| c.canopen.consumer_time_ms = consumer_ms as u16, |_| {});
+    b.until_driving();
+    b.drive_ms(200, 1.0, 1.0);
+    let last_heartbeat = b.sent.iter().rev().find(|(_, f)| f.id == 0x77F).map(|(t, _)| *t).expect("the bridge beats");
+    assert!(b.now - last_heartbeat <= 50 * MS, "a heartbeat every 50 ms");
+    assert!(b.devices.iter().all(|d| d.velocity_counts_s(0) != 0.0), "driving before the death");
+    let sent = b.run_without_bridge_ms(consumer_ms + 100);
+    for d in &b.devices {
+        let node = u16::from(d.node().get());
+        let emcy = sent.iter().find(|(_, f)| f.id == 0x80 + node && f.data[..2] == 0x8130u16.to_le_bytes());
+        let (at, _) = emcy.unwrap_or_else(|| panic!("node {node}: no heartbeat error EMCY in {sent:?}"));
+        let after_ms = (at - last_heartbeat) / MS;
+        assert!(
+            after_ms > consumer_ms && after_ms <= consumer_ms + 2,
+            "node {node}: {after_ms} ms after the last heartbeat"
+        );
+        for axis in 0..d.channels() {
+            assert_eq!(
+                (d.state(axis), d.velocity_counts_s(axis)),
+                (State::SwitchOnDisabled, 0.0),
+                "node {node} axis {axis}"
+            );
+        }
+    }
+
+    // The same death with drives the config says have no consumer: nothing stops them.
+    let mut b = Bench::new(
+        file,
+        |c| {
+            c.right.heartbeat_consumer = false;
+            c.left.heartbeat_consumer = false;
+        },
+        |_| {},
+    );
+    b.until_driving();
+    b.drive_ms(200, 1.0, 1.0);
+    b.run_without_bridge_ms(consumer_ms + 1000);
+    assert!(b.devices.iter().all(|d| d.state(0) == State::OperationEnabled && d.velocity_counts_s(0) != 0.0));
+    assert!(b.log_since(0).iter().all(|d| !matches!(d, Decoded::SdoWrite { index: 0x1016 | 0x6007, .. })));
+}
+
+#[test]
+fn cia402_drives_stop_themselves_when_the_bridge_dies() {
+    a_dead_bridge_is_stopped_by_the_drives_themselves("bench-cia402.toml", 200);
+}
+
+#[test]
+fn a_zlac8015d_stops_both_motors_itself_when_the_bridge_dies() {
+    a_dead_bridge_is_stopped_by_the_drives_themselves("bench-zlac8015d.toml", 300);
+}
+
+#[test]
+fn the_rpdo_deadline_is_written_and_read_back_where_the_config_sets_one() {
+    let mut b = Bench::new("bench-cia402.toml", |c| c.canopen.rpdo_deadline_ms = 250, |_| {});
+    b.until_driving();
+    let log = b.log_since(0);
+    for node in [1, 2] {
+        let w = find(&log, 0, "0x1400:05", |d| *d == Decoded::SdoWrite { node, index: 0x1400, sub: 5, value: 250 });
+        find(&log, w, "0x1400:05 read back", |d| *d == Decoded::SdoRead { node, index: 0x1400, sub: 5 });
+    }
+    // Driven through the deadline's watch without a trip: RPDOs come every 10 ms.
+    b.drive_ms(500, 1.0, 1.0);
+    assert_eq!(b.bridge.mode(), Mode::Driving);
+    assert!(b.devices.iter().all(|d| d.communication_errors() == 0));
+}
+
 /// A bad drive: nothing is driven, the bridge stops on a fault that names the node and
 /// the object.
 fn refuses(file: &str, bad: impl Fn(&mut VirtualCia402), want: &[&str]) {
@@ -413,6 +515,15 @@ fn drives_that_never_boot_abort_refuse_the_mode_or_the_mapping_or_stick_get_a_cl
         |d| d.refuse_writes(Object::new(0x1A00, 1), 0x0604_0041),
         &["0x1A00:01", "0x06040041", "the PDO mapping is refused"],
     );
+    // A drive without a heartbeat consumer or abort connection option: named, with
+    // the way to run it anyway.
+    for object in [Object::new(0x1016, 1), Object::new(0x6007, 0)] {
+        refuses(
+            "bench-cia402.toml",
+            |d| d.refuse_writes(object, 0x0602_0000),
+            &[&format!("{object}"), "0x06020000", "cannot watch the bridge", "heartbeat_consumer = false"],
+        );
+    }
     refuses(
         "bench-zlac8015d.toml",
         |d| d.ignore_controlword(),

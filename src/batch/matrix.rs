@@ -585,6 +585,7 @@ pub fn run_cell(sweep: &Sweep, cell: &Cell, cells_dir: &Path, traces: bool) -> a
             rejected_samples: Default::default(),
             controller_binary: None,
             safety: rig_node::config::safety(&file)?,
+            unwatched_drives: Vec::new(),
             judged: &judged,
             reference_mismatch,
             cut_short: (rows.len() as u64 != plant.timing.steps)

@@ -28,6 +28,9 @@ pub struct RunFacts<'a> {
     pub complete: bool,
     /// The scenario's `[safety]` bounds.
     pub safety: Safety,
+    /// CANopen drives the bridge config says do not watch the bridge (no heartbeat
+    /// consumer): their node ids.
+    pub unwatched_drives: Vec<u8>,
 }
 
 /// The nodes a run starts, each logging to DIR/<node>.log.
@@ -129,6 +132,7 @@ impl RunDir {
             rejected_samples: rec.rejected.clone(),
             controller_binary: Some(facts.controller_binary.display().to_string()),
             safety: facts.safety,
+            unwatched_drives: facts.unwatched_drives.clone(),
             judged: &judged,
             reference_mismatch,
             cut_short,

@@ -208,6 +208,11 @@ pub struct Summary {
     /// states, restarts and failed writes. A bus-off makes the run incomplete.
     #[serde(default)]
     pub can_bus: Option<CanBusSummary>,
+    /// CANopen drives that do not watch the bridge (`heartbeat_consumer = false` in
+    /// the bridge config): if can-bridge dies, nothing stops them. Named in the
+    /// verdict's reason.
+    #[serde(default)]
+    pub unwatched_drives: Vec<u8>,
 }
 
 /// The CAN bus over a run, from the bridge's last [`BusStatus`].
@@ -287,6 +292,8 @@ pub struct RunInfo<'a> {
     pub controller_binary: Option<String>,
     /// The bounds of the verdict.
     pub safety: Safety,
+    /// CANopen drives that do not watch the bridge (RunFacts::unwatched_drives).
+    pub unwatched_drives: Vec<u8>,
     /// The rig's own judgment of each row (the scenario's reference at the state's
     /// time, the error against it): the verdict and the tracking figures come from it.
     pub judged: &'a [crate::run::judge::Judged],
@@ -335,6 +342,15 @@ pub fn summarize(rows: &[Row], info: RunInfo<'_>) -> Summary {
     let mut verdict = Verdict::judge_tracking(crossing, info.cut_short.or(bus_off), miss);
     if let Some(t) = trouble.filter(|t| !verdict.reason.contains(t.as_str())) {
         verdict.reason = format!("{}; {t}", verdict.reason);
+    }
+    if !info.unwatched_drives.is_empty() {
+        let nodes: Vec<String> = info.unwatched_drives.iter().map(|n| format!("node {n}")).collect();
+        verdict.reason = format!(
+            "{}; {} without a heartbeat consumer (heartbeat_consumer = false): nothing stops {} if can-bridge dies",
+            verdict.reason,
+            nodes.join(" and "),
+            if nodes.len() == 1 { "it" } else { "them" }
+        );
     }
     Summary {
         verdict,
@@ -385,6 +401,7 @@ pub fn summarize(rows: &[Row], info: RunInfo<'_>) -> Summary {
         recording_dropped: info.recording_dropped,
         rejected_samples: info.rejected_samples,
         controller_binary: info.controller_binary,
+        unwatched_drives: info.unwatched_drives,
     }
 }
 

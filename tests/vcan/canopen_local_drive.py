@@ -8,6 +8,12 @@ rig's emulation.
 
     canopen_local_drive.py IFACE EDS NODE [NODE ...]
 
+The drive watches its master as CiA 301 and CiA 402 say: the heartbeat of the node that
+0x1016:01 names (the master's node id in bits 16-23, the consumer time in ms in bits
+0-15), monitored from the first one heard; silence past the consumer time is a
+communication error: an EMCY 0x8130, then 0x6007's action (0 none, 1 fault, 2 disable
+voltage, 3 quick stop).
+
 Velocities are in counts/s (the EDS's unit; `velocity_unit = "counts/s"` in the bridge
 config), positions in counts. Signals, for the test that drives it:
   SIGUSR1  node NODE[-1] raises an EMCY (0x2310, overcurrent) and enters FAULT; the
@@ -66,6 +72,12 @@ class Drive:
         self.tpdos = []
         self.next_tpdo = {}
         self.heartbeat_ms = 0
+        self.network = network
+        # The watch of the master: 0x1016:01's producer and time, when it was last
+        # heard (None: not yet, or lost), 0x6007.
+        self.consumer = (0, 0)
+        self.master_heard = None
+        self.abort_option = 1
         self.node.add_read_callback(self.on_read)
         self.node.add_write_callback(self.on_write)
         # Boot-up, then pre-operational (python-canopen starts the heartbeat at 0x1017).
@@ -98,6 +110,42 @@ class Drive:
                 self.target = value
             elif index == 0x1017:
                 self.heartbeat_ms = value
+            elif index == 0x1016 and subindex == 1:
+                producer, ms = (value >> 16) & 0xFF, value & 0xFFFF
+                if producer and producer != self.consumer[0]:
+                    self.network.subscribe(0x700 + producer, self.on_master_heartbeat)
+                self.consumer = (producer, ms)
+                self.master_heard = None
+                say(f"node {self.n}: heartbeat consumer of node {producer}, {ms} ms")
+            elif index == 0x6007:
+                self.abort_option = value
+                say(f"node {self.n}: abort connection option {value}")
+
+    def on_master_heartbeat(self, can_id, data, timestamp):
+        with self.lock:
+            if can_id == 0x700 + self.consumer[0] and len(data) == 1:
+                self.master_heard = time.monotonic()
+
+    def watch(self, now):
+        """The heartbeat consumer: a communication error once per loss."""
+        with self.lock:
+            producer, ms = self.consumer
+            if not ms or self.master_heard is None or now - self.master_heard <= ms / 1000.0:
+                return
+            silent_ms = (now - self.master_heard) * 1000.0
+            self.master_heard = None
+            say(f"node {self.n}: heartbeat of node {producer} lost ({silent_ms:.0f} ms): abort connection option {self.abort_option}")
+            if self.abort_option == 1:
+                self.go(FAULT)
+            elif self.abort_option == 2:
+                self.go(SWITCH_ON_DISABLED)
+            elif self.abort_option == 3:
+                if self.state == OPERATION_ENABLED:
+                    self.go(QUICK_STOP_ACTIVE)
+                elif self.state in (READY_TO_SWITCH_ON, SWITCHED_ON):
+                    self.go(SWITCH_ON_DISABLED)
+        self.node.emcy.send(0x8130, 0x11)
+        say(f"node {self.n}: EMCY 0x8130")
 
     def on_controlword(self, cw):
         """CiA 402's transitions (figure 25): fault reset on bit 7 rising, then the
@@ -214,6 +262,7 @@ def main():
             drives[-1].toggle_heartbeat()
         now = time.monotonic()
         for d in drives:
+            d.watch(now)
             d.tick(now - last, now)
         last = now
     for d in drives:

@@ -10,6 +10,11 @@ bring-up must be in this order:
   NMT pre-operational → the PDO configuration SDOs (0x1400–0x1BFF) → NMT start →
   the mode (0x6060) → controlword 6 → 7 → 0xF → RPDOs
 
+and, before NMT start, the drive's watch of its master: a heartbeat consumer
+(0x1016:01: the producer's node id in bits 16-23, a time in ms in bits 0-15) naming a
+node that is heard beating in OPERATIONAL, and the abort connection option (0x6007)
+set to an action (1 fault, 2 disable voltage, 3 quick stop).
+
 Prints what it saw per node and `bring-up in order: node N` for each; exits non-zero
 on the first bad frame or a bring-up out of order.
 
@@ -89,6 +94,13 @@ def check_bring_up(node, events):
         first_after = [i for i, e in enumerate(events) if i > start and e == ("nmt", "pre-operational")]
         if not first_after or last_pdo_cfg < first_after[0]:
             sys.exit(f"node {node}: PDO configuration after NMT start")
+    before_start = events[:start]
+    consumers = [e[3] for e in before_start if e[:3] == ("sdo write", 0x1016, 1)]
+    if not consumers or not (consumers[-1] & 0xFFFF) or not (consumers[-1] >> 16) & 0xFF:
+        sys.exit(f"node {node}: no heartbeat consumer (0x1016:01) before NMT start: {consumers}")
+    options = [e[3] for e in before_start if e[:3] == ("sdo write", 0x6007, 0)]
+    if not options or options[-1] not in (1, 2, 3):
+        sys.exit(f"node {node}: no abort connection option (0x6007) before NMT start: {options}")
     find("the mode 0x6060", lambda e: e[:3] == ("sdo write", 0x6060, 0))
     for cw in (0x06, 0x07, 0x0F):
         find(f"controlword 0x{cw:X}", lambda e, cw=cw: e == ("sdo write", 0x6040, 0, cw))
@@ -128,7 +140,11 @@ def main(path):
             sys.exit(f"node {node}: SDO aborts {aborts}")
     for node in sorted(brought_up):
         check_bring_up(node, per_node[node])
-        print(f"bring-up in order: node {node}")
+        entry = [e[3] for e in per_node[node] if e[:3] == ("sdo write", 0x1016, 1)][-1]
+        master, ms = (entry >> 16) & 0xFF, entry & 0xFFFF
+        if ("heartbeat", "operational") not in per_node.get(master, []):
+            sys.exit(f"node {node} watches node {master}'s heartbeat, which is never heard")
+        print(f"bring-up in order: node {node} (watching node {master}'s heartbeat, {ms} ms)")
     print(f"all valid CANopen ({len(lines)} frames)")
 
 

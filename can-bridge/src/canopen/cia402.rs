@@ -16,6 +16,22 @@ pub const TARGET_VELOCITY: Object = Object::new(0x60FF, 0);
 pub const DEVICE_TYPE: Object = Object::new(0x1000, 0);
 pub const ERROR_REGISTER: Object = Object::new(0x1001, 0);
 pub const HEARTBEAT_PRODUCER_TIME: Object = Object::new(0x1017, 0);
+/// 0x1016:01, the first consumer heartbeat time (CiA 301 7.5.2.33): the producer's
+/// node id in bits 16–23, the consumer time in ms in bits 0–15.
+pub const CONSUMER_HEARTBEAT_TIME: Object = Object::new(0x1016, 1);
+/// 0x6007, the abort connection option code (CiA 402 6.2): what the drive does on a
+/// communication error (a lost heartbeat of its master, an RPDO past its deadline).
+pub const ABORT_CONNECTION_OPTION: Object = Object::new(0x6007, 0);
+/// 0x6007's codes of CiA 402: 0 no action, 1 fault signal, 2 disable voltage, 3 quick stop.
+pub const ABORT_NO_ACTION: i16 = 0;
+pub const ABORT_FAULT: i16 = 1;
+pub const ABORT_DISABLE_VOLTAGE: i16 = 2;
+pub const ABORT_QUICK_STOP: i16 = 3;
+
+/// The word of 0x1016:nn: `producer`'s heartbeat expected at least every `time_ms`.
+pub const fn consumer_entry(producer: u8, time_ms: u16) -> u32 {
+    ((producer as u32) << 16) | time_ms as u32
+}
 
 /// `0x6060` modes the bridge drives in.
 pub const MODE_PROFILE_VELOCITY: i8 = 3;

@@ -6,6 +6,16 @@
 //! drive per wheel, 2 for a drive with two motors on one node (sub-indices 1 and 2 of
 //! the per-axis objects, as the ZLAC8015D has).
 //!
+//! It watches its master as CiA 301 and CiA 402 say a drive does: the heartbeat of the
+//! node 0x1016:01 names, within its consumer time (monitoring starts at the first
+//! heartbeat heard), and each RPDO within its event timer (0x1400+n:05, the RPDO
+//! deadline; watched while an axis is in OPERATION ENABLED, since a master stops
+//! sending RPDOs once it has disabled the drive). Either miss is a communication
+//! error: an EMCY (0x8130 heartbeat error, 0x8250 RPDO timeout), then what 0x6007 (the
+//! abort connection option) says: nothing, a fault, disable voltage or a quick stop.
+//! Its clock may be other than the axes' ([`VirtualCia402::watch_frame`],
+//! [`VirtualCia402::watch`]): in lockstep the axes keep virtual time, the watch wall time.
+//!
 //! Positions (0x6064) are in counts of the motor's encoder; velocities (0x60FF,
 //! 0x606C) in the drive's velocity unit, `counts_s_per_unit` counts/s each (1 for
 //! counts/s; counts per turn / 60 for rpm). TPDOs go out at their event timer
@@ -29,6 +39,11 @@ pub const SUPPORTED_MODES: u32 = (1 << 2) | (1 << 8);
 /// fault into every axis (FAULT and an EMCY), 0 clears its cause (FAULT stays until a
 /// fault reset).
 pub const FAULT_TRIGGER: Object = Object::new(0x2FFF, 0);
+/// EMCY codes of a communication error (CiA 301 table 21).
+pub const EMCY_HEARTBEAT_ERROR: u16 = 0x8130;
+pub const EMCY_RPDO_TIMEOUT: u16 = 0x8250;
+/// 0x6007 at power-on: CiA 402's default, a fault signal.
+pub const ABORT_OPTION_DEFAULT: i16 = cia402::ABORT_FAULT;
 
 /// Parameters of an emulated drive.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -112,6 +127,36 @@ pub struct VirtualCia402 {
     /// Injected faults: no heartbeats; every frame dropped, received and sent.
     heartbeat_stopped: bool,
     dropping: bool,
+    /// The watch of the master (module docs), on the watch's own clock.
+    watch: MasterWatch,
+}
+
+/// The drive's watch of its master: 0x1016:01, 0x6007 and the RPDOs' deadline.
+#[derive(Debug, Clone)]
+struct MasterWatch {
+    /// 0x1016:01 as written.
+    consumer_entry: u32,
+    /// Its consumer, if the entry names a node and a time.
+    consumer: Option<super::nmt::HeartbeatConsumer>,
+    /// 0x6007.
+    abort_option: i16,
+    /// When an RPDO last came, while the deadline is watched.
+    rpdo_heard_ns: Option<u64>,
+    /// Communication errors so far (each one EMCY and one action).
+    errors: u64,
+}
+
+impl MasterWatch {
+    fn new() -> Self {
+        Self { consumer_entry: 0, consumer: None, abort_option: ABORT_OPTION_DEFAULT, rpdo_heard_ns: None, errors: 0 }
+    }
+
+    fn set_consumer(&mut self, entry: u32) {
+        self.consumer_entry = entry;
+        let (node, ms) = ((entry >> 16) as u8, u64::from(entry as u16));
+        self.consumer =
+            NodeId::new(node).filter(|_| ms > 0).map(|n| super::nmt::HeartbeatConsumer::new(n, ms * 1_000_000));
+    }
 }
 
 /// Why an SDO access is refused (the abort code sent).
@@ -145,6 +190,7 @@ impl VirtualCia402 {
             emcy_out: Vec::new(),
             heartbeat_stopped: false,
             dropping: false,
+            watch: MasterWatch::new(),
         };
         d.default_pdos();
         d
@@ -308,6 +354,9 @@ impl VirtualCia402 {
             (0x1000, 0) => DEVICE_TYPE_402.to_le_bytes().to_vec(),
             (0x1001, 0) => vec![u8::from(self.axes.iter().any(|a| a.fault))],
             (0x1017, 0) => self.heartbeat_ms.to_le_bytes().to_vec(),
+            (0x1016, 0) => vec![1],
+            (0x1016, 1) => self.watch.consumer_entry.to_le_bytes().to_vec(),
+            (0x6007, 0) => self.watch.abort_option.to_le_bytes().to_vec(),
             (0x1018, 0) => vec![4],
             (0x1018, 1..=4) => 0u32.to_le_bytes().to_vec(),
             (0x1400..=0x1BFF, _) => match self.pdo_params.get(&o) {
@@ -340,7 +389,9 @@ impl VirtualCia402 {
                 vec![lo[0], lo[1], hi[0], hi[1]]
             }
             (0x60FF, s) => self.axes[axis(s)?].target.to_le_bytes().to_vec(),
-            (0x6040 | 0x6041 | 0x605A | 0x6060 | 0x6061 | 0x1000 | 0x1001 | 0x1017, _) => return Err(ABORT_NO_SUB),
+            (0x6040 | 0x6041 | 0x605A | 0x6060 | 0x6061 | 0x1000 | 0x1001 | 0x1016 | 0x1017 | 0x6007, _) => {
+                return Err(ABORT_NO_SUB)
+            }
             _ => return Err(ABORT_NO_OBJECT),
         })
     }
@@ -374,6 +425,14 @@ impl VirtualCia402 {
         }
         match (o.index, o.sub) {
             (0x1017, 0) => self.heartbeat_ms = int(2)? as u16,
+            (0x1016, 1) => self.watch.set_consumer(int(4)? as u32),
+            (0x6007, 0) => {
+                let q = int(2)? as i16;
+                if !(cia402::ABORT_NO_ACTION..=cia402::ABORT_QUICK_STOP).contains(&q) {
+                    return Err(ABORT_RANGE);
+                }
+                self.watch.abort_option = q;
+            }
             (0x1400..=0x1BFF, _) if self.is_pdo_index(o.index) => {
                 let comm_param = o.index & 0x0200 == 0;
                 let n = match o.sub {
@@ -508,8 +567,104 @@ impl VirtualCia402 {
         })
     }
 
-    /// A frame from the bus at `now_ns`: the frames the node answers with.
+    /// A frame from the bus at `now_ns`: the frames the node answers with. The watch
+    /// of the master takes it on the same clock ([`VirtualCia402::watch_frame`]).
     pub fn handle_frame(&mut self, f: &Frame, now_ns: u64) -> Vec<Frame> {
+        self.watch_frame(f, now_ns);
+        self.handle_frame_unwatched(f, now_ns)
+    }
+
+    /// What the watch of the master takes from a frame at `wall_ns` of its clock: the
+    /// master's heartbeat, the RPDOs' arrival.
+    pub fn watch_frame(&mut self, f: &Frame, wall_ns: u64) {
+        if self.dropping || !self.booted || f.rtr {
+            return;
+        }
+        if let Some(c) = &mut self.watch.consumer {
+            if let Some(Ok((node, state))) = super::nmt::decode_heartbeat(f) {
+                if node == c.node() {
+                    c.on_heartbeat(state, wall_ns);
+                }
+            }
+        }
+        let rpdo = self.nmt == NmtState::Operational
+            && (1..=4).filter_map(|n| self.mapping(Pdo::Rpdo(n))).any(|m| m.cob_id == f.id);
+        if rpdo {
+            self.watch.rpdo_heard_ns = Some(wall_ns);
+        }
+    }
+
+    /// The RPDO deadline: the shortest event timer (0x1400+n:05) of the enabled RPDOs,
+    /// if any has one.
+    fn rpdo_deadline_ns(&self) -> Option<u64> {
+        (1..=4u16)
+            .filter(|&n| self.mapping(Pdo::Rpdo(n)).is_some())
+            .filter_map(|n| self.pdo_params.get(&Object::new(Pdo::Rpdo(n).parameter_indices().0, 5)).copied())
+            .filter(|&ms| ms > 0)
+            .min()
+            .map(|ms| u64::from(ms) * 1_000_000)
+    }
+
+    fn rpdo_watched(&self) -> bool {
+        self.nmt == NmtState::Operational && self.axes.iter().any(|a| a.state == State::OperationEnabled)
+    }
+
+    /// At `wall_ns` of the watch's clock: a communication error, if the master fell
+    /// silent or an RPDO is past its deadline: its EMCY, and 0x6007's action taken.
+    pub fn watch(&mut self, wall_ns: u64) -> Vec<Frame> {
+        if self.dropping || !self.booted {
+            return Vec::new();
+        }
+        let mut out = Vec::new();
+        let lost = self.watch.consumer.as_mut().and_then(|c| c.poll(wall_ns));
+        if matches!(lost, Some(super::nmt::HeartbeatEvent::Lost { .. })) {
+            out.push(self.communication_error(EMCY_HEARTBEAT_ERROR));
+        }
+        match (self.rpdo_deadline_ns(), self.watch.rpdo_heard_ns) {
+            // Not watched now: the deadline counts again from now on.
+            (Some(_), Some(_)) if !self.rpdo_watched() => self.watch.rpdo_heard_ns = Some(wall_ns),
+            (Some(deadline), Some(t)) if wall_ns.saturating_sub(t) > deadline => {
+                self.watch.rpdo_heard_ns = None;
+                out.push(self.communication_error(EMCY_RPDO_TIMEOUT));
+            }
+            _ => {}
+        }
+        out
+    }
+
+    /// A communication error: the EMCY with `code`, and 0x6007's action on every axis.
+    fn communication_error(&mut self, code: u16) -> Frame {
+        self.watch.errors += 1;
+        self.bump("communication_errors");
+        for a in &mut self.axes {
+            use State::*;
+            a.state = match (self.watch.abort_option, a.state) {
+                (cia402::ABORT_FAULT, _) => Fault,
+                (cia402::ABORT_DISABLE_VOLTAGE, _) => SwitchOnDisabled,
+                (cia402::ABORT_QUICK_STOP, OperationEnabled) => QuickStopActive,
+                (cia402::ABORT_QUICK_STOP, ReadyToSwitchOn | SwitchedOn) => SwitchOnDisabled,
+                (_, s) => s,
+            };
+        }
+        // Error register: generic (bit 0) and communication (bit 4).
+        super::emcy::Emcy { node: self.node, code, register: 0x11, manufacturer: [0; 5] }.frame()
+    }
+
+    /// Communication errors the watch has raised.
+    pub fn communication_errors(&self) -> u64 {
+        self.watch.errors
+    }
+
+    /// When [`VirtualCia402::watch`] next has something to check, on its clock.
+    pub fn watch_due_ns(&self) -> Option<u64> {
+        let hb = self.watch.consumer.as_ref().and_then(|c| c.deadline_ns());
+        let rpdo = self.rpdo_deadline_ns().zip(self.watch.rpdo_heard_ns).map(|(d, t)| t + d + 1);
+        hb.into_iter().chain(rpdo).min()
+    }
+
+    /// [`VirtualCia402::handle_frame`] without the watch (lockstep: the axes' time
+    /// is virtual, the watch takes the frame on the wall clock).
+    pub fn handle_frame_unwatched(&mut self, f: &Frame, now_ns: u64) -> Vec<Frame> {
         self.advance_to(now_ns);
         if self.dropping {
             return Vec::new();
@@ -590,7 +745,10 @@ impl VirtualCia402 {
                 if cmd == NmtCommand::ResetNode {
                     self.axes = vec![Axis::new(); self.axes.len()];
                     self.heartbeat_ms = self.p.heartbeat_ms;
+                    self.watch.abort_option = ABORT_OPTION_DEFAULT;
                 }
+                let errors = self.watch.errors;
+                self.watch = MasterWatch { abort_option: self.watch.abort_option, errors, ..MasterWatch::new() };
                 self.pdo_params.clear();
                 self.default_pdos();
                 self.nmt = NmtState::PreOperational;
@@ -653,9 +811,18 @@ impl VirtualCia402 {
         NmtState::BootUp.heartbeat(self.node)
     }
 
-    /// At `now_ns`: the boot-up message first, then heartbeats at the producer time.
+    /// At `now_ns`: the boot-up message first, then heartbeats at the producer time,
+    /// TPDOs at their event timers, and the watch of the master on the same clock.
     pub fn poll(&mut self, now_ns: u64) -> Vec<Frame> {
         self.advance_to(now_ns);
+        let mut watched = self.watch(now_ns);
+        self.advance_to(now_ns);
+        let mut out = self.poll_unwatched(now_ns);
+        out.append(&mut watched);
+        out
+    }
+
+    fn poll_unwatched(&mut self, now_ns: u64) -> Vec<Frame> {
         if !self.booted {
             self.booted = true;
             self.next_heartbeat_ns = now_ns + u64::from(self.heartbeat_ms) * 1_000_000;
@@ -695,7 +862,7 @@ impl VirtualCia402 {
         let tpdos = (1..=4u16)
             .filter(|&n| operational && self.event_timer_ms(n) > 0)
             .map(|n| self.next_tpdo_ns[usize::from(n - 1)]);
-        hb.into_iter().chain(tpdos).min()
+        hb.into_iter().chain(tpdos).chain(self.watch_due_ns()).min()
     }
 }
 
@@ -838,5 +1005,120 @@ mod tests {
         // A mapping written while its PDO is enabled is refused.
         let e = write(&mut d, Object::new(0x1600, 0), &[0]).unwrap_err();
         assert!(matches!(e, SdoError::Aborted { code: 0x0800_0022, .. }), "{e}");
+    }
+
+    /// A drive enabled by RPDO1 (controlword 0x0F, target 500) with its master's
+    /// heartbeat (node 127) expected within 200 ms and 0x6007 = `option`.
+    fn watched_drive(option: i16, rpdo_deadline_ms: Option<u16>) -> VirtualCia402 {
+        let mut d = drive(1);
+        d.poll(0);
+        write(&mut d, cia402::CONSUMER_HEARTBEAT_TIME, &cia402::consumer_entry(127, 200).to_le_bytes()).unwrap();
+        write(&mut d, cia402::ABORT_CONNECTION_OPTION, &option.to_le_bytes()).unwrap();
+        if let Some(ms) = rpdo_deadline_ms {
+            write(&mut d, Object::new(0x1400, 5), &ms.to_le_bytes()).unwrap();
+        }
+        write(&mut d, cia402::MODES_OF_OPERATION, &[3]).unwrap();
+        d.handle_frame(&NmtCommand::Start.frame(None), 0);
+        for cw in [0x06u16, 0x07, 0x0F] {
+            let [a, b] = cw.to_le_bytes();
+            let t = 500i32.to_le_bytes();
+            d.handle_frame(&Frame::data(0x201, &[a, b, t[0], t[1], t[2], t[3]]), 0);
+        }
+        assert_eq!(d.state(0), State::OperationEnabled);
+        d
+    }
+
+    fn master_heartbeat() -> Frame {
+        NmtState::Operational.heartbeat(NodeId::new(127).unwrap())
+    }
+
+    fn emcy_codes(frames: &[Frame]) -> Vec<u16> {
+        frames.iter().filter(|f| f.id == 0x81).map(|f| u16::from_le_bytes([f.data[0], f.data[1]])).collect()
+    }
+
+    #[test]
+    fn the_consumer_and_the_abort_option_read_back_as_written_and_bad_values_are_refused() {
+        let mut d = drive(1);
+        d.poll(0);
+        assert_eq!(read(&mut d, cia402::ABORT_CONNECTION_OPTION), 1i16.to_le_bytes(), "CiA 402's default");
+        assert_eq!(read(&mut d, Object::new(0x1016, 0)), [1]);
+        let entry = cia402::consumer_entry(127, 150);
+        assert_eq!(entry, 0x007F_0096, "CiA 301: node id in bits 16-23, ms in bits 0-15");
+        write(&mut d, cia402::CONSUMER_HEARTBEAT_TIME, &entry.to_le_bytes()).unwrap();
+        assert_eq!(read(&mut d, cia402::CONSUMER_HEARTBEAT_TIME), entry.to_le_bytes());
+        let e = write(&mut d, cia402::ABORT_CONNECTION_OPTION, &7i16.to_le_bytes()).unwrap_err();
+        assert!(matches!(e, SdoError::Aborted { code: 0x0609_0030, .. }), "{e}");
+        write(&mut d, cia402::ABORT_CONNECTION_OPTION, &3i16.to_le_bytes()).unwrap();
+        assert_eq!(read(&mut d, cia402::ABORT_CONNECTION_OPTION), [3, 0]);
+    }
+
+    #[test]
+    fn a_silent_master_is_a_communication_error_and_the_quick_stop_brings_the_axis_to_rest() {
+        let ms = 1_000_000;
+        let mut d = watched_drive(cia402::ABORT_QUICK_STOP, None);
+        // Not monitored before the first heartbeat (CiA 301): no error however long.
+        assert!(emcy_codes(&d.poll(1000 * ms)).is_empty());
+        assert_eq!(d.state(0), State::OperationEnabled);
+        d.handle_frame(&master_heartbeat(), 1000 * ms);
+        for t in [1100, 1200, 1300] {
+            assert!(emcy_codes(&d.poll(t * ms)).is_empty(), "heard at {t} ms");
+            d.handle_frame(&master_heartbeat(), t * ms);
+        }
+        assert_eq!(d.watch_due_ns(), Some(1500 * ms + 1), "the consumer time after the last");
+        assert!(emcy_codes(&d.poll(1500 * ms)).is_empty(), "exactly 200 ms is no loss");
+        assert_eq!(emcy_codes(&d.poll(1500 * ms + 1)), [EMCY_HEARTBEAT_ERROR]);
+        assert_eq!(d.state(0), State::QuickStopActive);
+        assert_eq!(d.communication_errors(), 1);
+        // The emulation's ramp is instant here: at rest, then SWITCH ON DISABLED (0x605A = 2).
+        d.advance_to(1600 * ms);
+        assert_eq!((d.state(0), d.velocity_counts_s(0)), (State::SwitchOnDisabled, 0.0));
+        assert!(emcy_codes(&d.poll(3000 * ms)).is_empty(), "one error per loss");
+        // The master again: watched again.
+        d.handle_frame(&master_heartbeat(), 3000 * ms);
+        assert_eq!(emcy_codes(&d.poll(3201 * ms)), [EMCY_HEARTBEAT_ERROR]);
+        assert_eq!(d.communication_errors(), 2);
+    }
+
+    #[test]
+    fn the_abort_option_decides_what_a_communication_error_does() {
+        let ms = 1_000_000;
+        for (option, want) in [
+            (cia402::ABORT_NO_ACTION, State::OperationEnabled),
+            (cia402::ABORT_FAULT, State::Fault),
+            (cia402::ABORT_DISABLE_VOLTAGE, State::SwitchOnDisabled),
+            (cia402::ABORT_QUICK_STOP, State::QuickStopActive),
+        ] {
+            let mut d = watched_drive(option, None);
+            d.handle_frame(&master_heartbeat(), 0);
+            assert_eq!(emcy_codes(&d.poll(201 * ms)), [EMCY_HEARTBEAT_ERROR], "0x6007 = {option}");
+            assert_eq!(d.state(0), want, "0x6007 = {option}");
+        }
+    }
+
+    #[test]
+    fn an_rpdo_past_its_deadline_is_a_communication_error_while_the_axis_is_enabled() {
+        let ms = 1_000_000;
+        let mut d = watched_drive(cia402::ABORT_QUICK_STOP, Some(50));
+        let rpdo = |cw: u16, v: i32| {
+            let ([a, b], t) = (cw.to_le_bytes(), v.to_le_bytes());
+            Frame::data(0x201, &[a, b, t[0], t[1], t[2], t[3]])
+        };
+        d.handle_frame(&master_heartbeat(), 0);
+        for t in (10..=150).step_by(10) {
+            d.handle_frame(&rpdo(0x0F, 500), t * ms);
+            assert!(emcy_codes(&d.poll(t * ms)).is_empty(), "RPDOs every 10 ms at {t} ms");
+            d.handle_frame(&master_heartbeat(), t * ms);
+        }
+        assert!(emcy_codes(&d.poll(200 * ms)).is_empty(), "50 ms after the last RPDO");
+        assert_eq!(emcy_codes(&d.poll(200 * ms + 1)), [EMCY_RPDO_TIMEOUT]);
+        assert_eq!(d.state(0), State::QuickStopActive);
+        // A master that disabled the drive and went quiet on RPDOs trips nothing.
+        let mut d = watched_drive(cia402::ABORT_QUICK_STOP, Some(50));
+        d.handle_frame(&rpdo(0x07, 0), 10 * ms);
+        assert_eq!(d.state(0), State::SwitchedOn);
+        for t in (20..=1000).step_by(100) {
+            assert!(emcy_codes(&d.poll(t * ms)).is_empty(), "disabled, at {t} ms");
+            d.handle_frame(&master_heartbeat(), t * ms);
+        }
     }
 }

@@ -86,6 +86,7 @@ const CODES: &[(u16, u16, &str)] = &[
     (0x8150, 0xFFFF, "CAN-ID collision"),
     (0x8210, 0xFFFF, "PDO not processed due to length error"),
     (0x8220, 0xFFFF, "PDO length exceeded"),
+    (0x8250, 0xFFFF, "RPDO timeout"),
     (0x8611, 0xFFFF, "following error"),
     (0x8612, 0xFFFF, "reference limit"),
     (0x1000, 0xFF00, "generic error"),

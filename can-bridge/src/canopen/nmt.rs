@@ -1,5 +1,6 @@
-//! NMT (CiA 301 7.2.8): the master's node-control commands, and the heartbeat
-//! consumer: a producer's boot-up and state on 0x700 + id, and its silence.
+//! NMT (CiA 301 7.2.8): the master's node-control commands, the heartbeat consumer (a
+//! producer's boot-up and state on 0x700 + id, and its silence) and the heartbeat
+//! producer (the bridge's own, which the drives' consumers watch: 0x1016).
 
 use super::{cob, NodeId};
 use crate::Frame;
@@ -171,6 +172,41 @@ impl HeartbeatConsumer {
     }
 }
 
+/// A heartbeat producer (CiA 301 7.2.8.3.2.2): the node's state on 0x700 + id every
+/// period, the first at once.
+#[derive(Debug, Clone)]
+pub struct HeartbeatProducer {
+    node: NodeId,
+    period_ns: u64,
+    next_ns: Option<u64>,
+}
+
+impl HeartbeatProducer {
+    pub fn new(node: NodeId, period_ns: u64) -> Self {
+        Self { node, period_ns: period_ns.max(1), next_ns: None }
+    }
+
+    pub fn node(&self) -> NodeId {
+        self.node
+    }
+
+    /// At `now_ns`: the heartbeat in `state`, if one is due. A late call sends one and
+    /// counts the next period from now (no burst to catch up).
+    pub fn poll(&mut self, state: NmtState, now_ns: u64) -> Option<Frame> {
+        if self.next_ns.is_some_and(|t| now_ns < t) {
+            return None;
+        }
+        let next = self.next_ns.map_or(now_ns, |t| t + self.period_ns);
+        self.next_ns = Some(if next > now_ns { next } else { now_ns + self.period_ns });
+        Some(state.heartbeat(self.node))
+    }
+
+    /// When the next heartbeat is due (now, before the first).
+    pub fn deadline_ns(&self) -> u64 {
+        self.next_ns.unwrap_or(0)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -228,5 +264,20 @@ mod tests {
         assert_eq!(c.poll(900_000_000), None, "once");
         assert_eq!(c.on_heartbeat(NmtState::PreOperational, 1_000_000_000), None);
         assert!(!c.is_lost());
+    }
+
+    #[test]
+    fn the_producer_beats_every_period_from_the_first_call_without_bursts() {
+        let mut p = HeartbeatProducer::new(node(127), 50_000_000);
+        let op = NmtState::Operational;
+        assert_eq!(p.deadline_ns(), 0);
+        assert_eq!(p.poll(op, 1_000), Some(Frame::data(0x77F, &[0x05])), "CiA 301: 0x700 + id, the state");
+        assert_eq!(p.poll(op, 49_000_000), None);
+        assert_eq!(p.deadline_ns(), 50_001_000);
+        assert!(p.poll(op, 50_001_000).is_some());
+        // A loop that slept 400 ms sends one, not eight.
+        assert!(p.poll(op, 450_000_000).is_some());
+        assert_eq!(p.poll(op, 460_000_000), None);
+        assert_eq!(p.deadline_ns(), 500_000_000);
     }
 }

@@ -78,10 +78,18 @@ struct Io {
 impl Io {
     async fn emit(&self, bridge: &mut Bridge, out: Outputs) -> anyhow::Result<()> {
         for f in &out.frames {
-            let (iface, sock) = &self.sockets[self.route[usize::from(self.drive.frame_node(f)) & 127]];
-            if let Err(e) = sock.write_frame(to_socketcan(f)).await {
-                bridge.count_bus_error();
-                tracing::warn!(interface = %iface, error = %e, "CAN write failed");
+            // The bridge's own heartbeat goes to every interface: each drive watches it.
+            let to = if Some(f.id) == bridge.heartbeat_cob_id() {
+                0..self.sockets.len()
+            } else {
+                let i = self.route[usize::from(self.drive.frame_node(f)) & 127];
+                i..i + 1
+            };
+            for (iface, sock) in &self.sockets[to] {
+                if let Err(e) = sock.write_frame(to_socketcan(f)).await {
+                    bridge.count_bus_error();
+                    tracing::warn!(interface = %iface, error = %e, "CAN write failed");
+                }
             }
         }
         if let Some(s) = &out.state {
@@ -109,6 +117,7 @@ async fn main() -> anyhow::Result<()> {
     rig_node::init_tracing();
     let args: Args = rig_node::cli::parse();
     let mut cfg = rig_node::config::bridge(&args.config)?;
+    let drive = cfg.drive();
     if let Some(i) = &args.interface {
         cfg.right.interface = i.clone();
         cfg.left.interface = i.clone();
@@ -116,11 +125,27 @@ async fn main() -> anyhow::Result<()> {
     if let Some(ms) = args.tpdo_event_timer_ms {
         cfg.canopen.tpdo_event_timer_ms = ms;
     }
+    if drive.is_canopen() {
+        let co = &cfg.canopen;
+        tracing::info!(
+            heartbeat = format!("0x{:03X}", 0x700 + u16::from(co.master_node_id)),
+            period_ms = co.master_heartbeat_period_ns / 1_000_000,
+            consumer_time_ms = co.consumer_time_ms,
+            abort_connection_option = co.abort_connection_option,
+            "the drives watch the bridge's heartbeat (0x1016) and act on its loss (0x6007)"
+        );
+        for node in cfg.unwatched_nodes() {
+            tracing::warn!(
+                node,
+                "heartbeat_consumer = false: this drive does not watch the bridge; if can-bridge dies, it keeps its last target velocity"
+            );
+        }
+    }
     let keys = Keys::new(&args.robot).context("--robot")?;
     let id = SenderId { role: Role::CanBridge, instance: args.instance.unwrap_or_else(std::process::id) };
     let (sockets, route) = open_sockets(&cfg)?;
     let (drivers, seats) = can_bridge::drives::drivers(&cfg);
-    let (accept_teleop, drive) = (cfg.accept_teleop, cfg.drive());
+    let accept_teleop = cfg.accept_teleop;
     let mut bridge = Bridge::with_drivers(cfg, drivers, seats, id).with_interfaces(sockets.len());
 
     let session = open_session(&args.zenoh, rig_node::Insecure::Refuse).await?;

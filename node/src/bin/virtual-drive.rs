@@ -200,7 +200,10 @@ async fn free_running(
     loop {
         let out = tokio::select! {
             _ = &mut shutdown => break,
-            f = socket.read_frame() => received(&mut axes, &f.context("reading CAN")?),
+            f = socket.read_frame() => match read_ok(f).await {
+                Some(f) => received(&mut axes, &f),
+                None => Vec::new(),
+            },
             _ = ticker.tick() => tick(&mut axes, &mut schedule),
         };
         write_all(&socket, &out).await;
@@ -225,6 +228,20 @@ fn tick(axes: &mut [VirtualAxis], schedule: &mut FaultSchedule) -> Vec<Frame> {
         }
     }
     axes.iter_mut().flat_map(|a| a.poll(now)).collect()
+}
+
+/// A read frame, or `None` after a failed read: the interface went down (ENETDOWN) or
+/// had an error. A drive on a bus sees only silence then, and so does its emulation:
+/// it logs, waits a moment and reads on (its watch of the master acts on the silence).
+async fn read_ok(f: std::io::Result<socketcan::CanFrame>) -> Option<socketcan::CanFrame> {
+    match f {
+        Ok(f) => Some(f),
+        Err(e) => {
+            tracing::warn!(error = %e, "reading CAN failed; reading on");
+            tokio::time::sleep(Duration::from_millis(10)).await;
+            None
+        }
+    }
 }
 
 async fn write_all(socket: &CanSocket, frames: &[Frame]) {
@@ -252,13 +269,10 @@ async fn lockstep<A: Stepped>(socket: CanSocket, mut drives: LockstepDrives<A>, 
         let wait = Duration::from_nanos(drives.next_due_ns().saturating_sub(monotonic_ns()));
         let out = tokio::select! {
             _ = &mut shutdown => break,
-            f = socket.read_frame() => {
-                let f = f.context("reading CAN")?;
-                match from_socketcan(&f) {
-                    Some(f) => drives.handle_frame(&f, monotonic_ns()),
-                    None => Vec::new(),
-                }
-            }
+            f = socket.read_frame() => match read_ok(f).await.as_ref().and_then(from_socketcan) {
+                Some(f) => drives.handle_frame(&f, monotonic_ns()),
+                None => Vec::new(),
+            },
             _ = tokio::time::sleep(wait) => drives.poll(monotonic_ns()),
         };
         if drives.stats().retransmits != retransmits {
@@ -325,9 +339,8 @@ async fn canopen_drives(socket: CanSocket, args: &Args, lockstep_params: Option<
         let out: Vec<Frame> = tokio::select! {
             _ = &mut shutdown => break,
             f = socket.read_frame() => {
-                let f = f.context("reading CAN")?;
                 let now = monotonic_ns();
-                match from_socketcan(&f) {
+                match read_ok(f).await.as_ref().and_then(from_socketcan) {
                     Some(f) => nodes.iter_mut().flat_map(|d| d.handle_frame(&f, now)).collect(),
                     None => Vec::new(),
                 }
@@ -341,7 +354,11 @@ async fn canopen_drives(socket: CanSocket, args: &Args, lockstep_params: Option<
                         FaultEvent::Over { node } => tracing::warn!(node, "fault over"),
                     }
                 }
-                frames.extend(nodes.iter_mut().flat_map(|d| d.poll(now)));
+                for d in &mut nodes {
+                    let polled = d.poll(now);
+                    log_communication_errors(d.node().get(), &polled);
+                    frames.extend(polled);
+                }
                 frames
             }
         };
@@ -350,6 +367,25 @@ async fn canopen_drives(socket: CanSocket, args: &Args, lockstep_params: Option<
     let aborts: u64 = nodes.iter().map(|d| d.count("sdo_aborts")).sum();
     tracing::info!(sdo_aborts = aborts, "virtual CANopen drives stopped");
     Ok(())
+}
+
+/// A drive's watch of its master raised a communication error (its EMCY is among
+/// `frames`): named in the log with what 0x6007 made of it.
+fn log_communication_errors(node: u8, frames: &[Frame]) {
+    use can_bridge::canopen::device::{EMCY_HEARTBEAT_ERROR, EMCY_RPDO_TIMEOUT};
+    for f in frames.iter().filter(|f| f.id == 0x80 + u16::from(node) && f.len == 8) {
+        let code = u16::from_le_bytes([f.data[0], f.data[1]]);
+        let what = match code {
+            EMCY_HEARTBEAT_ERROR => "the master's heartbeat was lost (0x1016)",
+            EMCY_RPDO_TIMEOUT => "an RPDO is past its deadline (0x1400+n:05)",
+            _ => continue,
+        };
+        tracing::warn!(
+            node,
+            code = format!("0x{code:04X}"),
+            "communication error: {what}; the abort connection option (0x6007) acts"
+        );
+    }
 }
 
 /// A positive number or `inf` (no limit).

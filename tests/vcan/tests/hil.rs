@@ -1272,6 +1272,11 @@ fn canopen_safety_config(dir: &Path, p: Canopen) -> PathBuf {
     {
         b.insert(k.into(), v.into());
     }
+    // The drives' watch of the bridge: its heartbeat every 0.1 s, expected within
+    // CONSUMER_MS (the bench's 3 s is for lockstep runs on a loaded guest).
+    let co = bench["canopen"].as_table_mut().unwrap();
+    co.insert("master_heartbeat_period_s".into(), 0.1.into());
+    co.insert("consumer_time_s".into(), (CONSUMER_MS as f64 / 1e3).into());
     let path = dir.join(format!("bench-{}-safety.toml", p.drive));
     std::fs::write(&path, toml::to_string(&bench).unwrap()).unwrap();
     path
@@ -1638,4 +1643,201 @@ async fn zlac8015d_heartbeat_loss_stops_both_motors() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn zlac8015d_a_drive_fault_and_its_emcy_stop_both_motors() {
     canopen_fault_stops_every_wheel(ZLAC8015D, "axis-error", "drive-fault", 150).await;
+}
+
+/// The drives' consumer time of the bridge's heartbeat in the safety config (0x1016:01).
+const CONSUMER_MS: u128 = 500;
+/// From the consumer time to a drive at rest in a stopped state: the emulated drives'
+/// ramp is all but instant (the Python drive's takes tens of ms), their TPDOs come every
+/// 20 ms, and a loaded guest has delayed a process by up to ~400 ms
+/// ([`KILL_BOUND_MS`]'s margin, measured the same way).
+const DRIVE_STOP_MARGIN_MS: u128 = 500;
+
+/// What `node`'s TPDOs of profile `p` report (bench-*.toml's mappings, this test's own
+/// reading of CiA 301/402): every velocity report (t, the axes' 0x606C) and every
+/// statusword (t, 0x6041).
+#[allow(clippy::type_complexity)]
+fn drive_reports(seen: &CanopenSeen, p: Canopen, node: u8) -> (Vec<(Instant, Vec<i32>)>, Vec<(Instant, u16)>) {
+    let s = seen.lock().unwrap();
+    let n = u16::from(node);
+    let i32_at = |d: &[u8], at: usize| i32::from_le_bytes([d[at], d[at + 1], d[at + 2], d[at + 3]]);
+    let (vel_cob, vel_axes, status_cob) =
+        if p.drive == "zlac8015d" { (0x180 + n, 2, 0x380 + n) } else { (0x180 + n, 1, 0x280 + n) };
+    let vel = s
+        .iter()
+        .filter(|(_, cob, d)| *cob == vel_cob && d.len() >= 4 * vel_axes)
+        .map(|(t, _, d)| (*t, (0..vel_axes).map(|a| i32_at(d, 4 * a)).collect()))
+        .collect();
+    let status = s
+        .iter()
+        .filter(|(_, cob, d)| *cob == status_cob && d.len() >= 2)
+        .map(|(t, _, d)| (*t, u16::from_le_bytes([d[0], d[1]])))
+        .collect();
+    (vel, status)
+}
+
+/// CiA 402 table 30: QUICK STOP ACTIVE (xxxx xxxx x00x 0111) or SWITCH ON DISABLED
+/// (xxxx xxxx x1xx 0000).
+fn stopped_state(sw: u16) -> Option<&'static str> {
+    if sw & 0x6F == 0x07 {
+        Some("QUICK STOP ACTIVE")
+    } else if sw & 0x4F == 0x40 {
+        Some("SWITCH ON DISABLED")
+    } else {
+        None
+    }
+}
+
+/// How long after `since` `node` reported itself at rest (every axis' velocity 0) in a
+/// stopped state, for good (no velocity report after it other than 0), and which state.
+fn ms_until_drive_at_rest(seen: &CanopenSeen, p: Canopen, node: u8, since: Instant) -> Option<(u128, &'static str)> {
+    let (vel, status) = drive_reports(seen, p, node);
+    let moving_after = |t: Instant| vel.iter().any(|(at, v)| *at > t && v.iter().any(|&x| x != 0));
+    vel.iter().filter(|(t, v)| *t >= since && v.iter().all(|&x| x == 0) && !moving_after(*t)).find_map(|(t, _)| {
+        let sw = status.iter().rfind(|(at, _)| at <= t).map(|(_, sw)| *sw)?;
+        // The statusword at or after the velocity's report must say stopped too.
+        let later = status.iter().find(|(at, _)| at >= t).map_or(sw, |(_, sw)| *sw);
+        stopped_state(later).map(|name| (t.duration_since(since).as_millis(), name))
+    })
+}
+
+/// The bridge's heartbeats on the bus (0x700 + its node id 127, OPERATIONAL).
+fn bridge_heartbeats(seen: &CanopenSeen) -> Vec<Instant> {
+    seen.lock().unwrap().iter().filter(|(_, cob, d)| *cob == 0x77F && d[..] == [0x05]).map(|(t, ..)| *t).collect()
+}
+
+/// Each node's EMCY 0x8130 (heartbeat error, CiA 301 table 21) after `since`.
+fn heartbeat_error_after(seen: &CanopenSeen, node: u8, since: Instant) -> Option<Instant> {
+    let s = seen.lock().unwrap();
+    s.iter()
+        .find(|(t, cob, d)| *t > since && *cob == 0x80 + u16::from(node) && d.len() == 8 && d[..2] == [0x30, 0x81])
+        .map(|(t, ..)| *t)
+}
+
+/// can-bridge is killed (SIGKILL: no stop of its own) while the drives turn: each drive's
+/// heartbeat consumer misses the bridge's heartbeat, raises EMCY 0x8130 and
+/// quick-stops (0x6007 = 3) to rest, on its own, within the consumer time and the
+/// margin. `drives` says whose drives they are (the emulation's or python-canopen's).
+async fn killing_the_bridge_stops_the_drives_themselves(p: Canopen, l: &mut Loop, seen: &CanopenSeen, drives: &str) {
+    until_canopen_driving(seen, l, p).await;
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    for &node in p.nodes {
+        let (vel, _) = drive_reports(seen, p, node);
+        let last = vel.last().map(|(_, v)| v.clone()).unwrap_or_default();
+        assert!(last.iter().any(|&v| v != 0), "{drives} node {node}: not turning before the kill: {last:?}");
+    }
+    l.bridge.kill9();
+    let killed = Instant::now();
+    tokio::time::sleep(Duration::from_millis((CONSUMER_MS + DRIVE_STOP_MARGIN_MS) as u64 + 1500)).await;
+    let last_heartbeat = *bridge_heartbeats(seen).last().expect("the bridge's heartbeat on the bus");
+    assert!(last_heartbeat <= killed, "a bridge heartbeat after the kill");
+    for &node in p.nodes {
+        let emcy = heartbeat_error_after(seen, node, last_heartbeat).unwrap_or_else(|| {
+            panic!(
+                "{drives} node {node}: no EMCY 0x8130 after the bridge's death; drives log:\n{}",
+                l.drives.log_text()
+            )
+        });
+        let emcy_ms = emcy.duration_since(last_heartbeat).as_millis();
+        // Not before the consumer time (less the watch's own jitter reading the last
+        // heartbeat): it is the consumer that acted, not something else.
+        assert!(
+            emcy_ms + 100 >= CONSUMER_MS && emcy_ms <= CONSUMER_MS + DRIVE_STOP_MARGIN_MS,
+            "{drives} node {node}: EMCY 0x8130 {emcy_ms} ms after the bridge's last heartbeat"
+        );
+        let (ms, state) = ms_until_drive_at_rest(seen, p, node, last_heartbeat).unwrap_or_else(|| {
+            panic!(
+                "{drives} node {node}: never at rest in a stopped state after the bridge's death: {:?}; drives log:\n{}",
+                drive_reports(seen, p, node).1.last(),
+                l.drives.log_text()
+            )
+        });
+        assert!(
+            ms <= CONSUMER_MS + DRIVE_STOP_MARGIN_MS,
+            "{drives} node {node}: at rest {ms} ms after the bridge's last heartbeat (consumer time {CONSUMER_MS} ms)"
+        );
+        eprintln!(
+            "{drives} node {node}: EMCY 0x8130 {emcy_ms} ms and at rest in {state} {ms} ms after the killed bridge's last heartbeat"
+        );
+    }
+}
+
+/// A killed can-bridge leaves no CiA 402 drive turning: each stops itself.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn cia402_killing_can_bridge_stops_every_drive_within_its_consumer_time() {
+    let dir = scratch("cia402-bridge-kill");
+    let seen = watch_canopen_bus();
+    let mut l = start_canopen_loop(&dir, "hil-cia402-bridge-kill", CIA402, &[]);
+    killing_the_bridge_stops_the_drives_themselves(CIA402, &mut l, &seen, "cia402").await;
+    assert!(
+        l.drives.log_text().contains("communication error: the master's heartbeat was lost"),
+        "{}",
+        l.drives.log_text()
+    );
+}
+
+/// The same for both motors of the ZLAC8015D.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn zlac8015d_killing_can_bridge_stops_both_motors_within_its_consumer_time() {
+    let dir = scratch("zlac8015d-bridge-kill");
+    let seen = watch_canopen_bus();
+    let mut l = start_canopen_loop(&dir, "hil-zlac8015d-bridge-kill", ZLAC8015D, &[]);
+    killing_the_bridge_stops_the_drives_themselves(ZLAC8015D, &mut l, &seen, "zlac8015d").await;
+}
+
+/// The same with python-canopen's `LocalNode`s as the drives (their consumer written in
+/// tests/vcan/canopen_local_drive.py from CiA 301, not from the rig's emulation).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn python_canopen_drives_stop_themselves_when_can_bridge_is_killed() {
+    let dir = scratch("cia402-local-bridge-kill");
+    let seen = watch_canopen_bus();
+    let python = repo().join("target/tmp/vcan-py/bin/python");
+    let args = ["tests/vcan/canopen_local_drive.py", "vcan0", "deploy/can/eds/virtual-cia402.eds", "1", "2"];
+    let drives = Proc::spawn_program(&dir, "python-drives", &python, &args.map(str::to_owned));
+    let config = cia402_safety_config(&dir);
+    let mut l = start_loop_on(&dir, "hil-cia402-local-bridge-kill", drives, &config, &["--tpdo-event-timer-ms", "20"]);
+    killing_the_bridge_stops_the_drives_themselves(CIA402, &mut l, &seen, "python-canopen").await;
+    let log = l.drives.log_text();
+    for n in [1, 2] {
+        for said in
+            ["heartbeat consumer of node 127, 500 ms", "abort connection option 3", "heartbeat of node 127 lost"]
+        {
+            assert!(log.contains(&format!("node {n}: {said}")), "node {n}: {said:?} not in the drives' log:\n{log}");
+        }
+    }
+}
+
+/// vcan0 taken down while the drives turn (a cut cable on the bridge's side; vcan has one
+/// bus for both, so the drives' emulation reads on through the errors): no frame passes,
+/// each drive's consumer misses the bridge, and once the bus is back the drives report
+/// themselves at rest in a stopped state, named as a communication error in their log.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn cia402_taking_vcan0_down_mid_run_stops_every_drive() {
+    let dir = scratch("cia402-vcan-down");
+    let seen = watch_canopen_bus();
+    let l = start_canopen_loop(&dir, "hil-cia402-vcan-down", CIA402, &[]);
+    until_canopen_driving(&seen, &l, CIA402).await;
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let ip = |state: &str| {
+        let out = Command::new("ip").args(["link", "set", "vcan0", state]).output().expect("ip (iproute2)");
+        assert!(out.status.success(), "ip link set vcan0 {state}: {}", String::from_utf8_lossy(&out.stderr));
+    };
+    ip("down");
+    tokio::time::sleep(Duration::from_millis((CONSUMER_MS + DRIVE_STOP_MARGIN_MS) as u64 + 500)).await;
+    ip("up");
+    let up = Instant::now();
+    tokio::time::sleep(Duration::from_millis(1000)).await;
+    for &node in CIA402.nodes {
+        let (vel, status) = drive_reports(&seen, CIA402, node);
+        let first_vel = vel.iter().find(|(t, _)| *t > up).map(|(_, v)| v.clone());
+        let first_sw = status.iter().find(|(t, _)| *t > up).map(|(_, sw)| *sw);
+        assert_eq!(first_vel, Some(vec![0]), "node {node}: the first velocity after the bus came back");
+        let state = first_sw.and_then(stopped_state);
+        assert!(state.is_some(), "node {node}: statusword {first_sw:04X?} after the bus came back");
+        eprintln!("cia402 node {node}: vcan0 down, then up: at rest in {}", state.unwrap());
+    }
+    let log = l.drives.log_text();
+    let lost = log.matches("communication error: the master's heartbeat was lost").count();
+    assert!(lost >= CIA402.nodes.len(), "each drive's communication error in its log:\n{log}");
+    assert!(log.contains("reading CAN failed; reading on"), "the emulation saw the bus go down:\n{log}");
 }
