@@ -326,6 +326,7 @@ async fn rig_realtime(dir: &Path, rate_hz: f64, steps: u64) -> Option<RealTimeFi
         timeout: Duration::from_secs(120),
         progress: &|_, _| {},
         sink: None,
+        operator_keys: None,
     })
     .await;
     let rec = match rec {
@@ -524,6 +525,7 @@ fn lockstep(rt: &tokio::runtime::Runtime) {
                     timeout: Duration::from_secs(120),
                     progress: &|done, _| marks.lock().unwrap().push((Instant::now(), done)),
                     sink: None,
+                    operator_keys: None,
                 }))
                 .unwrap();
             assert_eq!(rec.cut_short, None, "the benchmark run was cut short");

@@ -153,6 +153,16 @@ pub struct NodeArgs {
     /// Give up when a run takes longer than this (seconds, 1 to 10^6).
     #[arg(long, default_value_t = 600.0, value_parser = rig_node::number_in(1.0, 1e6))]
     pub timeout_s: f64,
+    /// Write the operator's and the observer's identity of this run into DIR (a new
+    /// directory, mode 0700), for `rig estop` and `rig record` against the running run.
+    /// Without it these keys exist nowhere. A program of the same user that can read DIR
+    /// can act as the operator: keep DIR out of the controller program's reach.
+    #[arg(long, value_name = "DIR")]
+    pub operator_keys: Option<PathBuf>,
+    /// With --operator-keys: more identities of the run to write there (names, comma
+    /// separated), for the tests that act as the run's own processes.
+    #[arg(long, hide = true, value_delimiter = ',', requires = "operator_keys")]
+    pub export_identities: Vec<String>,
 }
 
 /// Which controller runs: a built-in law, or a program of the user's own.

@@ -154,6 +154,7 @@ async fn run_sim(controller: &Controller, out: &Path, args: &RunArgs) -> anyhow:
             progress: &|done, total| bar.update(done, total),
             sink: Some(dir.sink()),
             plant: PlantSide::Sim { realtime: args.realtime, rt: args.rt },
+            operator_keys: args.nodes.operator_keys.as_deref().map(|d| (d, &args.nodes.export_identities[..])),
         })
         .await;
         bar.finish();
@@ -235,6 +236,7 @@ pub async fn hil(a: HilArgs) -> anyhow::Result<()> {
         progress: &|done, total| bar.update(done, total),
         sink: Some(dir.sink()),
         plant: PlantSide::Can(side),
+        operator_keys: a.nodes.operator_keys.as_deref().map(|d| (d, &a.nodes.export_identities[..])),
     })
     .await?;
     bar.finish();

@@ -134,10 +134,12 @@ async fn forged_messages_from_outside_the_run_change_nothing() {
     // Certificates with the run's names, from a CA of the attacker's own.
     let foreign = IdentitySet::create(&dir.join("foreign-ca"), &CertOptions::loopback(1), None, &[], &[]).unwrap();
     let attacked = dir.join("attacked");
-    let mut child = sim(&attacked).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
-    let (ids, endpoints, rest) = run_identities(&mut child);
-    // The observer certificate is the run's; copy its config before the run removes it.
-    let observer = copy_run_identity(&ids, &dir.join("observer"), Identity::Observer);
+    let op = dir.join("op");
+    let mut child =
+        sim(&attacked).arg("--operator-keys").arg(&op).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
+    let (_ids, endpoints, rest) = run_identities(&mut child);
+    // The run's observer identity, written where --operator-keys asked.
+    let observer = copy_run_identity(&op, &dir.join("observer"), Identity::Observer);
 
     let insider = session(observer, &endpoints).await;
     let mut outsiders = Vec::new();

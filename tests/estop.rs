@@ -31,6 +31,8 @@ fn plant_sim_confirms_an_operators_estop_and_its_release() {
         .arg(&scenario)
         .arg("--out")
         .arg(dir.join("run"))
+        .arg("--operator-keys")
+        .arg(dir.join("operator"))
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
@@ -38,7 +40,9 @@ fn plant_sim_confirms_an_operators_estop_and_its_release() {
     let (ids, endpoints, rest) = run_identities(&mut child);
     // The plant's endpoint (rig, plant, controller); wait until it runs.
     std::thread::sleep(Duration::from_millis(1500));
-    let operator = ids.join("operator.json5");
+    // The run's own set holds no operator key: only the directory asked for does.
+    assert!(!ids.join("operator.key").exists() && !ids.join("plant.key").exists() && !ids.join("rig.key").exists());
+    let operator = dir.join("operator/operator.json5");
     for (release, said) in [(false, "e-stop engaged"), (true, "e-stop released")] {
         let mut cmd = rig();
         cmd.args(["estop", "--robot", "stopped", "--zenoh-config"]).arg(&operator).args(["--connect", &endpoints[1]]);

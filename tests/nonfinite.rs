@@ -68,15 +68,18 @@ async fn non_finite_floats_from_the_runs_own_identities_keep_the_recording_valid
         .arg(&scenario)
         .arg("--out")
         .arg(&out)
+        .arg("--operator-keys")
+        .arg(dir.join("op"))
+        .args(["--export-identities", "controller,plant"])
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    let (ids, endpoints, rest) = run_identities(&mut child);
-    // The run's own certificates, copied before the run removes them.
+    let (_ids, endpoints, rest) = run_identities(&mut child);
+    // The run's own identities, written where the run was asked to export them.
     let mut sessions = Vec::new();
     for id in [Identity::Controller, Identity::Plant] {
-        let config = copy_run_identity(&ids, &dir.join("own"), id);
+        let config = copy_run_identity(&dir.join("op"), &dir.join("own"), id);
         sessions.push((id, session(config, &endpoints).await));
     }
     let keys = Keys::new(ROBOT).unwrap();

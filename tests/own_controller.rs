@@ -111,6 +111,9 @@ fn a_misbehaving_controller_gets_the_right_verdict_and_exit_status() {
         ("nan 200", "diverged", 3, "non-finite", "mb-nan"),
         ("huge 200", "diverged", 3, "safety.max_wheel_speed_rad_s", "mb-huge"),
         ("foreign 200", "tracked", 0, "every step within", "mb-foreign"),
+        // Zero commands sent before their states (the plant ignored them), then the
+        // real answers, 1500 rad/s from step 2000: judged by what the plant applied.
+        ("preanswer 2000", "diverged", 3, "safety.max_wheel_speed_rad_s", "mb-preanswer"),
     ];
     let dir = scratch("own-misbehave");
     let runs: Vec<_> = cases
@@ -132,6 +135,19 @@ fn a_misbehaving_controller_gets_the_right_verdict_and_exit_status() {
             // Counted: the answers for no recorded state.
             "wrong-seq 200" => assert!(s["recorder_gaps"]["orphan_outputs"].as_u64().unwrap() > 0, "{s:#}"),
             // The forgeries never reached the plant or the recorder: every step is the plant's.
+            "preanswer 2000" => {
+                let r = s["verdict"]["reason"].as_str().unwrap();
+                assert!(r.contains("did not apply") && r.contains("before the state they answer"), "{r}");
+                assert!(s["early_commands"].as_u64().unwrap() >= 2000, "{s:#}");
+                assert!(s["max_abs_wheel_command_rad_s"].as_f64().unwrap() >= 1500.0, "{s:#}");
+                // The trace's commands are the answers, not the zeros sent before.
+                let trace = std::fs::read_to_string(out.join("trace.csv")).unwrap();
+                let first = trace.lines().nth(1).unwrap();
+                let header: Vec<&str> = trace.lines().next().unwrap().split(',').collect();
+                let col = header.iter().position(|h| *h == "omega_1").unwrap();
+                let v: f64 = first.split(',').nth(col).unwrap().parse().unwrap();
+                assert!(v != 0.0, "row 0's command is the pre-answer's zero: {first}");
+            }
             "foreign 200" => {
                 assert_eq!((&s["steps"], &s["plant_changes"]), (&5000.into(), &serde_json::json!([])), "{s:#}");
                 assert_eq!(s["foreign_reports"], 0);

@@ -43,6 +43,9 @@ fn run_with_bus(kind: ControllerKind, bus: Option<proto::BusStatus>) -> (Vec<Row
             controller_binary: None,
             safety: params::scenario::Safety::DEFAULT,
             unwatched_drives: Vec::new(),
+            early_commands: 0,
+            duplicate_commands: 0,
+            unapplied: None,
             cut_short: None,
         },
     );

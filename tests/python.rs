@@ -34,13 +34,15 @@ fn a_python_client_decodes_a_live_run_by_its_zenoh_encodings() {
     let mut child = rig()
         .args(["sim", "--realtime", "--controller", "fuzzy", "--out"])
         .arg(&out)
+        .arg("--operator-keys")
+        .arg(dir.join("op"))
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    let (ids, endpoints, rest) = run_identities(&mut child);
-    // The observer's certificate is the run's; copy it before the run removes it.
-    let config = copy_run_identity(&ids, &dir.join("observer"), Identity::Observer);
+    let (_ids, endpoints, rest) = run_identities(&mut child);
+    // The run's observer identity, written where --operator-keys asked.
+    let config = copy_run_identity(&dir.join("op"), &dir.join("observer"), Identity::Observer);
     let mut watch = Command::new(python);
     watch.arg(repo().join("python/watch.py")).arg("--config").arg(&config);
     for e in &endpoints {

@@ -146,7 +146,7 @@ async fn with_a_tap_the_recorder_subscribes_to_no_topic_its_peers_copy() {
         let [port] = rig::run::procs::free_ports::<1>().unwrap();
         let tap = peers.map(|p| (rig::run::observer::TapSocket::new(None, &dir).unwrap(), p));
         let observer =
-            rig::run::observer::Observer::open(&keys, &ids.config_path(Identity::Rig), port, tap).await.unwrap();
+            rig::run::observer::Observer::open(&keys, &ids.config_path(Identity::Rig), None, port, tap).await.unwrap();
         let tapped = |t: Topic| peers.is_some_and(|p| p.iter().any(|p| p.topics.contains(&t)));
         let args = rig_node::ZenohArgs {
             zenoh_config: Some(ids.config_path(Identity::Plant)),

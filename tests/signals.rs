@@ -201,3 +201,51 @@ fn a_stopped_controller_cuts_the_run_short_within_seconds_and_is_stopped_with_it
     let reason = s["verdict"]["reason"].as_str().unwrap();
     assert!(reason.contains("no controller answer") && reason.contains("controller stopped"), "{reason}");
 }
+
+/// A hang-up (a closed terminal, a dropped SSH session) ends a node as SIGINT does:
+/// `rig record` closes its file (complete, read by the Python `mcap` reader) and exits
+/// 0, and plant-sim closes its session and exits 0, instead of dying at once with 129.
+#[test]
+fn sighup_ends_rig_record_and_a_node_as_sigint_does() {
+    let dir = scratch("sighup");
+    let set = dir.join("certs");
+    run_ok(rig().args(["certs", "--out"]).arg(&set));
+    let out = dir.join("hup.mcap");
+    let listen = |p: u16| format!("quic/127.0.0.1:{p}");
+    let record = rig()
+        .args(["record", "--robot", "hup", "--out"])
+        .arg(&out)
+        .arg("--zenoh-config")
+        .arg(set.join("observer.json5"))
+        .args(["--listen", &listen(free_port())])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let plant = std::process::Command::new(sibling_binary("plant-sim"))
+        .args(["--robot", "hup", "--wait-for-start", "--zenoh-config"])
+        .arg(set.join("plant.json5"))
+        .args(["--listen", &listen(free_port())])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    for (name, child, ready) in [("rig record", record, out.clone()), ("plant-sim", plant, std::path::PathBuf::new())] {
+        // Until it runs: rig record's file exists; plant-sim waits for its start.
+        let deadline = Instant::now() + Duration::from_secs(60);
+        while !ready.as_os_str().is_empty() && !ready.exists() {
+            assert!(Instant::now() < deadline, "{name} never started");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        std::thread::sleep(Duration::from_secs(2));
+        // SAFETY: kill(2) on our own child.
+        unsafe { libc::kill(child.id() as i32, libc::SIGHUP) };
+        let o = child.wait_with_output().unwrap();
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(0), "{name} after SIGHUP: {:?}\n{stderr}", o.status);
+    }
+    let check =
+        std::process::Command::new(python_with_mcap()).arg(repo().join("tests/mcap_check.py")).arg(&out).output();
+    let check = check.unwrap();
+    assert!(check.status.success(), "{}", String::from_utf8_lossy(&check.stderr));
+}

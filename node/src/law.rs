@@ -73,6 +73,7 @@ pub async fn run<L: ControlLaw + 'static>(env: &LawEnv, law: L) -> anyhow::Resul
         connect: vec![],
         insecure: false,
         connect_timeout_s: None,
+        private_key_pem: None,
     };
     let session = open_session(&zenoh, crate::Insecure::Refuse).await?;
     let commands: Pub<WheelCommand> = Pub::declare(&session, keys.wheel_cmd()).await?;

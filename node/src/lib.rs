@@ -88,6 +88,10 @@ pub struct ZenohArgs {
     /// for ever). Default: the command's own timeout, or 30 s for the nodes.
     #[arg(long, value_name = "S", value_parser = number_in(0.0, 86400.0))]
     pub connect_timeout_s: Option<f64>,
+    /// The private key (PEM) to put into the config inline, in place of the key files
+    /// it names (a run's own sessions: the key is held in memory, never a file).
+    #[arg(skip)]
+    pub private_key_pem: Option<String>,
 }
 
 /// How long a node's client session waits for its router when `--connect-timeout-s`
@@ -123,7 +127,32 @@ pub fn zenoh_config(args: &ZenohArgs) -> anyhow::Result<zenoh::Config> {
             .insert_json5("connect/endpoints", &list(&args.connect))
             .map_err(|e| anyhow!("--connect {:?}: {e}", args.connect))?;
     }
+    if let Some(pem) = args.private_key_pem.clone().or(inherited_private_key()?) {
+        security::insert_private_key(&mut config, &pem).map_err(|e| anyhow!("the private key: {e}"))?;
+    }
     Ok(config)
+}
+
+/// The private key the launcher handed this process through the file descriptor
+/// [`security::KEY_FD_ENV`] names, read to its end once (the descriptor is closed).
+fn inherited_private_key() -> anyhow::Result<Option<String>> {
+    use std::os::fd::FromRawFd;
+    static KEY: std::sync::OnceLock<Result<Option<String>, String>> = std::sync::OnceLock::new();
+    let key = KEY.get_or_init(|| {
+        let Ok(fd) = std::env::var(security::KEY_FD_ENV) else { return Ok(None) };
+        let fd: i32 = fd.parse().map_err(|_| format!("{}={fd}: not a file descriptor", security::KEY_FD_ENV))?;
+        if fd < 3 {
+            return Err(format!("{}={fd}: not a file descriptor of its own", security::KEY_FD_ENV));
+        }
+        // SAFETY: the launcher passes this descriptor to this process alone, for this
+        // read; nothing else in the process uses it.
+        let mut f = unsafe { std::fs::File::from_raw_fd(fd) };
+        let mut pem = String::new();
+        std::io::Read::read_to_string(&mut f, &mut pem)
+            .map_err(|e| format!("reading the private key from {}={fd}: {e}", security::KEY_FD_ENV))?;
+        Ok(Some(pem))
+    });
+    key.clone().map_err(|e| anyhow!(e))
 }
 
 /// Opens a Zenoh session as the arguments say; a config that does not protect the
@@ -134,6 +163,8 @@ pub fn zenoh_config(args: &ZenohArgs) -> anyhow::Result<zenoh::Config> {
 /// wait for its router is bounded by `--connect-timeout-s` (else
 /// [`DEFAULT_CONNECT_TIMEOUT_S`]), after which the error names the router and the config.
 pub async fn open_session(args: &ZenohArgs, insecure: Insecure) -> anyhow::Result<Session> {
+    // Its key is about to be in memory: closed to other processes of the same user.
+    security::not_dumpable();
     let mut config = zenoh_config(args)?;
     let source = config_source(args);
     security::check_tls_files(&config).with_context(|| format!("in {source}"))?;
@@ -568,13 +599,17 @@ pub struct VersionWatch {
     _subscribers: Vec<Subscriber<()>>,
 }
 
-/// Resolves when the process gets SIGINT or SIGTERM.
+/// Resolves when the process gets SIGINT, SIGTERM or SIGHUP (a closed terminal or a
+/// dropped SSH session ends a node as an operator's Ctrl-C does: can-bridge zeroes and
+/// idles its axes, `rig record` closes its file).
 pub async fn shutdown_signal() {
     use tokio::signal::unix::{signal, SignalKind};
     let mut term = signal(SignalKind::terminate()).expect("installing a SIGTERM handler");
+    let mut hup = signal(SignalKind::hangup()).expect("installing a SIGHUP handler");
     tokio::select! {
         _ = tokio::signal::ctrl_c() => {}
         _ = term.recv() => {}
+        _ = hup.recv() => {}
     }
 }
 

@@ -10,6 +10,16 @@
 //! [`IdentitySet`] makes a CA and one certificate per identity into a directory and
 //! writes one Zenoh config per identity beside them; [`insecurities`] says why a Zenoh
 //! config does not give that protection.
+//!
+//! A run's own set ([`IdentitySet::ephemeral`]) keeps each process to its own key: no
+//! CA key is ever written, and of the private keys only the controller's is a file
+//! (a controller program of the user's own needs it for its Zenoh config). The others
+//! stay in the launcher's memory and reach each node through an inherited pipe
+//! ([`KEY_FD_ENV`], read once by [`crate::zenoh_config`] and put into the config
+//! inline), and every process holding a key is not dumpable ([`not_dumpable`]: its
+//! memory and file descriptors are closed to other processes of the same user). The
+//! operator's and observer's keys of a run exist only where `--operator-keys DIR` asks
+//! for them ([`IdentitySet::write_for`]).
 
 use proto::keys::{Identity, Keys};
 use proto::Topic;
@@ -61,6 +71,69 @@ pub struct IdentitySet {
     dir: PathBuf,
     /// Removed when dropped (the per-run set of `rig sim` and `rig hil`).
     ephemeral: bool,
+    /// An ephemeral set's certificates and private keys (PEM), by identity; only the
+    /// controller's key is also a file.
+    held: Vec<(Identity, String, String)>,
+}
+
+/// The environment variable naming the file descriptor a node reads its private key
+/// from (PEM, to its end): the launcher's pipe, so that the key is never a file.
+pub const KEY_FD_ENV: &str = "RIG_ZENOH_KEY_FD";
+
+/// Makes this process not dumpable (`PR_SET_DUMPABLE` 0): no core dump, and its
+/// `/proc/PID/mem`, `environ` and `fd`, and ptrace, are closed to every process
+/// without CAP_SYS_PTRACE, the same user's included. Every process of the rig that
+/// holds a private key calls it before it reads one.
+pub fn not_dumpable() {
+    // SAFETY: prctl(2) with PR_SET_DUMPABLE and a constant argument.
+    unsafe {
+        libc::prctl(
+            libc::PR_SET_DUMPABLE,
+            0 as libc::c_ulong,
+            0 as libc::c_ulong,
+            0 as libc::c_ulong,
+            0 as libc::c_ulong,
+        );
+    }
+}
+
+/// Whether this process is dumpable (`PR_GET_DUMPABLE`).
+pub fn is_dumpable() -> bool {
+    // SAFETY: prctl(2) with PR_GET_DUMPABLE takes no pointer.
+    unsafe { libc::prctl(libc::PR_GET_DUMPABLE) == 1 }
+}
+
+/// Puts the private key `pem` into `config` inline (base64), for both ends of a link,
+/// in place of the key files it names.
+pub fn insert_private_key(config: &mut zenoh::Config, pem: &str) -> Result<(), String> {
+    let b64 = format!("\"{}\"", base64(pem.as_bytes()));
+    for end in ["listen", "connect"] {
+        config
+            .insert_json5(&format!("transport/link/tls/{end}_private_key"), "null")
+            .map_err(|e| format!("transport/link/tls/{end}_private_key: {e}"))?;
+        config
+            .insert_json5(&format!("transport/link/tls/{end}_private_key_base64"), &b64)
+            .map_err(|e| format!("transport/link/tls/{end}_private_key_base64: {e}"))?;
+    }
+    Ok(())
+}
+
+/// Standard base64 with padding (RFC 4648 section 4), as Zenoh's `*_base64` keys take it.
+fn base64(bytes: &[u8]) -> String {
+    const A: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+    let mut out = String::with_capacity(bytes.len().div_ceil(3) * 4);
+    for chunk in bytes.chunks(3) {
+        let b = [chunk[0], *chunk.get(1).unwrap_or(&0), *chunk.get(2).unwrap_or(&0)];
+        let n = (u32::from(b[0]) << 16) | (u32::from(b[1]) << 8) | u32::from(b[2]);
+        for i in 0..4 {
+            if i <= chunk.len() {
+                out.push(A[((n >> (18 - 6 * i)) & 63) as usize] as char);
+            } else {
+                out.push('=');
+            }
+        }
+    }
+    out
 }
 
 impl IdentitySet {
@@ -96,18 +169,58 @@ impl IdentitySet {
         options: &CertOptions,
         config_of: impl Fn(Identity) -> String,
     ) -> Result<Self, SecurityError> {
+        Self::create_keeping(dir, options, config_of, false)
+    }
+
+    /// Makes the set; `hold` keeps the private keys in memory, writing only the
+    /// controller's (an ephemeral set).
+    fn create_keeping(
+        dir: &Path,
+        options: &CertOptions,
+        config_of: impl Fn(Identity) -> String,
+        hold: bool,
+    ) -> Result<Self, SecurityError> {
         std::fs::DirBuilder::new().mode(0o700).create(dir).map_err(io(dir))?;
         let dir = &std::path::absolute(dir).map_err(io(dir))?;
-        let set = Self { dir: dir.to_owned(), ephemeral: false };
+        let mut set = Self { dir: dir.to_owned(), ephemeral: false, held: Vec::new() };
         let ca = certificate_authority(options)?;
         write_file(&set.ca_path(), ca.pem().as_bytes(), 0o644)?;
         for id in Identity::ALL {
             let (cert, key) = leaf(&ca, id, options)?;
             write_file(&set.cert_path(id), cert.as_bytes(), 0o644)?;
-            write_file(&set.key_path(id), key.as_bytes(), 0o600)?;
+            if !hold || id == Identity::Controller {
+                write_file(&set.key_path(id), key.as_bytes(), 0o600)?;
+            }
             write_file(&set.config_path(id), config_of(id).as_bytes(), 0o644)?;
+            if hold {
+                set.held.push((id, cert, key));
+            }
         }
         Ok(set)
+    }
+
+    /// The private key (PEM) of `id` held in memory (an ephemeral set).
+    pub fn key_pem(&self, id: Identity) -> Option<&str> {
+        self.held.iter().find(|(i, ..)| *i == id).map(|(_, _, k)| k.as_str())
+    }
+
+    /// Writes the identities `ids` of an ephemeral set into `dir` (made with mode 0700;
+    /// it must not exist): the CA's certificate and, per identity, its certificate, key
+    /// and Zenoh config (no endpoints: give `--connect`), for the operator's tools
+    /// against a running run (`rig sim --operator-keys DIR`).
+    pub fn write_for(&self, dir: &Path, ids: &[Identity]) -> Result<(), SecurityError> {
+        std::fs::DirBuilder::new().mode(0o700).create(dir).map_err(io(dir))?;
+        let abs = std::path::absolute(dir).map_err(io(dir))?;
+        let ca = std::fs::read(self.ca_path()).map_err(io(&self.ca_path()))?;
+        write_file(&abs.join("ca.pem"), &ca, 0o644)?;
+        for &id in ids {
+            let Some((_, cert, key)) = self.held.iter().find(|(i, ..)| *i == id) else { continue };
+            write_file(&abs.join(format!("{}.pem", id.name())), cert.as_bytes(), 0o644)?;
+            write_file(&abs.join(format!("{}.key", id.name())), key.as_bytes(), 0o600)?;
+            let config = zenoh_config_text(&abs, id, &[], &[]);
+            write_file(&abs.join(format!("{}.json5", id.name())), config.as_bytes(), 0o644)?;
+        }
+        Ok(())
     }
 
     /// A fresh set for one run on this host, in a new directory under the system's
@@ -126,7 +239,9 @@ impl IdentitySet {
         static MADE: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
         let n = MADE.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         let dir = tmp.join(format!("{EPHEMERAL_PREFIX}{}-{pid}-{start}-{n}", pid_space()));
-        let mut set = Self::create(&dir, &CertOptions::loopback(2), None, &[], &[])?;
+        let files_at = files_at_absolute(&dir, None)?;
+        let config_of = |id| zenoh_config_text(&files_at, id, &[], &[]);
+        let mut set = Self::create_keeping(&dir, &CertOptions::loopback(2), config_of, true)?;
         set.ephemeral = true;
         Ok(set)
     }
@@ -589,7 +704,7 @@ mod tests {
     }
 
     #[test]
-    fn a_set_has_a_private_key_per_identity_and_goes_away_when_ephemeral() {
+    fn a_set_has_a_private_key_per_identity_and_an_ephemeral_one_writes_the_controllers_only_and_goes_away() {
         let set = IdentitySet::ephemeral().unwrap();
         // A second one beside it (a benchmark holds one while it launches runs).
         let other = IdentitySet::ephemeral().unwrap();
@@ -600,16 +715,58 @@ mod tests {
         use std::os::unix::fs::PermissionsExt;
         assert_eq!(std::fs::metadata(&dir).unwrap().permissions().mode() & 0o777, 0o700);
         for id in Identity::ALL {
-            let key = std::fs::metadata(set.key_path(id)).unwrap();
-            assert_eq!(key.permissions().mode() & 0o777, 0o600, "{}", id.name());
+            // On disk only the controller's key (a program needs it); the others are
+            // held, for the launcher to hand over by pipe.
+            let pem = set.key_pem(id).expect("every key held");
+            assert!(pem.contains("PRIVATE KEY-----"), "{}", id.name());
+            if id == Identity::Controller {
+                let key = std::fs::metadata(set.key_path(id)).unwrap();
+                assert_eq!(key.permissions().mode() & 0o777, 0o600, "{}", id.name());
+                assert_eq!(std::fs::read_to_string(set.key_path(id)).unwrap(), pem);
+            } else {
+                assert!(!set.key_path(id).exists(), "{} key on disk", id.name());
+            }
             let cert = std::fs::read_to_string(set.cert_path(id)).unwrap();
             assert!(cert.starts_with("-----BEGIN CERTIFICATE-----"), "{cert}");
             let config = std::fs::read_to_string(set.config_path(id)).unwrap();
             assert!(insecurities(&parse(&config)).is_empty());
         }
         assert!(IdentitySet::create(&dir, &CertOptions::loopback(1), None, &[], &[]).is_err(), "an existing dir");
+        // The operator's tools get theirs only where asked.
+        let tmp = std::env::temp_dir().join(format!("rig-operator-keys-test-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&tmp);
+        set.write_for(&tmp, &[Identity::Operator, Identity::Observer]).unwrap();
+        assert_eq!(std::fs::metadata(&tmp).unwrap().permissions().mode() & 0o777, 0o700);
+        assert_eq!(
+            std::fs::read_to_string(tmp.join("operator.key")).unwrap(),
+            set.key_pem(Identity::Operator).unwrap()
+        );
+        assert!(!tmp.join("plant.key").exists() && !tmp.join("rig.key").exists());
+        assert!(insecurities(&parse(&std::fs::read_to_string(tmp.join("observer.json5")).unwrap())).is_empty());
+        std::fs::remove_dir_all(&tmp).unwrap();
         drop(set);
         assert!(!dir.exists());
+    }
+
+    #[test]
+    fn a_key_put_inline_replaces_the_key_files_and_is_the_pem_in_base64() {
+        assert_eq!(base64(b""), "");
+        assert_eq!(base64(b"f"), "Zg==");
+        assert_eq!(base64(b"fo"), "Zm8=");
+        assert_eq!(base64(b"foo"), "Zm9v");
+        assert_eq!(base64(b"foobar"), "Zm9vYmFy", "RFC 4648's test vectors");
+        let dir = std::env::temp_dir().join(format!("rig-inline-key-test-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let set = IdentitySet::create(&dir, &CertOptions::loopback(1), None, &[], &[]).unwrap();
+        let mut config = parse(&std::fs::read_to_string(set.config_path(Identity::Plant)).unwrap());
+        insert_private_key(&mut config, "-----BEGIN PRIVATE KEY-----\nfoo\n").unwrap();
+        for end in ["listen", "connect"] {
+            assert_eq!(config.get_json(&format!("transport/link/tls/{end}_private_key")).unwrap(), "null");
+            let b64 = config.get_json(&format!("transport/link/tls/{end}_private_key_base64")).unwrap();
+            assert!(b64.contains(&base64(b"-----BEGIN PRIVATE KEY-----\nfoo\n")) || b64.contains("***"), "{b64}");
+        }
+        check_tls_files(&config).unwrap();
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

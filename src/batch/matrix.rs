@@ -586,6 +586,9 @@ pub fn run_cell(sweep: &Sweep, cell: &Cell, cells_dir: &Path, traces: bool) -> a
             controller_binary: None,
             safety: rig_node::config::safety(&file)?,
             unwatched_drives: Vec::new(),
+            early_commands: 0,
+            duplicate_commands: 0,
+            unapplied: None,
             judged: &judged,
             reference_mismatch,
             cut_short: (rows.len() as u64 != plant.timing.steps)
@@ -838,6 +841,19 @@ fn write_outputs(
 pub fn merge_shards(out: &Path, dirs: &[PathBuf]) -> anyhow::Result<Vec<CellResult>> {
     if dirs.is_empty() {
         bail!("rig sweep merge: no shard directories given");
+    }
+    // OUT must be none of the shards: its results.csv would be written over one of the
+    // inputs (and every later merge of the same shards would fail).
+    if let Ok(out_real) = std::fs::canonicalize(out) {
+        for d in dirs {
+            if std::fs::canonicalize(d).is_ok_and(|d| d == out_real) {
+                bail!(
+                    "rig sweep merge: OUT {} is one of the shards it merges ({}); merge into a directory of its own",
+                    out.display(),
+                    d.display()
+                );
+            }
+        }
     }
     let mut shards: Vec<(PathBuf, toml::Table)> = Vec::new();
     for d in dirs {

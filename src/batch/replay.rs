@@ -179,6 +179,7 @@ pub async fn replay_program(file: &Path, scenario: Option<&Path>, line: &str) ->
         connect: vec![],
         insecure: false,
         connect_timeout_s: None,
+        private_key_pem: ids.key_pem(Identity::Plant).map(str::to_owned),
     };
     let session = rig_node::open_session(&zenoh, rig_node::Insecure::Refuse).await?;
     let alive = rig_node::alive_subscriber(&session, &keys).await?;

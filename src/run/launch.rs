@@ -6,7 +6,7 @@
 use crate::record::McapSink;
 use crate::run::controller_proc::{self as cp, Controller};
 use crate::run::observer::{Observer, TapPeer, TapSocket, CONTROLLER_TAP, PLANT_TAP};
-use crate::run::procs::{binary, endpoint, free_ports, node_args, Proc};
+use crate::run::procs::{become_subreaper, binary, endpoint, free_ports, node_args, reap_strays, Proc};
 use crate::run::trace::Recorder;
 use crate::run::verdict;
 use anyhow::bail;
@@ -60,6 +60,9 @@ pub struct Launch<'a> {
     /// Records every sample of the key space here.
     pub sink: Option<&'a mut McapSink>,
     pub plant: PlantSide<'a>,
+    /// Where to write the run's operator and observer identities (and these others),
+    /// if anywhere.
+    pub operator_keys: Option<(&'a Path, &'a [String])>,
 }
 
 /// What answers the controller's commands.
@@ -99,8 +102,28 @@ struct Ports {
 }
 
 impl Ports {
-    fn new() -> anyhow::Result<Self> {
+    /// The run's identities (the operator's, the observer's and `more` written into
+    /// `operator_keys`' directory, if given), and its ports.
+    fn new(operator_keys: Option<(&Path, &[String])>) -> anyhow::Result<Self> {
+        // The run's keys are about to be in this process's memory, and its programs'
+        // orphans are to come back to it.
+        rig_node::security::not_dumpable();
+        become_subreaper();
         let ids = IdentitySet::ephemeral()?;
+        if let Some((dir, more)) = operator_keys {
+            let mut written = vec![Identity::Operator, Identity::Observer];
+            for name in more {
+                let id = Identity::ALL.into_iter().find(|i| i.name() == name.as_str());
+                written
+                    .push(id.ok_or_else(|| anyhow::anyhow!("--export-identities {name}: no identity of that name"))?);
+            }
+            ids.write_for(dir, &written)?;
+            eprintln!(
+                "rig: this run's operator and observer identities are in {}: rig estop --zenoh-config {}/operator.json5 --connect …",
+                dir.display(),
+                dir.display()
+            );
+        }
         let [rig, plant, controller] = free_ports()?;
         let ports = Self { ids, rig, plant, controller };
         eprintln!(
@@ -137,13 +160,24 @@ impl Nodes {
         for (p, _) in self.procs.iter().zip(&self.exits_by_itself).rev().filter(|(_, &own)| cut_short || !own) {
             p.terminate();
         }
+        let mut failed = None;
         for p in &mut self.procs {
             match p.wait_success().await {
                 Err(e) if cut_short => eprintln!("rig: warning: {e:#}"),
-                other => other?,
+                Err(e) => failed = failed.or(Some(e)),
+                Ok(()) => {}
             }
         }
-        Ok(())
+        // Whatever a program started leaves with the run: its process group, and any
+        // descendant that left it (reparented here: the launcher is their subreaper).
+        for p in &self.procs {
+            p.kill_group();
+        }
+        let strays = reap_strays();
+        if !strays.is_empty() {
+            eprintln!("rig: killed {} process(es) the run's programs left behind: {strays:?}", strays.len());
+        }
+        failed.map_or(Ok(()), Err)
     }
 }
 
@@ -159,7 +193,7 @@ pub struct Recorded {
 /// the scenario, step for step.
 pub async fn run(mut l: Launch<'_>) -> anyhow::Result<Recorded> {
     let keys = Keys::new(l.robot)?;
-    let ports = Ports::new()?;
+    let ports = Ports::new(l.operator_keys)?;
     // In simulation the states and commands reach the recording through plant-sim's
     // tap, not as a third peer of theirs, and the rig's own controller's references
     // and telemetry through its tap (ARCHITECTURE.md, "Recording").
@@ -167,7 +201,8 @@ pub async fn run(mut l: Launch<'_>) -> anyhow::Result<Recorded> {
         PlantSide::Sim { .. } => Some((TapSocket::in_runtime_dir_or(ports.ids.dir())?, tap_peers(l.controller))),
         PlantSide::Can(_) => None,
     };
-    let mut observer = Observer::open(&keys, &ports.ids.config_path(Identity::Rig), ports.rig, tap).await?;
+    let rig_key = ports.ids.key_pem(Identity::Rig);
+    let mut observer = Observer::open(&keys, &ports.ids.config_path(Identity::Rig), rig_key, ports.rig, tap).await?;
     let started = match &l.plant {
         PlantSide::Sim { realtime, rt } => start_sim(&l, *realtime, *rt, &ports, &mut observer).await,
         PlantSide::Can(can) => start_can(&l, can, &ports, &mut observer).await,
@@ -305,7 +340,8 @@ fn start_controller(
                 // Simulated time: a twist holds until the next.
                 a.push("--hold-twist".to_owned());
             }
-            return Proc::spawn("controller", &binary(&l.bin_dir, "ros2-bridge")?, &a, l.log_dir);
+            let key = ports.ids.key_pem(Identity::Controller);
+            return Proc::spawn_with_key("controller", &binary(&l.bin_dir, "ros2-bridge")?, &a, l.log_dir, key);
         }
     };
     let mut a = ports.node_args(l.robot, Identity::Controller, ports.controller, connect);
@@ -316,7 +352,8 @@ fn start_controller(
     if let Some(tap) = tap {
         a.extend(["--tap".to_owned(), tap.display().to_string()]);
     }
-    Proc::spawn("controller", &binary(&l.bin_dir, "controller")?, &a, l.log_dir)
+    let key = ports.ids.key_pem(Identity::Controller);
+    Proc::spawn_with_key("controller", &binary(&l.bin_dir, "controller")?, &a, l.log_dir, key)
 }
 
 /// Who hands the recorder copies in `rig sim`: plant-sim, and the controller when
@@ -351,7 +388,8 @@ async fn start_sim(
     if let Some(tap) = obs.tap_path_for(PLANT_TAP) {
         plant_args.extend(["--tap".to_owned(), tap.display().to_string()]);
     }
-    let plant = Proc::spawn("plant-sim", &plant_bin, &plant_args, l.log_dir)?;
+    let plant =
+        Proc::spawn_with_key("plant-sim", &plant_bin, &plant_args, l.log_dir, ports.ids.key_pem(Identity::Plant))?;
     obs.expect_tap_from(PLANT_TAP, plant.pid().unwrap_or(0));
     let mut procs = vec![plant];
     let controller_tap = obs.tap_path_for(CONTROLLER_TAP);
@@ -391,7 +429,8 @@ async fn start_can(l: &Launch<'_>, can: &CanSide<'_>, ports: &Ports, obs: &mut O
         let ms = (l.timing.control_period_s() * 1e3).round().clamp(1.0, 65535.0);
         bridge_args.extend(["--tpdo-event-timer-ms".to_owned(), format!("{ms}")]);
     }
-    procs.push(Proc::spawn("can-bridge", &bridge_bin, &bridge_args, l.log_dir)?);
+    let key = ports.ids.key_pem(Identity::Plant);
+    procs.push(Proc::spawn_with_key("can-bridge", &bridge_bin, &bridge_args, l.log_dir, key)?);
     obs.wait_alive(&mut procs, &["controller", "can-bridge"], deadline).await?;
     let exits_by_itself = vec![false; procs.len()];
     Ok(Nodes { procs, exits_by_itself })
@@ -455,7 +494,12 @@ async fn record(
     watch: &mut Watch,
     guard: &mut Guard,
 ) -> anyhow::Result<(Recorder, Option<String>)> {
-    let mut rec = Recorder::default();
+    // In lockstep simulation the states and commands come through plant-sim's tap in
+    // the order plant-sim put and got them: a command before its state is one it
+    // ignored (a real-time plant's tick thread puts the states, another thread gets
+    // the commands, so there the order of their copies is not the plant's).
+    let ordered = matches!(l.plant, PlantSide::Sim { realtime: false, .. });
+    let mut rec = if ordered { Recorder::plant_ordered() } else { Recorder::default() };
     let mut stall = Stall::default();
     let deadline = Instant::now() + l.timeout;
     loop {

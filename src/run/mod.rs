@@ -50,7 +50,7 @@ pub fn in_process(
     let ctrl_cfg = rig_node::config::controller(scenario, kind)?;
     let mut plant = Lockstep::new(&plant_cfg, PLANT_ID);
     let mut control = ControlLoop::new(&ctrl_cfg, CONTROLLER_ID);
-    let mut rec = Recorder::default();
+    let mut rec = Recorder::plant_ordered();
     let mut emit = |m: AnyMessage, rec: &mut Recorder| -> anyhow::Result<()> {
         rec.ingest(&m);
         match recording.as_mut() {

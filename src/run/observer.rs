@@ -147,6 +147,7 @@ impl Observer {
     pub async fn open(
         keys: &Keys,
         zenoh_config: &Path,
+        private_key_pem: Option<&str>,
         port: u16,
         tap: Option<(TapSocket, &[TapPeer])>,
     ) -> anyhow::Result<Self> {
@@ -154,6 +155,7 @@ impl Observer {
             zenoh_config: Some(zenoh_config.to_owned()),
             listen: vec![endpoint(port)],
             connect: vec![],
+            private_key_pem: private_key_pem.map(str::to_owned),
             ..Default::default()
         };
         let session = rig_node::open_session(&args, Insecure::Refuse).await?;

@@ -75,35 +75,203 @@ pub struct Proc {
     /// A program of the user's own: ending on the launcher's SIGTERM is a clean exit
     /// (the rig's nodes exit 0 on it).
     term_is_clean: bool,
+    /// The process group it leads (a program of the user's own): signals go to the
+    /// whole group, and the group is killed when the run ends.
+    group: Option<libc::pid_t>,
+}
+
+/// How [`Proc::start`] starts a child.
+struct Start<'a> {
+    /// The node's private key, handed over on fd [`KEY_FD`].
+    key_pem: Option<&'a str>,
+    /// A program of the user's own: its own process group, no capabilities.
+    program: bool,
+}
+
+/// The file descriptor a node reads its key from.
+const KEY_FD: i32 = 3;
+
+/// A pipe holding `pem` (far below a pipe's capacity), its write end closed: the read
+/// end, close-on-exec (only the node it is meant for gets it, on fd [`KEY_FD`]).
+fn key_pipe(pem: &str) -> std::io::Result<std::os::fd::OwnedFd> {
+    use std::os::fd::FromRawFd;
+    let mut fds = [0; 2];
+    // SAFETY: pipe2(2) fills the two descriptors, which are then owned here.
+    if unsafe { libc::pipe2(fds.as_mut_ptr(), libc::O_CLOEXEC) } != 0 {
+        return Err(std::io::Error::last_os_error());
+    }
+    // SAFETY: fresh descriptors from pipe2, owned by nothing else.
+    let (read, write) =
+        unsafe { (std::os::fd::OwnedFd::from_raw_fd(fds[0]), std::os::fd::OwnedFd::from_raw_fd(fds[1])) };
+    std::io::Write::write_all(&mut std::fs::File::from(write), pem.as_bytes())?;
+    Ok(read)
+}
+
+/// In a child before exec: no capability at all, now or after exec (the bounding set
+/// emptied and, for root, SECBIT_NOROOT so exec grants none), and no way to gain one
+/// (no_new_privs). A launcher that is not root has none to drop: the calls it may not
+/// make (emptying the bounding set needs CAP_SETPCAP) are skipped.
+///
+/// # Safety
+/// Async-signal-safe system calls only.
+unsafe fn drop_privileges() -> std::io::Result<()> {
+    const SECBIT_NOROOT: libc::c_ulong = 1 << 0;
+    const SECBIT_NOROOT_LOCKED: libc::c_ulong = 1 << 1;
+    const SECBIT_NO_SETUID_FIXUP: libc::c_ulong = 1 << 2;
+    const SECBIT_NO_SETUID_FIXUP_LOCKED: libc::c_ulong = 1 << 3;
+    const SECBIT_KEEP_CAPS_LOCKED: libc::c_ulong = 1 << 5;
+    if libc::geteuid() == 0 {
+        let bits = SECBIT_NOROOT
+            | SECBIT_NOROOT_LOCKED
+            | SECBIT_NO_SETUID_FIXUP
+            | SECBIT_NO_SETUID_FIXUP_LOCKED
+            | SECBIT_KEEP_CAPS_LOCKED;
+        if libc::prctl(libc::PR_SET_SECUREBITS, bits) != 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+        for cap in 0..64 {
+            // Past the last capability the kernel knows: EINVAL, and done.
+            if libc::prctl(libc::PR_CAPBSET_DROP, cap as libc::c_ulong) != 0 {
+                break;
+            }
+        }
+    }
+    libc::prctl(libc::PR_CAP_AMBIENT, libc::PR_CAP_AMBIENT_CLEAR_ALL as libc::c_ulong, 0, 0, 0);
+    // capset(2), version 3: effective, permitted and inheritable all empty.
+    #[repr(C)]
+    struct Header {
+        version: u32,
+        pid: i32,
+    }
+    #[repr(C)]
+    struct Data {
+        effective: u32,
+        permitted: u32,
+        inheritable: u32,
+    }
+    let header = Header { version: 0x2008_0522, pid: 0 };
+    let data =
+        [Data { effective: 0, permitted: 0, inheritable: 0 }, Data { effective: 0, permitted: 0, inheritable: 0 }];
+    if libc::syscall(libc::SYS_capset, &header as *const Header, data.as_ptr()) != 0 {
+        return Err(std::io::Error::last_os_error());
+    }
+    if libc::prctl(libc::PR_SET_NO_NEW_PRIVS, 1 as libc::c_ulong, 0, 0, 0) != 0 {
+        return Err(std::io::Error::last_os_error());
+    }
+    Ok(())
+}
+
+/// Every pid this process started as a node or program ([`Proc`]).
+fn spawned() -> &'static std::sync::Mutex<Vec<u32>> {
+    static SPAWNED: std::sync::OnceLock<std::sync::Mutex<Vec<u32>>> = std::sync::OnceLock::new();
+    SPAWNED.get_or_init(Default::default)
+}
+
+/// Makes this process the reaper of its descendants' orphans (PR_SET_CHILD_SUBREAPER):
+/// a process a controller program started that left its parent (a double fork, a
+/// setsid) becomes a child of the launcher, found and stopped by [`reap_strays`].
+pub fn become_subreaper() {
+    // SAFETY: prctl(2) with a constant argument.
+    unsafe {
+        libc::prctl(libc::PR_SET_CHILD_SUBREAPER, 1 as libc::c_ulong, 0, 0, 0);
+    }
+}
+
+/// Kills (SIGKILL) and reaps every child of this process that it did not start as a
+/// node and that left this process's group: what a run's programs left behind
+/// (reparented here by [`become_subreaper`]), until none is left. Returns their pids.
+pub fn reap_strays() -> Vec<u32> {
+    let me = std::process::id();
+    // SAFETY: getpgrp(2) takes nothing.
+    let my_group = unsafe { libc::getpgrp() } as u32;
+    let mut reaped = Vec::new();
+    for _ in 0..100 {
+        let known = spawned().lock().unwrap_or_else(std::sync::PoisonError::into_inner).clone();
+        let strays: Vec<u32> = children_of(me)
+            .into_iter()
+            .filter(|(pid, group)| !known.contains(pid) && *group != my_group)
+            .map(|(pid, _)| pid)
+            .collect();
+        if strays.is_empty() {
+            break;
+        }
+        for &pid in &strays {
+            // SAFETY: kill(2) and waitpid(2) on a child of this process that no
+            // runtime waits for (it was not started through tokio).
+            unsafe {
+                libc::kill(pid as libc::pid_t, libc::SIGKILL);
+                libc::waitpid(pid as libc::pid_t, std::ptr::null_mut(), 0);
+            }
+        }
+        reaped.extend(strays);
+    }
+    reaped
+}
+
+/// The children of `parent` with their process group, from /proc.
+fn children_of(parent: u32) -> Vec<(u32, u32)> {
+    let Ok(entries) = std::fs::read_dir("/proc") else { return Vec::new() };
+    entries
+        .flatten()
+        .filter_map(|e| e.file_name().to_str()?.parse::<u32>().ok())
+        .filter_map(|pid| {
+            let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+            // After the parenthesised name: state, ppid, pgrp.
+            let rest = stat.rsplit_once(") ")?.1;
+            let mut f = rest.split_whitespace().skip(1);
+            let (ppid, pgrp) = (f.next()?.parse::<u32>().ok()?, f.next()?.parse::<u32>().ok()?);
+            (ppid == parent).then_some((pid, pgrp))
+        })
+        .collect()
 }
 
 impl Proc {
     pub fn spawn(name: &'static str, bin: &Path, args: &[String], log_dir: &Path) -> anyhow::Result<Self> {
+        Self::spawn_with_key(name, bin, args, log_dir, None)
+    }
+
+    /// A node of the rig that gets its private key (PEM) through a pipe on fd 3
+    /// ([`rig_node::security::KEY_FD_ENV`]): the key is never a file.
+    pub fn spawn_with_key(
+        name: &'static str,
+        bin: &Path,
+        args: &[String],
+        log_dir: &Path,
+        key_pem: Option<&str>,
+    ) -> anyhow::Result<Self> {
         let mut cmd = Command::new(bin);
         cmd.args(args);
-        Self::start(name, cmd, &bin.display().to_string(), log_dir, false)
+        Self::start(name, cmd, &bin.display().to_string(), log_dir, Start { key_pem, program: false })
     }
 
     /// A command line of the user's own, run as `sh -c 'exec LINE'` (so signals reach
-    /// the program itself) with `env` added to the environment.
+    /// the program itself) with `env` added to the environment, in a process group of
+    /// its own (signalled as a whole), without any capability (a launcher run as root
+    /// gives it none: it cannot read another process's memory or keys) and unable to
+    /// gain privileges (no_new_privs).
     pub fn spawn_shell(name: &'static str, line: &str, env: &[(&str, String)], log_dir: &Path) -> anyhow::Result<Self> {
         let mut cmd = Command::new("/bin/sh");
         cmd.arg("-c").arg(format!("exec {line}"));
         cmd.envs(env.iter().map(|(k, v)| (*k, v)));
-        Self::start(name, cmd, &format!("`{line}`"), log_dir, true)
+        cmd.process_group(0);
+        Self::start(name, cmd, &format!("`{line}`"), log_dir, Start { key_pem: None, program: true })
     }
 
-    fn start(
-        name: &'static str,
-        mut cmd: Command,
-        what: &str,
-        log_dir: &Path,
-        term_is_clean: bool,
-    ) -> anyhow::Result<Self> {
+    fn start(name: &'static str, mut cmd: Command, what: &str, log_dir: &Path, how: Start<'_>) -> anyhow::Result<Self> {
         let log = log_dir.join(format!("{name}.log"));
         let file = std::fs::File::create(&log).with_context(|| format!("creating {}", log.display()))?;
         let parent = std::process::id();
-        // SAFETY: between fork and exec only async-signal-safe calls (prctl, getppid).
+        let key_fd = match how.key_pem {
+            Some(pem) => {
+                cmd.env(rig_node::security::KEY_FD_ENV, KEY_FD.to_string());
+                Some(key_pipe(pem).context("handing a node its key")?)
+            }
+            None => None,
+        };
+        let key_raw = key_fd.as_ref().map(std::os::fd::AsRawFd::as_raw_fd);
+        let program = how.program;
+        // SAFETY: between fork and exec only async-signal-safe calls (prctl, getppid,
+        // dup2, fcntl, capset).
         // The child is sent SIGTERM when the thread that started it ends: a runtime
         // worker, which lives as long as rig (so a SIGKILLed rig leaves no node
         // running; the nodes stop cleanly on SIGTERM, can-bridge with zero then idle).
@@ -116,6 +284,20 @@ impl Proc {
                 if libc::getppid() as u32 != parent {
                     return Err(std::io::Error::other("rig exited while starting its node"));
                 }
+                if let Some(fd) = key_raw {
+                    // On fd 3, without close-on-exec (dup2's copy has none).
+                    let ok = if fd == KEY_FD {
+                        libc::fcntl(fd, libc::F_SETFD, 0) == 0
+                    } else {
+                        libc::dup2(fd, KEY_FD) == KEY_FD
+                    };
+                    if !ok {
+                        return Err(std::io::Error::last_os_error());
+                    }
+                }
+                if program {
+                    drop_privileges()?;
+                }
                 Ok(())
             });
         }
@@ -126,7 +308,12 @@ impl Proc {
             .kill_on_drop(true)
             .spawn()
             .with_context(|| format!("starting {what}"))?;
-        Ok(Self { name, child, log, term_is_clean })
+        drop(key_fd);
+        if let Some(pid) = child.id() {
+            spawned().lock().unwrap_or_else(std::sync::PoisonError::into_inner).push(pid);
+        }
+        let group = child.id().filter(|_| program).map(|pid| pid as libc::pid_t);
+        Ok(Self { name, child, log, term_is_clean: program, group })
     }
 
     /// The last lines of its log.
@@ -150,11 +337,22 @@ impl Proc {
     /// nodes leave the wheels stopped and exit cleanly.
     pub fn terminate(&self) {
         if let Some(pid) = self.child.id() {
-            // SAFETY: kill(2) with a pid we own and valid signal numbers.
+            // A program's whole group (its children too); a node alone.
+            let target = self.group.map_or(pid as libc::pid_t, |g| -g);
+            // SAFETY: kill(2) with a pid (or group) we own and valid signal numbers.
             unsafe {
-                libc::kill(pid as libc::pid_t, libc::SIGTERM);
-                libc::kill(pid as libc::pid_t, libc::SIGCONT);
+                libc::kill(target, libc::SIGTERM);
+                libc::kill(target, libc::SIGCONT);
             }
+        }
+    }
+
+    /// A program's process group, killed (SIGKILL): what it started goes with it.
+    pub fn kill_group(&self) {
+        if let Some(g) = self.group {
+            // SAFETY: kill(2) on the group this program led (its pid, which stays
+            // the group's id while any member is left).
+            unsafe { libc::kill(-g, libc::SIGKILL) };
         }
     }
 
@@ -172,6 +370,7 @@ impl Proc {
         match tokio::time::timeout(within, self.child.wait()).await {
             Ok(status) => Ok(status?),
             Err(_) => {
+                self.kill_group();
                 self.child.start_kill()?;
                 bail!(
                     "{} did not exit within {:.0} s and was killed; its log:\n{}",

@@ -133,6 +133,9 @@ impl RunDir {
             controller_binary: Some(facts.controller_binary.display().to_string()),
             safety: facts.safety,
             unwatched_drives: facts.unwatched_drives.clone(),
+            early_commands: rec.early_commands(),
+            duplicate_commands: rec.duplicate_commands,
+            unapplied: rec.unapplied(),
             judged: &judged,
             reference_mismatch,
             cut_short,
@@ -152,7 +155,7 @@ fn missing_steps(rows: &[Row], gaps: Gaps, facts: &RunFacts<'_>) -> Option<Strin
     let timing = facts.plant.timing;
     let steps = timing.steps;
     if facts.complete && (gaps.unanswered_states > 0 || rows.len() as u64 != steps) {
-        return Some(format!("{} of {steps} steps recorded ({gaps:?})", rows.len()));
+        return Some(format!("{} of {steps} steps recorded: {gaps}", rows.len()));
     }
     let times: Vec<f64> = rows.iter().map(Row::t_s).collect();
     short_of_the_end(&times, steps, timing.control_period_s())
@@ -209,6 +212,17 @@ pub fn run_metadata(scenario: &Path, kind: &str, extra: &[(&str, String)]) -> an
 #[cfg(test)]
 mod tests {
     use super::short_of_the_end;
+
+    #[test]
+    fn the_gaps_of_a_run_are_told_in_words_not_as_rust_debug_text() {
+        let g = crate::run::trace::Gaps { unanswered_states: 1, orphan_outputs: 3 };
+        let said = format!("4999 of 5000 steps recorded: {g}");
+        assert_eq!(
+            said,
+            "4999 of 5000 steps recorded: 1 state left unanswered by the controller, 3 outputs for states not recorded"
+        );
+        assert!(!said.contains('{') && !said.contains("unanswered_states"), "{said}");
+    }
 
     fn every(period_s: f64, from_s: f64, to_s: f64) -> Vec<f64> {
         (0..).map(|k| from_s + k as f64 * period_s).take_while(|t| *t <= to_s + 1e-9).collect()

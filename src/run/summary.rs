@@ -213,6 +213,14 @@ pub struct Summary {
     /// verdict's reason.
     #[serde(default)]
     pub unwatched_drives: Vec<u8>,
+    /// Commands of the controller that came before the state they answer (the plant
+    /// ignored them; lockstep simulation), and second commands for a state already
+    /// answered: left out of the trace, which holds what the plant applied, and named
+    /// in the verdict's reason.
+    #[serde(default)]
+    pub early_commands: u64,
+    #[serde(default)]
+    pub duplicate_commands: u64,
 }
 
 /// The CAN bus over a run, from the bridge's last [`BusStatus`].
@@ -294,6 +302,11 @@ pub struct RunInfo<'a> {
     pub safety: Safety,
     /// CANopen drives that do not watch the bridge (RunFacts::unwatched_drives).
     pub unwatched_drives: Vec<u8>,
+    /// The controller's commands the plant did not apply: before their state, a
+    /// second one for a state; and the recorder's words for them.
+    pub early_commands: u64,
+    pub duplicate_commands: u64,
+    pub unapplied: Option<String>,
     /// The rig's own judgment of each row (the scenario's reference at the state's
     /// time, the error against it): the verdict and the tracking figures come from it.
     pub judged: &'a [crate::run::judge::Judged],
@@ -342,6 +355,9 @@ pub fn summarize(rows: &[Row], info: RunInfo<'_>) -> Summary {
     let mut verdict = Verdict::judge_tracking(crossing, info.cut_short.or(bus_off), miss);
     if let Some(t) = trouble.filter(|t| !verdict.reason.contains(t.as_str())) {
         verdict.reason = format!("{}; {t}", verdict.reason);
+    }
+    if let Some(u) = &info.unapplied {
+        verdict.reason = format!("{}; {u}", verdict.reason);
     }
     if !info.unwatched_drives.is_empty() {
         let nodes: Vec<String> = info.unwatched_drives.iter().map(|n| format!("node {n}")).collect();
@@ -402,6 +418,8 @@ pub fn summarize(rows: &[Row], info: RunInfo<'_>) -> Summary {
         rejected_samples: info.rejected_samples,
         controller_binary: info.controller_binary,
         unwatched_drives: info.unwatched_drives,
+        early_commands: info.early_commands,
+        duplicate_commands: info.duplicate_commands,
     }
 }
 

@@ -206,6 +206,16 @@ pub struct Recorder {
     commands: SeqMap<WheelCommand>,
     /// Wheel commands from another sender than a controller: not taken.
     pub foreign_commands: u64,
+    /// The samples come in the plant's own order (rig sim in lockstep, through
+    /// plant-sim's tap; a run in process): a command that comes before the state it
+    /// answers is one the plant ignored, and is not the step's command.
+    plant_ordered: bool,
+    /// The controller's commands that came before the state they answer
+    /// (`plant_ordered` only): the step's command only if none came after the state
+    /// (then the copies' order was not the plant's: the plant applied it).
+    early: SeqMap<WheelCommand>,
+    /// Commands for a state already answered (the plant applies the first): counted.
+    pub duplicate_commands: u64,
     pub status: Option<SimStatus>,
     /// The plant side's loop delay, the latest report.
     pub loop_delay: Option<LoopDelay>,
@@ -244,7 +254,26 @@ pub struct Gaps {
     pub orphan_outputs: u64,
 }
 
+impl std::fmt::Display for Gaps {
+    /// In words, for a verdict's reason: "1 state left unanswered, 0 outputs for
+    /// states not recorded".
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let plural = |n: u64, one: &str, many: &str| format!("{n} {}", if n == 1 { one } else { many });
+        write!(
+            f,
+            "{} left unanswered by the controller, {} for states not recorded",
+            plural(self.unanswered_states, "state", "states"),
+            plural(self.orphan_outputs, "output", "outputs")
+        )
+    }
+}
+
 impl Recorder {
+    /// A recorder of samples that come in the plant's own order ([`Recorder::plant_ordered`]).
+    pub fn plant_ordered() -> Self {
+        Self { plant_ordered: true, ..Self::default() }
+    }
+
     /// Takes what the trace needs from a message of the run; other messages pass.
     /// Returns false for a status or loop delay that is not the plant's (ignored,
     /// counted in [`Recorder::foreign_reports`]).
@@ -253,7 +282,7 @@ impl Recorder {
             AnyMessage::State(s) => self.state(*s),
             AnyMessage::Reference(r) => self.reference(*r),
             AnyMessage::ControllerTelemetry(t) => self.telemetry(*t),
-            AnyMessage::WheelCmd(c) => self.command(*c),
+            AnyMessage::WheelCmd(c) => return self.command(*c),
             AnyMessage::SimStatus(_) | AnyMessage::LoopDelay(_) | AnyMessage::BusStatus(_)
                 if !self.is_plant(m.header().sender) =>
             {
@@ -320,21 +349,66 @@ impl Recorder {
         self.telemetry.insert_first(t.state_seq, t);
     }
 
-    /// A wheel command: the controller's are kept (by the state they answer), any
-    /// other sender's only counted.
-    pub fn command(&mut self, c: WheelCommand) {
+    /// A wheel command: the controller's are kept by the state they answer, as the
+    /// plant applies them: the first that comes after its state (with `plant_ordered`;
+    /// else the first). One before its state, or a second for a state, is counted and
+    /// left out (false: the run's guards do not judge it either). Any other sender's
+    /// is only counted.
+    pub fn command(&mut self, c: WheelCommand) -> bool {
         match c.header.sender.role {
+            Role::Controller if self.plant_ordered && !self.states.contains_key(&c.state_seq) => {
+                self.early.insert_first(c.state_seq, c);
+                false
+            }
+            Role::Controller if self.commands.contains_key(&c.state_seq) => {
+                self.duplicate_commands += 1;
+                false
+            }
             Role::Controller => {
                 self.commands.insert_first(c.state_seq, c);
+                true
             }
-            _ => self.foreign_commands += 1,
+            _ => {
+                self.foreign_commands += 1;
+                true
+            }
         }
+    }
+
+    /// Commands that came before their state and were not the step's (one came after
+    /// the state): the plant ignored them.
+    pub fn early_commands(&self) -> u64 {
+        self.early.keys().filter(|k| self.commands.contains_key(k)).count() as u64
+    }
+
+    /// The command of state `seq` as the plant applied it: the first after the state,
+    /// else one before it (see [`Recorder::early`]).
+    fn applied(&self, seq: &u64) -> Option<&WheelCommand> {
+        self.commands.get(seq).or_else(|| self.early.get(seq))
+    }
+
+    /// The commands the plant did not apply (before their state, or a second one for
+    /// a state), in words for the verdict's reason; `None` if there was none.
+    pub fn unapplied(&self) -> Option<String> {
+        let mut parts = Vec::new();
+        if self.early_commands() > 0 {
+            parts.push(format!("{} before the state they answer", self.early_commands()));
+        }
+        if self.duplicate_commands > 0 {
+            parts.push(format!("{} for a state already answered", self.duplicate_commands));
+        }
+        (!parts.is_empty()).then(|| {
+            format!(
+                "the controller sent commands the plant did not apply ({}): judged by those it applied",
+                parts.join(", ")
+            )
+        })
     }
 
     /// Whether the controller answered state `seq`: a command (or its telemetry) for
     /// it, and its reference and telemetry too if it publishes those at all.
     fn answered(&self, seq: &u64) -> bool {
-        (self.commands.contains_key(seq) || self.telemetry.contains_key(seq))
+        (self.applied(seq).is_some() || self.telemetry.contains_key(seq))
             && (self.telemetry.is_empty() || self.telemetry.contains_key(seq))
             && (self.references.is_empty() || self.references.contains_key(seq))
     }
@@ -409,7 +483,7 @@ impl Recorder {
                 continue;
             }
             let telemetry = self.telemetry.get(seq).copied();
-            let command = self.commands.get(seq).map(|c| c.wheels);
+            let command = self.applied(seq).map(|c| c.wheels);
             rows.push(Row {
                 state: *state,
                 command: command.or(telemetry.map(|t| t.wheels)).expect("an answered state has a command"),
@@ -421,7 +495,8 @@ impl Recorder {
         let orphan = |seq: &u64| !self.states.contains_key(seq);
         gaps.orphan_outputs = (self.references.keys().filter(|s| orphan(s)).count()
             + self.telemetry.keys().filter(|s| orphan(s)).count()
-            + self.commands.keys().filter(|s| orphan(s)).count()) as u64;
+            + self.commands.keys().filter(|s| orphan(s)).count()
+            + self.early.keys().filter(|s| orphan(s)).count()) as u64;
         (rows, gaps)
     }
 }

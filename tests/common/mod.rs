@@ -171,8 +171,9 @@ pub fn run_identities(child: &mut std::process::Child) -> (PathBuf, Vec<String>,
 }
 
 /// A copy of the run's identity `id` (its certificate and key, and the CA) from the
-/// run's certificate directory `ids` into `dir`, with a Zenoh config for it there;
-/// the config's path. Copied while the run lasts: the run removes `ids` at its end.
+/// directory `ids` the run wrote them into (`--operator-keys`, with
+/// `--export-identities` for others than the operator and observer) into `dir`, with a
+/// Zenoh config for it there; the config's path.
 pub fn copy_run_identity(ids: &Path, dir: &Path, id: proto::keys::Identity) -> PathBuf {
     std::fs::create_dir_all(dir).unwrap();
     for f in ["ca.pem".to_owned(), format!("{}.pem", id.name()), format!("{}.key", id.name())] {

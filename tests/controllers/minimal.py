@@ -16,6 +16,9 @@ MODE makes it misbehave, for the rig's tests (after N answered states, default 1
     huge        command 1e6 rad/s
     foreign     also put on keys that are not the controller's (a state, a stop)
     silent      never declare the liveliness token (and answer nothing)
+    preanswer   before the run, send a zero command for each of the first 20000 states
+                (before they exist: the plant ignores them), then answer every state,
+                with 1500 rad/s on both wheels after N
 """
 
 import math
@@ -149,6 +152,8 @@ def main():
                 right, left = math.nan, math.nan
             elif misbehaving and mode == "huge":
                 right, left = 1e6, -1e6
+            elif misbehaving and mode == "preanswer":
+                right, left = 1500.0, 1500.0
             answers = h["seq"] + 1000 if misbehaving and mode == "wrong-seq" else h["seq"]
             stamp = h["stamp_ns"] if CLOCKS[h["clock"]] == "Sim" else time.monotonic_ns()
             payload = (bytes([MAJOR]) + header_bytes(st["seq"], stamp, h["clock"], 0, os.getpid())
@@ -174,6 +179,12 @@ def main():
             if ROLES[h["role"]] == "PlantSim" and PHASES[r.varint()] != "Running":
                 done.set()
 
+        if mode == "preanswer":
+            for seq in range(20000):
+                zero = (bytes([MAJOR]) + header_bytes(st["seq"], 0, 0, 0, os.getpid())
+                        + varint(seq) + struct.pack("<dd", 0.0, 0.0))
+                st["seq"] += 1
+                cmd_pub.put(zero)
         subs = [session.declare_subscriber(key("state"), on_state),
                 session.declare_subscriber(key("sim/status"), on_status)]
         token = None if mode == "silent" else session.liveliness().declare_token(key("alive/controller"))
