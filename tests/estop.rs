@@ -56,4 +56,10 @@ fn plant_sim_confirms_an_operators_estop_and_its_release() {
     let log = rest.join().unwrap();
     let plant = std::fs::read_to_string(dir.join("run/plant-sim.log")).unwrap();
     assert!(plant.contains("e-stop engaged=true") && plant.contains("e-stop engaged=false"), "{plant}\n{log}");
+    // The verdict says who stopped the run.
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("run/summary.json")).unwrap()).unwrap();
+    let reason = s["verdict"]["reason"].as_str().unwrap();
+    assert!(reason.contains("the e-stop was engaged by an operator (rig estop, process "), "{reason}");
+    assert!(s["estop_engaged"].as_str().is_some_and(|e| e.contains("after state")), "{s:#}");
 }

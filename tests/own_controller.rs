@@ -114,6 +114,9 @@ fn a_misbehaving_controller_gets_the_right_verdict_and_exit_status() {
         // Zero commands sent before their states (the plant ignored them), then the
         // real answers, 1500 rad/s from step 2000: judged by what the plant applied.
         ("preanswer 2000", "diverged", 3, "safety.max_wheel_speed_rad_s", "mb-preanswer"),
+        // A complete run whose program then ignores SIGTERM: killed after 10 s, and the
+        // run is still written (summary, trace), its verdict naming the program.
+        ("deaf", "incomplete", 4, "did not exit within 10 s of the launcher's SIGTERM and was killed", "mb-deaf"),
     ];
     let dir = scratch("own-misbehave");
     let runs: Vec<_> = cases
@@ -147,6 +150,11 @@ fn a_misbehaving_controller_gets_the_right_verdict_and_exit_status() {
                 let col = header.iter().position(|h| *h == "omega_1").unwrap();
                 let v: f64 = first.split(',').nth(col).unwrap().parse().unwrap();
                 assert!(v != 0.0, "row 0's command is the pre-answer's zero: {first}");
+            }
+            "deaf" => {
+                let r = s["verdict"]["reason"].as_str().unwrap();
+                assert!(r.contains("tests/controllers/minimal.py deaf"), "the program is named: {r}");
+                assert!(out.join("trace.csv").is_file() && s["steps"] == 5000, "{s:#}");
             }
             "foreign 200" => {
                 assert_eq!((&s["steps"], &s["plant_changes"]), (&5000.into(), &serde_json::json!([])), "{s:#}");

@@ -46,6 +46,7 @@ fn run_with_bus(kind: ControllerKind, bus: Option<proto::BusStatus>) -> (Vec<Row
             early_commands: 0,
             duplicate_commands: 0,
             unapplied: None,
+            estop_engaged: None,
             cut_short: None,
         },
     );

@@ -244,8 +244,12 @@ fn sighup_ends_rig_record_and_a_node_as_sigint_does() {
         let stderr = String::from_utf8_lossy(&o.stderr);
         assert_eq!(o.status.code(), Some(0), "{name} after SIGHUP: {:?}\n{stderr}", o.status);
     }
-    let check =
-        std::process::Command::new(python_with_mcap()).arg(repo().join("tests/mcap_check.py")).arg(&out).output();
-    let check = check.unwrap();
-    assert!(check.status.success(), "{}", String::from_utf8_lossy(&check.stderr));
+    // Finished, by the MCAP specification: a Footer record (opcode 0x02, length 20)
+    // and then the magic end the file. (Nothing was put, plant-sim waiting for a
+    // start that never came, so there is no summary section to read.)
+    let bytes = std::fs::read(&out).unwrap();
+    let n = bytes.len();
+    assert!(n >= 45 && bytes[n - 8..] == *b"\x89MCAP0\r\n", "no closing magic: the file was cut ({n} bytes)");
+    assert_eq!(bytes[n - 37], 0x02, "no Footer record before the magic: the file was cut");
+    assert_eq!(bytes[n - 36..n - 28], 20u64.to_le_bytes(), "a Footer record is 20 bytes long");
 }

@@ -415,7 +415,15 @@ fn the_estop_is_a_quick_stop_on_the_bus_then_disable_voltage() {
 /// consumer (`heartbeat_consumer = false`), the wheels keep their last target.
 fn a_dead_bridge_is_stopped_by_the_drives_themselves(file: &str, consumer_ms: u64) {
     use can_bridge::canopen::cia402::State;
-    let mut b = Bench::new(file, |c| c.canopen.consumer_time_ms = consumer_ms as u16, |_| {});
+    let mut b = Bench::new(
+        file,
+        |c| {
+            // A robot's: the bench files' are for a loaded VM.
+            c.canopen.master_heartbeat_period_ns = 50 * MS;
+            c.canopen.consumer_time_ms = consumer_ms as u16;
+        },
+        |_| {},
+    );
     b.until_driving();
     b.drive_ms(200, 1.0, 1.0);
     let last_heartbeat = b.sent.iter().rev().find(|(_, f)| f.id == 0x77F).map(|(t, _)| *t).expect("the bridge beats");

@@ -589,6 +589,7 @@ pub fn run_cell(sweep: &Sweep, cell: &Cell, cells_dir: &Path, traces: bool) -> a
             early_commands: 0,
             duplicate_commands: 0,
             unapplied: None,
+            estop_engaged: None,
             judged: &judged,
             reference_mismatch,
             cut_short: (rows.len() as u64 != plant.timing.steps)

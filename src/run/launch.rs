@@ -220,7 +220,13 @@ pub async fn run(mut l: Launch<'_>) -> anyhow::Result<Recorded> {
     };
     let mut guard = Guard::new(&l, &observer, &keys).await?;
     let (mut rec, cut_short) = record(&mut l, &mut observer, &mut nodes, &mut watch, &mut guard).await?;
-    nodes.stop(cut_short.is_some()).await?;
+    // A node that would not stop (a program that ignores SIGTERM) or failed as it
+    // stopped does not take the record with it: the run is written, and judged
+    // incomplete with what went wrong.
+    let cut_short = match nodes.stop(cut_short.is_some()).await {
+        Ok(()) => cut_short,
+        Err(e) => cut_short.or(Some(format!("{e:#}"))),
+    };
     if cut_short.is_some() {
         // What the nodes said while they stopped, the plant's final status among it
         // (its count of missing commands is the run's).

@@ -75,6 +75,8 @@ pub struct Proc {
     /// A program of the user's own: ending on the launcher's SIGTERM is a clean exit
     /// (the rig's nodes exit 0 on it).
     term_is_clean: bool,
+    /// What it is, for messages: the binary, or the program's command line.
+    what: String,
     /// The process group it leads (a program of the user's own): signals go to the
     /// whole group, and the group is killed when the run ends.
     group: Option<libc::pid_t>,
@@ -313,7 +315,7 @@ impl Proc {
             spawned().lock().unwrap_or_else(std::sync::PoisonError::into_inner).push(pid);
         }
         let group = child.id().filter(|_| program).map(|pid| pid as libc::pid_t);
-        Ok(Self { name, child, log, term_is_clean: program, group })
+        Ok(Self { name, child, log, term_is_clean: program, group, what: what.to_owned() })
     }
 
     /// The last lines of its log.
@@ -372,6 +374,13 @@ impl Proc {
             Err(_) => {
                 self.kill_group();
                 self.child.start_kill()?;
+                if self.term_is_clean {
+                    bail!(
+                        "the controller program {} did not exit within {:.0} s of the launcher's SIGTERM and was killed",
+                        self.what,
+                        within.as_secs_f64()
+                    );
+                }
                 bail!(
                     "{} did not exit within {:.0} s and was killed; its log:\n{}",
                     self.name,

@@ -136,6 +136,7 @@ impl RunDir {
             early_commands: rec.early_commands(),
             duplicate_commands: rec.duplicate_commands,
             unapplied: rec.unapplied(),
+            estop_engaged: rec.estop_engaged(),
             judged: &judged,
             reference_mismatch,
             cut_short,

@@ -221,6 +221,9 @@ pub struct Summary {
     pub early_commands: u64,
     #[serde(default)]
     pub duplicate_commands: u64,
+    /// Who engaged the e-stop during the run (the rig's guard, an operator), if anyone.
+    #[serde(default)]
+    pub estop_engaged: Option<String>,
 }
 
 /// The CAN bus over a run, from the bridge's last [`BusStatus`].
@@ -307,6 +310,8 @@ pub struct RunInfo<'a> {
     pub early_commands: u64,
     pub duplicate_commands: u64,
     pub unapplied: Option<String>,
+    /// Who engaged the e-stop during the run, in words (the recorder's).
+    pub estop_engaged: Option<String>,
     /// The rig's own judgment of each row (the scenario's reference at the state's
     /// time, the error against it): the verdict and the tracking figures come from it.
     pub judged: &'a [crate::run::judge::Judged],
@@ -358,6 +363,9 @@ pub fn summarize(rows: &[Row], info: RunInfo<'_>) -> Summary {
     }
     if let Some(u) = &info.unapplied {
         verdict.reason = format!("{}; {u}", verdict.reason);
+    }
+    if let Some(e) = info.estop_engaged.as_ref().filter(|e| !verdict.reason.contains(e.as_str())) {
+        verdict.reason = format!("{}; {e}", verdict.reason);
     }
     if !info.unwatched_drives.is_empty() {
         let nodes: Vec<String> = info.unwatched_drives.iter().map(|n| format!("node {n}")).collect();
@@ -420,6 +428,7 @@ pub fn summarize(rows: &[Row], info: RunInfo<'_>) -> Summary {
         unwatched_drives: info.unwatched_drives,
         early_commands: info.early_commands,
         duplicate_commands: info.duplicate_commands,
+        estop_engaged: info.estop_engaged,
     }
 }
 

@@ -216,6 +216,9 @@ pub struct Recorder {
     early: SeqMap<WheelCommand>,
     /// Commands for a state already answered (the plant applies the first): counted.
     pub duplicate_commands: u64,
+    /// The first e-stop engaged during the run: who engaged it, and the last state
+    /// recorded before it.
+    pub estop: Option<(SenderId, Option<u64>)>,
     pub status: Option<SimStatus>,
     /// The plant side's loop delay, the latest report.
     pub loop_delay: Option<LoopDelay>,
@@ -282,7 +285,10 @@ impl Recorder {
             AnyMessage::State(s) => self.state(*s),
             AnyMessage::Reference(r) => self.reference(*r),
             AnyMessage::ControllerTelemetry(t) => self.telemetry(*t),
-            AnyMessage::WheelCmd(c) => return self.command(*c),
+            AnyMessage::WheelCmd(c) => self.command(*c),
+            AnyMessage::EStop(e) if e.engaged && self.estop.is_none() => {
+                self.estop = Some((e.header.sender, self.states.keys().last().copied()))
+            }
             AnyMessage::SimStatus(_) | AnyMessage::LoopDelay(_) | AnyMessage::BusStatus(_)
                 if !self.is_plant(m.header().sender) =>
             {
@@ -352,27 +358,34 @@ impl Recorder {
     /// A wheel command: the controller's are kept by the state they answer, as the
     /// plant applies them: the first that comes after its state (with `plant_ordered`;
     /// else the first). One before its state, or a second for a state, is counted and
-    /// left out (false: the run's guards do not judge it either). Any other sender's
-    /// is only counted.
-    pub fn command(&mut self, c: WheelCommand) -> bool {
+    /// left out of the trace (the run's watches still see it: the controller is alive,
+    /// and a guard that judges it errs on the safe side). Any other sender's is only
+    /// counted.
+    pub fn command(&mut self, c: WheelCommand) {
         match c.header.sender.role {
             Role::Controller if self.plant_ordered && !self.states.contains_key(&c.state_seq) => {
                 self.early.insert_first(c.state_seq, c);
-                false
             }
             Role::Controller if self.commands.contains_key(&c.state_seq) => {
                 self.duplicate_commands += 1;
-                false
             }
             Role::Controller => {
                 self.commands.insert_first(c.state_seq, c);
-                true
             }
-            _ => {
-                self.foreign_commands += 1;
-                true
-            }
+            _ => self.foreign_commands += 1,
         }
+    }
+
+    /// Who engaged the e-stop during the run, in words for the verdict's reason.
+    pub fn estop_engaged(&self) -> Option<String> {
+        let (by, after) = self.estop?;
+        let who = match by.role {
+            Role::Rig => "the rig (its guard of the run's safety bounds)".to_owned(),
+            Role::Tool => format!("an operator (rig estop, process {})", by.instance),
+            role => format!("{role:?} {}", by.instance),
+        };
+        let when = after.map_or_else(|| "before the first state".to_owned(), |s| format!("after state {s}"));
+        Some(format!("the e-stop was engaged by {who} {when}"))
     }
 
     /// Commands that came before their state and were not the step's (one came after

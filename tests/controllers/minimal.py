@@ -16,6 +16,7 @@ MODE makes it misbehave, for the rig's tests (after N answered states, default 1
     huge        command 1e6 rad/s
     foreign     also put on keys that are not the controller's (a state, a stop)
     silent      never declare the liveliness token (and answer nothing)
+    deaf        ignore SIGTERM and the end of the run: run on until killed
     preanswer   before the run, send a zero command for each of the first 20000 states
                 (before they exist: the plant ignores them), then answer every state,
                 with 1500 rad/s on both wheels after N
@@ -102,7 +103,7 @@ def main():
     b1 = 1.0 / float(k["nominal_wheel_radius_m"])
     b2 = float(k["nominal_half_track_m"]) / float(k["nominal_wheel_radius_m"])
     done = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: done.set())
+    signal.signal(signal.SIGTERM, signal.SIG_IGN if mode == "deaf" else (lambda *_: done.set()))
     key = lambda topic: f"rig/v3/{robot}/{topic}"  # noqa: E731
     enc = lambda m: zenoh.Encoding("application/octet-stream;rig.v3." + m)  # noqa: E731
     conf = zenoh.Config.from_file(os.environ["RIG_ZENOH_CONFIG"])
@@ -176,7 +177,7 @@ def main():
                 return
             r = Reader(data[1:])
             h = r.header()
-            if ROLES[h["role"]] == "PlantSim" and PHASES[r.varint()] != "Running":
+            if ROLES[h["role"]] == "PlantSim" and PHASES[r.varint()] != "Running" and mode != "deaf":
                 done.set()
 
         if mode == "preanswer":

@@ -212,7 +212,9 @@ async fn run_lockstep(
             }
         })
         .await?;
-    wait_for_start(args, io).await?;
+    if !wait_for_start(args, io).await? {
+        return Ok(());
+    }
     let retransmit = Duration::from_millis(args.retransmit_ms.max(1));
     let give_up = Duration::from_secs_f64(args.command_timeout_s);
     let mut last_status = Instant::now();
@@ -318,7 +320,9 @@ async fn run_realtime(
             }
         })
         .await?;
-    wait_for_start(args, io).await?;
+    if !wait_for_start(args, io).await? {
+        return Ok(());
+    }
     let stop = Arc::new(AtomicBool::new(false));
     let on_signal = stop.clone();
     let signals = tokio::spawn(async move {
@@ -395,18 +399,27 @@ fn final_status(mut status: SimStatus) -> SimStatus {
 
 /// With `--wait-for-start`, waits for a Start on the sim/control key (the command
 /// subscription is declared before, so the first state's answer is not missed).
-async fn wait_for_start(args: &Args, io: &Io) -> anyhow::Result<()> {
+/// With `--wait-for-start`, until the start request: true then, false if a signal
+/// (SIGINT, SIGTERM, SIGHUP) came first (the node closes its session and exits 0).
+async fn wait_for_start(args: &Args, io: &Io) -> anyhow::Result<bool> {
     if !args.wait_for_start {
-        return Ok(());
+        return Ok(true);
     }
+    let shutdown = shutdown_signal();
+    tokio::pin!(shutdown);
     loop {
-        match io.control.recv().await {
-            Some(SimControl { command: RunCommand::Start, .. }) => break,
-            Some(_) => continue,
-            None => bail!("session closed before the run started"),
+        tokio::select! {
+            _ = &mut shutdown => {
+                tracing::info!("signalled before the run started");
+                return Ok(false);
+            }
+            c = io.control.recv() => match c {
+                Some(SimControl { command: RunCommand::Start, .. }) => return Ok(true),
+                Some(_) => continue,
+                None => bail!("session closed before the run started"),
+            },
         }
     }
-    Ok(())
 }
 
 fn lock(sim: &Mutex<RealTime>) -> std::sync::MutexGuard<'_, RealTime> {
