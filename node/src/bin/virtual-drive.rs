@@ -230,8 +230,8 @@ fn tick(axes: &mut [VirtualAxis], schedule: &mut FaultSchedule) -> Vec<Frame> {
     axes.iter_mut().flat_map(|a| a.poll(now)).collect()
 }
 
-/// A read frame, or `None` after a failed read: the interface went down (ENETDOWN) or
-/// had an error. A drive on a bus sees only silence then, and so does its emulation:
+/// A read frame, or `None` after a failed read (an interface taken down or gone, a
+/// socket error). A drive on a bus sees only silence then, and so does its emulation:
 /// it logs, waits a moment and reads on (its watch of the master acts on the silence).
 async fn read_ok(f: std::io::Result<socketcan::CanFrame>) -> Option<socketcan::CanFrame> {
     match f {

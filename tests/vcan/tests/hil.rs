@@ -1839,5 +1839,7 @@ async fn cia402_taking_vcan0_down_mid_run_stops_every_drive() {
     let log = l.drives.log_text();
     let lost = log.matches("communication error: the master's heartbeat was lost").count();
     assert!(lost >= CIA402.nodes.len(), "each drive's communication error in its log:\n{log}");
-    assert!(log.contains("reading CAN failed; reading on"), "the emulation saw the bus go down:\n{log}");
+    // The bus was down for the emulation too (its writes fail with ENETDOWN; a read
+    // may fail as well, and it reads on).
+    assert!(log.contains("Network is down"), "the emulation saw the bus go down:\n{log}");
 }
