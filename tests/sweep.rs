@@ -260,6 +260,12 @@ fn four_shards_merged_are_the_unsharded_sweep_byte_for_byte() {
     refused(&[shard(0), shard(1), shard(3)], "shard 2/4 of the sweep");
     refused(&[shard(0), shard(1), shard(1), shard(2), shard(3)], "are both shard 1/4: the shards overlap");
     refused(std::slice::from_ref(&whole), "no shard of a sweep");
+    // OUT among its inputs: refused before anything is written, the shard left whole.
+    let before = std::fs::read(shard(1).join("results.csv")).unwrap();
+    let o = common::rig().args(["sweep", "merge"]).arg(shard(1)).args((0..4).map(shard)).output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("is one of the shards it merges"), "{err}");
+    assert!(std::fs::read(shard(1).join("results.csv")).unwrap() == before, "the shard's results.csv was written over");
     // A shard cut short (a killed job) is named, with how many of its cells it has.
     let cut = dir.join("shard-cut");
     std::fs::create_dir_all(&cut).unwrap();
