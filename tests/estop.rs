@@ -45,7 +45,10 @@ fn plant_sim_confirms_an_operators_estop_and_its_release() {
     let operator = dir.join("operator/operator.json5");
     for (release, said) in [(false, "e-stop engaged"), (true, "e-stop released")] {
         let mut cmd = rig();
-        cmd.args(["estop", "--robot", "stopped", "--zenoh-config"]).arg(&operator).args(["--connect", &endpoints[1]]);
+        // To the plant, and to the rig (peers route no samples for each other: the rig
+        // names only the e-stops it hears).
+        cmd.args(["estop", "--robot", "stopped", "--zenoh-config"]).arg(&operator);
+        cmd.args(["--connect", &endpoints[1], "--connect", &endpoints[0]]);
         if release {
             cmd.arg("--release");
         }
