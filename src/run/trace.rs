@@ -404,8 +404,9 @@ impl Recorder {
     /// a state), in words for the verdict's reason; `None` if there was none.
     pub fn unapplied(&self) -> Option<String> {
         let mut parts = Vec::new();
-        if self.early_commands() > 0 {
-            parts.push(format!("{} before the state they answer", self.early_commands()));
+        let early = self.early_commands();
+        if early > 0 {
+            parts.push(format!("{early} before the state they answer"));
         }
         if self.duplicate_commands > 0 {
             parts.push(format!("{} for a state already answered", self.duplicate_commands));

@@ -816,7 +816,6 @@ impl VirtualCia402 {
     pub fn poll(&mut self, now_ns: u64) -> Vec<Frame> {
         self.advance_to(now_ns);
         let mut watched = self.watch(now_ns);
-        self.advance_to(now_ns);
         let mut out = self.poll_unwatched(now_ns);
         out.append(&mut watched);
         out

@@ -77,9 +77,10 @@ struct Io {
 
 impl Io {
     async fn emit(&self, bridge: &mut Bridge, out: Outputs) -> anyhow::Result<()> {
+        let heartbeat = bridge.heartbeat_cob_id();
         for f in &out.frames {
             // The bridge's own heartbeat goes to every interface: each drive watches it.
-            let to = if Some(f.id) == bridge.heartbeat_cob_id() {
+            let to = if Some(f.id) == heartbeat {
                 0..self.sockets.len()
             } else {
                 let i = self.route[usize::from(self.drive.frame_node(f)) & 127];

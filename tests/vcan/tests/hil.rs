@@ -1762,13 +1762,14 @@ async fn killing_the_bridge_stops_the_drives_themselves(p: Canopen, l: &mut Loop
     }
 }
 
-/// A killed can-bridge leaves no CiA 402 drive turning: each stops itself.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn cia402_killing_can_bridge_stops_every_drive_within_its_consumer_time() {
-    let dir = scratch("cia402-bridge-kill");
+/// The emulated drives of `p` on the loop, can-bridge killed while they turn (as
+/// [`killing_the_bridge_stops_the_drives_themselves`]); the drives' log names the
+/// communication error.
+async fn killing_the_bridge_stops_the_emulated_drives(p: Canopen) {
+    let dir = scratch(&format!("{}-bridge-kill", p.drive));
     let seen = watch_canopen_bus();
-    let mut l = start_canopen_loop(&dir, "hil-cia402-bridge-kill", CIA402, &[]);
-    killing_the_bridge_stops_the_drives_themselves(CIA402, &mut l, &seen, "cia402").await;
+    let mut l = start_canopen_loop(&dir, &format!("hil-{}-bridge-kill", p.drive), p, &[]);
+    killing_the_bridge_stops_the_drives_themselves(p, &mut l, &seen, p.drive).await;
     assert!(
         l.drives.log_text().contains("communication error: the master's heartbeat was lost"),
         "{}",
@@ -1776,13 +1777,16 @@ async fn cia402_killing_can_bridge_stops_every_drive_within_its_consumer_time() 
     );
 }
 
+/// A killed can-bridge leaves no CiA 402 drive turning: each stops itself.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn cia402_killing_can_bridge_stops_every_drive_within_its_consumer_time() {
+    killing_the_bridge_stops_the_emulated_drives(CIA402).await;
+}
+
 /// The same for both motors of the ZLAC8015D.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn zlac8015d_killing_can_bridge_stops_both_motors_within_its_consumer_time() {
-    let dir = scratch("zlac8015d-bridge-kill");
-    let seen = watch_canopen_bus();
-    let mut l = start_canopen_loop(&dir, "hil-zlac8015d-bridge-kill", ZLAC8015D, &[]);
-    killing_the_bridge_stops_the_drives_themselves(ZLAC8015D, &mut l, &seen, "zlac8015d").await;
+    killing_the_bridge_stops_the_emulated_drives(ZLAC8015D).await;
 }
 
 /// The same with python-canopen's `LocalNode`s as the drives (their consumer written in
