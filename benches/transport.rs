@@ -540,7 +540,7 @@ fn lockstep(rt: &tokio::runtime::Runtime) {
             if let (Some(&(t0, d0)), Some(&(t1, d1))) = (marks.first(), marks.last()) {
                 let pace = (d1 - d0) as f64 / (t1 - t0).as_secs_f64();
                 println!("{:<44} {pace:>10.0} steps/s  (first state to last)", "  lockstep pace (processes)");
-                let ids = IdentitySet::ephemeral().unwrap();
+                let ids = IdentitySet::ephemeral("bench-bare").unwrap();
                 let (per_s, p) = rt.block_on(bare_back_to_back(&ids, 2.0));
                 print_pct("bare zenoh ping-pong back to back, QUIC", p);
                 println!(
@@ -565,7 +565,7 @@ fn lockstep(rt: &tokio::runtime::Runtime) {
 }
 
 fn realtime(rt: &tokio::runtime::Runtime, args: &[String]) {
-    let ids = IdentitySet::ephemeral().unwrap();
+    let ids = IdentitySet::ephemeral("bench-bare").unwrap();
     let dir = std::env::temp_dir().join(format!("rig-bench-rt-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     if args.iter().any(|a| a == "footprint") {

@@ -82,7 +82,7 @@ pub struct JsonArg {
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct RunControlArgs {
-    #[arg(long, default_value = "wheelbot")]
+    #[arg(long, default_value = proto::keys::DEFAULT_ROBOT)]
     pub robot: String,
     /// Give up (exit 1) when the plant has not answered within this many seconds.
     #[arg(long, default_value_t = 10.0, value_parser = rig_node::number_in(0.1, 3600.0))]
@@ -144,7 +144,7 @@ pub struct RunArgs {
 #[derive(Debug, Clone, clap::Args)]
 pub struct NodeArgs {
     /// Robot name in the key expressions.
-    #[arg(long, default_value = "wheelbot")]
+    #[arg(long, default_value = proto::keys::DEFAULT_ROBOT)]
     pub robot: String,
     /// Directory holding the rig's other binaries (controller, plant-sim, can-bridge,
     /// virtual-drive; default: next to rig).
@@ -252,7 +252,7 @@ pub struct EstopArgs {
     /// repeated every 100 ms meanwhile); more over a slow or lossy link.
     #[arg(long, default_value_t = 1.0, value_parser = rig_node::number_in(0.1, 60.0))]
     pub confirm_s: f64,
-    #[arg(long, default_value = "wheelbot")]
+    #[arg(long, default_value = proto::keys::DEFAULT_ROBOT)]
     pub robot: String,
     #[command(flatten)]
     pub zenoh: rig_node::ZenohArgs,
@@ -281,6 +281,12 @@ pub struct CertsArgs {
     /// config (`rig router --config`), every other config a client of it.
     #[arg(long, value_name = "ENDPOINT")]
     pub router: Option<String>,
+    /// The robot the identities are for (repeat for a fleet: each robot gets its own
+    /// controller, plant, rig, operator and teleop identities, in DIR/ROBOT/, and each
+    /// puts on its own robot's keys only; the router and observer serve them all).
+    /// Default: wheelbot.
+    #[arg(long = "robot", value_name = "NAME")]
+    pub robots: Vec<String>,
 }
 
 #[derive(Debug, Clone, clap::Args)]
@@ -291,7 +297,7 @@ pub struct RecordArgs {
     /// client config).
     #[arg(long, default_value_t = 10.0, value_parser = rig_node::number_in(0.1, 3600.0))]
     pub timeout_s: f64,
-    #[arg(long, default_value = "wheelbot")]
+    #[arg(long, default_value = proto::keys::DEFAULT_ROBOT)]
     pub robot: String,
     /// The scenario the robot's controller runs, kept in the file so that `rig replay`
     /// can replay it.

@@ -260,16 +260,35 @@ pub fn certs(a: CertsArgs) -> anyhow::Result<()> {
     if !a.hosts.is_empty() {
         options.hosts = a.hosts.clone();
     }
+    if !a.robots.is_empty() {
+        options.robots = a.robots.clone();
+    }
     let set = match &a.router {
         Some(r) if !r.starts_with("quic/") => bail!("--router {r}: the rig's secure links are QUIC (quic/HOST:PORT)"),
         Some(r) => IdentitySet::create_routed(&a.out, &options, a.install_dir.as_deref(), r)?,
         None => IdentitySet::create(&a.out, &options, a.install_dir.as_deref(), &[], &[])?,
     };
     println!("wrote {}: ca.pem and, for each identity, NAME.pem, NAME.key and NAME.json5:", a.out.display());
-    for id in proto::keys::Identity::ALL {
+    for robot in set.robots() {
+        if set.robots().len() > 1 {
+            println!("robot {robot}:");
+        }
+        for id in proto::keys::Identity::ALL.into_iter().filter(|i| !i.fleet_wide()) {
+            println!("  {:<10} {}", id.name(), set.config_path_of(robot, id).display());
+        }
+    }
+    if set.robots().len() > 1 {
+        println!("the fleet's:");
+    }
+    for id in proto::keys::Identity::ALL.into_iter().filter(|i| i.fleet_wide()) {
         println!("  {:<10} {}", id.name(), set.config_path(id).display());
     }
-    println!("hosts: {}; valid for {} days", options.hosts.join(", "), a.valid_days);
+    println!(
+        "robots: {} (each identity puts on its own robot's keys only); hosts: {}; valid for {} days",
+        set.robots().join(", "),
+        options.hosts.join(", "),
+        a.valid_days
+    );
     println!("give each process the config of its identity: --zenoh-config DIR/NAME.json5 (README, \"Security\")");
     if let Some(r) = &a.router {
         println!("linked through the router at {r}: run it with `rig router --config DIR/router.json5`");
@@ -374,7 +393,7 @@ fn unconfirmed(a: &EstopArgs) -> &'static str {
 }
 
 async fn estop_within(a: &EstopArgs, keys: &Keys) -> anyhow::Result<()> {
-    let session = rig_node::open_session(&a.zenoh, rig_node::Insecure::Warn)
+    let session = rig_node::open_robot_session(&a.zenoh, rig_node::Insecure::Warn, keys)
         .await
         .with_context(|| format!("the e-stop was not sent on {}; {}", keys.estop(), unconfirmed(a)))?;
     let estop: rig_node::Pub<EStop> = rig_node::Pub::declare(&session, keys.estop()).await?;

@@ -107,7 +107,7 @@ fn a_misbehaving_controller_gets_the_right_verdict_and_exit_status() {
         ("zero", "off_track", 5, "verdict.position_tolerance_m", "mb-zero"),
         ("stop 200", "incomplete", 4, "no controller answer for 4 s", "mb-stop"),
         ("crash 200", "incomplete", 4, "controller exited during the run (exit status: 3)", "mb-crash"),
-        ("wrong-seq 200", "incomplete", 4, "plant-sim gave up at step 200", "mb-seq"),
+        ("wrong-seq 200", "incomplete", 4, "plant-sim gave up at step 200: no command for step 200", "mb-seq"),
         ("nan 200", "diverged", 3, "non-finite", "mb-nan"),
         ("huge 200", "diverged", 3, "safety.max_wheel_speed_rad_s", "mb-huge"),
         ("foreign 200", "tracked", 0, "every step within", "mb-foreign"),
@@ -136,7 +136,12 @@ fn a_misbehaving_controller_gets_the_right_verdict_and_exit_status() {
         assert!(s["verdict"]["reason"].as_str().unwrap().contains(says), "{mode}: {:#}", s["verdict"]);
         match mode {
             // Counted: the answers for no recorded state.
-            "wrong-seq 200" => assert!(s["recorder_gaps"]["orphan_outputs"].as_u64().unwrap() > 0, "{s:#}"),
+            "wrong-seq 200" => {
+                assert!(s["recorder_gaps"]["orphan_outputs"].as_u64().unwrap() > 0, "{s:#}");
+                // The wrong seq is named (minimal.py answers seq + 1000).
+                let r = s["verdict"]["reason"].as_str().unwrap();
+                assert!(r.contains("answered state seq 1200, not 200"), "{r}");
+            }
             // The forgeries never reached the plant or the recorder: every step is the plant's.
             "preanswer 2000" => {
                 let r = s["verdict"]["reason"].as_str().unwrap();
@@ -206,6 +211,33 @@ fn a_rust_law_of_ones_own_on_rig_node_is_one_small_binary_and_tracks() {
     let rig_final = f["x_e_m"].as_f64().unwrap().hypot(f["y_e_m"].as_f64().unwrap());
     assert!((final_m - rig_final).abs() <= 1e-12, "trace {final_m}, summary {rig_final}");
     assert!(fields(&trace, "beta1_hat").iter().all(Option::is_none), "it reports no telemetry");
+}
+
+/// In real time too, the trace and the verdict take what the plant applied: zeros
+/// pre-answered for every step (before the run), then answers of 1500 rad/s from the
+/// 100th answered state, at 100 Hz. The plant got the zeros before it put their states
+/// (its tap's clock says so), so they are not the steps' commands: the run diverges.
+#[test]
+fn in_real_time_commands_sent_before_their_states_are_not_the_steps() {
+    let dir = scratch("own-rt-preanswer");
+    let scenario = scenario_with(&dir, &[("control_period_s", "0.01"), ("duration_s", "3.0")]);
+    let out = dir.join("run");
+    let o = rig()
+        .args(["sim", "--realtime", "--robot", "own-rt-pre", "--scenario"])
+        .arg(&scenario)
+        .arg("--controller-cmd")
+        .arg(format!("{} preanswer 100", python_cmd("tests/controllers/minimal.py")))
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let s = summary(&out);
+    assert_eq!(s["clock"], "realtime");
+    assert_eq!((o.status.code(), &s["verdict"]["outcome"]), (Some(3), &"diverged".into()), "{s:#}\n{}", stderr(&o));
+    let r = s["verdict"]["reason"].as_str().unwrap();
+    assert!(r.contains("before the state they answer"), "{r}");
+    assert!(s["early_commands"].as_u64().unwrap() >= 100, "{s:#}");
+    assert!(s["max_abs_wheel_command_rad_s"].as_f64().unwrap() >= 1500.0, "{s:#}");
 }
 
 /// The SDK in real time (`RIG_LOCKSTEP=0`): it answers the states as they come. How

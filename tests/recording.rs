@@ -85,7 +85,7 @@ fn rig_record_records_a_running_rig_from_outside_and_stops_cleanly_on_ctrl_c() {
     let scenario = scenario_with(&dir, &[("duration_s", "3.0")]);
     // A deployment's identities, as `rig certs` makes them.
     let ids = dir.join("ids");
-    run_ok(rig().args(["certs", "--out"]).arg(&ids));
+    run_ok(rig().args(["certs", "--robot", "recorded", "--out"]).arg(&ids));
     let config = |id: &str| ids.join(format!("{id}.json5")).display().to_string();
     let port = std::net::UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
     let ep = format!("quic/127.0.0.1:{port}");
@@ -140,7 +140,8 @@ async fn with_a_tap_the_recorder_subscribes_to_no_topic_its_peers_copy() {
     use rig::run::observer::{CONTROLLER_TAP, PLANT_TAP};
     use rig_node::security::{CertOptions, IdentitySet};
     let dir = scratch("tap-subscriptions");
-    let ids = IdentitySet::create(&dir.join("ids"), &CertOptions::loopback(1), None, &[], &[]).unwrap();
+    let options = CertOptions::loopback(1).for_robots(&["tapped"]);
+    let ids = IdentitySet::create(&dir.join("ids"), &options, None, &[], &[]).unwrap();
     let keys = Keys::new("tapped").unwrap();
     for peers in [None, Some(&[PLANT_TAP][..]), Some(&[PLANT_TAP, CONTROLLER_TAP][..])] {
         let [port] = rig::run::procs::free_ports::<1>().unwrap();

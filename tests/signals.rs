@@ -209,7 +209,7 @@ fn a_stopped_controller_cuts_the_run_short_within_seconds_and_is_stopped_with_it
 fn sighup_ends_rig_record_and_a_node_as_sigint_does() {
     let dir = scratch("sighup");
     let set = dir.join("certs");
-    run_ok(rig().args(["certs", "--out"]).arg(&set));
+    run_ok(rig().args(["certs", "--robot", "hup", "--out"]).arg(&set));
     let out = dir.join("hup.mcap");
     let listen = |p: u16| format!("quic/127.0.0.1:{p}");
     let record = rig()

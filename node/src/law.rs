@@ -6,7 +6,7 @@
 //! command (and the reference sample it used) on the sans-IO
 //! [`controller::LawLoop`], and exits on the plant's final status or a signal.
 
-use crate::{open_session, shutdown_signal, CallbackSub, Pub, Sub, ZenohArgs};
+use crate::{shutdown_signal, CallbackSub, Pub, Sub, ZenohArgs};
 use anyhow::{anyhow, bail, Context};
 use controller::{ControlLaw, LawLoop};
 use proto::keys::Keys;
@@ -75,7 +75,7 @@ pub async fn run<L: ControlLaw + 'static>(env: &LawEnv, law: L) -> anyhow::Resul
         connect_timeout_s: None,
         private_key_pem: None,
     };
-    let session = open_session(&zenoh, crate::Insecure::Refuse).await?;
+    let session = crate::open_robot_session(&zenoh, crate::Insecure::Refuse, &keys).await?;
     let commands: Pub<WheelCommand> = Pub::declare(&session, keys.wheel_cmd()).await?;
     let reference: Pub<Reference> = Pub::declare(&session, keys.reference()).await?;
     let status: Sub<SimStatus> = Sub::declare(&session, keys.sim_status()).await?;

@@ -223,6 +223,30 @@ pub async fn open_session(args: &ZenohArgs, insecure: Insecure) -> anyhow::Resul
     })
 }
 
+/// [`open_session`] for a process of the robot `keys` names: a config made for an
+/// identity of another robot (`rig certs --robot`, its `metadata/rig_robot`) is
+/// refused, naming that robot, since the others would drop every put of this process.
+pub async fn open_robot_session(
+    args: &ZenohArgs,
+    insecure: Insecure,
+    keys: &proto::keys::Keys,
+) -> anyhow::Result<Session> {
+    let config = zenoh_config(args)?;
+    if let Some(robot) = security::config_robot(&config) {
+        if robot != keys.robot() {
+            bail!(
+                "{} holds an identity of robot {robot}, not {}: give this node the config made for {} \
+                 (`rig certs --robot {}`), or --robot {robot}",
+                config_source(args),
+                keys.robot(),
+                keys.robot(),
+                keys.robot()
+            );
+        }
+    }
+    open_session(args, insecure).await
+}
+
 /// The config's name in messages: its file, or the embedded default.
 fn config_source(args: &ZenohArgs) -> String {
     args.zenoh_config.as_ref().map_or("the embedded Zenoh config".to_owned(), |p| p.display().to_string())

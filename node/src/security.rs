@@ -41,6 +41,12 @@ pub enum SecurityError {
     Io { path: PathBuf, source: std::io::Error },
     #[error("the install directory {0} is relative: the configs name their files by absolute paths")]
     RelativeInstallDir(PathBuf),
+    #[error("{0}")]
+    RobotName(#[from] proto::keys::InvalidRobotName),
+    #[error("a set of identities is for at least one robot")]
+    NoRobot,
+    #[error("robot {0:?} is named twice")]
+    RobotTwice(String),
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> SecurityError + '_ {
@@ -55,12 +61,45 @@ pub struct CertOptions {
     pub hosts: Vec<String>,
     /// Days from now until the certificates expire.
     pub valid_days: u32,
+    /// The robots the set is for (valid robot names, at least one): each gets its own
+    /// identities, whose puts the access control accepts on that robot's keys only
+    /// (`rig/*/<robot>/…`). One robot: the files are flat in the set's directory;
+    /// several (a fleet): each robot's are in `<dir>/<robot>/`.
+    pub robots: Vec<String>,
 }
 
 impl CertOptions {
-    /// For processes on this host only: `localhost` and `127.0.0.1`.
+    /// For processes on this host only (`localhost` and `127.0.0.1`), for the robot
+    /// [`proto::keys::DEFAULT_ROBOT`].
     pub fn loopback(valid_days: u32) -> Self {
-        Self { hosts: vec!["localhost".into(), "127.0.0.1".into()], valid_days }
+        Self {
+            hosts: vec!["localhost".into(), "127.0.0.1".into()],
+            valid_days,
+            robots: vec![proto::keys::DEFAULT_ROBOT.to_owned()],
+        }
+    }
+
+    /// The same, for the robots `robots`.
+    pub fn for_robots(mut self, robots: &[&str]) -> Self {
+        self.robots = robots.iter().map(|r| (*r).to_owned()).collect();
+        self
+    }
+}
+
+/// The robot `id` acts for when made for `robot`: none for a fleet-wide identity.
+pub fn own_robot(id: Identity, robot: &str) -> Option<&str> {
+    (!id.fleet_wide()).then_some(robot)
+}
+
+/// The certificate common name and access-control subject of `id` on `robot`:
+/// `<identity>.<robot>` (`controller.wheelbot`) for the identities that act for one
+/// robot, the identity's own name for the fleet-wide ones ([`Identity::fleet_wide`]:
+/// the router and the read-only observer).
+pub fn subject_name(id: Identity, robot: &str) -> String {
+    if id.fleet_wide() {
+        id.name().to_owned()
+    } else {
+        format!("{}.{robot}", id.name())
     }
 }
 
@@ -74,6 +113,8 @@ pub struct IdentitySet {
     /// An ephemeral set's certificates and private keys (PEM), by identity; only the
     /// controller's key is also a file.
     held: Vec<(Identity, String, String)>,
+    /// The robots the set is for ([`CertOptions::robots`]).
+    robots: Vec<String>,
 }
 
 /// The environment variable naming the file descriptor a node reads its private key
@@ -148,7 +189,10 @@ impl IdentitySet {
         connect: &[String],
     ) -> Result<Self, SecurityError> {
         let files_at = files_at_absolute(dir, files_at)?;
-        Self::create_with(dir, options, |id| zenoh_config_text(&files_at, id, listen, connect))
+        let robots = &options.robots;
+        Self::create_with(dir, options, |robot, id, stem| {
+            zenoh_config_text(&files_at, stem, own_robot(id, robot), robots, listen, connect)
+        })
     }
 
     /// Makes the set into `dir` for processes linked through one router at
@@ -161,13 +205,16 @@ impl IdentitySet {
         router: &str,
     ) -> Result<Self, SecurityError> {
         let files_at = files_at_absolute(dir, files_at)?;
-        Self::create_with(dir, options, |id| routed_config_text(&files_at, id, router))
+        let robots = &options.robots;
+        Self::create_with(dir, options, |robot, id, stem| {
+            routed_config_text(&files_at, stem, id, own_robot(id, robot), robots, router)
+        })
     }
 
     fn create_with(
         dir: &Path,
         options: &CertOptions,
-        config_of: impl Fn(Identity) -> String,
+        config_of: impl Fn(&str, Identity, &Path) -> String,
     ) -> Result<Self, SecurityError> {
         Self::create_keeping(dir, options, config_of, false)
     }
@@ -177,26 +224,68 @@ impl IdentitySet {
     fn create_keeping(
         dir: &Path,
         options: &CertOptions,
-        config_of: impl Fn(Identity) -> String,
+        config_of: impl Fn(&str, Identity, &Path) -> String,
         hold: bool,
     ) -> Result<Self, SecurityError> {
+        if options.robots.is_empty() {
+            return Err(SecurityError::NoRobot);
+        }
+        for (i, r) in options.robots.iter().enumerate() {
+            proto::keys::Keys::new(r)?;
+            if options.robots[..i].contains(r) {
+                return Err(SecurityError::RobotTwice(r.clone()));
+            }
+        }
         std::fs::DirBuilder::new().mode(0o700).create(dir).map_err(io(dir))?;
         let dir = &std::path::absolute(dir).map_err(io(dir))?;
-        let mut set = Self { dir: dir.to_owned(), ephemeral: false, held: Vec::new() };
+        let mut set = Self { dir: dir.to_owned(), ephemeral: false, held: Vec::new(), robots: options.robots.clone() };
         let ca = certificate_authority(options)?;
         write_file(&set.ca_path(), ca.pem().as_bytes(), 0o644)?;
-        for id in Identity::ALL {
-            let (cert, key) = leaf(&ca, id, options)?;
-            write_file(&set.cert_path(id), cert.as_bytes(), 0o644)?;
-            if !hold || id == Identity::Controller {
-                write_file(&set.key_path(id), key.as_bytes(), 0o600)?;
+        if set.is_fleet() {
+            for r in &set.robots {
+                let sub = dir.join(r);
+                std::fs::DirBuilder::new().mode(0o700).create(&sub).map_err(io(&sub))?;
             }
-            write_file(&set.config_path(id), config_of(id).as_bytes(), 0o644)?;
-            if hold {
-                set.held.push((id, cert, key));
+        }
+        for robot in &set.robots {
+            for id in Identity::ALL {
+                if id.fleet_wide() && robot != &set.robots[0] {
+                    continue;
+                }
+                let (cert, key) = leaf(&ca, &subject_name(id, robot), options)?;
+                let stem = set.stem(robot, id);
+                write_file(&set.dir.join(format!("{}.pem", stem.display())), cert.as_bytes(), 0o644)?;
+                if !hold || id == Identity::Controller {
+                    write_file(&set.dir.join(format!("{}.key", stem.display())), key.as_bytes(), 0o600)?;
+                }
+                let config = config_of(robot, id, &stem);
+                write_file(&set.dir.join(format!("{}.json5", stem.display())), config.as_bytes(), 0o644)?;
+                if hold {
+                    set.held.push((id, cert, key));
+                }
             }
         }
         Ok(set)
+    }
+
+    /// Whether the set is for several robots (files in a directory per robot).
+    fn is_fleet(&self) -> bool {
+        self.robots.len() > 1
+    }
+
+    /// The path, relative to the set's directory and without extension, of the files
+    /// of `id` on `robot`: `controller`, or in a fleet `alpha/controller` (the
+    /// fleet-wide identities stay at the top).
+    fn stem(&self, robot: &str, id: Identity) -> PathBuf {
+        match self.is_fleet() && !id.fleet_wide() {
+            true => Path::new(robot).join(id.name()),
+            false => PathBuf::from(id.name()),
+        }
+    }
+
+    /// The robots the set is for.
+    pub fn robots(&self) -> &[String] {
+        &self.robots
     }
 
     /// The private key (PEM) of `id` held in memory (an ephemeral set).
@@ -217,7 +306,8 @@ impl IdentitySet {
             let Some((_, cert, key)) = self.held.iter().find(|(i, ..)| *i == id) else { continue };
             write_file(&abs.join(format!("{}.pem", id.name())), cert.as_bytes(), 0o644)?;
             write_file(&abs.join(format!("{}.key", id.name())), key.as_bytes(), 0o600)?;
-            let config = zenoh_config_text(&abs, id, &[], &[]);
+            let config =
+                zenoh_config_text(&abs, Path::new(id.name()), own_robot(id, &self.robots[0]), &self.robots, &[], &[]);
             write_file(&abs.join(format!("{}.json5", id.name())), config.as_bytes(), 0o644)?;
         }
         Ok(())
@@ -230,7 +320,7 @@ impl IdentitySet {
     /// launchers that were killed before they could remove theirs (SIGKILL) are
     /// removed here, by the next one; a set of another kernel or pid namespace sharing
     /// the directory (a VM, a container) is never taken for a dead one.
-    pub fn ephemeral() -> Result<Self, SecurityError> {
+    pub fn ephemeral(robot: &str) -> Result<Self, SecurityError> {
         let tmp = std::env::temp_dir();
         remove_dead_ephemeral_sets(&tmp);
         let pid = std::process::id();
@@ -240,8 +330,11 @@ impl IdentitySet {
         let n = MADE.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         let dir = tmp.join(format!("{EPHEMERAL_PREFIX}{}-{pid}-{start}-{n}", pid_space()));
         let files_at = files_at_absolute(&dir, None)?;
-        let config_of = |id| zenoh_config_text(&files_at, id, &[], &[]);
-        let mut set = Self::create_keeping(&dir, &CertOptions::loopback(2), config_of, true)?;
+        let robots = [robot.to_owned()];
+        let config_of =
+            |_: &str, id, stem: &Path| zenoh_config_text(&files_at, stem, own_robot(id, robot), &robots, &[], &[]);
+        let options = CertOptions::loopback(2).for_robots(&[robot]);
+        let mut set = Self::create_keeping(&dir, &options, config_of, true)?;
         set.ephemeral = true;
         Ok(set)
     }
@@ -252,15 +345,24 @@ impl IdentitySet {
     pub fn ca_path(&self) -> PathBuf {
         self.dir.join("ca.pem")
     }
+    /// The certificate of `id` on the set's (first) robot.
     pub fn cert_path(&self, id: Identity) -> PathBuf {
-        self.dir.join(format!("{}.pem", id.name()))
+        self.file(&self.robots[0], id, "pem")
     }
+    /// The private key of `id` on the set's (first) robot.
     pub fn key_path(&self, id: Identity) -> PathBuf {
-        self.dir.join(format!("{}.key", id.name()))
+        self.file(&self.robots[0], id, "key")
     }
-    /// The Zenoh config of a process of identity `id`.
+    /// The Zenoh config of a process of identity `id` on the set's (first) robot.
     pub fn config_path(&self, id: Identity) -> PathBuf {
-        self.dir.join(format!("{}.json5", id.name()))
+        self.config_path_of(&self.robots[0], id)
+    }
+    /// The Zenoh config of a process of identity `id` on `robot` (one of the set's).
+    pub fn config_path_of(&self, robot: &str, id: Identity) -> PathBuf {
+        self.file(robot, id, "json5")
+    }
+    fn file(&self, robot: &str, id: Identity, ext: &str) -> PathBuf {
+        self.dir.join(format!("{}.{ext}", self.stem(robot, id).display()))
     }
 }
 
@@ -359,11 +461,11 @@ fn certificate_authority(options: &CertOptions) -> Result<CertifiedIssuer<'stati
 /// link (every process listens and connects).
 fn leaf(
     ca: &CertifiedIssuer<'_, KeyPair>,
-    id: Identity,
+    common_name: &str,
     options: &CertOptions,
 ) -> Result<(String, String), rcgen::Error> {
     let mut p = CertificateParams::new(options.hosts.clone())?;
-    p.distinguished_name.push(DnType::CommonName, id.name());
+    p.distinguished_name.push(DnType::CommonName, common_name);
     p.is_ca = IsCa::ExplicitNoCa;
     p.key_usages = vec![KeyUsagePurpose::DigitalSignature];
     p.extended_key_usages = vec![ExtendedKeyUsagePurpose::ServerAuth, ExtendedKeyUsagePurpose::ClientAuth];
@@ -373,12 +475,20 @@ fn leaf(
     Ok((cert.pem(), key.serialize_pem()))
 }
 
-/// The Zenoh access control every process of the rig enforces: deny by default; every
-/// identity may subscribe and is delivered samples; puts are accepted from the
-/// writers of each topic only ([`proto::Topic::writers`]), liveliness tokens from the
-/// run's processes only.
-pub fn access_control() -> Value {
-    let all: Vec<&str> = Identity::ALL.iter().map(|i| i.name()).collect();
+/// The Zenoh access control every process of the rig enforces, for the robots
+/// `robots`: deny by default; every identity may subscribe and is delivered samples;
+/// puts are accepted from the writers of each topic only ([`proto::Topic::writers`]),
+/// liveliness tokens from the run's processes only, and each of those only on the keys
+/// of its own robot (`rig/*/<robot>/…`, any protocol version): robot A's controller
+/// cannot drive robot B.
+pub fn access_control(robots: &[String]) -> Value {
+    let scoped = |id: Identity| -> Vec<(String, &str)> {
+        match id.fleet_wide() {
+            true => vec![(id.name().to_owned(), "")],
+            false => robots.iter().map(|r| (subject_name(id, r), r.as_str())).collect(),
+        }
+    };
+    let all: Vec<String> = Identity::ALL.into_iter().flat_map(scoped).map(|(n, _)| n).collect();
     let mut rules = vec![
         json!({
             "id": "subscribe",
@@ -406,22 +516,27 @@ pub fn access_control() -> Value {
         "key_exprs": [Keys::everything()],
     }));
     policies.push(json!({ "id": "router", "rules": ["forwarded"], "subjects": [Identity::Router.name()] }));
-    for id in Identity::ALL {
-        let mut own = Vec::new();
-        let topics: Vec<String> =
-            Topic::ALL.into_iter().filter(|t| t.writers().contains(&id)).map(Keys::any_robot).collect();
-        if !topics.is_empty() {
-            let rule = format!("{}-puts", id.name());
-            rules.push(ingress_allow(&rule, "put", topics));
-            own.push(rule);
-        }
-        if id.declares_liveliness() {
-            let rule = format!("{}-liveliness", id.name());
-            rules.push(ingress_allow(&rule, "liveliness_token", vec![Keys::any_alive()]));
-            own.push(rule);
-        }
-        if !own.is_empty() {
-            policies.push(json!({ "id": id.name(), "rules": own, "subjects": [id.name()] }));
+    for id in Identity::ALL.into_iter().filter(|id| !id.fleet_wide()) {
+        for (subject, robot) in scoped(id) {
+            let mut own = Vec::new();
+            let topics: Vec<String> = Topic::ALL
+                .into_iter()
+                .filter(|t| t.writers().contains(&id))
+                .map(|t| Keys::robot_any_version(robot, t))
+                .collect();
+            if !topics.is_empty() {
+                let rule = format!("{subject}-puts");
+                rules.push(ingress_allow(&rule, "put", topics));
+                own.push(rule);
+            }
+            if id.declares_liveliness() {
+                let rule = format!("{subject}-liveliness");
+                rules.push(ingress_allow(&rule, "liveliness_token", vec![Keys::alive_any_version(robot)]));
+                own.push(rule);
+            }
+            if !own.is_empty() {
+                policies.push(json!({ "id": subject, "rules": own, "subjects": [subject] }));
+            }
         }
     }
     let subjects: Vec<Value> = all.iter().map(|n| json!({ "id": n, "cert_common_names": [n] })).collect();
@@ -441,7 +556,14 @@ fn ingress_allow(id: &str, message: &str, key_exprs: Vec<String>) -> Value {
 /// The Zenoh config (JSON5) of a process of identity `id` whose certificate files are
 /// in `files_at`: the embedded default's settings, QUIC with mutual certificates on
 /// every link, and [`access_control`].
-pub fn zenoh_config_text(files_at: &Path, id: Identity, listen: &[String], connect: &[String]) -> String {
+pub fn zenoh_config_text(
+    files_at: &Path,
+    stem: &Path,
+    robot: Option<&str>,
+    robots: &[String],
+    listen: &[String],
+    connect: &[String],
+) -> String {
     let listen = if listen.is_empty() { vec!["quic/127.0.0.1:0".to_owned()] } else { listen.to_vec() };
     let links = json!({
         "mode": "peer",
@@ -451,14 +573,21 @@ pub fn zenoh_config_text(files_at: &Path, id: Identity, listen: &[String], conne
     });
     // Zenoh's 10 s lease: a loaded or emulated host must not lose the links of its
     // loopback mesh over a pause.
-    config_text(files_at, id, links, None, "--listen and --connect replace the lists below")
+    config_text(files_at, stem, robot, robots, links, None, "--listen and --connect replace the lists below")
 }
 
 /// The Zenoh config (JSON5) of a process of identity `id` linked through the router at
 /// `router`: the router listens on its port on every address; the others are its
 /// clients, waiting for it and reconnecting when it restarts. Leases of 1 s, so a dead
 /// process or router is noticed within 1 s (deploy/zenoh/router.json5).
-pub fn routed_config_text(files_at: &Path, id: Identity, router: &str) -> String {
+pub fn routed_config_text(
+    files_at: &Path,
+    stem: &Path,
+    id: Identity,
+    robot: Option<&str>,
+    robots: &[String],
+    router: &str,
+) -> String {
     let port = router.rsplit(':').next().unwrap_or("7447");
     let links = if id == Identity::Router {
         json!({
@@ -481,7 +610,9 @@ pub fn routed_config_text(files_at: &Path, id: Identity, router: &str) -> String
     let lease_ms = robot_client()["transport"]["link"]["tx"]["lease"].as_u64().unwrap_or(1000);
     config_text(
         files_at,
-        id,
+        stem,
+        robot,
+        robots,
         links,
         Some(lease_ms),
         "--connect (clients) and --listen (the router) replace the lists below",
@@ -502,8 +633,17 @@ fn robot_client() -> Value {
 
 /// `links` (mode, listen, connect, scouting) with the rig's transport, TLS and access
 /// control settings, and a link lease of `lease_ms` (4 keep-alives per lease) if given.
-fn config_text(files_at: &Path, id: Identity, links: Value, lease_ms: Option<u64>, endpoints_note: &str) -> String {
+fn config_text(
+    files_at: &Path,
+    stem: &Path,
+    robot: Option<&str>,
+    robots: &[String],
+    links: Value,
+    lease_ms: Option<u64>,
+    endpoints_note: &str,
+) -> String {
     let file = |name: String| files_at.join(name).display().to_string();
+    let stem = stem.display();
     let mut config = links;
     config["transport"] = json!({
             // Zenoh's low-latency transport: no batching (QoS must be off with it). It
@@ -517,10 +657,10 @@ fn config_text(files_at: &Path, id: Identity, links: Value, lease_ms: Option<u64
             "link": {
                 "tls": {
                 "root_ca_certificate": file("ca.pem".into()),
-                "listen_certificate": file(format!("{}.pem", id.name())),
-                "listen_private_key": file(format!("{}.key", id.name())),
-                "connect_certificate": file(format!("{}.pem", id.name())),
-                "connect_private_key": file(format!("{}.key", id.name())),
+                "listen_certificate": file(format!("{stem}.pem")),
+                "listen_private_key": file(format!("{stem}.key")),
+                "connect_certificate": file(format!("{stem}.pem")),
+                "connect_private_key": file(format!("{stem}.key")),
                 "enable_mtls": true,
                 "verify_name_on_connect": true,
             },
@@ -529,14 +669,16 @@ fn config_text(files_at: &Path, id: Identity, links: Value, lease_ms: Option<u64
     if let Some(ms) = lease_ms {
         config["transport"]["link"]["tx"] = json!({ "lease": ms, "keep_alive": 4 });
     }
-    config["access_control"] = access_control();
+    config["access_control"] = access_control(robots);
+    // Whose config this is (Zenoh's free-form metadata, seen in its admin space): a
+    // node started for another robot refuses it ([`config_robot`]).
+    config["metadata"] = json!({ "rig_identity": stem.to_string().rsplit('/').next(), "rig_robot": robot });
     let body = serde_json::to_string_pretty(&config).expect("a JSON value serialises");
     format!(
-        "// Zenoh config of a rig process of identity `{}` (made by `rig certs`).\n\
+        "// Zenoh config of a rig process of identity `{stem}`, robots {robots:?} (made by `rig certs`).\n\
          // Every link is QUIC (TLS 1.3) with mutual certificates of one CA (ca.pem); the\n\
          // access control drops every put not from the topic's writers (README, \"Security\").\n\
-         // Endpoints must be quic/...; {endpoints_note}.\n{body}\n",
-        id.name()
+         // Endpoints must be quic/...; {endpoints_note}.\n{body}\n"
     )
 }
 
@@ -625,6 +767,14 @@ pub fn insecurities(config: &zenoh::Config) -> Vec<String> {
     why
 }
 
+/// The robot whose identity `config` holds (its `metadata/rig_robot`, written by
+/// [`IdentitySet`]), or `None` for a fleet-wide identity (router, observer) or a
+/// config made elsewhere.
+pub fn config_robot(config: &zenoh::Config) -> Option<String> {
+    let text = config.get_json("metadata").ok()?;
+    serde_json::from_str::<Value>(&text).ok()?["rig_robot"].as_str().map(str::to_owned)
+}
+
 /// The endpoints of a `listen/endpoints` or `connect/endpoints` value: a list, or a
 /// list per mode.
 fn endpoints(value: Option<Value>) -> Vec<String> {
@@ -647,7 +797,15 @@ mod tests {
     /// (one source: deploy/zenoh/robot.json5), over QUIC to the router given.
     #[test]
     fn a_routed_client_connects_and_retries_as_the_robot_config_does() {
-        let text = routed_config_text(Path::new("/c"), Identity::Plant, "quic/10.0.0.1:7447");
+        let robots = ["r".to_owned()];
+        let text = routed_config_text(
+            Path::new("/c"),
+            Path::new("plant"),
+            Identity::Plant,
+            Some("r"),
+            &robots,
+            "quic/10.0.0.1:7447",
+        );
         let made: Value = json5::from_str(&text).unwrap();
         let robot = robot_client();
         assert_eq!(made["connect"]["endpoints"], json!(["quic/10.0.0.1:7447"]));
@@ -661,19 +819,29 @@ mod tests {
 
     #[test]
     fn a_made_config_is_secure_and_the_default_is_not() {
-        let text = zenoh_config_text(Path::new("/etc/rig/certs"), Identity::Controller, &[], &[]);
+        let robots = ["r".to_owned()];
+        let text =
+            zenoh_config_text(Path::new("/etc/rig/certs"), Path::new("controller"), Some("r"), &robots, &[], &[]);
         assert_eq!(insecurities(&parse(&text)), Vec::<String>::new());
         assert!(text.contains("/etc/rig/certs/controller.key"), "{text}");
         let why = insecurities(&parse(crate::DEFAULT_ZENOH_CONFIG));
         assert!(why.iter().any(|w| w.contains("access control is not enabled")), "{why:?}");
         assert!(why.iter().any(|w| w.contains("tcp/127.0.0.1:0")), "{why:?}");
-        let tcp = zenoh_config_text(Path::new("/c"), Identity::Plant, &["tcp/127.0.0.1:7447".into()], &[]);
+        let tcp = zenoh_config_text(
+            Path::new("/c"),
+            Path::new("plant"),
+            Some("r"),
+            &robots,
+            &["tcp/127.0.0.1:7447".into()],
+            &[],
+        );
         assert_eq!(insecurities(&parse(&tcp)), ["listen/endpoints has tcp/127.0.0.1:7447, which is not QUIC"]);
     }
 
     #[test]
-    fn the_rules_let_each_topic_be_put_by_its_writers_only() {
-        let acl = access_control();
+    fn the_rules_let_each_topic_be_put_by_its_writers_only_and_on_their_own_robots_keys_only() {
+        let robots = ["alpha".to_owned(), "beta".to_owned()];
+        let acl = access_control(&robots);
         let policies = acl["policies"].as_array().unwrap();
         let rules = acl["rules"].as_array().unwrap();
         let allowed = |who: &str, key: &str, message: &str| {
@@ -692,22 +860,35 @@ mod tests {
         };
         for t in Topic::ALL {
             for id in Identity::ALL {
-                let key = Keys::any_robot(t);
-                // The router forwards what it let in (checked there against the writer).
-                let expected = t.writers().contains(&id) || id == Identity::Router;
-                assert_eq!(allowed(id.name(), &key, "put"), expected, "{} put {t}", id.name());
+                for robot in &robots {
+                    let key = Keys::robot_any_version(robot, t);
+                    // The router forwards what it let in (checked there against the writer).
+                    let expected = t.writers().contains(&id) || id == Identity::Router;
+                    for (subject, own) in [(subject_name(id, "alpha"), "alpha"), (subject_name(id, "beta"), "beta")] {
+                        let expected = expected && (own == robot || id.fleet_wide());
+                        assert_eq!(allowed(&subject, &key, "put"), expected, "{subject} put {key}");
+                    }
+                }
+                // No identity of a run may put on every robot's keys.
+                assert!(!allowed(&subject_name(id, "alpha"), &Keys::any_robot(t), "put") || id == Identity::Router);
             }
         }
-        assert!(!allowed("observer", &Keys::any_alive(), "liveliness_token"));
-        assert!(allowed("plant", &Keys::any_alive(), "liveliness_token"));
+        assert!(!allowed("observer", &Keys::alive_any_version("alpha"), "liveliness_token"));
+        assert!(allowed("plant.alpha", &Keys::alive_any_version("alpha"), "liveliness_token"));
+        assert!(!allowed("plant.alpha", &Keys::alive_any_version("beta"), "liveliness_token"));
+        assert!(!allowed("plant.alpha", &Keys::any_alive(), "liveliness_token"));
         assert_eq!(acl["default_permission"], "deny");
+        // Every subject is one certificate's common name.
+        for subject in acl["subjects"].as_array().unwrap() {
+            assert_eq!(subject["cert_common_names"], json!([subject["id"]]));
+        }
     }
 
     #[test]
     fn a_set_has_a_private_key_per_identity_and_an_ephemeral_one_writes_the_controllers_only_and_goes_away() {
-        let set = IdentitySet::ephemeral().unwrap();
+        let set = IdentitySet::ephemeral("r1").unwrap();
         // A second one beside it (a benchmark holds one while it launches runs).
-        let other = IdentitySet::ephemeral().unwrap();
+        let other = IdentitySet::ephemeral("r1").unwrap();
         assert_ne!(set.dir(), other.dir());
         drop(other);
         assert!(set.dir().exists());
@@ -833,6 +1014,46 @@ mod tests {
         let err = IdentitySet::create(&tmp.join("x"), &CertOptions::loopback(1), Some(Path::new("etc/rig")), &[], &[]);
         assert!(err.is_err_and(|e| e.to_string().contains("etc/rig is relative")));
         std::fs::remove_dir_all(&rel).unwrap();
+        std::fs::remove_dir_all(&tmp).unwrap();
+    }
+
+    /// A fleet's set: one CA, a directory of identities per robot, the router and the
+    /// observer once; every config names its own robot's files and admits each
+    /// robot's identities on that robot's keys only.
+    #[test]
+    fn a_fleet_set_gives_each_robot_its_own_identities_and_a_bad_robot_list_is_refused() {
+        let tmp = std::env::temp_dir().join(format!("rig-security-fleet-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&tmp);
+        std::fs::create_dir_all(&tmp).unwrap();
+        let options = CertOptions::loopback(1).for_robots(&["alpha", "beta"]);
+        let set = IdentitySet::create(&tmp.join("fleet"), &options, None, &[], &[]).unwrap();
+        assert_eq!(set.robots(), ["alpha", "beta"]);
+        for robot in ["alpha", "beta"] {
+            let config = set.config_path_of(robot, Identity::Controller);
+            assert_eq!(config, set.dir().join(robot).join("controller.json5"));
+            let text = std::fs::read_to_string(&config).unwrap();
+            assert!(text.contains(&set.dir().join(robot).join("controller.key").display().to_string()), "{text}");
+            let parsed = parse(&text);
+            assert!(insecurities(&parsed).is_empty());
+            assert_eq!(config_robot(&parsed).as_deref(), Some(robot));
+            check_tls_files(&parsed).unwrap();
+        }
+        assert_eq!(set.config_path_of("beta", Identity::Router), set.dir().join("router.json5"));
+        assert!(!set.dir().join("alpha").join("router.pem").exists());
+        // One robot: flat, as before.
+        let one = IdentitySet::create(&tmp.join("one"), &CertOptions::loopback(1), None, &[], &[]).unwrap();
+        assert_eq!(one.config_path(Identity::Plant), one.dir().join("plant.json5"));
+        let text = std::fs::read_to_string(one.config_path(Identity::Plant)).unwrap();
+        assert_eq!(config_robot(&parse(&text)).as_deref(), Some(proto::keys::DEFAULT_ROBOT));
+        let router = std::fs::read_to_string(one.config_path(Identity::Router)).unwrap();
+        assert_eq!(config_robot(&parse(&router)), None, "the router is the fleet's");
+        for (robots, why) in
+            [(&[][..], "at least one robot"), (&["a", "a"][..], "\"a\" is named twice"), (&["A B"][..], "robot name")]
+        {
+            let e = IdentitySet::create(&tmp.join("bad"), &CertOptions::loopback(1).for_robots(robots), None, &[], &[]);
+            assert!(e.is_err_and(|e| e.to_string().contains(why)), "{robots:?}");
+            assert!(!tmp.join("bad").exists(), "nothing written for {robots:?}");
+        }
         std::fs::remove_dir_all(&tmp).unwrap();
     }
 }

@@ -76,6 +76,9 @@ pub struct Lockstep {
     loop_delay: DelayMeter,
     /// E-stop engaged: the wheels are held at zero, commands act as zero.
     estop: bool,
+    /// The state seq the last command ignored while a state awaited its answer named,
+    /// and the step it came at (a controller answering the wrong seq).
+    last_wrong_seq: Option<(u64, u64)>,
 }
 
 impl Lockstep {
@@ -93,12 +96,19 @@ impl Lockstep {
             rtts_ns: Vec::with_capacity(config.timing.steps as usize),
             loop_delay: DelayMeter::new(),
             estop: false,
+            last_wrong_seq: None,
         }
     }
 
     /// Engages or releases the e-stop ([`estop_wheels`]).
     pub fn set_estop(&mut self, engaged: bool) {
         estop_wheels(&mut self.estop, engaged, &mut self.plant, &mut self.delay);
+    }
+
+    /// The state seq named by the last command ignored because it answered another
+    /// state than the one awaiting its answer, and the step then awaiting it.
+    pub fn last_wrong_seq(&self) -> Option<(u64, u64)> {
+        self.last_wrong_seq
     }
 
     /// The step awaiting its command.
@@ -130,6 +140,9 @@ impl Lockstep {
     /// published (for the latency summary), if the caller measures it.
     pub fn handle_command(&mut self, cmd: &WheelCommand, rtt_ns: Option<u64>) -> CommandOutcome {
         if self.finished() || cmd.state_seq != self.k || self.current.is_none() {
+            if self.current.is_some() && !self.finished() && cmd.state_seq > self.k {
+                self.last_wrong_seq = Some((cmd.state_seq, self.k));
+            }
             self.counters.ignored_commands += 1;
             return CommandOutcome::Ignored;
         }

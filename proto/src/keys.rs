@@ -83,9 +83,10 @@ impl Topic {
     }
 }
 
-/// Who may put on the rig's keys. Each is one certificate (its common name is
-/// [`Identity::name`]) and one subject of the Zenoh access control, which denies
-/// everything it does not allow (ARCHITECTURE.md, "Trust").
+/// Who may put on the rig's keys. Each is one certificate per robot (its common name
+/// is `<name>.<robot>`, [`Identity::name`]; the [`Identity::fleet_wide`] ones have one
+/// for the fleet, named [`Identity::name`]) and one subject of the Zenoh access
+/// control, which denies everything it does not allow (ARCHITECTURE.md, "Trust").
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub enum Identity {
     /// The controller process.
@@ -133,6 +134,13 @@ impl Identity {
         Self::ALL.into_iter().find(|i| i.name() == name)
     }
 
+    /// Acts for every robot of a fleet, not one: the router (it forwards what it
+    /// checked) and the observer (it only subscribes). Every other identity is one
+    /// robot's (`controller.<robot>`), and puts on that robot's keys only.
+    pub const fn fleet_wide(self) -> bool {
+        matches!(self, Identity::Router | Identity::Observer)
+    }
+
     /// May declare a node's liveliness token (`alive/<node>`): the processes of a run.
     pub const fn declares_liveliness(self) -> bool {
         matches!(self, Identity::Controller | Identity::Plant | Identity::Rig | Identity::Teleop)
@@ -160,6 +168,9 @@ impl std::fmt::Display for Topic {
         f.write_str(self.path())
     }
 }
+
+/// The robot name every command uses when it is given none.
+pub const DEFAULT_ROBOT: &str = "wheelbot";
 
 /// The keys of one robot.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -236,6 +247,15 @@ impl Keys {
     /// access-control rule covers a fleet).
     pub fn any_robot(topic: Topic) -> String {
         format!("{ROOT}/*/*/{}", topic.path())
+    }
+    /// The key expression of `topic` for `robot` in every protocol version (an
+    /// access-control rule of one robot's identities).
+    pub fn robot_any_version(robot: &str, topic: Topic) -> String {
+        format!("{ROOT}/*/{robot}/{}", topic.path())
+    }
+    /// The liveliness tokens of `robot` in every protocol version.
+    pub fn alive_any_version(robot: &str) -> String {
+        format!("{ROOT}/*/{robot}/{ALIVE}/*")
     }
     /// The liveliness tokens of every robot and protocol version.
     pub fn any_alive() -> String {

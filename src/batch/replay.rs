@@ -157,7 +157,8 @@ pub async fn replay_program(file: &Path, scenario: Option<&Path>, line: &str) ->
         anyhow::bail!("{} holds no wheel command", file.display());
     }
     let stepped = handled_states(&states, &commands).map_err(|e| anyhow!("{}: {e}", file.display()))?;
-    let ids = rig_node::security::IdentitySet::ephemeral()?;
+    let robot = format!("replay-{}", std::process::id());
+    let ids = rig_node::security::IdentitySet::ephemeral(&robot)?;
     let scenario_path = match scenario {
         Some(p) => std::path::absolute(p)?,
         None => {
@@ -167,10 +168,9 @@ pub async fn replay_program(file: &Path, scenario: Option<&Path>, line: &str) ->
         }
     };
     let timing = rig_node::config::plant(&scenario_path)?.timing;
-    let robot = format!("replay-{}", std::process::id());
     let keys = Keys::new(&robot)?;
     let [plant_port, controller_port] = free_ports()?;
-    let config = cp::program_zenoh_config(ids.dir(), controller_port, &[plant_port])?;
+    let config = cp::program_zenoh_config(&ids, controller_port, &[plant_port])?;
     let lockstep = meta.map.get("clock").is_none_or(|c| c == "lockstep");
     let env = cp::program_env(&config, &robot, &scenario_path, timing.control_period_s(), lockstep);
     let zenoh = rig_node::ZenohArgs {

@@ -108,14 +108,25 @@ impl Controller {
     }
 }
 
-/// Writes the Zenoh config of a controller program into `dir` (the run's identity
-/// set): the controller's identity, listening on `listen` and connecting to `connect`.
-pub fn program_zenoh_config(dir: &Path, listen: u16, connect: &[u16]) -> std::io::Result<std::path::PathBuf> {
+/// Writes the Zenoh config of a controller program into the run's identity set `ids`:
+/// the controller's identity, listening on `listen` and connecting to `connect`.
+pub fn program_zenoh_config(
+    ids: &rig_node::security::IdentitySet,
+    listen: u16,
+    connect: &[u16],
+) -> std::io::Result<std::path::PathBuf> {
     use crate::run::procs::endpoint;
     let connect: Vec<String> = connect.iter().map(|&p| endpoint(p)).collect();
-    let text =
-        rig_node::security::zenoh_config_text(dir, proto::keys::Identity::Controller, &[endpoint(listen)], &connect);
-    let config = dir.join("controller-program.json5");
+    let stem = Path::new(proto::keys::Identity::Controller.name());
+    let text = rig_node::security::zenoh_config_text(
+        ids.dir(),
+        stem,
+        Some(&ids.robots()[0]),
+        ids.robots(),
+        &[endpoint(listen)],
+        &connect,
+    );
+    let config = ids.dir().join("controller-program.json5");
     std::fs::write(&config, text)?;
     Ok(config)
 }

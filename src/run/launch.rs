@@ -31,6 +31,8 @@ const START_REPEAT: Duration = Duration::from_millis(200);
 const FINISHED_DRAIN: Duration = Duration::from_secs(3);
 /// plant-sim exited cleanly: its final status is awaited this long at most.
 const PLANT_EXIT_DRAIN: Duration = Duration::from_secs(10);
+/// How long a plant-sim that reported Failed is given to exit and say why.
+const PLANT_GAVE_UP_WAIT: Duration = Duration::from_secs(3);
 /// How long `rig hil` waits for the bridge's first robot state.
 pub const FIRST_STATE_TIMEOUT: Duration = Duration::from_secs(60);
 /// A run whose states or controller answers stop for this long is cut short: a node
@@ -104,12 +106,12 @@ struct Ports {
 impl Ports {
     /// The run's identities (the operator's, the observer's and `more` written into
     /// `operator_keys`' directory, if given), and its ports.
-    fn new(operator_keys: Option<(&Path, &[String])>) -> anyhow::Result<Self> {
+    fn new(robot: &str, operator_keys: Option<(&Path, &[String])>) -> anyhow::Result<Self> {
         // The run's keys are about to be in this process's memory, and its programs'
         // orphans are to come back to it.
         rig_node::security::not_dumpable();
         become_subreaper();
-        let ids = IdentitySet::ephemeral()?;
+        let ids = IdentitySet::ephemeral(robot)?;
         if let Some((dir, more)) = operator_keys {
             let mut written = vec![Identity::Operator, Identity::Observer];
             for name in more {
@@ -193,7 +195,7 @@ pub struct Recorded {
 /// the scenario, step for step.
 pub async fn run(mut l: Launch<'_>) -> anyhow::Result<Recorded> {
     let keys = Keys::new(l.robot)?;
-    let ports = Ports::new(l.operator_keys)?;
+    let ports = Ports::new(l.robot, l.operator_keys)?;
     // In simulation the states and commands reach the recording through plant-sim's
     // tap, not as a third peer of theirs, and the rig's own controller's references
     // and telemetry through its tap (ARCHITECTURE.md, "Recording").
@@ -331,7 +333,7 @@ fn start_controller(
     let kind = match l.controller {
         Controller::Builtin(kind) => kind,
         Controller::Program(line) => {
-            let config = cp::program_zenoh_config(ports.ids.dir(), ports.controller, connect)?;
+            let config = cp::program_zenoh_config(&ports.ids, ports.controller, connect)?;
             let scenario = std::path::absolute(l.scenario)?;
             let env = cp::program_env(&config, l.robot, &scenario, l.timing.control_period_s(), lockstep);
             return Proc::spawn_shell("controller", line, &env, l.log_dir);
@@ -533,7 +535,7 @@ async fn record(
         }
         let Some(sample) = obs.next().await? else { continue };
         // A status that is not the plant's neither ends nor judges the run.
-        if let Some(m) = sample.message().filter(|m| rec.ingest(m)) {
+        if let Some(m) = sample.message().filter(|m| rec.ingest_at(m, sample.received_ns)) {
             stall.observe(m);
             guard.observe(m, &rec);
             if let Err(e) = watch.observe(m, &rec, l.progress, nodes) {
@@ -729,8 +731,14 @@ impl SimWatch {
         progress(s.steps_done, s.steps_total);
         match s.phase {
             SimPhase::Failed => {
-                let tails: Vec<String> = nodes.procs.iter().map(Proc::tail).collect();
-                bail!("plant-sim gave up at step {}; logs:\n{}", s.steps_done, tails.join("\n"))
+                // What the plant said as it gave up is logged just after this status:
+                // wait for it to exit, then name its words, its log first.
+                let said = nodes.get("plant-sim").map(|p| p.last_error(PLANT_GAVE_UP_WAIT)).unwrap_or_default();
+                let mut procs: Vec<&Proc> = nodes.procs.iter().collect();
+                procs.sort_by_key(|p| p.name != "plant-sim");
+                let tails: Vec<String> = procs.iter().map(|p| p.tail()).collect();
+                let said = said.map(|e| format!(": {e}")).unwrap_or_default();
+                bail!("plant-sim gave up at step {}{said}; logs:\n{}", s.steps_done, tails.join("\n"))
             }
             SimPhase::Finished => self.finished_at = Some(Instant::now()),
             _ => {}

@@ -330,6 +330,17 @@ impl Proc {
         lines[lines.len().saturating_sub(LOG_TAIL_LINES)..].join("\n")
     }
 
+    /// What it said as it failed (its log's last `Error: …` line, without the prefix),
+    /// once it has exited; it is given up to `within` to exit.
+    pub fn last_error(&mut self, within: Duration) -> Option<String> {
+        let deadline = std::time::Instant::now() + within;
+        while self.exited().is_none() && std::time::Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let text = std::fs::read_to_string(&self.log).ok()?;
+        text.lines().rev().find_map(|l| l.strip_prefix("Error: ")).map(str::to_owned)
+    }
+
     /// Its exit status, if it has exited.
     pub fn exited(&mut self) -> Option<ExitStatus> {
         self.child.try_wait().ok().flatten()

@@ -210,10 +210,16 @@ pub struct Recorder {
     /// plant-sim's tap; a run in process): a command that comes before the state it
     /// answers is one the plant ignored, and is not the step's command.
     plant_ordered: bool,
-    /// The controller's commands that came before the state they answer
-    /// (`plant_ordered` only): the step's command only if none came after the state
-    /// (then the copies' order was not the plant's: the plant applied it).
+    /// The controller's commands that came before the state they answer: in the
+    /// plant's order (`plant_ordered`), or by the plant side's own clock (the tap's
+    /// times, [`Recorder::ingest_at`]: a real-time plant or a bridge, whose copies
+    /// need not come in its order). The step's command only if none came after the
+    /// state (then the copies' order was not the plant's: the plant applied it).
     early: SeqMap<WheelCommand>,
+    /// When the plant side got each of [`Recorder::early`] (its clock; 0: unknown).
+    early_ns: SeqMap<u64>,
+    /// When the plant side put each state (the tap's time; not `plant_ordered`).
+    state_ns: SeqMap<u64>,
     /// Commands for a state already answered (the plant applies the first): counted.
     pub duplicate_commands: u64,
     /// The first e-stop engaged during the run: who engaged it, and the last state
@@ -281,11 +287,21 @@ impl Recorder {
     /// Returns false for a status or loop delay that is not the plant's (ignored,
     /// counted in [`Recorder::foreign_reports`]).
     pub fn ingest(&mut self, m: &AnyMessage) -> bool {
+        self.ingest_at(m, 0)
+    }
+
+    /// [`Recorder::ingest`] of a copy the plant side put or got at `plant_ns` (its
+    /// CLOCK_MONOTONIC, from its tap; 0 when unknown): a command the plant side got
+    /// before it put the state the command answers is one it did not apply.
+    pub fn ingest_at(&mut self, m: &AnyMessage, plant_ns: u64) -> bool {
         match m {
-            AnyMessage::State(s) => self.state(*s),
+            AnyMessage::State(s) => {
+                self.state(*s);
+                self.state_at(s.header.seq, plant_ns);
+            }
             AnyMessage::Reference(r) => self.reference(*r),
             AnyMessage::ControllerTelemetry(t) => self.telemetry(*t),
-            AnyMessage::WheelCmd(c) => self.command(*c),
+            AnyMessage::WheelCmd(c) => self.command_at(*c, plant_ns),
             AnyMessage::EStop(e) if e.engaged && self.estop.is_none() => {
                 self.estop = Some((e.header.sender, self.states.keys().last().copied()))
             }
@@ -362,9 +378,22 @@ impl Recorder {
     /// and a guard that judges it errs on the safe side). Any other sender's is only
     /// counted.
     pub fn command(&mut self, c: WheelCommand) {
+        self.command_at(c, 0)
+    }
+
+    /// A wheel command the plant side got at `plant_ns` (0: unknown).
+    fn command_at(&mut self, c: WheelCommand, plant_ns: u64) {
+        let seq = c.state_seq;
+        let before_its_state = match self.state_ns.get(&seq) {
+            _ if self.plant_ordered => !self.states.contains_key(&seq),
+            Some(&put) => plant_ns > 0 && plant_ns < put,
+            // Its state's copy is still on its way: decided when it comes.
+            None => plant_ns > 0,
+        };
         match c.header.sender.role {
-            Role::Controller if self.plant_ordered && !self.states.contains_key(&c.state_seq) => {
-                self.early.insert_first(c.state_seq, c);
+            Role::Controller if before_its_state => {
+                self.early.insert_first(seq, c);
+                self.early_ns.insert_first(seq, plant_ns);
             }
             Role::Controller if self.commands.contains_key(&c.state_seq) => {
                 self.duplicate_commands += 1;
@@ -373,6 +402,23 @@ impl Recorder {
                 self.commands.insert_first(c.state_seq, c);
             }
             _ => self.foreign_commands += 1,
+        }
+    }
+
+    /// A state the plant side put at `plant_ns` (0: unknown): a command held as early
+    /// whose copy came first but which the plant side got after this, is the step's.
+    fn state_at(&mut self, seq: u64, plant_ns: u64) {
+        if self.plant_ordered || plant_ns == 0 || self.state_ns.contains_key(&seq) {
+            return;
+        }
+        self.state_ns.insert_first(seq, plant_ns);
+        let got = self.early_ns.get(&seq).copied();
+        if let (Some(got), Some(&c)) = (got, self.early.get(&seq)) {
+            if got >= plant_ns && !self.commands.contains_key(&seq) {
+                self.commands.insert_first(seq, c);
+                self.early.retain(|k, _| *k != seq);
+                self.early_ns.retain(|k, _| *k != seq);
+            }
         }
     }
 
@@ -721,6 +767,53 @@ mod tests {
         assert_eq!(rec.rows().0.len(), 2);
         rec.keep_stamped_until(0);
         assert_eq!((rec.states(), rec.rows().0.len()), (0, 0));
+    }
+
+    /// A real-time plant's or a bridge's copies, by the plant side's clock: a command
+    /// it got before it put the state is not the step's, though its copy came after
+    /// the state's; one it got after is, though its copy came first.
+    #[test]
+    fn by_the_plant_sides_clock_a_command_got_before_its_state_is_not_the_steps() {
+        use proto::{ClockKind, Header, Role};
+        let plant = SenderId { role: Role::PlantSim, instance: 0 };
+        let controller = SenderId { role: Role::Controller, instance: 0 };
+        let state = |seq| {
+            AnyMessage::State(RobotState {
+                header: Header { seq, stamp_ns: seq, clock: ClockKind::Monotonic, sender: plant },
+                pose: proto::Pose::default(),
+                wheels: proto::WheelSpeeds::default(),
+            })
+        };
+        let cmd = |seq, rad_s| {
+            AnyMessage::WheelCmd(WheelCommand {
+                header: Header { seq, stamp_ns: 0, clock: ClockKind::Monotonic, sender: controller },
+                state_seq: seq,
+                wheels: proto::WheelSpeeds { right_rad_s: rad_s, left_rad_s: rad_s },
+            })
+        };
+        let mut rec = Recorder::default();
+        // State 0 put at 100; a zero got at 50 (a pre-answer) whose copy comes after
+        // the state's, then the answer got at 150.
+        rec.ingest_at(&state(0), 100);
+        rec.ingest_at(&cmd(0, 0.0), 50);
+        rec.ingest_at(&cmd(0, 7.0), 150);
+        // State 1 put at 200; its answer, got at 250, comes first.
+        rec.ingest_at(&cmd(1, 8.0), 250);
+        rec.ingest_at(&state(1), 200);
+        // State 2 put at 300; only a pre-answer, got at 10: nothing after it, so the
+        // copies' order stands in for the plant's, as in lockstep.
+        rec.ingest_at(&cmd(2, 9.0), 10);
+        rec.ingest_at(&state(2), 300);
+        let applied: Vec<f64> = (0..3).map(|s| rec.applied(&s).unwrap().wheels.right_rad_s).collect();
+        assert_eq!(applied, [7.0, 8.0, 9.0]);
+        assert_eq!(rec.early_commands(), 1, "state 0's zero");
+        // Without the plant side's times, the first copy is the step's.
+        let mut plain = Recorder::default();
+        plain.ingest(&state(0));
+        plain.ingest(&cmd(0, 0.0));
+        plain.ingest(&cmd(0, 7.0));
+        assert_eq!(plain.applied(&0).unwrap().wheels.right_rad_s, 0.0);
+        assert_eq!((plain.early_commands(), plain.duplicate_commands), (0, 1));
     }
 
     #[test]

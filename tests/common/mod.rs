@@ -70,6 +70,27 @@ pub fn run_ok(cmd: &mut Command) -> String {
     String::from_utf8(out.stdout).unwrap()
 }
 
+/// Runs `cmd`, which must fail within `within` (else it is killed and the test fails);
+/// its stderr.
+pub fn run_fails_within(cmd: &mut Command, within: Duration) -> String {
+    let mut child = cmd.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().expect("command starts");
+    let deadline = std::time::Instant::now() + within;
+    let status = loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            break status;
+        }
+        if std::time::Instant::now() > deadline {
+            let _ = child.kill();
+            let out = child.wait_with_output().unwrap();
+            panic!("{cmd:?} still ran after {within:?}:\n{}", String::from_utf8_lossy(&out.stderr));
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let out = child.wait_with_output().unwrap();
+    assert!(!status.success(), "{cmd:?} succeeded:\n{}", String::from_utf8_lossy(&out.stdout));
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
 /// A column of a trace CSV.
 pub fn column(trace: &str, name: &str) -> Vec<f64> {
     let mut lines = trace.lines();
@@ -179,8 +200,12 @@ pub fn copy_run_identity(ids: &Path, dir: &Path, id: proto::keys::Identity) -> P
     for f in ["ca.pem".to_owned(), format!("{}.pem", id.name()), format!("{}.key", id.name())] {
         std::fs::copy(ids.join(&f), dir.join(&f)).unwrap();
     }
+    // The run's own config of the identity, naming the files here.
     let config = dir.join(format!("{}.json5", id.name()));
-    std::fs::write(&config, rig_node::security::zenoh_config_text(dir, id, &[], &[])).unwrap();
+    let ids = std::path::absolute(ids).unwrap();
+    let text = std::fs::read_to_string(ids.join(format!("{}.json5", id.name()))).unwrap();
+    let here = std::path::absolute(dir).unwrap();
+    std::fs::write(&config, text.replace(&ids.display().to_string(), &here.display().to_string())).unwrap();
     config
 }
 

@@ -9,7 +9,7 @@ use can_bridge::config::{BridgeConfig, DriveKind};
 use clap::Parser;
 use proto::{keys::Keys, BusState, BusStatus, DriveStatus, EStop, LoopDelay, RobotState, Role, SenderId, WheelCommand};
 use rig_node::can::{from_socketcan, to_socketcan};
-use rig_node::{monotonic_ns, open_session, shutdown_signal, Pub, Sub, ZenohArgs};
+use rig_node::{monotonic_ns, shutdown_signal, Pub, Sub, ZenohArgs};
 use socketcan::tokio::CanSocket;
 use socketcan::{CanFrame, EmbeddedFrame, SocketOptions};
 use std::path::PathBuf;
@@ -35,7 +35,7 @@ struct Args {
     #[arg(long = "can", alias = "interface")]
     interface: Option<String>,
     /// Robot name in the key expressions (rig/v3/<robot>/...).
-    #[arg(long, default_value = "wheelbot")]
+    #[arg(long, default_value = proto::keys::DEFAULT_ROBOT)]
     robot: String,
     /// Instance number in message headers (default: the process id).
     #[arg(long)]
@@ -149,7 +149,7 @@ async fn main() -> anyhow::Result<()> {
     let accept_teleop = cfg.accept_teleop;
     let mut bridge = Bridge::with_drivers(cfg, drivers, seats, id).with_interfaces(sockets.len());
 
-    let session = open_session(&args.zenoh, rig_node::Insecure::Refuse).await?;
+    let session = rig_node::open_robot_session(&args.zenoh, rig_node::Insecure::Refuse, &keys).await?;
     let _watch = rig_node::watch_foreign_versions(&session, &keys).await?;
     let mut inputs = Inputs {
         frames: spawn_readers(&sockets),

@@ -12,7 +12,7 @@ use proto::{
     SimStatus, WheelCommand,
 };
 use rig_node::tap::Tap;
-use rig_node::{monotonic_ns, open_session, shutdown_signal, CallbackSub, Pub, Sub, ZenohArgs};
+use rig_node::{monotonic_ns, shutdown_signal, CallbackSub, Pub, Sub, ZenohArgs};
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 
@@ -27,7 +27,7 @@ struct Args {
     #[arg(long = "controller", alias = "kind", value_parser = rig_node::controller_kind_parser())]
     kind: ControllerKind,
     /// Robot name in the key expressions (rig/v3/<robot>/...).
-    #[arg(long, default_value = "wheelbot")]
+    #[arg(long, default_value = proto::keys::DEFAULT_ROBOT)]
     robot: String,
     /// Instance number in message headers (default: the process id).
     #[arg(long)]
@@ -94,7 +94,7 @@ async fn main() -> anyhow::Result<()> {
     }
     warm_up(&control);
 
-    let session = open_session(&args.zenoh, rig_node::Insecure::Warn).await?;
+    let session = rig_node::open_robot_session(&args.zenoh, rig_node::Insecure::Warn, &keys).await?;
     let _watch = rig_node::watch_foreign_versions(&session, &keys).await?;
     let delays: Sub<LoopDelay> = Sub::declare(&session, keys.loop_delay()).await?;
     let plant_status: Sub<SimStatus> = Sub::declare(&session, keys.sim_status()).await?;

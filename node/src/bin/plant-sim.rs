@@ -9,7 +9,7 @@ use proto::{
 };
 use rig_node::rt::{RtArgs, Ticker};
 use rig_node::tap::Tap;
-use rig_node::{monotonic_ns, open_session, shutdown_signal, CallbackSub, Pub, Sub, ZenohArgs};
+use rig_node::{monotonic_ns, shutdown_signal, CallbackSub, Pub, Sub, ZenohArgs};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
@@ -32,7 +32,7 @@ struct Args {
     #[arg(long)]
     realtime: bool,
     /// Robot name in the key expressions (rig/v3/<robot>/...).
-    #[arg(long, default_value = "wheelbot")]
+    #[arg(long, default_value = proto::keys::DEFAULT_ROBOT)]
     robot: String,
     /// Wait for a Start on the sim/control key before the first step.
     #[arg(long)]
@@ -141,7 +141,7 @@ async fn main() -> anyhow::Result<()> {
     let keys = Keys::new(&args.robot).context("--robot")?;
     let id = SenderId { role: Role::PlantSim, instance: args.instance.unwrap_or_else(std::process::id) };
 
-    let session = open_session(&args.zenoh, rig_node::Insecure::Warn).await?;
+    let session = rig_node::open_robot_session(&args.zenoh, rig_node::Insecure::Warn, &keys).await?;
     let _watch = rig_node::watch_foreign_versions(&session, &keys).await?;
     let tap = args.tap.as_deref().map(Tap::connect).transpose()?;
     // The launcher does not see the state key itself: another process's states, which
@@ -257,16 +257,22 @@ async fn run_lockstep(
                     let waited = g.sent.elapsed();
                     let gave_up = (waited > give_up).then(|| {
                         g.sim.set_malformed(commands.malformed());
-                        (g.sim.status(true), g.sim.step_index())
+                        (g.sim.status(true), g.sim.step_index(), g.sim.last_wrong_seq())
                     });
                     (waited, g.current, gave_up)
                 };
-                if let Some((status, index)) = gave_up {
+                if let Some((status, index, wrong)) = gave_up {
+                    let why = match wrong {
+                        // Answers came, for a state this plant never sent.
+                        Some((seq, at)) if at == index => format!(
+                            "the controller's commands answered state seq {seq}, not {index} (a command names the \
+                             seq of the state it answers)"
+                        ),
+                        _ => "is a controller running on this robot's keys?".to_owned(),
+                    };
+                    tracing::error!("no command for step {index} within {:.1} s: {why}", give_up.as_secs_f64());
                     io.status.put(&status).await?;
-                    bail!(
-                        "no command for step {index} within {:.1} s (is a controller running on this robot's keys?)",
-                        give_up.as_secs_f64()
-                    );
+                    bail!("no command for step {index} within {:.1} s: {why}", give_up.as_secs_f64());
                 }
                 if let (true, Some(state)) = (waited >= retransmit, current) {
                     retransmits += 1;

@@ -27,7 +27,7 @@ use zenoh::Wait;
 #[command(name = "ros2-bridge", version)]
 struct Args {
     /// Robot name in the rig's keys, and the ROS namespace of its topics (/<robot>/odom).
-    #[arg(long, default_value = "wheelbot")]
+    #[arg(long, default_value = proto::keys::DEFAULT_ROBOT)]
     robot: String,
     /// Scenario whose [plant] geometry turns twists into wheel speeds (model (2)
     /// inverted), and whose wheel speed limits ([plant], [safety]) bound them.
@@ -126,7 +126,7 @@ async fn main() -> anyhow::Result<()> {
     let (joints_topic, cmd_topic) =
         (topic(&format!("/{}/joint_states", args.robot))?, topic(&format!("/{}/cmd_vel", args.robot))?);
 
-    let rig = open_session(&args.zenoh, rig_node::Insecure::Refuse).await?;
+    let rig = rig_node::open_robot_session(&args.zenoh, rig_node::Insecure::Refuse, &keys).await?;
     let ros_args = ZenohArgs {
         zenoh_config: args.ros_zenoh_config.clone(),
         listen: vec![],

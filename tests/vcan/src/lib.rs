@@ -102,11 +102,15 @@ impl Drop for Proc {
     }
 }
 
-/// A CA, certificates and Zenoh configs for every identity in DIR/identities, made
-/// by `rig certs` as a deployment would; returns the directory.
-pub fn identities(dir: &Path) -> PathBuf {
+/// A CA, certificates and Zenoh configs for every identity of `robot` in
+/// DIR/identities, made by `rig certs` as a deployment would; returns the directory.
+pub fn identities(dir: &Path, robot: &str) -> PathBuf {
     let ids = dir.join("identities");
-    let out = Command::new(bin("rig")).args(["certs", "--out"]).arg(&ids).output().expect("running rig certs");
+    let out = Command::new(bin("rig"))
+        .args(["certs", "--robot", robot, "--out"])
+        .arg(&ids)
+        .output()
+        .expect("running rig certs");
     assert!(out.status.success(), "rig certs failed: {}", String::from_utf8_lossy(&out.stderr));
     ids
 }

@@ -100,7 +100,7 @@ fn start_loop_with(dir: &Path, robot: &str, vd: &[String], bridge_config: &Path,
 fn start_loop_on(dir: &Path, robot: &str, drives: Proc, bridge_config: &Path, bridge_args: &[&str]) -> Loop {
     let [bp, cp] = free_ports();
     let ep = |p: u16| format!("quic/127.0.0.1:{p}");
-    let ids = identities(dir);
+    let ids = identities(dir, robot);
     let common = |listen: u16, identity: &str| {
         vec![
             "--robot".to_owned(),
@@ -288,7 +288,7 @@ async fn forged_commands_without_the_controllers_identity_move_no_wheel() {
     tokio::time::sleep(Duration::from_millis(KILL_BOUND_MS as u64 + 400)).await;
     let stopped = Instant::now();
     std::fs::create_dir_all(dir.join("foreign")).unwrap();
-    let foreign = identities(&dir.join("foreign"));
+    let foreign = identities(&dir.join("foreign"), robot);
     let (observer, impostor) = (l.ids.join("observer.json5"), foreign.join("controller.json5"));
     // Long enough for a QUIC handshake and a session in the slow guest, with two at once:
     // the observer keeps going until it saw states (its link is up, so the impostor's
