@@ -26,7 +26,8 @@ The SDK opens the session, subscribes to the robot state, declares the livelines
 token rig/v3/<robot>/alive/controller once it listens, answers every state with one
 WheelCommand carrying that state's seq (a state sent again gets the same answer; an
 older one is dropped), publishes the reference sample it used, and exits 0 on the
-plant's final status or on SIGTERM/SIGINT.
+plant's final status or on SIGTERM/SIGINT. A law that raises ends `run` with its
+exception (the program exits 1 with its traceback, printed once).
 
 The reference is computed here from the scenario's [reference], as the rig's own
 generator computes it (RK4 of model (4) in steps of one control period,
@@ -236,6 +237,9 @@ def run(law, env=None, log=None):
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: done.set())
     lock = threading.Lock()
+    # The law's exception, if it raised: the program ends with it (exit status 1, its
+    # traceback printed once), never answering another state.
+    failure = {"error": None}
     last = {"seq": None, "cmd": None, "ref": None, "sender": None}
     counts = {"answered": 0, "repeats": 0, "stale": 0, "malformed": 0}
     own = {"seq": 0}
@@ -254,6 +258,8 @@ def run(law, env=None, log=None):
                 return
             h = s["header"]
             with lock:
+                if failure["error"] is not None:
+                    return
                 if last["sender"] is not None and last["sender"] != h["sender"]:
                     # Another plant took over: start afresh.
                     last.update(seq=None, cmd=None, ref=None)
@@ -272,7 +278,13 @@ def run(law, env=None, log=None):
                 p, w = s["pose"], s["wheels"]
                 state = State(h["seq"], t_ns / 1e9, p["x_m"], p["y_m"], p["theta_rad"],
                               w["right_rad_s"], w["left_rad_s"])
-                right, left = law(state, ref)
+                try:
+                    right, left = law(state, ref)
+                except Exception as e:  # noqa: BLE001 - any error of the law ends the run
+                    failure["error"] = e
+                    log(f"the law raised at state {h['seq']}: {type(e).__name__}: {e}")
+                    done.set()
+                    return
                 stamp = h["stamp_ns"] if h["clock"] == "Sim" else time.monotonic_ns()
                 header = {"seq": own["seq"], "stamp_ns": stamp, "clock": h["clock"],
                           "sender": {"role": "Controller", "instance": instance}}
@@ -311,4 +323,6 @@ def run(law, env=None, log=None):
         states.undeclare()
         status.undeclare()
     log(f"stopped: {counts}")
+    if failure["error"] is not None:
+        raise failure["error"]
     return counts["answered"]

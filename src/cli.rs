@@ -5,10 +5,14 @@ use std::path::PathBuf;
 
 /// Launcher of the wheel-robot HIL rig.
 #[derive(Debug, clap::Parser)]
-#[command(version)]
+#[command(version, arg_required_else_help = true)]
 pub struct Cli {
+    /// Print the shell completion script for SHELL (bash, zsh, fish, elvish,
+    /// powershell) and exit: `rig completions SHELL`, as the node binaries take it.
+    #[arg(long, value_name = "SHELL", exclusive = true)]
+    pub completions: Option<clap_complete::Shell>,
     #[command(subcommand)]
-    pub cmd: Cmd,
+    pub cmd: Option<Cmd>,
 }
 
 #[derive(Debug, clap::Subcommand)]
@@ -46,7 +50,8 @@ pub enum Cmd {
     Sweep(SweepArgs),
     /// Make a CA, one certificate per identity (controller, plant, rig, operator,
     /// observer, router, teleop) and a Zenoh config per identity (QUIC with mutual certificates
-    /// and the rig's access control) into DIR, for a deployment on a robot and bench PCs.
+    /// and the rig's access control) into DIR, for a deployment on a robot and bench PCs;
+    /// with several --robot, each robot's own identities (a fleet).
     Certs(CertsArgs),
     /// Rewrite a recording whose writer was killed (no summary section, a half-written
     /// last chunk) as a complete MCAP file: every message up to the last whole chunk.
@@ -357,7 +362,8 @@ pub struct SweepArgs {
     pub file: Option<PathBuf>,
     /// Run only shard K of N (0 ≤ K < N): the cells whose index is K modulo N, the same
     /// split on every machine; `rig sweep merge` joins the shards' DIRs.
-    #[arg(long, value_name = "K/N")]
+    // A negative K (`--shard -1/3`) is this option's bad value, not another option.
+    #[arg(long, value_name = "K/N", allow_hyphen_values = true)]
     pub shard: Option<crate::batch::matrix::Shard>,
     /// Output directory (default: runs/sweep/<the file's name>).
     #[arg(long)]

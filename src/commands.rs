@@ -296,6 +296,23 @@ pub fn certs(a: CertsArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// A file given on the command line; one that is not here but names a shipped default
+/// (`deploy/sweeps/robustness.toml`, or `sweeps/robustness.toml`) is found where the
+/// defaults are, as a scenario is (`$RIG_CONFIG_DIR`, /etc/rig, ./deploy, the embedded
+/// copy): the shipped sweeps run from any directory.
+fn shipped_or_given(p: &Path) -> PathBuf {
+    if p.exists() || p.is_absolute() {
+        return p.to_owned();
+    }
+    let rel = p.strip_prefix("deploy").unwrap_or(p);
+    match rel.to_str() {
+        Some(name) if rig_node::config::EMBEDDED.iter().any(|(n, _)| *n == name) => {
+            rig_node::config::default_path(name)
+        }
+        _ => p.to_owned(),
+    }
+}
+
 /// `rig recover`: never loses a byte. A file that is no MCAP, or already complete
 /// (without `--force`), is refused untouched; the original is kept as FILE.cut (or
 /// FILE.cut.N when that exists), and the recovered file is written beside it first,
@@ -479,9 +496,13 @@ pub async fn replay(a: ReplayArgs) -> anyhow::Result<()> {
         Some(_) => None,
         None => replay::recorded_program(&a.file)?,
     };
-    let r = match a.controller_cmd.as_deref().or(recorded_cmd.as_deref()) {
-        Some(line) => replay::replay_program(&a.file, a.scenario.as_deref(), line).await?,
-        None => replay::replay(&a.file, a.scenario.as_deref())?,
+    let r = match (&a.controller_cmd, &recorded_cmd) {
+        // A line given here runs here; the recorded one where it was recorded.
+        (Some(line), _) => replay::replay_program(&a.file, a.scenario.as_deref(), line, None).await?,
+        (None, Some((line, cwd))) => {
+            replay::replay_program(&a.file, a.scenario.as_deref(), line, cwd.as_deref()).await?
+        }
+        (None, None) => replay::replay(&a.file, a.scenario.as_deref())?,
     };
     if a.json.json {
         let m = r.first_mismatch.as_ref().map(|m| {
@@ -548,6 +569,7 @@ pub fn sweep(a: SweepArgs) -> anyhow::Result<()> {
         return Ok(());
     }
     let file = a.file.clone().ok_or_else(|| anyhow!("rig sweep: no sweep file given"))?;
+    let file = shipped_or_given(&file);
     let sweep = crate::batch::matrix::Sweep::load(&file)?;
     let stem = file.file_stem().map_or("sweep".into(), |s| s.to_string_lossy().into_owned());
     let out = a.out.clone().unwrap_or_else(|| PathBuf::from("runs/sweep").join(stem));
@@ -697,20 +719,56 @@ async fn router_stats(session: &zenoh::Session) -> String {
 /// The node binaries whose man pages `rig man` collects (each prints its own with `--man`).
 pub const NODE_BINARIES: [&str; 5] = ["controller", "plant-sim", "can-bridge", "virtual-drive", "ros2-bridge"];
 
-/// `rig man`: the man pages of `rig` and of each of its commands into `out`, and those
-/// of the node binaries next to rig (or in `$RIG_BIN_DIR`), each asked with `--man`.
+/// The EXIT STATUS section of every man page of `rig` (roff).
+const MAN_EXIT_STATUS: &str = ".SH \"EXIT STATUS\"\n\
+A run's is its verdict's:\n.TP\n0\ntracked (also: the command did what it was asked)\n\
+.TP\n1\nan error (a bad config names the file, key and allowed range)\n\
+.TP\n2\na usage error of the command line\n\
+.TP\n3\ndiverged: non-finite or out-of-bounds commands or states\n\
+.TP\n4\nincomplete: the run did not reach its end (the reason names why)\n\
+.TP\n5\noff_track: bounded, but outside the scenario's [verdict] tolerances\n";
+
+/// The ENVIRONMENT section of every man page of `rig` (roff).
+const MAN_ENVIRONMENT: &str = ".SH ENVIRONMENT\n\
+.TP\nRIG_BIN_DIR\nwhere the node binaries are (default: next to rig)\n\
+.TP\nRIG_CONFIG_DIR\nsearched first for scenarios and configs, then /etc/rig, then ./deploy\n\
+.TP\nRUST_LOG\nlog filter (tracing's env-filter syntax), e.g. info or rig=debug\n\
+.TP\nRIG_ZENOH_CONFIG, RIG_ROBOT, RIG_SCENARIO, RIG_CONTROL_PERIOD_S, RIG_LOCKSTEP\n\
+given by the rig to a controller program of the user's own (--controller-cmd)\n";
+
+/// Makes this process end quietly on a closed stdout (SIGPIPE's default action), for
+/// the commands that only print (`rig man`, `rig completions`: `rig man | head -1`).
+/// Not for the others: they hold sockets.
+pub fn quiet_on_closed_stdout() {
+    // SAFETY: signal(2) with a valid signal and SIG_DFL.
+    unsafe { libc::signal(libc::SIGPIPE, libc::SIG_DFL) };
+}
+
+/// `rig man`: the man pages of `rig` and of each of its commands (and of theirs: rig-sweep-merge)
+/// into `out`, and those of the node binaries next to rig (or in `$RIG_BIN_DIR`),
+/// each asked with `--man`. Every page a page names is written.
 pub fn man(out: &Path) -> anyhow::Result<()> {
+    quiet_on_closed_stdout();
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    let rig = <crate::cli::Cli as clap::CommandFactory>::command();
-    let mut pages = vec![("rig".to_owned(), rig.clone())];
-    for sub in rig.get_subcommands() {
-        let name = format!("rig-{}", sub.get_name());
-        pages.push((name.clone(), sub.clone().display_name(name.clone()).bin_name(format!("rig {}", sub.get_name()))));
+    // The pages do not list `help` (its own --help says it all).
+    let mut rig = <crate::cli::Cli as clap::CommandFactory>::command().disable_help_subcommand(true);
+    rig.build();
+    fn pages(cmd: &clap::Command, name: &str, bin: &str, out: &mut Vec<(String, clap::Command)>) {
+        let page = cmd.clone().display_name(name.to_owned()).bin_name(bin.to_owned());
+        out.push((name.to_owned(), page));
+        for sub in cmd.get_subcommands().filter(|s| !s.is_hide_set()) {
+            let sub = sub.clone().disable_help_subcommand(true);
+            pages(&sub, &format!("{name}-{}", sub.get_name()), &format!("{bin} {}", sub.get_name()), out);
+        }
     }
-    for (name, cmd) in pages {
+    let mut all = Vec::new();
+    pages(&rig, "rig", "rig", &mut all);
+    for (name, cmd) in all {
         let path = out.join(format!("{name}.1"));
         let mut bytes = Vec::new();
         clap_mangen::Man::new(cmd).title(name.to_uppercase()).render(&mut bytes)?;
+        bytes.extend_from_slice(MAN_EXIT_STATUS.as_bytes());
+        bytes.extend_from_slice(MAN_ENVIRONMENT.as_bytes());
         std::fs::write(&path, bytes).with_context(|| format!("writing {}", path.display()))?;
         println!("wrote {}", path.display());
     }

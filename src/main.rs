@@ -15,17 +15,23 @@ fn main() -> std::process::ExitCode {
     // stops at error level; its real failures come back as errors of the calls.
     rig_node::init_tracing_with("info,zenoh=off");
     let cli = Cli::parse();
-    if matches!(cli.cmd, Cmd::Sim(_) | Cmd::Hil(_) | Cmd::Compare(_) | Cmd::Record(_)) {
+    let cmd = match (cli.completions, cli.cmd) {
+        (Some(shell), _) => Cmd::Completions { shell },
+        (None, Some(cmd)) => cmd,
+        // Unreachable: clap prints the help when no argument is given.
+        (None, None) => return std::process::ExitCode::from(2),
+    };
+    if matches!(cmd, Cmd::Sim(_) | Cmd::Hil(_) | Cmd::Compare(_) | Cmd::Record(_)) {
         one_malloc_arena();
     }
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().expect("starting the tokio runtime");
     let result = runtime.block_on(async {
         // A run ends early on a signal, written as incomplete; `rig record` stops on
         // Ctrl-C by design and handles it itself.
-        if matches!(cli.cmd, Cmd::Sim(_) | Cmd::Hil(_) | Cmd::Compare(_)) {
+        if matches!(cmd, Cmd::Sim(_) | Cmd::Hil(_) | Cmd::Compare(_)) {
             rig::run::signals::install()?;
         }
-        dispatch(cli.cmd).await
+        dispatch(cmd).await
     });
     // A session whose open was given up on may leave Zenoh's tasks waiting on a link:
     // they must not hold the exit.
@@ -83,6 +89,7 @@ async fn dispatch(cmd: Cmd) -> anyhow::Result<()> {
         Cmd::Stop(a) => commands::run_control(a, proto::RunCommand::Stop).await,
         Cmd::Router(a) => commands::router(a).await,
         Cmd::Completions { shell } => {
+            commands::quiet_on_closed_stdout();
             clap_complete::generate(
                 shell,
                 &mut <Cli as clap::CommandFactory>::command(),

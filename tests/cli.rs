@@ -71,8 +71,27 @@ fn completions_and_man_pages() {
     assert!(bash.contains("_rig()") && bash.contains("sweep-delay") && bash.contains("--controller"), "{bash}");
     let fish = run_ok(exe("rig").args(["completions", "fish"]));
     assert!(fish.contains("complete -c rig"), "{fish}");
+    // As the node binaries take it, too.
+    assert_eq!(run_ok(exe("rig").args(["--completions", "bash"])), bash);
     let dir = scratch("cli-man");
     run_ok(exe("rig").args(["man", "--out"]).arg(&dir));
+    // A reader that stops after one line: rig ends quietly, no panic (exit 101).
+    let again = dir.join("again").display().to_string();
+    for args in [&["man", "--out", &again][..], &["completions", "bash"][..], &["--completions", "zsh"][..]] {
+        use std::io::BufRead;
+        let mut child = exe("rig")
+            .args(args)
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let mut first = String::new();
+        std::io::BufReader::new(child.stdout.take().unwrap()).read_line(&mut first).unwrap();
+        assert!(!first.is_empty(), "rig {args:?} printed nothing");
+        let out = child.wait_with_output().unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.code() != Some(101) && !stderr.contains("panicked"), "rig {args:?} | head -1: {stderr}");
+    }
     let sim = std::fs::read_to_string(dir.join("rig-sim.1")).unwrap();
     assert!(sim.contains(".TH RIG-SIM 1") && sim.contains("controller"), "{sim}");
     for page in ["rig.1", "rig-hil.1", "rig-router.1", "rig-start.1", "rig-completions.1"] {
@@ -103,5 +122,22 @@ fn completions_and_man_pages() {
         // Beside each other (or any option) they are an error, not a run.
         let out = exe(name).args(["--man", "--completions", "bash"]).output().unwrap();
         assert_eq!(out.status.code(), Some(2), "{name} --man --completions bash");
+    }
+    // Every page has its exit statuses and environment, and every page a page names
+    // (`rig-sweep-merge(1)`) was written.
+    let names: Vec<String> = std::fs::read_dir(&dir)
+        .unwrap()
+        .filter_map(|e| e.ok()?.file_name().into_string().ok())
+        .filter(|n| n.ends_with(".1"))
+        .collect();
+    assert!(names.contains(&"rig-sweep-merge.1".to_owned()), "{names:?}");
+    for name in &names {
+        let page = std::fs::read_to_string(dir.join(name)).unwrap().replace("\\-", "-");
+        assert!(page.contains(".SH \"EXIT STATUS\"") && page.contains(".SH ENVIRONMENT"), "{name}");
+        for (i, _) in page.match_indices("(1)") {
+            let start = page[..i].rfind(|c: char| !(c.is_ascii_alphanumeric() || c == '-')).map_or(0, |s| s + 1);
+            let named = format!("{}.1", &page[start..i]);
+            assert!(names.contains(&named), "{name} names {named}, which rig man did not write");
+        }
     }
 }

@@ -213,6 +213,43 @@ fn a_rust_law_of_ones_own_on_rig_node_is_one_small_binary_and_tracks() {
     assert!(fields(&trace, "beta1_hat").iter().all(Option::is_none), "it reports no telemetry");
 }
 
+/// The command line is a shell's: it may change directory and set variables (here
+/// `PYTHONPATH`, which a law of one's own on the SDK needs). Its relative paths are
+/// the directory's it ran in: `rig replay` runs it there again, from anywhere.
+#[test]
+fn a_controller_command_line_may_change_directory_and_set_variables() {
+    let dir = scratch("own-shell");
+    let out = dir.join("run");
+    let line = format!(
+        "cd python && PYTHONPATH=. RIG_TEST_RAISE_AT=never {} ../tests/controllers/raises.py",
+        python_with_mcap().display()
+    );
+    let o = sim("--controller-cmd", &line, &out, "own-shell");
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    assert_eq!(summary(&out)["verdict"]["outcome"], "tracked");
+    let elsewhere = dir.join("elsewhere");
+    std::fs::create_dir_all(&elsewhere).unwrap();
+    let replay = run_ok(rig().current_dir(&elsewhere).arg("replay").arg(out.join("run.mcap")));
+    assert!(replay.contains("all 5000 commands identical"), "{replay}");
+}
+
+/// A law on the SDK that raises ends its program at once, exit status 1, with its
+/// traceback printed once; the run is incomplete, its reason naming the program's exit.
+#[test]
+fn a_python_law_that_raises_ends_its_program_and_the_run_names_the_crash() {
+    let dir = scratch("own-raises");
+    let line = format!("PYTHONPATH=python {} tests/controllers/raises.py", python_with_mcap().display());
+    let o = sim("--controller-cmd", &line, &dir, "own-raises");
+    assert_eq!(o.status.code(), Some(4), "{}", stderr(&o));
+    let s = summary(&dir);
+    assert_eq!(s["verdict"]["outcome"], "incomplete", "{s:#}");
+    let reason = s["verdict"]["reason"].as_str().unwrap();
+    assert!(reason.contains("controller exited during the run (exit status: 1)"), "{reason}");
+    let log = std::fs::read_to_string(dir.join("controller.log")).unwrap();
+    assert_eq!(log.matches("Traceback (most recent call last)").count(), 1, "{log}");
+    assert!(log.contains("the law raised at state 50: ZeroDivisionError"), "{log}");
+}
+
 /// In real time too, the trace and the verdict take what the plant applied: zeros
 /// pre-answered for every step (before the run), then answers of 1500 rad/s from the
 /// 100th answered state, at 100 Hz. The plant got the zeros before it put their states

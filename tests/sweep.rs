@@ -251,6 +251,8 @@ fn four_shards_merged_are_the_unsharded_sweep_byte_for_byte() {
         (std::fs::read(whole.join("results.csv")).unwrap(), std::fs::read(merged.join("results.csv")).unwrap());
     assert!(a == b, "merged results.csv differs from the unsharded one");
     assert!(merged.join("verdict.png").is_file() && merged.join("summary.md").is_file());
+    let md = std::fs::read_to_string(merged.join("summary.md")).unwrap();
+    assert!(md.contains("cells (merged from 4 shards)") && !md.contains("run now"), "{md}");
 
     let refused = |dirs: &[PathBuf], want: &str| {
         let o = common::rig().args(["sweep", "merge"]).arg(dir.join("refused")).args(dirs).output().unwrap();
@@ -275,12 +277,84 @@ fn four_shards_merged_are_the_unsharded_sweep_byte_for_byte() {
     let text = std::fs::read_to_string(shard(2).join("results.csv")).unwrap();
     let kept: Vec<&str> = text.lines().take(4).collect();
     std::fs::write(cut.join("results.csv"), kept.join("\n") + "\n").unwrap();
-    refused(&[shard(0), shard(1), cut, shard(3)], &format!("has 3 of its {} cells", per[2]));
+    refused(&[shard(0), shard(1), cut.clone(), shard(3)], &format!("has 3 of its {} cells", per[2]));
+    // A shard whose results.csv is garbage: named, with what to do (merge takes no --restart).
+    std::fs::write(cut.join("results.csv"), "garbage\n").unwrap();
+    refused(
+        &[shard(0), shard(1), cut.clone(), shard(3)],
+        "not the results of `rig sweep` (its header differs): it is no shard",
+    );
     // Another sweep's shard.
     let other = sweep_file(&dir, "other.toml", "[axes]\ncontroller = [\"kanayama\"]\n");
     common::run_ok(common::rig().arg("sweep").arg(&other).args(["--shard", "1/4", "--out"]).arg(dir.join("other")));
     refused(&[shard(0), dir.join("other"), shard(2), shard(3)], "is a shard of another sweep");
-    // A bad --shard is a usage error.
-    let o = common::rig().arg("sweep").arg(&file).args(["--shard", "4/4"]).output().unwrap();
-    assert_eq!(o.status.code(), Some(2), "{}", String::from_utf8_lossy(&o.stderr));
+    // The Slurm array job: the array index is K, N is given (a resubmitted single index
+    // is still shard K of N); an index beyond N is refused.
+    let fake = dir.join("fake-rig");
+    std::fs::write(&fake, "#!/bin/sh\necho \"$@\"\n").unwrap();
+    std::fs::set_permissions(&fake, std::os::unix::fs::PermissionsExt::from_mode(0o755)).unwrap();
+    let sbatch = |index: &str, n: &str| {
+        std::process::Command::new("bash")
+            .arg(common::repo().join("deploy/sweeps/slurm.sbatch"))
+            .args(["sweep.toml", "out", n])
+            .env("RIG", &fake)
+            .env("SLURM_ARRAY_TASK_ID", index)
+            .env("SLURM_ARRAY_TASK_MIN", index)
+            .env("SLURM_ARRAY_TASK_COUNT", "1")
+            .env("SLURM_CPUS_PER_TASK", "2")
+            .output()
+            .unwrap()
+    };
+    let o = sbatch("5", "16");
+    assert_eq!(String::from_utf8_lossy(&o.stdout).trim(), "sweep sweep.toml --shard 5/16 --jobs 2 --out out/shard-5");
+    let o = sbatch("16", "16");
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("array index 16 is no shard of 16"));
+    // A bad --shard is a usage error that names the value and the form.
+    for bad in ["4/4", "-1/3", "+1/2", "1/-2"] {
+        let o = common::rig().arg("sweep").arg(&file).args(["--shard", bad]).output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{bad}: {err}");
+        assert!(err.contains(&format!("{bad:?}: must be K/N with integers 0 ≤ K < N")), "{bad}: {err}");
+    }
+}
+
+/// The Kubernetes Job as shipped: the merge's override is a whole Pod object (with its
+/// apiVersion, which `kubectl run --overrides` needs), no image is pulled afresh for
+/// `:latest`, and the shards' N is the Job's completions.
+#[test]
+fn the_kubernetes_job_names_what_kubectl_needs() {
+    let text = std::fs::read_to_string(common::repo().join("deploy/sweeps/k8s-job.yaml")).unwrap();
+    let start = text.find("--overrides='").expect("the merge's override") + "--overrides='".len();
+    let end = start + text[start..].find('\'').unwrap();
+    let pod: serde_json::Value = serde_json::from_str(&text[start..end]).expect("the override is JSON");
+    assert_eq!(pod["apiVersion"], "v1");
+    let merge = &pod["spec"]["containers"][0];
+    assert_eq!(merge["imagePullPolicy"], "IfNotPresent");
+    assert!(merge["command"][2].as_str().unwrap().starts_with("rig sweep merge "), "{merge}");
+    assert!(text.contains("          imagePullPolicy: IfNotPresent\n"), "the shards' container");
+    assert!(text.contains("ReadWriteMany"), "the claim's access mode is said");
+    let completions = text.lines().find_map(|l| l.trim().strip_prefix("completions: ")).unwrap();
+    assert!(text.contains(&format!("--shard \"$JOB_COMPLETION_INDEX/{completions}\"")), "N is the completions");
+}
+
+/// A shipped sweep file runs from any directory, found where the defaults are (here the
+/// binary's embedded copy), as a scenario is.
+#[test]
+fn a_shipped_sweep_file_is_found_from_an_empty_directory() {
+    let dir = common::scratch("sweep-shipped");
+    let empty = dir.join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    let cache = dir.join("cache");
+    let o = common::rig()
+        .current_dir(&empty)
+        .env("XDG_CACHE_HOME", &cache)
+        .env("RIG_CONFIG_DIR", dir.join("none"))
+        .args(["sweep", "deploy/sweeps/limits.toml", "--shard", "0/1000", "--jobs", "1", "--out"])
+        .arg(dir.join("out"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let csv = std::fs::read_to_string(dir.join("out/results.csv")).unwrap();
+    assert!(csv.lines().count() >= 2, "{csv}");
 }

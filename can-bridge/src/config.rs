@@ -105,7 +105,8 @@ pub struct RawCanopen {
     pub sdo_attempts: Option<u32>,
     /// How often the drive sends its TPDOs (0x1800+n:05), ms (default 10).
     pub tpdo_event_timer_ms: Option<u32>,
-    /// 0x6060: 3 profile velocity (default) or 9 cyclic synchronous velocity.
+    /// 0x6060: 3, profile velocity (the only mode taken: 9, cyclic synchronous
+    /// velocity, would need SYNC frames, which the bridge does not send).
     pub mode: Option<i32>,
     /// 0x605A, what the drive does on the e-stop's quick stop (default 2: stop on the
     /// quick stop ramp, then SWITCH ON DISABLED).
@@ -460,9 +461,17 @@ fn check_canopen(c: &mut Checker, raw: &RawCanopen) -> CanopenConfig {
         }),
         mode: match raw.mode {
             None => d.mode,
-            Some(m @ (3 | 9)) => m as i8,
+            Some(3) => 3,
+            // Cyclic synchronous velocity takes its target at each SYNC, which this
+            // bridge does not produce: the wheels would never get a command.
             Some(m) => {
-                c.require(false, "canopen.mode", m, "3 (profile velocity) or 9 (cyclic synchronous velocity)");
+                c.require(
+                    false,
+                    "canopen.mode",
+                    m,
+                    "3 (profile velocity; 9, cyclic synchronous velocity, needs a SYNC producer, which the bridge \
+                     is not)",
+                );
                 d.mode
             }
         },
@@ -552,5 +561,10 @@ mod tests {
         let err = BridgeConfig::check(&raw).unwrap_err().to_string();
         assert!(err.contains("`wheel[1].direction` = 0: must be 1 or -1"), "{err}");
         assert!(err.contains("`wheel[1].node_id` = 70: must be an integer in [0, 63]"), "{err}");
+        // Cyclic synchronous velocity needs SYNC frames, which the bridge does not send.
+        let text = std::fs::read_to_string(dir.join("robot-cia402.toml")).unwrap().replace("mode = 3 ", "mode = 9 ");
+        let raw: RawBridgeFile = toml::from_str(&text).unwrap();
+        let err = BridgeConfig::check(&raw).unwrap_err().to_string();
+        assert!(err.contains("`canopen.mode` = 9: must be 3 (profile velocity; 9"), "{err}");
     }
 }

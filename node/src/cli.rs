@@ -6,6 +6,16 @@ use clap::{value_parser, Arg, ArgAction, CommandFactory, FromArgMatches};
 use clap_complete::Shell;
 use std::io::Write;
 
+/// The EXIT STATUS and ENVIRONMENT sections of every node binary's man page (roff).
+const MAN_SECTIONS: &str = ".SH \"EXIT STATUS\"\n\
+.TP\n0\nit ended as asked (a signal, the end of its run)\n\
+.TP\n1\nan error: a bad config (named with its file, key and allowed range), a link that failed, a drive that refused\n\
+.TP\n2\na usage error of the command line\n\
+.SH ENVIRONMENT\n\
+.TP\nRUST_LOG\nlog filter (tracing's env-filter syntax), e.g. info or can_bridge=debug\n\
+.TP\nRIG_CONFIG_DIR\nsearched first for scenarios and configs, then /etc/rig, then ./deploy\n\
+.TP\nRIG_ZENOH_KEY_FD\nthe file descriptor a launcher hands this node's private key on\n";
+
 /// Parses the process's command line into `T`; answers `--completions SHELL` and
 /// `--man` itself and exits. A bad command line exits 2 with clap's message.
 pub fn parse<T: CommandFactory + FromArgMatches>() -> T {
@@ -15,13 +25,21 @@ pub fn parse<T: CommandFactory + FromArgMatches>() -> T {
     if let Some(shell) = matches.get_one::<Shell>("completions").copied() {
         let mut cmd = cmd;
         let name = cmd.get_name().to_owned();
-        clap_complete::generate(shell, &mut cmd, name, &mut out);
-        let _ = out.flush();
+        // clap_complete panics on a write error: a reader that stops early (`| head`)
+        // gets what it read, and this process ends quietly.
+        let mut script = Vec::new();
+        clap_complete::generate(shell, &mut cmd, name, &mut script);
+        let _ = out.write_all(&script).and_then(|()| out.flush());
         std::process::exit(0);
     }
     if matches.get_flag("man") {
         let name = cmd.get_name().to_uppercase();
-        let code = match clap_mangen::Man::new(cmd).title(name).render(&mut out).and_then(|()| out.flush()) {
+        let mut page = Vec::new();
+        let rendered = clap_mangen::Man::new(cmd).title(name).render(&mut page);
+        page.extend_from_slice(MAN_SECTIONS.as_bytes());
+        let code = match rendered.and_then(|()| out.write_all(&page)).and_then(|()| out.flush()) {
+            // A reader that stopped early (`--man | head`) is no error.
+            Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => 0,
             Ok(()) => 0,
             Err(e) => {
                 eprintln!("writing the man page: {e}");

@@ -689,6 +689,11 @@ impl std::str::FromStr for Shard {
     fn from_str(s: &str) -> Result<Self, String> {
         let bad = || format!("{s:?}: must be K/N with integers 0 ≤ K < N (N ≤ 100000), e.g. 0/4");
         let (k, n) = s.split_once('/').ok_or_else(bad)?;
+        // Digits only: no sign (`+1/2` is no shard name a user means).
+        let digits = |t: &str| !t.is_empty() && t.bytes().all(|b| b.is_ascii_digit());
+        if !digits(k) || !digits(n) {
+            return Err(bad());
+        }
         let (k, n): (usize, usize) = (k.parse().map_err(|_| bad())?, n.parse().map_err(|_| bad())?);
         if n == 0 || n > 100_000 || k >= n {
             return Err(bad());
@@ -759,7 +764,7 @@ pub fn run_sweep(sweep: &Sweep, opts: &Options<'_>) -> anyhow::Result<SweepRun> 
                 out.display()
             );
         }
-        done = read_results(&results_path, &cells, sweep)?;
+        done = read_results(&results_path, &cells, sweep, "pass --restart to discard them")?;
         done.retain(|i, _| mine(&cells[*i]));
     }
     std::fs::write(&copy_path, &sweep.text).with_context(|| format!("writing {}", copy_path.display()))?;
@@ -807,19 +812,13 @@ pub fn run_sweep(sweep: &Sweep, opts: &Options<'_>) -> anyhow::Result<SweepRun> 
     }
     let results: Vec<CellResult> = done.into_values().collect();
     let wall_time_s = started.elapsed().as_secs_f64();
-    write_outputs(sweep, &cells, &results, out, wall_time_s, resumed)?;
+    let made = format!("{} run now, {resumed} from an earlier run, {wall_time_s:.1} s", results.len() - resumed);
+    write_outputs(sweep, &cells, &results, out, &made)?;
     Ok(SweepRun { results, resumed, wall_time_s })
 }
 
 /// DIR/results.csv (in cell order), summary.md and the heatmaps of `results`.
-fn write_outputs(
-    sweep: &Sweep,
-    cells: &[Cell],
-    results: &[CellResult],
-    out: &Path,
-    wall_time_s: f64,
-    resumed: usize,
-) -> anyhow::Result<()> {
+fn write_outputs(sweep: &Sweep, cells: &[Cell], results: &[CellResult], out: &Path, made: &str) -> anyhow::Result<()> {
     let results_path = out.join("results.csv");
     let mut csv = format!("{RESULTS_HEADER}\n");
     for r in results {
@@ -829,7 +828,7 @@ fn write_outputs(
     let tmp = out.join("results.csv.tmp");
     std::fs::write(&tmp, csv).with_context(|| format!("writing {}", tmp.display()))?;
     std::fs::rename(&tmp, &results_path).with_context(|| format!("writing {}", results_path.display()))?;
-    let md = summary_md(sweep, cells, results, wall_time_s, resumed);
+    let md = summary_md(sweep, cells, results, made);
     let md_path = out.join("summary.md");
     std::fs::write(&md_path, md).with_context(|| format!("writing {}", md_path.display()))?;
     crate::batch::heatmap::draw(&grid(sweep, cells, results), out)
@@ -907,7 +906,7 @@ pub fn merge_shards(out: &Path, dirs: &[PathBuf]) -> anyhow::Result<Vec<CellResu
     let mut all: BTreeMap<usize, CellResult> = BTreeMap::new();
     for (k, d) in &by_k {
         let shard = Shard { k: *k, n };
-        let done = read_results(&d.join("results.csv"), &cells, &sweep)?;
+        let done = read_results(&d.join("results.csv"), &cells, &sweep, "it is no shard of this sweep: leave it out")?;
         let want = cells.iter().filter(|c| shard.holds(c.index)).count();
         if let Some(i) = done.keys().find(|i| !shard.holds(**i)) {
             bail!("{}: cell {i} is not shard {shard}'s", d.display());
@@ -924,17 +923,18 @@ pub fn merge_shards(out: &Path, dirs: &[PathBuf]) -> anyhow::Result<Vec<CellResu
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     std::fs::write(out.join("sweep.toml"), &sweep.text).with_context(|| format!("writing {}", out.display()))?;
     let results: Vec<CellResult> = all.into_values().collect();
-    write_outputs(&sweep, &cells, &results, out, 0.0, results.len())?;
+    write_outputs(&sweep, &cells, &results, out, &format!("merged from {n} shards"))?;
     Ok(results)
 }
 
 /// The rows of an earlier run of the same sweep; a row whose parameters are not its
 /// cell's (the base scenario changed) is an error, a cut last row is dropped.
-fn read_results(path: &Path, cells: &[Cell], sweep: &Sweep) -> anyhow::Result<BTreeMap<usize, CellResult>> {
+/// `hint` says what to do about results that are not this sweep's.
+fn read_results(path: &Path, cells: &[Cell], sweep: &Sweep, hint: &str) -> anyhow::Result<BTreeMap<usize, CellResult>> {
     let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     let mut lines = text.lines();
     if lines.next() != Some(RESULTS_HEADER) {
-        bail!("{}: not the results of `rig sweep` (its header differs); pass --restart", path.display());
+        bail!("{}: not the results of `rig sweep` (its header differs): {hint}", path.display());
     }
     let mut done = BTreeMap::new();
     for line in lines {
@@ -945,7 +945,7 @@ fn read_results(path: &Path, cells: &[Cell], sweep: &Sweep) -> anyhow::Result<BT
         let had = format!("{},{}", r.params, r.limit_params);
         if had != want {
             bail!(
-                "{}: cell {} was run with {} but is now {} (the base scenario changed?): pass --restart",
+                "{}: cell {} was run with {} but is now {} (the base scenario changed?): {hint}",
                 path.display(),
                 r.index,
                 had,
@@ -1031,17 +1031,16 @@ pub fn grid(sweep: &Sweep, cells: &[Cell], results: &[CellResult]) -> Grid {
     Grid { axes: sweep.heatmap.clone(), panels, xs, ys, cells: grid }
 }
 
-fn summary_md(sweep: &Sweep, cells: &[Cell], results: &[CellResult], wall_time_s: f64, resumed: usize) -> String {
+/// The sweep's summary; `made` says how its results came to be ("5 run now, 0 from an
+/// earlier run, 1.2 s", "merged from 3 shards").
+fn summary_md(sweep: &Sweep, cells: &[Cell], results: &[CellResult], made: &str) -> String {
     let grid = grid(sweep, cells, results);
     let [xa, ya] = &sweep.heatmap;
     let mut md = format!(
-        "# Robustness sweep `{}`\n\nBase scenario `{}`; {} cells ({} run now, {} from an earlier run), {:.1} s.\n\n",
+        "# Robustness sweep `{}`\n\nBase scenario `{}`; {} cells ({made}).\n\n",
         sweep.file.display(),
         sweep.scenario.display(),
         results.len(),
-        results.len() - resumed,
-        resumed,
-        wall_time_s
     );
     md.push_str("| panel | tracked | not tracked | worst RMS error of the tracked |\n|---|---|---|---|\n");
     for (p, name) in grid.panels.iter().enumerate() {

@@ -8,7 +8,7 @@ use anyhow::{anyhow, Context};
 use controller::{ControlLoop, ControllerConfig, Handled};
 use proto::{AnyMessage, ControllerKind, RobotState, WheelCommand};
 use std::collections::{BTreeMap, HashMap, HashSet};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// The first difference between a recorded and a replayed command.
 #[derive(Debug, Clone, PartialEq)]
@@ -70,13 +70,16 @@ fn diff(rec: &WheelCommand, rep: &WheelCommand) -> Option<(&'static str, String,
     None
 }
 
-/// The command line of the program whose run `file` recorded (`--controller-cmd`),
-/// if it was one.
-pub fn recorded_program(file: &Path) -> anyhow::Result<Option<String>> {
+/// The command line of the program whose run `file` recorded (`--controller-cmd`), if
+/// it was one, and the directory it ran in (if recorded and still there).
+pub fn recorded_program(file: &Path) -> anyhow::Result<Option<(String, Option<PathBuf>)>> {
     let bytes = std::fs::read(file).with_context(|| format!("reading {}", file.display()))?;
     let map = read_metadata(file, &bytes)?;
     Ok(match map.get("controller").map(String::as_str) {
-        Some("program") => map.get("controller_cmd").cloned(),
+        Some("program") => map.get("controller_cmd").map(|line| {
+            let cwd = map.get("controller_cwd").map(PathBuf::from).filter(|d| d.is_dir());
+            (line.clone(), cwd)
+        }),
         _ => None,
     })
 }
@@ -145,7 +148,13 @@ const PROGRAM_REPEAT: std::time::Duration = std::time::Duration::from_millis(200
 /// the recorded command (its `state_seq` and wheel speeds to the bit; its header is the
 /// program's own). The program gets the recorded scenario (or `scenario`) and
 /// `RIG_LOCKSTEP` as the run had it.
-pub async fn replay_program(file: &Path, scenario: Option<&Path>, line: &str) -> anyhow::Result<ReplayReport> {
+/// The program starts in `cwd` (the recorded run's directory), else in this one.
+pub async fn replay_program(
+    file: &Path,
+    scenario: Option<&Path>,
+    line: &str,
+    cwd: Option<&Path>,
+) -> anyhow::Result<ReplayReport> {
     use crate::run::controller_proc as cp;
     use crate::run::procs::{endpoint, free_ports, Proc};
     use proto::keys::{Identity, Keys};
@@ -186,7 +195,7 @@ pub async fn replay_program(file: &Path, scenario: Option<&Path>, line: &str) ->
     let state_pub: Pub<RobotState> = Pub::declare(&session, keys.state()).await?;
     let answers: Sub<WheelCommand> = Sub::declare(&session, keys.wheel_cmd()).await?;
     let log_dir = ids.dir().to_owned();
-    let mut program = Proc::spawn_shell("controller", line, &env, &log_dir)?;
+    let mut program = Proc::spawn_shell("controller", line, &env, &log_dir, cwd)?;
     let deadline = std::time::Instant::now() + PROGRAM_UP_TIMEOUT;
     loop {
         program.check_running("before the replay started")?;

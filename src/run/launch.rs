@@ -336,7 +336,7 @@ fn start_controller(
             let config = cp::program_zenoh_config(&ports.ids, ports.controller, connect)?;
             let scenario = std::path::absolute(l.scenario)?;
             let env = cp::program_env(&config, l.robot, &scenario, l.timing.control_period_s(), lockstep);
-            return Proc::spawn_shell("controller", line, &env, l.log_dir);
+            return Proc::spawn_shell("controller", line, &env, l.log_dir, None);
         }
         Controller::Ros2 { ros_connect } => {
             let mut a = ports.node_args(l.robot, Identity::Controller, ports.controller, connect);

@@ -246,14 +246,25 @@ impl Proc {
         Self::start(name, cmd, &bin.display().to_string(), log_dir, Start { key_pem, program: false })
     }
 
-    /// A command line of the user's own, run as `sh -c 'exec LINE'` (so signals reach
-    /// the program itself) with `env` added to the environment, in a process group of
+    /// A command line of the user's own, run as `sh -c LINE` (so it may set variables,
+    /// `cd` or chain commands; the shell's signals reach the program too, as the whole
+    /// group is signalled) with `env` added to the environment, in a process group of
     /// its own (signalled as a whole), without any capability (a launcher run as root
     /// gives it none: it cannot read another process's memory or keys) and unable to
     /// gain privileges (no_new_privs).
-    pub fn spawn_shell(name: &'static str, line: &str, env: &[(&str, String)], log_dir: &Path) -> anyhow::Result<Self> {
+    /// It starts in `cwd`, else in this process's directory.
+    pub fn spawn_shell(
+        name: &'static str,
+        line: &str,
+        env: &[(&str, String)],
+        log_dir: &Path,
+        cwd: Option<&Path>,
+    ) -> anyhow::Result<Self> {
         let mut cmd = Command::new("/bin/sh");
-        cmd.arg("-c").arg(format!("exec {line}"));
+        cmd.arg("-c").arg(line);
+        if let Some(dir) = cwd {
+            cmd.current_dir(dir);
+        }
         cmd.envs(env.iter().map(|(k, v)| (*k, v)));
         cmd.process_group(0);
         Self::start(name, cmd, &format!("`{line}`"), log_dir, Start { key_pem: None, program: true })
@@ -341,9 +352,25 @@ impl Proc {
         text.lines().rev().find_map(|l| l.strip_prefix("Error: ")).map(str::to_owned)
     }
 
-    /// Its exit status, if it has exited.
+    /// Its exit status, if it has exited: a program once its shell and everything
+    /// else of its process group has (`sh -c LINE` may leave LINE's program running).
     pub fn exited(&mut self) -> Option<ExitStatus> {
-        self.child.try_wait().ok().flatten()
+        let status = self.child.try_wait().ok().flatten()?;
+        (!self.group_lives()).then_some(status)
+    }
+
+    /// Whether a program's process group still has a live member (not a zombie).
+    fn group_lives(&self) -> bool {
+        let Some(g) = self.group else { return false };
+        let Ok(entries) = std::fs::read_dir("/proc") else { return false };
+        entries.flatten().any(|e| {
+            let Ok(stat) = std::fs::read_to_string(e.path().join("stat")) else { return false };
+            // After the parenthesised name: state, ppid, pgrp.
+            let Some((_, rest)) = stat.rsplit_once(") ") else { return false };
+            let mut f = rest.split_whitespace();
+            let (state, pgrp) = (f.next(), f.nth(1));
+            state != Some("Z") && pgrp.and_then(|p| p.parse::<libc::pid_t>().ok()) == Some(g)
+        })
     }
 
     /// Asks it to stop (SIGTERM, then SIGCONT so a stopped node wakes to handle it):
@@ -378,13 +405,30 @@ impl Proc {
         matches!(state, Some('T' | 't'))
     }
 
-    /// Waits for it to exit; kills it after `within`.
+    /// Waits for it to exit (a program: its whole process group); kills it after `within`.
     pub async fn wait(&mut self, within: Duration) -> anyhow::Result<ExitStatus> {
-        match tokio::time::timeout(within, self.child.wait()).await {
-            Ok(status) => Ok(status?),
-            Err(_) => {
+        let until = tokio::time::Instant::now() + within;
+        let waited = match tokio::time::timeout(within, self.child.wait()).await {
+            Ok(Ok(status)) => {
+                // What the shell started may outlive it (a program deaf to SIGTERM).
+                while self.group_lives() && tokio::time::Instant::now() < until {
+                    tokio::time::sleep(Duration::from_millis(20)).await;
+                }
+                if self.group_lives() {
+                    Err(())
+                } else {
+                    Ok(status)
+                }
+            }
+            Ok(Err(e)) => return Err(e.into()),
+            Err(_) => Err(()),
+        };
+        match waited {
+            Ok(status) => Ok(status),
+            Err(()) => {
                 self.kill_group();
-                self.child.start_kill()?;
+                // Its shell may have exited already: nothing more to kill there.
+                let _ = self.child.start_kill();
                 if self.term_is_clean {
                     bail!(
                         "the controller program {} did not exit within {:.0} s of the launcher's SIGTERM and was killed",

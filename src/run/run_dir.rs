@@ -69,6 +69,11 @@ impl RunDir {
         all.extend(extra.iter().cloned());
         if let Controller::Program(line) = facts.controller {
             all.push(("controller_cmd", line.clone()));
+            // Where it ran: a relative path in the line means something there only
+            // (`rig replay` runs it there again).
+            if let Ok(cwd) = std::env::current_dir() {
+                all.push(("controller_cwd", cwd.display().to_string()));
+            }
         }
         let meta = run_metadata(facts.scenario, facts.controller.name(), &all)?;
         let mut sink = McapSink::create_with_live(&out.join("run.mcap"), meta, live)?;

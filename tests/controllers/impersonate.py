@@ -6,7 +6,8 @@ controls as tests/controllers/minimal.py does. For tests/impersonation.rs.
 
 What it tries, as a hostile program of the rig's own user would (each must fail):
 - every private key in its identity directory (beside RIG_ZENOH_CONFIG) but its own;
-- for the launcher (its parent) and every plant-sim of its robot: their memory
+- for the launcher (its parent, past the command line's shell) and every plant-sim of
+  its robot: their memory
   (/proc/PID/mem), environment, file descriptors (where a key pipe would be) and
   ptrace(PTRACE_ATTACH).
 Writes what each attempt gave to REPORT.json, then execs minimal.py (which tracks).
@@ -28,7 +29,21 @@ for name in ["plant", "rig", "operator", "observer", "teleop", "router", "contro
         report["keys"][name] = f"{type(e).__name__}: {e.strerror}"
 
 robot = os.environ["RIG_ROBOT"]
-targets = {"launcher": os.getppid()}
+
+
+def name_and_parent(pid):
+    stat = pathlib.Path(f"/proc/{pid}/stat").read_text()
+    return stat[stat.index("(") + 1:stat.rindex(")")], int(stat[stat.rindex(")") + 2:].split()[1])
+
+
+# The launcher: the first ancestor that is not the shell of the command line.
+launcher = os.getppid()
+while True:
+    name, parent = name_and_parent(launcher)
+    if name not in ("sh", "dash", "bash"):
+        break
+    launcher = parent
+targets = {"launcher": launcher}
 for p in pathlib.Path("/proc").iterdir():
     if not p.name.isdigit():
         continue

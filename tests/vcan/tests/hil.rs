@@ -1652,6 +1652,12 @@ const CONSUMER_MS: u128 = 500;
 /// 20 ms, and a loaded guest has delayed a process by up to ~400 ms
 /// ([`KILL_BOUND_MS`]'s margin, measured the same way).
 const DRIVE_STOP_MARGIN_MS: u128 = 500;
+/// The same for python-canopen's drive, from its heartbeat consumer's act to its
+/// at-rest report: a CPython process in the TCG guest (10–15× slower than the host),
+/// whose 2 ms loop ramps the axis down and python-canopen's TPDO timer reports it.
+/// Its consumer acts within [`DRIVE_STOP_MARGIN_MS`] (EMCY 0x8130 at 511–522 ms); its
+/// at-rest report came 6–524 ms after that in the suite's runs here.
+const PYTHON_DRIVE_STOP_MARGIN_MS: u128 = 1000;
 
 /// What `node`'s TPDOs of profile `p` report (bench-*.toml's mappings, this test's own
 /// reading of CiA 301/402): every velocity report (t, the axes' 0x606C) and every
@@ -1718,7 +1724,14 @@ fn heartbeat_error_after(seen: &CanopenSeen, node: u8, since: Instant) -> Option
 /// heartbeat consumer misses the bridge's heartbeat, raises EMCY 0x8130 and
 /// quick-stops (0x6007 = 3) to rest, on its own, within the consumer time and the
 /// margin. `drives` says whose drives they are (the emulation's or python-canopen's).
-async fn killing_the_bridge_stops_the_drives_themselves(p: Canopen, l: &mut Loop, seen: &CanopenSeen, drives: &str) {
+/// `stop_margin_ms`: from the consumer time to the at-rest report.
+async fn killing_the_bridge_stops_the_drives_themselves(
+    p: Canopen,
+    l: &mut Loop,
+    seen: &CanopenSeen,
+    drives: &str,
+    stop_margin_ms: u128,
+) {
     until_canopen_driving(seen, l, p).await;
     tokio::time::sleep(Duration::from_millis(500)).await;
     for &node in p.nodes {
@@ -1728,7 +1741,7 @@ async fn killing_the_bridge_stops_the_drives_themselves(p: Canopen, l: &mut Loop
     }
     l.bridge.kill9();
     let killed = Instant::now();
-    tokio::time::sleep(Duration::from_millis((CONSUMER_MS + DRIVE_STOP_MARGIN_MS) as u64 + 1500)).await;
+    tokio::time::sleep(Duration::from_millis((CONSUMER_MS + stop_margin_ms) as u64 + 1500)).await;
     let last_heartbeat = *bridge_heartbeats(seen).last().expect("the bridge's heartbeat on the bus");
     assert!(last_heartbeat <= killed, "a bridge heartbeat after the kill");
     for &node in p.nodes {
@@ -1753,7 +1766,7 @@ async fn killing_the_bridge_stops_the_drives_themselves(p: Canopen, l: &mut Loop
             )
         });
         assert!(
-            ms <= CONSUMER_MS + DRIVE_STOP_MARGIN_MS,
+            ms <= CONSUMER_MS + stop_margin_ms,
             "{drives} node {node}: at rest {ms} ms after the bridge's last heartbeat (consumer time {CONSUMER_MS} ms)"
         );
         eprintln!(
@@ -1769,7 +1782,7 @@ async fn killing_the_bridge_stops_the_emulated_drives(p: Canopen) {
     let dir = scratch(&format!("{}-bridge-kill", p.drive));
     let seen = watch_canopen_bus();
     let mut l = start_canopen_loop(&dir, &format!("hil-{}-bridge-kill", p.drive), p, &[]);
-    killing_the_bridge_stops_the_drives_themselves(p, &mut l, &seen, p.drive).await;
+    killing_the_bridge_stops_the_drives_themselves(p, &mut l, &seen, p.drive, DRIVE_STOP_MARGIN_MS).await;
     assert!(
         l.drives.log_text().contains("communication error: the master's heartbeat was lost"),
         "{}",
@@ -1800,7 +1813,14 @@ async fn python_canopen_drives_stop_themselves_when_can_bridge_is_killed() {
     let drives = Proc::spawn_program(&dir, "python-drives", &python, &args.map(str::to_owned));
     let config = cia402_safety_config(&dir);
     let mut l = start_loop_on(&dir, "hil-cia402-local-bridge-kill", drives, &config, &["--tpdo-event-timer-ms", "20"]);
-    killing_the_bridge_stops_the_drives_themselves(CIA402, &mut l, &seen, "python-canopen").await;
+    killing_the_bridge_stops_the_drives_themselves(
+        CIA402,
+        &mut l,
+        &seen,
+        "python-canopen",
+        PYTHON_DRIVE_STOP_MARGIN_MS,
+    )
+    .await;
     let log = l.drives.log_text();
     for n in [1, 2] {
         for said in
