@@ -1655,9 +1655,10 @@ const DRIVE_STOP_MARGIN_MS: u128 = 500;
 /// The same for python-canopen's drive, from its heartbeat consumer's act to its
 /// at-rest report: a CPython process in the TCG guest (10–15× slower than the host),
 /// whose 2 ms loop ramps the axis down and python-canopen's TPDO timer reports it.
-/// Its consumer acts within [`DRIVE_STOP_MARGIN_MS`] (EMCY 0x8130 at 511–522 ms); its
-/// at-rest report came 6–524 ms after that in the suite's runs here.
-const PYTHON_DRIVE_STOP_MARGIN_MS: u128 = 1000;
+/// Its consumer acts within [`DRIVE_STOP_MARGIN_MS`] like the others (EMCY 0x8130 at
+/// 511–522 ms); its at-rest report came 6–524 ms after that on a quiet host, and more
+/// than 2 s after it with one host core busy, the drive's loop starved in the guest.
+const PYTHON_DRIVE_STOP_MARGIN_MS: u128 = 3000;
 
 /// What `node`'s TPDOs of profile `p` report (bench-*.toml's mappings, this test's own
 /// reading of CiA 301/402): every velocity report (t, the axes' 0x606C) and every
@@ -1733,11 +1734,24 @@ async fn killing_the_bridge_stops_the_drives_themselves(
     stop_margin_ms: u128,
 ) {
     until_canopen_driving(seen, l, p).await;
-    tokio::time::sleep(Duration::from_millis(500)).await;
-    for &node in p.nodes {
-        let (vel, _) = drive_reports(seen, p, node);
-        let last = vel.last().map(|(_, v)| v.clone()).unwrap_or_default();
-        assert!(last.iter().any(|&v| v != 0), "{drives} node {node}: not turning before the kill: {last:?}");
+    // Killed while every drive reports itself turning (a loaded guest can make the
+    // bridge lose a drive's heartbeat or a command for a while: it stops the wheels
+    // and drives again, so wait for that).
+    let t0 = Instant::now();
+    loop {
+        let turning = p.nodes.iter().all(|&node| {
+            let (vel, _) = drive_reports(seen, p, node);
+            vel.last().is_some_and(|(at, v)| at.elapsed() < Duration::from_millis(100) && v.iter().any(|&x| x != 0))
+        });
+        if turning && t0.elapsed() > Duration::from_millis(500) {
+            break;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "{drives}: the drives never reported turning for the kill; bridge log:\n{}",
+            l.bridge.log_text()
+        );
+        tokio::time::sleep(Duration::from_millis(10)).await;
     }
     l.bridge.kill9();
     let killed = Instant::now();
