@@ -13,8 +13,7 @@ Run it as the rig's controller:
 
     rig sim --controller-cmd 'python3 my_law.py'
 
-The rig starts the program with the run in its environment (README, "Your own
-controller"; proto/WIRE.md, "A controller of your own"):
+The rig starts the program with the run in its environment (docs/src/controller.md; proto/WIRE.md, "A controller of your own"):
 
     RIG_ZENOH_CONFIG      Zenoh config: the run's controller identity and endpoints
     RIG_ROBOT             robot name in the keys rig/v3/<robot>/...
@@ -31,7 +30,7 @@ exception (the program exits 1 with its traceback, printed once).
 
 The reference is computed here from the scenario's [reference], as the rig's own
 generator computes it (RK4 of model (4) in steps of one control period,
-docs/model.md "Reference trajectory"); the rig checks every published reference
+docs/src/model.md "Reference trajectory"); the rig checks every published reference
 against its own and names a difference in the summary (`reference_mismatch`).
 
 Needs eclipse-zenoh 1.10.2 and python/rig_wire.py.
@@ -91,7 +90,7 @@ def wrap_angle(a):
 
 
 def tracking_error(state, ref):
-    """Eq. (5) of docs/model.md: the reference in the robot frame, (x_e, y_e, theta_e)."""
+    """Eq. (5) of docs/src/model.md: the reference in the robot frame, (x_e, y_e, theta_e)."""
     s, c = math.sin(state.theta_rad), math.cos(state.theta_rad)
     dx, dy = ref.x_m - state.x_m, ref.y_m - state.y_m
     return c * dx + s * dy, -s * dx + c * dy, wrap_angle(ref.theta_rad - state.theta_rad)
@@ -132,7 +131,7 @@ except (OSError, AttributeError):  # pragma: no cover - no C library: close enou
 
 
 def _pose_rate(d, pose, v, w):
-    # Eq. (4) with docs/model.md's corrected second row.
+    # Eq. (4) with docs/src/model.md's corrected second row.
     s, c = math.sin(pose[2]), math.cos(pose[2])
     return (v * c + d * w * s, v * s - d * w * c, w)
 

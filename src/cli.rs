@@ -174,12 +174,12 @@ pub struct NodeArgs {
 #[derive(Debug, Clone, clap::Args)]
 pub struct ControllerArgs {
     /// A built-in control law, or `ros2`: a ROS 2 node's cmd_vel through ros2-bridge
-    /// (README, "Your own controller").
+    /// (docs/src/controller.md).
     #[arg(long, value_parser = crate::run::controller_proc::choice_parser(), required_unless_present = "controller_cmd")]
     pub controller: Option<crate::run::controller_proc::ControllerChoice>,
     /// Any program as the controller: the command line is run with `sh -c` and given
     /// the run in RIG_ZENOH_CONFIG, RIG_ROBOT, RIG_SCENARIO, RIG_CONTROL_PERIOD_S and
-    /// RIG_LOCKSTEP (README, "Your own controller").
+    /// RIG_LOCKSTEP (docs/src/controller.md).
     #[arg(long, value_name = "'PROGRAM ARGS…'", conflicts_with = "controller")]
     pub controller_cmd: Option<String>,
     /// With `--controller ros2`: the Zenoh endpoint of the ROS 2 side (rmw_zenoh's
@@ -357,7 +357,7 @@ pub struct CompareArgs {
 pub struct SweepArgs {
     #[command(subcommand)]
     pub merge: Option<SweepCmd>,
-    /// Sweep file (TOML; README.md, "Robustness sweeps"), e.g. deploy/sweeps/robustness.toml.
+    /// Sweep file (TOML; docs/src/sweeps.md), e.g. deploy/sweeps/robustness.toml.
     #[arg(required = true)]
     pub file: Option<PathBuf>,
     /// Run only shard K of N (0 ≤ K < N): the cells whose index is K modulo N, the same

@@ -289,7 +289,7 @@ pub fn certs(a: CertsArgs) -> anyhow::Result<()> {
         options.hosts.join(", "),
         a.valid_days
     );
-    println!("give each process the config of its identity: --zenoh-config DIR/NAME.json5 (README, \"Security\")");
+    println!("give each process the config of its identity: --zenoh-config DIR/NAME.json5 (docs/src/security.md)");
     if let Some(r) = &a.router {
         println!("linked through the router at {r}: run it with `rig router --config DIR/router.json5`");
     }
@@ -401,7 +401,7 @@ pub async fn estop(mut a: EstopArgs) -> anyhow::Result<()> {
     }
 }
 
-/// What an unconfirmed e-stop means for the operator (README, "E-stop").
+/// What an unconfirmed e-stop means for the operator (docs/src/hosts.md, "Two hosts").
 fn unconfirmed(a: &EstopArgs) -> &'static str {
     match a.release {
         false => "the wheels may still turn: use the robot's own emergency stop",

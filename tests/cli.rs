@@ -1,4 +1,4 @@
-//! Command-line conventions (README, "Commands"): each binary's `--version` names it,
+//! Command-line conventions (docs/src/reference.md, "Commands"): each binary's `--version` names it,
 //! one flag name per concept with the old spellings still accepted, `--json` output,
 //! shell completions, man pages and the documented exit codes.
 

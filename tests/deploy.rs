@@ -1,5 +1,5 @@
 //! What a deployment uses: the service units pass `systemd-analyze verify` with no
-//! complaint, the can0 network file says what README "Deploy on a robot" says, the
+//! complaint, the can0 network file says what docs/src/deploy.md says, the
 //! Zenoh configs of deploy/zenoh load and carry the 1 s lease, and the two-host recipe
 //! works through `rig router` (here both "hosts" are this one, on loopback): plant-sim
 //! waiting for `rig start`, a controller that exits when its plant finishes, `rig
@@ -16,7 +16,7 @@ use std::time::Duration;
 const UNITS: [&str; 3] = ["rig-router.service", "rig-can-bridge.service", "rig-controller.service"];
 
 /// A root directory for `systemd-analyze verify --root`: the system's unit tree, the
-/// rig's units and env file where README "Deploy on a robot" installs them, and the
+/// rig's units and env file where docs/src/deploy.md installs them, and the
 /// built binaries in /usr/local/bin.
 fn unit_root(dir: &Path) -> PathBuf {
     let root = dir.join("root");
@@ -224,7 +224,7 @@ struct Configs {
     plant_flags: &'static [&'static str],
 }
 
-/// The two-host recipe of README "Two hosts", on loopback through `rig router` at
+/// The two-host recipe of docs/src/hosts.md, "Two hosts", on loopback through `rig router` at
 /// `router`: rig record on the operator's PC, plant-sim waiting for Start on the bench
 /// PC, the controller on the robot; `rig start`; the controller exits when its plant
 /// finishes; the recording replays.
@@ -273,11 +273,11 @@ fn two_hosts_through_a_plain_router_start_finish_record_and_replay() {
     two_hosts(&dir, &configs, &format!("tcp/127.0.0.1:{}", free_port()), "two-hosts");
 }
 
-/// The shell lines of README "Two hosts", first recipe: the fenced `sh` blocks from the
+/// The shell lines of docs/src/hosts.md, "Two hosts", first recipe: the fenced `sh` blocks from the
 /// section's start to the second recipe, comments removed.
 fn readme_two_hosts_lines() -> Vec<String> {
-    let readme = std::fs::read_to_string(repo().join("README.md")).unwrap();
-    let section = readme.split("\n## Two hosts\n").nth(1).expect("README has a section \"Two hosts\"");
+    let page = std::fs::read_to_string(repo().join("docs/src/hosts.md")).unwrap();
+    let section = page.split("\n## Two hosts\n").nth(1).expect("docs/src/hosts.md has a section \"Two hosts\"");
     let recipe = section.split("**Controller and can-bridge").next().unwrap();
     let mut lines = Vec::new();
     for block in recipe.split("```sh\n").skip(1) {
@@ -292,7 +292,7 @@ fn readme_two_hosts_lines() -> Vec<String> {
     lines
 }
 
-/// README "Two hosts" as written, on loopback: `robot.local` is 127.0.0.1 and its port
+/// docs/src/hosts.md, "Two hosts" as written, on loopback: `robot.local` is 127.0.0.1 and its port
 /// a free one; `rig certs` runs in one directory and every other command in another
 /// (so the configs' file names must not depend on the current directory), each
 /// `certs/` argument naming the set from there; lines ending in `&` run in the
@@ -307,7 +307,10 @@ fn readme_two_hosts_runs_as_written_from_another_directory_than_the_certificates
     let lines = readme_two_hosts_lines();
     let wanted = ["rig certs", "rig router", "controller", "plant-sim", "rig record", "rig start", "rig replay"];
     for w in wanted {
-        assert!(lines.iter().any(|l| l.starts_with(w)), "README \"Two hosts\" has no `{w}` line: {lines:?}");
+        assert!(
+            lines.iter().any(|l| l.starts_with(w)),
+            "docs/src/hosts.md, \"Two hosts\" has no `{w}` line: {lines:?}"
+        );
     }
     let mut procs = Procs::new(&dir);
     let mut replayed = None;

@@ -1,4 +1,4 @@
-//! A controller program holds its own identity and nothing more (README, "Security"):
+//! A controller program holds its own identity and nothing more (docs/src/security.md):
 //! tests/controllers/impersonate.py, run as `--controller-cmd`, tries to read every
 //! other private key of its run and the memory, environment, file descriptors and
 //! ptrace of the launcher and of plant-sim. Every attempt must fail (the keys are no

@@ -149,12 +149,12 @@ fn the_readme_delay_table_is_what_rig_sweep_delay_prints() {
     let dir = scratch("latency-sweep-readme");
     let stdout = run_ok(rig().arg("sweep-delay").arg("--out").arg(&dir));
     let table = |text: &str| text.lines().filter(|l| l.starts_with("| ")).map(str::to_owned).collect::<Vec<_>>();
-    let readme = std::fs::read_to_string(repo().join("README.md")).unwrap();
+    let readme = std::fs::read_to_string(repo().join("docs/src/timing.md")).unwrap();
     let printed = table(&stdout);
     assert_eq!(printed.len(), 12, "{stdout}");
     let from_readme: Vec<String> =
         table(&readme).into_iter().filter(|l| l.starts_with("| delay") || l.contains(" ms |")).collect();
-    assert_eq!(from_readme, printed, "README's delay table differs from `rig sweep-delay`");
+    assert_eq!(from_readme, printed, "docs/src/timing.md's delay table differs from `rig sweep-delay`");
 }
 
 #[test]

@@ -1,4 +1,4 @@
-//! Wheel limits (`[controller.limits]`, docs/model.md "Wheel limits"), end to end through
+//! Wheel limits (`[controller.limits]`, docs/src/model.md "Wheel limits"), end to end through
 //! `rig sim --in-process`: without the section every shipped scenario's trace is the
 //! bytes it was before the limits existed; with it the commands stay within the limit,
 //! the trace says when and by how much a command was cut, and the fuzzy controller

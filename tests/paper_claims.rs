@@ -1,4 +1,4 @@
-//! Closed-loop checks of the paper's claims (section 4, docs/model.md) on the paper
+//! Closed-loop checks of the paper's claims (section 4, docs/src/model.md) on the paper
 //! scenario, stepped in process with the same cores the binaries run.
 
 mod common;
@@ -196,7 +196,7 @@ fn a_figure_eight_with_varying_speeds_is_tracked_by_every_law() {
     }
 }
 
-/// docs/model.md, "Defuzzification": the exact centroid (the default) and
+/// docs/src/model.md, "Defuzzification": the exact centroid (the default) and
 /// scikit-fuzzy's sampled one drive the robot along the same path on the paper
 /// scenario, within 1 mm and 0.001 rad at every step.
 #[test]

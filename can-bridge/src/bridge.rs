@@ -190,7 +190,7 @@ pub struct Bridge {
     next_status_ns: u64,
     counters: Counters,
     /// Loop delay of every applied command: from the arrival of the encoder frame that
-    /// completed the state it answers to the set-point frames (docs/model.md).
+    /// completed the state it answers to the set-point frames (docs/src/model.md).
     delay: DelayMeter,
     bus: BusMonitor,
     /// CANopen drives: the bridge's own heartbeat, which their consumers watch

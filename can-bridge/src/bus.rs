@@ -1,6 +1,6 @@
 //! The CAN bus's health, sans-IO: Linux CAN error frames (`linux/can/error.h`) and the
 //! bridge's own failed writes in, the controller's error state and counts out
-//! (docs/canopen.md, "The bus"). Used for every drive family.
+//! (docs/src/canopen.md, "The bus"). Used for every drive family.
 //!
 //! An error frame carries its classes in the id (`CAN_ERR_*`) and details in the data:
 //! byte 1 the controller's state (warning, passive, back to active), bytes 6 and 7 the

@@ -1,7 +1,7 @@
 //! CANopen CiA 402 drives behind the motor-driver seam: [`Cia402Driver`] is one node
 //! in profile velocity mode (or cyclic synchronous velocity), with one axis (a servo
 //! drive per wheel) or two (the ZLAC8015D: sub-indices 1 and 2 of the per-axis
-//! objects). docs/canopen.md ("The bridge's CiA 402 driver") describes it.
+//! objects). docs/src/canopen.md ("The bridge's CiA 402 driver") describes it.
 //!
 //! The bring-up, one SDO at a time, in this order: NMT pre-operational; the heartbeat
 //! producer time (0x1017); the drive's watch of the bridge, each write read back: its

@@ -1,5 +1,5 @@
 //! The bridge's odometry: the pose of the tracked point P from the two wheels'
-//! encoder estimates, by model (2) of docs/model.md ("Odometry").
+//! encoder estimates, by model (2) of docs/src/model.md ("Odometry").
 
 use crate::config::WheelConfig;
 use crate::driver::EncoderSample;

@@ -84,7 +84,7 @@ pub struct RawController {
     pub on_plant_restart: Option<String>,
 }
 
-/// `[controller.limits]` (docs/model.md, "Wheel limits").
+/// `[controller.limits]` (docs/src/model.md, "Wheel limits").
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawLimits {

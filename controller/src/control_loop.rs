@@ -181,7 +181,7 @@ impl ControlLoop {
             self.stats.non_finite_states += 1;
             StepOutput { guards: guard::NON_FINITE_INPUT, ..Default::default() }
         };
-        // The wheel limits (docs/model.md, "Wheel limits"), and the law told what was sent.
+        // The wheel limits (docs/src/model.md, "Wheel limits"), and the law told what was sent.
         // A step that could not compute a command sends zero at once, not ramped down.
         let stop = out.guards & (guard::NON_FINITE_INPUT | guard::NON_FINITE_OUTPUT) != 0;
         let limited = self.limiter.as_mut().map(|l| {

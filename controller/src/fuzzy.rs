@@ -3,7 +3,7 @@
 //! Triangular and trapezoidal membership functions, AND = min, min implication, max
 //! aggregation and centroid defuzzification. Two centroid engines ([`Centroid`]):
 //! - [`Centroid::Exact`], the default: the exact integral of the aggregate, which is
-//!   piecewise linear (docs/model.md, "Defuzzification");
+//!   piecewise linear (docs/src/model.md, "Defuzzification");
 //! - [`Centroid::Sampled`], the reference: scikit-fuzzy's discrete centroid over the
 //!   sampled output universe, computed the way scikit-fuzzy computes it (checked
 //!   against it in `controller/tests/skfuzzy_reference.rs`).
@@ -130,7 +130,7 @@ fn default_samples() -> usize {
 #[serde(rename_all = "snake_case")]
 pub enum Centroid {
     /// The exact centroid of the piecewise-linear aggregate: its area and first moment
-    /// integrated piece by piece between its break points (docs/model.md,
+    /// integrated piece by piece between its break points (docs/src/model.md,
     /// "Defuzzification").
     #[default]
     Exact,
@@ -490,7 +490,7 @@ pub fn clipped_centroid(centroid: Centroid, universe: [f64; 2], samples: usize, 
 }
 
 /// The exact centroid of μ(x) = max_i min(cut_i, set_i(x)) over [lo, hi]
-/// (docs/model.md, "Defuzzification"). Every clipped set is linear between its corners
+/// (docs/src/model.md, "Defuzzification"). Every clipped set is linear between its corners
 /// and the points where its edges reach its cut, so the aggregate is linear between
 /// those break points except where two clipped sets cross; those crossings are found
 /// interval by interval. On each linear piece from (x1, y1) to (x2, y2) the area is
@@ -705,7 +705,7 @@ mod tests {
 
     #[test]
     fn centroid_of_a_right_triangle_is_a_third() {
-        // Triangle with its peak at 0 falling to 0 at 25: centroid 25/3 (docs/model.md: the
+        // Triangle with its peak at 0 falling to 0 at 25: centroid 25/3 (docs/src/model.md: the
         // gain at s = 0 is about 8.3).
         let xs: Vec<f64> = (0..=100).map(|i| i as f64).collect();
         let mf: Vec<f64> = xs.iter().map(|&x| tri(x, -25.0, 0.0, 25.0)).collect();

@@ -46,7 +46,7 @@ pub struct Gains {
     pub k22: f64,
 }
 
-/// The fixed parameters of the adaptive sliding-mode law (docs/model.md).
+/// The fixed parameters of the adaptive sliding-mode law (docs/src/model.md).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SmcParams {
     /// d, the distance of P behind the axle: the only geometry the controller knows.
@@ -109,7 +109,7 @@ pub fn reaching_law(s: f64, k1: f64, k2: f64, alpha: f64, delta: f64) -> f64 {
     k1 * s.abs().powf(alpha) * s / (s.abs() + delta) + k2 * s
 }
 
-/// The adaptive sliding-mode controller of sections 3.1–3.4, as corrected by docs/model.md.
+/// The adaptive sliding-mode controller of sections 3.1–3.4, as corrected by docs/src/model.md.
 #[derive(Debug, Clone)]
 pub struct AdaptiveSmc {
     params: SmcParams,
@@ -156,7 +156,7 @@ impl AdaptiveSmc {
         let v_r = r.v_m_s;
         let w_r = r.omega_rad_s;
 
-        // ξ = atan(v_r y_e) and its partials (docs/model.md, "Control law").
+        // ξ = atan(v_r y_e) and its partials (docs/src/model.md, "Control law").
         let xi = (v_r * y_e).atan();
         let den = 1.0 + (v_r * y_e).powi(2);
         let xi_v = y_e / den;
@@ -171,7 +171,7 @@ impl AdaptiveSmc {
         let rho1 = reaching_law(s1, gains.k11, gains.k12, p.alpha[0], p.delta[0]);
         let rho2 = reaching_law(s2, gains.k21, gains.k22, p.alpha[1], p.delta[1]);
 
-        // Control law, eq. (13), with docs/model.md's corrections: "d ω_r cos θ" is
+        // Control law, eq. (13), with docs/src/model.md's corrections: "d ω_r cos θ" is
         // d ω_r cos θ_e; the denominator g = 1 + ξ_y (x_e − d) is guarded by g_min;
         // ω is computed first, then v (which uses ω).
         let g = 1.0 + xi_y * (x_e - d);
@@ -206,7 +206,7 @@ impl AdaptiveSmc {
         StepOutput { error: e, s1, s2, gains, beta_hat: [b1, b2], v_m_s: v, omega_rad_s: omega, wheels, guards }
     }
 
-    /// The wheel limits changed this step's command (docs/model.md, "Wheel limits"):
+    /// The wheel limits changed this step's command (docs/src/model.md, "Wheel limits"):
     /// the estimates' next update, eq. (18), is computed from the body speeds the
     /// applied wheel speeds stand for ([`Adaptation::Applied`]), or is none at all
     /// ([`Adaptation::Conditional`]).
@@ -229,7 +229,7 @@ impl AdaptiveSmc {
     }
 }
 
-/// Adaptive law, eq. (18) as corrected in docs/model.md ("Adaptive law"): s1, not s2,
+/// Adaptive law, eq. (18) as corrected in docs/src/model.md ("Adaptive law"): s1, not s2,
 /// in the first term of β̂2's law; the unguarded g of (13); the projection f(β̂2).
 /// The rates (dβ̂1/dt, dβ̂2/dt) and whether the projection was active.
 fn adaptation_rates(p: &SmcParams, s: [f64; 2], y_e: f64, v: f64, omega: f64, g: f64, b2: f64) -> (f64, f64, bool) {
@@ -300,7 +300,7 @@ impl Kanayama {
 /// computed on the way, out. It cannot fail (a law guards its own singularities and
 /// says so in [`StepOutput::guards`]). The built-in laws implement it; any law runs
 /// as a controller node through `rig_node::law::run` on the sans-IO
-/// [`crate::law_loop::LawLoop`] (README, "Your own controller").
+/// [`crate::law_loop::LawLoop`] (docs/src/controller.md).
 ///
 /// With `[controller.limits]` the loop running the law limits each command it returns
 /// ([`crate::limits::Limiter`]) and tells it what was sent through

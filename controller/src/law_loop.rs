@@ -45,7 +45,7 @@ impl<L: ControlLaw> LawLoop<L> {
         Self { law, reference, initial_reference, period_ns, lockstep, id, seq: 0, stream: None, limiter: None }
     }
 
-    /// The same loop with the scenario's wheel limits (docs/model.md, "Wheel limits"):
+    /// The same loop with the scenario's wheel limits (docs/src/model.md, "Wheel limits"):
     /// every command the law computes is limited, and the law is told what was sent
     /// ([`ControlLaw::applied`]).
     pub fn with_limits(mut self, limits: Option<WheelLimits>) -> Self {

@@ -1,5 +1,5 @@
 //! The trajectory-tracking controller of Ma, Shi and Zhang (2017), as corrected by
-//! `docs/model.md`: switching functions (9), reaching law (11), control law
+//! `docs/src/model.md`: switching functions (9), reaching law (11), control law
 //! (13), adaptive law (14)/(18) with projection, and fuzzy-scheduled reaching gains
 //! (Table 1); plus the Kanayama et al. (1990) baseline and the reference generator.
 //!

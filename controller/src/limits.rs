@@ -1,4 +1,4 @@
-//! Wheel limits (`[controller.limits]`, docs/model.md "Wheel limits"): what a law's
+//! Wheel limits (`[controller.limits]`, docs/src/model.md "Wheel limits"): what a law's
 //! command may ask of the wheels, applied between the law and the wire so every law
 //! gets them, and what was applied given back to the law so its adaptation learns
 //! from the command the wheels were sent, not the one it computed.

@@ -1,4 +1,4 @@
-//! Delay compensation (`[controller.latency]`, docs/model.md "Delay compensation"): the
+//! Delay compensation (`[controller.latency]`, docs/src/model.md "Delay compensation"): the
 //! state is predicted forward to the instant the command being computed will take
 //! effect, t + h, by integrating the nominal kinematics of P (model (2)/(4) with d)
 //! over the body velocities (v, ω) of the commands already sent that act in between;

@@ -1,5 +1,5 @@
 //! The reference trajectory: a *reference robot* obeying the same model (4) as the
-//! tracked robot, driven by v_r(t), ω_r(t) (docs/model.md, "Reference trajectory"), and
+//! tracked robot, driven by v_r(t), ω_r(t) (docs/src/model.md, "Reference trajectory"), and
 //! integrated with RK4.
 
 use kinematics::{pose_rate, rk4_step, Pose, Twist};

@@ -1,6 +1,6 @@
-//! The exact centroid engine (docs/model.md, "Defuzzification") against an independent
+//! The exact centroid engine (docs/src/model.md, "Defuzzification") against an independent
 //! quadrature, against scikit-fuzzy's sampled centroid within the discretisation bound
-//! derived in docs/model.md, and by hand.
+//! derived in docs/src/model.md, and by hand.
 
 use controller::config::fuzzy_from_text;
 use controller::fuzzy::{clipped_centroid, Centroid, Shape};
@@ -141,7 +141,7 @@ fn quadrature_area(universe: [f64; 2], sets: &[Shape], cuts: &[f64], n: usize) -
         .sum()
 }
 
-/// docs/model.md, "Defuzzification": for Table 1 (outputs on [0, 100] sampled every
+/// docs/src/model.md, "Defuzzification": for Table 1 (outputs on [0, 100] sampled every
 /// h = 0.1, edges of slope ±1/25, inputs a partition of unity so the strongest cut is
 /// at least 1/2, the smallest clipped set then has area A_min = 9.375, at most one
 /// kink per output between samples with a change of slope of at most 2/25)

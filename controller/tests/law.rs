@@ -1,5 +1,5 @@
 //! Equation-level tests of the adaptive sliding-mode law against values derived by
-//! hand from docs/model.md's equations (worked out in the comments), not produced by the
+//! hand from docs/src/model.md's equations (worked out in the comments), not produced by the
 //! code under test.
 
 use controller::law::{reaching_law, AdaptiveSmc, GainSchedule, Gains, SmcParams, TrackingError};
@@ -91,7 +91,7 @@ fn control_law_eq13_and_adaptation_eq18_at_the_paper_start() {
 #[test]
 fn control_law_eq13_general_state() {
     // p_e = (0.1, −0.2, 0.3), v_r = 2, ω_r = 1, v̇_r = 0.5, β̂ = (2, 3) (> λ: no
-    // projection). Values from docs/model.md's formulas evaluated separately:
+    // projection). Values from docs/src/model.md's formulas evaluated separately:
     // ξ = atan(−0.4), s2 = 0.3 + ξ = −0.08050637711236491,
     // g = 1 + (2/1.16)(0.1 − 0.3) = 0.6551724137931034,
     // ω = 0.24574361128039734, v = 3.504272871382994,
@@ -124,7 +124,7 @@ fn singular_denominator_is_guarded_with_its_sign() {
     assert_ne!(out.guards & guard::DENOMINATOR_CLAMPED, 0);
     close("ω", out.omega_rad_s, -4.0);
     close("v", out.v_m_s, 2.0 - 3.0109101243725083);
-    // And docs/model.md's example: v_r = 2, d = 0.3 makes g = 0 at x_e = −0.2; the
+    // And docs/src/model.md's example: v_r = 2, d = 0.3 makes g = 0 at x_e = −0.2; the
     // command stays finite.
     let (pose, r) = setup((-0.2, 0.0, 0.0), 0.0);
     let out = smc.step(&pose, &r, 0.0);

@@ -1,5 +1,5 @@
 # `rig sweep` as a Kubernetes Indexed Job: one pod per shard, the completion index is
-# the shard (README, "Robustness sweeps", "Across machines"). The image holds the rig
+# the shard (docs/src/sweeps.md, "Across machines"). The image holds the rig
 # on PATH and this repository's deploy/ in its working directory. The shards write to
 # one volume from many pods, on many nodes: the claim rig-sweep-results must be
 # ReadWriteMany (NFS, CephFS, a cloud file share; a ReadWriteOnce block volume mounts

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# `rig sweep` as a Slurm array job: one array task per shard (README, "Robustness
-# sweeps", "Across machines"). The array's indices are the shards' K, and N, the number
+# `rig sweep` as a Slurm array job: one array task per shard (docs/src/sweeps.md,
+# "Across machines"). The array's indices are the shards' K, and N, the number
 # of shards, is the third argument:
 #
 #   jobid=$(sbatch --parsable --array=0-15 deploy/sweeps/slurm.sbatch deploy/sweeps/robustness.toml runs/sweep/robustness 16)

@@ -1,6 +1,6 @@
 //! The actuation delay model shared by plant-sim (`[plant.latency]`) and the emulated
 //! drives in lockstep (`virtual-drive --actuation-delay-s`), so both add the same delay
-//! to the same commands (docs/model.md, "Actuation delay"): a command answering the
+//! to the same commands (docs/src/model.md, "Actuation delay"): a command answering the
 //! state sampled at t takes effect at t + τ, τ = the fixed part plus a seeded uniform
 //! part in [0, jitter]; commands keep their order. Deterministic: the same seed gives
 //! the same delays.

@@ -1,12 +1,12 @@
 //! Kinematics of a differential-drive robot, written for the point P that lies on the
-//! robot's axis at distance `d` behind the wheel axle (docs/model.md, "Notation").
+//! robot's axis at distance `d` behind the wheel axle (docs/src/model.md, "Notation").
 //!
 //! Pure functions, no I/O. Used by three parties that must agree bit for bit:
 //! the controller's reference robot, the plant simulator and (later) odometry.
 //!
 //! Order of use: build a [`Geometry`], convert wheel speeds to a body twist with
 //! [`Geometry::twist_from_wheels`] (eq. 3 inverted), integrate the pose with
-//! [`rk4_step`] over the model [`pose_rate`] (eq. 4 as corrected by docs/model.md).
+//! [`rk4_step`] over the model [`pose_rate`] (eq. 4 as corrected by docs/src/model.md).
 
 pub mod delay;
 
@@ -47,7 +47,7 @@ pub struct Twist {
     pub omega_rad_s: f64,
 }
 
-/// Wheel angular speeds, ω1 = right, ω2 = left (docs/model.md, "Notation").
+/// Wheel angular speeds, ω1 = right, ω2 = left (docs/src/model.md, "Notation").
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct WheelSpeeds {
     pub right_rad_s: f64,
@@ -113,7 +113,7 @@ impl Geometry {
     }
 }
 
-/// Pose rate of P: eq. (4) with docs/model.md's corrected second row,
+/// Pose rate of P: eq. (4) with docs/src/model.md's corrected second row,
 /// ẋ = v cosθ + d ω sinθ, ẏ = v sinθ − d ω cosθ, θ̇ = ω.
 pub fn pose_rate(p_offset_m: f64, pose: &Vector3<f64>, twist: Twist) -> Vector3<f64> {
     let (s, c) = pose[2].sin_cos();
@@ -141,7 +141,7 @@ pub fn rk4_step<const N: usize>(
     state + (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (dt_s / 6.0)
 }
 
-/// Wraps an angle into (−π, π] (docs/model.md, "Tracking error and switching functions").
+/// Wraps an angle into (−π, π] (docs/src/model.md, "Tracking error and switching functions").
 pub fn wrap_angle(a_rad: f64) -> f64 {
     if a_rad > -PI && a_rad <= PI {
         return a_rad;
@@ -217,7 +217,7 @@ mod tests {
 
     #[test]
     fn model_2_equals_model_4_after_substituting_3() {
-        // docs/model.md notes the corrected (4) is consistent with (2) and (3).
+        // docs/src/model.md notes the corrected (4) is consistent with (2) and (3).
         for theta in [0.0, 0.4, 1.9, -2.6] {
             let pose = Vector3::new(0.2, -1.0, theta);
             let w = WheelSpeeds { right_rad_s: 9.0, left_rad_s: 4.0 };

@@ -1,6 +1,6 @@
 //! What every node binary's command line has besides its own options: `--completions
 //! SHELL` prints its shell completion script and `--man` its man page (roff), each
-//! then exiting 0 (README, "Commands"; `rig man --out DIR` collects the pages).
+//! then exiting 0 (docs/src/reference.md, "Commands"; `rig man --out DIR` collects the pages).
 
 use clap::{value_parser, Arg, ArgAction, CommandFactory, FromArgMatches};
 use clap_complete::Shell;

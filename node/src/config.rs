@@ -10,7 +10,7 @@ use proto::ControllerKind;
 use std::path::{Path, PathBuf};
 
 /// The project's `deploy/` files, embedded in every binary: what a default file resolves
-/// to outside a checkout (README, "Configuration files").
+/// to outside a checkout (docs/src/reference.md, "Configuration").
 pub const EMBEDDED: [(&str, &str); 31] = [
     ("scenarios/paper.toml", include_str!("../../deploy/scenarios/paper.toml")),
     ("scenarios/paper-hil.toml", include_str!("../../deploy/scenarios/paper-hil.toml")),

@@ -1,5 +1,5 @@
 //! Any [`ControlLaw`] as the rig's controller: [`run`] is the whole node, so a law of
-//! the user's own is one small binary (README, "Your own controller"; the example is
+//! the user's own is one small binary (docs/src/controller.md; the example is
 //! `examples/pure-pursuit`). It takes the run from the environment the rig gives a
 //! controller program (RIG_ZENOH_CONFIG, RIG_ROBOT, RIG_SCENARIO,
 //! RIG_CONTROL_PERIOD_S, RIG_LOCKSTEP), answers every robot state with a wheel

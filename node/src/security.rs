@@ -647,7 +647,7 @@ fn config_text(
     let mut config = links;
     config["transport"] = json!({
             // Zenoh's low-latency transport: no batching (QoS must be off with it). It
-            // took a fifth off the round trip here (README, "Real time"); every peer
+            // took a fifth off the round trip here (docs/src/timing.md, "Real time"); every peer
             // must use it alike.
             "unicast": { "lowlatency": true, "qos": { "enabled": false } },
             // Every link is a network link: no shared memory. A client built with it
@@ -677,7 +677,7 @@ fn config_text(
     format!(
         "// Zenoh config of a rig process of identity `{stem}`, robots {robots:?} (made by `rig certs`).\n\
          // Every link is QUIC (TLS 1.3) with mutual certificates of one CA (ca.pem); the\n\
-         // access control drops every put not from the topic's writers (README, \"Security\").\n\
+         // access control drops every put not from the topic's writers (docs/src/security.md).\n\
          // Endpoints must be quic/...; {endpoints_note}.\n{body}\n"
     )
 }

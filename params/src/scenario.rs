@@ -67,7 +67,7 @@ impl Timing {
 }
 
 /// `[safety]` of a scenario (optional; absent = [`Safety::DEFAULT`]): the bounds past
-/// which a run is `diverged` (docs/model.md, "Verdict").
+/// which a run is `diverged` (docs/src/model.md, "Verdict").
 #[derive(Debug, Clone, Copy, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawSafety {
@@ -79,7 +79,7 @@ pub struct RawSafety {
 /// "tracked" means. From `settle_time_s` on, every state's position error must be
 /// within `position_tolerance_m` and its heading error within
 /// `heading_tolerance_rad`; a run that stays within `[safety]` but misses them is
-/// `off_track` (docs/model.md, "Verdict").
+/// `off_track` (docs/src/model.md, "Verdict").
 #[derive(Debug, Clone, Copy, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawTracking {

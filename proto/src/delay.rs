@@ -1,4 +1,4 @@
-//! The loop delay the plant side measures (docs/model.md, "Loop delay"): for every
+//! The loop delay the plant side measures (docs/src/model.md, "Loop delay"): for every
 //! command it applies, the time from the sample instant of the state the command
 //! answers to the instant the command takes effect, on the plant side's own clock.
 //! [`DelayMeter`] collects it and makes the [`LoopDelay`] message; a

@@ -5,7 +5,7 @@
 
 Its gains and the nominal wheel radius and half track are the scenario's
 [controller.kanayama], so it computes what `rig sim --controller kanayama` does
-(docs/model.md, "Kanayama baseline"):
+(docs/src/model.md, "Kanayama baseline"):
 
     v = v_r cos(theta_e) + k_x x_e
     omega = omega_r + v_r (k_y y_e + k_theta sin(theta_e))

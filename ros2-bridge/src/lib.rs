@@ -1,4 +1,4 @@
-//! Sans-IO core of the rig's ROS 2 adapter (docs/ros2.md).
+//! Sans-IO core of the rig's ROS 2 adapter (docs/src/ros2.md).
 //!
 //! - [`msg`]: the ROS 2 messages the adapter speaks, in CDR (XCDR1, little-endian,
 //!   with its 4-byte encapsulation header), as rmw_zenoh carries them;

@@ -1,7 +1,7 @@
 //! A robot state as ROS 2 sees a robot: `nav_msgs/msg/Odometry` (frame `odom` →
 //! `base_link`, the wheel speeds as the twist of `base_link`), the same transform in
 //! `tf2_msgs/msg/TFMessage`, and the wheels as `sensor_msgs/msg/JointState`.
-//! `base_link`'s origin is the rig's point P (docs/model.md), its x axis the heading.
+//! `base_link`'s origin is the rig's point P (docs/src/model.md), its x axis the heading.
 
 use crate::msg::*;
 use kinematics::Geometry;
@@ -46,7 +46,7 @@ impl Odom {
     }
 
     /// The twist of `base_link` (point P) in its own frame, from the wheel speeds:
-    /// eq. (3) gives (v, ω), and eq. (4) (docs/model.md's corrected form) rotated into
+    /// eq. (3) gives (v, ω), and eq. (4) (docs/src/model.md's corrected form) rotated into
     /// the body frame gives P's velocity (v, −d·ω).
     pub fn body_twist(&self, s: &proto::RobotState) -> Twist {
         let w = kinematics::WheelSpeeds { right_rad_s: s.wheels.right_rad_s, left_rad_s: s.wheels.left_rad_s };

@@ -1,5 +1,5 @@
 //! What rmw_zenoh_cpp 0.2.x (the Zenoh RMW of ROS 2 Jazzy) puts on the wire, and the
-//! zenoh-bridge-ros2dds mapping (docs/ros2.md, "On the wire"):
+//! zenoh-bridge-ros2dds mapping (docs/src/ros2.md, "On the wire"):
 //!
 //! - data key `<domain>/<topic without its leading />/<pkg>::msg::dds_::<Type>_/<hash>`;
 //! - a liveliness token per node and per publisher or subscription, under `@ros2_lv`;

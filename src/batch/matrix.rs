@@ -6,9 +6,9 @@
 //! alone; DIR/results.csv has one row per cell, DIR/summary.md and the heatmaps
 //! (DIR/verdict.{png,svg}, DIR/rms.{png,svg}) what they add up to. A sweep that was
 //! stopped resumes: cells already in DIR/results.csv are not run again.
-//! The file format is in README.md, "Robustness sweeps".
+//! The file format is in docs/src/sweeps.md.
 
-use crate::batch::heatmap::Grid;
+use crate::batch::heatmap::{Grid, Square};
 use crate::batch::sweep::{derived_scenario, set};
 use crate::run;
 use crate::run::summary::{self, RunInfo, Summary};
@@ -1015,20 +1015,47 @@ pub fn grid(sweep: &Sweep, cells: &[Cell], results: &[CellResult]) -> Grid {
             panels.push(p);
         }
     }
-    let mut grid = vec![vec![vec![(0usize, 0usize, 0.0f64); xs.len()]; ys.len()]; panels.len()];
+    let mut grid = vec![vec![vec![Square::default(); xs.len()]; ys.len()]; panels.len()];
     for r in results {
         let cell = &cells[r.index];
         let p = panels.iter().position(|n| *n == panel_name(sweep, cell)).expect("a panel per cell");
         let x = xs.iter().position(|v| *v == axis_value(sweep, cell, xa)).unwrap_or(0);
         let y = if ya == xa { 0 } else { ys.iter().position(|v| *v == axis_value(sweep, cell, ya)).unwrap_or(0) };
         let slot = &mut grid[p][y][x];
-        slot.1 += 1;
-        if r.outcome == Outcome::Tracked {
-            slot.0 += 1;
-            slot.2 = slot.2.max(r.rms_position_error_m);
+        match r.outcome {
+            Outcome::Tracked => {
+                slot.tracked += 1;
+                slot.worst_rms_m = slot.worst_rms_m.max(r.rms_position_error_m);
+            }
+            Outcome::OffTrack => slot.off_track += 1,
+            Outcome::Diverged => slot.diverged += 1,
+            Outcome::Incomplete => slot.incomplete += 1,
         }
     }
-    Grid { axes: sweep.heatmap.clone(), panels, xs, ys, cells: grid }
+    let axes = [axis_label(xa), if ya == xa { String::new() } else { axis_label(ya) }];
+    Grid { axes, panels, xs, ys, cells: grid }
+}
+
+/// An axis's name as a person reads it, with its unit.
+pub fn axis_label(name: &str) -> String {
+    match name {
+        "wheel_radius_scale" => "true wheel radius / the controller's r",
+        "half_track_scale" => "true half track / the controller's R",
+        "actuation_delay_s" => "actuation delay (s)",
+        "position_noise_std_m" => "position noise, standard deviation (m)",
+        "heading_noise_std_rad" => "heading noise, standard deviation (rad)",
+        "wheel_speed_noise_std_rad_s" => "wheel speed noise, standard deviation (rad/s)",
+        "wheel_speed_limit_rad_s" => "the plant's wheel speed limit (rad/s)",
+        "motor_time_constant_s" => "motor time constant (s)",
+        "profile" => "reference profile",
+        "controller" => "controller",
+        "compensation" => "delay compensation",
+        "seed" => "noise seed",
+        "limit_rad_s" => "wheel speed limit, plant and controller (rad/s)",
+        "saturation" => "the controller's saturation",
+        other => other,
+    }
+    .to_owned()
 }
 
 /// The sweep's summary; `made` says how its results came to be ("5 run now, 0 from an
@@ -1042,11 +1069,28 @@ fn summary_md(sweep: &Sweep, cells: &[Cell], results: &[CellResult], made: &str)
         sweep.scenario.display(),
         results.len(),
     );
-    md.push_str("| panel | tracked | not tracked | worst RMS error of the tracked |\n|---|---|---|---|\n");
+    md.push_str(
+        "| panel | tracked | off track | diverged | incomplete | worst RMS error of the tracked |\n\
+         |---|---|---|---|---|---|\n",
+    );
     for (p, name) in grid.panels.iter().enumerate() {
-        let (t, n, worst) =
-            grid.cells[p].iter().flatten().fold((0, 0, 0.0f64), |a, c| (a.0 + c.0, a.1 + c.1, a.2.max(c.2)));
-        let _ = writeln!(md, "| {name} | {t} of {n} | {} | {:.2} cm |", n - t, worst * 100.0);
+        let all = grid.cells[p].iter().flatten().fold(Square::default(), |a, c| Square {
+            tracked: a.tracked + c.tracked,
+            off_track: a.off_track + c.off_track,
+            diverged: a.diverged + c.diverged,
+            incomplete: a.incomplete + c.incomplete,
+            worst_rms_m: a.worst_rms_m.max(c.worst_rms_m),
+        });
+        let _ = writeln!(
+            md,
+            "| {name} | {} of {} | {} | {} | {} | {:.2} cm |",
+            all.tracked,
+            all.cells(),
+            all.off_track,
+            all.diverged,
+            all.incomplete,
+            all.worst_rms_m * 100.0
+        );
     }
     let _ = write!(
         md,
@@ -1063,11 +1107,14 @@ fn summary_md(sweep: &Sweep, cells: &[Cell], results: &[CellResult], made: &str)
         md.push('\n');
         for (y, yv) in grid.ys.iter().enumerate() {
             let _ = write!(md, "| {yv} |");
-            for &(t, n, worst) in &grid.cells[p][y] {
+            for s in &grid.cells[p][y] {
+                let (t, n, worst) = (s.tracked, s.cells(), s.worst_rms_m);
                 let text = match (t, n) {
                     (_, 0) => "–".to_owned(),
                     (t, n) if t == n => format!("✓ {:.1} cm", worst * 100.0),
-                    (0, _) => "✗".to_owned(),
+                    (0, _) if s.diverged > 0 => format!("✗ {} diverged", s.diverged),
+                    (0, _) if s.incomplete > 0 => format!("✗ {} incomplete", s.incomplete),
+                    (0, _) => "✗ off track".to_owned(),
                     (t, n) => format!("{t}/{n}"),
                 };
                 let _ = write!(md, " {text} |");

@@ -1,6 +1,6 @@
 //! `rig sweep-delay`: the scenario's tracking against actuation delay, with and without
 //! the controller's delay compensation, at several control rates — in process, in
-//! lockstep (deterministic), as a markdown table (README, "Delay").
+//! lockstep (deterministic), as a markdown table (docs/src/timing.md, "Delay").
 
 use crate::run;
 use crate::run::trace::Row;

@@ -1,7 +1,7 @@
 //! The live view: `--live` serves a run over the Foxglove WebSocket protocol (the
 //! `foxglove` crate's server), with exactly the channels, schemas and messages the
 //! run's MCAP gets, as they are written. Open Foxglove, "Open connection", "Foxglove
-//! WebSocket", `ws://HOST:PORT` (README.md, "Foxglove").
+//! WebSocket", `ws://HOST:PORT` (docs/src/recordings.md).
 //!
 //! The crate's server speaks the subprotocol `foxglove.sdk.v1` only; clients built on
 //! `@foxglove/ws-protocol` (Lichtblick among them) offer `foxglove.websocket.v1`, which

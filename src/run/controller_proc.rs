@@ -1,6 +1,6 @@
 //! Which program is a run's controller: one of the built-in laws (the rig's
 //! `controller` binary) or any program of the user's own (`--controller-cmd`), given
-//! the run through its environment (README, "Your own controller").
+//! the run through its environment (docs/src/controller.md).
 
 use proto::ControllerKind;
 use std::path::Path;

@@ -2,7 +2,7 @@
 //! recorded state the scenario's reference at that state's time (the controller
 //! crate's sans-IO generator, called here with the scenario's own `[reference]`), the
 //! tracking error of eq. (5) between them, and the wheel command that answered it. The
-//! verdict and the summary's tracking figures are computed from these (docs/model.md,
+//! verdict and the summary's tracking figures are computed from these (docs/src/model.md,
 //! "Verdict"); a controller whose reported reference is not the scenario's is named.
 //!
 //! Call [`Judge::new`] with the run's checked controller configuration and the time

@@ -279,7 +279,7 @@ impl Observer {
                     names.iter().filter(|n| !self.seen.contains(**n)).map(|n| self.keys.alive(n)).collect();
                 bail!(
                     "not up in time: no liveliness token {} (a node must declare it once it listens; a controller \
-                     program too, README \"Your own controller\")",
+                     program too, docs/src/controller.md)",
                     missing.join(", ")
                 );
             }

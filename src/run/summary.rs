@@ -9,7 +9,7 @@ use proto::{guard, BusState, BusStatus, ClockKind, LatencySummary, LoopDelay, Ro
 use serde::{Deserialize, Serialize};
 
 /// Position error band for "settled" (the paper's claims are about convergence;
-/// docs/model.md, "Scenario").
+/// docs/src/model.md, "Scenario").
 pub const SETTLE_BAND_M: f64 = 0.02;
 
 /// JSON has no NaN or infinity: serde_json writes them as null (a diverged run has
@@ -70,7 +70,7 @@ impl DelayBin {
     }
 }
 
-/// The plant side's loop delay over the run (docs/model.md, "Loop delay"):
+/// The plant side's loop delay over the run (docs/src/model.md, "Loop delay"):
 /// percentiles to the histogram's resolution (bins 7.5 % wide), the maximum exact.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct LoopDelaySummary {
@@ -184,7 +184,7 @@ pub struct Summary {
     #[serde(default)]
     pub plant_changes: Vec<PlantChange>,
     /// Who computed the tracking figures and the verdict's errors: always "rig" (the
-    /// scenario's reference at each recorded state, docs/model.md "Verdict"), never the
+    /// scenario's reference at each recorded state, docs/src/model.md "Verdict"), never the
     /// controller's telemetry.
     #[serde(default)]
     pub judged_by: String,

@@ -1,4 +1,4 @@
-//! The per-step trace (docs/model.md, "Trace format"): the recorder that assembles it
+//! The per-step trace (docs/src/model.md, "Trace format"): the recorder that assembles it
 //! from the messages of a run, whichever transport carried them, the CSV writer, and
 //! the reader `rig report` uses.
 
@@ -7,19 +7,19 @@ use proto::{
     WheelCommand, WheelSpeeds,
 };
 
-/// The trace CSV header, exactly as docs/model.md gives it.
+/// The trace CSV header, exactly as docs/src/model.md gives it.
 pub const TRACE_HEADER: &str =
     "t,x,y,theta,x_r,y_r,theta_r,x_e,y_e,theta_e,s1,s2,v,omega,omega_1,omega_2,beta1_hat,beta2_hat,k11,k12,k21,k22";
 
 /// The columns a trace adds at the end when its controller ran with wheel limits
-/// (`[controller.limits]`, docs/model.md "Trace format"): by what factor the command was
+/// (`[controller.limits]`, docs/src/model.md "Trace format"): by what factor the command was
 /// cut, and the command the law computed before the limits.
 pub const LIMIT_COLUMNS: &str = "limit_factor,omega_1_unlimited,omega_2_unlimited";
 
 /// Row k: the state at t = k·dt before the plant integrates the step, the wheel
 /// command that answered it and, when the controller publishes them, its reference
 /// and telemetry for it (a controller of the user's own may publish neither: those
-/// columns are then empty, docs/model.md "Trace format").
+/// columns are then empty, docs/src/model.md "Trace format").
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Row {
     pub state: RobotState,
@@ -818,7 +818,7 @@ mod tests {
 
     #[test]
     fn header_is_the_scenario_format() {
-        // docs/model.md's column list, one name at a time.
+        // docs/src/model.md's column list, one name at a time.
         let names = [
             "t",
             "x",

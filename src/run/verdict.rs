@@ -1,4 +1,4 @@
-//! How a run ended (docs/model.md, "Verdict"): `tracked`, `diverged` or `incomplete`,
+//! How a run ended (docs/src/model.md, "Verdict"): `tracked`, `diverged` or `incomplete`,
 //! in summary.json and as the exit status of `rig` (0 only for `tracked`).
 
 use crate::run::trace::Row;

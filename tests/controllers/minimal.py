@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """A controller written only from proto/WIRE.md and the environment `rig` gives a
-controller program (README, "Your own controller"): no SDK, no rig_wire, only
-eclipse-zenoh and the standard library. The law is Kanayama's (docs/model.md), on
+controller program (docs/src/controller.md): no SDK, no rig_wire, only
+eclipse-zenoh and the standard library. The law is Kanayama's (docs/src/model.md), on
 the closed form of a circle reference (model (4) with constant v, omega).
 
     rig sim --controller-cmd 'python3 tests/controllers/minimal.py [MODE [N]]'

@@ -1,5 +1,5 @@
 //! CANopen (CiA 301) and its drive profile (CiA 402), sans-IO: frames in and out,
-//! time passed in (docs/canopen.md says what is implemented and what is not).
+//! time passed in (docs/src/canopen.md says what is implemented and what is not).
 //!
 //! * [`nmt`]: the NMT master's commands and the heartbeat consumer (boot-up and the
 //!   node states on 0x700 + id, a producer that fell silent);

@@ -114,7 +114,7 @@ async fn main() -> anyhow::Result<()> {
     let cmd_key = commands.key().to_owned();
     let control = Arc::new(Mutex::new(control));
     // Each state is answered where Zenoh receives it: no channel, no task switch
-    // between the state and its command (README, "Real time").
+    // between the state and its command (docs/src/timing.md, "Real time").
     let answer = control.clone();
     let plant_changes = std::sync::atomic::AtomicU64::new(0);
     let states = CallbackSub::declare(&session, keys.state(), move |state: RobotState| {

@@ -189,7 +189,7 @@ async fn run_lockstep(
     session: &Session,
 ) -> anyhow::Result<()> {
     // Each command is handled where Zenoh receives it, and the next state goes out from
-    // there: no channel and no task switch per step (README, "Real time").
+    // there: no channel and no task switch per step (docs/src/timing.md, "Real time").
     let step = Arc::new(Mutex::new(Step { sim: Lockstep::new(config, id), current: None, sent: Instant::now() }));
     let progressed = Arc::new(tokio::sync::Notify::new());
     let (receiver, notify, states) = (step.clone(), progressed.clone(), io.states.clone());
@@ -304,7 +304,7 @@ async fn run_lockstep(
 }
 
 /// Real time: the tick loop runs on its own thread, sleeping to absolute deadlines on
-/// the monotonic clock (README, "Real time"); commands are applied where Zenoh
+/// the monotonic clock (docs/src/timing.md, "Real time"); commands are applied where Zenoh
 /// receives them. The async runtime is not on the state → command path.
 async fn run_realtime(
     args: &Args,

@@ -1,4 +1,4 @@
-//! `ros2-bridge`: the rig as ROS 2 sees a robot, over Zenoh (docs/ros2.md).
+//! `ros2-bridge`: the rig as ROS 2 sees a robot, over Zenoh (docs/src/ros2.md).
 //!
 //! Two Zenoh sessions: the rig's (its own identity, `teleop`, which may read the
 //! robot and put on the teleop key only) and ROS 2's (rmw_zenoh's router, by

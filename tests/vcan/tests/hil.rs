@@ -877,7 +877,7 @@ const ESTOP: u8 = 0x02;
 /// and `rig sim --latency-from` that run. In the TCG guest the loop delay (encoder
 /// period, CAN, Zenoh, and the guest's pauses) is tens of milliseconds with a tail past
 /// 90 ms, and the fuzzy loop diverges within a fraction of a second at every horizon
-/// tried (docs/model.md, "Delay compensation"), so its tracking is printed, not
+/// tried (docs/src/model.md, "Delay compensation"), so its tracking is printed, not
 /// asserted; asserted is what holds in every run: the run ends with a verdict (a
 /// diverging one stopped by the rig with the diverged status) that agrees with the exit
 /// status, and a delay the bridge reports is its own clock's, which the simulator takes.
