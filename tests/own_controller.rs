@@ -40,6 +40,10 @@ fn the_python_sdks_kanayama_example_reproduces_the_built_in_law_bit_for_bit() {
     let (mine, theirs) = (dir.join("python"), dir.join("builtin"));
     let o = sim("--controller-cmd", &python_cmd("python/examples/kanayama.py"), &mine, "own-py");
     assert!(o.status.success(), "{}", stderr(&o));
+    // The table says what the program did not report, and prints no NaN.
+    let printed = String::from_utf8_lossy(&o.stdout).into_owned();
+    assert!(printed.contains("estimates β1, β2 (true)") && printed.contains("not reported (6.67, 5.00)"), "{printed}");
+    assert!(!printed.contains("NaN"), "{printed}");
     let o = sim("--controller", "kanayama", &theirs, "own-builtin");
     assert!(o.status.success(), "{}", stderr(&o));
     let read = |d: &Path| std::fs::read_to_string(d.join("trace.csv")).unwrap();
@@ -53,11 +57,20 @@ fn the_python_sdks_kanayama_example_reproduces_the_built_in_law_bit_for_bit() {
         let bits = |v: &[Option<f64>]| v.iter().map(|x| x.map(f64::to_bits)).collect::<Vec<_>>();
         assert_eq!(bits(&p), bits(&q), "column {col} differs");
     }
-    // It reports no telemetry: those columns are empty, not zero.
-    for col in ["x_e", "s1", "beta1_hat", "k22"] {
+    // It reports no telemetry: the tracking error is the rig's own (eq. (5) against the
+    // scenario's reference, what the built-in law reports of itself), and the law's
+    // internals are empty, not zero.
+    for col in ["x_e", "y_e", "theta_e"] {
+        let (p, q) = (fields(&a, col), fields(&b, col));
+        assert!(p.iter().all(Option::is_some), "{col} is empty");
+        let worst = p.iter().zip(&q).map(|(p, q)| (p.unwrap() - q.unwrap()).abs()).fold(0.0, f64::max);
+        assert!(worst <= 1e-12, "{col}: the rig's differs from the law's by {worst}");
+    }
+    for col in ["s1", "beta1_hat", "k22"] {
         assert!(fields(&a, col).iter().all(Option::is_none), "{col} is not empty");
         assert!(fields(&b, col).iter().all(Option::is_some), "{col} of the built-in law");
     }
+
     let s = summary(&mine);
     assert_eq!(s["verdict"]["outcome"], "tracked", "{s:#}");
     assert_eq!((&s["controller"], &s["judged_by"]), (&"program".into(), &"rig".into()));

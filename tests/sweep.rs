@@ -224,6 +224,31 @@ fn bad_sweep_files_name_the_file_the_key_and_what_is_allowed() {
     }
 }
 
+#[test]
+fn a_bad_base_scenario_is_named_as_the_users_file_not_a_generated_cell() {
+    let dir = common::scratch("sweep-bad-base");
+    let paper = std::fs::read_to_string(common::paper_scenario()).unwrap();
+    let fuzzy = common::repo().join("deploy/fuzzy/table1.toml");
+    let text = paper
+        .replace("lambda = 1.0 ", "lambda = -1.0 ")
+        .replace("\"../fuzzy/table1.toml\"", &format!("{:?}", fuzzy.display().to_string()));
+    assert!(text.contains("lambda = -1.0"), "the paper scenario's lambda line moved");
+    let base = dir.join("base.toml");
+    std::fs::write(&base, text).unwrap();
+    let file = dir.join("sweep.toml");
+    let body = "[axes]\ncontroller = [\"fuzzy\"]\nactuation_delay_s = [0.0, 0.01]\n";
+    std::fs::write(&file, format!("scenario = {:?}\n{body}", base.display().to_string())).unwrap();
+    let o = common::rig().arg("sweep").arg(&file).arg("--out").arg(dir.join("out")).output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "a sweep of a bad scenario ran");
+    assert!(
+        err.contains(&format!("invalid configuration in {}", base.display()))
+            && err.contains("`controller.lambda` = -1"),
+        "{err}"
+    );
+    assert!(!err.contains("cells/"), "{err}");
+}
+
 /// `rig sweep FILE --shard K/N` on four processes at once (`xargs -P 4`, as a batch
 /// engine would start them), then `rig sweep merge`: the results.csv of the unsharded
 /// sweep, byte for byte. Missing, overlapping and foreign shards are refused by name.

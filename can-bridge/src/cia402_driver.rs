@@ -63,7 +63,11 @@ pub struct Cia402Params {
     pub channels: u8,
     /// Encoder counts per motor turn (0x6064).
     pub counts_per_turn: f64,
+    /// The unit of the target velocity (0x60FF).
     pub velocity_unit: VelocityUnit,
+    /// The unit of the actual velocity (0x606C): the ZLAC8015D's is 0.1 rpm for
+    /// targets in rpm.
+    pub actual_velocity_unit: VelocityUnit,
     /// The heartbeat producer time written to 0x1017; three periods of silence are a loss.
     pub heartbeat_period_ns: u64,
     pub startup_timeout_ns: u64,
@@ -547,7 +551,7 @@ impl Cia402Driver {
     fn on_tpdo(&mut self, m: &Mapping, data: &[u8], now_ns: u64, out: &mut Vec<Frame>) -> Option<bool> {
         let values = m.unpack(data, |o| o.index != 0x6041).ok()?;
         let mut positions = false;
-        let unit = self.p.velocity_unit.turns_s(self.p.counts_per_turn);
+        let unit = self.p.actual_velocity_unit.turns_s(self.p.counts_per_turn);
         for (e, v) in m.entries.iter().zip(values) {
             match (e.object.index, self.axis_of(e.object.sub)) {
                 (0x6041, _) => self.on_statusword(v as u16, out),

@@ -82,8 +82,13 @@ pub struct RawWheel {
     pub channel: Option<u32>,
     /// CANopen drives: encoder counts per motor turn (0x6064).
     pub counts_per_turn: Option<f64>,
-    /// CANopen drives: the unit of 0x60FF and 0x606C: "rpm", "0.1rpm" or "counts/s".
+    /// CANopen drives: the unit of the target velocity 0x60FF: "rpm", "0.1rpm" or
+    /// "counts/s".
     pub velocity_unit: Option<String>,
+    /// CANopen drives: the unit of the actual velocity 0x606C, where it differs from
+    /// 0x60FF's (the ZLAC8015D reports 0.1 rpm for targets in rpm); default
+    /// `velocity_unit`.
+    pub actual_velocity_unit: Option<String>,
     /// CANopen drives: whether the drive has a heartbeat consumer (0x1016) and the
     /// abort connection option (0x6007), which stop it when the bridge falls silent
     /// (default true). `false` runs a drive that has neither, loudly: if the bridge
@@ -151,7 +156,10 @@ pub struct WheelConfig {
     pub channel: u8,
     /// CANopen drives: encoder counts per motor turn.
     pub counts_per_turn: f64,
+    /// CANopen drives: the unit of the target velocity (0x60FF).
     pub velocity_unit: VelocityUnit,
+    /// CANopen drives: the unit of the actual velocity (0x606C).
+    pub actual_velocity_unit: VelocityUnit,
     /// CANopen drives: it has a heartbeat consumer (0x1016) and 0x6007 (module docs of
     /// [`RawWheel::heartbeat_consumer`]).
     pub heartbeat_consumer: bool,
@@ -298,10 +306,12 @@ impl BridgeConfig {
                     "one node id and interface for both wheels of a zlac8015d (its two motors)",
                 );
                 c.require(
-                    r.counts_per_turn == l.counts_per_turn && r.velocity_unit == l.velocity_unit,
+                    r.counts_per_turn == l.counts_per_turn
+                        && r.velocity_unit == l.velocity_unit
+                        && r.actual_velocity_unit == l.actual_velocity_unit,
                     "wheel",
-                    "counts_per_turn or velocity_unit differ",
-                    "the same counts_per_turn and velocity_unit for both motors of a zlac8015d",
+                    "counts_per_turn, velocity_unit or actual_velocity_unit differ",
+                    "the same counts_per_turn, velocity_unit and actual_velocity_unit for both motors of a zlac8015d",
                 );
                 c.require(
                     r.channel != l.channel,
@@ -416,6 +426,24 @@ fn check_wheel(c: &mut Checker, wheels: &[RawWheel], side: Side) -> Option<Wheel
             VelocityUnit::CountsPerS
         }
     };
+    let actual_velocity_unit = match w.actual_velocity_unit.as_deref() {
+        None => velocity_unit,
+        Some("rpm") => VelocityUnit::Rpm,
+        Some("0.1rpm") => VelocityUnit::DeciRpm,
+        Some("counts/s") => VelocityUnit::CountsPerS,
+        Some(other) => {
+            c.require(
+                false,
+                &key("actual_velocity_unit"),
+                format!("{other:?}"),
+                "\"rpm\", \"0.1rpm\" or \"counts/s\" (the drive's 0x606C unit; default velocity_unit)",
+            );
+            velocity_unit
+        }
+    };
+    if !canopen && w.actual_velocity_unit.is_some() {
+        c.require(false, &key("actual_velocity_unit"), "set", "absent: only a CANopen drive has 0x606C");
+    }
     c.require(w.direction == 1 || w.direction == -1, &key("direction"), w.direction, "1 or -1");
     if !canopen && w.heartbeat_consumer.is_some() {
         c.require(
@@ -432,6 +460,7 @@ fn check_wheel(c: &mut Checker, wheels: &[RawWheel], side: Side) -> Option<Wheel
         channel,
         counts_per_turn,
         velocity_unit,
+        actual_velocity_unit,
         heartbeat_consumer: w.heartbeat_consumer.unwrap_or(true),
         gear_ratio: c.range(&key("gear_ratio"), w.gear_ratio, 1e-3, 1e4),
         direction: f64::from(w.direction.signum()),
@@ -526,6 +555,7 @@ mod tests {
             channel: 0,
             counts_per_turn: 1.0,
             velocity_unit: VelocityUnit::CountsPerS,
+            actual_velocity_unit: VelocityUnit::CountsPerS,
             heartbeat_consumer: true,
             node_id: 0,
             gear_ratio: 10.0,

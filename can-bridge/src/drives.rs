@@ -26,6 +26,7 @@ pub fn cia402_params(cfg: &BridgeConfig, wheel: &WheelConfig, channels: u8) -> C
         channels,
         counts_per_turn: wheel.counts_per_turn,
         velocity_unit: wheel.velocity_unit,
+        actual_velocity_unit: wheel.actual_velocity_unit,
         heartbeat_period_ns: cfg.heartbeat_period_ns,
         startup_timeout_ns: cfg.startup_timeout_ns,
         sdo_timeout_ns: co.sdo_timeout_ns,

@@ -73,6 +73,7 @@ mod tests {
             channel: 0,
             counts_per_turn: 1.0,
             velocity_unit: crate::cia402_driver::VelocityUnit::CountsPerS,
+            actual_velocity_unit: crate::cia402_driver::VelocityUnit::CountsPerS,
             heartbeat_consumer: true,
             gear_ratio: 2.0,
             direction,

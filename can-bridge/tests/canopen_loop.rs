@@ -64,6 +64,7 @@ impl Bench {
             velocity_time_constant_s: 0.0,
             accel_limit_counts_s2: f64::INFINITY,
             counts_s_per_unit: w.velocity_unit.turns_s(w.counts_per_turn) * w.counts_per_turn,
+            actual_counts_s_per_unit: w.actual_velocity_unit.turns_s(w.counts_per_turn) * w.counts_per_turn,
         };
         let nodes: Vec<u8> = if zlac { vec![cfg.right.node_id] } else { vec![cfg.right.node_id, cfg.left.node_id] };
         let mut devices: Vec<VirtualCia402> =
@@ -325,6 +326,34 @@ fn a_zlac8015d_drives_both_motors_on_one_node_by_sub_index_in_rpm() {
     assert!((s.wheels.left_rad_s - 1.0).abs() <= quantum / 2.0 + 1e-9, "{:?}", s.wheels);
 }
 
+/// A ZLAC8015D's actual velocity (0x606C) in 0.1 rpm while its targets are in rpm, as
+/// public drivers of it read it: with `actual_velocity_unit = "0.1rpm"` the bridge
+/// reads the speeds right (a bridge or an emulation that took 0x606C in the target's
+/// unit would be off by ten).
+#[test]
+fn a_zlac8015d_reporting_its_speed_in_tenths_of_an_rpm_is_read_in_them() {
+    use can_bridge::cia402_driver::VelocityUnit;
+    let tenths = |c: &mut BridgeConfig| {
+        c.right.actual_velocity_unit = VelocityUnit::DeciRpm;
+        c.left.actual_velocity_unit = VelocityUnit::DeciRpm;
+    };
+    let mut b = Bench::new("bench-zlac8015d.toml", tenths, |_| {});
+    b.until_driving();
+    b.drive_ms(300, 3.0, 1.0);
+    let s = b.states.last().unwrap();
+    let quantum = TAU / 60.0;
+    assert!((s.wheels.right_rad_s - 3.0).abs() <= quantum / 2.0 + 1e-9, "{:?}", s.wheels);
+    assert!((s.wheels.left_rad_s - 1.0).abs() <= quantum / 2.0 + 1e-9, "{:?}", s.wheels);
+    // The config key is read, and refused when it names no unit.
+    let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/can/robot-zlac8015d.toml");
+    let text = std::fs::read_to_string(&file).unwrap();
+    let cfg = BridgeConfig::from_text(&file, &text).unwrap();
+    assert_eq!((cfg.right.velocity_unit, cfg.right.actual_velocity_unit), (VelocityUnit::Rpm, VelocityUnit::DeciRpm));
+    let bad = text.replace("actual_velocity_unit = \"0.1rpm\"", "actual_velocity_unit = \"rps\"");
+    let err = BridgeConfig::from_text(&file, &bad).unwrap_err().to_string();
+    assert!(err.contains("actual_velocity_unit") && err.contains("0x606C"), "{err}");
+}
+
 /// After a stop, the RPDOs to `node` end in disable operation (controlword 7, zero).
 fn ends_disabled(b: &Bench, since: u64, node: u8) -> bool {
     let last = b.log_since(since).into_iter().rev().find_map(|d| match d {
@@ -552,6 +581,7 @@ fn in_lockstep_each_rpdo_is_one_step_and_the_tpdos_of_the_step_answer_it() {
         velocity_time_constant_s: 0.0,
         accel_limit_counts_s2: f64::INFINITY,
         counts_s_per_unit: 4096.0 / 60.0,
+        actual_counts_s_per_unit: 4096.0 / 60.0,
     };
     let node = VirtualCia402::new(NodeId::new(1).unwrap(), p);
     let lp = LockstepParams { period_ns: 20 * MS, retransmit_ns: 2000 * MS, latency: None };

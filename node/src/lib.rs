@@ -108,12 +108,26 @@ pub enum Insecure {
     Warn,
 }
 
+/// A Zenoh error without the " at /…/src/lib.rs:1507." its errors end with.
+fn without_source_location(e: &str) -> String {
+    match e.rfind(" at ") {
+        Some(i) if e[i..].trim_end_matches('.').ends_with(|c: char| c.is_ascii_digit()) && e[i..].contains(".rs:") => {
+            e[..i].to_owned()
+        }
+        _ => e.to_owned(),
+    }
+}
+
 /// Builds the Zenoh configuration from the arguments.
 pub fn zenoh_config(args: &ZenohArgs) -> anyhow::Result<zenoh::Config> {
     let mut config = match &args.zenoh_config {
-        Some(path) => zenoh::Config::from_file(path)
-            .map_err(|e| anyhow!("{e}"))
-            .with_context(|| format!("loading Zenoh config {}", path.display()))?,
+        Some(path) => {
+            // Zenoh's own error for a file it cannot read names its source line, not the file.
+            std::fs::metadata(path).with_context(|| format!("Zenoh config {}", path.display()))?;
+            zenoh::Config::from_file(path)
+                .map_err(|e| anyhow!("{}", without_source_location(&e.to_string())))
+                .with_context(|| format!("loading Zenoh config {}", path.display()))?
+        }
         None => zenoh::Config::from_json5(DEFAULT_ZENOH_CONFIG).map_err(|e| anyhow!("embedded Zenoh config: {e}"))?,
     };
     let list = |v: &[String]| serde_json::to_string(v).expect("a list of strings serialises");
@@ -682,5 +696,30 @@ mod number_tests {
         assert_eq!(fixed(-2.5e12, 0), "-2.500e12");
         let e = number_in(0.0, 3600.0)("1e300").unwrap_err();
         assert_eq!(e, "1e300 is not in [0, 3600]");
+    }
+}
+
+#[cfg(test)]
+mod zenoh_config_tests {
+    use super::*;
+
+    fn with_file(path: &str) -> ZenohArgs {
+        ZenohArgs { zenoh_config: Some(PathBuf::from(path)), ..ZenohArgs::default() }
+    }
+
+    #[test]
+    fn a_missing_or_bad_zenoh_config_is_named_and_no_source_path_is_printed() {
+        let said = format!("{:?}", zenoh_config(&with_file("/nonexistent/robot.json5")).unwrap_err());
+        assert!(said.contains("Zenoh config /nonexistent/robot.json5") && said.contains("os error 2"), "{said}");
+        assert!(!said.contains(".rs:"), "{said}");
+        let dir = std::env::temp_dir().join(format!("rig-zenoh-config-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let bad = dir.join("bad.json5");
+        std::fs::write(&bad, "{ mode: \"peer\", no_such_key: 1 }").unwrap();
+        let said = format!("{:?}", zenoh_config(&with_file(bad.to_str().unwrap())).unwrap_err());
+        std::fs::remove_dir_all(&dir).unwrap();
+        assert!(said.contains("loading Zenoh config") && !said.contains(".rs:"), "{said}");
+        assert_eq!(without_source_location("x at /a/src/lib.rs:1507."), "x");
+        assert_eq!(without_source_location("a user at home"), "a user at home");
     }
 }

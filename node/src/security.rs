@@ -695,8 +695,10 @@ const TLS_FILES: [(&str, bool); 5] = [
 /// What is wrong with a TLS file a Zenoh config names.
 #[derive(Debug, thiserror::Error)]
 pub enum TlsFileError {
-    #[error("transport/link/tls/{key} names {path}{relative}: {source}")]
-    Unreadable { key: &'static str, path: PathBuf, relative: String, source: std::io::Error },
+    /// The I/O error is said in the message, so it is no `source` too (a chain would
+    /// say it twice).
+    #[error("transport/link/tls/{key} names {path}{relative}: {error}")]
+    Unreadable { key: &'static str, path: PathBuf, relative: String, error: std::io::Error },
     #[error("transport/link/tls/{key} names {path}, which holds no PEM {expected}")]
     NotPem { key: &'static str, path: PathBuf, expected: &'static str },
 }
@@ -717,11 +719,11 @@ pub fn check_tls_files(config: &zenoh::Config) -> Result<(), TlsFileError> {
             (true, Ok(cwd)) => format!(" (relative to the current directory, {})", cwd.display()),
             _ => String::new(),
         };
-        let bytes = std::fs::read(&path).map_err(|source| TlsFileError::Unreadable {
+        let bytes = std::fs::read(&path).map_err(|error| TlsFileError::Unreadable {
             key,
             path: path.clone(),
             relative: relative.clone(),
-            source,
+            error,
         })?;
         let text = String::from_utf8_lossy(&bytes);
         let (marker, expected) = match is_cert {
@@ -788,6 +790,15 @@ fn endpoints(value: Option<Value>) -> Vec<String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_missing_tls_file_is_named_with_its_error_once() {
+        let config = parse(r#"{ transport: { link: { tls: { listen_certificate: "/nonexistent/plant.pem" } } } }"#);
+        let err = anyhow::Error::from(check_tls_files(&config).unwrap_err());
+        let said = format!("{err:?}");
+        assert!(said.contains("listen_certificate names /nonexistent/plant.pem"), "{said}");
+        assert_eq!(said.matches("os error 2").count(), 1, "{said}");
+    }
 
     fn parse(text: &str) -> zenoh::Config {
         zenoh::Config::from_json5(text).unwrap_or_else(|e| panic!("{e}\n{text}"))

@@ -318,8 +318,13 @@ impl Sweep {
             saturations,
             heatmap,
         };
-        // The base scenario must load (a cell that does not is reported by its number).
+        // The base scenario must load as every swept law reads it, so that a bad one is
+        // named as the user's file, not as the generated cells/00000.toml.
         rig_node::config::plant(&sweep.scenario)?;
+        rig_node::config::safety(&sweep.scenario)?;
+        for kind in &sweep.controllers {
+            rig_node::config::controller(&sweep.scenario, *kind)?;
+        }
         Ok(sweep)
     }
 

@@ -481,13 +481,16 @@ fn drive_args(bridge: &BridgeConfig) -> Vec<String> {
     };
     let mut args = vec!["--drive".to_owned(), drive.to_owned(), "--nodes".to_owned(), nodes];
     if bridge.drive().is_canopen() {
-        let unit = match r.velocity_unit {
+        let unit = |u: VelocityUnit| match u {
             VelocityUnit::Rpm => "rpm",
             VelocityUnit::DeciRpm => "0.1rpm",
             VelocityUnit::CountsPerS => "counts-s",
         };
         args.extend(["--counts-per-turn".to_owned(), r.counts_per_turn.to_string()]);
-        args.extend(["--velocity-unit".to_owned(), unit.to_owned()]);
+        args.extend(["--velocity-unit".to_owned(), unit(r.velocity_unit).to_owned()]);
+        if r.actual_velocity_unit != r.velocity_unit {
+            args.extend(["--actual-velocity-unit".to_owned(), unit(r.actual_velocity_unit).to_owned()]);
+        }
     }
     args
 }

@@ -14,6 +14,10 @@ pub const SETTLE_BAND_M: f64 = 0.02;
 
 /// JSON has no NaN or infinity: serde_json writes them as null (a diverged run has
 /// them); they are read back as NaN.
+fn reported() -> bool {
+    true
+}
+
 fn null_is_nan<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
     Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
 }
@@ -165,8 +169,13 @@ pub struct Summary {
     pub final_error: FinalError,
     #[serde(deserialize_with = "null_is_nan")]
     pub max_abs_wheel_command_rad_s: f64,
+    /// The controller's last estimates; NaN (null) when it reports none.
     #[serde(deserialize_with = "nulls_are_nan")]
     pub beta_hat_final: [f64; 2],
+    /// Whether the controller published its telemetry (estimates, gains, s1, s2): a
+    /// program of the user's own may not.
+    #[serde(default = "reported")]
+    pub controller_telemetry: bool,
     pub beta_true: [f64; 2],
     pub guard_steps: GuardCounts,
     pub wall_time_s: f64,
@@ -405,6 +414,7 @@ pub fn summarize(rows: &[Row], info: RunInfo<'_>) -> Summary {
             .map(|r| r.command.right_rad_s.abs().max(r.command.left_rad_s.abs()))
             .fold(0.0, f64::max),
         beta_hat_final: last.telemetry.map_or([f64::NAN; 2], |t| [t.beta1_hat, t.beta2_hat]),
+        controller_telemetry: rows.iter().any(|r| r.telemetry.is_some()),
         beta_true: info.beta_true,
         guard_steps: guards,
         wall_time_s: info.wall_time_s,
@@ -455,6 +465,9 @@ pub fn table(summaries: &[&Summary]) -> String {
     });
     row("estimates β1, β2 (true)", &|s| {
         let b = |v: f64| fixed(v, 2);
+        if !s.controller_telemetry {
+            return format!("not reported ({}, {})", b(s.beta_true[0]), b(s.beta_true[1]));
+        }
         format!(
             "{} ({}), {} ({})",
             b(s.beta_hat_final[0]),

@@ -18,8 +18,10 @@ pub const LIMIT_COLUMNS: &str = "limit_factor,omega_1_unlimited,omega_2_unlimite
 
 /// Row k: the state at t = k·dt before the plant integrates the step, the wheel
 /// command that answered it and, when the controller publishes them, its reference
-/// and telemetry for it (a controller of the user's own may publish neither: those
-/// columns are then empty, docs/src/model.md "Trace format").
+/// and telemetry for it. A controller of the user's own may publish neither: the
+/// reference and tracking-error columns are then the rig's own judgment (the
+/// scenario's reference at the state's time, eq. (5)), and the controller's internals
+/// (s1, s2, v, ω, the estimates and gains) are empty (docs/src/model.md "Trace format").
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Row {
     pub state: RobotState,
@@ -28,8 +30,11 @@ pub struct Row {
     pub reference: Option<Reference>,
     pub telemetry: Option<ControllerTelemetry>,
     /// The state's time on the run's timeline: the controller's, when it reports one
-    /// (its telemetry), else the rig's (set by [`Row::set_judged_time`]; NaN before).
+    /// (its telemetry), else the rig's (set by [`Row::set_judged`]; NaN before).
     pub time_s: f64,
+    /// The rig's judgment of the state (set by [`Row::set_judged`]): the scenario's
+    /// reference then, and the tracking error against it.
+    pub judged: Option<(kinematics::Pose, controller::law::TrackingError)>,
 }
 
 impl Row {
@@ -37,11 +42,14 @@ impl Row {
         self.time_s
     }
 
-    /// Gives a row without telemetry the rig's time of its state.
-    pub fn set_judged_time(&mut self, t_s: f64) {
+    /// Gives the row the rig's judgment of its state: its time (where the controller
+    /// reported none), the scenario's reference and the tracking error, which fill the
+    /// columns a controller without telemetry leaves empty.
+    pub fn set_judged(&mut self, j: &crate::run::judge::Judged) {
         if self.telemetry.is_none() {
-            self.time_s = t_s;
+            self.time_s = j.t_s;
         }
+        self.judged = Some((j.reference, j.error));
     }
 
     /// The CSV fields in header order, `None` for what the controller did not report.
@@ -49,8 +57,16 @@ impl Row {
     /// deterministic.
     pub fn fields(&self) -> [Option<f64>; 22] {
         let s = &self.state;
-        let r = self.reference.map(|r| [r.pose.x_m, r.pose.y_m, r.pose.theta_rad]);
-        let c = self.telemetry.map(|c| [c.x_e_m, c.y_e_m, c.theta_e_rad, c.s1, c.s2, c.v_m_s, c.omega_rad_s]);
+        let judged = self.judged.filter(|_| self.telemetry.is_none());
+        let r = self
+            .reference
+            .map(|r| [r.pose.x_m, r.pose.y_m, r.pose.theta_rad])
+            .or(judged.map(|(p, _)| [p.x_m, p.y_m, p.theta_rad]));
+        let error = self
+            .telemetry
+            .map(|c| [c.x_e_m, c.y_e_m, c.theta_e_rad])
+            .or(judged.map(|(_, e)| [e.x_e_m, e.y_e_m, e.theta_e_rad]));
+        let c = self.telemetry.map(|c| [c.s1, c.s2, c.v_m_s, c.omega_rad_s]);
         let e = self.telemetry.map(|c| [c.beta1_hat, c.beta2_hat, c.k11, c.k12, c.k21, c.k22]);
         let wheels = self.telemetry.map_or(self.command, |c| c.wheels);
         let r = |i: usize| r.map(|v| v[i]);
@@ -64,13 +80,13 @@ impl Row {
             r(0),
             r(1),
             r(2),
+            error.map(|v| v[0]),
+            error.map(|v| v[1]),
+            error.map(|v| v[2]),
             c(0),
             c(1),
             c(2),
             c(3),
-            c(4),
-            c(5),
-            c(6),
             Some(wheels.right_rad_s),
             Some(wheels.left_rad_s),
             e(0),
@@ -550,6 +566,7 @@ impl Recorder {
                 reference: self.references.get(seq).copied(),
                 telemetry,
                 time_s: telemetry.map_or(f64::NAN, |t| t.t_s),
+                judged: None,
             });
         }
         let orphan = |seq: &u64| !self.states.contains_key(seq);

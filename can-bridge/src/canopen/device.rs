@@ -16,9 +16,10 @@
 //! Its clock may be other than the axes' ([`VirtualCia402::watch_frame`],
 //! [`VirtualCia402::watch`]): in lockstep the axes keep virtual time, the watch wall time.
 //!
-//! Positions (0x6064) are in counts of the motor's encoder; velocities (0x60FF,
-//! 0x606C) in the drive's velocity unit, `counts_s_per_unit` counts/s each (1 for
-//! counts/s; counts per turn / 60 for rpm). TPDOs go out at their event timer
+//! Positions (0x6064) are in counts of the motor's encoder; velocities in the drive's
+//! velocity units: 0x60FF `counts_s_per_unit` counts/s each (1 for counts/s; counts
+//! per turn / 60 for rpm), 0x606C `actual_counts_s_per_unit` (the same on most drives,
+//! a tenth of it on a ZLAC8015D). TPDOs go out at their event timer
 //! (0x1800+n:05, ms) in OPERATIONAL or, with no timer, in answer to each RPDO.
 
 use super::cia402::{self, State};
@@ -54,8 +55,10 @@ pub struct DeviceParams {
     pub heartbeat_ms: u16,
     pub velocity_time_constant_s: f64,
     pub accel_limit_counts_s2: f64,
-    /// Counts/s of one unit of 0x60FF and 0x606C.
+    /// Counts/s of one unit of 0x60FF.
     pub counts_s_per_unit: f64,
+    /// Counts/s of one unit of 0x606C (a ZLAC8015D's is a tenth of its 0x60FF unit).
+    pub actual_counts_s_per_unit: f64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -381,7 +384,9 @@ impl VirtualCia402 {
             (0x6502, 0) => SUPPORTED_MODES.to_le_bytes().to_vec(),
             (0x2FFF, 0) => vec![u8::from(self.axes.iter().any(|a| a.fault))],
             (0x6064, s) => (self.axes[axis(s)?].pos.round() as i64 as i32).to_le_bytes().to_vec(),
-            (0x606C, s) => ((self.axes[axis(s)?].vel / self.p.counts_s_per_unit).round() as i32).to_le_bytes().to_vec(),
+            (0x606C, s) => {
+                ((self.axes[axis(s)?].vel / self.p.actual_counts_s_per_unit).round() as i32).to_le_bytes().to_vec()
+            }
             (0x60FF, 3) if self.p.channels == 2 => {
                 // The two motors' targets in one word: left low, right high (i16 each).
                 let lo = (self.axes[0].target as i16).to_le_bytes();
@@ -877,6 +882,7 @@ mod tests {
             velocity_time_constant_s: 0.0,
             accel_limit_counts_s2: f64::INFINITY,
             counts_s_per_unit: 1.0,
+            actual_counts_s_per_unit: 1.0,
         };
         VirtualCia402::new(NodeId::new(1).unwrap(), p)
     }

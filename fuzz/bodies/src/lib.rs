@@ -88,6 +88,7 @@ pub fn canopen_frames(data: &[u8]) {
         velocity_time_constant_s: 0.01,
         accel_limit_counts_s2: 1e6,
         counts_s_per_unit: 1.0,
+        actual_counts_s_per_unit: 1.0,
     };
     let mut device = can_bridge::canopen::device::VirtualCia402::new(node, p);
     device.poll(0);

@@ -36,9 +36,14 @@ struct Args {
     /// CiA 402 drives: encoder counts per motor turn (0x6064 is in counts).
     #[arg(long, default_value_t = 4096.0, value_parser = rig_node::number_in(1.0, 1e9))]
     counts_per_turn: f64,
-    /// CiA 402 drives: the unit of 0x60FF and 0x606C.
+    /// CiA 402 drives: the unit of the target velocity 0x60FF (and of 0x606C unless
+    /// --actual-velocity-unit says otherwise).
     #[arg(long, value_enum, default_value = "counts-s")]
     velocity_unit: Unit,
+    /// CiA 402 drives: the unit of the actual velocity 0x606C, where it differs from
+    /// 0x60FF's (a ZLAC8015D reports 0.1 rpm for targets in rpm).
+    #[arg(long, value_enum)]
+    actual_velocity_unit: Option<Unit>,
     #[arg(long, default_value_t = 0.1, value_parser = rig_node::number_in(1e-4, 10.0))]
     heartbeat_period_s: f64,
     #[arg(long, default_value_t = 0.01, value_parser = rig_node::number_in(1e-4, 10.0))]
@@ -312,6 +317,10 @@ async fn canopen_drives(socket: CanSocket, args: &Args, lockstep_params: Option<
         velocity_time_constant_s: args.velocity_time_constant_s,
         accel_limit_counts_s2: args.accel_limit_turns_s2 * args.counts_per_turn,
         counts_s_per_unit: args.velocity_unit.counts_s_per_unit(args.counts_per_turn),
+        actual_counts_s_per_unit: args
+            .actual_velocity_unit
+            .unwrap_or(args.velocity_unit)
+            .counts_s_per_unit(args.counts_per_turn),
     };
     let mut nodes = Vec::new();
     for &n in &args.nodes {
