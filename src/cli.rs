@@ -155,6 +155,14 @@ pub struct NodeArgs {
     /// virtual-drive; default: next to rig).
     #[arg(long)]
     pub bin_dir: Option<PathBuf>,
+    /// A command put before every node the rig starts (plant-sim, controller,
+    /// can-bridge, virtual-drive, ros2-bridge), split at spaces: `chrt -f 50`,
+    /// `taskset -c 3`, `systemd-run --user --scope`, or an emulator such as
+    /// `qemu-aarch64-static -L /usr/aarch64-linux-gnu`. It must exec the node (the rig
+    /// knows each node by its process). Not put before a program of the user's own
+    /// (`--controller-cmd`), whose line is the user's to write.
+    #[arg(long, value_name = "'CMD ARGS…'", env = "RIG_NODE_WRAPPER", value_parser = node_wrapper)]
+    pub node_wrapper: Option<NodeWrapper>,
     /// Give up when a run takes longer than this (seconds, 1 to 10^6).
     #[arg(long, default_value_t = 600.0, value_parser = rig_node::number_in(1.0, 1e6))]
     pub timeout_s: f64,
@@ -409,4 +417,23 @@ pub struct SweepDelayArgs {
     pub delays_ms: Vec<f64>,
     #[arg(long, default_value = "runs/delay-sweep")]
     pub out: PathBuf,
+}
+
+/// `--node-wrapper`'s command: its words, at least one.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct NodeWrapper(pub Vec<String>);
+
+impl NodeWrapper {
+    /// The words of an optional wrapper (none: empty).
+    pub fn words(w: &Option<NodeWrapper>) -> &[String] {
+        w.as_ref().map_or(&[], |w| &w.0[..])
+    }
+}
+
+fn node_wrapper(v: &str) -> Result<NodeWrapper, String> {
+    let words: Vec<String> = v.split_whitespace().map(str::to_owned).collect();
+    if words.is_empty() {
+        return Err("an empty wrapper: give a command, e.g. 'chrt -f 50'".to_owned());
+    }
+    Ok(NodeWrapper(words))
 }

@@ -54,6 +54,8 @@ pub struct Launch<'a> {
     pub controller: &'a Controller,
     pub robot: &'a str,
     pub bin_dir: PathBuf,
+    /// Put before every node's command line (`--node-wrapper`); empty for none.
+    pub node_wrapper: &'a [String],
     /// Where the nodes' logs go.
     pub log_dir: &'a Path,
     pub timeout: Duration,
@@ -349,7 +351,8 @@ fn start_controller(
                 a.push("--hold-twist".to_owned());
             }
             let key = ports.ids.key_pem(Identity::Controller);
-            return Proc::spawn_with_key("controller", &binary(&l.bin_dir, "ros2-bridge")?, &a, l.log_dir, key);
+            let bin = binary(&l.bin_dir, "ros2-bridge")?;
+            return Proc::spawn_with_key("controller", l.node_wrapper, &bin, &a, l.log_dir, key);
         }
     };
     let mut a = ports.node_args(l.robot, Identity::Controller, ports.controller, connect);
@@ -361,7 +364,7 @@ fn start_controller(
         a.extend(["--tap".to_owned(), tap.display().to_string()]);
     }
     let key = ports.ids.key_pem(Identity::Controller);
-    Proc::spawn_with_key("controller", &binary(&l.bin_dir, "controller")?, &a, l.log_dir, key)
+    Proc::spawn_with_key("controller", l.node_wrapper, &binary(&l.bin_dir, "controller")?, &a, l.log_dir, key)
 }
 
 /// Who hands the recorder copies in `rig sim`: plant-sim, and the controller when
@@ -396,8 +399,8 @@ async fn start_sim(
     if let Some(tap) = obs.tap_path_for(PLANT_TAP) {
         plant_args.extend(["--tap".to_owned(), tap.display().to_string()]);
     }
-    let plant =
-        Proc::spawn_with_key("plant-sim", &plant_bin, &plant_args, l.log_dir, ports.ids.key_pem(Identity::Plant))?;
+    let key = ports.ids.key_pem(Identity::Plant);
+    let plant = Proc::spawn_with_key("plant-sim", l.node_wrapper, &plant_bin, &plant_args, l.log_dir, key)?;
     obs.expect_tap_from(PLANT_TAP, plant.pid().unwrap_or(0));
     let mut procs = vec![plant];
     let controller_tap = obs.tap_path_for(CONTROLLER_TAP);
@@ -414,7 +417,8 @@ async fn start_can(l: &Launch<'_>, can: &CanSide<'_>, ports: &Ports, obs: &mut O
     let mut procs = Vec::new();
     if can.virtual_drives {
         let vd = binary(&l.bin_dir, "virtual-drive")?;
-        procs.push(Proc::spawn("virtual-drive", &vd, &virtual_drive_args(can, l.timing), l.log_dir)?);
+        let args = virtual_drive_args(can, l.timing);
+        procs.push(Proc::spawn_with_key("virtual-drive", l.node_wrapper, &vd, &args, l.log_dir, None)?);
     } else if can.lockstep {
         bail!("lockstep needs the emulated drives: real drives keep their own time");
     }
@@ -438,7 +442,7 @@ async fn start_can(l: &Launch<'_>, can: &CanSide<'_>, ports: &Ports, obs: &mut O
         bridge_args.extend(["--tpdo-event-timer-ms".to_owned(), format!("{ms}")]);
     }
     let key = ports.ids.key_pem(Identity::Plant);
-    procs.push(Proc::spawn_with_key("can-bridge", &bridge_bin, &bridge_args, l.log_dir, key)?);
+    procs.push(Proc::spawn_with_key("can-bridge", l.node_wrapper, &bridge_bin, &bridge_args, l.log_dir, key)?);
     obs.wait_alive(&mut procs, &["controller", "can-bridge"], deadline).await?;
     let exits_by_itself = vec![false; procs.len()];
     Ok(Nodes { procs, exits_by_itself })

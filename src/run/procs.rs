@@ -228,22 +228,27 @@ fn children_of(parent: u32) -> Vec<(u32, u32)> {
 }
 
 impl Proc {
-    pub fn spawn(name: &'static str, bin: &Path, args: &[String], log_dir: &Path) -> anyhow::Result<Self> {
-        Self::spawn_with_key(name, bin, args, log_dir, None)
-    }
-
-    /// A node of the rig that gets its private key (PEM) through a pipe on fd 3
+    /// A node of the rig (through `wrapper`'s command, when given: `chrt -f 50 BIN
+    /// ARGS…`) that gets its private key (PEM), if any, through a pipe on fd 3
     /// ([`rig_node::security::KEY_FD_ENV`]): the key is never a file.
     pub fn spawn_with_key(
         name: &'static str,
+        wrapper: &[String],
         bin: &Path,
         args: &[String],
         log_dir: &Path,
         key_pem: Option<&str>,
     ) -> anyhow::Result<Self> {
-        let mut cmd = Command::new(bin);
+        let (mut cmd, what) = match wrapper.split_first() {
+            None => (Command::new(bin), bin.display().to_string()),
+            Some((first, rest)) => {
+                let mut c = Command::new(first);
+                c.args(rest).arg(bin);
+                (c, format!("{} {}", wrapper.join(" "), bin.display()))
+            }
+        };
         cmd.args(args);
-        Self::start(name, cmd, &bin.display().to_string(), log_dir, Start { key_pem, program: false })
+        Self::start(name, cmd, &what, log_dir, Start { key_pem, program: false })
     }
 
     /// A command line of the user's own, run as `sh -c LINE` (so it may set variables,
