@@ -108,7 +108,7 @@ impl RunDir {
             crate::run::judge::judge_rows(facts.scenario, kind, time_base, rec.controllers_first_state(), &rows)?;
         let mut rows = rows;
         for (r, j) in rows.iter_mut().zip(&judged) {
-            r.set_judged(j);
+            r.set_judged(j.t_s, j.reference, j.error);
         }
         let cut_short = cut_short.or_else(|| rec.untrusted()).or_else(|| missing_steps(&rows, gaps, facts));
         let trace_path = out.join("trace.csv");

@@ -45,11 +45,11 @@ impl Row {
     /// Gives the row the rig's judgment of its state: its time (where the controller
     /// reported none), the scenario's reference and the tracking error, which fill the
     /// columns a controller without telemetry leaves empty.
-    pub fn set_judged(&mut self, j: &crate::run::judge::Judged) {
+    pub fn set_judged(&mut self, t_s: f64, reference: kinematics::Pose, error: controller::law::TrackingError) {
         if self.telemetry.is_none() {
-            self.time_s = j.t_s;
+            self.time_s = t_s;
         }
-        self.judged = Some((j.reference, j.error));
+        self.judged = Some((reference, error));
     }
 
     /// The CSV fields in header order, `None` for what the controller did not report.
