@@ -416,30 +416,36 @@ fn check_wheel(c: &mut Checker, wheels: &[RawWheel], side: Side) -> Option<Wheel
         }
         None => 1.0,
     };
+    // A unit a config names: "rpm", "0.1rpm" or "counts/s".
+    let unit = |name: &str| match name {
+        "rpm" => Some(VelocityUnit::Rpm),
+        "0.1rpm" => Some(VelocityUnit::DeciRpm),
+        "counts/s" => Some(VelocityUnit::CountsPerS),
+        _ => None,
+    };
+    const TARGET_UNITS: &str = "\"rpm\", \"0.1rpm\" or \"counts/s\" (the drive's 0x60FF unit)";
     let velocity_unit = match (w.velocity_unit.as_deref(), canopen) {
-        (Some("rpm"), _) => VelocityUnit::Rpm,
-        (Some("0.1rpm"), _) => VelocityUnit::DeciRpm,
-        (Some("counts/s"), _) | (None, false) => VelocityUnit::CountsPerS,
-        (other, _) => {
-            let v = other.map_or("missing".to_owned(), |o| format!("{o:?}"));
-            c.require(false, &key("velocity_unit"), v, "\"rpm\", \"0.1rpm\" or \"counts/s\" (the drive's 0x60FF unit)");
+        (None, false) => VelocityUnit::CountsPerS,
+        (None, true) => {
+            c.require(false, &key("velocity_unit"), "missing", TARGET_UNITS);
             VelocityUnit::CountsPerS
         }
+        (Some(name), _) => unit(name).unwrap_or_else(|| {
+            c.require(false, &key("velocity_unit"), format!("{name:?}"), TARGET_UNITS);
+            VelocityUnit::CountsPerS
+        }),
     };
     let actual_velocity_unit = match w.actual_velocity_unit.as_deref() {
         None => velocity_unit,
-        Some("rpm") => VelocityUnit::Rpm,
-        Some("0.1rpm") => VelocityUnit::DeciRpm,
-        Some("counts/s") => VelocityUnit::CountsPerS,
-        Some(other) => {
+        Some(name) => unit(name).unwrap_or_else(|| {
             c.require(
                 false,
                 &key("actual_velocity_unit"),
-                format!("{other:?}"),
+                format!("{name:?}"),
                 "\"rpm\", \"0.1rpm\" or \"counts/s\" (the drive's 0x606C unit; default velocity_unit)",
             );
             velocity_unit
-        }
+        }),
     };
     if !canopen && w.actual_velocity_unit.is_some() {
         c.require(false, &key("actual_velocity_unit"), "set", "absent: only a CANopen drive has 0x606C");
