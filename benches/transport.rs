@@ -10,8 +10,12 @@
 //!    highest rate that keeps ≤ 0.1 % of commands late.
 //!
 //! Prints percentiles and ratios; asserts nothing about time (shared, noisy machines).
+//! 3. the floor: a Unix stream socket between two processes (raw IPC), bare Zenoh by
+//!    link and mode, and the hop's knobs (how the pong answers, Zenoh's runtime
+//!    threads), with the CPU each costs.
+//!
 //! Run: `cargo bench --bench transport` (after `cargo build --release --workspace`
-//! for the multi-process figure); `-- floor` for the floors only, `-- realtime` for
+//! for the multi-process figure); `-- floor` for the floors and knobs only, `-- realtime` for
 //! the interleaved comparison of item 2 only, `-- footprint` for the nodes' memory only.
 
 use controller::{ControlLoop, Handled};
@@ -129,12 +133,23 @@ struct RealTimeFigures {
     late_share: f64,
 }
 
+/// The Zenoh configs of the set's plant and controller identities, with their keys in
+/// files (an ephemeral set holds its keys in memory and hands each to its process
+/// alone; the bench's ping and pong read them from a 0700 directory of the set).
+fn plant_and_controller_configs(ids: &IdentitySet) -> (PathBuf, PathBuf) {
+    let dir = ids.dir().join("bench-files");
+    if !dir.exists() {
+        ids.write_for(&dir, &[Identity::Plant, Identity::Controller]).unwrap();
+    }
+    (dir.join("plant.json5"), dir.join("controller.json5"))
+}
+
 /// A bare Zenoh ping-pong between this process and a pong process (this benchmark
 /// binary run with `--pong`), paced at `rate_hz` by the rig's own ticker on a thread of
 /// its own, with the configs of the rig's plant (ping) and controller (pong)
 /// identities: QUIC with mutual certificates and access control, as `rig sim` runs.
 async fn bare_ping_pong(ids: &IdentitySet, rate_hz: f64, samples: usize) -> RealTimeFigures {
-    let configs = (ids.config_path(Identity::Plant), ids.config_path(Identity::Controller));
+    let configs = plant_and_controller_configs(ids);
     bare_ping_pong_with(&configs, "quic", rate_hz, samples).await
 }
 
@@ -145,7 +160,18 @@ async fn bare_ping_pong_with(
     rate_hz: f64,
     samples: usize,
 ) -> RealTimeFigures {
-    let (mut pong, ping) = bare_pair(configs, proto).await;
+    bare_ping_pong_mode(configs, proto, PongMode::Callback, rate_hz, samples).await
+}
+
+/// The same with the pong answering in `mode`.
+async fn bare_ping_pong_mode(
+    configs: &(PathBuf, PathBuf),
+    proto: &str,
+    mode: PongMode,
+    rate_hz: f64,
+    samples: usize,
+) -> RealTimeFigures {
+    let (mut pong, ping) = bare_pair_with(configs, proto, mode).await;
     let keys = Keys::new("bench-bare").unwrap();
     // The ping on the state key, the pong on the command key: the writers the access
     // control allows for the two identities.
@@ -195,7 +221,7 @@ async fn bare_ping_pong_with(
 /// this process and a pong process with the configs of the rig's plant and controller
 /// identities, for `seconds`: round trips per second and their percentiles.
 async fn bare_back_to_back(ids: &IdentitySet, seconds: f64) -> (f64, [f64; 4]) {
-    let configs = (ids.config_path(Identity::Plant), ids.config_path(Identity::Controller));
+    let configs = plant_and_controller_configs(ids);
     let (mut pong, ping) = bare_pair(&configs, "quic").await;
     let keys = Keys::new("bench-bare").unwrap();
     let publisher = Arc::new(
@@ -243,12 +269,47 @@ async fn bare_back_to_back(ids: &IdentitySet, seconds: f64) -> (f64, [f64; 4]) {
 /// A pong process with config `configs.1` listening on a free port of `proto`, and a
 /// ping session with `configs.0` connected to it.
 async fn bare_pair(configs: &(PathBuf, PathBuf), proto: &str) -> (std::process::Child, zenoh::Session) {
+    bare_pair_with(configs, proto, PongMode::Callback).await
+}
+
+/// How the pong answers: from Zenoh's receive callback (as the controller does), from a
+/// dedicated thread blocked on the subscriber's channel, or from one spinning on it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum PongMode {
+    Callback,
+    BlockingThread,
+    BusyPoll,
+}
+
+impl PongMode {
+    fn arg(self) -> &'static str {
+        match self {
+            PongMode::Callback => "callback",
+            PongMode::BlockingThread => "thread",
+            PongMode::BusyPoll => "spin",
+        }
+    }
+    fn parse(s: &str) -> Self {
+        match s {
+            "thread" => PongMode::BlockingThread,
+            "spin" => PongMode::BusyPoll,
+            _ => PongMode::Callback,
+        }
+    }
+}
+
+async fn bare_pair_with(
+    configs: &(PathBuf, PathBuf),
+    proto: &str,
+    mode: PongMode,
+) -> (std::process::Child, zenoh::Session) {
     let [port] = rig::run::procs::free_ports().unwrap();
     let endpoint = format!("{proto}/127.0.0.1:{port}");
     let pong = std::process::Command::new(std::env::current_exe().unwrap())
         .arg("--pong")
         .arg(&configs.1)
         .arg(&endpoint)
+        .arg(mode.arg())
         .stdout(std::process::Stdio::null())
         .spawn()
         .unwrap();
@@ -267,9 +328,9 @@ async fn bare_pair(configs: &(PathBuf, PathBuf), proto: &str) -> (std::process::
     (pong, ping)
 }
 
-/// The pong process: echoes every ping (state key) back on the command key from
-/// Zenoh's receive path, as the controller answers states.
-fn pong_main(config: &str, listen: &str) {
+/// The pong process: echoes every ping (state key) back on the command key, in `mode`
+/// (from Zenoh's receive path, as the controller answers states, by default).
+fn pong_main(config: &str, listen: &str, mode: PongMode) {
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
     rt.block_on(async {
         let session = rig_node::open_session(
@@ -291,15 +352,148 @@ fn pong_main(config: &str, listen: &str) {
             .express(true)
             .await
             .unwrap();
-        let _sub = session
-            .declare_subscriber(keys.state())
-            .callback(move |sample| {
-                let _ = publisher.put(sample.payload().clone()).wait();
-            })
-            .await
-            .unwrap();
-        tokio::time::sleep(Duration::from_secs(3600)).await;
+        match mode {
+            PongMode::Callback => {
+                let _sub = session
+                    .declare_subscriber(keys.state())
+                    .callback(move |sample| {
+                        let _ = publisher.put(sample.payload().clone()).wait();
+                    })
+                    .await
+                    .unwrap();
+                tokio::time::sleep(Duration::from_secs(3600)).await;
+            }
+            PongMode::BlockingThread | PongMode::BusyPoll => {
+                let sub = session.declare_subscriber(keys.state()).await.unwrap();
+                let echo = std::thread::spawn(move || loop {
+                    let sample = if mode == PongMode::BusyPoll {
+                        match sub.try_recv() {
+                            Ok(Some(s)) => s,
+                            Ok(None) => {
+                                std::hint::spin_loop();
+                                continue;
+                            }
+                            Err(_) => return,
+                        }
+                    } else {
+                        match sub.recv() {
+                            Ok(s) => s,
+                            Err(_) => return,
+                        }
+                    };
+                    let _ = publisher.put(sample.payload().clone()).wait();
+                });
+                tokio::task::spawn_blocking(move || echo.join()).await.unwrap().unwrap();
+            }
+        }
     });
+}
+
+/// The knobs of the hop, each a ping process and a pong process of their own (the
+/// bench binary with `--ping-child`), so that an environment such as ZENOH_RUNTIME
+/// reaches both: the figures of `bare_ping_pong_with` in `mode`, printed as one line.
+fn knob_row(configs: &(PathBuf, PathBuf), proto: &str, mode: PongMode, env: Option<&str>) -> Option<RealTimeFigures> {
+    let mut c = std::process::Command::new(std::env::current_exe().unwrap());
+    c.arg("--ping-child").arg(&configs.0).arg(&configs.1).arg(proto).arg(mode.arg());
+    if let Some(e) = env {
+        c.env("ZENOH_RUNTIME", e);
+    }
+    let out = c.stderr(std::process::Stdio::null()).output().ok()?;
+    let line = String::from_utf8_lossy(&out.stdout);
+    let v: Vec<f64> = line.split_whitespace().filter_map(|w| w.parse().ok()).collect();
+    (v.len() == 5).then(|| RealTimeFigures { pct_us: [v[0], v[1], v[2], v[3]], late_share: v[4] })
+}
+
+/// The ping side of `knob_row`: 3000 round trips at 1 kHz, printed as
+/// "p50 p90 p99 max late_share".
+fn ping_child_main(args: &[String]) {
+    let configs = (PathBuf::from(&args[0]), PathBuf::from(&args[1]));
+    let (proto, mode) = (args[2].clone(), PongMode::parse(&args[3]));
+    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
+    let f = rt.block_on(bare_ping_pong_mode(&configs, &proto, mode, 1000.0, 3000));
+    let p = f.pct_us;
+    println!("{} {} {} {} {}", p[0], p[1], p[2], p[3], f.late_share);
+}
+
+/// The process CPU (user + system) of this process and its children so far, seconds.
+fn cpu_of_children_s() -> f64 {
+    // SAFETY: getrusage writes one rusage through a valid pointer.
+    let mut u: libc::rusage = unsafe { std::mem::zeroed() };
+    unsafe { libc::getrusage(libc::RUSAGE_CHILDREN, &mut u) };
+    let tv = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 / 1e6;
+    tv(u.ru_utime) + tv(u.ru_stime)
+}
+
+fn knobs(ids: &IdentitySet, dir: &Path) {
+    println!("\n== the hop's knobs: bare ping-pong at 1 kHz, 64 B, each row a ping and a pong process of its own ==");
+    println!("   (CPU: both processes together, in % of one core over the row's 3 s of pings and its start-up)");
+    let all_app = "(rx: (handover: app), tx: (handover: app), acc: (handover: app), net: (handover: app), app: (worker_threads: 1))";
+    for (link, proto, lowlatency) in [("TCP lowlatency", "tcp", true), ("QUIC + mTLS + ACL lowlatency", "quic", true)] {
+        let configs = floor_configs(ids, dir, proto, lowlatency);
+        for (name, mode, env) in [
+            ("pong in the receive callback (the rig's)", PongMode::Callback, None),
+            ("pong from a thread blocked on recv()", PongMode::BlockingThread, None),
+            ("pong from a thread busy-polling try_recv()", PongMode::BusyPoll, None),
+            ("ZENOH_RUNTIME rx: 1 worker", PongMode::Callback, Some("(rx: (worker_threads: 1))")),
+            ("ZENOH_RUNTIME all pools on 1 app worker", PongMode::Callback, Some(all_app)),
+        ] {
+            let (cpu0, t0) = (cpu_of_children_s(), Instant::now());
+            match knob_row(&configs, proto, mode, env) {
+                Some(f) => {
+                    let cpu = (cpu_of_children_s() - cpu0) / t0.elapsed().as_secs_f64() * 100.0;
+                    print_rt(&format!("{link}: {name}"), &f);
+                    println!("{:<44} CPU {cpu:>5.1} %", "");
+                }
+                None => println!("{link}: {name}: no figures (the ping or pong process failed)"),
+            }
+        }
+    }
+}
+
+/// The machine's floor for a paced round trip between two processes: a Unix stream
+/// socket, 64 B each way, blocking reads and writes, paced at `rate_hz` by the same
+/// ticker. The echo is this benchmark binary run with `--unix-pong PATH`.
+fn unix_floor(dir: &Path, rate_hz: f64, samples: usize) -> RealTimeFigures {
+    use std::io::{Read, Write};
+    let path = dir.join(format!("floor-{}.sock", std::process::id()));
+    let _ = std::fs::remove_file(&path);
+    let listener = std::os::unix::net::UnixListener::bind(&path).unwrap();
+    let mut pong =
+        std::process::Command::new(std::env::current_exe().unwrap()).arg("--unix-pong").arg(&path).spawn().unwrap();
+    let (mut s, _) = listener.accept().unwrap();
+    let _ = std::fs::remove_file(&path);
+    let mut buf = [0u8; 64];
+    for _ in 0..100 {
+        s.write_all(&buf).unwrap();
+        s.read_exact(&mut buf).unwrap();
+    }
+    let period_ns = (1e9 / rate_hz) as u64;
+    let mut ticker = Ticker::new(period_ns, monotonic_ns());
+    let mut v = Vec::with_capacity(samples);
+    for seq in 0..samples as u64 {
+        ticker.wait();
+        buf[..8].copy_from_slice(&seq.to_le_bytes());
+        let t = monotonic_ns();
+        s.write_all(&buf).unwrap();
+        s.read_exact(&mut buf).unwrap();
+        v.push(monotonic_ns() - t);
+    }
+    drop(s);
+    let _ = pong.wait();
+    let late = v.iter().filter(|&&r| r > period_ns).count();
+    RealTimeFigures { pct_us: pct(v), late_share: late as f64 / samples as f64 }
+}
+
+/// The floor's echo: every 64 B read is written back, until the socket closes.
+fn unix_pong_main(path: &str) {
+    use std::io::{Read, Write};
+    let mut s = std::os::unix::net::UnixStream::connect(path).unwrap();
+    let mut buf = [0u8; 64];
+    while s.read_exact(&mut buf).is_ok() {
+        if s.write_all(&buf).is_err() {
+            break;
+        }
+    }
 }
 
 /// `rig sim --realtime`: the real plant-sim and controller processes and the rig's
@@ -349,7 +543,10 @@ async fn rig_realtime(dir: &Path, rate_hz: f64, steps: u64) -> Option<RealTimeFi
 /// (no batching, QoS off).
 fn floor_configs(ids: &IdentitySet, dir: &Path, proto: &str, lowlatency: bool) -> (PathBuf, PathBuf) {
     let texts = match proto {
-        "quic" => [Identity::Plant, Identity::Controller].map(|i| std::fs::read_to_string(ids.config_path(i)).unwrap()),
+        "quic" => {
+            let (p, c) = plant_and_controller_configs(ids);
+            [p, c].map(|f| std::fs::read_to_string(f).unwrap())
+        }
         _ => [rig_node::DEFAULT_ZENOH_CONFIG.to_owned(), rig_node::DEFAULT_ZENOH_CONFIG.to_owned()],
     };
     let paths = [0, 1].map(|i| {
@@ -479,7 +676,13 @@ fn main() {
         return; // cargo bench -- --list
     }
     if let Some(i) = args.iter().position(|a| a == "--pong") {
-        return pong_main(&args[i + 1], &args[i + 2]);
+        return pong_main(&args[i + 1], &args[i + 2], PongMode::parse(&args[i + 3]));
+    }
+    if let Some(i) = args.iter().position(|a| a == "--ping-child") {
+        return ping_child_main(&args[i + 1..]);
+    }
+    if let Some(i) = args.iter().position(|a| a == "--unix-pong") {
+        return unix_pong_main(&args[i + 1]);
     }
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
     let floor_only = args.iter().any(|a| a == "floor");
@@ -578,6 +781,7 @@ fn realtime(rt: &tokio::runtime::Runtime, args: &[String]) {
     let compare_only = args.iter().any(|a| a == "realtime");
     if !compare_only {
         println!("\n== the floor: bare ping-pong at 1 kHz between two processes, by link and mode ==");
+        print_rt("Unix stream socket, 64 B, blocking (raw IPC)", &unix_floor(&dir, 1000.0, 3000));
         for (name, proto, lowlatency) in [
             ("QUIC, certificates + access control, batching", "quic", false),
             ("QUIC, certificates + ACL, lowlatency (the rig's)", "quic", true),
@@ -589,13 +793,20 @@ fn realtime(rt: &tokio::runtime::Runtime, args: &[String]) {
             print_rt(name, &f);
         }
     }
+    if !compare_only {
+        knobs(&ids, &dir);
+    }
     if args.iter().any(|a| a == "floor") {
-        return; // cargo bench --bench transport -- floor: the floors only
+        return; // cargo bench --bench transport -- floor: the floors and the knobs only
     }
     println!("\n== real time at 1 kHz, paper scenario, fuzzy: rig sim --realtime beside a bare ping-pong ==");
     println!("   (both over QUIC with the run's certificates and access control; 3 rounds, interleaved)");
-    let (mut bare_all, mut rig_all) = (Vec::new(), Vec::new());
+    println!("   and the machine's floor: a Unix stream socket between two processes, 64 B, blocking");
+    let (mut bare_all, mut rig_all, mut unix_all) = (Vec::new(), Vec::new(), Vec::new());
     for _ in 0..3 {
+        let unix = unix_floor(&dir, 1000.0, 5000);
+        print_rt("unix floor, 64 B, two processes", &unix);
+        unix_all.push(unix);
         let bare = rt.block_on(bare_ping_pong(&ids, 1000.0, 5000));
         print_rt("bare zenoh ping-pong, 64 B, two processes", &bare);
         bare_all.push(bare);
@@ -624,6 +835,16 @@ fn realtime(rt: &tokio::runtime::Runtime, args: &[String]) {
             rl * 100.0,
             bl * 100.0
         );
+        let (u50, u99) = (median(&unix_all, &|f| f.pct_us[0]), median(&unix_all, &|f| f.pct_us[2]));
+        let ul = median(&unix_all, &|f| f.late_share);
+        println!(
+            "median of 3: rig / unix floor  p50 {:.2}x  p99 {:.2}x  late {:.2} % vs {:.2} %",
+            r50 / u50,
+            r99 / u99,
+            rl * 100.0,
+            ul * 100.0
+        );
+        println!("{:<44} (targets against the floor: p50 ≤ 3x, p99 ≤ 3x, late ≤ the floor's + 0.1 pp)", "");
         if compare_only {
             let _ = std::fs::remove_dir_all(&dir);
             return;

@@ -109,6 +109,27 @@ fn the_units_restart_stop_on_sigint_log_to_the_journal_and_run_sandboxed() {
     assert!(bridge["Service"]["RestrictAddressFamilies"].iter().any(|v| v.contains("AF_CAN")));
 }
 
+#[test]
+fn the_control_path_units_run_under_sched_fifo_with_locked_memory_below_the_interrupt_threads() {
+    let mut priorities = Vec::new();
+    for u in ["rig-controller.service", "rig-can-bridge.service"] {
+        let s = sections(&std::fs::read_to_string(repo().join("deploy/systemd").join(u)).unwrap());
+        let service = &s["Service"];
+        let one = |k: &str| service.get(k).and_then(|v| v.last()).map(String::as_str);
+        assert_eq!(one("CPUSchedulingPolicy"), Some("fifo"), "{u}");
+        let p: u8 = one("CPUSchedulingPriority").expect("a priority").parse().unwrap();
+        // Below PREEMPT_RT's threaded interrupt handlers (50), which bring the frames.
+        assert!((1..50).contains(&p), "{u}: priority {p}");
+        priorities.push(p);
+        assert_eq!(one("LimitMEMLOCK"), Some("infinity"), "{u}");
+        assert!(one("ExecStart").unwrap().split_whitespace().any(|a| a == "--lock-memory"), "{u}");
+        assert_ne!(one("RestrictRealtime"), Some("yes"), "{u}");
+        // The process cannot change its own scheduling: systemd set it.
+        assert!(service["SystemCallFilter"].iter().any(|v| v.starts_with('~') && v.contains("@resources")), "{u}");
+    }
+    assert!(priorities[1] > priorities[0], "the bridge, which stops the wheels, above the controller");
+}
+
 /// A systemd time span ("100ms", "1s", "2min") in milliseconds.
 fn span_ms(v: &str) -> Option<f64> {
     let split = v.find(|c: char| !c.is_ascii_digit() && c != '.').unwrap_or(v.len());

@@ -67,3 +67,30 @@ fn an_empty_wrapper_is_a_usage_error() {
     assert_eq!(o.status.code(), Some(2), "{o:?}");
     assert!(String::from_utf8_lossy(&o.stderr).contains("an empty wrapper"), "{o:?}");
 }
+
+#[test]
+fn chrt_as_the_wrapper_runs_every_node_under_sched_fifo() {
+    // `chrt -f 1` needs CAP_SYS_NICE or `ulimit -r 1`: root in CI, as the package tests.
+    let ok = std::process::Command::new("chrt").args(["-f", "1", "true"]).status().map(|s| s.success());
+    assert!(matches!(ok, Ok(true)), "chrt -f 1 is refused here ({ok:?}): this test needs root or `ulimit -r 1`");
+    let dir = scratch("node-wrapper-chrt");
+    let scenario = scenario_with(&dir, &[("duration_s", "0.5")]);
+    let (plain, fifo) = (dir.join("plain"), dir.join("fifo"));
+    let sim = |robot: &str, out: &Path, wrapper: Option<&str>| {
+        let mut c = rig();
+        c.arg("sim").arg("--scenario").arg(&scenario).args(["--controller", "conventional", "--robot", robot]);
+        if let Some(w) = wrapper {
+            c.args(["--node-wrapper", w]);
+        }
+        run_ok(c.arg("--out").arg(out));
+    };
+    sim("chrt-plain", &plain, None);
+    sim("chrt-fifo", &fifo, Some("chrt -f 1"));
+    // Each node says the scheduling it runs with when it is not the default.
+    let log = std::fs::read_to_string(fifo.join("controller.log")).unwrap();
+    assert!(log.contains("scheduling=SCHED_FIFO 1"), "controller.log:\n{log}");
+    let plain_log = std::fs::read_to_string(plain.join("controller.log")).unwrap();
+    assert!(!plain_log.contains("real-time settings"), "controller.log:\n{plain_log}");
+    let trace = |d: &Path| std::fs::read(d.join("trace.csv")).unwrap();
+    assert!(trace(&plain) == trace(&fifo), "a run under SCHED_FIFO differs in lockstep");
+}

@@ -59,6 +59,10 @@ struct Args {
     tpdo_event_timer_ms: Option<u16>,
     #[command(flatten)]
     zenoh: ZenohArgs,
+    #[command(flatten)]
+    rt: rig_node::rt::RtArgs,
+    #[command(flatten)]
+    mem: rig_node::rt::MemArgs,
 }
 
 /// The open CAN sockets, with the name of their interface.
@@ -117,6 +121,8 @@ impl Io {
 async fn main() -> anyhow::Result<()> {
     rig_node::init_tracing();
     let args: Args = rig_node::cli::parse();
+    // Before the session: the threads Zenoh starts inherit the scheduling.
+    rig_node::rt::apply_to_process(&args.rt, &args.mem);
     let mut cfg = rig_node::config::bridge(&args.config)?;
     let drive = cfg.drive();
     if let Some(i) = &args.interface {

@@ -50,6 +50,10 @@ struct Args {
     tap: Option<PathBuf>,
     #[command(flatten)]
     zenoh: ZenohArgs,
+    #[command(flatten)]
+    rt: rig_node::rt::RtArgs,
+    #[command(flatten)]
+    mem: rig_node::rt::MemArgs,
 }
 
 /// Runs a throw-away copy of the loop for a few hundred steps, so the first real
@@ -85,6 +89,8 @@ fn lock(control: &Mutex<ControlLoop>) -> std::sync::MutexGuard<'_, ControlLoop> 
 async fn main() -> anyhow::Result<()> {
     rig_node::init_tracing();
     let args: Args = rig_node::cli::parse();
+    // Before the session: the threads Zenoh starts inherit the scheduling.
+    rig_node::rt::apply_to_process(&args.rt, &args.mem);
     let config = rig_node::config::controller(&args.scenario, args.kind)?;
     let keys = Keys::new(&args.robot).context("--robot")?;
     let id = SenderId { role: Role::Controller, instance: args.instance.unwrap_or_else(std::process::id) };
