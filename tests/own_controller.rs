@@ -205,6 +205,22 @@ fn a_controller_that_never_starts_or_never_declares_itself_makes_the_run_incompl
     );
     assert_eq!(silent.status.code(), Some(4), "{}", stderr(&silent));
     assert!(stderr(&silent).contains("no liveliness token rig/v3/abs-silent/alive/controller"), "{}", stderr(&silent));
+    // Nothing of the silent program is left running (it once ran on, orphaned): the
+    // SIGKILL the rig sent takes effect within moments, not necessarily at once.
+    let left = || -> Vec<String> {
+        std::fs::read_dir("/proc")
+            .unwrap()
+            .flatten()
+            .filter_map(|e| std::fs::read(e.path().join("cmdline")).ok())
+            .map(|c| String::from_utf8_lossy(&c).replace('\0', " "))
+            .filter(|c| c.contains("minimal.py silent") && c.contains(&*repo().to_string_lossy()))
+            .collect()
+    };
+    let until = std::time::Instant::now() + std::time::Duration::from_secs(5);
+    while !left().is_empty() && std::time::Instant::now() < until {
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    assert!(left().is_empty(), "left running: {:?}", left());
 }
 
 #[test]

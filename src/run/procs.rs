@@ -470,6 +470,17 @@ impl Proc {
     }
 }
 
+impl Drop for Proc {
+    /// A program's process group ends with its handle: on a path that drops it without
+    /// waiting for it (a run that never started: no liveliness token), what its shell
+    /// started would otherwise run on, orphaned.
+    fn drop(&mut self) {
+        if self.group_lives() {
+            self.kill_group();
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     #[test]
