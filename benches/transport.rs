@@ -150,28 +150,19 @@ fn plant_and_controller_configs(ids: &IdentitySet) -> (PathBuf, PathBuf) {
 /// identities: QUIC with mutual certificates and access control, as `rig sim` runs.
 async fn bare_ping_pong(ids: &IdentitySet, rate_hz: f64, samples: usize) -> RealTimeFigures {
     let configs = plant_and_controller_configs(ids);
-    bare_ping_pong_with(&configs, "quic", rate_hz, samples).await
+    bare_ping_pong_with(&configs, "quic", PongMode::Callback, rate_hz, samples).await
 }
 
-/// The same between processes with the configs (ping, pong) on links of `proto`.
+/// The same between processes with the configs (ping, pong) on links of `proto`, the
+/// pong answering in `mode`.
 async fn bare_ping_pong_with(
-    configs: &(PathBuf, PathBuf),
-    proto: &str,
-    rate_hz: f64,
-    samples: usize,
-) -> RealTimeFigures {
-    bare_ping_pong_mode(configs, proto, PongMode::Callback, rate_hz, samples).await
-}
-
-/// The same with the pong answering in `mode`.
-async fn bare_ping_pong_mode(
     configs: &(PathBuf, PathBuf),
     proto: &str,
     mode: PongMode,
     rate_hz: f64,
     samples: usize,
 ) -> RealTimeFigures {
-    let (mut pong, ping) = bare_pair_with(configs, proto, mode).await;
+    let (mut pong, ping) = bare_pair(configs, proto, mode).await;
     let keys = Keys::new("bench-bare").unwrap();
     // The ping on the state key, the pong on the command key: the writers the access
     // control allows for the two identities.
@@ -222,7 +213,7 @@ async fn bare_ping_pong_mode(
 /// identities, for `seconds`: round trips per second and their percentiles.
 async fn bare_back_to_back(ids: &IdentitySet, seconds: f64) -> (f64, [f64; 4]) {
     let configs = plant_and_controller_configs(ids);
-    let (mut pong, ping) = bare_pair(&configs, "quic").await;
+    let (mut pong, ping) = bare_pair(&configs, "quic", PongMode::Callback).await;
     let keys = Keys::new("bench-bare").unwrap();
     let publisher = Arc::new(
         ping.declare_publisher(keys.state())
@@ -266,12 +257,6 @@ async fn bare_back_to_back(ids: &IdentitySet, seconds: f64) -> (f64, [f64; 4]) {
     (v.len() as f64 / elapsed, pct(v))
 }
 
-/// A pong process with config `configs.1` listening on a free port of `proto`, and a
-/// ping session with `configs.0` connected to it.
-async fn bare_pair(configs: &(PathBuf, PathBuf), proto: &str) -> (std::process::Child, zenoh::Session) {
-    bare_pair_with(configs, proto, PongMode::Callback).await
-}
-
 /// How the pong answers: from Zenoh's receive callback (as the controller does), from a
 /// dedicated thread blocked on the subscriber's channel, or from one spinning on it.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -298,11 +283,9 @@ impl PongMode {
     }
 }
 
-async fn bare_pair_with(
-    configs: &(PathBuf, PathBuf),
-    proto: &str,
-    mode: PongMode,
-) -> (std::process::Child, zenoh::Session) {
+/// A pong process answering in `mode` with config `configs.1`, listening on a free
+/// port of `proto`, and a ping session with `configs.0` connected to it.
+async fn bare_pair(configs: &(PathBuf, PathBuf), proto: &str, mode: PongMode) -> (std::process::Child, zenoh::Session) {
     let [port] = rig::run::procs::free_ports().unwrap();
     let endpoint = format!("{proto}/127.0.0.1:{port}");
     let pong = std::process::Command::new(std::env::current_exe().unwrap())
@@ -410,16 +393,20 @@ fn ping_child_main(args: &[String]) {
     let configs = (PathBuf::from(&args[0]), PathBuf::from(&args[1]));
     let (proto, mode) = (args[2].clone(), PongMode::parse(&args[3]));
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
-    let f = rt.block_on(bare_ping_pong_mode(&configs, &proto, mode, 1000.0, 3000));
+    let f = rt.block_on(bare_ping_pong_with(&configs, &proto, mode, 1000.0, 3000));
     let p = f.pct_us;
     println!("{} {} {} {} {}", p[0], p[1], p[2], p[3], f.late_share);
 }
 
 /// The process CPU (user + system) of this process and its children so far, seconds.
 fn cpu_of_children_s() -> f64 {
-    // SAFETY: getrusage writes one rusage through a valid pointer.
-    let mut u: libc::rusage = unsafe { std::mem::zeroed() };
-    unsafe { libc::getrusage(libc::RUSAGE_CHILDREN, &mut u) };
+    // SAFETY: a zeroed rusage is valid plain data; getrusage writes one through a
+    // valid pointer.
+    let u = unsafe {
+        let mut u: libc::rusage = std::mem::zeroed();
+        libc::getrusage(libc::RUSAGE_CHILDREN, &mut u);
+        u
+    };
     let tv = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 / 1e6;
     tv(u.ru_utime) + tv(u.ru_stime)
 }
@@ -789,11 +776,9 @@ fn realtime(rt: &tokio::runtime::Runtime, args: &[String]) {
             ("TCP, no security, lowlatency", "tcp", true),
         ] {
             let configs = floor_configs(&ids, &dir, proto, lowlatency);
-            let f = rt.block_on(bare_ping_pong_with(&configs, proto, 1000.0, 3000));
+            let f = rt.block_on(bare_ping_pong_with(&configs, proto, PongMode::Callback, 1000.0, 3000));
             print_rt(name, &f);
         }
-    }
-    if !compare_only {
         knobs(&ids, &dir);
     }
     if args.iter().any(|a| a == "floor") {

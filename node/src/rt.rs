@@ -7,7 +7,8 @@
 
 use crate::monotonic_ns;
 
-/// How the real-time loop's thread is scheduled.
+/// How the real-time loop's thread (plant-sim) or the whole process (the controller,
+/// can-bridge) is scheduled.
 #[derive(Debug, Clone, Copy, Default, clap::Args)]
 pub struct RtArgs {
     /// Run under SCHED_FIFO at this priority (1–99): plant-sim its real-time loop's
@@ -46,22 +47,18 @@ pub enum RtError {
 /// is logged once, as a warning, and the process goes on. The scheduling it runs with
 /// (its own, or the one its systemd unit set before it started) is logged too.
 pub fn apply_to_process(rt: &RtArgs, mem: &MemArgs) {
-    for refused in rt.apply_to_process().into_iter().chain(mem.apply()) {
+    for refused in rt.apply_to_process() {
+        tracing::warn!("{refused}");
+    }
+    let mem_refused = mem.apply();
+    if let Some(refused) = &mem_refused {
         tracing::warn!("{refused}");
     }
     let scheduling = scheduling_of_this_thread();
-    let locked = mem.lock_memory && memory_locked();
+    let locked = mem.lock_memory && mem_refused.is_none();
     if locked || scheduling != "SCHED_OTHER" || rt.rt_priority.is_some() || rt.cpu.is_some() {
         tracing::info!(%scheduling, memory_locked = locked, "real-time settings");
     }
-}
-
-/// Whether mlockall is in force (VmLck in /proc/self/status is not zero).
-fn memory_locked() -> bool {
-    std::fs::read_to_string("/proc/self/status")
-        .ok()
-        .and_then(|s| s.lines().find(|l| l.starts_with("VmLck:")).map(|l| !l.contains(" 0 kB")))
-        .unwrap_or(false)
 }
 
 /// Whether the process locks its memory.
