@@ -139,10 +139,25 @@ pub struct RunArgs {
     /// With --realtime: plant-sim's tick thread's scheduling (SCHED_FIFO, CPU).
     #[command(flatten)]
     pub rt: rig_node::rt::RtArgs,
+    /// Any program as the plant, in plant-sim's place: the command line is run with
+    /// `sh -c` and given the run (and the plant's identity) in RIG_ZENOH_CONFIG,
+    /// RIG_ROBOT, RIG_SCENARIO, RIG_CONTROL_PERIOD_S and RIG_LOCKSTEP; it publishes the
+    /// states and answers the run's start (docs/src/plant.md, proto/WIRE.md "A plant of
+    /// your own").
+    #[arg(long, value_name = "'PROGRAM ARGS…'", conflicts_with = "in_process", value_parser = plant_cmd)]
+    pub plant_cmd: Option<String>,
     #[command(flatten)]
     pub nodes: NodeArgs,
     #[command(flatten)]
     pub live: crate::record::live::LiveArgs,
+}
+
+/// `--plant-cmd`: a command line that is not empty.
+fn plant_cmd(line: &str) -> Result<String, String> {
+    match line.trim().is_empty() {
+        true => Err("it is empty: give the command line of the plant program".to_owned()),
+        false => Ok(line.to_owned()),
+    }
 }
 
 /// How a run finds and names its processes.

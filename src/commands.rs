@@ -118,7 +118,8 @@ async fn run_sim(controller: &Controller, out: &Path, args: &RunArgs) -> anyhow:
     };
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let realtime = if args.realtime { " in real time" } else { "" };
-    eprintln!("rig: {controller}: {} steps of {}{realtime}", plant.timing.steps, args.scenario.display());
+    let against = args.plant_cmd.as_ref().map(|p| format!(" against the plant `{p}`")).unwrap_or_default();
+    eprintln!("rig: {controller}: {} steps of {}{realtime}{against}", plant.timing.steps, args.scenario.display());
     let controller_binary = match args.in_process {
         true => std::env::current_exe()?,
         false => controller.binary(&procs::bin_dir(args.nodes.bin_dir.as_deref())?),
@@ -133,6 +134,7 @@ async fn run_sim(controller: &Controller, out: &Path, args: &RunArgs) -> anyhow:
         complete: !args.realtime,
         safety,
         unwatched_drives: Vec::new(),
+        plant_program: args.plant_cmd.as_deref(),
     };
     let live = LiveView::start(&args.live, &live_channels(&args.nodes.robot)?).await?;
     let mut dir = RunDir::create(out, &facts, &[("robot", args.nodes.robot.clone())], live.as_ref())?;
@@ -154,7 +156,7 @@ async fn run_sim(controller: &Controller, out: &Path, args: &RunArgs) -> anyhow:
             timeout: Duration::from_secs_f64(args.nodes.timeout_s),
             progress: &|done, total| bar.update(done, total),
             sink: Some(dir.sink()),
-            plant: PlantSide::Sim { realtime: args.realtime, rt: args.rt },
+            plant: PlantSide::Sim { realtime: args.realtime, rt: args.rt, program: args.plant_cmd.as_deref() },
             operator_keys: args.nodes.operator_keys.as_deref().map(|d| (d, &args.nodes.export_identities[..])),
         })
         .await;
@@ -211,6 +213,7 @@ pub async fn hil(a: HilArgs) -> anyhow::Result<()> {
         complete: a.lockstep,
         safety,
         unwatched_drives: bridge.unwatched_nodes(),
+        plant_program: None,
     };
     let live = LiveView::start(&a.live, &live_channels(&a.nodes.robot)?).await?;
     let extra = [("robot", a.nodes.robot.clone()), ("bridge_config", bridge_text)];

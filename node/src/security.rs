@@ -12,9 +12,9 @@
 //! config does not give that protection.
 //!
 //! A run's own set ([`IdentitySet::ephemeral`]) keeps each process to its own key: no
-//! CA key is ever written, and of the private keys only the controller's is a file
-//! (a controller program of the user's own needs it for its Zenoh config). The others
-//! stay in the launcher's memory and reach each node through an inherited pipe
+//! CA key is ever written, and a private key is a file only for a program of the user's
+//! own (a controller or a plant program needs it for its Zenoh config:
+//! [`IdentitySet::write_key_file`]). The others stay in the launcher's memory and reach each node through an inherited pipe
 //! ([`KEY_FD_ENV`], read once by [`crate::zenoh_config`] and put into the config
 //! inline), and every process holding a key is not dumpable ([`not_dumpable`]: its
 //! memory and file descriptors are closed to other processes of the same user). The
@@ -110,8 +110,8 @@ pub struct IdentitySet {
     dir: PathBuf,
     /// Removed when dropped (the per-run set of `rig sim` and `rig hil`).
     ephemeral: bool,
-    /// An ephemeral set's certificates and private keys (PEM), by identity; only the
-    /// controller's key is also a file.
+    /// An ephemeral set's certificates and private keys (PEM), by identity; a key is
+    /// also a file only once [`IdentitySet::write_key_file`] wrote it.
     held: Vec<(Identity, String, String)>,
     /// The robots the set is for ([`CertOptions::robots`]).
     robots: Vec<String>,
@@ -255,7 +255,7 @@ impl IdentitySet {
                 let (cert, key) = leaf(&ca, &subject_name(id, robot), options)?;
                 let stem = set.stem(robot, id);
                 write_file(&set.dir.join(format!("{}.pem", stem.display())), cert.as_bytes(), 0o644)?;
-                if !hold || id == Identity::Controller {
+                if !hold {
                     write_file(&set.dir.join(format!("{}.key", stem.display())), key.as_bytes(), 0o600)?;
                 }
                 let config = config_of(robot, id, &stem);
@@ -341,6 +341,18 @@ impl IdentitySet {
 
     pub fn dir(&self) -> &Path {
         &self.dir
+    }
+
+    /// The private key of `id` as its file ([`Self::key_path`], mode 0600), for a
+    /// program of the user's own whose Zenoh config names it: written from the held
+    /// key of an ephemeral set (once), already there in any other.
+    pub fn write_key_file(&self, id: Identity) -> Result<PathBuf, SecurityError> {
+        let path = self.key_path(id);
+        match self.key_pem(id) {
+            Some(pem) if !path.exists() => write_file(&path, pem.as_bytes(), 0o600)?,
+            _ => {}
+        }
+        Ok(path)
     }
     pub fn ca_path(&self) -> PathBuf {
         self.dir.join("ca.pem")
@@ -896,7 +908,7 @@ mod tests {
     }
 
     #[test]
-    fn a_set_has_a_private_key_per_identity_and_an_ephemeral_one_writes_the_controllers_only_and_goes_away() {
+    fn a_set_has_a_private_key_per_identity_and_an_ephemeral_one_writes_only_the_keys_asked_for_and_goes_away() {
         let set = IdentitySet::ephemeral("r1").unwrap();
         // A second one beside it (a benchmark holds one while it launches runs).
         let other = IdentitySet::ephemeral("r1").unwrap();
@@ -906,12 +918,18 @@ mod tests {
         let dir = set.dir().to_owned();
         use std::os::unix::fs::PermissionsExt;
         assert_eq!(std::fs::metadata(&dir).unwrap().permissions().mode() & 0o777, 0o700);
+        // On disk only the key a program was given (here the plant's); the others are
+        // held, for the launcher to hand over by pipe.
         for id in Identity::ALL {
-            // On disk only the controller's key (a program needs it); the others are
-            // held, for the launcher to hand over by pipe.
+            assert!(!set.key_path(id).exists(), "{} key on disk", id.name());
+        }
+        let written = set.write_key_file(Identity::Plant).unwrap();
+        assert_eq!(written, set.key_path(Identity::Plant));
+        assert_eq!(set.write_key_file(Identity::Plant).unwrap(), written, "written once, then there");
+        for id in Identity::ALL {
             let pem = set.key_pem(id).expect("every key held");
             assert!(pem.contains("PRIVATE KEY-----"), "{}", id.name());
-            if id == Identity::Controller {
+            if id == Identity::Plant {
                 let key = std::fs::metadata(set.key_path(id)).unwrap();
                 assert_eq!(key.permissions().mode() & 0o777, 0o600, "{}", id.name());
                 assert_eq!(std::fs::read_to_string(set.key_path(id)).unwrap(), pem);

@@ -589,6 +589,7 @@ pub fn run_cell(sweep: &Sweep, cell: &Cell, cells_dir: &Path, traces: bool) -> a
             recording_dropped: 0,
             rejected_samples: Default::default(),
             controller_binary: None,
+            plant_cmd: None,
             safety: rig_node::config::safety(&file)?,
             unwatched_drives: Vec::new(),
             early_commands: 0,

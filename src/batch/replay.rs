@@ -179,7 +179,7 @@ pub async fn replay_program(
     let timing = rig_node::config::plant(&scenario_path)?.timing;
     let keys = Keys::new(&robot)?;
     let [plant_port, controller_port] = free_ports()?;
-    let config = cp::program_zenoh_config(&ids, controller_port, &[plant_port])?;
+    let config = cp::program_zenoh_config(&ids, proto::keys::Identity::Controller, controller_port, &[plant_port])?;
     let lockstep = meta.map.get("clock").is_none_or(|c| c == "lockstep");
     let env = cp::program_env(&config, &robot, &scenario_path, timing.control_period_s(), lockstep);
     let zenoh = rig_node::ZenohArgs {

@@ -2,6 +2,7 @@
 //! `controller` binary) or any program of the user's own (`--controller-cmd`), given
 //! the run through its environment (docs/src/controller.md).
 
+use anyhow::Context;
 use proto::ControllerKind;
 use std::path::Path;
 
@@ -108,16 +109,22 @@ impl Controller {
     }
 }
 
-/// Writes the Zenoh config of a controller program into the run's identity set `ids`:
-/// the controller's identity, listening on `listen` and connecting to `connect`.
+/// Writes the Zenoh config of a program of the user's own into the run's identity set
+/// `ids`: identity `id` (the controller, or the plant), listening on `listen` and
+/// connecting to `connect`, with that identity's private key written as the file the
+/// config names (the only key of the run that is a file: [`IdentitySet::write_key_file`]).
+///
+/// [`IdentitySet::write_key_file`]: rig_node::security::IdentitySet::write_key_file
 pub fn program_zenoh_config(
     ids: &rig_node::security::IdentitySet,
+    id: proto::keys::Identity,
     listen: u16,
     connect: &[u16],
-) -> std::io::Result<std::path::PathBuf> {
+) -> anyhow::Result<std::path::PathBuf> {
     use crate::run::procs::endpoint;
+    ids.write_key_file(id)?;
     let connect: Vec<String> = connect.iter().map(|&p| endpoint(p)).collect();
-    let stem = Path::new(proto::keys::Identity::Controller.name());
+    let stem = Path::new(id.name());
     let text = rig_node::security::zenoh_config_text(
         ids.dir(),
         stem,
@@ -126,12 +133,12 @@ pub fn program_zenoh_config(
         &[endpoint(listen)],
         &connect,
     );
-    let config = ids.dir().join("controller-program.json5");
-    std::fs::write(&config, text)?;
+    let config = ids.dir().join(format!("{}-program.json5", id.name()));
+    std::fs::write(&config, text).with_context(|| format!("writing {}", config.display()))?;
     Ok(config)
 }
 
-/// The environment of a controller program (the names above).
+/// The environment of a controller or plant program (the names above).
 pub fn program_env(
     zenoh_config: &Path,
     robot: &str,

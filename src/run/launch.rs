@@ -1,7 +1,8 @@
 //! One launch description for every multi-process run: the controller binary against
-//! a plant side — plant-sim over Zenoh ([`PlantSide::Sim`]), or can-bridge and motor
-//! drives on a CAN interface ([`PlantSide::Can`]) — recorded by the launcher's
-//! observer session until the scenario is covered.
+//! a plant side — plant-sim (or a plant program of the user's own) over Zenoh
+//! ([`PlantSide::Sim`]), or can-bridge and motor drives on a CAN interface
+//! ([`PlantSide::Can`]) — recorded by the launcher's observer session until the
+//! scenario is covered.
 
 use crate::record::McapSink;
 use crate::run::controller_proc::{self as cp, Controller};
@@ -72,8 +73,9 @@ pub struct Launch<'a> {
 /// What answers the controller's commands.
 pub enum PlantSide<'a> {
     /// plant-sim over Zenoh, in lockstep (or against the wall clock with `realtime`,
-    /// its tick thread scheduled as `rt` says).
-    Sim { realtime: bool, rt: rig_node::rt::RtArgs },
+    /// its tick thread scheduled as `rt` says); or, with `program`, that command line
+    /// in its place (`--plant-cmd`, proto/WIRE.md "A plant of your own").
+    Sim { realtime: bool, rt: rig_node::rt::RtArgs, program: Option<&'a str> },
     /// can-bridge and motor drives on a CAN interface.
     Can(CanSide<'a>),
 }
@@ -201,14 +203,20 @@ pub async fn run(mut l: Launch<'_>) -> anyhow::Result<Recorded> {
     // In simulation the states and commands reach the recording through plant-sim's
     // tap, not as a third peer of theirs, and the rig's own controller's references
     // and telemetry through its tap (ARCHITECTURE.md, "Recording").
+    // A plant program is recorded off the wire, as the CAN path is.
     let tap = match l.plant {
-        PlantSide::Sim { .. } => Some((TapSocket::in_runtime_dir_or(ports.ids.dir())?, tap_peers(l.controller))),
-        PlantSide::Can(_) => None,
+        PlantSide::Sim { program: None, .. } => {
+            Some((TapSocket::in_runtime_dir_or(ports.ids.dir())?, tap_peers(l.controller)))
+        }
+        PlantSide::Sim { program: Some(_), .. } | PlantSide::Can(_) => None,
     };
     let rig_key = ports.ids.key_pem(Identity::Rig);
     let mut observer = Observer::open(&keys, &ports.ids.config_path(Identity::Rig), rig_key, ports.rig, tap).await?;
     let started = match &l.plant {
-        PlantSide::Sim { realtime, rt } => start_sim(&l, *realtime, *rt, &ports, &mut observer).await,
+        PlantSide::Sim { realtime, rt, program: None } => start_sim(&l, *realtime, *rt, &ports, &mut observer).await,
+        PlantSide::Sim { realtime, program: Some(line), .. } => {
+            start_plant_program(&l, line, *realtime, &ports, &mut observer).await
+        }
         PlantSide::Can(can) => start_can(&l, can, &ports, &mut observer).await,
     };
     // A node (the controller program above all) that never started or never declared
@@ -219,7 +227,10 @@ pub async fn run(mut l: Launch<'_>) -> anyhow::Result<Recorded> {
         reason: format!("{e:#}"),
     })?;
     let mut watch = match &l.plant {
-        PlantSide::Sim { .. } => Watch::Sim(SimWatch::new(&observer, &keys).await?),
+        PlantSide::Sim { program, .. } => {
+            let plant = if program.is_some() { PLANT_PROGRAM } else { "plant-sim" };
+            Watch::Sim(SimWatch::new(&observer, &keys, plant).await?)
+        }
         PlantSide::Can(c) => Watch::Can(CanWatch::new(l.timing, c.lockstep, c.latency.clone())),
     };
     let mut guard = Guard::new(&l, &observer, &keys).await?;
@@ -335,7 +346,7 @@ fn start_controller(
     let kind = match l.controller {
         Controller::Builtin(kind) => kind,
         Controller::Program(line) => {
-            let config = cp::program_zenoh_config(&ports.ids, ports.controller, connect)?;
+            let config = cp::program_zenoh_config(&ports.ids, Identity::Controller, ports.controller, connect)?;
             let scenario = std::path::absolute(l.scenario)?;
             let env = cp::program_env(&config, l.robot, &scenario, l.timing.control_period_s(), lockstep);
             return Proc::spawn_shell("controller", line, &env, l.log_dir, None);
@@ -408,6 +419,35 @@ async fn start_sim(
     obs.expect_tap_from(CONTROLLER_TAP, controller.pid().unwrap_or(0));
     procs.push(controller);
     obs.wait_alive(&mut procs, &["plant-sim", "controller"], Instant::now() + SIM_NODES_UP_TIMEOUT).await?;
+    Ok(Nodes { procs, exits_by_itself: vec![true, false] })
+}
+
+/// The name of a plant program: its process, its log (DIR/plant.log) and its
+/// liveliness token (`alive/plant`).
+pub const PLANT_PROGRAM: &str = "plant";
+
+/// A plant program of the user's own (`--plant-cmd`) in plant-sim's place, with the run
+/// in its environment as a controller program has it ([`cp::program_env`]) and the
+/// plant's identity, then the controller; both up.
+async fn start_plant_program(
+    l: &Launch<'_>,
+    line: &str,
+    realtime: bool,
+    ports: &Ports,
+    obs: &mut Observer,
+) -> anyhow::Result<Nodes> {
+    if matches!(l.controller, Controller::Program(_)) {
+        eprintln!(
+            "rig: note: the controller and the plant are both programs of this user, so each can read the other's \
+             key file (docs/src/security.md)"
+        );
+    }
+    let config = cp::program_zenoh_config(&ports.ids, Identity::Plant, ports.plant, &[ports.rig])?;
+    let scenario = std::path::absolute(l.scenario)?;
+    let env = cp::program_env(&config, l.robot, &scenario, l.timing.control_period_s(), !realtime);
+    let mut procs = vec![Proc::spawn_shell(PLANT_PROGRAM, line, &env, l.log_dir, None)?];
+    procs.push(start_controller(l, ports, &[ports.plant, ports.rig], &[], !realtime, None)?);
+    obs.wait_alive(&mut procs, &[PLANT_PROGRAM, "controller"], Instant::now() + SIM_NODES_UP_TIMEOUT).await?;
     Ok(Nodes { procs, exits_by_itself: vec![true, false] })
 }
 
@@ -513,7 +553,7 @@ async fn record(
     // the order plant-sim put and got them: a command before its state is one it
     // ignored (a real-time plant's tick thread puts the states, another thread gets
     // the commands, so there the order of their copies is not the plant's).
-    let ordered = matches!(l.plant, PlantSide::Sim { realtime: false, .. });
+    let ordered = matches!(l.plant, PlantSide::Sim { realtime: false, program: None, .. });
     let mut rec = if ordered { Recorder::plant_ordered() } else { Recorder::default() };
     let mut stall = Stall::default();
     let deadline = Instant::now() + l.timeout;
@@ -655,8 +695,10 @@ enum Watch {
     Can(CanWatch),
 }
 
-/// plant-sim runs the scenario and reports its end in its status.
+/// plant-sim (or a plant program) runs the scenario and reports its end in its status.
 struct SimWatch {
+    /// The plant's process: plant-sim or [`PLANT_PROGRAM`].
+    plant: &'static str,
     control: Pub<SimControl>,
     start_seq: u64,
     last_start: Option<Instant>,
@@ -686,9 +728,9 @@ struct CanWatch {
 }
 
 impl SimWatch {
-    async fn new(obs: &Observer, keys: &Keys) -> anyhow::Result<Self> {
+    async fn new(obs: &Observer, keys: &Keys, plant: &'static str) -> anyhow::Result<Self> {
         let control = Pub::declare(obs.session(), keys.sim_control()).await?;
-        Ok(Self { control, start_seq: 0, last_start: None, finished_at: None, plant_exited_at: None })
+        Ok(Self { plant, control, start_seq: 0, last_start: None, finished_at: None, plant_exited_at: None })
     }
 
     /// The start request, repeated until the plant is seen running.
@@ -710,7 +752,8 @@ impl SimWatch {
     }
 
     fn check(&mut self, nodes: &mut Nodes) -> anyhow::Result<()> {
-        let plant = nodes.get("plant-sim").expect("plant-sim was started");
+        let name = self.plant;
+        let plant = nodes.get(name).expect("the plant was started");
         match plant.exited() {
             // A plant that finished may exit before the recorder has caught up with
             // its last samples: keep draining for a while.
@@ -719,10 +762,10 @@ impl SimWatch {
                     && self.finished_at.is_none()
                     && self.plant_exited_at.get_or_insert_with(Instant::now).elapsed() > PLANT_EXIT_DRAIN =>
             {
-                bail!("plant-sim exited but its final status never arrived; its log:\n{}", plant.tail());
+                bail!("{name} exited but its final status never arrived; its log:\n{}", plant.tail());
             }
             Some(status) if !status.success() && self.finished_at.is_none() => {
-                bail!("plant-sim failed during the run ({status}); its log:\n{}", plant.tail())
+                bail!("{name} failed during the run ({status}); its log:\n{}", plant.tail())
             }
             _ => {}
         }
@@ -740,12 +783,13 @@ impl SimWatch {
             SimPhase::Failed => {
                 // What the plant said as it gave up is logged just after this status:
                 // wait for it to exit, then name its words, its log first.
-                let said = nodes.get("plant-sim").map(|p| p.last_error(PLANT_GAVE_UP_WAIT)).unwrap_or_default();
+                let name = self.plant;
+                let said = nodes.get(name).map(|p| p.last_error(PLANT_GAVE_UP_WAIT)).unwrap_or_default();
                 let mut procs: Vec<&Proc> = nodes.procs.iter().collect();
-                procs.sort_by_key(|p| p.name != "plant-sim");
+                procs.sort_by_key(|p| p.name != name);
                 let tails: Vec<String> = procs.iter().map(|p| p.tail()).collect();
                 let said = said.map(|e| format!(": {e}")).unwrap_or_default();
-                bail!("plant-sim gave up at step {}{said}; logs:\n{}", s.steps_done, tails.join("\n"))
+                bail!("{name} gave up at step {}{said}; logs:\n{}", s.steps_done, tails.join("\n"))
             }
             SimPhase::Finished => self.finished_at = Some(Instant::now()),
             _ => {}

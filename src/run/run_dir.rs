@@ -31,10 +31,12 @@ pub struct RunFacts<'a> {
     /// CANopen drives the bridge config says do not watch the bridge (no heartbeat
     /// consumer): their node ids.
     pub unwatched_drives: Vec<u8>,
+    /// The plant program's command line (`--plant-cmd`), if plant-sim was not the plant.
+    pub plant_program: Option<&'a str>,
 }
 
-/// The nodes a run starts, each logging to DIR/<node>.log.
-pub const NODES: [&str; 4] = ["plant-sim", "controller", "can-bridge", "virtual-drive"];
+/// The nodes a run starts, each logging to DIR/<node>.log (`plant`: a plant program).
+pub const NODES: [&str; 5] = ["plant-sim", "controller", "can-bridge", "virtual-drive", "plant"];
 
 /// A run directory being written.
 pub struct RunDir {
@@ -74,6 +76,9 @@ impl RunDir {
             if let Ok(cwd) = std::env::current_dir() {
                 all.push(("controller_cwd", cwd.display().to_string()));
             }
+        }
+        if let Some(line) = facts.plant_program {
+            all.push(("plant_cmd", line.to_owned()));
         }
         let meta = run_metadata(facts.scenario, facts.controller.name(), &all)?;
         let mut sink = McapSink::create_with_live(&out.join("run.mcap"), meta, live)?;
@@ -136,6 +141,7 @@ impl RunDir {
             recording_dropped: recorded.dropped,
             rejected_samples: rec.rejected.clone(),
             controller_binary: Some(facts.controller_binary.display().to_string()),
+            plant_cmd: facts.plant_program.map(str::to_owned),
             safety: facts.safety,
             unwatched_drives: facts.unwatched_drives.clone(),
             early_commands: rec.early_commands(),

@@ -213,6 +213,10 @@ pub struct Summary {
     pub rejected_samples: Rejected,
     /// The controller executable that ran (the same file for `rig sim` and `rig hil`).
     pub controller_binary: Option<String>,
+    /// The plant program's command line (`--plant-cmd`); absent when plant-sim (or the
+    /// CAN path) was the plant.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub plant_cmd: Option<String>,
     /// The CAN bus as the bridge saw it (CAN runs; absent in simulation): error
     /// states, restarts and failed writes. A bus-off makes the run incomplete.
     #[serde(default)]
@@ -310,6 +314,7 @@ pub struct RunInfo<'a> {
     pub recording_dropped: u64,
     pub rejected_samples: Rejected,
     pub controller_binary: Option<String>,
+    pub plant_cmd: Option<String>,
     /// The bounds of the verdict.
     pub safety: Safety,
     /// CANopen drives that do not watch the bridge (RunFacts::unwatched_drives).
@@ -338,12 +343,14 @@ pub fn summarize(rows: &[Row], info: RunInfo<'_>) -> Summary {
     let error_at = |t: f64| {
         judged.iter().min_by(|a, b| (a.t_s - t).abs().total_cmp(&(b.t_s - t).abs())).expect("rows").error.position_m()
     };
-    // The last row outside the band; settled from the row after it.
-    let settle_time_2cm_s = match judged.iter().rposition(|j| j.error.position_m() >= SETTLE_BAND_M) {
-        None => Some(judged[0].t_s),
-        Some(i) if i + 1 < judged.len() => Some(judged[i + 1].t_s),
-        Some(_) => None,
-    };
+    // The last row outside the band (a non-finite error is outside); settled from the
+    // row after it.
+    let settle_time_2cm_s =
+        match judged.iter().rposition(|j| !j.error.position_m().is_finite() || j.error.position_m() >= SETTLE_BAND_M) {
+            None => Some(judged[0].t_s),
+            Some(i) if i + 1 < judged.len() => Some(judged[i + 1].t_s),
+            Some(_) => None,
+        };
     let rms = (judged.iter().map(|j| j.error.position_m().powi(2)).sum::<f64>() / judged.len() as f64).sqrt();
     let final_error = judged.last().expect("rows").error;
     let mut guards = GuardCounts::default();
@@ -435,6 +442,7 @@ pub fn summarize(rows: &[Row], info: RunInfo<'_>) -> Summary {
         recording_dropped: info.recording_dropped,
         rejected_samples: info.rejected_samples,
         controller_binary: info.controller_binary,
+        plant_cmd: info.plant_cmd,
         unwatched_drives: info.unwatched_drives,
         early_commands: info.early_commands,
         duplicate_commands: info.duplicate_commands,

@@ -1,0 +1,164 @@
+//! A plant of the user's own in plant-sim's place (`--plant-cmd`): the plant written
+//! from proto/WIRE.md alone (tests/plants/minimal_plant.py) against plant-sim for each
+//! built-in law, and each way a plant can misbehave, with the verdict and exit status
+//! docs/src/plant.md gives for it.
+
+mod common;
+
+use common::*;
+use std::path::Path;
+use std::process::Output;
+use std::time::{Duration, Instant};
+
+fn plant_cmd(mode: &str) -> String {
+    format!("{} {} {mode}", python_with_mcap().display(), repo().join("tests/plants/minimal_plant.py").display())
+}
+
+/// `rig sim --controller KIND` into `out`, with `--plant-cmd LINE` if given.
+fn sim(kind: &str, plant: Option<&str>, out: &Path, robot: &str) -> Output {
+    let mut c = rig();
+    c.args(["sim", "--controller", kind, "--robot", robot, "--out"]).arg(out);
+    if let Some(line) = plant {
+        c.args(["--plant-cmd", line]);
+    }
+    c.output().unwrap()
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn summary(dir: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap()
+}
+
+/// A column of a trace, each field's bits (an empty field is `None`).
+fn column_bits(trace: &str, name: &str) -> Vec<Option<u64>> {
+    let mut lines = trace.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let i = header.iter().position(|h| *h == name).unwrap_or_else(|| panic!("no column {name}"));
+    lines
+        .map(|l| l.split(',').nth(i).unwrap())
+        .map(|v| (!v.is_empty()).then(|| v.parse::<f64>().unwrap().to_bits()))
+        .collect()
+}
+
+/// The processes whose command line holds `needle` and this repository's path.
+fn running(needle: &str) -> Vec<String> {
+    std::fs::read_dir("/proc")
+        .unwrap()
+        .flatten()
+        .filter_map(|e| std::fs::read(e.path().join("cmdline")).ok())
+        .map(|c| String::from_utf8_lossy(&c).replace('\0', " "))
+        .filter(|c| c.contains(needle) && c.contains(&*repo().to_string_lossy()))
+        .collect()
+}
+
+/// Nothing of the plant program in `mode` is left running, within a few seconds of the
+/// run's end (the SIGKILL takes effect within moments, not necessarily at once).
+fn nothing_left_of(mode: &str) {
+    let needle = format!("minimal_plant.py {mode}");
+    let until = Instant::now() + Duration::from_secs(5);
+    while !running(&needle).is_empty() && Instant::now() < until {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert!(running(&needle).is_empty(), "left running: {:?}", running(&needle));
+}
+
+#[test]
+fn a_plant_written_from_the_wire_page_gives_plant_sims_trace_bit_for_bit_for_each_law() {
+    let dir = scratch("own-plant");
+    let line = plant_cmd("track");
+    for kind in ["fuzzy", "conventional", "kanayama"] {
+        let (mine, theirs) = (dir.join(format!("{kind}-program")), dir.join(format!("{kind}-plant-sim")));
+        let o = sim(kind, Some(&line), &mine, &format!("op-{kind}"));
+        assert!(o.status.success(), "{kind} through the plant program: {}", stderr(&o));
+        let o = sim(kind, None, &theirs, &format!("op-{kind}-sim"));
+        assert!(o.status.success(), "{kind} through plant-sim: {}", stderr(&o));
+        let read = |d: &Path| std::fs::read_to_string(d.join("trace.csv")).unwrap();
+        let (a, b) = (read(&mine), read(&theirs));
+        // Bit for bit: the program integrates the same model with the same IEEE
+        // operations in the same order, and the C library's sin and cos that Rust's f64
+        // methods call; no bound is needed, so none is allowed.
+        for col in ["t", "x", "y", "theta", "omega_1", "omega_2", "x_e", "y_e", "theta_e", "s1", "k11"] {
+            let (p, q) = (column_bits(&a, col), column_bits(&b, col));
+            assert_eq!(p.len(), 5000, "{kind}: {col}");
+            assert!(p.iter().all(Option::is_some), "{kind}: {col} has empty fields");
+            assert_eq!(p, q, "{kind}: column {col} differs from plant-sim's");
+        }
+        let s = summary(&mine);
+        assert_eq!(s["verdict"]["outcome"], "tracked", "{kind}: {s:#}");
+        assert_eq!(s["plant_cmd"], line.as_str(), "{kind}: the summary names the plant");
+        assert!(summary(&theirs)["plant_cmd"].is_null(), "plant-sim's run names no plant program");
+        // The program's output is the run's plant log.
+        let log = std::fs::read_to_string(mine.join("plant.log")).unwrap();
+        assert!(log.contains("minimal plant: 5000 steps of 5000 (track)"), "{kind}: {log}");
+    }
+}
+
+#[test]
+fn a_plant_that_never_declares_itself_stops_or_crashes_makes_the_run_incomplete_and_leaves_nothing() {
+    let dir = scratch("own-plant-bad");
+    let cases = [
+        ("silent", "no liveliness token rig/v3/opb-silent/alive/plant"),
+        ("stop", "no state"),
+        ("crash", "plant failed during the run (exit status: 3)"),
+    ];
+    let runs: Vec<_> = cases
+        .iter()
+        .map(|(mode, _)| {
+            let (line, out, robot) = (plant_cmd(&format!("{mode} 200")), dir.join(mode), format!("opb-{mode}"));
+            std::thread::spawn(move || sim("kanayama", Some(&line), &out, &robot))
+        })
+        .collect();
+    for ((mode, said), run) in cases.iter().zip(runs) {
+        let o = run.join().unwrap();
+        assert_eq!(o.status.code(), Some(4), "{mode}: incomplete is exit status 4: {}", stderr(&o));
+        assert!(stderr(&o).contains(said), "{mode}: {said:?} not in:\n{}", stderr(&o));
+        if *mode != "silent" {
+            let s = summary(&dir.join(mode));
+            assert_eq!(s["verdict"]["outcome"], "incomplete", "{mode}: {s:#}");
+        }
+        nothing_left_of(mode);
+    }
+}
+
+#[test]
+fn a_plant_that_publishes_non_finite_poses_is_no_tracking() {
+    let dir = scratch("own-plant-nan");
+    let o = sim("kanayama", Some(&plant_cmd("nan 200")), &dir, "op-nan");
+    assert!(!o.status.success(), "a run through NaN poses must not pass: {}", stderr(&o));
+    let s = summary(&dir);
+    assert_ne!(s["verdict"]["outcome"], "tracked", "{s:#}");
+    let verdict = s["verdict"].to_string();
+    assert!(verdict.contains("finite"), "the verdict names the non-finite state: {verdict}");
+    // A NaN error is outside every band: the run never settled.
+    assert!(s["settle_time_2cm_s"].is_null(), "settled through NaN poses: {s:#}");
+    nothing_left_of("nan");
+}
+
+#[test]
+fn a_plant_program_holds_the_plants_key_and_no_other() {
+    let dir = scratch("own-plant-keys");
+    let (report, config) = (dir.join("keys.txt"), dir.join("config.json5"));
+    // The program lists the private keys beside its Zenoh config and keeps a copy of
+    // the config, then is the plant.
+    let line = format!(
+        "ls \"$(dirname \"$RIG_ZENOH_CONFIG\")\" | grep '\\.key$' > {}; cp \"$RIG_ZENOH_CONFIG\" {}; exec {}",
+        report.display(),
+        config.display(),
+        plant_cmd("track")
+    );
+    let o = sim("kanayama", Some(&line), &dir.join("run"), "op-keys");
+    assert!(o.status.success(), "{}", stderr(&o));
+    let keys = std::fs::read_to_string(&report).unwrap();
+    assert_eq!(keys.lines().collect::<Vec<_>>(), ["plant.key"], "the key files a plant program finds");
+    // Its config is the plant's identity, and only the plant's.
+    let text = std::fs::read_to_string(&config).unwrap();
+    let files: Vec<&str> = text
+        .lines()
+        .filter(|l| (l.contains("_certificate\"") && !l.contains("root_ca")) || l.contains("_private_key\""))
+        .collect();
+    assert_eq!(files.len(), 4, "{text}");
+    assert!(files.iter().all(|l| l.contains("/plant.pem\"") || l.contains("/plant.key\"")), "{files:#?}");
+}
