@@ -65,35 +65,92 @@ fn nothing_left_of(mode: &str) {
     assert!(running(&needle).is_empty(), "left running: {:?}", running(&needle));
 }
 
+/// The columns a plant decides and the law's answers to them, which must be bit for bit
+/// plant-sim's: the program integrates the same model with the same IEEE operations in
+/// the same order, and the C library's sin and cos that Rust's f64 methods call; no
+/// bound is needed, so none is allowed.
+const PLANT_COLUMNS: [&str; 11] = ["t", "x", "y", "theta", "omega_1", "omega_2", "x_e", "y_e", "theta_e", "s1", "k11"];
+
+fn same_trace_bits(what: &str, mine: &Path, theirs: &Path) {
+    let read = |d: &Path| std::fs::read_to_string(d.join("trace.csv")).unwrap();
+    let (a, b) = (read(mine), read(theirs));
+    for col in PLANT_COLUMNS {
+        let (p, q) = (column_bits(&a, col), column_bits(&b, col));
+        assert_eq!(p.len(), 5000, "{what}: {col}");
+        assert!(p.iter().all(Option::is_some), "{what}: {col} has empty fields");
+        assert_eq!(p, q, "{what}: column {col} differs from plant-sim's");
+    }
+}
+
+fn sdk_plant_cmd(example: &str) -> String {
+    format!("{} {}", python_with_mcap().display(), repo().join("python/examples").join(example).display())
+}
+
 #[test]
-fn a_plant_written_from_the_wire_page_gives_plant_sims_trace_bit_for_bit_for_each_law() {
+fn a_plant_written_from_the_wire_page_and_the_sdks_unicycle_give_plant_sims_trace_bit_for_bit() {
     let dir = scratch("own-plant");
-    let line = plant_cmd("track");
+    let (minimal, unicycle) = (plant_cmd("track"), sdk_plant_cmd("unicycle_plant.py"));
     for kind in ["fuzzy", "conventional", "kanayama"] {
-        let (mine, theirs) = (dir.join(format!("{kind}-program")), dir.join(format!("{kind}-plant-sim")));
-        let o = sim(kind, Some(&line), &mine, &format!("op-{kind}"));
-        assert!(o.status.success(), "{kind} through the plant program: {}", stderr(&o));
+        let theirs = dir.join(format!("{kind}-plant-sim"));
         let o = sim(kind, None, &theirs, &format!("op-{kind}-sim"));
         assert!(o.status.success(), "{kind} through plant-sim: {}", stderr(&o));
-        let read = |d: &Path| std::fs::read_to_string(d.join("trace.csv")).unwrap();
-        let (a, b) = (read(&mine), read(&theirs));
-        // Bit for bit: the program integrates the same model with the same IEEE
-        // operations in the same order, and the C library's sin and cos that Rust's f64
-        // methods call; no bound is needed, so none is allowed.
-        for col in ["t", "x", "y", "theta", "omega_1", "omega_2", "x_e", "y_e", "theta_e", "s1", "k11"] {
-            let (p, q) = (column_bits(&a, col), column_bits(&b, col));
-            assert_eq!(p.len(), 5000, "{kind}: {col}");
-            assert!(p.iter().all(Option::is_some), "{kind}: {col} has empty fields");
-            assert_eq!(p, q, "{kind}: column {col} differs from plant-sim's");
-        }
-        let s = summary(&mine);
-        assert_eq!(s["verdict"]["outcome"], "tracked", "{kind}: {s:#}");
-        assert_eq!(s["plant_cmd"], line.as_str(), "{kind}: the summary names the plant");
         assert!(summary(&theirs)["plant_cmd"].is_null(), "plant-sim's run names no plant program");
-        // The program's output is the run's plant log.
-        let log = std::fs::read_to_string(mine.join("plant.log")).unwrap();
-        assert!(log.contains("minimal plant: 5000 steps of 5000 (track)"), "{kind}: {log}");
+        // The plant written from proto/WIRE.md alone with the paper's law; the SDK's
+        // example with each.
+        let programs: &[(&str, &str)] = if kind == "fuzzy" {
+            &[("minimal", &minimal), ("unicycle", &unicycle)]
+        } else {
+            &[("unicycle", &unicycle)]
+        };
+        for (name, line) in programs {
+            let mine = dir.join(format!("{kind}-{name}"));
+            let o = sim(kind, Some(line), &mine, &format!("op-{kind}-{name}"));
+            assert!(o.status.success(), "{kind} through {name}: {}", stderr(&o));
+            same_trace_bits(&format!("{kind} through {name}"), &mine, &theirs);
+            let s = summary(&mine);
+            assert_eq!(s["verdict"]["outcome"], "tracked", "{kind} through {name}: {s:#}");
+            assert_eq!(s["plant_cmd"], *line, "{kind}: the summary names the plant");
+            // The program's output is the run's plant log.
+            let log = std::fs::read_to_string(mine.join("plant.log")).unwrap();
+            let said =
+                if *name == "minimal" { "minimal plant: 5000 steps of 5000" } else { "stopped after 5000 of 5000" };
+            assert!(log.contains(said), "{kind} through {name}: {log}");
+        }
     }
+}
+
+#[test]
+fn the_sdks_unicycle_follows_plant_sims_wheel_limit_and_motor_lag_bit_for_bit() {
+    let dir = scratch("own-plant-lag");
+    // The paper scenario with a 30 rad/s limit and a 50 ms lag on each wheel.
+    let paper = std::fs::read_to_string(repo().join("deploy/scenarios/paper.toml")).unwrap();
+    let table = repo().join("deploy/fuzzy/table1.toml").display().to_string();
+    let text = paper
+        .replace("wheel_speed_limit_rad_s = inf", "wheel_speed_limit_rad_s = 30.0")
+        .replace("motor_time_constant_s = 0.0 ", "motor_time_constant_s = 0.05 ")
+        .replace("\"../fuzzy/table1.toml\"", &format!("{table:?}"));
+    assert!(text.contains("= 30.0") && text.contains("= 0.05 ") && !text.contains("../fuzzy"), "{text}");
+    let scenario = dir.join("lag.toml");
+    std::fs::write(&scenario, text).unwrap();
+    let run = |plant: Option<&str>, out: &Path| {
+        let mut c = rig();
+        c.args(["sim", "--controller", "conventional", "--robot", "op-lag", "--scenario"]).arg(&scenario);
+        c.arg("--out").arg(out);
+        if let Some(line) = plant {
+            c.args(["--plant-cmd", line]);
+        }
+        c.output().unwrap()
+    };
+    let (mine, theirs) = (dir.join("unicycle"), dir.join("plant-sim"));
+    let (a, b) = (run(Some(&sdk_plant_cmd("unicycle_plant.py")), &mine), run(None, &theirs));
+    // Whatever the verdict of a limited, lagging robot, it is the same for both.
+    assert_eq!(a.status.code(), b.status.code(), "{}\n{}", stderr(&a), stderr(&b));
+    same_trace_bits("the lagging, limited robot", &mine, &theirs);
+    let trace = std::fs::read_to_string(mine.join("trace.csv")).unwrap();
+    let w: Vec<f64> = column_bits(&trace, "omega_1").into_iter().map(|b| f64::from_bits(b.unwrap())).collect();
+    // The trace's wheel speeds are the commands: the law asked for more than the
+    // limit, which both plants clamped alike.
+    assert!(w.iter().any(|w| w.abs() > 30.0), "no command past the limit: the limit was never tried");
 }
 
 #[test]

@@ -41,6 +41,7 @@ fn run_with_bus(kind: ControllerKind, bus: Option<proto::BusStatus>) -> (Vec<Row
             recording_dropped: 0,
             rejected_samples: Default::default(),
             controller_binary: None,
+            plant_cmd: None,
             safety: params::scenario::Safety::DEFAULT,
             unwatched_drives: Vec::new(),
             early_commands: 0,
