@@ -463,6 +463,7 @@ mod tests {
                 noise: NoiseParams::OFF,
                 latency: None,
             },
+            mujoco: None,
         }
     }
 

@@ -32,6 +32,40 @@ pub struct RawPlant {
     /// Absent: commands act at once (no delay).
     #[serde(default)]
     pub latency: Option<RawLatency>,
+    /// The physics of a MuJoCo plant (python/examples/mujoco_plant.py); plant-sim,
+    /// kinematic, checks it and does not use it.
+    #[serde(default)]
+    pub mujoco: Option<RawMujoco>,
+}
+
+/// `[plant.mujoco]`: what a physics engine needs beyond the geometry above
+/// (docs/src/plant.md, "MuJoCo as the plant").
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawMujoco {
+    pub chassis_mass_kg: f64,
+    pub wheel_mass_kg: f64,
+    /// Each wheel motor's largest torque (its actuator's force range).
+    pub torque_limit_n_m: f64,
+    /// The wheel's velocity servo: torque per rad/s of speed error.
+    pub velocity_gain_n_m_s: f64,
+    /// Sliding friction of the tyres on the floor (Coulomb coefficient).
+    pub friction: f64,
+    /// MuJoCo's integration step: a whole fraction of the control period.
+    pub timestep_s: f64,
+}
+
+/// Checked `[plant.mujoco]`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MujocoParams {
+    pub chassis_mass_kg: f64,
+    pub wheel_mass_kg: f64,
+    pub torque_limit_n_m: f64,
+    pub velocity_gain_n_m_s: f64,
+    pub friction: f64,
+    pub timestep_s: f64,
+    /// MuJoCo steps per control period (control period / timestep).
+    pub substeps: u64,
 }
 
 /// `[plant.latency]`: the delay from the sample instant of a state to the instant the
@@ -93,6 +127,8 @@ pub struct PlantParams {
 pub struct PlantConfig {
     pub timing: Timing,
     pub plant: PlantParams,
+    /// `[plant.mujoco]`, if the scenario has one.
+    pub mujoco: Option<MujocoParams>,
 }
 
 impl PlantConfig {
@@ -161,7 +197,30 @@ impl PlantConfig {
                 }
             }),
         };
-        c.finish(PlantConfig { timing, plant })
+        let mujoco = p.mujoco.as_ref().map(|m| check_mujoco(m, &timing, &mut c));
+        c.finish(PlantConfig { timing, plant, mujoco })
+    }
+}
+
+fn check_mujoco(m: &RawMujoco, timing: &Timing, c: &mut Checker) -> MujocoParams {
+    let timestep_s = c.range("plant.mujoco.timestep_s", m.timestep_s, 1e-5, 0.01);
+    let per_period = timing.control_period_ns as f64 / (timestep_s * 1e9);
+    let substeps = per_period.round().max(1.0) as u64;
+    c.require(
+        // (A timestep out of its range is reported by the range check alone.)
+        !(1e-5..=0.01).contains(&timestep_s) || (per_period - per_period.round()).abs() < 1e-6 && substeps <= 10_000,
+        "plant.mujoco.timestep_s",
+        timestep_s,
+        "a whole fraction of timing.control_period_s, at most 10000 steps per period",
+    );
+    MujocoParams {
+        chassis_mass_kg: c.range("plant.mujoco.chassis_mass_kg", m.chassis_mass_kg, 0.1, 1e4),
+        wheel_mass_kg: c.range("plant.mujoco.wheel_mass_kg", m.wheel_mass_kg, 0.001, 1e3),
+        torque_limit_n_m: c.range("plant.mujoco.torque_limit_n_m", m.torque_limit_n_m, 1e-3, 1e5),
+        velocity_gain_n_m_s: c.range("plant.mujoco.velocity_gain_n_m_s", m.velocity_gain_n_m_s, 1e-3, 1e6),
+        friction: c.range("plant.mujoco.friction", m.friction, 1e-3, 1000.0),
+        timestep_s,
+        substeps,
     }
 }
 
@@ -217,6 +276,30 @@ mod tests {
         assert!(err.contains("`plant.latency.actuation_delay_s` = -1: must be in [0, 10]"), "{err}");
         assert!(err.contains("`plant.latency.actuation_jitter_s` = 11: must be in [0, 10]"), "{err}");
         let typo = paper() + "\n[plant.latency]\nactuation_delay = 0.02\n";
+        assert!(PlantConfig::from_text(file, &typo).is_err(), "an unknown key is refused");
+    }
+
+    #[test]
+    fn a_mujoco_section_is_optional_and_checked_with_its_substeps() {
+        let file = Path::new("s.toml");
+        assert_eq!(PlantConfig::from_text(file, &paper()).unwrap().mujoco, None);
+        let section = |timestep: &str, mass: &str| {
+            format!(
+                "\n[plant.mujoco]\nchassis_mass_kg = {mass}\nwheel_mass_kg = 2.0\ntorque_limit_n_m = 20.0\n\
+                 velocity_gain_n_m_s = 50.0\nfriction = 0.8\ntimestep_s = {timestep}\n"
+            )
+        };
+        let m = PlantConfig::from_text(file, &(paper() + &section("0.00025", "40.0"))).unwrap().mujoco.unwrap();
+        // The paper's 1 ms period in four steps of 0.25 ms.
+        assert_eq!((m.substeps, m.chassis_mass_kg, m.friction), (4, 40.0, 0.8));
+        let err = PlantConfig::from_text(file, &(paper() + &section("0.0003", "-1"))).unwrap_err().to_string();
+        assert!(err.contains("s.toml"), "{err}");
+        assert!(err.contains("`plant.mujoco.chassis_mass_kg` = -1: must be in [0.1, 10000]"), "{err}");
+        assert!(err.contains("`plant.mujoco.timestep_s` = 0.0003: must be a whole fraction"), "{err}");
+        let err = PlantConfig::from_text(file, &(paper() + &section("1", "40"))).unwrap_err().to_string();
+        assert!(err.contains("`plant.mujoco.timestep_s` = 1: must be in [0.00001, 0.01]"), "{err}");
+        assert!(!err.contains("whole fraction"), "one error for one bad value: {err}");
+        let typo = paper() + &section("0.00025", "40").replace("friction", "fricton");
         assert!(PlantConfig::from_text(file, &typo).is_err(), "an unknown key is refused");
     }
 

@@ -108,10 +108,34 @@ pub fn python_with_mcap() -> PathBuf {
 }
 
 fn make_venv() -> PathBuf {
+    let python = venv_of("py", "python/requirements-test.txt");
+    let imports = "import mcap, zenoh, jsonschema, rosbags, websockets";
+    let ok = Command::new(&python).args(["-c", imports]).status().is_ok_and(|s| s.success());
+    assert!(ok, "the venv of {} lacks a package of python/requirements-test.txt", python.display());
+    python
+}
+
+/// A Python with the packages of python/requirements-mujoco.txt (MuJoCo, eclipse-zenoh),
+/// for the MuJoCo plant: a venv of its own, made on first use.
+pub fn python_with_mujoco() -> PathBuf {
+    static PYTHON: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    PYTHON
+        .get_or_init(|| {
+            let python = venv_of("py-mujoco", "python/requirements-mujoco.txt");
+            let ok = Command::new(&python).args(["-c", "import mujoco, zenoh"]).status().is_ok_and(|s| s.success());
+            assert!(ok, "the venv of {} lacks mujoco or zenoh", python.display());
+            python
+        })
+        .clone()
+}
+
+/// The venv `name` of this test binary with the pinned `requirements` installed: its
+/// Python.
+fn venv_of(name: &str, requirements: &str) -> PathBuf {
     // One venv per test binary: two binaries making one at once would collide.
-    let venv = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("py-{}", env!("CARGO_CRATE_NAME")));
+    let venv = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("{name}-{}", env!("CARGO_CRATE_NAME")));
     let python = venv.join("bin/python");
-    let requirements = repo().join("python/requirements-test.txt");
+    let requirements = repo().join(requirements);
     let stamp = venv.join("requirements.installed");
     let wanted = std::fs::read_to_string(&requirements).unwrap();
     if std::fs::read_to_string(&stamp).ok().as_deref() != Some(wanted.as_str()) {
@@ -127,9 +151,6 @@ fn make_venv() -> PathBuf {
         assert!(pip.success(), "pip install -r {} failed", requirements.display());
         std::fs::write(&stamp, wanted).unwrap();
     }
-    let imports = "import mcap, zenoh, jsonschema, rosbags, websockets";
-    let ok = Command::new(&python).args(["-c", imports]).status().is_ok_and(|s| s.success());
-    assert!(ok, "the venv {} lacks a package of {}", venv.display(), requirements.display());
     python
 }
 
