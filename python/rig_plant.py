@@ -34,7 +34,9 @@ once it listens, waits for the run's Start, and then publishes the states:
   answered for a while is put again, the same bytes; commands for another state are
   ignored;
 - in real time, a state every period on CLOCK_MONOTONIC (absolute deadlines), the
-  latest command held; a period without a fresh command counts as missing.
+  latest command held; a period without a fresh command counts as missing, a command
+  answering a state older than the last one put as late (ticks the model overran are
+  counted in the log's `overruns`).
 A command that is not finite is never applied (the previous one stays held) and is
 counted as rejected. After the last step it publishes the final SimStatus (Finished)
 and returns; SIGTERM, SIGINT or the rig's Stop end the run early (Stopped). A model
@@ -122,7 +124,7 @@ class _Run:
         self.k = 0
         self.held = (0.0, 0.0)
         self.fresh = False
-        self.counts = {"rejected": 0, "ignored": 0, "late": 0, "missing": 0, "malformed": 0}
+        self.counts = {"rejected": 0, "ignored": 0, "late": 0, "missing": 0, "malformed": 0, "overruns": 0}
         self.current = None
         self.sent = 0.0
         self.status_seq = 0
@@ -171,6 +173,10 @@ class _Run:
             if self.env.lockstep and (self.current is None or c["state_seq"] != self.k or self.k >= self.steps):
                 self.counts["ignored"] += 1
                 return
+            if not self.env.lockstep and c["state_seq"] + 1 < self.k:
+                # It answers a state older than the last one put: late (still applied,
+                # as the latest command there is).
+                self.counts["late"] += 1
             w = (c["wheels"]["right_rad_s"], c["wheels"]["left_rad_s"])
             if all(math.isfinite(v) for v in w):
                 self.held = w
@@ -230,7 +236,7 @@ class _Run:
             if wait_ns > 0:
                 time.sleep(wait_ns / 1e9)
             else:
-                self.counts["late"] += 1
+                self.counts["overruns"] += 1
         return "Monotonic", time.monotonic_ns()
 
 
