@@ -27,6 +27,17 @@ pub struct Run {
     pub summary: Summary,
 }
 
+/// A run's name in the figures: its controller, and the plant program's file when
+/// plant-sim was not the plant (`fuzzy, plant mujoco_plant.py`).
+fn label(controller: &str, plant_cmd: Option<&str>) -> String {
+    let Some(line) = plant_cmd else { return controller.to_owned() };
+    let words: Vec<&str> = line.split_whitespace().collect();
+    let program = words.iter().rev().find(|w| !w.starts_with('-') && (w.contains('/') || w.contains('.')));
+    let program = program.or(words.first()).copied().unwrap_or("program");
+    let name = Path::new(program).file_name().map_or(program.into(), |n| n.to_string_lossy());
+    format!("{controller}, plant {name}")
+}
+
 impl Run {
     pub fn load(dir: &Path) -> anyhow::Result<Run> {
         let trace_path = dir.join("trace.csv");
@@ -40,7 +51,7 @@ impl Run {
             std::fs::read_to_string(&summary_path).with_context(|| format!("reading {}", summary_path.display()))?;
         let summary: Summary =
             serde_json::from_str(&text).with_context(|| format!("parsing {}", summary_path.display()))?;
-        Ok(Run { label: summary.controller.clone(), dir: dir.to_owned(), trace, summary })
+        Ok(Run { label: label(&summary.controller, summary.plant_cmd.as_deref()), dir: dir.to_owned(), trace, summary })
     }
 
     pub fn col(&self, name: &str) -> anyhow::Result<&[f64]> {
@@ -311,4 +322,15 @@ pub fn report(dirs: &[PathBuf], out: &Path) -> anyhow::Result<Vec<PathBuf>> {
     std::fs::write(&md, table(&runs)).with_context(|| format!("writing {}", md.display()))?;
     written.push(md);
     Ok(written)
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn a_runs_label_names_its_plant_program_by_its_file() {
+        assert_eq!(super::label("fuzzy", None), "fuzzy");
+        let line = "/venv/bin/python3 python/examples/mujoco_plant.py --flag";
+        assert_eq!(super::label("fuzzy", Some(line)), "fuzzy, plant mujoco_plant.py");
+        assert_eq!(super::label("kanayama", Some("my-plant")), "kanayama, plant my-plant");
+    }
 }
