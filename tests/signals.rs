@@ -41,6 +41,17 @@ fn tmp_of(out: &std::path::Path) -> std::path::PathBuf {
 }
 
 /// The private keys under `dir`.
+/// The runs' identity sets (`rig-identities-…` directories) in `dir`.
+fn identity_sets(dir: &std::path::Path) -> Vec<std::path::PathBuf> {
+    let prefix = rig_node::security::EPHEMERAL_PREFIX;
+    std::fs::read_dir(dir)
+        .unwrap()
+        .flatten()
+        .filter(|e| e.path().is_dir() && e.file_name().to_string_lossy().starts_with(prefix))
+        .map(|e| e.path())
+        .collect()
+}
+
 fn private_keys(dir: &std::path::Path) -> Vec<std::path::PathBuf> {
     let mut keys = Vec::new();
     for e in std::fs::read_dir(dir).unwrap().flatten() {
@@ -150,9 +161,11 @@ fn after_a_sigkill_of_rig_its_nodes_stop_and_its_recording_recovers_to_within_a_
     let lost_s = killed_ns.saturating_sub(last) as f64 / 1e9;
     assert!(lost_s < 1.0, "the recording ends {lost_s:.3} s before the kill");
     // The killed launcher could not remove its run's identities; the next one does.
+    // Its nodes are the rig's own, so none of its private keys was ever a file.
     let tmp = tmp_of(&dir);
-    let left = private_keys(&tmp);
-    assert!(!left.is_empty(), "the killed run left no key in {}: did it use that TMPDIR?", tmp.display());
+    let left = identity_sets(&tmp);
+    assert!(!left.is_empty(), "the killed run left no identity set in {}: did it use that TMPDIR?", tmp.display());
+    assert!(private_keys(&tmp).is_empty(), "a run of built-in nodes wrote keys: {:?}", private_keys(&tmp));
     let next = dir.join("next");
     let mut sim = rig();
     sim.env("TMPDIR", &tmp).args(["sim", "--controller", "kanayama", "--out"]).arg(&next);
@@ -160,8 +173,8 @@ fn after_a_sigkill_of_rig_its_nodes_stop_and_its_recording_recovers_to_within_a_
     let ran = sim.arg("--scenario").arg(scenario_with(&dir, &[("duration_s", "0.2")])).output().unwrap();
     assert!(next.join("summary.json").is_file(), "{}", String::from_utf8_lossy(&ran.stderr));
     let still: Vec<_> = left.iter().filter(|k| k.exists()).collect();
-    assert!(still.is_empty(), "keys of the killed run left after the next run: {still:?}");
-    assert!(private_keys(&tmp).is_empty(), "the next run left keys: {:?}", private_keys(&tmp));
+    assert!(still.is_empty(), "identities of the killed run left after the next run: {still:?}");
+    assert!(identity_sets(&tmp).is_empty(), "the next run left its identities: {:?}", identity_sets(&tmp));
 }
 
 #[test]
