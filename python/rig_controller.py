@@ -42,11 +42,11 @@ import signal
 import sys
 import threading
 import time
-import tomllib
 from dataclasses import dataclass
 
 import zenoh
 
+import rig_env
 import rig_wire
 
 __all__ = ["State", "RefSample", "ReferenceGenerator", "Environment", "run", "scenario", "tracking_error"]
@@ -171,39 +171,20 @@ class ReferenceGenerator:
         return RefSample(t_s, self.pose[0], self.pose[1], self.pose[2], v, w, v_dot)
 
 
-def period_ns(scenario_dict):
-    return round(float(scenario_dict["timing"]["control_period_s"]) * 1e9)
+period_ns = rig_env.period_ns
 
 
-@dataclass(frozen=True)
-class Environment:
+class Environment(rig_env.Environment):
     """What the rig tells its controller program."""
-
-    zenoh_config: str
-    robot: str
-    scenario_path: str
-    control_period_s: float
-    lockstep: bool
 
     @staticmethod
     def from_env(env=None):
-        env = os.environ if env is None else env
-        missing = [k for k in ("RIG_ZENOH_CONFIG", "RIG_ROBOT", "RIG_SCENARIO", "RIG_CONTROL_PERIOD_S", "RIG_LOCKSTEP")
-                   if k not in env]
-        if missing:
-            raise SystemExit(f"rig_controller: {', '.join(missing)} not set: run me with "
-                             f"`rig sim --controller-cmd '...'`")
-        if env["RIG_LOCKSTEP"] not in ("0", "1"):
-            raise SystemExit(f"rig_controller: RIG_LOCKSTEP is {env['RIG_LOCKSTEP']!r}, not 0 or 1")
-        return Environment(env["RIG_ZENOH_CONFIG"], env["RIG_ROBOT"], env["RIG_SCENARIO"],
-                           float(env["RIG_CONTROL_PERIOD_S"]), env["RIG_LOCKSTEP"] == "1")
+        return rig_env.Environment.from_env(env, "rig_controller", "--controller-cmd")
 
 
 def scenario(env=None):
     """The run's scenario file, as a dict (e.g. for a law's gains)."""
-    env = env or Environment.from_env()
-    with open(env.scenario_path, "rb") as f:
-        return tomllib.load(f)
+    return rig_env.scenario(env or Environment.from_env())
 
 
 class _Timeline:

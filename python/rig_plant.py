@@ -52,10 +52,10 @@ import signal
 import sys
 import threading
 import time
-import tomllib
 
 import zenoh
 
+import rig_env
 import rig_wire
 
 __all__ = ["Environment", "run", "scenario", "steps_of"]
@@ -66,37 +66,20 @@ RETRANSMIT_S = 0.2
 FINAL_STATUS_LINGER_S = 0.2
 
 
-class Environment:
+period_ns = rig_env.period_ns
+
+
+class Environment(rig_env.Environment):
     """What the rig tells its plant program."""
-
-    NAMES = ("RIG_ZENOH_CONFIG", "RIG_ROBOT", "RIG_SCENARIO", "RIG_CONTROL_PERIOD_S", "RIG_LOCKSTEP")
-
-    def __init__(self, zenoh_config, robot, scenario_path, control_period_s, lockstep):
-        self.zenoh_config, self.robot, self.scenario_path = zenoh_config, robot, scenario_path
-        self.control_period_s, self.lockstep = control_period_s, lockstep
 
     @staticmethod
     def from_env(env=None):
-        env = os.environ if env is None else env
-        missing = [k for k in Environment.NAMES if k not in env]
-        if missing:
-            raise SystemExit(f"rig_plant: {', '.join(missing)} not set: run me with `rig sim --plant-cmd '...'`")
-        if env["RIG_LOCKSTEP"] not in ("0", "1"):
-            raise SystemExit(f"rig_plant: RIG_LOCKSTEP is {env['RIG_LOCKSTEP']!r}, not 0 or 1")
-        return Environment(env["RIG_ZENOH_CONFIG"], env["RIG_ROBOT"], env["RIG_SCENARIO"],
-                           float(env["RIG_CONTROL_PERIOD_S"]), env["RIG_LOCKSTEP"] == "1")
+        return rig_env.Environment.from_env(env, "rig_plant", "--plant-cmd")
 
 
 def scenario(env=None):
     """The run's scenario file, as a dict."""
-    env = env or Environment.from_env()
-    with open(env.scenario_path, "rb") as f:
-        return tomllib.load(f)
-
-
-def period_ns(scen):
-    """The control period in ns, as the rig rounds it."""
-    return max(1, round(float(scen["timing"]["control_period_s"]) * 1e9))
+    return rig_env.scenario(env or Environment.from_env())
 
 
 def steps_of(scen):
