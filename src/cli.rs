@@ -401,6 +401,12 @@ pub struct SweepArgs {
     /// Discard the results of an earlier sweep in DIR instead of resuming it.
     #[arg(long)]
     pub restart: bool,
+    /// Run every cell through this plant program in plant-sim's place (the file's
+    /// `plant_cmd` key, overridden): each cell a lockstep `rig sim --plant-cmd`, its
+    /// run kept in DIR/cells/NNNNN.run; the command line is started in the current
+    /// directory.
+    #[arg(long, value_name = "'PROGRAM ARGS…'", value_parser = plant_cmd)]
+    pub plant_cmd: Option<String>,
 }
 
 #[derive(Debug, Clone, clap::Subcommand)]

@@ -575,7 +575,10 @@ pub fn sweep(a: SweepArgs) -> anyhow::Result<()> {
     }
     let file = a.file.clone().ok_or_else(|| anyhow!("rig sweep: no sweep file given"))?;
     let file = shipped_or_given(&file);
-    let sweep = crate::batch::matrix::Sweep::load(&file)?;
+    let mut sweep = crate::batch::matrix::Sweep::load(&file)?;
+    if let Some(line) = &a.plant_cmd {
+        sweep = sweep.with_plant_cmd(line)?;
+    }
     let stem = file.file_stem().map_or("sweep".into(), |s| s.to_string_lossy().into_owned());
     let out = a.out.clone().unwrap_or_else(|| PathBuf::from("runs/sweep").join(stem));
     let cells = sweep.cells().iter().filter(|c| a.shard.is_none_or(|s| s.holds(c.index))).count();
@@ -585,6 +588,9 @@ pub fn sweep(a: SweepArgs) -> anyhow::Result<()> {
     };
     let part = a.shard.map_or(String::new(), |s| format!(" (shard {s})"));
     eprintln!("rig: sweep {}{part}: {cells} cells of {} on {jobs} threads", file.display(), sweep.scenario.display());
+    if let Some((line, _)) = &sweep.plant_cmd {
+        eprintln!("rig: sweep: each cell a lockstep rig sim through the plant program `{line}`");
+    }
     let bar = std::sync::Mutex::new(Progress::with_unit("sweep", "cells"));
     let progress = |done: usize, total: usize| {
         if let Ok(bar) = bar.lock() {

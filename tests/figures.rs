@@ -22,7 +22,7 @@ struct Recipe {
     output: &'static str,
 }
 
-const RECIPES: [Recipe; 4] = [
+const RECIPES: [Recipe; 5] = [
     Recipe {
         figure: "fig2_errors.png",
         command:
@@ -43,6 +43,12 @@ const RECIPES: [Recipe; 4] = [
         figure: "limits_verdict.png",
         command: "rig sweep deploy/sweeps/limits.toml --out OUT/limits",
         output: "limits/verdict.png",
+    },
+    // Through MuJoCo: the sweep file's `plant_cmd` runs `python3`, here the test venv's.
+    Recipe {
+        figure: "dynamics_verdict.png",
+        command: "rig sweep deploy/sweeps/dynamics.toml --out OUT/dynamics",
+        output: "dynamics/verdict.png",
     },
 ];
 
@@ -65,14 +71,44 @@ fn shown() -> BTreeSet<String> {
     out
 }
 
-/// Runs a recipe's command line with `rig` the built one, `OUT` the scratch directory.
+/// Runs a recipe's command line with `rig` the built one, `OUT` the scratch directory,
+/// and `python3` (of deploy/sweeps/dynamics.toml's `plant_cmd`) the Python that has
+/// mujoco (python/requirements-mujoco.txt).
 fn make(command: &str, out: &Path) {
     for part in command.split(" && ") {
         let line = part.replace("OUT", &out.display().to_string());
         let mut words = line.split_whitespace();
         assert_eq!(words.next(), Some("rig"));
-        run_ok(rig().args(words).current_dir(repo()));
+        let mut c = rig();
+        if line.contains("dynamics.toml") {
+            let bin = python_with_mujoco().parent().unwrap().to_owned();
+            let path = std::env::join_paths(
+                std::iter::once(bin).chain(std::env::split_paths(&std::env::var_os("PATH").unwrap_or_default())),
+            )
+            .unwrap();
+            c.env("PATH", path);
+        }
+        run_ok(c.args(words).current_dir(repo()));
     }
+}
+
+/// Each cell of the dynamics sweep was a run whose plant was the MuJoCo program.
+fn check_dynamics_cells(dir: &Path) {
+    let summary = std::fs::read_to_string(dir.join("summary.md")).unwrap();
+    assert!(summary.contains("Plant: the program `python3 ../../python/examples/mujoco_plant.py`"), "{summary}");
+    let mut runs = 0;
+    for e in std::fs::read_dir(dir.join("cells")).unwrap() {
+        let p = e.unwrap().path();
+        if p.extension().is_some_and(|x| x == "run") {
+            let log = std::fs::read_to_string(p.join("plant.log")).unwrap_or_default();
+            assert!(log.contains("rig_plant: ready"), "{}: {log}", p.display());
+            let run: serde_json::Value =
+                serde_json::from_str(&std::fs::read_to_string(p.join("summary.json")).unwrap()).unwrap();
+            assert_eq!(run["plant_cmd"], "python3 ../../python/examples/mujoco_plant.py", "{}", p.display());
+            runs += 1;
+        }
+    }
+    assert_eq!(runs, 36, "a run through MuJoCo per cell");
 }
 
 #[test]
@@ -89,6 +125,9 @@ fn every_figure_the_pages_show_is_what_its_command_draws_now() {
     for r in &RECIPES {
         if made.insert(r.command) {
             make(r.command, &out);
+            if r.command.contains("dynamics.toml") {
+                check_dynamics_cells(&out.join("dynamics"));
+            }
         }
         let drawn = std::fs::read(out.join(r.output)).unwrap();
         let committed_path: PathBuf = repo().join("docs/src/figures").join(r.figure);

@@ -40,8 +40,10 @@ pub struct RawPlant {
 
 /// `[plant.mujoco]`: what a physics engine needs beyond the geometry above
 /// (docs/src/plant.md, "MuJoCo as the plant").
+/// A key left out takes its default: a robot of the paper's size (40 kg, 2 kg wheels,
+/// 20 N·m motors, friction 0.8), the defaults python/examples/mujoco_plant.py also uses.
 #[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct RawMujoco {
     pub chassis_mass_kg: f64,
     pub wheel_mass_kg: f64,
@@ -53,6 +55,19 @@ pub struct RawMujoco {
     pub friction: f64,
     /// MuJoCo's integration step: a whole fraction of the control period.
     pub timestep_s: f64,
+}
+
+impl Default for RawMujoco {
+    fn default() -> Self {
+        Self {
+            chassis_mass_kg: 40.0,
+            wheel_mass_kg: 2.0,
+            torque_limit_n_m: 20.0,
+            velocity_gain_n_m_s: 50.0,
+            friction: 0.8,
+            timestep_s: 0.00025,
+        }
+    }
 }
 
 /// Checked `[plant.mujoco]`.
@@ -301,6 +316,38 @@ mod tests {
         assert!(!err.contains("whole fraction"), "one error for one bad value: {err}");
         let typo = paper() + &section("0.00025", "40").replace("friction", "fricton");
         assert!(PlantConfig::from_text(file, &typo).is_err(), "an unknown key is refused");
+    }
+
+    #[test]
+    fn a_key_left_out_of_plant_mujoco_takes_the_mujoco_plants_own_default() {
+        let file = Path::new("s.toml");
+        let m =
+            PlantConfig::from_text(file, &(paper() + "\n[plant.mujoco]\nfriction = 0.4\n")).unwrap().mujoco.unwrap();
+        assert_eq!(m.friction, 0.4);
+        // The Python plant's DEFAULTS, read from its source: the two must agree, or a
+        // scenario would be checked here as one robot and simulated as another.
+        let py = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../python/examples/mujoco_plant.py"))
+            .unwrap();
+        let block = py.split("DEFAULTS = {").nth(1).and_then(|b| b.split('}').next()).expect("DEFAULTS in the plant");
+        let d = RawMujoco::default();
+        let ours = [
+            ("chassis_mass_kg", d.chassis_mass_kg),
+            ("wheel_mass_kg", d.wheel_mass_kg),
+            ("torque_limit_n_m", d.torque_limit_n_m),
+            ("velocity_gain_n_m_s", d.velocity_gain_n_m_s),
+            ("friction", d.friction),
+            ("timestep_s", d.timestep_s),
+        ];
+        let theirs: Vec<(String, f64)> = block
+            .lines()
+            .filter_map(|l| l.trim().trim_end_matches(',').split_once(':'))
+            .map(|(k, v)| (k.trim().trim_matches('"').to_owned(), v.trim().parse::<f64>().unwrap()))
+            .collect();
+        assert_eq!(theirs.len(), ours.len(), "{theirs:?}");
+        for (k, v) in ours {
+            assert!(theirs.contains(&(k.to_owned(), v)), "{k} = {v} here, not in mujoco_plant.py's {theirs:?}");
+        }
+        assert_eq!((m.chassis_mass_kg, m.torque_limit_n_m, m.substeps), (40.0, 20.0, 4));
     }
 
     #[test]

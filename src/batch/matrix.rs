@@ -31,8 +31,15 @@ pub struct NumericAxis {
     pub key: &'static str,
 }
 
+/// How many numeric axes there are.
+pub const N_NUMERIC: usize = 10;
+
+/// The first `N_CORE` numeric axes are results.csv's columns after `profile`; the rest
+/// (MuJoCo's, `[plant.mujoco]`) are its last columns, after `saturation`.
+const N_CORE: usize = 8;
+
 /// The numeric axes, in the order of results.csv's columns.
-pub const NUMERIC_AXES: [NumericAxis; 8] = [
+pub const NUMERIC_AXES: [NumericAxis; N_NUMERIC] = [
     NumericAxis {
         name: "wheel_radius_scale",
         lo: 0.01,
@@ -90,6 +97,23 @@ pub const NUMERIC_AXES: [NumericAxis; 8] = [
         section: "plant",
         key: "motor_time_constant_s",
     },
+    // A plant program's own sections: only a sweep with `plant_cmd` may sweep them.
+    NumericAxis {
+        name: "mujoco_friction",
+        lo: 1e-3,
+        hi: 1000.0,
+        scale: false,
+        section: "plant.mujoco",
+        key: "friction",
+    },
+    NumericAxis {
+        name: "mujoco_torque_limit_n_m",
+        lo: 1e-3,
+        hi: 1e5,
+        scale: false,
+        section: "plant.mujoco",
+        key: "torque_limit_n_m",
+    },
 ];
 
 /// The other axes. `limit_rad_s` sets the wheel speed limit of the plant and the
@@ -101,7 +125,7 @@ pub const CHOICE_AXES: [&str; 6] = ["controller", "compensation", "profile", "se
 pub const RESULTS_HEADER: &str = "cell,controller,compensation,profile,wheel_radius_scale,half_track_scale,\
 actuation_delay_s,position_noise_std_m,heading_noise_std_rad,wheel_speed_noise_std_rad_s,wheel_speed_limit_rad_s,\
 motor_time_constant_s,seed,verdict,rms_position_error_m,final_position_error_m,settle_time_2cm_s,\
-max_abs_wheel_command_rad_s,limit_rad_s,saturation";
+max_abs_wheel_command_rad_s,limit_rad_s,saturation,mujoco_friction,mujoco_torque_limit_n_m";
 
 /// Latency compensation of a cell: none, or predicting over the cell's actuation delay.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
@@ -133,7 +157,7 @@ pub struct Sweep {
     /// Profile names and the scenario tables each merges in (empty: the base's).
     pub profiles: Vec<(String, toml::Table)>,
     /// Values of each numeric axis (empty: the base's value).
-    pub numeric: [Vec<f64>; 8],
+    pub numeric: [Vec<f64>; N_NUMERIC],
     pub seeds: Vec<u64>,
     /// Wheel speed limits of plant and controller (`None`: no limit).
     pub limits: Vec<Option<f64>>,
@@ -141,6 +165,11 @@ pub struct Sweep {
     pub saturations: Vec<&'static str>,
     /// The heatmaps' x and y axes.
     pub heatmap: [String; 2],
+    /// A plant program in plant-sim's place (`plant_cmd`, or `rig sweep --plant-cmd`):
+    /// each cell is then a lockstep `rig sim --plant-cmd` run, and the directory the
+    /// program is started in (the sweep file's for the file's key, the current one for
+    /// the option's).
+    pub plant_cmd: Option<(String, PathBuf)>,
 }
 
 /// One cell: an index into the product of the axes, and its values.
@@ -152,7 +181,7 @@ pub struct Cell {
     /// Index into [`Sweep::profiles`] (None: the base scenario's reference).
     pub profile: Option<usize>,
     /// None: the base scenario's value.
-    pub numeric: [Option<f64>; 8],
+    pub numeric: [Option<f64>; N_NUMERIC],
     pub seed: Option<u64>,
     /// None: the base scenario's limits; Some(None): no limit.
     pub limit: Option<Option<f64>>,
@@ -165,7 +194,7 @@ pub struct CellResult {
     pub index: usize,
     /// The cell's parameter columns, as written.
     pub params: String,
-    /// Its `limit_rad_s,saturation` columns (at the end of the row).
+    /// Its `limit_rad_s,saturation` and MuJoCo columns (at the end of the row).
     pub limit_params: String,
     pub outcome: Outcome,
     pub rms_position_error_m: f64,
@@ -184,11 +213,23 @@ impl Sweep {
         let text = std::fs::read_to_string(file).with_context(|| format!("reading {}", file.display()))?;
         let t: toml::Table = text.parse().with_context(|| format!("parsing {}", file.display()))?;
         for key in t.keys() {
-            if !["scenario", "axes", "profile", "heatmap"].contains(&key.as_str()) {
-                return Err(bad(file, key, "…", "one of scenario, axes, profile, heatmap"));
+            if !["scenario", "axes", "profile", "heatmap", "plant_cmd"].contains(&key.as_str()) {
+                return Err(bad(file, key, "…", "one of scenario, axes, profile, heatmap, plant_cmd"));
             }
         }
         let base = file.parent().unwrap_or(Path::new("."));
+        let plant_cmd = match t.get("plant_cmd") {
+            None => None,
+            Some(toml::Value::String(s)) if !s.trim().is_empty() => {
+                let dir = std::fs::canonicalize(if base.as_os_str().is_empty() { Path::new(".") } else { base })
+                    .with_context(|| format!("{}: its directory", file.display()))?;
+                Some((s.clone(), dir))
+            }
+            Some(v) => {
+                let what = "a command line (run with sh -c in the sweep file's directory, as `rig sim --plant-cmd`)";
+                return Err(bad(file, "plant_cmd", v, what));
+            }
+        };
         let scenario = match t.get("scenario") {
             Some(toml::Value::String(s)) => {
                 let p = base.join(s);
@@ -252,7 +293,7 @@ impl Sweep {
                 v => return Err(bad(file, &format!("profile.{name}"), v, "a table of scenario sections")),
             }
         }
-        let mut numeric: [Vec<f64>; 8] = Default::default();
+        let mut numeric: [Vec<f64>; N_NUMERIC] = Default::default();
         for (axis, values) in NUMERIC_AXES.iter().zip(numeric.iter_mut()) {
             for v in list(axis.name)? {
                 let x = v.as_float().or_else(|| v.as_integer().map(|i| i as f64));
@@ -317,7 +358,9 @@ impl Sweep {
             limits,
             saturations,
             heatmap,
+            plant_cmd,
         };
+        sweep.check_program_axes()?;
         // The base scenario must load as every swept law reads it, so that a bad one is
         // named as the user's file, not as the generated cells/00000.toml.
         rig_node::config::plant(&sweep.scenario)?;
@@ -326,6 +369,31 @@ impl Sweep {
             rig_node::config::controller(&sweep.scenario, *kind)?;
         }
         Ok(sweep)
+    }
+
+    /// Runs the cells through `line` (started in the current directory) in plant-sim's
+    /// place: `rig sweep --plant-cmd`, which overrides the file's `plant_cmd`.
+    pub fn with_plant_cmd(mut self, line: &str) -> anyhow::Result<Self> {
+        let dir = std::env::current_dir().context("the current directory")?;
+        self.plant_cmd = Some((line.to_owned(), dir));
+        self.check_program_axes()?;
+        Ok(self)
+    }
+
+    /// A plant program's own axes (`[plant.mujoco]`) need a plant program: plant-sim
+    /// has no tyres or motors.
+    fn check_program_axes(&self) -> anyhow::Result<()> {
+        if self.plant_cmd.is_some() {
+            return Ok(());
+        }
+        for (axis, values) in NUMERIC_AXES.iter().zip(&self.numeric).skip(N_CORE) {
+            if !values.is_empty() {
+                let why = "swept only with a plant program that reads it (`plant_cmd`, or --plant-cmd): plant-sim has \
+                           no [plant.mujoco]";
+                return Err(bad(&self.file, &format!("axes.{}", axis.name), "…", why));
+            }
+        }
+        Ok(())
     }
 
     /// Every cell, in a fixed order (controller slowest, then compensation, profile,
@@ -338,7 +406,7 @@ impl Sweep {
                 v.iter().cloned().map(Some).collect()
             }
         }
-        let mut numeric_combos: Vec<[Option<f64>; 8]> = vec![[None; 8]];
+        let mut numeric_combos: Vec<[Option<f64>; N_NUMERIC]> = vec![[None; N_NUMERIC]];
         for (i, values) in self.numeric.iter().enumerate() {
             numeric_combos = numeric_combos
                 .into_iter()
@@ -470,7 +538,7 @@ impl Sweep {
         };
         let profile = cell.profile.map_or("base", |p| self.profiles[p].0.as_str());
         let mut s = format!("{},{},{profile}", cell.controller.name(), cell.compensation.name());
-        for (axis, v) in NUMERIC_AXES.iter().zip(cell.numeric) {
+        for (axis, v) in NUMERIC_AXES.iter().zip(cell.numeric).take(N_CORE) {
             let text = match (axis.scale, v) {
                 (true, v) => fmt_f64(v.unwrap_or(1.0)),
                 (false, _) => value(axis.section, axis.key),
@@ -491,11 +559,22 @@ impl Sweep {
         let limit = lookup(&t, "controller.limits", "wheel_speed_limit_rad_s")
             .and_then(|v| v.as_float().or_else(|| v.as_integer().map(|i| i as f64)));
         let saturation = lookup(&t, "controller.limits", "saturation").and_then(|v| v.as_str());
-        match (limit, cell.saturation) {
+        let mut s = match (limit, cell.saturation) {
             (Some(l), _) => format!("{},{}", fmt_f64(l), saturation.unwrap_or("none")),
             (None, Some(sat)) => format!("none,{sat}"),
             (None, None) => "none,none".to_owned(),
+        };
+        // The MuJoCo columns: the cell's `[plant.mujoco]` value, `default` where the
+        // scenario leaves it to the plant's default.
+        for axis in &NUMERIC_AXES[N_CORE..] {
+            s.push(',');
+            match lookup(&t, axis.section, axis.key) {
+                Some(toml::Value::Float(f)) => s.push_str(&fmt_f64(*f)),
+                Some(toml::Value::Integer(i)) => s.push_str(&i.to_string()),
+                _ => s.push_str("default"),
+            }
         }
+        s
     }
 }
 
@@ -556,6 +635,9 @@ pub fn run_cell(sweep: &Sweep, cell: &Cell, cells_dir: &Path, traces: bool) -> a
     let text = sweep.cell_scenario(cell)?;
     let file = cells_dir.join(format!("{:05}.toml", cell.index));
     std::fs::write(&file, &text).with_context(|| format!("writing {}", file.display()))?;
+    if let Some((line, dir)) = &sweep.plant_cmd {
+        return run_cell_program(sweep, cell, &text, &file, line, dir, traces);
+    }
     let rec = run::in_process(&file, cell.controller, None).with_context(|| format!("cell {}", cell.index))?;
     let (rows, gaps) = rec.rows();
     if rows.is_empty() {
@@ -614,6 +696,70 @@ pub fn run_cell(sweep: &Sweep, cell: &Cell, cells_dir: &Path, traces: bool) -> a
     })
 }
 
+/// Runs one cell through a plant program: `rig sim --plant-cmd LINE` in lockstep, the
+/// run in DIR/cells/NNNNN.run (its trace copied to NNNNN.trace.csv if `traces`), and
+/// the cell's result from the run's summary.json, judged by the rig as every run is.
+fn run_cell_program(
+    sweep: &Sweep,
+    cell: &Cell,
+    text: &str,
+    file: &Path,
+    line: &str,
+    dir: &Path,
+    traces: bool,
+) -> anyhow::Result<CellResult> {
+    let file = std::fs::canonicalize(file).with_context(|| format!("{}", file.display()))?;
+    let run_dir = file.with_extension("run");
+    let _ = std::fs::remove_dir_all(&run_dir);
+    let exe = std::env::current_exe().context("the rig binary")?;
+    // A robot name of its own: cells run side by side, and beside other runs.
+    let robot = format!("sweep-{}-{:05}", std::process::id(), cell.index);
+    let out = std::process::Command::new(exe)
+        .args(["sim", "--controller", cell.controller.name(), "--robot", &robot, "--scenario"])
+        .arg(&file)
+        .arg("--out")
+        .arg(&run_dir)
+        .args(["--plant-cmd", line])
+        .current_dir(dir)
+        .stdin(std::process::Stdio::null())
+        .output()
+        .with_context(|| format!("cell {}: starting rig sim", cell.index))?;
+    let summary_path = run_dir.join("summary.json");
+    let s: serde_json::Value = match std::fs::read_to_string(&summary_path) {
+        Ok(t) => {
+            serde_json::from_str(&t).with_context(|| format!("cell {}: {}", cell.index, summary_path.display()))?
+        }
+        Err(_) => {
+            let err = String::from_utf8_lossy(&out.stderr);
+            let tail: Vec<&str> = err.lines().rev().take(8).collect();
+            let tail: Vec<&str> = tail.into_iter().rev().collect();
+            bail!("cell {}: rig sim wrote no summary ({}):\n{}", cell.index, out.status, tail.join("\n"));
+        }
+    };
+    if traces {
+        let path = file.with_extension("trace.csv");
+        std::fs::copy(run_dir.join("trace.csv"), &path).with_context(|| format!("writing {}", path.display()))?;
+    }
+    let num = |v: &serde_json::Value| v.as_f64().unwrap_or(f64::NAN);
+    let outcome = match s["verdict"]["outcome"].as_str() {
+        Some("tracked") => Outcome::Tracked,
+        Some("off_track") => Outcome::OffTrack,
+        Some("diverged") => Outcome::Diverged,
+        _ => Outcome::Incomplete,
+    };
+    let e = &s["final_error"];
+    Ok(CellResult {
+        index: cell.index,
+        params: sweep.params(cell, text),
+        limit_params: sweep.limit_params(cell, text),
+        outcome,
+        rms_position_error_m: num(&s["rms_position_error_m"]),
+        final_position_error_m: num(&e["x_e_m"]).hypot(num(&e["y_e_m"])),
+        settle_time_2cm_s: s["settle_time_2cm_s"].as_f64(),
+        max_abs_wheel_command_rad_s: num(&s["max_abs_wheel_command_rad_s"]),
+    })
+}
+
 impl CellResult {
     pub fn csv_row(&self) -> String {
         format!(
@@ -651,7 +797,7 @@ impl CellResult {
         Some(CellResult {
             index: f[0].parse().ok()?,
             params: f[1..13].join(","),
-            limit_params: f[18..20].join(","),
+            limit_params: f[18..].join(","),
             outcome,
             rms_position_error_m: num(f[14])?,
             final_position_error_m: num(f[15])?,
@@ -973,6 +1119,12 @@ pub fn panel_name(sweep: &Sweep, cell: &Cell) -> String {
     if let (true, Some(sat)) = (sweep.saturations.len() > 1, cell.saturation) {
         name += &format!(", {sat}");
     }
+    // Limits swept off the heatmap's axes: a panel each, not a square over both.
+    if let (true, Some(limit)) =
+        (sweep.limits.len() > 1 && !sweep.heatmap.iter().any(|a| a == "limit_rad_s"), cell.limit)
+    {
+        name += &limit.map_or(", no limit".to_owned(), |l| format!(", limit {} rad/s", fmt_f64(l)));
+    }
     name
 }
 
@@ -1059,6 +1211,8 @@ pub fn axis_label(name: &str) -> String {
         "seed" => "noise seed",
         "limit_rad_s" => "wheel speed limit, plant and controller (rad/s)",
         "saturation" => "the controller's saturation",
+        "mujoco_friction" => "tyre friction (MuJoCo)",
+        "mujoco_torque_limit_n_m" => "motor torque limit (MuJoCo, N·m)",
         other => other,
     }
     .to_owned()
@@ -1075,6 +1229,9 @@ fn summary_md(sweep: &Sweep, cells: &[Cell], results: &[CellResult], made: &str)
         sweep.scenario.display(),
         results.len(),
     );
+    if let Some((line, _)) = &sweep.plant_cmd {
+        let _ = write!(md, "Plant: the program `{line}` (each cell a lockstep `rig sim --plant-cmd`).\n\n");
+    }
     md.push_str(
         "| panel | tracked | off track | diverged | incomplete | worst RMS error of the tracked |\n\
          |---|---|---|---|---|---|\n",
