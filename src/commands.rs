@@ -575,10 +575,7 @@ pub fn sweep(a: SweepArgs) -> anyhow::Result<()> {
     }
     let file = a.file.clone().ok_or_else(|| anyhow!("rig sweep: no sweep file given"))?;
     let file = shipped_or_given(&file);
-    let mut sweep = crate::batch::matrix::Sweep::load(&file)?;
-    if let Some(line) = &a.plant_cmd {
-        sweep = sweep.with_plant_cmd(line)?;
-    }
+    let sweep = crate::batch::matrix::Sweep::load_with(&file, a.plant_cmd.as_deref())?;
     let stem = file.file_stem().map_or("sweep".into(), |s| s.to_string_lossy().into_owned());
     let out = a.out.clone().unwrap_or_else(|| PathBuf::from("runs/sweep").join(stem));
     let cells = sweep.cells().iter().filter(|c| a.shard.is_none_or(|s| s.holds(c.index))).count();

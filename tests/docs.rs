@@ -457,6 +457,14 @@ fn the_blocks_marked_for_it_run_as_written_and_the_readme_shows_what_rig_compare
     // What they made is there: the sweep's merged results, the program's run.
     assert!(work.join("runs/sweep/robustness/results.csv").is_file());
     assert!(work.join("runs/mine/summary.json").is_file() && work.join("runs/pursuit/summary.json").is_file());
+    // The README's run through MuJoCo: a trace, an MCAP and a verdict.
+    let mujoco = work.join("runs/mujoco");
+    for f in ["trace.csv", "run.mcap", "summary.json", "plant.log"] {
+        assert!(mujoco.join(f).is_file(), "the README's MuJoCo run wrote no {f}");
+    }
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(mujoco.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(s["verdict"]["outcome"], "diverged", "the README says diverged: {s:#}");
 }
 
 #[test]

@@ -115,3 +115,111 @@ fn with_a_real_robots_motors_and_tyres_the_paper_fuzzy_law_diverges_where_the_ki
     let log = std::fs::read_to_string(mine.join("plant.log")).unwrap();
     assert!(log.contains("rig_plant: ready"), "{log}");
 }
+
+#[test]
+fn mujocos_own_contacts_carry_the_scenarios_tyre_friction_and_a_frictionless_caster() {
+    // MuJoCo gives a contact the larger of its two geoms' frictions: asked of MuJoCo
+    // itself, once the robot rests on the floor, each tyre contact must have the
+    // scenario's friction (not the floor's) and the caster's none (condim 1).
+    let script = r#"
+import sys, tomllib, mujoco
+sys.path[:0] = [sys.argv[1] + "/python/examples", sys.argv[1] + "/python"]
+import mujoco_plant
+sc = tomllib.load(open(sys.argv[1] + "/deploy/scenarios/paper.toml", "rb"))
+for mu in (0.4, 0.8, 300.0):
+    sc["plant"]["mujoco"] = {"friction": mu}
+    r = mujoco_plant.MujocoRobot()
+    r.reset(sc)
+    for _ in range(200):
+        mujoco.mj_step(r.model, r.data)
+    for c in r.data.contact[: r.data.ncon]:
+        names = {r.model.geom(g).name for g in c.geom}
+        print(mu, "caster" if "caster" in names else "tyre", int(c.dim), repr(float(c.friction[0])))
+"#;
+    let o = std::process::Command::new(python_with_mujoco()).args(["-c", script]).arg(repo()).output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = String::from_utf8_lossy(&o.stdout);
+    for mu in ["0.4", "0.8", "300.0"] {
+        let lines: Vec<Vec<&str>> =
+            out.lines().map(|l| l.split(' ').collect::<Vec<_>>()).filter(|f| f[0] == mu).collect();
+        let tyres: Vec<&Vec<&str>> = lines.iter().filter(|f| f[1] == "tyre").collect();
+        assert!(!tyres.is_empty(), "no tyre on the floor at friction {mu}:\n{out}");
+        for f in tyres {
+            assert_eq!((f[2], f[3]), ("3", mu), "a tyre contact at friction {mu}:\n{out}");
+        }
+        assert!(lines.iter().any(|f| f[1] == "caster" && f[2] == "1"), "the caster's contact is frictionless:\n{out}");
+    }
+}
+
+/// The paper scenario on the straight line of deploy/sweeps/limits.toml (2 m/s, from
+/// 0.5 m beside it), with `section` appended.
+fn line_scenario(dir: &Path, name: &str, section: &str) -> PathBuf {
+    let line = "
+[reference]
+profile = \"line\"
+v_m_s = 2.0
+start = { x_m = 0.0, y_m = 0.0, theta_rad = 0.0 }
+";
+    let paper = std::fs::read_to_string(repo().join("deploy/scenarios/paper.toml")).unwrap();
+    let start = paper.find("[reference]").unwrap();
+    let end = start + paper[start..].find("[controller]").unwrap();
+    let text = format!("{}{line}\n{}", &paper[..start], &paper[end..]).replace(
+        "start = { x_m = 2.0, y_m = -1.0, theta_rad = 1.5707963267948966 }",
+        "start = { x_m = 0.0, y_m = -0.5, theta_rad = 0.0 }",
+    );
+    let table = repo().join("deploy/fuzzy/table1.toml").display().to_string();
+    let text = text.replace("\"../fuzzy/table1.toml\"", &format!("{table:?}")) + section;
+    let path = dir.join(format!("{name}.toml"));
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+#[test]
+fn on_the_line_the_unlimited_fuzzy_law_diverges_and_with_the_motors_limits_it_stays_bounded_within_them() {
+    let dir = scratch("mujoco-line");
+    // The MuJoCo plant's defaults (20 N·m, friction 0.8); the limited run's controller
+    // and drives at the motor's 30 rad/s, and its acceleration of 40 rad/s² (20 N·m on a
+    // 44 kg robot of 0.15 m wheels is 6 m/s² at the floor; the tyres grip about as much).
+    let free = line_scenario(&dir, "free", "");
+    let limited = line_scenario(
+        &dir,
+        "limited",
+        "\n[controller.limits]\nwheel_speed_limit_rad_s = 30.0\nwheel_accel_limit_rad_s2 = 40.0\nsaturation = \"scale\"\n",
+    );
+    let limited_text = std::fs::read_to_string(&limited)
+        .unwrap()
+        .replace("wheel_speed_limit_rad_s = inf", "wheel_speed_limit_rad_s = 30.0");
+    std::fs::write(&limited, limited_text).unwrap();
+    let (a, b) = (dir.join("free"), dir.join("limited"));
+    let o = sim("fuzzy", &free, true, &a, "mj-line-free");
+    assert_eq!(o.status.code(), Some(3), "diverged is exit status 3: {}", stderr(&o));
+    let v = &summary(&a)["verdict"];
+    assert_eq!(
+        (v["outcome"].as_str(), v["crossing"]["bound"].as_str()),
+        (Some("diverged"), Some("safety.max_wheel_speed_rad_s")),
+        "{v:#}"
+    );
+    let o = sim("fuzzy", &limited, true, &b, "mj-line-limited");
+    assert_eq!(o.status.code(), Some(5), "off_track is exit status 5: {}", stderr(&o));
+    let s = summary(&b);
+    let v = &s["verdict"];
+    assert_eq!(
+        (v["outcome"].as_str(), v["crossing"]["bound"].as_str()),
+        (Some("off_track"), Some("verdict.position_tolerance_m")),
+        "{v:#}"
+    );
+    // Within the limits the whole run: no wheel asked past 30 rad/s, the robot within
+    // the 5 m bound to the end.
+    let t = trace(&b);
+    for c in ["omega_1", "omega_2"] {
+        let worst = column(&t, c).iter().fold(0.0f64, |m, w| m.max(w.abs()));
+        assert!(worst <= 30.0, "{c} reached {worst} rad/s");
+    }
+    let (xe, ye) = (column(&t, "x_e"), column(&t, "y_e"));
+    assert_eq!(xe.len(), 5000, "the whole run");
+    let far = (0..xe.len()).map(|i| xe[i].hypot(ye[i])).fold(0.0, f64::max);
+    assert!(far < 5.0, "{far} m from the reference");
+    // rig report reads both runs (the figure of docs/src/plant.md's two traces).
+    run_ok(rig().arg("report").arg(&a).arg(&b).arg("--out").arg(dir.join("report")));
+    assert!(dir.join("report/fig2_errors.png").is_file());
+}

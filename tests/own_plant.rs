@@ -219,3 +219,28 @@ fn a_plant_program_holds_the_plants_key_and_no_other() {
     assert_eq!(files.len(), 4, "{text}");
     assert!(files.iter().all(|l| l.contains("/plant.pem\"") || l.contains("/plant.key\"")), "{files:#?}");
 }
+
+#[test]
+fn rig_sweep_runs_each_cell_through_the_plant_program_of_its_command_line() {
+    // A sweep file without `plant_cmd`, its MuJoCo axis allowed by --plant-cmd: each
+    // cell a lockstep run through the program, judged as plant-sim's would be.
+    let dir = scratch("own-plant-sweep");
+    let file = dir.join("sweep.toml");
+    let body = "[axes]\ncontroller = [\"kanayama\"]\nmujoco_friction = [0.4, 0.8]\n";
+    std::fs::write(&file, format!("scenario = {:?}\n{body}", paper_scenario().display().to_string())).unwrap();
+    let o = rig().arg("sweep").arg(&file).arg("--out").arg(dir.join("x")).output().unwrap();
+    assert!(!o.status.success(), "a MuJoCo axis without a plant program is refused");
+    let out = dir.join("out");
+    run_ok(rig().arg("sweep").arg(&file).arg("--out").arg(&out).args(["--plant-cmd", &plant_cmd("track")]));
+    let results = std::fs::read_to_string(out.join("results.csv")).unwrap();
+    let rows: Vec<Vec<&str>> = results.lines().skip(1).map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows.len(), 2, "{results}");
+    for (i, (row, mu)) in rows.iter().zip(["0.4", "0.8"]).enumerate() {
+        assert_eq!((row[13], &row[20..]), ("tracked", &[mu, "default"][..]), "{results}");
+        let run = out.join(format!("cells/{i:05}.run"));
+        let s: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap();
+        assert_eq!(s["plant_cmd"], plant_cmd("track").as_str(), "cell {i}");
+        assert!(std::fs::read_to_string(run.join("plant.log")).unwrap().contains("5000 steps of 5000"), "cell {i}");
+    }
+}

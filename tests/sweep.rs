@@ -120,6 +120,8 @@ plant.start = { x_m = 0.0, y_m = -1.0, theta_rad = 0.0 }
         "conventional,delay,line,0.5,2,0.004,0.001,0.002,0.003,50,0.02,7",
         "parameter columns"
     );
+    // The MuJoCo columns, last: the scenario has no [plant.mujoco].
+    assert_eq!(row[20..].join(","), "default,default", "{results}");
 }
 
 #[test]
@@ -177,9 +179,13 @@ fn the_limit_axes_set_the_plant_and_the_controller_alike() {
         assert_eq!(limits["saturation"].as_str(), Some(sat), "cell {i}");
     }
     let results = std::fs::read_to_string(out.join("results.csv")).unwrap();
-    assert!(results.lines().next().unwrap().ends_with(",max_abs_wheel_command_rad_s,limit_rad_s,saturation"));
+    assert!(results
+        .lines()
+        .next()
+        .unwrap()
+        .ends_with(",max_abs_wheel_command_rad_s,limit_rad_s,saturation,mujoco_friction,mujoco_torque_limit_n_m"));
     let rows = rows(&results);
-    let tails: Vec<String> = rows.iter().map(|r| r[18..].join(",")).collect();
+    let tails: Vec<String> = rows.iter().map(|r| r[18..20].join(",")).collect();
     assert_eq!(tails, ["none,clip", "none,scale", "25,clip", "25,scale"]);
     // The plant's limit column shows the cell's plant; the commands stay within the limit.
     for r in &rows[2..] {
@@ -214,6 +220,12 @@ fn bad_sweep_files_name_the_file_the_key_and_what_is_allowed() {
             "[axes]\nseed = [1]\n[heatmap]\nx = \"seed\"\ny = \"motor_time_constant_s\"\n",
             "`heatmap.y` = motor_time_constant_s: must be a swept axis other than controller and compensation (seed)",
         ),
+        (
+            "[axes]\nmujoco_friction = [0.5]\n",
+            "`axes.mujoco_friction` = …: must be swept only with a plant program that reads it (`plant_cmd`",
+        ),
+        ("[axes]\nmujoco_torque_limit_n_m = [0.0]\n", "`axes.mujoco_torque_limit_n_m` = 0.0: must be numbers in"),
+        ("plant_cmd = \"  \"\n", "`plant_cmd` = \"  \": must be a command line"),
     ] {
         let file = sweep_file(&dir, "bad.toml", body);
         let o = common::rig().arg("sweep").arg(&file).arg("--out").arg(dir.join("out")).output().unwrap();

@@ -64,7 +64,9 @@ def model_xml(r, big_r, m, speed_limit):
   <compiler angle="radian"/>
   <option timestep="{m['timestep_s']!r}" integrator="implicitfast" cone="elliptic" noslip_iterations="20"/>
   <worldbody>
-    <geom name="floor" type="plane" size="0 0 1" condim="1"/>
+    <!-- No friction of its own: MuJoCo gives a contact the larger of its two geoms'
+         frictions, so the tyres' is the contact's. -->
+    <geom name="floor" type="plane" size="0 0 1" condim="1" friction="0 0 0"/>
     <body name="chassis" pos="0 0 {r!r}">
       <joint name="x" type="slide" axis="1 0 0"/>
       <joint name="y" type="slide" axis="0 1 0"/>

@@ -210,6 +210,13 @@ fn bad(file: &Path, key: &str, value: impl std::fmt::Display, allowed: &str) -> 
 impl Sweep {
     /// Reads and checks a sweep file; errors name the file, the key and what is allowed.
     pub fn load(file: &Path) -> anyhow::Result<Self> {
+        Self::load_with(file, None)
+    }
+
+    /// [`Sweep::load`], every cell run through the plant program `plant_cmd` (started
+    /// in the current directory) when given: `rig sweep --plant-cmd`, which overrides
+    /// the file's `plant_cmd`.
+    pub fn load_with(file: &Path, plant_cmd: Option<&str>) -> anyhow::Result<Self> {
         let text = std::fs::read_to_string(file).with_context(|| format!("reading {}", file.display()))?;
         let t: toml::Table = text.parse().with_context(|| format!("parsing {}", file.display()))?;
         for key in t.keys() {
@@ -219,6 +226,10 @@ impl Sweep {
         }
         let base = file.parent().unwrap_or(Path::new("."));
         let plant_cmd = match t.get("plant_cmd") {
+            _ if plant_cmd.is_some() => {
+                let dir = std::env::current_dir().context("the current directory")?;
+                plant_cmd.map(|line| (line.to_owned(), dir))
+            }
             None => None,
             Some(toml::Value::String(s)) if !s.trim().is_empty() => {
                 let dir = std::fs::canonicalize(if base.as_os_str().is_empty() { Path::new(".") } else { base })
@@ -369,15 +380,6 @@ impl Sweep {
             rig_node::config::controller(&sweep.scenario, *kind)?;
         }
         Ok(sweep)
-    }
-
-    /// Runs the cells through `line` (started in the current directory) in plant-sim's
-    /// place: `rig sweep --plant-cmd`, which overrides the file's `plant_cmd`.
-    pub fn with_plant_cmd(mut self, line: &str) -> anyhow::Result<Self> {
-        let dir = std::env::current_dir().context("the current directory")?;
-        self.plant_cmd = Some((line.to_owned(), dir));
-        self.check_program_axes()?;
-        Ok(self)
     }
 
     /// A plant program's own axes (`[plant.mujoco]`) need a plant program: plant-sim
