@@ -94,3 +94,43 @@ fn chrt_as_the_wrapper_runs_every_node_under_sched_fifo() {
     let trace = |d: &Path| std::fs::read(d.join("trace.csv")).unwrap();
     assert!(trace(&plain) == trace(&fifo), "a run under SCHED_FIFO differs in lockstep");
 }
+
+#[test]
+fn the_users_zenoh_runtime_reaches_the_nodes_and_programs_and_the_rig_sets_none_of_its_own_in_theirs() {
+    let dir = scratch("node-wrapper-runtime");
+    let log = dir.join("runtime.log");
+    let script = dir.join("wrap");
+    std::fs::write(
+        &script,
+        "#!/bin/sh\necho \"$(basename \"$2\") ${ZENOH_RUNTIME-unset}\" >> \"$1\"\nshift\nexec \"$@\"\n",
+    )
+    .unwrap();
+    std::fs::set_permissions(&script, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let wrapper = format!("{} {}", script.display(), log.display());
+    let scenario = scenario_with(&dir, &[("duration_s", "0.5")]);
+    let program = format!(
+        "echo \"program ${{ZENOH_RUNTIME-unset}}\" >> {}; exec {} {}",
+        log.display(),
+        python_with_mcap().display(),
+        repo().join("tests/controllers/minimal.py").display()
+    );
+    let run = |robot: &str, runtime: Option<&str>| {
+        let _ = std::fs::remove_file(&log);
+        let mut c = rig();
+        c.arg("sim").arg("--scenario").arg(&scenario).args(["--robot", robot, "--node-wrapper", &wrapper]);
+        c.args(["--controller-cmd", &program, "--out"]).arg(dir.join(robot));
+        match runtime {
+            Some(r) => c.env("ZENOH_RUNTIME", r),
+            None => c.env_remove("ZENOH_RUNTIME"),
+        };
+        run_ok(&mut c);
+        let mut lines: Vec<String> = std::fs::read_to_string(&log).unwrap().lines().map(str::to_owned).collect();
+        lines.sort();
+        lines
+    };
+    // The nodes set their own default in-process (node/tests/zenoh_runtime.rs): the
+    // environment rig gives its children, a program of the user's above all, has none.
+    assert_eq!(run("zr-default", None), ["plant-sim unset", "program unset"]);
+    let mine = "(app: (worker_threads: 2))";
+    assert_eq!(run("zr-users", Some(mine)), [format!("plant-sim {mine}"), format!("program {mine}")]);
+}

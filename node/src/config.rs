@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 
 /// The project's `deploy/` files, embedded in every binary: what a default file resolves
 /// to outside a checkout (docs/src/reference.md, "Configuration").
-pub const EMBEDDED: [(&str, &str); 31] = [
+pub const EMBEDDED: [(&str, &str); 32] = [
     ("scenarios/paper.toml", include_str!("../../deploy/scenarios/paper.toml")),
     ("scenarios/paper-hil.toml", include_str!("../../deploy/scenarios/paper-hil.toml")),
     ("scenarios/figure-eight.toml", include_str!("../../deploy/scenarios/figure-eight.toml")),
@@ -40,6 +40,7 @@ pub const EMBEDDED: [(&str, &str); 31] = [
     ("sweeps/robustness.toml", include_str!("../../deploy/sweeps/robustness.toml")),
     ("sweeps/profiles.toml", include_str!("../../deploy/sweeps/profiles.toml")),
     ("sweeps/limits.toml", include_str!("../../deploy/sweeps/limits.toml")),
+    ("sweeps/dynamics.toml", include_str!("../../deploy/sweeps/dynamics.toml")),
     ("sweeps/slurm.sbatch", include_str!("../../deploy/sweeps/slurm.sbatch")),
     ("sweeps/k8s-job.yaml", include_str!("../../deploy/sweeps/k8s-job.yaml")),
     ("README", "The rig's default configuration files, written by the binaries that embed them.\n"),
