@@ -283,30 +283,8 @@ pub async fn close_session(session: Session) -> anyhow::Result<()> {
     }
 }
 
-/// Zenoh's runtime in the rig's own processes, unless `ZENOH_RUNTIME` is set: every
-/// pool (rx, tx, acc, net) handed over to one `app` worker, so that a sample is
-/// received, handled and answered on one thread instead of crossing three. Measured by
-/// `cargo bench --bench transport` (docs/src/timing.md, "The machine's floor and the
-/// hop's knobs"): it halves a hop's p50 and CPU.
-pub const ZENOH_RUNTIME_DEFAULT: &str =
-    "(rx: (handover: app), tx: (handover: app), acc: (handover: app), net: (handover: app), app: (worker_threads: 1))";
-
-/// Sets `ZENOH_RUNTIME` to [`ZENOH_RUNTIME_DEFAULT`] when the environment has none.
-/// Called first thing in a node's `main` (by [`init_tracing`]), before any Zenoh
-/// session starts its runtime, which reads it once. Not in `rig` itself: its session
-/// records every message and accepts the operator's and observers' links, work one
-/// worker would hold up, and it is off the state → command path (the nodes' own).
-pub fn default_zenoh_runtime() {
-    if std::env::var_os("ZENOH_RUNTIME").is_none() {
-        // Before any thread of this process reads the environment.
-        std::env::set_var("ZENOH_RUNTIME", ZENOH_RUNTIME_DEFAULT);
-    }
-}
-
 /// Logs to stderr, filtered by RUST_LOG (default `info`, Zenoh's own at `warn`).
-/// And sets the node's Zenoh runtime ([`default_zenoh_runtime`]).
 pub fn init_tracing() {
-    default_zenoh_runtime();
     // The access control warns at every link on loopback that it matches no
     // interfaces; the rig's subjects are certificates, not interfaces.
     // Zenoh's orchestrator warns at every start that "Scouting delay elapsed before
