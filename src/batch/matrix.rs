@@ -686,16 +686,7 @@ pub fn run_cell(sweep: &Sweep, cell: &Cell, cells_dir: &Path, traces: bool) -> a
                 .then(|| format!("{} of {} steps", rows.len(), plant.timing.steps)),
         },
     );
-    Ok(CellResult {
-        index: cell.index,
-        params: sweep.params(cell, &text),
-        limit_params: sweep.limit_params(cell, &text),
-        outcome: s.verdict.outcome,
-        rms_position_error_m: s.rms_position_error_m,
-        final_position_error_m: s.final_error.x_e_m.hypot(s.final_error.y_e_m),
-        settle_time_2cm_s: s.settle_time_2cm_s,
-        max_abs_wheel_command_rad_s: s.max_abs_wheel_command_rad_s,
-    })
+    Ok(CellResult::of_run(sweep, cell, &text, &s))
 }
 
 /// Runs one cell through a plant program: `rig sim --plant-cmd LINE` in lockstep, the
@@ -727,7 +718,7 @@ fn run_cell_program(
         .output()
         .with_context(|| format!("cell {}: starting rig sim", cell.index))?;
     let summary_path = run_dir.join("summary.json");
-    let s: serde_json::Value = match std::fs::read_to_string(&summary_path) {
+    let s: Summary = match std::fs::read_to_string(&summary_path) {
         Ok(t) => {
             serde_json::from_str(&t).with_context(|| format!("cell {}: {}", cell.index, summary_path.display()))?
         }
@@ -742,27 +733,24 @@ fn run_cell_program(
         let path = file.with_extension("trace.csv");
         std::fs::copy(run_dir.join("trace.csv"), &path).with_context(|| format!("writing {}", path.display()))?;
     }
-    let num = |v: &serde_json::Value| v.as_f64().unwrap_or(f64::NAN);
-    let outcome = match s["verdict"]["outcome"].as_str() {
-        Some("tracked") => Outcome::Tracked,
-        Some("off_track") => Outcome::OffTrack,
-        Some("diverged") => Outcome::Diverged,
-        _ => Outcome::Incomplete,
-    };
-    let e = &s["final_error"];
-    Ok(CellResult {
-        index: cell.index,
-        params: sweep.params(cell, text),
-        limit_params: sweep.limit_params(cell, text),
-        outcome,
-        rms_position_error_m: num(&s["rms_position_error_m"]),
-        final_position_error_m: num(&e["x_e_m"]).hypot(num(&e["y_e_m"])),
-        settle_time_2cm_s: s["settle_time_2cm_s"].as_f64(),
-        max_abs_wheel_command_rad_s: num(&s["max_abs_wheel_command_rad_s"]),
-    })
+    Ok(CellResult::of_run(sweep, cell, text, &s))
 }
 
 impl CellResult {
+    /// The result of `cell` (scenario `text`) from its run's summary, however it ran.
+    fn of_run(sweep: &Sweep, cell: &Cell, text: &str, s: &Summary) -> Self {
+        CellResult {
+            index: cell.index,
+            params: sweep.params(cell, text),
+            limit_params: sweep.limit_params(cell, text),
+            outcome: s.verdict.outcome,
+            rms_position_error_m: s.rms_position_error_m,
+            final_position_error_m: s.final_error.x_e_m.hypot(s.final_error.y_e_m),
+            settle_time_2cm_s: s.settle_time_2cm_s,
+            max_abs_wheel_command_rad_s: s.max_abs_wheel_command_rad_s,
+        }
+    }
+
     pub fn csv_row(&self) -> String {
         format!(
             "{},{},{},{},{},{},{},{}",
