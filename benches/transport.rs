@@ -11,12 +11,13 @@
 //!
 //! Prints percentiles and ratios; asserts nothing about time (shared, noisy machines).
 //! 3. the floor: a Unix stream socket between two processes (raw IPC), bare Zenoh by
-//!    link and mode, and the hop's knobs (how the pong answers, Zenoh's runtime
+//!    link and mode, through `rig router` over QUIC and over its Unix socket, and the hop's knobs (how the pong answers, Zenoh's runtime
 //!    threads), with the CPU each costs.
 //!
 //! Run: `cargo bench --bench transport` (after `cargo build --release --workspace`
 //! for the multi-process figure); `-- floor` for the floors and knobs only, `-- realtime` for
-//! the interleaved comparison of item 2 only, `-- footprint` for the nodes' memory only.
+//! the interleaved comparison of item 2 only, `-- footprint` for the nodes' memory only,
+//! `-- routed` for the robot's path through `rig router` only (QUIC and its Unix socket).
 
 use controller::{ControlLoop, Handled};
 use plant_sim::{CommandOutcome, Lockstep};
@@ -285,9 +286,11 @@ impl PongMode {
 
 /// A pong process answering in `mode` with config `configs.1`, listening on a free
 /// port of `proto`, and a ping session with `configs.0` connected to it.
+/// With `proto` "routed", both are clients of a router their configs name.
 async fn bare_pair(configs: &(PathBuf, PathBuf), proto: &str, mode: PongMode) -> (std::process::Child, zenoh::Session) {
     let [port] = rig::run::procs::free_ports().unwrap();
-    let endpoint = format!("{proto}/127.0.0.1:{port}");
+    let routed = proto == "routed";
+    let endpoint = if routed { "-".to_owned() } else { format!("{proto}/127.0.0.1:{port}") };
     let pong = std::process::Command::new(std::env::current_exe().unwrap())
         .arg("--pong")
         .arg(&configs.1)
@@ -299,8 +302,8 @@ async fn bare_pair(configs: &(PathBuf, PathBuf), proto: &str, mode: PongMode) ->
     let ping = rig_node::open_session(
         &ZenohArgs {
             zenoh_config: Some(configs.0.clone()),
-            listen: vec![format!("{proto}/127.0.0.1:0")],
-            connect: vec![endpoint],
+            listen: if routed { vec![] } else { vec![format!("{proto}/127.0.0.1:0")] },
+            connect: if routed { vec![] } else { vec![endpoint] },
             insecure: true,
             ..Default::default()
         },
@@ -319,7 +322,7 @@ fn pong_main(config: &str, listen: &str, mode: PongMode) {
         let session = rig_node::open_session(
             &ZenohArgs {
                 zenoh_config: Some(config.into()),
-                listen: vec![listen.to_owned()],
+                listen: if listen == "-" { vec![] } else { vec![listen.to_owned()] },
                 connect: vec![],
                 insecure: true,
                 ..Default::default()
@@ -435,6 +438,40 @@ fn knobs(ids: &IdentitySet, dir: &Path) {
             }
         }
     }
+}
+
+/// The robot's path: ping and pong both clients of one `rig router` process on this
+/// host (`rig certs --router … --unix-socket …`), over QUIC with certificates and over
+/// the router's Unix socket with passwords, both with the access control.
+fn routed(rt: &tokio::runtime::Runtime, dir: &Path) {
+    let Some(bin) = bin_dir() else {
+        println!("through rig router: skipped (build the binaries: cargo build --release --workspace)");
+        return;
+    };
+    let set = dir.join("routed-set");
+    let _ = std::fs::remove_dir_all(&set);
+    let socket = dir.join("router.sock");
+    let options = rig_node::security::CertOptions::loopback(1).for_robots(&["bench-bare"]);
+    let router = format!("quic/127.0.0.1:{}", port());
+    let ids = IdentitySet::create_routed(&set, &options, None, &router, Some(&socket)).unwrap();
+    let mut router_proc = std::process::Command::new(bin.join("rig"))
+        .args(["router", "--config"])
+        .arg(ids.config_path(Identity::Router))
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    for (name, unix) in [
+        ("through rig router: QUIC + mTLS + ACL (the robot's)", false),
+        ("through rig router: its Unix socket + password + ACL", true),
+    ] {
+        let config = |id| if unix { ids.unix_config_path(id) } else { ids.config_path(id) };
+        let configs = (config(Identity::Plant), config(Identity::Controller));
+        let f = rt.block_on(bare_ping_pong_with(&configs, "routed", PongMode::Callback, 1000.0, 3000));
+        print_rt(name, &f);
+    }
+    let _ = router_proc.kill();
+    let _ = router_proc.wait();
 }
 
 /// The machine's floor for a paced round trip between two processes: a Unix stream
@@ -673,7 +710,7 @@ fn main() {
     }
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
     let floor_only = args.iter().any(|a| a == "floor");
-    if !floor_only && !args.iter().any(|a| a == "realtime" || a == "footprint") {
+    if !floor_only && !args.iter().any(|a| a == "realtime" || a == "footprint" || a == "routed") {
         lockstep(&rt);
     }
     realtime(&rt, &args);
@@ -765,6 +802,11 @@ fn realtime(rt: &tokio::runtime::Runtime, args: &[String]) {
         let _ = std::fs::remove_dir_all(&dir);
         return;
     }
+    if args.iter().any(|a| a == "routed") {
+        routed(rt, &dir); // cargo bench --bench transport -- routed: the robot's path only
+        let _ = std::fs::remove_dir_all(&dir);
+        return;
+    }
     let compare_only = args.iter().any(|a| a == "realtime");
     if !compare_only {
         println!("\n== the floor: bare ping-pong at 1 kHz between two processes, by link and mode ==");
@@ -779,6 +821,7 @@ fn realtime(rt: &tokio::runtime::Runtime, args: &[String]) {
             let f = rt.block_on(bare_ping_pong_with(&configs, proto, PongMode::Callback, 1000.0, 3000));
             print_rt(name, &f);
         }
+        routed(rt, &dir);
         knobs(&ids, &dir);
     }
     if args.iter().any(|a| a == "floor") {

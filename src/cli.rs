@@ -309,6 +309,12 @@ pub struct CertsArgs {
     /// config (`rig router --config`), every other config a client of it.
     #[arg(long, value_name = "ENDPOINT")]
     pub router: Option<String>,
+    /// With --router: the router also listens on a Unix stream socket at this absolute
+    /// path, for the processes on its own host (e.g. /run/rig/router.sock): each
+    /// identity gets NAME.unix.json5, a client of the socket that proves its identity
+    /// with a password of its own (docs/src/security.md, "The router's Unix socket").
+    #[arg(long, value_name = "PATH", requires = "router")]
+    pub unix_socket: Option<PathBuf>,
     /// The robot the identities are for (repeat for a fleet: each robot gets its own
     /// controller, plant, rig, operator and teleop identities, in DIR/ROBOT/, and each
     /// puts on its own robot's keys only; the router and observer serve them all).

@@ -270,7 +270,7 @@ pub fn certs(a: CertsArgs) -> anyhow::Result<()> {
     }
     let set = match &a.router {
         Some(r) if !r.starts_with("quic/") => bail!("--router {r}: the rig's secure links are QUIC (quic/HOST:PORT)"),
-        Some(r) => IdentitySet::create_routed(&a.out, &options, a.install_dir.as_deref(), r)?,
+        Some(r) => IdentitySet::create_routed(&a.out, &options, a.install_dir.as_deref(), r, a.unix_socket.as_deref())?,
         None => IdentitySet::create(&a.out, &options, a.install_dir.as_deref(), &[], &[])?,
     };
     println!("wrote {}: ca.pem and, for each identity, NAME.pem, NAME.key and NAME.json5:", a.out.display());
@@ -297,6 +297,14 @@ pub fn certs(a: CertsArgs) -> anyhow::Result<()> {
     println!("give each process the config of its identity: --zenoh-config DIR/NAME.json5 (docs/src/security.md)");
     if let Some(r) = &a.router {
         println!("linked through the router at {r}: run it with `rig router --config DIR/router.json5`");
+    }
+    if let Some(p) = &a.unix_socket {
+        println!(
+            "and through its Unix socket {} on the router's host: NAME.unix.json5 (every config is 0600: \
+             it holds its identity's password; the router's dictionary is {})",
+            p.display(),
+            rig_node::security::LocalSocket::DICTIONARY
+        );
     }
     Ok(())
 }

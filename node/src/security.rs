@@ -47,6 +47,8 @@ pub enum SecurityError {
     NoRobot,
     #[error("robot {0:?} is named twice")]
     RobotTwice(String),
+    #[error("the Unix socket {0} is relative: give an absolute path, e.g. /run/rig/router.sock")]
+    RelativeSocket(PathBuf),
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> SecurityError + '_ {
@@ -198,17 +200,66 @@ impl IdentitySet {
     /// Makes the set into `dir` for processes linked through one router at
     /// `router` (e.g. `quic/robot.local:7447`): `router.json5` is the router's config,
     /// every other identity's config is a client of it.
+    ///
+    /// With `socket` (an absolute path), the router also listens on a Unix stream socket
+    /// there, for the processes on its own host: every identity but the router's gets a
+    /// second config, `NAME.unix.json5`, a client of that socket, and a password of its
+    /// own ([`LocalSocket`]). Those passwords are in every client config (Zenoh asks
+    /// every link of a router that has a dictionary for one, QUIC too), so every config
+    /// of such a set is mode 0600, and in the router's dictionary, `router.passwords`.
     pub fn create_routed(
         dir: &Path,
         options: &CertOptions,
         files_at: Option<&Path>,
         router: &str,
+        socket: Option<&Path>,
     ) -> Result<Self, SecurityError> {
         let files_at = files_at_absolute(dir, files_at)?;
         let robots = &options.robots;
-        Self::create_with(dir, options, |robot, id, stem| {
-            routed_config_text(&files_at, stem, id, own_robot(id, robot), robots, router)
-        })
+        let local = match socket {
+            None => None,
+            Some(path) if !path.is_absolute() => return Err(SecurityError::RelativeSocket(path.to_owned())),
+            Some(path) => Some(LocalSocket::new(path, robots, &files_at)?),
+        };
+        let mode = if local.is_some() { 0o600 } else { 0o644 };
+        let set = Self::create_keeping(
+            dir,
+            options,
+            |robot, id, stem| {
+                routed_config_text(&files_at, stem, id, own_robot(id, robot), robots, router, local.as_ref(), false)
+            },
+            false,
+            mode,
+        )?;
+        if let Some(local) = &local {
+            write_file(&set.dir.join(LocalSocket::DICTIONARY), local.dictionary().as_bytes(), 0o600)?;
+            for robot in &set.robots {
+                for id in Identity::ALL.into_iter().filter(|&id| id != Identity::Router) {
+                    if id.fleet_wide() && robot != &set.robots[0] {
+                        continue;
+                    }
+                    let stem = set.stem(robot, id);
+                    let text = routed_config_text(
+                        &files_at,
+                        &stem,
+                        id,
+                        own_robot(id, robot),
+                        robots,
+                        router,
+                        Some(local),
+                        true,
+                    );
+                    write_file(&set.dir.join(format!("{}.unix.json5", stem.display())), text.as_bytes(), 0o600)?;
+                }
+            }
+        }
+        Ok(set)
+    }
+
+    /// The path of the config of `id` (of the set's first robot) that links through the
+    /// router's Unix socket (`create_routed` with a socket).
+    pub fn unix_config_path(&self, id: Identity) -> PathBuf {
+        self.file(&self.robots[0], id, "unix.json5")
     }
 
     fn create_with(
@@ -216,16 +267,17 @@ impl IdentitySet {
         options: &CertOptions,
         config_of: impl Fn(&str, Identity, &Path) -> String,
     ) -> Result<Self, SecurityError> {
-        Self::create_keeping(dir, options, config_of, false)
+        Self::create_keeping(dir, options, config_of, false, 0o644)
     }
 
     /// Makes the set; `hold` keeps the private keys in memory, writing only the
-    /// controller's (an ephemeral set).
+    /// controller's (an ephemeral set); the configs are written with mode `config_mode`.
     fn create_keeping(
         dir: &Path,
         options: &CertOptions,
         config_of: impl Fn(&str, Identity, &Path) -> String,
         hold: bool,
+        config_mode: u32,
     ) -> Result<Self, SecurityError> {
         if options.robots.is_empty() {
             return Err(SecurityError::NoRobot);
@@ -259,7 +311,7 @@ impl IdentitySet {
                     write_file(&set.dir.join(format!("{}.key", stem.display())), key.as_bytes(), 0o600)?;
                 }
                 let config = config_of(robot, id, &stem);
-                write_file(&set.dir.join(format!("{}.json5", stem.display())), config.as_bytes(), 0o644)?;
+                write_file(&set.dir.join(format!("{}.json5", stem.display())), config.as_bytes(), config_mode)?;
                 if hold {
                     set.held.push((id, cert, key));
                 }
@@ -334,7 +386,7 @@ impl IdentitySet {
         let config_of =
             |_: &str, id, stem: &Path| zenoh_config_text(&files_at, stem, own_robot(id, robot), &robots, &[], &[]);
         let options = CertOptions::loopback(2).for_robots(&[robot]);
-        let mut set = Self::create_keeping(&dir, &options, config_of, true)?;
+        let mut set = Self::create_keeping(&dir, &options, config_of, true, 0o644)?;
         set.ephemeral = true;
         Ok(set)
     }
@@ -494,6 +546,24 @@ fn leaf(
 /// of its own robot (`rig/*/<robot>/…`, any protocol version): robot A's controller
 /// cannot drive robot B.
 pub fn access_control(robots: &[String]) -> Value {
+    access_control_with(robots, None)
+}
+
+/// Which side of a router's Unix socket ([`LocalSocket`]) a config is on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SocketSide {
+    /// The router: each client on the socket is the identity whose user name and
+    /// password it proved (Zenoh's user/password authentication), and only over that
+    /// link (`link_protocols`: a QUIC link is known by its certificate alone).
+    Router,
+    /// A client linked through the socket: its one Unix link is to the router, whose
+    /// socket is in a directory only the router's user may write (docs/src/security.md,
+    /// "The router's Unix socket"), so what arrives over it is the router's.
+    Client,
+}
+
+/// [`access_control`], with the subjects of one side of a router's Unix socket.
+pub fn access_control_with(robots: &[String], socket: Option<SocketSide>) -> Value {
     let scoped = |id: Identity| -> Vec<(String, &str)> {
         match id.fleet_wide() {
             true => vec![(id.name().to_owned(), "")],
@@ -527,7 +597,11 @@ pub fn access_control(robots: &[String]) -> Value {
         "permission": "allow",
         "key_exprs": [Keys::everything()],
     }));
-    policies.push(json!({ "id": "router", "rules": ["forwarded"], "subjects": [Identity::Router.name()] }));
+    let router_subjects = match socket {
+        Some(SocketSide::Client) => json!([Identity::Router.name(), UNIX_ROUTER_SUBJECT]),
+        _ => json!([Identity::Router.name()]),
+    };
+    policies.push(json!({ "id": "router", "rules": ["forwarded"], "subjects": router_subjects }));
     for id in Identity::ALL.into_iter().filter(|id| !id.fleet_wide()) {
         for (subject, robot) in scoped(id) {
             let mut own = Vec::new();
@@ -547,11 +621,36 @@ pub fn access_control(robots: &[String]) -> Value {
                 own.push(rule);
             }
             if !own.is_empty() {
-                policies.push(json!({ "id": subject, "rules": own, "subjects": [subject] }));
+                let mut who = vec![subject.clone()];
+                if socket == Some(SocketSide::Router) {
+                    who.push(unix_subject(&subject));
+                }
+                policies.push(json!({ "id": subject, "rules": own, "subjects": who }));
             }
         }
     }
-    let subjects: Vec<Value> = all.iter().map(|n| json!({ "id": n, "cert_common_names": [n] })).collect();
+    let mut subjects: Vec<Value> = all.iter().map(|n| json!({ "id": n, "cert_common_names": [n] })).collect();
+    match socket {
+        Some(SocketSide::Router) => {
+            // Every identity but the router's, which never links to itself.
+            let clients: Vec<&String> = all.iter().filter(|n| n.as_str() != Identity::Router.name()).collect();
+            policies[0]["subjects"]
+                .as_array_mut()
+                .expect("a list")
+                .extend(clients.iter().map(|n| json!(unix_subject(n))));
+            subjects.extend(
+                clients
+                    .iter()
+                    .map(|n| json!({ "id": unix_subject(n), "usernames": [n], "link_protocols": ["unixsock-stream"] })),
+            );
+        }
+        Some(SocketSide::Client) => {
+            // Subscribing and delivery (egress) towards the router, and what it forwards.
+            policies[0]["subjects"].as_array_mut().expect("a list").push(json!(UNIX_ROUTER_SUBJECT));
+            subjects.push(json!({ "id": UNIX_ROUTER_SUBJECT, "link_protocols": ["unixsock-stream"] }));
+        }
+        None => {}
+    }
     json!({
         "enabled": true,
         "default_permission": "deny",
@@ -559,6 +658,74 @@ pub fn access_control(robots: &[String]) -> Value {
         "subjects": subjects,
         "policies": policies,
     })
+}
+
+/// The subject of a client of the router's Unix socket: identity `name`, proven by its
+/// user name and password, over that link only.
+fn unix_subject(name: &str) -> String {
+    format!("{name}@unixsock")
+}
+
+/// A client's subject for the router at the other end of its Unix socket.
+const UNIX_ROUTER_SUBJECT: &str = "router@unixsock";
+
+/// The router's Unix stream socket for the processes on its host, and each identity's
+/// password on it: `rig certs --router … --unix-socket PATH`.
+///
+/// Zenoh's user/password authentication proves the connecting side only (an HMAC of
+/// the password over the acceptor's nonce), so the socket is sound only where no
+/// other process can take its place: in a directory only the router's user may write
+/// (`RuntimeDirectory=rig` of rig-router.service). Each identity's password is its own
+/// and is held by that identity and the router alone, so a process that knows one can
+/// prove nothing but that identity, as with its certificate.
+#[derive(Debug, Clone)]
+pub struct LocalSocket {
+    path: PathBuf,
+    /// (subject name, password), every identity but the router.
+    passwords: Vec<(String, String)>,
+    /// Where the dictionary will be: the set's install directory.
+    dictionary_at: PathBuf,
+}
+
+impl LocalSocket {
+    /// The router's dictionary file, in the set's directory.
+    pub const DICTIONARY: &'static str = "router.passwords";
+
+    fn new(path: &Path, robots: &[String], files_at: &Path) -> Result<Self, SecurityError> {
+        let mut passwords = Vec::new();
+        for (i, robot) in robots.iter().enumerate() {
+            for id in Identity::ALL.into_iter().filter(|&id| id != Identity::Router) {
+                if id.fleet_wide() && i > 0 {
+                    continue;
+                }
+                passwords.push((subject_name(id, robot), random_password()?));
+            }
+        }
+        Ok(Self { path: path.to_owned(), passwords, dictionary_at: files_at.join(Self::DICTIONARY) })
+    }
+
+    /// The socket's Zenoh endpoint.
+    pub fn endpoint(&self) -> String {
+        format!("unixsock-stream/{}", self.path.display())
+    }
+
+    fn password(&self, subject: &str) -> Option<&str> {
+        self.passwords.iter().find(|(s, _)| s == subject).map(|(_, p)| p.as_str())
+    }
+
+    /// Zenoh's dictionary file: `user:password`, a line each.
+    fn dictionary(&self) -> String {
+        self.passwords.iter().map(|(u, p)| format!("{u}:{p}\n")).collect()
+    }
+}
+
+/// 32 random bytes from the kernel, in hex.
+fn random_password() -> Result<String, SecurityError> {
+    use std::io::Read;
+    let path = Path::new("/dev/urandom");
+    let mut bytes = [0u8; 32];
+    std::fs::File::open(path).and_then(|mut f| f.read_exact(&mut bytes)).map_err(io(path))?;
+    Ok(bytes.iter().map(|b| format!("{b:02x}")).collect())
 }
 
 fn ingress_allow(id: &str, message: &str, key_exprs: Vec<String>) -> Value {
@@ -585,13 +752,19 @@ pub fn zenoh_config_text(
     });
     // Zenoh's 10 s lease: a loaded or emulated host must not lose the links of its
     // loopback mesh over a pause.
-    config_text(files_at, stem, robot, robots, links, None, "--listen and --connect replace the lists below")
+    let note = "--listen and --connect replace the lists below";
+    config_text(files_at, stem, robot, robots, Links { value: links, lease_ms: None, socket: None, auth: None, note })
 }
 
 /// The Zenoh config (JSON5) of a process of identity `id` linked through the router at
 /// `router`: the router listens on its port on every address; the others are its
 /// clients, waiting for it and reconnecting when it restarts. Leases of 1 s, so a dead
 /// process or router is noticed within 1 s (deploy/zenoh/router.json5).
+///
+/// With `socket`, the router listens on it too and takes each client's password from its
+/// dictionary; every client proves its identity's password; and with `over_socket` the
+/// client connects through the socket instead of `router`.
+#[allow(clippy::too_many_arguments)]
 pub fn routed_config_text(
     files_at: &Path,
     stem: &Path,
@@ -599,17 +772,24 @@ pub fn routed_config_text(
     robot: Option<&str>,
     robots: &[String],
     router: &str,
+    socket: Option<&LocalSocket>,
+    over_socket: bool,
 ) -> String {
     let port = router.rsplit(':').next().unwrap_or("7447");
     let links = if id == Identity::Router {
+        let mut listen = vec![format!("quic/0.0.0.0:{port}")];
+        listen.extend(socket.map(LocalSocket::endpoint));
         json!({
             "mode": "router",
-            "listen": { "endpoints": [format!("quic/0.0.0.0:{port}")] },
+            "listen": { "endpoints": listen },
             "scouting": { "multicast": { "enabled": false } },
         })
     } else {
         let mut connect = robot_client()["connect"].clone();
-        connect["endpoints"] = json!([router]);
+        connect["endpoints"] = match (socket, over_socket) {
+            (Some(s), true) => json!([s.endpoint()]),
+            _ => json!([router]),
+        };
         json!({
             "mode": "client",
             "listen": { "endpoints": [] },
@@ -617,17 +797,34 @@ pub fn routed_config_text(
             "scouting": { "multicast": { "enabled": false } },
         })
     };
+    let side = match (socket, id, over_socket) {
+        (None, ..) => None,
+        (Some(_), Identity::Router, _) => Some(SocketSide::Router),
+        (Some(_), _, true) => Some(SocketSide::Client),
+        // A client over QUIC proves its password too, but its link is known by the
+        // router's certificate.
+        (Some(_), _, false) => None,
+    };
+    let auth = socket.and_then(|s| {
+        let subject = robot.map_or_else(|| id.name().to_owned(), |r| subject_name(id, r));
+        match (id, s.password(&subject)) {
+            (Identity::Router, _) => {
+                Some(json!({ "usrpwd": { "dictionary_file": s.dictionary_at.display().to_string() } }))
+            }
+            (_, Some(p)) => Some(json!({ "usrpwd": { "user": subject, "password": p } })),
+            (_, None) => None,
+        }
+    });
     // Between hosts, the robot config's lease (1 s): a dead process or router is
     // noticed within it.
     let lease_ms = robot_client()["transport"]["link"]["tx"]["lease"].as_u64().unwrap_or(1000);
+    let note = "--connect (clients) and --listen (the router) replace the lists below";
     config_text(
         files_at,
         stem,
         robot,
         robots,
-        links,
-        Some(lease_ms),
-        "--connect (clients) and --listen (the router) replace the lists below",
+        Links { value: links, lease_ms: Some(lease_ms), socket: side, auth, note },
     )
 }
 
@@ -643,20 +840,25 @@ fn robot_client() -> Value {
     json5::from_str(text).expect("deploy/zenoh/robot.json5 parses (checked by the config tests)")
 }
 
-/// `links` (mode, listen, connect, scouting) with the rig's transport, TLS and access
-/// control settings, and a link lease of `lease_ms` (4 keep-alives per lease) if given.
-fn config_text(
-    files_at: &Path,
-    stem: &Path,
-    robot: Option<&str>,
-    robots: &[String],
-    links: Value,
+/// How a config links: what [`config_text`] adds the rig's settings to.
+struct Links<'a> {
+    /// mode, listen, connect, scouting.
+    value: Value,
+    /// The link lease (4 keep-alives per lease), if not Zenoh's.
     lease_ms: Option<u64>,
-    endpoints_note: &str,
-) -> String {
+    /// The side of a router's Unix socket the config is on, if any.
+    socket: Option<SocketSide>,
+    /// `transport/auth` (user/password), if any.
+    auth: Option<Value>,
+    /// What the header says of the endpoints.
+    note: &'a str,
+}
+
+/// `links` with the rig's transport, TLS and access control settings.
+fn config_text(files_at: &Path, stem: &Path, robot: Option<&str>, robots: &[String], links: Links) -> String {
     let file = |name: String| files_at.join(name).display().to_string();
     let stem = stem.display();
-    let mut config = links;
+    let Links { value: mut config, lease_ms, socket, auth, note: endpoints_note } = links;
     config["transport"] = json!({
             // Zenoh's low-latency transport: no batching (QoS must be off with it). It
             // took a fifth off the round trip here (docs/src/timing.md, "Real time"); every peer
@@ -681,15 +883,30 @@ fn config_text(
     if let Some(ms) = lease_ms {
         config["transport"]["link"]["tx"] = json!({ "lease": ms, "keep_alive": 4 });
     }
-    config["access_control"] = access_control(robots);
+    if let Some(auth) = auth {
+        config["transport"]["auth"] = auth;
+    }
+    config["access_control"] = access_control_with(robots, socket);
     // Whose config this is (Zenoh's free-form metadata, seen in its admin space): a
     // node started for another robot refuses it ([`config_robot`]).
     config["metadata"] = json!({ "rig_identity": stem.to_string().rsplit('/').next(), "rig_robot": robot });
     let body = serde_json::to_string_pretty(&config).expect("a JSON value serialises");
+    let socket_note = match socket {
+        None => "",
+        Some(SocketSide::Router) => {
+            "// The router also listens on its host's Unix socket: each client there proves its\n\
+             // identity's password (transport/auth/usrpwd/dictionary_file); keep this file 0600.\n"
+        }
+        Some(SocketSide::Client) => {
+            "// This process links through the router's Unix socket on this host and proves its\n\
+             // identity with its password (transport/auth/usrpwd): keep this file 0600.\n"
+        }
+    };
     format!(
         "// Zenoh config of a rig process of identity `{stem}`, robots {robots:?} (made by `rig certs`).\n\
          // Every link is QUIC (TLS 1.3) with mutual certificates of one CA (ca.pem); the\n\
          // access control drops every put not from the topic's writers (docs/src/security.md).\n\
+         {socket_note}\
          // Endpoints must be quic/...; {endpoints_note}.\n{body}\n"
     )
 }
@@ -754,7 +971,14 @@ pub fn check_tls_files(config: &zenoh::Config) -> Result<(), TlsFileError> {
 /// in zenoh 1.10 it reads and writes one rustls connection from two tasks at once
 /// (zenoh issue #2557), which corrupted memory within a second of a lockstep run;
 /// QUIC's send and receive streams are separate objects. That link is not built.
+///
+/// And a router's Unix stream socket (`unixsock-stream/`) where the user/password
+/// authentication is configured (a dictionary to listen, a user and password to
+/// connect): [`LocalSocket`].
 pub const SECURE_PROTOCOLS: [&str; 1] = ["quic/"];
+
+/// The link protocol of a router's Unix socket, secure with user/password authentication.
+pub const SOCKET_PROTOCOL: &str = "unixsock-stream/";
 
 /// Why `config` does not protect the rig's keys: access control off or not deny by
 /// default, TLS without mutual certificates, or an endpoint that is not TLS. Empty
@@ -771,9 +995,19 @@ pub fn insecurities(config: &zenoh::Config) -> Vec<String> {
     if get("transport/link/tls/enable_mtls") != Some(Value::Bool(true)) {
         why.push("mutual certificates are not required (transport/link/tls/enable_mtls)".to_owned());
     }
-    for list in ["listen/endpoints", "connect/endpoints"] {
+    let has = |key: &str| get(key).as_ref().and_then(Value::as_str).is_some_and(|v| !v.is_empty());
+    for (list, authenticated) in [
+        ("listen/endpoints", has("transport/auth/usrpwd/dictionary_file")),
+        ("connect/endpoints", has("transport/auth/usrpwd/user") && has("transport/auth/usrpwd/password")),
+    ] {
         for ep in endpoints(get(list)) {
-            if !SECURE_PROTOCOLS.iter().any(|p| ep.starts_with(p)) {
+            if ep.starts_with(SOCKET_PROTOCOL) {
+                if !authenticated {
+                    why.push(format!(
+                        "{list} has {ep}, a Unix socket without user/password authentication (transport/auth/usrpwd)"
+                    ));
+                }
+            } else if !SECURE_PROTOCOLS.iter().any(|p| ep.starts_with(p)) {
                 why.push(format!("{list} has {ep}, which is not QUIC"));
             }
         }
@@ -828,6 +1062,8 @@ mod tests {
             Some("r"),
             &robots,
             "quic/10.0.0.1:7447",
+            None,
+            false,
         );
         let made: Value = json5::from_str(&text).unwrap();
         let robot = robot_client();
@@ -1026,7 +1262,8 @@ mod tests {
         // A relative directory, in the current one (the crate's), made absolute.
         let rel = PathBuf::from(format!("rig-security-rel-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&rel);
-        let set = IdentitySet::create_routed(&rel, &CertOptions::loopback(1), None, "quic/127.0.0.1:7447").unwrap();
+        let set =
+            IdentitySet::create_routed(&rel, &CertOptions::loopback(1), None, "quic/127.0.0.1:7447", None).unwrap();
         let text = std::fs::read_to_string(set.config_path(Identity::Rig)).unwrap();
         let abs = std::path::absolute(&rel).unwrap();
         assert!(text.contains(&format!("{:?}", abs.join("rig.key").display().to_string())), "{text}");
@@ -1043,6 +1280,88 @@ mod tests {
         let err = IdentitySet::create(&tmp.join("x"), &CertOptions::loopback(1), Some(Path::new("etc/rig")), &[], &[]);
         assert!(err.is_err_and(|e| e.to_string().contains("etc/rig is relative")));
         std::fs::remove_dir_all(&rel).unwrap();
+        std::fs::remove_dir_all(&tmp).unwrap();
+    }
+
+    /// A set with the router's Unix socket: the router listens on it with a dictionary
+    /// of every other identity's password, takes a socket client by user name over that
+    /// link only, and never takes an unnamed socket link as the router; a socket client
+    /// names its password and takes its one socket link as the router's; every config
+    /// is secure and 0600, and a socket without a password is not.
+    #[test]
+    fn a_socket_set_proves_each_client_by_its_own_password_and_only_the_client_trusts_the_socket() {
+        use std::os::unix::fs::PermissionsExt;
+        let tmp = std::env::temp_dir().join(format!("rig-security-socket-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&tmp);
+        std::fs::create_dir_all(&tmp).unwrap();
+        let socket = Path::new("/run/rig/router.sock");
+        let options = CertOptions::loopback(1).for_robots(&["alpha", "beta"]);
+        let err = IdentitySet::create_routed(&tmp.join("r"), &options, None, "quic/h:7447", Some(Path::new("r.sock")));
+        assert!(err.is_err_and(|e| e.to_string().contains("r.sock is relative")));
+        let set = IdentitySet::create_routed(&tmp.join("s"), &options, None, "quic/h:7447", Some(socket)).unwrap();
+        let json = |p: PathBuf| -> Value { json5::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap() };
+        let dictionary = std::fs::read_to_string(set.dir().join(LocalSocket::DICTIONARY)).unwrap();
+        let users: Vec<&str> = dictionary.lines().map(|l| l.split(':').next().unwrap()).collect();
+        assert_eq!(users.len(), 2 * 5 + 1, "each robot's five identities and the observer: {users:?}");
+        assert!(!users.contains(&"router"), "{users:?}");
+
+        let router = json(set.config_path(Identity::Router));
+        assert_eq!(router["listen"]["endpoints"], json!(["quic/0.0.0.0:7447", "unixsock-stream//run/rig/router.sock"]));
+        let dict_file = router["transport"]["auth"]["usrpwd"]["dictionary_file"].as_str().unwrap();
+        assert_eq!(Path::new(dict_file), set.dir().join(LocalSocket::DICTIONARY));
+        for subject in router["access_control"]["subjects"].as_array().unwrap() {
+            if subject["link_protocols"] == json!(["unixsock-stream"]) {
+                let name = subject["usernames"][0].as_str().unwrap_or_else(|| panic!("unnamed: {subject}"));
+                assert!(users.contains(&name), "{subject}");
+            }
+        }
+        let policy = |c: &Value, id: &str| -> Value {
+            c["access_control"]["policies"].as_array().unwrap().iter().find(|p| p["id"] == id).unwrap().clone()
+        };
+        let who = policy(&router, "controller.beta")["subjects"].clone();
+        assert_eq!(who, json!(["controller.beta", "controller.beta@unixsock"]));
+        assert_eq!(policy(&router, "router")["subjects"], json!(["router"]));
+
+        for robot in ["alpha", "beta"] {
+            let stem = set.dir().join(robot).join("plant");
+            let unix = json(stem.with_extension("unix.json5"));
+            let quic = json(stem.with_extension("json5"));
+            assert_eq!(unix["connect"]["endpoints"], json!(["unixsock-stream//run/rig/router.sock"]));
+            assert_eq!(quic["connect"]["endpoints"], json!(["quic/h:7447"]));
+            let user = format!("plant.{robot}");
+            let password = unix["transport"]["auth"]["usrpwd"]["password"].as_str().unwrap();
+            assert_eq!(unix["transport"]["auth"]["usrpwd"]["user"], json!(user));
+            assert_eq!(quic["transport"]["auth"]["usrpwd"], unix["transport"]["auth"]["usrpwd"]);
+            assert!(dictionary.lines().any(|l| l == format!("{user}:{password}")), "{user}");
+            assert_eq!(password.len(), 64);
+            assert_eq!(policy(&unix, "router")["subjects"], json!(["router", "router@unixsock"]));
+            assert_eq!(policy(&quic, "router")["subjects"], json!(["router"]));
+        }
+        let passwords: std::collections::BTreeSet<&str> =
+            dictionary.lines().map(|l| l.split(':').nth(1).unwrap()).collect();
+        assert_eq!(passwords.len(), users.len(), "every identity's password is its own");
+
+        let mut files = vec![set.dir().join(LocalSocket::DICTIONARY), set.config_path(Identity::Router)];
+        files.push(set.config_path(Identity::Observer));
+        files.push(set.dir().join("observer.unix.json5"));
+        files.push(set.dir().join("alpha/controller.unix.json5"));
+        files.push(set.dir().join("beta/controller.json5"));
+        for f in files {
+            let mode = std::fs::metadata(&f).unwrap().permissions().mode() & 0o777;
+            assert_eq!(mode, 0o600, "{}", f.display());
+            if f.extension().is_some_and(|e| e == "json5") {
+                let text = std::fs::read_to_string(&f).unwrap();
+                assert_eq!(insecurities(&parse(&text)), Vec::<String>::new(), "{}", f.display());
+            }
+        }
+        let mut bare = json(set.dir().join("alpha/controller.unix.json5"));
+        bare["transport"].as_object_mut().unwrap().remove("auth");
+        let why = insecurities(&parse(&bare.to_string()));
+        assert_eq!(
+            why,
+            ["connect/endpoints has unixsock-stream//run/rig/router.sock, a Unix socket without user/password \
+              authentication (transport/auth/usrpwd)"]
+        );
         std::fs::remove_dir_all(&tmp).unwrap();
     }
 
