@@ -314,7 +314,8 @@ fn readme_two_hosts_lines() -> Vec<String> {
 }
 
 /// docs/src/hosts.md, "Two hosts" as written, on loopback: `robot.local` is 127.0.0.1 and its port
-/// a free one; `rig certs` runs in one directory and every other command in another
+/// a free one, and `/run/rig` (the router socket's directory) one of the test's;
+/// `rig certs` runs in one directory and every other command in another
 /// (so the configs' file names must not depend on the current directory), each
 /// `certs/` argument naming the set from there; lines ending in `&` run in the
 /// background; `rig record` is stopped with SIGINT (Ctrl-C) once plant-sim and the
@@ -333,10 +334,18 @@ fn readme_two_hosts_runs_as_written_from_another_directory_than_the_certificates
             "docs/src/hosts.md, \"Two hosts\" has no `{w}` line: {lines:?}"
         );
     }
+    // The router's socket directory, as the recipe asks for /run/rig: the tester's, 0700.
+    let run_rig = dir.join("run-rig");
+    std::os::unix::fs::DirBuilderExt::mode(&mut std::fs::DirBuilder::new(), 0o700).create(&run_rig).unwrap();
+    assert!(lines.iter().any(|l| l.contains("--unix-socket /run/rig/")), "{lines:?}");
+    assert!(lines.iter().any(|l| l.starts_with("controller") && l.contains(".unix.json5")), "{lines:?}");
     let mut procs = Procs::new(&dir);
     let mut replayed = None;
     for line in &lines {
-        let line = line.replace("robot.local:7447", &format!("127.0.0.1:{port}")).replace("robot.local", "127.0.0.1");
+        let line = line
+            .replace("robot.local:7447", &format!("127.0.0.1:{port}"))
+            .replace("robot.local", "127.0.0.1")
+            .replace("/run/rig/", &format!("{}/", run_rig.display()));
         let (line, background) = match line.strip_suffix('&') {
             Some(l) => (l.trim().to_owned(), true),
             None => (line, false),
