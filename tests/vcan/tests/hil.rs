@@ -307,6 +307,74 @@ async fn forged_commands_without_the_controllers_identity_move_no_wheel() {
     drop(l.drives);
 }
 
+/// The robot's own loop, as its services run it: `rig router` with its Unix socket
+/// (`rig certs --router … --unix-socket`, the socket in /run: the guest's own tmpfs),
+/// the controller and can-bridge linked through it, each proving its identity's
+/// password. The controller drives the wheels through the socket; with it dead and the
+/// wheels stopped, the observer's credentials on the same socket see the states and
+/// move no wheel; the controller's credentials do move them (the check can fail).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn through_the_routers_unix_socket_the_controller_drives_and_another_identity_moves_no_wheel() {
+    let dir = scratch("socket");
+    let robot = "hil-socket";
+    let seen = watch_bus();
+    let run = PathBuf::from(format!("/run/vcan-hil-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&run);
+    std::os::unix::fs::DirBuilderExt::mode(&mut std::fs::DirBuilder::new(), 0o700).create(&run).unwrap();
+    let socket = run.join("router.sock");
+    let [rp] = free_ports();
+    let ids = dir.join("identities");
+    let out = Command::new(bin("rig"))
+        .args(["certs", "--robot", robot, "--router", &format!("quic/127.0.0.1:{rp}"), "--unix-socket"])
+        .arg(&socket)
+        .arg("--out")
+        .arg(&ids)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "rig certs: {}", String::from_utf8_lossy(&out.stderr));
+    let config = |name: &str| ids.join(format!("{name}.json5")).display().to_string();
+    let router =
+        Proc::spawn_program(&dir, "router", &bin("rig"), &["router".into(), "--config".into(), config("router")]);
+    let drives = Proc::spawn(
+        &dir,
+        "virtual-drive",
+        &["--can", "vcan0", "--encoder-period-s", "0.02", "--watchdog-s", "0"].map(str::to_owned),
+    );
+    let node = |identity: &str| {
+        ["--robot", robot, "--instance", "0", "--zenoh-config"].map(str::to_owned).into_iter().chain([config(identity)])
+    };
+    let mut c: Vec<String> = node("controller.unix").collect();
+    c.extend(["--kind", "kanayama", "--scenario", "deploy/scenarios/paper-hil.toml"].map(str::to_owned));
+    let controller = Proc::spawn(&dir, "controller", &c);
+    let t0 = Instant::now();
+    while !controller.log_text().contains("controller ready") {
+        assert!(t0.elapsed() < Duration::from_secs(60), "controller never ready:\n{}", controller.log_text());
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let mut b: Vec<String> = node("plant.unix").collect();
+    let bench = safety_bench_config(&dir).display().to_string();
+    b.extend(["--config".to_owned(), bench, "--interface".to_owned(), "vcan0".to_owned()]);
+    let bridge = Proc::spawn(&dir, "can-bridge", &b);
+    let mut l = Loop { drives, bridge, controller, bridge_ep: format!("unixsock-stream/{}", socket.display()), ids };
+    until_driving(&seen, &l).await;
+    assert!(l.bridge.log_text().contains("unixsock-stream"), "the bridge's link: {}", l.bridge.log_text());
+    l.controller.kill9();
+    tokio::time::sleep(Duration::from_millis(KILL_BOUND_MS as u64 + 400)).await;
+    let stopped = Instant::now();
+    let observer = l.ids.join("observer.unix.json5");
+    let saw = forge(&dir, robot, &observer, &l, 8.0, 60.0).await;
+    assert!(saw > 0, "the observer saw no state through the socket; router log:\n{}", router.log_text());
+    let moved = set_points_after(&seen, stopped);
+    assert_eq!(moved, 0, "the observer's commands reached the wheels; bridge log:\n{}", l.bridge.log_text());
+    let before = Instant::now();
+    forge(&dir, robot, &l.ids.join("controller.unix.json5"), &l, 8.0, 60.0).await;
+    let moved = set_points_after(&seen, before);
+    assert!(moved > 0, "the controller's credentials moved nothing; bridge log:\n{}", l.bridge.log_text());
+    drop(l.drives);
+    drop(router);
+    let _ = std::fs::remove_dir_all(&run);
+}
+
 /// Writes a Linux CAN error frame (`linux/can/error.h`: class bits, data) on vcan0, as
 /// a CAN controller's driver reports its error state.
 async fn inject_error_frame(class: u32, data: &[u8]) {
