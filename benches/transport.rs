@@ -132,6 +132,10 @@ struct RealTimeFigures {
     pct_us: [f64; 4],
     /// Late or missing (rig), or round trips longer than the period (bare), of all.
     late_share: f64,
+    /// Where a bare round trip's time goes, medians on the host's one CLOCK_MONOTONIC:
+    /// the ping's `put()` call, the ping's put to the pong's callback, and the pong's
+    /// callback to the ping's (the pong's own put included); µs.
+    hops_us: Option<[f64; 3]>,
 }
 
 /// The Zenoh configs of the set's plant and controller identities, with their keys in
@@ -174,30 +178,38 @@ async fn bare_ping_pong_with(
         .await
         .unwrap();
     let sent = Arc::new(Mutex::new(Vec::<u64>::with_capacity(samples)));
+    let put_done = Arc::new(Mutex::new(Vec::<u64>::with_capacity(samples)));
     let rtts = Arc::new(Mutex::new(Vec::<u64>::with_capacity(samples)));
-    let (s2, r2) = (sent.clone(), rtts.clone());
+    // (ping's put → pong's callback, pong's callback → ping's callback), ns.
+    let legs = Arc::new(Mutex::new(Vec::<(u64, u64)>::with_capacity(samples)));
+    let (s2, r2, l2) = (sent.clone(), rtts.clone(), legs.clone());
     let _pong_sub = ping
         .declare_subscriber(keys.wheel_cmd())
         .callback(move |sample| {
             let now = monotonic_ns();
             let bytes = sample.payload().to_bytes();
             let seq = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+            let at_pong = u64::from_le_bytes(bytes[8..16].try_into().unwrap());
             if let Some(&t) = s2.lock().unwrap().get(seq) {
                 r2.lock().unwrap().push(now - t);
+                l2.lock().unwrap().push((at_pong.saturating_sub(t), now.saturating_sub(at_pong)));
             }
         })
         .await
         .unwrap();
     tokio::time::sleep(Duration::from_millis(1500)).await; // the pong process connects
     let period_ns = (1e9 / rate_hz) as u64;
+    let (sent2, done2) = (sent.clone(), put_done.clone());
     let pinger = std::thread::spawn(move || {
         let mut ticker = Ticker::new(period_ns, monotonic_ns());
         for seq in 0..samples as u64 {
             ticker.wait();
             let mut payload = vec![0u8; 64];
             payload[..8].copy_from_slice(&seq.to_le_bytes());
-            sent.lock().unwrap().push(monotonic_ns());
+            let t0 = monotonic_ns();
+            sent2.lock().unwrap().push(t0);
             ping_pub.put(payload).wait().unwrap();
+            done2.lock().unwrap().push(monotonic_ns() - t0);
         }
         std::thread::sleep(Duration::from_millis(100));
     });
@@ -206,7 +218,11 @@ async fn bare_ping_pong_with(
     let _ = pong.wait();
     let v = rtts.lock().unwrap().clone();
     let late = samples - v.iter().filter(|&&r| r <= period_ns).count();
-    RealTimeFigures { pct_us: pct(v), late_share: late as f64 / samples as f64 }
+    let legs = legs.lock().unwrap().clone();
+    let put_call = pct(put_done.lock().unwrap().clone())[0];
+    let out = pct(legs.iter().map(|l| l.0).collect())[0];
+    let back = pct(legs.iter().map(|l| l.1).collect())[0];
+    RealTimeFigures { pct_us: pct(v), late_share: late as f64 / samples as f64, hops_us: Some([put_call, out, back]) }
 }
 
 /// A bare ping-pong back to back (the next ping as soon as the pong is back) between
@@ -343,7 +359,7 @@ fn pong_main(config: &str, listen: &str, mode: PongMode) {
                 let _sub = session
                     .declare_subscriber(keys.state())
                     .callback(move |sample| {
-                        let _ = publisher.put(sample.payload().clone()).wait();
+                        let _ = publisher.put(stamped(&sample)).wait();
                     })
                     .await
                     .unwrap();
@@ -367,12 +383,23 @@ fn pong_main(config: &str, listen: &str, mode: PongMode) {
                             Err(_) => return,
                         }
                     };
-                    let _ = publisher.put(sample.payload().clone()).wait();
+                    let _ = publisher.put(stamped(&sample)).wait();
                 });
                 tokio::task::spawn_blocking(move || echo.join()).await.unwrap().unwrap();
             }
         }
     });
+}
+
+/// The pong's answer: the ping's payload with the instant the pong got it (CLOCK_MONOTONIC,
+/// the host's one clock) in bytes 8..16.
+fn stamped(sample: &zenoh::sample::Sample) -> Vec<u8> {
+    let now = monotonic_ns();
+    let mut bytes = sample.payload().to_bytes().into_owned();
+    if bytes.len() >= 16 {
+        bytes[8..16].copy_from_slice(&now.to_le_bytes());
+    }
+    bytes
 }
 
 /// The knobs of the hop, each a ping process and a pong process of their own (the
@@ -387,18 +414,22 @@ fn knob_row(configs: &(PathBuf, PathBuf), proto: &str, mode: PongMode, env: Opti
     let out = c.stderr(std::process::Stdio::null()).output().ok()?;
     let line = String::from_utf8_lossy(&out.stdout);
     let v: Vec<f64> = line.split_whitespace().filter_map(|w| w.parse().ok()).collect();
-    (v.len() == 5).then(|| RealTimeFigures { pct_us: [v[0], v[1], v[2], v[3]], late_share: v[4] })
+    (v.len() == 8).then(|| RealTimeFigures {
+        pct_us: [v[0], v[1], v[2], v[3]],
+        late_share: v[4],
+        hops_us: Some([v[5], v[6], v[7]]),
+    })
 }
 
 /// The ping side of `knob_row`: 3000 round trips at 1 kHz, printed as
-/// "p50 p90 p99 max late_share".
+/// "p50 p90 p99 max late_share put_call_p50 out_p50 back_p50".
 fn ping_child_main(args: &[String]) {
     let configs = (PathBuf::from(&args[0]), PathBuf::from(&args[1]));
     let (proto, mode) = (args[2].clone(), PongMode::parse(&args[3]));
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
     let f = rt.block_on(bare_ping_pong_with(&configs, &proto, mode, 1000.0, 3000));
-    let p = f.pct_us;
-    println!("{} {} {} {} {}", p[0], p[1], p[2], p[3], f.late_share);
+    let (p, h) = (f.pct_us, f.hops_us.unwrap_or([f64::NAN; 3]));
+    println!("{} {} {} {} {} {} {} {}", p[0], p[1], p[2], p[3], f.late_share, h[0], h[1], h[2]);
 }
 
 /// The process CPU (user + system) of this process and its children so far, seconds.
@@ -505,7 +536,7 @@ fn unix_floor(dir: &Path, rate_hz: f64, samples: usize) -> RealTimeFigures {
     drop(s);
     let _ = pong.wait();
     let late = v.iter().filter(|&&r| r > period_ns).count();
-    RealTimeFigures { pct_us: pct(v), late_share: late as f64 / samples as f64 }
+    RealTimeFigures { pct_us: pct(v), late_share: late as f64 / samples as f64, hops_us: None }
 }
 
 /// The floor's echo: every 64 B read is written back, until the socket closes.
@@ -559,7 +590,11 @@ async fn rig_realtime(dir: &Path, rate_hz: f64, steps: u64) -> Option<RealTimeFi
     let l = s.latency;
     // A late command leaves its tick without a fresh one: counted as missing too.
     let late = s.late_commands.max(s.missing_commands) as f64 / s.steps_done.max(1) as f64;
-    Some(RealTimeFigures { pct_us: [l.p50_ns, l.p90_ns, l.p99_ns, l.max_ns].map(|v| v as f64 / 1e3), late_share: late })
+    Some(RealTimeFigures {
+        pct_us: [l.p50_ns, l.p90_ns, l.p99_ns, l.max_ns].map(|v| v as f64 / 1e3),
+        late_share: late,
+        hops_us: None,
+    })
 }
 
 /// Configs (ping, pong) for the floor measurements: the run's identities' for QUIC,
@@ -685,6 +720,13 @@ fn print_rt(name: &str, f: &RealTimeFigures) {
         p[2],
         f.late_share * 100.0
     );
+    if let Some([put, out, back]) = f.hops_us {
+        println!(
+            "{:<44} where it goes (p50): ping's put() {put:>6.1} µs, put → pong's callback {out:>6.1} µs, \
+             pong's callback → ping's {back:>6.1} µs",
+            ""
+        );
+    }
 }
 
 fn bin_dir() -> Option<PathBuf> {
