@@ -941,7 +941,7 @@ fn realtime(rt: &tokio::runtime::Runtime, args: &[String]) {
 }
 
 fn print_footprint(dir: &Path) {
-    println!("\n== footprint of rig sim --realtime at 1 kHz (target ≤ 30 MB resident per node) ==");
+    println!("\n== footprint of rig sim --realtime at 1 kHz (target ≤ 25 MB resident per node) ==");
     let mb = |kib: u64| kib as f64 / 1024.0;
     for f in footprint(dir).unwrap_or_default() {
         println!(
