@@ -489,14 +489,30 @@ pub async fn record(mut a: RecordArgs) -> anyhow::Result<()> {
     let stop = rig_node::shutdown_signal();
     tokio::pin!(stop);
     let mut rejected = Rejected::default();
-    loop {
-        let s = tokio::select! {
-            _ = &mut stop => break,
-            s = sub.recv_async() => match s { Ok(s) => s, Err(_) => break },
-        };
+    let mut write = |s: zenoh::sample::Sample| -> anyhow::Result<()> {
         let sample = Sample::from_wire(s.key_expr().as_str(), s.payload().to_bytes().into_owned());
         rejected.count(&sample);
-        sink.write(sample)?;
+        sink.write(sample)
+    };
+    loop {
+        let s = tokio::select! {
+            _ = &mut stop => {
+                // What arrived before the signal is recorded too: a recorder behind
+                // the run (a loaded host) still has the run's last samples queued, and
+                // more waiting on the full queue. Drained until 200 ms pass without
+                // one, for at most 2 s (a run still going is cut there).
+                let until = tokio::time::Instant::now() + Duration::from_secs(2);
+                while tokio::time::Instant::now() < until {
+                    match tokio::time::timeout(Duration::from_millis(200), sub.recv_async()).await {
+                        Ok(Ok(s)) => write(s)?,
+                        _ => break,
+                    }
+                }
+                break;
+            }
+            s = sub.recv_async() => match s { Ok(s) => s, Err(_) => break },
+        };
+        write(s)?;
     }
     rejected.report();
     let r = sink.finish()?;
