@@ -105,6 +105,14 @@ pub fn subject_name(id: Identity, robot: &str) -> String {
     }
 }
 
+/// Every identity of a set for `robots`, with the robot it is made for: each robot's
+/// own identities, and the fleet-wide ones once (with the first robot).
+fn identities_of(robots: &[String]) -> impl Iterator<Item = (&str, Identity)> {
+    robots.iter().enumerate().flat_map(|(i, robot)| {
+        Identity::ALL.into_iter().filter(move |id| i == 0 || !id.fleet_wide()).map(move |id| (robot.as_str(), id))
+    })
+}
+
 /// A CA and one certificate and key per identity, in one directory: `ca.pem`,
 /// `<identity>.pem`, `<identity>.key` (mode 0600), and `<identity>.json5`, the Zenoh
 /// config of a process of that identity.
@@ -233,24 +241,11 @@ impl IdentitySet {
         )?;
         if let Some(local) = &local {
             write_file(&set.dir.join(LocalSocket::DICTIONARY), local.dictionary().as_bytes(), 0o600)?;
-            for robot in &set.robots {
-                for id in Identity::ALL.into_iter().filter(|&id| id != Identity::Router) {
-                    if id.fleet_wide() && robot != &set.robots[0] {
-                        continue;
-                    }
-                    let stem = set.stem(robot, id);
-                    let text = routed_config_text(
-                        &files_at,
-                        &stem,
-                        id,
-                        own_robot(id, robot),
-                        robots,
-                        router,
-                        Some(local),
-                        true,
-                    );
-                    write_file(&set.dir.join(format!("{}.unix.json5", stem.display())), text.as_bytes(), 0o600)?;
-                }
+            for (robot, id) in identities_of(&set.robots).filter(|&(_, id)| id != Identity::Router) {
+                let stem = set.stem(robot, id);
+                let text =
+                    routed_config_text(&files_at, &stem, id, own_robot(id, robot), robots, router, Some(local), true);
+                write_file(&set.dir.join(format!("{}.unix.json5", stem.display())), text.as_bytes(), 0o600)?;
             }
         }
         Ok(set)
@@ -299,22 +294,17 @@ impl IdentitySet {
                 std::fs::DirBuilder::new().mode(0o700).create(&sub).map_err(io(&sub))?;
             }
         }
-        for robot in &set.robots {
-            for id in Identity::ALL {
-                if id.fleet_wide() && robot != &set.robots[0] {
-                    continue;
-                }
-                let (cert, key) = leaf(&ca, &subject_name(id, robot), options)?;
-                let stem = set.stem(robot, id);
-                write_file(&set.dir.join(format!("{}.pem", stem.display())), cert.as_bytes(), 0o644)?;
-                if !hold {
-                    write_file(&set.dir.join(format!("{}.key", stem.display())), key.as_bytes(), 0o600)?;
-                }
-                let config = config_of(robot, id, &stem);
-                write_file(&set.dir.join(format!("{}.json5", stem.display())), config.as_bytes(), config_mode)?;
-                if hold {
-                    set.held.push((id, cert, key));
-                }
+        for (robot, id) in identities_of(&options.robots) {
+            let (cert, key) = leaf(&ca, &subject_name(id, robot), options)?;
+            let stem = set.stem(robot, id);
+            write_file(&set.dir.join(format!("{}.pem", stem.display())), cert.as_bytes(), 0o644)?;
+            if !hold {
+                write_file(&set.dir.join(format!("{}.key", stem.display())), key.as_bytes(), 0o600)?;
+            }
+            let config = config_of(robot, id, &stem);
+            write_file(&set.dir.join(format!("{}.json5", stem.display())), config.as_bytes(), config_mode)?;
+            if hold {
+                set.held.push((id, cert, key));
             }
         }
         Ok(set)
@@ -692,15 +682,10 @@ impl LocalSocket {
     pub const DICTIONARY: &'static str = "router.passwords";
 
     fn new(path: &Path, robots: &[String], files_at: &Path) -> Result<Self, SecurityError> {
-        let mut passwords = Vec::new();
-        for (i, robot) in robots.iter().enumerate() {
-            for id in Identity::ALL.into_iter().filter(|&id| id != Identity::Router) {
-                if id.fleet_wide() && i > 0 {
-                    continue;
-                }
-                passwords.push((subject_name(id, robot), random_password()?));
-            }
-        }
+        let passwords = identities_of(robots)
+            .filter(|&(_, id)| id != Identity::Router)
+            .map(|(robot, id)| Ok((subject_name(id, robot), random_password()?)))
+            .collect::<Result<_, SecurityError>>()?;
         Ok(Self { path: path.to_owned(), passwords, dictionary_at: files_at.join(Self::DICTIONARY) })
     }
 

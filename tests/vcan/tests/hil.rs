@@ -118,11 +118,7 @@ fn start_loop_on(dir: &Path, robot: &str, drives: Proc, bridge_config: &Path, br
     let controller = Proc::spawn(dir, "controller", &c);
     // The bridge only once the controller listens, as `rig hil` starts them: a bridge
     // ready before any controller times out and idles the drives.
-    let t0 = Instant::now();
-    while !controller.log_text().contains("controller ready") {
-        assert!(t0.elapsed() < Duration::from_secs(60), "controller never ready:\n{}", controller.log_text());
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    wait_until_ready(&controller);
     let mut b = common(bp, "plant");
     b.extend([
         "--connect".into(),
@@ -299,12 +295,32 @@ async fn forged_commands_without_the_controllers_identity_move_no_wheel() {
     assert_eq!(b, 0, "a certificate of another CA connected");
     let moved = set_points_after(&seen, stopped);
     assert_eq!(moved, 0, "forged commands reached the wheels; bridge log:\n{}", l.bridge.log_text());
-    // The positive control: the run's own controller identity is obeyed.
-    let before = Instant::now();
-    forge(&dir, robot, &l.ids.join("controller.json5"), &l, 8.0, 60.0).await;
-    let moved = set_points_after(&seen, before);
-    assert!(moved > 0, "commands with the controller's identity moved nothing; bridge log:\n{}", l.bridge.log_text());
+    controller_identity_moves_the_wheels(&dir, robot, &l.ids.join("controller.json5"), &l, &seen).await;
     drop(l.drives);
+}
+
+/// The positive control of a forgery test: `forge-commands` with the controller's own
+/// identity (its config `config`) is obeyed, so a check that forged commands moved
+/// nothing can fail.
+async fn controller_identity_moves_the_wheels(dir: &Path, robot: &str, config: &Path, l: &Loop, seen: &Seen) {
+    let before = Instant::now();
+    forge(dir, robot, config, l, 8.0, 60.0).await;
+    let moved = set_points_after(seen, before);
+    assert!(
+        moved > 0,
+        "commands with the controller's identity ({}) moved nothing; bridge log:\n{}",
+        config.display(),
+        l.bridge.log_text()
+    );
+}
+
+/// Waits until `controller` has linked and declared itself ready.
+fn wait_until_ready(controller: &Proc) {
+    let t0 = Instant::now();
+    while !controller.log_text().contains("controller ready") {
+        assert!(t0.elapsed() < Duration::from_secs(60), "controller never ready:\n{}", controller.log_text());
+        std::thread::sleep(Duration::from_millis(50));
+    }
 }
 
 /// The robot's own loop, as its services run it: `rig router` with its Unix socket
@@ -346,11 +362,7 @@ async fn through_the_routers_unix_socket_the_controller_drives_and_another_ident
     let mut c: Vec<String> = node("controller.unix").collect();
     c.extend(["--kind", "kanayama", "--scenario", "deploy/scenarios/paper-hil.toml"].map(str::to_owned));
     let controller = Proc::spawn(&dir, "controller", &c);
-    let t0 = Instant::now();
-    while !controller.log_text().contains("controller ready") {
-        assert!(t0.elapsed() < Duration::from_secs(60), "controller never ready:\n{}", controller.log_text());
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    wait_until_ready(&controller);
     let mut b: Vec<String> = node("plant.unix").collect();
     let bench = safety_bench_config(&dir).display().to_string();
     b.extend(["--config".to_owned(), bench, "--interface".to_owned(), "vcan0".to_owned()]);
@@ -366,10 +378,7 @@ async fn through_the_routers_unix_socket_the_controller_drives_and_another_ident
     assert!(saw > 0, "the observer saw no state through the socket; router log:\n{}", router.log_text());
     let moved = set_points_after(&seen, stopped);
     assert_eq!(moved, 0, "the observer's commands reached the wheels; bridge log:\n{}", l.bridge.log_text());
-    let before = Instant::now();
-    forge(&dir, robot, &l.ids.join("controller.unix.json5"), &l, 8.0, 60.0).await;
-    let moved = set_points_after(&seen, before);
-    assert!(moved > 0, "the controller's credentials moved nothing; bridge log:\n{}", l.bridge.log_text());
+    controller_identity_moves_the_wheels(&dir, robot, &l.ids.join("controller.unix.json5"), &l, &seen).await;
     drop(l.drives);
     drop(router);
     let _ = std::fs::remove_dir_all(&run);
