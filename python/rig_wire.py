@@ -157,6 +157,7 @@ TOPICS = {
     "loop_delay": "LoopDelay",
     "drive/bus": "BusStatus",
     "cmd/teleop": "WheelCommand",
+    "estop/release": "EStop",
 }
 MESSAGES = list(dict.fromkeys(TOPICS.values()))
 

@@ -301,7 +301,10 @@ pub struct CertsArgs {
     #[arg(long, default_value_t = 365, value_parser = clap::value_parser!(u32).range(1..=3650))]
     pub valid_days: u32,
     /// Where the files will be installed (the configs name them there), e.g.
-    /// /etc/rig/certs. Default: DIR itself.
+    /// /etc/rig/certs. Default: DIR itself. With --router: where the robot's services
+    /// load their files from, as systemd credentials; DIR/robot/ then holds those files
+    /// (router, plant and controller, their configs naming /run/credentials/UNIT/), and
+    /// the other configs name DIR (docs/src/deploy.md).
     #[arg(long, value_name = "DIR")]
     pub install_dir: Option<PathBuf>,
     /// Link the processes through one router at this endpoint (e.g.

@@ -306,6 +306,17 @@ pub fn certs(a: CertsArgs) -> anyhow::Result<()> {
             rig_node::security::LocalSocket::DICTIONARY
         );
     }
+    if let (Some(_), Some(install)) = (&a.router, &a.install_dir) {
+        let robot = a.out.join(rig_node::security::ROBOT_DIR);
+        println!(
+            "the robot's services' files (router, plant, controller; nothing of the other identities) are in {}: \
+             install them as root's, 0600, in {} (sudo install -d -m700 {1} && sudo install -m600 {}/* {1}/); \
+             each unit loads its own as systemd credentials",
+            robot.display(),
+            install.display(),
+            robot.display()
+        );
+    }
     Ok(())
 }
 
@@ -408,9 +419,19 @@ pub async fn estop(mut a: EstopArgs) -> anyhow::Result<()> {
         Err(_) => bail!(
             "the e-stop was not confirmed within {:.1} s on {}: the link did not answer; {}",
             bound.as_secs_f64(),
-            keys.estop(),
+            estop_key(&a, &keys),
             unconfirmed(&a)
         ),
+    }
+}
+
+/// Where the e-stop is put: a release has a key of its own, which only the operator
+/// may put on (the nodes refuse a release on the engage key).
+fn estop_key(a: &EstopArgs, keys: &Keys) -> String {
+    if a.release {
+        keys.estop_release()
+    } else {
+        keys.estop()
     }
 }
 
@@ -425,8 +446,8 @@ fn unconfirmed(a: &EstopArgs) -> &'static str {
 async fn estop_within(a: &EstopArgs, keys: &Keys) -> anyhow::Result<()> {
     let session = rig_node::open_robot_session(&a.zenoh, rig_node::Insecure::Warn, keys)
         .await
-        .with_context(|| format!("the e-stop was not sent on {}; {}", keys.estop(), unconfirmed(a)))?;
-    let estop: rig_node::Pub<EStop> = rig_node::Pub::declare(&session, keys.estop()).await?;
+        .with_context(|| format!("the e-stop was not sent on {}; {}", estop_key(a, keys), unconfirmed(a)))?;
+    let estop: rig_node::Pub<EStop> = rig_node::Pub::declare(&session, estop_key(a, keys)).await?;
     let status: rig_node::Sub<DriveStatus> = rig_node::Sub::declare(&session, keys.drive_status()).await?;
     let what = if a.release { "released" } else { "engaged" };
     let confirm = Duration::from_secs_f64(a.confirm_s);
@@ -454,15 +475,15 @@ async fn estop_within(a: &EstopArgs, keys: &Keys) -> anyhow::Result<()> {
         bail!(
             "no plant side confirmed the e-stop {what} within {} s on {} (is a bridge or plant-sim running on this robot's keys, with an identity this one can reach?); {}",
             a.confirm_s,
-            keys.estop(),
+            estop_key(a, keys),
             unconfirmed(a)
         );
     }
     let by: Vec<String> = confirmed.iter().map(|s| format!("{:?} {}", s.role, s.instance)).collect();
     if a.json.json {
-        print_json(&serde_json::json!({ "estop": what, "key": keys.estop(), "confirmed_by": by }))?;
+        print_json(&serde_json::json!({ "estop": what, "key": estop_key(a, keys), "confirmed_by": by }))?;
     } else {
-        println!("e-stop {what} on {}: confirmed by {}", keys.estop(), by.join(", "));
+        println!("e-stop {what} on {}: confirmed by {}", estop_key(a, keys), by.join(", "));
     }
     Ok(())
 }
@@ -701,6 +722,9 @@ pub async fn run_control(mut a: RunControlArgs, command: RunCommand) -> anyhow::
 
 /// `rig router`: a Zenoh session in router mode until SIGINT or SIGTERM.
 pub async fn router(a: RouterArgs) -> anyhow::Result<()> {
+    // Its key and every client's password are about to be in memory: closed to other
+    // processes of the same user (/proc/PID/mem, ptrace), as every node is.
+    rig_node::security::not_dumpable();
     let zenoh =
         rig_node::ZenohArgs { zenoh_config: Some(a.config.clone()), listen: a.listen.clone(), ..Default::default() };
     let config = rig_node::zenoh_config(&zenoh)?;

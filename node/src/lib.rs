@@ -11,6 +11,7 @@
 pub mod can;
 pub mod cli;
 pub mod config;
+pub mod estop;
 pub mod law;
 pub mod rt;
 pub mod security;

@@ -49,7 +49,22 @@ pub enum SecurityError {
     RobotTwice(String),
     #[error("the Unix socket {0} is relative: give an absolute path, e.g. /run/rig/router.sock")]
     RelativeSocket(PathBuf),
+    #[error("a fleet's set ({0} robots) has no one robot's services: make the robot's set with one --robot")]
+    FleetServices(usize),
 }
+
+/// The robot's services, each the identity it proves and the systemd unit it runs as
+/// (deploy/systemd): each unit loads its identity's files as systemd credentials, into
+/// `/run/credentials/UNIT`, which only that unit's user can read.
+pub const ROBOT_SERVICES: [(Identity, &str); 3] = [
+    (Identity::Router, "rig-router.service"),
+    (Identity::Plant, "rig-can-bridge.service"),
+    (Identity::Controller, "rig-controller.service"),
+];
+
+/// The folder of a routed set ([`IdentitySet::create_routed`] with a robot install
+/// directory) that holds what goes on the robot, and nothing else.
+pub const ROBOT_DIR: &str = "robot";
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> SecurityError + '_ {
     move |source| SecurityError::Io { path: path.to_owned(), source }
@@ -215,14 +230,25 @@ impl IdentitySet {
     /// own ([`LocalSocket`]). Those passwords are in every client config (Zenoh asks
     /// every link of a router that has a dictionary for one, QUIC too), so every config
     /// of such a set is mode 0600, and in the router's dictionary, `router.passwords`.
+    ///
+    /// With `robot_install` (where the robot's files will be, e.g. /etc/rig/certs), the
+    /// set also has [`ROBOT_DIR`]: what the robot's services ([`ROBOT_SERVICES`]) load
+    /// as systemd credentials, and nothing of the other identities. Each of their
+    /// configs names its files in its unit's credentials directory, and the router's
+    /// dictionary is there too (empty without a socket). The other configs name the
+    /// files where the set is made (the bench PC's).
     pub fn create_routed(
         dir: &Path,
         options: &CertOptions,
-        files_at: Option<&Path>,
+        robot_install: Option<&Path>,
         router: &str,
         socket: Option<&Path>,
     ) -> Result<Self, SecurityError> {
-        let files_at = files_at_absolute(dir, files_at)?;
+        files_at_absolute(dir, robot_install)?;
+        if robot_install.is_some() && options.robots.len() > 1 {
+            return Err(SecurityError::FleetServices(options.robots.len()));
+        }
+        let files_at = files_at_absolute(dir, None)?;
         let robots = &options.robots;
         let local = match socket {
             None => None,
@@ -248,7 +274,47 @@ impl IdentitySet {
                 write_file(&set.dir.join(format!("{}.unix.json5", stem.display())), text.as_bytes(), 0o600)?;
             }
         }
+        if robot_install.is_some() {
+            set.write_robot_services(router, local.as_ref())?;
+        }
         Ok(set)
+    }
+
+    /// [`ROBOT_DIR`]: for each of [`ROBOT_SERVICES`], its certificate, key and config
+    /// (through the router's socket where the set has one), naming its credentials; the
+    /// CA; and the router's dictionary. All 0600: systemd reads them as root.
+    fn write_robot_services(&self, router: &str, local: Option<&LocalSocket>) -> Result<(), SecurityError> {
+        let out = self.dir.join(ROBOT_DIR);
+        std::fs::DirBuilder::new().mode(0o700).create(&out).map_err(io(&out))?;
+        let copy = |name: &str| -> Result<(), SecurityError> {
+            let from = self.dir.join(name);
+            let bytes = std::fs::read(&from).map_err(io(&from))?;
+            write_file(&out.join(name), &bytes, 0o600)
+        };
+        copy("ca.pem")?;
+        let robot = self.robots[0].as_str();
+        for (id, unit) in ROBOT_SERVICES {
+            let credentials = Path::new("/run/credentials").join(unit);
+            let stem = PathBuf::from(id.name());
+            copy(&format!("{}.pem", id.name()))?;
+            copy(&format!("{}.key", id.name()))?;
+            let socket =
+                local.map(|s| LocalSocket { dictionary_at: credentials.join(LocalSocket::DICTIONARY), ..s.clone() });
+            let over_socket = socket.is_some() && id != Identity::Router;
+            let text = routed_config_text(
+                &credentials,
+                &stem,
+                id,
+                own_robot(id, robot),
+                &self.robots,
+                router,
+                socket.as_ref(),
+                over_socket,
+            );
+            write_file(&out.join(format!("{}.json5", id.name())), text.as_bytes(), 0o600)?;
+        }
+        let dictionary = local.map(LocalSocket::dictionary).unwrap_or_default();
+        write_file(&out.join(LocalSocket::DICTIONARY), dictionary.as_bytes(), 0o600)
     }
 
     /// The path of the config of `id` (of the set's first robot) that links through the
@@ -536,7 +602,20 @@ fn leaf(
 /// of its own robot (`rig/*/<robot>/…`, any protocol version): robot A's controller
 /// cannot drive robot B.
 pub fn access_control(robots: &[String]) -> Value {
-    access_control_with(robots, None)
+    access_control_with(robots, None, Forwarded::Accepted)
+}
+
+/// Whether a config accepts what the router (a peer proving the router's certificate)
+/// forwards.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Forwarded {
+    /// Every process behind a router: what it forwards was checked where it entered
+    /// the router, against the certificate of the process that put it.
+    Accepted,
+    /// The router itself. Nothing links to it as a router, so a client proving the
+    /// router's certificate (its key stolen) has only what the table gives every
+    /// subject: it may subscribe, and put nothing.
+    Refused,
 }
 
 /// Which side of a router's Unix socket ([`LocalSocket`]) a config is on.
@@ -553,7 +632,7 @@ pub enum SocketSide {
 }
 
 /// [`access_control`], with the subjects of one side of a router's Unix socket.
-pub fn access_control_with(robots: &[String], socket: Option<SocketSide>) -> Value {
+pub fn access_control_with(robots: &[String], socket: Option<SocketSide>, forwarded: Forwarded) -> Value {
     let scoped = |id: Identity| -> Vec<(String, &str)> {
         match id.fleet_wide() {
             true => vec![(id.name().to_owned(), "")],
@@ -580,18 +659,20 @@ pub fn access_control_with(robots: &[String], socket: Option<SocketSide>) -> Val
     let mut policies = vec![json!({ "id": "everyone", "rules": ["subscribe", "deliver"], "subjects": all })];
     // What a router forwards was checked where it entered the router, against the
     // certificate of the process that put it.
-    rules.push(json!({
-        "id": "forwarded",
-        "messages": ["put", "liveliness_token"],
-        "flows": ["ingress"],
-        "permission": "allow",
-        "key_exprs": [Keys::everything()],
-    }));
-    let router_subjects = match socket {
-        Some(SocketSide::Client) => json!([Identity::Router.name(), UNIX_ROUTER_SUBJECT]),
-        _ => json!([Identity::Router.name()]),
-    };
-    policies.push(json!({ "id": "router", "rules": ["forwarded"], "subjects": router_subjects }));
+    if forwarded == Forwarded::Accepted {
+        rules.push(json!({
+            "id": "forwarded",
+            "messages": ["put", "liveliness_token"],
+            "flows": ["ingress"],
+            "permission": "allow",
+            "key_exprs": [Keys::everything()],
+        }));
+        let router_subjects = match socket {
+            Some(SocketSide::Client) => json!([Identity::Router.name(), UNIX_ROUTER_SUBJECT]),
+            _ => json!([Identity::Router.name()]),
+        };
+        policies.push(json!({ "id": "router", "rules": ["forwarded"], "subjects": router_subjects }));
+    }
     for id in Identity::ALL.into_iter().filter(|id| !id.fleet_wide()) {
         for (subject, robot) in scoped(id) {
             let mut own = Vec::new();
@@ -871,7 +952,11 @@ fn config_text(files_at: &Path, stem: &Path, robot: Option<&str>, robots: &[Stri
     if let Some(auth) = auth {
         config["transport"]["auth"] = auth;
     }
-    config["access_control"] = access_control_with(robots, socket);
+    let forwarded = match config["mode"].as_str() {
+        Some("router") => Forwarded::Refused,
+        _ => Forwarded::Accepted,
+    };
+    config["access_control"] = access_control_with(robots, socket, forwarded);
     // Whose config this is (Zenoh's free-form metadata, seen in its admin space): a
     // node started for another robot refuses it ([`config_robot`]).
     config["metadata"] = json!({ "rig_identity": stem.to_string().rsplit('/').next(), "rig_robot": robot });
@@ -1300,12 +1385,17 @@ mod tests {
                 assert!(users.contains(&name), "{subject}");
             }
         }
-        let policy = |c: &Value, id: &str| -> Value {
-            c["access_control"]["policies"].as_array().unwrap().iter().find(|p| p["id"] == id).unwrap().clone()
+        let find = |c: &Value, id: &str| -> Option<Value> {
+            c["access_control"]["policies"].as_array().unwrap().iter().find(|p| p["id"] == id).cloned()
         };
+        let policy = |c: &Value, id: &str| -> Value { find(c, id).unwrap_or_else(|| panic!("no policy {id}")) };
         let who = policy(&router, "controller.beta")["subjects"].clone();
         assert_eq!(who, json!(["controller.beta", "controller.beta@unixsock"]));
-        assert_eq!(policy(&router, "router")["subjects"], json!(["router"]));
+        // The router forwards nothing for a client proving the router's certificate: a
+        // stolen router key puts nothing through it.
+        assert_eq!(find(&router, "router"), None, "the router's own config trusts a router subject");
+        let rules = router["access_control"]["rules"].as_array().unwrap();
+        assert!(rules.iter().all(|r| r["id"] != "forwarded"), "{rules:?}");
 
         for robot in ["alpha", "beta"] {
             let stem = set.dir().join(robot).join("plant");

@@ -101,4 +101,5 @@ any_message!(
     BusStatus => BusStatus,
     // Topics of a message type listed above (no `From` of the type: it is the first's).
     ; also TeleopCmd => WheelCommand,
+    EStopRelease => EStop,
 );

@@ -34,7 +34,9 @@ pub enum Topic {
     SimControl,
     /// [`crate::DriveStatus`], from the CAN bridge.
     DriveStatus,
-    /// [`crate::EStop`], from anyone allowed to stop the robot.
+    /// [`crate::EStop`] engaging the e-stop, from anyone allowed to stop the robot. A
+    /// release here is refused and logged by every node: releases travel on
+    /// [`Topic::EStopRelease`], which only the operator may put.
     EStop,
     /// [`crate::LoopDelay`], from plant-sim or can-bridge.
     LoopDelay,
@@ -43,10 +45,14 @@ pub enum Topic {
     /// [`crate::WheelCommand`] of a person driving by hand (role `Teleop`), from the
     /// ROS 2 adapter; plant-sim and can-bridge heed it only when configured to.
     TeleopCmd,
+    /// [`crate::EStop`] releasing the e-stop (`rig estop --release`): the operator's
+    /// alone, so that no other identity (a process of the run, a stolen key of the
+    /// robot's) can set the wheels turning again after a stop.
+    EStopRelease,
 }
 
 impl Topic {
-    pub const ALL: [Topic; 11] = [
+    pub const ALL: [Topic; 12] = [
         Topic::State,
         Topic::WheelCmd,
         Topic::Reference,
@@ -58,6 +64,7 @@ impl Topic {
         Topic::LoopDelay,
         Topic::BusStatus,
         Topic::TeleopCmd,
+        Topic::EStopRelease,
     ];
 
     /// The topic's part of the key, after `rig/v3/<robot>/`.
@@ -74,6 +81,7 @@ impl Topic {
             Topic::LoopDelay => "loop_delay",
             Topic::BusStatus => "drive/bus",
             Topic::TeleopCmd => "cmd/teleop",
+            Topic::EStopRelease => "estop/release",
         }
     }
 
@@ -159,6 +167,7 @@ impl Topic {
             Topic::SimControl => &[Identity::Rig],
             Topic::EStop => &[Identity::Operator, Identity::Rig],
             Topic::TeleopCmd => &[Identity::Teleop],
+            Topic::EStopRelease => &[Identity::Operator],
         }
     }
 }
@@ -224,6 +233,11 @@ impl Keys {
     }
     pub fn estop(&self) -> String {
         self.key(Topic::EStop)
+    }
+
+    /// Where the operator releases the e-stop ([`Topic::EStopRelease`]).
+    pub fn estop_release(&self) -> String {
+        self.key(Topic::EStopRelease)
     }
     pub fn loop_delay(&self) -> String {
         self.key(Topic::LoopDelay)
@@ -335,6 +349,8 @@ mod tests {
         assert_eq!(Topic::WheelCmd.writers(), [Identity::Controller]);
         assert_eq!(Topic::SimControl.writers(), [Identity::Rig]);
         assert_eq!(Topic::EStop.writers(), [Identity::Operator, Identity::Rig]);
+        // A release: the operator's alone.
+        assert_eq!(Topic::EStopRelease.writers(), [Identity::Operator]);
         assert!(Topic::ALL.iter().all(|t| !t.writers().contains(&Identity::Observer)));
         assert!(Topic::ALL.iter().all(|t| !t.writers().is_empty()), "a topic nobody may put on");
         for i in Identity::ALL {

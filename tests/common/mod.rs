@@ -309,3 +309,17 @@ impl Drop for Procs {
         }
     }
 }
+
+/// A Python with the packages of python/requirements-attack.txt (aioquic, a QUIC
+/// stack the rig did not write), for the attacks of tests/attack/quic_stall.py.
+pub fn python_with_aioquic() -> PathBuf {
+    static PYTHON: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    PYTHON
+        .get_or_init(|| {
+            let python = venv_of("py-attack", "python/requirements-attack.txt");
+            let ok = Command::new(&python).args(["-c", "import aioquic"]).status().is_ok_and(|s| s.success());
+            assert!(ok, "the venv of {} lacks aioquic", python.display());
+            python
+        })
+        .clone()
+}

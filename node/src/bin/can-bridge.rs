@@ -7,7 +7,7 @@ use can_bridge::bridge::{Bridge, Outputs};
 use can_bridge::bus::BusEvent;
 use can_bridge::config::{BridgeConfig, DriveKind};
 use clap::Parser;
-use proto::{keys::Keys, BusState, BusStatus, DriveStatus, EStop, LoopDelay, RobotState, Role, SenderId, WheelCommand};
+use proto::{keys::Keys, BusState, BusStatus, DriveStatus, LoopDelay, RobotState, Role, SenderId, WheelCommand};
 use rig_node::can::{from_socketcan, to_socketcan};
 use rig_node::{monotonic_ns, shutdown_signal, Pub, Sub, ZenohArgs};
 use socketcan::tokio::CanSocket;
@@ -164,7 +164,7 @@ async fn main() -> anyhow::Result<()> {
             true => Some(Sub::declare(&session, keys.key(proto::Topic::TeleopCmd)).await?),
             false => None,
         },
-        estops: Sub::declare(&session, keys.estop()).await?,
+        estops: rig_node::estop::EStops::declare(&session, &keys).await?,
     };
     let io = Io {
         states: Pub::declare(&session, keys.state()).await?,
@@ -208,7 +208,7 @@ struct Inputs {
     commands: Sub<WheelCommand>,
     /// The teleop key, with `accept_teleop` in the bridge config.
     teleop: Option<Sub<WheelCommand>>,
-    estops: Sub<EStop>,
+    estops: rig_node::estop::EStops,
 }
 
 /// The next teleop command, or never without the teleop subscription.

@@ -4,8 +4,8 @@ use anyhow::{bail, Context};
 use clap::Parser;
 use plant_sim::{CommandOutcome, Lockstep, PlantConfig, RealTime};
 use proto::{
-    keys::Keys, AxisFault, AxisPhase, AxisStatus, DriveStatus, EStop, LoopDelay, RobotState, Role, RunCommand,
-    SenderId, SimControl, SimPhase, SimStatus, WheelCommand,
+    keys::Keys, AxisFault, AxisPhase, AxisStatus, DriveStatus, LoopDelay, RobotState, Role, RunCommand, SenderId,
+    SimControl, SimPhase, SimStatus, WheelCommand,
 };
 use rig_node::rt::{RtArgs, Ticker};
 use rig_node::tap::Tap;
@@ -77,7 +77,7 @@ struct Io {
     /// commands.
     tap: Option<Tap>,
     control: Sub<SimControl>,
-    estops: Sub<EStop>,
+    estops: rig_node::estop::EStops,
     /// plant-sim's answer to an e-stop, as a bridge's: a drive status saying whether
     /// it is engaged (so `rig estop` is confirmed in simulation too).
     drive: Pub<DriveStatus>,
@@ -161,7 +161,7 @@ async fn main() -> anyhow::Result<()> {
         },
         tap,
         control: Sub::declare(&session, keys.sim_control()).await?,
-        estops: Sub::declare(&session, keys.estop()).await?,
+        estops: rig_node::estop::EStops::declare(&session, &keys).await?,
         drive: Pub::declare(&session, keys.drive_status()).await?,
         drive_seq: AtomicU64::new(0),
     };
