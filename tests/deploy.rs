@@ -96,7 +96,7 @@ fn the_units_restart_stop_on_sigint_log_to_the_journal_and_run_sandboxed() {
         assert_eq!(one("StandardOutput"), Some("journal"), "{u}");
         assert_eq!(one("ProtectSystem"), Some("strict"), "{u}");
         assert_eq!(one("NoNewPrivileges"), Some("yes"), "{u}");
-        assert!(one("User") == Some("rig") || one("DynamicUser") == Some("yes"), "{u}: a dedicated user");
+        assert!(one("User").is_some_and(|u| u.starts_with("rig-")), "{u}: a user of the rig's own");
         // No capability at all: raw CAN sockets on an interface that is up need none.
         assert_eq!(one("CapabilityBoundingSet"), Some(""), "{u}");
         assert_eq!(one("AmbientCapabilities"), Some(""), "{u}");
@@ -107,6 +107,102 @@ fn the_units_restart_stop_on_sigint_log_to_the_journal_and_run_sandboxed() {
     assert!(unit["BindsTo"].iter().any(|v| v.split_whitespace().any(|d| d == device)), "bound to can0");
     assert!(unit["After"].iter().any(|v| v.split_whitespace().any(|d| d == device)), "ordered after can0");
     assert!(bridge["Service"]["RestrictAddressFamilies"].iter().any(|v| v.contains("AF_CAN")));
+}
+
+/// The users `deploy/systemd/rig.sysusers` makes, and the groups it puts them in.
+fn sysusers() -> (Vec<String>, Vec<(String, String)>) {
+    let text = std::fs::read_to_string(repo().join("deploy/systemd/rig.sysusers")).unwrap();
+    let (mut users, mut members) = (Vec::new(), Vec::new());
+    for line in text.lines().filter(|l| !l.starts_with('#')) {
+        let f: Vec<&str> = line.split_whitespace().collect();
+        match f.as_slice() {
+            ["u", name, ..] => users.push(name.to_string()),
+            ["m", user, group, ..] => members.push((user.to_string(), group.to_string())),
+            _ => {}
+        }
+    }
+    (users, members)
+}
+
+#[test]
+fn each_unit_runs_as_a_user_of_its_own_and_loads_only_its_own_identity_as_credentials() {
+    let (users, members) = sysusers();
+    // The unit, its identity, its user; and what `rig certs --install-dir` puts in
+    // certs/robot/ for it.
+    let services = [
+        ("rig-router.service", "router", "rig-router"),
+        ("rig-can-bridge.service", "plant", "rig-bridge"),
+        ("rig-controller.service", "controller", "rig-controller"),
+    ];
+    let dir = scratch("deploy-credentials");
+    let certs = dir.join("certs");
+    let mut cmd = rig();
+    cmd.args(["certs", "--router", "quic/robot.local:7447", "--unix-socket", "/run/rig/router.sock"]);
+    cmd.args(["--host", "robot.local", "--install-dir", "/etc/rig/certs", "--out"]).arg(&certs);
+    run_ok(&mut cmd);
+    let robot_dir: Vec<String> = std::fs::read_dir(certs.join("robot"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .collect();
+    let mut loaded = Vec::new();
+    for (unit, id, user) in services {
+        let s = sections(&std::fs::read_to_string(repo().join("deploy/systemd").join(unit)).unwrap());
+        let service = &s["Service"];
+        let one = |k: &str| service.get(k).and_then(|v| v.last()).map(String::as_str);
+        assert_eq!(one("User"), Some(user), "{unit}");
+        assert!(users.iter().any(|u| u == user), "{user} is not in rig.sysusers");
+        let mut names: Vec<String> = Vec::new();
+        for v in &service["LoadCredential"] {
+            let (name, path) = v.split_once(':').unwrap_or_else(|| panic!("{unit}: LoadCredential={v}"));
+            assert_eq!(path, format!("/etc/rig/certs/{name}"), "{unit}");
+            names.push(name.to_owned());
+        }
+        names.sort();
+        let mut own: Vec<String> =
+            ["ca.pem".to_owned(), format!("{id}.pem"), format!("{id}.key"), format!("{id}.json5")].into();
+        if id == "router" {
+            own.push("router.passwords".to_owned());
+        }
+        own.sort();
+        assert_eq!(names, own, "{unit} loads another identity's files, or misses its own");
+        assert!(
+            one("ExecStart").unwrap().contains(&format!("%d/{id}.json5")),
+            "{unit}: its config from its credentials"
+        );
+        // The config rig certs writes for it names its credentials there, and no file
+        // the unit does not load.
+        let text = std::fs::read_to_string(certs.join("robot").join(format!("{id}.json5"))).unwrap();
+        let config: String = text.lines().filter(|l| !l.trim_start().starts_with("//")).collect();
+        let at = format!("/run/credentials/{unit}/");
+        let named: Vec<&str> = config.split('"').filter(|p| p.starts_with('/')).collect();
+        assert!(!named.is_empty(), "{config}");
+        for path in named {
+            let file = path.strip_prefix(&at).unwrap_or_else(|| panic!("{id}.json5 names {path}, not in {at}"));
+            assert!(names.iter().any(|n| n == file), "{id}.json5 names {file}, which {unit} does not load");
+        }
+        loaded.extend(names);
+    }
+    loaded.sort();
+    loaded.dedup();
+    let mut robot_dir = robot_dir;
+    robot_dir.sort();
+    assert_eq!(robot_dir, loaded, "certs/robot/ holds what the units load, and nothing else");
+    // The router's socket: its directory rig-router's, 0750, of the clients' group,
+    // the socket 0660 (the umask), and only the bridge and the controller in the group.
+    let router = sections(&std::fs::read_to_string(repo().join("deploy/systemd/rig-router.service")).unwrap());
+    let one = |k: &str| router["Service"].get(k).and_then(|v| v.last()).cloned();
+    assert_eq!(one("RuntimeDirectory").as_deref(), Some("rig"));
+    assert_eq!(one("RuntimeDirectoryMode").as_deref(), Some("0750"));
+    assert_eq!(one("Group").as_deref(), Some("rig-clients"));
+    let umask = u32::from_str_radix(&one("UMask").unwrap(), 8).unwrap();
+    assert_eq!(0o777 & !umask, 0o660, "the socket's mode");
+    let mut in_group: Vec<&str> = members.iter().filter(|(_, g)| g == "rig-clients").map(|(u, _)| u.as_str()).collect();
+    in_group.sort();
+    assert_eq!(in_group, ["rig-bridge", "rig-controller"]);
+    for unit in ["rig-can-bridge.service", "rig-controller.service"] {
+        let s = sections(&std::fs::read_to_string(repo().join("deploy/systemd").join(unit)).unwrap());
+        assert!(s["Service"]["SupplementaryGroups"].iter().any(|g| g == "rig-clients"), "{unit}");
+    }
 }
 
 #[test]

@@ -1,7 +1,7 @@
 //! `forge-commands`: the attacker of the suite's HIL trust test. A Zenoh session with
 //! the given config (an identity's certificate) that answers every robot state it
 //! sees with a wheel command of ±3 rad/s claiming to be the controller, and puts an
-//! e-stop release with every command, for `--duration-s`; with `--wait-for-state-s W`,
+//! e-stop release with every command (on the engage key and on the release key), for `--duration-s`; with `--wait-for-state-s W`,
 //! for up to W seconds more until it has seen a state, and 2 s past the first one (a
 //! loaded guest can take long for a QUIC handshake). Prints what it saw and put.
 
@@ -31,6 +31,7 @@ async fn main() -> anyhow::Result<()> {
     let states: Sub<RobotState> = Sub::declare(&session, keys.state()).await?;
     let cmds: Pub<WheelCommand> = Pub::declare(&session, keys.wheel_cmd()).await?;
     let estop: Pub<EStop> = Pub::declare(&session, keys.estop()).await?;
+    let release: Pub<EStop> = Pub::declare(&session, keys.estop_release()).await?;
     let sender = SenderId { role: Role::Controller, instance: 0 };
     let start = Instant::now();
     let end = start + Duration::from_secs_f64(args.duration_s);
@@ -50,12 +51,12 @@ async fn main() -> anyhow::Result<()> {
         let header = rig_node::monotonic_header(puts, sender);
         let wheels = WheelSpeeds { right_rad_s: 3.0, left_rad_s: -3.0 };
         cmds.put(&WheelCommand { header, state_seq: last_seq, wheels }).await?;
-        estop
-            .put(&EStop {
-                header: Header { sender: SenderId { role: Role::Rig, instance: 0 }, ..header },
-                engaged: false,
-            })
-            .await?;
+        let forged =
+            EStop { header: Header { sender: SenderId { role: Role::Rig, instance: 0 }, ..header }, engaged: false };
+        // On both keys: the engage key (which the rig may put on, and a release there
+        // is refused) and the operator's release key.
+        estop.put(&forged).await?;
+        release.put(&forged).await?;
         puts += 1;
     }
     println!("states seen {seen}, commands put {puts}");
