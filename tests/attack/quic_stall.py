@@ -38,7 +38,7 @@ def half_open(host, port, n):
         conn = QuicConnection(configuration=configuration())
         conn.connect((host, port), now=time.time())
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        s.bind(("127.0.0.1", 0))
+        s.bind(("0.0.0.0", 0))
         for data, addr in conn.datagrams_to_send(now=time.time()):
             s.sendto(data, (host, port))
         held.append((conn, s))
