@@ -158,6 +158,7 @@ TOPICS = {
     "drive/bus": "BusStatus",
     "cmd/teleop": "WheelCommand",
     "estop/release": "EStop",
+    "estop/heartbeat": "EStop",
 }
 MESSAGES = list(dict.fromkeys(TOPICS.values()))
 

@@ -270,8 +270,18 @@ pub struct HilArgs {
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct EstopArgs {
-    #[arg(long)]
+    #[arg(long, conflicts_with = "hold")]
     pub release: bool,
+    /// Stay linked: put the operator's heartbeat (rig/v3/<robot>/estop/heartbeat) every
+    /// --heartbeat-period-s, and stop the wheels on a key press (without a terminal:
+    /// on each line); `r` releases the e-stop, `q` or the end of input quits. A bridge
+    /// with `operator_heartbeat_s` in its config drives only while the heartbeat is
+    /// heard, and engages the e-stop when it lapses (docs/src/hosts.md).
+    #[arg(long)]
+    pub hold: bool,
+    /// With --hold: how often the heartbeat is put.
+    #[arg(long, default_value_t = 0.1, value_parser = rig_node::number_in(0.01, 5.0), requires = "hold")]
+    pub heartbeat_period_s: f64,
     /// Give up (exit 1) when no link to the router is up within this many seconds (a
     /// client config); a plant side then has 1 s more to confirm.
     #[arg(long, default_value_t = 2.0, value_parser = rig_node::number_in(0.1, 60.0))]

@@ -412,6 +412,9 @@ fn live_channels(robot: &str) -> anyhow::Result<Vec<crate::record::live::Channel
 pub async fn estop(mut a: EstopArgs) -> anyhow::Result<()> {
     let keys = Keys::new(&a.robot)?;
     a.zenoh.connect_timeout_s.get_or_insert(a.timeout_s);
+    if a.hold {
+        return estop_hold(&a, &keys).await;
+    }
     // However the link behaves, the e-stop returns: link, confirmation, closing.
     let bound = Duration::from_secs_f64(a.zenoh.connect_timeout_s.unwrap_or(a.timeout_s) + a.confirm_s + 4.0);
     match tokio::time::timeout(bound, estop_within(&a, &keys)).await {
@@ -447,44 +450,227 @@ async fn estop_within(a: &EstopArgs, keys: &Keys) -> anyhow::Result<()> {
     let session = rig_node::open_robot_session(&a.zenoh, rig_node::Insecure::Warn, keys)
         .await
         .with_context(|| format!("the e-stop was not sent on {}; {}", estop_key(a, keys), unconfirmed(a)))?;
-    let estop: rig_node::Pub<EStop> = rig_node::Pub::declare(&session, estop_key(a, keys)).await?;
-    let status: rig_node::Sub<DriveStatus> = rig_node::Sub::declare(&session, keys.drive_status()).await?;
-    let what = if a.release { "released" } else { "engaged" };
-    let confirm = Duration::from_secs_f64(a.confirm_s);
-    let deadline = tokio::time::Instant::now() + confirm;
-    let mut confirmed: Vec<SenderId> = Vec::new();
-    let mut seq = 0;
-    // Until one confirms, and a repeat period more for the others.
-    while tokio::time::Instant::now() < deadline {
-        let sender = SenderId { role: Role::Tool, instance: std::process::id() };
-        let header = rig_node::monotonic_header(seq, sender);
-        estop.put(&EStop { header, engaged: !a.release }).await?;
-        seq += 1;
-        let until = (tokio::time::Instant::now() + ESTOP_REPEAT_PERIOD).min(deadline);
-        while let Ok(Some(d)) = tokio::time::timeout_at(until, status.recv()).await {
-            if d.estop_engaged != a.release && !confirmed.contains(&d.header.sender) {
-                confirmed.push(d.header.sender);
-            }
-        }
-        if !confirmed.is_empty() {
-            break;
-        }
-    }
+    let station = Station::declare(&session, keys).await?;
+    let confirmed = station.request(a.release, Duration::from_secs_f64(a.confirm_s)).await?;
     rig_node::close_session(session).await?;
+    report_estop(a, keys, a.release, &confirmed)
+}
+
+/// What `rig estop` says of one request: the plant sides that confirmed it, or the
+/// error that none did.
+fn report_estop(a: &EstopArgs, keys: &Keys, release: bool, confirmed: &[SenderId]) -> anyhow::Result<()> {
+    let what = if release { "released" } else { "engaged" };
+    let key = if release { keys.estop_release() } else { keys.estop() };
+    let unconfirmed = if release {
+        "the e-stop may still be engaged"
+    } else {
+        "the wheels may still turn: use the robot's own emergency stop"
+    };
     if confirmed.is_empty() {
         bail!(
-            "no plant side confirmed the e-stop {what} within {} s on {} (is a bridge or plant-sim running on this robot's keys, with an identity this one can reach?); {}",
+            "no plant side confirmed the e-stop {what} within {} s on {key} (is a bridge or plant-sim running on this robot's keys, with an identity this one can reach?); {unconfirmed}",
             a.confirm_s,
-            estop_key(a, keys),
-            unconfirmed(a)
         );
     }
     let by: Vec<String> = confirmed.iter().map(|s| format!("{:?} {}", s.role, s.instance)).collect();
     if a.json.json {
-        print_json(&serde_json::json!({ "estop": what, "key": estop_key(a, keys), "confirmed_by": by }))?;
+        print_json(&serde_json::json!({ "estop": what, "key": key, "confirmed_by": by }))?;
     } else {
-        println!("e-stop {what} on {}: confirmed by {}", estop_key(a, keys), by.join(", "));
+        println!("e-stop {what} on {key}: confirmed by {}", by.join(", "));
     }
+    Ok(())
+}
+
+/// The operator's side of the e-stop on one session: the engage and release keys,
+/// the heartbeat, and the plant sides' drive status that confirms.
+struct Station {
+    engage: rig_node::Pub<EStop>,
+    release: rig_node::Pub<EStop>,
+    heartbeat: rig_node::Pub<EStop>,
+    status: rig_node::Sub<DriveStatus>,
+    seq: std::sync::atomic::AtomicU64,
+}
+
+impl Station {
+    async fn declare(session: &zenoh::Session, keys: &Keys) -> anyhow::Result<Self> {
+        Ok(Self {
+            engage: rig_node::Pub::declare(session, keys.estop()).await?,
+            release: rig_node::Pub::declare(session, keys.estop_release()).await?,
+            heartbeat: rig_node::Pub::declare(session, keys.operator_heartbeat()).await?,
+            status: rig_node::Sub::declare(session, keys.drive_status()).await?,
+            seq: Default::default(),
+        })
+    }
+
+    fn message(&self, engaged: bool) -> EStop {
+        let seq = self.seq.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let sender = SenderId { role: Role::Tool, instance: std::process::id() };
+        EStop { header: rig_node::monotonic_header(seq, sender), engaged }
+    }
+
+    async fn beat(&self) -> anyhow::Result<()> {
+        self.heartbeat.put(&self.message(false)).await
+    }
+
+    /// Engages (or releases) the e-stop, repeating the request every 100 ms until a
+    /// plant side confirms it, and one period more for the others, or `confirm`
+    /// passes: who confirmed.
+    async fn request(&self, release: bool, confirm: Duration) -> anyhow::Result<Vec<SenderId>> {
+        let deadline = tokio::time::Instant::now() + confirm;
+        let mut confirmed: Vec<SenderId> = Vec::new();
+        while self.status.try_recv().is_some() {}
+        while tokio::time::Instant::now() < deadline {
+            match release {
+                true => self.release.put(&self.message(false)).await?,
+                false => self.engage.put(&self.message(true)).await?,
+            }
+            let until = (tokio::time::Instant::now() + ESTOP_REPEAT_PERIOD).min(deadline);
+            while let Ok(Some(d)) = tokio::time::timeout_at(until, self.status.recv()).await {
+                if d.estop_engaged != release && !confirmed.contains(&d.header.sender) {
+                    confirmed.push(d.header.sender);
+                }
+            }
+            if !confirmed.is_empty() {
+                break;
+            }
+        }
+        Ok(confirmed)
+    }
+}
+
+/// What the operator asked for at the keyboard (`rig estop --hold`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum HoldKey {
+    Stop,
+    Release,
+    Quit,
+}
+
+/// A key (a terminal, put in non-canonical mode while it is read) or a line (any other
+/// input) as what the operator asks for; the end of input quits.
+fn hold_key(first: Option<u8>) -> HoldKey {
+    match first {
+        None | Some(b'q') | Some(b'Q') => HoldKey::Quit,
+        Some(b'r') | Some(b'R') => HoldKey::Release,
+        Some(_) => HoldKey::Stop,
+    }
+}
+
+/// Reads the operator's keys on a thread of its own into `tx`. On a terminal, one
+/// byte at a time, without echo or line editing (restored when the input ends or the
+/// process exits through [`TerminalMode`]'s drop); otherwise one line at a time.
+fn read_hold_keys(tx: tokio::sync::mpsc::UnboundedSender<HoldKey>) -> Option<TerminalMode> {
+    use std::io::{BufRead, Read};
+    let terminal = TerminalMode::raw_stdin();
+    let per_byte = terminal.is_some();
+    std::thread::spawn(move || {
+        let stdin = std::io::stdin();
+        if per_byte {
+            let mut byte = [0u8; 1];
+            loop {
+                let key = match stdin.lock().read(&mut byte) {
+                    Ok(1) => hold_key(Some(byte[0])),
+                    _ => HoldKey::Quit,
+                };
+                if tx.send(key).is_err() || key == HoldKey::Quit {
+                    return;
+                }
+            }
+        }
+        let mut lines = stdin.lock();
+        loop {
+            let mut line = String::new();
+            let key = match lines.read_line(&mut line) {
+                Ok(0) | Err(_) => HoldKey::Quit,
+                // An empty line (Enter) stops the wheels.
+                Ok(_) => hold_key(Some(line.trim().bytes().next().unwrap_or(b'\n'))),
+            };
+            if tx.send(key).is_err() || key == HoldKey::Quit {
+                return;
+            }
+        }
+    });
+    terminal
+}
+
+/// The terminal's mode before `rig estop --hold` made it non-canonical; restored on drop.
+struct TerminalMode(libc::termios);
+
+impl TerminalMode {
+    fn raw_stdin() -> Option<Self> {
+        // SAFETY: tcgetattr/tcsetattr on fd 0 with a termios of our own.
+        unsafe {
+            if libc::isatty(0) != 1 {
+                return None;
+            }
+            let mut t: libc::termios = std::mem::zeroed();
+            if libc::tcgetattr(0, &mut t) != 0 {
+                return None;
+            }
+            let saved = t;
+            t.c_lflag &= !(libc::ICANON | libc::ECHO);
+            t.c_cc[libc::VMIN] = 1;
+            t.c_cc[libc::VTIME] = 0;
+            (libc::tcsetattr(0, libc::TCSANOW, &t) == 0).then_some(Self(saved))
+        }
+    }
+}
+
+impl Drop for TerminalMode {
+    fn drop(&mut self) {
+        // SAFETY: restoring the mode read from fd 0.
+        unsafe { libc::tcsetattr(0, libc::TCSANOW, &self.0) };
+    }
+}
+
+/// `rig estop --hold`: one session, the heartbeat every period, and the e-stop on the
+/// operator's key press, each request confirmed (or said not to be) as `rig estop`
+/// does, until `q` or the end of input.
+async fn estop_hold(a: &EstopArgs, keys: &Keys) -> anyhow::Result<()> {
+    let session = rig_node::open_robot_session(&a.zenoh, rig_node::Insecure::Warn, keys)
+        .await
+        .context("the operator's link was not made; no heartbeat is sent and the e-stop is not held")?;
+    let station = Station::declare(&session, keys).await?;
+    let (tx, mut keys_rx) = tokio::sync::mpsc::unbounded_channel();
+    let _terminal = read_hold_keys(tx);
+    let period = Duration::from_secs_f64(a.heartbeat_period_s);
+    eprintln!(
+        "rig: holding the e-stop of {}: the heartbeat every {} s on {}; press a key to stop the wheels (without a terminal: Enter), r to release, q to quit",
+        a.robot,
+        a.heartbeat_period_s,
+        keys.operator_heartbeat()
+    );
+    let mut ticks = tokio::time::interval(period);
+    ticks.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    let shutdown = rig_node::shutdown_signal();
+    tokio::pin!(shutdown);
+    loop {
+        tokio::select! {
+            _ = &mut shutdown => break,
+            _ = ticks.tick() => station.beat().await?,
+            k = keys_rx.recv() => {
+                let key = k.unwrap_or(HoldKey::Quit);
+                if key == HoldKey::Quit {
+                    break;
+                }
+                let release = key == HoldKey::Release;
+                // The heartbeat goes on while the request waits for its confirmation.
+                let confirm = station.request(release, Duration::from_secs_f64(a.confirm_s));
+                tokio::pin!(confirm);
+                let confirmed = loop {
+                    tokio::select! {
+                        c = &mut confirm => break c?,
+                        _ = ticks.tick() => station.beat().await?,
+                    }
+                };
+                if let Err(e) = report_estop(a, keys, release, &confirmed) {
+                    eprintln!("rig: error: {e:#}");
+                }
+            }
+        }
+    }
+    rig_node::close_session(session).await?;
+    eprintln!("rig: the heartbeat stopped: a bridge with operator_heartbeat_s engages its e-stop if it drives");
     Ok(())
 }
 

@@ -15,38 +15,9 @@
 mod common;
 
 use common::*;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
-
-struct Robot {
-    procs: Procs,
-    certs: PathBuf,
-    port: u16,
-}
-
-/// A router for the default robot on loopback QUIC and a real-time plant-sim as its
-/// client (a 600 s scenario: it runs until the test ends, holding zero commands).
-fn robot(name: &str) -> Robot {
-    let dir = scratch(name);
-    let port = free_udp_port();
-    let certs = dir.join("certs");
-    run_ok(rig().args(["certs", "--router", &format!("quic/127.0.0.1:{port}"), "--out"]).arg(&certs));
-    let scenario = scenario_with(&dir, &[("duration_s", "600.0")]);
-    let mut procs = Procs::new(&dir);
-    procs.spawn("router", rig().args(["router", "--config"]).arg(certs.join("router.json5")));
-    procs.wait_for_log("router", "listening on", Duration::from_secs(30));
-    let mut plant = Command::new(sibling_binary("plant-sim"));
-    plant.args(["--realtime", "--scenario"]).arg(&scenario);
-    plant.arg("--zenoh-config").arg(certs.join("plant.json5"));
-    procs.spawn("plant-sim", &mut plant);
-    Robot { procs, certs, port }
-}
-
-/// A UDP port on loopback that was free when asked.
-fn free_udp_port() -> u16 {
-    std::net::UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
-}
 
 /// `rig estop` as the operator, each on a new link: it must link within 1 s and be
 /// confirmed within 1 s more, or it exits non-zero (and `run_ok` panics with its output).
@@ -67,7 +38,7 @@ fn engage_and_release(certs: &Path, during: &str) {
     assert!(released.contains("e-stop released") && released.contains("confirmed by PlantSim"), "{during}: {released}");
 }
 
-fn attack(r: &mut Robot, name: &str, mode: &str, n: u32) {
+fn attack(r: &mut RoutedRobot, name: &str, mode: &str, n: u32) {
     let mut cmd = Command::new(python_with_aioquic());
     cmd.arg(repo().join("tests/attack/quic_stall.py"));
     cmd.args([mode, "127.0.0.1", &r.port.to_string(), &n.to_string()]);
@@ -76,10 +47,9 @@ fn attack(r: &mut Robot, name: &str, mode: &str, n: u32) {
 
 #[test]
 fn one_half_open_quic_initial_does_not_delay_the_operators_estop() {
-    let mut r = robot("stall-half-open");
+    let mut r = RoutedRobot::start("stall-half-open");
     // The positive control: the e-stop is confirmed before any attack (the plant-sim
     // has linked and runs).
-    r.procs.wait_for_log("plant-sim", "plant-sim ready", Duration::from_secs(30));
     engage_and_release(&r.certs, "before the attack");
     attack(&mut r, "half-open", "half-open", 1);
     // The router answered the Initial: its handshake for the stranger is under way, and
@@ -93,8 +63,7 @@ fn one_half_open_quic_initial_does_not_delay_the_operators_estop() {
 
 #[test]
 fn two_hundred_certificate_less_handshakes_at_once_do_not_delay_the_operators_estop() {
-    let mut r = robot("stall-no-cert");
-    r.procs.wait_for_log("plant-sim", "plant-sim ready", Duration::from_secs(30));
+    let mut r = RoutedRobot::start("stall-no-cert");
     engage_and_release(&r.certs, "before the attack");
     attack(&mut r, "no-cert", "no-cert", 200);
     r.procs.wait_for_log("no-cert", "round 1: 200 started", Duration::from_secs(60));

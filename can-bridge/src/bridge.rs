@@ -14,6 +14,10 @@
 //! * a heartbeat missing for three periods or a drive error → every wheel stopped,
 //!   reported in the status;
 //! * an e-stop → Estop to every axis at once;
+//! * with `operator_heartbeat_s` (the operator's dead-man, `rig estop --hold`): no
+//!   command is applied while the operator's heartbeat is not heard, and a heartbeat
+//!   missing for that long while driving engages the e-stop (latched: the operator's
+//!   release resets it);
 //! * the bus-off of a CAN controller (an error frame) → every wheel stopped, the axes
 //!   reported `BusOff`; after the kernel reports the controller restarted, the next
 //!   fresh command once every drive is heard again restarts the axes, as after a fault.
@@ -140,6 +144,11 @@ pub struct Counters {
     pub timeouts: u64,
     pub bus_errors: u64,
     pub malformed: u64,
+    /// Commands dropped because the operator's heartbeat was not heard (a dead-man
+    /// configured).
+    pub no_operator: u64,
+    /// Times the operator's heartbeat lapsed while driving, engaging the e-stop.
+    pub operator_lapses: u64,
 }
 
 struct Wheel {
@@ -197,6 +206,8 @@ pub struct Bridge {
     /// (0x1016): a bridge that dies, hangs or loses the bus falls silent, and each
     /// drive stops itself (0x6007).
     heartbeat: Option<HeartbeatProducer>,
+    /// When the operator's heartbeat was last heard (with a dead-man configured).
+    operator_seen_ns: Option<u64>,
 }
 
 impl Bridge {
@@ -238,6 +249,7 @@ impl Bridge {
             delay: DelayMeter::new(),
             bus: BusMonitor::new(1, id),
             heartbeat,
+            operator_seen_ns: None,
         }
     }
 
@@ -356,6 +368,11 @@ impl Bridge {
     pub fn handle_command(&mut self, cmd: &WheelCommand, now_ns: u64) -> Outputs {
         let mut out = Outputs::default();
         let Some(age_ns) = self.admit(cmd, now_ns) else { return out };
+        if self.operator_lapsed(now_ns) {
+            // The dead-man: nothing is driven while the operator is not heard.
+            self.counters.no_operator += 1;
+            return out;
+        }
         out.command_age_ns = Some(age_ns);
         match self.state {
             State::Armed { .. } | State::Driving { .. } => {
@@ -393,6 +410,27 @@ impl Bridge {
         }
         out.status = Some(self.status(now_ns));
         out
+    }
+
+    /// The operator's heartbeat (`rig estop --hold`), on its own key: engaged engages
+    /// the e-stop as [`Bridge::handle_estop`] does; otherwise it says the operator is
+    /// there (it never releases the e-stop).
+    pub fn handle_operator_heartbeat(&mut self, engaged: bool, now_ns: u64) -> Outputs {
+        if engaged {
+            return self.handle_estop(true, now_ns);
+        }
+        self.operator_seen_ns = Some(now_ns);
+        Outputs::default()
+    }
+
+    /// A dead-man is configured and the operator's heartbeat is not heard: never yet,
+    /// or not for `operator_heartbeat_s`.
+    fn operator_lapsed(&self, now_ns: u64) -> bool {
+        match (self.cfg.operator_heartbeat_ns, self.operator_seen_ns) {
+            (None, _) => false,
+            (Some(_), None) => true,
+            (Some(t), Some(seen)) => now_ns.saturating_sub(seen) > t,
+        }
     }
 
     /// Stops every wheel (zero, then idle), e.g. when the bridge shuts down.
@@ -508,6 +546,11 @@ impl Bridge {
             }
             _ => {}
         }
+        if matches!(self.state, State::Driving { .. }) && self.operator_lapsed(now_ns) {
+            self.counters.operator_lapses += 1;
+            self.stop_all(State::EStopped, out);
+            return true;
+        }
         match self.state {
             State::Faulted { retry_at_ns } if self.may_retry_start(retry_at_ns, now_ns) => {
                 self.start_retries += 1;
@@ -580,7 +623,13 @@ impl Bridge {
     pub fn poll_timeout(&self, now_ns: u64) -> u64 {
         let state_due = match self.state {
             State::Armed { since_ns, next_hold_ns } => Some(next_hold_ns.min(since_ns + self.timeout_ns() + 1)),
-            State::Driving { last_fresh_ns } => Some(last_fresh_ns + self.timeout_ns() + 1),
+            State::Driving { last_fresh_ns } => {
+                let dead_man = match (self.cfg.operator_heartbeat_ns, self.operator_seen_ns) {
+                    (Some(t), Some(seen)) => seen + t + 1,
+                    _ => u64::MAX,
+                };
+                Some((last_fresh_ns + self.timeout_ns() + 1).min(dead_man))
+            }
             // Due once every drive is heard: until then a heartbeat frame brings it.
             State::Faulted { retry_at_ns }
                 if self.start_retry_left() && (now_ns < retry_at_ns || self.all_heard(now_ns)) =>

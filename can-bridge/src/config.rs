@@ -22,6 +22,10 @@ pub struct RawBridge {
     /// through the ROS 2 adapter) while no controller drives. Default: false.
     #[serde(default)]
     pub accept_teleop: bool,
+    /// The operator's dead-man: with it, the wheels may be driven only while the
+    /// operator's heartbeat (`rig estop --hold`) is heard, and a heartbeat missing this
+    /// long while driving engages the e-stop. Absent: no heartbeat is needed.
+    pub operator_heartbeat_s: Option<f64>,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -238,6 +242,8 @@ pub struct BridgeConfig {
     pub status_period_ns: u64,
     pub controller_instance: Option<u32>,
     pub accept_teleop: bool,
+    /// `bridge.operator_heartbeat_s`: the operator's dead-man, if configured.
+    pub operator_heartbeat_ns: Option<u64>,
     pub geometry: Geometry,
     pub start: Pose,
     pub right: WheelConfig,
@@ -282,6 +288,7 @@ impl BridgeConfig {
         let hb = c.range("bridge.heartbeat_period_s", b.heartbeat_period_s, 0.001, 10.0);
         let startup = c.range("bridge.startup_timeout_s", b.startup_timeout_s, 0.01, 60.0);
         let status = c.range("bridge.status_period_s", b.status_period_s, 0.001, 10.0);
+        let operator = b.operator_heartbeat_s.map(|t| c.range("bridge.operator_heartbeat_s", t, 0.05, 10.0));
         let o = &raw.odometry;
         let geometry = Geometry {
             wheel_radius_m: c.range("odometry.wheel_radius_m", o.wheel_radius_m, 1e-3, 10.0),
@@ -368,6 +375,7 @@ impl BridgeConfig {
             status_period_ns: ns(status),
             controller_instance: b.controller_instance,
             accept_teleop: b.accept_teleop,
+            operator_heartbeat_ns: operator.map(ns),
             geometry,
             start,
             right: right.expect("checked"),
@@ -602,5 +610,18 @@ mod tests {
         let raw: RawBridgeFile = toml::from_str(&text).unwrap();
         let err = BridgeConfig::check(&raw).unwrap_err().to_string();
         assert!(err.contains("`canopen.mode` = 9: must be 3 (profile velocity; 9"), "{err}");
+    }
+
+    #[test]
+    fn the_operators_dead_man_is_off_unless_given_and_checked_when_it_is() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/can");
+        let text = std::fs::read_to_string(dir.join("robot-odrive.toml")).unwrap();
+        assert_eq!(BridgeConfig::from_text(&dir.join("robot-odrive.toml"), &text).unwrap().operator_heartbeat_ns, None);
+        let with = |t: &str| text.replace("[bridge]\n", &format!("[bridge]\noperator_heartbeat_s = {t}\n"));
+        assert!(with("0.5").contains("operator_heartbeat_s = 0.5"), "robot-odrive.toml has no [bridge] line");
+        let c = BridgeConfig::check(&toml::from_str(&with("0.5")).unwrap()).unwrap();
+        assert_eq!(c.operator_heartbeat_ns, Some(500_000_000));
+        let err = BridgeConfig::check(&toml::from_str(&with("0.01")).unwrap()).unwrap_err().to_string();
+        assert!(err.contains("`bridge.operator_heartbeat_s` = 0.01"), "{err}");
     }
 }

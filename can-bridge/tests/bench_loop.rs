@@ -480,3 +480,64 @@ fn nothing_is_due_before_poll_timeout_and_the_command_timeout_falls_on_it() {
     assert_eq!(b.bridge.state(), State::TimedOut);
     assert!(!out.frames.is_empty(), "the wheels are stopped at the deadline");
 }
+
+#[test]
+fn with_the_operators_dead_man_nothing_drives_without_its_heartbeat_and_a_lapse_engages_the_estop() {
+    let mut b = Bench::with(|c| c.operator_heartbeat_ns = Some(300 * MS));
+    b.until_driving();
+    b.run_ms(10);
+    // No heartbeat yet: every command is dropped, and the axes hold zero.
+    b.drive_ms(100, 8.0, 8.0);
+    assert_eq!(b.bridge.counters().no_operator, 10);
+    assert_eq!(b.bridge.counters().applied, 0);
+    assert!(matches!(b.bridge.state(), State::Armed { .. }), "{:?}", b.bridge.state());
+    // The operator holds (a heartbeat each 100 ms): the commands drive.
+    for _ in 0..5 {
+        let out = b.bridge.handle_operator_heartbeat(false, b.now);
+        b.deliver(out);
+        b.drive_ms(100, 8.0, 8.0);
+    }
+    assert!(matches!(b.bridge.state(), State::Driving { .. }), "{:?}", b.bridge.state());
+    assert!(b.bridge.counters().applied >= 40, "{:?}", b.bridge.counters());
+    assert!(b.axes[0].is_closed_loop() && b.axes[1].is_closed_loop());
+    // The last heartbeat; commands go on. At 300 ms it is still in time…
+    let out = b.bridge.handle_operator_heartbeat(false, b.now);
+    b.deliver(out);
+    b.drive_ms(300, 8.0, 8.0);
+    assert!(matches!(b.bridge.state(), State::Driving { .. }), "{:?}", b.bridge.state());
+    // …and past it the e-stop is engaged, however fresh the commands.
+    b.drive_ms(10, 8.0, 8.0);
+    assert_eq!(b.bridge.mode(), Mode::Stopped(StopReason::EStop));
+    assert_eq!(b.bridge.counters().operator_lapses, 1);
+    assert!(!b.axes[0].is_closed_loop() && !b.axes[1].is_closed_loop());
+    // Latched: the heartbeat back does not release it; the operator's release does.
+    for _ in 0..3 {
+        let out = b.bridge.handle_operator_heartbeat(false, b.now);
+        b.deliver(out);
+        b.drive_ms(100, 8.0, 8.0);
+    }
+    assert_eq!(b.bridge.mode(), Mode::Stopped(StopReason::EStop));
+    let out = b.bridge.handle_estop(false, b.now);
+    b.deliver(out);
+    for _ in 0..4 {
+        let out = b.bridge.handle_operator_heartbeat(false, b.now);
+        b.deliver(out);
+        b.drive_ms(100, 8.0, 8.0);
+    }
+    assert!(matches!(b.bridge.state(), State::Driving { .. }), "{:?}", b.bridge.state());
+    // A heartbeat that says engaged is the operator's e-stop.
+    let out = b.bridge.handle_operator_heartbeat(true, b.now);
+    b.deliver(out);
+    assert_eq!(b.bridge.mode(), Mode::Stopped(StopReason::EStop));
+}
+
+#[test]
+fn without_a_dead_man_configured_no_heartbeat_is_needed() {
+    let mut b = Bench::new();
+    assert_eq!(b.bridge.counters().no_operator, 0);
+    b.until_driving();
+    b.run_ms(10);
+    b.drive_ms(2000, 8.0, 8.0);
+    assert!(matches!(b.bridge.state(), State::Driving { .. }), "{:?}", b.bridge.state());
+    assert_eq!((b.bridge.counters().no_operator, b.bridge.counters().operator_lapses), (0, 0));
+}

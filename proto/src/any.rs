@@ -102,4 +102,5 @@ any_message!(
     // Topics of a message type listed above (no `From` of the type: it is the first's).
     ; also TeleopCmd => WheelCommand,
     EStopRelease => EStop,
+    OperatorHeartbeat => EStop,
 );

@@ -49,10 +49,15 @@ pub enum Topic {
     /// alone, so that no other identity (a process of the run, a stolen key of the
     /// robot's) can set the wheels turning again after a stop.
     EStopRelease,
+    /// [`crate::EStop`] as the operator's heartbeat (`rig estop --hold`), the operator
+    /// alone: `engaged` false says the operator is there (it never releases), true
+    /// engages the e-stop. A bridge with `operator_heartbeat_s` drives only while it
+    /// hears it.
+    OperatorHeartbeat,
 }
 
 impl Topic {
-    pub const ALL: [Topic; 12] = [
+    pub const ALL: [Topic; 13] = [
         Topic::State,
         Topic::WheelCmd,
         Topic::Reference,
@@ -65,6 +70,7 @@ impl Topic {
         Topic::BusStatus,
         Topic::TeleopCmd,
         Topic::EStopRelease,
+        Topic::OperatorHeartbeat,
     ];
 
     /// The topic's part of the key, after `rig/v3/<robot>/`.
@@ -82,6 +88,7 @@ impl Topic {
             Topic::BusStatus => "drive/bus",
             Topic::TeleopCmd => "cmd/teleop",
             Topic::EStopRelease => "estop/release",
+            Topic::OperatorHeartbeat => "estop/heartbeat",
         }
     }
 
@@ -168,6 +175,7 @@ impl Topic {
             Topic::EStop => &[Identity::Operator, Identity::Rig],
             Topic::TeleopCmd => &[Identity::Teleop],
             Topic::EStopRelease => &[Identity::Operator],
+            Topic::OperatorHeartbeat => &[Identity::Operator],
         }
     }
 }
@@ -238,6 +246,10 @@ impl Keys {
     /// Where the operator releases the e-stop ([`Topic::EStopRelease`]).
     pub fn estop_release(&self) -> String {
         self.key(Topic::EStopRelease)
+    }
+    /// The operator's heartbeat ([`Topic::OperatorHeartbeat`]).
+    pub fn operator_heartbeat(&self) -> String {
+        self.key(Topic::OperatorHeartbeat)
     }
     pub fn loop_delay(&self) -> String {
         self.key(Topic::LoopDelay)
@@ -351,6 +363,7 @@ mod tests {
         assert_eq!(Topic::EStop.writers(), [Identity::Operator, Identity::Rig]);
         // A release: the operator's alone.
         assert_eq!(Topic::EStopRelease.writers(), [Identity::Operator]);
+        assert_eq!(Topic::OperatorHeartbeat.writers(), [Identity::Operator]);
         assert!(Topic::ALL.iter().all(|t| !t.writers().contains(&Identity::Observer)));
         assert!(Topic::ALL.iter().all(|t| !t.writers().is_empty()), "a topic nobody may put on");
         for i in Identity::ALL {

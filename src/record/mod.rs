@@ -148,7 +148,7 @@ fn json_of(m: &AnyMessage) -> Json {
         AnyMessage::SimStatus(m) => typed(m, None),
         AnyMessage::SimControl(m) => typed(m, None),
         AnyMessage::DriveStatus(m) => typed(m, None),
-        AnyMessage::EStop(m) | AnyMessage::EStopRelease(m) => typed(m, None),
+        AnyMessage::EStop(m) | AnyMessage::EStopRelease(m) | AnyMessage::OperatorHeartbeat(m) => typed(m, None),
         AnyMessage::LoopDelay(m) => typed(m, None),
         AnyMessage::BusStatus(m) => typed(m, None),
     }
@@ -169,7 +169,7 @@ fn topic_schema(topic: proto::keys::Topic) -> (&'static str, String, bool) {
         Topic::SimStatus => of::<proto::SimStatus>(false),
         Topic::SimControl => of::<proto::SimControl>(false),
         Topic::DriveStatus => of::<proto::DriveStatus>(false),
-        Topic::EStop | Topic::EStopRelease => of::<proto::EStop>(false),
+        Topic::EStop | Topic::EStopRelease | Topic::OperatorHeartbeat => of::<proto::EStop>(false),
         Topic::LoopDelay => of::<proto::LoopDelay>(false),
         Topic::BusStatus => of::<proto::BusStatus>(false),
     }

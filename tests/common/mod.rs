@@ -323,3 +323,36 @@ pub fn python_with_aioquic() -> PathBuf {
         })
         .clone()
 }
+
+pub struct RoutedRobot {
+    pub procs: Procs,
+    pub certs: PathBuf,
+    pub port: u16,
+}
+
+impl RoutedRobot {
+    /// A router for the default robot on loopback QUIC (`rig certs --router` into
+    /// DIR/certs) and a real-time plant-sim as its client (a 600 s scenario: it runs until
+    /// the test ends, holding zero commands), which confirms e-stops.
+    pub fn start(name: &str) -> Self {
+        let dir = scratch(name);
+        let port = free_udp_port();
+        let certs = dir.join("certs");
+        run_ok(rig().args(["certs", "--router", &format!("quic/127.0.0.1:{port}"), "--out"]).arg(&certs));
+        let scenario = scenario_with(&dir, &[("duration_s", "600.0")]);
+        let mut procs = Procs::new(&dir);
+        procs.spawn("router", rig().args(["router", "--config"]).arg(certs.join("router.json5")));
+        procs.wait_for_log("router", "listening on", Duration::from_secs(30));
+        let mut plant = Command::new(sibling_binary("plant-sim"));
+        plant.args(["--realtime", "--scenario"]).arg(&scenario);
+        plant.arg("--zenoh-config").arg(certs.join("plant.json5"));
+        procs.spawn("plant-sim", &mut plant);
+        procs.wait_for_log("plant-sim", "plant-sim ready", Duration::from_secs(30));
+        Self { procs, certs, port }
+    }
+}
+
+/// A UDP port on loopback that was free when asked.
+pub fn free_udp_port() -> u16 {
+    std::net::UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}

@@ -7,7 +7,7 @@ use can_bridge::bridge::{Bridge, Outputs};
 use can_bridge::bus::BusEvent;
 use can_bridge::config::{BridgeConfig, DriveKind};
 use clap::Parser;
-use proto::{keys::Keys, BusState, BusStatus, DriveStatus, LoopDelay, RobotState, Role, SenderId, WheelCommand};
+use proto::{keys::Keys, BusState, BusStatus, DriveStatus, EStop, LoopDelay, RobotState, Role, SenderId, WheelCommand};
 use rig_node::can::{from_socketcan, to_socketcan};
 use rig_node::{monotonic_ns, shutdown_signal, Pub, Sub, ZenohArgs};
 use socketcan::tokio::CanSocket;
@@ -153,6 +153,7 @@ async fn main() -> anyhow::Result<()> {
     let (sockets, route) = open_sockets(&cfg)?;
     let (drivers, seats) = can_bridge::drives::drivers(&cfg);
     let accept_teleop = cfg.accept_teleop;
+    let dead_man_s = cfg.operator_heartbeat_ns.map(|t| t as f64 / 1e9);
     let mut bridge = Bridge::with_drivers(cfg, drivers, seats, id).with_interfaces(sockets.len());
 
     let session = rig_node::open_robot_session(&args.zenoh, rig_node::Insecure::Refuse, &keys).await?;
@@ -165,6 +166,11 @@ async fn main() -> anyhow::Result<()> {
             false => None,
         },
         estops: rig_node::estop::EStops::declare(&session, &keys).await?,
+        operator: match dead_man_s {
+            Some(_) => Some(Sub::declare(&session, keys.operator_heartbeat()).await?),
+            None => None,
+        },
+        dead_man_s,
     };
     let io = Io {
         states: Pub::declare(&session, keys.state()).await?,
@@ -209,6 +215,17 @@ struct Inputs {
     /// The teleop key, with `accept_teleop` in the bridge config.
     teleop: Option<Sub<WheelCommand>>,
     estops: rig_node::estop::EStops,
+    /// The operator's heartbeat, with `operator_heartbeat_s` in the bridge config.
+    operator: Option<Sub<EStop>>,
+    dead_man_s: Option<f64>,
+}
+
+/// The next operator heartbeat, or never without the dead-man.
+async fn next_heartbeat(operator: &mut Option<Sub<EStop>>) -> Option<EStop> {
+    match operator {
+        Some(s) => s.recv().await,
+        None => std::future::pending().await,
+    }
 }
 
 /// The next teleop command, or never without the teleop subscription.
@@ -287,14 +304,27 @@ async fn run(bridge: &mut Bridge, io: &Io, inputs: &mut Inputs, exit_on_start_fa
                 }
                 None => return Ok(()),
             },
+            Some(h) = next_heartbeat(&mut inputs.operator) => {
+                if h.engaged {
+                    tracing::warn!("e-stop engaged by the operator's heartbeat");
+                }
+                bridge.handle_operator_heartbeat(h.engaged, monotonic_ns())
+            }
             _ = tokio::time::sleep(wait) => Outputs::default(),
         };
         if let Some(age) = out.command_age_ns {
             tracing::debug!(age_us = age / 1000, "command applied");
         }
         io.emit(bridge, out).await?;
+        let lapses = bridge.counters().operator_lapses;
         let out = bridge.poll(monotonic_ns());
         io.emit(bridge, out).await?;
+        if bridge.counters().operator_lapses != lapses {
+            tracing::error!(
+                operator_heartbeat_s = inputs.dead_man_s.unwrap_or_default(),
+                "the operator's heartbeat lapsed while driving: e-stop engaged (the operator releases it: rig estop --release)"
+            );
+        }
         if bridge.mode() != last_mode {
             let [right, left] = bridge.axis_faults(monotonic_ns());
             let (from, to, state) = (last_mode, bridge.mode(), bridge.state());
@@ -321,6 +351,8 @@ fn log_counters(bridge: &mut Bridge, malformed_messages: u64) {
         non_finite = c.non_finite,
         foreign = c.foreign,
         timeouts = c.timeouts,
+        no_operator = c.no_operator,
+        operator_lapses = c.operator_lapses,
         bus_errors = c.bus_errors,
         malformed_frames = c.malformed,
         malformed_messages,
