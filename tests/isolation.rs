@@ -17,7 +17,6 @@ use proto::keys::Keys;
 use proto::{AnyMessage, ClockKind, EStop, Header, Role, SenderId, Topic, WheelCommand, WheelSpeeds};
 use rig_node::ZenohArgs;
 use std::path::{Path, PathBuf};
-use std::process::Command;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -77,18 +76,7 @@ fn with_router_key(certs: &Path) -> PathBuf {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn through_the_router_a_stolen_key_moves_no_wheel_and_only_the_operator_releases_the_estop() {
-    let dir = scratch("isolation");
-    let port = std::net::UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
-    let certs = dir.join("certs");
-    run_ok(rig().args(["certs", "--router", &format!("quic/127.0.0.1:{port}"), "--out"]).arg(&certs));
-    let scenario = scenario_with(&dir, &[("duration_s", "600.0")]);
-    let mut procs = Procs::new(&dir);
-    procs.spawn("router", rig().args(["router", "--config"]).arg(certs.join("router.json5")));
-    procs.wait_for_log("router", "listening on", Duration::from_secs(30));
-    let mut plant = Command::new(sibling_binary("plant-sim"));
-    plant.args(["--realtime", "--scenario"]).arg(&scenario).arg("--zenoh-config").arg(certs.join("plant.json5"));
-    procs.spawn("plant-sim", &mut plant);
-    procs.wait_for_log("plant-sim", "plant-sim ready", Duration::from_secs(30));
+    let RoutedRobot { procs, certs, .. } = RoutedRobot::start("isolation");
 
     let config = |name: &str| certs.join(format!("{name}.json5"));
     let keys = Keys::new(proto::keys::DEFAULT_ROBOT).unwrap();
